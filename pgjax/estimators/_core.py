@@ -1,0 +1,90 @@
+"""The pieces every return and advantage estimator is built from.
+
+Argument validation into one :class:`Episodes` record, and the one linear recurrence
+yₜ = aₜ + cₜ·yₜ₊₁ that returns, λ-returns, GAE and per-episode quantities reduce to.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pgjax.estimators import _checks
+
+def linear_recurrence(coefficients, init: jax.Array, *, reverse: bool, **inputs) -> jax.Array:
+    """yₜ = aₜ + cₜ·yₜ₊₁ (``reverse=True``, y_T = init) or yₜ = aₜ + cₜ·yₜ₋₁ (y₋₁ = init).
+
+    ``(aₜ, cₜ) = coefficients(**inputs at step t)``, evaluated inside the loop body:
+    array inputs (``[T, *batch]``) are scanned over, scalars are passed as they are. XLA
+    fuses the coefficients with the update, so no ``[T, *batch]`` temporaries are
+    written; precomputing a and c as arrays measured 2-3x slower on CPU, and so did
+    unrolling the loop or an associative scan (benchmarks/estimators.py).
+    `init` is ``[*batch]``.
+    """
+    per_step = {k: v for k, v in inputs.items() if jnp.ndim(v) > 0}
+    constant = {k: v for k, v in inputs.items() if jnp.ndim(v) == 0}
+
+    def step(carry, x):
+        a, c = coefficients(**constant, **x)
+        y = a + c * carry
+        return y, y
+
+    _, ys = jax.lax.scan(step, init, per_step, reverse=reverse)
+    return ys
+
+
+class Episodes(NamedTuple):
+    """Validated per-step inputs shared by the estimators."""
+
+    rewards: jax.Array
+    terminated: jax.Array  # bool
+    truncated: jax.Array  # bool
+    gamma: jax.Array  # scalar or [T, *batch], rewards' dtype
+
+    @property
+    def continuing(self) -> jax.Array:
+        """γₜ(1 − terminatedₜ): the weight of anything valued at sₜ₊₁."""
+        return self.gamma * (~self.terminated).astype(self.rewards.dtype)
+
+
+def episodes(fn, rewards, terminated, truncated, gamma, *value_arrays) -> tuple:
+    """Checks the common arguments; returns the episodes and value arrays in one dtype.
+
+    `value_arrays` are (name, array or None) pairs that must be float and shaped like
+    `rewards`; all floats are promoted to a common dtype.
+    """
+    rewards = _checks.float_array(rewards, fn, "rewards", min_rank=1)
+    arrays = []
+    for name, array in value_arrays:
+        if array is not None:
+            array = _checks.float_array(array, fn, name)
+            _checks.same_shape(array, rewards, fn, name, "rewards")
+        arrays.append(array)
+    dtype = jnp.result_type(rewards, *[x for x in arrays if x is not None])
+    rewards = rewards.astype(dtype)
+    arrays = [None if x is None else x.astype(dtype) for x in arrays]
+    ep = Episodes(
+        rewards=rewards,
+        terminated=_checks.flag_array(terminated, rewards, fn, "terminated"),
+        truncated=_checks.flag_array(truncated, rewards, fn, "truncated"),
+        gamma=_checks.unit_interval(gamma, rewards, fn, "gamma"),
+    )
+    return ep, arrays
+
+
+def stop(x: jax.Array, enabled: bool) -> jax.Array:
+    """`x` under stop_gradient when `enabled` (the estimators' stop_target_gradients)."""
+    return jax.lax.stop_gradient(x) if enabled else x
+
+
+def episode_starts(done: jax.Array) -> jax.Array:
+    """startₜ: step t begins an episode (t = 0, or the previous step ended one)."""
+    return jnp.concatenate([jnp.ones_like(done[:1]), done[:-1]], axis=0)
+
+
+def require(x, fn: str, arg: str) -> None:
+    """A required array argument was passed as None."""
+    if x is None:
+        raise TypeError(f"{fn}: `{arg}` is required")

@@ -1,0 +1,323 @@
+"""Returns, TD errors and discount weights over time-major batches with truncation.
+
+Every function here takes per-step arrays shaped ``[T, *batch]`` (axis 0 is time, any
+trailing batch shape) where step ``t`` is the transition (sₜ, aₜ, rₜ, sₜ₊₁):
+
+- ``rewards[t]`` = rₜ, the reward for aₜ taken in sₜ;
+- ``values[t]`` = V(sₜ) and ``next_values[t]`` = V(sₜ₊₁) of the *true* successor (after a
+  gymnax auto-reset, the value of ``info["final_observation"]``, not of the reset state);
+- ``terminated[t]``: sₜ₊₁ is terminal, so its value is 0 and nothing is bootstrapped;
+- ``truncated[t]``: a time limit cut the episode at sₜ₊₁, which is not terminal, so the
+  return is completed with V(sₜ₊₁).
+
+Either flag ends the episode: no credit crosses an episode boundary inside a batch. The
+last step of the batch is cut like a truncation (bootstrapped from ``next_values[T-1]``
+unless it terminated). γ and λ are scalars or per-step arrays in [0, 1].
+
+All of them reduce to one linear recurrence yₜ = aₜ + cₜ·yₜ₊₁ (run backwards for
+returns and advantages, forwards for per-episode quantities) evaluated by a plain
+``lax.scan`` over time that carries the whole batch: on CPU it beats both a vmap over
+trajectories and an associative scan (see ``benchmarks/estimators.py``).
+
+References: Sutton & Barto (2018), *Reinforcement Learning: An Introduction*, ch. 6, 7,
+12 and 13.3 (REINFORCE's γᵗ factor); Williams (1992); Schulman et al. (2016), GAE;
+Pardo et al. (2018), "Time Limits in Reinforcement Learning" (bootstrapping at
+truncation).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from pgjax.estimators import _checks
+from pgjax.estimators._core import (
+    Episodes,
+    episode_starts,
+    episodes,
+    linear_recurrence,
+    require,
+    stop,
+)
+
+__all__ = [
+    "discount_weights",
+    "discounted_returns",
+    "episode_returns",
+    "lambda_returns",
+    "n_step_returns",
+    "td_errors",
+]
+
+def td_errors(
+    rewards,
+    values,
+    next_values,
+    terminated,
+    gamma,
+    *,
+    stop_target_gradients: bool = True,
+) -> jax.Array:
+    """One-step TD errors δₜ = rₜ + γₜ(1 − terminatedₜ)·V(sₜ₊₁) − V(sₜ).
+
+    Truncation needs no flag here: `next_values` already holds the true successor's
+    value, which is exactly what a truncated step bootstraps from.
+
+    Args:
+      rewards, values, next_values: ``[T, *batch]`` floats (rₜ, V(sₜ), V(sₜ₊₁)).
+      terminated: ``[T, *batch]`` flags; a terminal sₜ₊₁ is worth 0.
+      gamma: scalar or ``[T, *batch]`` discount in [0, 1].
+      stop_target_gradients: the target rₜ + γV(sₜ₊₁) carries no gradient, so that
+        δ's gradient is −∇V(sₜ) as in semi-gradient TD(0) (Sutton & Barto, 9.3).
+
+    Returns:
+      δ, ``[T, *batch]``.
+    """
+    fn = "td_errors"
+    ep, (values, next_values) = episodes(
+        fn,
+        rewards,
+        terminated,
+        jnp.zeros(jnp.shape(rewards), bool),
+        gamma,
+        ("values", values),
+        ("next_values", next_values),
+    )
+    require(values, fn, "values")
+    require(next_values, fn, "next_values")
+    target = ep.rewards + ep.continuing * next_values
+    return stop(target, stop_target_gradients) - values
+
+
+def discounted_returns(
+    rewards,
+    terminated,
+    truncated,
+    gamma,
+    next_values=None,
+    *,
+    stop_target_gradients: bool = True,
+) -> jax.Array:
+    """Reward-to-go Gₜ = Σₖ (Πᵢ₌ₜᵏ⁻¹ γᵢ) rₖ over the rest of step t's episode.
+
+    Recursively Gₜ = rₜ + γₜ(1 − terminatedₜ)·Gₜ₊₁, except where the episode is cut
+    (``truncated[t]``, or t = T − 1): there Gₜ₊₁ is replaced by V(sₜ₊₁) =
+    ``next_values[t]`` when `next_values` is given, and by 0 (the plain Monte-Carlo
+    reward-to-go of the lectures) when it is not.
+
+    Args:
+      rewards: ``[T, *batch]`` floats.
+      terminated, truncated: ``[T, *batch]`` flags.
+      gamma: scalar or ``[T, *batch]`` in [0, 1].
+      next_values: optional ``[T, *batch]`` values of the true successor states, used
+        only at truncations and at the batch's last step.
+      stop_target_gradients: return the returns under ``stop_gradient``.
+
+    Returns:
+      G, ``[T, *batch]``.
+    """
+    ep, (next_values,) = episodes(
+        "discounted_returns", rewards, terminated, truncated, gamma, ("next_values", next_values)
+    )
+    returns = _cut_returns(ep, next_values, lambda_=None)
+    return stop(returns, stop_target_gradients)
+
+
+def _cut_returns(ep: Episodes, next_values, lambda_) -> jax.Array:
+    """Gₜ = rₜ + γₜ(1−termₜ)[(1−λₜ)V'ₜ + λₜ·(truncₜ ? V'ₜ : Gₜ₊₁)], G_T = V'_{T−1}.
+
+    λ = 1 when `lambda_` is None; V' = 0 (no bootstrap) when `next_values` is None.
+    """
+    zero = jnp.zeros((), ep.rewards.dtype)
+    boot = zero if next_values is None else next_values
+    init = jnp.zeros(ep.rewards.shape[1:], ep.rewards.dtype) if next_values is None else boot[-1]
+
+    def coefficients(r, term, trunc, gamma, v, lam):
+        cont = jnp.where(term, zero, gamma)
+        follow = jnp.where(trunc, zero, lam)  # weight on Gₜ₊₁
+        return r + cont * (1.0 - follow) * v, cont * follow
+
+    return linear_recurrence(
+        coefficients,
+        init,
+        reverse=True,
+        r=ep.rewards,
+        term=ep.terminated,
+        trunc=ep.truncated,
+        gamma=ep.gamma,
+        v=boot,
+        lam=jnp.ones((), ep.rewards.dtype) if lambda_ is None else lambda_,
+    )
+
+
+def episode_returns(
+    rewards,
+    terminated,
+    truncated,
+    gamma,
+    next_values=None,
+    *,
+    stop_target_gradients: bool = True,
+) -> jax.Array:
+    """The whole-episode return R(τ) given to every step of its episode.
+
+    R(τ) = Σₖ (Πᵢ₌ₜ₀ᵏ⁻¹ γᵢ) rₖ summed from the episode's first step t₀ — the
+    "no causality" REINFORCE weight ∇log p(τ)·R(τ) of the lectures, which also credits
+    each action with rewards received before it. With γ = 1 it is the plain episode sum.
+    An episode already running when the batch starts is counted from step 0; its end
+    is bootstrapped exactly as in :func:`discounted_returns`.
+
+    Args and shapes as :func:`discounted_returns`. Returns ``[T, *batch]``.
+    """
+    ep, (next_values,) = episodes(
+        "episode_returns", rewards, terminated, truncated, gamma, ("next_values", next_values)
+    )
+    to_go = _cut_returns(ep, next_values, lambda_=None)
+    zero = jnp.zeros((), to_go.dtype)
+
+    def carry_forward(start, g):
+        return jnp.where(start, g, zero), jnp.where(start, zero, 1.0)
+
+    fill = linear_recurrence(
+        carry_forward,
+        jnp.zeros(to_go.shape[1:], to_go.dtype),
+        reverse=False,
+        start=episode_starts(ep.terminated | ep.truncated),
+        g=to_go,
+    )
+    return stop(fill, stop_target_gradients)
+
+
+def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
+    """γᵗ counted from each episode's start: wₜ = Πᵢ₌ₜ₀ᵗ⁻¹ γᵢ (w = 1 at t₀).
+
+    The factor of Sutton & Barto's episodic REINFORCE update θ ← θ + α γᵗ Gₜ ∇ln π(Aₜ|Sₜ)
+    (section 13.3) that makes the estimate unbiased for the discounted start-state
+    objective J₁. An episode already running when the batch starts is counted from 0.
+
+    Args:
+      terminated, truncated: ``[T, *batch]`` flags.
+      gamma: scalar or ``[T, *batch]`` in [0, 1].
+      dtype: floating dtype of the result; defaults to gamma's if it is a float array,
+        else JAX's default float.
+
+    Returns:
+      w, ``[T, *batch]``.
+    """
+    fn = "discount_weights"
+    terminated = jnp.asarray(terminated)
+    if terminated.ndim < 1:
+        raise ValueError(
+            f"{fn}: `terminated` must be time-major with at least 1 axis ([T, *batch]), "
+            f"got shape {terminated.shape}"
+        )
+    if dtype is None:
+        gamma_dtype = jnp.asarray(gamma).dtype
+        floating = jnp.issubdtype(gamma_dtype, jnp.floating)
+        dtype = gamma_dtype if floating else jnp.result_type(float)
+    template = jnp.zeros(terminated.shape, dtype)
+    term = _checks.flag_array(terminated, template, fn, "terminated", like_arg="terminated")
+    trunc = _checks.flag_array(truncated, template, fn, "truncated", like_arg="terminated")
+    gamma = _checks.unit_interval(gamma, template, fn, "gamma", like_arg="terminated")
+    if gamma.ndim:  # wₜ multiplies in γₜ₋₁: shift per-step discounts down one step
+        gamma = jnp.concatenate([jnp.ones_like(gamma[:1]), gamma[:-1]], axis=0)
+    zero, one = jnp.zeros((), dtype), jnp.ones((), dtype)
+
+    def restart_or_discount(start, gamma_before):
+        return jnp.where(start, one, zero), jnp.where(start, zero, gamma_before)
+
+    return linear_recurrence(
+        restart_or_discount,
+        jnp.zeros(template.shape[1:], dtype),
+        reverse=False,
+        start=episode_starts(term | trunc),
+        gamma_before=gamma,
+    )
+
+
+def n_step_returns(
+    rewards,
+    next_values,
+    terminated,
+    truncated,
+    gamma,
+    n: int,
+    *,
+    stop_target_gradients: bool = True,
+) -> jax.Array:
+    """n-step bootstrapped returns G⁽ⁿ⁾ₜ = Σₖ₌₀^{m−1} (Πᵢ<ₖ γₜ₊ᵢ) rₜ₊ₖ + (Πᵢ<ₘ γₜ₊ᵢ)·V(sₜ₊ₘ).
+
+    m = n, or fewer steps where the episode is cut first: a termination inside the
+    window bootstraps nothing, a truncation (or the batch's end) bootstraps from that
+    step's `next_values`. n = 1 is the TD(0) target rₜ + γV(sₜ₊₁); n ≥ T is the
+    bootstrapped Monte-Carlo return of :func:`discounted_returns`. Sutton & Barto, 7.1.
+
+    Args:
+      rewards, next_values: ``[T, *batch]`` floats (rₜ, V(sₜ₊₁)).
+      terminated, truncated: ``[T, *batch]`` flags.
+      gamma: scalar or ``[T, *batch]`` in [0, 1].
+      n: static Python int ≥ 1.
+      stop_target_gradients: return the targets under ``stop_gradient``.
+
+    Returns:
+      G⁽ⁿ⁾, ``[T, *batch]``.
+    """
+    fn = "n_step_returns"
+    n = _checks.positive_int(n, fn, "n")
+    ep, (next_values,) = episodes(
+        fn, rewards, terminated, truncated, gamma, ("next_values", next_values)
+    )
+    require(next_values, fn, "next_values")
+    return stop(_n_step(ep, next_values, n), stop_target_gradients)
+
+
+def _n_step(ep: Episodes, next_values: jax.Array, n: int) -> jax.Array:
+    # G⁽ᵏ⁾ₜ = aₜ + cₜ·G⁽ᵏ⁻¹⁾ₜ₊₁ with G⁽¹⁾ = r + γ(1−term)V'; each pass widens the window
+    # by one step, so n − 1 whole-array passes (capped at T − 1) give G⁽ⁿ⁾. Past the
+    # batch's end the window is padded with V'_{T−1}, which bootstraps the last step.
+    cont = ep.continuing
+    one_step = ep.rewards + cont * next_values
+    a = ep.rewards + cont * jnp.where(ep.truncated, next_values, 0.0)
+    c = jnp.where(ep.truncated, 0.0, cont)
+
+    def widen(_, g):
+        shifted = jnp.concatenate([g[1:], next_values[-1:]], axis=0)
+        return a + c * shifted
+
+    passes = min(n, ep.rewards.shape[0]) - 1
+    return jax.lax.fori_loop(0, passes, widen, one_step, unroll=min(passes, 4) or 1)
+
+
+def lambda_returns(
+    rewards,
+    next_values,
+    terminated,
+    truncated,
+    gamma,
+    lambda_,
+    *,
+    stop_target_gradients: bool = True,
+) -> jax.Array:
+    """λ-returns Gᵗ^λ = rₜ + γₜ(1 − terminatedₜ)[(1 − λₜ)V(sₜ₊₁) + λₜ Gᵗ₊₁^λ].
+
+    The geometric (1 − λ)λⁿ⁻¹ mixture of n-step returns (Sutton & Barto, 12.1); where
+    the episode is truncated (or the batch ends) Gₜ₊₁^λ is replaced by V(sₜ₊₁). λ = 0
+    gives the TD(0) target, λ = 1 the bootstrapped Monte-Carlo return. With
+    ``next_values[t] == values[t+1]`` inside episodes, Gᵗ^λ = GAE(γ, λ)ₜ + V(sₜ).
+
+    Args:
+      rewards, next_values: ``[T, *batch]`` floats.
+      terminated, truncated: ``[T, *batch]`` flags.
+      gamma, lambda_: scalars or ``[T, *batch]`` in [0, 1].
+      stop_target_gradients: return the targets under ``stop_gradient``.
+
+    Returns:
+      G^λ, ``[T, *batch]``.
+    """
+    fn = "lambda_returns"
+    ep, (next_values,) = episodes(
+        fn, rewards, terminated, truncated, gamma, ("next_values", next_values)
+    )
+    require(next_values, fn, "next_values")
+    lambda_ = _checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
+    return stop(_cut_returns(ep, next_values, lambda_), stop_target_gradients)

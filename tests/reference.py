@@ -1,0 +1,163 @@
+"""Plain-numpy reference implementations, written from the definitions.
+
+Nothing here shares code or recursions with pgjax: each quantity is an explicit sum
+over one episode at a time (episodes found by scanning the flags), in float64. Every
+array is ``[T, *batch]``; each batch column is processed on its own.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _columns(*arrays):
+    """Yields (index, 1-D column of each array) over all trailing batch positions."""
+    shape = arrays[0].shape
+    for index in np.ndindex(*shape[1:]):
+        yield index, [None if a is None else a[(slice(None),) + index] for a in arrays]
+
+
+def _segments(done):
+    """Inclusive (start, end) of each episode in a 1-D done column; the last may be cut."""
+    segments, start = [], 0
+    for t, d in enumerate(done):
+        if d or t == len(done) - 1:
+            segments.append((start, t))
+            start = t + 1
+    return segments
+
+
+def _full(x, shape):
+    return np.broadcast_to(np.asarray(x, np.float64), shape).astype(np.float64)
+
+
+def _discount(gamma, t, k):
+    """Π_{i=t}^{k-1} γᵢ (1 for k = t)."""
+    return float(np.prod(gamma[t:k]))
+
+
+def _prepare(rewards, terminated, truncated, gamma, *others):
+    rewards = np.asarray(rewards, np.float64)
+    term = np.asarray(terminated).astype(bool)
+    trunc = np.asarray(truncated).astype(bool)
+    gamma = _full(gamma, rewards.shape)
+    others = [None if o is None else np.asarray(o, np.float64) for o in others]
+    return rewards, term, trunc, gamma, others
+
+
+def _return_from(t, end, r, term, gamma, next_values, last):
+    """Σ_{k=t}^{last} γ-discounted rewards plus the bootstrap after `last` (≤ end)."""
+    total = sum(_discount(gamma, t, k) * r[k] for k in range(t, last + 1))
+    if (last == end and term[end]) or next_values is None:
+        return total
+    return total + _discount(gamma, t, last + 1) * next_values[last]
+
+
+def discounted_returns(rewards, terminated, truncated, gamma, next_values=None):
+    r, term, trunc, gamma, (nv,) = _prepare(rewards, terminated, truncated, gamma, next_values)
+    out = np.zeros_like(r)
+    for index, (rc, tc, uc, gc, vc) in _columns(r, term, trunc, gamma, nv):
+        for start, end in _segments(tc | uc):
+            for t in range(start, end + 1):
+                out[(t,) + index] = _return_from(t, end, rc, tc, gc, vc, end)
+    return out
+
+
+def episode_returns(rewards, terminated, truncated, gamma, next_values=None):
+    r, term, trunc, gamma, (nv,) = _prepare(rewards, terminated, truncated, gamma, next_values)
+    out = np.zeros_like(r)
+    for index, (rc, tc, uc, gc, vc) in _columns(r, term, trunc, gamma, nv):
+        for start, end in _segments(tc | uc):
+            total = _return_from(start, end, rc, tc, gc, vc, end)
+            out[(slice(start, end + 1),) + index] = total
+    return out
+
+
+def discount_weights(terminated, truncated, gamma):
+    term = np.asarray(terminated).astype(bool)
+    trunc = np.asarray(truncated).astype(bool)
+    gamma = _full(gamma, term.shape)
+    out = np.zeros(term.shape)
+    for index, (tc, uc, gc) in _columns(term, trunc, gamma):
+        for start, end in _segments(tc | uc):
+            for t in range(start, end + 1):
+                out[(t,) + index] = _discount(gc, start, t)
+    return out
+
+
+def n_step_returns(rewards, next_values, terminated, truncated, gamma, n):
+    r, term, trunc, gamma, (nv,) = _prepare(rewards, terminated, truncated, gamma, next_values)
+    out = np.zeros_like(r)
+    for index, (rc, tc, uc, gc, vc) in _columns(r, term, trunc, gamma, nv):
+        for start, end in _segments(tc | uc):
+            for t in range(start, end + 1):
+                last = min(t + n - 1, end)
+                out[(t,) + index] = _return_from(t, end, rc, tc, gc, vc, last)
+    return out
+
+
+def td_errors(rewards, values, next_values, terminated, gamma):
+    r, term, _, gamma, (v, nv) = _prepare(rewards, terminated, terminated, gamma, values, next_values)
+    return r + gamma * np.where(term, 0.0, nv) - v
+
+
+def lambda_returns(rewards, next_values, terminated, truncated, gamma, lambda_):
+    """The λ-return as its mixture of n-step returns (Sutton & Barto, eq. 12.3)."""
+    r, term, trunc, gamma, (nv, lam) = _prepare(
+        rewards, terminated, truncated, gamma, next_values, _full(lambda_, np.shape(rewards))
+    )
+    out = np.zeros_like(r)
+    for index, (rc, tc, uc, gc, vc, lc) in _columns(r, term, trunc, gamma, nv, lam):
+        for start, end in _segments(tc | uc):
+            for t in range(start, end + 1):
+                horizon = end - t + 1
+                total = 0.0
+                for n in range(1, horizon + 1):
+                    weight = float(np.prod(lc[t : t + n - 1]))
+                    if n < horizon:
+                        weight *= 1.0 - lc[t + n - 1]
+                    total += weight * _return_from(t, end, rc, tc, gc, vc, t + n - 1)
+                out[(t,) + index] = total
+    return out
+
+
+def gae(rewards, values, next_values, terminated, truncated, gamma, lambda_):
+    """Âₜ = Σ_{k=t}^{end} (Π_{i=t}^{k-1} γᵢλᵢ) δₖ within step t's episode."""
+    deltas = td_errors(rewards, values, next_values, terminated, gamma)
+    gamma = _full(gamma, deltas.shape)
+    decay = gamma * _full(lambda_, deltas.shape)
+    term = np.asarray(terminated).astype(bool)
+    trunc = np.asarray(truncated).astype(bool)
+    out = np.zeros_like(deltas)
+    for index, (dc, kc, tc, uc) in _columns(deltas, decay, term, trunc):
+        for start, end in _segments(tc | uc):
+            for t in range(start, end + 1):
+                out[(t,) + index] = sum(_discount(kc, t, k) * dc[k] for k in range(t, end + 1))
+    return out
+
+
+def random_batch(seed, shape, *, p_terminated=0.1, p_truncated=0.1, consistent=True):
+    """Random rollout-like data with episode ends mid-batch.
+
+    With `consistent`, values come from one per-state value sequence as in a real
+    auto-resetting rollout: next_values[t] == values[t+1] except where step t ended an
+    episode, where next_values[t] is the value of the true final state.
+    """
+    rng = np.random.default_rng(seed)
+    rewards = rng.normal(size=shape)
+    terminated = rng.random(shape) < p_terminated
+    truncated = (rng.random(shape) < p_truncated) & ~terminated
+    states = rng.normal(size=(shape[0] + 1,) + tuple(shape[1:]))
+    values = states[:-1]
+    if consistent:
+        final = rng.normal(size=shape)
+        next_values = np.where(terminated | truncated, final, states[1:])
+    else:
+        next_values = rng.normal(size=shape)
+    return dict(
+        rewards=rewards,
+        values=values,
+        next_values=next_values,
+        terminated=terminated,
+        truncated=truncated,
+    )
