@@ -75,22 +75,20 @@ def gae(
     require(next_values, fn, "next_values")
     lambda_ = _checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
     zero = jnp.zeros((), ep.rewards.dtype)
+    # δ is one fused elementwise pass; the scan then reads only δₜ and the done flag
+    # (measured fastest of: all in the loop body, δ and decay both precomputed, this).
+    deltas = ep.rewards + jnp.where(ep.terminated, zero, ep.gamma) * next_values - values
 
-    def coefficients(r, v, next_v, term, trunc, gamma, lam):
-        delta = r + jnp.where(term, zero, gamma) * next_v - v
-        return delta, jnp.where(term | trunc, zero, gamma * lam)
+    def coefficients(delta, done, decay):
+        return delta, jnp.where(done, zero, decay)
 
     advantages = linear_recurrence(
         coefficients,
         jnp.zeros(ep.rewards.shape[1:], ep.rewards.dtype),
         reverse=True,
-        r=ep.rewards,
-        v=values,
-        next_v=next_values,
-        term=ep.terminated,
-        trunc=ep.truncated,
-        gamma=ep.gamma,
-        lam=lambda_,
+        delta=deltas,
+        done=ep.terminated | ep.truncated,
+        decay=ep.gamma * lambda_,
     )
     return _minus_values(advantages, values, stop_target_gradients)
 
