@@ -1,7 +1,7 @@
 """The pieces every return and advantage estimator is built from.
 
-Argument validation into one :class:`Episodes` record, and the one linear recurrence
-yₜ = aₜ + cₜ·yₜ₊₁ that returns, λ-returns, GAE and per-episode quantities reduce to.
+Argument validation into one :class:`Episodes` record, and the scan over time that
+returns, λ-returns, GAE, importance ratios and per-episode quantities are built on.
 """
 
 from __future__ import annotations
@@ -13,22 +13,21 @@ import jax.numpy as jnp
 
 from pgjax.estimators import _checks
 
-def linear_recurrence(coefficients, init: jax.Array, *, reverse: bool, **inputs) -> jax.Array:
-    """yₜ = aₜ + cₜ·yₜ₊₁ (``reverse=True``, y_T = init) or yₜ = aₜ + cₜ·yₜ₋₁ (y₋₁ = init).
+def scan_over_time(update, init: jax.Array, *, reverse: bool, **inputs) -> jax.Array:
+    """yₜ = update(yₜ₊₁, **inputsₜ) (``reverse=True``, y_T = init), or with yₜ₋₁ forwards.
 
-    ``(aₜ, cₜ) = coefficients(**inputs at step t)``, evaluated inside the loop body:
-    array inputs (``[T, *batch]``) are scanned over, scalars are passed as they are. XLA
-    fuses the coefficients with the update, so no ``[T, *batch]`` temporaries are
-    written; precomputing a and c as arrays measured 2-3x slower on CPU, and so did
-    unrolling the loop or an associative scan (benchmarks/estimators.py).
-    `init` is ``[*batch]``.
+    Array inputs (``[T, *batch]``) are scanned over axis 0 and reach `update` one step
+    (``[*batch]``) at a time; scalar inputs are passed as they are. The carry is the
+    whole batch row, so any trailing batch shape works without vmap. Keeping every
+    per-step computation inside `update` lets XLA fuse it with the recurrence: on CPU,
+    precomputing coefficient arrays measured 1.3-1.7x slower, and so did unrolling the
+    loop or an associative scan (benchmarks/estimators.py). `init` is ``[*batch]``.
     """
     per_step = {k: v for k, v in inputs.items() if jnp.ndim(v) > 0}
     constant = {k: v for k, v in inputs.items() if jnp.ndim(v) == 0}
 
     def step(carry, x):
-        a, c = coefficients(**constant, **x)
-        y = a + c * carry
+        y = update(carry, **constant, **x)
         return y, y
 
     _, ys = jax.lax.scan(step, init, per_step, reverse=reverse)

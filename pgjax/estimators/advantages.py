@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from pgjax.estimators import _checks
-from pgjax.estimators._core import episodes, linear_recurrence, require
+from pgjax.estimators._core import episodes, require, scan_over_time
 from pgjax.estimators.returns import n_step_returns
 
 __all__ = [
@@ -30,11 +30,26 @@ __all__ = [
 ]
 
 
+@jax.custom_jvp
+def _gradient_only_through_values(advantages: jax.Array, values: jax.Array) -> jax.Array:
+    """Âₜ as it is, differentiated as if it were (stopped target) − V(sₜ).
+
+    A custom JVP rather than ``sg(Â) + (sg(V) − V)``: the same derivative without an
+    extra elementwise pass over the batch at run time.
+    """
+    return advantages
+
+
+@_gradient_only_through_values.defjvp
+def _gradient_only_through_values_jvp(primals, tangents):
+    advantages, _ = primals
+    _, values_dot = tangents
+    return advantages, -values_dot
+
+
 def _minus_values(target_minus_values: jax.Array, values: jax.Array, stop: bool) -> jax.Array:
     """Âₜ unchanged in value, with gradient −∇V(sₜ) only when the target is stopped."""
-    if not stop:
-        return target_minus_values
-    return jax.lax.stop_gradient(target_minus_values) + (jax.lax.stop_gradient(values) - values)
+    return _gradient_only_through_values(target_minus_values, values) if stop else target_minus_values
 
 
 def gae(
@@ -75,20 +90,22 @@ def gae(
     require(next_values, fn, "next_values")
     lambda_ = _checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
     zero = jnp.zeros((), ep.rewards.dtype)
-    # δ is one fused elementwise pass; the scan then reads only δₜ and the done flag
-    # (measured fastest of: all in the loop body, δ and decay both precomputed, this).
-    deltas = ep.rewards + jnp.where(ep.terminated, zero, ep.gamma) * next_values - values
 
-    def coefficients(delta, done, decay):
-        return delta, jnp.where(done, zero, decay)
+    def update(a_next, r, v, next_v, term, trunc, gamma, lam):
+        delta = r + jnp.where(term, zero, gamma) * next_v - v
+        return delta + jnp.where(term | trunc, zero, gamma * lam) * a_next
 
-    advantages = linear_recurrence(
-        coefficients,
+    advantages = scan_over_time(
+        update,
         jnp.zeros(ep.rewards.shape[1:], ep.rewards.dtype),
         reverse=True,
-        delta=deltas,
-        done=ep.terminated | ep.truncated,
-        decay=ep.gamma * lambda_,
+        r=ep.rewards,
+        v=values,
+        next_v=next_values,
+        term=ep.terminated,
+        trunc=ep.truncated,
+        gamma=ep.gamma,
+        lam=lambda_,
     )
     return _minus_values(advantages, values, stop_target_gradients)
 

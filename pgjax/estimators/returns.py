@@ -35,7 +35,7 @@ from pgjax.estimators._core import (
     Episodes,
     episode_starts,
     episodes,
-    linear_recurrence,
+    scan_over_time,
     require,
     stop,
 )
@@ -129,25 +129,23 @@ def _cut_returns(ep: Episodes, next_values, lambda_) -> jax.Array:
     λ = 1 when `lambda_` is None; V' = 0 (no bootstrap) when `next_values` is None.
     """
     zero = jnp.zeros((), ep.rewards.dtype)
-    boot = zero if next_values is None else next_values
-    init = jnp.zeros(ep.rewards.shape[1:], ep.rewards.dtype) if next_values is None else boot[-1]
+    if next_values is None:
+        init = jnp.zeros(ep.rewards.shape[1:], ep.rewards.dtype)
+        next_values = zero
+    else:
+        init = next_values[-1]
 
-    def coefficients(r, term, trunc, gamma, v, lam):
-        cont = jnp.where(term, zero, gamma)
-        follow = jnp.where(trunc, zero, lam)  # weight on Gₜ₊₁
-        return r + cont * (1.0 - follow) * v, cont * follow
+    def reward_to_go(g_next, r, term, trunc, gamma, v):
+        return r + jnp.where(term, zero, gamma) * jnp.where(trunc, v, g_next)
 
-    return linear_recurrence(
-        coefficients,
-        init,
-        reverse=True,
-        r=ep.rewards,
-        term=ep.terminated,
-        trunc=ep.truncated,
-        gamma=ep.gamma,
-        v=boot,
-        lam=jnp.ones((), ep.rewards.dtype) if lambda_ is None else lambda_,
-    )
+    def lambda_return(g_next, r, term, trunc, gamma, v, lam):
+        follow = jnp.where(trunc, v, g_next)
+        return r + jnp.where(term, zero, gamma) * (v + lam * (follow - v))
+
+    inputs = dict(r=ep.rewards, term=ep.terminated, trunc=ep.truncated, gamma=ep.gamma, v=next_values)
+    if lambda_ is None:
+        return scan_over_time(reward_to_go, init, reverse=True, **inputs)
+    return scan_over_time(lambda_return, init, reverse=True, lam=lambda_, **inputs)
 
 
 def episode_returns(
@@ -173,12 +171,11 @@ def episode_returns(
         "episode_returns", rewards, terminated, truncated, gamma, ("next_values", next_values)
     )
     to_go = _cut_returns(ep, next_values, lambda_=None)
-    zero = jnp.zeros((), to_go.dtype)
 
-    def carry_forward(start, g):
-        return jnp.where(start, g, zero), jnp.where(start, zero, 1.0)
+    def carry_forward(e_before, start, g):
+        return jnp.where(start, g, e_before)
 
-    fill = linear_recurrence(
+    fill = scan_over_time(
         carry_forward,
         jnp.zeros(to_go.shape[1:], to_go.dtype),
         reverse=False,
@@ -221,12 +218,12 @@ def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
     gamma = _checks.unit_interval(gamma, template, fn, "gamma", like_arg="terminated")
     if gamma.ndim:  # wₜ multiplies in γₜ₋₁: shift per-step discounts down one step
         gamma = jnp.concatenate([jnp.ones_like(gamma[:1]), gamma[:-1]], axis=0)
-    zero, one = jnp.zeros((), dtype), jnp.ones((), dtype)
+    one = jnp.ones((), dtype)
 
-    def restart_or_discount(start, gamma_before):
-        return jnp.where(start, one, zero), jnp.where(start, zero, gamma_before)
+    def restart_or_discount(w_before, start, gamma_before):
+        return jnp.where(start, one, gamma_before * w_before)
 
-    return linear_recurrence(
+    return scan_over_time(
         restart_or_discount,
         jnp.zeros(template.shape[1:], dtype),
         reverse=False,
