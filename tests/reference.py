@@ -97,7 +97,9 @@ def n_step_returns(rewards, next_values, terminated, truncated, gamma, n):
 
 
 def td_errors(rewards, values, next_values, terminated, gamma):
-    r, term, _, gamma, (v, nv) = _prepare(rewards, terminated, terminated, gamma, values, next_values)
+    r, term, _, gamma, (v, nv) = _prepare(
+        rewards, terminated, terminated, gamma, values, next_values
+    )
     return r + gamma * np.where(term, 0.0, nv) - v
 
 

@@ -1,35 +1,42 @@
 """The estimator layer: pure functions of arrays, built on jax and chex only.
 
 Every function is jit-, vmap- and grad-safe and takes time-major ``[T, *batch]`` arrays;
-see :mod:`pgjax.estimators.returns` for the conventions.
+see :mod:`pgjax.estimators.returns` for the conventions. One topic per module:
+
+- ``returns``: reward-to-go, R(τ), γᵗ weights, TD errors, n-step and λ-returns;
+- ``advantages``: GAE, n-step advantages, baselines, normalisation;
+- ``distributions``: categorical and diagonal-Gaussian log-probs and entropies;
+- ``scores``: closed-form and autodiff score functions, the score-function estimator;
+- ``losses``: surrogate losses (policy gradient, PPO, value, entropy) and diagnostics;
+- ``offpolicy``: importance ratios and the off-policy policy gradient;
+- ``critics``: linear critics, compatible features, natural gradient, TRPO step.
 """
 
-from pgjax.estimators.advantages import (
-    gae,
-    mean_baseline,
-    n_step_advantages,
-    normalize_advantages,
-    optimal_baseline,
+from pgjax.estimators import (
+    advantages,
+    critics,
+    distributions,
+    losses,
+    offpolicy,
+    returns,
+    scores,
 )
-from pgjax.estimators.returns import (
-    discount_weights,
-    discounted_returns,
-    episode_returns,
-    lambda_returns,
-    n_step_returns,
-    td_errors,
-)
+from pgjax.estimators.advantages import *  # noqa: F403
+from pgjax.estimators.critics import *  # noqa: F403
+from pgjax.estimators.distributions import *  # noqa: F403
+from pgjax.estimators.losses import *  # noqa: F403
+from pgjax.estimators.offpolicy import *  # noqa: F403
+from pgjax.estimators.returns import *  # noqa: F403
+from pgjax.estimators.scores import *  # noqa: F403
 
-__all__ = [
-    "discount_weights",
-    "discounted_returns",
-    "episode_returns",
-    "gae",
-    "lambda_returns",
-    "mean_baseline",
-    "n_step_advantages",
-    "n_step_returns",
-    "normalize_advantages",
-    "optimal_baseline",
-    "td_errors",
-]
+__all__ = sorted(
+    [
+        *advantages.__all__,
+        *critics.__all__,
+        *distributions.__all__,
+        *losses.__all__,
+        *offpolicy.__all__,
+        *returns.__all__,
+        *scores.__all__,
+    ]
+)

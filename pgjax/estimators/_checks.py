@@ -66,7 +66,13 @@ def flag_array(x, like: jax.Array, fn: str, arg: str, like_arg: str = "rewards")
     return x != 0
 
 
-def _concrete_values(x):
+def concrete_values(x):
+    """`x` as a numpy array, or None when it is traced (unknown until run time).
+
+    numpy, not jnp: inside a ``jit`` trace every jnp operation is staged, even on a
+    constant, so only numpy can look at a concrete value at trace time. (numpy is a
+    dependency of jax itself; the estimator layer adds no other.)
+    """
     if isinstance(x, jax.core.Tracer):
         return None
     try:
@@ -81,7 +87,7 @@ def unit_interval(x, like: jax.Array, fn: str, arg: str, like_arg: str = "reward
     Returned in `like`'s dtype so that float64 inputs stay float64 and float32 inputs
     are not promoted by a float64 coefficient.
     """
-    concrete = _concrete_values(x)
+    concrete = concrete_values(x)
     if concrete is not None and concrete.size and not (
         np.all(concrete >= 0) and np.all(concrete <= 1)
     ):
@@ -134,7 +140,7 @@ def integer_array(x, fn: str, arg: str, *, size: int | None = None) -> jax.Array
             f"{_name(fn, arg)} must have an integer dtype, got {x.dtype}; "
             f"cast it first, e.g. {arg}.astype(jnp.int32)"
         )
-    concrete = _concrete_values(x) if size is not None else None
+    concrete = concrete_values(x) if size is not None else None
     if concrete is not None and concrete.size and (concrete.min() < 0 or concrete.max() >= size):
         raise ValueError(
             f"{_name(fn, arg)} must lie in [0, {size}), got values in "
@@ -156,34 +162,11 @@ def scalar_above(
         raise ValueError(f"{_name(fn, arg)} must be a scalar, got shape {array.shape}")
     if not (jnp.issubdtype(array.dtype, jnp.floating) or jnp.issubdtype(array.dtype, jnp.integer)):
         raise TypeError(f"{_name(fn, arg)} must be a real number, got {array.dtype}")
-    concrete = _concrete_values(x)
+    concrete = concrete_values(x)
     if concrete is not None and not (concrete >= bound if inclusive else concrete > bound):
         relation = "at least" if inclusive else "greater than"
         raise ValueError(f"{_name(fn, arg)} must be {relation} {bound}, got {concrete}")
     return array.astype(dtype)
-
-
-def positive_scalar(x, fn: str, arg: str, *, allow_zero: bool = False, below=None) -> jax.Array:
-    """A real scalar > 0 (≥ 0 with `allow_zero`, and < `below` when given).
-
-    For step sizes, damping, trust regions and ratios' truncation levels. Checked
-    whenever the value is concrete; returned as an array (a Python number stays weakly
-    typed, so it does not promote float32 inputs).
-    """
-    x = jnp.asarray(x)
-    if x.ndim != 0:
-        raise ValueError(f"{_name(fn, arg)} must be a scalar, got shape {x.shape}")
-    if not (jnp.issubdtype(x.dtype, jnp.floating) or jnp.issubdtype(x.dtype, jnp.integer)):
-        raise TypeError(f"{_name(fn, arg)} must be a real number, got {x.dtype}")
-    concrete = _concrete_values(x)
-    if concrete is not None:
-        low_ok = concrete >= 0 if allow_zero else concrete > 0
-        high_ok = below is None or concrete < below
-        if not (low_ok and high_ok):
-            bound = ">= 0" if allow_zero else "> 0"
-            bound += "" if below is None else f" and < {below}"
-            raise ValueError(f"{_name(fn, arg)} must be {bound}, got {concrete}")
-    return x
 
 
 def one_of(x, options: tuple, fn: str, arg: str):

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from pgjax.estimators import _checks
 
+
 def scan_over_time(update, init: jax.Array, *, reverse: bool, **inputs) -> jax.Array:
     """yₜ = update(yₜ₊₁, **inputsₜ) (``reverse=True``, y_T = init), or with yₜ₋₁ forwards.
 
@@ -87,3 +88,9 @@ def require(x, fn: str, arg: str) -> None:
     """A required array argument was passed as None."""
     if x is None:
         raise TypeError(f"{fn}: `{arg}` is required")
+
+
+def mean_over_valid(x: jax.Array, mask: jax.Array) -> jax.Array:
+    """Σ mᵢxᵢ / Σ mᵢ over the valid entries; 0 (and a zero gradient) when none is valid."""
+    count = jnp.maximum(jnp.sum(mask), 1).astype(x.dtype)
+    return jnp.sum(jnp.where(mask, x, jnp.zeros((), x.dtype))) / count

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from pgjax.estimators import _checks
-from pgjax.estimators._core import episodes, require, scan_over_time
+from pgjax.estimators._core import episodes, mean_over_valid, require, scan_over_time
 from pgjax.estimators.returns import n_step_returns
 
 __all__ = [
@@ -49,7 +49,9 @@ def _gradient_only_through_values_jvp(primals, tangents):
 
 def _minus_values(target_minus_values: jax.Array, values: jax.Array, stop: bool) -> jax.Array:
     """Âₜ unchanged in value, with gradient −∇V(sₜ) only when the target is stopped."""
-    return _gradient_only_through_values(target_minus_values, values) if stop else target_minus_values
+    return (
+        _gradient_only_through_values(target_minus_values, values) if stop else target_minus_values
+    )
 
 
 def gae(
@@ -154,12 +156,6 @@ def n_step_advantages(
     return _minus_values(returns - values, values, stop_target_gradients)
 
 
-def _masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
-    count = jnp.sum(mask)
-    total = jnp.sum(jnp.where(mask, x, 0.0))
-    return jnp.where(count > 0, total / jnp.maximum(count, 1), 0.0).astype(x.dtype)
-
-
 def mean_baseline(returns, mask=None) -> jax.Array:
     """The mean-return baseline b = Σ mᵢGᵢ / Σ mᵢ over the valid entries (a scalar).
 
@@ -174,7 +170,7 @@ def mean_baseline(returns, mask=None) -> jax.Array:
     fn = "mean_baseline"
     returns = _checks.float_array(returns, fn, "returns")
     mask = _checks.optional_mask(mask, returns, fn)
-    return _masked_mean(returns, mask)
+    return mean_over_valid(returns, mask)
 
 
 def optimal_baseline(scores, returns, mask=None, *, per_component: bool = False):
@@ -253,7 +249,7 @@ def normalize_advantages(advantages, mask=None, *, eps: float = 1e-8) -> jax.Arr
     fn = "normalize_advantages"
     advantages = _checks.float_array(advantages, fn, "advantages")
     mask = _checks.optional_mask(mask, advantages, fn)
-    mean = _masked_mean(advantages, mask)
-    var = _masked_mean(jnp.square(advantages - mean), mask)
+    mean = mean_over_valid(advantages, mask)
+    var = mean_over_valid(jnp.square(advantages - mean), mask)
     normalized = (advantages - mean) / (jnp.sqrt(var) + eps)
     return jnp.where(mask, normalized, 0.0).astype(advantages.dtype)

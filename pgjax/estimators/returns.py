@@ -35,8 +35,8 @@ from pgjax.estimators._core import (
     Episodes,
     episode_starts,
     episodes,
-    scan_over_time,
     require,
+    scan_over_time,
     stop,
 )
 
@@ -48,6 +48,7 @@ __all__ = [
     "n_step_returns",
     "td_errors",
 ]
+
 
 def td_errors(
     rewards,
@@ -142,7 +143,9 @@ def _cut_returns(ep: Episodes, next_values, lambda_) -> jax.Array:
         follow = jnp.where(trunc, v, g_next)
         return r + jnp.where(term, zero, gamma) * (v + lam * (follow - v))
 
-    inputs = dict(r=ep.rewards, term=ep.terminated, trunc=ep.truncated, gamma=ep.gamma, v=next_values)
+    inputs = dict(
+        r=ep.rewards, term=ep.terminated, trunc=ep.truncated, gamma=ep.gamma, v=next_values
+    )
     if lambda_ is None:
         return scan_over_time(reward_to_go, init, reverse=True, **inputs)
     return scan_over_time(lambda_return, init, reverse=True, lam=lambda_, **inputs)

@@ -96,9 +96,9 @@ def _inputs(seed, shape, dtype, per_step):
     return {k: (v.astype(dtype) if k in floats else v) for k, v in batch.items()}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled(name, jit):
-    fn, _, names, kwargs = CASES[name]
+    fn, _, _names, kwargs = CASES[name]
     bound = functools.partial(fn, **kwargs)
     return jax.jit(bound) if jit else bound
 
@@ -304,21 +304,21 @@ def _grad_inputs():
 
 
 RETURN_TARGETS = {
-    "discounted_returns": lambda b, r, v, nv, g, l, **kw: pgjax.discounted_returns(
+    "discounted_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.discounted_returns(
         r, b["terminated"], b["truncated"], g, nv, **kw),
-    "episode_returns": lambda b, r, v, nv, g, l, **kw: pgjax.episode_returns(
+    "episode_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.episode_returns(
         r, b["terminated"], b["truncated"], g, nv, **kw),
-    "n_step_returns": lambda b, r, v, nv, g, l, **kw: pgjax.n_step_returns(
+    "n_step_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.n_step_returns(
         r, nv, b["terminated"], b["truncated"], g, 2, **kw),
-    "lambda_returns": lambda b, r, v, nv, g, l, **kw: pgjax.lambda_returns(
-        r, nv, b["terminated"], b["truncated"], g, l, **kw),
+    "lambda_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.lambda_returns(
+        r, nv, b["terminated"], b["truncated"], g, lam, **kw),
 }
 ADVANTAGES = {
-    "td_errors": lambda b, r, v, nv, g, l, **kw: pgjax.td_errors(
+    "td_errors": lambda b, r, v, nv, g, lam, **kw: pgjax.td_errors(
         r, v, nv, b["terminated"], g, **kw),
-    "gae": lambda b, r, v, nv, g, l, **kw: pgjax.gae(
-        r, v, nv, b["terminated"], b["truncated"], g, l, **kw),
-    "n_step_advantages": lambda b, r, v, nv, g, l, **kw: pgjax.n_step_advantages(
+    "gae": lambda b, r, v, nv, g, lam, **kw: pgjax.gae(
+        r, v, nv, b["terminated"], b["truncated"], g, lam, **kw),
+    "n_step_advantages": lambda b, r, v, nv, g, lam, **kw: pgjax.n_step_advantages(
         r, v, nv, b["terminated"], b["truncated"], g, 3, **kw),
 }
 
