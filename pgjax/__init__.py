@@ -1,13 +1,26 @@
 """pgjax: pure-function policy-gradient estimators in JAX.
 
-The public API is flat: ``pgjax.gae``, ``pgjax.discounted_returns``, … Layers, each
-importing only the ones below it: ``pgjax.estimators`` (jax + chex only) ← envs ←
-algorithms ← CLI and benchmarks.
+The public API is flat: ``pgjax.gae``, ``pgjax.ppo_clip_loss``, … re-export
+``pgjax.estimators`` (jax + chex only); ``pgjax.exact`` holds exact tabular values and
+gradients; ``pgjax.envs`` the small worlds of the lectures as gymnax environments
+(imported on first use, since it pulls in gymnax). Layers import downward only:
+estimators and exact ← envs ← algorithms ← CLI, benchmarks, notebooks.
 """
 
+import importlib
+
+from pgjax import exact
 from pgjax.estimators import *  # noqa: F403
 from pgjax.estimators import __all__ as _estimators_all
 
 __version__ = "0.1.0"
 
-__all__ = list(_estimators_all)
+_LAZY_SUBPACKAGES = ("envs",)
+
+__all__ = [*_estimators_all, "exact", *_LAZY_SUBPACKAGES]
+
+
+def __getattr__(name):
+    if name in _LAZY_SUBPACKAGES:
+        return importlib.import_module(f"pgjax.{name}")
+    raise AttributeError(f"module 'pgjax' has no attribute {name!r}")

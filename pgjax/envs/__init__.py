@@ -1,0 +1,123 @@
+"""The environment layer: gymnax environments, and the exact MDPs of the lectures' small worlds.
+
+Each of ours is a ``gymnax.environments.environment.Environment`` with its own
+``EnvState`` / ``EnvParams`` dataclasses, so gymnax's auto-reset, ``terminated`` /
+``truncated`` flags, ``info["final_observation"]`` and wrappers all apply unchanged. Each
+also has ``tabular(params) -> pgjax.exact.TabularMDP`` (transitions, expected rewards,
+start distribution, terminal mask, discount, and the observation of every state) and
+``tabular_index(state)`` (the row of an environment state in it), so that
+:mod:`pgjax.exact` gives true values and gradients of policies defined on observations.
+The tabular view has no time limit: compare it with rollouts whose
+``max_steps_in_episode`` rarely binds.
+
+=====================  ===================================================================
+``ShortCorridor``      Sutton & Barto Example 13.1: three look-alike states, switched actions
+``AliasedGridworld``   Silver, lecture 7: two grey cells look the same; gold, two skulls
+``RockPaperScissors``  repeated game against a fixed or a best-responding opponent
+``OneStepMDP``         contextual bandit: s ~ d(s), one action, reward R(s, a) (+ noise)
+=====================  ===================================================================
+
+``make(name, **overrides)`` builds any of them, or any gymnax environment by its gymnax
+name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgjax.envs.aliased_gridworld import AliasedGridworld
+from pgjax.envs.one_step_mdp import OneStepMDP
+from pgjax.envs.rock_paper_scissors import RockPaperScissors
+from pgjax.envs.short_corridor import ShortCorridor
+
+__all__ = [
+    "AliasedGridworld",
+    "OneStepMDP",
+    "RockPaperScissors",
+    "ShortCorridor",
+    "make",
+]
+
+
+def _one_step_mdp(overrides: dict) -> OneStepMDP:
+    """A OneStepMDP shaped like the tables among `overrides` (default 2 × 2)."""
+    if "mean_rewards" in overrides:
+        shape = np.shape(overrides["mean_rewards"])
+        if len(shape) != 2:
+            raise ValueError(
+                f"make('OneStepMDP'): `mean_rewards` must be R[s, a] shaped [S, A], got "
+                f"shape {shape}"
+            )
+        return OneStepMDP(*shape)
+    if "context_probs" in overrides:
+        shape = np.shape(overrides["context_probs"])
+        if len(shape) != 1:
+            raise ValueError(
+                f"make('OneStepMDP'): `context_probs` must be d[s] shaped [S], got shape {shape}"
+            )
+        return OneStepMDP(num_contexts=shape[0])
+    return OneStepMDP()
+
+
+_OURS = {
+    "ShortCorridor": lambda overrides: ShortCorridor(),
+    "AliasedGridworld": lambda overrides: AliasedGridworld(),
+    "RockPaperScissors": lambda overrides: RockPaperScissors(),
+    "OneStepMDP": _one_step_mdp,
+}
+
+
+def _with_overrides(name: str, params, overrides: dict):
+    """`params` with `overrides` replacing its fields; array fields take array-likes."""
+    fields = {field.name: field for field in dataclasses.fields(params)}
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise TypeError(
+            f"make({name!r}): unknown parameter(s) {unknown}; the valid fields of "
+            f"{type(params).__module__}.{type(params).__qualname__} are {sorted(fields)}"
+        )
+    converted = {}
+    for field, value in overrides.items():
+        default = getattr(params, field)
+        if isinstance(default, jax.Array):
+            value = jnp.asarray(value, default.dtype)
+        converted[field] = value
+    return params.replace(**converted)
+
+
+def make(name: str, **overrides):
+    """The environment `name` and its parameters, with `overrides` replacing fields.
+
+    Args:
+      name: one of ours (``"ShortCorridor"``, ``"AliasedGridworld"``,
+        ``"RockPaperScissors"``, ``"OneStepMDP"``) or any gymnax name (``"CartPole-v1"``,
+        …, any name in ``gymnax.registered_envs``).
+      **overrides: ``EnvParams`` fields to replace, e.g. ``max_steps_in_episode=50`` or
+        ``best_responds=True``. Array fields accept array-likes (cast to the default's
+        dtype); for ``OneStepMDP`` the tables' shapes set the numbers of contexts and
+        actions.
+
+    Returns:
+      ``(env, params)``.
+
+    Raises:
+      ValueError: for an unknown name (the message lists the valid ones).
+      TypeError: for an override that is not a field of the environment's ``EnvParams``
+        (the message lists the valid fields).
+    """
+    if name in _OURS:
+        env = _OURS[name](overrides)
+        params = _with_overrides(name, env.default_params, overrides)
+        if isinstance(env, OneStepMDP):
+            env.check_params(params)
+        return env, params
+    if name in gymnax.registered_envs:
+        env, params = gymnax.make(name)
+        return env, _with_overrides(name, params, overrides)
+    valid = list(_OURS) + list(gymnax.registered_envs)
+    raise ValueError(f"unknown environment {name!r}; valid names are {valid}")
