@@ -9,13 +9,17 @@ estimators and exact ← envs ← algorithms ← CLI, benchmarks, notebooks.
 
 import importlib
 
-from pgjax import exact
-from pgjax.estimators import *  # noqa: F403
-from pgjax.estimators import __all__ as _estimators_all
+from pgjax import _xla
+
+_xla.configure()  # before anything can start JAX's backend; see pgjax/_xla.py
+
+from pgjax import exact  # noqa: E402
+from pgjax.estimators import *  # noqa: E402, F403
+from pgjax.estimators import __all__ as _estimators_all  # noqa: E402
 
 __version__ = "0.1.0"
 
-_LAZY_SUBPACKAGES = ("envs",)
+_LAZY_SUBPACKAGES = ("envs", "algos")
 
 __all__ = [*_estimators_all, "exact", *_LAZY_SUBPACKAGES]
 

@@ -1,0 +1,16 @@
+"""The algorithm layer: compiled training loops built from the estimator layer.
+
+Each algorithm module has a frozen ``Config`` dataclass and
+``make_train(config, env, env_params) -> Trainer``, where ``trainer(key)`` runs the
+whole training loop as one ``lax.scan``:
+
+    import jax, pgjax
+    env, params = pgjax.envs.make("CartPole-v1")
+    trainer = pgjax.algos.ppo.make_train(pgjax.algos.ppo.PPOConfig(), env, params)
+    state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 8))
+"""
+
+from pgjax.algos import a2c, networks, ppo, rollout, trainer
+from pgjax.algos.trainer import Trainer
+
+__all__ = ["Trainer", "a2c", "networks", "ppo", "rollout", "trainer"]

@@ -1,0 +1,116 @@
+"""Synchronous advantage actor-critic, A2C (Mnih et al. 2016, the synchronous variant).
+
+``num_envs`` parallel actors step in lockstep for ``num_steps`` steps; one gradient step
+then follows the lectures' batch actor-critic:
+
+    ∇θJ ≈ mean over the batch of ∇θ log πθ(aₜ|sₜ) Âₜ,  critic fitted to Âₜ + V(sₜ),
+
+with Âₜ either GAE(γ, λ) (λ = 1: the n-step return to the end of the rollout minus
+V(sₜ), the original A2C target) or fixed n-step advantages. Every target is
+truncation-correct (bootstrapped from the true final observation at time limits).
+Loss L = L_PG + c_v · L_V − c_H · H[πθ], Adam with global-norm clipping. The
+defaults (8 envs × 5 steps, lr 7e-4 annealed, no entropy bonus, λ = 1) solve
+CartPole-v1; larger rollouts or an entropy bonus made it collapse more often there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import optax
+
+import pgjax
+from pgjax.algos import networks, rollout, trainer
+
+
+@dataclasses.dataclass(frozen=True)
+class A2CConfig:
+    total_timesteps: int = 500_000
+    num_envs: int = 8
+    num_steps: int = 5
+    learning_rate: float = 7e-4
+    anneal_lr: bool = True
+    gamma: float = 0.99
+    advantage: str = "gae"  # "gae" or "n_step"
+    gae_lambda: float = 1.0
+    n: int = 5  # for advantage="n_step"
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantages: bool = False
+    network: str = "mlp"
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    shared_torso: bool = False
+
+    def __post_init__(self):
+        trainer.check_fields(
+            self,
+            positive_ints=("total_timesteps", "num_envs", "num_steps", "n"),
+            unit_interval=("gamma", "gae_lambda"),
+            positive=("learning_rate", "max_grad_norm"),
+            nonnegative=("ent_coef", "vf_coef"),
+            choices={
+                "advantage": ("gae", "n_step"),
+                "network": tuple(networks.NETWORKS),
+                "activation": ("tanh", "relu"),
+            },
+        )
+        trainer.check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
+                      f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // self.batch_size
+
+
+def make_train(config: A2CConfig, env, env_params) -> trainer.Trainer:
+    """A :class:`~pgjax.algos.trainer.Trainer` for A2C on `env`."""
+    model = networks.for_env(env, env_params, config)
+    num_updates = config.num_updates
+    lr = (trainer.linear_schedule(config.learning_rate, num_updates)
+          if config.anneal_lr else config.learning_rate)
+    tx = trainer.optimizer(lr, config.max_grad_norm)
+    run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
+
+    def advantages_of(tr: rollout.Transition) -> jax.Array:
+        if config.advantage == "gae":
+            return pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
+                             config.gamma, config.gae_lambda)
+        return pgjax.n_step_advantages(tr.reward, tr.value, tr.next_value, tr.terminated,
+                                       tr.truncated, config.gamma, config.n)
+
+    def loss_fn(params, tr: rollout.Transition, advantages: jax.Array):
+        head, value = model.apply(params, tr.obs)
+        log_probs = networks.log_prob(head, tr.action)
+        weights = pgjax.normalize_advantages(advantages) if config.normalize_advantages \
+            else advantages
+        policy_loss = pgjax.policy_gradient_loss(log_probs, weights)
+        v_loss = pgjax.value_loss(value, advantages + tr.value)
+        entropy = jnp.mean(networks.entropy(head))
+        loss = policy_loss + config.vf_coef * v_loss - config.ent_coef * entropy
+        return loss, {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy}
+
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    def init(key):
+        return trainer.init_actor_critic(key, model, tx, env, env_params, config.num_envs)
+
+    def update(state: trainer.ActorCriticState):
+        key, rollout_key = jax.random.split(state.key)
+        env_state, tr, episodes = run_rollout(state.params, state.env, rollout_key)
+        advantages = advantages_of(tr)
+        (loss, info), grads = grad_fn(state.params, tr, advantages)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {**trainer.episode_metrics(episodes), **info, "loss": loss,
+                   "grad_norm": optax.tree_utils.tree_norm(grads)}
+        return trainer.ActorCriticState(params, opt_state, env_state, key), metrics
+
+    return trainer.Trainer(init, update, num_updates, config.batch_size)

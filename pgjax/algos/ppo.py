@@ -1,0 +1,152 @@
+"""Proximal policy optimisation (Schulman et al. 2017) as one compiled training loop.
+
+Each update: a rollout of ``num_steps`` steps in ``num_envs`` vmapped environments
+(truncation-correct: the bootstrap of a time-limit cut uses the true final
+observation), GAE(γ, λ) targets, then ``update_epochs`` passes over ``num_minibatches``
+shuffled minibatches minimising
+
+    L = L_clip(θ) + c_v · L_V(θ) − c_H · H[πθ]
+
+with the clipped surrogate, the (optionally clipped) value loss and the entropy bonus of
+:mod:`pgjax.estimators.losses`. Adam with global-norm clipping, the learning rate
+optionally annealed linearly to 0. Defaults are the PureJaxRL CartPole configuration.
+
+    trainer = make_train(PPOConfig(), env, env_params)
+    state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 8))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import optax
+
+import pgjax
+from pgjax.algos import networks, rollout, trainer
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    total_timesteps: int = 500_000
+    num_envs: int = 4
+    num_steps: int = 128
+    update_epochs: int = 4
+    num_minibatches: int = 4
+    learning_rate: float = 2.5e-4
+    anneal_lr: bool = True
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    clip_value: bool = True
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantages: bool = True
+    network: str = "mlp"
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    shared_torso: bool = False
+
+    def __post_init__(self):
+        trainer.check_fields(
+            self,
+            positive_ints=("total_timesteps", "num_envs", "num_steps", "update_epochs",
+                           "num_minibatches"),
+            unit_interval=("gamma", "gae_lambda"),
+            positive=("learning_rate", "clip_eps", "max_grad_norm"),
+            nonnegative=("ent_coef", "vf_coef"),
+            choices={"network": tuple(networks.NETWORKS), "activation": ("tanh", "relu")},
+        )
+        trainer.check(self.batch_size % self.num_minibatches == 0, self, "num_minibatches",
+                      f"a divisor of num_envs × num_steps = {self.batch_size}")
+        trainer.check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
+                      f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // self.batch_size
+
+
+PPOState = trainer.ActorCriticState
+
+
+def make_train(config: PPOConfig, env, env_params) -> trainer.Trainer:
+    """A :class:`~pgjax.algos.trainer.Trainer` for PPO on `env`."""
+    model = networks.for_env(env, env_params, config)
+    num_updates = config.num_updates
+    minibatch_steps = num_updates * config.update_epochs * config.num_minibatches
+    lr = (trainer.linear_schedule(config.learning_rate, minibatch_steps)
+          if config.anneal_lr else config.learning_rate)
+    tx = trainer.optimizer(lr, config.max_grad_norm)
+    run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
+
+    def init(key):
+        return PPOState(*trainer.init_actor_critic(key, model, tx, env, env_params,
+                                                   config.num_envs))
+
+    def loss_fn(params, batch):
+        head, value = model.apply(params, batch["obs"])
+        log_probs = networks.log_prob(head, batch["action"])
+        advantages = batch["advantage"]
+        if config.normalize_advantages:
+            advantages = pgjax.normalize_advantages(advantages)
+        policy_loss = pgjax.ppo_clip_loss(log_probs, batch["log_prob"], advantages,
+                                          clip_epsilon=config.clip_eps)
+        v_loss = pgjax.value_loss(
+            value, batch["target"],
+            old_values=batch["value"] if config.clip_value else None,
+            clip_epsilon=config.clip_eps if config.clip_value else None,
+        )
+        entropy = jnp.mean(networks.entropy(head))
+        loss = policy_loss + config.vf_coef * v_loss - config.ent_coef * entropy
+        return loss, {
+            "policy_loss": policy_loss,
+            "value_loss": v_loss,
+            "entropy": entropy,
+            "approx_kl": pgjax.approx_kl(log_probs, batch["log_prob"]),
+            "clip_fraction": pgjax.clip_fraction(log_probs, batch["log_prob"],
+                                                 clip_epsilon=config.clip_eps),
+        }
+
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    def minibatch_step(carry, batch):
+        params, opt_state = carry
+        (loss, info), grads = grad_fn(params, batch)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        grad_norm = optax.tree_utils.tree_norm(grads)
+        return (params, opt_state), {**info, "loss": loss, "grad_norm": grad_norm}
+
+    def epoch(carry, key, batch):
+        order = jax.random.permutation(key, config.batch_size)
+        shuffled = jax.tree.map(
+            lambda x: x[order].reshape((config.num_minibatches, -1) + x.shape[1:]), batch
+        )
+        return jax.lax.scan(minibatch_step, carry, shuffled)
+
+    def update(state: PPOState):
+        key, rollout_key, epoch_key = jax.random.split(state.key, 3)
+        env_state, tr, episodes = run_rollout(state.params, state.env, rollout_key)
+        advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
+                               config.gamma, config.gae_lambda)
+        flat = jax.tree.map(
+            lambda x: x.reshape((config.batch_size,) + x.shape[2:]),
+            {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob, "value": tr.value,
+             "advantage": advantages, "target": advantages + tr.value},
+        )
+        (params, opt_state), info = jax.lax.scan(
+            lambda carry, k: epoch(carry, k, flat),
+            (state.params, state.opt_state),
+            jax.random.split(epoch_key, config.update_epochs),
+        )
+        metrics = {**trainer.episode_metrics(episodes), **jax.tree.map(jnp.mean, info)}
+        return PPOState(params, opt_state, env_state, key), metrics
+
+    return trainer.Trainer(init, update, num_updates, config.batch_size)

@@ -1,0 +1,101 @@
+"""What every training loop shares: the Trainer shape, config checks, the optimiser.
+
+An algorithm supplies ``init(key) -> state`` and ``update(state) -> (state, metrics)``;
+:class:`Trainer` turns them into ``train(key) -> (state, metrics)`` whose whole loop is
+one ``lax.scan`` over updates, so ``jax.jit(jax.vmap(trainer))(keys)`` trains many
+seeds at once. ``trainer.run(state, n)`` continues a state for n more updates — the
+same scan body, which is what makes checkpoint-and-resume exact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import optax
+
+from pgjax import _xla
+from pgjax.algos import rollout
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """``trainer(key) -> (state, metrics)``; metrics have a leading update axis."""
+
+    init: Callable[[jax.Array], Any]
+    update: Callable[[Any], tuple[Any, dict]]
+    num_updates: int
+    steps_per_update: int
+
+    def run(self, state, num_updates: int):
+        """`num_updates` more updates from `state`: ``(state, metrics)``."""
+        return jax.lax.scan(lambda s, _: self.update(s), state, None, length=num_updates)
+
+    def __call__(self, key: jax.Array):
+        _xla.warn_if_unsafe()
+        return self.run(self.init(key), self.num_updates)
+
+
+def check(condition: bool, config, field: str, requirement: str) -> None:
+    """Raises a ValueError naming the config class and field when `condition` fails."""
+    if not condition:
+        value = getattr(config, field)
+        raise ValueError(f"{type(config).__name__}.{field} must be {requirement}, got {value!r}")
+
+
+def check_fields(config, *, positive_ints=(), unit_interval=(), positive=(), nonnegative=(),
+                 choices=None) -> None:
+    """Validates common field kinds of a frozen config dataclass."""
+    for name in positive_ints:
+        value = getattr(config, name)
+        check(isinstance(value, int) and not isinstance(value, bool) and value >= 1, config,
+              name, "a positive int")
+    for name in unit_interval:
+        check(0.0 <= getattr(config, name) <= 1.0, config, name, "in [0, 1]")
+    for name in positive:
+        check(getattr(config, name) > 0, config, name, "> 0")
+    for name in nonnegative:
+        check(getattr(config, name) >= 0, config, name, "≥ 0")
+    for name, options in (choices or {}).items():
+        check(getattr(config, name) in options, config, name, f"one of {tuple(options)}")
+
+
+def optimizer(learning_rate, max_grad_norm: float | None) -> optax.GradientTransformation:
+    """Adam (ε = 1e-5, as in PPO's reference code) after global-norm gradient clipping."""
+    adam = optax.adam(learning_rate, eps=1e-5)
+    if max_grad_norm is None:
+        return adam
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
+
+
+def linear_schedule(initial: float, total_steps: int) -> optax.Schedule:
+    """Learning rate annealed linearly from `initial` to 0 over `total_steps` updates."""
+    return optax.linear_schedule(initial, 0.0, total_steps)
+
+
+class ActorCriticState(NamedTuple):
+    """The training state of an on-policy actor-critic loop."""
+
+    params: Any
+    opt_state: Any
+    env: rollout.EnvState
+    key: jax.Array
+
+
+def init_actor_critic(key, model, tx, env, env_params, num_envs) -> ActorCriticState:
+    """Fresh environments, network parameters and optimiser state."""
+    net_key, env_key, key = jax.random.split(key, 3)
+    env_state = rollout.reset(env_key, env, env_params, num_envs)
+    params = model.init(net_key, env_state.obs)
+    return ActorCriticState(params, tx.init(params), env_state, key)
+
+
+def episode_metrics(episodes: rollout.EpisodeStats) -> dict:
+    """Completed-episode metrics of one update (NaN returns when none completed)."""
+    return {
+        "episode_return": episodes.mean_return(),
+        "episode_length": episodes.mean_length(),
+        "episodes": episodes.count,
+    }
