@@ -8,9 +8,12 @@ whole training loop as one ``lax.scan``:
     env, params = pgjax.envs.make("CartPole-v1")
     trainer = pgjax.algos.ppo.make_train(pgjax.algos.ppo.PPOConfig(), env, params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 8))
+
+Around any trainer, ``checkpoint.train_with_checkpoints`` saves a long run every K updates
+and resumes it, and ``progress.with_progress`` reports from inside the compiled loop.
 """
 
-from pgjax.algos import a2c, networks, ppo, rollout, trainer
+from pgjax.algos import a2c, checkpoint, networks, ppo, progress, rollout, trainer
 from pgjax.algos.trainer import Trainer
 
-__all__ = ["Trainer", "a2c", "networks", "ppo", "rollout", "trainer"]
+__all__ = ["Trainer", "a2c", "checkpoint", "networks", "ppo", "progress", "rollout", "trainer"]

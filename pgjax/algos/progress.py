@@ -1,0 +1,127 @@
+"""Progress reports from inside a compiled training loop, through a host callback.
+
+:func:`with_progress` wraps a :class:`~pgjax.algos.trainer.Trainer` so that its update
+calls ``jax.debug.callback`` every ``every`` updates and at the last one, reporting the
+updates done, the environment steps and the mean return of the episodes completed since
+the previous report. It is opt-in: plain trainers (and so benchmarks) carry no callback;
+the ``pgjax`` CLI switches it on unless ``--quiet``.
+
+Under ``jax.vmap`` JAX unrolls a debug callback into one call per seed. To get one report
+for all seeds, vmap with an ``axis_name`` and pass it as `seed_axis`: the counts and
+return sums are then reduced over seeds in the compiled program (``psum``), and the
+callback fires once with the combined values.
+
+    trainer = with_progress(ppo.make_train(config, env, env_params), every=10,
+                            seed_axis="seeds")
+    jax.jit(jax.vmap(trainer, axis_name="seeds"))(keys)
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pgjax.algos.trainer import Trainer
+
+REQUIRED_METRICS = ("episode_return", "episodes")
+
+
+class Progress(NamedTuple):
+    """One report, as host Python numbers."""
+
+    update: int  # updates done
+    num_updates: int
+    env_steps: int  # per seed
+    mean_return: float  # of the episodes completed since the last report; NaN if none
+    episodes: int  # completed since the last report, all reported seeds together
+    num_seeds: int  # seeds this report combines
+
+
+class ProgressState(NamedTuple):
+    inner: Any  # the wrapped trainer's state
+    updates: jax.Array  # updates done
+    return_sum: jax.Array  # total return of the episodes completed since the last report
+    episodes: jax.Array  # their number
+
+
+def print_progress(progress: Progress) -> None:
+    """One line on stderr: updates, env steps, recent mean return."""
+    episodes = f"{progress.episodes} episode{'' if progress.episodes == 1 else 's'}"
+    seeds = f", {progress.num_seeds} seeds" if progress.num_seeds > 1 else ""
+    print(
+        f"update {progress.update}/{progress.num_updates}  env steps {progress.env_steps:,}  "
+        f"mean return {progress.mean_return:.2f} ({episodes}{seeds})",
+        file=sys.stderr, flush=True,
+    )
+
+
+def with_progress(trainer: Trainer, every: int,
+                  report_fn: Callable[[Progress], None] = print_progress, *,
+                  seed_axis: str | None = None) -> Trainer:
+    """`trainer` whose update calls ``report_fn(Progress)`` every `every` updates and last.
+
+    The state becomes a :class:`ProgressState` around the wrapped one (``state.inner``);
+    the metrics are the wrapped trainer's, which must include ``episode_return`` (NaN
+    when no episode completed) and ``episodes`` (how many completed that update).
+
+    Args:
+      trainer: any :class:`~pgjax.algos.trainer.Trainer`.
+      every: updates between reports (a positive int).
+      report_fn: called on the host with a :class:`Progress`.
+      seed_axis: the ``axis_name`` of a ``jax.vmap`` over seeds to report over all seeds
+        at once; None reports this trainer's own values (once per seed under vmap).
+    """
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ValueError(f"every must be a positive int, got {every!r}")
+
+    def init(key):
+        zero = jnp.zeros((), jnp.float32)
+        return ProgressState(trainer.init(key), jnp.zeros((), jnp.int32), zero, zero)
+
+    def combined(updates, return_sum, episodes):
+        """The values over all seeds (unbatched under the seed vmap), and how many seeds."""
+        if seed_axis is None:
+            return (updates, return_sum, episodes), 1
+        return ((jax.lax.pmax(updates, seed_axis), jax.lax.psum(return_sum, seed_axis),
+                 jax.lax.psum(episodes, seed_axis)), jax.lax.axis_size(seed_axis))
+
+    def update(state: ProgressState):
+        inner, metrics = trainer.update(state.inner)
+        missing = [name for name in REQUIRED_METRICS if name not in metrics]
+        if missing:
+            raise ValueError(f"with_progress needs the trainer's metrics to include {missing}")
+        completed = metrics["episodes"]
+        return_sum = state.return_sum + jnp.where(
+            completed > 0, metrics["episode_return"] * completed, 0.0)
+        episodes = state.episodes + completed
+        updates = state.updates + 1
+        (all_updates, all_return_sum, all_episodes), num_seeds = combined(
+            updates, return_sum, episodes)
+
+        def report(done, total_return, count):
+            done, count = int(done), int(count)
+            report_fn(Progress(
+                update=done,
+                num_updates=trainer.num_updates,
+                env_steps=done * trainer.steps_per_update,
+                mean_return=float(total_return) / count if count else math.nan,
+                episodes=count,
+                num_seeds=num_seeds,
+            ))
+
+        due = (all_updates % every == 0) | (all_updates == trainer.num_updates)
+        jax.lax.cond(due,
+                     lambda: jax.debug.callback(report, all_updates, all_return_sum,
+                                                all_episodes),
+                     lambda: None)
+        zero = jnp.zeros_like(return_sum)
+        state = ProgressState(inner, updates, jnp.where(due, zero, return_sum),
+                              jnp.where(due, zero, episodes))
+        return state, metrics
+
+    return Trainer(init, update, trainer.num_updates, trainer.steps_per_update)

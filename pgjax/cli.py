@@ -1,0 +1,325 @@
+"""The ``pgjax`` command: train an algorithm on an environment over many seeds.
+
+    pgjax train ppo CartPole-v1 --seeds 8 --out runs/ppo
+    pgjax train a2c CartPole-v1 --steps 200000 --set learning_rate=1e-3 --set hidden=32,32
+
+All seeds train at once under ``jax.jit(jax.vmap(trainer))``; progress is reported from
+inside the compiled loop (:mod:`pgjax.algos.progress`) unless ``--quiet``; with
+``--checkpoint-every`` the run is saved and resumed by :mod:`pgjax.algos.checkpoint`.
+This module only parses options and writes files; training lives in :mod:`pgjax.algos`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import pathlib
+import time
+import types
+import typing
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import pgjax
+from pgjax.algos import a2c, checkpoint, ppo, progress
+
+# name -> (config dataclass, make_train(config, env, env_params) -> Trainer)
+ALGORITHMS = {
+    "ppo": (ppo.PPOConfig, ppo.make_train),
+    "a2c": (a2c.A2CConfig, a2c.make_train),
+}
+SEED_AXIS = "seeds"
+PROGRESS_REPORTS = 10  # per run, about
+FINAL_FRACTION = 0.1  # of the updates, for the summary's final return
+
+_TRUE, _FALSE = ("true", "yes", "on", "1"), ("false", "no", "off", "0")
+
+OUTPUTS = """\
+files written to --out DIR:
+  metrics.json        the run (algorithm, environment, config, seeds, wall time), the
+                      summary, and every metric as [seed][update] lists (NaN as null)
+  metrics.csv         long format: one row per (seed, update) with columns seed, update,
+                      env_steps and one per metric; empty where a value is NaN (no
+                      episode completed in that update)
+  learning_curve.png  episode return vs env steps: mean over seeds, min-max band
+  checkpoints/        with --checkpoint-every K: the newest checkpoint; rerunning the
+                      same command resumes from it
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line, ``pgjax train: error: ...``, exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _int(text: str) -> int:
+    """An int from ``100000``, ``100_000`` or ``1e5``; ValueError for ``2.5`` or ``two``."""
+    try:
+        return int(text)
+    except ValueError:
+        value = float(text)
+        if not value.is_integer():
+            raise
+        return int(value)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = _int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive int, got {text!r}")
+    return value
+
+
+def _parsers() -> tuple[_Parser, _Parser]:
+    """The ``pgjax`` parser and its ``train`` subcommand's."""
+    parser = _Parser(prog="pgjax", description="Policy-gradient training with pgjax.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    train = commands.add_parser(
+        "train", help="train an algorithm on an environment over many seeds",
+        description="Train ALGO on ENV, all seeds at once under jit(vmap): progress on "
+                    "stderr while it runs, then a summary table per seed.",
+        epilog=OUTPUTS, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    train.add_argument("algo", metavar="ALGO", choices=sorted(ALGORITHMS),
+                       help=f"the algorithm: {', '.join(sorted(ALGORITHMS))}")
+    train.add_argument("env", metavar="ENV",
+                       help="an environment name for pgjax.envs.make: one of pgjax's "
+                            "(ShortCorridor, AliasedGridworld, …) or gymnax's "
+                            "(CartPole-v1, …)")
+    train.add_argument("--seeds", type=_positive_int, default=1, metavar="N",
+                       help="number of seeds trained together (default 1)")
+    train.add_argument("--seed", type=int, default=0, metavar="S",
+                       help="the first seed; the seeds are S, S+1, …, S+N-1 (default 0)")
+    train.add_argument("--steps", type=_positive_int, metavar="STEPS",
+                       help="total environment steps per seed (the config's total_timesteps)")
+    train.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                       dest="overrides",
+                       help="override a config field, parsed by its type (repeatable); "
+                            "bools take true/false, tuples comma-separated values "
+                            "(hidden=64,64), optional fields none")
+    train.add_argument("--out", type=pathlib.Path, metavar="DIR",
+                       help="write metrics.json, metrics.csv and learning_curve.png here")
+    train.add_argument("--checkpoint-every", type=_positive_int, metavar="K",
+                       help="save a checkpoint to DIR/checkpoints every K updates and "
+                            "resume from it when rerun (needs --out)")
+    train.add_argument("--quiet", action="store_true",
+                       help="no progress reports (by default about every 10%% of the "
+                            "updates, on stderr)")
+    return parser, train
+
+
+def _parse_value(annotation, text: str):
+    """`text` as a value of the type `annotation`; ValueError when it is not one."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if type(None) in args and text.lower() in ("none", "null"):
+            return None
+        for option in args:
+            if option is not type(None):
+                try:
+                    return _parse_value(option, text)
+                except ValueError:
+                    continue
+        raise ValueError
+    if origin is tuple:
+        items = [item.strip() for item in text.split(",") if item.strip()]
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_parse_value(args[0], item) for item in items)
+        if len(items) != len(args):
+            raise ValueError
+        return tuple(_parse_value(arg, item) for arg, item in zip(args, items, strict=True))
+    if annotation is bool:
+        if text.lower() in _TRUE + _FALSE:
+            return text.lower() in _TRUE
+        raise ValueError
+    if annotation is int:
+        return _int(text)
+    if annotation in (float, str):
+        return annotation(text)
+    raise ValueError
+
+
+def _type_name(annotation) -> str:
+    return annotation.__name__ if isinstance(annotation, type) else str(annotation)
+
+
+def _config(parser, config_class, overrides: list[str], steps: int | None):
+    """The config with `--set` overrides and `--steps` applied; usage errors otherwise."""
+    hints = typing.get_type_hints(config_class)
+    fields = [field.name for field in dataclasses.fields(config_class)]
+    valid = ", ".join(f"{name} ({_type_name(hints[name])})" for name in fields)
+    values = {}
+    for override in overrides:
+        name, equals, text = override.partition("=")
+        name = name.strip()
+        if not equals or name not in hints:
+            parser.error(f"--set {override!r}: no {config_class.__name__} field "
+                         f"{name!r}; valid fields are {valid}")
+        try:
+            values[name] = _parse_value(hints[name], text.strip())
+        except ValueError:
+            parser.error(f"--set {override!r}: {name} must be of type "
+                         f"{_type_name(hints[name])}")
+    if steps is not None:
+        if "total_timesteps" in values:
+            parser.error("give the number of steps once: --steps or --set total_timesteps")
+        values["total_timesteps"] = steps
+    try:
+        return config_class(**values)
+    except ValueError as error:
+        parser.error(str(error))
+
+
+def _final_and_best(returns: np.ndarray, episodes: np.ndarray) -> tuple[float, float]:
+    """Mean return over the episodes of the last 10% of updates, and the best update's."""
+    window = max(1, math.ceil(FINAL_FRACTION * len(returns)))
+    counts = episodes[-window:]
+    total = np.sum(np.where(counts > 0, returns[-window:] * counts, 0.0))
+    final = float(total / counts.sum()) if counts.sum() > 0 else math.nan
+    best = float(np.max(returns[episodes > 0])) if (episodes > 0).any() else math.nan
+    return final, best
+
+
+def _summary(seeds, metrics, env_steps: int, wall_time: float) -> list[dict]:
+    rows = []
+    for index, seed in enumerate(seeds):
+        final, best = _final_and_best(metrics["episode_return"][index],
+                                      metrics["episodes"][index])
+        rows.append({"seed": seed, "final_return": final, "best_return": best,
+                     "env_steps": env_steps, "wall_time_s": wall_time})
+    return rows
+
+
+def _print_summary(rows: list[dict]) -> None:
+    header = f"{'seed':>6}  {'final return':>12}  {'best return':>11}  {'env steps':>11}  " \
+             f"{'wall time':>9}"
+    print(header)
+    print("-" * len(header))
+    for row in rows:
+        print(f"{row['seed']:>6}  {row['final_return']:>12.2f}  {row['best_return']:>11.2f}  "
+              f"{row['env_steps']:>11,}  {row['wall_time_s']:>8.1f}s")
+    if len(rows) > 1:
+        finals = np.array([row["final_return"] for row in rows])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # no seed finished an episode
+            print(f"{'mean':>6}  {np.nanmean(finals):>12.2f}  ± {np.nanstd(finals):.2f} (std "
+                  "over seeds)")
+    print(f"final return: mean over the episodes of the last {FINAL_FRACTION:.0%} of updates; "
+          f"wall time: the whole run, compilation included (all seeds train together)")
+
+
+def _nan_as_none(value):
+    """`value` with every NaN float, at any depth of lists and dicts, replaced by None."""
+    if isinstance(value, dict):
+        return {key: _nan_as_none(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_nan_as_none(item) for item in value]
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    return value
+
+
+def _write_json(path, run: dict, metrics: dict) -> None:
+    as_lists = {name: values.astype(np.float64).tolist() for name, values in metrics.items()}
+    contents = _nan_as_none({**run, "metrics": as_lists})
+    path.write_text(json.dumps(contents, indent=1, allow_nan=False))
+
+
+def _write_csv(path, seeds, env_steps: np.ndarray, metrics: dict) -> None:
+    names = sorted(metrics)
+    with path.open("w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["seed", "update", "env_steps", *names])
+        for index, seed in enumerate(seeds):
+            for update, steps in enumerate(env_steps):
+                values = (metrics[name][index, update] for name in names)
+                writer.writerow([seed, update + 1, int(steps),
+                                 *("" if np.isnan(value) else str(value) for value in values)])
+
+
+def _plot(path, title: str, env_steps: np.ndarray, returns: np.ndarray) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN updates: a gap
+        mean = np.nanmean(returns, axis=0)
+        low, high = np.nanmin(returns, axis=0), np.nanmax(returns, axis=0)
+    figure, axes = plt.subplots(figsize=(7, 4))
+    axes.fill_between(env_steps, low, high, alpha=0.25, label="min–max over seeds")
+    axes.plot(env_steps, mean, label=f"mean over {returns.shape[0]} seeds")
+    axes.set(xlabel="environment steps (per seed)", ylabel="episode return", title=title)
+    axes.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def _train(parser, args) -> None:
+    config_class, make_train = ALGORITHMS[args.algo]
+    config = _config(parser, config_class, args.overrides, args.steps)
+    if args.checkpoint_every and args.out is None:
+        parser.error("--checkpoint-every needs --out DIR (checkpoints go to DIR/checkpoints)")
+    try:
+        env, env_params = pgjax.envs.make(args.env)
+    except (ValueError, TypeError) as error:
+        parser.error(str(error))
+    trainer = make_train(config, env, env_params)
+    if not args.quiet:
+        every = max(1, math.ceil(trainer.num_updates / PROGRESS_REPORTS))
+        trainer = progress.with_progress(trainer, every, seed_axis=SEED_AXIS)
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
+
+    start = time.perf_counter()
+    if args.checkpoint_every:
+        run_info = {"algo": args.algo, "env": args.env, "config": config,
+                    "progress": not args.quiet}
+        try:
+            _, metrics = checkpoint.train_with_checkpoints(
+                trainer, keys, args.out / "checkpoints", args.checkpoint_every,
+                seed_axis=SEED_AXIS, run_info=run_info)
+        except checkpoint.CheckpointMismatchError as error:
+            parser.error(str(error))
+    else:
+        _, metrics = jax.jit(jax.vmap(trainer, axis_name=SEED_AXIS))(keys)
+    metrics = {name: np.asarray(values) for name, values in jax.device_get(metrics).items()}
+    jax.effects_barrier()  # the last progress report before the summary
+    wall_time = time.perf_counter() - start
+
+    env_steps = trainer.steps_per_update * np.arange(1, trainer.num_updates + 1)
+    rows = _summary(seeds, metrics, int(env_steps[-1]), wall_time)
+    _print_summary(rows)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        run = {"algo": args.algo, "env": args.env, "config": dataclasses.asdict(config),
+               "seeds": seeds, "num_updates": trainer.num_updates,
+               "steps_per_update": trainer.steps_per_update, "wall_time_s": wall_time,
+               "summary": rows}
+        _write_json(args.out / "metrics.json", run, metrics)
+        _write_csv(args.out / "metrics.csv", seeds, env_steps, metrics)
+        _plot(args.out / "learning_curve.png",
+              f"{args.algo.upper()} on {args.env}", env_steps, metrics["episode_return"])
+        print(f"wrote {args.out}/metrics.json, metrics.csv, learning_curve.png")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the ``pgjax`` command line on `argv` (default ``sys.argv[1:]``)."""
+    parser, train_parser = _parsers()
+    args = parser.parse_args(argv)
+    if args.command == "train":
+        _train(train_parser, args)
+    return 0

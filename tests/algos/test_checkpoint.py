@@ -1,0 +1,157 @@
+"""Checkpoints: chunked and resumed runs equal uninterrupted ones; mismatches refused."""
+
+import pathlib
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pgjax
+from pgjax.algos import checkpoint, ppo
+from tests.algos import tiny
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+class Killed(Exception):
+    """Stands in for the process dying."""
+
+
+def _die_after_saving(monkeypatch, at_step):
+    """Makes train_with_checkpoints "crash" right after it writes checkpoint `at_step`."""
+    save = checkpoint.save
+
+    def save_then_die(*args, **kwargs):
+        path = save(*args, **kwargs)
+        if kwargs["step"] == at_step:
+            raise Killed
+        return path
+
+    monkeypatch.setattr(checkpoint, "save", save_then_die)
+
+
+def test_one_seed_in_chunks_equals_the_uninterrupted_trainer_bit_for_bit(tmp_path):
+    trainer = tiny.trainer()
+    key = tiny.keys()[0]
+    expected = jax.jit(trainer)(key)
+    actual = checkpoint.train_with_checkpoints(trainer, key, tmp_path, every=2)
+    tiny.assert_trees_equal(actual, expected)
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint_000000005.msgpack"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    directory = tmp_path_factory.mktemp("uninterrupted")
+    result = checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), directory, every=2,
+                                               seed_axis="seeds")
+    return directory, result
+
+
+def test_seeds_killed_after_a_checkpoint_and_resumed_equal_an_uninterrupted_run(
+        tmp_path, monkeypatch, uninterrupted):
+    _, expected = uninterrupted
+    _die_after_saving(monkeypatch, at_step=4)
+    with pytest.raises(Killed):
+        checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), tmp_path, every=2,
+                                          seed_axis="seeds")
+    assert checkpoint.latest(tmp_path).name == "checkpoint_000000004.msgpack"
+    monkeypatch.undo()
+
+    resumed = checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), tmp_path, every=2,
+                                                seed_axis="seeds")
+    tiny.assert_trees_equal(resumed, expected)  # bit for bit
+    _, metrics = resumed
+    assert metrics["episode_return"].shape == (tiny.NUM_SEEDS, tiny.trainer().num_updates)
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint_000000005.msgpack"]
+
+
+def test_seeds_in_chunks_agree_with_jit_vmap_trainer_to_float_rounding(uninterrupted):
+    _, (state, metrics) = uninterrupted
+    expected_state, expected_metrics = tiny.vmapped_run()
+    # Not bit for bit: XLA:CPU fuses the batched first update differently when the
+    # initial state comes from a separate program (see pgjax/algos/checkpoint.py).
+    for actual, expected in zip(tiny.leaves((state, metrics)),
+                                tiny.leaves((expected_state, expected_metrics)), strict=True):
+        np.testing.assert_allclose(actual, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_a_finished_run_returns_its_saved_result(uninterrupted):
+    directory, expected = uninterrupted
+    again = checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), directory, every=2,
+                                              seed_axis="seeds")
+    tiny.assert_trees_equal(again, expected)
+
+
+@pytest.mark.parametrize("change, field", [
+    ("keys", "keys"),
+    ("run_info", "config"),
+    ("num_updates", "num_updates"),
+])
+def test_refuses_a_checkpoint_of_a_different_run(uninterrupted, change, field):
+    directory, _ = uninterrupted
+    trainer, keys, run_info = tiny.trainer(), tiny.keys(), None
+    if change == "keys":
+        keys = jax.random.split(jax.random.key(8), tiny.NUM_SEEDS)
+    elif change == "run_info":
+        run_info = {"config": tiny.CONFIG}
+    else:
+        env, env_params = pgjax.envs.make("ShortCorridor")
+        trainer = ppo.make_train(ppo.PPOConfig(**{**vars(tiny.CONFIG), "total_timesteps": 96}),
+                                 env, env_params)
+    with pytest.raises(checkpoint.CheckpointMismatchError, match=rf"{field} \(checkpoint: "):
+        checkpoint.train_with_checkpoints(trainer, keys, directory, every=2, seed_axis="seeds",
+                                          run_info=run_info)
+
+
+def _small_state():
+    return {"weights": jnp.arange(6.0).reshape(2, 3), "count": jnp.int32(3),
+            "done": jnp.array([True, False]), "key": jax.random.key(1),
+            "raw_key": jax.random.PRNGKey(2)}
+
+
+def test_save_and_restore_round_trip_with_typed_and_raw_keys(tmp_path):
+    state = _small_state()
+    metrics = {"loss": np.array([1.0, np.nan], np.float32)}
+    path = checkpoint.save(tmp_path / "one.msgpack", state, metrics, step=2,
+                           fingerprint={"run": "a"})
+    restored = checkpoint.restore(path, jax.eval_shape(lambda: state))
+    tiny.assert_trees_equal(restored.state, state)
+    assert restored.state["key"].dtype == state["key"].dtype  # a typed key again
+    np.testing.assert_array_equal(restored.metrics["loss"], metrics["loss"])
+    assert (restored.step, restored.fingerprint) == (2, {"run": "a"})
+    assert list(tmp_path.iterdir()) == [path]  # no temporary file left behind
+
+
+def test_restore_names_the_leaf_that_does_not_fit(tmp_path):
+    path = checkpoint.save(tmp_path / "one.msgpack", _small_state(), {}, step=1)
+    wider = {**_small_state(), "weights": jnp.zeros((2, 4))}
+    with pytest.raises(checkpoint.CheckpointMismatchError, match=re.escape("['weights']")):
+        checkpoint.restore(path, wider)
+    fewer = {name: value for name, value in _small_state().items() if name != "count"}
+    with pytest.raises(checkpoint.CheckpointMismatchError, match="unexpected leaves"):
+        checkpoint.restore(path, fewer)
+    with pytest.raises(checkpoint.CheckpointMismatchError, match=r"run \(checkpoint: None"):
+        checkpoint.restore(path, _small_state(), fingerprint={"run": "b"})
+
+
+def test_latest_is_the_most_updates_and_ignores_temporary_files(tmp_path):
+    assert checkpoint.latest(tmp_path / "missing") is None
+    for name in ("checkpoint_000000002.msgpack", "checkpoint_000000010.msgpack",
+                 ".checkpoint_000000012.msgpack.123.tmp", "checkpoint_notes.msgpack"):
+        (tmp_path / name).write_bytes(b"")
+    assert checkpoint.latest(tmp_path).name == "checkpoint_000000010.msgpack"
+
+
+def test_every_must_be_a_positive_int(tmp_path):
+    with pytest.raises(ValueError, match="every"):
+        checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys()[0], tmp_path, every=0)
+
+
+def test_no_pickle_anywhere_in_the_package():
+    pattern = re.compile(r"^\s*(import|from)\s+(c?pickle|dill|cloudpickle|joblib)\b|"
+                         r"allow_pickle\s*=\s*True", re.M)
+    offenders = [str(path) for path in (ROOT / "pgjax").rglob("*.py")
+                 if pattern.search(path.read_text())]
+    assert offenders == []

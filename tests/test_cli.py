@@ -1,0 +1,139 @@
+"""The pgjax command line: a tiny run's files, resuming, one-line usage errors, --help."""
+
+import csv
+import json
+import pathlib
+import re
+import subprocess
+import sys
+
+import pytest
+
+from pgjax import cli
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TINY = ["--steps", "80", "--set", "num_envs=2", "--set", "num_steps=8", "--set",
+        "network=linear", "--set", "num_minibatches=1", "--set", "update_epochs=1"]
+NUM_UPDATES = 5  # 80 steps / (2 envs × 8 steps)
+
+
+def _train(out, *extra):
+    return cli.main(["train", "ppo", "ShortCorridor", "--seeds", "2", "--seed", "3", *TINY,
+                     "--out", str(out), "--checkpoint-every", "2", *extra])
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """One tiny checkpointed 2-seed run with progress on: its folder and console output."""
+    out = tmp_path_factory.mktemp("run")
+    reports = []
+    with_progress = cli.progress.with_progress
+
+    def with_recorded_progress(trainer, every, **kwargs):
+        return with_progress(trainer, every, reports.append, **kwargs)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(cli.progress, "with_progress", with_recorded_progress)
+        assert _train(out) == 0
+    return out, reports
+
+
+def test_metrics_json_holds_every_update_of_every_seed(run):
+    out, _ = run
+    contents = json.loads((out / "metrics.json").read_text())
+    assert (contents["algo"], contents["env"], contents["seeds"]) == ("ppo", "ShortCorridor",
+                                                                      [3, 4])
+    assert contents["config"]["network"] == "linear"
+    assert contents["num_updates"] == NUM_UPDATES
+    for name in ("episode_return", "episodes", "loss", "approx_kl"):
+        values = contents["metrics"][name]
+        assert len(values) == 2 and all(len(row) == NUM_UPDATES for row in values), name
+    assert [row["seed"] for row in contents["summary"]] == [3, 4]
+
+
+def test_metrics_csv_is_long_format_one_row_per_seed_and_update(run):
+    out, _ = run
+    with (out / "metrics.csv").open() as file:
+        rows = list(csv.DictReader(file))
+    assert len(rows) == 2 * NUM_UPDATES
+    assert [(row["seed"], row["update"]) for row in rows[:2]] == [("3", "1"), ("3", "2")]
+    assert rows[-1]["env_steps"] == str(NUM_UPDATES * 16)
+    for row in rows:
+        if row["episode_return"]:  # empty where no episode completed that update
+            float(row["episode_return"])
+
+
+def test_learning_curve_png_is_written(run):
+    out, _ = run
+    png = (out / "learning_curve.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 1000
+
+
+def test_progress_is_reported_from_the_checkpointed_loop(run):
+    _, reports = run
+    assert [r.update for r in reports] == list(range(1, NUM_UPDATES + 1))
+    assert {r.num_seeds for r in reports} == {2}
+
+
+def test_rerun_resumes_the_finished_run_and_a_changed_one_is_refused(run, capsys):
+    out, _ = run
+    first = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert _train(out) == 0
+    assert json.loads((out / "metrics.json").read_text())["metrics"] == first
+    summary = capsys.readouterr().out
+    assert re.search(r"^\s+3\s", summary, re.M) and re.search(r"^\s+4\s", summary, re.M)
+    with pytest.raises(SystemExit) as exit_info:
+        _train(out, "--set", "learning_rate=0.1")
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "config (checkpoint: " in error
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["train", "sac", "CartPole-v1"], ["a2c", "ppo"]),
+    (["train", "ppo", "NoSuchEnv-v0"], ["CartPole-v1", "ShortCorridor"]),
+    (["train", "ppo", "CartPole-v1", "--set", "lr=0.1"], ["learning_rate (float)", "num_envs"]),
+    (["train", "a2c", "CartPole-v1", "--set", "gae=1"], ["gae_lambda (float)", "n (int)"]),
+    (["train", "ppo", "CartPole-v1", "--set", "num_envs=two"], ["num_envs", "int"]),
+    (["train", "ppo", "CartPole-v1", "--set", "anneal_lr=maybe"], ["anneal_lr", "bool"]),
+    (["train", "ppo", "CartPole-v1", "--set", "gamma=2"], ["gamma", "[0, 1]"]),
+    (["train", "ppo", "CartPole-v1", "--set", "network=cnn"], ["mlp", "linear"]),
+    (["train", "ppo", "CartPole-v1", "--seeds", "0"], ["--seeds", "positive int"]),
+    (["train", "ppo", "CartPole-v1", "--checkpoint-every", "5"], ["--out"]),
+    (["train", "ppo", "CartPole-v1", "--steps", "9", "--set", "total_timesteps=9"],
+     ["--steps"]),
+    ([], ["COMMAND"]),
+])
+def test_bad_options_exit_with_one_line_naming_the_valid_choices(argv, names, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and error.startswith("pgjax"), error
+    for name in names:
+        assert name in error, (name, error)
+
+
+def test_help_explains_every_option(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["train", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("ALGO", "ENV", "--seeds", "--seed ", "--steps", "--set", "--out",
+                   "--checkpoint-every", "--quiet", "metrics.csv", "long format"):
+        assert option in text, option
+
+
+def test_console_script_is_declared():
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert '[project.scripts]\npgjax = "pgjax.cli:main"\n' in pyproject
+
+
+def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
+    completed = subprocess.run(
+        [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--quiet"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    )
+    assert completed.returncode == 0, completed.stderr
+    assert "final return" in completed.stdout
+    assert "update " not in completed.stderr  # --quiet
