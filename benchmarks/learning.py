@@ -1,0 +1,171 @@
+"""Learning results: final returns and time-to-threshold of pgjax's training loops.
+
+Each task trains several seeds at once (``jax.jit(jax.vmap(trainer))``) and reports,
+per seed, the final return — the mean over the completed episodes of the last 10% of
+updates — and the env step at which the running mean return (completed episodes of
+the last 10,000 env steps, and at least 10 updates) first reached the task's
+threshold. A task passes when at least
+``need`` of its seeds end at or above the threshold. Curves of every seed go to a PNG.
+
+    python benchmarks/learning.py                 # every task, 8 seeds (~15 minutes)
+    python benchmarks/learning.py --tasks ppo-cartpole --seeds 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import numpy as np
+from estimators import machine  # benchmarks/ is on sys.path when run as a script
+
+import pgjax
+from pgjax.algos import a2c, ppo
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    algo: object  # the algorithm module (make_train)
+    config: object
+    env: str
+    threshold: float
+    need: int  # seeds out of 8 that must reach the threshold
+
+
+TASKS = {
+    "ppo-cartpole": Task(ppo, ppo.PPOConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 7),
+    "ppo-acrobot": Task(ppo, ppo.PPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 7),
+    "ppo-pendulum": Task(
+        ppo,
+        ppo.PPOConfig(total_timesteps=1_000_000, num_envs=16, num_steps=128, update_epochs=10,
+                      num_minibatches=16, learning_rate=1e-3, gamma=0.95, ent_coef=0.0),
+        "Pendulum-v1", -300.0, 7,
+    ),
+    "a2c-cartpole": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 7),
+}
+
+
+def _weighted_mean(returns, counts):
+    """Mean return over the completed episodes of a window of updates (NaN if none)."""
+    total = np.nansum(returns * counts, axis=-1)
+    n = counts.sum(axis=-1)
+    return np.where(n > 0, total / np.maximum(n, 1), np.nan)
+
+
+def summarize(metrics, steps_per_update: int, threshold: float, window_steps: int = 10_000):
+    window = max(10, -(-window_steps // steps_per_update))
+    returns = np.asarray(metrics["episode_return"], np.float64)
+    counts = np.asarray(metrics["episodes"], np.float64)
+    returns = np.where(counts > 0, returns, 0.0)
+    updates = returns.shape[1]
+    tail = max(1, updates // 10)
+    final = _weighted_mean(returns[:, -tail:], counts[:, -tail:])
+    running = np.stack(
+        [_weighted_mean(returns[:, max(0, u - window + 1): u + 1],
+                        counts[:, max(0, u - window + 1): u + 1]) for u in range(updates)],
+        axis=1,
+    )
+    reached = np.nan_to_num(running, nan=-np.inf) >= threshold
+    first = np.where(reached.any(axis=1), reached.argmax(axis=1), -1)
+    steps_to_threshold = [int((u + 1) * steps_per_update) if u >= 0 else None for u in first]
+    return final, running, steps_to_threshold
+
+
+def run_task(name: str, task: Task, seeds: int, key):
+    env, env_params = pgjax.envs.make(task.env)
+    trainer = task.algo.make_train(task.config, env, env_params)
+    keys = jax.random.split(key, seeds)
+    start = time.perf_counter()
+    compiled = jax.jit(jax.vmap(trainer)).lower(keys).compile()
+    compile_s = time.perf_counter() - start
+    _, metrics = compiled(keys)
+    metrics = jax.device_get(metrics)
+    wall_s = time.perf_counter() - start
+    final, running, steps_to = summarize(metrics, trainer.steps_per_update, task.threshold)
+    solved = int(np.sum(final >= task.threshold))
+    need = int(np.ceil(task.need * seeds / 8))
+    return {
+        "task": name,
+        "algo": task.algo.__name__.rsplit(".", 1)[-1],
+        "env": task.env,
+        "config": dataclasses.asdict(task.config),
+        "threshold": task.threshold,
+        "seeds": seeds,
+        "solved": solved,
+        "needed": need,
+        "passed": solved >= need,
+        "final_return": final.tolist(),
+        "steps_to_threshold": steps_to,
+        "compile_s": compile_s,
+        "wall_s": wall_s,
+        "env_steps_per_s": seeds * trainer.num_updates * trainer.steps_per_update
+        / (wall_s - compile_s),
+        "curve_steps": ((np.arange(running.shape[1]) + 1) * trainer.steps_per_update).tolist(),
+        "curve": running.tolist(),
+    }
+
+
+def print_table(rows):
+    header = (f"{'task':<15}{'env':<13}{'solved':>9}{'final return (mean ± sd)':>27}"
+              f"{'median steps to thr.':>22}{'compile s':>11}{'wall s':>9}")
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        final = np.asarray(r["final_return"])
+        steps = [s for s in r["steps_to_threshold"] if s is not None]
+        median = f"{int(np.median(steps)):,}" if steps else "never"
+        mark = "ok" if r["passed"] else "FAIL"
+        print(f"{r['task']:<15}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{mark:>3}"
+              f"{np.nanmean(final):>18.1f} ± {np.nanstd(final):<6.1f}{median:>22}"
+              f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}")
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(rows), figsize=(4.5 * len(rows), 3.4), squeeze=False)
+    for ax, r in zip(axes[0], rows, strict=True):
+        steps = np.asarray(r["curve_steps"])
+        curves = np.asarray(r["curve"], np.float64)
+        for curve in curves:
+            ax.plot(steps, curve, color="tab:blue", alpha=0.35, lw=1)
+        every_seed = np.isfinite(curves).all(axis=0)
+        ax.plot(steps[every_seed], curves[:, every_seed].mean(axis=0), color="tab:blue", lw=2,
+                label="mean of seeds")
+        ax.axhline(r["threshold"], color="tab:red", ls="--", lw=1, label="threshold")
+        ax.set_title(f"{r['algo'].upper()} on {r['env']} ({r['solved']}/{r['seeds']} solved)")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("episode return")
+        ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
+    parser.add_argument("--seeds", type=int, default=8)
+    parser.add_argument("--out", default="benchmarks/results",
+                        help="folder for learning.json and learning.png (default: %(default)s)")
+    args = parser.parse_args(argv)
+    info = machine()
+    print(f"pgjax learning results — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
+          f"{args.seeds} seeds per task\n")
+    rows = [run_task(name, TASKS[name], args.seeds, jax.random.key(0)) for name in args.tasks]
+    print_table(rows)
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "learning.json"), "w") as f:
+        json.dump({"machine": info, "results": rows}, f)
+    plot(rows, os.path.join(args.out, "learning.png"))
+    print(f"\nwrote {args.out}/learning.json and learning.png")
+
+
+if __name__ == "__main__":
+    main()
