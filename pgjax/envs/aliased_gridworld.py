@@ -36,6 +36,7 @@ import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from pgjax.envs._small_world import SmallWorld
 from pgjax.exact import TabularMDP
 
 NORTH, EAST, SOUTH, WEST = 0, 1, 2, 3
@@ -101,8 +102,11 @@ def _arrival_reward(cell: jax.Array, params: EnvParams) -> jax.Array:
     return jnp.asarray(reward, jnp.float32)
 
 
-class AliasedGridworld(environment.Environment[EnvState, EnvParams]):
+class AliasedGridworld(SmallWorld):
     """Silver's aliased gridworld: two grey cells look the same; see the module docstring."""
+
+    num_actions = 4
+    observation_size = 4
 
     @property
     def default_params(self) -> EnvParams:
@@ -162,21 +166,6 @@ class AliasedGridworld(environment.Environment[EnvState, EnvParams]):
         """The row of `state` in :meth:`tabular`: its cell."""
         return state.cell
 
-    @property
-    def name(self) -> str:
-        return "AliasedGridworld"
-
-    @property
-    def num_actions(self) -> int:
-        return 4
-
-    def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
-        del params
-        return spaces.Discrete(4)
-
-    def observation_space(self, params: EnvParams) -> spaces.Box:
-        del params
-        return spaces.Box(0.0, 1.0, (4,), jnp.float32)
 
     def state_space(self, params: EnvParams) -> spaces.Dict:
         return spaces.Dict(

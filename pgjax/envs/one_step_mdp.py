@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from pgjax.envs._small_world import SmallWorld
 from pgjax.exact import TabularMDP
 
 
@@ -52,7 +53,7 @@ class EnvParams(environment.EnvParams):
     max_steps_in_episode: int = 2
 
 
-class OneStepMDP(environment.Environment[EnvState, EnvParams]):
+class OneStepMDP(SmallWorld):
     """A contextual bandit: s ~ d(s), one action, reward R(s, a) (+ Gaussian noise)."""
 
     def __init__(self, num_contexts: int = 2, num_actions: int = 2):
@@ -64,6 +65,14 @@ class OneStepMDP(environment.Environment[EnvState, EnvParams]):
             )
         self.num_contexts = int(num_contexts)
         self._num_actions = int(num_actions)
+
+    @property
+    def num_actions(self) -> int:
+        return self._num_actions
+
+    @property
+    def observation_size(self) -> int:
+        return self.num_contexts
 
     @property
     def default_params(self) -> EnvParams:
@@ -165,21 +174,6 @@ class OneStepMDP(environment.Environment[EnvState, EnvParams]):
         """The row of `state` in :meth:`tabular`: its context (S once terminal)."""
         return state.context
 
-    @property
-    def name(self) -> str:
-        return "OneStepMDP"
-
-    @property
-    def num_actions(self) -> int:
-        return self._num_actions
-
-    def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
-        del params
-        return spaces.Discrete(self.num_actions)
-
-    def observation_space(self, params: EnvParams) -> spaces.Box:
-        del params
-        return spaces.Box(0.0, 1.0, (self.num_contexts,), jnp.float32)
 
     def state_space(self, params: EnvParams) -> spaces.Dict:
         return spaces.Dict(

@@ -41,6 +41,7 @@ import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from pgjax.envs._small_world import SmallWorld
 from pgjax.exact import TabularMDP
 
 ROCK, PAPER, SCISSORS = 0, 1, 2
@@ -69,8 +70,11 @@ class EnvParams(environment.EnvParams):
     max_steps_in_episode: int = 100
 
 
-class RockPaperScissors(environment.Environment[EnvState, EnvParams]):
+class RockPaperScissors(SmallWorld):
     """Repeated rock–paper–scissors; see the module docstring."""
+
+    num_actions = NUM_MOVES
+    observation_size = NUM_MOVES
 
     @property
     def default_params(self) -> EnvParams:
@@ -166,21 +170,6 @@ class RockPaperScissors(environment.Environment[EnvState, EnvParams]):
         """The row of `state` in :meth:`tabular`: 1 + the opponent's previous move."""
         return state.previous_opponent_move + 1
 
-    @property
-    def name(self) -> str:
-        return "RockPaperScissors"
-
-    @property
-    def num_actions(self) -> int:
-        return NUM_MOVES
-
-    def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
-        del params
-        return spaces.Discrete(NUM_MOVES)
-
-    def observation_space(self, params: EnvParams) -> spaces.Box:
-        del params
-        return spaces.Box(0.0, 1.0, (NUM_MOVES,), jnp.float32)
 
     def state_space(self, params: EnvParams) -> spaces.Dict:
         return spaces.Dict(

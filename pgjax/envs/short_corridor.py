@@ -29,6 +29,7 @@ import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from pgjax.envs._small_world import SmallWorld
 from pgjax.exact import TabularMDP
 
 LEFT, RIGHT = 0, 1
@@ -51,8 +52,11 @@ class EnvParams(environment.EnvParams):
     max_steps_in_episode: int = 1000
 
 
-class ShortCorridor(environment.Environment[EnvState, EnvParams]):
+class ShortCorridor(SmallWorld):
     """Sutton & Barto's short corridor with switched actions; see the module docstring."""
+
+    num_actions = 2
+    observation_size = 1
 
     @property
     def default_params(self) -> EnvParams:
@@ -110,21 +114,6 @@ class ShortCorridor(environment.Environment[EnvState, EnvParams]):
         """The row of `state` in :meth:`tabular`: its position."""
         return state.position
 
-    @property
-    def name(self) -> str:
-        return "ShortCorridor"
-
-    @property
-    def num_actions(self) -> int:
-        return 2
-
-    def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
-        del params
-        return spaces.Discrete(2)
-
-    def observation_space(self, params: EnvParams) -> spaces.Box:
-        del params
-        return spaces.Box(0.0, 1.0, (1,), jnp.float32)
 
     def state_space(self, params: EnvParams) -> spaces.Dict:
         return spaces.Dict(
