@@ -124,8 +124,7 @@ def make_train(config: PPOConfig, env, env_params) -> trainer.Trainer:
         grad_norm = optax.tree_utils.tree_norm(grads)
         return (params, opt_state), {**info, "loss": loss, "grad_norm": grad_norm}
 
-    def epoch(carry, key, batch):
-        order = jax.random.permutation(key, config.batch_size)
+    def epoch(carry, order, batch):
         shuffled = jax.tree.map(
             lambda x: x[order].reshape((config.num_minibatches, -1) + x.shape[1:]), batch
         )
@@ -141,10 +140,14 @@ def make_train(config: PPOConfig, env, env_params) -> trainer.Trainer:
             {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob, "value": tr.value,
              "advantage": advantages, "target": advantages + tr.value},
         )
+        # every epoch's shuffle drawn at once, before the epoch loop: drawn inside it (a
+        # hash and a sort in the loop body) each update was slower on CPU, see
+        # benchmarks/README.md (throughput)
+        orders = jax.vmap(lambda k: jax.random.permutation(k, config.batch_size))(
+            jax.random.split(epoch_key, config.update_epochs)
+        )
         (params, opt_state), info = jax.lax.scan(
-            lambda carry, k: epoch(carry, k, flat),
-            (state.params, state.opt_state),
-            jax.random.split(epoch_key, config.update_epochs),
+            lambda carry, order: epoch(carry, order, flat), (state.params, state.opt_state), orders
         )
         metrics = {**trainer.episode_metrics(episodes), **jax.tree.map(jnp.mean, info)}
         return PPOState(params, opt_state, env_state, key), metrics

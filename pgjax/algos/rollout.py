@@ -4,8 +4,14 @@
 ``lax.scan`` and returns a time-major :class:`Transition` batch ``[T, N]``. Besides the
 usual fields it records ``terminated`` and ``truncated`` separately and the value of
 the *true* successor state, V(sₜ₊₁) of gymnax's ``info["final_observation"]`` (not of
-the auto-reset observation), evaluated in one batched critic pass after the scan. So a
-time-limit cut bootstraps from the state the agent really reached.
+the auto-reset observation). So a time-limit cut bootstraps from the state the agent
+really reached.
+
+Inside the scan only the policy runs (its head, to sample the action); the parameters
+are fixed for the whole rollout, so V(sₜ), log π(aₜ|sₜ) and V(sₜ₊₁) are evaluated
+afterwards in two batched passes over all ``T × N`` observations and final
+observations, and the random keys of every step are split in one call before it: fewer,
+larger operations than the same work done step by step.
 
 Episode bookkeeping counts completed episodes only: the return and length of every
 episode that ends inside the rollout, never the partial episode still running.
@@ -72,35 +78,30 @@ def make_rollout(
 ) -> Callable[[Any, EnvState, jax.Array], tuple[EnvState, Transition, EpisodeStats]]:
     """``rollout(params, env_state, key) -> (env_state, transitions, episode_stats)``.
 
-    `apply_fn(params, obs) -> (head, value)` is an actor-critic's forward pass on a
-    batch of observations.
+    `apply_fn(params, obs) -> (head, value)` is an actor-critic's forward pass on
+    observations with leading batch axes: ``[N, ...]`` at each step, ``[T, N, ...]`` for
+    the passes after the scan.
     """
     step_envs = jax.vmap(env.step, in_axes=(0, 0, 0, None))
 
-    def step(carry, key):
+    def step(carry, keys):
         params, state = carry
-        head, value = apply_fn(params, state.obs)
-        action_key, step_key = jax.random.split(key)
+        action_key, env_keys = keys
+        head, _ = apply_fn(params, state.obs)  # the unused value is dead code, compiled away
         action = networks.sample(action_key, head)
-        keys = jax.random.split(step_key, state.obs.shape[0])
         obs, env_state, reward, terminated, truncated, info = step_envs(
-            keys, state.env_state, action, env_params
+            env_keys, state.env_state, action, env_params
         )
         reward = reward.astype(jnp.float32)
         done = terminated | truncated
         episode_return = state.episode_return + reward
         episode_length = state.episode_length + 1
         record = (
-            Transition(
-                obs=state.obs,
-                action=action,
-                reward=reward,
-                terminated=terminated,
-                truncated=truncated,
-                log_prob=networks.log_prob(head, action),
-                value=value,
-                next_value=jnp.zeros_like(value),  # filled in after the scan
-            ),
+            state.obs,
+            action,
+            reward,
+            terminated,
+            truncated,
             info["final_observation"],
             jnp.where(done, episode_return, 0.0),
             jnp.where(done, episode_length, 0),
@@ -114,16 +115,19 @@ def make_rollout(
         return (params, state), record
 
     def rollout(params, state: EnvState, key: jax.Array):
-        (_, state), (transitions, final_obs, ended_returns, ended_lengths) = jax.lax.scan(
-            step, (params, state), jax.random.split(key, num_steps)
-        )
-        _, next_value = apply_fn(params, final_obs)
-        transitions = transitions._replace(next_value=next_value)
-        done = transitions.terminated | transitions.truncated
+        action_key, env_key = jax.random.split(key)
+        keys = (jax.random.split(action_key, num_steps),
+                jax.random.split(env_key, (num_steps, state.obs.shape[0])))
+        (_, state), (obs, action, reward, terminated, truncated, final_obs, ended_returns,
+                     ended_lengths) = jax.lax.scan(step, (params, state), keys)
+        head, value = apply_fn(params, obs)
+        _, next_value = apply_fn(params, final_obs)  # the unused head is compiled away
+        transitions = Transition(obs, action, reward, terminated, truncated,
+                                 networks.log_prob(head, action), value, next_value)
         stats = EpisodeStats(
             return_sum=jnp.sum(ended_returns),
             length_sum=jnp.sum(ended_lengths).astype(jnp.float32),
-            count=jnp.sum(done).astype(jnp.float32),
+            count=jnp.sum(terminated | truncated).astype(jnp.float32),
         )
         return state, transitions, stats
 
