@@ -26,48 +26,23 @@ from pgjax.algos import networks, rollout, trainer
 
 
 @dataclasses.dataclass(frozen=True)
-class A2CConfig:
-    total_timesteps: int = 500_000
+class A2CConfig(trainer.ActorCriticConfig):
+    """A2C's settings on top of :class:`~pgjax.algos.trainer.ActorCriticConfig`, with
+    the defaults of the module docstring."""
+
     num_envs: int = 8
     num_steps: int = 5
     learning_rate: float = 7e-4
-    anneal_lr: bool = True
-    gamma: float = 0.99
-    advantage: str = "gae"  # "gae" or "n_step"
     gae_lambda: float = 1.0
-    n: int = 5  # for advantage="n_step"
     ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
     normalize_advantages: bool = False
-    network: str = "mlp"
-    hidden: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    shared_torso: bool = False
+    advantage: str = "gae"  # "gae" or "n_step"
+    n: int = 5  # for advantage="n_step"
 
     def __post_init__(self):
-        trainer.check_fields(
-            self,
-            positive_ints=("total_timesteps", "num_envs", "num_steps", "n"),
-            unit_interval=("gamma", "gae_lambda"),
-            positive=("learning_rate", "max_grad_norm"),
-            nonnegative=("ent_coef", "vf_coef"),
-            choices={
-                "advantage": ("gae", "n_step"),
-                "network": tuple(networks.NETWORKS),
-                "activation": ("tanh", "relu"),
-            },
-        )
-        trainer.check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
-                      f"at least one rollout, num_envs × num_steps = {self.batch_size}")
-
-    @property
-    def batch_size(self) -> int:
-        return self.num_envs * self.num_steps
-
-    @property
-    def num_updates(self) -> int:
-        return self.total_timesteps // self.batch_size
+        super().__post_init__()
+        trainer.check_fields(self, positive_ints=("n",),
+                             choices={"advantage": ("gae", "n_step")})
 
 
 def make_train(config: A2CConfig, env, env_params) -> trainer.Trainer:

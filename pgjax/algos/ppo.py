@@ -28,49 +28,21 @@ from pgjax.algos import networks, rollout, trainer
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig:
-    total_timesteps: int = 500_000
-    num_envs: int = 4
-    num_steps: int = 128
+class PPOConfig(trainer.ActorCriticConfig):
+    """PPO's settings; the shared ones (and their defaults, PureJaxRL's CartPole
+    configuration) are those of :class:`~pgjax.algos.trainer.ActorCriticConfig`."""
+
     update_epochs: int = 4
     num_minibatches: int = 4
-    learning_rate: float = 2.5e-4
-    anneal_lr: bool = True
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
     clip_eps: float = 0.2
     clip_value: bool = True
-    ent_coef: float = 0.01
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    normalize_advantages: bool = True
-    network: str = "mlp"
-    hidden: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    shared_torso: bool = False
 
     def __post_init__(self):
-        trainer.check_fields(
-            self,
-            positive_ints=("total_timesteps", "num_envs", "num_steps", "update_epochs",
-                           "num_minibatches"),
-            unit_interval=("gamma", "gae_lambda"),
-            positive=("learning_rate", "clip_eps", "max_grad_norm"),
-            nonnegative=("ent_coef", "vf_coef"),
-            choices={"network": tuple(networks.NETWORKS), "activation": ("tanh", "relu")},
-        )
+        super().__post_init__()
+        trainer.check_fields(self, positive_ints=("update_epochs", "num_minibatches"),
+                             positive=("clip_eps",))
         trainer.check(self.batch_size % self.num_minibatches == 0, self, "num_minibatches",
                       f"a divisor of num_envs × num_steps = {self.batch_size}")
-        trainer.check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
-                      f"at least one rollout, num_envs × num_steps = {self.batch_size}")
-
-    @property
-    def batch_size(self) -> int:
-        return self.num_envs * self.num_steps
-
-    @property
-    def num_updates(self) -> int:
-        return self.total_timesteps // self.batch_size
 
 
 PPOState = trainer.ActorCriticState

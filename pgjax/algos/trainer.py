@@ -17,7 +17,7 @@ import jax
 import optax
 
 from pgjax import _xla
-from pgjax.algos import rollout
+from pgjax.algos import networks, rollout
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +60,51 @@ def check_fields(config, *, positive_ints=(), unit_interval=(), positive=(), non
         check(getattr(config, name) >= 0, config, name, "≥ 0")
     for name, options in (choices or {}).items():
         check(getattr(config, name) in options, config, name, f"one of {tuple(options)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActorCriticConfig:
+    """The fields every on-policy actor-critic loop shares (validated on creation).
+
+    Subclasses add their own fields and may change defaults; ``__post_init__`` checks
+    these, so a subclass's own check calls ``super().__post_init__()`` first.
+    """
+
+    total_timesteps: int = 500_000
+    num_envs: int = 4
+    num_steps: int = 128
+    learning_rate: float = 2.5e-4
+    anneal_lr: bool = True
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantages: bool = True
+    network: str = "mlp"
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    shared_torso: bool = False
+
+    def __post_init__(self):
+        check_fields(
+            self,
+            positive_ints=("total_timesteps", "num_envs", "num_steps"),
+            unit_interval=("gamma", "gae_lambda"),
+            positive=("learning_rate", "max_grad_norm"),
+            nonnegative=("ent_coef", "vf_coef"),
+            choices={"network": tuple(networks.NETWORKS), "activation": ("tanh", "relu")},
+        )
+        check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
+              f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // self.batch_size
 
 
 def optimizer(learning_rate, max_grad_norm: float | None) -> optax.GradientTransformation:
