@@ -132,3 +132,61 @@ def make_rollout(
         return state, transitions, stats
 
     return rollout
+
+
+def first_episode_mask(terminated: jax.Array, truncated: jax.Array) -> jax.Array:
+    """``[T, N]`` True up to and including the step where each env's first episode ends.
+
+    The steps an environment takes after its first episode ended (gymnax auto-resets it)
+    are False: the episode rollout keeps whole episodes only.
+    """
+    done = (terminated | truncated).astype(jnp.int32)
+    ended_before = jnp.cumsum(done, axis=0) - done
+    return ended_before == 0
+
+
+class EpisodeBatch(NamedTuple):
+    """One whole episode per environment, time-major ``[T, N]``; ``mask`` marks its steps."""
+
+    transitions: Transition
+    mask: jax.Array  # [T, N] bool: the step belongs to the env's first (whole) episode
+    stats: EpisodeStats
+
+
+def max_episode_steps(env_params, limit: int | None = None) -> int:
+    """The rollout length of whole episodes: the env's time limit, or `limit` if smaller."""
+    time_limit = int(env_params.max_steps_in_episode)
+    return time_limit if limit is None else min(time_limit, int(limit))
+
+
+def make_episode_rollout(
+    env, env_params, apply_fn: Callable, num_envs: int, num_steps: int
+) -> Callable[[Any, jax.Array], EpisodeBatch]:
+    """``rollout(params, key) -> EpisodeBatch``: `num_envs` fresh episodes, run whole.
+
+    Each environment is reset and stepped `num_steps` times (normally the time limit,
+    :func:`max_episode_steps`, so every episode ends inside: terminated, or truncated
+    by the limit). Only each env's first episode is kept (``mask``). If `num_steps` is
+    below the time limit, an episode still running at the last step is cut there like a
+    truncation. This is the Monte-Carlo sampler of REINFORCE: returns of whole episodes,
+    no bootstrap needed, no selection bias toward short episodes (every env contributes
+    exactly one episode, however long). The cost is the steps after an episode ends,
+    simulated and masked out; ``stats`` counts the kept episodes only.
+    """
+    run = make_rollout(env, env_params, apply_fn, num_steps)
+
+    def rollout(params, key: jax.Array) -> EpisodeBatch:
+        reset_key, rollout_key = jax.random.split(key)
+        start = reset(reset_key, env, env_params, num_envs)
+        _, tr, _ = run(params, start, rollout_key)
+        mask = first_episode_mask(tr.terminated, tr.truncated)
+        cut = jnp.zeros_like(tr.truncated).at[-1].set(True)
+        ended = mask & (tr.terminated | tr.truncated | cut)
+        stats = EpisodeStats(
+            return_sum=jnp.sum(jnp.where(mask, tr.reward, 0.0)),
+            length_sum=jnp.sum(mask).astype(jnp.float32),
+            count=jnp.sum(ended).astype(jnp.float32),
+        )
+        return EpisodeBatch(tr, mask, stats)
+
+    return rollout
