@@ -9,12 +9,14 @@ see :mod:`pgjax.estimators.returns` for the conventions. One topic per module:
 - ``scores``: closed-form and autodiff score functions, the score-function estimator;
 - ``losses``: surrogate losses (policy gradient, PPO, value, entropy) and diagnostics;
 - ``offpolicy``: importance ratios and the off-policy policy gradient;
-- ``critics``: linear critics, compatible features, natural gradient, TRPO step.
+- ``critics``: linear critics, compatible features, natural gradient, TRPO step;
+- ``derivative_free``: evolution strategies, the cross-entropy method, finite differences.
 """
 
 from pgjax.estimators import (
     advantages,
     critics,
+    derivative_free,
     distributions,
     losses,
     offpolicy,
@@ -23,6 +25,7 @@ from pgjax.estimators import (
 )
 from pgjax.estimators.advantages import *  # noqa: F403
 from pgjax.estimators.critics import *  # noqa: F403
+from pgjax.estimators.derivative_free import *  # noqa: F403
 from pgjax.estimators.distributions import *  # noqa: F403
 from pgjax.estimators.losses import *  # noqa: F403
 from pgjax.estimators.offpolicy import *  # noqa: F403
@@ -33,6 +36,7 @@ __all__ = sorted(
     [
         *advantages.__all__,
         *critics.__all__,
+        *derivative_free.__all__,
         *distributions.__all__,
         *losses.__all__,
         *offpolicy.__all__,

@@ -1,0 +1,347 @@
+"""Derivative-free estimators: evolution strategies, the cross-entropy method, finite differences.
+
+When J(θ) is a black box — a policy that is not differentiable, a simulator without
+gradients — the gradient is estimated from values of J alone. Every function here takes
+the objective as ``objective(key, θ) -> scalar`` (θ any pytree of float arrays; the key
+is the evaluation's randomness, e.g. the episodes of a rollout) and evaluates it at all
+its points at once with ``jax.vmap``, so a population runs in one batched call.
+
+- **Evolution strategies** (Salimans et al. 2017, "Evolution Strategies as a Scalable
+  Alternative to Reinforcement Learning"): θᵢ = θ + σεᵢ, εᵢ ∼ N(0, I),
+
+      ĝ = 1/(nσ) Σᵢ Fᵢ εᵢ,
+
+  an unbiased estimate of ∇θ E_ε[J(θ + σε)], the gradient of J smoothed by a Gaussian
+  of width σ (for a quadratic J smoothing shifts J by a constant, so ĝ is unbiased for
+  ∇J itself). Fᵢ is the fitness: J(θᵢ) itself, J minus the population mean, or centred
+  ranks in [−½, ½]. Antithetic (mirrored) sampling evaluates θ ± σεⱼ in pairs, ĝ =
+  1/(2mσ) Σⱼ (J(θ + σεⱼ) − J(θ − σεⱼ)) εⱼ over m pairs, which cancels every even term of
+  J's expansion (all of a quadratic's curvature) from the estimate; with common random
+  numbers a pair shares its evaluation key.
+- **Cross-entropy method** (Rubinstein 1999; Szita & Lőrincz 2006 for the noise floor):
+  sample θᵢ ∼ N(μ, diag σ²), keep the elite — the top fraction by J — and refit μ and σ
+  by maximum likelihood on it, optionally smoothed toward the old values, σ kept above a
+  floor so the search does not collapse early.
+- **Finite differences** (the lectures' "n evaluations for n dimensions"): forward
+  (J(θ + εeₖ) − J(θ))/ε or central (J(θ + εeₖ) − J(θ − εeₖ))/(2ε) per dimension k,
+  and the random-direction SPSA variant (Spall 1992): Δ with independent ±1 entries,
+  ĝₖ = (J(θ + εΔ) − J(θ − εΔ))/(2εΔₖ), averaged over directions — two evaluations per
+  direction whatever the dimension. Common random numbers (one evaluation key for all
+  points) are the default here: with a noisy J they make the difference measure the
+  change in θ instead of the noise.
+
+The population pieces of ES and CEM are exposed separately (``es_population`` /
+``es_gradient_from_fitness``, ``cem_population`` / ``cem_refit``) for loops that
+evaluate the population themselves, e.g. sharded across devices.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+
+from pgjax.estimators import _checks
+
+__all__ = [
+    "CEMState",
+    "ESPopulation",
+    "cem_population",
+    "cem_refit",
+    "cem_update",
+    "centered_ranks",
+    "es_gradient",
+    "es_gradient_from_fitness",
+    "es_population",
+    "finite_difference_gradient",
+    "spsa_gradient",
+]
+
+FITNESS_SHAPINGS = ("none", "mean", "centered_ranks")
+
+
+def _flat(fn: str, params) -> tuple[jax.Array, Callable]:
+    flat, unravel = ravel_pytree(params)
+    if flat.size == 0:
+        raise ValueError(f"{fn}: `params` has no parameters")
+    if not jnp.issubdtype(flat.dtype, jnp.floating):
+        raise TypeError(f"{fn}: `params` must hold floating arrays, got {flat.dtype}")
+    return flat, unravel
+
+
+def _evaluate(fn: str, objective: Callable, keys: jax.Array, points: jax.Array, unravel):
+    values = jax.vmap(lambda k, p: objective(k, unravel(p)))(keys, points)
+    if values.shape != (points.shape[0],):
+        raise ValueError(
+            f"{fn}: `objective(key, params)` must return a scalar, got shape {values.shape[1:]}"
+        )
+    return values.astype(points.dtype)
+
+
+def centered_ranks(values) -> jax.Array:
+    """The ranks of `values` (``[n]``) scaled to [−½, ½]: Salimans et al.'s fitness shaping.
+
+    The smallest value gets −½, the largest ½, ties are broken by position. Invariant to
+    any increasing transformation of J, so one outlier episode cannot dominate a step.
+    """
+    values = _checks.float_array(values, "centered_ranks", "values")
+    if values.ndim != 1:
+        raise ValueError(f"centered_ranks: `values` must be shaped [n], got {values.shape}")
+    n = values.shape[0]
+    order = jnp.argsort(values)
+    ranks = jnp.zeros(n, values.dtype).at[order].set(jnp.arange(n, dtype=values.dtype))
+    return ranks / max(n - 1, 1) - 0.5
+
+
+class ESPopulation(NamedTuple):
+    """Perturbed parameters of one ES step: ``points`` = θ + σ·``noise``, both ``[n, D]``."""
+
+    noise: jax.Array  # [n, D] the εᵢ; antithetic pairs are rows 2j and 2j + 1 (= −row 2j)
+    points: jax.Array  # [n, D] flat θᵢ
+    unravel: Callable  # flat vector -> params pytree
+
+
+def es_population(key, params, *, sigma, num_samples: int, antithetic: bool = True) -> ESPopulation:
+    """The `num_samples` perturbations θᵢ = θ + σεᵢ of one ES step (flattened).
+
+    With `antithetic`, `num_samples` must be even and the rows come in pairs ε, −ε.
+    """
+    fn = "es_population"
+    flat, unravel = _flat(fn, params)
+    n = _checks.positive_int(num_samples, fn, "num_samples")
+    sigma = _checks.scalar_above(sigma, 0.0, fn, "sigma", flat.dtype)
+    if antithetic:
+        if n % 2:
+            raise ValueError(f"{fn}: `num_samples` must be even with antithetic pairs, got {n}")
+        half = jax.random.normal(key, (n // 2, flat.size), flat.dtype)
+        noise = jnp.stack([half, -half], axis=1).reshape(n, flat.size)
+    else:
+        noise = jax.random.normal(key, (n, flat.size), flat.dtype)
+    return ESPopulation(noise, flat + sigma * noise, unravel)
+
+
+def _shape_fitness(fn: str, values: jax.Array, fitness_shaping: str) -> jax.Array:
+    _checks.one_of(fitness_shaping, FITNESS_SHAPINGS, fn, "fitness_shaping")
+    if fitness_shaping == "centered_ranks":
+        return centered_ranks(values)
+    if fitness_shaping == "mean":
+        return values - jnp.mean(values)
+    return values
+
+
+def es_gradient_from_fitness(population: ESPopulation, fitness, *, sigma,
+                             fitness_shaping: str = "none"):
+    """ĝ = 1/(nσ) Σᵢ Fᵢεᵢ from the population's evaluated J(θᵢ) (``fitness``, ``[n]``).
+
+    `fitness_shaping`: ``"none"`` (Fᵢ = J(θᵢ)), ``"mean"`` (J minus the population mean,
+    a baseline: still unbiased in expectation up to O(1/n), lower variance), or
+    ``"centered_ranks"``. Returns the gradient as a pytree shaped like the parameters.
+    """
+    fn = "es_gradient_from_fitness"
+    noise = population.noise
+    fitness = _checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
+    if fitness.shape != noise.shape[:1]:
+        raise ValueError(
+            f"{fn}: `fitness` must be shaped [n] = {noise.shape[:1]} (one value per "
+            f"population member), got {fitness.shape}"
+        )
+    sigma = _checks.scalar_above(sigma, 0.0, fn, "sigma", noise.dtype)
+    shaped = _shape_fitness(fn, fitness.astype(noise.dtype), fitness_shaping)
+    return population.unravel(shaped @ noise / (noise.shape[0] * sigma))
+
+
+def es_gradient(key, objective: Callable, params, *, sigma, num_samples: int,
+                antithetic: bool = True, fitness_shaping: str = "none",
+                common_random_numbers: bool = False):
+    """The ES estimate of ∇θ E_ε[J(θ + σε)] from `num_samples` evaluations of `objective`.
+
+    Args:
+      key: PRNG key for the perturbations and the evaluations.
+      objective: ``objective(key, params) -> scalar`` J, evaluated under ``jax.vmap``.
+      params: θ, a pytree of float arrays.
+      sigma: σ > 0, the perturbation scale.
+      num_samples: n evaluations (even when `antithetic`: n/2 mirrored pairs).
+      antithetic: evaluate θ ± σε in pairs.
+      fitness_shaping: ``"none"``, ``"mean"`` or ``"centered_ranks"``
+        (:func:`es_gradient_from_fitness`).
+      common_random_numbers: both members of an antithetic pair get the same
+        evaluation key (without `antithetic`, every member gets its own key regardless).
+
+    Returns:
+      ``(gradient, fitness)``: the estimate shaped like `params`, and J at each
+      perturbation, ``[n]``.
+    """
+    fn = "es_gradient"
+    noise_key, eval_key = jax.random.split(key)
+    population = es_population(noise_key, params, sigma=sigma, num_samples=num_samples,
+                               antithetic=antithetic)
+    n = population.noise.shape[0]
+    if common_random_numbers and antithetic:
+        keys = jnp.repeat(jax.random.split(eval_key, n // 2), 2, axis=0)
+    else:
+        keys = jax.random.split(eval_key, n)
+    fitness = _evaluate(fn, objective, keys, population.points, population.unravel)
+    gradient = es_gradient_from_fitness(population, fitness, sigma=sigma,
+                                        fitness_shaping=fitness_shaping)
+    return gradient, fitness
+
+
+class CEMState(NamedTuple):
+    """The search distribution N(μ, diag σ²) of the cross-entropy method, flat ``[D]``."""
+
+    mean: jax.Array
+    std: jax.Array
+
+
+def _cem_state(fn: str, mean, std) -> tuple[CEMState, Callable]:
+    flat_mean, unravel = _flat(fn, mean)
+    if not isinstance(std, (dict, list, tuple)) and jnp.ndim(std) == 0:
+        flat_std = jnp.full(flat_mean.shape, std, flat_mean.dtype)
+    elif jax.tree.structure(std) == jax.tree.structure(mean):
+        flat_std = ravel_pytree(std)[0]
+    else:
+        flat_std = None
+    if flat_std is None or flat_std.shape != flat_mean.shape:
+        raise ValueError(
+            f"{fn}: `std` must be a scalar or a pytree shaped like `mean` "
+            f"({flat_mean.size} parameters)"
+        )
+    _checks.float_array(flat_std, fn, "std")
+    return CEMState(flat_mean, flat_std.astype(flat_mean.dtype)), unravel
+
+
+def cem_population(key, mean, std, *, num_samples: int):
+    """``(points [n, D], unravel)``: θᵢ ∼ N(μ, diag σ²); `std` a scalar or a pytree like `mean`."""
+    fn = "cem_population"
+    n = _checks.positive_int(num_samples, fn, "num_samples")
+    state, unravel = _cem_state(fn, mean, std)
+    noise = jax.random.normal(key, (n, state.mean.size), state.mean.dtype)
+    return state.mean + state.std * noise, unravel
+
+
+def _elite_count(fn: str, n: int, elite_fraction) -> int:
+    if not 0.0 < float(elite_fraction) <= 1.0:
+        raise ValueError(f"{fn}: `elite_fraction` must be in (0, 1], got {elite_fraction}")
+    return max(1, round(float(elite_fraction) * n))
+
+
+def cem_refit(points, fitness, old: CEMState, *, elite_fraction: float = 0.1,
+              smoothing=0.0, noise_floor=0.0) -> CEMState:
+    """The CEM refit: μ, σ of the top `elite_fraction` of `points` (``[n, D]``) by `fitness`.
+
+    μ' = mean of the elite, σ' = its (maximum-likelihood, 1/k) standard deviation; then
+    μ ← α μ_old + (1 − α) μ' and σ ← max(α σ_old + (1 − α) σ', floor) with α =
+    `smoothing` in [0, 1) and floor = `noise_floor` ≥ 0. The elite size is
+    round(elite_fraction · n), at least 1.
+    """
+    fn = "cem_refit"
+    points = _checks.float_array(points, fn, "points", min_rank=2, layout="[n, D]")
+    fitness = _checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
+    if points.ndim != 2 or fitness.shape != points.shape[:1]:
+        raise ValueError(
+            f"{fn}: `points` must be [n, D] and `fitness` [n], got {points.shape} and "
+            f"{fitness.shape}"
+        )
+    if old.mean.shape != points.shape[1:] or old.std.shape != points.shape[1:]:
+        raise ValueError(f"{fn}: `old` must hold [D] = {points.shape[1:]} mean and std")
+    alpha = _checks.scalar_above(smoothing, 0.0, fn, "smoothing", points.dtype, inclusive=True)
+    concrete = _checks.concrete_values(smoothing)
+    if concrete is not None and not concrete < 1.0:
+        raise ValueError(f"{fn}: `smoothing` must be below 1, got {concrete}")
+    floor = _checks.scalar_above(noise_floor, 0.0, fn, "noise_floor", points.dtype,
+                                 inclusive=True)
+    k = _elite_count(fn, points.shape[0], elite_fraction)
+    _, elite_index = jax.lax.top_k(fitness, k)
+    elite = points[elite_index]
+    mean = jnp.mean(elite, axis=0)
+    std = jnp.sqrt(jnp.mean(jnp.square(elite - mean), axis=0))
+    return CEMState(
+        alpha * old.mean + (1 - alpha) * mean,
+        jnp.maximum(alpha * old.std + (1 - alpha) * std, floor),
+    )
+
+
+def cem_update(key, objective: Callable, mean, std, *, num_samples: int,
+               elite_fraction: float = 0.1, smoothing=0.0, noise_floor=0.0):
+    """One CEM iteration: sample, evaluate `objective` at every sample, refit.
+
+    Args:
+      key: PRNG key for the samples and the evaluations (each sample its own key).
+      objective: ``objective(key, params) -> scalar``.
+      mean: μ, a pytree of float arrays (the parameters' shape).
+      std: σ, a scalar or a pytree like `mean`.
+      num_samples, elite_fraction, smoothing, noise_floor: see :func:`cem_refit`.
+
+    Returns:
+      ``(mean, std, fitness)``: the new μ and σ as pytrees like `mean`, and J of every
+      sample, ``[n]``.
+    """
+    fn = "cem_update"
+    sample_key, eval_key = jax.random.split(key)
+    old, unravel = _cem_state(fn, mean, std)
+    points, _ = cem_population(sample_key, mean, std, num_samples=num_samples)
+    fitness = _evaluate(fn, objective, jax.random.split(eval_key, points.shape[0]), points,
+                        unravel)
+    new = cem_refit(points, fitness, old, elite_fraction=elite_fraction, smoothing=smoothing,
+                    noise_floor=noise_floor)
+    return unravel(new.mean), unravel(new.std), fitness
+
+
+def _evaluation_keys(key, n: int, common_random_numbers: bool) -> jax.Array:
+    return (jnp.broadcast_to(key, (n,) + key.shape) if common_random_numbers
+            else jax.random.split(key, n))
+
+
+def finite_difference_gradient(key, objective: Callable, params, *, epsilon,
+                               scheme: str = "central", common_random_numbers: bool = True):
+    """∇J by finite differences along each of the D coordinates.
+
+    ``"forward"``: ĝₖ = (J(θ + εeₖ) − J(θ))/ε, D + 1 evaluations, bias ½εJ''ₖₖ + O(ε²);
+    ``"central"``: ĝₖ = (J(θ + εeₖ) − J(θ − εeₖ))/(2ε), 2D evaluations, bias O(ε²) (none
+    for a quadratic). With `common_random_numbers` every evaluation uses `key`;
+    otherwise each its own split of it.
+
+    Returns the gradient as a pytree shaped like `params`.
+    """
+    fn = "finite_difference_gradient"
+    _checks.one_of(scheme, ("forward", "central"), fn, "scheme")
+    flat, unravel = _flat(fn, params)
+    epsilon = _checks.scalar_above(epsilon, 0.0, fn, "epsilon", flat.dtype)
+    steps = epsilon * jnp.eye(flat.size, dtype=flat.dtype)
+    if scheme == "forward":
+        points = jnp.concatenate([flat[None], flat + steps])
+        values = _evaluate(fn, objective, _evaluation_keys(key, flat.size + 1,
+                                                          common_random_numbers), points, unravel)
+        return unravel((values[1:] - values[0]) / epsilon)
+    points = jnp.concatenate([flat + steps, flat - steps])
+    values = _evaluate(fn, objective, _evaluation_keys(key, 2 * flat.size,
+                                                      common_random_numbers), points, unravel)
+    return unravel((values[:flat.size] - values[flat.size:]) / (2 * epsilon))
+
+
+def spsa_gradient(key, objective: Callable, params, *, epsilon, num_directions: int = 1,
+                  common_random_numbers: bool = True):
+    """Simultaneous-perturbation (random-direction) finite differences, Spall (1992).
+
+    ĝₖ = mean over directions of (J(θ + εΔ) − J(θ − εΔ)) / (2εΔₖ), Δ with independent
+    ±1 entries: 2·`num_directions` evaluations whatever the dimension, unbiased for a
+    quadratic J. With `common_random_numbers` both evaluations of a direction share a
+    key (directions differ).
+    """
+    fn = "spsa_gradient"
+    flat, unravel = _flat(fn, params)
+    epsilon = _checks.scalar_above(epsilon, 0.0, fn, "epsilon", flat.dtype)
+    m = _checks.positive_int(num_directions, fn, "num_directions")
+    direction_key, eval_key = jax.random.split(key)
+    delta = jax.random.rademacher(direction_key, (m, flat.size), flat.dtype)
+    points = jnp.concatenate([flat + epsilon * delta, flat - epsilon * delta])
+    pair_keys = jax.random.split(eval_key, m)
+    keys = (jnp.concatenate([pair_keys, pair_keys]) if common_random_numbers
+            else jax.random.split(eval_key, 2 * m))
+    values = _evaluate(fn, objective, keys, points, unravel)
+    differences = (values[:m] - values[m:]) / (2 * epsilon)
+    return unravel(jnp.mean(differences[:, None] / delta, axis=0))
+
