@@ -144,13 +144,67 @@ class LinearActorCritic(nn.Module):
 NETWORKS = {"mlp": MLPActorCritic, "linear": LinearActorCritic}
 
 
+class LinearPolicy(nn.Module):
+    """π(·|s) alone from linear features [s, 1]: softmax logits or a Gaussian mean."""
+
+    action_dim: int
+    discrete: bool
+
+    @nn.compact
+    def __call__(self, obs) -> Head:
+        obs = obs.reshape(obs.shape[:-1] + (-1,)) if obs.ndim > 1 else obs
+        phi = jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
+        theta = self.param("theta", nn.initializers.zeros, (phi.shape[-1], self.action_dim))
+        out = phi @ theta
+        if self.discrete:
+            return Categorical(out)
+        log_std = self.param("log_std", nn.initializers.zeros, (self.action_dim,))
+        return DiagonalGaussian(out, jnp.broadcast_to(log_std, out.shape))
+
+
+class MLPPolicy(nn.Module):
+    """π(·|s) alone from an MLP (for derivative-free search, which needs no critic)."""
+
+    action_dim: int
+    discrete: bool
+    hidden: Sequence[int] = (16,)
+    activation: str = "tanh"
+
+    @nn.compact
+    def __call__(self, obs) -> Head:
+        obs = obs.reshape(obs.shape[:-1] + (-1,)) if obs.ndim > 1 else obs
+        features = _Torso(self.hidden, self.activation)(obs)
+        return _PolicyHead(self.action_dim, self.discrete)(features)
+
+
+def action_space_of(env, env_params) -> tuple[int, bool]:
+    """``(action_dim, discrete)``: the number of actions, or the size of a Box action."""
+    space = env.action_space(env_params)
+    discrete = isinstance(space, spaces.Discrete)
+    return (space.n if discrete else int(np.prod(space.shape))), discrete
+
+
+def policy_for_env(env, env_params, network: str, hidden: Sequence[int] = (16,),
+                   activation: str = "tanh") -> nn.Module:
+    """A policy-only module (``"linear"`` or ``"mlp"``) for `env`'s action space."""
+    action_dim, discrete = action_space_of(env, env_params)
+    if network == "linear":
+        return LinearPolicy(action_dim, discrete)
+    return MLPPolicy(action_dim, discrete, tuple(hidden), activation)
+
+
+def greedy(head: Head) -> jax.Array:
+    """The most likely action: argmax of the logits, or the Gaussian mean."""
+    if isinstance(head, Categorical):
+        return jnp.argmax(head.logits, axis=-1)
+    return head.mean
+
+
 def for_env(env, env_params, config) -> nn.Module:
     """The actor-critic `config` names (``network``, ``hidden``, ``activation``,
     ``shared_torso``) for `env`'s action space: categorical for Discrete, Gaussian
     for Box."""
-    space = env.action_space(env_params)
-    discrete = isinstance(space, spaces.Discrete)
-    action_dim = space.n if discrete else int(np.prod(space.shape))
+    action_dim, discrete = action_space_of(env, env_params)
     if config.network == "linear":
         return LinearActorCritic(action_dim, discrete)
     return MLPActorCritic(action_dim, discrete, config.hidden, config.activation,

@@ -1,0 +1,75 @@
+"""The cross-entropy method (Rubinstein 1999; Szita & Lőrincz 2006) as one compiled loop.
+
+Each generation samples `population_size` flat policy parameter vectors
+θᵢ ∼ N(μ, diag σ²), evaluates each on whole episodes (:mod:`pgjax.algos.population`),
+keeps the top `elite_fraction` by return and refits
+
+    μ ← α μ + (1 − α) mean(elite),   σ ← max(α σ + (1 − α) std(elite), σ_min)
+
+(pgjax.cem_refit: α = `smoothing`, σ_min = `noise_floor`, which keeps the search from
+collapsing onto a lucky elite). The policy it reports is the mean μ.
+
+    trainer = make_train(CEMConfig(), env, env_params)
+    state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 4))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.sharding import Mesh
+
+import pgjax
+from pgjax.algos import population, trainer
+
+
+@dataclasses.dataclass(frozen=True)
+class CEMConfig(population.SearchConfig):
+    """CEM settings on top of :class:`~pgjax.algos.population.SearchConfig`; the defaults
+    solve CartPole-v1 with a linear policy."""
+
+    elite_fraction: float = 0.2
+    initial_std: float = 1.0
+    smoothing: float = 0.0
+    noise_floor: float = 0.05
+
+    def __post_init__(self):
+        super().__post_init__()
+        trainer.check_fields(self, positive=("initial_std",), nonnegative=("noise_floor",))
+        trainer.check(0.0 < self.elite_fraction <= 1.0, self, "elite_fraction", "in (0, 1]")
+        trainer.check(0.0 <= self.smoothing < 1.0, self, "smoothing", "in [0, 1)")
+
+
+class CEMState(NamedTuple):
+    search: pgjax.CEMState  # μ and σ, flat [D]
+    key: jax.Array
+
+
+def make_train(config: CEMConfig, env, env_params, *, mesh: Mesh | None = None,
+               axis_name: str = "population") -> trainer.Trainer:
+    """A :class:`~pgjax.algos.trainer.Trainer` for CEM on `env`."""
+    problem = population.search_problem(config, env, env_params, mesh, axis_name)
+    num_generations = max(1, config.total_timesteps // problem.steps_per_generation)
+
+    def init(key):
+        init_key, key = jax.random.split(key)
+        mean = problem.init(init_key)
+        return CEMState(pgjax.CEMState(mean, jnp.full_like(mean, config.initial_std)), key)
+
+    def update(state: CEMState):
+        key, sample_key, eval_key, policy_key = jax.random.split(state.key, 4)
+        old = state.search
+        points, _ = pgjax.cem_population(sample_key, old.mean, old.std,
+                                         num_samples=config.population_size)
+        fitness = problem.evaluate(jax.random.split(eval_key, config.population_size), points)
+        search = pgjax.cem_refit(points, fitness, old, elite_fraction=config.elite_fraction,
+                                 smoothing=config.smoothing, noise_floor=config.noise_floor)
+        policy_return = problem.evaluate(policy_key[None], search.mean[None])[0]
+        metrics = {**population.generation_metrics(fitness, policy_return, config.num_episodes),
+                   "mean_std": jnp.mean(search.std)}
+        return CEMState(search, key), metrics
+
+    return trainer.Trainer(init, update, num_generations, problem.steps_per_generation)

@@ -1,0 +1,94 @@
+"""Evolution strategies (Salimans et al. 2017) as one compiled training loop.
+
+Each generation perturbs the policy's flat parameters θ with `population_size`
+Gaussian directions (antithetic pairs by default), evaluates every θ + σεᵢ on whole
+episodes of the environment (:mod:`pgjax.algos.population`, vmapped over members and
+episodes), and steps θ with optax's Adam along the ES estimate
+
+    ĝ = 1/(nσ) Σᵢ Fᵢ εᵢ   (pgjax.es_gradient_from_fitness)
+
+of the gradient of the Gaussian-smoothed return, with centred-rank fitness shaping and
+an optional L2 weight decay, as in the paper. No gradient of the policy or of the
+environment is ever taken: the policy may as well be non-differentiable.
+
+    trainer = make_train(ESConfig(), env, env_params)
+    state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 4))
+
+With a ``jax.sharding.Mesh`` (`mesh`), the population is evaluated sharded over its
+`axis_name` axis, each device simulating its share of the members.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax.sharding import Mesh
+
+import pgjax
+from pgjax.algos import population, trainer
+from pgjax.estimators import derivative_free
+
+
+@dataclasses.dataclass(frozen=True)
+class ESConfig(population.SearchConfig):
+    """ES settings on top of :class:`~pgjax.algos.population.SearchConfig`; the defaults
+    solve CartPole-v1 with a linear policy."""
+
+    sigma: float = 0.1
+    learning_rate: float = 0.05
+    weight_decay: float = 0.0
+    antithetic: bool = True
+    fitness_shaping: str = "centered_ranks"
+    common_random_numbers: bool = True
+
+    def __post_init__(self):
+        super().__post_init__()
+        trainer.check_fields(self, positive=("sigma", "learning_rate"),
+                             nonnegative=("weight_decay",),
+                             choices={"fitness_shaping": derivative_free.FITNESS_SHAPINGS})
+        trainer.check(not self.antithetic or self.population_size % 2 == 0, self,
+                      "population_size", "even with antithetic pairs")
+
+
+class ESState(NamedTuple):
+    params: jax.Array  # flat θ [D]
+    opt_state: optax.OptState
+    key: jax.Array
+
+
+def make_train(config: ESConfig, env, env_params, *, mesh: Mesh | None = None,
+               axis_name: str = "population") -> trainer.Trainer:
+    """A :class:`~pgjax.algos.trainer.Trainer` for ES on `env`."""
+    problem = population.search_problem(config, env, env_params, mesh, axis_name)
+    tx = optax.adamw(config.learning_rate, weight_decay=config.weight_decay)
+    num_generations = max(1, config.total_timesteps // problem.steps_per_generation)
+    n = config.population_size
+
+    def init(key):
+        init_key, key = jax.random.split(key)
+        params = problem.init(init_key)
+        return ESState(params, tx.init(params), key)
+
+    def update(state: ESState):
+        key, noise_key, eval_key, policy_key = jax.random.split(state.key, 4)
+        members = pgjax.es_population(noise_key, state.params, sigma=config.sigma,
+                                      num_samples=n, antithetic=config.antithetic)
+        if config.common_random_numbers and config.antithetic:
+            keys = jnp.repeat(jax.random.split(eval_key, n // 2), 2, axis=0)
+        else:
+            keys = jax.random.split(eval_key, n)
+        fitness = problem.evaluate(keys, members.points)
+        gradient = pgjax.es_gradient_from_fitness(members, fitness, sigma=config.sigma,
+                                                  fitness_shaping=config.fitness_shaping)
+        updates, opt_state = tx.update(-gradient, state.opt_state, state.params)  # ascent
+        params = optax.apply_updates(state.params, updates)
+        policy_return = problem.evaluate(policy_key[None], params[None])[0]
+        metrics = {**population.generation_metrics(fitness, policy_return, config.num_episodes),
+                   "grad_norm": jnp.linalg.norm(gradient)}
+        return ESState(params, opt_state, key), metrics
+
+    return trainer.Trainer(init, update, num_generations, problem.steps_per_generation)

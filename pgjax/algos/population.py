@@ -1,0 +1,163 @@
+"""Evaluating a population of policies on a gymnax environment, vmapped on device.
+
+The derivative-free loops (:mod:`pgjax.algos.es`, :mod:`pgjax.algos.cem`) need J(θᵢ)
+for hundreds or thousands of parameter vectors θᵢ at once. :func:`make_evaluate` builds
+``evaluate(key, points) -> returns``: for each member (a row of ``points``, the flat
+parameter vector) ``num_episodes`` episodes, each one ``lax.scan`` to the time limit
+with the rewards masked after the episode ends (gymnax auto-resets the env, the steps
+after the end are simulated and ignored), and the member's mean undiscounted return.
+Members and episodes are vmapped together, so each step of the scan is one batched
+policy evaluation and one batched env step over ``members × episodes``.
+
+Many devices: with a ``jax.sharding.Mesh``, the population axis of ``points`` is laid
+out across the mesh axis `axis_name` (``NamedSharding(mesh, P(axis_name))``), so each
+device simulates its own members; the result is the same as on one device, since every
+member's episodes depend only on its own key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from pgjax.algos import networks, rollout, trainer
+
+
+def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: int = 1,
+                  max_steps: int | None = None, deterministic: bool = True,
+                  mesh: Mesh | None = None, axis_name: str = "population") -> Callable:
+    """``evaluate(keys [M], points [M, D]) -> mean return per member [M]``.
+
+    Member i's episodes depend on ``keys[i]`` only (its initial states and any noise of
+    the env or the policy), so two members given the same key face the same episodes:
+    common random numbers, as antithetic ES pairs want.
+
+    Args:
+      env, env_params: a gymnax environment.
+      policy: a flax module mapping observations to a head (networks.policy_for_env).
+      unravel: flat parameter vector ``[D]`` -> the module's parameter pytree.
+      num_episodes: episodes per member, averaged.
+      max_steps: the episode length cap; defaults to the env's time limit.
+      deterministic: act greedily (argmax / Gaussian mean), the usual choice for ES and
+        CEM; otherwise sample from the policy.
+      mesh, axis_name: shard the population axis over this mesh axis.
+    """
+    num_steps = rollout.max_episode_steps(env_params, max_steps)
+    step_envs = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    fold_in = jax.vmap(jax.random.fold_in, in_axes=(0, None))
+
+    def act(points, obs, keys):
+        """Actions ``[M·E, ...]`` for observations ``[M, E, ...]``; `keys` ``[M·E]``."""
+        heads = jax.vmap(lambda p, o: policy.apply(unravel(p), o))(points, obs)
+        heads = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), heads)
+        if deterministic:
+            return networks.greedy(heads)
+        return jax.vmap(networks.sample)(keys, heads)
+
+    def evaluate(keys, points):
+        members = points.shape[0]
+        if keys.shape != (members,):
+            raise ValueError(f"evaluate: `keys` must be one key per member, shaped "
+                             f"({members},), got {keys.shape}")
+        if mesh is not None:
+            sharding = NamedSharding(mesh, P(axis_name))
+            points = jax.lax.with_sharding_constraint(points, sharding)
+            keys = jax.lax.with_sharding_constraint(keys, sharding)
+        batch = (members, num_episodes)
+        episode_keys = jax.vmap(lambda k: jax.random.split(k, num_episodes))(keys).reshape(-1)
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(episode_keys, env_params)
+
+        def as_batch(x):
+            return x.reshape(batch + x.shape[1:])
+
+        def step(carry, t):
+            obs, state, alive, total = carry
+            env_keys = fold_in(episode_keys, t + 1)
+            action_keys = None
+            if not deterministic:
+                env_keys, action_keys = jnp.moveaxis(jax.vmap(jax.random.split)(env_keys), 1, 0)
+            action = act(points, as_batch(obs), action_keys)
+            obs, state, reward, terminated, truncated, _ = step_envs(env_keys, state, action,
+                                                                     env_params)
+            total = total + jnp.where(alive, as_batch(reward), 0.0)
+            alive = alive & ~as_batch(terminated | truncated)
+            return (obs, state, alive, total), None
+
+        carry = (obs, state, jnp.ones(batch, bool), jnp.zeros(batch, jnp.float32))
+        (_, _, _, total), _ = jax.lax.scan(step, carry, jnp.arange(num_steps))
+        return jnp.mean(total, axis=1)
+
+    return evaluate
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchConfig:
+    """What the derivative-free loops share: the population, its episodes, the policy.
+
+    One generation simulates ``population_size × num_episodes × T`` env steps (T the
+    time limit or `max_episode_steps`), plus ``num_episodes × T`` for the evaluation of
+    the current policy itself, which the metrics report.
+    """
+
+    total_timesteps: int = 3_200_000
+    population_size: int = 64
+    num_episodes: int = 1
+    max_episode_steps: int | None = None
+    network: str = "linear"
+    hidden: tuple[int, ...] = (16,)
+    activation: str = "tanh"
+    deterministic: bool = True
+
+    def __post_init__(self):
+        trainer.check_fields(self, positive_ints=("total_timesteps", "population_size",
+                                                  "num_episodes"),
+                             choices={"network": ("linear", "mlp"),
+                                      "activation": ("tanh", "relu")})
+        trainer.check(self.max_episode_steps is None or (
+            isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1),
+            self, "max_episode_steps", "None or a positive int")
+
+
+class SearchProblem(NamedTuple):
+    """A policy for `env` as a flat vector, and the population evaluation of such vectors."""
+
+    init: Callable  # key -> flat initial parameters [D]
+    unravel: Callable  # [D] -> the policy's parameter pytree
+    evaluate: Callable  # (keys [M], points [M, D]) -> returns [M]
+    steps_per_generation: int
+
+
+def search_problem(config: SearchConfig, env, env_params, mesh: Mesh | None = None,
+                   axis_name: str = "population") -> SearchProblem:
+    policy = networks.policy_for_env(env, env_params, config.network, config.hidden,
+                                     config.activation)
+    example_obs = jnp.zeros(env.observation_space(env_params).shape, jnp.float32)
+    _, unravel = ravel_pytree(policy.init(jax.random.key(0), example_obs))
+
+    def init(key):
+        return ravel_pytree(policy.init(key, example_obs))[0]
+
+    evaluate = make_evaluate(env, env_params, policy, unravel,
+                             num_episodes=config.num_episodes,
+                             max_steps=config.max_episode_steps,
+                             deterministic=config.deterministic, mesh=mesh, axis_name=axis_name)
+    steps = rollout.max_episode_steps(env_params, config.max_episode_steps)
+    return SearchProblem(init, unravel, evaluate,
+                         config.population_size * config.num_episodes * steps)
+
+
+def generation_metrics(fitness: jax.Array, policy_return: jax.Array, num_episodes: int) -> dict:
+    """A generation's metrics: the current policy's return (``episode_return``, as the
+    other loops report it) and the population's spread."""
+    return {"episode_return": policy_return,
+            "episodes": jnp.float32(num_episodes),
+            "population_mean_return": jnp.mean(fitness),
+            "population_max_return": jnp.max(fitness),
+            "population_std_return": jnp.std(fitness)}

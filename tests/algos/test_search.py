@@ -1,0 +1,143 @@
+"""Population evaluation, ES and CEM loops: a plain loop reference, learning, sharding."""
+
+import functools
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+import pgjax
+from pgjax.algos import cem, es, networks, population
+
+BANDIT = dict(context_probs=[0.5, 0.5], mean_rewards=[[0.0, 1.0], [1.0, 0.0]])
+
+
+def _cartpole_problem(num_episodes=2, max_steps=40):
+    env, params = pgjax.envs.make("CartPole-v1")
+    policy = networks.policy_for_env(env, params, "linear")
+    _, unravel = ravel_pytree(policy.init(jax.random.key(0), jnp.zeros(4)))
+    evaluate = population.make_evaluate(env, params, policy, unravel, num_episodes=num_episodes,
+                                        max_steps=max_steps)
+    return env, params, policy, unravel, evaluate
+
+
+def _loop_return(env, params, policy, unravel, point, key, num_episodes, max_steps):
+    """The same episodes one step at a time in Python: the key derivation the evaluation
+    documents, greedy actions, rewards summed until the episode ends."""
+    totals = []
+    for episode_key in jax.random.split(key, num_episodes):
+        obs, state = env.reset(episode_key, params)
+        total = 0.0
+        for t in range(max_steps):
+            logits = policy.apply(unravel(point), obs).logits
+            action = int(np.argmax(np.asarray(logits)))
+            obs, state, reward, terminated, truncated, _ = env.step(
+                jax.random.fold_in(episode_key, t + 1), state, action, params)
+            total += float(reward)
+            if terminated or truncated:
+                break
+        totals.append(total)
+    return np.mean(totals)
+
+
+def test_population_returns_equal_a_plain_loop_over_each_members_episodes():
+    env, params, policy, unravel, evaluate = _cartpole_problem()
+    balancing = np.zeros((5, 2), np.float32)
+    balancing[2:4, 1] = 1.0  # push right when the pole leans or turns right
+    points = jnp.stack([jnp.asarray(balancing.reshape(-1)), jnp.zeros(10),
+                        jax.random.normal(jax.random.key(1), (10,))])
+    keys = jax.random.split(jax.random.key(2), 3)
+    returns = jax.jit(evaluate)(keys, points)
+    expected = [_loop_return(env, params, policy, unravel, points[i], keys[i], 2, 40)
+                for i in range(3)]
+    np.testing.assert_allclose(returns, expected)
+    assert len(set(expected)) > 1  # the members really differ
+
+
+def test_a_member_depends_on_its_own_key_only():
+    *_, evaluate = _cartpole_problem()
+    points = jax.random.normal(jax.random.key(1), (4, 10))
+    keys = jax.random.split(jax.random.key(2), 4)
+    same = jnp.stack([keys[0], keys[0], keys[2], keys[3]])
+    returns = np.asarray(jax.jit(evaluate)(keys, points))
+    again = np.asarray(jax.jit(evaluate)(same, jnp.stack([points[0], points[0], points[2],
+                                                          points[3]])))
+    np.testing.assert_allclose(again, [returns[0], returns[0], returns[2], returns[3]])
+
+
+@functools.cache
+def _bandit_run(name):
+    env, params = pgjax.envs.make("OneStepMDP", **BANDIT)
+    config = {
+        "es": es.ESConfig(total_timesteps=30 * 16 * 4 * 2, population_size=16, num_episodes=4,
+                          sigma=0.5, learning_rate=0.2),
+        "cem": cem.CEMConfig(total_timesteps=30 * 16 * 4 * 2, population_size=16,
+                             num_episodes=4),
+    }[name]
+    module = {"es": es, "cem": cem}[name]
+    trainer = module.make_train(config, env, params)
+    return jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 2))
+
+
+@pytest.mark.parametrize("name", ["es", "cem"])
+def test_two_seeds_under_jit_vmap_learn_both_contexts_of_a_bandit(name):
+    _, metrics = _bandit_run(name)
+    for key, values in metrics.items():
+        assert np.isfinite(np.asarray(values)).all(), key
+    returns = np.asarray(metrics["episode_return"])
+    assert returns.shape == (2, 30)
+    # the greedy policy gets reward 1 only if it picks the right arm in both contexts
+    np.testing.assert_allclose(returns[:, -5:], 1.0)
+    assert returns[:, 0].mean() < 1.0
+
+
+@pytest.mark.parametrize("config, field", [
+    (lambda: es.ESConfig(population_size=7), "population_size"),
+    (lambda: es.ESConfig(sigma=0.0), "sigma"),
+    (lambda: es.ESConfig(fitness_shaping="ranks"), "fitness_shaping"),
+    (lambda: cem.CEMConfig(elite_fraction=0.0), "elite_fraction"),
+    (lambda: cem.CEMConfig(smoothing=1.0), "smoothing"),
+    (lambda: cem.CEMConfig(network="cnn"), "network"),
+    (lambda: cem.CEMConfig(max_episode_steps=0), "max_episode_steps"),
+])
+def test_bad_config_values_name_the_field(config, field):
+    with pytest.raises(ValueError, match=field):
+        config()
+
+
+SHARDED = textwrap.dedent(
+    """
+    import jax, numpy as np
+    import pgjax
+    from jax.sharding import Mesh
+    from pgjax.algos import es
+
+    assert len(jax.devices()) == 4
+    env, params = pgjax.envs.make("CartPole-v1")
+    mesh = Mesh(np.array(jax.devices()), ("population",))
+    config = es.ESConfig(total_timesteps=3 * 16 * 50, population_size=16, max_episode_steps=50)
+    keys = jax.random.split(jax.random.key(0), 2)
+    plain = jax.jit(jax.vmap(es.make_train(config, env, params)))(keys)
+    sharded = jax.jit(jax.vmap(es.make_train(config, env, params, mesh=mesh))).lower(keys)
+    sharded = sharded.compile()
+    assert "num_partitions=4" in sharded.as_text()  # really split across the devices
+    for a, b in zip(jax.tree.leaves(plain[1]), jax.tree.leaves(sharded(keys)[1])):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    assert np.asarray(plain[1]["population_max_return"]).max() > 0
+    print("equal")
+    """
+)
+
+
+def test_population_sharded_over_four_devices_equals_one_device():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("equal")
