@@ -24,7 +24,7 @@ import numpy as np
 from estimators import machine  # benchmarks/ is on sys.path when run as a script
 
 import pgjax
-from pgjax.algos import a2c, ppo
+from pgjax.algos import a2c, cem, es, ppo
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +46,9 @@ TASKS = {
         "Pendulum-v1", -300.0, 7,
     ),
     "a2c-cartpole": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 7),
+    # derivative-free, linear policy; env steps count every simulated step of the population
+    "es-cartpole": Task(es, es.ESConfig(), "CartPole-v1", 475.0, 7),
+    "cem-cartpole": Task(cem, cem.CEMConfig(), "CartPole-v1", 475.0, 7),
 }
 
 

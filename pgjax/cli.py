@@ -27,12 +27,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import pgjax
-from pgjax.algos import a2c, checkpoint, ppo, progress
+from pgjax.algos import a2c, cem, checkpoint, es, ppo, progress
 
 # name -> (config dataclass, make_train(config, env, env_params) -> Trainer)
 ALGORITHMS = {
     "ppo": (ppo.PPOConfig, ppo.make_train),
     "a2c": (a2c.A2CConfig, a2c.make_train),
+    "es": (es.ESConfig, es.make_train),
+    "cem": (cem.CEMConfig, cem.make_train),
 }
 SEED_AXIS = "seeds"
 PROGRESS_REPORTS = 10  # per run, about
