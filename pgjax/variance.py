@@ -1,0 +1,180 @@
+"""Comparing gradient estimators: bias, variance, signal-to-noise and alignment, with errors.
+
+An estimator is a function ``estimate(key, θ, n) -> gradient pytree`` built from n
+episodes (or n state-action samples); `n` is a static Python int. :func:`compare` draws
+``repeats`` independent estimates of each estimator at each sample size n — vmapped over
+the repeats and jitted — and summarises them against a reference gradient g* (exact,
+from :mod:`pgjax.exact`, or a very-large-sample mean):
+
+=====================  =====================================================================
+``mean``               ḡ = (1/R) Σᵣ gᵣ, per component
+``bias``, ``bias_norm``  ḡ − g* and ‖ḡ − g*‖
+``variance``           per-component sample variance (1/(R − 1)) Σᵣ (gᵣ − ḡ)²
+``trace``              tr Cov[g] = Σₖ varianceₖ = E‖g − E g‖²
+``snr``                ‖ḡ‖ / √tr Cov[g] — the signal-to-noise ratio of Roberts & Tedrake
+                       (2009), the mean's length in units of the noise
+``cosine``             mean over repeats of cos(gᵣ, g*) — Ilyas et al. (2020), "A Closer
+                       Look at Deep Policy Gradients"
+``cosine_between``     mean over pairs r ≠ r′ of cos(gᵣ, gᵣ′): how well two independent
+                       estimates agree, needing no reference
+``mse``                (1/R) Σᵣ ‖gᵣ − g*‖² = ‖bias‖² + trace (up to the 1/R vs 1/(R−1))
+=====================  =====================================================================
+
+Every scalar and per-component figure comes with a standard error (``<name>_se``): from
+the sample itself where the statistic is a mean over repeats (cosine, trace, mse), and
+otherwise by the bootstrap over repeats (``bootstrap`` resamples with a fixed key).
+Without a reference the reference-based figures are omitted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+__all__ = ["compare", "estimate_repeats", "large_sample_reference", "statistics"]
+
+_TINY = 1e-30
+
+
+def _cosine_rows(a: jax.Array, b: jax.Array) -> jax.Array:
+    """cos between each row of `a` and the vector (or matching row of) `b`."""
+    dot = jnp.sum(a * b, axis=-1)
+    norms = jnp.linalg.norm(a, axis=-1) * jnp.linalg.norm(b, axis=-1)
+    return dot / jnp.maximum(norms, _TINY)
+
+
+def _point_statistics(estimates: jax.Array, reference: jax.Array | None) -> dict:
+    """The statistics of one set of repeats ``[R, D]`` (no errors)."""
+    r = estimates.shape[0]
+    mean = jnp.mean(estimates, axis=0)
+    centred = estimates - mean
+    variance = jnp.sum(centred**2, axis=0) / (r - 1)
+    trace = jnp.sum(variance)
+    units = estimates / jnp.maximum(jnp.linalg.norm(estimates, axis=1, keepdims=True), _TINY)
+    summed = jnp.sum(units, axis=0)
+    out = {
+        "mean": mean,
+        "variance": variance,
+        "trace": trace,
+        "snr": jnp.linalg.norm(mean) / jnp.sqrt(jnp.maximum(trace, _TINY)),
+        "cosine_between": (summed @ summed - jnp.sum(units * units)) / (r * (r - 1)),
+    }
+    if reference is not None:
+        bias = mean - reference
+        out.update(
+            bias=bias,
+            bias_norm=jnp.linalg.norm(bias),
+            cosine=jnp.mean(_cosine_rows(estimates, reference)),
+            mse=jnp.mean(jnp.sum((estimates - reference) ** 2, axis=1)),
+        )
+    return out
+
+
+def statistics(estimates, reference=None, *, bootstrap: int = 200,
+               key: jax.Array | None = None) -> dict:
+    """Every figure of the module table, and its standard error, from repeats ``[R, D]``.
+
+    Args:
+      estimates: R ≥ 2 independent estimates, flat ``[R, D]``.
+      reference: optional g*, ``[D]``.
+      bootstrap: resamples for the bootstrap errors.
+      key: the bootstrap's PRNG key (fixed by default, so reports are reproducible).
+
+    Returns:
+      A dict of arrays: each statistic, and ``<name>_se`` for each.
+    """
+    estimates = jnp.asarray(estimates)
+    if estimates.ndim != 2 or estimates.shape[0] < 2:
+        raise ValueError(f"statistics: `estimates` must be [R, D] with R ≥ 2 repeats, got "
+                         f"shape {estimates.shape}")
+    if not jnp.issubdtype(estimates.dtype, jnp.floating):
+        raise TypeError(f"statistics: `estimates` must be floating, got {estimates.dtype}")
+    if reference is not None:
+        reference = jnp.asarray(reference, estimates.dtype)
+        if reference.shape != estimates.shape[1:]:
+            raise ValueError(f"statistics: `reference` must be shaped [D] = "
+                             f"{estimates.shape[1:]}, got {reference.shape}")
+    r = estimates.shape[0]
+    out = _point_statistics(estimates, reference)
+    key = jax.random.key(0) if key is None else key
+    resamples = jax.random.randint(key, (bootstrap, r), 0, r)
+    boot = jax.vmap(lambda idx: _point_statistics(estimates[idx], reference))(resamples)
+    for name, values in boot.items():
+        out[f"{name}_se"] = jnp.std(values, axis=0, ddof=1)
+    # means over repeats: the plain standard error of a mean is exact and cheaper
+    out["mean_se"] = jnp.std(estimates, axis=0, ddof=1) / np.sqrt(r)
+    centred_sq = jnp.sum((estimates - out["mean"]) ** 2, axis=1)
+    out["trace_se"] = jnp.std(centred_sq, ddof=1) / np.sqrt(r)
+    if reference is not None:
+        out["bias_se"] = out["mean_se"]
+        out["cosine_se"] = jnp.std(_cosine_rows(estimates, reference), ddof=1) / np.sqrt(r)
+        out["mse_se"] = jnp.std(jnp.sum((estimates - reference) ** 2, axis=1), ddof=1) / np.sqrt(r)
+    return out
+
+
+def estimate_repeats(estimate: Callable, params, num_samples: int, repeats: int,
+                     key: jax.Array) -> jax.Array:
+    """``[repeats, D]``: independent flat estimates ``estimate(keyᵣ, θ, n)``, vmapped, jitted."""
+    flat_params, _ = ravel_pytree(params)
+
+    def one(k):
+        flat, _ = ravel_pytree(estimate(k, params, num_samples))
+        if flat.shape != flat_params.shape:
+            raise ValueError(
+                f"an estimator returned {flat.size} gradient components for "
+                f"{flat_params.size} parameters; it must return a pytree shaped like θ"
+            )
+        return flat
+
+    return jax.jit(jax.vmap(one))(jax.random.split(key, repeats))
+
+
+def large_sample_reference(estimate: Callable, params, *, num_samples: int, repeats: int,
+                           key: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(mean, standard error)`` of `repeats` estimates from `num_samples` samples each.
+
+    With an unbiased estimator this is the reference of Ilyas et al. (2020) for
+    environments without an exact gradient: the mean of repeats × num_samples samples
+    (millions), flat ``[D]``. Its standard error says how far from the truth it may be.
+    """
+    estimates = estimate_repeats(estimate, params, num_samples, repeats, key)
+    return (jnp.mean(estimates, axis=0),
+            jnp.std(estimates, axis=0, ddof=1) / np.sqrt(repeats))
+
+
+def compare(estimators: Mapping[str, Callable], params, *, num_samples: int | Sequence[int],
+            repeats: int, key: jax.Array, reference=None, bootstrap: int = 200) -> dict:
+    """Statistics of every estimator at every sample size.
+
+    Args:
+      estimators: name -> ``estimate(key, θ, n) -> gradient pytree``.
+      params: θ, the point where the gradients are compared.
+      num_samples: one n or several (a curve over sample sizes).
+      repeats: R independent estimates per estimator and n.
+      key: PRNG key; every estimator gets the same repeat keys (common random numbers,
+        so differences between estimators are not sampling luck of different keys).
+      reference: optional g* as a pytree like θ (or flat ``[D]``).
+      bootstrap: resamples for the bootstrap errors.
+
+    Returns:
+      ``{name: {"num_samples": [n…], "<statistic>": [value at each n], …}}`` with numpy
+      arrays, the per-n values stacked along the first axis.
+    """
+    sizes = [num_samples] if isinstance(num_samples, int) else list(num_samples)
+    if not sizes or any(not isinstance(n, int) or n < 1 for n in sizes):
+        raise ValueError(f"compare: `num_samples` must be positive ints, got {num_samples!r}")
+    if repeats < 2:
+        raise ValueError(f"compare: `repeats` must be at least 2, got {repeats}")
+    flat_reference = None if reference is None else ravel_pytree(reference)[0]
+    report = {}
+    for name, estimate in estimators.items():
+        rows = [statistics(estimate_repeats(estimate, params, n, repeats, key),
+                           flat_reference, bootstrap=bootstrap) for n in sizes]
+        report[name] = {"num_samples": np.asarray(sizes),
+                        **{stat: np.stack([np.asarray(row[stat]) for row in rows])
+                           for stat in rows[0]}}
+    return report

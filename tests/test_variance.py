@@ -1,0 +1,125 @@
+"""pgjax.variance's statistics on synthetic Gaussian "estimators" with known moments.
+
+estimate(key, θ, n) = μ + L z / √n with z ∼ N(0, I): mean μ, covariance Σ = LLᵀ/n. Each
+statistic is checked against its closed form (or, for the cosines, a numpy Monte Carlo
+of 10⁶ draws) within a few of the standard errors the tool itself reports.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pgjax import variance
+
+MU = np.array([1.0, -0.5, 0.25, 2.0], np.float32)
+L = np.array([[1.0, 0.0, 0.0, 0.0], [0.5, 0.8, 0.0, 0.0], [0.0, -0.3, 0.6, 0.0],
+              [0.2, 0.0, 0.4, 1.5]], np.float32)
+REPEATS = 4000
+Z = 5.0
+
+
+def gaussian_estimator(key, params, n):
+    del params
+    z = jax.random.normal(key, (4,))
+    return {"g": jnp.asarray(MU) + jnp.asarray(L) @ z / np.sqrt(n)}
+
+
+PARAMS = {"g": jnp.zeros(4)}
+
+
+@functools.cache
+def report():
+    reference = {"g": jnp.asarray(MU)}
+    return variance.compare({"gauss": gaussian_estimator}, PARAMS, num_samples=[1, 4],
+                            repeats=REPEATS, key=jax.random.key(0), reference=reference)
+
+
+def sigma(n):
+    return L @ L.T / n
+
+
+def test_mean_variance_and_trace_match_the_known_moments():
+    r = report()["gauss"]
+    for i, n in enumerate((1, 4)):
+        assert np.all(np.abs(r["mean"][i] - MU) <= Z * r["mean_se"][i])
+        assert np.all(np.abs(r["variance"][i] - np.diag(sigma(n))) <= Z * r["variance_se"][i])
+        assert abs(r["trace"][i] - np.trace(sigma(n))) <= Z * r["trace_se"][i]
+
+
+def test_trace_standard_error_matches_its_gaussian_closed_form():
+    # Var ‖g − μ‖² = 2 tr(Σ²) for a Gaussian: SE = √(2 tr Σ² / R)
+    r = report()["gauss"]
+    expected = np.sqrt(2 * np.trace(sigma(1) @ sigma(1)) / REPEATS)
+    np.testing.assert_allclose(r["trace_se"][0], expected, rtol=0.15)
+
+
+def test_variance_falls_as_one_over_n_over_the_curve():
+    r = report()["gauss"]
+    np.testing.assert_array_equal(r["num_samples"], [1, 4])
+    ratio = r["trace"][0] / r["trace"][1]
+    assert abs(ratio - 4) <= Z * 4 * np.hypot(r["trace_se"][0] / r["trace"][0],
+                                              r["trace_se"][1] / r["trace"][1])
+
+
+def test_bias_is_zero_for_the_true_mean_and_the_shift_otherwise():
+    unbiased = report()["gauss"]
+    assert np.all(np.abs(unbiased["bias"]) <= Z * unbiased["bias_se"])
+    shift = np.array([0.3, 0.0, -0.4, 0.0], np.float32)
+    shifted = variance.compare({"gauss": gaussian_estimator}, PARAMS, num_samples=4,
+                               repeats=REPEATS, key=jax.random.key(0),
+                               reference={"g": jnp.asarray(MU + shift)})["gauss"]
+    assert abs(shifted["bias_norm"][0] - np.linalg.norm(shift)) <= Z * shifted["bias_norm_se"][0]
+    # mse = ‖bias‖² + trace (up to R/(R−1))
+    np.testing.assert_allclose(shifted["mse"][0], np.linalg.norm(shift) ** 2 + np.trace(sigma(4)),
+                               rtol=Z * shifted["mse_se"][0] / shifted["mse"][0])
+
+
+def test_snr_matches_its_definition():
+    r = report()["gauss"]
+    for i, n in enumerate((1, 4)):
+        expected = np.linalg.norm(MU) / np.sqrt(np.trace(sigma(n)))
+        assert abs(r["snr"][i] - expected) <= Z * r["snr_se"][i]
+
+
+@pytest.mark.parametrize("index, n", [(0, 1), (1, 4)])
+def test_cosines_match_a_large_monte_carlo(index, n):
+    rng = np.random.default_rng(1)
+    draws = MU + rng.normal(size=(1_000_000, 4)) @ L.T / np.sqrt(n)
+    units = draws / np.linalg.norm(draws, axis=1, keepdims=True)
+    to_reference = np.mean(units @ (MU / np.linalg.norm(MU)))
+    between = np.sum(np.mean(units, axis=0) ** 2)  # E[u]·E[u'] for independent pairs
+    r = report()["gauss"]
+    assert abs(r["cosine"][index] - to_reference) <= Z * r["cosine_se"][index]
+    assert abs(r["cosine_between"][index] - between) <= Z * r["cosine_between_se"][index]
+
+
+def test_without_a_reference_only_reference_free_figures_are_given():
+    r = variance.compare({"gauss": gaussian_estimator}, PARAMS, num_samples=2, repeats=50,
+                         key=jax.random.key(0))["gauss"]
+    assert "bias" not in r and "cosine" not in r
+    assert {"mean", "trace", "snr", "cosine_between", "trace_se"} <= set(r)
+
+
+def test_large_sample_reference_is_the_mean_with_its_error():
+    mean, se = variance.large_sample_reference(gaussian_estimator, PARAMS, num_samples=100,
+                                               repeats=1000, key=jax.random.key(3))
+    assert np.all(np.abs(np.asarray(mean) - MU) <= Z * np.asarray(se))
+    np.testing.assert_allclose(se, np.sqrt(np.diag(sigma(100)) / 1000), rtol=0.15)
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda: variance.statistics(np.zeros((1, 3), np.float32)), "R ≥ 2"),
+    (lambda: variance.statistics(np.zeros((5, 3), np.float32), np.zeros(2)), "reference"),
+    (lambda: variance.compare({"g": gaussian_estimator}, PARAMS, num_samples=0, repeats=10,
+                              key=jax.random.key(0)), "num_samples"),
+    (lambda: variance.compare({"g": gaussian_estimator}, PARAMS, num_samples=2, repeats=1,
+                              key=jax.random.key(0)), "repeats"),
+    (lambda: variance.compare({"g": lambda k, p, n: jnp.zeros(3)}, PARAMS, num_samples=2,
+                              repeats=3, key=jax.random.key(0)), "shaped like"),
+])
+def test_bad_arguments_are_named(call, message):
+    with pytest.raises((ValueError, TypeError), match=message):
+        call()
