@@ -39,6 +39,7 @@ class Transition(NamedTuple):
     log_prob: jax.Array  # log π_old(aₜ|sₜ) under the policy that acted
     value: jax.Array  # V(sₜ)
     next_value: jax.Array  # V(sₜ₊₁) of the true successor
+    next_obs: jax.Array  # sₜ₊₁ itself: gymnax's final observation where an episode ended
 
 
 class EnvState(NamedTuple):
@@ -123,7 +124,7 @@ def make_rollout(
         head, value = apply_fn(params, obs)
         _, next_value = apply_fn(params, final_obs)  # the unused head is compiled away
         transitions = Transition(obs, action, reward, terminated, truncated,
-                                 networks.log_prob(head, action), value, next_value)
+                                 networks.log_prob(head, action), value, next_value, final_obs)
         stats = EpisodeStats(
             return_sum=jnp.sum(ended_returns),
             length_sum=jnp.sum(ended_lengths).astype(jnp.float32),
