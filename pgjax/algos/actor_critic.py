@@ -1,0 +1,307 @@
+"""The lectures' actor-critic family — QAC, advantage and TD actor-critic — as one loop.
+
+Every variant follows ∇θJ ≈ mean over the batch of Ψₜ ∇θ log πθ(aₜ|sₜ) with the actor
+weight Ψₜ chosen by ``actor_weight`` (Sutton et al. 1999; the lectures' "Q Actor-Critic",
+"Advantage Actor-Critic", "TD Actor-Critic"):
+
+- ``"q"`` (QAC): Ψₜ = Q_w(sₜ, aₜ), a linear critic Q_w(s, a) = φ(s, a)ᵀw on the features
+  φ(s, a) = e_a ⊗ [s, 1] of :class:`~pgjax.algos.networks.LinearActorCritic`'s policy;
+- ``"advantage"``: Ψₜ = Q_w(sₜ, aₜ) − V(sₜ), separate Q and V critics;
+- ``"td_error"``: Ψₜ = yₜ − V(sₜ) with the V critic's own target yₜ, one critic only. For
+  TD(0) targets this is δₜ = rₜ + γV(sₜ₊₁) − V(sₜ), an unbiased sample of A^π(sₜ, aₜ)
+  when V = V^π; for k-step targets the k-step advantage, for Monte-Carlo Gₜ − V(sₜ).
+
+The critics learn from the targets of ``critic_target`` (the lectures' "critic at
+different time-scales"): ``"td0"`` yₜ = rₜ + γ X(sₜ₊₁), ``"n_step"`` the k-step return
+Σᵢ<ₖ γⁱ rₜ₊ᵢ + γᵏ X(sₜ₊ₖ), ``"mc"`` the return Gₜ of a whole episode, where X is V(s) for
+the V critic and Q_w(s, a') for the Q critic, a' the action taken next (SARSA). A linear
+critic takes the semi-gradient step κ ← κ + β · mean_t (yₜ − ψₜᵀκ) ψₜ
+(:func:`pgjax.linear_critic_update`; with these targets it is exactly
+``linear_td0_update`` / ``linear_n_step_update`` / ``linear_mc_update``). The lectures'
+Algorithm 3 writes w ← w − βδψ; the TD step that reduces the error is w ← w + βδφ, as here.
+V is either linear, V_κ(s) = [s, 1]ᵀκ (``value_critic="linear"``), or the network's value
+head regressed on yₜ by the actor's optimiser (``"model"``, weight ``vf_coef``).
+
+Online (``num_steps = 1``) is the textbook one-step actor-critic: every env acts once,
+then critic and actor update from that step. Batch (``num_steps > 1``) updates once from a
+rollout of ``num_steps`` steps per env; with ``critic_target="mc"`` the rollout is one whole
+episode per env (:func:`~pgjax.algos.rollout.make_episode_rollout`, ``num_steps`` capping
+its length), so Monte-Carlo cannot be online. Actor and critics are evaluated at the
+incoming parameters (the critic's update does not feed this update's actor weight). The
+actor steps with Adam (``learning_rate``), the linear critics with plain SGD
+(``critic_learning_rate`` β).
+
+Truncation: at a time-limit cut every target bootstraps from the true final observation
+s_final (gymnax's ``final_observation``), for Q with Q_w(s_final, a'), a' ∼ π(·|s_final)
+sampled from the current policy — the action the agent would have taken there. The same
+fresh sample stands in for the next action at the rollout's last step (in online mode:
+every step), where the action taken next is not yet known; elsewhere a' is the action the
+rollout took. A termination bootstraps nothing.
+
+On CartPole-v1 (1M steps, 16 envs online, Adam 1e-3, β = 0.01, 4 seeds): QAC with the
+linear policy and linear Q reaches a return of ≈ 57 and plateaus (random: 22); TD
+actor-critic with a one-layer MLP and its V head reaches 500; with the linear V critic
+TD(0) does not learn at all (V is nearly even in s, so δ credits only the action just
+before a failure), k = 16-step targets in batches of 32 reach ≈ 190 (≈ 250 after 3M).
+Separate linear Q and V critics (``"advantage"``) did not learn online with TD(0), or
+collapsed to one action with a slower critic — plausibly because the Q of the action
+taken more often is fitted faster, so the early Q_w − V_κ favours it; with k = 16-step
+targets in batches of 32 they reach ≈ 54, like QAC.
+
+References: the course notes, week 5 "Policy Optimization I: Policy Gradient and
+Actor-Critic" ("Action-Value Actor-Critic" with Algorithm 3 "Simple QAC", "Advantage
+Actor-Critic", "Critic/Actors at Different Time-Scales");
+Sutton & Barto (2018), 13.5; Sutton, McAllester, Singh & Mansour (1999).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from gymnax.environments import spaces
+
+import pgjax
+from pgjax.algos import networks, rollout, trainer
+
+ACTOR_WEIGHTS = ("q", "advantage", "td_error")
+CRITIC_TARGETS = ("td0", "n_step", "mc")
+VALUE_CRITICS = ("linear", "model")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActorCriticVariantConfig(trainer.ActorCriticConfig):
+    """Which actor weight, critic targets and update schedule (module docstring).
+
+    ``num_steps = 1`` is online, larger is batch; with ``critic_target="mc"``
+    ``num_steps`` caps the whole-episode rollout (the env's time limit if smaller).
+    ``shared_torso`` (for ``network="mlp"``) and ``vf_coef`` (for ``value_critic="model"``)
+    keep their base-class meanings, ``gae_lambda`` is unused; ``n`` is the k of
+    ``critic_target="n_step"``. The defaults are the online TD actor-critic with a
+    one-layer MLP and its V head, which reaches 500 on CartPole-v1 within 1M steps (4 of 4
+    seeds); (64, 64) layers collapsed on 2 of 4.
+    """
+
+    actor_weight: str = "td_error"
+    critic_target: str = "td0"
+    n: int = 5
+    value_critic: str = "model"
+    critic_learning_rate: float = 0.01
+    num_envs: int = 16
+    num_steps: int = 1
+    learning_rate: float = 1e-3
+    anneal_lr: bool = False
+    ent_coef: float = 0.0
+    max_grad_norm: float = 1.0
+    normalize_advantages: bool = False
+    hidden: tuple[int, ...] = (32,)
+
+    def __post_init__(self):
+        super().__post_init__()
+        trainer.check_fields(
+            self, positive_ints=("n",), positive=("critic_learning_rate",),
+            choices={"actor_weight": ACTOR_WEIGHTS, "critic_target": CRITIC_TARGETS,
+                     "value_critic": VALUE_CRITICS},
+        )
+        trainer.check(not (self.online and self.critic_target == "mc"), self, "critic_target",
+                      "'td0' or 'n_step' online (num_steps = 1): Monte-Carlo targets need "
+                      "whole episodes, set num_steps to the episode length for batch MC")
+        trainer.check(not (self.online and self.critic_target == "n_step" and self.n > 1), self,
+                      "n", "1 online (num_steps = 1): a one-step rollout has no k-step "
+                      "returns, use batch mode (num_steps > 1)")
+
+    @property
+    def online(self) -> bool:
+        return self.num_steps == 1
+
+    @property
+    def uses_q(self) -> bool:
+        return self.actor_weight in ("q", "advantage")
+
+    @property
+    def uses_v(self) -> bool:
+        return self.actor_weight in ("advantage", "td_error")
+
+
+class ActorCriticVariantState(NamedTuple):
+    """The actor's parameters and optimiser, the linear critics' weights, the envs."""
+
+    params: Any
+    opt_state: Any
+    critics: dict  # "q": w [A·(d+1)], "v": κ [d+1] — those the config uses
+    env: rollout.EnvState
+    key: jax.Array
+
+
+def state_features(obs: jax.Array) -> jax.Array:
+    """ψ(s) = [s, 1], ``[*batch, d + 1]``."""
+    return jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
+
+
+def action_features(psi: jax.Array, actions: jax.Array, num_actions: int) -> jax.Array:
+    """φ(s, a) = e_a ⊗ ψ(s), ``[*batch, (d + 1)·A]`` in the order of LinearActorCritic's θ
+    flattened: φ(s, a)ᵀw = ψ(s)ᵀ W[:, a] for W = w reshaped to ``[d + 1, A]``."""
+    one_hot = jax.nn.one_hot(actions, num_actions, dtype=psi.dtype)
+    return (psi[..., :, None] * one_hot[..., None, :]).reshape(psi.shape[:-1] + (-1,))
+
+
+def next_actions(actions: jax.Array, terminated: jax.Array, truncated: jax.Array,
+                 sampled: jax.Array) -> jax.Array:
+    """a'ₜ for Q_w(sₜ₊₁, a'ₜ): the action taken at t + 1 inside an episode, else `sampled`.
+
+    ``[T, N]``. Where the episode ends at t, aₜ₊₁ belongs to the next episode's first
+    state, and at the last step it is not in the batch: there a'ₜ is `sampled`, drawn
+    from π(·|sₜ₊₁) at the true successor (a termination ignores it).
+    """
+    done = terminated | truncated
+    taken = jnp.concatenate([actions[1:], sampled[-1:]], axis=0)
+    inside = jnp.concatenate([~done[:-1], jnp.zeros_like(done[-1:])], axis=0)
+    return jnp.where(inside, taken, sampled)
+
+
+def critic_targets(config: ActorCriticVariantConfig, tr: rollout.Transition,
+                   next_values: jax.Array) -> jax.Array:
+    """yₜ of ``config.critic_target`` from X(sₜ₊₁) of the true successors, ``[T, N]``."""
+    if config.critic_target == "mc":
+        return pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, config.gamma,
+                                        next_values)
+    n = config.n if config.critic_target == "n_step" else 1
+    return pgjax.n_step_returns(tr.reward, next_values, tr.terminated, tr.truncated,
+                                config.gamma, n)
+
+
+def linear_v_step(config: ActorCriticVariantConfig, kappa: jax.Array, tr: rollout.Transition,
+                  mask: jax.Array):
+    """The V critic's step κ ← κ + β · mean (yₜ − ψ(sₜ)ᵀκ) ψ(sₜ): ``(κ', V(sₜ), yₜ)``.
+
+    """
+    psi = state_features(tr.obs)
+    values = psi @ kappa
+    targets = critic_targets(config, tr, state_features(tr.next_obs) @ kappa)
+    new = pgjax.linear_critic_update(kappa, psi, targets, step_size=config.critic_learning_rate,
+                                     mask=mask)
+    return new, values, targets
+
+
+def linear_q_step(config: ActorCriticVariantConfig, w: jax.Array, tr: rollout.Transition,
+                  sampled: jax.Array, num_actions: int, mask: jax.Array):
+    """The Q critic's step w ← w + β · mean (yₜ − φ(sₜ, aₜ)ᵀw) φ(sₜ, aₜ): ``(w', Q, yₜ)``.
+
+    For TD(0), yₜ − Q_w(sₜ, aₜ) = δₜ = rₜ + γQ_w(sₜ₊₁, a'ₜ) − Q_w(sₜ, aₜ) with a'ₜ from
+    :func:`next_actions` (`sampled` ∼ π(·|sₜ₊₁) where the next action is not the taken one).
+    """
+    phi = action_features(state_features(tr.obs), tr.action, num_actions)
+    next_phi = action_features(state_features(tr.next_obs),
+                               next_actions(tr.action, tr.terminated, tr.truncated, sampled),
+                               num_actions)
+    q = phi @ w
+    targets = critic_targets(config, tr, next_phi @ w)
+    new = pgjax.linear_critic_update(w, phi, targets, step_size=config.critic_learning_rate,
+                                     mask=mask)
+    return new, q, targets
+
+
+def critic_metrics(targets, estimates, mask, name: str) -> dict:
+    """½ mean squared and mean absolute error of a critic (mean |δ| for TD(0))."""
+    errors = targets - estimates
+    return {f"{name}_critic_loss": pgjax.masked_mean(0.5 * errors**2, mask),
+            f"{name}_critic_abs_error": pgjax.masked_mean(jnp.abs(errors), mask)}
+
+
+def make_train(config: ActorCriticVariantConfig, env, env_params) -> trainer.Trainer:
+    """A :class:`~pgjax.algos.trainer.Trainer` for the variant `config` names."""
+    space = env.action_space(env_params)
+    discrete = isinstance(space, spaces.Discrete)
+    if config.uses_q and not discrete:
+        raise ValueError(f"ActorCriticVariantConfig.actor_weight={config.actor_weight!r} needs "
+                         f"a Q critic on e_a ⊗ [s, 1], i.e. discrete actions, got {space}")
+    obs_shape = env.observation_space(env_params).shape
+    if len(obs_shape) != 1:
+        raise ValueError(f"the linear critics need flat observations, got shape {obs_shape}")
+    feature_dim = obs_shape[0] + 1
+    num_actions = space.n if discrete else 0
+    model = networks.for_env(env, env_params, config)
+
+    if config.critic_target == "mc":
+        rollout_steps = rollout.max_episode_steps(env_params, config.num_steps)
+        run_episodes = rollout.make_episode_rollout(env, env_params, model.apply, config.num_envs,
+                                                    rollout_steps)
+    else:
+        rollout_steps = config.num_steps
+        run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
+    steps_per_update = config.num_envs * rollout_steps
+    num_updates = max(1, config.total_timesteps // steps_per_update)
+    lr = (trainer.linear_schedule(config.learning_rate, num_updates)
+          if config.anneal_lr else config.learning_rate)
+    tx = trainer.optimizer(lr, config.max_grad_norm)
+
+    def collect(state: ActorCriticVariantState, key):
+        if config.critic_target == "mc":
+            batch = run_episodes(state.params, key)
+            return state.env, batch.transitions, batch.mask, batch.stats
+        env_state, tr, episodes = run_rollout(state.params, state.env, key)
+        return env_state, tr, jnp.ones_like(tr.terminated), episodes
+
+    def loss_fn(params, tr, actor_weights, v_targets, mask):
+        head, value = model.apply(params, tr.obs)
+        if config.normalize_advantages:
+            actor_weights = pgjax.normalize_advantages(actor_weights, mask)
+        actor_loss = pgjax.policy_gradient_loss(networks.log_prob(head, tr.action),
+                                                actor_weights, mask)
+        entropy = pgjax.masked_mean(networks.entropy(head), mask)
+        loss = actor_loss - config.ent_coef * entropy
+        info = {"actor_loss": actor_loss, "entropy": entropy}
+        if v_targets is not None:
+            v_loss = pgjax.value_loss(value, v_targets, mask)
+            loss = loss + config.vf_coef * v_loss
+            info |= critic_metrics(v_targets, value, mask, "v")
+        return loss, info
+
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    def init(key):
+        base = trainer.init_actor_critic(key, model, tx, env, env_params, config.num_envs)
+        critics = {}
+        if config.uses_q:
+            critics["q"] = jnp.zeros((feature_dim * num_actions,))
+        if config.uses_v and config.value_critic == "linear":
+            critics["v"] = jnp.zeros((feature_dim,))
+        return ActorCriticVariantState(base.params, base.opt_state, critics, base.env, base.key)
+
+    def update(state: ActorCriticVariantState):
+        key, rollout_key, action_key = jax.random.split(state.key, 3)
+        env_state, tr, mask, episodes = collect(state, rollout_key)
+        critics, metrics = {}, {}
+        model_v_targets = None
+        if config.uses_v:
+            if config.value_critic == "linear":
+                critics["v"], values, v_targets = linear_v_step(config, state.critics["v"], tr,
+                                                                mask)
+                metrics |= critic_metrics(v_targets, values, mask, "v")
+            else:
+                values = tr.value
+                v_targets = model_v_targets = critic_targets(config, tr, tr.next_value)
+        if config.uses_q:
+            next_head, _ = model.apply(state.params, tr.next_obs)
+            sampled = networks.sample(action_key, next_head)
+            critics["q"], q, q_targets = linear_q_step(config, state.critics["q"], tr, sampled,
+                                                       num_actions, mask)
+            metrics |= critic_metrics(q_targets, q, mask, "q")
+        if config.actor_weight == "q":
+            actor_weights = q
+        elif config.actor_weight == "advantage":
+            actor_weights = q - values
+        else:
+            actor_weights = v_targets - values
+        (_, info), grads = grad_fn(state.params, tr, actor_weights, model_v_targets, mask)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {**trainer.episode_metrics(episodes), **info, **metrics,
+                   "grad_norm": optax.tree_utils.tree_norm(grads)}
+        return ActorCriticVariantState(params, opt_state, critics, env_state, key), metrics
+
+    return trainer.Trainer(init, update, num_updates, steps_per_update)
+
