@@ -1,0 +1,282 @@
+"""Off-policy actor-critic with an on-device replay buffer (discrete actions).
+
+The lectures' off-policy actor-critic ("Lecture 5: Policy Gradient", "The off-policy
+AC"): act with the current policy, store every transition (s, a, r, s′) in a buffer
+𝓡, and learn from minibatches of old transitions drawn from it. Each
+update collects ``num_envs × num_steps`` transitions with
+:func:`pgjax.algos.rollout.make_rollout`, adds them to a :mod:`pgjax.algos.replay`
+buffer, then takes ``gradient_steps`` steps, each on a fresh uniform minibatch:
+
+- critic: a Q network Q_φ(s, ·) with one output per action, regressed on the expected
+  SARSA target (a′ integrated out under the current policy, not sampled)
+
+      y = r + γ (1 − terminated) Σₐ′ πθ(a′|s′) Q_φ̄(s′, a′),
+      L(φ) = mean ½ (Q_φ(s, a) − y)²,
+
+  with a target network φ̄ ← τφ + (1 − τ)φ̄ (Polyak averaging) after every step. s′ is
+  the true successor: at a time-limit cut it is gymnax's final observation, not the
+  auto-reset one, and only ``terminated`` stops the bootstrap.
+- actor, ``actor_update="expected"``: maximise, over the buffer's states s,
+
+      J(θ) = mean_s [Σₐ πθ(a|s) Q_φ(s, a) + c_H H(πθ(·|s))],
+      ∇θJ = mean_s Σₐ ∇θπθ(a|s) Q_φ(s, a) + c_H ∇θH,
+
+  the all-actions gradient: the action is integrated out, so no importance weight is
+  needed for it (the states still come from old policies' visitation, the usual
+  off-policy approximation of Degris et al. 2012).
+- actor, ``actor_update="importance"``: the sampled-action form on the stored action and
+  its behaviour log-probability log β(a|s) (recorded when it was taken),
+
+      ∇θJ ≈ mean ρ̄ ∇θ log πθ(a|s) (Q_φ(s, a) − Σₐ′ πθ(a′|s) Q_φ(s, a′)) + c_H ∇θH,
+      ρ̄ = min(ρ_max, πθ(a|s) / β(a|s)),
+
+  the off-policy actor-critic gradient of Degris, White & Sutton (2012) with the
+  truncated ratio of ACER/V-trace (``max_ratio``), and the policy's value as baseline.
+
+No gradient step is taken until the buffer holds ``learning_starts`` transitions; the
+losses of those updates are NaN (no value, like the return of an update in which no
+episode ended). Continuous action spaces are not supported (Σₐ′ needs a finite action
+set). References: the lecture above; Degris, White & Sutton (2012), "Off-Policy
+Actor-Critic"; Lillicrap et al. (2016) for Polyak-averaged target networks; van Seijen
+et al. (2009) for expected SARSA.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from gymnax.environments import spaces
+
+import pgjax
+from pgjax.algos import networks, replay, rollout, trainer
+
+
+@dataclasses.dataclass(frozen=True)
+class OffPolicyACConfig:
+    """Settings of the off-policy actor-critic (validated on creation).
+
+    Each update takes ``num_envs × num_steps`` env steps, then ``gradient_steps``
+    minibatch steps of ``minibatch_size`` transitions from a buffer of the newest
+    ``buffer_size``. The defaults solved CartPole-v1 (return 500) in 200k steps on 4 of 4
+    seeds; with τ = 0.005 and c_H = 0.01 only 2 of 4 reached 475 there.
+    """
+
+    total_timesteps: int = 200_000
+    num_envs: int = 4
+    num_steps: int = 4
+    buffer_size: int = 50_000
+    learning_starts: int = 1_000
+    gradient_steps: int = 4
+    minibatch_size: int = 128
+    learning_rate: float = 3e-4  # the actor's
+    critic_learning_rate: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.01  # Polyak step of the target network
+    ent_coef: float = 0.0
+    max_grad_norm: float = 10.0
+    actor_update: str = "expected"  # "expected" (all actions) or "importance"
+    max_ratio: float = 10.0  # ρ_max of actor_update="importance"
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+
+    def __post_init__(self):
+        trainer.check_fields(
+            self,
+            positive_ints=("total_timesteps", "num_envs", "num_steps", "buffer_size",
+                           "gradient_steps", "minibatch_size"),
+            unit_interval=("gamma", "tau"),
+            positive=("learning_rate", "critic_learning_rate", "max_grad_norm", "max_ratio"),
+            nonnegative=("ent_coef",),
+            choices={"actor_update": ("expected", "importance"),
+                     "activation": ("tanh", "relu")},
+        )
+        trainer.check(isinstance(self.learning_starts, int)
+                      and 0 <= self.learning_starts <= self.buffer_size, self,
+                      "learning_starts", f"an int in [0, buffer_size = {self.buffer_size}]")
+        trainer.check(self.buffer_size >= self.batch_size, self, "buffer_size",
+                      f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+        trainer.check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
+                      f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+
+    @property
+    def batch_size(self) -> int:
+        """Env steps per update (the rollout), as in ActorCriticConfig."""
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // self.batch_size
+
+
+class QNetwork(nn.Module):
+    """Q_φ(s, ·): an MLP with one output per action, ``[*batch, A]``."""
+
+    action_dim: int
+    hidden: Sequence[int]
+    activation: str
+
+    @nn.compact
+    def __call__(self, obs) -> jax.Array:
+        obs = obs.reshape(obs.shape[:-1] + (-1,)) if obs.ndim > 1 else obs
+        features = networks._Torso(self.hidden, self.activation)(obs)
+        return networks._dense(self.action_dim, 1.0)(features)
+
+
+class ReplayTransition(NamedTuple):
+    """What the buffer stores per transition."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    next_obs: jax.Array  # the true successor (the final observation at a time limit)
+    log_prob: jax.Array  # log β(a|s), the behaviour policy's
+
+
+class OffPolicyACState(NamedTuple):
+    actor_params: Any
+    critic_params: Any
+    target_critic_params: Any
+    actor_opt_state: Any
+    critic_opt_state: Any
+    buffer: replay.ReplayBuffer
+    env: rollout.EnvState
+    key: jax.Array
+
+
+def expected_sarsa_targets(reward, terminated, next_logits, next_q, gamma) -> jax.Array:
+    """y = r + γ (1 − terminated) Σₐ′ π(a′|s′) Q(s′, a′), ``[*batch]``, under stop_gradient.
+
+    `next_logits` and `next_q` are ``[*batch, A]``: the policy's logits and the target
+    critic's action values at the true successor s′.
+    """
+    next_value = jnp.sum(jax.nn.softmax(next_logits) * next_q, axis=-1)
+    return jax.lax.stop_gradient(reward + gamma * (1.0 - terminated) * next_value)
+
+
+def make_collect(env, env_params, actor: nn.Module, num_steps: int):
+    """``collect(actor_params, env_state, key) -> (env_state, transitions, stats)``:
+    one :func:`~pgjax.algos.rollout.make_rollout` rollout flattened to ``[T·N]``
+    :class:`ReplayTransition` s.
+
+    s′ is the rollout's ``next_obs``: the true successor, gymnax's final observation
+    where an episode ended (a time-limit cut included).
+    """
+
+    def policy_only(params, obs):
+        return actor.apply(params, obs), jnp.zeros(obs.shape[:-1])  # no critic: compiled away
+
+    run = rollout.make_rollout(env, env_params, policy_only, num_steps)
+
+    def collect(actor_params, env_state: rollout.EnvState, key: jax.Array):
+        env_state, tr, stats = run(actor_params, env_state, key)
+        transitions = ReplayTransition(tr.obs, tr.action, tr.reward,
+                                       tr.terminated.astype(jnp.float32), tr.next_obs,
+                                       tr.log_prob)
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), transitions)
+        return env_state, flat, stats
+
+    return collect
+
+
+def make_train(config: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
+    """A :class:`~pgjax.algos.trainer.Trainer` for the off-policy actor-critic on `env`."""
+    space = env.action_space(env_params)
+    if not isinstance(space, spaces.Discrete):
+        raise ValueError("offpolicy_ac supports discrete action spaces only (the critic has "
+                         f"one output per action), got {type(space).__name__}")
+    actor = networks.MLPPolicy(space.n, True, config.hidden, config.activation)
+    critic = QNetwork(space.n, config.hidden, config.activation)
+    actor_tx = trainer.optimizer(config.learning_rate, config.max_grad_norm)
+    critic_tx = trainer.optimizer(config.critic_learning_rate, config.max_grad_norm)
+    collect = make_collect(env, env_params, actor, config.num_steps)
+
+    def critic_loss(critic_params, target_params, actor_params, batch: ReplayTransition):
+        next_logits = actor.apply(actor_params, batch.next_obs).logits
+        next_q = critic.apply(target_params, batch.next_obs)
+        targets = expected_sarsa_targets(batch.reward, batch.terminated, next_logits, next_q,
+                                         config.gamma)
+        q = critic.apply(critic_params, batch.obs)
+        q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
+        return pgjax.value_loss(q_taken, targets), jnp.mean(q_taken)
+
+    def actor_loss(actor_params, critic_params, batch: ReplayTransition):
+        head = actor.apply(actor_params, batch.obs)
+        q = jax.lax.stop_gradient(critic.apply(critic_params, batch.obs))
+        probs = jax.nn.softmax(head.logits)
+        entropy = jnp.mean(networks.entropy(head))
+        if config.actor_update == "expected":
+            policy_loss = -jnp.mean(jnp.sum(probs * q, axis=-1))
+        else:
+            log_probs = networks.log_prob(head, batch.action)
+            ratios = pgjax.truncated_ratios(log_probs, batch.log_prob,
+                                            rho_bar=config.max_ratio).rhos
+            q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
+            advantages = q_taken - jnp.sum(jax.lax.stop_gradient(probs) * q, axis=-1)
+            policy_loss = pgjax.policy_gradient_loss(log_probs, ratios * advantages)
+        return policy_loss - config.ent_coef * entropy, (policy_loss, entropy)
+
+    critic_grad_fn = jax.value_and_grad(critic_loss, has_aux=True)
+    actor_grad_fn = jax.value_and_grad(actor_loss, has_aux=True)
+
+    def gradient_step(carry, key):
+        actor_params, critic_params, target_params, actor_opt, critic_opt, buffer = carry
+        batch = replay.sample(buffer, key, config.minibatch_size)
+        (q_loss, q_mean), critic_grads = critic_grad_fn(critic_params, target_params,
+                                                        actor_params, batch)
+        updates, critic_opt = critic_tx.update(critic_grads, critic_opt, critic_params)
+        critic_params = optax.apply_updates(critic_params, updates)
+        (_, (policy_loss, entropy)), actor_grads = actor_grad_fn(actor_params, critic_params,
+                                                                 batch)
+        updates, actor_opt = actor_tx.update(actor_grads, actor_opt, actor_params)
+        actor_params = optax.apply_updates(actor_params, updates)
+        target_params = optax.incremental_update(critic_params, target_params, config.tau)
+        metrics = {"policy_loss": policy_loss, "value_loss": q_loss, "entropy": entropy,
+                   "q_mean": q_mean, "grad_norm": optax.tree_utils.tree_norm(actor_grads),
+                   "critic_grad_norm": optax.tree_utils.tree_norm(critic_grads)}
+        return (actor_params, critic_params, target_params, actor_opt, critic_opt, buffer), \
+            metrics
+
+    metric_names = ("policy_loss", "value_loss", "entropy", "q_mean", "grad_norm",
+                    "critic_grad_norm")
+
+    def learn(carry, key):
+        keys = jax.random.split(key, config.gradient_steps)
+        carry, metrics = jax.lax.scan(gradient_step, carry, keys)
+        return carry, jax.tree.map(jnp.mean, metrics)
+
+    def warm_up(carry, _):
+        return carry, {name: jnp.float32(math.nan) for name in metric_names}
+
+    def init(key):
+        actor_key, critic_key, env_key, key = jax.random.split(key, 4)
+        env_state = rollout.reset(env_key, env, env_params, config.num_envs)
+        actor_params = actor.init(actor_key, env_state.obs)
+        critic_params = critic.init(critic_key, env_state.obs)
+        obs = env_state.obs[0]
+        example = ReplayTransition(obs, jnp.zeros((), jnp.int32), jnp.float32(0),
+                                   jnp.float32(0), obs, jnp.float32(0))
+        return OffPolicyACState(actor_params, critic_params, critic_params,
+                                actor_tx.init(actor_params), critic_tx.init(critic_params),
+                                replay.init(example, config.buffer_size), env_state, key)
+
+    def update(state: OffPolicyACState):
+        key, collect_key, learn_key = jax.random.split(state.key, 3)
+        env_state, transitions, episodes = collect(state.actor_params, state.env, collect_key)
+        buffer = replay.add(state.buffer, transitions)
+        carry = (state.actor_params, state.critic_params, state.target_critic_params,
+                 state.actor_opt_state, state.critic_opt_state, buffer)
+        carry, metrics = jax.lax.cond(buffer.size >= config.learning_starts, learn, warm_up,
+                                      carry, learn_key)
+        metrics = {**trainer.episode_metrics(episodes), **metrics,
+                   "buffer_size": buffer.size}
+        return OffPolicyACState(*carry, env_state, key), metrics
+
+    return trainer.Trainer(init, update, config.num_updates, config.batch_size)

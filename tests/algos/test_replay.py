@@ -1,0 +1,94 @@
+"""The replay buffer: ring-buffer order, sampling only filled slots, uniformity, vmap."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pgjax.algos import replay
+
+
+def _example():
+    return {"obs": jnp.zeros((2,)), "id": jnp.zeros((), jnp.int32)}
+
+
+def _batch(ids):
+    ids = jnp.asarray(ids, jnp.int32)
+    return {"obs": jnp.stack([ids, -ids], axis=-1).astype(jnp.float32), "id": ids}
+
+
+def test_init_is_empty_with_the_example_shapes():
+    buffer = replay.init(_example(), capacity=5)
+    assert buffer.capacity == 5 and int(buffer.size) == 0 and int(buffer.insert_index) == 0
+    assert buffer.data["obs"].shape == (5, 2) and buffer.data["id"].dtype == jnp.int32
+
+
+def test_wraps_around_keeping_exactly_the_newest_capacity_in_their_slots():
+    capacity = 5
+    buffer = replay.init(_example(), capacity)
+    add = jax.jit(replay.add)
+    for first in range(0, 12, 3):  # ids 0..11 in batches of 3
+        buffer = add(buffer, _batch(np.arange(first, first + 3)))
+    # id i went to slot i mod 5; the newest five, 7..11, survive
+    expected = np.array([10, 11, 7, 8, 9])
+    np.testing.assert_array_equal(buffer.data["id"], expected)
+    np.testing.assert_array_equal(buffer.data["obs"], np.stack([expected, -expected], -1))
+    assert int(buffer.size) == capacity and int(buffer.insert_index) == 12 % capacity
+
+
+def test_a_batch_larger_than_the_capacity_keeps_its_newest():
+    buffer = replay.add(replay.init(_example(), 4), _batch([100]))
+    buffer = replay.add(buffer, _batch(np.arange(10)))  # ids 0..9 after one: slots 1..
+    # id i of the big batch would land in slot (1 + i) mod 4; 6..9 are the newest
+    np.testing.assert_array_equal(buffer.data["id"], [7, 8, 9, 6])
+    assert int(buffer.size) == 4 and int(buffer.insert_index) == 11 % 4
+
+
+def test_sampling_never_returns_unfilled_slots():
+    buffer = replay.init(_example(), capacity=64)
+    buffer = replay.add(buffer, _batch(np.arange(1, 6)))  # ids 1..5 in slots 0..4; 0 = empty
+    sample = jax.jit(replay.sample, static_argnums=2)(buffer, jax.random.key(0), 5000)
+    ids = np.asarray(sample["id"])
+    assert set(ids) == {1, 2, 3, 4, 5}
+    np.testing.assert_array_equal(sample["obs"][:, 1], -ids)  # fields stay aligned
+
+
+def test_sampling_is_uniform_over_the_filled_slots():
+    filled, draws = 10, 20_000
+    buffer = replay.add(replay.init(_example(), capacity=16), _batch(np.arange(filled)))
+    ids = np.asarray(replay.sample(buffer, jax.random.key(1), draws)["id"])
+    counts = np.bincount(ids, minlength=filled)
+    assert counts.size == filled
+    # each count is Binomial(n, 1/k): standard error √(n p (1 − p)) ≈ 42 around 2000;
+    # the chi-square statistic Σ (c − n/k)² / (n/k) has mean k − 1 = 9 and sd √(2(k − 1))
+    expected = draws / filled
+    se = np.sqrt(draws * (1 / filled) * (1 - 1 / filled))
+    assert np.abs(counts - expected).max() < 4 * se
+    chi2 = np.sum((counts - expected) ** 2 / expected)
+    assert chi2 < (filled - 1) + 5 * np.sqrt(2 * (filled - 1))
+
+
+def test_per_seed_buffers_under_vmap():
+    capacity, seeds = 4, 3
+
+    def fill_and_sample(key, offset):
+        buffer = replay.init(_example(), capacity)
+        buffer = replay.add(buffer, _batch(offset + jnp.arange(6)))  # wraps once
+        return buffer, replay.sample(buffer, key, 32)
+
+    offsets = jnp.array([0, 100, 200])
+    buffers, samples = jax.jit(jax.vmap(fill_and_sample))(
+        jax.random.split(jax.random.key(2), seeds), offsets
+    )
+    assert buffers.data["id"].shape == (seeds, capacity)
+    for s, offset in enumerate([0, 100, 200]):
+        np.testing.assert_array_equal(buffers.data["id"][s], offset + np.array([4, 5, 2, 3]))
+        assert set(np.asarray(samples["id"][s])) <= set(offset + np.arange(2, 6))
+    np.testing.assert_array_equal(buffers.size, [capacity] * seeds)
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="capacity must be a positive int"):
+        replay.init(_example(), 0)
+    with pytest.raises(ValueError, match="same leading size"):
+        replay.add(replay.init(_example(), 3), {"obs": jnp.zeros((2, 2)), "id": jnp.zeros(3)})
