@@ -24,7 +24,7 @@ import numpy as np
 from estimators import machine  # benchmarks/ is on sys.path when run as a script
 
 import pgjax
-from pgjax.algos import a2c, cem, es, ppo
+from pgjax.algos import a2c, actor_critic, cem, es, offpolicy_ac, ppo, reinforce
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +46,20 @@ TASKS = {
         "Pendulum-v1", -300.0, 7,
     ),
     "a2c-cartpole": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 7),
+    "reinforce-lsq-cartpole": Task(
+        reinforce, reinforce.ReinforceConfig(total_timesteps=300_000, baseline="least_squares"),
+        "CartPole-v1", 475.0, 7),
+    "reinforce-v-cartpole": Task(reinforce, reinforce.ReinforceConfig(total_timesteps=500_000),
+                                 "CartPole-v1", 475.0, 5),
+    "qac-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
+        actor_weight="q", network="linear", total_timesteps=1_000_000), "CartPole-v1", 40.0, 7),
+    "td-ac-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
+        total_timesteps=1_000_000), "CartPole-v1", 475.0, 6),
+    "td-ac-kstep-linear-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
+        network="linear", value_critic="linear", critic_target="n_step", n=16, num_steps=32,
+        total_timesteps=3_000_000), "CartPole-v1", 200.0, 7),
+    "offpolicy-ac-cartpole": Task(offpolicy_ac, offpolicy_ac.OffPolicyACConfig(
+        total_timesteps=200_000), "CartPole-v1", 475.0, 6),
     # derivative-free, linear policy; env steps count every simulated step of the population
     "es-cartpole": Task(es, es.ESConfig(), "CartPole-v1", 475.0, 7),
     "cem-cartpole": Task(cem, cem.CEMConfig(), "CartPole-v1", 475.0, 7),

@@ -27,12 +27,25 @@ import jax.numpy as jnp
 import numpy as np
 
 import pgjax
-from pgjax.algos import a2c, cem, checkpoint, es, ppo, progress
+from pgjax.algos import (
+    a2c,
+    actor_critic,
+    cem,
+    checkpoint,
+    es,
+    offpolicy_ac,
+    ppo,
+    progress,
+    reinforce,
+)
 
 # name -> (config dataclass, make_train(config, env, env_params) -> Trainer)
 ALGORITHMS = {
     "ppo": (ppo.PPOConfig, ppo.make_train),
     "a2c": (a2c.A2CConfig, a2c.make_train),
+    "reinforce": (reinforce.ReinforceConfig, reinforce.make_train),
+    "actor_critic": (actor_critic.ActorCriticVariantConfig, actor_critic.make_train),
+    "offpolicy_ac": (offpolicy_ac.OffPolicyACConfig, offpolicy_ac.make_train),
     "es": (es.ESConfig, es.make_train),
     "cem": (cem.CEMConfig, cem.make_train),
 }

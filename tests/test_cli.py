@@ -137,3 +137,36 @@ def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
     assert completed.returncode == 0, completed.stderr
     assert "final return" in completed.stdout
     assert "update " not in completed.stderr  # --quiet
+
+
+# Tiny settings per algorithm, each a few updates on the short corridor.
+EVERY_ALGORITHM = {
+    "ppo": TINY,
+    "a2c": ["--steps", "32", "--set", "num_envs=2", "--set", "num_steps=4",
+            "--set", "network=linear"],
+    "reinforce": ["--steps", "48", "--set", "num_envs=2", "--set", "max_episode_steps=8",
+                  "--set", "network=linear"],
+    "actor_critic": ["--steps", "16", "--set", "num_envs=2", "--set", "num_steps=1",
+                     "--set", "network=linear"],
+    "offpolicy_ac": ["--steps", "48", "--set", "num_envs=2", "--set", "num_steps=4",
+                     "--set", "buffer_size=32", "--set", "learning_starts=8",
+                     "--set", "minibatch_size=4", "--set", "gradient_steps=1",
+                     "--set", "hidden=8"],
+    "es": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
+    "cem": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
+}
+
+
+def test_every_registered_algorithm_has_tiny_settings_here():
+    assert set(EVERY_ALGORITHM) == set(cli.ALGORITHMS)
+
+
+@pytest.mark.parametrize("algo", sorted(EVERY_ALGORITHM))
+def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
+    assert cli.main(["train", algo, "ShortCorridor", "--seeds", "2", "--quiet",
+                     "--out", str(tmp_path), *EVERY_ALGORITHM[algo]]) == 0
+    assert "final return" in capsys.readouterr().out
+    contents = json.loads((tmp_path / "metrics.json").read_text())
+    returns = contents["metrics"]["episode_return"]
+    assert len(returns) == 2 and len(returns[0]) == contents["num_updates"] >= 2
+    assert (tmp_path / "learning_curve.png").exists()

@@ -13,7 +13,24 @@ Around any trainer, ``checkpoint.train_with_checkpoints`` saves a long run every
 and resumes it, and ``progress.with_progress`` reports from inside the compiled loop.
 """
 
-from pgjax.algos import a2c, checkpoint, networks, ppo, progress, rollout, trainer
+from pgjax.algos import (
+    a2c,
+    actor_critic,
+    cem,
+    checkpoint,
+    es,
+    networks,
+    offpolicy_ac,
+    population,
+    ppo,
+    progress,
+    reinforce,
+    replay,
+    rollout,
+    trainer,
+)
 from pgjax.algos.trainer import Trainer
 
-__all__ = ["Trainer", "a2c", "checkpoint", "networks", "ppo", "progress", "rollout", "trainer"]
+__all__ = ["Trainer", "a2c", "actor_critic", "cem", "checkpoint", "es", "networks",
+           "offpolicy_ac", "population", "ppo", "progress", "reinforce", "replay", "rollout",
+           "trainer"]
