@@ -45,6 +45,28 @@ class A2CConfig(trainer.ActorCriticConfig):
                              choices={"advantage": ("gae", "n_step")})
 
 
+def advantages_of(config: A2CConfig, tr: rollout.Transition) -> jax.Array:
+    """A2C's advantages: GAE(γ, λ) or n-step, truncation-correct."""
+    if config.advantage == "gae":
+        return pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
+                         config.gamma, config.gae_lambda)
+    return pgjax.n_step_advantages(tr.reward, tr.value, tr.next_value, tr.terminated,
+                                   tr.truncated, config.gamma, config.n)
+
+
+def loss(model, config: A2CConfig, params, tr: rollout.Transition, advantages: jax.Array):
+    """A2C's L = L_PG + c_v · L_V − c_H · H on one rollout: ``(loss, info)``."""
+    head, value = model.apply(params, tr.obs)
+    log_probs = networks.log_prob(head, tr.action)
+    weights = pgjax.normalize_advantages(advantages) if config.normalize_advantages \
+        else advantages
+    policy_loss = pgjax.policy_gradient_loss(log_probs, weights)
+    v_loss = pgjax.value_loss(value, advantages + tr.value)
+    entropy = jnp.mean(networks.entropy(head))
+    total = policy_loss + config.vf_coef * v_loss - config.ent_coef * entropy
+    return total, {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy}
+
+
 def make_train(config: A2CConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for A2C on `env`."""
     model = networks.for_env(env, env_params, config)
@@ -53,26 +75,8 @@ def make_train(config: A2CConfig, env, env_params) -> trainer.Trainer:
           if config.anneal_lr else config.learning_rate)
     tx = trainer.optimizer(lr, config.max_grad_norm)
     run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
-
-    def advantages_of(tr: rollout.Transition) -> jax.Array:
-        if config.advantage == "gae":
-            return pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
-                             config.gamma, config.gae_lambda)
-        return pgjax.n_step_advantages(tr.reward, tr.value, tr.next_value, tr.terminated,
-                                       tr.truncated, config.gamma, config.n)
-
-    def loss_fn(params, tr: rollout.Transition, advantages: jax.Array):
-        head, value = model.apply(params, tr.obs)
-        log_probs = networks.log_prob(head, tr.action)
-        weights = pgjax.normalize_advantages(advantages) if config.normalize_advantages \
-            else advantages
-        policy_loss = pgjax.policy_gradient_loss(log_probs, weights)
-        v_loss = pgjax.value_loss(value, advantages + tr.value)
-        entropy = jnp.mean(networks.entropy(head))
-        loss = policy_loss + config.vf_coef * v_loss - config.ent_coef * entropy
-        return loss, {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy}
-
-    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+    grad_fn = jax.value_and_grad(lambda params, tr, advantages: loss(
+        model, config, params, tr, advantages), has_aux=True)
 
     def init(key):
         return trainer.init_actor_critic(key, model, tx, env, env_params, config.num_envs)
@@ -80,11 +84,10 @@ def make_train(config: A2CConfig, env, env_params) -> trainer.Trainer:
     def update(state: trainer.ActorCriticState):
         key, rollout_key = jax.random.split(state.key)
         env_state, tr, episodes = run_rollout(state.params, state.env, rollout_key)
-        advantages = advantages_of(tr)
-        (loss, info), grads = grad_fn(state.params, tr, advantages)
+        (total, info), grads = grad_fn(state.params, tr, advantages_of(config, tr))
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        metrics = {**trainer.episode_metrics(episodes), **info, "loss": loss,
+        metrics = {**trainer.episode_metrics(episodes), **info, "loss": total,
                    "grad_norm": optax.tree_utils.tree_norm(grads)}
         return trainer.ActorCriticState(params, opt_state, env_state, key), metrics
 
