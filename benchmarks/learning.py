@@ -24,7 +24,7 @@ import numpy as np
 from estimators import machine  # benchmarks/ is on sys.path when run as a script
 
 import pgjax
-from pgjax.algos import a2c, actor_critic, cem, es, offpolicy_ac, ppo, reinforce
+from pgjax.algos import a2c, a3c, actor_critic, cem, es, offpolicy_ac, ppo, reinforce, trpo
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,6 +46,17 @@ TASKS = {
         "Pendulum-v1", -300.0, 7,
     ),
     "a2c-cartpole": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 7),
+    "a3c-cartpole": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 6),
+    "a3c-stale8-cartpole": Task(a3c, a3c.A3CConfig(total_timesteps=500_000, staleness=8),
+                                "CartPole-v1", 475.0, 6),
+    "trpo-cartpole": Task(trpo, trpo.TRPOConfig(total_timesteps=300_000), "CartPole-v1", 475.0,
+                          7),
+    "trpo-pendulum": Task(
+        trpo,
+        trpo.TRPOConfig(total_timesteps=1_000_000, num_steps=512, gamma=0.95, gae_lambda=0.95,
+                        max_kl=0.02),
+        "Pendulum-v1", -300.0, 7,
+    ),
     "reinforce-lsq-cartpole": Task(
         reinforce, reinforce.ReinforceConfig(total_timesteps=300_000, baseline="least_squares"),
         "CartPole-v1", 475.0, 7),

@@ -29,6 +29,7 @@ import numpy as np
 import pgjax
 from pgjax.algos import (
     a2c,
+    a3c,
     actor_critic,
     cem,
     checkpoint,
@@ -37,12 +38,15 @@ from pgjax.algos import (
     ppo,
     progress,
     reinforce,
+    trpo,
 )
 
 # name -> (config dataclass, make_train(config, env, env_params) -> Trainer)
 ALGORITHMS = {
     "ppo": (ppo.PPOConfig, ppo.make_train),
     "a2c": (a2c.A2CConfig, a2c.make_train),
+    "a3c": (a3c.A3CConfig, a3c.make_train),
+    "trpo": (trpo.TRPOConfig, trpo.make_train),
     "reinforce": (reinforce.ReinforceConfig, reinforce.make_train),
     "actor_critic": (actor_critic.ActorCriticVariantConfig, actor_critic.make_train),
     "offpolicy_ac": (offpolicy_ac.OffPolicyACConfig, offpolicy_ac.make_train),

@@ -152,6 +152,11 @@ EVERY_ALGORITHM = {
                      "--set", "buffer_size=32", "--set", "learning_starts=8",
                      "--set", "minibatch_size=4", "--set", "gradient_steps=1",
                      "--set", "hidden=8"],
+    "a3c": ["--steps", "24", "--set", "num_workers=2", "--set", "num_envs=1",
+            "--set", "num_steps=4", "--set", "staleness=1", "--set", "network=linear"],
+    "trpo": ["--steps", "48", "--set", "num_envs=2", "--set", "num_steps=8",
+             "--set", "value_minibatches=1", "--set", "value_epochs=1",
+             "--set", "network=linear"],
     "es": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
     "cem": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
 }

@@ -15,6 +15,7 @@ and resumes it, and ``progress.with_progress`` reports from inside the compiled 
 
 from pgjax.algos import (
     a2c,
+    a3c,
     actor_critic,
     cem,
     checkpoint,
@@ -28,9 +29,10 @@ from pgjax.algos import (
     replay,
     rollout,
     trainer,
+    trpo,
 )
 from pgjax.algos.trainer import Trainer
 
-__all__ = ["Trainer", "a2c", "actor_critic", "cem", "checkpoint", "es", "networks",
+__all__ = ["Trainer", "a2c", "a3c", "actor_critic", "cem", "checkpoint", "es", "networks",
            "offpolicy_ac", "population", "ppo", "progress", "reinforce", "replay", "rollout",
-           "trainer"]
+           "trainer", "trpo"]
