@@ -29,15 +29,28 @@ Without a reference the reference-based figures are omitted.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-__all__ = ["compare", "estimate_repeats", "large_sample_reference", "statistics"]
+__all__ = ["Family", "compare", "estimate_repeats", "large_sample_reference", "statistics"]
 
 _TINY = 1e-30
+
+
+class Family(NamedTuple):
+    """Several estimators computed from the same samples in one call.
+
+    ``estimate(key, θ, n) -> {name: gradient}`` for every name in `names`: the samples
+    are drawn once per repeat and shared, which is both cheaper and a comparison under
+    common random numbers.
+    """
+
+    estimate: Callable
+    names: tuple[str, ...]
 
 
 def _cosine_rows(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -116,21 +129,36 @@ def statistics(estimates, reference=None, *, bootstrap: int = 200,
     return out
 
 
+def _flat_repeats(estimate: Callable, params, num_samples: int, repeats: int,
+                  key: jax.Array, names: tuple[str, ...] | None) -> dict:
+    """{name: [repeats, D]} of `estimate` (one name, or a family's names), vmapped, jitted."""
+    flat_params, _ = ravel_pytree(params)
+
+    def flat(gradient):
+        vector, _ = ravel_pytree(gradient)
+        if vector.shape != flat_params.shape:
+            raise ValueError(
+                f"an estimator returned {vector.size} gradient components for "
+                f"{flat_params.size} parameters; it must return a pytree shaped like θ"
+            )
+        return vector
+
+    def one(k):
+        out = estimate(k, params, num_samples)
+        if names is None:
+            return {None: flat(out)}
+        missing = set(names) - set(out)
+        if missing:
+            raise ValueError(f"a Family's estimate returned no {sorted(missing)}")
+        return {name: flat(out[name]) for name in names}
+
+    return jax.jit(jax.vmap(one))(jax.random.split(key, repeats))
+
+
 def estimate_repeats(estimate: Callable, params, num_samples: int, repeats: int,
                      key: jax.Array) -> jax.Array:
     """``[repeats, D]``: independent flat estimates ``estimate(keyᵣ, θ, n)``, vmapped, jitted."""
-    flat_params, _ = ravel_pytree(params)
-
-    def one(k):
-        flat, _ = ravel_pytree(estimate(k, params, num_samples))
-        if flat.shape != flat_params.shape:
-            raise ValueError(
-                f"an estimator returned {flat.size} gradient components for "
-                f"{flat_params.size} parameters; it must return a pytree shaped like θ"
-            )
-        return flat
-
-    return jax.jit(jax.vmap(one))(jax.random.split(key, repeats))
+    return _flat_repeats(estimate, params, num_samples, repeats, key, None)[None]
 
 
 def large_sample_reference(estimate: Callable, params, *, num_samples: int, repeats: int,
@@ -151,7 +179,8 @@ def compare(estimators: Mapping[str, Callable], params, *, num_samples: int | Se
     """Statistics of every estimator at every sample size.
 
     Args:
-      estimators: name -> ``estimate(key, θ, n) -> gradient pytree``.
+      estimators: name -> ``estimate(key, θ, n) -> gradient pytree``, or -> a
+        :class:`Family` (reported under its members' names).
       params: θ, the point where the gradients are compared.
       num_samples: one n or several (a curve over sample sizes).
       repeats: R independent estimates per estimator and n.
@@ -170,11 +199,18 @@ def compare(estimators: Mapping[str, Callable], params, *, num_samples: int | Se
     if repeats < 2:
         raise ValueError(f"compare: `repeats` must be at least 2, got {repeats}")
     flat_reference = None if reference is None else ravel_pytree(reference)[0]
-    report = {}
+    rows: dict[str, list] = {}
     for name, estimate in estimators.items():
-        rows = [statistics(estimate_repeats(estimate, params, n, repeats, key),
-                           flat_reference, bootstrap=bootstrap) for n in sizes]
-        report[name] = {"num_samples": np.asarray(sizes),
-                        **{stat: np.stack([np.asarray(row[stat]) for row in rows])
-                           for stat in rows[0]}}
-    return report
+        family = estimate if isinstance(estimate, Family) else None
+        for n in sizes:
+            if family is None:
+                repeated = {name: estimate_repeats(estimate, params, n, repeats, key)}
+            else:
+                repeated = _flat_repeats(family.estimate, params, n, repeats, key, family.names)
+            for member, estimates in repeated.items():
+                rows.setdefault(member, []).append(
+                    statistics(estimates, flat_reference, bootstrap=bootstrap))
+    return {member: {"num_samples": np.asarray(sizes),
+                     **{stat: np.stack([np.asarray(row[stat]) for row in member_rows])
+                        for stat in member_rows[0]}}
+            for member, member_rows in rows.items()}

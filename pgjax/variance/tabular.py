@@ -1,0 +1,387 @@
+"""The canon of gradient estimators on pgjax's tabular worlds, against the exact gradient.
+
+A :class:`TabularProblem` is one of pgjax's small worlds (ShortCorridor,
+AliasedGridworld, RockPaperScissors, OneStepMDP) with the lectures' softmax policy over
+observation-action features, π_θ(a|s) ∝ exp(φ(s, a)ᵀθ), φ(s, a) = e_a ⊗ o(s)
+(:func:`pgjax.exact.observation_action_features`), so that aliased states share their
+action probabilities. Its :func:`exact_gradient` is ∇J₁(θ) from :mod:`pgjax.exact`.
+
+Episodes are sampled from the environment's own ``reset_env`` / ``step_env`` (the real
+rewards, not their expectations), each run to ``max_steps`` with the steps after its end
+masked; the state of every step is known as a row of the exact MDP, so true values
+V^π and Q^π can serve as critics. A time-limit cut (an episode still running at
+``max_steps``) is truncation: estimators with a critic bootstrap it from V(s_T); the
+pure Monte-Carlo ones cannot, and are biased by the cut — choose ``max_steps`` long
+enough that it is rare (the report's ``truncated_fraction`` says how rare).
+
+:func:`estimators` builds the registry: every on-policy estimator shares one batch of
+n episodes per repeat (a :class:`~pgjax.variance.Family`), the off-policy ones a batch
+from the behaviour policy, and ES and finite differences spend their n episodes on
+their own evaluations. Each weight below multiplies ∇log π(aₜ|sₜ) = φ(sₜ, aₜ) −
+Σ_b π(b|sₜ)φ(sₜ, b), summed over an episode's steps and averaged over its n episodes
+(γᵗ Gₜ is unbiased for ∇J₁; see Sutton & Barto 2018, §13.3):
+
+========================  ===============================================================
+``episode_return``        R(τ) on every step (no causality)
+``reward_to_go``          Gₜ, without γᵗ (biased when γ < 1)
+``reward_to_go_gamma_t``  γᵗ Gₜ
+``mean_baseline``         γᵗ (Gₜ − b̄), b̄ the batch mean of Gₜ
+``optimal_baseline``      (R(τ) − b*) with the variance-minimising constant b* of the batch
+``true_v_baseline``       γᵗ (Gₜ − V^π(sₜ))
+``learned_v_baseline``    γᵗ (Gₜ − V̂(oₜ)), V̂ the mean return per observation, cross-fitted
+                          on the other half of the batch (so still unbiased)
+``n_step(n)``             γᵗ Âₜ⁽ⁿ⁾ with the true V (n-step advantage)
+``gae(λ)``                γᵗ GAE(γ, λ) with the true V (λ = 0: the TD(0) actor-critic δ)
+``gae(λ), learned V``     the same with V̂: biased for λ < 1, as an imperfect critic makes it
+``qac_true_q``            γᵗ Q^π(sₜ, aₜ)
+``compatible_critic``     γᵗ ψₜᵀŵ ψₜ, ŵ the least-squares compatible critic fitted to Gₜ
+``is_trajectory``         behaviour data, γᵗ ρ(τ) Gₜ with ρ(τ) = p_θ(τ)/p_μ(τ)
+``is_per_decision``       behaviour data, γᵗ Ĝₜ with per-decision ratios (Precup et al. 2000)
+``es``                    ES on J(θ) = return of one episode, n antithetic evaluations
+``finite_differences``    central differences, n/(2D) episodes per evaluation, common
+                          random numbers
+========================  ===============================================================
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+import pgjax
+from pgjax import exact
+from pgjax.variance._statistics import Family
+
+OFF_POLICY = ("is_trajectory", "is_per_decision")
+BLACK_BOX = ("es", "finite_differences")
+
+
+class TabularProblem(NamedTuple):
+    """A small world, its exact MDP and the softmax policy over its features."""
+
+    env: object
+    env_params: object
+    mdp: exact.TabularMDP
+    features: jax.Array  # [S, A, K] φ(s, a)
+    max_steps: int
+
+    @property
+    def num_parameters(self) -> int:
+        return self.features.shape[-1]
+
+    def policy(self, theta) -> jax.Array:
+        """π_θ[s, a]."""
+        return exact.softmax_policy(self.features)(theta)
+
+
+def tabular_problem(name: str, *, max_steps: int | None = None, **overrides) -> TabularProblem:
+    """The problem of the small world `name` (``pgjax.envs.make(name, **overrides)``).
+
+    `max_steps` caps the episodes (default: the env's ``max_steps_in_episode``).
+    """
+    env, env_params = pgjax.envs.make(name, **overrides)
+    if not hasattr(env, "tabular"):
+        raise ValueError(f"tabular_problem: {name!r} has no exact MDP; use one of pgjax's "
+                         "small worlds (ShortCorridor, AliasedGridworld, RockPaperScissors, "
+                         "OneStepMDP)")
+    mdp = env.tabular(env_params)
+    steps = int(env_params.max_steps_in_episode) if max_steps is None else int(max_steps)
+    return TabularProblem(env, env_params, mdp, exact.observation_action_features(mdp), steps)
+
+
+def exact_gradient(problem: TabularProblem, theta) -> jax.Array:
+    """∇J₁(θ), the start-state objective's exact gradient."""
+    return exact.theorem_gradient(problem.mdp, exact.softmax_policy(problem.features), theta)
+
+
+class Episodes(NamedTuple):
+    """n episodes, time-major ``[T, n]``; ``mask`` marks the steps of each episode."""
+
+    states: jax.Array  # rows of the exact MDP
+    actions: jax.Array
+    rewards: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array  # still running at the last step
+    next_states: jax.Array
+    mask: jax.Array
+
+
+def sample_episodes(problem: TabularProblem, key, policy, num_episodes: int) -> Episodes:
+    """`num_episodes` episodes acting by the table `policy[s, a]`, run to ``max_steps``."""
+    env, params = problem.env, problem.env_params
+    reset_key, key = jax.random.split(key)
+    _, state = jax.vmap(env.reset_env, in_axes=(0, None))(
+        jax.random.split(reset_key, num_episodes), params)
+    cumulative = jnp.cumsum(policy, axis=-1)[:, :-1]  # inverse-CDF sampling: one uniform
+
+    def step(carry, step_key):
+        state, alive = carry
+        action_key, env_key = jax.random.split(step_key)
+        s = jax.vmap(env.tabular_index)(state)
+        u = jax.random.uniform(action_key, (num_episodes, 1))
+        a = jnp.sum(u > cumulative[s], axis=-1).astype(jnp.int32)
+        _, state, r, terminated, _ = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))(
+            jax.random.split(env_key, num_episodes), state, a, params)
+        record = (s, a, r.astype(jnp.float32), terminated, jax.vmap(env.tabular_index)(state),
+                  alive)
+        return (state, alive & ~terminated), record
+
+    alive = jnp.ones(num_episodes, bool)
+    (_, running), (s, a, r, term, s_next, mask) = jax.lax.scan(
+        step, (state, alive), jax.random.split(key, problem.max_steps))
+    truncated = jnp.zeros_like(term).at[-1].set(running)
+    return Episodes(s, a, r, term & mask, truncated, s_next, mask)
+
+
+def _visit_sums(index: jax.Array, values: jax.Array, size: int, axis=None) -> jax.Array:
+    """Σ of `values` over the entries whose `index` is j, for each j < `size` (last axis).
+
+    A product with the one-hot of `index` (shared by every estimator of a batch, so
+    computed once): far cheaper than a ``[T, n, K]`` array of per-step scores.
+    With `axis` (0: time), the sums are taken along it only.
+    """
+    one_hot = jax.nn.one_hot(index, size, dtype=values.dtype)
+    if axis is None:
+        return jnp.einsum("...j,...->j", one_hot, values)
+    return jnp.einsum("tnj,tn->nj", one_hot, values)
+
+
+class _Batch:
+    """One batch of episodes and what the estimators share, each computed once, on use."""
+
+    def __init__(self, problem: TabularProblem, theta, ep: Episodes):
+        self.problem, self.theta, self.ep = problem, theta, ep
+        self.gamma = problem.mdp.discount
+        num_states, num_actions = problem.mdp.rewards.shape
+        self.size = num_states * num_actions
+        self.pair = ep.states * num_actions + ep.actions  # [T, n] the (s, a) of each step
+        self.mask = ep.mask.astype(jnp.float32)
+        self.flags = (ep.rewards, ep.terminated, ep.truncated, self.gamma)
+        self.policy = problem.policy(theta)
+
+    @functools.cached_property
+    def score_table(self) -> jax.Array:
+        """∇log π_θ(a|s) for every (s, a): ``[S·A, K]``."""
+        num_states, num_actions = self.problem.mdp.rewards.shape
+        states = jnp.repeat(jnp.arange(num_states), num_actions)
+        actions = jnp.tile(jnp.arange(num_actions), num_states)
+        return pgjax.softmax_linear_score(self.theta, self.problem.features[states], actions)
+
+    def gradient(self, weights: jax.Array) -> jax.Array:
+        """(1/n) Σᵢ Σₜ wₜᵢ ∇log π(aₜᵢ|sₜᵢ) over the valid steps."""
+        sums = _visit_sums(self.pair, weights * self.mask, self.size)
+        return sums @ self.score_table / self.ep.mask.shape[1]
+
+    @functools.cached_property
+    def gamma_t(self):
+        return pgjax.discount_weights(self.ep.terminated, self.ep.truncated, self.gamma)
+
+    @functools.cached_property
+    def to_go(self):
+        return pgjax.discounted_returns(*self.flags)
+
+    @functools.cached_property
+    def whole(self):
+        return pgjax.episode_returns(*self.flags)
+
+    @functools.cached_property
+    def values(self):
+        v = exact.state_values(self.problem.mdp, self.policy)
+        return v[self.ep.states], v[self.ep.next_states]
+
+    @functools.cached_property
+    def learned_values(self):
+        return _cross_fitted_values(self.problem, self.ep, self.to_go)
+
+    def advantage_weights(self, advantages):
+        return self.gamma_t * advantages
+
+    def optimal_baseline_gradient(self):
+        """(R(τ) − b*) Σₜ ∇log πₜ per episode, b* the batch's variance-minimising constant."""
+        counts = _visit_sums(self.pair, self.mask, self.size, axis=0)  # [n, S·A]
+        episode_scores = counts @ self.score_table  # Σₜ ∇log πₜ, [n, K]
+        returns = self.whole[0]
+        b_star = pgjax.optimal_baseline(episode_scores, returns)
+        return jnp.mean((returns - b_star)[:, None] * episode_scores, axis=0)
+
+    def compatible_gradient(self):
+        """γᵗ ψₜᵀŵ ψₜ with ŵ the least-squares fit of Gₜ on ψₜ. Every visit of (s, a) has
+        the same ψ, so the fit on the per-pair mean return, weighted by visits, is the
+        fit on all the steps."""
+        visits = _visit_sums(self.pair, self.mask, self.size)
+        returns = _visit_sums(self.pair, self.to_go * self.mask, self.size)
+        mean_return = jnp.where(visits > 0, returns / jnp.maximum(visits, 1.0), 0.0)
+        w = pgjax.fit_compatible_critic(self.score_table, mean_return, weights=visits)
+        q_hat = (self.score_table @ w)[self.pair]
+        return self.gradient(self.gamma_t * q_hat)
+
+
+def _cross_fitted_values(problem: TabularProblem, ep: Episodes, returns):
+    """``(V̂(sₜ), V̂(sₜ₊₁))``: V̂(o) is the mean return-to-go of the steps showing
+    observation o in the *other* half of the batch (0 where that half never saw it), so
+    that a step's baseline never depends on its own episode."""
+    observations = problem.mdp.observations.reshape(problem.mdp.observations.shape[0], -1)
+    _, obs_index = jnp.unique(observations, axis=0, return_inverse=True,
+                              size=observations.shape[0])
+    obs_index = obs_index.reshape(-1)
+    o = obs_index[ep.states]  # [T, n]
+    n = ep.mask.shape[1]
+    second_half = jnp.broadcast_to(jnp.arange(n) >= n // 2, ep.mask.shape)
+    count = obs_index.shape[0]
+
+    def table(in_half):
+        weight = (ep.mask & in_half).astype(returns.dtype)
+        total = _visit_sums(o, weight * returns, count)
+        visits = _visit_sums(o, weight, count)
+        return jnp.where(visits > 0, total / jnp.maximum(visits, 1.0), 0.0)
+
+    from_first, from_second = table(~second_half), table(second_half)
+
+    def lookup(states):
+        index = obs_index[states]
+        return jnp.where(second_half, from_first[index], from_second[index])
+
+    return lookup(ep.states), lookup(ep.next_states)
+
+
+def _on_policy_rules(n_steps, lambdas) -> dict[str, Callable[[_Batch], jax.Array]]:
+    """name -> the gradient of that estimator from a shared :class:`_Batch`."""
+
+    def with_true_v(advantage_fn):
+        def rule(b: _Batch):
+            values, next_values = b.values
+            return b.gradient(b.gamma_t * advantage_fn(b, values, next_values))
+        return rule
+
+    def with_learned_v(advantage_fn):
+        def rule(b: _Batch):
+            values, next_values = b.learned_values
+            return b.gradient(b.gamma_t * advantage_fn(b, values, next_values))
+        return rule
+
+    def n_step(k):
+        return lambda b, v, v_next: pgjax.n_step_advantages(
+            b.ep.rewards, v, v_next, b.ep.terminated, b.ep.truncated, b.gamma, k)
+
+    def gae(lam):
+        return lambda b, v, v_next: pgjax.gae(b.ep.rewards, v, v_next, b.ep.terminated,
+                                              b.ep.truncated, b.gamma, lam)
+
+    rules = {
+        "episode_return": lambda b: b.gradient(b.whole),
+        "reward_to_go": lambda b: b.gradient(b.to_go),
+        "reward_to_go_gamma_t": lambda b: b.gradient(b.gamma_t * b.to_go),
+        "mean_baseline": lambda b: b.gradient(
+            b.gamma_t * (b.to_go - pgjax.mean_baseline(b.to_go, b.ep.mask))),
+        "optimal_baseline": _Batch.optimal_baseline_gradient,
+        "true_v_baseline": lambda b: b.gradient(b.gamma_t * (b.to_go - b.values[0])),
+        "learned_v_baseline": lambda b: b.gradient(
+            b.gamma_t * (b.to_go - b.learned_values[0])),
+        **{f"n_step({k})": with_true_v(n_step(k)) for k in n_steps},
+        **{f"gae({lam:g})": with_true_v(gae(lam)) for lam in lambdas},
+        **{f"gae({lam:g}), learned V": with_learned_v(gae(lam)) for lam in lambdas if lam < 1},
+        "qac_true_q": lambda b: b.gradient(b.gamma_t * exact.action_values(
+            b.problem.mdp, b.policy)[b.ep.states, b.ep.actions]),
+        "compatible_critic": _Batch.compatible_gradient,
+    }
+    return rules
+
+
+def _on_policy_family(problem: TabularProblem, rules: dict) -> Family:
+    def estimate(key, theta, n):
+        batch = _Batch(problem, theta, sample_episodes(problem, key, problem.policy(theta), n))
+        return {name: rule(batch) for name, rule in rules.items()}
+
+    return Family(estimate, tuple(rules))
+
+
+def _off_policy_family(problem: TabularProblem, behaviour) -> Family:
+    def estimate(key, theta, n):
+        batch = _Batch(problem, theta, sample_episodes(problem, key, behaviour, n))
+        ep = batch.ep
+        log_pi = jnp.log(batch.policy)[ep.states, ep.actions]
+        log_mu = jnp.log(behaviour)[ep.states, ep.actions]
+        flags = (ep.terminated, ep.truncated)
+        rho = pgjax.trajectory_ratios(log_pi, log_mu, *flags)
+        per_decision = pgjax.per_decision_returns(log_pi, log_mu, ep.rewards, *flags,
+                                                  batch.gamma)
+        return {"is_trajectory": batch.gradient(batch.gamma_t * rho * batch.to_go),
+                "is_per_decision": batch.gradient(batch.gamma_t * per_decision)}
+
+    return Family(estimate, ("is_trajectory", "is_per_decision"))
+
+
+def _episode_return(problem: TabularProblem) -> Callable:
+    """J(key, θ): the discounted return of one episode under π_θ."""
+    gamma = problem.mdp.discount
+
+    def objective(key, theta):
+        ep = sample_episodes(problem, key, problem.policy(theta), 1)
+        weights = pgjax.discount_weights(ep.terminated, ep.truncated, gamma) * ep.mask
+        return jnp.sum(weights * ep.rewards)
+
+    return objective
+
+
+def estimators(problem: TabularProblem, names=None, *, n_steps=(1, 4, 16),
+               lambdas=(0.0, 0.5, 0.9, 1.0), behaviour=None, es_sigma: float = 0.5,
+               fd_epsilon: float = 0.5) -> dict:
+    """The registry for :func:`pgjax.variance.compare`: families and single estimators.
+
+    Args:
+      problem: a :class:`TabularProblem`.
+      names: the estimators wanted (default: all of :func:`names`); the on-policy ones
+        share one batch per repeat, the two off-policy ones another.
+      n_steps, lambdas: the n-step and GAE(λ) variants.
+      behaviour: the behaviour policy table ``[S, A]`` of the off-policy estimators
+        (default uniform).
+      es_sigma, fd_epsilon: the ES perturbation scale and the finite-difference step.
+    """
+    on_policy = _on_policy_rules(n_steps, lambdas)
+    available = [*on_policy, *OFF_POLICY, *BLACK_BOX]
+    names = available if names is None else list(names)
+    unknown = [name for name in names if name not in available]
+    if unknown:
+        raise ValueError(f"estimators: unknown {unknown}; choose from {available}")
+    num_states, num_actions = problem.mdp.rewards.shape
+    if behaviour is None:
+        behaviour = jnp.full((num_states, num_actions), 1.0 / num_actions)
+    objective = _episode_return(problem)
+    dim = problem.num_parameters
+
+    def es(key, theta, n):
+        pairs = max(1, n // 2)
+        return pgjax.es_gradient(key, objective, theta, sigma=es_sigma, num_samples=2 * pairs,
+                                 common_random_numbers=True)[0]
+
+    def finite_differences(key, theta, n):
+        per_point = max(1, n // (2 * dim))
+
+        def averaged(k, th):
+            return jnp.mean(jax.vmap(objective, in_axes=(0, None))(
+                jax.random.split(k, per_point), th))
+
+        return pgjax.finite_difference_gradient(key, averaged, theta, epsilon=fd_epsilon)
+
+    out = {}
+    chosen = {name: rule for name, rule in on_policy.items() if name in names}
+    if chosen:
+        out["on_policy"] = _on_policy_family(problem, chosen)
+    if any(name in names for name in OFF_POLICY):
+        family = _off_policy_family(problem, behaviour)
+        wanted = tuple(name for name in OFF_POLICY if name in names)
+        out["off_policy"] = Family(lambda k, th, n: {m: family.estimate(k, th, n)[m]
+                                                     for m in wanted}, wanted)
+    for name, fn in (("es", es), ("finite_differences", finite_differences)):
+        if name in names:
+            out[name] = fn
+    return out
+
+
+def names(n_steps=(1, 4, 16), lambdas=(0.0, 0.5, 0.9, 1.0)) -> list[str]:
+    """Every estimator name of the registry with these variants."""
+    return [*_on_policy_rules(n_steps, lambdas), *OFF_POLICY, *BLACK_BOX]
