@@ -138,7 +138,7 @@ def run_task(name: str, task: Task, seeds: int, key):
 
 
 def print_table(rows):
-    header = (f"{'task':<15}{'env':<13}{'solved':>9}{'final return (mean ± sd)':>27}"
+    header = (f"{'task':<29}{'env':<13}{'solved':>9}{'final return (mean ± sd)':>27}"
               f"{'median steps to thr.':>22}{'compile s':>11}{'wall s':>9}")
     print(header)
     print("-" * len(header))
@@ -147,7 +147,7 @@ def print_table(rows):
         steps = [s for s in r["steps_to_threshold"] if s is not None]
         median = f"{int(np.median(steps)):,}" if steps else "never"
         mark = "ok" if r["passed"] else "FAIL"
-        print(f"{r['task']:<15}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{mark:>3}"
+        print(f"{r['task']:<29}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{mark:>3}"
               f"{np.nanmean(final):>18.1f} ± {np.nanstd(final):<6.1f}{median:>22}"
               f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}")
 
@@ -158,8 +158,13 @@ def plot(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(rows), figsize=(4.5 * len(rows), 3.4), squeeze=False)
-    for ax, r in zip(axes[0], rows, strict=True):
+    columns = min(4, len(rows))
+    grid_rows = -(-len(rows) // columns)
+    fig, axes = plt.subplots(grid_rows, columns, figsize=(4.5 * columns, 3.4 * grid_rows),
+                             squeeze=False)
+    for ax in axes.flat[len(rows):]:
+        ax.set_visible(False)
+    for ax, r in zip(axes.flat, rows, strict=False):  # spare panels hidden above
         steps = np.asarray(r["curve_steps"])
         curves = np.asarray(r["curve"], np.float64)
         for curve in curves:
@@ -168,7 +173,7 @@ def plot(rows, path):
         ax.plot(steps[every_seed], curves[:, every_seed].mean(axis=0), color="tab:blue", lw=2,
                 label="mean of seeds")
         ax.axhline(r["threshold"], color="tab:red", ls="--", lw=1, label="threshold")
-        ax.set_title(f"{r['algo'].upper()} on {r['env']} ({r['solved']}/{r['seeds']} solved)")
+        ax.set_title(f"{r['task']} ({r['solved']}/{r['seeds']} solved)", fontsize=10)
         ax.set_xlabel("env steps")
         ax.set_ylabel("episode return")
         ax.legend(loc="lower right", fontsize=8)
