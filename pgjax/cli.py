@@ -1,7 +1,8 @@
-"""The ``pgjax`` command: train an algorithm on an environment over many seeds.
+"""The ``pgjax`` command: train algorithms over many seeds, compare gradient estimators.
 
     pgjax train ppo CartPole-v1 --seeds 8 --out runs/ppo
     pgjax train a2c CartPole-v1 --steps 200000 --set learning_rate=1e-3 --set hidden=32,32
+    pgjax variance ShortCorridor --episodes 10,100,1000 --json v.json --plot v.png
 
 All seeds train at once under ``jax.jit(jax.vmap(trainer))``; progress is reported from
 inside the compiled loop (:mod:`pgjax.algos.progress`) unless ``--quiet``; with
@@ -135,7 +136,131 @@ def _parsers() -> tuple[_Parser, _Parser]:
     train.add_argument("--quiet", action="store_true",
                        help="no progress reports (by default about every 10%% of the "
                             "updates, on stderr)")
+    _add_variance_parser(commands)
     return parser, train
+
+
+TABULAR_DEFAULT = ("episode_return", "reward_to_go", "reward_to_go_gamma_t", "mean_baseline",
+                   "optimal_baseline", "true_v_baseline", "learned_v_baseline", "n_step(4)",
+                   "gae(0)", "gae(0.9)", "qac_true_q")
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [_int(item) for item in text.split(",") if item.strip()]
+    except ValueError:
+        sizes = []
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive ints, comma-separated, got {text!r}")
+    return sizes
+
+
+def _add_variance_parser(commands) -> None:
+    from pgjax.variance import sampled, tabular
+
+    variance = commands.add_parser(
+        "variance", help="compare the bias and variance of gradient estimators",
+        description="Compare policy-gradient estimators at one policy: bias against a "
+                    "reference gradient (exact on pgjax's tabular worlds, a very-large-"
+                    "sample mean elsewhere), covariance trace, SNR and cosine similarity, "
+                    "each with a standard error, over sample sizes.",
+        epilog="estimators on tabular worlds: " + ", ".join(tabular.names())
+               + "\nestimators elsewhere: " + ", ".join(sampled.names()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    variance.add_argument("env", metavar="ENV",
+                          help="ShortCorridor, AliasedGridworld, RockPaperScissors, OneStepMDP "
+                               "(exact reference) or a gymnax name such as CartPole-v1")
+    variance.add_argument("--theta", choices=("0", "random"), default="0",
+                          help="the policy: 0 (zero parameters of the linear softmax policy "
+                               "on tabular worlds: the uniform policy) or random (normal, "
+                               "σ 0.5, from --seed; on gymnax envs flax's initialisation of "
+                               "a 64-64 actor-critic) (default 0)")
+    variance.add_argument("--estimators", type=lambda t: [x.strip() for x in t.split(";")
+                                                          if x.strip()],
+                          metavar="A;B;…", help="which estimators, ';'-separated (default: "
+                          "ten on tabular worlds, all elsewhere)")
+    variance.add_argument("--episodes", type=_sizes, metavar="N[,N…]",
+                          help="tabular: episodes per estimate, several for a curve "
+                               "(default 10,100,1000)")
+    variance.add_argument("--samples", type=_sizes, metavar="N[,N…]",
+                          help="gymnax: state-action samples per estimate (default "
+                               "1024,8192,65536)")
+    variance.add_argument("--repeats", type=_positive_int, metavar="R",
+                          help="independent estimates per estimator and size (default 1000 "
+                               "tabular, 64 elsewhere)")
+    variance.add_argument("--reference-samples", type=_positive_int, default=1_048_576,
+                          metavar="N", help="gymnax: samples in the large-sample reference "
+                                            "(default 1,048,576)")
+    variance.add_argument("--max-steps", type=_positive_int, default=128, metavar="T",
+                          help="tabular: episode length cap (default 128)")
+    variance.add_argument("--seed", type=int, default=0, metavar="S")
+    variance.add_argument("--json", type=pathlib.Path, metavar="PATH",
+                          help="write every figure of the table, per estimator, as JSON")
+    variance.add_argument("--plot", type=pathlib.Path, metavar="PATH",
+                          help="write a PNG: variance per estimator, cosine vs sample size")
+
+
+def _variance(parser, args) -> None:
+    from pgjax import variance
+    from pgjax.variance import report, sampled, tabular
+
+    key = jax.random.key(args.seed)
+    try:
+        tabular_env = hasattr(pgjax.envs.make(args.env)[0], "tabular")
+    except (ValueError, TypeError) as error:
+        parser.error(str(error))
+    start = time.perf_counter()
+    if tabular_env:
+        if args.samples:
+            parser.error("--samples is for gymnax environments; use --episodes here")
+        problem = tabular.tabular_problem(args.env, max_steps=args.max_steps)
+        theta = (jnp.zeros(problem.num_parameters) if args.theta == "0" else
+                 0.5 * jax.random.normal(key, (problem.num_parameters,)))
+        try:
+            chosen = tabular.estimators(problem, args.estimators or TABULAR_DEFAULT)
+        except ValueError as error:
+            parser.error(str(error))
+        sizes, repeats = args.episodes or [10, 100, 1000], args.repeats or 1000
+        reference, reference_kind = tabular.exact_gradient(problem, theta), "exact ∇J₁"
+    else:
+        if args.episodes:
+            parser.error("--episodes is for pgjax's tabular worlds; use --samples here")
+        problem = sampled.sampled_problem(args.env)
+        theta = (sampled.init_params(problem, key) if args.theta == "random" else
+                 jax.tree.map(jnp.zeros_like, sampled.init_params(problem, key)))
+        try:
+            chosen = sampled.estimators(problem, args.estimators)
+        except ValueError as error:
+            parser.error(str(error))
+        sizes, repeats = args.samples or [1024, 8192, 65536], args.repeats or 64
+        bad = [n for n in [*sizes, args.reference_samples] if n % problem.num_envs]
+        if bad:
+            parser.error(f"--samples and --reference-samples must be multiples of "
+                         f"{problem.num_envs} (the parallel envs), got {bad}")
+        family = chosen["sampled"]
+        first = family.names[0]
+        per_repeat = min(args.reference_samples, 65536)
+        reference, _ = variance.large_sample_reference(
+            lambda k, p, n: family.estimate(k, p, n)[first], theta, num_samples=per_repeat,
+            repeats=max(1, args.reference_samples // per_repeat), key=jax.random.fold_in(key, 1))
+        reference_kind = f"mean of {args.reference_samples:,} samples of {first}"
+    results = variance.compare(chosen, theta, num_samples=sizes, repeats=repeats,
+                               key=jax.random.fold_in(key, 2), reference=reference)
+    wall = time.perf_counter() - start
+    print(f"{args.env}, θ = {args.theta}, reference: {reference_kind}; {repeats} repeats "
+          f"per estimator and size, {wall:.1f} s")
+    print(report.table(results))
+    if args.json is not None:
+        args.json.write_text(report.to_json(
+            results, env=args.env, theta=args.theta, reference=reference_kind,
+            reference_gradient=np.asarray(jax.flatten_util.ravel_pytree(reference)[0]).tolist(),
+            repeats=repeats, wall_time_s=wall))
+        print(f"wrote {args.json}")
+    if args.plot is not None:
+        report.plot(results, args.plot, title=f"{args.env}: gradient estimators at θ = "
+                                              f"{args.theta} ({reference_kind})")
+        print(f"wrote {args.plot}")
 
 
 def _parse_value(annotation, text: str):
@@ -341,4 +466,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "train":
         _train(train_parser, args)
+    elif args.command == "variance":
+        _variance(parser._subparsers._group_actions[0].choices["variance"], args)
     return 0

@@ -175,3 +175,48 @@ def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
     returns = contents["metrics"]["episode_return"]
     assert len(returns) == 2 and len(returns[0]) == contents["num_updates"] >= 2
     assert (tmp_path / "learning_curve.png").exists()
+
+
+def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tmp_path, capsys):
+    json_path, png_path = tmp_path / "v.json", tmp_path / "v.png"
+    names = ["reward_to_go", "true_v_baseline", "gae(0.9)"]
+    assert cli.main(["variance", "ShortCorridor", "--episodes", "5,20", "--repeats", "30",
+                     "--estimators", ";".join(names), "--json", str(json_path),
+                     "--plot", str(png_path)]) == 0
+    out = capsys.readouterr().out
+    assert "exact ∇J₁" in out and "n = 20 per estimate" in out
+    for name in names:
+        assert name in out
+    contents = json.loads(json_path.read_text())
+    assert contents["env"] == "ShortCorridor" and len(contents["reference_gradient"]) == 2
+    for name in names:
+        row = contents["estimators"][name]
+        assert row["num_samples"] == [5, 20]
+        for stat in ("bias_norm", "trace", "snr", "cosine", "cosine_between"):
+            assert len(row[stat]) == 2 and len(row[f"{stat}_se"]) == 2, stat
+    assert png_path.read_bytes().startswith(b"\x89PNG")
+
+
+def test_variance_on_a_gymnax_env_uses_a_large_sample_reference(capsys):
+    assert cli.main(["variance", "CartPole-v1", "--samples", "64,128", "--repeats", "4",
+                     "--reference-samples", "256", "--estimators", "reward_to_go;gae(0.95)"]) == 0
+    out = capsys.readouterr().out
+    assert "mean of 256 samples of reward_to_go" in out and "gae(0.95)" in out
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["variance", "ShortCorridor", "--estimators", "magic"], ["magic", "reward_to_go"]),
+    (["variance", "ShortCorridor", "--samples", "100"], ["--episodes"]),
+    (["variance", "CartPole-v1", "--episodes", "10"], ["--samples"]),
+    (["variance", "CartPole-v1", "--samples", "100"], ["multiples of 16"]),
+    (["variance", "NoSuchEnv-v0"], ["CartPole-v1"]),
+    (["variance", "ShortCorridor", "--theta", "1"], ["random"]),
+])
+def test_variance_bad_options_exit_with_one_line(argv, names, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and error.startswith("pgjax"), error
+    for name in names:
+        assert name in error, (name, error)

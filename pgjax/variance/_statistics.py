@@ -39,6 +39,7 @@ from jax.flatten_util import ravel_pytree
 __all__ = ["Family", "compare", "estimate_repeats", "large_sample_reference", "statistics"]
 
 _TINY = 1e-30
+REPEAT_BATCH_SAMPLES = 1024
 
 
 class Family(NamedTuple):
@@ -152,7 +153,12 @@ def _flat_repeats(estimate: Callable, params, num_samples: int, repeats: int,
             raise ValueError(f"a Family's estimate returned no {sorted(missing)}")
         return {name: flat(out[name]) for name in names}
 
-    return jax.jit(jax.vmap(one))(jax.random.split(key, repeats))
+    # Repeats in batches of about REPEAT_BATCH_SAMPLES samples: all repeats at once make
+    # arrays of repeats × n × T that spill out of cache; one at a time pays per-op
+    # overhead on small n (see benchmarks/variance.py).
+    batch = max(1, min(repeats, REPEAT_BATCH_SAMPLES // num_samples))
+    return jax.jit(lambda keys: jax.lax.map(one, keys, batch_size=batch))(
+        jax.random.split(key, repeats))
 
 
 def estimate_repeats(estimate: Callable, params, num_samples: int, repeats: int,
