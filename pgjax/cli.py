@@ -35,6 +35,7 @@ from pgjax.algos import (
     cem,
     checkpoint,
     es,
+    networks,
     offpolicy_ac,
     ppo,
     progress,
@@ -176,6 +177,11 @@ def _add_variance_parser(commands) -> None:
                                "on tabular worlds: the uniform policy) or random (normal, "
                                "σ 0.5, from --seed; on gymnax envs flax's initialisation of "
                                "a 64-64 actor-critic) (default 0)")
+    variance.add_argument("--checkpoint", type=pathlib.Path, metavar="DIR",
+                          help="gymnax: the policy of seed 0 of a finished `pgjax train ... "
+                               "--out DIR --checkpoint-every K` run (ppo, a2c, a3c, trpo, "
+                               "reinforce, actor_critic), its network included; instead of "
+                               "--theta")
     variance.add_argument("--estimators", type=lambda t: [x.strip() for x in t.split(";")
                                                           if x.strip()],
                           metavar="A;B;…", help="which estimators, ';'-separated (default: "
@@ -201,6 +207,34 @@ def _add_variance_parser(commands) -> None:
                           help="write a PNG: variance per estimator, cosine vs sample size")
 
 
+CHECKPOINTED_POLICIES = ("ppo", "a2c", "a3c", "trpo", "reinforce", "actor_critic")
+
+
+def _checkpointed_policy(parser, directory: pathlib.Path, env_name: str):
+    """``(model, params, config)`` of seed 0 of a finished checkpointed ``pgjax train`` run."""
+    try:
+        run = json.loads((directory / "metrics.json").read_text())
+    except (OSError, ValueError):
+        parser.error(f"--checkpoint {directory}: no metrics.json of a finished pgjax train run")
+    if run["algo"] not in CHECKPOINTED_POLICIES:
+        parser.error(f"--checkpoint: a {run['algo']} run has no actor-critic policy; use one "
+                     f"of {', '.join(CHECKPOINTED_POLICIES)}")
+    if run["env"] != env_name:
+        parser.error(f"--checkpoint: the run trained on {run['env']}, not {env_name}")
+    config_class, make_train = ALGORITHMS[run["algo"]]
+    config = config_class(**{name: tuple(value) if isinstance(value, list) else value
+                             for name, value in run["config"].items()})
+    env, env_params = pgjax.envs.make(env_name)
+    path = checkpoint.latest(directory / "checkpoints")
+    if path is None:
+        parser.error(f"--checkpoint: no checkpoint in {directory / 'checkpoints'}")
+    keys = jax.vmap(jax.random.key)(jnp.asarray(run["seeds"]))
+    like = jax.eval_shape(jax.vmap(make_train(config, env, env_params).init), keys)
+    state = checkpoint.restore(path, like).state
+    params = jax.tree.map(lambda leaf: leaf[0], state.params)
+    return networks.for_env(env, env_params, config), params, config
+
+
 def _variance(parser, args) -> None:
     from pgjax import variance
     from pgjax.variance import report, sampled, tabular
@@ -212,8 +246,9 @@ def _variance(parser, args) -> None:
         parser.error(str(error))
     start = time.perf_counter()
     if tabular_env:
-        if args.samples:
-            parser.error("--samples is for gymnax environments; use --episodes here")
+        if args.samples or args.checkpoint:
+            parser.error("--samples and --checkpoint are for gymnax environments; on "
+                         "tabular worlds use --episodes and --theta")
         problem = tabular.tabular_problem(args.env, max_steps=args.max_steps)
         theta = (jnp.zeros(problem.num_parameters) if args.theta == "0" else
                  0.5 * jax.random.normal(key, (problem.num_parameters,)))
@@ -227,8 +262,12 @@ def _variance(parser, args) -> None:
         if args.episodes:
             parser.error("--episodes is for pgjax's tabular worlds; use --samples here")
         problem = sampled.sampled_problem(args.env)
-        theta = (sampled.init_params(problem, key) if args.theta == "random" else
-                 jax.tree.map(jnp.zeros_like, sampled.init_params(problem, key)))
+        if args.checkpoint is not None:
+            model, theta, config = _checkpointed_policy(parser, args.checkpoint, args.env)
+            problem = problem._replace(model=model, gamma=config.gamma)
+        else:
+            theta = (sampled.init_params(problem, key) if args.theta == "random" else
+                     jax.tree.map(jnp.zeros_like, sampled.init_params(problem, key)))
         try:
             chosen = sampled.estimators(problem, args.estimators)
         except ValueError as error:
@@ -248,18 +287,19 @@ def _variance(parser, args) -> None:
     results = variance.compare(chosen, theta, num_samples=sizes, repeats=repeats,
                                key=jax.random.fold_in(key, 2), reference=reference)
     wall = time.perf_counter() - start
-    print(f"{args.env}, θ = {args.theta}, reference: {reference_kind}; {repeats} repeats "
+    point = f"checkpoint {args.checkpoint}" if args.checkpoint else f"θ = {args.theta}"
+    print(f"{args.env}, {point}, reference: {reference_kind}; {repeats} repeats "
           f"per estimator and size, {wall:.1f} s")
     print(report.table(results))
     if args.json is not None:
         args.json.write_text(report.to_json(
-            results, env=args.env, theta=args.theta, reference=reference_kind,
+            results, env=args.env, theta=point, reference=reference_kind,
             reference_gradient=np.asarray(jax.flatten_util.ravel_pytree(reference)[0]).tolist(),
             repeats=repeats, wall_time_s=wall))
         print(f"wrote {args.json}")
     if args.plot is not None:
-        report.plot(results, args.plot, title=f"{args.env}: gradient estimators at θ = "
-                                              f"{args.theta} ({reference_kind})")
+        report.plot(results, args.plot,
+                    title=f"{args.env}: gradient estimators at {point} ({reference_kind})")
         print(f"wrote {args.plot}")
 
 

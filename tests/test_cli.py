@@ -207,6 +207,7 @@ def test_variance_on_a_gymnax_env_uses_a_large_sample_reference(capsys):
 @pytest.mark.parametrize("argv, names", [
     (["variance", "ShortCorridor", "--estimators", "magic"], ["magic", "reward_to_go"]),
     (["variance", "ShortCorridor", "--samples", "100"], ["--episodes"]),
+    (["variance", "ShortCorridor", "--checkpoint", "runs"], ["--theta"]),
     (["variance", "CartPole-v1", "--episodes", "10"], ["--samples"]),
     (["variance", "CartPole-v1", "--samples", "100"], ["multiples of 16"]),
     (["variance", "NoSuchEnv-v0"], ["CartPole-v1"]),
@@ -220,3 +221,15 @@ def test_variance_bad_options_exit_with_one_line(argv, names, capsys):
     assert error.count("\n") == 1 and error.startswith("pgjax"), error
     for name in names:
         assert name in error, (name, error)
+
+
+def test_variance_at_the_policy_of_a_checkpointed_training_run(tmp_path, capsys):
+    assert cli.main(["train", "ppo", "CartPole-v1", "--quiet", "--out", str(tmp_path),
+                     "--checkpoint-every", "2", *TINY]) == 0
+    assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(tmp_path), "--samples",
+                     "64", "--repeats", "4", "--reference-samples", "128",
+                     "--estimators", "reward_to_go"]) == 0
+    assert f"checkpoint {tmp_path}" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # a run on another environment is refused
+        cli.main(["variance", "Acrobot-v1", "--checkpoint", str(tmp_path)])
+    assert "trained on CartPole-v1" in capsys.readouterr().err
