@@ -16,6 +16,7 @@ CartPole-v1; larger rollouts or an entropy bonus made it collapse more often the
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -67,16 +68,30 @@ def loss(model, config: A2CConfig, params, tr: rollout.Transition, advantages: j
     return total, {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy}
 
 
-def make_train(config: A2CConfig, env, env_params) -> trainer.Trainer:
-    """A :class:`~pgjax.algos.trainer.Trainer` for A2C on `env`."""
+class Learner(NamedTuple):
+    """The pieces of an A2C learner, shared with :mod:`pgjax.algos.a3c`."""
+
+    model: Any
+    tx: optax.GradientTransformation
+    rollout: Any  # (params, env_state, key) -> (env_state, transitions, stats)
+    grad_fn: Any  # (params, transitions, advantages) -> ((loss, info), grads)
+
+
+def learner(config: A2CConfig, env, env_params) -> Learner:
+    """The network, the optimiser (its learning rate annealed over the updates), the
+    rollout and the gradient of :func:`loss` for `config` on `env`."""
     model = networks.for_env(env, env_params, config)
-    num_updates = config.num_updates
-    lr = (trainer.linear_schedule(config.learning_rate, num_updates)
-          if config.anneal_lr else config.learning_rate)
-    tx = trainer.optimizer(lr, config.max_grad_norm)
-    run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
+    tx = trainer.optimizer(trainer.learning_rate(config, config.num_updates),
+                           config.max_grad_norm)
     grad_fn = jax.value_and_grad(lambda params, tr, advantages: loss(
         model, config, params, tr, advantages), has_aux=True)
+    return Learner(model, tx, rollout.make_rollout(env, env_params, model.apply,
+                                                   config.num_steps), grad_fn)
+
+
+def make_train(config: A2CConfig, env, env_params) -> trainer.Trainer:
+    """A :class:`~pgjax.algos.trainer.Trainer` for A2C on `env`."""
+    model, tx, run_rollout, grad_fn = learner(config, env, env_params)
 
     def init(key):
         return trainer.init_actor_critic(key, model, tx, env, env_params, config.num_envs)
@@ -91,4 +106,4 @@ def make_train(config: A2CConfig, env, env_params) -> trainer.Trainer:
                    "grad_norm": optax.tree_utils.tree_norm(grads)}
         return trainer.ActorCriticState(params, opt_state, env_state, key), metrics
 
-    return trainer.Trainer(init, update, num_updates, config.batch_size)
+    return trainer.Trainer(init, update, config.num_updates, config.batch_size)

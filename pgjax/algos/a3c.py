@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pgjax.algos import a2c, networks, rollout, trainer
+from pgjax.algos import a2c, rollout, trainer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,15 +79,7 @@ def stale_version(history, version, staleness: int) -> Any:
 
 def make_train(config: A3CConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for simulated A3C on `env`."""
-    model = networks.for_env(env, env_params, config)
-    num_updates = config.num_updates
-    lr = (trainer.linear_schedule(config.learning_rate, num_updates)
-          if config.anneal_lr else config.learning_rate)
-    tx = trainer.optimizer(lr, config.max_grad_norm)
-    run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
-
-    grad_fn = jax.value_and_grad(lambda params, tr, advantages: a2c.loss(
-        model, config, params, tr, advantages), has_aux=True)
+    model, tx, run_rollout, grad_fn = a2c.learner(config, env, env_params)
 
     def init(key):
         net_key, env_key, key = jax.random.split(key, 3)
@@ -114,4 +106,4 @@ def make_train(config: A3CConfig, env, env_params) -> trainer.Trainer:
                    "worker": worker}
         return A3CState(params, opt_state, history, envs, state.update + 1, key), metrics
 
-    return trainer.Trainer(init, update, num_updates, config.batch_size)
+    return trainer.Trainer(init, update, config.num_updates, config.batch_size)

@@ -234,8 +234,7 @@ def make_train(config: ActorCriticVariantConfig, env, env_params) -> trainer.Tra
         run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
     steps_per_update = config.num_envs * rollout_steps
     num_updates = max(1, config.total_timesteps // steps_per_update)
-    lr = (trainer.linear_schedule(config.learning_rate, num_updates)
-          if config.anneal_lr else config.learning_rate)
+    lr = trainer.learning_rate(config, num_updates)
     tx = trainer.optimizer(lr, config.max_grad_norm)
 
     def collect(state: ActorCriticVariantState, key):

@@ -59,7 +59,7 @@ from pgjax.algos import networks, replay, rollout, trainer
 
 
 @dataclasses.dataclass(frozen=True)
-class OffPolicyACConfig:
+class OffPolicyACConfig(trainer.RolloutConfig):
     """Settings of the off-policy actor-critic (validated on creation).
 
     Each update takes ``num_envs × num_steps`` env steps, then ``gradient_steps``
@@ -87,10 +87,10 @@ class OffPolicyACConfig:
     activation: str = "tanh"
 
     def __post_init__(self):
+        super().__post_init__()
         trainer.check_fields(
             self,
-            positive_ints=("total_timesteps", "num_envs", "num_steps", "buffer_size",
-                           "gradient_steps", "minibatch_size"),
+            positive_ints=("buffer_size", "gradient_steps", "minibatch_size"),
             unit_interval=("gamma", "tau"),
             positive=("learning_rate", "critic_learning_rate", "max_grad_norm", "max_ratio"),
             nonnegative=("ent_coef",),
@@ -102,17 +102,6 @@ class OffPolicyACConfig:
                       "learning_starts", f"an int in [0, buffer_size = {self.buffer_size}]")
         trainer.check(self.buffer_size >= self.batch_size, self, "buffer_size",
                       f"at least one rollout, num_envs × num_steps = {self.batch_size}")
-        trainer.check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
-                      f"at least one rollout, num_envs × num_steps = {self.batch_size}")
-
-    @property
-    def batch_size(self) -> int:
-        """Env steps per update (the rollout), as in ActorCriticConfig."""
-        return self.num_envs * self.num_steps
-
-    @property
-    def num_updates(self) -> int:
-        return self.total_timesteps // self.batch_size
 
 
 class QNetwork(nn.Module):

@@ -53,8 +53,7 @@ def make_train(config: PPOConfig, env, env_params) -> trainer.Trainer:
     model = networks.for_env(env, env_params, config)
     num_updates = config.num_updates
     minibatch_steps = num_updates * config.update_epochs * config.num_minibatches
-    lr = (trainer.linear_schedule(config.learning_rate, minibatch_steps)
-          if config.anneal_lr else config.learning_rate)
+    lr = trainer.learning_rate(config, minibatch_steps)
     tx = trainer.optimizer(lr, config.max_grad_norm)
     run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
 

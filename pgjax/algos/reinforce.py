@@ -180,8 +180,7 @@ def make_train(config: ReinforceConfig, env, env_params) -> trainer.Trainer:
                   f"at least one batch of episodes, num_envs × rollout length = {batch_size}")
     num_updates = config.total_timesteps // batch_size
     model = networks.for_env(env, env_params, config)
-    lr = (trainer.linear_schedule(config.learning_rate, num_updates)
-          if config.anneal_lr else config.learning_rate)
+    lr = trainer.learning_rate(config, num_updates)
     tx = trainer.optimizer(lr, config.max_grad_norm)
     run_episodes = rollout.make_episode_rollout(env, env_params, model.apply, config.num_envs,
                                                 num_steps)

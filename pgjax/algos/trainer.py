@@ -63,8 +63,8 @@ def check_fields(config, *, positive_ints=(), unit_interval=(), positive=(), non
 
 
 @dataclasses.dataclass(frozen=True)
-class ActorCriticConfig:
-    """The fields every on-policy actor-critic loop shares (validated on creation).
+class RolloutConfig:
+    """A budget of env steps and the ``num_envs × num_steps`` rollout of each update.
 
     Subclasses add their own fields and may change defaults; ``__post_init__`` checks
     these, so a subclass's own check calls ``super().__post_init__()`` first.
@@ -73,6 +73,26 @@ class ActorCriticConfig:
     total_timesteps: int = 500_000
     num_envs: int = 4
     num_steps: int = 128
+
+    def __post_init__(self):
+        check_fields(self, positive_ints=("total_timesteps", "num_envs", "num_steps"))
+        check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
+              f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+
+    @property
+    def batch_size(self) -> int:
+        """Env steps per update."""
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // self.batch_size
+
+
+@dataclasses.dataclass(frozen=True)
+class ActorCriticConfig(RolloutConfig):
+    """The fields every on-policy actor-critic loop shares (validated on creation)."""
+
     learning_rate: float = 2.5e-4
     anneal_lr: bool = True
     gamma: float = 0.99
@@ -87,24 +107,14 @@ class ActorCriticConfig:
     shared_torso: bool = False
 
     def __post_init__(self):
+        super().__post_init__()
         check_fields(
             self,
-            positive_ints=("total_timesteps", "num_envs", "num_steps"),
             unit_interval=("gamma", "gae_lambda"),
             positive=("learning_rate", "max_grad_norm"),
             nonnegative=("ent_coef", "vf_coef"),
             choices={"network": tuple(networks.NETWORKS), "activation": ("tanh", "relu")},
         )
-        check(self.total_timesteps >= self.batch_size, self, "total_timesteps",
-              f"at least one rollout, num_envs × num_steps = {self.batch_size}")
-
-    @property
-    def batch_size(self) -> int:
-        return self.num_envs * self.num_steps
-
-    @property
-    def num_updates(self) -> int:
-        return self.total_timesteps // self.batch_size
 
 
 def optimizer(learning_rate, max_grad_norm: float | None) -> optax.GradientTransformation:
@@ -115,9 +125,12 @@ def optimizer(learning_rate, max_grad_norm: float | None) -> optax.GradientTrans
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
 
 
-def linear_schedule(initial: float, total_steps: int) -> optax.Schedule:
-    """Learning rate annealed linearly from `initial` to 0 over `total_steps` updates."""
-    return optax.linear_schedule(initial, 0.0, total_steps)
+def learning_rate(config, total_steps: int):
+    """``config.learning_rate``, annealed linearly to 0 over `total_steps` optimiser steps
+    when ``config.anneal_lr``."""
+    if config.anneal_lr:
+        return optax.linear_schedule(config.learning_rate, 0.0, total_steps)
+    return config.learning_rate
 
 
 class ActorCriticState(NamedTuple):

@@ -108,8 +108,7 @@ def merge_params(actor: dict, critic: dict) -> dict:
 def critic_optimizer(config: TRPOConfig, num_updates: int) -> optax.GradientTransformation:
     """Adam with clipping on the critic's entries; the actor's are left as they are."""
     steps = num_updates * config.value_epochs * config.value_minibatches
-    lr = (trainer.linear_schedule(config.learning_rate, steps)
-          if config.anneal_lr else config.learning_rate)
+    lr = trainer.learning_rate(config, steps)
 
     def labels(params):
         return {"params": {

@@ -6,6 +6,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 import pgjax
@@ -66,7 +67,7 @@ def test_gradient_of_stale_parameters_is_applied_to_the_current_ones(staleness):
     env, env_params = pgjax.envs.make("CartPole-v1")
     trainer_ = a3c.make_train(config, env, env_params)
     model = networks.for_env(env, env_params, config)
-    tx = trainer.optimizer(trainer.linear_schedule(config.learning_rate, config.num_updates),
+    tx = trainer.optimizer(optax.linear_schedule(config.learning_rate, 0.0, config.num_updates),
                            config.max_grad_norm)
     run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
 
