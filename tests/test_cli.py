@@ -103,6 +103,13 @@ def test_rerun_resumes_the_finished_run_and_a_changed_one_is_refused(run, capsys
     (["train", "ppo", "CartPole-v1", "--steps", "9", "--set", "total_timesteps=9"],
      ["--steps"]),
     ([], ["COMMAND"]),
+    (["variance", "ShortCorridor", "--estimators", "magic"], ["magic", "reward_to_go"]),
+    (["variance", "ShortCorridor", "--samples", "100"], ["--episodes"]),
+    (["variance", "ShortCorridor", "--checkpoint", "runs"], ["--theta"]),
+    (["variance", "CartPole-v1", "--episodes", "10"], ["--samples"]),
+    (["variance", "CartPole-v1", "--samples", "100"], ["multiples of 16"]),
+    (["variance", "NoSuchEnv-v0"], ["CartPole-v1"]),
+    (["variance", "ShortCorridor", "--theta", "1"], ["random"]),
 ])
 def test_bad_options_exit_with_one_line_naming_the_valid_choices(argv, names, capsys):
     with pytest.raises(SystemExit) as exit_info:
@@ -202,25 +209,6 @@ def test_variance_on_a_gymnax_env_uses_a_large_sample_reference(capsys):
                      "--reference-samples", "256", "--estimators", "reward_to_go;gae(0.95)"]) == 0
     out = capsys.readouterr().out
     assert "mean of 256 samples of reward_to_go" in out and "gae(0.95)" in out
-
-
-@pytest.mark.parametrize("argv, names", [
-    (["variance", "ShortCorridor", "--estimators", "magic"], ["magic", "reward_to_go"]),
-    (["variance", "ShortCorridor", "--samples", "100"], ["--episodes"]),
-    (["variance", "ShortCorridor", "--checkpoint", "runs"], ["--theta"]),
-    (["variance", "CartPole-v1", "--episodes", "10"], ["--samples"]),
-    (["variance", "CartPole-v1", "--samples", "100"], ["multiples of 16"]),
-    (["variance", "NoSuchEnv-v0"], ["CartPole-v1"]),
-    (["variance", "ShortCorridor", "--theta", "1"], ["random"]),
-])
-def test_variance_bad_options_exit_with_one_line(argv, names, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main(argv)
-    assert exit_info.value.code == 2
-    error = capsys.readouterr().err
-    assert error.count("\n") == 1 and error.startswith("pgjax"), error
-    for name in names:
-        assert name in error, (name, error)
 
 
 def test_variance_at_the_policy_of_a_checkpointed_training_run(tmp_path, capsys):
