@@ -28,6 +28,7 @@ Without a reference the reference-based figures are omitted.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from typing import NamedTuple
 
@@ -112,9 +113,15 @@ def statistics(estimates, reference=None, *, bootstrap: int = 200,
         if reference.shape != estimates.shape[1:]:
             raise ValueError(f"statistics: `reference` must be shaped [D] = "
                              f"{estimates.shape[1:]}, got {reference.shape}")
+    key = jax.random.key(0) if key is None else key
+    return _statistics_with_errors(estimates, reference, key, bootstrap)
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _statistics_with_errors(estimates, reference, key, bootstrap: int) -> dict:
+    """:func:`statistics` after its checks: one compiled program, not op-by-op dispatch."""
     r = estimates.shape[0]
     out = _point_statistics(estimates, reference)
-    key = jax.random.key(0) if key is None else key
     resamples = jax.random.randint(key, (bootstrap, r), 0, r)
     boot = jax.vmap(lambda idx: _point_statistics(estimates[idx], reference))(resamples)
     for name, values in boot.items():

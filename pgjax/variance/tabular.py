@@ -95,7 +95,9 @@ def tabular_problem(name: str, *, max_steps: int | None = None, **overrides) -> 
 
 def exact_gradient(problem: TabularProblem, theta) -> jax.Array:
     """∇J₁(θ), the start-state objective's exact gradient."""
-    return exact.theorem_gradient(problem.mdp, exact.softmax_policy(problem.features), theta)
+    gradient = jax.jit(lambda mdp, features, th: exact.theorem_gradient(
+        mdp, exact.softmax_policy(features), th))
+    return gradient(problem.mdp, problem.features, theta)
 
 
 class Episodes(NamedTuple):
