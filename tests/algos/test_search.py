@@ -79,13 +79,16 @@ def _bandit_run(name):
                           sigma=0.5, learning_rate=0.2),
         "cem": cem.CEMConfig(total_timesteps=30 * 16 * 4 * 2, population_size=16,
                              num_episodes=4),
+        "es-mlp": es.ESConfig(total_timesteps=30 * 16 * 4 * 2, population_size=16,
+                              num_episodes=4, sigma=0.5, learning_rate=0.2, network="mlp",
+                              hidden=(8,)),
     }[name]
-    module = {"es": es, "cem": cem}[name]
+    module = {"es": es, "cem": cem, "es-mlp": es}[name]
     trainer = module.make_train(config, env, params)
     return jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 2))
 
 
-@pytest.mark.parametrize("name", ["es", "cem"])
+@pytest.mark.parametrize("name", ["es", "cem", "es-mlp"])
 def test_two_seeds_under_jit_vmap_learn_both_contexts_of_a_bandit(name):
     _, metrics = _bandit_run(name)
     for key, values in metrics.items():
