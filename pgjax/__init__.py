@@ -2,9 +2,11 @@
 
 The public API is flat: ``pgjax.gae``, ``pgjax.ppo_clip_loss``, … re-export
 ``pgjax.estimators`` (jax + chex only); ``pgjax.exact`` holds exact tabular values and
-gradients; ``pgjax.envs`` the small worlds of the lectures as gymnax environments
-(imported on first use, since it pulls in gymnax). Layers import downward only:
-estimators and exact ← envs ← algorithms ← CLI, benchmarks, notebooks.
+gradients; ``pgjax.envs`` the small worlds of the lectures as gymnax environments,
+``pgjax.algos`` the training loops and ``pgjax.variance`` the estimator comparison (these
+three imported on first use, since they pull in gymnax and flax). Layers import
+downward only: estimators and exact ← envs ← algorithms ← variance ← CLI, benchmarks,
+notebooks.
 """
 
 import importlib
@@ -19,7 +21,7 @@ from pgjax.estimators import __all__ as _estimators_all  # noqa: E402
 
 __version__ = "0.1.0"
 
-_LAZY_SUBPACKAGES = ("envs", "algos")
+_LAZY_SUBPACKAGES = ("envs", "algos", "variance")
 
 __all__ = [*_estimators_all, "exact", *_LAZY_SUBPACKAGES]
 
