@@ -15,9 +15,11 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import importlib
 import json
 import math
 import pathlib
+import sys
 import time
 import types
 import typing
@@ -138,7 +140,33 @@ def _parsers() -> tuple[_Parser, _Parser]:
                        help="no progress reports (by default about every 10%% of the "
                             "updates, on stderr)")
     _add_variance_parser(commands)
+    bench = commands.add_parser(
+        "bench", help="run one of the benchmark scripts of benchmarks/",
+        description="Run benchmarks/NAME.py with the given options (each prints a table and "
+                    "writes JSON and a plot; `pgjax bench NAME --help` for its options). "
+                    "Needs the source checkout: pip install -e . from a clone of pgjax.",
+        epilog="benchmarks: " + ", ".join(BENCHMARKS),
+    )
+    bench.add_argument("name", metavar="NAME", choices=BENCHMARKS,
+                       help=f"the benchmark: {', '.join(BENCHMARKS)}")
+    bench.add_argument("options", nargs=argparse.REMAINDER,
+                       help="passed to the benchmark (e.g. --quick)")
     return parser, train
+
+
+BENCHMARKS = ("estimators", "throughput", "floor", "learning", "reinforce", "population",
+              "variance")
+
+
+def _bench(parser, args) -> int:
+    directory = pathlib.Path(pgjax.__file__).resolve().parents[1] / "benchmarks"
+    if not (directory / f"{args.name}.py").is_file():
+        parser.error(f"no {directory / (args.name + '.py')}: pgjax bench runs the scripts of a "
+                     "source checkout (git clone, then pip install -e .)")
+    sys.path.insert(0, str(directory))  # the scripts import their shared helpers
+    module = importlib.import_module(args.name)
+    module.main(args.options)
+    return 0
 
 
 TABULAR_DEFAULT = ("episode_return", "reward_to_go", "reward_to_go_gamma_t", "mean_baseline",
@@ -507,5 +535,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "train":
         _train(train_parser, args)
     elif args.command == "variance":
-        _variance(parser._subparsers._group_actions[0].choices["variance"], args)
+        _variance(_subcommand(parser, "variance"), args)
+    elif args.command == "bench":
+        return _bench(_subcommand(parser, "bench"), args)
     return 0
+
+
+def _subcommand(parser, name: str) -> argparse.ArgumentParser:
+    """The sub-command's parser, so its usage errors name it (``pgjax bench: error: …``)."""
+    return parser._subparsers._group_actions[0].choices[name]

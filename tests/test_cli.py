@@ -103,6 +103,7 @@ def test_rerun_resumes_the_finished_run_and_a_changed_one_is_refused(run, capsys
     (["train", "ppo", "CartPole-v1", "--steps", "9", "--set", "total_timesteps=9"],
      ["--steps"]),
     ([], ["COMMAND"]),
+    (["bench", "speed"], ["estimators", "variance"]),
     (["variance", "ShortCorridor", "--estimators", "magic"], ["magic", "reward_to_go"]),
     (["variance", "ShortCorridor", "--samples", "100"], ["--episodes"]),
     (["variance", "ShortCorridor", "--checkpoint", "runs"], ["--theta"]),
@@ -221,3 +222,15 @@ def test_variance_at_the_policy_of_a_checkpointed_training_run(tmp_path, capsys)
     with pytest.raises(SystemExit):  # a run on another environment is refused
         cli.main(["variance", "Acrobot-v1", "--checkpoint", str(tmp_path)])
     assert "trained on CartPole-v1" in capsys.readouterr().err
+
+
+def test_bench_runs_a_benchmark_script_with_its_options(tmp_path, capsys):
+    out = tmp_path / "population.json"
+    assert cli.main(["bench", "population", "--quick", "--json", str(out)]) == 0
+    assert "env ceiling steps/s" in capsys.readouterr().out
+    assert json.loads(out.read_text())["rows"][0]["members"] == 256
+
+
+def test_every_benchmark_script_is_offered_by_bench():
+    scripts = {path.stem for path in (ROOT / "benchmarks").glob("[!_]*.py")}
+    assert scripts == set(cli.BENCHMARKS)
