@@ -104,8 +104,8 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _parsers() -> tuple[_Parser, _Parser]:
-    """The ``pgjax`` parser and its ``train`` subcommand's."""
+def _parsers() -> tuple[_Parser, dict[str, argparse.ArgumentParser]]:
+    """The ``pgjax`` parser and its sub-commands' parsers, by name."""
     parser = _Parser(prog="pgjax", description="Policy-gradient training with pgjax.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     train = commands.add_parser(
@@ -139,7 +139,7 @@ def _parsers() -> tuple[_Parser, _Parser]:
     train.add_argument("--quiet", action="store_true",
                        help="no progress reports (by default about every 10%% of the "
                             "updates, on stderr)")
-    _add_variance_parser(commands)
+    variance = _add_variance_parser(commands)
     bench = commands.add_parser(
         "bench", help="run one of the benchmark scripts of benchmarks/",
         description="Run benchmarks/NAME.py with the given options (each prints a table and "
@@ -151,7 +151,7 @@ def _parsers() -> tuple[_Parser, _Parser]:
                        help=f"the benchmark: {', '.join(BENCHMARKS)}")
     bench.add_argument("options", nargs=argparse.REMAINDER,
                        help="passed to the benchmark (e.g. --quick)")
-    return parser, train
+    return parser, {"train": train, "variance": variance, "bench": bench}
 
 
 BENCHMARKS = ("estimators", "throughput", "floor", "learning", "reinforce", "population",
@@ -184,7 +184,7 @@ def _sizes(text: str) -> list[int]:
     return sizes
 
 
-def _add_variance_parser(commands) -> None:
+def _add_variance_parser(commands) -> argparse.ArgumentParser:
     from pgjax.variance import sampled, tabular
 
     variance = commands.add_parser(
@@ -233,6 +233,7 @@ def _add_variance_parser(commands) -> None:
                           help="write every figure of the table, per estimator, as JSON")
     variance.add_argument("--plot", type=pathlib.Path, metavar="PATH",
                           help="write a PNG: variance per estimator, cosine vs sample size")
+    return variance
 
 
 CHECKPOINTED_POLICIES = ("ppo", "a2c", "a3c", "trpo", "reinforce", "actor_critic")
@@ -530,17 +531,7 @@ def _train(parser, args) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Runs the ``pgjax`` command line on `argv` (default ``sys.argv[1:]``)."""
-    parser, train_parser = _parsers()
+    parser, commands = _parsers()
     args = parser.parse_args(argv)
-    if args.command == "train":
-        _train(train_parser, args)
-    elif args.command == "variance":
-        _variance(_subcommand(parser, "variance"), args)
-    elif args.command == "bench":
-        return _bench(_subcommand(parser, "bench"), args)
-    return 0
-
-
-def _subcommand(parser, name: str) -> argparse.ArgumentParser:
-    """The sub-command's parser, so its usage errors name it (``pgjax bench: error: …``)."""
-    return parser._subparsers._group_actions[0].choices[name]
+    run = {"train": _train, "variance": _variance, "bench": _bench}[args.command]
+    return run(commands[args.command], args) or 0  # errors name the sub-command

@@ -77,10 +77,8 @@ def make_train(config: ESConfig, env, env_params, *, mesh: Mesh | None = None,
         key, noise_key, eval_key, policy_key = jax.random.split(state.key, 4)
         members = pgjax.es_population(noise_key, state.params, sigma=config.sigma,
                                       num_samples=n, antithetic=config.antithetic)
-        if config.common_random_numbers and config.antithetic:
-            keys = jnp.repeat(jax.random.split(eval_key, n // 2), 2, axis=0)
-        else:
-            keys = jax.random.split(eval_key, n)
+        keys = pgjax.es_evaluation_keys(eval_key, n, antithetic=config.antithetic,
+                                        common_random_numbers=config.common_random_numbers)
         fitness = problem.evaluate(keys, members.points)
         gradient = pgjax.es_gradient_from_fitness(members, fitness, sigma=config.sigma,
                                                   fitness_shaping=config.fitness_shaping)

@@ -53,6 +53,7 @@ __all__ = [
     "cem_refit",
     "cem_update",
     "centered_ranks",
+    "es_evaluation_keys",
     "es_gradient",
     "es_gradient_from_fitness",
     "es_population",
@@ -153,6 +154,15 @@ def es_gradient_from_fitness(population: ESPopulation, fitness, *, sigma,
     return population.unravel(shaped @ noise / (noise.shape[0] * sigma))
 
 
+def es_evaluation_keys(key, num_samples: int, *, antithetic: bool,
+                       common_random_numbers: bool) -> jax.Array:
+    """One evaluation key per population member, ``[n]``: the two members of an
+    antithetic pair share theirs with `common_random_numbers`, otherwise all differ."""
+    if common_random_numbers and antithetic:
+        return jnp.repeat(jax.random.split(key, num_samples // 2), 2, axis=0)
+    return jax.random.split(key, num_samples)
+
+
 def es_gradient(key, objective: Callable, params, *, sigma, num_samples: int,
                 antithetic: bool = True, fitness_shaping: str = "none",
                 common_random_numbers: bool = False):
@@ -178,11 +188,8 @@ def es_gradient(key, objective: Callable, params, *, sigma, num_samples: int,
     noise_key, eval_key = jax.random.split(key)
     population = es_population(noise_key, params, sigma=sigma, num_samples=num_samples,
                                antithetic=antithetic)
-    n = population.noise.shape[0]
-    if common_random_numbers and antithetic:
-        keys = jnp.repeat(jax.random.split(eval_key, n // 2), 2, axis=0)
-    else:
-        keys = jax.random.split(eval_key, n)
+    keys = es_evaluation_keys(eval_key, population.noise.shape[0], antithetic=antithetic,
+                              common_random_numbers=common_random_numbers)
     fitness = _evaluate(fn, objective, keys, population.points, population.unravel)
     gradient = es_gradient_from_fitness(population, fitness, sigma=sigma,
                                         fitness_shaping=fitness_shaping)

@@ -46,10 +46,10 @@ class SampledProblem(NamedTuple):
 def sampled_problem(name: str, *, network: str = "mlp", hidden=(64, 64), gamma: float = 0.99,
                     num_envs: int = 16, **overrides) -> SampledProblem:
     env, env_params = pgjax.envs.make(name, **overrides)
-    config = type("NetworkConfig", (), {"network": network, "hidden": tuple(hidden),
-                                        "activation": "tanh", "shared_torso": False})
-    return SampledProblem(env, env_params, networks.for_env(env, env_params, config), gamma,
-                          num_envs)
+    action_dim, discrete = networks.action_space_of(env, env_params)
+    model = (networks.LinearActorCritic(action_dim, discrete) if network == "linear"
+             else networks.MLPActorCritic(action_dim, discrete, tuple(hidden)))
+    return SampledProblem(env, env_params, model, gamma, num_envs)
 
 
 def init_params(problem: SampledProblem, key) -> Any:

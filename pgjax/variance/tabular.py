@@ -12,7 +12,8 @@ masked; the state of every step is known as a row of the exact MDP, so true valu
 V^π and Q^π can serve as critics. A time-limit cut (an episode still running at
 ``max_steps``) is truncation: estimators with a critic bootstrap it from V(s_T); the
 pure Monte-Carlo ones cannot, and are biased by the cut — choose ``max_steps`` long
-enough that it is rare (the report's ``truncated_fraction`` says how rare).
+enough that it is rare (for ShortCorridor at θ = 0 the probability of reaching 128
+steps is 2·10⁻⁶).
 
 :func:`estimators` builds the registry: every on-policy estimator shares one batch of
 n episodes per repeat (a :class:`~pgjax.variance.Family`), the off-policy ones a batch
@@ -199,9 +200,6 @@ class _Batch:
     def learned_values(self):
         return _cross_fitted_values(self.problem, self.ep, self.to_go)
 
-    def advantage_weights(self, advantages):
-        return self.gamma_t * advantages
-
     def optimal_baseline_gradient(self):
         """(R(τ) − b*) Σₜ ∇log πₜ per episode, b* the batch's variance-minimising constant."""
         counts = _visit_sums(self.pair, self.mask, self.size, axis=0)  # [n, S·A]
@@ -301,20 +299,24 @@ def _on_policy_family(problem: TabularProblem, rules: dict) -> Family:
     return Family(estimate, tuple(rules))
 
 
-def _off_policy_family(problem: TabularProblem, behaviour) -> Family:
+def _off_policy_family(problem: TabularProblem, behaviour, wanted: tuple[str, ...]) -> Family:
     def estimate(key, theta, n):
         batch = _Batch(problem, theta, sample_episodes(problem, key, behaviour, n))
         ep = batch.ep
         log_pi = jnp.log(batch.policy)[ep.states, ep.actions]
         log_mu = jnp.log(behaviour)[ep.states, ep.actions]
         flags = (ep.terminated, ep.truncated)
-        rho = pgjax.trajectory_ratios(log_pi, log_mu, *flags)
-        per_decision = pgjax.per_decision_returns(log_pi, log_mu, ep.rewards, *flags,
-                                                  batch.gamma)
-        return {"is_trajectory": batch.gradient(batch.gamma_t * rho * batch.to_go),
-                "is_per_decision": batch.gradient(batch.gamma_t * per_decision)}
+        out = {}
+        if "is_trajectory" in wanted:
+            rho = pgjax.trajectory_ratios(log_pi, log_mu, *flags)
+            out["is_trajectory"] = batch.gradient(batch.gamma_t * rho * batch.to_go)
+        if "is_per_decision" in wanted:
+            per_decision = pgjax.per_decision_returns(log_pi, log_mu, ep.rewards, *flags,
+                                                      batch.gamma)
+            out["is_per_decision"] = batch.gradient(batch.gamma_t * per_decision)
+        return out
 
-    return Family(estimate, ("is_trajectory", "is_per_decision"))
+    return Family(estimate, wanted)
 
 
 def _episode_return(problem: TabularProblem) -> Callable:
@@ -373,11 +375,9 @@ def estimators(problem: TabularProblem, names=None, *, n_steps=(1, 4, 16),
     chosen = {name: rule for name, rule in on_policy.items() if name in names}
     if chosen:
         out["on_policy"] = _on_policy_family(problem, chosen)
-    if any(name in names for name in OFF_POLICY):
-        family = _off_policy_family(problem, behaviour)
-        wanted = tuple(name for name in OFF_POLICY if name in names)
-        out["off_policy"] = Family(lambda k, th, n: {m: family.estimate(k, th, n)[m]
-                                                     for m in wanted}, wanted)
+    wanted = tuple(name for name in OFF_POLICY if name in names)
+    if wanted:
+        out["off_policy"] = _off_policy_family(problem, behaviour, wanted)
     for name, fn in (("es", es), ("finite_differences", finite_differences)):
         if name in names:
             out[name] = fn
