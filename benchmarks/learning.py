@@ -7,7 +7,8 @@ the last 10,000 env steps, and at least 10 updates) first reached the task's
 threshold. A task passes when at least
 ``need`` of its seeds end at or above the threshold. Curves of every seed go to a PNG.
 
-    python benchmarks/learning.py                 # every task, 8 seeds (~15 minutes)
+    python benchmarks/learning.py                 # every task, 8 seeds (~40 minutes, 2 cores)
+    python benchmarks/learning.py --seeds 4 --tasks ppo-breakout a2c-breakout
     python benchmarks/learning.py --tasks ppo-cartpole --seeds 2
 """
 
@@ -74,6 +75,52 @@ TASKS = {
     # derivative-free, linear policy; env steps count every simulated step of the population
     "es-cartpole": Task(es, es.ESConfig(), "CartPole-v1", 475.0, 7),
     "cem-cartpole": Task(cem, cem.CEMConfig(), "CartPole-v1", 475.0, 7),
+    # Acrobot-v1 (random play ≈ −500, the time limit; −100 is gym's reward threshold):
+    # each loop's CartPole configuration, unchanged
+    "a2c-acrobot": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 7),
+    "a3c-acrobot": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 7),
+    "trpo-acrobot": Task(trpo, trpo.TRPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0,
+                         7),
+    "reinforce-v-acrobot": Task(reinforce, reinforce.ReinforceConfig(total_timesteps=500_000),
+                                "Acrobot-v1", -100.0, 1),
+    "td-ac-acrobot": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
+        total_timesteps=1_000_000), "Acrobot-v1", -100.0, 7),
+    "offpolicy-ac-acrobot": Task(offpolicy_ac, offpolicy_ac.OffPolicyACConfig(
+        total_timesteps=200_000), "Acrobot-v1", -100.0, 7),
+    "es-acrobot": Task(es, es.ESConfig(), "Acrobot-v1", -100.0, 7),
+    "cem-acrobot": Task(cem, cem.CEMConfig(), "Acrobot-v1", -100.0, 7),
+    # Pendulum-v1 (random play ≈ −1200): the continuous-action loops, γ = 0.95 as for PPO
+    # and TRPO above, one configuration each, not tuned. The bar stays PPO's −300; `need`
+    # is what a 4-seed trial reached (0 where no seed did: these rows record, they do
+    # not claim a solve; see benchmarks/README.md)
+    "a2c-pendulum": Task(a2c, a2c.A2CConfig(
+        total_timesteps=1_000_000, num_envs=16, num_steps=16, gamma=0.95, gae_lambda=0.95,
+        learning_rate=1e-3, normalize_advantages=True), "Pendulum-v1", -300.0, 0),
+    "a3c-pendulum": Task(a3c, a3c.A3CConfig(
+        total_timesteps=1_000_000, num_envs=4, num_steps=16, gamma=0.95, gae_lambda=0.95,
+        learning_rate=1e-3, normalize_advantages=True), "Pendulum-v1", -300.0, 3),
+    "reinforce-v-pendulum": Task(reinforce, reinforce.ReinforceConfig(
+        total_timesteps=1_000_000, gamma=0.95), "Pendulum-v1", -300.0, 0),
+    "td-ac-pendulum": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
+        total_timesteps=1_000_000, gamma=0.95), "Pendulum-v1", -300.0, 0),
+    "es-mlp-pendulum": Task(es, es.ESConfig(network="mlp"), "Pendulum-v1", -300.0, 3),
+    "cem-mlp-pendulum": Task(cem, cem.CEMConfig(network="mlp"), "Pendulum-v1", -300.0, 1),
+    # Breakout-MinAtar (the networks flatten its [10, 10, 4] frames; random play ≈ 0.4, one wall
+    # of bricks is 30): ReLU MLPs, 64 environments; `need` as for Pendulum, from a 4-seed
+    # trial. TRPO (16 × 128, 1M: 6.2 ± 0.4, 0/4) and off-policy AC (defaults, 300k:
+    # 6.2 ± 0.2, 0/4) took ~400 s and ~630 s for 4 seeds, so they are not tasks; see
+    # benchmarks/README.md
+    "ppo-breakout": Task(ppo, ppo.PPOConfig(
+        total_timesteps=1_000_000, num_envs=64, num_steps=128, num_minibatches=8,
+        learning_rate=5e-3, activation="relu"), "Breakout-MinAtar", 15.0, 7),
+    "a2c-breakout": Task(a2c, a2c.A2CConfig(
+        total_timesteps=5_000_000, num_envs=64, ent_coef=0.01, activation="relu"),
+        "Breakout-MinAtar", 15.0, 0),
+    "td-ac-breakout": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
+        total_timesteps=2_000_000, num_envs=64, activation="relu"), "Breakout-MinAtar", 15.0,
+        0),
+    "es-breakout": Task(es, es.ESConfig(), "Breakout-MinAtar", 15.0, 0),
+    "cem-breakout": Task(cem, cem.CEMConfig(), "Breakout-MinAtar", 15.0, 0),
 }
 
 

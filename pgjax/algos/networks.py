@@ -64,6 +64,17 @@ def entropy(head: Head) -> jax.Array:
 _ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu}
 
 
+def flatten_observations(obs: jax.Array, obs_ndim: int) -> jax.Array:
+    """``[*batch, *obs_shape]`` -> ``[*batch, prod(obs_shape)]``, for an observation of
+    `obs_ndim` dims (3 for MinAtar's ``[10, 10, C]`` frames, 1 for a vector)."""
+    return obs.reshape(obs.shape[:obs.ndim - obs_ndim] + (-1,))
+
+
+def observation_ndim(env, env_params) -> int:
+    """The number of dims of one observation of `env`."""
+    return len(env.observation_space(env_params).shape)
+
+
 def _dense(features: int, scale: float) -> nn.Dense:
     return nn.Dense(
         features, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros
@@ -102,10 +113,11 @@ class MLPActorCritic(nn.Module):
     hidden: Sequence[int] = (64, 64)
     activation: str = "tanh"
     shared_torso: bool = False
+    obs_ndim: int = 1  # dims of one observation, flattened to a vector first
 
     @nn.compact
     def __call__(self, obs) -> tuple[Head, jax.Array]:
-        obs = obs.reshape(obs.shape[:-1] + (-1,)) if obs.ndim > 1 else obs
+        obs = flatten_observations(obs, self.obs_ndim)
         if self.shared_torso:
             features = _Torso(self.hidden, self.activation)(obs)
             actor_features = critic_features = features
@@ -127,9 +139,11 @@ class LinearActorCritic(nn.Module):
 
     action_dim: int
     discrete: bool
+    obs_ndim: int = 1
 
     @nn.compact
     def __call__(self, obs) -> tuple[Head, jax.Array]:
+        obs = flatten_observations(obs, self.obs_ndim)
         phi = jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
         theta = self.param("theta", nn.initializers.zeros, (phi.shape[-1], self.action_dim))
         kappa = self.param("kappa", nn.initializers.zeros, (phi.shape[-1],))
@@ -149,10 +163,11 @@ class LinearPolicy(nn.Module):
 
     action_dim: int
     discrete: bool
+    obs_ndim: int = 1
 
     @nn.compact
     def __call__(self, obs) -> Head:
-        obs = obs.reshape(obs.shape[:-1] + (-1,)) if obs.ndim > 1 else obs
+        obs = flatten_observations(obs, self.obs_ndim)
         phi = jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
         theta = self.param("theta", nn.initializers.zeros, (phi.shape[-1], self.action_dim))
         out = phi @ theta
@@ -169,10 +184,11 @@ class MLPPolicy(nn.Module):
     discrete: bool
     hidden: Sequence[int] = (16,)
     activation: str = "tanh"
+    obs_ndim: int = 1
 
     @nn.compact
     def __call__(self, obs) -> Head:
-        obs = obs.reshape(obs.shape[:-1] + (-1,)) if obs.ndim > 1 else obs
+        obs = flatten_observations(obs, self.obs_ndim)
         features = _Torso(self.hidden, self.activation)(obs)
         return _PolicyHead(self.action_dim, self.discrete)(features)
 
@@ -188,9 +204,10 @@ def policy_for_env(env, env_params, network: str, hidden: Sequence[int] = (16,),
                    activation: str = "tanh") -> nn.Module:
     """A policy-only module (``"linear"`` or ``"mlp"``) for `env`'s action space."""
     action_dim, discrete = action_space_of(env, env_params)
+    obs_ndim = observation_ndim(env, env_params)
     if network == "linear":
-        return LinearPolicy(action_dim, discrete)
-    return MLPPolicy(action_dim, discrete, tuple(hidden), activation)
+        return LinearPolicy(action_dim, discrete, obs_ndim)
+    return MLPPolicy(action_dim, discrete, tuple(hidden), activation, obs_ndim)
 
 
 def greedy(head: Head) -> jax.Array:
@@ -205,7 +222,8 @@ def for_env(env, env_params, config) -> nn.Module:
     ``shared_torso``) for `env`'s action space: categorical for Discrete, Gaussian
     for Box."""
     action_dim, discrete = action_space_of(env, env_params)
+    obs_ndim = observation_ndim(env, env_params)
     if config.network == "linear":
-        return LinearActorCritic(action_dim, discrete)
+        return LinearActorCritic(action_dim, discrete, obs_ndim)
     return MLPActorCritic(action_dim, discrete, config.hidden, config.activation,
-                          config.shared_torso)
+                          config.shared_torso, obs_ndim)

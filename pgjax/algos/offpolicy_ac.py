@@ -110,10 +110,11 @@ class QNetwork(nn.Module):
     action_dim: int
     hidden: Sequence[int]
     activation: str
+    obs_ndim: int = 1
 
     @nn.compact
     def __call__(self, obs) -> jax.Array:
-        obs = obs.reshape(obs.shape[:-1] + (-1,)) if obs.ndim > 1 else obs
+        obs = networks.flatten_observations(obs, self.obs_ndim)
         features = networks._Torso(self.hidden, self.activation)(obs)
         return networks._dense(self.action_dim, 1.0)(features)
 
@@ -181,8 +182,9 @@ def make_train(config: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
     if not isinstance(space, spaces.Discrete):
         raise ValueError("offpolicy_ac supports discrete action spaces only (the critic has "
                          f"one output per action), got {type(space).__name__}")
-    actor = networks.MLPPolicy(space.n, True, config.hidden, config.activation)
-    critic = QNetwork(space.n, config.hidden, config.activation)
+    obs_ndim = networks.observation_ndim(env, env_params)
+    actor = networks.MLPPolicy(space.n, True, config.hidden, config.activation, obs_ndim)
+    critic = QNetwork(space.n, config.hidden, config.activation, obs_ndim)
     actor_tx = trainer.optimizer(config.learning_rate, config.max_grad_norm)
     critic_tx = trainer.optimizer(config.critic_learning_rate, config.max_grad_norm)
     collect = make_collect(env, env_params, actor, config.num_steps)

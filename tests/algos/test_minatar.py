@@ -1,0 +1,23 @@
+"""MinAtar's image observations: the networks flatten each [10, 10, C] frame themselves."""
+
+import jax
+import numpy as np
+
+import pgjax
+from pgjax.algos import ppo
+
+
+def test_ppo_trains_on_breakout_minatar_frames():
+    env, env_params = pgjax.envs.make("Breakout-MinAtar")
+    assert env.observation_space(env_params).shape == (10, 10, 4)
+    config = ppo.PPOConfig(total_timesteps=2 * 4 * 16, num_envs=4, num_steps=16,
+                           num_minibatches=1, update_epochs=1, hidden=(16,), activation="relu")
+    state, metrics = jax.jit(ppo.make_train(config, env, env_params))(jax.random.key(0))
+    # the first layers see the 10 × 10 × 4 frame as one 400-vector
+    kernels = [leaf.shape for path, leaf in jax.tree_util.tree_leaves_with_path(state.params)
+               if "Dense_0" in jax.tree_util.keystr(path) and leaf.ndim == 2]
+    assert (400, 16) in kernels
+    assert state.env.obs.shape == (4, 10, 10, 4)
+    for name, value in metrics.items():
+        if name not in ("episode_return", "episode_length"):  # NaN without a finished episode
+            assert np.all(np.isfinite(np.asarray(value))), name
