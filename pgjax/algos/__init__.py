@@ -10,7 +10,9 @@ whole training loop as one ``lax.scan``:
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 8))
 
 Around any trainer, ``checkpoint.train_with_checkpoints`` saves a long run every K updates
-and resumes it, and ``progress.with_progress`` reports from inside the compiled loop.
+and resumes it, ``progress.with_progress`` reports from inside the compiled loop, and
+``sharding.train(trainer, keys, mesh=...)`` trains the seeds over many devices and hosts,
+each seed's environments split across a mesh axis.
 """
 
 from pgjax.algos import (
@@ -28,6 +30,7 @@ from pgjax.algos import (
     reinforce,
     replay,
     rollout,
+    sharding,
     trainer,
     trpo,
 )
@@ -35,4 +38,4 @@ from pgjax.algos.trainer import Trainer
 
 __all__ = ["Trainer", "a2c", "a3c", "actor_critic", "cem", "checkpoint", "es", "networks",
            "offpolicy_ac", "population", "ppo", "progress", "reinforce", "replay", "rollout",
-           "trainer", "trpo"]
+           "sharding", "trainer", "trpo"]

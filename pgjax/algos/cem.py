@@ -20,7 +20,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.sharding import Mesh
 
 import pgjax
 from pgjax.algos import population, trainer
@@ -48,10 +47,9 @@ class CEMState(NamedTuple):
     key: jax.Array
 
 
-def make_train(config: CEMConfig, env, env_params, *, mesh: Mesh | None = None,
-               axis_name: str = "population") -> trainer.Trainer:
+def make_train(config: CEMConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for CEM on `env`."""
-    problem = population.search_problem(config, env, env_params, mesh, axis_name)
+    problem = population.search_problem(config, env, env_params)
     num_generations = max(1, config.total_timesteps // problem.steps_per_generation)
 
     def init(key):

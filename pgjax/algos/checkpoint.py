@@ -36,6 +36,7 @@ import numpy as np
 from flax import serialization
 
 from pgjax import _xla
+from pgjax.algos import sharding
 from pgjax.algos.trainer import Trainer
 
 FORMAT = "pgjax-checkpoint/1"
@@ -193,19 +194,19 @@ def _run_fingerprint(trainer: Trainer, key, like_state, run_info: dict) -> dict[
 @functools.lru_cache(maxsize=8)
 def _compiled(trainer: Trainer, seed_axis: str | None):
     """``(init, jit(init), jit(run))`` of `trainer`, shared by calls that train it again."""
-    init = trainer.init if seed_axis is None else jax.vmap(trainer.init)
+    init = trainer.init if seed_axis is None else sharding.vmap_seeds(trainer.init)
 
     def run(state, length):
         if seed_axis is None:
             return trainer.run(state, length)
-        return jax.vmap(lambda s: trainer.run(s, length), axis_name=seed_axis)(state)
+        return sharding.vmap_seeds(lambda s: trainer.run(s, length), seed_axis)(state)
 
     return init, jax.jit(init), jax.jit(run, static_argnums=1)
 
 
 def train_with_checkpoints(trainer: Trainer, key, directory, every: int, *,
                            seed_axis: str | None = None,
-                           run_info: dict[str, Any] | None = None):
+                           run_info: dict[str, Any] | None = None, mesh=None):
     """``trainer(key)`` in chunks of `every` updates, checkpointed into `directory`.
 
     Resumes from the newest checkpoint in `directory` when there is one (a finished run
@@ -226,6 +227,8 @@ def train_with_checkpoints(trainer: Trainer, key, directory, every: int, *,
       run_info: what identifies the run beyond the trainer and keys, e.g.
         ``{"config": config, "env": "CartPole-v1"}``; the repr of each entry is a
         fingerprint field of its own, named in the error when it differs.
+      mesh: with `seed_axis`, train sharded over this :func:`pgjax.algos.sharding.make_mesh`
+        mesh, as ``sharding.train`` does (one host only: a checkpoint is one file).
 
     Returns:
       ``(state, metrics)`` as from ``trainer(key)`` (or ``jax.vmap(trainer)(key)``), the
@@ -238,6 +241,20 @@ def train_with_checkpoints(trainer: Trainer, key, directory, every: int, *,
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be a positive int, got {every!r}")
     _xla.warn_if_unsafe()
+    if mesh is not None:
+        if seed_axis is None:
+            raise ValueError("train_with_checkpoints: a mesh shards seeds, so it needs seed_axis")
+        if jax.process_count() > 1:
+            raise ValueError("train_with_checkpoints: checkpoints of runs over many hosts "
+                             "are not supported (a checkpoint is one file of one host)")
+        _xla.warn_if_collectives_may_hang(mesh.devices.size)
+        with jax.set_mesh(mesh):
+            return _train_in_chunks(trainer, sharding.global_keys(key, mesh), directory,
+                                    every, seed_axis, run_info)
+    return _train_in_chunks(trainer, key, directory, every, seed_axis, run_info)
+
+
+def _train_in_chunks(trainer, key, directory, every, seed_axis, run_info):
     init, compiled_init, run_chunk = _compiled(trainer, seed_axis)
     like_state = jax.eval_shape(init, key)
     fingerprint = _run_fingerprint(trainer, key, like_state, run_info or {})

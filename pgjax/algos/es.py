@@ -14,8 +14,8 @@ environment is ever taken: the policy may as well be non-differentiable.
     trainer = make_train(ESConfig(), env, env_params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 4))
 
-With a ``jax.sharding.Mesh`` (`mesh`), the population is evaluated sharded over its
-`axis_name` axis, each device simulating its share of the members.
+Under ``pgjax.algos.sharding.train`` the population is evaluated sharded over the
+mesh's envs axis, each device simulating its share of the members.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import optax
-from jax.sharding import Mesh
 
 import pgjax
 from pgjax.algos import population, trainer
@@ -60,10 +59,9 @@ class ESState(NamedTuple):
     key: jax.Array
 
 
-def make_train(config: ESConfig, env, env_params, *, mesh: Mesh | None = None,
-               axis_name: str = "population") -> trainer.Trainer:
+def make_train(config: ESConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for ES on `env`."""
-    problem = population.search_problem(config, env, env_params, mesh, axis_name)
+    problem = population.search_problem(config, env, env_params)
     tx = optax.adamw(config.learning_rate, weight_decay=config.weight_decay)
     num_generations = max(1, config.total_timesteps // problem.steps_per_generation)
     n = config.population_size

@@ -9,10 +9,11 @@ after the end are simulated and ignored), and the member's mean undiscounted ret
 Members and episodes are vmapped together, so each step of the scan is one batched
 policy evaluation and one batched env step over ``members × episodes``.
 
-Many devices: with a ``jax.sharding.Mesh``, the population axis of ``points`` is laid
-out across the mesh axis `axis_name` (``NamedSharding(mesh, P(axis_name))``), so each
-device simulates its own members; the result is the same as on one device, since every
-member's episodes depend only on its own key.
+Many devices: the population axis plays the part of the other loops' env axis. Under a
+:mod:`pgjax.algos.sharding` mesh (``sharding.train``) it is laid out over the mesh's
+envs axis (``sharding.shard_envs``), so each device simulates its own members; the
+result is the same as on one device, since every member's episodes depend only on its
+own key.
 """
 
 from __future__ import annotations
@@ -24,15 +25,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
-from jax.sharding import Mesh, NamedSharding
-from jax.sharding import PartitionSpec as P
 
-from pgjax.algos import networks, rollout, trainer
+from pgjax.algos import networks, rollout, sharding, trainer
 
 
 def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: int = 1,
-                  max_steps: int | None = None, deterministic: bool = True,
-                  mesh: Mesh | None = None, axis_name: str = "population") -> Callable:
+                  max_steps: int | None = None, deterministic: bool = True) -> Callable:
     """``evaluate(keys [M], points [M, D]) -> mean return per member [M]``.
 
     Member i's episodes depend on ``keys[i]`` only (its initial states and any noise of
@@ -47,7 +45,6 @@ def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: i
       max_steps: the episode length cap; defaults to the env's time limit.
       deterministic: act greedily (argmax / Gaussian mean), the usual choice for ES and
         CEM; otherwise sample from the policy.
-      mesh, axis_name: shard the population axis over this mesh axis.
     """
     num_steps = rollout.max_episode_steps(env_params, max_steps)
     step_envs = jax.vmap(env.step, in_axes=(0, 0, 0, None))
@@ -66,10 +63,8 @@ def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: i
         if keys.shape != (members,):
             raise ValueError(f"evaluate: `keys` must be one key per member, shaped "
                              f"({members},), got {keys.shape}")
-        if mesh is not None:
-            sharding = NamedSharding(mesh, P(axis_name))
-            points = jax.lax.with_sharding_constraint(points, sharding)
-            keys = jax.lax.with_sharding_constraint(keys, sharding)
+        if members > 1:  # the current policy's own evaluation (one member) stays whole
+            points, keys = sharding.shard_envs((points, keys))
         batch = (members, num_episodes)
         episode_keys = jax.vmap(lambda k: jax.random.split(k, num_episodes))(keys).reshape(-1)
         obs, state = jax.vmap(env.reset, in_axes=(0, None))(episode_keys, env_params)
@@ -134,8 +129,7 @@ class SearchProblem(NamedTuple):
     steps_per_generation: int
 
 
-def search_problem(config: SearchConfig, env, env_params, mesh: Mesh | None = None,
-                   axis_name: str = "population") -> SearchProblem:
+def search_problem(config: SearchConfig, env, env_params) -> SearchProblem:
     policy = networks.policy_for_env(env, env_params, config.network, config.hidden,
                                      config.activation)
     example_obs = jnp.zeros(env.observation_space(env_params).shape, jnp.float32)
@@ -147,7 +141,7 @@ def search_problem(config: SearchConfig, env, env_params, mesh: Mesh | None = No
     evaluate = make_evaluate(env, env_params, policy, unravel,
                              num_episodes=config.num_episodes,
                              max_steps=config.max_episode_steps,
-                             deterministic=config.deterministic, mesh=mesh, axis_name=axis_name)
+                             deterministic=config.deterministic)
     steps = rollout.max_episode_steps(env_params, config.max_episode_steps)
     return SearchProblem(init, unravel, evaluate,
                          config.population_size * config.num_episodes * steps)

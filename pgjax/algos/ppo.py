@@ -11,6 +11,16 @@ with the clipped surrogate, the (optionally clipped) value loss and the entropy 
 :mod:`pgjax.estimators.losses`. Adam with global-norm clipping, the learning rate
 optionally annealed linearly to 0. Defaults are the PureJaxRL CartPole configuration.
 
+Minibatches (``shuffle``): ``"batch"`` (the default, PureJaxRL's) shuffles all
+``num_envs × num_steps`` transitions together and cuts the permutation into
+``num_minibatches`` pieces. ``"per_env"`` shuffles each environment's ``num_steps``
+transitions on their own and gives every minibatch ``num_steps / num_minibatches`` of
+each environment's: the same data per epoch, each minibatch stratified over the envs.
+Sharded over an envs mesh axis (:mod:`pgjax.algos.sharding`), ``"per_env"`` keeps every
+device's minibatch rows on that device, so the update is data-parallel — each device
+differentiates its share and the gradients are all-reduced — where ``"batch"`` has
+XLA gather the whole rollout onto every device and repeat the update there.
+
     trainer = make_train(PPOConfig(), env, env_params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 8))
 """
@@ -36,13 +46,19 @@ class PPOConfig(trainer.ActorCriticConfig):
     num_minibatches: int = 4
     clip_eps: float = 0.2
     clip_value: bool = True
+    shuffle: str = "batch"
 
     def __post_init__(self):
         super().__post_init__()
         trainer.check_fields(self, positive_ints=("update_epochs", "num_minibatches"),
-                             positive=("clip_eps",))
+                             positive=("clip_eps",),
+                             choices={"shuffle": ("batch", "per_env")})
         trainer.check(self.batch_size % self.num_minibatches == 0, self, "num_minibatches",
                       f"a divisor of num_envs × num_steps = {self.batch_size}")
+        if self.shuffle == "per_env":
+            trainer.check(self.num_steps % self.num_minibatches == 0, self,
+                          "num_minibatches",
+                          f"a divisor of num_steps = {self.num_steps} with shuffle='per_env'")
 
 
 PPOState = trainer.ActorCriticState
@@ -95,10 +111,23 @@ def make_train(config: PPOConfig, env, env_params) -> trainer.Trainer:
         grad_norm = optax.tree_utils.tree_norm(grads)
         return (params, opt_state), {**info, "loss": loss, "grad_norm": grad_norm}
 
+    def shuffle_order(key):
+        """One epoch's order: ``[T·N]`` over all transitions, or ``[T, N]`` per env."""
+        if config.shuffle == "batch":
+            return jax.random.permutation(key, config.batch_size)
+        return jax.vmap(lambda k: jax.random.permutation(k, config.num_steps))(
+            jax.random.split(key, config.num_envs)).T
+
+    def minibatches(x, order):
+        """``[M, B/M, ...]`` of the flat batch, or ``[M, T/M, N, ...]`` of the ``[T, N]``
+        one, every minibatch then holding T/M steps of each env."""
+        if config.shuffle == "batch":
+            return x[order].reshape((config.num_minibatches, -1) + x.shape[1:])
+        x = jnp.take_along_axis(x, order.reshape(order.shape + (1,) * (x.ndim - 2)), axis=0)
+        return x.reshape((config.num_minibatches, -1) + x.shape[1:])
+
     def epoch(carry, order, batch):
-        shuffled = jax.tree.map(
-            lambda x: x[order].reshape((config.num_minibatches, -1) + x.shape[1:]), batch
-        )
+        shuffled = jax.tree.map(lambda x: minibatches(x, order), batch)
         return jax.lax.scan(minibatch_step, carry, shuffled)
 
     def update(state: PPOState):
@@ -106,20 +135,17 @@ def make_train(config: PPOConfig, env, env_params) -> trainer.Trainer:
         env_state, tr, episodes = run_rollout(state.params, state.env, rollout_key)
         advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
                                config.gamma, config.gae_lambda)
-        flat = jax.tree.map(
-            lambda x: x.reshape((config.batch_size,) + x.shape[2:]),
-            {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob, "value": tr.value,
-             "advantage": advantages, "target": advantages + tr.value},
-        )
-        # every epoch's shuffle drawn at once, before the epoch loop: drawn inside it (a
-        # hash and a sort in the loop body) each update was slower on CPU, see
+        batch = {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob,
+                 "value": tr.value, "advantage": advantages, "target": advantages + tr.value}
+        if config.shuffle == "batch":
+            batch = jax.tree.map(lambda x: x.reshape((config.batch_size,) + x.shape[2:]), batch)
+        # every epoch's order drawn at once, before the epoch loop: drawn inside it (a hash
+        # and a sort in the loop body) each update was slower on CPU, see
         # benchmarks/README.md (throughput)
-        orders = jax.vmap(lambda k: jax.random.permutation(k, config.batch_size))(
-            jax.random.split(epoch_key, config.update_epochs)
-        )
+        orders = jax.vmap(shuffle_order)(jax.random.split(epoch_key, config.update_epochs))
         (params, opt_state), info = jax.lax.scan(
-            lambda carry, order: epoch(carry, order, flat), (state.params, state.opt_state), orders
-        )
+            lambda carry, order: epoch(carry, order, batch), (state.params, state.opt_state),
+            orders)
         metrics = {**trainer.episode_metrics(episodes), **jax.tree.map(jnp.mean, info)}
         return PPOState(params, opt_state, env_state, key), metrics
 

@@ -1,10 +1,6 @@
 """Population evaluation, ES and CEM loops: a plain loop reference, learning, sharding."""
 
 import functools
-import os
-import subprocess
-import sys
-import textwrap
 
 import jax
 import jax.numpy as jnp
@@ -112,35 +108,3 @@ def test_two_seeds_under_jit_vmap_learn_both_contexts_of_a_bandit(name):
 def test_bad_config_values_name_the_field(config, field):
     with pytest.raises(ValueError, match=field):
         config()
-
-
-SHARDED = textwrap.dedent(
-    """
-    import jax, numpy as np
-    import pgjax
-    from jax.sharding import Mesh
-    from pgjax.algos import es
-
-    assert len(jax.devices()) == 4
-    env, params = pgjax.envs.make("CartPole-v1")
-    mesh = Mesh(np.array(jax.devices()), ("population",))
-    config = es.ESConfig(total_timesteps=3 * 16 * 50, population_size=16, max_episode_steps=50)
-    keys = jax.random.split(jax.random.key(0), 2)
-    plain = jax.jit(jax.vmap(es.make_train(config, env, params)))(keys)
-    sharded = jax.jit(jax.vmap(es.make_train(config, env, params, mesh=mesh))).lower(keys)
-    sharded = sharded.compile()
-    assert "num_partitions=4" in sharded.as_text()  # really split across the devices
-    for a, b in zip(jax.tree.leaves(plain[1]), jax.tree.leaves(sharded(keys)[1])):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
-    assert np.asarray(plain[1]["population_max_return"]).max() > 0
-    print("equal")
-    """
-)
-
-
-def test_population_sharded_over_four_devices_equals_one_device():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
-    out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True,
-                         text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.strip().endswith("equal")

@@ -1,0 +1,164 @@
+"""Training across devices and hosts with JAX's own sharding: one mesh, two axes.
+
+A :func:`make_mesh` mesh has the axes ``("seeds", "envs")``:
+
+- **seeds** — the vmapped seeds of ``jit(vmap(trainer))``. Seeds are independent, so
+  this axis communicates nothing but what the program asks for (the progress
+  reports' ``psum`` of a few scalars).
+- **envs** — each loop's batch of environments: :func:`shard_envs` lays out the
+  leading env axis of the running environments and the time-major ``[T, N]`` rollout
+  (:mod:`pgjax.algos.rollout` calls it), and the population axis of ES and CEM
+  (:mod:`pgjax.algos.population`). Parameters and optimiser state stay replicated.
+  Losses are means over the env batch, so XLA's SPMD partitioner has each device
+  differentiate its own share and adds the partial gradients with an all-reduce (the
+  collective behind ``jax.lax.psum``); every device then applies the same optimiser
+  step to its copy of the parameters.
+
+:func:`train` runs any :class:`~pgjax.algos.trainer.Trainer` this way, over the mesh it
+is given or one built from all devices. The program is the unsharded one with layout
+annotations, so sharded training gives the same metrics as ``jax.jit(jax.vmap(trainer))``
+with the same keys, to float rounding (the partial gradients are summed in another
+order). Without a mesh in context :func:`shard_envs` does nothing.
+
+    mesh = sharding.make_mesh(num_seeds=8, env_shards=2)  # 8 devices: 4 × 2
+    state, metrics = sharding.train(trainer, jax.random.split(key, 8), mesh=mesh)
+
+Many hosts: run the same program on every host and call ``jax.distributed.initialize()``
+first (arguments from the cluster's environment, or the coordinator's address, the
+number of processes and this process's id). ``jax.devices()`` then lists the devices of
+all hosts, :func:`make_mesh` spans them, :func:`train` lays the seed keys out across
+them, and :func:`gather` brings the (sharded) results back to every host as numpy.
+One host is the same code path with one process.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+
+import jax
+import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import AxisType, Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from pgjax import _xla
+
+SEED_AXIS = "seeds"
+ENV_AXIS = "envs"
+
+
+class ShardingError(ValueError):
+    """A batch that does not divide over the mesh axis it is laid out on."""
+
+
+def make_mesh(num_seeds: int | None = None, *, env_shards: int | None = None,
+              devices: Sequence[jax.Device] | None = None) -> Mesh:
+    """A ``(seeds, envs)`` mesh over `devices` (default: every device of every host).
+
+    With `env_shards` given, the envs axis has that many devices and the seeds axis the
+    rest. Otherwise the seeds get as many devices as divide `num_seeds` (all of them
+    when `num_seeds` is None) and the envs axis the remaining factor. The device order
+    is ``jax.make_mesh``'s, which keeps an envs group (the axis that all-reduces
+    gradients every step) on neighbouring devices.
+    """
+    devices = list(jax.devices() if devices is None else devices)
+    count = len(devices)
+    if env_shards is None:
+        seed_shards = count if num_seeds is None else math.gcd(int(num_seeds), count)
+        env_shards = count // seed_shards
+    elif isinstance(env_shards, bool) or not isinstance(env_shards, int) or env_shards < 1 \
+            or count % env_shards:
+        raise ValueError(f"make_mesh: env_shards must be a positive divisor of the "
+                         f"{count} devices, got {env_shards!r}")
+    return jax.make_mesh((count // env_shards, env_shards), (SEED_AXIS, ENV_AXIS),
+                         axis_types=(AxisType.Auto, AxisType.Auto), devices=devices)
+
+
+def shard_envs(tree, axis: int = 0):
+    """`tree` with axis `axis` of every leaf laid out over the context mesh's envs axis.
+
+    A no-op outside a mesh (``jax.set_mesh``, as :func:`train` sets) or when the envs
+    axis has one device. Under ``vmap(..., spmd_axis_name="seeds")`` the vmapped seed
+    axis is laid out over the seeds axis as well.
+    """
+    mesh = jax.sharding.get_abstract_mesh()
+    if mesh.empty or ENV_AXIS not in mesh.axis_names or mesh.shape[ENV_AXIS] == 1:
+        return tree
+    shards = mesh.shape[ENV_AXIS]
+    spec = P(*([None] * axis), ENV_AXIS)
+
+    def constrain(leaf):
+        if leaf.shape[axis] % shards:
+            raise ShardingError(
+                f"the env batch ({leaf.shape[axis]} environments or population members, "
+                f"num_envs or population_size) must be divisible by the mesh's "
+                f"{shards} '{ENV_AXIS}' devices")
+        return jax.lax.with_sharding_constraint(leaf, spec)
+
+    return jax.tree.map(constrain, tree)
+
+
+def seed_sharding(mesh: Mesh) -> NamedSharding:
+    """Arrays with a leading seed axis, split over the mesh's seeds axis."""
+    return NamedSharding(mesh, P(SEED_AXIS))
+
+
+def global_keys(keys: jax.Array, mesh: Mesh) -> jax.Array:
+    """The ``[seeds]`` PRNG keys (the same on every host) as one array over `mesh`.
+
+    Built from host memory shard by shard, so it also works when the mesh spans
+    devices of other processes.
+    """
+    if keys.ndim != 1:
+        raise ValueError(f"keys must be one PRNG key per seed, shaped [seeds], got "
+                         f"shape {keys.shape}")
+    seed_shards = mesh.shape[SEED_AXIS]
+    if keys.shape[0] % seed_shards:
+        raise ShardingError(f"the {keys.shape[0]} seeds must be divisible by the mesh's "
+                         f"{seed_shards} '{SEED_AXIS}' devices")
+    data = np.asarray(jax.random.key_data(keys))
+    sharding = NamedSharding(mesh, P(SEED_AXIS, None))
+    global_data = jax.make_array_from_callback(data.shape, sharding, lambda index: data[index])
+    return jax.random.wrap_key_data(global_data, impl=jax.random.key_impl(keys))
+
+
+def vmap_seeds(fn, seed_axis: str = SEED_AXIS):
+    """`fn` vmapped over a leading seed axis named `seed_axis` for collectives, laid out
+    over the mesh's seeds axis."""
+    return jax.vmap(fn, axis_name=seed_axis, spmd_axis_name=SEED_AXIS)
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_train(trainer, seed_axis: str):
+    return jax.jit(vmap_seeds(trainer, seed_axis))
+
+
+def train(trainer, keys: jax.Array, *, mesh: Mesh | None = None,
+          seed_axis: str = SEED_AXIS):
+    """``jax.jit(jax.vmap(trainer))(keys)`` sharded over `mesh`: ``(state, metrics)``.
+
+    Args:
+      trainer: any :class:`~pgjax.algos.trainer.Trainer`.
+      keys: ``[seeds]`` PRNG keys, the same on every host.
+      mesh: a :func:`make_mesh` mesh; default: every device, seeds first.
+      seed_axis: the vmap's ``axis_name``, for collectives over seeds inside the
+        trainer (``progress.with_progress(..., seed_axis=...)``).
+
+    Returns:
+      State and metrics with a leading seed axis, as global arrays laid out over the
+      mesh; on many hosts, :func:`gather` them to read them.
+    """
+    mesh = make_mesh(keys.shape[0]) if mesh is None else mesh
+    _xla.warn_if_unsafe()
+    _xla.warn_if_collectives_may_hang(mesh.devices.size)
+    with jax.set_mesh(mesh):
+        return _compiled_train(trainer, seed_axis)(global_keys(keys, mesh))
+
+
+def gather(tree):
+    """Every leaf of `tree` as a numpy array of its global value, on every host."""
+    if jax.process_count() == 1:
+        return jax.device_get(tree)
+    return multihost_utils.process_allgather(tree, tiled=True)
