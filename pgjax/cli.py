@@ -4,9 +4,11 @@
     pgjax train a2c CartPole-v1 --steps 200000 --set learning_rate=1e-3 --set hidden=32,32
     pgjax variance ShortCorridor --episodes 10,100,1000 --json v.json --plot v.png
 
-All seeds train at once under ``jax.jit(jax.vmap(trainer))``; progress is reported from
-inside the compiled loop (:mod:`pgjax.algos.progress`) unless ``--quiet``; with
-``--checkpoint-every`` the run is saved and resumed by :mod:`pgjax.algos.checkpoint`.
+All seeds train at once under ``jax.jit(jax.vmap(trainer))``, over ``--devices`` devices
+(:mod:`pgjax.algos.sharding`: seeds and environments laid out over a device mesh, one
+host or many with ``--distributed``); progress is reported from inside the compiled
+loop (:mod:`pgjax.algos.progress`) unless ``--quiet``; with ``--checkpoint-every`` the
+run is saved and resumed by :mod:`pgjax.algos.checkpoint`.
 This module only parses options and writes files; training lives in :mod:`pgjax.algos`.
 """
 
@@ -42,6 +44,7 @@ from pgjax.algos import (
     ppo,
     progress,
     reinforce,
+    sharding,
     trpo,
 )
 
@@ -57,7 +60,7 @@ ALGORITHMS = {
     "es": (es.ESConfig, es.make_train),
     "cem": (cem.CEMConfig, cem.make_train),
 }
-SEED_AXIS = "seeds"
+SEED_AXIS = sharding.SEED_AXIS
 PROGRESS_REPORTS = 10  # per run, about
 FINAL_FRACTION = 0.1  # of the updates, for the summary's final return
 
@@ -92,6 +95,11 @@ def _int(text: str) -> int:
         if not value.is_integer():
             raise
         return int(value)
+
+
+def _device_count(text: str) -> int | None:
+    """A positive int, or None for ``all``."""
+    return None if text == "all" else _positive_int(text)
 
 
 def _positive_int(text: str) -> int:
@@ -136,6 +144,17 @@ def _parsers() -> tuple[_Parser, dict[str, argparse.ArgumentParser]]:
     train.add_argument("--checkpoint-every", type=_positive_int, metavar="K",
                        help="save a checkpoint to DIR/checkpoints every K updates and "
                             "resume from it when rerun (needs --out)")
+    train.add_argument("--devices", type=_device_count, default=1, metavar="N",
+                       help="train over N devices (an int, or 'all'; default 1): the seeds "
+                            "and then the environments are split across them (CPU: emulate "
+                            "N devices with XLA_FLAGS=--xla_force_host_platform_device_count=N)")
+    train.add_argument("--env-shards", type=_positive_int, metavar="K",
+                       help="of the devices, K split each seed's environments (or ES/CEM "
+                            "population) and average gradients; the rest split the seeds "
+                            "(default: as many devices as divide --seeds go to seeds)")
+    train.add_argument("--distributed", action="store_true",
+                       help="first call jax.distributed.initialize() (many hosts: run the "
+                            "same command on every host; see docs/scaling.md)")
     train.add_argument("--quiet", action="store_true",
                        help="no progress reports (by default about every 10%% of the "
                             "updates, on stderr)")
@@ -154,8 +173,8 @@ def _parsers() -> tuple[_Parser, dict[str, argparse.ArgumentParser]]:
     return parser, {"train": train, "variance": variance, "bench": bench}
 
 
-BENCHMARKS = ("estimators", "throughput", "floor", "learning", "reinforce", "population",
-              "variance")
+BENCHMARKS = ("estimators", "throughput", "scaling", "devices", "floor", "learning",
+              "reinforce", "population", "variance")
 
 
 def _bench(parser, args) -> int:
@@ -233,6 +252,9 @@ def _add_variance_parser(commands) -> argparse.ArgumentParser:
                           help="write every figure of the table, per estimator, as JSON")
     variance.add_argument("--plot", type=pathlib.Path, metavar="PATH",
                           help="write a PNG: variance per estimator, cosine vs sample size")
+    variance.add_argument("--out", type=pathlib.Path, metavar="DIR",
+                          help="write both, as DIR/variance.json and DIR/variance.png (as "
+                               "train writes its files under --out)")
     return variance
 
 
@@ -320,6 +342,10 @@ def _variance(parser, args) -> None:
     print(f"{args.env}, {point}, reference: {reference_kind}; {repeats} repeats "
           f"per estimator and size, {wall:.1f} s")
     print(report.table(results))
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        args.json = args.json or args.out / "variance.json"
+        args.plot = args.plot or args.out / "variance.png"
     if args.json is not None:
         args.json.write_text(report.to_json(
             results, env=args.env, theta=point, reference=reference_kind,
@@ -481,7 +507,30 @@ def _plot(path, title: str, env_steps: np.ndarray, returns: np.ndarray) -> None:
     plt.close(figure)
 
 
+def _mesh(parser, args):
+    """The device mesh of ``--devices`` / ``--env-shards``; a usage error if it cannot be."""
+    devices = jax.devices()
+    wanted = len(devices) if args.devices is None else args.devices
+    if wanted > len(devices):
+        hint = (" (on CPU, emulate devices by starting with "
+                f"XLA_FLAGS=--xla_force_host_platform_device_count={wanted})"
+                if jax.default_backend() == "cpu" else "")
+        parser.error(f"--devices {wanted}: only {len(devices)} "
+                     f"{jax.default_backend()} device(s) available{hint}")
+    try:
+        mesh = sharding.make_mesh(args.seeds, env_shards=args.env_shards,
+                                  devices=devices[:wanted])
+    except ValueError as error:
+        parser.error(f"--env-shards {args.env_shards}: {error}")
+    if args.seeds % mesh.shape[SEED_AXIS]:
+        parser.error(f"--seeds {args.seeds} must be divisible by the "
+                     f"{mesh.shape[SEED_AXIS]} devices given to seeds")
+    return mesh
+
+
 def _train(parser, args) -> None:
+    if args.distributed:
+        jax.distributed.initialize()
     config_class, make_train = ALGORITHMS[args.algo]
     config = _config(parser, config_class, args.overrides, args.steps)
     if args.checkpoint_every and args.out is None:
@@ -490,6 +539,7 @@ def _train(parser, args) -> None:
         env, env_params = pgjax.envs.make(args.env)
     except (ValueError, TypeError) as error:
         parser.error(str(error))
+    mesh = _mesh(parser, args)
     trainer = make_train(config, env, env_params)
     if not args.quiet:
         every = max(1, math.ceil(trainer.num_updates / PROGRESS_REPORTS))
@@ -498,20 +548,24 @@ def _train(parser, args) -> None:
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
 
     start = time.perf_counter()
-    if args.checkpoint_every:
-        run_info = {"algo": args.algo, "env": args.env, "config": config,
-                    "progress": not args.quiet}
-        try:
+    try:
+        if args.checkpoint_every:
+            run_info = {"algo": args.algo, "env": args.env, "config": config,
+                        "progress": not args.quiet}
             _, metrics = checkpoint.train_with_checkpoints(
                 trainer, keys, args.out / "checkpoints", args.checkpoint_every,
-                seed_axis=SEED_AXIS, run_info=run_info)
-        except checkpoint.CheckpointMismatchError as error:
-            parser.error(str(error))
-    else:
-        _, metrics = jax.jit(jax.vmap(trainer, axis_name=SEED_AXIS))(keys)
-    metrics = {name: np.asarray(values) for name, values in jax.device_get(metrics).items()}
+                seed_axis=SEED_AXIS, run_info=run_info, mesh=mesh)
+        else:
+            _, metrics = sharding.train(trainer, keys, mesh=mesh)
+    except checkpoint.CheckpointMismatchError as error:
+        parser.error(str(error))
+    except sharding.ShardingError as error:
+        parser.error(f"--env-shards {mesh.shape[sharding.ENV_AXIS]}: {error}")
+    metrics = {name: np.asarray(values) for name, values in sharding.gather(metrics).items()}
     jax.effects_barrier()  # the last progress report before the summary
     wall_time = time.perf_counter() - start
+    if jax.process_index() != 0:  # one host reports and writes for all
+        return
 
     env_steps = trainer.steps_per_update * np.arange(1, trainer.num_updates + 1)
     rows = _summary(seeds, metrics, int(env_steps[-1]), wall_time)
@@ -519,7 +573,7 @@ def _train(parser, args) -> None:
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         run = {"algo": args.algo, "env": args.env, "config": dataclasses.asdict(config),
-               "seeds": seeds, "num_updates": trainer.num_updates,
+               "seeds": seeds, "mesh": dict(mesh.shape), "num_updates": trainer.num_updates,
                "steps_per_update": trainer.steps_per_update, "wall_time_s": wall_time,
                "summary": rows}
         _write_json(args.out / "metrics.json", run, metrics)

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import pathlib
 import re
 import subprocess
@@ -102,6 +103,9 @@ def test_rerun_resumes_the_finished_run_and_a_changed_one_is_refused(run, capsys
     (["train", "ppo", "CartPole-v1", "--checkpoint-every", "5"], ["--out"]),
     (["train", "ppo", "CartPole-v1", "--steps", "9", "--set", "total_timesteps=9"],
      ["--steps"]),
+    (["train", "ppo", "CartPole-v1", "--devices", "64"], ["--devices 64", "available"]),
+    (["train", "ppo", "CartPole-v1", "--devices", "none"], ["--devices", "positive int"]),
+    (["train", "ppo", "CartPole-v1", "--env-shards", "64"], ["--env-shards", "divisor"]),
     ([], ["COMMAND"]),
     (["bench", "speed"], ["estimators", "variance"]),
     (["variance", "ShortCorridor", "--estimators", "magic"], ["magic", "reward_to_go"]),
@@ -128,7 +132,8 @@ def test_help_explains_every_option(capsys):
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
     for option in ("ALGO", "ENV", "--seeds", "--seed ", "--steps", "--set", "--out",
-                   "--checkpoint-every", "--quiet", "metrics.csv", "long format"):
+                   "--checkpoint-every", "--devices", "--env-shards", "--distributed",
+                   "--quiet", "metrics.csv", "long format"):
         assert option in text, option
 
 
@@ -145,6 +150,23 @@ def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
     assert completed.returncode == 0, completed.stderr
     assert "final return" in completed.stdout
     assert "update " not in completed.stderr  # --quiet
+
+
+def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    completed = subprocess.run(
+        [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--seeds", "2",
+         "--devices", "4", "--env-shards", "2", "--set", "shuffle=per_env",
+         "--out", str(tmp_path)],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    contents = json.loads((tmp_path / "metrics.json").read_text())
+    assert contents["mesh"] == {"seeds": 2, "envs": 2}
+    assert len(contents["metrics"]["loss"]) == 2
+    # one progress line per report for all seeds and devices, not one per device
+    reports = [line for line in completed.stderr.splitlines() if line.startswith("update ")]
+    assert len(reports) == NUM_UPDATES and "2 seeds" in reports[-1], completed.stderr
 
 
 # Tiny settings per algorithm, each a few updates on the short corridor.
@@ -205,11 +227,15 @@ def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tm
     assert png_path.read_bytes().startswith(b"\x89PNG")
 
 
-def test_variance_on_a_gymnax_env_uses_a_large_sample_reference(capsys):
+def test_variance_on_a_gymnax_env_uses_a_large_sample_reference(tmp_path, capsys):
     assert cli.main(["variance", "CartPole-v1", "--samples", "64,128", "--repeats", "4",
-                     "--reference-samples", "256", "--estimators", "reward_to_go;gae(0.95)"]) == 0
+                     "--reference-samples", "256", "--estimators", "reward_to_go;gae(0.95)",
+                     "--out", str(tmp_path / "run")]) == 0
     out = capsys.readouterr().out
     assert "mean of 256 samples of reward_to_go" in out and "gae(0.95)" in out
+    contents = json.loads((tmp_path / "run" / "variance.json").read_text())
+    assert set(contents["estimators"]) == {"reward_to_go", "gae(0.95)"}
+    assert (tmp_path / "run" / "variance.png").read_bytes().startswith(b"\x89PNG")
 
 
 def test_variance_at_the_policy_of_a_checkpointed_training_run(tmp_path, capsys):
