@@ -187,11 +187,37 @@ def print_table(rows):
     print("(≤ 1.00: pgjax at least as fast; rlax* is handed its discount array precomputed)")
 
 
+def plot(rows, path):
+    """pgjax/rlax time per estimator and shape, both rlax variants, on a log axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    compared = [r for r in rows if "ratio" in r]
+    labels = [f"{r['estimator']} [{r['T']}, {r['B']}]" for r in compared]
+    y = np.arange(len(compared))
+    figure, axes = plt.subplots(figsize=(8, 0.28 * len(compared) + 1.5))
+    axes.barh(y - 0.2, [r["ratio"] for r in compared], height=0.4, label="pgjax / rlax")
+    axes.barh(y + 0.2, [r["ratio_given_discount"] for r in compared], height=0.4,
+              label="pgjax / rlax given its discounts")
+    axes.axvline(1.0, color="black", lw=0.8)
+    axes.set_yticks(y, labels, fontsize=7)
+    axes.set_xscale("log")
+    axes.set(xlabel="time ratio (< 1: pgjax faster)", title="pgjax against rlax, same inputs")
+    axes.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer, shorter timing rounds")
     parser.add_argument("--json", default="benchmarks/results/estimators.json",
                         help="where to write the results (default: %(default)s)")
+    parser.add_argument("--plot", default="benchmarks/results/estimators.png",
+                        help="where to draw the ratios (default: %(default)s)")
     args = parser.parse_args(argv)
     rounds, seconds = (3, 0.02) if args.quick else (15, 0.1)
     info = machine()
@@ -199,11 +225,13 @@ def main(argv=None):
           f"{info['device']}; median of {rounds} alternating rounds\n")
     rows = run(rounds, seconds)
     print_table(rows)
-    os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
+    for path in (args.json, args.plot):
+        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     with open(args.json, "w") as f:
         json.dump({"machine": info, "rounds": rounds, "quick": args.quick, "results": rows}, f,
                   indent=2)
-    print(f"\nwrote {args.json}")
+    plot(rows, args.plot)
+    print(f"\nwrote {args.json} and {args.plot}")
 
 
 if __name__ == "__main__":

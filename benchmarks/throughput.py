@@ -1,7 +1,8 @@
-"""PPO training throughput on CartPole-v1: pgjax beside rejax, seeds in parallel, time to solve.
+"""Training throughput on CartPole-v1: PPO beside rejax, seeds in parallel, time to solve,
+and every training loop of pgjax against the speed of its environment.
 
-Four measurements, all with ``PPOConfig()`` (the PureJaxRL CartPole settings: 4 envs ×
-128 steps, 4 epochs × 4 minibatches, two 64-64 tanh MLPs, 500k steps):
+Measurements 1–4 use ``PPOConfig()`` (the PureJaxRL CartPole settings: 4 envs × 128
+steps, 4 epochs × 4 minibatches, two 64-64 tanh MLPs, 500k steps):
 
 1. **pgjax vs rejax, one seed.** rejax's PPO with the same settings runs in its own
    process and virtual environment (``_rejax_ppo.py``; rejax 0.1.3 needs gymnax < 1.0).
@@ -17,6 +18,17 @@ Four measurements, all with ``PPOConfig()`` (the PureJaxRL CartPole settings: 4 
 4. **Environment ceiling.** CartPole-v1 alone under the same vmap and scans (4 envs ×
    128 steps, gymnax's auto-reset, uniformly random actions): how close training gets
    to the speed of its environment.
+5. **Every loop against its ceiling.** Each algorithm of ``pgjax train`` (``LOOPS``), one
+   seed, with the config of its CartPole-v1 task in ``learning.py``, beside the
+   random-action ceiling of the same ``num_envs × num_steps`` shape per update
+   (``_speed.py``). Both are compiled first (the loop's compilation is timed and
+   reported apart); the number of updates is calibrated once so that a call of the loop
+   takes about ``--target-s`` seconds, and the loop and its ceiling then simulate the same
+   env steps in ``--repeats`` alternating calls. steps/s counts the env steps the loop
+   simulates, ``trainer.steps_per_update`` per update (``COUNTED`` says what that is for
+   each loop: for REINFORCE and ES/CEM whole 500-step episodes including the steps
+   after an episode ended, which are simulated and masked); ratio = loop / ceiling,
+   medians of the alternating calls. A bar chart goes to ``--plot``.
 
 Set-up of the rejax environment (the versions that resolve together, pinned):
 
@@ -26,9 +38,10 @@ Set-up of the rejax environment (the versions that resolve together, pinned):
 
 Usage:
 
-    python benchmarks/throughput.py            # full run, ~10 minutes on 2 CPU cores
+    python benchmarks/throughput.py            # full run, ~15 minutes on 2 CPU cores
     python benchmarks/throughput.py --quick    # 40 updates, 1 repeat: a smoke test
     python benchmarks/throughput.py --rejax-python /path/to/python   # another rejax venv
+    python benchmarks/throughput.py --parts loops --loops ppo a2c    # part 5, two loops
 """
 
 from __future__ import annotations
@@ -40,15 +53,17 @@ import os
 import statistics
 import subprocess
 import sys
+import time
 
+import _speed  # benchmarks/ is on sys.path
 import jax
-import jax.numpy as jnp
 import numpy as np
-from _timing import compile_and_run, run_record, timed_call  # benchmarks/ is on sys.path
+from _timing import compile_and_run, run_record, timed_call
 from estimators import machine
+from learning import TASKS
 
 import pgjax
-from pgjax.algos import ppo, rollout
+from pgjax.algos import ppo
 
 ENV = "CartPole-v1"
 SOLVED = 475.0  # CartPole-v1's reward threshold
@@ -56,6 +71,27 @@ WINDOW = 10  # updates averaged for "the mean return over the last 10 updates"
 NUM_SEEDS = 8
 REJAX_WORKER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_rejax_ppo.py")
 DEFAULT_REJAX_PYTHON = "/tmp/rejax_venv/bin/python"
+PARTS = ("rejax", "seeds", "solve", "ceiling", "loops")  # measurements 1–5
+
+# Part 5: each algorithm of `pgjax train` -> its CartPole-v1 task of learning.py
+LOOPS = {"ppo": "ppo-cartpole", "a2c": "a2c-cartpole", "a3c": "a3c-cartpole",
+         "trpo": "trpo-cartpole", "reinforce": "reinforce-v-cartpole",
+         "actor_critic": "td-ac-cartpole", "offpolicy_ac": "offpolicy-ac-cartpole",
+         "es": "es-cartpole", "cem": "cem-cartpole"}
+# What one update's steps_per_update counts, per loop (the ceiling steps as many)
+COUNTED = {
+    "ppo": "rollout num_envs × num_steps",
+    "a2c": "rollout num_envs × num_steps",
+    "a3c": "one worker's rollout per update (workers take turns)",
+    "trpo": "rollout num_envs × num_steps",
+    "reinforce": "num_envs episodes × 500 steps, masked steps after an episode's end included",
+    "actor_critic": "rollout num_envs × num_steps (online: 1 step)",
+    "offpolicy_ac": "rollout num_envs × num_steps (replay gradient steps not counted)",
+    "es": "population × 500 steps, masked steps included; the mean policy's own 500-step "
+          "evaluation per generation is run but not counted",
+    "cem": "population × 500 steps, masked steps included; the mean policy's own 500-step "
+           "evaluation per generation is run but not counted",
+}
 
 
 def rejax_settings(config: ppo.PPOConfig) -> dict:
@@ -166,48 +202,61 @@ def time_to_solve(config, env, env_params) -> dict:
             "seed_mean": at(first_solved(np.nanmean(returns, axis=0)))}
 
 
-def random_action_env(config, env, env_params, num_updates: int):
-    """`seed -> total reward` stepping `env` like the training loop, actions at random."""
-    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
-    num_actions = env.action_space(env_params).n
-
-    def env_step(carry, key):
-        env_state, total = carry
-        action_key, step_key = jax.random.split(key)
-        actions = jax.random.randint(action_key, (config.num_envs,), 0, num_actions)
-        _, env_state, reward, *_ = step(jax.random.split(step_key, config.num_envs), env_state,
-                                        actions, env_params)
-        return (env_state, total + jnp.sum(reward)), None
-
-    def one_rollout(carry, key):
-        return jax.lax.scan(env_step, carry, jax.random.split(key, config.num_steps))[0], None
-
-    def run(key):
-        reset_key, key = jax.random.split(key)
-        env_state = rollout.reset(reset_key, env, env_params, config.num_envs).env_state
-        carry = (env_state, jnp.zeros((), jnp.float32))
-        (_, total), _ = jax.lax.scan(one_rollout, carry, jax.random.split(key, num_updates))
-        return total
-
-    return run
-
-
 def env_ceiling(config, env, env_params, repeats: int) -> dict:
     steps = config.num_updates * config.batch_size
-    run = random_action_env(config, env, env_params, config.num_updates)
+    run = _speed.random_action_ceiling(env, env_params, config.num_envs, config.num_steps)
     keys = jax.random.split(jax.random.key(2), NUM_SEEDS)
     out = {}
     for name, fn, arg, seeds in (("one_seed", run, keys[0], 1),
-                                 ("seeds", jax.vmap(run), keys, NUM_SEEDS)):
-        compiled = jax.jit(fn).lower(arg).compile()
-        seconds = statistics.median(timed_call(compiled, arg)[1] for _ in range(repeats))
+                                 ("seeds", jax.vmap(run, in_axes=(0, None)), keys, NUM_SEEDS)):
+        compiled = jax.jit(fn).lower(arg, config.num_updates).compile()
+        seconds = statistics.median(timed_call(compiled, arg, config.num_updates)[1]
+                                    for _ in range(repeats))
         out[name] = {"seeds": seeds, "run_s": seconds, "steps_per_s": seeds * steps / seconds}
     return out
 
 
-def print_table(results: dict) -> None:
-    sbs, par, solve, ceiling = (results[k] for k in ("side_by_side", "seeds_in_parallel",
-                                                     "time_to_solve", "env_ceiling"))
+def loop_against_ceiling(algo: str, repeats: int, target_s: float) -> dict:
+    """Part 5 for one loop: compile, calibrate, then loop and ceiling alternating."""
+    task = TASKS[LOOPS[algo]]
+    env, env_params = pgjax.envs.make(task.env)
+    trainer = task.algo.make_train(task.config, env, env_params)
+    num_envs, num_steps = _speed.rollout_shape(task.config, trainer)
+    state = jax.jit(trainer.init)(jax.random.key(0))
+    start = time.perf_counter()
+    loop = jax.jit(_speed.update_loop(trainer)).lower(state, 1).compile()
+    compile_s = time.perf_counter() - start
+    key = jax.random.key(1)
+    ceiling = jax.jit(_speed.random_action_ceiling(env, env_params, num_envs, num_steps)
+                      ).lower(key, 1).compile()
+    updates = _speed.calibrate(loop, lambda n: (state, n), target_s)
+    times = _speed.alternate({"loop": (loop, (state, updates)),
+                              "ceiling": (ceiling, (key, updates))}, repeats)
+    steps = updates * trainer.steps_per_update
+    loop_s, ceiling_s = _speed.median(times["loop"]), _speed.median(times["ceiling"])
+    return {"algo": algo, "task": LOOPS[algo], "env": task.env,
+            "config": dataclasses.asdict(task.config), "num_envs": num_envs,
+            "num_steps": num_steps, "steps_per_update": trainer.steps_per_update,
+            "counted": COUNTED[algo], "compile_s": compile_s, "updates": updates,
+            "steps": steps, "loop_s": loop_s, "ceiling_s": ceiling_s,
+            "ms_per_update": 1e3 * loop_s / updates,
+            "loop_steps_per_s": steps / loop_s, "ceiling_steps_per_s": steps / ceiling_s,
+            "ratio": ceiling_s / loop_s,
+            "pair_ratios": [c / t for t, c in zip(times["loop"], times["ceiling"], strict=True)],
+            "samples": times}
+
+
+def every_loop(algos, repeats: int, target_s: float) -> dict:
+    rows = []
+    for algo in algos:
+        rows.append(loop_against_ceiling(algo, repeats, target_s))
+        r = rows[-1]
+        print(f"   {algo}: {r['loop_steps_per_s']:,.0f} steps/s, ceiling "
+              f"{r['ceiling_steps_per_s']:,.0f} ({r['ratio']:.0%})", file=sys.stderr)
+    return {"target_s": target_s, "repeats": repeats, "rows": rows}
+
+
+def print_side_by_side(sbs: dict, results: dict) -> None:
     print(f"\n1. One seed, {sbs['settings']['total_timesteps']:,} env steps, median of "
           f"{results['repeats']} alternating runs")
     print(f"   {'':<16}{'steps/s':>11}{'compile s':>11}{'run s':>9}{'final return':>14}"
@@ -224,6 +273,8 @@ def print_table(results: dict) -> None:
     print(f"   (final return: pgjax, completed training episodes of the last {WINDOW} updates;"
           f" rejax, 128 evaluation episodes of the final policy; solved: ≥ {SOLVED:.0f})")
 
+
+def print_seeds_in_parallel(par: dict) -> None:
     print(f"\n2. {par['seeds']} seeds, compile excluded")
     for label, kind in (("jit(vmap(trainer))", "parallel"),
                         (f"{par['seeds']} × jit(trainer)", "sequential")):
@@ -231,6 +282,8 @@ def print_table(results: dict) -> None:
               " steps/s")
     print(f"   speed-up of vmap: {par['speedup']:.2f}× (target ≥ 1.5×)")
 
+
+def print_time_to_solve(solve: dict) -> None:
     print(f"\n3. Time to solve, {solve['seeds']} seeds vmapped (mean return over the last "
           f"{WINDOW} updates ≥ {SOLVED:.0f})")
     print(f"   compile {solve['compile_s']:.1f} s + run {solve['run_s']:.1f} s "
@@ -245,51 +298,135 @@ def print_table(results: dict) -> None:
                  f"{at['wall_s_estimate']:.1f} s wall incl. compile" if at else "not reached")
         print(f"   {label}: {where}")
 
+
+def print_env_ceiling(ceiling: dict, results: dict) -> None:
     print("\n4. Environment ceiling: CartPole-v1 with random actions, same vmap and scans")
-    for key, train in (("one_seed", sbs["median"]["pgjax"]["steps_per_s"]),
-                       ("seeds", par["parallel_steps_per_s"])):
+    training = {"one_seed": results.get("side_by_side", {}).get("median", {}).get("pgjax"),
+                "seeds": results.get("seeds_in_parallel")}
+    for key, train in (("one_seed", training["one_seed"] and training["one_seed"]["steps_per_s"]),
+                       ("seeds", training["seeds"] and training["seeds"]["parallel_steps_per_s"])):
         c = ceiling[key]
+        versus = (f"; training {train:>9,.0f} steps/s = {train / c['steps_per_s']:.0%} of it"
+                  if train else "")
         print(f"   {c['seeds']} seed{'s' if c['seeds'] > 1 else ' '}   env alone "
-              f"{c['steps_per_s']:>11,.0f} steps/s; training {train:>9,.0f} steps/s = "
-              f"{train / c['steps_per_s']:.0%} of it")
+              f"{c['steps_per_s']:>11,.0f} steps/s{versus}")
+
+
+def print_every_loop(loops: dict) -> None:
+    print(f"\n5. Every loop against its env ceiling, one seed, CartPole-v1: medians of "
+          f"{loops['repeats']} alternating calls of ~{loops['target_s']:g} s, compile excluded")
+    header = (f"   {'loop':<13}{'envs × steps':>13}{'updates':>9}{'ms/update':>11}"
+              f"{'loop steps/s':>14}{'ceiling steps/s':>17}{'ratio':>7}{'compile s':>11}")
+    print(header)
+    print("   " + "-" * (len(header) - 3))
+    for r in loops["rows"]:
+        shape = f"{r['num_envs']} × {r['num_steps']}"
+        print(f"   {r['algo']:<13}{shape:>13}{r['updates']:>9,}{r['ms_per_update']:>11.3f}"
+              f"{r['loop_steps_per_s']:>14,.0f}{r['ceiling_steps_per_s']:>17,.0f}"
+              f"{r['ratio']:>7.0%}{r['compile_s']:>11.1f}")
+    print("   steps counted per update (the ceiling steps as many, random actions):")
+    for r in loops["rows"]:
+        print(f"     {r['algo']:<13}{r['counted']}")
+
+
+def plot_every_loop(loops: dict, info: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = loops["rows"]
+    y = np.arange(len(rows))
+    fig, ax = plt.subplots(figsize=(8, 0.55 * len(rows) + 2.0))
+    ax.barh(y - 0.2, [r["ceiling_steps_per_s"] for r in rows], 0.4, color="tab:gray",
+            label="env ceiling (random actions, same envs × steps)")
+    ax.barh(y + 0.2, [r["loop_steps_per_s"] for r in rows], 0.4, color="tab:blue",
+            label="training loop")
+    for i, r in enumerate(rows):
+        ax.text(r["loop_steps_per_s"] * 1.08, i + 0.2, f"{r['ratio']:.0%}", va="center",
+                fontsize=8)
+    ax.set_yticks(y, [f"{r['algo']} ({r['num_envs']}×{r['num_steps']})" for r in rows])
+    ax.invert_yaxis()
+    ax.set_xscale("log")
+    ax.set_xlabel("env steps / s (log scale); label: loop / ceiling")
+    ax.set_title(f"pgjax training loops on CartPole-v1, one seed\n{info['cpu']}, "
+                 f"{info['cores']} cores, jax {info['jax']}", fontsize=9)
+    ax.set_xlim(right=max(max(r["loop_steps_per_s"], r["ceiling_steps_per_s"])
+                          for r in rows) * 2)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true",
-                        help="40 updates and 1 repeat: a smoke test, not a measurement")
+                        help="40 updates, 1 repeat, ~0.1 s calls: a smoke test, not a "
+                             "measurement")
     parser.add_argument("--repeats", type=int, default=3,
                         help="alternating runs per measurement (default: %(default)s)")
+    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
+                        help="which measurements: 1 rejax (pgjax vs rejax), 2 seeds, 3 solve, "
+                             "4 ceiling, 5 loops (default: all)")
+    parser.add_argument("--loops", nargs="+", choices=list(LOOPS), default=list(LOOPS),
+                        help="the training loops of part 5 (default: all)")
+    parser.add_argument("--target-s", type=float, default=1.5,
+                        help="seconds per timed call of a loop in part 5 (default: "
+                             "%(default)s; --quick: 0.1)")
     parser.add_argument("--rejax-python", default=(DEFAULT_REJAX_PYTHON if os.path.exists(
         DEFAULT_REJAX_PYTHON) else None), help="python of a virtual environment with rejax "
         "(default: %(default)s; rejax is skipped without one)")
     parser.add_argument("--json", default="benchmarks/results/throughput.json",
                         help="where to write the results (default: %(default)s)")
+    parser.add_argument("--plot", default="benchmarks/results/throughput.png",
+                        help="bar chart of part 5 (default: %(default)s)")
     args = parser.parse_args(argv)
     config = ppo.PPOConfig()
-    repeats = args.repeats
+    repeats, target_s = args.repeats, args.target_s
     if args.quick:
         config = dataclasses.replace(config, total_timesteps=40 * config.batch_size)
-        repeats = 1
+        repeats, target_s = 1, 0.1
     env, env_params = pgjax.envs.make(ENV)
     info = machine()
-    print(f"PPO throughput on {ENV} — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
-          f"{info['device']}")
+    print(f"Training throughput on {ENV} — {info['cpu']}, {info['cores']} cores, jax "
+          f"{info['jax']}, {info['device']}; load average {_speed.load_average()}")
     results = {"machine": info, "xla_flags": os.environ.get("XLA_FLAGS", ""),
-               "quick": args.quick, "repeats": repeats, "config": dataclasses.asdict(config)}
-    if not args.rejax_python:
+               "load_average": {"start": _speed.load_average()}, "quick": args.quick,
+               "repeats": repeats, "parts": args.parts, "config": dataclasses.asdict(config)}
+    if "rejax" in args.parts and not args.rejax_python:
         results["rejax_skipped"] = (f"no rejax python given and {DEFAULT_REJAX_PYTHON} not "
                                     "found; set one up as this script's docstring says")
         print(f"Skipping rejax: {results['rejax_skipped']}", file=sys.stderr)
-    results["env_ceiling"] = env_ceiling(config, env, env_params, repeats)
-    results["side_by_side"] = side_by_side(config, env, env_params, repeats, args.rejax_python)
-    results["seeds_in_parallel"] = seeds_in_parallel(config, env, env_params, repeats)
-    results["time_to_solve"] = time_to_solve(config, env, env_params)
-    print_table(results)
-    os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
+    if "ceiling" in args.parts:
+        results["env_ceiling"] = env_ceiling(config, env, env_params, repeats)
+    if "rejax" in args.parts:
+        results["side_by_side"] = side_by_side(config, env, env_params, repeats,
+                                               args.rejax_python)
+    if "seeds" in args.parts:
+        results["seeds_in_parallel"] = seeds_in_parallel(config, env, env_params, repeats)
+    if "solve" in args.parts:
+        results["time_to_solve"] = time_to_solve(config, env, env_params)
+    if "loops" in args.parts:
+        results["every_loop"] = every_loop(args.loops, repeats, target_s)
+    results["load_average"]["end"] = _speed.load_average()
+    for key, show in (("side_by_side", lambda r: print_side_by_side(r, results)),
+                      ("seeds_in_parallel", print_seeds_in_parallel),
+                      ("time_to_solve", print_time_to_solve),
+                      ("env_ceiling", lambda r: print_env_ceiling(r, results)),
+                      ("every_loop", print_every_loop)):
+        if key in results:
+            show(results[key])
+    print(f"\nload average (1, 5, 15 min) at start {results['load_average']['start']}, "
+          f"at end {results['load_average']['end']}")
+    for path in [args.json] + ([args.plot] if "every_loop" in results else []):
+        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     with open(args.json, "w") as f:
         json.dump(results, f, indent=2)
-    print(f"\nwrote {args.json}")
+    print(f"wrote {args.json}")
+    if "every_loop" in results:
+        plot_every_loop(results["every_loop"], info, args.plot)
+        print(f"wrote {args.plot}")
 
 
 if __name__ == "__main__":
