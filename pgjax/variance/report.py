@@ -55,16 +55,18 @@ def to_json(report: dict, **context) -> str:
 
 
 def plot(report: dict, path, title: str = "") -> None:
-    """Covariance trace per estimator (log scale, ± SE) and cosine vs sample size."""
-    import matplotlib
+    """Covariance trace per estimator (log scale, ± SE) and cosine vs sample size.
 
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
+    Drawn on a bare ``matplotlib.figure.Figure``, without pyplot, so it never changes the
+    caller's backend (a notebook's inline figures keep showing)."""
+    import matplotlib
+    from matplotlib.figure import Figure
 
     names = list(report)
     has_reference = "cosine" in report[names[0]]
     cosine = "cosine" if has_reference else "cosine_between"
-    figure, (bars, curves) = plt.subplots(1, 2, figsize=(13, max(4.0, 0.3 * len(names) + 1.5)))
+    figure = Figure(figsize=(13, max(4.0, 0.3 * len(names) + 1.5)))
+    bars, curves = figure.subplots(1, 2)
     traces = np.array([report[name]["trace"][-1] for name in names])
     errors = np.array([report[name]["trace_se"][-1] for name in names])
     order = np.argsort(traces)
@@ -74,7 +76,8 @@ def plot(report: dict, path, title: str = "") -> None:
     n = int(np.asarray(report[names[0]]["num_samples"])[-1])
     bars.set(xlabel=f"trace of the covariance at n = {n:,} (log scale)",
              title="variance per estimator (lower is better)")
-    curves.set_prop_cycle(color=plt.get_cmap("tab20")(np.linspace(0, 1, max(len(names), 2))))
+    colors = matplotlib.colormaps["tab20"](np.linspace(0, 1, max(len(names), 2)))
+    curves.set_prop_cycle(color=colors)
     for name in names:
         sizes = np.asarray(report[name]["num_samples"])
         mean, se = np.asarray(report[name][cosine]), np.asarray(report[name][f"{cosine}_se"])
@@ -89,4 +92,3 @@ def plot(report: dict, path, title: str = "") -> None:
         figure.suptitle(title)
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
