@@ -248,6 +248,9 @@ def _add_variance_parser(commands) -> argparse.ArgumentParser:
     variance.add_argument("--max-steps", type=_positive_int, default=128, metavar="T",
                           help="tabular: episode length cap (default 128)")
     variance.add_argument("--seed", type=int, default=0, metavar="S")
+    variance.add_argument("--quiet", action="store_true",
+                          help="no progress lines (by default one per estimator and size, "
+                               "on stderr)")
     variance.add_argument("--json", type=pathlib.Path, metavar="PATH",
                           help="write every figure of the table, per estimator, as JSON")
     variance.add_argument("--plot", type=pathlib.Path, metavar="PATH",
@@ -335,8 +338,15 @@ def _variance(parser, args) -> None:
             lambda k, p, n: family.estimate(k, p, n)[first], theta, num_samples=per_repeat,
             repeats=max(1, args.reference_samples // per_repeat), key=jax.random.fold_in(key, 1))
         reference_kind = f"mean of {args.reference_samples:,} samples of {first}"
+    steps = iter(range(1, len(chosen) * len(sizes) + 1))
+
+    def report_progress(name, n):
+        print(f"{name} at n = {n:,}: done ({next(steps)}/{len(chosen) * len(sizes)}, "
+              f"{time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
+
     results = variance.compare(chosen, theta, num_samples=sizes, repeats=repeats,
-                               key=jax.random.fold_in(key, 2), reference=reference)
+                               key=jax.random.fold_in(key, 2), reference=reference,
+                               on_progress=None if args.quiet else report_progress)
     wall = time.perf_counter() - start
     point = f"checkpoint {args.checkpoint}" if args.checkpoint else f"θ = {args.theta}"
     print(f"{args.env}, {point}, reference: {reference_kind}; {repeats} repeats "

@@ -213,8 +213,10 @@ def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tm
     assert cli.main(["variance", "ShortCorridor", "--episodes", "5,20", "--repeats", "30",
                      "--estimators", ";".join(names), "--json", str(json_path),
                      "--plot", str(png_path)]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert "exact ∇J₁" in out and "n = 20 per estimate" in out
+    # progress on stderr, one line per estimator (or family) and size
+    assert "at n = 20: done" in err
     for name in names:
         assert name in out
     contents = json.loads(json_path.read_text())

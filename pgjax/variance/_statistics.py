@@ -188,7 +188,8 @@ def large_sample_reference(estimate: Callable, params, *, num_samples: int, repe
 
 
 def compare(estimators: Mapping[str, Callable], params, *, num_samples: int | Sequence[int],
-            repeats: int, key: jax.Array, reference=None, bootstrap: int = 200) -> dict:
+            repeats: int, key: jax.Array, reference=None, bootstrap: int = 200,
+            on_progress: Callable[[str, int], None] | None = None) -> dict:
     """Statistics of every estimator at every sample size.
 
     Args:
@@ -201,6 +202,8 @@ def compare(estimators: Mapping[str, Callable], params, *, num_samples: int | Se
         so differences between estimators are not sampling luck of different keys).
       reference: optional g* as a pytree like θ (or flat ``[D]``).
       bootstrap: resamples for the bootstrap errors.
+      on_progress: called as ``on_progress(name, n)`` on the host after each estimator
+        (or family) is done at each n, e.g. to report progress of a long comparison.
 
     Returns:
       ``{name: {"num_samples": [n…], "<statistic>": [value at each n], …}}`` with numpy
@@ -223,6 +226,8 @@ def compare(estimators: Mapping[str, Callable], params, *, num_samples: int | Se
             for member, estimates in repeated.items():
                 rows.setdefault(member, []).append(
                     statistics(estimates, flat_reference, bootstrap=bootstrap))
+            if on_progress is not None:
+                on_progress(name, n)
     return {member: {"num_samples": np.asarray(sizes),
                      **{stat: np.stack([np.asarray(row[stat]) for row in member_rows])
                         for stat in member_rows[0]}}

@@ -1,4 +1,5 @@
-"""Sharded training equals unsharded training: PPO, A2C and ES over 1, 2 and 4 devices.
+"""Sharded training equals unsharded training: PPO, A2C and ES over 1, 2 and 4 devices,
+and every other loop, through ``pgjax train --devices``, over 2.
 
 The devices are emulated CPU devices, so every check runs in a fresh process started with
 ``--xla_force_host_platform_device_count=4`` (the count is fixed when JAX's backend
@@ -151,3 +152,49 @@ def test_default_mesh_gives_seeds_every_device_they_divide():
 def test_without_a_mesh_shard_envs_changes_nothing():
     tree = {"a": jax.numpy.ones((3, 2))}
     assert sharding.shard_envs(tree) is tree
+
+
+EVERY_OTHER_LOOP = textwrap.dedent(
+    """
+    import json, pathlib, sys, tempfile
+    import numpy as np
+    from pgjax import cli
+
+    settings = json.loads(sys.argv[1])
+    report = {}
+    for algo, options in settings.items():
+        runs = []
+        for devices in ([], ["--devices", "2", "--env-shards", "2"]):
+            out = pathlib.Path(tempfile.mkdtemp())
+            assert cli.main(["train", algo, "ShortCorridor", *options, "--seeds", "2",
+                             "--quiet", "--out", str(out), *devices]) == 0
+            runs.append(json.loads((out / "metrics.json").read_text()))
+        worst, same_nans = 0.0, True
+        for name, values in runs[0]["metrics"].items():
+            a = np.array(values, dtype=float)
+            b = np.array(runs[1]["metrics"][name], dtype=float)
+            same_nans &= bool(np.array_equal(np.isnan(a), np.isnan(b)))
+            both = ~np.isnan(a) & ~np.isnan(b)
+            worst = max(worst, float(np.max(np.abs(a[both] - b[both]) / (1 + np.abs(a[both])),
+                                            initial=0.0)))
+        report[algo] = {"mesh": runs[1]["mesh"], "worst": worst, "same_nans": same_nans}
+    print(json.dumps(report))
+    """
+)
+
+
+def test_every_other_loop_trains_env_sharded_over_two_devices_as_on_one():
+    from tests.test_cli import EVERY_ALGORITHM
+
+    settings = {algo: list(options) for algo, options in EVERY_ALGORITHM.items()
+                if algo not in ("ppo", "a2c", "es")}  # those three: the tests above
+    settings["a3c"] += ["--set", "num_envs=2"]  # one env per worker cannot split in two
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    out = subprocess.run([sys.executable, "-c", EVERY_OTHER_LOOP, json.dumps(settings)],
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(report) == set(settings)
+    for algo, result in report.items():
+        assert result["mesh"] == {"seeds": 1, "envs": 2}, algo
+        assert result["same_nans"] and result["worst"] < 1e-5, (algo, result)
