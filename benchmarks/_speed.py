@@ -19,6 +19,7 @@ shape can beat by much.
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 import statistics
@@ -155,3 +156,13 @@ def compiled_memory(compiled) -> dict:
 def peak_rss_bytes() -> int:
     """The peak resident set size of this process so far (Linux reports kilobytes)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def save(result: dict, json_path: str, plot_path: str, draw) -> None:
+    """Writes `result` as JSON and ``draw(path)``'s figure, creating their folders."""
+    for path in (json_path, plot_path):
+        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    with open(json_path, "w") as file:
+        json.dump(result, file, indent=1)
+    draw(plot_path)
+    print(f"wrote {json_path} and {plot_path}")

@@ -28,7 +28,6 @@ algorithm; medians. The compiled program's collectives are counted from its HLO.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import sys
@@ -166,12 +165,7 @@ def main(argv=None):
     result = {"machine": machine(), "devices": [str(d) for d in jax.devices()],
               "load_average": {"start": load_start, "end": _speed.load_average()},
               "rows": rows}
-    for path in (args.json, args.plot):
-        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    with open(args.json, "w") as file:
-        json.dump(result, file, indent=1)
-    plot(rows, args.plot)
-    print(f"wrote {args.json} and {args.plot}")
+    _speed.save(result, args.json, args.plot, lambda path: plot(rows, path))
 
 
 if __name__ == "__main__":

@@ -315,12 +315,7 @@ def main(argv=None):
     print_table(results)
     print(f"load average (1, 5, 15 min) at start {results['load_average']['start']}, at end "
           f"{results['load_average']['end']}")
-    for path in (args.json, args.plot):
-        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    with open(args.json, "w") as f:
-        json.dump(results, f, indent=2)
-    plot(results, args.plot)
-    print(f"wrote {args.json} and {args.plot}")
+    _speed.save(results, args.json, args.plot, lambda path: plot(results, path))
 
 
 if __name__ == "__main__":
