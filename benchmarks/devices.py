@@ -63,9 +63,8 @@ def compile_layout(trainer, mesh):
     """``(loop, state, compile_s, collectives)`` of `trainer`'s update loop over `mesh`."""
     run = _speed.update_loop(trainer)
     keys = jax.random.split(jax.random.key(0), NUM_SEEDS)
-    with jax.set_mesh(mesh):
-        global_keys = sharding.global_keys(keys, mesh)
-        state = jax.jit(sharding.vmap_seeds(trainer.init))(global_keys)
+    with sharding.on_mesh(keys, mesh) as placed_keys:
+        state = jax.jit(sharding.vmap_seeds(trainer.init))(placed_keys)
         loop = jax.vmap(run, in_axes=(0, None), spmd_axis_name=sharding.SEED_AXIS)
         start = time.perf_counter()
         compiled = jax.jit(loop).lower(state, 1).compile()

@@ -532,9 +532,6 @@ def _mesh(parser, args):
                                   devices=devices[:wanted])
     except ValueError as error:
         parser.error(f"--env-shards {args.env_shards}: {error}")
-    if args.seeds % mesh.shape[SEED_AXIS]:
-        parser.error(f"--seeds {args.seeds} must be divisible by the "
-                     f"{mesh.shape[SEED_AXIS]} devices given to seeds")
     return mesh
 
 
@@ -569,8 +566,8 @@ def _train(parser, args) -> None:
             _, metrics = sharding.train(trainer, keys, mesh=mesh)
     except checkpoint.CheckpointMismatchError as error:
         parser.error(str(error))
-    except sharding.ShardingError as error:
-        parser.error(f"--env-shards {mesh.shape[sharding.ENV_AXIS]}: {error}")
+    except sharding.ShardingError as error:  # seeds or envs that do not divide over the mesh
+        parser.error(f"the device mesh {dict(mesh.shape)}: {error}")
     metrics = {name: np.asarray(values) for name, values in sharding.gather(metrics).items()}
     jax.effects_barrier()  # the last progress report before the summary
     wall_time = time.perf_counter() - start

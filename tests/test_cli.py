@@ -167,6 +167,13 @@ def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
     # one progress line per report for all seeds and devices, not one per device
     reports = [line for line in completed.stderr.splitlines() if line.startswith("update ")]
     assert len(reports) == NUM_UPDATES and "2 seeds" in reports[-1], completed.stderr
+    refused = subprocess.run(  # 2 seeds cannot split over 4 devices' seeds axis
+        [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--seeds", "2",
+         "--devices", "4", "--env-shards", "1"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr[-2000:]
+    assert "2 seeds" in refused.stderr and "'seeds'" in refused.stderr
 
 
 # Tiny settings per algorithm, each a few updates on the short corridor.

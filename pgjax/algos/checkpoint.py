@@ -247,10 +247,9 @@ def train_with_checkpoints(trainer: Trainer, key, directory, every: int, *,
         if jax.process_count() > 1:
             raise ValueError("train_with_checkpoints: checkpoints of runs over many hosts "
                              "are not supported (a checkpoint is one file of one host)")
-        _xla.warn_if_collectives_may_hang(mesh.devices.size)
-        with jax.set_mesh(mesh):
-            return _train_in_chunks(trainer, sharding.global_keys(key, mesh), directory,
-                                    every, seed_axis, run_info)
+        with sharding.on_mesh(key, mesh) as placed_keys:
+            return _train_in_chunks(trainer, placed_keys, directory, every, seed_axis,
+                                    run_info)
     return _train_in_chunks(trainer, key, directory, every, seed_axis, run_info)
 
 

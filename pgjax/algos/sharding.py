@@ -33,6 +33,7 @@ One host is the same code path with one process.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 from collections.abc import Sequence
@@ -130,6 +131,15 @@ def vmap_seeds(fn, seed_axis: str = SEED_AXIS):
     return jax.vmap(fn, axis_name=seed_axis, spmd_axis_name=SEED_AXIS)
 
 
+@contextlib.contextmanager
+def on_mesh(keys: jax.Array, mesh: Mesh):
+    """Makes `mesh` the context mesh and yields `keys` as a global array over it (with
+    a warning where emulated CPU devices could hang in their collectives)."""
+    _xla.warn_if_collectives_may_hang(mesh.devices.size)
+    with jax.set_mesh(mesh):
+        yield global_keys(keys, mesh)
+
+
 @functools.lru_cache(maxsize=8)
 def _compiled_train(trainer, seed_axis: str):
     return jax.jit(vmap_seeds(trainer, seed_axis))
@@ -152,9 +162,8 @@ def train(trainer, keys: jax.Array, *, mesh: Mesh | None = None,
     """
     mesh = make_mesh(keys.shape[0]) if mesh is None else mesh
     _xla.warn_if_unsafe()
-    _xla.warn_if_collectives_may_hang(mesh.devices.size)
-    with jax.set_mesh(mesh):
-        return _compiled_train(trainer, seed_axis)(global_keys(keys, mesh))
+    with on_mesh(keys, mesh) as placed_keys:
+        return _compiled_train(trainer, seed_axis)(placed_keys)
 
 
 def gather(tree):
