@@ -24,7 +24,7 @@ from pgjax.estimators import __all__ as _estimators_all
 
 __version__ = "0.1.0"
 
-_LAZY_SUBPACKAGES = ("envs", "algos", "variance")
+_LAZY_SUBPACKAGES = ("envs", "algos", "runs", "variance")
 
 __all__ = [*_estimators_all, "exact", *_LAZY_SUBPACKAGES]
 

@@ -6,7 +6,7 @@ import pathlib
 
 import pytest
 
-from pgjax.algos import registry
+from pgjax.runs import registry
 
 BENCHMARKS = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
 

@@ -9,10 +9,9 @@ whole training loop as one ``lax.scan``:
     trainer = pgjax.algos.ppo.make_train(pgjax.algos.ppo.PPOConfig(), env, params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 8))
 
-Around any trainer, ``checkpoint.train_with_checkpoints`` saves a long run every K updates
-and resumes it, ``progress.with_progress`` reports from inside the compiled loop, and
 ``sharding.train(trainer, keys, mesh=...)`` trains the seeds over many devices and hosts,
-each seed's environments split across a mesh axis.
+each seed's environments split across a mesh axis; :mod:`pgjax.runs` checkpoints,
+resumes, reports and saves runs of any trainer.
 """
 
 from pgjax._xla import configured_for_training  # noqa: F401  first: XLA_FLAGS, see pgjax/_xla.py
@@ -21,13 +20,11 @@ from pgjax.algos import (
     a3c,
     actor_critic,
     cem,
-    checkpoint,
     es,
     networks,
     offpolicy_ac,
     population,
     ppo,
-    progress,
     reinforce,
     replay,
     rollout,
@@ -37,6 +34,6 @@ from pgjax.algos import (
 )
 from pgjax.algos.trainer import Trainer
 
-__all__ = ["Trainer", "a2c", "a3c", "actor_critic", "cem", "checkpoint", "es", "networks",
-           "offpolicy_ac", "population", "ppo", "progress", "reinforce", "replay", "rollout",
+__all__ = ["Trainer", "a2c", "a3c", "actor_critic", "cem", "es", "networks",
+           "offpolicy_ac", "population", "ppo", "reinforce", "replay", "rollout",
            "sharding", "trainer", "trpo"]

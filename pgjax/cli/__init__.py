@@ -16,7 +16,7 @@ from pgjax.cli import _options, bench, evaluate, listing, train, variance
 
 
 def _parsers():
-    from pgjax.algos import registry
+    from pgjax.runs import registry
 
     parser = _options.Parser(prog="pgjax", description="Policy-gradient training with pgjax.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",

@@ -34,16 +34,16 @@ def run(parser, args) -> int:
     import jax
 
     from pgjax import output
-    from pgjax.algos import runs
+    from pgjax.runs import store
 
     try:
-        saved = runs.load(args.run)
-    except runs.RunError as error:
+        saved = store.load(args.run)
+    except store.RunError as error:
         parser.error(f"DIR {error}")
     target = args.json or (args.run / "evaluation.json" if args.run.is_dir() else None)
     if target is not None:
         _options.output_file(parser, "--json", target)
-    evaluation = runs.evaluate(saved, jax.random.key(args.seed), episodes=args.episodes,
+    evaluation = store.evaluate(saved, jax.random.key(args.seed), episodes=args.episodes,
                                deterministic=args.deterministic, max_steps=args.max_steps)
     rows = [{"seed": seed, **row}
             for seed, row in zip(saved.spec.seeds, evaluation.summary(), strict=True)]

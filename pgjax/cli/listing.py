@@ -16,7 +16,7 @@ def add_parsers(commands) -> None:
 def environments() -> list[dict]:
     """One row per environment name: observation shape, action space, algorithms."""
     import pgjax
-    from pgjax.algos import registry
+    from pgjax.runs import registry
 
     rows = []
     for name in pgjax.envs.names():
@@ -45,7 +45,7 @@ def run_envs(parser, args) -> int:
 
 
 def run_algos(parser, args) -> int:
-    from pgjax.algos import registry
+    from pgjax.runs import registry
 
     for name in registry.names():
         algorithm = registry.ALGORITHMS[name]

@@ -1,10 +1,10 @@
 """``pgjax train ALGO ENV``: every seed at once, checked before it starts, never lost.
 
 Every option and output is checked before anything compiles. Training goes through
-:func:`pgjax.algos.checkpoint.train_resumable` whether or not it checkpoints, so a run
+:func:`pgjax.runs.checkpoint.train_resumable` whether or not it checkpoints, so a run
 gives bitwise the same result with and without ``--checkpoint-every``, and however
 often it was interrupted and resumed. Every run leaves its final policy in
-``DIR/policy.msgpack`` (:mod:`pgjax.algos.runs`).
+``DIR/policy.msgpack`` (:mod:`pgjax.runs.store`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ files written to --out DIR:
   run.json            what the run is (algorithm, environment, config, seeds, pgjax
                       version) and its status; written before training starts
   policy.msgpack      the final policy of every seed (checksummed msgpack, no pickle):
-                      `pgjax eval DIR`, or pgjax.algos.runs.load(DIR) in Python
+                      `pgjax eval DIR`, or pgjax.runs.store.load(DIR) in Python
   metrics.json        the run, the summary, and every metric as [seed][update] lists
                       (NaN as null); steps_total and transitions_total per update
   metrics.csv         long format: one row per (seed, update): steps_total (the
@@ -43,7 +43,7 @@ what --steps counts, per algorithm:
 
 
 def add_parser(commands, algorithms) -> argparse.ArgumentParser:
-    from pgjax.algos import registry
+    from pgjax.runs import registry
 
     steps_help = "".join(f"  {name:<13} {algorithms[name].steps}\n" for name in sorted(algorithms))
     train = commands.add_parser(
@@ -146,12 +146,12 @@ def _environment(parser, name: str):
 
 def _prepare_out(parser, args, spec) -> None:
     """--out DIR made and writable; refuses a different run already there."""
-    from pgjax.algos import registry, runs
+    from pgjax.runs import registry, store
 
     _options.output_dir(parser, "--out", args.out)
     try:
-        existing = runs.read_spec(args.out)
-    except runs.RunError as error:
+        existing = store.read_spec(args.out)
+    except store.RunError as error:
         existing = None
         if not args.overwrite:
             parser.error(f"--out {args.out}: {error}; use --overwrite to replace it")
@@ -161,9 +161,9 @@ def _prepare_out(parser, args, spec) -> None:
                          f"{existing.env}, seeds {list(existing.seeds)}, other settings); "
                          "use another folder, or --overwrite to replace it")
     if args.overwrite and existing is not None and not existing.same_run(spec):
-        shutil.rmtree(args.out / runs.CHECKPOINTS, ignore_errors=True)
+        shutil.rmtree(args.out / store.CHECKPOINTS, ignore_errors=True)
         return
-    if existing is not None and runs.checkpoints(args.out):
+    if existing is not None and store.checkpoints(args.out):
         before, now = existing.config.total_timesteps, spec.config.total_timesteps
         why = registry.depends_on_total(spec.config)
         if before != now and why:
@@ -198,7 +198,8 @@ def run(parser, args) -> int:
     import jax
     import jax.numpy as jnp
 
-    from pgjax.algos import checkpoint, progress, registry, runs, sharding
+    from pgjax.algos import sharding
+    from pgjax.runs import checkpoint, progress, registry, store
 
     if args.distributed:
         jax.distributed.initialize()
@@ -220,7 +221,7 @@ def run(parser, args) -> int:
         parser.error(str(error))
     mesh = _mesh(parser, args)
     seeds = list(range(args.seed, args.seed + args.seeds))
-    spec = runs.RunSpec(args.algo, args.env, config, tuple(seeds))
+    spec = store.RunSpec(args.algo, args.env, config, tuple(seeds))
     writes = args.out is not None and jax.process_index() == 0
     if writes:
         _prepare_out(parser, args, spec)
@@ -233,14 +234,14 @@ def run(parser, args) -> int:
     identity = spec.as_dict()
     if extendable:
         identity["config"].pop("total_timesteps")
-    checkpoints = args.out / runs.CHECKPOINTS if args.checkpoint_every else None
+    checkpoints = args.out / store.CHECKPOINTS if args.checkpoint_every else None
 
     def log(message):
         print(message, file=sys.stderr, flush=True)
 
     try:
         if writes:
-            runs.write_status(args.out, spec, "running")
+            store.write_status(args.out, spec, "running")
         with _StopOnInterrupt(checkpoints is not None) as interrupt:
             result = checkpoint.train_resumable(
                 trainer, keys, checkpoints, args.checkpoint_every or trainer.num_updates,
@@ -253,7 +254,7 @@ def run(parser, args) -> int:
         parser.error(f"the device mesh {dict(mesh.shape)}: {error}")
     except checkpoint.TrainingInterrupted as stop:
         if writes:
-            runs.write_status(args.out, spec, "interrupted", updates_done=stop.step)
+            store.write_status(args.out, spec, "interrupted", updates_done=stop.step)
         print(f"pgjax train: interrupted at update {stop.step} of {stop.num_updates}, saved to "
               f"{stop.path}; run the same command to resume", file=sys.stderr)
         return 130
@@ -263,7 +264,7 @@ def run(parser, args) -> int:
                  if newest else "nothing was saved (--checkpoint-every K makes a run "
                                 "resumable)")
         if writes:
-            runs.write_status(args.out, spec, "interrupted")
+            store.write_status(args.out, spec, "interrupted")
         print(f"pgjax train: interrupted; {where}", file=sys.stderr)
         return 130
     except OSError as error:
@@ -297,10 +298,11 @@ def _write(args, spec, trainer, result, mesh, metrics, rows, steps_total, transi
     import jax
 
     from pgjax import output
-    from pgjax.algos import registry, runs, sharding
+    from pgjax.algos import sharding
+    from pgjax.runs import registry, store
 
     params = jax.jit(jax.vmap(trainer.policy.params_of))(result.state)
-    runs.save_policy(args.out / runs.POLICY_FILE, spec, sharding.gather(params),
+    store.save_policy(args.out / store.POLICY_FILE, spec, sharding.gather(params),
                      step=trainer.num_updates)
     run_info = {**spec.as_dict(), "mesh": dict(mesh.shape),
                 "num_updates": trainer.num_updates, "steps_per_update": trainer.steps_per_update,
@@ -323,7 +325,7 @@ def _write(args, spec, trainer, result, mesh, metrics, rows, steps_total, transi
         xlabel="environment steps per seed (the --steps budget)",
         ylabel="policy's episode return" if population else "episode return",
         markers=population)
-    runs.write_status(args.out, spec, "finished", wall_time_s=result.wall_time_s)
+    store.write_status(args.out, spec, "finished", wall_time_s=result.wall_time_s)
     print(f"wrote {args.out}/: policy.msgpack, metrics.json, metrics.csv, learning_curve.png")
 
 

@@ -120,11 +120,11 @@ def _outputs(parser, args, stem: str = "variance") -> None:
 
 def _saved(parser, path: pathlib.Path, env_name: str, load):
     """A saved policy (`load(path)`), refused with one line if unreadable or of another env."""
-    from pgjax.algos import runs
+    from pgjax.runs import store
 
     try:
         saved = load(path)
-    except runs.RunError as error:
+    except store.RunError as error:
         parser.error(f"--checkpoint {error}")
     if saved.spec.env != env_name:
         parser.error(f"--checkpoint {path}: the run trained on {saved.spec.env}, not {env_name}")
@@ -166,7 +166,7 @@ def _check_sizes(parser, problem, sizes, reference_samples) -> None:
 
 def _along_training(parser, args) -> int:
     from pgjax import output
-    from pgjax.algos import runs
+    from pgjax.runs import store
     from pgjax.variance import report, training
 
     if args.checkpoint is None:
@@ -178,12 +178,12 @@ def _along_training(parser, args) -> int:
     if not args.checkpoint.is_dir():
         parser.error(f"--checkpoint {args.checkpoint}: --along-training needs a run folder, "
                      "not a file")
-    saved_list = runs.checkpoints(args.checkpoint)
+    saved_list = store.checkpoints(args.checkpoint)
     if not saved_list:
         parser.error(f"--checkpoint {args.checkpoint}: no checkpoints to study along "
                      "training; train with --checkpoint-every K --keep-checkpoints all")
     first = _saved(parser, saved_list[0][1],
-                   args.env, lambda path: runs.load_checkpoint(args.checkpoint, path))
+                   args.env, lambda path: store.load_checkpoint(args.checkpoint, path))
     problem, chosen = _gymnax_problem(parser, args, first)
     sizes, repeats = args.samples or ALONG_SIZES, args.repeats or 32
     _check_sizes(parser, problem, sizes, args.reference_samples)
@@ -228,7 +228,7 @@ def run(parser, args) -> int:
 
     import pgjax
     from pgjax import output, variance
-    from pgjax.algos import runs
+    from pgjax.runs import store
     from pgjax.variance import report, sampled, tabular
 
     key = jax.random.key(args.seed)
@@ -262,7 +262,7 @@ def run(parser, args) -> int:
         if args.checkpoint is not None and args.theta is not None:
             parser.error("give the policy once: --checkpoint or --theta")
         saved = (None if args.checkpoint is None
-                 else _saved(parser, args.checkpoint, args.env, runs.load))
+                 else _saved(parser, args.checkpoint, args.env, store.load))
         problem, names = _gymnax_problem(parser, args, saved)
         chosen = sampled.estimators(problem, names)
         sizes, repeats = args.samples or GYMNAX_SIZES, args.repeats or 64

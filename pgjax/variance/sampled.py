@@ -125,7 +125,7 @@ def sampled_problem(name: str, *, network: str = "mlp", hidden=(64, 64), gamma: 
 
 
 def from_saved(saved, *, rollout_steps: int | None = 128) -> SampledProblem:
-    """The problem of a saved policy (:func:`pgjax.algos.runs.load`): its network, its
+    """The problem of a saved policy (:func:`pgjax.runs.store.load`): its network, its
     environment and its config's γ (0.99 where the config has none, as ES's), and the
     PPO clip ε where it has one. A policy without a critic gets V ≡ 0 (see the module
     docstring). Its parameters: ``saved.params_of_seed(i)``."""

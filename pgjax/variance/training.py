@@ -161,21 +161,21 @@ def along_training(run_dir, *, estimators: Sequence[str] = sampled.STUDY,
       `sizes`), and ``timing`` in seconds.
 
     Raises:
-      pgjax.algos.runs.RunError: a run folder without checkpoints, or an unreadable one.
+      pgjax.runs.store.RunError: a run folder without checkpoints, or an unreadable one.
       ValueError: bad estimators, sizes or counts (the message names the argument).
     """
-    from pgjax.algos import registry, runs
+    from pgjax.runs import registry, store
 
     start = time.perf_counter()
     run_dir = pathlib.Path(run_dir)
-    saved_list = runs.checkpoints(run_dir)
+    saved_list = store.checkpoints(run_dir)
     if not saved_list:
-        raise runs.RunError(f"{run_dir}: no checkpoints; train with --checkpoint-every K "
+        raise store.RunError(f"{run_dir}: no checkpoints; train with --checkpoint-every K "
                             "--keep-checkpoints all to study a run along its training")
     if repeats < 2 or reference_repeats < 2:
         raise ValueError(f"repeats and reference_repeats must be at least 2, got {repeats} "
                          f"and {reference_repeats}")
-    first = runs.load_checkpoint(run_dir, saved_list[0][1])
+    first = store.load_checkpoint(run_dir, saved_list[0][1])
     problem = sampled.from_saved(first, rollout_steps=rollout_steps)
     chosen = sampled.check_estimators(problem, list(estimators))
     sizes = list(sizes)
@@ -205,7 +205,7 @@ def along_training(run_dir, *, estimators: Sequence[str] = sampled.STUDY,
     records = []
     for number, (step, path) in enumerate(saved_list):
         tick = time.perf_counter()
-        saved = first if number == 0 else runs.load_checkpoint(run_dir, path)
+        saved = first if number == 0 else store.load_checkpoint(run_dir, path)
         params = saved.params_of_seed(seed_index)
         timing["load_s"] += time.perf_counter() - tick
 

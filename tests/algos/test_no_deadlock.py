@@ -184,7 +184,8 @@ def test_jax_computation_first_warns_in_train_resumable_before_compiling(tmp_pat
         import jax.numpy as jnp
         jnp.ones(1).block_until_ready()  # starts the backend before pgjax.algos is imported
         import jax, pgjax
-        from pgjax.algos import a2c, checkpoint
+        from pgjax.algos import a2c
+        from pgjax.runs import checkpoint
         env, params = pgjax.envs.make("CartPole-v1")
         trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=4 * 5 * 4, num_envs=4,
                                                num_steps=5), env, params)

@@ -117,7 +117,7 @@ def test_a_bad_command_line_ends_in_one_line_naming_the_problem(argv, names, fol
         monkeypatch.setattr(output, "_probe", lambda folder: "Permission denied")
     argv = [arg.format(**folders) for arg in argv]
     compiled = []
-    monkeypatch.setattr("pgjax.algos.checkpoint.train_resumable",
+    monkeypatch.setattr("pgjax.runs.checkpoint.train_resumable",
                         lambda *a, **k: compiled.append(1) or pytest.fail("training started"))
     with pytest.raises(SystemExit) as exit_info:
         cli.main(argv)

@@ -19,7 +19,7 @@ import time
 import pytest
 
 from pgjax import cli
-from pgjax.algos import checkpoint, runs
+from pgjax.runs import checkpoint, store
 from tests.cli.tiny import TINY
 
 RUN = ["train", "ppo", "ShortCorridor", "--seeds", "2", "--seed", "3", *TINY[2:], "--quiet",
@@ -211,5 +211,5 @@ def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, fini
     # a foreign policy file is named as such too
     garbage = tmp_path / "policy.msgpack"
     garbage.write_bytes(b"x")
-    with pytest.raises(runs.RunError, match="not a pgjax-policy/1 file"):
-        runs.load(garbage)
+    with pytest.raises(store.RunError, match="not a pgjax-policy/1 file"):
+        store.load(garbage)

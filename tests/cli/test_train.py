@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from pgjax import cli
-from pgjax.algos import progress, registry, runs
+from pgjax.runs import progress, registry, store
 from tests.cli.tiny import NUM_UPDATES, TINY
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -104,15 +104,15 @@ def test_without_checkpoints_the_run_is_bitwise_the_checkpointed_one(run, tmp_pa
     plain = json.loads((tmp_path / "metrics.json").read_text())
     checkpointed = json.loads((out / "metrics.json").read_text())
     assert plain["metrics"] == checkpointed["metrics"]
-    for a, b in zip(jax.tree.leaves(runs.load(tmp_path).params),
-                    jax.tree.leaves(runs.load(out).params), strict=True):
+    for a, b in zip(jax.tree.leaves(store.load(tmp_path).params),
+                    jax.tree.leaves(store.load(out).params), strict=True):
         np.testing.assert_array_equal(a, b)
     assert not (tmp_path / "checkpoints").exists()
 
 
 def test_every_run_saves_a_policy_that_loads_and_acts(run):
     out, _ = run
-    saved = runs.load(out)
+    saved = store.load(out)
     assert (saved.spec.algo, saved.spec.env, saved.spec.seeds) == ("ppo", "ShortCorridor", (3, 4))
     assert saved.step == NUM_UPDATES and saved.spec.config.network == "linear"
     obs = jnp.zeros((5, 1))
@@ -236,7 +236,7 @@ def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
     returns = contents["metrics"]["episode_return"]
     assert len(returns) == 2 and len(returns[0]) == contents["num_updates"] >= 2
     assert (tmp_path / "learning_curve.png").exists()
-    saved = runs.load(tmp_path)  # every algorithm leaves a policy to evaluate
+    saved = store.load(tmp_path)  # every algorithm leaves a policy to evaluate
     assert cli.main(["eval", str(tmp_path), "--episodes", "2", "--max-steps", "8"]) == 0
     evaluation = json.loads((tmp_path / "evaluation.json").read_text())
     assert [row["seed"] for row in evaluation["per_seed"]] == list(saved.spec.seeds)

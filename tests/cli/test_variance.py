@@ -9,7 +9,7 @@ import json
 import pytest
 
 from pgjax import cli
-from pgjax.algos import runs
+from pgjax.runs import store
 from tests.cli.tiny import TINY
 
 TINY_VARIANCE = ["--samples", "32", "--repeats", "3", "--reference-samples", "128",
@@ -78,7 +78,7 @@ def test_theta_zero_on_cartpole_is_reported_as_a_degenerate_point(tmp_path, caps
 def test_variance_at_the_final_policy_and_a_checkpoint_of_a_run(tmp_path, capsys):
     assert cli.main(["train", "ppo", "CartPole-v1", "--out", str(tmp_path),
                      "--checkpoint-every", "2", *TINY]) == 0  # progress on, as by default
-    newest = runs.checkpoints(tmp_path)[-1][1]
+    newest = store.checkpoints(tmp_path)[-1][1]
     for source in (tmp_path, newest):
         assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(source),
                          *TINY_VARIANCE, "--estimators", "ppo_clip"]) == 0
@@ -118,7 +118,7 @@ def test_along_training_studies_every_checkpoint_and_writes_json_and_png(tmp_pat
     run = tmp_path / "run"
     assert cli.main(["train", "ppo", "CartPole-v1", "--out", str(run), *TINY,
                      "--checkpoint-every", "2", "--keep-checkpoints", "all"]) == 0
-    steps = [step for step, _ in runs.checkpoints(run)]
+    steps = [step for step, _ in store.checkpoints(run)]
     assert len(steps) >= 2
     names = ["ppo_clip", "reward_to_go", "episode_return"]
     assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(run), "--along-training",

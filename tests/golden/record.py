@@ -15,7 +15,7 @@ import jax
 import numpy as np
 
 import pgjax
-from pgjax.algos import registry
+from pgjax.runs import registry
 
 PATH = pathlib.Path(__file__).with_name("metrics.npz")
 KEY = 20261215

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pgjax import cli, variance
-from pgjax.algos import runs
+from pgjax.runs import store
 from pgjax.variance import sampled
 from tests.cli.tiny import TINY
 
@@ -32,9 +32,9 @@ def test_each_checkpoint_is_studied_at_its_own_parameters(tiny_run):
     study = variance.along_training(tiny_run, estimators=names, sizes=[n], repeats=repeats,
                                     reference_samples=64, reference_repeats=4,
                                     rollout_steps=16, seed=5)
-    saved_list = runs.checkpoints(tiny_run)
+    saved_list = store.checkpoints(tiny_run)
     assert [record["step"] for record in study["checkpoints"]] == [s for s, _ in saved_list]
-    saved = runs.load_checkpoint(tiny_run, saved_list[-1][1])
+    saved = store.load_checkpoint(tiny_run, saved_list[-1][1])
     problem = sampled.from_saved(saved, rollout_steps=16)
     family = sampled.estimators(problem, names)
     theta = saved.params_of_seed(0)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import pgjax
-from pgjax.algos import checkpoint, ppo
+from pgjax.algos import ppo
+from pgjax.runs import checkpoint
 from tests.algos import tiny
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -107,7 +108,7 @@ def test_seeds_in_chunks_agree_with_jit_vmap_trainer_to_float_rounding(uninterru
     _, (state, metrics) = uninterrupted
     expected_state, expected_metrics = tiny.vmapped_run()
     # Not bit for bit: XLA:CPU fuses the batched first update differently when the
-    # initial state comes from a separate program (see pgjax/algos/checkpoint.py).
+    # initial state comes from a separate program (see pgjax/runs/checkpoint.py).
     for actual, expected in zip(tiny.leaves((state, metrics)),
                                 tiny.leaves((expected_state, expected_metrics)), strict=True):
         np.testing.assert_allclose(actual, expected, rtol=1e-5, atol=1e-6)

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax.algos import progress
 from pgjax.algos.trainer import Trainer
+from pgjax.runs import progress
 from tests.algos import tiny
 
 EVERY = 2

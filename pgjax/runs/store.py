@@ -7,14 +7,14 @@ A run folder (``pgjax train … --out DIR``) holds
   ``interrupted``, ``finished``);
 - ``policy.msgpack``: the final policy of every seed, written by every run, checkpointed
   or not: the parameters (stacked over seeds) and what is needed to rebuild the network,
-  in the checksummed format of :mod:`pgjax.algos.checkpoint` (msgpack, never pickle);
+  in the checksummed format of :mod:`pgjax.runs.checkpoint` (msgpack, never pickle);
 - ``checkpoints/``: with ``--checkpoint-every``, the training state every K updates.
 
 :func:`load` reads a run folder (its final policy), a policy file or one of its
 checkpoints into a :class:`SavedPolicy`: the network, the parameters, and an ``act``
 function for your own code.
 
-    saved = pgjax.algos.runs.load("runs/ppo")
+    saved = pgjax.runs.store.load("runs/ppo")
     action = saved.act(saved.params_of_seed(0), obs, key)            # one seed's policy
     head = saved.policy.head(saved.params_of_seed(0), obs)           # its distribution
 """
@@ -30,8 +30,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgjax import output
-from pgjax.algos import checkpoint, networks, population, registry
+from pgjax.algos import networks, population
 from pgjax.algos.trainer import Policy
+from pgjax.runs import checkpoint, registry
 
 RUN_FILE = "run.json"
 POLICY_FILE = "policy.msgpack"

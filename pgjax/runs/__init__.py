@@ -1,0 +1,16 @@
+"""The run layer: training runs that are never lost, above the algorithm layer.
+
+- :mod:`~pgjax.runs.registry`: every training loop by name, its config and what it acts in;
+- :mod:`~pgjax.runs.checkpoint`: checksummed, atomic checkpoints and exact resumption
+  (``train_resumable``) around any :class:`~pgjax.algos.trainer.Trainer`;
+- :mod:`~pgjax.runs.progress`: progress reports from inside the compiled loop;
+- :mod:`~pgjax.runs.store`: a run's folder (``run.json``, ``policy.msgpack``,
+  ``checkpoints/``) and :func:`~pgjax.runs.store.load` of the policy it leaves behind.
+
+Layers import downward only: estimators ← envs ← algos ← runs ← variance, CLI.
+"""
+
+from pgjax.algos import configured_for_training  # noqa: F401  first: XLA_FLAGS
+from pgjax.runs import checkpoint, progress, registry, store
+
+__all__ = ["checkpoint", "progress", "registry", "store"]
