@@ -74,7 +74,7 @@ def _policy_probe(env_name, model):
         obs = jnp.ones((1, 1))
         return lambda params: jax.nn.softmax(model.apply(params, obs)[0].logits)[0, 1:]
     if env_name == "AliasedGridworld":
-        grey = jnp.asarray(aliased_gridworld._WALLS[aliased_gridworld.GREY_CELLS[0]])[None]
+        grey = jnp.asarray(aliased_gridworld.WALLS[aliased_gridworld.GREY_CELLS[0]])[None]
         return lambda params: jax.nn.softmax(model.apply(params, grey)[0].logits)[0]
     contexts = jnp.concatenate([jnp.zeros((1, 3)), jnp.eye(3)])  # first round, then o = 0..2
     return lambda params: jax.nn.softmax(model.apply(params, contexts)[0].logits).reshape(-1)

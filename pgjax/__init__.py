@@ -2,7 +2,8 @@
 
 The public API is flat: ``pgjax.gae``, ``pgjax.ppo_clip_loss``, … re-export
 ``pgjax.estimators`` (jax + chex only); ``pgjax.exact`` holds exact tabular values and
-gradients; ``pgjax.envs`` the small worlds of the lectures as gymnax environments,
+gradients; ``pgjax.envs`` the small worlds of the policy-gradient literature (Sutton &
+Barto's short corridor, Silver's aliased gridworld, …) as gymnax environments,
 ``pgjax.algos`` the training loops and ``pgjax.variance`` the estimator comparison (these
 three imported on first use, since they pull in gymnax and flax). Layers import
 downward only: estimators and exact ← envs ← algorithms ← variance ← CLI, benchmarks,

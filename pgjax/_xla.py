@@ -1,24 +1,25 @@
 """XLA settings the training stack needs before JAX starts its backend.
 
 On jax 0.10 CPU, ``jax.jit(jax.vmap(train))`` over seeds for a PPO-style loop (nested
-scans with many small independent ops) deadlocks in most processes — every thread idle
-in a futex wait — under XLA:CPU's concurrency-optimised scheduler. Turning that
-scheduler off removes the hang. The flag is read once, when the backend initialises.
+scans with many small independent ops) can deadlock — every thread idle in a futex
+wait — under XLA:CPU's concurrency-optimised scheduler. Turning that scheduler off
+removes the hang. The flag is read once, when the backend initialises.
 
 Collectives across emulated CPU devices (``--xla_force_host_platform_device_count=N``,
 or ``JAX_NUM_CPU_DEVICES``) have the same kind of trap: each device taking part in an
 all-gather or all-reduce blocks one thread of XLA:CPU's thread pool until all have
 arrived, and the pool has one thread per core. With more devices than threads the
-rendezvous never completes (the program hangs, then aborts after 40 s). The pool's size
-is read from ``NPROC`` when the backend starts.
+rendezvous never completes (the program hangs until XLA's rendezvous timeout aborts
+it). The pool's size is read from ``NPROC`` when the backend starts.
 
 So :func:`configure` sets, in this process's environment, exactly:
 
 - ``XLA_FLAGS``: appends ``--xla_cpu_enable_concurrency_optimized_scheduler=false``,
   unless the flag is already there (a user's own setting, ``=true`` included, is kept);
-- ``NPROC``: twice the requested CPU device count (one per device was measured to be
-  not enough), only when devices are emulated, that is more than the cores, and only
-  if ``NPROC`` is unset.
+- ``NPROC``: twice the requested CPU device count (a margin over the one thread per
+  device that a rendezvous needs; see ``benchmarks/README.md``, section ``devices.py``),
+  only when devices are emulated, that is more than the cores, and only if ``NPROC``
+  is unset.
 
 It does so only if JAX's backend has not started yet (later, the variables would change
 nothing in this process), and not at all with ``PGJAX_NO_XLA_FLAGS=1``. Who calls it:

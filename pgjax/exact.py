@@ -2,9 +2,15 @@
 
 The ground truth that sampled estimators are compared against. An MDP is a
 :class:`TabularMDP` of arrays; a policy is a table ``policy[s, a]`` = π(a|s) (rows sum to
-1), or, for gradients, a differentiable function θ ↦ π_θ[s, a] such as
-:func:`softmax_policy`. Everything is a linear solve, so it is exact up to rounding, and
-jit-, vmap- and grad-safe (jax + chex only).
+1; a terminal state's row is never used), or, for gradients, a differentiable function
+θ ↦ π_θ[s, a] such as :func:`softmax_policy`. Everything is a linear solve, so it is
+exact up to rounding, and jit-, vmap- and grad-safe (it needs jax alone).
+
+A bad argument is a :class:`pgjax.InputError` (a ValueError and a TypeError) whose
+one-line message names the function and the argument, e.g.
+``pgjax.exact.state_values: `policy` must be π[s, a] shaped [S, A] = (6, 3), got (6, 2)``.
+Shapes and dtypes are checked at trace time, under ``jit`` too; values (γ in [0, 1],
+policy rows that are distributions) whenever they are concrete.
 
 Notation: P_π[s, s'] = Σₐ π(a|s) P(s'|s, a), r_π[s] = Σₐ π(a|s) r(s, a), μ the start
 distribution, D = diag(1 − terminal), γ the discount.
@@ -23,7 +29,8 @@ MDP without terminal states the chain is P itself. d^π is assumed unique (one r
 class, as in every ergodic or unichain problem). Time limits are no part of a
 TabularMDP: the exact quantities are those of the problem without truncation.
 
-Objectives (Silver, RL lecture 7; Sutton et al. 2000), selected by name:
+Objectives (Silver, UCL RL course (2015), lecture 7 "Policy Gradient", "Policy Objective
+Functions"; Sutton et al. 2000), selected by name:
 
 - ``"start_value"``: J₁(θ) = Σ_s μ(s) V^π(s);
 - ``"average_value"``: J_avV(θ) = Σ_s d^π(s) V^π(s);
@@ -49,11 +56,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from pgjax.estimators import _checks
+from pgjax.estimators import InputError, checks
 
 __all__ = [
     "OBJECTIVES",
@@ -100,42 +107,67 @@ class TabularMDP(NamedTuple):
 
 
 # ----------------------------------------------------------------------------- checks
+#
+# The estimator layer's contract (pgjax.estimators.checks): one InputError naming the
+# function and the argument.
+
+# How far a concrete policy row may sum from 1: loose enough for float32 rounding, tight
+# enough to catch a table that is not a distribution.
+_ROW_SUM_TOLERANCE = 1e-4
+
+
+def _error(fn: str, arg: str | None, problem: str) -> InputError:
+    """The :class:`pgjax.InputError` for `arg` of ``pgjax.exact.<fn>``."""
+    return InputError(f"pgjax.exact.{fn}", arg, problem)
+
+
+def _describe(x) -> str:
+    text = repr(x)
+    return text if len(text) <= 40 else f"an object of type {type(x).__name__}"
+
+
+def _any_array(x, fn: str, arg: str) -> jax.Array:
+    """`x` as an array (the estimator layer's check)."""
+    return checks.as_array(x, f"pgjax.exact.{fn}", arg)
+
+
+def _float_array(x, fn: str, arg: str) -> jax.Array:
+    """`x` as an array of a floating dtype (the estimator layer's check)."""
+    return checks.float_array(x, f"pgjax.exact.{fn}", arg)
 
 
 def _shape(x: jax.Array, shape: tuple, fn: str, arg: str, meaning: str) -> None:
-    chex.assert_shape(
-        x,
-        shape,
-        custom_message=f"{fn}: `{arg}` must be {meaning} {shape}, got {jnp.shape(x)}",
-    )
+    if tuple(jnp.shape(x)) != tuple(shape):
+        raise _error(fn, arg, f"must be {meaning} {tuple(shape)}, got {tuple(jnp.shape(x))}")
 
 
 def _checked_mdp(mdp: TabularMDP, fn: str) -> TabularMDP:
     if not isinstance(mdp, TabularMDP):
-        raise TypeError(f"{fn}: `mdp` must be a TabularMDP, got {type(mdp).__name__}")
-    transitions = _checks.float_array(mdp.transitions, fn, "mdp.transitions")
+        raise _error(fn, "mdp", f"must be a TabularMDP, got {type(mdp).__name__}")
+    transitions = _float_array(mdp.transitions, fn, "mdp.transitions")
     if transitions.ndim != 3 or transitions.shape[0] != transitions.shape[2]:
-        raise ValueError(
-            f"{fn}: `mdp.transitions` must be P[s, a, s'] shaped [S, A, S], got {transitions.shape}"
+        raise _error(
+            fn, "mdp.transitions",
+            f"must be P[s, a, s'] shaped [S, A, S], got {tuple(transitions.shape)}",
         )
     num_states, num_actions, _ = transitions.shape
-    rewards = _checks.float_array(mdp.rewards, fn, "mdp.rewards")
+    rewards = _float_array(mdp.rewards, fn, "mdp.rewards")
     _shape(rewards, (num_states, num_actions), fn, "mdp.rewards", "r[s, a] shaped [S, A] =")
-    start = _checks.float_array(mdp.start, fn, "mdp.start")
+    start = _float_array(mdp.start, fn, "mdp.start")
     _shape(start, (num_states,), fn, "mdp.start", "μ[s] shaped [S] =")
-    terminal = jnp.asarray(mdp.terminal)
+    terminal = _any_array(mdp.terminal, fn, "mdp.terminal")
     _shape(terminal, (num_states,), fn, "mdp.terminal", "a mask shaped [S] =")
-    discount = _checks.float_array(mdp.discount, fn, "mdp.discount")
+    discount = _float_array(mdp.discount, fn, "mdp.discount")
     _shape(discount, (), fn, "mdp.discount", "a scalar, shape")
-    if not isinstance(discount, jax.core.Tracer):
-        gamma = float(discount)
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"{fn}: `mdp.discount` must lie in [0, 1], got {gamma}")
-    observations = jnp.asarray(mdp.observations)
+    gamma = checks.concrete_values(discount)
+    if gamma is not None and not 0.0 <= float(gamma) <= 1.0:
+        raise _error(fn, "mdp.discount", f"must lie in [0, 1], got {float(gamma):g}")
+    observations = _any_array(mdp.observations, fn, "mdp.observations")
     if observations.ndim < 1 or observations.shape[0] != num_states:
-        raise ValueError(
-            f"{fn}: `mdp.observations` must have one row per state, [S = {num_states}, "
-            f"*obs_shape], got {observations.shape}"
+        raise _error(
+            fn, "mdp.observations",
+            f"must have one row per state, [S = {num_states}, *obs_shape], got "
+            f"{tuple(observations.shape)}",
         )
     return TabularMDP(
         transitions=transitions,
@@ -147,11 +179,44 @@ def _checked_mdp(mdp: TabularMDP, fn: str) -> TabularMDP:
     )
 
 
-def _checked(fn: str, mdp: TabularMDP, policy) -> tuple[TabularMDP, jax.Array]:
+def _check_rows(policy, terminal, fn: str, arg: str) -> None:
+    """Where `policy` is concrete, every non-terminal row is a distribution over actions.
+
+    Terminal rows are never used (a terminal state is worth 0 whatever the policy does
+    there), so they may hold anything, zeros included.
+    """
+    table = checks.concrete_values(policy)
+    if table is None or table.size == 0:
+        return
+    done = checks.concrete_values(terminal)
+    live = np.ones(table.shape[0], bool) if done is None else ~done.astype(bool)
+    rows = table[live].astype(np.float64)
+    if rows.size == 0:
+        return
+    if not np.all(np.isfinite(rows)) or rows.min() < -_ROW_SUM_TOLERANCE:
+        raise _error(
+            fn, arg,
+            f"must hold probabilities π(a|s) ≥ 0, got values in [{rows.min():g}, {rows.max():g}]",
+        )
+    sums = rows.sum(axis=-1)
+    worst = int(np.argmax(np.abs(sums - 1.0)))
+    if abs(sums[worst] - 1.0) > _ROW_SUM_TOLERANCE:
+        state = int(np.flatnonzero(live)[worst])
+        raise _error(
+            fn, arg,
+            f"must have rows that sum to 1 on non-terminal states, got a sum of "
+            f"{sums[worst]:.6g} for row {state}",
+        )
+
+
+def _checked(
+    fn: str, mdp: TabularMDP, policy, arg: str = "policy"
+) -> tuple[TabularMDP, jax.Array]:
     """The MDP and policy table checked and cast to one floating dtype."""
     mdp = _checked_mdp(mdp, fn)
-    policy = _checks.float_array(policy, fn, "policy")
-    _shape(policy, mdp.rewards.shape, fn, "policy", "π[s, a] shaped [S, A] =")
+    policy = _float_array(policy, fn, arg)
+    _shape(policy, mdp.rewards.shape, fn, arg, "π[s, a] shaped [S, A] =")
+    _check_rows(policy, mdp.terminal, fn, arg)
     dtype = jnp.result_type(mdp.transitions, mdp.rewards, mdp.start, mdp.discount, policy)
     mdp = mdp._replace(
         transitions=mdp.transitions.astype(dtype),
@@ -162,10 +227,18 @@ def _checked(fn: str, mdp: TabularMDP, policy) -> tuple[TabularMDP, jax.Array]:
     return mdp, policy.astype(dtype)
 
 
-def _objective_name(name: str, fn: str) -> str:
-    if name not in OBJECTIVES:
-        raise ValueError(f"{fn}: unknown objective {name!r}; choose one of {OBJECTIVES}")
+def _objective_name(name, fn: str, arg: str) -> str:
+    if not isinstance(name, str) or name not in OBJECTIVES:
+        raise _error(fn, arg, f"must be one of {OBJECTIVES}, got {name!r}")
     return name
+
+
+def _policy_function(policy_fn, fn: str) -> Callable:
+    if not callable(policy_fn):
+        raise _error(
+            fn, "policy_fn", f"must be a function θ ↦ π_θ [S, A], got {_describe(policy_fn)}"
+        )
+    return policy_fn
 
 
 # --------------------------------------------------------------------- linear algebra
@@ -369,7 +442,7 @@ def average_reward(mdp: TabularMDP, policy) -> jax.Array:
 
 def objective(mdp: TabularMDP, policy, name: str = "start_value") -> jax.Array:
     """The objective `name` (one of :data:`OBJECTIVES`) of the policy table `policy`."""
-    name = _objective_name(name, "objective")
+    name = _objective_name(name, "objective", "name")
     mdp, policy = _checked("objective", mdp, policy)
     return _objective(mdp, policy, name)
 
@@ -387,10 +460,11 @@ def autodiff_gradient(mdp: TabularMDP, policy_fn: Callable, theta, objective: st
       ∇θJ, shaped like `theta`.
     """
     fn = "autodiff_gradient"
-    name = _objective_name(objective, fn)
+    name = _objective_name(objective, fn, "objective")
+    policy_fn = _policy_function(policy_fn, fn)
 
     def value(parameters):
-        checked_mdp, policy = _checked(fn, mdp, policy_fn(parameters))
+        checked_mdp, policy = _checked(fn, mdp, policy_fn(parameters), "policy_fn(theta)")
         return _objective(checked_mdp, policy, name)
 
     return jax.grad(value)(theta)
@@ -421,9 +495,13 @@ def theorem_gradient(mdp: TabularMDP, policy_fn: Callable, theta, objective: str
       ∇θJ, shaped like `theta`.
     """
     fn = "theorem_gradient"
-    name = _objective_name(objective, fn)
+    name = _objective_name(objective, fn, "objective")
+    policy_fn = _policy_function(policy_fn, fn)
+    checked_mdp = _checked_mdp(mdp, fn)  # before policy_fn runs on a malformed MDP
     policy_out, pullback = jax.vjp(policy_fn, theta)
-    checked_mdp, policy = _checked(fn, mdp, jax.lax.stop_gradient(policy_out))
+    checked_mdp, policy = _checked(
+        fn, checked_mdp, jax.lax.stop_gradient(policy_out), "policy_fn(theta)"
+    )
     weights = jax.lax.stop_gradient(_theorem_weights(checked_mdp, policy, name))
     (gradient,) = pullback(weights.astype(policy_out.dtype))
     return gradient
@@ -452,10 +530,13 @@ def observation_action_features(mdp: TabularMDP) -> jax.Array:
     """φ(s, a) = e_a ⊗ o(s): the observation o(s) = ``mdp.observations[s]`` (flattened)
     placed in action a's block, so that φ(s, a)ᵀθ = θ_aᵀ o(s).
 
-    These are the lectures' features: for the aliased gridworld ψ(s, a) =
-    [1(wall to N, a = N), …, 1(wall to W, a = W)], for the short corridor
-    x(s, right) = [0, 1]ᵀ and x(s, left) = [1, 0]ᵀ (its observation is the constant 1).
-    A parameter vector θ of length A·K reshapes to ``[A, K]`` (row a: action a's weights).
+    For the aliased gridworld these are the indicator features 1(wall to X, a = move Y)
+    of Silver, UCL RL course (2015), lecture 7 "Policy Gradient", and of the UCLA course
+    notes, Week 5 "Policy Optimization I: Policy Gradient and Actor-Critic" ("Alleyways
+    in the Gridworld"): ψ(s, a) = [1(wall to N, a = N), …, 1(wall to W, a = W)]. For the
+    short corridor they are Sutton & Barto (2018), Example 13.1's x(s, right) = [0, 1]ᵀ
+    and x(s, left) = [1, 0]ᵀ (its observation is the constant 1). A parameter vector θ
+    of length A·K reshapes to ``[A, K]`` (row a: action a's weights).
 
     Args:
       mdp: a :class:`TabularMDP` with observations ``[S, *obs_shape]``, K = Π obs_shape.
@@ -463,8 +544,9 @@ def observation_action_features(mdp: TabularMDP) -> jax.Array:
     Returns:
       φ, ``[S, A, A·K]``.
     """
-    num_states, num_actions = jnp.shape(mdp.rewards)
-    observations = jnp.asarray(mdp.observations).reshape(num_states, -1)
+    mdp = _checked_mdp(mdp, "observation_action_features")
+    num_states, num_actions = mdp.rewards.shape
+    observations = mdp.observations.reshape(num_states, -1)
     if not jnp.issubdtype(observations.dtype, jnp.floating):
         observations = observations.astype(jnp.result_type(float))
     blocks = jnp.einsum("ab,sk->sabk", jnp.eye(num_actions, dtype=observations.dtype), observations)
@@ -472,9 +554,10 @@ def observation_action_features(mdp: TabularMDP) -> jax.Array:
 
 
 def softmax_policy(features) -> Callable[[jax.Array], jax.Array]:
-    """θ ↦ π_θ(a|s) = exp(φ(s, a)ᵀθ) / Σ_b exp(φ(s, b)ᵀθ), the lectures' softmax policy.
+    """θ ↦ π_θ(a|s) = exp(φ(s, a)ᵀθ) / Σ_b exp(φ(s, b)ᵀθ), the linear softmax policy.
 
-    Its score is ∇θ log π_θ(a|s) = φ(s, a) − Σ_b π_θ(b|s) φ(s, b) (Silver, lecture 7).
+    Its score is ∇θ log π_θ(a|s) = φ(s, a) − Σ_b π_θ(b|s) φ(s, b) (Silver, UCL RL course
+    (2015), lecture 7 "Policy Gradient", "Softmax Policy"; Sutton & Barto 2018, §13.1).
     With :func:`observation_action_features` an exact gradient is one line::
 
         policy_fn = exact.softmax_policy(exact.observation_action_features(mdp))
@@ -486,15 +569,16 @@ def softmax_policy(features) -> Callable[[jax.Array], jax.Array]:
     Returns:
       A function from θ, ``[K]``, to π_θ, ``[S, A]``.
     """
-    features = _checks.float_array(features, "softmax_policy", "features")
+    features = _float_array(features, "softmax_policy", "features")
     if features.ndim != 3:
-        raise ValueError(
-            f"softmax_policy: `features` must be φ[s, a, k] shaped [S, A, K], got {features.shape}"
+        raise _error(
+            "softmax_policy", "features",
+            f"must be φ[s, a, k] shaped [S, A, K], got {tuple(features.shape)}",
         )
     num_features = features.shape[-1]
 
     def policy(theta) -> jax.Array:
-        theta = _checks.float_array(theta, "softmax_policy", "theta")
+        theta = _float_array(theta, "softmax_policy", "theta")
         _shape(theta, (num_features,), "softmax_policy", "theta", "a vector of length K =")
         return jax.nn.softmax(jnp.einsum("sak,k->sa", features, theta), axis=-1)
 

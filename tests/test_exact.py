@@ -2,12 +2,14 @@
 differences, and its own identities (two independent gradients must agree)."""
 
 import functools
+import re
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import pgjax
 from pgjax import exact
 from tests import worlds
 from tests.worlds import WORLDS
@@ -268,19 +270,95 @@ def test_bad_inputs_fail_at_trace_time_naming_the_argument():
     policy = exact.softmax_policy(features)(theta)
     with pytest.raises(ValueError, match="mdp.transitions"):
         exact.state_values(mdp._replace(transitions=mdp.transitions[:, :, :-1]), policy)
-    with pytest.raises(AssertionError, match="mdp.rewards"):
+    with pytest.raises(ValueError, match="mdp.rewards"):
         exact.state_values(mdp._replace(rewards=mdp.rewards[:, :-1]), policy)
     with pytest.raises(TypeError, match="mdp.rewards"):
         exact.state_values(mdp._replace(rewards=jnp.ones((6, 3), jnp.int32)), policy)
-    with pytest.raises(AssertionError, match="policy"):
+    with pytest.raises(ValueError, match="policy"):
         exact.state_values(mdp, policy[:, :-1])
     with pytest.raises(ValueError, match="mdp.discount"):
         exact.state_values(mdp._replace(discount=jnp.asarray(1.5)), policy)
     with pytest.raises(ValueError, match="mdp.observations"):
         exact.state_values(mdp._replace(observations=mdp.observations[:-1]), policy)
-    with pytest.raises(ValueError, match="unknown objective"):
+    with pytest.raises(ValueError, match="objective"):
         exact.theorem_gradient(mdp, exact.softmax_policy(features), theta, "J_1")
-    with pytest.raises(AssertionError, match="theta"):
+    with pytest.raises(ValueError, match="theta"):
         exact.softmax_policy(features)(theta[:-1])
     with pytest.raises(ValueError, match="features"):
         exact.softmax_policy(features[0])
+
+
+# (function, argument, call on (mdp, features, theta, policy)): one bad argument each.
+BAD_CALLS = [
+    ("state_values", "policy", lambda m, f, t, p: exact.state_values(m, p[:, :-1])),
+    ("action_values", "policy",
+     lambda m, f, t, p: exact.action_values(m, p.astype(jnp.int32))),
+    ("start_value", "policy", lambda m, f, t, p: exact.start_value(m, p.at[0].multiply(2.0))),
+    ("advantages", "policy", lambda m, f, t, p: exact.advantages(m, -p)),
+    ("objective", "policy", lambda m, f, t, p: exact.objective(m, None)),
+    ("objective", "name", lambda m, f, t, p: exact.objective(m, p, "J_1")),
+    ("average_reward", "mdp",
+     lambda m, f, t, p: exact.average_reward((m.transitions, m.rewards), p)),
+    ("stationary_distribution", "mdp.start",
+     lambda m, f, t, p: exact.stationary_distribution(m._replace(start=m.start[:-1]), p)),
+    ("discounted_visitation", "mdp.terminal",
+     lambda m, f, t, p: exact.discounted_visitation(m._replace(terminal=m.terminal[:-1]), p)),
+    ("differential_action_values", "mdp.transitions",
+     lambda m, f, t, p: exact.differential_action_values(
+         m._replace(transitions=m.transitions.astype(jnp.int32)), p)),
+    ("average_value", "mdp.discount",
+     lambda m, f, t, p: exact.average_value(m._replace(discount=jnp.asarray(-0.1)), p)),
+    ("softmax_policy", "theta", lambda m, f, t, p: exact.softmax_policy(f)(t[:-1])),
+    ("softmax_policy", "theta",
+     lambda m, f, t, p: exact.softmax_policy(f)(jnp.zeros(t.shape, jnp.int32))),
+    ("softmax_policy", "features",
+     lambda m, f, t, p: exact.softmax_policy(f.astype(jnp.int32))),
+    ("softmax_policy", "theta",
+     lambda m, f, t, p: exact.theorem_gradient(m, exact.softmax_policy(f), t[:-1])),
+    ("theorem_gradient", "policy_fn(theta)",
+     lambda m, f, t, p: exact.theorem_gradient(m, lambda th: p[:, :-1], t)),
+    ("autodiff_gradient", "policy_fn(theta)",
+     lambda m, f, t, p: exact.autodiff_gradient(m, lambda th: p[:-1], t)),
+    ("autodiff_gradient", "policy_fn", lambda m, f, t, p: exact.autodiff_gradient(m, p, t)),
+    ("theorem_gradient", "objective",
+     lambda m, f, t, p: exact.theorem_gradient(m, exact.softmax_policy(f), t, "J_1")),
+    ("observation_action_features", "mdp.observations",
+     lambda m, f, t, p: exact.observation_action_features(
+         m._replace(observations=m.observations[:-1]))),
+]
+
+
+@pytest.mark.parametrize(
+    "function, argument, call", BAD_CALLS, ids=[f"{f}-{a}" for f, a, _ in BAD_CALLS]
+)
+def test_bad_inputs_raise_input_error_naming_function_and_argument(function, argument, call):
+    mdp, features, theta = random_mdp("episodic")
+    policy = exact.softmax_policy(features)(theta)
+    expected = re.escape(f"pgjax.exact.{function}: `{argument}`")
+    with pytest.raises(pgjax.InputError, match=expected) as caught:
+        call(mdp, features, theta, policy)
+    assert caught.value.function == f"pgjax.exact.{function}"
+    assert caught.value.argument == argument
+    assert "\n" not in str(caught.value)  # one line
+
+
+def test_policy_rows_must_be_distributions_where_concrete():
+    mdp, features, theta = random_mdp("episodic")
+    policy = np.asarray(exact.softmax_policy(features)(theta))
+    halved = policy * np.where(np.arange(NUM_STATES) == 1, 0.5, 1.0)[:, None]
+    with pytest.raises(pgjax.InputError, match=r"state_values: `policy` .*sum to 1.* row 1"):
+        exact.state_values(mdp, halved)
+    # Terminal rows are never used: zeros there are fine.
+    on_live = np.where(np.asarray(mdp.terminal)[:, None], 0.0, policy)
+    np.testing.assert_allclose(exact.state_values(mdp, on_live), exact.state_values(mdp, policy))
+    # Traced policies (under jit or vmap) are unknown at trace time and pass unchecked.
+    jax.jit(exact.state_values)(mdp, jnp.asarray(policy) * 2.0)
+
+
+def test_input_errors_are_value_and_type_errors_and_raised_under_jit():
+    mdp, features, theta = random_mdp("continuing")
+    policy = exact.softmax_policy(features)(theta)
+    with pytest.raises(ValueError, match=r"pgjax\.exact\.state_values: `policy`"):
+        jax.jit(exact.state_values)(mdp, policy[:, :-1])
+    with pytest.raises(TypeError, match=r"pgjax\.exact\.state_values: `mdp\.rewards`"):
+        jax.jit(exact.state_values)(mdp._replace(rewards=mdp.rewards.astype(jnp.int32)), policy)

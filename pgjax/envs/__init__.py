@@ -1,4 +1,4 @@
-"""The environment layer: gymnax environments, and the exact MDPs of the lectures' small worlds.
+"""The environment layer: gymnax environments, and the exact MDPs of four small worlds.
 
 Each small world is defined once, as its table (:class:`WorldTable`: P(s'|s, a), rewards
 r(s, a, s') and their noise, start distribution, terminal mask, discount, the
@@ -13,10 +13,15 @@ rollouts whose ``max_steps_in_episode`` rarely binds.
 
 =====================  ===================================================================
 ``ShortCorridor``      Sutton & Barto Example 13.1: three look-alike states, switched actions
-``AliasedGridworld``   Silver, lecture 7: two grey cells look the same; gold, two skulls
+``AliasedGridworld``   Silver (2015), lecture 7: two grey cells look the same; gold, skulls
 ``RockPaperScissors``  repeated game against a fixed or a best-responding opponent
 ``OneStepMDP``         contextual bandit: s ~ d(s), one action, reward R(s, a) (+ noise)
 =====================  ===================================================================
+
+"Silver (2015), lecture 7" is Silver, UCL RL course (2015), lecture 7 "Policy Gradient",
+whose aliased gridworld, rock–paper–scissors and one-step MDPs recur in the UCLA course
+notes, Week 5 "Policy Optimization I: Policy Gradient and Actor-Critic"; the short
+corridor is Sutton & Barto (2018), Example 13.1.
 
 ``make(name, **overrides)`` builds any of them, or any gymnax environment by its gymnax
 name.

@@ -1,4 +1,7 @@
-"""The aliased gridworld of Silver's RL course, lecture 7 (policy gradient).
+"""The aliased gridworld of Silver, UCL RL course (2015), lecture 7 "Policy Gradient".
+
+The same world is the "Alleyways in the Gridworld" example of the UCLA course notes,
+Week 5 "Policy Optimization I: Policy Gradient and Actor-Critic".
 
 A corridor of five cells with three cells below it, walls everywhere else::
 
@@ -9,12 +12,13 @@ A corridor of five cells with three cells below it, walls everywhere else::
     └───┘   └───┘   └───┘        5 = ☠ (below 0), 6 = $ gold (below 2), 7 = ☠ (below 4)
 
 - Actions: ``NORTH, EAST, SOUTH, WEST = 0, 1, 2, 3``; moving into a wall stays put.
-- Observation: the wall features of the lecture, ``[wall N, wall E, wall S, wall W]``
-  as float32 0/1. Cell 0 → [1, 0, 0, 1], grey cells 1 and 3 → [1, 0, 1, 0] (aliased),
-  cell 2 → [1, 0, 0, 0], cell 4 → [1, 1, 0, 0], the three bottom cells → [0, 1, 1, 1].
-- Rewards (our choice; the lecture gives none): entering the gold +1 (``gold_reward``),
-  entering a skull −1 (``skull_reward``), both terminal; every other step
-  ``step_reward`` = 0.
+- Observation: the wall features both sources build ψ(s, a) = 1(wall to N, a = move E),
+  … from: ``[wall N, wall E, wall S, wall W]`` as float32 0/1 (:data:`WALLS`). Cell 0 →
+  [1, 0, 0, 1], grey cells 1 and 3 → [1, 0, 1, 0] (aliased), cell 2 → [1, 0, 0, 0],
+  cell 4 → [1, 1, 0, 0], the three bottom cells → [0, 1, 1, 1].
+- Rewards (our choice; neither source gives numbers): entering the gold +1
+  (``gold_reward``), entering a skull −1 (``skull_reward``), both terminal; every other
+  step ``step_reward`` = 0.
 - Start: uniform over the five top cells.
 - Discount γ = 0.9 (``discount``), so that wandering is costly and every policy, also
   one that never terminates, has a finite value.
@@ -61,8 +65,9 @@ _NEXT_CELL = np.array(
     ],
     dtype=np.int32,
 )
-# _WALLS[cell] = [wall N, wall E, wall S, wall W].
-_WALLS = np.array(
+# WALLS[cell] = [wall N, wall E, wall S, wall W]: the observation of every cell, public
+# (read-only) so that code can name an observation, e.g. WALLS[GREY_CELLS[0]].
+WALLS = np.array(
     [
         [1, 0, 0, 1],
         [1, 0, 1, 0],
@@ -75,6 +80,7 @@ _WALLS = np.array(
     ],
     dtype=np.float32,
 )
+WALLS.setflags(write=False)
 
 
 @struct.dataclass
@@ -118,5 +124,5 @@ class AliasedGridworld(SmallWorld):
             start=jnp.where(cells < NUM_TOP_CELLS, 1.0 / NUM_TOP_CELLS, 0.0),
             terminal=cells >= NUM_TOP_CELLS,
             discount=params.discount,
-            observations=jnp.asarray(_WALLS),
+            observations=jnp.asarray(WALLS),
         )

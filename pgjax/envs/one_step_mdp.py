@@ -1,7 +1,9 @@
-"""One-step MDPs (contextual bandits), the first policy-gradient example of the lectures.
+"""One-step MDPs (contextual bandits), the first worked policy-gradient example.
 
 Each episode draws a context s ~ d(s), the agent acts once, receives r = R(s, a) + σε
-with ε ~ N(0, 1), and the episode terminates (Silver, RL lecture 7, "One-step MDPs":
+with ε ~ N(0, 1), and the episode terminates (Silver, UCL RL course (2015), lecture 7
+"Policy Gradient", "One-Step MDPs", and the UCLA course notes, Week 5 "Policy
+Optimization I: Policy Gradient and Actor-Critic", "Policy Gradient for One-Step MDPs":
 J(θ) = Σ_s d(s) Σₐ π_θ(a|s) R(s, a)).
 
 - Tables in the parameters: ``context_probs`` d, ``[S]``; ``mean_rewards`` R, ``[S, A]``;

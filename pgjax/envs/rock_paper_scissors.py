@@ -1,8 +1,10 @@
 """Repeated rock–paper–scissors against an opponent given in the parameters.
 
-The lecture's point (Silver, RL lecture 7; "a deterministic policy is easily exploited,
-the uniform random policy is the Nash equilibrium") as a continuing game, one round a
-step, cut only by the time limit ``max_steps_in_episode`` (default 100 rounds).
+The point of the example in Silver, UCL RL course (2015), lecture 7 "Policy Gradient"
+(also the UCLA course notes, Week 5 "Policy Optimization I: Policy Gradient and
+Actor-Critic"): a deterministic policy is easily exploited, and the uniform random
+policy is optimal, the Nash equilibrium. Here as a continuing game, one round a step,
+cut only by the time limit ``max_steps_in_episode`` (default 100 rounds).
 
 - Actions: ``ROCK, PAPER, SCISSORS = 0, 1, 2`` (paper beats rock, scissors beat paper,
   rock beats scissors).

@@ -28,8 +28,8 @@ from pgjax.estimators import (
     returns,
     scores,
 )
-from pgjax.estimators._checks import InputError as InputError
 from pgjax.estimators.advantages import *  # noqa: F403
+from pgjax.estimators.checks import InputError as InputError
 from pgjax.estimators.critics import *  # noqa: F403
 from pgjax.estimators.derivative_free import *  # noqa: F403
 from pgjax.estimators.distributions import *  # noqa: F403

@@ -11,7 +11,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 
 
 def scan_over_time(update, init: jax.Array, *, reverse: bool, **inputs) -> jax.Array:
@@ -19,10 +19,11 @@ def scan_over_time(update, init: jax.Array, *, reverse: bool, **inputs) -> jax.A
 
     Array inputs (``[T, *batch]``) are scanned over axis 0 and reach `update` one step
     (``[*batch]``) at a time; scalar inputs are passed as they are. The carry is the
-    whole batch row, so any trailing batch shape works without vmap. Keeping every
-    per-step computation inside `update` lets XLA fuse it with the recurrence: on CPU,
-    precomputing coefficient arrays measured 1.3-1.7x slower, and so did unrolling the
-    loop or an associative scan (benchmarks/estimators.py). `init` is ``[*batch]``.
+    whole batch row, so any trailing batch shape works without vmap. Every per-step
+    computation stays inside `update`, where XLA fuses it with the recurrence, instead of
+    being precomputed into coefficient arrays, which would cost an extra pass over memory
+    and an extra kernel (the alternatives' timings: ``benchmarks/README.md``, section
+    ``estimators.py``). `init` is ``[*batch]``.
     """
     per_step = {k: v for k, v in inputs.items() if jnp.ndim(v) > 0}
     constant = {k: v for k, v in inputs.items() if jnp.ndim(v) == 0}
@@ -54,23 +55,23 @@ def episodes(fn, rewards, terminated, truncated, gamma, *value_arrays) -> tuple:
 
     `value_arrays` are (name, array or None) pairs that must be float and shaped like
     `rewards`; all floats are promoted to a common dtype. `terminated` and `truncated`
-    may be None (no step flagged); see :func:`pgjax.estimators._checks.flag_array`.
+    may be None (no step flagged); see :func:`pgjax.estimators.checks.flag_array`.
     """
-    rewards = _checks.float_array(rewards, fn, "rewards", min_rank=1)
+    rewards = checks.float_array(rewards, fn, "rewards", min_rank=1)
     arrays = []
     for name, array in value_arrays:
         if array is not None:
-            array = _checks.float_array(array, fn, name)
-            _checks.same_shape(array, rewards, fn, name, "rewards", layout="[T, *batch]")
+            array = checks.float_array(array, fn, name)
+            checks.same_shape(array, rewards, fn, name, "rewards", layout="[T, *batch]")
         arrays.append(array)
     dtype = jnp.result_type(rewards, *[x for x in arrays if x is not None])
     rewards = rewards.astype(dtype)
     arrays = [None if x is None else x.astype(dtype) for x in arrays]
     ep = Episodes(
         rewards=rewards,
-        terminated=_checks.flag_array(terminated, rewards, fn, "terminated"),
-        truncated=_checks.flag_array(truncated, rewards, fn, "truncated"),
-        gamma=_checks.unit_interval(gamma, rewards, fn, "gamma"),
+        terminated=checks.flag_array(terminated, rewards, fn, "terminated"),
+        truncated=checks.flag_array(truncated, rewards, fn, "truncated"),
+        gamma=checks.unit_interval(gamma, rewards, fn, "gamma"),
     )
     return ep, arrays
 
@@ -88,7 +89,7 @@ def episode_starts(done: jax.Array) -> jax.Array:
 def require(x, fn: str, arg: str) -> None:
     """A required array argument was passed as None."""
     if x is None:
-        raise _checks.error(fn, arg, "is required")
+        raise checks.error(fn, arg, "is required")
 
 
 def mean_over_valid(x: jax.Array, mask: jax.Array) -> jax.Array:

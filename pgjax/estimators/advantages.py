@@ -30,7 +30,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 from pgjax.estimators._core import episodes, mean_over_valid, require, scan_over_time
 from pgjax.estimators.returns import n_step_returns
 
@@ -108,7 +108,7 @@ def gae(
     )
     require(values, fn, "values")
     require(next_values, fn, "next_values")
-    lambda_ = _checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
+    lambda_ = checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
     zero = jnp.zeros((), ep.rewards.dtype)
 
     def update(a_next, r, v, next_v, term, trunc, gamma, lam):
@@ -143,8 +143,9 @@ def n_step_advantages(
 ) -> jax.Array:
     """n-step advantages Â⁽ⁿ⁾ₜ = G⁽ⁿ⁾ₜ − V(sₜ) (see :func:`n_step_returns`).
 
-    n = 1 is the TD error δₜ; n ≥ T is the Monte-Carlo advantage Gₜ − V(sₜ); the
-    lectures' k-step actor-critic weight in between.
+    n = 1 is the TD error δₜ; n ≥ T is the Monte-Carlo advantage Gₜ − V(sₜ); in between,
+    the weight of the k-step actor-critic of the UCLA course notes, Week 5 "Policy
+    Optimization I: Policy Gradient and Actor-Critic" ("Actors at Different Time-Scales").
 
     Args:
       rewards, values, next_values: ``[T, *batch]`` floats.
@@ -158,7 +159,7 @@ def n_step_advantages(
       Â⁽ⁿ⁾, ``[T, *batch]``.
     """
     fn = "n_step_advantages"
-    _checks.positive_int(n, fn, "n")
+    checks.positive_int(n, fn, "n")
     ep, (values, next_values) = episodes(
         fn, rewards, terminated, truncated, gamma, ("values", values), ("next_values", next_values)
     )
@@ -187,8 +188,8 @@ def mean_baseline(returns, mask=None) -> jax.Array:
       b, a scalar of `returns`' dtype.
     """
     fn = "mean_baseline"
-    returns = _checks.float_array(returns, fn, "returns")
-    mask = _checks.optional_mask(mask, returns, fn)
+    returns = checks.float_array(returns, fn, "returns")
+    mask = checks.optional_mask(mask, returns, fn)
     return mean_over_valid(returns, mask)
 
 
@@ -231,8 +232,8 @@ def leave_one_out_mean_baseline(returns, mask=None) -> jax.Array:
       b₋ᵢ, ``[*batch]`` (broadcast it against ``[T, *batch]`` as ``b[None]``).
     """
     fn = "leave_one_out_mean_baseline"
-    returns = _checks.float_array(returns, fn, "returns", min_rank=1)
-    mask = _checks.optional_mask(mask, returns, fn)
+    returns = checks.float_array(returns, fn, "returns", min_rank=1)
+    mask = checks.optional_mask(mask, returns, fn)
     totals = jnp.sum(jnp.where(mask, returns, jnp.zeros((), returns.dtype)), axis=0)
     counts = jnp.sum(mask.astype(returns.dtype), axis=0)
     batch_axes = returns.ndim - 1
@@ -246,17 +247,17 @@ def _optimal_baseline_terms(fn, scores, returns, mask, per_component):
     one leaf per leaf of `scores`, ``[*sample, *param_shape]``: mᵢgᵢₖ²Gᵢ and mᵢgᵢₖ².
     Returns ``(numerators, denominators, treedef, number of sample axes)``.
     """
-    returns = _checks.float_array(returns, fn, "returns")
-    mask = _checks.optional_mask(mask, returns, fn)
+    returns = checks.float_array(returns, fn, "returns")
+    mask = checks.optional_mask(mask, returns, fn)
     sample_shape = returns.shape
     leaves, treedef = jax.tree_util.tree_flatten(scores)
     if not leaves:
-        raise _checks.error(fn, "scores", "is empty")
+        raise checks.error(fn, "scores", "is empty")
     checked = []
     for leaf in leaves:
-        leaf = _checks.float_array(leaf, fn, "scores")
+        leaf = checks.float_array(leaf, fn, "scores")
         if leaf.shape[: len(sample_shape)] != sample_shape:
-            raise _checks.error(
+            raise checks.error(
                 fn, "scores", f"every leaf must start with the sample shape of "
                 f"`returns` {sample_shape}, got a leaf of shape {leaf.shape}"
             )
@@ -351,19 +352,19 @@ def leave_one_out_optimal_baseline(scores, returns, mask=None, *, per_component:
 def _reward_to_go_terms(fn, scores, returns, mask, weights):
     """Per batch column, uᵢᵀvᵢ and ‖vᵢ‖² (``[*batch]`` each) with uᵢ = Σₜ wₜGₜψₜ and
     vᵢ = Σₜ wₜψₜ over the column's valid steps."""
-    returns = _checks.float_array(returns, fn, "returns", min_rank=1)
-    mask = _checks.optional_mask(mask, returns, fn)
+    returns = checks.float_array(returns, fn, "returns", min_rank=1)
+    mask = checks.optional_mask(mask, returns, fn)
     if weights is not None:
-        weights = _checks.float_array(weights, fn, "weights")
-        _checks.same_shape(weights, returns, fn, "weights", "returns")
+        weights = checks.float_array(weights, fn, "weights")
+        checks.same_shape(weights, returns, fn, "weights", "returns")
     leaves = jax.tree_util.tree_leaves(scores)
     if not leaves:
-        raise _checks.error(fn, "scores", "is empty")
+        raise checks.error(fn, "scores", "is empty")
     checked = []
     for leaf in leaves:
-        leaf = _checks.float_array(leaf, fn, "scores")
+        leaf = checks.float_array(leaf, fn, "scores")
         if leaf.shape[: returns.ndim] != returns.shape:
-            raise _checks.error(
+            raise checks.error(
                 fn, "scores", f"every leaf must be per step, starting with the shape of "
                 f"`returns` {returns.shape} ([T, *batch]), got a leaf of shape {leaf.shape}"
             )
@@ -471,8 +472,8 @@ def normalize_advantages(advantages, mask=None, *, eps: float = 1e-8) -> jax.Arr
       An array shaped like `advantages`.
     """
     fn = "normalize_advantages"
-    advantages = _checks.float_array(advantages, fn, "advantages")
-    mask = _checks.optional_mask(mask, advantages, fn)
+    advantages = checks.float_array(advantages, fn, "advantages")
+    mask = checks.optional_mask(mask, advantages, fn)
     mean = mean_over_valid(advantages, mask)
     var = mean_over_valid(jnp.square(advantages - mean), mask)
     normalized = (advantages - mean) / (jnp.sqrt(var) + eps)

@@ -3,8 +3,10 @@
 Linear critics are pure update functions, parameters in and parameters out. A linear
 state-value critic V_κ(s) = ψ(s)ᵀκ and a linear action-value critic Q_w(s, a) =
 φ(s, a)ᵀw are the same computation on different features, so one set of functions
-serves both: pass ψ(sₜ) for V, φ(sₜ, aₜ) for Q. Each is the semi-gradient update of the
-lectures' "critic at different time-scales",
+serves both: pass ψ(sₜ) for V, φ(sₜ, aₜ) for Q. Each is the semi-gradient update of
+"Critic at Different Time-Scales" in the UCLA course notes, Week 5 "Policy Optimization I:
+Policy Gradient and Actor-Critic" (also Silver, UCL RL course (2015), lecture 7 "Policy
+Gradient"),
 
     Δκ = α · reduce_{valid t} (targetₜ − ψ(sₜ)ᵀκ) ψ(sₜ),
 
@@ -48,7 +50,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 from pgjax.estimators._core import episodes, require
 from pgjax.estimators.returns import discounted_returns, n_step_returns, td_errors
 
@@ -81,19 +83,19 @@ def _linear(fn, params, features, next_features=None):
     Values and features are in the common dtype of the inputs; κ keeps its own, so an
     update returns parameters of the dtype it was given (a stable ``lax.scan`` carry).
     """
-    params = _checks.float_array(params, fn, "params", min_rank=1)
+    params = checks.float_array(params, fn, "params", min_rank=1)
     if params.ndim != 1:
-        raise _checks.error(fn, "params", f"must be a vector [d], got shape {params.shape}")
-    features = _checks.float_array(features, fn, "features", min_rank=2)
+        raise checks.error(fn, "params", f"must be a vector [d], got shape {params.shape}")
+    features = checks.float_array(features, fn, "features", min_rank=2)
     if features.shape[-1] != params.shape[0]:
-        raise _checks.error(
+        raise checks.error(
             fn, "features", f"must end in the parameter dimension {params.shape[0]} "
             f"([T, *batch, d]), got shape {features.shape}"
         )
     dtype = jnp.result_type(params, features)
     if next_features is not None:
-        next_features = _checks.float_array(next_features, fn, "next_features")
-        _checks.same_shape(next_features, features, fn, "next_features", "features")
+        next_features = checks.float_array(next_features, fn, "next_features")
+        checks.same_shape(next_features, features, fn, "next_features", "features")
         dtype = jnp.result_type(dtype, next_features)
     kappa = params.astype(dtype)
     values = features.astype(dtype) @ kappa
@@ -103,20 +105,20 @@ def _linear(fn, params, features, next_features=None):
 
 def _step(fn, params, features, errors, step_size, mask, reduction):
     """κ + α · reduce(eₜ ψₜ) for the errors eₜ = targetₜ − ψₜᵀκ."""
-    _checks.one_of(reduction, _REDUCTIONS, fn, "reduction")
-    mask = _checks.optional_mask(mask, errors, fn)
+    checks.one_of(reduction, _REDUCTIONS, fn, "reduction")
+    mask = checks.optional_mask(mask, errors, fn)
     errors = jnp.where(mask, errors, 0.0)
     batch_axes = tuple(range(errors.ndim))
     update = jnp.tensordot(errors, features, axes=(batch_axes, batch_axes))
-    step_size = _checks.scalar_above(step_size, 0.0, fn, "step_size", update.dtype)
+    step_size = checks.scalar_above(step_size, 0.0, fn, "step_size", update.dtype)
     if reduction == "mean":
         update = update / jnp.maximum(jnp.sum(mask), 1).astype(update.dtype)
     return (params + step_size * update).astype(params.dtype)
 
 
 def _rewards(fn, rewards, values):
-    rewards = _checks.float_array(rewards, fn, "rewards", min_rank=1)
-    _checks.same_shape(rewards, values, fn, "rewards", "features[..., 0]")
+    rewards = checks.float_array(rewards, fn, "rewards", min_rank=1)
+    checks.same_shape(rewards, values, fn, "rewards", "features[..., 0]")
     return rewards
 
 
@@ -143,8 +145,8 @@ def linear_critic_update(
     """
     fn = "linear_critic_update"
     params, features, values, _ = _linear(fn, params, features)
-    targets = _checks.float_array(targets, fn, "targets", min_rank=1)
-    _checks.same_shape(targets, values, fn, "targets", "features[..., 0]")
+    targets = checks.float_array(targets, fn, "targets", min_rank=1)
+    checks.same_shape(targets, values, fn, "targets", "features[..., 0]")
     targets = jax.lax.stop_gradient(targets)
     return _step(fn, params, features, targets - values, step_size, mask, reduction)
 
@@ -268,7 +270,7 @@ def linear_n_step_update(
     """
     fn = "linear_n_step_update"
     require(next_features, fn, "next_features")
-    n = _checks.positive_int(n, fn, "n")
+    n = checks.positive_int(n, fn, "n")
     params, features, values, next_values = _linear(fn, params, features, next_features)
     rewards = _rewards(fn, rewards, values)
     ep, _ = episodes(fn, rewards, terminated, truncated, gamma)
@@ -283,12 +285,12 @@ def _score_matrix(fn, scores, sample_ndim: int):
     """Per-sample scores as G ``[N, n]``, the sample shape, and unravel for one sample."""
     leaves, treedef = jax.tree_util.tree_flatten(scores)
     if not leaves:
-        raise _checks.error(fn, "scores", "is empty")
-    leaves = [_checks.float_array(leaf, fn, "scores", min_rank=sample_ndim) for leaf in leaves]
+        raise checks.error(fn, "scores", "is empty")
+    leaves = [checks.float_array(leaf, fn, "scores", min_rank=sample_ndim) for leaf in leaves]
     sample_shape = leaves[0].shape[:sample_ndim]
     for leaf in leaves:
         if leaf.shape[:sample_ndim] != sample_shape:
-            raise _checks.error(
+            raise checks.error(
                 fn, "scores", f"every leaf must start with the same {sample_ndim} sample "
                 f"axes {sample_shape}, got a leaf of shape {leaf.shape}"
             )
@@ -306,7 +308,7 @@ def _sample_ndim_like(fn, scores, like, like_arg: str) -> int:
     score_leaves, score_tree = jax.tree_util.tree_flatten(scores)
     like_leaves, like_tree = jax.tree_util.tree_flatten(like)
     if score_tree != like_tree:
-        raise _checks.error(
+        raise checks.error(
             fn, "scores", f"must have the tree structure of `{like_arg}`, got {score_tree} "
             f"and {like_tree}"
         )
@@ -316,7 +318,7 @@ def _sample_ndim_like(fn, scores, like, like_arg: str) -> int:
         for s, p in zip(score_leaves, like_leaves, strict=False)
     )
     if len(ndims) != 1 or not shapes_match or min(ndims) < 1:
-        raise _checks.error(
+        raise checks.error(
             fn, "scores", f"each leaf must be [*sample, *shape] with the shape of the "
             f"matching leaf of `{like_arg}`, got {[jnp.shape(s) for s in score_leaves]} and "
             f"{[jnp.shape(p) for p in like_leaves]}"
@@ -331,11 +333,11 @@ def _probabilities(fn, weights, sample_shape, dtype) -> jax.Array:
         return jnp.full((count,), 1.0 / max(count, 1), dtype)
     weights = jnp.asarray(weights)
     if weights.shape != tuple(sample_shape):
-        raise _checks.error(
+        raise checks.error(
             fn, "weights", f"must have the sample shape {tuple(sample_shape)}, got {weights.shape}"
         )
     if not (weights.dtype == jnp.bool_ or jnp.issubdtype(weights.dtype, jnp.floating)):
-        raise _checks.error(fn, "weights", f"must be floats or a boolean mask, got {weights.dtype}")
+        raise checks.error(fn, "weights", f"must be floats or a boolean mask, got {weights.dtype}")
     weights = weights.astype(dtype).reshape(count)
     total = jnp.sum(weights)
     return weights / jnp.where(total > 0, total, 1.0)
@@ -357,7 +359,7 @@ def compatible_features(scores, *, sample_ndim: int = 1) -> jax.Array:
       ``[*sample, n]`` with n the number of policy parameters, in ``ravel_pytree`` order.
     """
     fn = "compatible_features"
-    sample_ndim = _checks.positive_int(sample_ndim, fn, "sample_ndim")
+    sample_ndim = checks.positive_int(sample_ndim, fn, "sample_ndim")
     matrix, sample_shape, _ = _score_matrix(fn, scores, sample_ndim)
     return matrix.reshape(tuple(sample_shape) + (matrix.shape[1],))
 
@@ -383,16 +385,16 @@ def fit_compatible_critic(scores, targets, *, weights=None, ridge=0.0):
       w, a pytree shaped like one sample of `scores` (like the policy parameters).
     """
     fn = "fit_compatible_critic"
-    targets = _checks.float_array(targets, fn, "targets", min_rank=1)
+    targets = checks.float_array(targets, fn, "targets", min_rank=1)
     matrix, sample_shape, unravel = _score_matrix(fn, scores, targets.ndim)
     if tuple(sample_shape) != targets.shape:
-        raise _checks.error(
+        raise checks.error(
             fn, "targets", f"must have the sample shape of `scores` {tuple(sample_shape)}, "
             f"got {targets.shape}"
         )
     dtype = jnp.result_type(matrix, targets)
     matrix = matrix.astype(dtype)
-    ridge = _checks.scalar_above(ridge, 0.0, fn, "ridge", dtype, inclusive=True)
+    ridge = checks.scalar_above(ridge, 0.0, fn, "ridge", dtype, inclusive=True)
     roots = jnp.sqrt(_probabilities(fn, weights, sample_shape, dtype))
     n = matrix.shape[1]
     design = jnp.concatenate([roots[:, None] * matrix, jnp.sqrt(ridge) * jnp.eye(n, dtype=dtype)])
@@ -416,7 +418,7 @@ def fisher_matrix(scores, *, sample_ndim: int = 1, weights=None) -> jax.Array:
       F, ``[n, n]`` in ``ravel_pytree`` order of one sample.
     """
     fn = "fisher_matrix"
-    sample_ndim = _checks.positive_int(sample_ndim, fn, "sample_ndim")
+    sample_ndim = checks.positive_int(sample_ndim, fn, "sample_ndim")
     matrix, sample_shape, _ = _score_matrix(fn, scores, sample_ndim)
     probabilities = _probabilities(fn, weights, sample_shape, matrix.dtype)
     return (matrix * probabilities[:, None]).T @ matrix
@@ -498,11 +500,11 @@ def conjugate_gradient(matvec: Callable, b, *, max_iters: int = 10, tol=1e-10) -
       :class:`CGResult` ``(x, iterations, residual_norm)`` with x shaped like `b`.
     """
     fn = "conjugate_gradient"
-    max_iters = _checks.positive_int(max_iters, fn, "max_iters")
+    max_iters = checks.positive_int(max_iters, fn, "max_iters")
     flat_b, unravel = ravel_pytree(b)
     if not jnp.issubdtype(flat_b.dtype, jnp.floating):
-        raise _checks.error(fn, "b", f"must hold floats, got {flat_b.dtype}")
-    tol = _checks.scalar_above(tol, 0.0, fn, "tol", flat_b.dtype, inclusive=True)
+        raise checks.error(fn, "b", f"must hold floats, got {flat_b.dtype}")
+    tol = checks.scalar_above(tol, 0.0, fn, "tol", flat_b.dtype, inclusive=True)
 
     def flat_matvec(v):
         return ravel_pytree(matvec(unravel(v)))[0].astype(flat_b.dtype)
@@ -563,19 +565,19 @@ def natural_gradient(
       (F + λI)⁻¹ g, shaped like `grad`.
     """
     fn = "natural_gradient"
-    _checks.one_of(solver, ("cg", "dense"), fn, "solver")
+    checks.one_of(solver, ("cg", "dense"), fn, "solver")
     if (scores is None) == (fvp is None):
-        raise _checks.error(fn, None, "pass exactly one of `scores` and `fvp`")
+        raise checks.error(fn, None, "pass exactly one of `scores` and `fvp`")
     if fvp is not None and solver == "dense":
-        raise _checks.error(fn, "solver", "'dense' needs `scores`, not `fvp`")
+        raise checks.error(fn, "solver", "'dense' needs `scores`, not `fvp`")
     if fvp is not None and weights is not None:
-        raise _checks.error(fn, "weights", "weigh `scores`; they cannot be used with `fvp`")
-    max_iters = _checks.positive_int(max_iters, fn, "max_iters")
+        raise checks.error(fn, "weights", "weigh `scores`; they cannot be used with `fvp`")
+    max_iters = checks.positive_int(max_iters, fn, "max_iters")
     flat_g, unravel = ravel_pytree(grad)
     if not jnp.issubdtype(flat_g.dtype, jnp.floating):
-        raise _checks.error(fn, "grad", f"must hold floats, got {flat_g.dtype}")
-    damping = _checks.scalar_above(damping, 0.0, fn, "damping", flat_g.dtype, inclusive=True)
-    tol = _checks.scalar_above(tol, 0.0, fn, "tol", flat_g.dtype, inclusive=True)
+        raise checks.error(fn, "grad", f"must hold floats, got {flat_g.dtype}")
+    damping = checks.scalar_above(damping, 0.0, fn, "damping", flat_g.dtype, inclusive=True)
+    tol = checks.scalar_above(tol, 0.0, fn, "tol", flat_g.dtype, inclusive=True)
     if scores is not None:
         sample_ndim = _sample_ndim_like(fn, scores, grad, "grad")
         matrix, sample_shape, _ = _score_matrix(fn, scores, sample_ndim)
@@ -658,18 +660,18 @@ def trpo_step(
       ``(new_params, TRPOInfo)``.
     """
     fn = "trpo_step"
-    cg_iters = _checks.positive_int(cg_iters, fn, "cg_iters")
-    line_search_steps = _checks.positive_int(line_search_steps, fn, "line_search_steps")
+    cg_iters = checks.positive_int(cg_iters, fn, "cg_iters")
+    line_search_steps = checks.positive_int(line_search_steps, fn, "line_search_steps")
     flat, unravel = ravel_pytree(params)
     if not jnp.issubdtype(flat.dtype, jnp.floating):
-        raise _checks.error(fn, "params", f"must hold floats, got {flat.dtype}")
+        raise checks.error(fn, "params", f"must hold floats, got {flat.dtype}")
     dtype = flat.dtype
-    max_kl = _checks.scalar_above(max_kl, 0.0, fn, "max_kl", dtype)
-    lam = _checks.scalar_above(damping, 0.0, fn, "damping", dtype, inclusive=True)
-    ratio = _checks.scalar_above(backtrack_ratio, 0.0, fn, "backtrack_ratio", dtype)
-    concrete_ratio = _checks.concrete_values(backtrack_ratio)
+    max_kl = checks.scalar_above(max_kl, 0.0, fn, "max_kl", dtype)
+    lam = checks.scalar_above(damping, 0.0, fn, "damping", dtype, inclusive=True)
+    ratio = checks.scalar_above(backtrack_ratio, 0.0, fn, "backtrack_ratio", dtype)
+    concrete_ratio = checks.concrete_values(backtrack_ratio)
     if concrete_ratio is not None and not (concrete_ratio < 1).all():
-        raise _checks.error(fn, "backtrack_ratio", f"must be less than 1, got {backtrack_ratio}")
+        raise checks.error(fn, "backtrack_ratio", f"must be less than 1, got {backtrack_ratio}")
 
     def surrogate(x):
         return jnp.asarray(surrogate_fn(unravel(x)), dtype)

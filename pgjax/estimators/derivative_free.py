@@ -22,7 +22,9 @@ its points at once with ``jax.vmap``, so a population runs in one batched call.
   sample θᵢ ∼ N(μ, diag σ²), keep the elite — the top fraction by J — and refit μ and σ
   by maximum likelihood on it, optionally smoothed toward the old values, σ kept above a
   floor so the search does not collapse early.
-- **Finite differences** (the lectures' "n evaluations for n dimensions"): forward
+- **Finite differences** (n evaluations for n dimensions, as in the UCLA course notes,
+  Week 5 "Policy Optimization I: Policy Gradient and Actor-Critic", "Approximate
+  Gradients by Finite Difference", which also present ES and CEM): forward
   (J(θ + εeₖ) − J(θ))/ε or central (J(θ + εeₖ) − J(θ − εeₖ))/(2ε) per dimension k,
   and the random-direction SPSA variant (Spall 1992): Δ with independent ±1 entries,
   ĝₖ = (J(θ + εΔ) − J(θ − εΔ))/(2εΔₖ), averaged over directions — two evaluations per
@@ -44,7 +46,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 
 __all__ = [
     "CEMState",
@@ -67,16 +69,16 @@ FITNESS_SHAPINGS = ("none", "mean", "centered_ranks")
 def _flat(fn: str, params) -> tuple[jax.Array, Callable]:
     flat, unravel = ravel_pytree(params)
     if flat.size == 0:
-        raise _checks.error(fn, "params", "has no parameters")
+        raise checks.error(fn, "params", "has no parameters")
     if not jnp.issubdtype(flat.dtype, jnp.floating):
-        raise _checks.error(fn, "params", f"must hold floating arrays, got {flat.dtype}")
+        raise checks.error(fn, "params", f"must hold floating arrays, got {flat.dtype}")
     return flat, unravel
 
 
 def _evaluate(fn: str, objective: Callable, keys: jax.Array, points: jax.Array, unravel):
     values = jax.vmap(lambda k, p: objective(k, unravel(p)))(keys, points)
     if values.shape != (points.shape[0],):
-        raise _checks.error(
+        raise checks.error(
             fn, "objective", f"(key, params) must return a scalar, got shape {values.shape[1:]}"
         )
     return values.astype(points.dtype)
@@ -88,9 +90,9 @@ def centered_ranks(values) -> jax.Array:
     The smallest value gets −½, the largest ½, ties are broken by position. Invariant to
     any increasing transformation of J, so one outlier episode cannot dominate a step.
     """
-    values = _checks.float_array(values, "centered_ranks", "values")
+    values = checks.float_array(values, "centered_ranks", "values")
     if values.ndim != 1:
-        raise _checks.error("centered_ranks", "values", f"must be shaped [n], got {values.shape}")
+        raise checks.error("centered_ranks", "values", f"must be shaped [n], got {values.shape}")
     n = values.shape[0]
     order = jnp.argsort(values)
     ranks = jnp.zeros(n, values.dtype).at[order].set(jnp.arange(n, dtype=values.dtype))
@@ -112,11 +114,11 @@ def es_population(key, params, *, sigma, num_samples: int, antithetic: bool = Tr
     """
     fn = "es_population"
     flat, unravel = _flat(fn, params)
-    n = _checks.positive_int(num_samples, fn, "num_samples")
-    sigma = _checks.scalar_above(sigma, 0.0, fn, "sigma", flat.dtype)
+    n = checks.positive_int(num_samples, fn, "num_samples")
+    sigma = checks.scalar_above(sigma, 0.0, fn, "sigma", flat.dtype)
     if antithetic:
         if n % 2:
-            raise _checks.error(fn, "num_samples", f"must be even with antithetic pairs, got {n}")
+            raise checks.error(fn, "num_samples", f"must be even with antithetic pairs, got {n}")
         half = jax.random.normal(key, (n // 2, flat.size), flat.dtype)
         noise = jnp.stack([half, -half], axis=1).reshape(n, flat.size)
     else:
@@ -125,7 +127,7 @@ def es_population(key, params, *, sigma, num_samples: int, antithetic: bool = Tr
 
 
 def _shape_fitness(fn: str, values: jax.Array, fitness_shaping: str) -> jax.Array:
-    _checks.one_of(fitness_shaping, FITNESS_SHAPINGS, fn, "fitness_shaping")
+    checks.one_of(fitness_shaping, FITNESS_SHAPINGS, fn, "fitness_shaping")
     if fitness_shaping == "centered_ranks":
         return centered_ranks(values)
     if fitness_shaping == "mean":
@@ -143,13 +145,13 @@ def es_gradient_from_fitness(population: ESPopulation, fitness, *, sigma,
     """
     fn = "es_gradient_from_fitness"
     noise = population.noise
-    fitness = _checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
+    fitness = checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
     if fitness.shape != noise.shape[:1]:
-        raise _checks.error(
+        raise checks.error(
             fn, "fitness", f"must be shaped [n] = {noise.shape[:1]} (one value per "
             f"population member), got {fitness.shape}"
         )
-    sigma = _checks.scalar_above(sigma, 0.0, fn, "sigma", noise.dtype)
+    sigma = checks.scalar_above(sigma, 0.0, fn, "sigma", noise.dtype)
     shaped = _shape_fitness(fn, fitness.astype(noise.dtype), fitness_shaping)
     return population.unravel(shaped @ noise / (noise.shape[0] * sigma))
 
@@ -212,18 +214,18 @@ def _cem_state(fn: str, mean, std) -> tuple[CEMState, Callable]:
     else:
         flat_std = None
     if flat_std is None or flat_std.shape != flat_mean.shape:
-        raise _checks.error(
+        raise checks.error(
             fn, "std", f"must be a scalar or a pytree shaped like `mean` "
             f"({flat_mean.size} parameters)"
         )
-    _checks.float_array(flat_std, fn, "std")
+    checks.float_array(flat_std, fn, "std")
     return CEMState(flat_mean, flat_std.astype(flat_mean.dtype)), unravel
 
 
 def cem_population(key, mean, std, *, num_samples: int):
     """``(points [n, D], unravel)``: θᵢ ∼ N(μ, diag σ²); `std` a scalar or a pytree like `mean`."""
     fn = "cem_population"
-    n = _checks.positive_int(num_samples, fn, "num_samples")
+    n = checks.positive_int(num_samples, fn, "num_samples")
     state, unravel = _cem_state(fn, mean, std)
     noise = jax.random.normal(key, (n, state.mean.size), state.mean.dtype)
     return state.mean + state.std * noise, unravel
@@ -231,7 +233,7 @@ def cem_population(key, mean, std, *, num_samples: int):
 
 def _elite_count(fn: str, n: int, elite_fraction) -> int:
     if not 0.0 < float(elite_fraction) <= 1.0:
-        raise _checks.error(fn, "elite_fraction", f"must be in (0, 1], got {elite_fraction}")
+        raise checks.error(fn, "elite_fraction", f"must be in (0, 1], got {elite_fraction}")
     return max(1, round(float(elite_fraction) * n))
 
 
@@ -245,20 +247,20 @@ def cem_refit(points, fitness, old: CEMState, *, elite_fraction: float = 0.1,
     round(elite_fraction · n), at least 1.
     """
     fn = "cem_refit"
-    points = _checks.float_array(points, fn, "points", min_rank=2, layout="[n, D]")
-    fitness = _checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
+    points = checks.float_array(points, fn, "points", min_rank=2, layout="[n, D]")
+    fitness = checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
     if points.ndim != 2 or fitness.shape != points.shape[:1]:
-        raise _checks.error(
+        raise checks.error(
             fn, "points", f"must be [n, D] and `fitness` [n], got {points.shape} and "
             f"{fitness.shape}"
         )
     if old.mean.shape != points.shape[1:] or old.std.shape != points.shape[1:]:
-        raise _checks.error(fn, "old", f"must hold [D] = {points.shape[1:]} mean and std")
-    alpha = _checks.scalar_above(smoothing, 0.0, fn, "smoothing", points.dtype, inclusive=True)
-    concrete = _checks.concrete_values(smoothing)
+        raise checks.error(fn, "old", f"must hold [D] = {points.shape[1:]} mean and std")
+    alpha = checks.scalar_above(smoothing, 0.0, fn, "smoothing", points.dtype, inclusive=True)
+    concrete = checks.concrete_values(smoothing)
     if concrete is not None and not concrete < 1.0:
-        raise _checks.error(fn, "smoothing", f"must be below 1, got {concrete}")
-    floor = _checks.scalar_above(noise_floor, 0.0, fn, "noise_floor", points.dtype,
+        raise checks.error(fn, "smoothing", f"must be below 1, got {concrete}")
+    floor = checks.scalar_above(noise_floor, 0.0, fn, "noise_floor", points.dtype,
                                  inclusive=True)
     k = _elite_count(fn, points.shape[0], elite_fraction)
     _, elite_index = jax.lax.top_k(fitness, k)
@@ -314,9 +316,9 @@ def finite_difference_gradient(key, objective: Callable, params, *, epsilon,
     Returns the gradient as a pytree shaped like `params`.
     """
     fn = "finite_difference_gradient"
-    _checks.one_of(scheme, ("forward", "central"), fn, "scheme")
+    checks.one_of(scheme, ("forward", "central"), fn, "scheme")
     flat, unravel = _flat(fn, params)
-    epsilon = _checks.scalar_above(epsilon, 0.0, fn, "epsilon", flat.dtype)
+    epsilon = checks.scalar_above(epsilon, 0.0, fn, "epsilon", flat.dtype)
     steps = epsilon * jnp.eye(flat.size, dtype=flat.dtype)
     if scheme == "forward":
         points = jnp.concatenate([flat[None], flat + steps])
@@ -340,8 +342,8 @@ def spsa_gradient(key, objective: Callable, params, *, epsilon, num_directions: 
     """
     fn = "spsa_gradient"
     flat, unravel = _flat(fn, params)
-    epsilon = _checks.scalar_above(epsilon, 0.0, fn, "epsilon", flat.dtype)
-    m = _checks.positive_int(num_directions, fn, "num_directions")
+    epsilon = checks.scalar_above(epsilon, 0.0, fn, "epsilon", flat.dtype)
+    m = checks.positive_int(num_directions, fn, "num_directions")
     direction_key, eval_key = jax.random.split(key)
     delta = jax.random.rademacher(direction_key, (m, flat.size), flat.dtype)
     points = jnp.concatenate([flat + epsilon * delta, flat - epsilon * delta])

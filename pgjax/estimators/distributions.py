@@ -1,9 +1,9 @@
 """Log-probabilities and entropies of the two policy families the losses are built on.
 
-- Categorical from logits: π(a|s) = softmax(l(s))ₐ, the softmax policy of the lectures
-  (with l(s, a) = φ(s, a)ᵀθ for linear features).
-- Diagonal Gaussian from (μ, log σ): π(a|s) = Πₖ N(aₖ; μₖ(s), σₖ²), the Gaussian policy of
-  the lectures (with μ(s) = φ(s)ᵀθ for linear features).
+- Categorical from logits: π(a|s) = softmax(l(s))ₐ, Silver's softmax policy (with
+  l(s, a) = φ(s, a)ᵀθ for linear features).
+- Diagonal Gaussian from (μ, log σ): π(a|s) = Πₖ N(aₖ; μₖ(s), σₖ²), Silver's Gaussian
+  policy (with μ(s) = φ(s)ᵀθ for linear features).
 
 Both are written in log space so that values and gradients stay finite for logits up to
 ±1e4 and σ down to 1e-6 in float32: log-softmax subtracts the maximum logit before
@@ -12,8 +12,8 @@ ever forming log(σ) from σ. Logits must be finite: mask an impossible action w
 large negative logit (e.g. −1e9), not −inf.
 
 References: Sutton & Barto (2018), 13.2 (softmax in action preferences) and 13.7
-(Gaussian policy parameterisation); Silver, UCL RL lecture 7 (softmax and Gaussian
-policies).
+(Gaussian policy parameterisation); Silver, UCL RL course (2015), lecture 7 "Policy
+Gradient" ("Softmax Policy", "Gaussian Policy").
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 
 __all__ = [
     "categorical_entropy",
@@ -50,10 +50,10 @@ def categorical_log_prob(logits, actions) -> jax.Array:
       log π(a|s), ``[*batch]`` in `logits`' dtype.
     """
     fn = "categorical_log_prob"
-    logits = _checks.float_array(logits, fn, "logits", min_rank=1, layout="[*batch, A]")
-    actions = _checks.integer_array(actions, fn, "actions", size=logits.shape[-1])
+    logits = checks.float_array(logits, fn, "logits", min_rank=1, layout="[*batch, A]")
+    actions = checks.integer_array(actions, fn, "actions", size=logits.shape[-1])
     batch = jax.ShapeDtypeStruct(logits.shape[:-1], logits.dtype)
-    _checks.same_shape(actions, batch, fn, "actions", "logits[..., 0]")
+    checks.same_shape(actions, batch, fn, "actions", "logits[..., 0]")
     log_probs = jax.nn.log_softmax(logits, axis=-1)
     return jnp.take_along_axis(log_probs, actions[..., None], axis=-1)[..., 0]
 
@@ -68,16 +68,16 @@ def categorical_entropy(logits) -> jax.Array:
       H, ``[*batch]`` in `logits`' dtype.
     """
     fn = "categorical_entropy"
-    logits = _checks.float_array(logits, fn, "logits", min_rank=1, layout="[*batch, A]")
+    logits = checks.float_array(logits, fn, "logits", min_rank=1, layout="[*batch, A]")
     log_probs = jax.nn.log_softmax(logits, axis=-1)
     # π·log π with log π finite (≥ −2·max|l|) is 0 wherever π underflows, so no 0·(−inf).
     return -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
 
 
 def _gaussian_log_std(log_std, mean: jax.Array, fn: str) -> jax.Array:
-    log_std = _checks.float_array(log_std, fn, "log_std", min_rank=1, layout="[*batch, K] or [K]")
+    log_std = checks.float_array(log_std, fn, "log_std", min_rank=1, layout="[*batch, K] or [K]")
     if log_std.shape not in (mean.shape, mean.shape[-1:]):
-        raise _checks.error(
+        raise checks.error(
             fn, "log_std", f"must have the shape of `mean` {mean.shape} or be "
             f"state-independent with shape {mean.shape[-1:]}, got {log_std.shape}"
         )
@@ -102,10 +102,10 @@ def gaussian_log_prob(mean, log_std, actions) -> jax.Array:
       log π(a|s), ``[*batch]`` in the common floating dtype.
     """
     fn = "gaussian_log_prob"
-    mean = _checks.float_array(mean, fn, "mean", min_rank=1, layout="[*batch, K]")
+    mean = checks.float_array(mean, fn, "mean", min_rank=1, layout="[*batch, K]")
     log_std = _gaussian_log_std(log_std, mean, fn)
-    actions = _checks.float_array(actions, fn, "actions")
-    _checks.same_shape(actions, mean, fn, "actions", "mean")
+    actions = checks.float_array(actions, fn, "actions")
+    checks.same_shape(actions, mean, fn, "actions", "mean")
     dtype = jnp.result_type(mean, log_std, actions)
     mean, log_std, actions = (x.astype(dtype) for x in (mean, log_std, actions))
     z = (actions - mean) * jnp.exp(-log_std)
@@ -122,5 +122,5 @@ def gaussian_entropy(log_std) -> jax.Array:
       H, ``[*batch]`` (a scalar for ``[K]``) in `log_std`'s dtype.
     """
     fn = "gaussian_entropy"
-    log_std = _checks.float_array(log_std, fn, "log_std", min_rank=1, layout="[*batch, K]")
+    log_std = checks.float_array(log_std, fn, "log_std", min_rank=1, layout="[*batch, K]")
     return jnp.sum(log_std + (_HALF_LOG_2PI + 0.5), axis=-1)

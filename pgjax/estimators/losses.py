@@ -10,14 +10,17 @@ only gradient is the one of the estimator.
 Reduction rule (all losses and diagnostics): with an optional boolean `mask` of the
 per-step shape, the mean over the valid steps, Σₜ mₜ ℓₜ / Σₜ mₜ, and 0 when no step is
 valid (never NaN). The ``per_step_*`` variants return ℓₜ unreduced for other rules
-(e.g. a sum over time and a mean over trajectories, the lectures' 1/N normalisation).
+(e.g. a sum over time and a mean over N trajectories, the 1/N Σᵢ Σₜ of the handout
+below).
 
-References: Williams (1992) (REINFORCE); Sutton & Barto (2018), 13.3–13.5; Levine, CS 285
-lecture 5 (the pseudo-loss as weighted maximum likelihood); Schulman, Wolski, Dhariwal,
-Radford & Klimov (2017), "Proximal Policy Optimization Algorithms" (clipped surrogate,
-eq. 7; KL penalty, eq. 8); Ye et al. (2020), "Mastering Complex Control in MOBA Games
-with Deep Reinforcement Learning" (dual clip); Schulman (2020), "Approximating KL
-Divergence", http://joschu.net/blog/kl-approx.html (the k3 estimator); Dhariwal et al.
+References: Williams (1992) (REINFORCE); Sutton & Barto (2018), 13.3–13.5; the course
+handout "Reinforcement Learning: Theories & Applications", Lecture 5 "Policy Gradient",
+"Implementing Policy Gradients" (after Levine, CS 285 lecture 5: the pseudo-loss as
+weighted maximum likelihood); Schulman, Wolski, Dhariwal, Radford & Klimov (2017),
+"Proximal Policy Optimization Algorithms" (clipped surrogate, eq. 7; KL penalty,
+eq. 8); Ye et al. (2020), "Mastering Complex Control in MOBA Games with Deep
+Reinforcement Learning" (dual clip); Schulman (2020), "Approximating KL Divergence",
+http://joschu.net/blog/kl-approx.html (the k3 estimator); Dhariwal et al.
 (2017), OpenAI Baselines ppo2 (value clipping).
 """
 
@@ -26,7 +29,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 from pgjax.estimators._core import mean_over_valid
 
 __all__ = [
@@ -45,11 +48,11 @@ __all__ = [
 def _per_step(fn: str, *named) -> list[jax.Array]:
     """(name, array) pairs → float arrays of the first one's shape, in their common dtype."""
     (first_name, first), *others = named
-    first = _checks.float_array(first, fn, first_name, min_rank=1)
+    first = checks.float_array(first, fn, first_name, min_rank=1)
     arrays = [first]
     for name, array in others:
-        array = _checks.float_array(array, fn, name)
-        _checks.same_shape(array, first, fn, name, first_name, layout="[T, *batch]")
+        array = checks.float_array(array, fn, name)
+        checks.same_shape(array, first, fn, name, first_name, layout="[T, *batch]")
         arrays.append(array)
     dtype = jnp.result_type(*arrays)
     return [x.astype(dtype) for x in arrays]
@@ -66,8 +69,8 @@ def masked_mean(x, mask=None) -> jax.Array:
       A scalar of `x`'s dtype.
     """
     fn = "masked_mean"
-    x = _checks.float_array(x, fn, "x")
-    return mean_over_valid(x, _checks.optional_mask(mask, x, fn))
+    x = checks.float_array(x, fn, "x")
+    return mean_over_valid(x, checks.optional_mask(mask, x, fn))
 
 
 def _policy_gradient_terms(fn: str, log_probs, weights) -> jax.Array:
@@ -96,9 +99,10 @@ def policy_gradient_loss(log_probs, weights, mask=None) -> jax.Array:
     return R(τ) (REINFORCE without causality), the reward-to-go Gₜ (REINFORCE), Gₜ − b
     (with a baseline), an advantage Âₜ (advantage actor-critic, GAE), the TD error δₜ
     (TD actor-critic) or a critic Q_w(sₜ, aₜ) (QAC), times γᵗ for the discounted J₁
-    (Sutton & Barto 13.3). A minimiser descends it. The lectures' pseudo-loss J̃(θ) =
-    (1/N) Σᵢ Σₜ log πθ(aᵢₜ|sᵢₜ) Q̂ᵢₜ is −T times this for N full trajectories of length T:
-    the same direction, a step size T times smaller.
+    (Sutton & Barto 13.3). A minimiser descends it. The pseudo-loss J̃(θ) =
+    (1/N) Σᵢ Σₜ log πθ(aᵢₜ|sᵢₜ) Q̂ᵢₜ of the "Theories & Applications" handout (Lecture 5,
+    "Implementing Policy Gradients") is −T times this for N full trajectories of length
+    T: the same direction, a step size T times smaller.
 
     It is weighted maximum likelihood, −log π being the negative log-likelihood of the
     action taken:
@@ -118,7 +122,7 @@ def policy_gradient_loss(log_probs, weights, mask=None) -> jax.Array:
     """
     fn = "policy_gradient_loss"
     terms = _policy_gradient_terms(fn, log_probs, weights)
-    return mean_over_valid(terms, _checks.optional_mask(mask, terms, fn))
+    return mean_over_valid(terms, checks.optional_mask(mask, terms, fn))
 
 
 def _k3(log_ratio: jax.Array) -> jax.Array:
@@ -134,18 +138,18 @@ def _ppo_terms(fn, log_probs, old_log_probs, advantages, clip_epsilon, dual_clip
         ("advantages", advantages),
     )
     dtype = log_probs.dtype
-    epsilon = _checks.scalar_above(clip_epsilon, 0.0, fn, "clip_epsilon", dtype)
+    epsilon = checks.scalar_above(clip_epsilon, 0.0, fn, "clip_epsilon", dtype)
     log_ratio = log_probs - jax.lax.stop_gradient(old_log_probs)
     ratio = jnp.exp(log_ratio)
     advantages = jax.lax.stop_gradient(advantages)
     clipped_ratio = jnp.clip(ratio, 1.0 - epsilon, 1.0 + epsilon)
     objective = jnp.minimum(ratio * advantages, clipped_ratio * advantages)
     if dual_clip is not None:
-        c = _checks.scalar_above(dual_clip, 1.0, fn, "dual_clip", dtype)
+        c = checks.scalar_above(dual_clip, 1.0, fn, "dual_clip", dtype)
         objective = jnp.where(advantages < 0, jnp.maximum(objective, c * advantages), objective)
     loss = -objective
     if kl_coef is not None:
-        beta = _checks.scalar_above(kl_coef, 0.0, fn, "kl_coef", dtype, inclusive=True)
+        beta = checks.scalar_above(kl_coef, 0.0, fn, "kl_coef", dtype, inclusive=True)
         loss = loss + beta * _k3(log_ratio)
     return loss
 
@@ -208,7 +212,7 @@ def ppo_clip_loss(
     """
     fn = "ppo_clip_loss"
     terms = _ppo_terms(fn, log_probs, old_log_probs, advantages, clip_epsilon, dual_clip, kl_coef)
-    return mean_over_valid(terms, _checks.optional_mask(mask, terms, fn))
+    return mean_over_valid(terms, checks.optional_mask(mask, terms, fn))
 
 
 def value_loss(values, targets, mask=None, *, old_values=None, clip_epsilon=None) -> jax.Array:
@@ -235,7 +239,7 @@ def value_loss(values, targets, mask=None, *, old_values=None, clip_epsilon=None
     """
     fn = "value_loss"
     if (old_values is None) != (clip_epsilon is None):
-        raise _checks.error(fn, "old_values", "and `clip_epsilon` must be given together")
+        raise checks.error(fn, "old_values", "and `clip_epsilon` must be given together")
     if clip_epsilon is None:
         values, targets = _per_step(fn, ("values", values), ("targets", targets))
         targets = jax.lax.stop_gradient(targets)
@@ -244,12 +248,12 @@ def value_loss(values, targets, mask=None, *, old_values=None, clip_epsilon=None
         values, targets, old_values = _per_step(
             fn, ("values", values), ("targets", targets), ("old_values", old_values)
         )
-        epsilon = _checks.scalar_above(clip_epsilon, 0.0, fn, "clip_epsilon", values.dtype)
+        epsilon = checks.scalar_above(clip_epsilon, 0.0, fn, "clip_epsilon", values.dtype)
         targets = jax.lax.stop_gradient(targets)
         old_values = jax.lax.stop_gradient(old_values)
         clipped = old_values + jnp.clip(values - old_values, -epsilon, epsilon)
         per_step = 0.5 * jnp.maximum(jnp.square(values - targets), jnp.square(clipped - targets))
-    return mean_over_valid(per_step, _checks.optional_mask(mask, per_step, fn))
+    return mean_over_valid(per_step, checks.optional_mask(mask, per_step, fn))
 
 
 def entropy_loss(entropy, mask=None) -> jax.Array:
@@ -269,7 +273,7 @@ def entropy_loss(entropy, mask=None) -> jax.Array:
     """
     fn = "entropy_loss"
     (entropy,) = _per_step(fn, ("entropy", entropy))
-    return -mean_over_valid(entropy, _checks.optional_mask(mask, entropy, fn))
+    return -mean_over_valid(entropy, checks.optional_mask(mask, entropy, fn))
 
 
 def approx_kl(log_probs, old_log_probs, mask=None) -> jax.Array:
@@ -293,7 +297,7 @@ def approx_kl(log_probs, old_log_probs, mask=None) -> jax.Array:
         fn, ("log_probs", log_probs), ("old_log_probs", old_log_probs)
     )
     k3 = _k3(log_probs - jax.lax.stop_gradient(old_log_probs))
-    return mean_over_valid(k3, _checks.optional_mask(mask, k3, fn))
+    return mean_over_valid(k3, checks.optional_mask(mask, k3, fn))
 
 
 def clip_fraction(log_probs, old_log_probs, mask=None, *, clip_epsilon=0.2) -> jax.Array:
@@ -314,7 +318,7 @@ def clip_fraction(log_probs, old_log_probs, mask=None, *, clip_epsilon=0.2) -> j
     log_probs, old_log_probs = _per_step(
         fn, ("log_probs", log_probs), ("old_log_probs", old_log_probs)
     )
-    epsilon = _checks.scalar_above(clip_epsilon, 0.0, fn, "clip_epsilon", log_probs.dtype)
+    epsilon = checks.scalar_above(clip_epsilon, 0.0, fn, "clip_epsilon", log_probs.dtype)
     ratio = jnp.exp(jax.lax.stop_gradient(log_probs - old_log_probs))
     outside = (jnp.abs(ratio - 1.0) > epsilon).astype(log_probs.dtype)
-    return mean_over_valid(outside, _checks.optional_mask(mask, outside, fn))
+    return mean_over_valid(outside, checks.optional_mask(mask, outside, fn))

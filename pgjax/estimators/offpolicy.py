@@ -26,7 +26,8 @@ the ``log πθ(aₜ|sₜ)`` factor.
 References: Precup, Sutton & Singh (2000), "Eligibility Traces for Off-Policy Policy
 Evaluation" (per-decision importance sampling); Sutton & Barto (2018), 5.5 (ordinary and
 weighted importance sampling) and 7.3 (per-decision ratios); the course handout
-"Lecture 5: Policy Gradient", section "Deriving the policy gradient with IS"
+"Reinforcement Learning: Theories & Applications", Lecture 5 "Policy Gradient", sections
+"Off-policy learning & importance sampling" and "Deriving the policy gradient with IS"
 (∇J(θ') = E_{τ∼p_θ}[p_θ'(τ)/p_θ(τ)·∇log p_θ'(τ)·r(τ)]); Espeholt et al. (2018),
 "IMPALA" (truncated ratios ρ̄, c̄ of V-trace); Degris, White & Sutton (2012),
 "Off-Policy Actor-Critic".
@@ -40,7 +41,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 from pgjax.estimators._core import episode_starts, episodes, scan_over_time, stop
 from pgjax.estimators.losses import policy_gradient_loss
 from pgjax.estimators.returns import discounted_returns
@@ -62,14 +63,14 @@ def _max_log_ratio(max_log_ratio, dtype, fn: str):
     """L: the given bound, or ½·log(largest finite number of `dtype`)."""
     if max_log_ratio is None:
         return 0.5 * math.log(float(jnp.finfo(dtype).max))
-    return _checks.scalar_above(max_log_ratio, 0.0, fn, "max_log_ratio", dtype)
+    return checks.scalar_above(max_log_ratio, 0.0, fn, "max_log_ratio", dtype)
 
 
 def _log_ratios(fn, log_probs, behaviour_log_probs, max_log_ratio, *, min_rank: int):
     """Checked, clipped log ρₜ = clip(log πθ − log μ, −L, L) and the bound L."""
-    log_probs = _checks.float_array(log_probs, fn, "log_probs", min_rank=min_rank)
-    behaviour_log_probs = _checks.float_array(behaviour_log_probs, fn, "behaviour_log_probs")
-    _checks.same_shape(behaviour_log_probs, log_probs, fn, "behaviour_log_probs", "log_probs")
+    log_probs = checks.float_array(log_probs, fn, "log_probs", min_rank=min_rank)
+    behaviour_log_probs = checks.float_array(behaviour_log_probs, fn, "behaviour_log_probs")
+    checks.same_shape(behaviour_log_probs, log_probs, fn, "behaviour_log_probs", "log_probs")
     dtype = jnp.result_type(log_probs, behaviour_log_probs)
     bound = _max_log_ratio(max_log_ratio, dtype, fn)
     log_rho = log_probs.astype(dtype) - behaviour_log_probs.astype(dtype)
@@ -82,8 +83,8 @@ def _exp_capped(log_ratio: jax.Array, bound) -> jax.Array:
 
 def _episode_flags(fn, terminated, truncated, like: jax.Array):
     """(startₜ, endₜ): step t begins / closes its episode (the batch's edges included)."""
-    term = _checks.flag_array(terminated, like, fn, "terminated", like_arg="log_probs")
-    trunc = _checks.flag_array(truncated, like, fn, "truncated", like_arg="log_probs")
+    term = checks.flag_array(terminated, like, fn, "terminated", like_arg="log_probs")
+    trunc = checks.flag_array(truncated, like, fn, "truncated", like_arg="log_probs")
     done = term | trunc
     return episode_starts(done), done.at[-1].set(True)
 
@@ -184,8 +185,8 @@ def trajectory_ratios(
 
     Start distribution and dynamics cancel, so the trajectory likelihood ratio is the
     product of the per-step ratios over the episode; every step of an episode gets its
-    episode's product (the weight of the lectures' importance-sampled REINFORCE,
-    E_μ[p_θ(τ)/p_μ(τ)·R(τ)] = E_πθ[R(τ)]).
+    episode's product (the weight of the importance-sampled REINFORCE of the "Theories &
+    Applications" handout, module docstring: E_μ[p_θ(τ)/p_μ(τ)·R(τ)] = E_πθ[R(τ)]).
 
     Args and shapes as :func:`per_decision_ratios`; with `log`, Σ_{k∈τ} log ρₖ.
 
@@ -242,8 +243,8 @@ def truncated_ratios(
     fn = "truncated_ratios"
     log_rho, bound = _log_ratios(fn, log_probs, behaviour_log_probs, max_log_ratio, min_rank=0)
     dtype = log_rho.dtype
-    log_rho_bar = jnp.log(_checks.scalar_above(rho_bar, 0.0, fn, "rho_bar", dtype))
-    log_c_bar = jnp.log(_checks.scalar_above(c_bar, 0.0, fn, "c_bar", dtype))
+    log_rho_bar = jnp.log(checks.scalar_above(rho_bar, 0.0, fn, "rho_bar", dtype))
+    log_c_bar = jnp.log(checks.scalar_above(c_bar, 0.0, fn, "c_bar", dtype))
     rhos = _exp_capped(jnp.minimum(log_rho, log_rho_bar), bound)
     cs = _exp_capped(jnp.minimum(log_rho, log_c_bar), bound)
     return TruncatedRatios(stop(rhos, stop_ratio_gradients), stop(cs, stop_ratio_gradients))
@@ -255,7 +256,7 @@ def _axes(axis, ndim: int, fn: str) -> tuple:
     axes = (axis,) if isinstance(axis, int) else tuple(axis)
     for a in axes:
         if not -ndim <= a < ndim:
-            raise _checks.error(fn, "axis", f"{axis} is out of range for {ndim} axes")
+            raise checks.error(fn, "axis", f"{axis} is out of range for {ndim} axes")
     return tuple(sorted(a % ndim for a in axes))
 
 
@@ -280,8 +281,8 @@ def self_normalized_weights(log_weights, mask=None, *, axis=None) -> jax.Array:
       is valid).
     """
     fn = "self_normalized_weights"
-    log_weights = _checks.float_array(log_weights, fn, "log_weights")
-    mask = _checks.optional_mask(mask, log_weights, fn)
+    log_weights = checks.float_array(log_weights, fn, "log_weights")
+    mask = checks.optional_mask(mask, log_weights, fn)
     axes = _axes(axis, log_weights.ndim, fn)
     masked = jnp.where(mask, log_weights, -jnp.inf)
     peak = jnp.max(masked, axis=axes, keepdims=True)
@@ -308,9 +309,9 @@ def weighted_importance_sampling(log_weights, values, mask=None, *, axis=None) -
       entry is valid.
     """
     fn = "weighted_importance_sampling"
-    values = _checks.float_array(values, fn, "values")
-    log_weights = _checks.float_array(log_weights, fn, "log_weights")
-    _checks.same_shape(values, log_weights, fn, "values", "log_weights")
+    values = checks.float_array(values, fn, "values")
+    log_weights = checks.float_array(log_weights, fn, "log_weights")
+    checks.same_shape(values, log_weights, fn, "values", "log_weights")
     weights = self_normalized_weights(log_weights, mask, axis=axis)
     axes = _axes(axis, values.ndim, fn)
     return jnp.sum(jnp.where(weights > 0, weights * values, 0.0), axis=axes)
@@ -398,8 +399,9 @@ def off_policy_pg_loss(
     - ``weighting="per_decision"``: Ĝₜ = Σ_{k≥t} γ^{k−t} ρ_{t₀:k} rₖ, the
       :func:`per_decision_returns` (Precup et al. 2000; Degris et al. 2012);
     - ``weighting="trajectory"``: Ĝₜ = p_θ(τ)/p_μ(τ) · Gₜ with Gₜ the reward-to-go of
-      :func:`~pgjax.estimators.returns.discounted_returns`, the lectures' importance-
-      sampled policy gradient E_μ[p_θ(τ)/p_μ(τ) Σₜ ∇log πθ(aₜ|sₜ) Gₜ] (with causality).
+      :func:`~pgjax.estimators.returns.discounted_returns`, the importance-sampled
+      policy gradient E_μ[p_θ(τ)/p_μ(τ) Σₜ ∇log πθ(aₜ|sₜ) Gₜ] of the "Theories &
+      Applications" handout (module docstring), with causality.
 
     Either way E_μ[−∇L] equals the expectation under πθ of the on-policy REINFORCE
     estimate (1/N) Σₜ Gₜ ∇log πθ(aₜ|sₜ): the estimator is unbiased for it when μ > 0
@@ -424,7 +426,7 @@ def off_policy_pg_loss(
       The scalar loss L (0 when no step is valid).
     """
     fn = "off_policy_pg_loss"
-    _checks.one_of(weighting, ("per_decision", "trajectory"), fn, "weighting")
+    checks.one_of(weighting, ("per_decision", "trajectory"), fn, "weighting")
     ep, (next_values, log_probs, behaviour_log_probs) = episodes(
         fn,
         rewards,
@@ -435,7 +437,7 @@ def off_policy_pg_loss(
         ("log_probs", log_probs),
         ("behaviour_log_probs", behaviour_log_probs),
     )
-    mask = _checks.optional_mask(mask, ep.rewards, fn)
+    mask = checks.optional_mask(mask, ep.rewards, fn)
     target = jax.lax.stop_gradient(log_probs)
     if weighting == "per_decision":
         returns = per_decision_returns(

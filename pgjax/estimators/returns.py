@@ -27,8 +27,10 @@ discounts, pass ``terminated = (discount == 0)`` and ``gamma`` = the non-zero di
 
 All of them reduce to one linear recurrence yₜ = aₜ + cₜ·yₜ₊₁ (run backwards for
 returns and advantages, forwards for per-episode quantities) evaluated by a plain
-``lax.scan`` over time that carries the whole batch: on CPU it beats both a vmap over
-trajectories and an associative scan (see ``benchmarks/estimators.py``).
+``lax.scan`` over time that carries the whole batch, so that every step is one
+vectorised update of the batch row with all its per-step terms fused into it; a vmap
+of per-trajectory scans and an associative scan were the alternatives considered (how
+they compared: ``benchmarks/README.md``, section ``estimators.py``).
 
 References: Sutton & Barto (2018), *Reinforcement Learning: An Introduction*, ch. 6, 7,
 12 and 13.3 (REINFORCE's γᵗ factor); Williams (1992); Schulman et al. (2016), GAE;
@@ -41,7 +43,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 from pgjax.estimators._core import (
     Episodes,
     episode_starts,
@@ -115,8 +117,10 @@ def discounted_returns(
 
     Recursively Gₜ = rₜ + γₜ(1 − terminatedₜ)·Gₜ₊₁, except where the episode is cut
     (``truncated[t]``, or t = T − 1): there Gₜ₊₁ is replaced by V(sₜ₊₁) =
-    ``next_values[t]`` when `next_values` is given, and by 0 (the plain Monte-Carlo
-    reward-to-go of the lectures) when it is not.
+    ``next_values[t]`` when `next_values` is given, and by 0 when it is not: the plain
+    Monte-Carlo reward-to-go Gₜ = Σ_{t'≥t} r_{t'} of the UCLA course notes, Week 5
+    "Policy Optimization I: Policy Gradient and Actor-Critic" ("Reduce Variance of Policy
+    Gradient using Causality").
 
     Args:
       rewards: ``[T, *batch]`` floats.
@@ -176,8 +180,11 @@ def episode_returns(
     """The whole-episode return R(τ) given to every step of its episode.
 
     R(τ) = Σₖ (Πᵢ₌ₜ₀ᵏ⁻¹ γᵢ) rₖ summed from the episode's first step t₀ — the
-    "no causality" REINFORCE weight ∇log p(τ)·R(τ) of the lectures, which also credits
-    each action with rewards received before it. With γ = 1 it is the plain episode sum.
+    "no causality" REINFORCE weight ∇log p(τ)·R(τ) of the UCLA course notes, Week 5
+    ("Likelihood Ratio Policy Gradient"), and of the course handout "Reinforcement
+    Learning: Theories & Applications", Lecture 5 "Policy Gradient" ("Direct policy
+    differentiation"), which also credits each action with rewards received before it.
+    With γ = 1 it is the plain episode sum.
     An episode already running when the batch starts is counted from step 0; its end
     is bootstrapped exactly as in :func:`discounted_returns`.
 
@@ -221,15 +228,15 @@ def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
     """
     fn = "discount_weights"
     if terminated is None and truncated is None:
-        raise _checks.error(
+        raise checks.error(
             fn, "terminated",
             "and `truncated` cannot both be None: one of them gives the shape [T, *batch]",
         )
     shaped_arg = "truncated" if terminated is None else "terminated"
     shaped = truncated if terminated is None else terminated
-    shaped = _checks.as_array(shaped, fn, shaped_arg)
+    shaped = checks.as_array(shaped, fn, shaped_arg)
     if shaped.ndim < 1:
-        raise _checks.error(
+        raise checks.error(
             fn, shaped_arg,
             f"must be time-major [T, *batch] (at least 1 axis), got shape {shaped.shape}",
         )
@@ -238,9 +245,9 @@ def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
         floating = jnp.issubdtype(gamma_dtype, jnp.floating)
         dtype = gamma_dtype if floating else jnp.result_type(float)
     template = jnp.zeros(shaped.shape, dtype)
-    term = _checks.flag_array(terminated, template, fn, "terminated", like_arg=shaped_arg)
-    trunc = _checks.flag_array(truncated, template, fn, "truncated", like_arg=shaped_arg)
-    gamma = _checks.unit_interval(gamma, template, fn, "gamma", like_arg=shaped_arg)
+    term = checks.flag_array(terminated, template, fn, "terminated", like_arg=shaped_arg)
+    trunc = checks.flag_array(truncated, template, fn, "truncated", like_arg=shaped_arg)
+    gamma = checks.unit_interval(gamma, template, fn, "gamma", like_arg=shaped_arg)
     if gamma.ndim:  # wₜ multiplies in γₜ₋₁: shift per-step discounts down one step
         gamma = jnp.concatenate([jnp.ones_like(gamma[:1]), gamma[:-1]], axis=0)
     one = jnp.ones((), dtype)
@@ -286,7 +293,7 @@ def n_step_returns(
       G⁽ⁿ⁾, ``[T, *batch]``.
     """
     fn = "n_step_returns"
-    n = _checks.positive_int(n, fn, "n")
+    n = checks.positive_int(n, fn, "n")
     ep, (next_values,) = episodes(
         fn, rewards, terminated, truncated, gamma, ("next_values", next_values)
     )
@@ -343,5 +350,5 @@ def lambda_returns(
         fn, rewards, terminated, truncated, gamma, ("next_values", next_values)
     )
     require(next_values, fn, "next_values")
-    lambda_ = _checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
+    lambda_ = checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
     return stop(_cut_returns(ep, next_values, lambda_), stop_target_gradients)

@@ -1,6 +1,6 @@
 """Score functions ∇θ log πθ(a|s) and the score-function (likelihood-ratio) gradient estimator.
 
-- Closed forms for the two linear-feature policies of the lectures: the softmax policy
+- Closed forms for the two linear-feature policies of Silver's lecture 7: the softmax policy
   πθ(a|s) ∝ exp(φ(s, a)ᵀθ), whose score is φ(s, a) − E_πθ[φ(s, ·)], and the Gaussian
   policy a ~ N(φ(s)ᵀθ, σ²), whose score is (a − μ(s))φ(s)/σ².
 - Per-sample scores of any log-probability by autodiff, for any parameter pytree (the
@@ -10,10 +10,11 @@
 
 References: Williams (1992), "Simple statistical gradient-following algorithms for
 connectionist reinforcement learning" (REINFORCE, the likelihood-ratio estimator and its
-baseline); Sutton & Barto (2018), 13.2–13.4 and 13.7; Silver, UCL RL lecture 7 (softmax
-and Gaussian scores); Mohamed, Rosca, Figurnov & Mnih (2020), "Monte Carlo Gradient
-Estimation in Machine Learning", section 4 (score-function estimator, control variates);
-Kool, van Hoof & Welling (2019), "Buy 4 REINFORCE Samples, Get a Baseline for Free!"
+baseline); Sutton & Barto (2018), 13.2–13.4 and 13.7; Silver, UCL RL course (2015),
+lecture 7 "Policy Gradient" ("Softmax Policy", "Gaussian Policy": their scores);
+Mohamed, Rosca, Figurnov & Mnih (2020), "Monte Carlo Gradient Estimation in Machine
+Learning", section 4 (score-function estimator, control variates); Kool, van Hoof &
+Welling (2019), "Buy 4 REINFORCE Samples, Get a Baseline for Free!"
 (leave-one-out baseline).
 """
 
@@ -25,7 +26,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from pgjax.estimators import _checks
+from pgjax.estimators import checks
 
 __all__ = [
     "GaussianLinearScore",
@@ -38,7 +39,7 @@ __all__ = [
 
 
 def _shape(shape: tuple) -> jax.ShapeDtypeStruct:
-    """A stand-in with just a shape, for the shape checks of `_checks.same_shape`."""
+    """A stand-in with just a shape, for the shape checks of `checks.same_shape`."""
     return jax.ShapeDtypeStruct(shape, jnp.float32)
 
 
@@ -54,11 +55,11 @@ def softmax_linear_score(theta, features, actions) -> jax.Array:
       The scores, ``[*batch, D]`` in the common floating dtype.
     """
     fn = "softmax_linear_score"
-    features = _checks.float_array(features, fn, "features", min_rank=2, layout="[*batch, A, D]")
-    theta = _checks.float_array(theta, fn, "theta")
-    _checks.same_shape(theta, _shape(features.shape[-1:]), fn, "theta", "features[..., 0, :]")
-    actions = _checks.integer_array(actions, fn, "actions", size=features.shape[-2])
-    _checks.same_shape(actions, _shape(features.shape[:-2]), fn, "actions", "features[..., 0, 0]")
+    features = checks.float_array(features, fn, "features", min_rank=2, layout="[*batch, A, D]")
+    theta = checks.float_array(theta, fn, "theta")
+    checks.same_shape(theta, _shape(features.shape[-1:]), fn, "theta", "features[..., 0, :]")
+    actions = checks.integer_array(actions, fn, "actions", size=features.shape[-2])
+    checks.same_shape(actions, _shape(features.shape[:-2]), fn, "actions", "features[..., 0, 0]")
     dtype = jnp.result_type(theta, features)
     theta, features = theta.astype(dtype), features.astype(dtype)
     probs = jax.nn.softmax(features @ theta, axis=-1)
@@ -77,8 +78,8 @@ class GaussianLinearScore(NamedTuple):
 def gaussian_linear_score(theta, log_std, features, actions) -> GaussianLinearScore:
     """Scores of the linear-Gaussian policy a ~ N(μ(s), σ²) with μ(s) = φ(s)ᵀθ.
 
-    ∇θ log π(a|s) = (a − μ(s)) φ(s) / σ²  (the lectures' score; for a fixed σ it is the
-    whole score), and for a learned σ parameterised by log σ,
+    ∇θ log π(a|s) = (a − μ(s)) φ(s) / σ²  (Silver's lecture 7 score, module docstring;
+    for a fixed σ it is the whole score), and for a learned σ parameterised by log σ,
     ∂ log π(a|s) / ∂ log σ = (a − μ(s))²/σ² − 1.
 
     Scalar or vector actions, told apart by θ's rank:
@@ -102,23 +103,23 @@ def gaussian_linear_score(theta, log_std, features, actions) -> GaussianLinearSc
       ``log_std`` ``[*batch, *log_std.shape]``.
     """
     fn = "gaussian_linear_score"
-    features = _checks.float_array(features, fn, "features", min_rank=1, layout="[*batch, D]")
-    theta = _checks.float_array(theta, fn, "theta", min_rank=1, layout="[D] or [D, K]")
+    features = checks.float_array(features, fn, "features", min_rank=1, layout="[*batch, D]")
+    theta = checks.float_array(theta, fn, "theta", min_rank=1, layout="[D] or [D, K]")
     if theta.ndim > 2 or theta.shape[0] != features.shape[-1]:
-        raise _checks.error(
+        raise checks.error(
             fn, "theta", f"must be [D] or [D, K] with D = features.shape[-1] = "
             f"{features.shape[-1]}, got shape {theta.shape}"
         )
-    log_std = _checks.float_array(log_std, fn, "log_std")
+    log_std = checks.float_array(log_std, fn, "log_std")
     allowed = ((), theta.shape[1:])
     if log_std.shape not in allowed:
-        raise _checks.error(
+        raise checks.error(
             fn, "log_std", f"must have shape {' or '.join(map(str, sorted(set(allowed))))} "
             f"for `theta` of shape {theta.shape}, got {log_std.shape}"
         )
-    actions = _checks.float_array(actions, fn, "actions")
+    actions = checks.float_array(actions, fn, "actions")
     action_shape = features.shape[:-1] + theta.shape[1:]
-    _checks.same_shape(actions, _shape(action_shape), fn, "actions", "features @ theta")
+    checks.same_shape(actions, _shape(action_shape), fn, "actions", "features @ theta")
     dtype = jnp.result_type(theta, log_std, features, actions)
     theta, log_std, features, actions = (
         x.astype(dtype) for x in (theta, log_std, features, actions)
@@ -155,11 +156,11 @@ def per_sample_scores(log_prob_fn: Callable, params, *samples, sample_ndim: int 
       A pytree shaped like `params` whose leaves are ``[*sample, *leaf.shape]``.
     """
     fn = "per_sample_scores"
-    sample_ndim = _checks.positive_int(sample_ndim, fn, "sample_ndim")
+    sample_ndim = checks.positive_int(sample_ndim, fn, "sample_ndim")
     if not samples:
-        raise _checks.error(fn, "samples", "must be at least one array, passed after `params`")
+        raise checks.error(fn, "samples", "must be at least one array, passed after `params`")
     for leaf in jax.tree_util.tree_leaves(params):
-        _checks.float_array(leaf, fn, "params")
+        checks.float_array(leaf, fn, "params")
     sample_shape = _sample_shape(samples, sample_ndim, fn)
     one_sample = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(jnp.shape(x)[sample_ndim:], jnp.result_type(x)), samples
@@ -170,7 +171,7 @@ def per_sample_scores(log_prob_fn: Callable, params, *samples, sample_ndim: int 
         and out.shape == ()
         and jnp.issubdtype(out.dtype, jnp.floating)
     ):
-        raise _checks.error(
+        raise checks.error(
             fn, "log_prob_fn", f"must return one float scalar per sample of shape "
             f"{sample_shape}, got {out}"
         )
@@ -187,10 +188,10 @@ def per_sample_scores(log_prob_fn: Callable, params, *samples, sample_ndim: int 
 def _sample_shape(samples, sample_ndim: int, fn: str) -> tuple:
     shapes = {jnp.shape(leaf) for leaf in jax.tree_util.tree_leaves(samples)}
     if not shapes:
-        raise _checks.error(fn, "samples", "hold no arrays")
+        raise checks.error(fn, "samples", "hold no arrays")
     leading = {shape[:sample_ndim] for shape in shapes if len(shape) >= sample_ndim}
     if len(leading) != 1 or any(len(shape) < sample_ndim for shape in shapes):
-        raise _checks.error(
+        raise checks.error(
             fn, "samples", f"every leaf must start with the same {sample_ndim} sample "
             f"axes (`sample_ndim`), got leaf shapes {sorted(shapes)}"
         )
@@ -251,7 +252,7 @@ def score_function_gradient(
       ``per_sample`` terms whose mean it is.
     """
     fn = "score_function_gradient"
-    num_samples = _checks.positive_int(num_samples, fn, "num_samples")
+    num_samples = checks.positive_int(num_samples, fn, "num_samples")
     keys = jax.random.split(key, num_samples)
     samples = jax.vmap(sample_fn, in_axes=(0, None))(keys, params)
     samples = jax.lax.stop_gradient(samples)
@@ -259,7 +260,7 @@ def score_function_gradient(
     if jnp.shape(values) != (num_samples,) or not jnp.issubdtype(
         jnp.result_type(values), jnp.floating
     ):
-        raise _checks.error(
+        raise checks.error(
             fn, "f", f"must return one float scalar per sample, got "
             f"{jax.ShapeDtypeStruct(jnp.shape(values), jnp.result_type(values))} for "
             f"{num_samples} samples"
@@ -280,14 +281,14 @@ def _baseline(baseline, values: jax.Array, fn: str) -> jax.Array:
         return jnp.zeros((), values.dtype)
     if isinstance(baseline, str):
         if baseline != "leave_one_out":
-            raise _checks.error(
+            raise checks.error(
                 fn, "baseline", f"must be None, a scalar or 'leave_one_out', got {baseline!r}"
             )
         n = values.shape[0]
         if n < 2:
-            raise _checks.error(fn, "baseline", "'leave_one_out' needs `num_samples` ≥ 2")
+            raise checks.error(fn, "baseline", "'leave_one_out' needs `num_samples` ≥ 2")
         return (jnp.sum(values) - values) / (n - 1)
-    baseline = _checks.float_array(baseline, fn, "baseline")
+    baseline = checks.float_array(baseline, fn, "baseline")
     if baseline.ndim != 0:
-        raise _checks.error(fn, "baseline", f"must be a scalar, got shape {baseline.shape}")
+        raise checks.error(fn, "baseline", f"must be a scalar, got shape {baseline.shape}")
     return baseline.astype(values.dtype)

@@ -1,8 +1,9 @@
 """The canon of gradient estimators on pgjax's tabular worlds, against the exact gradient.
 
 A :class:`TabularProblem` is one of pgjax's small worlds (ShortCorridor,
-AliasedGridworld, RockPaperScissors, OneStepMDP) with the lectures' softmax policy over
-observation-action features, π_θ(a|s) ∝ exp(φ(s, a)ᵀθ), φ(s, a) = e_a ⊗ o(s)
+AliasedGridworld, RockPaperScissors, OneStepMDP) with the linear softmax policy of
+Silver, UCL RL course (2015), lecture 7 "Policy Gradient", over observation-action
+features, π_θ(a|s) ∝ exp(φ(s, a)ᵀθ), φ(s, a) = e_a ⊗ o(s)
 (:func:`pgjax.exact.observation_action_features`), so that aliased states share their
 action probabilities. Its :func:`exact_gradient` is ∇J₁(θ) from :mod:`pgjax.exact`.
 
@@ -67,12 +68,10 @@ depends on each episode's own score, and biases the estimate by O(1/n) (Kool, va
 episode, on the n − 1 others (closed forms: each sum taken over the other episodes), which
 is exactly unbiased at any n ≥ 2; the ``*_batch`` names keep the batch fit. Unbiasedness
 is paid for in variance where n is small: b₋ᵢ is fitted on n − 1 episodes and no longer
-cancels part of episode i's own noise as the batch fit does (ShortCorridor, θ = 0:
-n · tr Cov of ``optimal_baseline`` 1550 ± 120 against 525 ± 23 for
-``optimal_baseline_batch`` at n = 10, 1210 ± 50 against 1010 ± 40 at n = 100;
-``mean_baseline`` 584 ± 22 against 564 ± 21 at n = 100), so in mean squared error the
-batch fit can be the better choice for small batches. The two
-optimal constants answer different questions (Greensmith, Bartlett & Baxter 2004): the
+cancels part of episode i's own noise as the batch fit does, so in mean squared error the
+batch fit can be the better choice for small batches (measured variances:
+``benchmarks/README.md``, section ``variance.py``). The two optimal constants answer
+different questions (Greensmith, Bartlett & Baxter 2004): the
 whole-episode b* minimises the variance of (R(τ) − b) Σₜ∇log πₜ, the reward-to-go b that
 of Σₜ γᵗ ∇log πₜ (Gₜ − b) = u − b v, whose trace is E‖u‖² − 2b E[uᵀv] + b² E‖v‖² − ‖E u‖²
 because E[v] = 0 (:func:`pgjax.reward_to_go_optimal_baseline`). On ShortCorridor at θ = 0

@@ -1,4 +1,5 @@
-"""The aliased gridworld (Silver, lecture 7): the grey cells need a stochastic policy."""
+"""The aliased gridworld (Silver, UCL RL course (2015), lecture 7 "Policy Gradient"): the
+grey cells need a stochastic policy."""
 
 import jax
 import jax.numpy as jnp

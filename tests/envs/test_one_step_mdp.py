@@ -1,4 +1,5 @@
-"""One-step MDPs: the lecture's J(θ) = Σ d(s) Σ π R and its likelihood-ratio gradient."""
+"""One-step MDPs: J(θ) = Σ d(s) Σ π R and its likelihood-ratio gradient (Silver, UCL RL
+course (2015), lecture 7 "Policy Gradient", "One-Step MDPs")."""
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,7 @@ def test_every_episode_is_one_step_and_terminates():
     assert int(state.time) == 0 and obs.sum() == 1.0  # the next episode's context
 
 
-def test_exact_objective_and_gradient_are_the_lectures_formulas():
+def test_exact_objective_and_gradient_are_the_one_step_formulas():
     mdp = WORLD.env.tabular(WORLD.params)
     d = np.asarray(WORLD.params.context_probs)
     rewards = np.asarray(WORLD.params.mean_rewards)

@@ -74,8 +74,9 @@ def test_gaussian_linear_score_equals_autodiff(float_dtype, action_dims, log_std
     np.testing.assert_allclose(got.log_std, expected_log_std, **tolerance(float_dtype))
 
 
-def test_gaussian_linear_score_is_the_lecture_formula():
-    """Scalar action: (a − φᵀθ)φ/σ² and (a − μ)²/σ² − 1, by hand."""
+def test_gaussian_linear_score_is_the_closed_form():
+    """Scalar action: (a − φᵀθ)φ/σ² (Silver, UCL RL course (2015), lecture 7 "Policy
+    Gradient", "Gaussian Policy") and (a − μ)²/σ² − 1, by hand."""
     theta, features, sigma = np.array([0.5, -1.0]), np.array([[2.0, 1.0]]), 0.5
     action = np.array([1.0])  # μ = 0, a − μ = 1
     got = gaussian_linear_score(

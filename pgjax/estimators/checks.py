@@ -53,8 +53,8 @@ InputError.__module__ = "pgjax"  # tracebacks read "pgjax.InputError: pgjax.gae:
 def qualified(fn: str) -> str:
     """``pgjax.<fn>`` for a function exported by :mod:`pgjax.estimators`, else `fn`.
 
-    The estimators pass their bare public name (``"gae"``); other layers that reuse
-    these checks (``pgjax.exact``) keep the name they pass.
+    The estimators pass their bare public name (``"gae"``); a name that is not one of
+    theirs is kept as it is passed.
     """
     if fn.startswith("pgjax."):
         return fn
@@ -64,7 +64,7 @@ def qualified(fn: str) -> str:
 
 
 def error(fn: str, arg: str | None, problem: str) -> InputError:
-    """The :class:`InputError` for `arg` of `fn`; ``raise _checks.error(...)``."""
+    """The :class:`InputError` for `arg` of `fn`; ``raise checks.error(...)``."""
     return InputError(qualified(fn), arg, problem)
 
 
