@@ -20,7 +20,9 @@ from pgjax.algos import (
     a3c,
     actor_critic,
     cem,
+    config,
     es,
+    learner,
     networks,
     offpolicy_ac,
     population,
@@ -34,6 +36,6 @@ from pgjax.algos import (
 )
 from pgjax.algos.trainer import Trainer
 
-__all__ = ["Trainer", "a2c", "a3c", "actor_critic", "cem", "es", "networks",
+__all__ = ["Trainer", "a2c", "a3c", "actor_critic", "cem", "config", "es", "learner", "networks",
            "offpolicy_ac", "population", "ppo", "reinforce", "replay", "rollout",
            "sharding", "trainer", "trpo"]

@@ -16,7 +16,7 @@ GAE(γ, λ) or n-step advantages, exactly as in :mod:`pgjax.algos.a2c` (its ``lo
 ``advantages_of``).
 ``staleness = 0`` is synchronous round-robin: each worker's gradient is that of the
 current parameters. The last ``staleness + 1`` parameter versions are kept in a ring
-buffer in the state (:func:`push_version`, :func:`stale_version`).
+buffer in the learner's carry (:func:`push_version`, :func:`stale_version`).
 
 The defaults, 4 workers × 2 envs × 5 steps, have A2C's 8 environments and its rollout
 length.
@@ -28,38 +28,28 @@ Actor-Critic" (synchronised and asynchronous parallel actor-critic).
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from pgjax.algos import a2c, rollout, trainer
+from pgjax.algos import a2c, config, learner, networks, rollout
 
 
-@dataclasses.dataclass(frozen=True)
+@config.define(num_envs=2)
 class A3CConfig(a2c.A2CConfig):
     """A2C's settings (``num_envs`` is per worker, so one update's batch is one worker's
     ``num_envs × num_steps``) plus the number of workers and the staleness in updates."""
 
-    num_workers: int = 4
-    num_envs: int = 2
-    staleness: int = 0
-
-    def __post_init__(self):
-        super().__post_init__()
-        trainer.check_fields(self, positive_ints=("num_workers",))
-        trainer.check(isinstance(self.staleness, int) and not isinstance(self.staleness, bool)
-                      and self.staleness >= 0, self, "staleness", "an int ≥ 0")
+    num_workers: int = config.declare(4, config.positive_int)
+    staleness: int = config.declare(0, config.nonnegative_int)
 
 
-class A3CState(NamedTuple):
-    params: Any  # the current, shared parameters θ_u
-    opt_state: Any  # the shared optimiser's
+class Versions(NamedTuple):
+    """The learner's carry: the last parameter versions and the update count."""
+
     history: Any  # [staleness + 1, ...]: θ_v in slot v mod (staleness + 1)
-    env: rollout.EnvState  # every worker's environments, [num_workers, num_envs, ...]
     update: jax.Array  # u, the number of updates applied so far
-    key: jax.Array
 
 
 def push_version(history, params, version) -> Any:
@@ -76,34 +66,45 @@ def stale_version(history, version, staleness: int) -> Any:
     return jax.tree.map(lambda h: h[slot], history)
 
 
-def make_train(config: A3CConfig, env, env_params) -> trainer.Trainer:
+def make_train(cfg: A3CConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for simulated A3C on `env`."""
-    model, tx, run_rollout, step = a2c.make_learner(config, env, env_params)
+    model = networks.for_env(env, env_params, cfg)
+    tx = cfg.optimiser(cfg.num_updates)
+    step = a2c.gradient_step(model, cfg, tx)
+    worker_sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs,
+                                        cfg.num_steps)
 
-    def init(key):
-        net_key, env_key, key = jax.random.split(key, 3)
-        envs = jax.vmap(lambda k: rollout.reset(k, env, env_params, config.num_envs))(
-            jax.random.split(env_key, config.num_workers))
-        params = model.init(net_key, envs.obs[0])
-        history = jax.tree.map(lambda p: jnp.stack([p] * (config.staleness + 1)), params)
-        return A3CState(params, tx.init(params), history, envs, jnp.asarray(0, jnp.int32), key)
+    def reset(key):  # every worker's environments, [num_workers, num_envs, ...]
+        return jax.vmap(worker_sampler.reset)(jax.random.split(key, cfg.num_workers))
 
-    def update(state: A3CState):
-        key, rollout_key = jax.random.split(state.key)
-        worker = state.update % config.num_workers
-        history = push_version(state.history, state.params, state.update)
-        worker_params = stale_version(history, state.update, config.staleness)
+    def init_carry(params):
+        return Versions(jax.tree.map(lambda p: jnp.stack([p] * (cfg.staleness + 1)), params),
+                        jnp.asarray(0, jnp.int32))
+
+    def worker_params(versions: Versions):
+        return stale_version(versions.history, versions.update, cfg.staleness)
+
+    def collect(state: learner.LearnerState, key):
+        worker = state.carry.update % cfg.num_workers
+        versions = state.carry._replace(
+            history=push_version(state.carry.history, state.params, state.carry.update))
         worker_env = jax.tree.map(lambda x: x[worker], state.env)
-        worker_env, tr, episodes = run_rollout(worker_params, worker_env, rollout_key)
-        stepped = step(state.params, state.opt_state, tr, a2c.advantages_of(config, tr),
-                       at=worker_params)
+        worker_env, batch, stats = worker_sampler.collect(worker_params(versions), worker_env,
+                                                          key)
         envs = jax.tree.map(lambda all_, one: all_.at[worker].set(one), state.env, worker_env)
-        metrics = {**trainer.episode_metrics(episodes), **stepped.aux, "loss": stepped.loss,
-                   "grad_norm": stepped.grad_norm,
-                   "staleness": jnp.minimum(state.update, config.staleness),
-                   "worker": worker}
-        return A3CState(stepped.params, stepped.opt_state, history, envs, state.update + 1,
-                        key), metrics
+        return state._replace(env=envs, carry=versions), batch, stats
 
-    return trainer.Trainer(init, update, config.num_updates, config.batch_size,
-                           trainer.actor_critic_policy(model))
+    def learn(state: learner.LearnerState, batch: rollout.Batch):
+        tr, versions = batch.transitions, state.carry
+        stepped = step(state.params, state.opt_state, tr, a2c.advantages_of(cfg, tr),
+                       at=worker_params(versions))
+        metrics = {**stepped.metrics(),
+                   "staleness": jnp.minimum(versions.update, cfg.staleness),
+                   "worker": versions.update % cfg.num_workers}
+        return (stepped.params, stepped.opt_state,
+                versions._replace(update=versions.update + 1), metrics)
+
+    sampler = worker_sampler._replace(reset=reset)
+    return learner.on_policy(env, env_params, model, tx, sampler, learn,
+                             num_updates=cfg.num_updates, init_carry=init_carry,
+                             collect=collect)

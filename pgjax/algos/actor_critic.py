@@ -6,7 +6,7 @@ lecture 7 "Policy Gradient": "Q Actor-Critic", "Advantage Actor-Critic", "TD Act
 Critic"):
 
 - ``"q"`` (QAC): Ψₜ = Q_w(sₜ, aₜ), a linear critic Q_w(s, a) = φ(s, a)ᵀw on the features
-  φ(s, a) = e_a ⊗ [s, 1] of :class:`~pgjax.algos.networks.LinearActorCritic`'s policy;
+  φ(s, a) = e_a ⊗ [s, 1] of the linear :class:`~pgjax.algos.networks.PolicyNet`;
 - ``"advantage"``: Ψₜ = Q_w(sₜ, aₜ) − V(sₜ), separate Q and V critics;
 - ``"td_error"``: Ψₜ = yₜ − V(sₜ) with the V critic's own target yₜ, one critic only. For
   TD(0) targets this is δₜ = rₜ + γV(sₜ₊₁) − V(sₜ), an unbiased sample of A^π(sₜ, aₜ)
@@ -48,60 +48,45 @@ Sutton, McAllester, Singh & Mansour (1999).
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, NamedTuple
-
 import jax
 import jax.numpy as jnp
 from gymnax.environments import spaces
 
 import pgjax
-from pgjax.algos import learner, networks, rollout, trainer
+from pgjax.algos import config, learner, networks, rollout
 
 ACTOR_WEIGHTS = ("q", "advantage", "td_error")
 CRITIC_TARGETS = ("td0", "n_step", "mc")
 VALUE_CRITICS = ("linear", "model")
 
 
-@dataclasses.dataclass(frozen=True)
-class ActorCriticVariantConfig(trainer.ActorCriticConfig):
+@config.define(num_envs=16, num_steps=1, learning_rate=1e-3, anneal_lr=False, ent_coef=0.0,
+               max_grad_norm=1.0, normalize_advantages=False, hidden=(32,))
+class ActorCriticVariantConfig(config.Rollout, config.ActorCriticNetwork, config.Optimiser,
+                               config.LossWeights):
     """Which actor weight, critic targets and update schedule (module docstring).
 
     ``num_steps = 1`` is online, larger is batch; with ``critic_target="mc"``
     ``num_steps`` caps the whole-episode rollout (the env's time limit if smaller).
-    ``shared_torso`` (for ``network="mlp"``) and ``vf_coef`` (for ``value_critic="model"``)
-    keep their base-class meanings, ``gae_lambda`` is unused; ``n`` is the k of
-    ``critic_target="n_step"``. The defaults are the online TD actor-critic with a
+    ``vf_coef`` weighs the value head's loss for ``value_critic="model"``; ``n`` is the k
+    of ``critic_target="n_step"``. The defaults are the online TD actor-critic with a
     one-layer MLP and its V head.
     """
 
-    actor_weight: str = "td_error"
-    critic_target: str = "td0"
-    n: int = 5
-    value_critic: str = "model"
-    critic_learning_rate: float = 0.01
-    num_envs: int = 16
-    num_steps: int = 1
-    learning_rate: float = 1e-3
-    anneal_lr: bool = False
-    ent_coef: float = 0.0
-    max_grad_norm: float = 1.0
-    normalize_advantages: bool = False
-    hidden: tuple[int, ...] = (32,)
+    gamma: float = config.declare(0.99, config.unit_interval)
+    actor_weight: str = config.declare("td_error", config.one_of(*ACTOR_WEIGHTS))
+    critic_target: str = config.declare("td0", config.one_of(*CRITIC_TARGETS))
+    n: int = config.declare(5, config.positive_int)
+    value_critic: str = config.declare("model", config.one_of(*VALUE_CRITICS))
+    critic_learning_rate: float = config.declare(0.01, config.positive)
 
-    def __post_init__(self):
-        super().__post_init__()
-        trainer.check_fields(
-            self, positive_ints=("n",), positive=("critic_learning_rate",),
-            choices={"actor_weight": ACTOR_WEIGHTS, "critic_target": CRITIC_TARGETS,
-                     "value_critic": VALUE_CRITICS},
-        )
-        trainer.check(not (self.online and self.critic_target == "mc"), self, "critic_target",
-                      "'td0' or 'n_step' online (num_steps = 1): Monte-Carlo targets need "
-                      "whole episodes, set num_steps to the episode length for batch MC")
-        trainer.check(not (self.online and self.critic_target == "n_step" and self.n > 1), self,
-                      "n", "1 online (num_steps = 1): a one-step rollout has no k-step "
-                      "returns, use batch mode (num_steps > 1)")
+    def validate(self):
+        config.require(not (self.online and self.critic_target == "mc"), self, "critic_target",
+                       "'td0' or 'n_step' online (num_steps = 1): Monte-Carlo targets need "
+                       "whole episodes, set num_steps to the episode length for batch MC")
+        config.require(not (self.online and self.critic_target == "n_step" and self.n > 1),
+                       self, "n", "1 online (num_steps = 1): a one-step rollout has no k-step "
+                       "returns, use batch mode (num_steps > 1)")
 
     @property
     def online(self) -> bool:
@@ -116,23 +101,13 @@ class ActorCriticVariantConfig(trainer.ActorCriticConfig):
         return self.actor_weight in ("advantage", "td_error")
 
 
-class ActorCriticVariantState(NamedTuple):
-    """The actor's parameters and optimiser, the linear critics' weights, the envs."""
-
-    params: Any
-    opt_state: Any
-    critics: dict  # "q": w [A·(d+1)], "v": κ [d+1] — those the config uses
-    env: rollout.EnvState
-    key: jax.Array
-
-
 def state_features(obs: jax.Array) -> jax.Array:
     """ψ(s) = [s, 1], ``[*batch, d + 1]``."""
     return jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
 
 
 def action_features(psi: jax.Array, actions: jax.Array, num_actions: int) -> jax.Array:
-    """φ(s, a) = e_a ⊗ ψ(s), ``[*batch, (d + 1)·A]`` in the order of LinearActorCritic's θ
+    """φ(s, a) = e_a ⊗ ψ(s), ``[*batch, (d + 1)·A]`` in the order of the linear PolicyNet's θ
     flattened: φ(s, a)ᵀw = ψ(s)ᵀ W[:, a] for W = w reshaped to ``[d + 1, A]``."""
     one_hot = jax.nn.one_hot(actions, num_actions, dtype=psi.dtype)
     return (psi[..., :, None] * one_hot[..., None, :]).reshape(psi.shape[:-1] + (-1,))
@@ -152,31 +127,31 @@ def next_actions(actions: jax.Array, terminated: jax.Array, truncated: jax.Array
     return jnp.where(inside, taken, sampled)
 
 
-def critic_targets(config: ActorCriticVariantConfig, tr: rollout.Transition,
+def critic_targets(cfg: ActorCriticVariantConfig, tr: rollout.Transition,
                    next_values: jax.Array) -> jax.Array:
-    """yₜ of ``config.critic_target`` from X(sₜ₊₁) of the true successors, ``[T, N]``."""
-    if config.critic_target == "mc":
-        return pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, config.gamma,
+    """yₜ of ``cfg.critic_target`` from X(sₜ₊₁) of the true successors, ``[T, N]``."""
+    if cfg.critic_target == "mc":
+        return pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, cfg.gamma,
                                         next_values)
-    n = config.n if config.critic_target == "n_step" else 1
+    n = cfg.n if cfg.critic_target == "n_step" else 1
     return pgjax.n_step_returns(tr.reward, next_values, tr.terminated, tr.truncated,
-                                config.gamma, n)
+                                cfg.gamma, n)
 
 
-def linear_v_step(config: ActorCriticVariantConfig, kappa: jax.Array, tr: rollout.Transition,
+def linear_v_step(cfg: ActorCriticVariantConfig, kappa: jax.Array, tr: rollout.Transition,
                   mask: jax.Array):
     """The V critic's step κ ← κ + β · mean (yₜ − ψ(sₜ)ᵀκ) ψ(sₜ): ``(κ', V(sₜ), yₜ)``.
 
     """
     psi = state_features(tr.obs)
     values = psi @ kappa
-    targets = critic_targets(config, tr, state_features(tr.next_obs) @ kappa)
-    new = pgjax.linear_critic_update(kappa, psi, targets, step_size=config.critic_learning_rate,
+    targets = critic_targets(cfg, tr, state_features(tr.next_obs) @ kappa)
+    new = pgjax.linear_critic_update(kappa, psi, targets, step_size=cfg.critic_learning_rate,
                                      mask=mask)
     return new, values, targets
 
 
-def linear_q_step(config: ActorCriticVariantConfig, w: jax.Array, tr: rollout.Transition,
+def linear_q_step(cfg: ActorCriticVariantConfig, w: jax.Array, tr: rollout.Transition,
                   sampled: jax.Array, num_actions: int, mask: jax.Array):
     """The Q critic's step w ← w + β · mean (yₜ − φ(sₜ, aₜ)ᵀw) φ(sₜ, aₜ): ``(w', Q, yₜ)``.
 
@@ -188,8 +163,8 @@ def linear_q_step(config: ActorCriticVariantConfig, w: jax.Array, tr: rollout.Tr
                                next_actions(tr.action, tr.terminated, tr.truncated, sampled),
                                num_actions)
     q = phi @ w
-    targets = critic_targets(config, tr, next_phi @ w)
-    new = pgjax.linear_critic_update(w, phi, targets, step_size=config.critic_learning_rate,
+    targets = critic_targets(cfg, tr, next_phi @ w)
+    new = pgjax.linear_critic_update(w, phi, targets, step_size=cfg.critic_learning_rate,
                                      mask=mask)
     return new, q, targets
 
@@ -201,96 +176,77 @@ def critic_metrics(targets, estimates, mask, name: str) -> dict:
             f"{name}_critic_abs_error": pgjax.masked_mean(jnp.abs(errors), mask)}
 
 
-def make_train(config: ActorCriticVariantConfig, env, env_params) -> trainer.Trainer:
-    """A :class:`~pgjax.algos.trainer.Trainer` for the variant `config` names."""
+def make_train(cfg: ActorCriticVariantConfig, env, env_params):
+    """A :class:`~pgjax.algos.trainer.Trainer` for the variant `cfg` names."""
     space = env.action_space(env_params)
     discrete = isinstance(space, spaces.Discrete)
-    if config.uses_q and not discrete:
-        raise ValueError(f"ActorCriticVariantConfig.actor_weight={config.actor_weight!r} needs "
+    if cfg.uses_q and not discrete:
+        raise ValueError(f"ActorCriticVariantConfig.actor_weight={cfg.actor_weight!r} needs "
                          f"a Q critic on e_a ⊗ [s, 1], i.e. discrete actions, got {space}")
     obs_shape = env.observation_space(env_params).shape
     if len(obs_shape) != 1:
         raise ValueError(f"the linear critics need flat observations, got shape {obs_shape}")
     feature_dim = obs_shape[0] + 1
     num_actions = space.n if discrete else 0
-    model = networks.for_env(env, env_params, config)
-
-    if config.critic_target == "mc":
-        rollout_steps = rollout.max_episode_steps(env_params, config.num_steps)
-        run_episodes = rollout.make_episode_rollout(env, env_params, model.apply, config.num_envs,
-                                                    rollout_steps)
+    model = networks.for_env(env, env_params, cfg)
+    if cfg.critic_target == "mc":
+        sampler = rollout.episodes(env, env_params, model.apply, cfg.num_envs,
+                                   rollout.max_episode_steps(env_params, cfg.num_steps))
     else:
-        rollout_steps = config.num_steps
-        run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
-    steps_per_update = config.num_envs * rollout_steps
-    num_updates = max(1, config.total_timesteps // steps_per_update)
-    lr = trainer.learning_rate(config, num_updates)
-    tx = trainer.optimizer(lr, config.max_grad_norm)
+        sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
+    num_updates = max(1, cfg.total_timesteps // sampler.steps_per_update)
+    tx = cfg.optimiser(num_updates)
 
-    def collect(state: ActorCriticVariantState, key):
-        if config.critic_target == "mc":
-            batch = run_episodes(state.params, key)
-            return state.env, batch.transitions, batch.mask, batch.stats
-        env_state, tr, episodes = run_rollout(state.params, state.env, key)
-        return env_state, tr, jnp.ones_like(tr.terminated), episodes
-
-    def loss_fn(params, tr, actor_weights, v_targets, mask):
+    def loss(params, tr, actor_weights, v_targets, mask):
         head, value = model.apply(params, tr.obs)
-        if config.normalize_advantages:
+        if cfg.normalize_advantages:
             actor_weights = pgjax.normalize_advantages(actor_weights, mask)
         actor_loss = pgjax.policy_gradient_loss(networks.log_prob(head, tr.action),
                                                 actor_weights, mask)
         entropy = pgjax.masked_mean(networks.entropy(head), mask)
-        loss = actor_loss - config.ent_coef * entropy
+        total = actor_loss - cfg.ent_coef * entropy
         info = {"actor_loss": actor_loss, "entropy": entropy}
         if v_targets is not None:
-            v_loss = pgjax.value_loss(value, v_targets, mask)
-            loss = loss + config.vf_coef * v_loss
+            total = total + cfg.vf_coef * pgjax.value_loss(value, v_targets, mask)
             info |= critic_metrics(v_targets, value, mask, "v")
-        return loss, info
+        return total, info
 
-    step = learner.gradient_step(loss_fn, tx)
+    step = learner.gradient_step(loss, tx)
 
-    def init(key):
-        base = trainer.init_actor_critic(key, model, tx, env, env_params, config.num_envs)
+    def init_carry(params):
         critics = {}
-        if config.uses_q:
+        if cfg.uses_q:
             critics["q"] = jnp.zeros((feature_dim * num_actions,))
-        if config.uses_v and config.value_critic == "linear":
+        if cfg.uses_v and cfg.value_critic == "linear":
             critics["v"] = jnp.zeros((feature_dim,))
-        return ActorCriticVariantState(base.params, base.opt_state, critics, base.env, base.key)
+        return critics
 
-    def update(state: ActorCriticVariantState):
-        key, rollout_key, action_key = jax.random.split(state.key, 3)
-        env_state, tr, mask, episodes = collect(state, rollout_key)
+    def learn(state: learner.LearnerState, batch: rollout.Batch, action_key):
+        tr = batch.transitions
+        mask = jnp.ones_like(tr.terminated) if batch.mask is None else batch.mask
         critics, metrics = {}, {}
         model_v_targets = None
-        if config.uses_v:
-            if config.value_critic == "linear":
-                critics["v"], values, v_targets = linear_v_step(config, state.critics["v"], tr,
-                                                                mask)
+        if cfg.uses_v:
+            if cfg.value_critic == "linear":
+                critics["v"], values, v_targets = linear_v_step(cfg, state.carry["v"], tr, mask)
                 metrics |= critic_metrics(v_targets, values, mask, "v")
             else:
                 values = tr.value
-                v_targets = model_v_targets = critic_targets(config, tr, tr.next_value)
-        if config.uses_q:
+                v_targets = model_v_targets = critic_targets(cfg, tr, tr.next_value)
+        if cfg.uses_q:
             next_head, _ = model.apply(state.params, tr.next_obs)
             sampled = networks.sample(action_key, next_head)
-            critics["q"], q, q_targets = linear_q_step(config, state.critics["q"], tr, sampled,
+            critics["q"], q, q_targets = linear_q_step(cfg, state.carry["q"], tr, sampled,
                                                        num_actions, mask)
             metrics |= critic_metrics(q_targets, q, mask, "q")
-        if config.actor_weight == "q":
+        if cfg.actor_weight == "q":
             actor_weights = q
-        elif config.actor_weight == "advantage":
+        elif cfg.actor_weight == "advantage":
             actor_weights = q - values
         else:
             actor_weights = v_targets - values
         stepped = step(state.params, state.opt_state, tr, actor_weights, model_v_targets, mask)
-        metrics = {**trainer.episode_metrics(episodes), **stepped.aux, **metrics,
-                   "grad_norm": stepped.grad_norm}
-        return ActorCriticVariantState(stepped.params, stepped.opt_state, critics, env_state,
-                                       key), metrics
+        return stepped.params, stepped.opt_state, critics, {**stepped.metrics(), **metrics}
 
-    return trainer.Trainer(init, update, num_updates, steps_per_update,
-                           trainer.actor_critic_policy(model))
-
+    return learner.on_policy(env, env_params, model, tx, sampler, learn,
+                             num_updates=num_updates, learn_keys=1, init_carry=init_carry)

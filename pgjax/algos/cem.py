@@ -15,30 +15,24 @@ collapsing onto a lucky elite). The policy it reports is the mean μ.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 import pgjax
-from pgjax.algos import population, trainer
+from pgjax.algos import config, population, trainer
 
 
-@dataclasses.dataclass(frozen=True)
+@config.define()
 class CEMConfig(population.SearchConfig):
     """CEM settings on top of :class:`~pgjax.algos.population.SearchConfig`."""
 
-    elite_fraction: float = 0.2
-    initial_std: float = 1.0
-    smoothing: float = 0.0
-    noise_floor: float = 0.05
-
-    def __post_init__(self):
-        super().__post_init__()
-        trainer.check_fields(self, positive=("initial_std",), nonnegative=("noise_floor",))
-        trainer.check(0.0 < self.elite_fraction <= 1.0, self, "elite_fraction", "in (0, 1]")
-        trainer.check(0.0 <= self.smoothing < 1.0, self, "smoothing", "in [0, 1)")
+    elite_fraction: float = config.declare(0.2, config.open_interval(0, 1, closed_high=True))
+    initial_std: float = config.declare(1.0, config.positive)
+    smoothing: float = config.declare(0.0, config.Check(
+        lambda v: config.nonnegative(v) and v < 1, "in [0, 1)"))
+    noise_floor: float = config.declare(0.05, config.nonnegative)
 
 
 class CEMState(NamedTuple):

@@ -20,7 +20,6 @@ mesh's envs axis, each device simulating its share of the members.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -28,28 +27,25 @@ import jax.numpy as jnp
 import optax
 
 import pgjax
-from pgjax.algos import population, trainer
+from pgjax.algos import config, population, trainer
 from pgjax.estimators import derivative_free
 
 
-@dataclasses.dataclass(frozen=True)
+@config.define()
 class ESConfig(population.SearchConfig):
     """ES settings on top of :class:`~pgjax.algos.population.SearchConfig`."""
 
-    sigma: float = 0.1
-    learning_rate: float = 0.05
-    weight_decay: float = 0.0
-    antithetic: bool = True
-    fitness_shaping: str = "centered_ranks"
-    common_random_numbers: bool = True
+    sigma: float = config.declare(0.1, config.positive)
+    learning_rate: float = config.declare(0.05, config.positive)
+    weight_decay: float = config.declare(0.0, config.nonnegative)
+    antithetic: bool = config.declare(True, config.boolean)
+    fitness_shaping: str = config.declare("centered_ranks",
+                                          config.one_of(*derivative_free.FITNESS_SHAPINGS))
+    common_random_numbers: bool = config.declare(True, config.boolean)
 
-    def __post_init__(self):
-        super().__post_init__()
-        trainer.check_fields(self, positive=("sigma", "learning_rate"),
-                             nonnegative=("weight_decay",),
-                             choices={"fitness_shaping": derivative_free.FITNESS_SHAPINGS})
-        trainer.check(not self.antithetic or self.population_size % 2 == 0, self,
-                      "population_size", "even with antithetic pairs")
+    def validate(self):
+        config.require(not self.antithetic or self.population_size % 2 == 0, self,
+                       "population_size", "even with antithetic pairs")
 
 
 class ESState(NamedTuple):

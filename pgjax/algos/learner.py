@@ -1,15 +1,18 @@
-"""The one gradient step every loop takes: ∇L → the optimiser's update → new parameters.
+"""The learner every loop specialises: one gradient step, epochs of minibatches, and the
+on-policy skeleton collect → targets → loss → steps.
 
-    step = gradient_step(loss_fn, tx)
-    stepped = step(params, opt_state, batch)       # loss_fn(params, batch) -> (L, aux)
+    step = gradient_step(loss_fn, tx)              # loss_fn(params, *batch) -> (L, aux)
+    stepped = step(params, opt_state, *batch)
 
 ``stepped.params`` are ``optax.apply_updates(params, tx.update(∇L, opt_state, params))``,
 with the loss, its auxiliary outputs and the gradient's global norm beside them. ``at=``
 differentiates at other parameters than the ones updated: A3C's workers compute ∇L at
 parameters k updates old and the shared optimiser applies it to the current ones.
 :func:`shuffled_epochs` takes that step over epochs of shuffled minibatches (PPO's
-update, TRPO's critic fit); :func:`rollout_trainer` is the on-policy loop around it
-(collect a rollout → targets → steps) that PPO, A2C and TRPO specialise by their
+update, TRPO's critic fit). :func:`on_policy` is the loop around them: each update a
+:class:`~pgjax.algos.rollout.Sampler` collects a batch with the current policy, and the
+algorithm's ``learn`` turns it into targets, a loss and steps. PPO, A2C, A3C, TRPO,
+REINFORCE and the actor-critic family are each an ``on_policy`` learner with their own
 ``learn``.
 """
 
@@ -22,7 +25,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pgjax.algos import rollout, trainer
+from pgjax.algos import networks, rollout
+from pgjax.algos.trainer import Policy, Trainer
 
 
 class Stepped(NamedTuple):
@@ -31,6 +35,10 @@ class Stepped(NamedTuple):
     loss: jax.Array
     aux: Any  # loss_fn's auxiliary output
     grad_norm: jax.Array  # ‖∇L‖₂ over every parameter
+
+    def metrics(self) -> dict:
+        """The loss's auxiliary dict with the loss and the gradient norm."""
+        return {**(self.aux or {}), "loss": self.loss, "grad_norm": self.grad_norm}
 
 
 def gradient_step(loss_fn: Callable, tx: optax.GradientTransformation) -> Callable:
@@ -54,8 +62,7 @@ def shuffled_epochs(step: Callable, params, opt_state, batch, key, *, epochs: in
     ``step(params, opt_state, minibatch) -> Stepped``. `batch` is a pytree of ``[B, ...]``
     arrays, or with `per_env` of time-major ``[T, N, ...]`` arrays whose every minibatch
     holds T/M steps of each env (data-parallel over an envs mesh axis). Every epoch's
-    order is drawn before the epoch loop (drawn inside it, a hash and a sort in the loop
-    body, each update was slower on CPU: benchmarks/README.md, throughput).
+    order is drawn before the epoch loop, so the loop body holds no sort.
 
     Returns ``(params, opt_state, info)``: ``info`` holds the loss, the gradient norm and
     `step`'s auxiliary dict, each ``[epochs, num_minibatches]``.
@@ -79,9 +86,7 @@ def shuffled_epochs(step: Callable, params, opt_state, batch, key, *, epochs: in
 
     def minibatch_step(carry, minibatch):
         stepped = step(*carry, minibatch)
-        return (stepped.params, stepped.opt_state), {**(stepped.aux or {}),
-                                                     "loss": stepped.loss,
-                                                     "grad_norm": stepped.grad_norm}
+        return (stepped.params, stepped.opt_state), stepped.metrics()
 
     def epoch(carry, order):
         return jax.lax.scan(minibatch_step, carry,
@@ -92,25 +97,64 @@ def shuffled_epochs(step: Callable, params, opt_state, batch, key, *, epochs: in
     return params, opt_state, info
 
 
-def rollout_trainer(config, env, env_params, model, tx, learn: Callable, *,
-                    learn_key: bool = False, num_updates: int | None = None):
-    """The on-policy loop of PPO, A2C and TRPO: each update collects a rollout of
-    ``config.num_steps`` steps in ``config.num_envs`` environments with the current
-    policy, then ``learn(params, opt_state, transitions[, key]) -> (params, opt_state,
-    info)`` computes its targets and steps; the metrics are the completed episodes' and
-    `info`. The state is :class:`~pgjax.algos.trainer.ActorCriticState`.
+class LearnerState(NamedTuple):
+    """The state of an :func:`on_policy` loop."""
+
+    params: Any  # the ActorCritic's parameters, by role
+    opt_state: Any
+    env: Any  # the sampler's environments (None when each update starts fresh episodes)
+    carry: Any  # the algorithm's own state, () when it has none
+    key: jax.Array
+
+
+def episode_metrics(episodes: rollout.EpisodeStats) -> dict:
+    """Completed-episode metrics of one update (NaN returns when none completed)."""
+    return {
+        "episode_return": episodes.mean_return(),
+        "episode_length": episodes.mean_length(),
+        "episodes": episodes.count,
+    }
+
+
+def on_policy(env, env_params, model, tx: optax.GradientTransformation,
+              sampler: rollout.Sampler, learn: Callable, *, num_updates: int,
+              learn_keys: int = 0, init_carry: Callable = lambda params: (),
+              collect: Callable | None = None) -> Trainer:
+    """The on-policy loop: each update collects a batch with the current policy, then
+
+        learn(state, batch, *keys) -> (params, opt_state, carry, metrics)
+
+    computes the algorithm's targets, loss and steps (`learn_keys` fresh keys each
+    update). The metrics are the completed episodes' and `learn`'s. ``collect(state,
+    key) -> (state, batch, stats)`` replaces the sampler's own use of the current
+    parameters and environments (A3C's workers act with stale parameters).
     """
-    run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
+    example_obs = jnp.zeros((1,) + env.observation_space(env_params).shape, jnp.float32)
+
+    def collect_with_sampler(state: LearnerState, key):
+        env_state, batch, stats = sampler.collect(state.params, state.env, key)
+        return state._replace(env=env_state), batch, stats
+
+    collect = collect or collect_with_sampler
 
     def init(key):
-        return trainer.init_actor_critic(key, model, tx, env, env_params, config.num_envs)
+        net_key, env_key, key = jax.random.split(key, 3)
+        params = model.init(net_key, example_obs)
+        return LearnerState(params, tx.init(params), sampler.reset(env_key),
+                            init_carry(params), key)
 
-    def update(state: trainer.ActorCriticState):
-        key, rollout_key, *learn_keys = jax.random.split(state.key, 3 if learn_key else 2)
-        env_state, tr, episodes = run_rollout(state.params, state.env, rollout_key)
-        params, opt_state, info = learn(state.params, state.opt_state, tr, *learn_keys)
-        metrics = {**trainer.episode_metrics(episodes), **info}
-        return trainer.ActorCriticState(params, opt_state, env_state, key), metrics
+    def update(state: LearnerState):
+        key, collect_key, *keys = jax.random.split(state.key, 2 + learn_keys)
+        state, batch, stats = collect(state, collect_key)
+        params, opt_state, carry, info = learn(state, batch, *keys)
+        metrics = {**episode_metrics(stats), **info}
+        return LearnerState(params, opt_state, state.env, carry, key), metrics
 
-    return trainer.Trainer(init, update, num_updates or config.num_updates, config.batch_size,
-                           trainer.actor_critic_policy(model))
+    return Trainer(init, update, num_updates, sampler.steps_per_update,
+                   Policy(model, lambda state: state.params, has_critic=True))
+
+
+def log_prob_and_entropy(model, params, tr: rollout.Transition):
+    """``(head, V(s), log π(aₜ|sₜ), H[π(·|sₜ)])`` of `model` at `params` on a batch."""
+    head, value = model.apply(params, tr.obs)
+    return head, value, networks.log_prob(head, tr.action), networks.entropy(head)

@@ -5,12 +5,15 @@ is a :class:`Categorical` (logits) or :class:`DiagonalGaussian` (mean, log σ), 
 V(s) a ``[*batch]`` array. :func:`sample`, :func:`log_prob` and :func:`entropy` work on
 either head and are built on pgjax's finite-for-extreme-inputs distribution helpers.
 
-- :class:`MLPActorCritic`: two MLPs (the PureJaxRL / CleanRL layout), or one shared
-  torso with two heads; orthogonal initialisation with the usual gains (√2 hidden,
-  0.01 policy, 1 value).
-- :class:`LinearActorCritic`: the linear-feature policies — softmax over
-  φ(s, a)ᵀθ with φ(s, a) = e_a ⊗ [s, 1] (Silver, lecture 7), or a Gaussian with
-  μ(s) = φ(s)ᵀθ and a learned state-independent log σ — with a linear critic ψ(s)ᵀκ.
+- :class:`PolicyNet`: π(·|s) alone, an MLP (orthogonal initialisation, gains √2 hidden
+  and 0.01 at the head) or the linear-feature policies: softmax over φ(s, a)ᵀθ with
+  φ(s, a) = e_a ⊗ [s, 1], or a Gaussian with μ(s) = [s, 1]ᵀθ and a learned
+  state-independent log σ (Silver, UCL RL course (2015), lecture 7 "Policy Gradient").
+- :class:`ValueNet`: V(s), an MLP (gain 1 at the head) or linear, [s, 1]ᵀκ.
+- :class:`ActorCritic`: the two by role, its parameters ``{"policy": …, "value": …}``
+  (:class:`ActorCriticParams` splits and merges them), or with ``shared_torso`` one
+  torso under a policy head and a value head.
+- :class:`QNetwork`: Q(s, ·), one output per action.
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ def entropy(head: Head) -> jax.Array:
     return distributions.gaussian_entropy(head.log_std)
 
 
-_ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu}
+ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu}
 
 
 def flatten_observations(obs: jax.Array, obs_ndim: int) -> jax.Array:
@@ -70,118 +73,138 @@ def flatten_observations(obs: jax.Array, obs_ndim: int) -> jax.Array:
     return obs.reshape(obs.shape[:obs.ndim - obs_ndim] + (-1,))
 
 
+def with_bias(obs: jax.Array) -> jax.Array:
+    """The linear features [s, 1], ``[*batch, d + 1]``."""
+    return jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
+
+
 def observation_ndim(env, env_params) -> int:
     """The number of dims of one observation of `env`."""
     return len(env.observation_space(env_params).shape)
 
 
-def _dense(features: int, scale: float) -> nn.Dense:
-    return nn.Dense(
-        features, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros
-    )
+def dense(features: int, scale: float, name: str | None = None) -> nn.Dense:
+    """A dense layer with orthogonal weights of gain `scale` and zero biases."""
+    return nn.Dense(features, kernel_init=nn.initializers.orthogonal(scale),
+                    bias_init=nn.initializers.zeros, name=name)
 
 
-class _Torso(nn.Module):
+class MLP(nn.Module):
+    """The hidden layers: ``hidden`` widths, each dense (gain √2) then ``activation``."""
+
     hidden: Sequence[int]
     activation: str
 
     @nn.compact
     def __call__(self, x):
         for width in self.hidden:
-            x = _ACTIVATIONS[self.activation](_dense(width, np.sqrt(2))(x))
+            x = ACTIVATIONS[self.activation](dense(width, np.sqrt(2))(x))
         return x
 
 
-class _PolicyHead(nn.Module):
+class PolicyHead(nn.Module):
+    """Features -> a :class:`Categorical` or :class:`DiagonalGaussian` (state-free log σ)."""
+
     action_dim: int
     discrete: bool
+    scale: float = 0.01  # the output layer's gain: small, so π starts near uniform
 
     @nn.compact
     def __call__(self, x) -> Head:
-        out = _dense(self.action_dim, 0.01)(x)
-        if self.discrete:
-            return Categorical(out)
-        log_std = self.param("log_std", nn.initializers.zeros, (self.action_dim,))
-        return DiagonalGaussian(out, jnp.broadcast_to(log_std, out.shape))
+        return distribution(self, dense(self.action_dim, self.scale, name="out")(x),
+                            self.discrete)
 
 
-class MLPActorCritic(nn.Module):
-    """π(·|s) and V(s) from MLPs: separate networks, or one torso with two heads."""
+def distribution(module: nn.Module, out: jax.Array, discrete: bool) -> Head:
+    """The head of `out`: logits, or Gaussian means with `module`'s parameter log σ."""
+    if discrete:
+        return Categorical(out)
+    log_std = module.param("log_std", nn.initializers.zeros, out.shape[-1:])
+    return DiagonalGaussian(out, jnp.broadcast_to(log_std, out.shape))
+
+
+class PolicyNet(nn.Module):
+    """π(·|s): an MLP under a policy head, or linear in [s, 1] (θ starts at 0)."""
 
     action_dim: int
     discrete: bool
+    network: str = "mlp"
+    hidden: Sequence[int] = (64, 64)
+    activation: str = "tanh"
+    obs_ndim: int = 1
+
+    @nn.compact
+    def __call__(self, obs) -> Head:
+        obs = flatten_observations(obs, self.obs_ndim)
+        if self.network == "mlp":
+            features = MLP(self.hidden, self.activation, name="torso")(obs)
+            return PolicyHead(self.action_dim, self.discrete, name="head")(features)
+        phi = with_bias(obs)
+        theta = self.param("theta", nn.initializers.zeros, (phi.shape[-1], self.action_dim))
+        return distribution(self, phi @ theta, self.discrete)
+
+
+class ValueNet(nn.Module):
+    """V(s), ``[*batch]``: an MLP under a dense output of gain 1, or [s, 1]ᵀκ (κ from 0)."""
+
+    network: str = "mlp"
+    hidden: Sequence[int] = (64, 64)
+    activation: str = "tanh"
+    obs_ndim: int = 1
+
+    @nn.compact
+    def __call__(self, obs) -> jax.Array:
+        obs = flatten_observations(obs, self.obs_ndim)
+        if self.network == "mlp":
+            features = MLP(self.hidden, self.activation, name="torso")(obs)
+            return dense(1, 1.0, name="out")(features)[..., 0]
+        phi = with_bias(obs)
+        return phi @ self.param("kappa", nn.initializers.zeros, (phi.shape[-1],))
+
+
+class ActorCritic(nn.Module):
+    """``obs -> (π(·|s), V(s))`` with parameters by role, ``{"policy": …, "value": …}``;
+    with ``shared_torso`` (MLP only) ``{"torso": …, "policy": …, "value": …}``."""
+
+    action_dim: int
+    discrete: bool
+    network: str = "mlp"
     hidden: Sequence[int] = (64, 64)
     activation: str = "tanh"
     shared_torso: bool = False
-    obs_ndim: int = 1  # dims of one observation, flattened to a vector first
-
-    @nn.compact
-    def __call__(self, obs) -> tuple[Head, jax.Array]:
-        obs = flatten_observations(obs, self.obs_ndim)
-        if self.shared_torso:
-            features = _Torso(self.hidden, self.activation)(obs)
-            actor_features = critic_features = features
-        else:
-            actor_features = _Torso(self.hidden, self.activation, name="actor")(obs)
-            critic_features = _Torso(self.hidden, self.activation, name="critic")(obs)
-        head = _PolicyHead(self.action_dim, self.discrete)(actor_features)
-        value = _dense(1, 1.0)(critic_features)[..., 0]
-        return head, value
-
-
-class LinearActorCritic(nn.Module):
-    """The linear-feature policies (Silver, UCL RL course, lecture 7), with a linear critic.
-
-    Discrete: π(a|s) ∝ exp(φ(s, a)ᵀθ) with φ(s, a) = e_a ⊗ [s, 1], i.e. one weight
-    vector per action over the observation and a bias. Continuous: μ(s) = [s, 1]ᵀθ,
-    a ∼ N(μ(s), σ²) with a learned log σ. The critic is V(s) = [s, 1]ᵀκ.
-    """
-
-    action_dim: int
-    discrete: bool
     obs_ndim: int = 1
 
     @nn.compact
     def __call__(self, obs) -> tuple[Head, jax.Array]:
-        obs = flatten_observations(obs, self.obs_ndim)
-        phi = jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
-        theta = self.param("theta", nn.initializers.zeros, (phi.shape[-1], self.action_dim))
-        kappa = self.param("kappa", nn.initializers.zeros, (phi.shape[-1],))
-        out = phi @ theta
-        value = phi @ kappa
-        if self.discrete:
-            return Categorical(out), value
-        log_std = self.param("log_std", nn.initializers.zeros, (self.action_dim,))
-        return DiagonalGaussian(out, jnp.broadcast_to(log_std, out.shape)), value
-
-
-NETWORKS = {"mlp": MLPActorCritic, "linear": LinearActorCritic}
-
-# the top-level parameter names of the policy in the actor-critic modules above (the
-# "actor" torso and the policy head of MLPActorCritic; θ and log σ of LinearActorCritic):
-# everything else is the critic's
-_POLICY_ENTRIES = frozenset({"actor", "_PolicyHead_0", "theta", "log_std"})
+        if self.shared_torso and self.network == "mlp":
+            features = MLP(self.hidden, self.activation, name="torso")(
+                flatten_observations(obs, self.obs_ndim))
+            head = PolicyHead(self.action_dim, self.discrete, name="policy")(features)
+            return head, dense(1, 1.0, name="value")(features)[..., 0]
+        head = PolicyNet(self.action_dim, self.discrete, self.network, self.hidden,
+                         self.activation, self.obs_ndim, name="policy")(obs)
+        value = ValueNet(self.network, self.hidden, self.activation, self.obs_ndim,
+                         name="value")(obs)
+        return head, value
 
 
 class ActorCriticParams(NamedTuple):
-    """An actor-critic module's parameters by role: the policy's and the value's."""
+    """:class:`ActorCritic`'s parameters by role: the policy's and the value's."""
 
     policy: dict
     value: dict
 
+    @classmethod
+    def of(cls, params) -> ActorCriticParams:
+        """Split a separate-torso :class:`ActorCritic`'s parameter tree by role."""
+        inner = params["params"]
+        if "torso" in inner:
+            raise ValueError("ActorCriticParams.of: a shared torso belongs to policy and value")
+        return cls(inner["policy"], inner["value"])
+
     def merged(self) -> dict:
-        """The flax parameter tree the module applies."""
-        return {"params": {**self.policy, **self.value}}
-
-
-def split_actor_critic(params) -> ActorCriticParams:
-    """`params` of :class:`MLPActorCritic` (separate torsos) or :class:`LinearActorCritic`
-    by role. With a shared torso the torso belongs to both, so it cannot be split."""
-    inner = params["params"]
-    if "_Torso_0" in inner:
-        raise ValueError("split_actor_critic: a shared torso belongs to policy and value")
-    return ActorCriticParams({k: v for k, v in inner.items() if k in _POLICY_ENTRIES},
-                             {k: v for k, v in inner.items() if k not in _POLICY_ENTRIES})
+        """The flax parameter tree :class:`ActorCritic` applies."""
+        return {"params": {"policy": self.policy, "value": self.value}}
 
 
 class QNetwork(nn.Module):
@@ -194,44 +217,9 @@ class QNetwork(nn.Module):
 
     @nn.compact
     def __call__(self, obs) -> jax.Array:
-        obs = flatten_observations(obs, self.obs_ndim)
-        features = _Torso(self.hidden, self.activation)(obs)
-        return _dense(self.action_dim, 1.0)(features)
-
-
-class LinearPolicy(nn.Module):
-    """π(·|s) alone from linear features [s, 1]: softmax logits or a Gaussian mean."""
-
-    action_dim: int
-    discrete: bool
-    obs_ndim: int = 1
-
-    @nn.compact
-    def __call__(self, obs) -> Head:
-        obs = flatten_observations(obs, self.obs_ndim)
-        phi = jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
-        theta = self.param("theta", nn.initializers.zeros, (phi.shape[-1], self.action_dim))
-        out = phi @ theta
-        if self.discrete:
-            return Categorical(out)
-        log_std = self.param("log_std", nn.initializers.zeros, (self.action_dim,))
-        return DiagonalGaussian(out, jnp.broadcast_to(log_std, out.shape))
-
-
-class MLPPolicy(nn.Module):
-    """π(·|s) alone from an MLP (for derivative-free search, which needs no critic)."""
-
-    action_dim: int
-    discrete: bool
-    hidden: Sequence[int] = (16,)
-    activation: str = "tanh"
-    obs_ndim: int = 1
-
-    @nn.compact
-    def __call__(self, obs) -> Head:
-        obs = flatten_observations(obs, self.obs_ndim)
-        features = _Torso(self.hidden, self.activation)(obs)
-        return _PolicyHead(self.action_dim, self.discrete)(features)
+        features = MLP(self.hidden, self.activation, name="torso")(
+            flatten_observations(obs, self.obs_ndim))
+        return dense(self.action_dim, 1.0, name="out")(features)
 
 
 def action_space_of(env, env_params) -> tuple[int, bool]:
@@ -241,16 +229,6 @@ def action_space_of(env, env_params) -> tuple[int, bool]:
     return (space.n if discrete else int(np.prod(space.shape))), discrete
 
 
-def policy_for_env(env, env_params, network: str, hidden: Sequence[int] = (16,),
-                   activation: str = "tanh") -> nn.Module:
-    """A policy-only module (``"linear"`` or ``"mlp"``) for `env`'s action space."""
-    action_dim, discrete = action_space_of(env, env_params)
-    obs_ndim = observation_ndim(env, env_params)
-    if network == "linear":
-        return LinearPolicy(action_dim, discrete, obs_ndim)
-    return MLPPolicy(action_dim, discrete, tuple(hidden), activation, obs_ndim)
-
-
 def greedy(head: Head) -> jax.Array:
     """The most likely action: argmax of the logits, or the Gaussian mean."""
     if isinstance(head, Categorical):
@@ -258,13 +236,18 @@ def greedy(head: Head) -> jax.Array:
     return head.mean
 
 
-def for_env(env, env_params, config) -> nn.Module:
-    """The actor-critic `config` names (``network``, ``hidden``, ``activation``,
-    ``shared_torso``) for `env`'s action space: categorical for Discrete, Gaussian
-    for Box."""
+def policy_for_env(env, env_params, network: str = "mlp", hidden: Sequence[int] = (64, 64),
+                   activation: str = "tanh") -> PolicyNet:
+    """The :class:`PolicyNet` for `env`'s action space: categorical for Discrete,
+    Gaussian for Box."""
     action_dim, discrete = action_space_of(env, env_params)
-    obs_ndim = observation_ndim(env, env_params)
-    if config.network == "linear":
-        return LinearActorCritic(action_dim, discrete, obs_ndim)
-    return MLPActorCritic(action_dim, discrete, config.hidden, config.activation,
-                          config.shared_torso, obs_ndim)
+    return PolicyNet(action_dim, discrete, network, tuple(hidden), activation,
+                     observation_ndim(env, env_params))
+
+
+def for_env(env, env_params, config) -> ActorCritic:
+    """The :class:`ActorCritic` of `config`'s network part (``network``, ``hidden``,
+    ``activation``, ``shared_torso``) for `env`'s action space."""
+    action_dim, discrete = action_space_of(env, env_params)
+    return ActorCritic(action_dim, discrete, config.network, tuple(config.hidden),
+                       config.activation, config.shared_torso, observation_ndim(env, env_params))

@@ -43,7 +43,6 @@ et al. (2009) for expected SARSA.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any, NamedTuple
 
@@ -54,52 +53,36 @@ import optax
 from gymnax.environments import spaces
 
 import pgjax
-from pgjax.algos import learner, networks, replay, rollout, trainer
+from pgjax.algos import config, learner, networks, replay, rollout, trainer
 
 
-@dataclasses.dataclass(frozen=True)
-class OffPolicyACConfig(trainer.RolloutConfig):
+@config.define(total_timesteps=200_000, num_steps=4, learning_rate=3e-4, anneal_lr=False,
+               max_grad_norm=10.0)
+class OffPolicyACConfig(config.Rollout, config.Network, config.Optimiser):
     """Settings of the off-policy actor-critic (validated on creation).
 
     Each update takes ``num_envs × num_steps`` env steps, then ``gradient_steps``
     minibatch steps of ``minibatch_size`` transitions from a buffer of the newest
-    ``buffer_size``.
+    ``buffer_size``. The optimiser part is the actor's; the critic's Adam has its own
+    ``critic_learning_rate`` and the same clipping.
     """
 
-    total_timesteps: int = 200_000
-    num_envs: int = 4
-    num_steps: int = 4
-    buffer_size: int = 50_000
-    learning_starts: int = 1_000
-    gradient_steps: int = 4
-    minibatch_size: int = 128
-    learning_rate: float = 3e-4  # the actor's
-    critic_learning_rate: float = 1e-3
-    gamma: float = 0.99
-    tau: float = 0.01  # Polyak step of the target network
-    ent_coef: float = 0.0
-    max_grad_norm: float = 10.0
-    actor_update: str = "expected"  # "expected" (all actions) or "importance"
-    max_ratio: float = 10.0  # ρ_max of actor_update="importance"
-    hidden: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
+    buffer_size: int = config.declare(50_000, config.positive_int)
+    learning_starts: int = config.declare(1_000, config.nonnegative_int)
+    gradient_steps: int = config.declare(4, config.positive_int)
+    minibatch_size: int = config.declare(128, config.positive_int)
+    critic_learning_rate: float = config.declare(1e-3, config.positive)
+    gamma: float = config.declare(0.99, config.unit_interval)
+    tau: float = config.declare(0.01, config.unit_interval)  # Polyak step of the target net
+    ent_coef: float = config.declare(0.0, config.nonnegative)
+    actor_update: str = config.declare("expected", config.one_of("expected", "importance"))
+    max_ratio: float = config.declare(10.0, config.positive)  # ρ_max of "importance"
 
-    def __post_init__(self):
-        super().__post_init__()
-        trainer.check_fields(
-            self,
-            positive_ints=("buffer_size", "gradient_steps", "minibatch_size"),
-            unit_interval=("gamma", "tau"),
-            positive=("learning_rate", "critic_learning_rate", "max_grad_norm", "max_ratio"),
-            nonnegative=("ent_coef",),
-            choices={"actor_update": ("expected", "importance"),
-                     "activation": ("tanh", "relu")},
-        )
-        trainer.check(isinstance(self.learning_starts, int)
-                      and 0 <= self.learning_starts <= self.buffer_size, self,
-                      "learning_starts", f"an int in [0, buffer_size = {self.buffer_size}]")
-        trainer.check(self.buffer_size >= self.batch_size, self, "buffer_size",
-                      f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+    def validate(self):
+        config.require(self.learning_starts <= self.buffer_size, self, "learning_starts",
+                       f"an int in [0, buffer_size = {self.buffer_size}]")
+        config.require(self.buffer_size >= self.batch_size, self, "buffer_size",
+                       f"at least one rollout, num_envs × num_steps = {self.batch_size}")
 
 
 class ReplayTransition(NamedTuple):
@@ -159,24 +142,24 @@ def make_collect(env, env_params, actor: nn.Module, num_steps: int):
     return collect
 
 
-def make_train(config: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
+def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for the off-policy actor-critic on `env`."""
     space = env.action_space(env_params)
     if not isinstance(space, spaces.Discrete):
         raise ValueError("offpolicy_ac supports discrete action spaces only (the critic has "
                          f"one output per action), got {type(space).__name__}")
-    obs_ndim = networks.observation_ndim(env, env_params)
-    actor = networks.MLPPolicy(space.n, True, config.hidden, config.activation, obs_ndim)
-    critic = networks.QNetwork(space.n, config.hidden, config.activation, obs_ndim)
-    actor_tx = trainer.optimizer(config.learning_rate, config.max_grad_norm)
-    critic_tx = trainer.optimizer(config.critic_learning_rate, config.max_grad_norm)
-    collect = make_collect(env, env_params, actor, config.num_steps)
+    actor = networks.policy_for_env(env, env_params, cfg.network, cfg.hidden, cfg.activation)
+    critic = networks.QNetwork(space.n, tuple(cfg.hidden), cfg.activation,
+                               networks.observation_ndim(env, env_params))
+    actor_tx = cfg.optimiser(cfg.num_updates * cfg.gradient_steps)
+    critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
+    collect = make_collect(env, env_params, actor, cfg.num_steps)
 
     def critic_loss(critic_params, target_params, actor_params, batch: ReplayTransition):
         next_logits = actor.apply(actor_params, batch.next_obs).logits
         next_q = critic.apply(target_params, batch.next_obs)
         targets = expected_sarsa_targets(batch.reward, batch.terminated, next_logits, next_q,
-                                         config.gamma)
+                                         cfg.gamma)
         q = critic.apply(critic_params, batch.obs)
         q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
         return pgjax.value_loss(q_taken, targets), jnp.mean(q_taken)
@@ -186,28 +169,28 @@ def make_train(config: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
         q = jax.lax.stop_gradient(critic.apply(critic_params, batch.obs))
         probs = jax.nn.softmax(head.logits)
         entropy = jnp.mean(networks.entropy(head))
-        if config.actor_update == "expected":
+        if cfg.actor_update == "expected":
             policy_loss = -jnp.mean(jnp.sum(probs * q, axis=-1))
         else:
             log_probs = networks.log_prob(head, batch.action)
             ratios = pgjax.truncated_ratios(log_probs, batch.log_prob,
-                                            rho_bar=config.max_ratio).rhos
+                                            rho_bar=cfg.max_ratio).rhos
             q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
             advantages = q_taken - jnp.sum(jax.lax.stop_gradient(probs) * q, axis=-1)
             policy_loss = pgjax.policy_gradient_loss(log_probs, ratios * advantages)
-        return policy_loss - config.ent_coef * entropy, (policy_loss, entropy)
+        return policy_loss - cfg.ent_coef * entropy, (policy_loss, entropy)
 
     critic_step = learner.gradient_step(critic_loss, critic_tx)
     actor_step = learner.gradient_step(actor_loss, actor_tx)
 
     def gradient_step(carry, key):
         actor_params, critic_params, target_params, actor_opt, critic_opt, buffer = carry
-        batch = replay.sample(buffer, key, config.minibatch_size)
+        batch = replay.sample(buffer, key, cfg.minibatch_size)
         critic_stepped = critic_step(critic_params, critic_opt, target_params, actor_params,
                                      batch)
         critic_params, critic_opt = critic_stepped.params, critic_stepped.opt_state
         actor_stepped = actor_step(actor_params, actor_opt, critic_params, batch)
-        target_params = optax.incremental_update(critic_params, target_params, config.tau)
+        target_params = optax.incremental_update(critic_params, target_params, cfg.tau)
         policy_loss, entropy = actor_stepped.aux
         metrics = {"policy_loss": policy_loss, "value_loss": critic_stepped.loss,
                    "entropy": entropy, "q_mean": critic_stepped.aux,
@@ -220,7 +203,7 @@ def make_train(config: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
                     "critic_grad_norm")
 
     def learn(carry, key):
-        keys = jax.random.split(key, config.gradient_steps)
+        keys = jax.random.split(key, cfg.gradient_steps)
         carry, metrics = jax.lax.scan(gradient_step, carry, keys)
         return carry, jax.tree.map(jnp.mean, metrics)
 
@@ -229,7 +212,7 @@ def make_train(config: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
 
     def init(key):
         actor_key, critic_key, env_key, key = jax.random.split(key, 4)
-        env_state = rollout.reset(env_key, env, env_params, config.num_envs)
+        env_state = rollout.reset(env_key, env, env_params, cfg.num_envs)
         actor_params = actor.init(actor_key, env_state.obs)
         critic_params = critic.init(critic_key, env_state.obs)
         obs = env_state.obs[0]
@@ -237,7 +220,7 @@ def make_train(config: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
                                    jnp.float32(0), obs, jnp.float32(0))
         return OffPolicyACState(actor_params, critic_params, critic_params,
                                 actor_tx.init(actor_params), critic_tx.init(critic_params),
-                                replay.init(example, config.buffer_size), env_state, key)
+                                replay.init(example, cfg.buffer_size), env_state, key)
 
     def update(state: OffPolicyACState):
         key, collect_key, learn_key = jax.random.split(state.key, 3)
@@ -245,12 +228,12 @@ def make_train(config: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
         buffer = replay.add(state.buffer, transitions)
         carry = (state.actor_params, state.critic_params, state.target_critic_params,
                  state.actor_opt_state, state.critic_opt_state, buffer)
-        carry, metrics = jax.lax.cond(buffer.size >= config.learning_starts, learn, warm_up,
+        carry, metrics = jax.lax.cond(buffer.size >= cfg.learning_starts, learn, warm_up,
                                       carry, learn_key)
-        metrics = {**trainer.episode_metrics(episodes), **metrics,
+        metrics = {**learner.episode_metrics(episodes), **metrics,
                    "buffer_size": buffer.size}
         return OffPolicyACState(*carry, env_state, key), metrics
 
-    return trainer.Trainer(init, update, config.num_updates, config.batch_size,
+    return trainer.Trainer(init, update, cfg.num_updates, cfg.batch_size,
                            trainer.Policy(actor, lambda state: state.actor_params,
                                           has_critic=False))

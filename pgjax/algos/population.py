@@ -18,7 +18,6 @@ own key.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -26,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from pgjax.algos import networks, rollout, sharding, trainer
+from pgjax.algos import config, networks, rollout, sharding
 
 
 class Returns(NamedTuple):
@@ -101,8 +100,8 @@ def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: i
     return evaluate
 
 
-@dataclasses.dataclass(frozen=True)
-class SearchConfig:
+@config.define(network="linear", hidden=(16,))
+class SearchConfig(config.Network):
     """What the derivative-free loops share: the population, its episodes, the policy.
 
     One generation simulates ``population_size × num_episodes × T`` env steps (T the
@@ -110,23 +109,11 @@ class SearchConfig:
     the current policy itself, which the metrics report.
     """
 
-    total_timesteps: int = 3_200_000
-    population_size: int = 64
-    num_episodes: int = 1
-    max_episode_steps: int | None = None
-    network: str = "linear"
-    hidden: tuple[int, ...] = (16,)
-    activation: str = "tanh"
-    deterministic: bool = True
-
-    def __post_init__(self):
-        trainer.check_fields(self, positive_ints=("total_timesteps", "population_size",
-                                                  "num_episodes"),
-                             choices={"network": ("linear", "mlp"),
-                                      "activation": ("tanh", "relu")})
-        trainer.check(self.max_episode_steps is None or (
-            isinstance(self.max_episode_steps, int) and self.max_episode_steps >= 1),
-            self, "max_episode_steps", "None or a positive int")
+    total_timesteps: int = config.declare(3_200_000, config.positive_int)
+    population_size: int = config.declare(64, config.positive_int)
+    num_episodes: int = config.declare(1, config.positive_int)
+    max_episode_steps: int | None = config.declare(None, config.optional(config.positive_int))
+    deterministic: bool = config.declare(True, config.boolean)
 
 
 class SearchProblem(NamedTuple):

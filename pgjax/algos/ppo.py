@@ -27,84 +27,75 @@ XLA gather the whole rollout onto every device and repeat the update there.
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 
 import pgjax
-from pgjax.algos import learner, networks, trainer
+from pgjax.algos import config, learner, networks, rollout
 
 
-@dataclasses.dataclass(frozen=True)
-class PPOConfig(trainer.ActorCriticConfig):
-    """PPO's settings; the shared ones (and their defaults, PureJaxRL's CartPole
-    configuration) are those of :class:`~pgjax.algos.trainer.ActorCriticConfig`."""
+@config.define()
+class PPOConfig(config.Rollout, config.ActorCriticNetwork, config.Optimiser,
+                config.Discounting, config.LossWeights):
+    """PPO's settings; the defaults of every part are PureJaxRL's CartPole configuration."""
 
-    update_epochs: int = 4
-    num_minibatches: int = 4
-    clip_eps: float = 0.2
-    clip_value: bool = True
-    shuffle: str = "batch"
+    update_epochs: int = config.declare(4, config.positive_int)
+    num_minibatches: int = config.declare(4, config.positive_int)
+    clip_eps: float = config.declare(0.2, config.positive)
+    clip_value: bool = config.declare(True, config.boolean)
+    shuffle: str = config.declare("batch", config.one_of("batch", "per_env"))
 
-    def __post_init__(self):
-        super().__post_init__()
-        trainer.check_fields(self, positive_ints=("update_epochs", "num_minibatches"),
-                             positive=("clip_eps",),
-                             choices={"shuffle": ("batch", "per_env")})
-        trainer.check(self.batch_size % self.num_minibatches == 0, self, "num_minibatches",
-                      f"a divisor of num_envs × num_steps = {self.batch_size}")
+    def validate(self):
+        config.require(self.batch_size % self.num_minibatches == 0, self, "num_minibatches",
+                       f"a divisor of num_envs × num_steps = {self.batch_size}")
         if self.shuffle == "per_env":
-            trainer.check(self.num_steps % self.num_minibatches == 0, self,
-                          "num_minibatches",
-                          f"a divisor of num_steps = {self.num_steps} with shuffle='per_env'")
+            config.require(self.num_steps % self.num_minibatches == 0, self, "num_minibatches",
+                           f"a divisor of num_steps = {self.num_steps} with shuffle='per_env'")
 
 
+def loss(model, cfg: PPOConfig, params, batch: dict):
+    """L = L_clip + c_v · L_V − c_H · H on one minibatch: ``(loss, info)``."""
+    head, value = model.apply(params, batch["obs"])
+    log_probs = networks.log_prob(head, batch["action"])
+    advantages = batch["advantage"]
+    if cfg.normalize_advantages:
+        advantages = pgjax.normalize_advantages(advantages)
+    policy_loss = pgjax.ppo_clip_loss(log_probs, batch["log_prob"], advantages,
+                                      clip_epsilon=cfg.clip_eps)
+    v_loss = pgjax.value_loss(value, batch["target"],
+                              old_values=batch["value"] if cfg.clip_value else None,
+                              clip_epsilon=cfg.clip_eps if cfg.clip_value else None)
+    entropy = jnp.mean(networks.entropy(head))
+    total = policy_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
+    return total, {
+        "policy_loss": policy_loss,
+        "value_loss": v_loss,
+        "entropy": entropy,
+        "approx_kl": pgjax.approx_kl(log_probs, batch["log_prob"]),
+        "clip_fraction": pgjax.clip_fraction(log_probs, batch["log_prob"],
+                                             clip_epsilon=cfg.clip_eps),
+    }
 
-def make_train(config: PPOConfig, env, env_params) -> trainer.Trainer:
+
+def make_train(cfg: PPOConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for PPO on `env`."""
-    model = networks.for_env(env, env_params, config)
-    num_updates = config.num_updates
-    minibatch_steps = num_updates * config.update_epochs * config.num_minibatches
-    lr = trainer.learning_rate(config, minibatch_steps)
-    tx = trainer.optimizer(lr, config.max_grad_norm)
+    model = networks.for_env(env, env_params, cfg)
+    tx = cfg.optimiser(cfg.num_updates * cfg.update_epochs * cfg.num_minibatches)
+    step = learner.gradient_step(lambda params, batch: loss(model, cfg, params, batch), tx)
 
-    def loss_fn(params, batch):
-        head, value = model.apply(params, batch["obs"])
-        log_probs = networks.log_prob(head, batch["action"])
-        advantages = batch["advantage"]
-        if config.normalize_advantages:
-            advantages = pgjax.normalize_advantages(advantages)
-        policy_loss = pgjax.ppo_clip_loss(log_probs, batch["log_prob"], advantages,
-                                          clip_epsilon=config.clip_eps)
-        v_loss = pgjax.value_loss(
-            value, batch["target"],
-            old_values=batch["value"] if config.clip_value else None,
-            clip_epsilon=config.clip_eps if config.clip_value else None,
-        )
-        entropy = jnp.mean(networks.entropy(head))
-        loss = policy_loss + config.vf_coef * v_loss - config.ent_coef * entropy
-        return loss, {
-            "policy_loss": policy_loss,
-            "value_loss": v_loss,
-            "entropy": entropy,
-            "approx_kl": pgjax.approx_kl(log_probs, batch["log_prob"]),
-            "clip_fraction": pgjax.clip_fraction(log_probs, batch["log_prob"],
-                                                 clip_epsilon=config.clip_eps),
-        }
-
-    step = learner.gradient_step(loss_fn, tx)
-
-    def learn(params, opt_state, tr, epoch_key):
+    def learn(state: learner.LearnerState, batch: rollout.Batch, epoch_key):
+        tr = batch.transitions
         advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
-                               config.gamma, config.gae_lambda)
-        batch = {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob,
-                 "value": tr.value, "advantage": advantages, "target": advantages + tr.value}
-        if config.shuffle == "batch":
-            batch = jax.tree.map(lambda x: x.reshape((config.batch_size,) + x.shape[2:]), batch)
+                               cfg.gamma, cfg.gae_lambda)
+        data = {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob,
+                "value": tr.value, "advantage": advantages, "target": advantages + tr.value}
+        if cfg.shuffle == "batch":
+            data = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), data)
         params, opt_state, info = learner.shuffled_epochs(
-            step, params, opt_state, batch, epoch_key, epochs=config.update_epochs,
-            num_minibatches=config.num_minibatches, per_env=config.shuffle == "per_env")
-        return params, opt_state, jax.tree.map(jnp.mean, info)
+            step, state.params, state.opt_state, data, epoch_key, epochs=cfg.update_epochs,
+            num_minibatches=cfg.num_minibatches, per_env=cfg.shuffle == "per_env")
+        return params, opt_state, state.carry, jax.tree.map(jnp.mean, info)
 
-    return learner.rollout_trainer(config, env, env_params, model, tx, learn, learn_key=True)
+    sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
+    return learner.on_policy(env, env_params, model, tx, sampler, learn,
+                             num_updates=cfg.num_updates, learn_keys=1)

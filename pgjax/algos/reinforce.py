@@ -42,73 +42,30 @@ LinearFeatureBaseline).
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, NamedTuple
-
 import jax
 import jax.numpy as jnp
 
 import pgjax
-from pgjax.algos import learner, networks, rollout, trainer
+from pgjax.algos import config, learner, networks, rollout
 
 RETURNS = ("reward_to_go", "episode")
 BASELINES = ("none", "mean", "learned", "least_squares")
 
 
-@dataclasses.dataclass(frozen=True)
-class ReinforceConfig:
-    """REINFORCE's settings (see the module docstring); validated on creation.
+@config.define(learning_rate=3e-3, anneal_lr=False, max_grad_norm=None,
+               normalize_advantages=False, ent_coef=0.0)
+class ReinforceConfig(config.Episodes, config.ActorCriticNetwork, config.Optimiser,
+                      config.LossWeights):
+    """REINFORCE's settings (see the module docstring): 8 whole episodes an update, Adam
+    at 3e-3, reward-to-go, the learned baseline, no clipping. The rollout length is the
+    env's time limit (capped by ``max_episode_steps``), so :func:`make_train` checks the
+    budget once the env is known."""
 
-    The defaults (8 episodes an update, Adam at 3e-3, reward-to-go, learned baseline, no
-    clipping) are those of ``benchmarks/reinforce.py`` on CartPole-v1.
-
-    Not an :class:`~pgjax.algos.trainer.ActorCriticConfig`: the rollout length is the
-    env's time limit (capped by ``max_episode_steps``), not a ``num_steps`` field, so the
-    batch size is known only with the env; :func:`make_train` checks ``total_timesteps``.
-    """
-
-    total_timesteps: int = 500_000
-    num_envs: int = 8  # episodes per update
-    max_episode_steps: int | None = None  # None: the env's time limit
-    learning_rate: float = 3e-3
-    anneal_lr: bool = False
-    gamma: float = 0.99
-    returns: str = "reward_to_go"
-    discount_weighting: bool = False
-    baseline: str = "learned"
-    ridge: float = 1e-3  # λ of the least-squares baseline
-    normalize_advantages: bool = False
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float | None = None
-    network: str = "mlp"
-    hidden: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    shared_torso: bool = False
-
-    def __post_init__(self):
-        trainer.check_fields(
-            self,
-            positive_ints=("total_timesteps", "num_envs"),
-            unit_interval=("gamma",),
-            positive=("learning_rate",),
-            nonnegative=("ent_coef", "vf_coef", "ridge"),
-            choices={"returns": RETURNS, "baseline": BASELINES,
-                     "network": tuple(networks.NETWORKS), "activation": ("tanh", "relu")},
-        )
-        if self.max_episode_steps is not None:
-            trainer.check_fields(self, positive_ints=("max_episode_steps",))
-        if self.max_grad_norm is not None:
-            trainer.check_fields(self, positive=("max_grad_norm",))
-
-
-class ReinforceState(NamedTuple):
-    """The training state: no env state, every update starts fresh episodes."""
-
-    params: Any
-    opt_state: Any
-    baseline_weights: jax.Array  # w of the least-squares baseline (unused otherwise)
-    key: jax.Array
+    gamma: float = config.declare(0.99, config.unit_interval)
+    returns: str = config.declare("reward_to_go", config.one_of(*RETURNS))
+    discount_weighting: bool = config.declare(False, config.boolean)
+    baseline: str = config.declare("learned", config.one_of(*BASELINES))
+    ridge: float = config.declare(1e-3, config.nonnegative)  # λ of the least-squares baseline
 
 
 def baseline_features(obs: jax.Array) -> jax.Array:
@@ -150,72 +107,61 @@ def policy_weights(config: ReinforceConfig, tr: rollout.Transition, mask, advant
     return weights
 
 
-def make_loss(config: ReinforceConfig, model):
-    """``loss(params, transitions, mask, weights, returns) -> (loss, info)``.
-
-    `weights` are the policy term's Ψₜ (advantages, times γᵗ when asked); `returns` the
-    critic's targets, used only with ``baseline="learned"``. Every mean is over `mask`.
-    """
-
-    def loss_fn(params, tr: rollout.Transition, mask, weights, returns):
-        head, value = model.apply(params, tr.obs)
-        log_probs = networks.log_prob(head, tr.action)
-        policy_loss = pgjax.policy_gradient_loss(log_probs, weights, mask)
-        entropy = pgjax.masked_mean(networks.entropy(head), mask)
-        loss = policy_loss - config.ent_coef * entropy
-        info = {"policy_loss": policy_loss, "entropy": entropy}
-        if config.baseline == "learned":
-            info["value_loss"] = pgjax.value_loss(value, returns, mask)
-            loss = loss + config.vf_coef * info["value_loss"]
-        return loss, info
-
-    return loss_fn
+def baseline_of(cfg: ReinforceConfig, tr: rollout.Transition, mask, returns, weights):
+    """``(b, w')``: the baseline of every step, and the least-squares weights refitted to
+    this batch (the incoming `weights` for the other baselines)."""
+    if cfg.baseline == "least_squares":
+        features = baseline_features(tr.obs)
+        return features @ weights, fit_least_squares_baseline(features, returns, mask,
+                                                              cfg.ridge)
+    if cfg.baseline == "learned":
+        return tr.value, weights  # V(sₜ) of the current parameters, a constant here
+    if cfg.baseline == "mean":
+        return pgjax.mean_baseline(returns, mask), weights
+    return jnp.zeros_like(returns), weights
 
 
-def make_train(config: ReinforceConfig, env, env_params) -> trainer.Trainer:
+def loss(model, cfg: ReinforceConfig, params, tr: rollout.Transition, mask, weights, returns):
+    """−mean over `mask` of Ψₜ log π(aₜ|sₜ) − c_H · H (+ c_v · L_V with the learned
+    baseline, regressed on `returns`): ``(loss, info)``."""
+    head, value = model.apply(params, tr.obs)
+    log_probs = networks.log_prob(head, tr.action)
+    policy_loss = pgjax.policy_gradient_loss(log_probs, weights, mask)
+    entropy = pgjax.masked_mean(networks.entropy(head), mask)
+    total = policy_loss - cfg.ent_coef * entropy
+    info = {"policy_loss": policy_loss, "entropy": entropy}
+    if cfg.baseline == "learned":
+        info["value_loss"] = pgjax.value_loss(value, returns, mask)
+        total = total + cfg.vf_coef * info["value_loss"]
+    return total, info
+
+
+def make_train(cfg: ReinforceConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for REINFORCE / vanilla PG on `env`."""
-    num_steps = rollout.max_episode_steps(env_params, config.max_episode_steps)
-    batch_size = config.num_envs * num_steps
-    trainer.check(config.total_timesteps >= batch_size, config, "total_timesteps",
-                  f"at least one batch of episodes, num_envs × rollout length = {batch_size}")
-    num_updates = config.total_timesteps // batch_size
-    model = networks.for_env(env, env_params, config)
-    lr = trainer.learning_rate(config, num_updates)
-    tx = trainer.optimizer(lr, config.max_grad_norm)
-    run_episodes = rollout.make_episode_rollout(env, env_params, model.apply, config.num_envs,
-                                                num_steps)
-    step = learner.gradient_step(make_loss(config, model), tx)
-    num_features = baseline_features(jnp.zeros((1, 1) + env.observation_space(env_params).shape)
-                                     ).shape[-1]
+    num_steps = rollout.max_episode_steps(env_params, cfg.max_episode_steps)
+    batch_size = cfg.num_envs * num_steps
+    config.require(cfg.total_timesteps >= batch_size, cfg, "total_timesteps",
+                   f"at least one batch of episodes, num_envs × rollout length = {batch_size}")
+    num_updates = cfg.total_timesteps // batch_size
+    model = networks.for_env(env, env_params, cfg)
+    tx = cfg.optimiser(num_updates)
+    step = learner.gradient_step(lambda params, *batch: loss(model, cfg, params, *batch), tx)
+    obs_shape = env.observation_space(env_params).shape
+    num_features = baseline_features(jnp.zeros((1, 1) + obs_shape)).shape[-1]
 
-    def init(key):
-        state = trainer.init_actor_critic(key, model, tx, env, env_params, config.num_envs)
-        return ReinforceState(state.params, state.opt_state, jnp.zeros(num_features), state.key)
-
-    def update(state: ReinforceState):
-        key, rollout_key = jax.random.split(state.key)
-        batch = run_episodes(state.params, rollout_key)
+    def learn(state: learner.LearnerState, batch: rollout.Batch):
         tr, mask = batch.transitions, batch.mask
-        returns = returns_of(config, tr)
-        baseline_weights = state.baseline_weights
-        if config.baseline == "least_squares":
-            features = baseline_features(tr.obs)
-            baseline = features @ state.baseline_weights
-            baseline_weights = fit_least_squares_baseline(features, returns, mask, config.ridge)
-        elif config.baseline == "learned":
-            baseline = tr.value  # V(sₜ) of the current parameters, a constant here
-        elif config.baseline == "mean":
-            baseline = pgjax.mean_baseline(returns, mask)
-        else:
-            baseline = jnp.zeros_like(returns)
+        returns = returns_of(cfg, tr)
+        baseline, baseline_weights = baseline_of(cfg, tr, mask, returns, state.carry)
         advantages = returns - baseline
-        weights = policy_weights(config, tr, mask, advantages)
+        weights = policy_weights(cfg, tr, mask, advantages)
         stepped = step(state.params, state.opt_state, tr, mask, weights, returns)
-        metrics = {**trainer.episode_metrics(batch.stats), **stepped.aux, "loss": stepped.loss,
+        metrics = {**stepped.metrics(),
                    "baseline_mse": pgjax.masked_mean(jnp.square(advantages), mask),
-                   "grad_norm": stepped.grad_norm,
                    "transitions": jnp.sum(mask).astype(jnp.float32)}
-        return ReinforceState(stepped.params, stepped.opt_state, baseline_weights, key), metrics
+        return stepped.params, stepped.opt_state, baseline_weights, metrics
 
-    return trainer.Trainer(init, update, num_updates, batch_size,
-                           trainer.actor_critic_policy(model))
+    sampler = rollout.episodes(env, env_params, model.apply, cfg.num_envs, num_steps)
+    return learner.on_policy(env, env_params, model, tx, sampler, learn,
+                             num_updates=num_updates,
+                             init_carry=lambda params: jnp.zeros(num_features))

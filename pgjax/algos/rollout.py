@@ -147,12 +147,11 @@ def first_episode_mask(terminated: jax.Array, truncated: jax.Array) -> jax.Array
     return ended_before == 0
 
 
-class EpisodeBatch(NamedTuple):
-    """One whole episode per environment, time-major ``[T, N]``; ``mask`` marks its steps."""
+class Batch(NamedTuple):
+    """What a sampler collected for one update, time-major ``[T, N]``."""
 
     transitions: Transition
-    mask: jax.Array  # [T, N] bool: the step belongs to the env's first (whole) episode
-    stats: EpisodeStats
+    mask: jax.Array | None  # [T, N] bool: the steps that belong to the batch; None: all
 
 
 def max_episode_steps(env_params, limit: int | None = None) -> int:
@@ -163,8 +162,8 @@ def max_episode_steps(env_params, limit: int | None = None) -> int:
 
 def make_episode_rollout(
     env, env_params, apply_fn: Callable, num_envs: int, num_steps: int
-) -> Callable[[Any, jax.Array], EpisodeBatch]:
-    """``rollout(params, key) -> EpisodeBatch``: `num_envs` fresh episodes, run whole.
+) -> Callable[[Any, jax.Array], tuple[Batch, EpisodeStats]]:
+    """``rollout(params, key) -> (batch, episode_stats)``: `num_envs` fresh episodes, whole.
 
     Each environment is reset and stepped `num_steps` times (normally the time limit,
     :func:`max_episode_steps`, so every episode ends inside: terminated, or truncated
@@ -173,11 +172,11 @@ def make_episode_rollout(
     truncation. This is the Monte-Carlo sampler of REINFORCE: returns of whole episodes,
     no bootstrap needed, no selection bias toward short episodes (every env contributes
     exactly one episode, however long). The cost is the steps after an episode ends,
-    simulated and masked out; ``stats`` counts the kept episodes only.
+    simulated and masked out; the stats count the kept episodes only.
     """
     run = make_rollout(env, env_params, apply_fn, num_steps)
 
-    def rollout(params, key: jax.Array) -> EpisodeBatch:
+    def rollout(params, key: jax.Array) -> tuple[Batch, EpisodeStats]:
         reset_key, rollout_key = jax.random.split(key)
         start = reset(reset_key, env, env_params, num_envs)
         _, tr, _ = run(params, start, rollout_key)
@@ -189,6 +188,39 @@ def make_episode_rollout(
             length_sum=jnp.sum(mask).astype(jnp.float32),
             count=jnp.sum(ended).astype(jnp.float32),
         )
-        return EpisodeBatch(tr, mask, stats)
+        return Batch(tr, mask), stats
 
     return rollout
+
+
+class Sampler(NamedTuple):
+    """How an on-policy loop gets its data: ``reset(key) -> env_state`` once, then each
+    update ``collect(params, env_state, key) -> (env_state, batch, episode_stats)``."""
+
+    reset: Callable[[jax.Array], Any]
+    collect: Callable[[Any, Any, jax.Array], tuple[Any, Batch, EpisodeStats]]
+    steps_per_update: int  # the env steps one collect simulates
+
+
+def continuing(env, env_params, apply_fn: Callable, num_envs: int, num_steps: int) -> Sampler:
+    """``num_steps`` steps of ``num_envs`` environments that keep running between updates."""
+    run = make_rollout(env, env_params, apply_fn, num_steps)
+
+    def collect(params, env_state: EnvState, key):
+        env_state, tr, stats = run(params, env_state, key)
+        return env_state, Batch(tr, None), stats
+
+    return Sampler(lambda key: reset(key, env, env_params, num_envs), collect,
+                   num_envs * num_steps)
+
+
+def episodes(env, env_params, apply_fn: Callable, num_envs: int, num_steps: int) -> Sampler:
+    """``num_envs`` fresh whole episodes per update (:func:`make_episode_rollout`); no env
+    state is kept between updates."""
+    run = make_episode_rollout(env, env_params, apply_fn, num_envs, num_steps)
+
+    def collect(params, env_state: None, key):
+        batch, stats = run(params, key)
+        return None, batch, stats
+
+    return Sampler(lambda key: None, collect, num_envs * num_steps)

@@ -14,9 +14,10 @@ search that accepts the first candidate with KL ≤ δ and L(θ') > L(θ). The c
 is then fitted by ``value_epochs`` Adam epochs of ½(V_φ(sₜ) − (Âₜ + V(sₜ)))² over
 ``value_minibatches`` shuffled minibatches.
 
-Policy and critic live in one flax parameter tree (separate torsos): the TRPO step sees
-only the policy's part (:func:`pgjax.algos.networks.split_actor_critic`), and the
-critic's Adam is an ``optax.multi_transform`` that leaves the actor's entries untouched. The KL
+Policy and critic are the two roles of one :class:`~pgjax.algos.networks.ActorCritic`
+(separate torsos): the TRPO step sees only the policy's parameters
+(:class:`~pgjax.algos.networks.ActorCriticParams`), and the critic's Adam is an
+``optax.multi_transform`` that leaves the policy's untouched. The KL
 is the closed form of :func:`kl_divergence`: for categorical heads Σₐ p(a)(log p(a) − log q(a)),
 for diagonal Gaussians Σₖ [log σ′ₖ − log σₖ + (σₖ² + (μₖ − μ′ₖ)²) / (2σ′ₖ²) − ½].
 
@@ -27,50 +28,35 @@ Control Using Generalized Advantage Estimation" (GAE with TRPO; λ = 0.97).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import optax
 
 import pgjax
-from pgjax.algos import learner, networks, trainer
+from pgjax.algos import config, learner, networks, rollout
 
 
-@dataclasses.dataclass(frozen=True)
-class TRPOConfig(trainer.ActorCriticConfig):
-    """TRPO's settings on top of :class:`~pgjax.algos.trainer.ActorCriticConfig`.
+@config.define(num_envs=8, num_steps=256, learning_rate=1e-3, anneal_lr=False, gae_lambda=0.97,
+               ent_coef=0.0, max_grad_norm=1.0)
+class TRPOConfig(config.Rollout, config.Network, config.Optimiser, config.Discounting,
+                 config.LossWeights):
+    """TRPO's settings. The optimiser part is the critic's Adam; ``vf_coef`` is unused
+    (the critic has its own optimiser), and there is no shared torso: a critic step would
+    move the policy outside the trust region."""
 
-    ``learning_rate``, ``anneal_lr`` and ``max_grad_norm`` are the critic's Adam;
-    ``vf_coef`` is unused (the critic has its own optimiser). ``shared_torso`` must be
-    False: a critic step would otherwise move the policy outside the trust region.
-    """
+    max_kl: float = config.declare(0.01, config.positive)
+    damping: float = config.declare(0.1, config.nonnegative)
+    cg_iters: int = config.declare(10, config.positive_int)
+    backtrack_ratio: float = config.declare(0.8, config.open_interval(0, 1))
+    line_search_steps: int = config.declare(10, config.positive_int)
+    value_epochs: int = config.declare(5, config.positive_int)
+    value_minibatches: int = config.declare(4, config.positive_int)
 
-    num_envs: int = 8
-    num_steps: int = 256
-    learning_rate: float = 1e-3
-    anneal_lr: bool = False
-    gae_lambda: float = 0.97
-    ent_coef: float = 0.0
-    max_grad_norm: float = 1.0
-    max_kl: float = 0.01
-    damping: float = 0.1
-    cg_iters: int = 10
-    backtrack_ratio: float = 0.8
-    line_search_steps: int = 10
-    value_epochs: int = 5
-    value_minibatches: int = 4
+    shared_torso = False  # read by networks.for_env; not a field
 
-    def __post_init__(self):
-        super().__post_init__()
-        trainer.check_fields(self, positive_ints=("cg_iters", "line_search_steps",
-                                                  "value_epochs", "value_minibatches"),
-                             positive=("max_kl",), nonnegative=("damping",))
-        trainer.check(0.0 < self.backtrack_ratio < 1.0, self, "backtrack_ratio", "in (0, 1)")
-        trainer.check(not self.shared_torso, self, "shared_torso",
-                      "False (TRPO steps the actor alone)")
-        trainer.check(self.batch_size % self.value_minibatches == 0, self, "value_minibatches",
-                      f"a divisor of num_envs × num_steps = {self.batch_size}")
+    def validate(self):
+        config.require(self.batch_size % self.value_minibatches == 0, self, "value_minibatches",
+                       f"a divisor of num_envs × num_steps = {self.batch_size}")
 
 
 def kl_divergence(p: networks.Head, q: networks.Head) -> jax.Array:
@@ -84,90 +70,74 @@ def kl_divergence(p: networks.Head, q: networks.Head) -> jax.Array:
     return jnp.sum(q.log_std - p.log_std + 0.5 * (variance_ratio + mean_term) - 0.5, axis=-1)
 
 
-def split_params(params) -> tuple[dict, dict]:
-    """``(actor, critic)``: the flax tree's policy entries and the rest."""
-    return tuple(networks.split_actor_critic(params))
-
-
-def merge_params(actor: dict, critic: dict) -> dict:
-    return networks.ActorCriticParams(actor, critic).merged()
-
-
-def critic_optimizer(config: TRPOConfig, num_updates: int) -> optax.GradientTransformation:
-    """Adam with clipping on the critic's entries; the actor's are left as they are."""
-    steps = num_updates * config.value_epochs * config.value_minibatches
-    lr = trainer.learning_rate(config, steps)
-
+def critic_optimizer(cfg: TRPOConfig, num_updates: int) -> optax.GradientTransformation:
+    """The critic's Adam on the value's parameters; the policy's are left as they are."""
     def labels(params):
-        actor, critic = networks.split_actor_critic(params)
-        return networks.ActorCriticParams(jax.tree.map(lambda _: "actor", actor),
-                                          jax.tree.map(lambda _: "critic", critic)).merged()
+        roles = networks.ActorCriticParams.of(params)
+        return networks.ActorCriticParams(jax.tree.map(lambda _: "policy", roles.policy),
+                                          jax.tree.map(lambda _: "value", roles.value)).merged()
 
-    return optax.multi_transform(
-        {"critic": trainer.optimizer(lr, config.max_grad_norm), "actor": optax.set_to_zero()},
-        labels,
-    )
+    steps = num_updates * cfg.value_epochs * cfg.value_minibatches
+    return optax.multi_transform({"value": cfg.optimiser(steps), "policy": optax.set_to_zero()},
+                                 labels)
 
 
-def make_train(config: TRPOConfig, env, env_params) -> trainer.Trainer:
+def make_train(cfg: TRPOConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for TRPO on `env`."""
-    model = networks.for_env(env, env_params, config)
-    num_updates = config.num_updates
-    tx = critic_optimizer(config, num_updates)
+    model = networks.for_env(env, env_params, cfg)
+    policy = networks.policy_for_env(env, env_params, cfg.network, cfg.hidden, cfg.activation)
+    tx = critic_optimizer(cfg, cfg.num_updates)
 
     def policy_step(params, obs, actions, advantages):
-        actor, critic = split_params(params)
-        old_head = jax.lax.stop_gradient(model.apply(params, obs)[0])
+        roles = networks.ActorCriticParams.of(params)
+        old_head = jax.lax.stop_gradient(policy.apply({"params": roles.policy}, obs))
         old_log_probs = networks.log_prob(old_head, actions)
 
-        def head_of(new_actor):
-            return model.apply(merge_params(new_actor, critic), obs)[0]
-
-        def surrogate(new_actor):
-            head = head_of(new_actor)
+        def surrogate(actor):
+            head = policy.apply({"params": actor}, obs)
             ratio = jnp.exp(networks.log_prob(head, actions) - old_log_probs)
-            return (jnp.mean(ratio * advantages)
-                    + config.ent_coef * jnp.mean(networks.entropy(head)))
+            return jnp.mean(ratio * advantages) + cfg.ent_coef * jnp.mean(networks.entropy(head))
 
-        def mean_kl(new_actor):
-            return jnp.mean(kl_divergence(old_head, head_of(new_actor)))
+        def mean_kl(actor):
+            return jnp.mean(kl_divergence(old_head, policy.apply({"params": actor}, obs)))
 
-        new_actor, info = pgjax.trpo_step(
-            actor, surrogate, mean_kl, max_kl=config.max_kl, damping=config.damping,
-            cg_iters=config.cg_iters, backtrack_ratio=config.backtrack_ratio,
-            line_search_steps=config.line_search_steps,
-        )
+        actor, info = pgjax.trpo_step(
+            roles.policy, surrogate, mean_kl, max_kl=cfg.max_kl, damping=cfg.damping,
+            cg_iters=cfg.cg_iters, backtrack_ratio=cfg.backtrack_ratio,
+            line_search_steps=cfg.line_search_steps)
         metrics = {
             "kl": info.kl,
             "step_fraction": info.step_fraction,
             "backtracks": info.backtracks,
             "surrogate_improvement": info.improvement,
             "expected_improvement": info.expected_improvement,
-            "grad_norm": optax.tree_utils.tree_norm(jax.grad(surrogate)(actor)),
+            "grad_norm": optax.tree_utils.tree_norm(jax.grad(surrogate)(roles.policy)),
             "entropy": jnp.mean(networks.entropy(old_head)),
         }
-        return merge_params(new_actor, critic), metrics
+        return roles._replace(policy=actor).merged(), metrics
 
-    def value_loss_fn(params, batch):
-        _, value = model.apply(params, batch["obs"])
-        return pgjax.value_loss(value, batch["target"]), None
+    def value_loss(params, batch):
+        return pgjax.value_loss(model.apply(params, batch["obs"])[1], batch["target"]), None
 
-    value_step = learner.gradient_step(value_loss_fn, tx)
+    value_step = learner.gradient_step(value_loss, tx)
 
-    def learn(params, opt_state, tr, critic_key):
+    def learn(state: learner.LearnerState, batch: rollout.Batch, critic_key):
+        tr = batch.transitions
         advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
-                               config.gamma, config.gae_lambda)
+                               cfg.gamma, cfg.gae_lambda)
         targets = advantages + tr.value
-        if config.normalize_advantages:
+        if cfg.normalize_advantages:
             advantages = pgjax.normalize_advantages(advantages)
-        flat = jax.tree.map(lambda x: x.reshape((config.batch_size,) + x.shape[2:]),
-                            (tr.obs, tr.action, advantages, targets))
-        obs, actions, advantages, targets = flat
-        params, policy_metrics = policy_step(params, obs, actions, advantages)
+        obs, actions, advantages, targets = jax.tree.map(
+            lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]),
+            (tr.obs, tr.action, advantages, targets))
+        params, policy_metrics = policy_step(state.params, obs, actions, advantages)
         params, opt_state, info = learner.shuffled_epochs(
-            value_step, params, opt_state, {"obs": obs, "target": targets}, critic_key,
-            epochs=config.value_epochs, num_minibatches=config.value_minibatches)
-        return params, opt_state, {**policy_metrics, "value_loss": jnp.mean(info["loss"])}
+            value_step, params, state.opt_state, {"obs": obs, "target": targets}, critic_key,
+            epochs=cfg.value_epochs, num_minibatches=cfg.value_minibatches)
+        return params, opt_state, state.carry, {**policy_metrics,
+                                                "value_loss": jnp.mean(info["loss"])}
 
-    return learner.rollout_trainer(config, env, env_params, model, tx, learn, learn_key=True,
-                                   num_updates=num_updates)
+    sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
+    return learner.on_policy(env, env_params, model, tx, sampler, learn,
+                             num_updates=cfg.num_updates, learn_keys=1)

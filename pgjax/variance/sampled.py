@@ -119,8 +119,7 @@ def sampled_problem(name: str, *, network: str = "mlp", hidden=(64, 64), gamma: 
                     **overrides) -> SampledProblem:
     env, env_params = pgjax.envs.make(name, **overrides)
     action_dim, discrete = networks.action_space_of(env, env_params)
-    model = (networks.LinearActorCritic(action_dim, discrete) if network == "linear"
-             else networks.MLPActorCritic(action_dim, discrete, tuple(hidden)))
+    model = networks.ActorCritic(action_dim, discrete, network, tuple(hidden))
     return SampledProblem(env, env_params, model, gamma, num_envs, rollout_steps)
 
 

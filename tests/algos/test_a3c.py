@@ -10,7 +10,7 @@ import optax
 import pytest
 
 import pgjax
-from pgjax.algos import a2c, a3c, networks, rollout, trainer
+from pgjax.algos import a2c, a3c, networks, rollout
 
 BANDIT = {"context_probs": [1.0], "mean_rewards": [[0.0, 1.0]], "reward_noise_std": 0.5}
 TINY = a3c.A3CConfig(total_timesteps=4 * 8 * 64, num_workers=3, num_envs=4, num_steps=8,
@@ -67,14 +67,14 @@ def test_gradient_of_stale_parameters_is_applied_to_the_current_ones(staleness):
     env, env_params = pgjax.envs.make("CartPole-v1")
     trainer_ = a3c.make_train(config, env, env_params)
     model = networks.for_env(env, env_params, config)
-    tx = trainer.optimizer(optax.linear_schedule(config.learning_rate, 0.0, config.num_updates),
-                           config.max_grad_norm)
+    tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(
+        optax.linear_schedule(config.learning_rate, 0.0, config.num_updates), eps=1e-5))
     run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
 
     @jax.jit
     def expected(state, acting_params, opt_state):
         """A2C's step: the gradient at `acting_params` on the worker's own rollout."""
-        worker = state.update % config.num_workers
+        worker = state.carry.update % config.num_workers
         _, rollout_key = jax.random.split(state.key)
         worker_env = jax.tree.map(lambda x: x[worker], state.env)
         _, tr, _ = run_rollout(acting_params, worker_env, rollout_key)
@@ -115,8 +115,7 @@ def test_one_worker_without_staleness_is_a2c():
     a3c_trainer = a3c.make_train(a3c_config, env, env_params)
     a2c_trainer = a2c.make_train(a2c_config, env, env_params)
     state = a3c_trainer.init(jax.random.key(4))
-    a2c_state = trainer.ActorCriticState(state.params, state.opt_state,
-                                         jax.tree.map(lambda x: x[0], state.env), state.key)
+    a2c_state = state._replace(env=jax.tree.map(lambda x: x[0], state.env), carry=())
     new_state, metrics = jax.jit(a3c_trainer.update)(state)
     a2c_new_state, a2c_metrics = jax.jit(a2c_trainer.update)(a2c_state)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7),

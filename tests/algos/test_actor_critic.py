@@ -44,7 +44,7 @@ def test_two_seeds_train_with_finite_metrics(name):
     config = VARIANTS[name]
     _, _, trainer, state, metrics = _run(name)
     expected = {"episode_return", "episode_length", "episodes", "actor_loss", "entropy",
-                "grad_norm"}
+                "loss", "grad_norm"}
     if config.uses_q:
         expected |= {"q_critic_loss", "q_critic_abs_error"}
     if config.uses_v:
@@ -54,7 +54,7 @@ def test_two_seeds_train_with_finite_metrics(name):
         values = np.asarray(values)
         assert values.shape == (2, trainer.num_updates), key
         assert np.isfinite(values).all(), key  # one-step episodes end every update
-    for weights in jax.tree.leaves(state.critics):
+    for weights in jax.tree.leaves(state.carry):
         assert np.isfinite(np.asarray(weights)).all()
 
 
@@ -72,7 +72,7 @@ def test_learns_the_better_arm_of_a_bandit(name):
 
 def test_q_critic_learns_the_arm_means():
     *_, state, metrics = _run("qac-td0-online")
-    w = np.asarray(state.critics["q"]).reshape(2, 2, 2)  # [seed, ψ = (s, 1), action]
+    w = np.asarray(state.carry["q"]).reshape(2, 2, 2)  # [seed, ψ = (s, 1), action]
     q = w.sum(axis=1)  # Q(s = 1, a) = ψᵀW[:, a] with ψ = [1, 1]
     np.testing.assert_allclose(q[:, 1], 1.0, atol=0.15)  # the arm it plays ever more often
     assert np.asarray(metrics["q_critic_abs_error"])[:, -10:].mean() < 0.6  # ≈ noise, 0.4

@@ -55,7 +55,7 @@ def test_two_seeds_train_under_jit_vmap_with_finite_metrics(actor_update):
 @pytest.mark.parametrize("actor_update", ["expected", "importance"])
 def test_learns_the_better_arm_of_a_bandit(actor_update):
     config, state, metrics = _bandit_run(actor_update)
-    actor = networks.MLPPolicy(2, True, config.hidden, config.activation)
+    actor = networks.PolicyNet(2, True, "mlp", config.hidden, config.activation)
     critic = networks.QNetwork(2, config.hidden, config.activation)
     obs = jnp.ones((1, 1))  # the one context's observation
     for seed in range(NUM_SEEDS):
@@ -95,7 +95,7 @@ def test_buffer_transitions_hold_the_true_successor_at_time_limits():
                                             hidden=(4,))
     trainer = offpolicy_ac.make_train(config, env, params)
     state = trainer.init(jax.random.key(3))
-    actor = networks.MLPPolicy(2, True, config.hidden, config.activation)
+    actor = networks.PolicyNet(2, True, "mlp", config.hidden, config.activation)
     collect = jax.jit(offpolicy_ac.make_collect(env, params, actor, num_steps))
     _, flat, _ = collect(state.actor_params, state.env, jax.random.key(4))
     tr = jax.tree.map(lambda x: np.asarray(x).reshape((num_steps, num_envs) + x.shape[1:]), flat)

@@ -56,7 +56,7 @@ def test_learns_the_better_arm_of_a_bandit(baseline):
     if baseline == "least_squares":
         # the carried w is the fit to the last batch: one state (ψ = [1, 1, 0, 0, 0, 1] at
         # t = 0), so b = that batch's mean reward, up to the ridge's ≈ 0.03% shrinkage
-        w = np.asarray(state.baseline_weights)
+        w = np.asarray(state.carry)
         features = np.asarray(reinforce.baseline_features(jnp.ones((2, 1, 1))))[0, 0]
         np.testing.assert_allclose(w @ features, returns[:, -1], atol=2e-3)
 
@@ -109,9 +109,10 @@ def _cartpole_episodes():
     env, params = pgjax.envs.make("CartPole-v1", max_steps_in_episode=30)
     model = networks.for_env(env, params, reinforce.ReinforceConfig(network="linear"))
     theta = np.asarray(jax.random.normal(jax.random.key(5), (5, 2))) * 0.3
-    net = {"params": {"theta": jnp.asarray(theta, jnp.float32), "kappa": jnp.zeros(5)}}
+    net = {"params": {"policy": {"theta": jnp.asarray(theta, jnp.float32)},
+                      "value": {"kappa": jnp.zeros(5)}}}
     run = jax.jit(rollout.make_episode_rollout(env, params, model.apply, 6, 30))
-    return model, theta, net, run(net, jax.random.key(6))
+    return model, theta, net, run(net, jax.random.key(6))[0]
 
 
 @pytest.mark.parametrize("returns_kind", ["reward_to_go", "episode"])
@@ -126,12 +127,12 @@ def test_batch_gradient_equals_the_gradient_of_each_whole_episode_alone(returns_
     def gradient(net, tr, mask):
         returns = reinforce.returns_of(config, tr)
         weights = reinforce.policy_weights(config, tr, mask, returns)
-        loss_fn = reinforce.make_loss(config, model)
-        return jax.grad(lambda p: loss_fn(p, tr, mask, weights, returns)[0])(net)
+        return jax.grad(lambda p: reinforce.loss(model, config, p, tr, mask, weights,
+                                                 returns)[0])(net)
 
     grads = gradient(net, tr, mask)
     expected = _episode_reference_gradient(tr, config.gamma, theta, returns_kind)
-    np.testing.assert_allclose(-np.asarray(grads["params"]["theta"]), expected,
+    np.testing.assert_allclose(-np.asarray(grads["params"]["policy"]["theta"]), expected,
                                rtol=1e-4, atol=1e-5)
 
 
@@ -140,9 +141,9 @@ def test_batch_gradient_equals_the_gradient_of_each_whole_episode_alone(returns_
     [
         ("baseline", "critic", "ReinforceConfig.baseline must be one of"),
         ("returns", "gae", "ReinforceConfig.returns must be one of"),
-        ("max_episode_steps", 0, "ReinforceConfig.max_episode_steps must be a positive int"),
+        ("max_episode_steps", 0, "max_episode_steps must be None or a positive int"),
         ("ridge", -1.0, "ReinforceConfig.ridge must be ≥ 0"),
-        ("max_grad_norm", 0.0, "ReinforceConfig.max_grad_norm must be > 0"),
+        ("max_grad_norm", 0.0, "ReinforceConfig.max_grad_norm must be None or > 0"),
     ],
 )
 def test_bad_config_values_raise_naming_the_field(field, value, message):

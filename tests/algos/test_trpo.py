@@ -130,15 +130,15 @@ def test_policy_and_critic_parameters_are_split_cleanly(network):
     model = networks.for_env(env, env_params, config)
     obs = jax.random.normal(jax.random.key(5), (6, 3))
     params = model.init(jax.random.key(6), obs)
-    actor, critic = trpo.split_params(params)
+    actor, critic = networks.ActorCriticParams.of(params)
     assert actor and critic
-    assert trpo.merge_params(actor, critic) == params
+    assert networks.ActorCriticParams(actor, critic).merged() == params
 
     def value_of(a, c):
-        return jnp.sum(model.apply(trpo.merge_params(a, c), obs)[1])
+        return jnp.sum(model.apply(networks.ActorCriticParams(a, c).merged(), obs)[1])
 
     def mean_of(a, c):
-        return jnp.sum(model.apply(trpo.merge_params(a, c), obs)[0].mean)
+        return jnp.sum(model.apply(networks.ActorCriticParams(a, c).merged(), obs)[0].mean)
 
     # V depends on the critic's entries only, π on the actor's only
     assert _abs_sum(jax.grad(value_of)(actor, critic)) == 0
@@ -158,11 +158,11 @@ def test_critic_optimizer_leaves_the_actor_alone_and_trpo_moves_it():
     tx = trpo.critic_optimizer(config, trainer.num_updates)
     updates, _ = tx.update(jax.tree.map(jnp.ones_like, state.params), tx.init(state.params),
                            state.params)
-    actor_updates, critic_updates = trpo.split_params(updates)
+    actor_updates, critic_updates = networks.ActorCriticParams.of(updates)
     assert _abs_sum(actor_updates) == 0 and _abs_sum(critic_updates) > 0
 
     new_state, metrics, _, _ = update_and_heads(state)
-    (actor, critic), (new_actor, new_critic) = map(trpo.split_params,
+    (actor, critic), (new_actor, new_critic) = map(networks.ActorCriticParams.of,
                                                    (state.params, new_state.params))
     assert float(metrics["step_fraction"]) > 0
     assert _abs_sum(jax.tree.map(jnp.subtract, new_actor, actor)) > 0
@@ -172,10 +172,14 @@ def test_critic_optimizer_leaves_the_actor_alone_and_trpo_moves_it():
 @pytest.mark.parametrize("field,value,message", [
     ("max_kl", 0.0, "TRPOConfig.max_kl must be > 0"),
     ("backtrack_ratio", 1.0, "backtrack_ratio must be in"),
-    ("shared_torso", True, "shared_torso must be False"),
     ("value_minibatches", 3, "a divisor of"),
     ("cg_iters", 0, "cg_iters must be a positive int"),
 ])
 def test_bad_config_values_raise_naming_the_field(field, value, message):
     with pytest.raises(ValueError, match=message):
         trpo.TRPOConfig(**{field: value})
+
+
+def test_trpo_has_no_shared_torso_to_set():
+    with pytest.raises(TypeError, match="shared_torso"):
+        trpo.TRPOConfig(shared_torso=True)

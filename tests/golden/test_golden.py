@@ -1,9 +1,14 @@
 """Every loop still gives its recorded golden metrics and parameters, bit for bit.
 
 The numbers were recorded by ``python -m tests.golden.record`` (2 seeds, a few updates,
-a fixed key, XLA:CPU). They were first checked equal, metric by metric, to the code as
-it was before the algorithm layer moved; a change that alters the arithmetic on purpose
-re-records them and says why.
+a fixed key, XLA:CPU). When the algorithm layer was rebuilt around one learner, with
+parameters named by role ({"policy", "value"}) instead of flax's generated names, the
+new code, started from the old code's initial parameters and summing the global gradient
+norm over the leaves in the old tree order, gave the old golden metrics and parameters
+bit for bit for all nine loops; the new names draw different initial weights (flax
+derives a submodule's init key from its name) and reorder that sum, so the file was
+re-recorded then. A change that alters the arithmetic on purpose re-records them and
+says why.
 """
 
 import jax

@@ -1,0 +1,208 @@
+"""Configs as data: small parts, each field declared once with the check it must pass.
+
+A loop's config is a frozen dataclass composed of parts — :class:`Rollout` (or
+:class:`Episodes`), :class:`Network`, :class:`Optimiser`, :class:`Discounting`,
+:class:`LossWeights` — plus the fields of its own. Each field is declared with
+:func:`declare`: its default and its :class:`Check`. Creating a config checks every
+field against its declaration, then runs each part's ``validate`` for the conditions
+that tie fields together (a rollout that fits the budget, minibatches that divide it).
+A loop changes a part's defaults with :func:`define`, never by re-declaring a field:
+
+    @config.define(num_envs=8, num_steps=5, learning_rate=7e-4)
+    class A2CConfig(config.Rollout, config.Network, config.Optimiser, ...):
+        advantage: str = config.declare("gae", config.one_of("gae", "n_step"))
+
+A failed check is a ``ValueError`` naming the config and the field:
+``A2CConfig.num_envs must be a positive int, got 0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import optax
+
+ACTIVATIONS = ("tanh", "relu")
+NETWORKS = ("mlp", "linear")
+
+
+class Check(NamedTuple):
+    """A field's condition and the words that say it (``"a positive int"``)."""
+
+    holds: Callable[[Any], bool]
+    requirement: str
+
+    def __call__(self, value) -> bool:
+        try:
+            return bool(self.holds(value))
+        except TypeError:  # a value of the wrong type: "2" > 0
+            return False
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+positive_int = Check(lambda v: _is_int(v) and v >= 1, "a positive int")
+nonnegative_int = Check(lambda v: _is_int(v) and v >= 0, "an int ≥ 0")
+positive = Check(lambda v: _is_real(v) and v > 0, "> 0")
+nonnegative = Check(lambda v: _is_real(v) and v >= 0, "≥ 0")
+unit_interval = Check(lambda v: _is_real(v) and 0 <= v <= 1, "in [0, 1]")
+boolean = Check(lambda v: isinstance(v, bool), "True or False")
+widths = Check(lambda v: isinstance(v, tuple) and all(_is_int(w) and w >= 1 for w in v),
+               "a tuple of positive ints")
+
+
+def open_interval(low: float, high: float, *, closed_high: bool = False) -> Check:
+    right = "]" if closed_high else ")"
+    return Check(lambda v: _is_real(v) and low < v and (v <= high if closed_high else v < high),
+                 f"in ({low:g}, {high:g}{right}")
+
+
+def one_of(*options) -> Check:
+    return Check(lambda v: v in options, f"one of {options}")
+
+
+def optional(check: Check) -> Check:
+    return Check(lambda v: v is None or check(v), f"None or {check.requirement}")
+
+
+def declare(default, check: Check):
+    """A config field: its default and the check every value must pass."""
+    return dataclasses.field(default=default, metadata={"check": check})
+
+
+def require(condition: bool, config, field: str, requirement: str) -> None:
+    """A ValueError naming the config class and `field` when `condition` fails."""
+    if not condition:
+        raise ValueError(f"{type(config).__name__}.{field} must be {requirement}, "
+                         f"got {getattr(config, field)!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Part:
+    """The base of every part and config: checks each field, then each part's ``validate``."""
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            check = field.metadata.get("check")
+            if check is not None:
+                require(check(getattr(self, field.name)), self, field.name, check.requirement)
+        for part in reversed(type(self).__mro__):
+            validate = vars(part).get("validate")
+            if validate is not None:
+                validate(self)
+
+
+def define(**defaults):
+    """A frozen config dataclass from the decorated class, its parts' defaults replaced
+    by `defaults` (each field keeps its declaration's check)."""
+
+    def build(cls):
+        declared = {field.name: field for base in cls.__mro__[1:]
+                    if dataclasses.is_dataclass(base) for field in dataclasses.fields(base)}
+        for name, value in defaults.items():
+            if name not in declared:
+                raise TypeError(f"{cls.__name__}: no part declares a field {name!r}")
+            cls.__annotations__ = {**getattr(cls, "__annotations__", {}),
+                                   name: declared[name].type}
+            setattr(cls, name, declare(value, declared[name].metadata["check"]))
+        return dataclasses.dataclass(frozen=True)(cls)
+
+    return build
+
+
+@dataclasses.dataclass(frozen=True)
+class Rollout(Part):
+    """A budget of env steps spent in ``num_envs × num_steps`` rollouts, one per update."""
+
+    total_timesteps: int = declare(500_000, positive_int)
+    num_envs: int = declare(4, positive_int)
+    num_steps: int = declare(128, positive_int)
+
+    def validate(self):
+        require(self.total_timesteps >= self.batch_size, self, "total_timesteps",
+                f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+
+    @property
+    def batch_size(self) -> int:
+        """Env steps per update."""
+        return self.num_envs * self.num_steps
+
+    @property
+    def num_updates(self) -> int:
+        return self.total_timesteps // self.batch_size
+
+
+@dataclasses.dataclass(frozen=True)
+class Episodes(Part):
+    """A budget of env steps spent on ``num_envs`` whole episodes per update, each run to
+    the env's time limit or to ``max_episode_steps`` if smaller."""
+
+    total_timesteps: int = declare(500_000, positive_int)
+    num_envs: int = declare(8, positive_int)
+    max_episode_steps: int | None = declare(None, optional(positive_int))
+
+
+@dataclasses.dataclass(frozen=True)
+class Network(Part):
+    """The policy network: ``"mlp"`` (``hidden`` widths, ``activation``) or ``"linear"``
+    (features [s, 1])."""
+
+    network: str = declare("mlp", one_of(*NETWORKS))
+    hidden: tuple[int, ...] = declare((64, 64), widths)
+    activation: str = declare("tanh", one_of(*ACTIVATIONS))
+
+
+@dataclasses.dataclass(frozen=True)
+class ActorCriticNetwork(Network):
+    """The policy and its critic V(s): two networks, or with ``shared_torso`` one torso
+    under two heads."""
+
+    shared_torso: bool = declare(False, boolean)
+
+
+@dataclasses.dataclass(frozen=True)
+class Optimiser(Part):
+    """Adam (ε = 1e-5) after global-norm clipping at ``max_grad_norm`` (None: none), its
+    learning rate annealed linearly to 0 over the run when ``anneal_lr``."""
+
+    learning_rate: float = declare(2.5e-4, positive)
+    anneal_lr: bool = declare(True, boolean)
+    max_grad_norm: float | None = declare(0.5, optional(positive))
+
+    def optimiser(self, num_steps: int) -> optax.GradientTransformation:
+        """The optimiser for a run of `num_steps` optimiser steps."""
+        rate = (optax.linear_schedule(self.learning_rate, 0.0, num_steps) if self.anneal_lr
+                else self.learning_rate)
+        return adam(rate, self.max_grad_norm)
+
+
+def adam(learning_rate, max_grad_norm: float | None) -> optax.GradientTransformation:
+    """Adam (ε = 1e-5, as in PPO's reference code) after global-norm gradient clipping."""
+    step = optax.adam(learning_rate, eps=1e-5)
+    return step if max_grad_norm is None else optax.chain(
+        optax.clip_by_global_norm(max_grad_norm), step)
+
+
+@dataclasses.dataclass(frozen=True)
+class Discounting(Part):
+    """γ of the discounted return and λ of GAE / the λ-return."""
+
+    gamma: float = declare(0.99, unit_interval)
+    gae_lambda: float = declare(0.95, unit_interval)
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights(Part):
+    """L = L_policy + c_v · L_V − c_H · H[π]; the advantages optionally normalised."""
+
+    ent_coef: float = declare(0.01, nonnegative)
+    vf_coef: float = declare(0.5, nonnegative)
+    normalize_advantages: bool = declare(True, boolean)

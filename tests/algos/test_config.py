@@ -1,0 +1,48 @@
+"""Config parts: every field checked by its own declaration, defaults changed by define."""
+
+import dataclasses
+
+import pytest
+
+from pgjax.algos import a2c, a3c, config, ppo, reinforce, trpo
+
+
+@pytest.mark.parametrize("check, good, bad", [
+    (config.positive_int, [1, 10**9], [0, -1, 1.0, True, "2", None]),
+    (config.nonnegative_int, [0, 3], [-1, 0.5, False]),
+    (config.positive, [1e-9, 2], [0, -1.0, True, "1", None, float("nan")]),
+    (config.nonnegative, [0, 0.0, 5], [-1e-9, "0"]),
+    (config.unit_interval, [0, 0.5, 1], [-0.1, 1.1, True]),
+    (config.boolean, [True, False], [0, 1, "true"]),
+    (config.widths, [(), (8,), (64, 64)], [[64], (0,), (8.0,), "64"]),
+    (config.open_interval(0, 1), [0.5], [0, 1]),
+    (config.open_interval(0, 1, closed_high=True), [1, 0.2], [0, 1.5]),
+    (config.one_of("a", "b"), ["a"], ["c", None]),
+    (config.optional(config.positive_int), [None, 3], [0, "3"]),
+])
+def test_checks_accept_exactly_their_values(check, good, bad):
+    assert all(check(value) for value in good)
+    assert not any(check(value) for value in bad)
+
+
+def test_define_changes_defaults_and_keeps_each_fields_check():
+    assert a2c.A2CConfig().num_envs == 8 and ppo.PPOConfig().num_envs == 4
+    assert a3c.A3CConfig().num_envs == 2 and a3c.A3CConfig().learning_rate == 7e-4
+    with pytest.raises(ValueError, match="A2CConfig.num_envs must be a positive int, got 0"):
+        a2c.A2CConfig(num_envs=0)
+    with pytest.raises(TypeError, match="no part declares a field 'num_env'"):
+        config.define(num_env=3)(type("Broken", (config.Rollout,), {}))
+
+
+def test_every_field_of_every_loop_config_has_a_check():
+    for cls in (ppo.PPOConfig, a2c.A2CConfig, a3c.A3CConfig, trpo.TRPOConfig,
+                reinforce.ReinforceConfig):
+        unchecked = [f.name for f in dataclasses.fields(cls) if "check" not in f.metadata]
+        assert not unchecked, (cls.__name__, unchecked)
+
+
+def test_part_conditions_run_after_the_field_checks():
+    with pytest.raises(ValueError, match="PPOConfig.total_timesteps must be at least one rollout"):
+        ppo.PPOConfig(total_timesteps=10)
+    with pytest.raises(ValueError, match="PPOConfig.num_minibatches must be a divisor"):
+        ppo.PPOConfig(num_minibatches=3)
