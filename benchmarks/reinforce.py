@@ -58,14 +58,15 @@ SMALL_WORLDS = {
 def _biased_start(env_name, params):
     """A linear policy far from the studied optimum, so that convergence shows: P(right) =
     0.1 in the corridor, π(E|grey) ≈ 0.85 in the gridworld, ROCK ≈ 0.8 in every round."""
-    theta = params["params"]["theta"]  # [features + bias, actions]
+    policy = params["params"]["policy"]
+    theta = policy["theta"]  # [features + bias, actions]
     if env_name == "ShortCorridor":
         theta = theta.at[-1, 0].set(jnp.log(9.0))
     elif env_name == "AliasedGridworld":  # the wall-to-the-south feature: grey cells only
         theta = theta.at[2, aliased_gridworld.EAST].set(3.0)
     else:
         theta = theta.at[-1, rock_paper_scissors.ROCK].set(2.0)
-    return {**params, "params": {**params["params"], "theta": theta}}
+    return {"params": {**params["params"], "policy": {**policy, "theta": theta}}}
 
 
 def _policy_probe(env_name, model):
