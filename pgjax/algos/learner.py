@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pgjax.algos import networks, rollout
+from pgjax.algos import rollout
 from pgjax.algos.trainer import Policy, Trainer
 
 
@@ -152,9 +152,3 @@ def on_policy(env, env_params, model, tx: optax.GradientTransformation,
 
     return Trainer(init, update, num_updates, sampler.steps_per_update,
                    Policy(model, lambda state: state.params, has_critic=True))
-
-
-def log_prob_and_entropy(model, params, tr: rollout.Transition):
-    """``(head, V(s), log π(aₜ|sₜ), H[π(·|sₜ)])`` of `model` at `params` on a batch."""
-    head, value = model.apply(params, tr.obs)
-    return head, value, networks.log_prob(head, tr.action), networks.entropy(head)
