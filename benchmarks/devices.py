@@ -1,4 +1,4 @@
-"""Training throughput against device count: PPO and ES sharded by pgjax.algos.sharding.
+"""Training throughput against device count: PPO and ES sharded by pgjax.runs.sharding.
 
 The work is held fixed — 8 seeds of PPO (CartPole-v1, 16 envs × 128 steps, 4 epochs ×
 4 minibatches, per-env minibatches) and 8 seeds of ES (population 64, 200-step
@@ -45,7 +45,8 @@ from estimators import machine  # noqa: E402
 
 import pgjax  # noqa: E402
 from pgjax import output  # noqa: E402
-from pgjax.algos import es, ppo, sharding  # noqa: E402
+from pgjax.algos import es, ppo  # noqa: E402
+from pgjax.runs import sharding  # noqa: E402
 
 NUM_SEEDS = 8
 COLLECTIVES = ("all-reduce", "all-gather", "all-to-all", "collective-permute")

@@ -9,9 +9,8 @@ whole training loop as one ``lax.scan``:
     trainer = pgjax.algos.ppo.make_train(pgjax.algos.ppo.PPOConfig(), env, params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 8))
 
-``sharding.train(trainer, keys, mesh=...)`` trains the seeds over many devices and hosts,
-each seed's environments split across a mesh axis; :mod:`pgjax.runs` checkpoints,
-resumes, reports and saves runs of any trainer.
+:mod:`pgjax.runs` trains the seeds of any trainer over many devices and hosts
+(``pgjax.runs.sharding.train``), and checkpoints, resumes, reports and saves its runs.
 """
 
 from pgjax._xla import configured_for_training  # noqa: F401  first: XLA_FLAGS, see pgjax/_xla.py
@@ -22,6 +21,7 @@ from pgjax.algos import (
     cem,
     config,
     es,
+    layout,
     learner,
     networks,
     offpolicy_ac,
@@ -30,12 +30,11 @@ from pgjax.algos import (
     reinforce,
     replay,
     rollout,
-    sharding,
     trainer,
     trpo,
 )
 from pgjax.algos.trainer import Trainer
 
-__all__ = ["Trainer", "a2c", "a3c", "actor_critic", "cem", "config", "es", "learner", "networks",
-           "offpolicy_ac", "population", "ppo", "reinforce", "replay", "rollout",
-           "sharding", "trainer", "trpo"]
+__all__ = ["Trainer", "a2c", "a3c", "actor_critic", "cem", "config", "es", "layout", "learner",
+           "networks", "offpolicy_ac", "population", "ppo", "reinforce", "replay", "rollout",
+           "trainer", "trpo"]

@@ -101,11 +101,6 @@ class ActorCriticVariantConfig(config.Rollout, config.ActorCriticNetwork, config
         return self.actor_weight in ("advantage", "td_error")
 
 
-def state_features(obs: jax.Array) -> jax.Array:
-    """ψ(s) = [s, 1], ``[*batch, d + 1]``."""
-    return jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
-
-
 def action_features(psi: jax.Array, actions: jax.Array, num_actions: int) -> jax.Array:
     """φ(s, a) = e_a ⊗ ψ(s), ``[*batch, (d + 1)·A]`` in the order of the linear PolicyNet's θ
     flattened: φ(s, a)ᵀw = ψ(s)ᵀ W[:, a] for W = w reshaped to ``[d + 1, A]``."""
@@ -140,12 +135,11 @@ def critic_targets(cfg: ActorCriticVariantConfig, tr: rollout.Transition,
 
 def linear_v_step(cfg: ActorCriticVariantConfig, kappa: jax.Array, tr: rollout.Transition,
                   mask: jax.Array):
-    """The V critic's step κ ← κ + β · mean (yₜ − ψ(sₜ)ᵀκ) ψ(sₜ): ``(κ', V(sₜ), yₜ)``.
-
-    """
-    psi = state_features(tr.obs)
+    """The V critic's step κ ← κ + β · mean (yₜ − ψ(sₜ)ᵀκ) ψ(sₜ): ``(κ', V(sₜ), yₜ)``,
+    ψ(s) = [s, 1]."""
+    psi = networks.with_bias(tr.obs)
     values = psi @ kappa
-    targets = critic_targets(cfg, tr, state_features(tr.next_obs) @ kappa)
+    targets = critic_targets(cfg, tr, networks.with_bias(tr.next_obs) @ kappa)
     new = pgjax.linear_critic_update(kappa, psi, targets, step_size=cfg.critic_learning_rate,
                                      mask=mask)
     return new, values, targets
@@ -158,8 +152,8 @@ def linear_q_step(cfg: ActorCriticVariantConfig, w: jax.Array, tr: rollout.Trans
     For TD(0), yₜ − Q_w(sₜ, aₜ) = δₜ = rₜ + γQ_w(sₜ₊₁, a'ₜ) − Q_w(sₜ, aₜ) with a'ₜ from
     :func:`next_actions` (`sampled` ∼ π(·|sₜ₊₁) where the next action is not the taken one).
     """
-    phi = action_features(state_features(tr.obs), tr.action, num_actions)
-    next_phi = action_features(state_features(tr.next_obs),
+    phi = action_features(networks.with_bias(tr.obs), tr.action, num_actions)
+    next_phi = action_features(networks.with_bias(tr.next_obs),
                                next_actions(tr.action, tr.terminated, tr.truncated, sampled),
                                num_actions)
     q = phi @ w

@@ -15,8 +15,6 @@ collapsing onto a lucky elite). The policy it reports is the mean μ.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 
@@ -35,34 +33,20 @@ class CEMConfig(population.SearchConfig):
     noise_floor: float = config.declare(0.05, config.nonnegative)
 
 
-class CEMState(NamedTuple):
-    search: pgjax.CEMState  # μ and σ, flat [D]
-    key: jax.Array
-
-
 def make_train(config: CEMConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for CEM on `env`."""
-    problem = population.search_problem(config, env, env_params)
-    num_generations = max(1, config.total_timesteps // problem.steps_per_generation)
 
-    def init(key):
-        init_key, key = jax.random.split(key)
-        mean = problem.init(init_key)
-        return CEMState(pgjax.CEMState(mean, jnp.full_like(mean, config.initial_std)), key)
+    def init(problem, key):
+        mean = problem.init(key)
+        return pgjax.CEMState(mean, jnp.full_like(mean, config.initial_std))
 
-    def update(state: CEMState):
-        key, sample_key, eval_key, policy_key = jax.random.split(state.key, 4)
-        old = state.search
+    def generation(problem, old: pgjax.CEMState, sample_key, eval_key):
         points, _ = pgjax.cem_population(sample_key, old.mean, old.std,
                                          num_samples=config.population_size)
         evaluated = problem.evaluate(jax.random.split(eval_key, config.population_size), points)
         search = pgjax.cem_refit(points, evaluated.mean, old, elite_fraction=config.elite_fraction,
                                  smoothing=config.smoothing, noise_floor=config.noise_floor)
-        policy = problem.evaluate(policy_key[None], search.mean[None])
-        metrics = {**population.generation_metrics(evaluated, policy, config.num_episodes),
-                   "mean_std": jnp.mean(search.std)}
-        return CEMState(search, key), metrics
+        return search, evaluated, {"mean_std": jnp.mean(search.std)}
 
-    policy = trainer.Policy(problem.module,
-                            lambda state: problem.unravel(state.search.mean), has_critic=False)
-    return trainer.Trainer(init, update, num_generations, problem.steps_per_generation, policy)
+    return population.search_loop(config, env, env_params, init=init, generation=generation,
+                                  policy_of=lambda search: search.mean)

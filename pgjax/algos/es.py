@@ -14,7 +14,7 @@ environment is ever taken: the policy may as well be non-differentiable.
     trainer = make_train(ESConfig(), env, env_params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 4))
 
-Under ``pgjax.algos.sharding.train`` the population is evaluated sharded over the
+Under ``pgjax.runs.sharding.train`` the population is evaluated sharded over the
 mesh's envs axis, each device simulating its share of the members.
 """
 
@@ -48,41 +48,31 @@ class ESConfig(population.SearchConfig):
                        "population_size", "even with antithetic pairs")
 
 
-class ESState(NamedTuple):
+class ESSearch(NamedTuple):
     params: jax.Array  # flat θ [D]
     opt_state: optax.OptState
-    key: jax.Array
 
 
 def make_train(config: ESConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for ES on `env`."""
-    problem = population.search_problem(config, env, env_params)
     tx = optax.adamw(config.learning_rate, weight_decay=config.weight_decay)
-    num_generations = max(1, config.total_timesteps // problem.steps_per_generation)
     n = config.population_size
 
-    def init(key):
-        init_key, key = jax.random.split(key)
-        params = problem.init(init_key)
-        return ESState(params, tx.init(params), key)
+    def init(problem, key):
+        params = problem.init(key)
+        return ESSearch(params, tx.init(params))
 
-    def update(state: ESState):
-        key, noise_key, eval_key, policy_key = jax.random.split(state.key, 4)
-        members = pgjax.es_population(noise_key, state.params, sigma=config.sigma,
+    def generation(problem, search: ESSearch, noise_key, eval_key):
+        members = pgjax.es_population(noise_key, search.params, sigma=config.sigma,
                                       num_samples=n, antithetic=config.antithetic)
         keys = pgjax.es_evaluation_keys(eval_key, n, antithetic=config.antithetic,
                                         common_random_numbers=config.common_random_numbers)
         evaluated = problem.evaluate(keys, members.points)
-        fitness = evaluated.mean
-        gradient = pgjax.es_gradient_from_fitness(members, fitness, sigma=config.sigma,
+        gradient = pgjax.es_gradient_from_fitness(members, evaluated.mean, sigma=config.sigma,
                                                   fitness_shaping=config.fitness_shaping)
-        updates, opt_state = tx.update(-gradient, state.opt_state, state.params)  # ascent
-        params = optax.apply_updates(state.params, updates)
-        policy = problem.evaluate(policy_key[None], params[None])
-        metrics = {**population.generation_metrics(evaluated, policy, config.num_episodes),
-                   "grad_norm": jnp.linalg.norm(gradient)}
-        return ESState(params, opt_state, key), metrics
+        updates, opt_state = tx.update(-gradient, search.opt_state, search.params)  # ascent
+        return (ESSearch(optax.apply_updates(search.params, updates), opt_state), evaluated,
+                {"grad_norm": jnp.linalg.norm(gradient)})
 
-    policy = trainer.Policy(problem.module, lambda state: problem.unravel(state.params),
-                            has_critic=False)
-    return trainer.Trainer(init, update, num_generations, problem.steps_per_generation, policy)
+    return population.search_loop(config, env, env_params, init=init, generation=generation,
+                                  policy_of=lambda search: search.params)

@@ -10,8 +10,8 @@ Members and episodes are vmapped together, so each step of the scan is one batch
 policy evaluation and one batched env step over ``members × episodes``.
 
 Many devices: the population axis plays the part of the other loops' env axis. Under a
-:mod:`pgjax.algos.sharding` mesh (``sharding.train``) it is laid out over the mesh's
-envs axis (``sharding.shard_envs``), so each device simulates its own members; the
+:mod:`pgjax.runs.sharding` mesh (``sharding.train``) it is laid out over the mesh's
+envs axis (``layout.shard_envs``), so each device simulates its own members; the
 result is the same as on one device, since every member's episodes depend only on its
 own key.
 """
@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from pgjax.algos import config, networks, rollout, sharding
+from pgjax.algos import config, layout, networks, rollout
+from pgjax.algos.trainer import Policy, Trainer
 
 
 class Returns(NamedTuple):
@@ -70,7 +71,7 @@ def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: i
             raise ValueError(f"evaluate: `keys` must be one key per member, shaped "
                              f"({members},), got {keys.shape}")
         if members > 1:  # the current policy's own evaluation (one member) stays whole
-            points, keys = sharding.shard_envs((points, keys))
+            points, keys = layout.shard_envs((points, keys))
         batch = (members, num_episodes)
         episode_keys = jax.vmap(lambda k: jax.random.split(k, num_episodes))(keys).reshape(-1)
         obs, state = jax.vmap(env.reset, in_axes=(0, None))(episode_keys, env_params)
@@ -157,3 +158,41 @@ def generation_metrics(population: Returns, policy: Returns, num_episodes: int) 
             "population_max_return": jnp.max(fitness),
             "population_std_return": jnp.std(fitness),
             "transitions": jnp.sum(population.transitions).astype(jnp.float32)}
+
+
+class SearchState(NamedTuple):
+    """A derivative-free loop's state: the method's search state and the key."""
+
+    search: Any  # ES: θ and its optimiser state; CEM: μ and σ
+    key: jax.Array
+
+
+def search_loop(config: SearchConfig, env, env_params, *, init: Callable,
+                generation: Callable, policy_of: Callable) -> Trainer:
+    """The loop ES and CEM specialise: each update is one generation, then the
+    evaluation of the policy it leaves.
+
+    ``init(problem, key) -> search`` starts the search and ``generation(problem, search,
+    propose_key, evaluate_key) -> (search, population_returns, metrics)`` proposes a
+    population, evaluates it with ``problem.evaluate`` and moves the search;
+    ``policy_of(search)`` is the flat θ the search stands for (the policy that is
+    evaluated, reported and saved).
+    """
+    problem = search_problem(config, env, env_params)
+
+    def init_state(key):
+        init_key, key = jax.random.split(key)
+        return SearchState(init(problem, init_key), key)
+
+    def update(state: SearchState):
+        key, propose_key, evaluate_key, policy_key = jax.random.split(state.key, 4)
+        search, evaluated, metrics = generation(problem, state.search, propose_key,
+                                                evaluate_key)
+        policy = problem.evaluate(policy_key[None], policy_of(search)[None])
+        return SearchState(search, key), {
+            **generation_metrics(evaluated, policy, config.num_episodes), **metrics}
+
+    num_generations = max(1, config.total_timesteps // problem.steps_per_generation)
+    return Trainer(init_state, update, num_generations, problem.steps_per_generation,
+                   Policy(problem.module, lambda state: problem.unravel(policy_of(state.search)),
+                          has_critic=False))

@@ -16,7 +16,7 @@ Minibatches (``shuffle``): ``"batch"`` (the default, PureJaxRL's) shuffles all
 ``num_minibatches`` pieces. ``"per_env"`` shuffles each environment's ``num_steps``
 transitions on their own and gives every minibatch ``num_steps / num_minibatches`` of
 each environment's: the same data per epoch, each minibatch stratified over the envs.
-Sharded over an envs mesh axis (:mod:`pgjax.algos.sharding`), ``"per_env"`` keeps every
+Sharded over an envs mesh axis (:mod:`pgjax.algos.layout`), ``"per_env"`` keeps every
 device's minibatch rows on that device, so the update is data-parallel — each device
 differentiates its share and the gradients are all-reduced — where ``"batch"`` has
 XLA gather the whole rollout onto every device and repeat the update there.

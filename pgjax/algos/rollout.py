@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from pgjax.algos import networks, sharding
+from pgjax.algos import layout, networks
 
 
 class Transition(NamedTuple):
@@ -71,7 +71,7 @@ def reset(key: jax.Array, env, env_params, num_envs: int) -> EnvState:
         jax.random.split(key, num_envs), env_params
     )
     zeros = jnp.zeros((num_envs,), jnp.float32)
-    return sharding.shard_envs(EnvState(env_state, obs, zeros, jnp.zeros((num_envs,), jnp.int32)))
+    return layout.shard_envs(EnvState(env_state, obs, zeros, jnp.zeros((num_envs,), jnp.int32)))
 
 
 def make_rollout(
@@ -107,7 +107,7 @@ def make_rollout(
             jnp.where(done, episode_return, 0.0),
             jnp.where(done, episode_length, 0),
         )
-        state = sharding.shard_envs(EnvState(
+        state = layout.shard_envs(EnvState(
             env_state,
             obs,
             jnp.where(done, 0.0, episode_return),
@@ -123,7 +123,7 @@ def make_rollout(
                      ended_lengths) = jax.lax.scan(step, (params, state), keys)
         head, value = apply_fn(params, obs)
         _, next_value = apply_fn(params, final_obs)  # the unused head is compiled away
-        transitions = sharding.shard_envs(
+        transitions = layout.shard_envs(
             Transition(obs, action, reward, terminated, truncated,
                        networks.log_prob(head, action), value, next_value, final_obs), axis=1)
         stats = EpisodeStats(

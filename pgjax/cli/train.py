@@ -118,7 +118,7 @@ def _mesh(parser, args):
     """The device mesh of ``--devices`` / ``--env-shards``; a usage error if it cannot be."""
     import jax
 
-    from pgjax.algos import sharding
+    from pgjax.runs import sharding
 
     devices = jax.devices()
     wanted = len(devices) if args.devices is None else args.devices
@@ -198,8 +198,7 @@ def run(parser, args) -> int:
     import jax
     import jax.numpy as jnp
 
-    from pgjax.algos import sharding
-    from pgjax.runs import checkpoint, progress, registry, store
+    from pgjax.runs import checkpoint, progress, registry, sharding, store
 
     if args.distributed:
         jax.distributed.initialize()
@@ -298,8 +297,7 @@ def _write(args, spec, trainer, result, mesh, metrics, rows, steps_total, transi
     import jax
 
     from pgjax import output
-    from pgjax.algos import sharding
-    from pgjax.runs import registry, store
+    from pgjax.runs import registry, sharding, store
 
     params = jax.jit(jax.vmap(trainer.policy.params_of))(result.state)
     store.save_policy(args.out / store.POLICY_FILE, spec, sharding.gather(params),

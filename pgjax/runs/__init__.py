@@ -4,6 +4,8 @@
 - :mod:`~pgjax.runs.checkpoint`: checksummed, atomic checkpoints and exact resumption
   (``train_resumable``) around any :class:`~pgjax.algos.trainer.Trainer`;
 - :mod:`~pgjax.runs.progress`: progress reports from inside the compiled loop;
+- :mod:`~pgjax.runs.sharding`: seeds over the devices of one host or many (a mesh), and
+  the results gathered back;
 - :mod:`~pgjax.runs.store`: a run's folder (``run.json``, ``policy.msgpack``,
   ``checkpoints/``) and :func:`~pgjax.runs.store.load` of the policy it leaves behind.
 
@@ -11,6 +13,6 @@ Layers import downward only: estimators ← envs ← algos ← runs ← variance
 """
 
 from pgjax.algos import configured_for_training  # noqa: F401  first: XLA_FLAGS
-from pgjax.runs import checkpoint, progress, registry, store
+from pgjax.runs import checkpoint, progress, registry, sharding, store
 
-__all__ = ["checkpoint", "progress", "registry", "store"]
+__all__ = ["checkpoint", "progress", "registry", "sharding", "store"]

@@ -46,8 +46,8 @@ import numpy as np
 from flax import serialization
 
 from pgjax import _xla, output
-from pgjax.algos import sharding
 from pgjax.algos.trainer import Trainer
+from pgjax.runs import sharding
 
 FORMAT = "pgjax-checkpoint/2"
 _MAGIC = FORMAT.encode() + b" "
@@ -318,7 +318,7 @@ def train_resumable(trainer: Trainer, key, directory, every: int, *,
       run_info: what identifies the run beyond the trainer and keys, e.g.
         ``{"config": config, "env": "CartPole-v1"}``; the repr of each entry is a
         fingerprint field of its own, named in the error when it differs.
-      mesh: with `seed_axis`, train sharded over this :func:`pgjax.algos.sharding.make_mesh`
+      mesh: with `seed_axis`, train sharded over this :func:`pgjax.runs.sharding.make_mesh`
         mesh, as ``sharding.train`` does (one host only: a checkpoint is one file).
       keep: how many checkpoints to keep, newest first (None: all of them).
       extendable: the trainer's arithmetic does not depend on its number of updates

@@ -322,15 +322,10 @@ def _cross_fitted_values(problem: TabularProblem, ep: Episodes, returns):
 def _on_policy_rules(n_steps, lambdas) -> dict[str, Callable[[_Batch], jax.Array]]:
     """name -> the gradient of that estimator from a shared :class:`_Batch`."""
 
-    def with_true_v(advantage_fn):
+    def with_v(advantage_fn, learned: bool = False):
+        """The rule of `advantage_fn` on the true V, or the learned V (cross-fitted)."""
         def rule(b: _Batch):
-            values, next_values = b.values
-            return b.gradient(b.gamma_t * advantage_fn(b, values, next_values))
-        return rule
-
-    def with_learned_v(advantage_fn):
-        def rule(b: _Batch):
-            values, next_values = b.learned_values
+            values, next_values = b.learned_values if learned else b.values
             return b.gradient(b.gamma_t * advantage_fn(b, values, next_values))
         return rule
 
@@ -355,9 +350,10 @@ def _on_policy_rules(n_steps, lambdas) -> dict[str, Callable[[_Batch], jax.Array
         "true_v_baseline": lambda b: b.gradient(b.gamma_t * (b.to_go - b.values[0])),
         "learned_v_baseline": lambda b: b.gradient(
             b.gamma_t * (b.to_go - b.learned_values[0])),
-        **{f"n_step({k})": with_true_v(n_step(k)) for k in n_steps},
-        **{f"gae({lam:g})": with_true_v(gae(lam)) for lam in lambdas},
-        **{f"gae({lam:g}), learned V": with_learned_v(gae(lam)) for lam in lambdas if lam < 1},
+        **{f"n_step({k})": with_v(n_step(k)) for k in n_steps},
+        **{f"gae({lam:g})": with_v(gae(lam)) for lam in lambdas},
+        **{f"gae({lam:g}), learned V": with_v(gae(lam), learned=True)
+           for lam in lambdas if lam < 1},
         "qac_true_q": lambda b: b.gradient(b.gamma_t * exact.action_values(
             b.problem.mdp, b.policy)[b.ep.states, b.ep.actions]),
         "compatible_critic": _Batch.compatible_gradient,

@@ -1,23 +1,30 @@
 """Golden metrics: every loop, two seeds, a few updates, a fixed key, on CPU.
 
-``python -m tests.golden.record`` writes ``tests/golden/metrics.npz``: the metrics of
-every update and the final parameters of each algorithm's tiny run. The test
-tests/golden/test_golden.py checks that the code still gives these bit for bit, so a
-refactor that claims to keep the arithmetic is held to it; where a change does alter
-the arithmetic on purpose, rerun this script and say why in the commit.
+``python -m tests.golden.record`` writes ``tests/golden/metrics-<fingerprint>.npz``: the
+metrics of every update and the final parameters of each algorithm's tiny run, recorded
+on this machine's kind of CPU. XLA:CPU compiles for the host's instruction set, and the
+vector widths and fused multiply-adds it picks change the order of float roundings, so
+the same program gives the same bits only on the same kind of CPU (:func:`fingerprint`).
+tests/golden/test_golden.py checks the code against the file of this CPU's kind bit for
+bit, so a refactor that claims to keep the arithmetic is held to it. Where a change
+alters the arithmetic on purpose, rerun this script on each kind of CPU at hand (a file
+for a kind that cannot be rerun is removed) and say why in the commit.
 """
 
 from __future__ import annotations
 
 import pathlib
+import platform
 
 import jax
+import jaxlib
 import numpy as np
 
 import pgjax
 from pgjax.runs import registry
 
-PATH = pathlib.Path(__file__).with_name("metrics.npz")
+FOLDER = pathlib.Path(__file__).parent
+FINGERPRINT = "__fingerprint__"  # the entry of each file naming the CPU kind it was recorded on
 KEY = 20261215
 NUM_SEEDS = 2
 
@@ -46,6 +53,39 @@ RUNS = {
 }
 
 
+def fingerprint() -> str:
+    """What decides XLA:CPU's float arithmetic here: the backend, jaxlib's version, the
+    CPU vendor and its widest vector instruction set (``GenuineIntel-avx512``,
+    ``AuthenticAMD-avx2``, …)."""
+    flags, vendor = set(), platform.machine()
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "vendor_id":
+                vendor = value.strip()
+            elif key.strip() in ("flags", "Features"):
+                flags = set(value.split())
+                break
+    except OSError:
+        pass
+    isa = next((name for name in ("avx512f", "avx2", "avx", "asimd") if name in flags), "base")
+    return f"{jax.default_backend()}-jaxlib{jaxlib.__version__}-{vendor}-{isa}"
+
+
+def path_for(print_: str) -> pathlib.Path:
+    return FOLDER / f"metrics-{print_}.npz"
+
+
+def recorded() -> dict[str, dict[str, np.ndarray]]:
+    """Every golden file's arrays, by the fingerprint of the CPU kind it was recorded on."""
+    files = {}
+    for path in sorted(FOLDER.glob("metrics-*.npz")):
+        with np.load(path) as data:
+            arrays = {name: data[name] for name in data.files}
+        files[str(arrays.pop(FINGERPRINT))] = arrays
+    return files
+
+
 def run(algo: str):
     """``(state, metrics)`` of `algo`'s tiny run under ``jit(vmap(trainer))``."""
     env_name, fields = RUNS[algo]
@@ -67,12 +107,13 @@ def flat(algo: str) -> dict[str, np.ndarray]:
 
 
 def main() -> None:
-    arrays = {}
+    arrays = {FINGERPRINT: np.array(fingerprint())}
     for algo in RUNS:
         arrays.update(flat(algo))
         print(f"{algo}: {sum(name.startswith(algo + '/') for name in arrays)} arrays")
-    np.savez(PATH, **arrays)
-    print(f"wrote {PATH}")
+    path = path_for(fingerprint())
+    np.savez(path, **arrays)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

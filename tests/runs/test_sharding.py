@@ -21,14 +21,16 @@ import textwrap
 import jax
 import pytest
 
-from pgjax.algos import sharding
+from pgjax.algos import layout
+from pgjax.runs import sharding
 
 SHARDED = textwrap.dedent(
     """
     import json, os, time
     import jax, numpy as np
     import pgjax
-    from pgjax.algos import a2c, es, ppo, sharding
+    from pgjax.algos import a2c, es, layout, ppo
+    from pgjax.runs import sharding
 
     assert len(jax.devices()) == 4
     # collectives over 4 emulated devices need a thread pool of 8 (see pgjax/_xla.py)
@@ -81,7 +83,7 @@ SHARDED = textwrap.dedent(
             sharding.train(trainer, jax.random.split(jax.random.key(0), seeds),
                            mesh=sharding.make_mesh(2, env_shards=env_shards,
                                                    devices=jax.devices()[:2]))
-        except sharding.ShardingError as error:
+        except layout.ShardingError as error:
             errors[label] = str(error)
     try:
         sharding.make_mesh(2, env_shards=3)
@@ -151,7 +153,7 @@ def test_default_mesh_gives_seeds_every_device_they_divide():
 
 def test_without_a_mesh_shard_envs_changes_nothing():
     tree = {"a": jax.numpy.ones((3, 2))}
-    assert sharding.shard_envs(tree) is tree
+    assert layout.shard_envs(tree) is tree
 
 
 EVERY_OTHER_LOOP = textwrap.dedent(

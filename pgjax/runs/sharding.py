@@ -5,20 +5,16 @@ A :func:`make_mesh` mesh has the axes ``("seeds", "envs")``:
 - **seeds** — the vmapped seeds of ``jit(vmap(trainer))``. Seeds are independent, so
   this axis communicates nothing but what the program asks for (the progress
   reports' ``psum`` of a few scalars).
-- **envs** — each loop's batch of environments: :func:`shard_envs` lays out the
-  leading env axis of the running environments and the time-major ``[T, N]`` rollout
-  (:mod:`pgjax.algos.rollout` calls it), and the population axis of ES and CEM
-  (:mod:`pgjax.algos.population`). Parameters and optimiser state stay replicated.
-  Losses are means over the env batch, so XLA's SPMD partitioner has each device
-  differentiate its own share and adds the partial gradients with an all-reduce (the
-  collective behind ``jax.lax.psum``); every device then applies the same optimiser
-  step to its copy of the parameters.
+- **envs** — each loop's batch of environments, laid out where the loop makes it
+  (:func:`pgjax.algos.layout.shard_envs`). Each device differentiates its share, the
+  partial gradients are all-reduced, and every device applies the same optimiser step
+  to its copy of the parameters.
 
 :func:`train` runs any :class:`~pgjax.algos.trainer.Trainer` this way, over the mesh it
 is given or one built from all devices. The program is the unsharded one with layout
 annotations, so sharded training gives the same metrics as ``jax.jit(jax.vmap(trainer))``
 with the same keys, to float rounding (the partial gradients are summed in another
-order). Without a mesh in context :func:`shard_envs` does nothing.
+order).
 
     mesh = sharding.make_mesh(num_seeds=8, env_shards=2)  # 8 devices: 4 × 2
     state, metrics = sharding.train(trainer, jax.random.split(key, 8), mesh=mesh)
@@ -45,13 +41,7 @@ from jax.sharding import AxisType, Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from pgjax import _xla
-
-SEED_AXIS = "seeds"
-ENV_AXIS = "envs"
-
-
-class ShardingError(ValueError):
-    """A batch that does not divide over the mesh axis it is laid out on."""
+from pgjax.algos.layout import ENV_AXIS, SEED_AXIS, ShardingError
 
 
 def make_mesh(num_seeds: int | None = None, *, env_shards: int | None = None,
@@ -77,28 +67,6 @@ def make_mesh(num_seeds: int | None = None, *, env_shards: int | None = None,
                          axis_types=(AxisType.Auto, AxisType.Auto), devices=devices)
 
 
-def shard_envs(tree, axis: int = 0):
-    """`tree` with axis `axis` of every leaf laid out over the context mesh's envs axis.
-
-    A no-op outside a mesh (``jax.set_mesh``, as :func:`train` sets) or when the envs
-    axis has one device. Under ``vmap(..., spmd_axis_name="seeds")`` the vmapped seed
-    axis is laid out over the seeds axis as well.
-    """
-    mesh = jax.sharding.get_abstract_mesh()
-    if mesh.empty or ENV_AXIS not in mesh.axis_names or mesh.shape[ENV_AXIS] == 1:
-        return tree
-    shards = mesh.shape[ENV_AXIS]
-    spec = P(*([None] * axis), ENV_AXIS)
-
-    def constrain(leaf):
-        if leaf.shape[axis] % shards:
-            raise ShardingError(
-                f"the env batch ({leaf.shape[axis]} environments or population members, "
-                f"num_envs or population_size) must be divisible by the mesh's "
-                f"{shards} '{ENV_AXIS}' devices")
-        return jax.lax.with_sharding_constraint(leaf, spec)
-
-    return jax.tree.map(constrain, tree)
 
 
 def seed_sharding(mesh: Mesh) -> NamedSharding:
