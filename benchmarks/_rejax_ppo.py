@@ -3,7 +3,7 @@
 Runs under the rejax virtual environment's python (rejax 0.1.3 needs gymnax < 1.0, pgjax
 needs gymnax ≥ 1.0; set-up in throughput.py's docstring), never inside pgjax's process:
 
-    /tmp/rejax_venv/bin/python benchmarks/_rejax_ppo.py --settings '{...}' --seed 0
+    /tmp/rejax_venv/bin/python benchmarks/_rejax_ppo.py --settings '{...}' --seed 0 [--seeds 8]
 
 `--settings` is the JSON throughput.py derives from ``pgjax.algos.ppo.PPOConfig`` (its
 field names); :func:`make_ppo` maps each to rejax's name. rejax's own ``train`` is what
@@ -68,14 +68,23 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--settings", required=True, help="PPOConfig fields as JSON")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, default=None,
+                        help="train seeds S, S+1, …, S+N-1 in one jit(vmap(train)) instead")
     args = parser.parse_args(argv)
     settings = json.loads(args.settings)
     algo = make_ppo(settings)
-    (_, (_, returns)), compile_s, run_s = compile_and_run(algo.train, jax.random.key(args.seed))
+    if args.seeds is None:
+        (_, (_, returns)), compile_s, run_s = compile_and_run(algo.train,
+                                                              jax.random.key(args.seed))
+        finals = [float(np.mean(returns[-1]))]
+    else:
+        keys = jax.vmap(jax.random.key)(np.arange(args.seed, args.seed + args.seeds))
+        (_, (_, returns)), compile_s, run_s = compile_and_run(jax.vmap(algo.train), keys)
+        finals = [float(np.mean(row[-1])) for row in np.asarray(returns)]
     record = run_record(f"rejax {importlib.metadata.version('rejax')}", args.seed,
-                        settings["total_timesteps"], compile_s, run_s,
-                        float(np.mean(returns[-1])))
-    print(json.dumps({**record, "gymnax": importlib.metadata.version("gymnax"),
+                        settings["total_timesteps"], compile_s, run_s, float(np.mean(finals)))
+    print(json.dumps({**record, "final_returns": finals,
+                      "gymnax": importlib.metadata.version("gymnax"),
                       "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}))
 
 

@@ -15,11 +15,14 @@ variable and no JAX setting. The training stack needs XLA settings (``XLA_FLAGS`
 ``pgjax.algos`` applies them as the first thing it imports, and so does reaching
 ``pgjax.envs``, ``pgjax.algos`` or ``pgjax.variance`` through this module, since
 gymnax starts the backend as it is imported. ``PGJAX_NO_XLA_FLAGS=1`` turns this off.
+``pgjax.use_cpu_cores()``, called first, gives a script one XLA:CPU device per core, so
+that many seeds train on every core (``pgjax train`` does it by default).
 """
 
 import importlib
 
 from pgjax import exact
+from pgjax._xla import use_compile_cache, use_cpu_cores
 from pgjax.estimators import *  # noqa: F403
 from pgjax.estimators import __all__ as _estimators_all
 
@@ -27,7 +30,7 @@ __version__ = "0.1.0"
 
 _LAZY_SUBPACKAGES = ("envs", "algos", "runs", "variance")
 
-__all__ = [*_estimators_all, "exact", *_LAZY_SUBPACKAGES]
+__all__ = [*_estimators_all, "exact", "use_compile_cache", "use_cpu_cores", *_LAZY_SUBPACKAGES]
 
 
 def __getattr__(name):

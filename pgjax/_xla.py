@@ -37,6 +37,7 @@ computation, ran first), the training loops raise a RuntimeWarning before they c
 from __future__ import annotations
 
 import os
+import pathlib
 import warnings
 
 SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
@@ -50,6 +51,7 @@ OPT_OUT = "PGJAX_NO_XLA_FLAGS"
 #   "too_late"   the backend had started without the flag; nothing changed (it would do
 #                nothing now), and the training loops warn
 _outcome: str | None = None
+_cores_set: int | None = None  # the CPU device count use_cpu_cores set, if it did
 
 
 def opted_out() -> bool:
@@ -64,6 +66,108 @@ def requested_cpu_devices() -> int:
         if flag.startswith(DEVICE_COUNT_FLAG + "="):
             count = flag.partition("=")[2]
     return int(count) if count.strip().isdigit() else 1
+
+
+def user_cpu_devices() -> int | None:
+    """The CPU device count the user set (``XLA_FLAGS`` or ``JAX_NUM_CPU_DEVICES``), or None."""
+    named = DEVICE_COUNT_FLAG in os.environ.get("XLA_FLAGS", "")
+    return requested_cpu_devices() if named or os.environ.get("JAX_NUM_CPU_DEVICES") else None
+
+
+def cores() -> int:
+    """The cores this process may run on: its CPU affinity, so ``taskset`` pinning counts."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def use_cpu_cores(devices: int | None = None) -> int:
+    """One XLA:CPU device per core (or `devices` of them), so seeds train on every core.
+
+    XLA:CPU runs one device's program on about one core, so ``jit(vmap(trainer))`` over
+    many seeds on one device leaves the other cores mostly idle; with one device per core
+    ``pgjax.runs.sharding.train`` (and ``pgjax train``, which does this by default) lays
+    the seeds over all of them. Call it before any JAX computation and before importing
+    gymnax (both start JAX's backend, which reads the device count once)::
+
+        import pgjax
+        pgjax.use_cpu_cores()          # first: one CPU device per core
+        from pgjax.algos import ppo    # then the training stack
+        from pgjax.runs import sharding
+
+    A device count the user already set (``--xla_force_host_platform_device_count`` in
+    ``XLA_FLAGS``, or ``JAX_NUM_CPU_DEVICES``) is kept. Sets ``XLA_FLAGS`` (and, through
+    :func:`configure`, the scheduler flag and ``NPROC``); on a GPU or TPU machine the extra
+    CPU devices are unused. Returns the CPU device count the backend will have.
+
+    Raises:
+      RuntimeError: JAX's backend has already started, so the count cannot change.
+    """
+    from jax._src import xla_bridge
+
+    if isinstance(devices, bool) or not (devices is None or isinstance(devices, int)) \
+            or (devices is not None and devices < 1):
+        raise ValueError(f"use_cpu_cores: devices must be a positive int or None, got "
+                         f"{devices!r}")
+    global _cores_set
+    own = user_cpu_devices()
+    if own is not None and _cores_set is None:
+        configure()
+        return own
+    if xla_bridge.backends_are_initialized():
+        import jax
+
+        if _cores_set is not None and devices in (None, _cores_set):
+            return _cores_set  # this call again: already in effect
+        raise RuntimeError(
+            f"use_cpu_cores: JAX's backend has already started with "
+            f"{jax.local_device_count('cpu')} CPU device(s); call it before any JAX "
+            f"computation and before importing gymnax or pgjax.algos, or start Python "
+            f"with XLA_FLAGS={DEVICE_COUNT_FLAG}=N")
+    count = cores() if devices is None else devices
+    flags = " ".join(flag for flag in os.environ.get("XLA_FLAGS", "").split()
+                     if not flag.startswith(DEVICE_COUNT_FLAG + "="))  # a call before this one
+    os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={count}".strip()
+    _cores_set = count
+    configure()
+    return count
+
+
+def compile_cache_folder() -> pathlib.Path:
+    """Where :func:`use_compile_cache` keeps compiled programs by default: the user's
+    cache folder, ``$XDG_CACHE_HOME/pgjax/jax`` or ``~/.cache/pgjax/jax``."""
+    base = os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache"
+    return pathlib.Path(base) / "pgjax" / "jax"
+
+
+def use_compile_cache(folder: str | os.PathLike | None = None) -> pathlib.Path | None:
+    """JAX's persistent compilation cache, so a rerun of the same program skips compiling.
+
+    `folder` defaults to :func:`compile_cache_folder`; a cache the user set
+    (``JAX_COMPILATION_CACHE_DIR``, or ``jax_compilation_cache_dir`` in ``jax.config``)
+    is kept, and ``PGJAX_NO_COMPILE_CACHE=1`` turns the cache off. JAX stores only
+    programs that took at least ``jax_persistent_cache_min_compile_time_secs`` (1 s by
+    default) to compile: the training loops, not the small helpers. Call it before the
+    first compilation. Returns the folder in use, or None when there is none (also when
+    the folder cannot be made, which a RuntimeWarning says).
+    """
+    import jax
+
+    if os.environ.get("PGJAX_NO_COMPILE_CACHE", "").strip().lower() not in ("", "0", "false"):
+        return None
+    own = jax.config.jax_compilation_cache_dir
+    if own:
+        return pathlib.Path(own)
+    path = pathlib.Path(compile_cache_folder() if folder is None else folder)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        warnings.warn(f"pgjax: no compilation cache: cannot make {path} ({error.strerror}); "
+                      "every run compiles anew", RuntimeWarning, stacklevel=2)
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    return path
 
 
 def collective_threads(devices: int) -> int:

@@ -125,13 +125,20 @@ def write_metrics_csv(path, seeds, columns: dict[str, np.ndarray],
                       metrics: dict[str, np.ndarray]) -> pathlib.Path:
     """Long format: one row per (seed, update), then `columns` (``[updates]`` or
     ``[seeds, updates]``) and `metrics` (``[seeds, updates]``); NaN as an empty cell."""
+    return write_text(path, metrics_csv(seeds, columns, metrics))
+
+
+def metrics_csv(seeds, columns: dict[str, np.ndarray], metrics: dict[str, np.ndarray], *,
+                header: bool = True) -> str:
+    """The text of :func:`write_metrics_csv` (without its header row if not `header`)."""
     clash = sorted(set(columns) & set(metrics) | {"seed", "update"} & set(metrics))
     if clash:
         raise ValueError(f"write_metrics_csv: column names used twice: {clash}")
     names = sorted(metrics)
     buffer = io.StringIO()
     writer = csv.writer(buffer)
-    writer.writerow(["seed", "update", *columns, *names])
+    if header:
+        writer.writerow(["seed", "update", *columns, *names])
     num_updates = next(iter(metrics.values())).shape[1]
 
     def cell(value):
@@ -146,7 +153,7 @@ def write_metrics_csv(path, seeds, columns: dict[str, np.ndarray],
                      for values in columns.values()]
             writer.writerow([seed, update + 1, *fixed,
                              *(cell(metrics[name][index, update]) for name in names)])
-    return write_bytes(path, buffer.getvalue().encode())
+    return buffer.getvalue()
 
 
 def _bridged(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

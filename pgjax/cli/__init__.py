@@ -12,6 +12,8 @@ loading live in :mod:`pgjax.algos`, the writers in :mod:`pgjax.output`.
 
 from __future__ import annotations
 
+import sys
+
 from pgjax.cli import _options, bench, evaluate, listing, train, variance
 
 
@@ -35,6 +37,8 @@ def _parsers():
 
 def main(argv: list[str] | None = None) -> int:
     """Runs the ``pgjax`` command line on `argv` (default ``sys.argv[1:]``)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    train.prepare(argv)  # before _parsers(): importing the loops starts JAX's backend
     parser, runners = _parsers()
     args = parser.parse_args(argv)
     command_parser, run = runners[args.command]

@@ -21,7 +21,6 @@ import numpy as np
 from pgjax.cli import _options
 
 PROGRESS_REPORTS = 10  # per run, about
-FINAL_FRACTION = 0.1  # of the updates, for the summary's final return
 
 OUTPUTS = """\
 files written to --out DIR:
@@ -71,6 +70,14 @@ def add_parser(commands, algorithms) -> argparse.ArgumentParser:
                        help="override a config field, parsed by its type (repeatable); "
                             "bools take true/false, tuples comma-separated values "
                             "(hidden=64,64), optional fields none")
+    train.add_argument("--sweep", action="append", default=[], metavar="FIELD=V1,V2,…",
+                       help="train every combination of these values (repeatable; tuple "
+                            "fields: FIELD=64,64/32,32) × the seeds. Fields that only enter "
+                            "the arithmetic (learning rate, clip, loss weights, gamma, lambda, "
+                            "sigma, …) are one compiled program over the grid; each "
+                            "combination of shape-changing ones (widths, num_envs, …) is a "
+                            "program of its own. Prints configs ranked by final return; "
+                            "--out DIR gets sweep.json, sweep.csv, learning_curves.png")
     train.add_argument("--out", type=pathlib.Path, metavar="DIR",
                        help="write the run's files here (created if missing; see below)")
     train.add_argument("--overwrite", action="store_true",
@@ -81,17 +88,22 @@ def add_parser(commands, algorithms) -> argparse.ArgumentParser:
     train.add_argument("--keep-checkpoints", default="2", metavar="K|all",
                        help="how many checkpoints to keep, newest first, or all of them "
                             "(a series to study along training; default 2)")
-    train.add_argument("--devices", type=_device_count, default=1, metavar="N",
-                       help="train over N devices (an int, or 'all'; default 1): the seeds "
-                            "and then the environments are split across them (CPU: emulate "
-                            "N devices with XLA_FLAGS=--xla_force_host_platform_device_count=N)")
+    train.add_argument("--devices", type=_device_count, default=None, metavar="N",
+                       help="train over N devices, the seeds and then the environments split "
+                            "across them; on a CPU, N devices of about one core each (default "
+                            "'all': on a CPU one device per core, unless XLA_FLAGS sets a "
+                            "count; the seeds are laid over as many devices as divide them, "
+                            "and environments are never split; --devices 1: one device)")
     train.add_argument("--env-shards", type=_options.positive_int, metavar="K",
                        help="of the devices, K split each seed's environments (or ES/CEM "
                             "population) and average gradients; the rest split the seeds "
                             "(default: as many devices as divide --seeds go to seeds)")
-    train.add_argument("--distributed", action="store_true",
-                       help="first call jax.distributed.initialize() (many hosts: run the "
-                            "same command on every host; see docs/scaling.md)")
+    add_distributed_options(train)
+    train.add_argument("--no-compile-cache", action="store_true",
+                       help="do not keep compiled programs in JAX's persistent cache (by "
+                            "default in $XDG_CACHE_HOME/pgjax/jax or ~/.cache/pgjax/jax, "
+                            "or $JAX_COMPILATION_CACHE_DIR if set), so a rerun of the same "
+                            "program compiles again")
     train.add_argument("--quiet", action="store_true",
                        help="no progress reports (by default about every 10%% of the "
                             "updates, on stderr)")
@@ -101,6 +113,96 @@ def add_parser(commands, algorithms) -> argparse.ArgumentParser:
 def _device_count(text: str) -> int | None:
     """A positive int, or None for ``all``."""
     return None if text == "all" else _options.positive_int(text)
+
+
+def add_distributed_options(parser) -> None:
+    """``--distributed`` and the options that tell a process where the others are."""
+    parser.add_argument("--distributed", action="store_true",
+                        help="one process of a run over many processes or hosts: run the same "
+                             "command in each, which first calls jax.distributed.initialize(); "
+                             "under SLURM, Open MPI, Kubernetes or Cloud TPU it finds the "
+                             "processes itself, elsewhere give the three options below (CPU "
+                             "collectives: gloo, JAX's default; see docs/scaling.md)")
+    parser.add_argument("--coordinator", metavar="HOST:PORT",
+                        help="with --distributed: the address of process 0, where it serves "
+                             "the coordinator on a free PORT (the same on every process; "
+                             "default: $JAX_COORDINATOR_ADDRESS or the cluster's)")
+    parser.add_argument("--num-processes", type=_options.positive_int, metavar="N",
+                        help="with --distributed: how many processes take part (the same on "
+                             "every process)")
+    parser.add_argument("--process-id", type=_options.int_at_least(0), metavar="I",
+                        help="with --distributed: this process's id, 0 to N-1 (process 0 "
+                             "prints and writes the run's files)")
+
+
+def _initialize_distributed(argv: list[str]) -> None:
+    """With ``--distributed`` in `argv`, ``jax.distributed.initialize()``, options checked first.
+
+    JAX joins the processes only before its backend starts, and building the parsers starts
+    it (gymnax computes at import), so :func:`prepare` calls this first. A bad option is a
+    one-line usage error; the train parser reads the same options again, to no effect.
+    """
+    parser = _options.Parser(prog="pgjax train", add_help=False)
+    add_distributed_options(parser)
+    args, _ = parser.parse_known_args(argv)
+    if not args.distributed:
+        if (args.coordinator, args.num_processes, args.process_id) != (None, None, None):
+            parser.error("--coordinator, --num-processes and --process-id need --distributed")
+        return
+    if "-h" in argv or "--help" in argv:  # the train parser prints the help and exits
+        return
+    if args.coordinator is not None:
+        host, _, port = args.coordinator.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 2**16:
+            parser.error(f"--coordinator {args.coordinator}: expected HOST:PORT with a port "
+                         "from 1 to 65535")
+    if None not in (args.num_processes, args.process_id) and args.process_id >= args.num_processes:
+        parser.error(f"--process-id {args.process_id}: expected less than --num-processes "
+                     f"{args.num_processes}")
+    import jax
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():
+        parser.error("--distributed: JAX's backend has already started in this process; run "
+                     "pgjax train --distributed in a fresh process")
+    try:
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+    except ValueError as error:  # a setting neither given nor found in the environment
+        parser.error(f"--distributed: {error} Outside SLURM, Open MPI, Kubernetes and Cloud "
+                     "TPU give --coordinator, --num-processes and --process-id")
+
+
+def prepare(argv: list[str]) -> None:
+    """For ``pgjax train``, before JAX's backend starts: one XLA:CPU device per core, or
+    the ``--devices N`` asked for (emulated CPU devices where the CPU has fewer), and
+    JAX's persistent compilation cache unless ``--no-compile-cache``.
+
+    The devices stay as they are with ``--devices 1``, where the user set a CPU device
+    count themselves, with ``PGJAX_NO_XLA_FLAGS=1``, or where JAX's backend has already
+    started (``pgjax.cli.main`` called from a Python process that used JAX). A malformed
+    ``--devices`` is left to the parser to report.
+    """
+    from jax._src import xla_bridge
+
+    from pgjax import _xla
+
+    if not argv or argv[0] != "train":
+        return
+    _initialize_distributed(argv[1:])
+    if "--no-compile-cache" not in argv:
+        _xla.use_compile_cache()
+    if _xla.opted_out() or _xla.user_cpu_devices() or xla_bridge.backends_are_initialized():
+        return
+    value = "all"
+    for index, word in enumerate(argv):
+        if word == "--devices" and index + 1 < len(argv):
+            value = argv[index + 1]
+        elif word.startswith("--devices="):
+            value = word.partition("=")[2]
+    if value == "all":
+        _xla.use_cpu_cores()
+    elif value.isdigit() and int(value) > 1:
+        _xla.use_cpu_cores(int(value))
 
 
 def _keep(parser, args) -> int | None:
@@ -121,6 +223,11 @@ def _mesh(parser, args):
     from pgjax.runs import sharding
 
     devices = jax.devices()
+    if args.devices is None and args.env_shards is None:  # the default: seeds only
+        # on many processes every one must hold devices of the mesh: all of them, or a
+        # usage error when the seeds do not divide over them
+        used = len(devices) if jax.process_count() > 1 else math.gcd(args.seeds, len(devices))
+        return sharding.make_mesh(args.seeds, env_shards=1, devices=devices[:used])
     wanted = len(devices) if args.devices is None else args.devices
     if wanted > len(devices):
         hint = (" (on CPU, emulate devices by starting with "
@@ -200,8 +307,6 @@ def run(parser, args) -> int:
 
     from pgjax.runs import checkpoint, progress, registry, sharding, store
 
-    if args.distributed:
-        jax.distributed.initialize()
     try:
         algorithm = registry.get(args.algo)
     except ValueError as error:
@@ -218,6 +323,10 @@ def run(parser, args) -> int:
         trainer = algorithm.make_train(config, env, env_params)
     except ValueError as error:
         parser.error(str(error))
+    if args.sweep:
+        from pgjax.cli import sweep
+
+        return sweep.run(parser, args, algorithm, config, env, env_params)
     mesh = _mesh(parser, args)
     seeds = list(range(args.seed, args.seed + args.seeds))
     spec = store.RunSpec(args.algo, args.env, config, tuple(seeds))
@@ -273,6 +382,9 @@ def run(parser, args) -> int:
 
     metrics = {name: np.asarray(values)
                for name, values in sharding.gather(result.metrics).items()}
+    # a collective over the mesh, so every process takes part before all but one leave
+    params = (sharding.gather(jax.jit(jax.vmap(trainer.policy.params_of))(result.state))
+              if args.out is not None else None)
     if jax.process_index() != 0:  # one host reports and writes for all
         return 0
     steps_total = trainer.steps_per_update * np.arange(1, trainer.num_updates + 1)
@@ -285,7 +397,8 @@ def run(parser, args) -> int:
     if not writes:
         return 0
     try:
-        _write(args, spec, trainer, result, mesh, metrics, rows, steps_total, transitions_total)
+        _write(args, spec, trainer, result, mesh, params, metrics, rows, steps_total,
+               transitions_total)
     except OSError as error:
         parser.fault(f"cannot write {error.filename or 'to ' + str(args.out)}: "
                      f"{error.strerror}" + ("; rerun the same command to write it from the "
@@ -293,14 +406,13 @@ def run(parser, args) -> int:
     return 0
 
 
-def _write(args, spec, trainer, result, mesh, metrics, rows, steps_total, transitions_total):
-    import jax
+def _write(args, spec, trainer, result, mesh, params, metrics, rows, steps_total,
+           transitions_total):
 
     from pgjax import output
-    from pgjax.runs import registry, sharding, store
+    from pgjax.runs import registry, store
 
-    params = jax.jit(jax.vmap(trainer.policy.params_of))(result.state)
-    store.save_policy(args.out / store.POLICY_FILE, spec, sharding.gather(params),
+    store.save_policy(args.out / store.POLICY_FILE, spec, params,
                      step=trainer.num_updates)
     run_info = {**spec.as_dict(), "mesh": dict(mesh.shape),
                 "num_updates": trainer.num_updates, "steps_per_update": trainer.steps_per_update,
@@ -327,20 +439,12 @@ def _write(args, spec, trainer, result, mesh, metrics, rows, steps_total, transi
     print(f"wrote {args.out}/: policy.msgpack, metrics.json, metrics.csv, learning_curve.png")
 
 
-def _final_and_best(returns: np.ndarray, episodes: np.ndarray) -> tuple[float, float]:
-    """Mean return over the episodes of the last 10% of updates, and the best update's."""
-    window = max(1, math.ceil(FINAL_FRACTION * len(returns)))
-    counts = episodes[-window:]
-    total = np.sum(np.where(counts > 0, returns[-window:] * counts, 0.0))
-    final = float(total / counts.sum()) if counts.sum() > 0 else math.nan
-    best = float(np.max(returns[episodes > 0])) if (episodes > 0).any() else math.nan
-    return final, best
-
-
 def _summary(seeds, metrics, steps: int, transitions, wall_time: float) -> list[dict]:
+    from pgjax.runs.sweep import final_and_best
+
     rows = []
     for index, seed in enumerate(seeds):
-        final, best = _final_and_best(metrics["episode_return"][index],
+        final, best = final_and_best(metrics["episode_return"][index],
                                       metrics["episodes"][index])
         rows.append({"seed": seed, "final_return": final, "best_return": best,
                      "steps": steps, "transitions": int(transitions[index]),
@@ -360,7 +464,7 @@ def _print_summary(rows: list[dict], masked: bool) -> None:
     if len(rows) > 1 and not np.isnan(finals).all():
         print(f"{'mean':>6}  {np.nanmean(finals):>12.2f}  ± {np.nanstd(finals):.2f} (std "
               "over seeds)")
-    print(f"final return: mean over the episodes of the last {FINAL_FRACTION:.0%} of updates; "
+    print("final return: mean over the episodes of the last 10% of updates; "
           "steps: the --steps budget spent" + ("; transitions: the env steps that really "
                                               "happened (the rest were simulated and masked)"
                                               if masked else "")

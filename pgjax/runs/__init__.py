@@ -6,6 +6,8 @@
 - :mod:`~pgjax.runs.progress`: progress reports from inside the compiled loop;
 - :mod:`~pgjax.runs.sharding`: seeds over the devices of one host or many (a mesh), and
   the results gathered back;
+- :mod:`~pgjax.runs.sweep`: a grid of configs × seeds in as few compiled programs as it
+  takes;
 - :mod:`~pgjax.runs.store`: a run's folder (``run.json``, ``policy.msgpack``,
   ``checkpoints/``) and :func:`~pgjax.runs.store.load` of the policy it leaves behind.
 
@@ -13,6 +15,6 @@ Layers import downward only: estimators ← envs ← algos ← runs ← variance
 """
 
 from pgjax.algos import configured_for_training  # noqa: F401  first: XLA_FLAGS
-from pgjax.runs import checkpoint, progress, registry, sharding, store
+from pgjax.runs import checkpoint, progress, registry, sharding, store, sweep
 
-__all__ = ["checkpoint", "progress", "registry", "sharding", "store"]
+__all__ = ["checkpoint", "progress", "registry", "sharding", "store", "sweep"]

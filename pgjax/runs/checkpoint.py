@@ -259,7 +259,7 @@ def _run_fingerprint(trainer: Trainer, key, like_state, run_info: dict,
     fingerprint = {
         **{name: repr(value) for name, value in run_info.items()},
         "steps_per_update": str(trainer.steps_per_update),
-        "keys": _digest(np.asarray(key_data).tobytes()),
+        "keys": _digest(np.asarray(sharding.gather(key_data)).tobytes()),  # global on many hosts
         "state_structure": _digest(structure.encode()),
     }
     if not extendable:
@@ -413,7 +413,7 @@ def _train_in_chunks(trainer, key, *, directory, every, seed_axis, run_info, kee
     while done < trainer.num_updates:
         length = min(every, trainer.num_updates - done)
         state, chunk = run_chunk(state, length)
-        chunk = jax.device_get(chunk)
+        chunk = sharding.gather(chunk)  # on many hosts, every seed's metrics on each
         metrics = chunk if metrics is None else {
             name: np.concatenate([metrics[name], chunk[name]], axis=update_axis)
             for name in chunk

@@ -103,7 +103,8 @@ def vmap_seeds(fn, seed_axis: str = SEED_AXIS):
 def on_mesh(keys: jax.Array, mesh: Mesh):
     """Makes `mesh` the context mesh and yields `keys` as a global array over it (with
     a warning where emulated CPU devices could hang in their collectives)."""
-    _xla.warn_if_collectives_may_hang(mesh.devices.size)
+    _xla.warn_if_collectives_may_hang(  # this process's share of the mesh's devices
+        sum(device.process_index == jax.process_index() for device in mesh.devices.flat))
     with jax.set_mesh(mesh):
         yield global_keys(keys, mesh)
 
@@ -138,4 +139,10 @@ def gather(tree):
     """Every leaf of `tree` as a numpy array of its global value, on every host."""
     if jax.process_count() == 1:
         return jax.device_get(tree)
-    return multihost_utils.process_allgather(tree, tiled=True)
+
+    def value(leaf):  # host values and this process's own arrays are already whole
+        if isinstance(leaf, jax.Array) and not leaf.is_fully_addressable:
+            return multihost_utils.process_allgather(leaf, tiled=True)
+        return np.asarray(leaf)
+
+    return jax.tree.map(value, tree)

@@ -22,8 +22,10 @@ from pgjax import cli
 from pgjax.runs import checkpoint, store
 from tests.cli.tiny import TINY
 
+# One device, as the reference trained in this process has: the same seeds laid over
+# two devices round differently (vmap width), and these tests are about bitwise resumption.
 RUN = ["train", "ppo", "ShortCorridor", "--seeds", "2", "--seed", "3", *TINY[2:], "--quiet",
-       "--checkpoint-every", "1"]
+       "--devices", "1", "--checkpoint-every", "1"]
 SHORT = ["--steps", "80"]  # 5 updates
 LONG = ["--steps", "8000"]  # 500 updates, a checkpoint after each: seconds to interrupt
 
@@ -50,7 +52,7 @@ def _metrics(out):
 def reference(tmp_path_factory):
     """The metrics of the short and the long run, never broken, trained in this process
     without checkpoints (bitwise the checkpointed run, which the resumed runs must be)."""
-    plain = [arg for arg in RUN if arg not in ("--checkpoint-every", "1")]
+    plain = RUN[:RUN.index("--checkpoint-every")]
     expected = {}
     for name, steps in (("short", SHORT), ("long", LONG)):
         out = tmp_path_factory.mktemp(name)
