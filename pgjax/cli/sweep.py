@@ -8,7 +8,6 @@ summary ranks the configs by final return, mean ± sd over seeds.
 
 from __future__ import annotations
 
-import math
 import sys
 import typing
 
@@ -51,7 +50,7 @@ def run(parser, args, algorithm, config, env, env_params) -> int:
     """Trains the sweep of ``args.sweep`` on top of `config`; prints and writes its results."""
     import dataclasses
 
-    from pgjax.runs import checkpoint, progress, sweep
+    from pgjax.runs import checkpoint, sweep
 
     sweeps = parse(parser, type(config), args.sweep)
     for point in sweep.grid(sweeps):
@@ -66,19 +65,14 @@ def run(parser, args, algorithm, config, env, env_params) -> int:
     def log(message):
         print(message, file=sys.stderr, flush=True)
 
-    def with_progress(trainer):
-        if args.quiet:
-            return trainer
-        every = max(1, math.ceil(trainer.num_updates / 10))
-        return progress.with_progress(trainer, every, progress.print_progress,
-                                      seed_axis=sweep.SEED_AXIS)
 
     seeds = list(range(args.seed, args.seed + args.seeds))
     checkpoints = (args.out / "checkpoints") if args.checkpoint_every else None
     try:
         result = sweep.train(args.algo, env, env_params, config, sweeps, seeds,
-                             devices=devices, wrap=with_progress, checkpoints=checkpoints,
-                             every=args.checkpoint_every, log=log, run_info={"env": args.env})
+                             devices=devices, checkpoints=checkpoints,
+                             every=args.checkpoint_every, progress=not args.quiet, log=log,
+                             run_info={"env": args.env})
     except checkpoint.CheckpointError as error:
         parser.error(str(error))
     except OSError as error:

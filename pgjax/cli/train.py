@@ -205,6 +205,18 @@ def prepare(argv: list[str]) -> None:
         _xla.use_cpu_cores(int(value))
 
 
+def _progress_chunk(num_updates: int) -> int:
+    """Updates between progress reports, about a tenth of the run: a divisor of
+    `num_updates` between a twentieth and a quarter where there is one, so that every
+    chunk has the same length and the chunks compile once."""
+    divisors = [d for d in range(max(1, num_updates // 20), num_updates // 4 + 1)
+                if num_updates % d == 0]
+    target = num_updates / PROGRESS_REPORTS
+    if divisors:
+        return min(divisors, key=lambda d: (abs(d - target), d))
+    return max(1, math.ceil(target))
+
+
 def _keep(parser, args) -> int | None:
     if args.keep_checkpoints == "all":
         return None
@@ -334,9 +346,10 @@ def run(parser, args) -> int:
     if writes:
         _prepare_out(parser, args, spec)
 
-    every = max(1, math.ceil(trainer.num_updates / PROGRESS_REPORTS))
-    report = (lambda _: None) if args.quiet else progress.print_progress
-    trainer = progress.with_progress(trainer, every, report, seed_axis=sharding.SEED_AXIS)
+    every = _progress_chunk(trainer.num_updates)
+    on_chunk = None if args.quiet else progress.chunk_reporter(
+        every, trainer.num_updates, trainer.steps_per_update)
+    chunk = args.checkpoint_every or (trainer.num_updates if args.quiet else every)
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
     extendable = registry.depends_on_total(config) is None
     identity = spec.as_dict()
@@ -352,10 +365,9 @@ def run(parser, args) -> int:
             store.write_status(args.out, spec, "running")
         with _StopOnInterrupt(checkpoints is not None) as interrupt:
             result = checkpoint.train_resumable(
-                trainer, keys, checkpoints, args.checkpoint_every or trainer.num_updates,
-                seed_axis=sharding.SEED_AXIS, mesh=mesh, keep=keep, extendable=extendable,
-                run_info=identity, stop_requested=lambda: interrupt.requested, log=log)
-            jax.effects_barrier()  # the last progress report before the summary
+                trainer, keys, checkpoints, chunk, seed_axis=sharding.SEED_AXIS, mesh=mesh,
+                keep=keep, extendable=extendable, run_info=identity,
+                stop_requested=lambda: interrupt.requested, log=log, on_chunk=on_chunk)
     except checkpoint.CheckpointError as error:
         parser.error(str(error))
     except sharding.ShardingError as error:  # seeds or envs that do not divide over the mesh

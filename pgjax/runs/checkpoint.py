@@ -295,7 +295,8 @@ def train_resumable(trainer: Trainer, key, directory, every: int, *,
                     seed_axis: str | None = None, run_info: dict[str, Any] | None = None,
                     mesh=None, keep: int | None = DEFAULT_KEEP, extendable: bool = False,
                     stop_requested: Callable[[], bool] = lambda: False,
-                    log: Callable[[str], None] | None = None) -> TrainResult:
+                    log: Callable[[str], None] | None = None,
+                    on_chunk: Callable[[int, dict], None] | None = None) -> TrainResult:
     """``trainer(key)`` in chunks of `every` updates, checkpointed into `directory`.
 
     Resumes from the newest intact checkpoint in `directory` when there is one (a
@@ -328,6 +329,8 @@ def train_resumable(trainer: Trainer, key, directory, every: int, *,
         :class:`TrainingInterrupted`.
       log: receives one line per event worth telling: a resume, a skipped corrupt
         checkpoint (without `log`, a skipped checkpoint is a RuntimeWarning).
+      on_chunk: called after each chunk with the updates done and the chunk's metrics
+        as host arrays (``progress.chunk_reporter`` prints progress from them).
 
     Raises:
       CheckpointMismatchError: the newest intact checkpoint belongs to another run, or
@@ -342,7 +345,7 @@ def train_resumable(trainer: Trainer, key, directory, every: int, *,
     _xla.warn_if_unsafe()
     chunks = functools.partial(_train_in_chunks, trainer, every=every, seed_axis=seed_axis,
                                run_info=run_info or {}, keep=keep, extendable=extendable,
-                               stop_requested=stop_requested, log=log,
+                               stop_requested=stop_requested, log=log, on_chunk=on_chunk,
                                directory=None if directory is None else pathlib.Path(directory))
     if mesh is None:
         return chunks(key)
@@ -386,7 +389,7 @@ def _newest_intact(directory, like_state, fingerprint, log) -> Checkpoint | None
 
 
 def _train_in_chunks(trainer, key, *, directory, every, seed_axis, run_info, keep, extendable,
-                     stop_requested, log) -> TrainResult:
+                     stop_requested, log, on_chunk) -> TrainResult:
     init, compiled_init, run_chunk, policy_params = _compiled(trainer, seed_axis)
     like_state = jax.eval_shape(init, key)
     fingerprint = _run_fingerprint(trainer, key, like_state, run_info, extendable)
@@ -419,6 +422,8 @@ def _train_in_chunks(trainer, key, *, directory, every, seed_axis, run_info, kee
             for name in chunk
         }
         done += length
+        if on_chunk is not None:
+            on_chunk(done, chunk)
         if directory is not None:
             path = save(checkpoint_path(directory, done), state, metrics, step=done,
                         fingerprint=fingerprint,

@@ -1,10 +1,16 @@
-"""Progress reports from inside a compiled training loop, through a host callback.
+"""Progress reports of a training run: between its compiled chunks, or from inside the loop.
 
-:func:`with_progress` wraps a :class:`~pgjax.algos.trainer.Trainer` so that its update
-calls ``jax.debug.callback`` every ``every`` updates and at the last one, reporting the
-updates done, the environment steps and the mean return of the episodes completed since
-the previous report. It is opt-in: plain trainers (and so benchmarks) carry no callback;
-the ``pgjax`` CLI switches it on unless ``--quiet``.
+:func:`chunk_reporter` is what ``pgjax train`` uses. :func:`pgjax.runs.checkpoint.train_resumable`
+runs the loop in chunks and hands each chunk's metrics to it on the host, so the compiled
+program holds no callback and JAX's persistent compilation cache can keep it (JAX never
+caches a program with host callbacks). Each report gives the updates done, the env
+steps and the mean return of the episodes completed since the previous report, over all
+seeds.
+
+:func:`with_progress` reports from inside one compiled loop instead: it wraps a
+:class:`~pgjax.algos.trainer.Trainer` so that its update calls ``jax.debug.callback``
+every ``every`` updates and at the last one, with the same report. It is opt-in; plain
+trainers (and so benchmarks) carry no callback.
 
 Under ``jax.vmap`` JAX unrolls a debug callback into one call per seed. To get one report
 for all seeds, vmap with an ``axis_name`` and pass it as `seed_axis`: the counts and
@@ -47,6 +53,40 @@ class ProgressState(NamedTuple):
     updates: jax.Array  # updates done
     return_sum: jax.Array  # total return of the episodes completed since the last report
     episodes: jax.Array  # their number
+
+
+def chunk_reporter(every: int, num_updates: int, steps_per_update: int,
+                   report_fn: Callable[[Progress], None] | None = None
+                   ) -> Callable[[int, dict], None]:
+    """``on_chunk(updates_done, chunk_metrics)`` for ``train_resumable``: a report every
+    `every` updates (at the first chunk end at or past each multiple) and at the last.
+
+    `chunk_metrics` are host arrays ``[seeds, updates]`` (or ``[updates]`` for one
+    unvmapped seed) with ``episode_return`` and ``episodes``.
+    """
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ValueError(f"every must be a positive int, got {every!r}")
+    report_fn = report_fn or print_progress
+    pending = {"return_sum": 0.0, "episodes": 0, "next": every}
+
+    def on_chunk(done: int, metrics: dict) -> None:
+        import numpy as np
+
+        episodes = np.asarray(metrics["episodes"], np.float64)
+        returns = np.asarray(metrics["episode_return"], np.float64)
+        pending["return_sum"] += float(np.sum(np.where(episodes > 0, returns * episodes, 0.0)))
+        pending["episodes"] += int(np.sum(episodes))
+        if done < pending["next"] and done < num_updates:
+            return
+        count = pending["episodes"]
+        report_fn(Progress(update=done, num_updates=num_updates,
+                           env_steps=done * steps_per_update,
+                           mean_return=pending["return_sum"] / count if count else math.nan,
+                           episodes=count,
+                           num_seeds=episodes.shape[0] if episodes.ndim > 1 else 1))
+        pending.update(return_sum=0.0, episodes=0, next=(done // every + 1) * every)
+
+    return on_chunk
 
 
 def print_progress(progress: Progress) -> None:

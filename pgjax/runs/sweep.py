@@ -43,6 +43,7 @@ import numpy as np
 from pgjax.algos.layout import SEED_AXIS
 from pgjax.algos.trainer import Trainer
 from pgjax.runs import checkpoint, registry, sharding
+from pgjax.runs import progress as progress_module
 
 FINAL_FRACTION = 0.1  # of the updates: the window of the final return
 
@@ -168,8 +169,8 @@ class Result:
 
 def train(algo: str, env, env_params, config, sweeps: dict[str, Sequence],
           seeds: Sequence[int], *, devices: Sequence[jax.Device] | None = None,
-          wrap: Callable[[Trainer], Trainer] = lambda trainer: trainer,
-          checkpoints=None, every: int | None = None, log: Callable[[str], None] | None = None,
+          checkpoints=None, every: int | None = None, progress: bool = False,
+          log: Callable[[str], None] | None = None,
           run_info: dict | None = None) -> Result:
     """Trains the grid `sweeps` × `seeds` of `algo` on `env`, one program per static combination.
 
@@ -181,8 +182,9 @@ def train(algo: str, env, env_params, config, sweeps: dict[str, Sequence],
       seeds: the seeds; every grid point trains with each of them.
       devices: the devices to lay the grid's rows over (default: every device); a
         program uses as many of them as divide its ``points × seeds`` rows.
-      wrap: applied to each program's trainer (e.g. ``progress.with_progress``).
-      checkpoints: a folder for resumable runs (one subfolder per program), with `every`.
+      checkpoints: a folder for resumable runs (one subfolder per program), with `every`
+        updates between checkpoints.
+      progress: print progress lines on stderr, about every tenth of each program.
       log: receives one line per program and per resume.
       run_info: more identity for the checkpoints (e.g. the environment's name).
 
@@ -212,7 +214,11 @@ def train(algo: str, env, env_params, config, sweeps: dict[str, Sequence],
         table = {name: jnp.asarray([point[name] for point in program.points], jnp.float32)
                  for name in traced}
         rows = len(program.points) * len(seeds)
-        program_trainer = wrap(trainer(make_train, base, env, env_params, table, len(seeds)))
+        program_trainer = trainer(make_train, base, env, env_params, table, len(seeds))
+        report_every = max(1, math.ceil(program_trainer.num_updates / 10))
+        on_chunk = progress_module.chunk_reporter(
+            report_every, program_trainer.num_updates,
+            program_trainer.steps_per_update) if progress else None
         keys = jax.vmap(jax.random.key)(jnp.asarray(seeds * len(program.points)))
         mesh = sharding.make_mesh(rows, env_shards=1, devices=devices[:math.gcd(rows,
                                                                                  len(devices))])
@@ -223,8 +229,9 @@ def train(algo: str, env, env_params, config, sweeps: dict[str, Sequence],
         started = time.perf_counter()
         directory = None if checkpoints is None else f"{checkpoints}/program-{number}"
         result = checkpoint.train_resumable(
-            program_trainer, keys, directory, every or program_trainer.num_updates,
-            seed_axis=SEED_AXIS, mesh=mesh, log=log,
+            program_trainer, keys, directory,
+            every or (report_every if progress else program_trainer.num_updates),
+            seed_axis=SEED_AXIS, mesh=mesh, log=log, on_chunk=on_chunk,
             run_info={**(run_info or {}), "algo": algo, "config": base, "sweep_static":
                       program.static, "sweep_traced": {name: [p[name] for p in program.points]
                                                        for name in traced}})

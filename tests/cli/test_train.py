@@ -30,13 +30,8 @@ def run(tmp_path_factory):
     """One tiny checkpointed 2-seed run with progress on: its folder and console output."""
     out = tmp_path_factory.mktemp("run")
     reports = []
-    with_progress = progress.with_progress
-
-    def with_recorded_progress(trainer, every, report_fn, **kwargs):
-        return with_progress(trainer, every, reports.append, **kwargs)
-
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(progress, "with_progress", with_recorded_progress)
+        patch.setattr(progress, "print_progress", reports.append)
         assert _train(out) == 0
     return out, reports
 
@@ -73,9 +68,9 @@ def test_learning_curve_png_is_written(run):
     assert png.startswith(b"\x89PNG") and len(png) > 1000
 
 
-def test_progress_is_reported_from_the_checkpointed_loop(run):
-    _, reports = run
-    assert [r.update for r in reports] == list(range(1, NUM_UPDATES + 1))
+def test_progress_is_reported_after_each_checkpointed_chunk(run):
+    _, reports = run  # due every update (5 updates), reported as each 2-update chunk ends
+    assert [r.update for r in reports] == [2, 4, NUM_UPDATES]
     assert {r.num_seeds for r in reports} == {2}
 
 

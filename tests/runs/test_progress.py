@@ -90,3 +90,26 @@ def test_needs_episode_metrics_and_a_positive_every():
         jax.eval_shape(progress.with_progress(no_episodes, 1), jax.random.key(0))
     with pytest.raises(ValueError, match="every"):
         progress.with_progress(tiny.trainer(), 0)
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3])
+def test_chunk_reports_between_compiled_chunks_are_the_callbacks_reports(chunk):
+    from pgjax.runs import checkpoint
+
+    trainer = tiny.trainer()
+    reports = []
+    result = checkpoint.train_resumable(
+        trainer, tiny.keys(), None, chunk, seed_axis="seeds",
+        on_chunk=progress.chunk_reporter(EVERY, trainer.num_updates, trainer.steps_per_update,
+                                         reports.append))
+    episodes = np.asarray(result.metrics["episodes"])
+    expected_at = sorted({min(-(-end // chunk) * chunk, trainer.num_updates)
+                          for end in REPORTED_UPDATES})  # the first chunk end at or past
+    assert [r.update for r in reports] == expected_at
+    assert {r.num_seeds for r in reports} == {tiny.NUM_SEEDS}
+    assert sum(r.episodes for r in reports) == int(episodes.sum())
+    if chunk == 1:  # the windows are the callback's
+        np.testing.assert_allclose(
+            [r.mean_return for r in reports],
+            _expected_mean_returns(np.asarray(result.metrics["episode_return"]), episodes),
+            rtol=1e-5)
