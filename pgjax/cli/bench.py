@@ -7,8 +7,9 @@ import pathlib
 import subprocess
 import sys
 
-BENCHMARKS = ("estimators", "throughput", "many_runs", "scaling", "devices", "floor",
-              "learning", "reinforce", "population", "variance", "variance_along_training")
+BENCHMARKS = ("estimators", "throughput", "many_runs", "deadlock", "scaling", "devices",
+              "floor", "learning", "reinforce", "population", "variance",
+              "variance_along_training")
 
 
 def add_parser(commands) -> argparse.ArgumentParser:

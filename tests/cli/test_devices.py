@@ -20,12 +20,17 @@ from tests.cli.tiny import TINY
 CORES = _xla.cores()
 
 
+# XLA's cheapest code generation: these tests are about devices and files, not speed,
+# and compiling dominates their fresh processes (a device count is not set by it)
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+
 def _clean_env(**extra):
     """This environment without a device count or a compilation cache of its own."""
     env = {name: value for name, value in os.environ.items()
            if name not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES", "NPROC",
                            "JAX_COMPILATION_CACHE_DIR")}
-    return {**env, **extra}
+    return {**env, "XLA_FLAGS": FAST_COMPILE, **extra}
 
 
 def _train(out, *extra, env=None):
@@ -52,7 +57,7 @@ def test_seeds_are_laid_over_every_core_by_default_with_one_devices_metrics(tmp_
 
 def test_a_device_count_the_user_set_is_kept(tmp_path):
     run = _train(tmp_path / "run", env=_clean_env(
-        XLA_FLAGS="--xla_force_host_platform_device_count=1"))
+        XLA_FLAGS=f"{FAST_COMPILE} --xla_force_host_platform_device_count=1"))
     assert run["mesh"] == {"seeds": 1, "envs": 1}
 
 
