@@ -220,8 +220,9 @@ def train(algo: str, env, env_params, config, sweeps: dict[str, Sequence],
             report_every, program_trainer.num_updates,
             program_trainer.steps_per_update) if progress else None
         keys = jax.vmap(jax.random.key)(jnp.asarray(seeds * len(program.points)))
-        mesh = sharding.make_mesh(rows, env_shards=1, devices=devices[:math.gcd(rows,
-                                                                                 len(devices))])
+        # on many processes every one must hold devices of the mesh (as in pgjax train)
+        used = len(devices) if jax.process_count() > 1 else math.gcd(rows, len(devices))
+        mesh = sharding.make_mesh(rows, env_shards=1, devices=devices[:used])
         if log is not None:
             log(f"sweep program {number + 1} of {len(programs)}: "
                 f"{program.static or 'no static fields'}, {len(program.points)} traced "
