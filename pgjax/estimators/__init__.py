@@ -10,7 +10,9 @@ see :mod:`pgjax.estimators.returns` for the conventions. One topic per module:
 - ``losses``: surrogate losses (policy gradient, PPO, value, entropy) and diagnostics;
 - ``offpolicy``: importance ratios and the off-policy policy gradient;
 - ``critics``: linear critics, compatible features, natural gradient, TRPO step;
-- ``derivative_free``: evolution strategies, the cross-entropy method, finite differences.
+- ``derivative_free``: evolution strategies, the cross-entropy method, finite differences;
+- ``pathwise``: reparameterised rollouts, pathwise and rollout score-function gradients,
+  the deterministic policy gradient and its compatible critic, α-mixtures of the two.
 
 A bad argument is one :class:`InputError` (a ValueError and a TypeError), raised at
 trace time, whose one-line message names the function and the argument:
@@ -25,6 +27,7 @@ from pgjax.estimators import (
     distributions,
     losses,
     offpolicy,
+    pathwise,
     returns,
     scores,
 )
@@ -35,6 +38,7 @@ from pgjax.estimators.derivative_free import *  # noqa: F403
 from pgjax.estimators.distributions import *  # noqa: F403
 from pgjax.estimators.losses import *  # noqa: F403
 from pgjax.estimators.offpolicy import *  # noqa: F403
+from pgjax.estimators.pathwise import *  # noqa: F403
 from pgjax.estimators.returns import *  # noqa: F403
 from pgjax.estimators.scores import *  # noqa: F403
 
@@ -47,6 +51,7 @@ __all__ = sorted(
         *distributions.__all__,
         *losses.__all__,
         *offpolicy.__all__,
+        *pathwise.__all__,
         *returns.__all__,
         *scores.__all__,
     ]
