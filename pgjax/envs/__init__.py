@@ -1,4 +1,5 @@
-"""The environment layer: gymnax environments, and the exact MDPs of four small worlds.
+"""The environment layer: gymnax environments, the exact MDPs of four small worlds, and a
+linear-quadratic-Gaussian world with an exact answer.
 
 Each small world is defined once, as its table (:class:`WorldTable`: P(s'|s, a), rewards
 r(s, a, s') and their noise, start distribution, terminal mask, discount, the
@@ -16,6 +17,8 @@ rollouts whose ``max_steps_in_episode`` rarely binds.
 ``AliasedGridworld``   Silver (2015), lecture 7: two grey cells look the same; gold, skulls
 ``RockPaperScissors``  repeated game against a fixed or a best-responding opponent
 ``OneStepMDP``         contextual bandit: s ~ d(s), one action, reward R(s, a) (+ noise)
+``LQG``                x' = Ax + Bu + w, reward −(xᵀQx + uᵀRu): continuous actions, exact
+                       costs and gradients in :mod:`pgjax.exact.lqg` (``env.problem(params)``)
 =====================  ===================================================================
 
 "Silver (2015), lecture 7" is Silver, UCL RL course (2015), lecture 7 "Policy Gradient",
@@ -41,11 +44,13 @@ import numpy as np
 
 from pgjax.envs._small_world import SmallWorld, WorldTable
 from pgjax.envs.aliased_gridworld import AliasedGridworld
+from pgjax.envs.lqg import LQG
 from pgjax.envs.one_step_mdp import OneStepMDP
 from pgjax.envs.rock_paper_scissors import RockPaperScissors
 from pgjax.envs.short_corridor import ShortCorridor
 
 __all__ = [
+    "LQG",
     "AliasedGridworld",
     "OneStepMDP",
     "RockPaperScissors",
@@ -101,6 +106,7 @@ _OURS = {
     "AliasedGridworld": lambda overrides: AliasedGridworld(),
     "RockPaperScissors": lambda overrides: RockPaperScissors(),
     "OneStepMDP": _one_step_mdp,
+    "LQG": LQG.for_overrides,
 }
 
 
