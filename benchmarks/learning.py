@@ -25,7 +25,19 @@ from estimators import machine  # benchmarks/ is on sys.path when run as a scrip
 
 import pgjax
 from pgjax import output
-from pgjax.algos import a2c, a3c, actor_critic, cem, es, offpolicy_ac, ppo, reinforce, trpo
+from pgjax.algos import (
+    a2c,
+    a3c,
+    actor_critic,
+    apg,
+    cem,
+    dpg,
+    es,
+    offpolicy_ac,
+    ppo,
+    reinforce,
+    trpo,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,6 +117,12 @@ TASKS = {
         total_timesteps=1_000_000, gamma=0.95), "Pendulum-v1", -300.0, 0),
     "es-mlp-pendulum": Task(es, es.ESConfig(network="mlp"), "Pendulum-v1", -300.0, 3),
     "cem-mlp-pendulum": Task(cem, cem.CEMConfig(network="mlp"), "Pendulum-v1", -300.0, 1),
+    # the first-order loops at their defaults (their docstrings: greedy returns about −140
+    # over 200-step episodes in 2-seed trials). APG's episode_return is that of its 50-step
+    # unrolls from random starts, not of a 200-step episode, so the −300 bar does not
+    # measure it: it records (need 0); benchmarks/pathwise.py evaluates both greedily
+    "apg-pendulum": Task(apg, apg.APGConfig(), "Pendulum-v1", -300.0, 0),
+    "dpg-pendulum": Task(dpg, dpg.DPGConfig(), "Pendulum-v1", -300.0, 0),
     # Breakout-MinAtar (the networks flatten its [10, 10, 4] frames; random play ≈ 0.4, one wall
     # of bricks is 30): ReLU MLPs, 64 environments; `need` as for Pendulum, from a 4-seed
     # trial. TRPO (16 × 128, 1M: 6.2 ± 0.4, 0/4) and off-policy AC (defaults, 300k:

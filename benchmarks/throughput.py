@@ -78,7 +78,9 @@ PARTS = ("rejax", "seeds", "solve", "ceiling", "loops")  # measurements 1–5
 LOOPS = {"ppo": "ppo-cartpole", "a2c": "a2c-cartpole", "a3c": "a3c-cartpole",
          "trpo": "trpo-cartpole", "reinforce": "reinforce-v-cartpole",
          "actor_critic": "td-ac-cartpole", "offpolicy_ac": "offpolicy-ac-cartpole",
-         "es": "es-cartpole", "cem": "cem-cartpole"}
+         "es": "es-cartpole", "cem": "cem-cartpole",
+         # continuous actions only: on Pendulum-v1
+         "apg": "apg-pendulum", "dpg": "dpg-pendulum"}
 # What one update's steps_per_update counts, per loop (the ceiling steps as many)
 COUNTED = {
     "ppo": "rollout num_envs × num_steps",
@@ -92,6 +94,8 @@ COUNTED = {
           "evaluation per generation is run but not counted",
     "cem": "population × 500 steps, masked steps included; the mean policy's own 500-step "
            "evaluation per generation is run but not counted",
+    "apg": "num_envs unrolls × H = 50 steps, differentiated through (backward pass not counted)",
+    "dpg": "rollout num_envs × num_steps (replay gradient steps not counted)",
 }
 
 

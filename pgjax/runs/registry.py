@@ -13,7 +13,19 @@ import typing
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from pgjax.algos import a2c, a3c, actor_critic, cem, es, networks, offpolicy_ac, ppo, reinforce
+from pgjax.algos import (
+    a2c,
+    a3c,
+    actor_critic,
+    apg,
+    cem,
+    dpg,
+    es,
+    networks,
+    offpolicy_ac,
+    ppo,
+    reinforce,
+)
 from pgjax.algos import trpo as trpo_module
 from pgjax.algos.trainer import Trainer
 from pgjax.envs import did_you_mean
@@ -56,6 +68,10 @@ ALGORITHMS: dict[str, Algorithm] = {
     "offpolicy_ac": Algorithm(offpolicy_ac.OffPolicyACConfig, offpolicy_ac.make_train,
                               ("discrete",), ROLLOUT_STEPS,
                               "off-policy actor-critic from a replay buffer, expected-SARSA Q"),
+    "dpg": Algorithm(dpg.DPGConfig, dpg.make_train, ("continuous",), ROLLOUT_STEPS,
+                     "deterministic policy gradient (DDPG): replayed Q(s, a), target networks"),
+    "apg": Algorithm(apg.APGConfig, apg.make_train, ("continuous",), EPISODE_STEPS,
+                     "analytic policy gradient: backpropagation through the env's dynamics"),
     "es": Algorithm(es.ESConfig, es.make_train, ("discrete", "continuous"), POPULATION_STEPS,
                     "evolution strategies (antithetic, centred ranks)"),
     "cem": Algorithm(cem.CEMConfig, cem.make_train, ("discrete", "continuous"),
