@@ -1,9 +1,13 @@
 """XLA settings the training stack needs before JAX starts its backend.
 
-On jax 0.10 CPU, ``jax.jit(jax.vmap(train))`` over seeds for a PPO-style loop (nested
-scans with many small independent ops) can deadlock — every thread idle in a futex
-wait — under XLA:CPU's concurrency-optimised scheduler. Turning that scheduler off
-removes the hang. The flag is read once, when the backend initialises.
+On jax 0.10 CPU, ``jax.jit(jax.vmap(train))`` over seeds for pgjax's loops deadlocks —
+every thread idle in a futex wait — under XLA:CPU's concurrency-optimised scheduler. The
+cause (read off hung processes with gdb; ``benchmarks/deadlock.py``): under ``vmap`` the
+orthogonal initialisation of the networks' layers is jaxlib's batched LAPACK kernel
+``lapack_sorgqr_ffi``, which splits its batch over XLA:CPU's intra-op thread pool and
+blocks until the pieces finish; the scheduler makes several such kernels ready at once,
+and when every pool thread runs one, none is left to run the pieces. Turning the
+scheduler off removes the hang. The flag is read once, when the backend initialises.
 
 Collectives across emulated CPU devices (``--xla_force_host_platform_device_count=N``,
 or ``JAX_NUM_CPU_DEVICES``) have the same kind of trap: each device taking part in an
