@@ -1,8 +1,10 @@
 """Configs as data: small parts, each field declared once with the check it must pass.
 
 A loop's config is a frozen dataclass composed of parts — :class:`Rollout` (or
-:class:`Episodes`), :class:`Network`, :class:`Optimiser`, :class:`Discounting`,
-:class:`LossWeights` — plus the fields of its own. Each field is declared with
+:class:`Episodes`), :class:`Network`, :class:`Optimiser`, :class:`Discount` (γ) or
+:class:`Discounting` (γ and λ), :class:`LossWeights`, and for the loops that learn from a
+replay buffer :class:`Replay` and :class:`TargetNetworks` — plus the fields of its own.
+Each field is declared with
 :func:`declare`: its default and its :class:`Check`. Creating a config checks every
 field against its declaration, then runs each part's ``validate`` for the conditions
 that tie fields together (a rollout that fits the budget, minibatches that divide it).
@@ -14,6 +16,11 @@ A loop changes a part's defaults with :func:`define`, never by re-declaring a fi
 
 A failed check is a ``ValueError`` naming the config and the field:
 ``A2CConfig.num_envs must be a positive int, got 0``.
+
+A config's fields (and so its saved JSON, and the run identity a checkpoint is checked
+against) run from its last part's fields to its first part's, then its own: the parts of
+``class C(P, Q, R)`` give R's fields, then Q's, then P's. A loop that moves a field of its
+own into a part lists that part where the field's place is kept.
 """
 
 from __future__ import annotations
@@ -192,11 +199,46 @@ def adam(learning_rate, max_grad_norm: float | None) -> optax.GradientTransforma
 
 
 @dataclasses.dataclass(frozen=True)
-class Discounting(Part):
-    """γ of the discounted return and λ of GAE / the λ-return."""
+class Discount(Part):
+    """γ of the discounted return (the loops without a λ)."""
 
     gamma: float = declare(0.99, unit_interval)
+
+
+@dataclasses.dataclass(frozen=True)
+class Discounting(Discount):
+    """γ of the discounted return and λ of GAE / the λ-return."""
+
     gae_lambda: float = declare(0.95, unit_interval)
+
+
+@dataclasses.dataclass(frozen=True)
+class Replay(Part):
+    """Learning from replayed transitions (with :class:`Rollout`, whose rollouts fill the
+    buffer): a buffer of the newest ``buffer_size`` transitions; once it holds
+    ``learning_starts``, ``gradient_steps`` gradient steps per update, each on a fresh
+    uniform minibatch of ``minibatch_size``; the critic's own Adam at
+    ``critic_learning_rate`` (the :class:`Optimiser` part is the actor's)."""
+
+    buffer_size: int = declare(50_000, positive_int)
+    learning_starts: int = declare(1_000, nonnegative_int)
+    gradient_steps: int = declare(4, positive_int)
+    minibatch_size: int = declare(128, positive_int)
+    critic_learning_rate: float = declare(1e-3, positive)
+
+    def validate(self):
+        require(self.learning_starts <= self.buffer_size, self, "learning_starts",
+                f"an int in [0, buffer_size = {self.buffer_size}]")
+        require(self.buffer_size >= self.batch_size, self, "buffer_size",
+                f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetNetworks(Part):
+    """Target networks φ̄ that follow the learned ones by Polyak averaging,
+    φ̄ ← τφ + (1 − τ)φ̄ after every gradient step (Lillicrap et al. 2016)."""
+
+    tau: float = declare(0.01, unit_interval)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,7 +3,8 @@
 A deterministic actor μθ(s) acts with Gaussian exploration noise, every transition
 (s, a, r, s′) goes to an on-device replay buffer (:mod:`pgjax.algos.replay`), and each
 update, once the buffer holds ``learning_starts`` transitions, takes ``gradient_steps``
-steps, each on a fresh uniform minibatch:
+steps, each on a fresh uniform minibatch — an :func:`pgjax.algos.learner.off_policy`
+learner, like :mod:`pgjax.algos.offpolicy_ac`, with its own step:
 
 - critic Q_φ(s, a), regressed on the target of the target networks φ̄, θ̄
 
@@ -19,10 +20,10 @@ steps, each on a fresh uniform minibatch:
   ∇ₐQ from ``jax.grad`` of the critic (just updated), held constant;
 - targets φ̄ ← τφ + (1 − τ)φ̄, θ̄ ← τθ + (1 − τ)θ̄ (Polyak averaging, ``optax.incremental_update``).
 
-The actor (:class:`DeterministicActor`) is an MLP whose output is squashed into the
-action Box by tanh, μ = c + h ⊙ tanh(x) (c, h the Box's centre and half-width), or with
-``network="linear"`` the linear policy μθ(s) = [s, 1]ᵀθ (Silver et al. 2014's, and the
-optimal form on linear-quadratic problems). Its head is a
+The actor (:class:`~pgjax.algos.networks.DeterministicActor`) is an MLP whose output is
+squashed into the action Box by tanh, μ = c + h ⊙ tanh(x) (c, h the Box's centre and
+half-width), or with ``network="linear"`` the linear policy μθ(s) = [s, 1]ᵀθ (Silver et
+al. 2014's, and the optimal form on linear-quadratic problems). Its head is a
 :class:`~pgjax.algos.networks.DiagonalGaussian` with mean μθ(s) and the fixed exploration
 σ = ``exploration_noise`` × h (h = 1 for an unbounded Box), so acting samples
 a = μθ(s) + σε, the buffer stores that action as the env received it (Pendulum-v1 and
@@ -30,9 +31,9 @@ MountainCarContinuous-v0 clip it to their Box; the critic learns Q of the action
 either way), and ``pgjax eval --deterministic`` acts with μθ(s). The Box's bounds are
 read as real ones: on pgjax's LQG, whose bound (100) is nominal, the MLP squashes to
 ±100 and σ is 10 unless ``exploration_noise`` is set to match. The critic is
-:class:`ActionValueNet`, an MLP on [s, a]. Actor and critic share the network part's
-widths and activation; the optimiser part is the actor's, the critic's Adam has its own
-``critic_learning_rate`` and the same clipping.
+:class:`~pgjax.algos.networks.ActionValueNet`, an MLP on [s, a]. Actor and critic
+share the network part's widths and activation; the optimiser part is the actor's, the
+critic's Adam has its own ``critic_learning_rate`` and the same clipping.
 
 Metrics per update: the completed episodes' ``episode_return``, ``episode_length`` and
 ``episodes``; ``buffer_size``; and, as means over the update's gradient steps,
@@ -50,11 +51,8 @@ Methods" (the re-tuned DDPG whose settings the defaults follow).
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -62,16 +60,21 @@ import optax
 from gymnax.environments import spaces
 
 import pgjax
-from pgjax.algos import config, learner, networks, offpolicy_ac, replay, rollout, trainer
+from pgjax.algos import config, learner, networks, replay, rollout, trainer
 from pgjax.estimators import pathwise
 
 
+# The parts are listed last-field-first (config.py): the fields keep the places saved
+# runs have them in, gamma between critic_learning_rate and tau.
 @config.define(total_timesteps=20_000, num_envs=4, num_steps=1, learning_rate=1e-3,
-               anneal_lr=False, max_grad_norm=None, activation="relu")
-class DPGConfig(config.Rollout, config.Network, config.Optimiser):
+               anneal_lr=False, max_grad_norm=None, activation="relu", buffer_size=100_000,
+               minibatch_size=256, tau=0.005)
+class DPGConfig(config.TargetNetworks, config.Discount, config.Replay, config.Rollout,
+                config.Network, config.Optimiser):
     """DDPG's settings (see the module docstring). Each update takes ``num_envs ×
     num_steps`` env steps, then ``gradient_steps`` minibatch steps of ``minibatch_size``
-    transitions from a buffer of the newest ``buffer_size``.
+    transitions from a buffer of the newest ``buffer_size``; ``tau`` is the Polyak step
+    of both targets.
 
     The defaults are close to the re-tuned DDPG of Fujimoto, van Hoof & Meger (2018):
     Adam at 1e-3 for both networks, unclipped, ReLU, τ = 0.005, Gaussian exploration
@@ -79,80 +82,22 @@ class DPGConfig(config.Rollout, config.Network, config.Optimiser):
     networks, small enough for a CPU. They learn Pendulum-v1 in about 8 000 of their
     20 000 steps."""
 
-    buffer_size: int = config.declare(100_000, config.positive_int)
-    learning_starts: int = config.declare(1_000, config.nonnegative_int)
-    gradient_steps: int = config.declare(4, config.positive_int)
-    minibatch_size: int = config.declare(256, config.positive_int)
-    critic_learning_rate: float = config.declare(1e-3, config.positive)
-    gamma: float = config.declare(0.99, config.unit_interval)
-    tau: float = config.declare(0.005, config.unit_interval)  # Polyak step of the targets
     # σ of the exploration noise, a fraction of the Box's half-width
     exploration_noise: float = config.declare(0.1, config.nonnegative)
 
-    def validate(self):
-        config.require(self.learning_starts <= self.buffer_size, self, "learning_starts",
-                       f"an int in [0, buffer_size = {self.buffer_size}]")
-        config.require(self.buffer_size >= self.batch_size, self, "buffer_size",
-                       f"at least one rollout, num_envs × num_steps = {self.batch_size}")
 
-
-class DeterministicActor(nn.Module):
-    """s ↦ DiagonalGaussian(μθ(s), log σ): μθ an MLP squashed into ``[low, high]`` by
-    tanh, or linear in [s, 1] (θ from 0); σ fixed, not a parameter."""
-
-    action_dim: int
-    low: Sequence[float]  # the action Box's bounds, one per action dim (may be ±inf)
-    high: Sequence[float]
-    exploration_std: Sequence[float]  # σ per action dim
-    network: str = "mlp"
-    hidden: Sequence[int] = (64, 64)
-    activation: str = "relu"
-    obs_ndim: int = 1
-
-    @nn.compact
-    def __call__(self, obs) -> networks.DiagonalGaussian:
-        obs = networks.flatten_observations(obs, self.obs_ndim)
-        if self.network == "linear":
-            phi = networks.with_bias(obs)
-            theta = self.param("theta", nn.initializers.zeros, (phi.shape[-1], self.action_dim))
-            mean = phi @ theta
-        else:
-            features = networks.MLP(self.hidden, self.activation, name="torso")(obs)
-            mean = networks.dense(self.action_dim, 0.01, name="out")(features)
-            low, high = np.asarray(self.low), np.asarray(self.high)
-            if np.isfinite(low).all() and np.isfinite(high).all():
-                centre, half_width = (jnp.asarray(v, mean.dtype) for v in
-                                      ((high + low) / 2, (high - low) / 2))
-                mean = centre + half_width * jnp.tanh(mean)
-        log_std = jnp.log(jnp.asarray(self.exploration_std, mean.dtype))
-        return networks.DiagonalGaussian(mean, jnp.broadcast_to(log_std, mean.shape))
-
-
-class ActionValueNet(nn.Module):
-    """Q_φ(s, a), ``[*batch]``: an MLP on the concatenation [s, a], dense output of gain 1."""
-
-    hidden: Sequence[int] = (64, 64)
-    activation: str = "relu"
-    obs_ndim: int = 1
-
-    @nn.compact
-    def __call__(self, obs, action) -> jax.Array:
-        x = jnp.concatenate([networks.flatten_observations(obs, self.obs_ndim), action], -1)
-        features = networks.MLP(self.hidden, self.activation, name="torso")(x)
-        return networks.dense(1, 1.0, name="out")(features)[..., 0]
-
-
-def actor_for_env(env, env_params, cfg: DPGConfig) -> DeterministicActor:
-    """The :class:`DeterministicActor` of `cfg` for `env`'s Box action space."""
+def actor_for_env(env, env_params, cfg: DPGConfig) -> networks.DeterministicActor:
+    """The :class:`~pgjax.algos.networks.DeterministicActor` of `cfg` for `env`'s Box
+    action space."""
     space = env.action_space(env_params)
     shape = (int(np.prod(space.shape)),)
     low = np.broadcast_to(np.asarray(space.low, np.float64), shape)
     high = np.broadcast_to(np.asarray(space.high, np.float64), shape)
     half_width = np.where(np.isfinite(high - low), (high - low) / 2, 1.0)
     std = np.maximum(cfg.exploration_noise * half_width, 1e-6)  # log σ finite at σ = 0
-    return DeterministicActor(shape[0], tuple(low.tolist()), tuple(high.tolist()),
-                              tuple(std.tolist()), cfg.network, tuple(cfg.hidden),
-                              cfg.activation, networks.observation_ndim(env, env_params))
+    return networks.DeterministicActor(shape[0], tuple(low.tolist()), tuple(high.tolist()),
+                                       tuple(std.tolist()), cfg.network, tuple(cfg.hidden),
+                                       cfg.activation, networks.observation_ndim(env, env_params))
 
 
 def critic_targets(reward, terminated, next_q, gamma) -> jax.Array:
@@ -165,16 +110,17 @@ class Targets(NamedTuple):
     critic: Any  # φ̄
 
 
-def make_losses(actor: DeterministicActor, critic: ActionValueNet, gamma: float):
+def make_losses(actor: networks.DeterministicActor, critic: networks.ActionValueNet,
+                gamma: float):
     """``(critic_loss, actor_loss)`` on a minibatch of
-    :class:`~pgjax.algos.offpolicy_ac.ReplayTransition` s:
+    :class:`~pgjax.algos.rollout.ReplayTransition` s:
 
     - ``critic_loss(φ, targets, batch) -> (L(φ), (mean Q_φ(s, a), y))``;
     - ``actor_loss(θ, φ, obs) -> (L(θ), mean Q_φ(s, μθ(s)))``, whose θ-gradient is minus
       the deterministic policy gradient.
     """
 
-    def critic_loss(critic_params, targets: Targets, batch: offpolicy_ac.ReplayTransition):
+    def critic_loss(critic_params, targets: Targets, batch: rollout.ReplayTransition):
         next_action = actor.apply(targets.actor, batch.next_obs).mean
         next_q = critic.apply(targets.critic, batch.next_obs, next_action)
         y = critic_targets(batch.reward, batch.terminated, next_q, gamma)
@@ -202,26 +148,21 @@ class DPGState(NamedTuple):
     key: jax.Array
 
 
-METRICS = ("q_policy", "value_loss", "q_mean", "grad_norm", "critic_grad_norm")
-
-
 def make_train(cfg: DPGConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for DDPG on `env`."""
     if not isinstance(env.action_space(env_params), spaces.Box):
         raise ValueError("dpg supports continuous (Box) action spaces only, got "
                          f"{type(env.action_space(env_params)).__name__}")
     actor = actor_for_env(env, env_params, cfg)
-    critic = ActionValueNet(tuple(cfg.hidden), cfg.activation,
-                            networks.observation_ndim(env, env_params))
+    critic = networks.ActionValueNet(tuple(cfg.hidden), cfg.activation,
+                                     networks.observation_ndim(env, env_params))
     actor_tx = cfg.optimiser(cfg.num_updates * cfg.gradient_steps)
     critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
-    collect = offpolicy_ac.make_collect(env, env_params, actor, cfg.num_steps)
     critic_loss, actor_loss = make_losses(actor, critic, cfg.gamma)
     critic_step = learner.gradient_step(critic_loss, critic_tx)
     actor_step = learner.gradient_step(actor_loss, actor_tx)
 
-    def gradient_step(state: DPGState, key):
-        batch = replay.sample(state.buffer, key, cfg.minibatch_size)
+    def gradient_step(state: DPGState, batch: rollout.ReplayTransition):
         critic_stepped = critic_step(state.critic_params, state.critic_opt_state,
                                      state.targets, batch)
         actor_stepped = actor_step(state.actor_params, state.actor_opt_state,
@@ -238,37 +179,12 @@ def make_train(cfg: DPGConfig, env, env_params) -> trainer.Trainer:
                               actor_opt_state=actor_stepped.opt_state,
                               critic_opt_state=critic_stepped.opt_state), metrics
 
-    def learn(state: DPGState, key):
-        state, metrics = jax.lax.scan(gradient_step, state,
-                                      jax.random.split(key, cfg.gradient_steps))
-        return state, jax.tree.map(jnp.mean, metrics)
-
-    def warm_up(state: DPGState, _):
-        return state, {name: jnp.float32(math.nan) for name in METRICS}
-
-    def init(key):
-        actor_key, critic_key, env_key, key = jax.random.split(key, 4)
-        env_state = rollout.reset(env_key, env, env_params, cfg.num_envs)
-        obs = env_state.obs
+    def init(actor_key, critic_key, env_state: rollout.EnvState, buffer, key):
         action = jnp.zeros((cfg.num_envs, actor.action_dim), jnp.float32)
-        actor_params = actor.init(actor_key, obs)
-        critic_params = critic.init(critic_key, obs, action)
-        example = offpolicy_ac.ReplayTransition(obs[0], action[0], jnp.float32(0),
-                                                jnp.float32(0), obs[0], jnp.float32(0))
+        actor_params = actor.init(actor_key, env_state.obs)
+        critic_params = critic.init(critic_key, env_state.obs, action)
         return DPGState(actor_params, critic_params, Targets(actor_params, critic_params),
                         actor_tx.init(actor_params), critic_tx.init(critic_params),
-                        replay.init(example, cfg.buffer_size), env_state, key)
+                        buffer, env_state, key)
 
-    def update(state: DPGState):
-        key, collect_key, learn_key = jax.random.split(state.key, 3)
-        env_state, transitions, episodes = collect(state.actor_params, state.env, collect_key)
-        state = state._replace(buffer=replay.add(state.buffer, transitions), env=env_state,
-                               key=key)
-        state, metrics = jax.lax.cond(state.buffer.size >= cfg.learning_starts, learn,
-                                      warm_up, state, learn_key)
-        return state, {**learner.episode_metrics(episodes), **metrics,
-                       "buffer_size": state.buffer.size}
-
-    return trainer.Trainer(init, update, cfg.num_updates, cfg.batch_size,
-                           trainer.Policy(actor, lambda state: state.actor_params,
-                                          has_critic=False))
+    return learner.off_policy(cfg, env, env_params, actor, init, gradient_step)

@@ -1,5 +1,6 @@
-"""The learner every loop specialises: one gradient step, epochs of minibatches, and the
-on-policy skeleton collect → targets → loss → steps.
+"""The learner every loop specialises: one gradient step, epochs of minibatches, the
+on-policy skeleton collect → targets → loss → steps, and the off-policy one
+collect → store → steps on replayed minibatches.
 
     step = gradient_step(loss_fn, tx)              # loss_fn(params, *batch) -> (L, aux)
     stepped = step(params, opt_state, *batch)
@@ -13,7 +14,11 @@ update, TRPO's critic fit). :func:`on_policy` is the loop around them: each upda
 :class:`~pgjax.algos.rollout.Sampler` collects a batch with the current policy, and the
 algorithm's ``learn`` turns it into targets, a loss and steps. PPO, A2C, A3C, TRPO,
 REINFORCE and the actor-critic family are each an ``on_policy`` learner with their own
-``learn``.
+``learn``. :func:`off_policy` is the loop of the learners whose data outlive the policy
+that collected them: each update the current actor's rollout goes into a replay buffer
+(:mod:`pgjax.algos.replay`), and the algorithm's ``gradient_step`` learns from fresh
+uniform minibatches of it. The off-policy actor-critic and DDPG are each an
+``off_policy`` learner with their own step (critic target, actor loss, target networks).
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pgjax.algos import rollout
+from pgjax.algos import replay, rollout
 from pgjax.algos.trainer import Policy, Trainer
 
 
@@ -152,3 +157,62 @@ def on_policy(env, env_params, model, tx: optax.GradientTransformation,
 
     return Trainer(init, update, num_updates, sampler.steps_per_update,
                    Policy(model, lambda state: state.params, has_critic=True))
+
+
+def off_policy(cfg, env, env_params, actor, init: Callable, gradient_step: Callable) -> Trainer:
+    """The off-policy loop of `cfg`, a config with the :class:`~pgjax.algos.config.Rollout`
+    and :class:`~pgjax.algos.config.Replay` parts. Each update
+
+    1. collects ``num_envs × num_steps`` transitions with the current actor
+       (:func:`~pgjax.algos.rollout.make_replay_rollout`: `actor` maps observations to a
+       head, ``state.actor_params`` are its parameters) and adds them to the buffer;
+    2. once the buffer holds ``learning_starts`` transitions, takes ``gradient_steps``
+       steps, each on a fresh uniform minibatch of ``minibatch_size``
+       :class:`~pgjax.algos.rollout.ReplayTransition` s,
+
+           gradient_step(state, minibatch) -> (state, metrics),
+
+       and reports each metric's mean over the steps. Before, no step is taken and every
+       metric of ``gradient_step`` is NaN (no value, like the return of an update in
+       which no episode ended).
+
+    The state is the algorithm's own NamedTuple, with the fields ``actor_params``,
+    ``buffer``, ``env`` and ``key`` beside its critics, targets and optimiser states;
+    ``init(actor_key, critic_key, env_state, buffer, key) -> state`` builds it around the
+    reset environments and the empty buffer (slots shaped by
+    :func:`~pgjax.algos.rollout.example_transition`). The metrics are the completed
+    episodes', ``gradient_step``'s and ``buffer_size``; the policy is the actor's.
+    """
+    collect = rollout.make_replay_rollout(env, env_params, actor, cfg.num_steps)
+
+    def init_state(key):
+        actor_key, critic_key, env_key, key = jax.random.split(key, 4)
+        env_state = rollout.reset(env_key, env, env_params, cfg.num_envs)
+        example = rollout.example_transition(env, env_params, env_state.obs[0])
+        return init(actor_key, critic_key, env_state, replay.init(example, cfg.buffer_size),
+                    key)
+
+    def minibatch_step(state, key):
+        return gradient_step(state, replay.sample(state.buffer, key, cfg.minibatch_size))
+
+    def learn(state, key):
+        state, metrics = jax.lax.scan(minibatch_step, state,
+                                      jax.random.split(key, cfg.gradient_steps))
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    def warm_up(state, key):
+        metrics = jax.eval_shape(learn, state, key)[1]  # their structure; nothing runs
+        return state, jax.tree.map(lambda m: jnp.full(m.shape, jnp.nan, m.dtype), metrics)
+
+    def update(state):
+        key, collect_key, learn_key = jax.random.split(state.key, 3)
+        env_state, transitions, episodes = collect(state.actor_params, state.env, collect_key)
+        state = state._replace(buffer=replay.add(state.buffer, transitions), env=env_state,
+                               key=key)
+        state, metrics = jax.lax.cond(state.buffer.size >= cfg.learning_starts, learn,
+                                      warm_up, state, learn_key)
+        return state, {**episode_metrics(episodes), **metrics,
+                       "buffer_size": state.buffer.size}
+
+    return Trainer(init_state, update, cfg.num_updates, cfg.batch_size,
+                   Policy(actor, lambda state: state.actor_params, has_critic=False))

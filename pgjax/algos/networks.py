@@ -14,6 +14,10 @@ either head and are built on pgjax's finite-for-extreme-inputs distribution help
   (:class:`ActorCriticParams` splits and merges them), or with ``shared_torso`` one
   torso under a policy head and a value head.
 - :class:`QNetwork`: Q(s, ·), one output per action.
+- :class:`ActionValueNet`: Q(s, a) of a continuous action, an MLP on [s, a].
+- :class:`DeterministicActor`: a deterministic policy μθ(s) (an MLP squashed into the
+  action Box, or linear in [s, 1]) under a Gaussian head of fixed exploration σ, so it
+  acts like any policy and :func:`greedy` gives μθ(s).
 """
 
 from __future__ import annotations
@@ -220,6 +224,53 @@ class QNetwork(nn.Module):
         features = MLP(self.hidden, self.activation, name="torso")(
             flatten_observations(obs, self.obs_ndim))
         return dense(self.action_dim, 1.0, name="out")(features)
+
+
+class ActionValueNet(nn.Module):
+    """Q_φ(s, a), ``[*batch]``: an MLP on the concatenation [s, a], dense output of gain 1."""
+
+    hidden: Sequence[int] = (64, 64)
+    activation: str = "relu"
+    obs_ndim: int = 1
+
+    @nn.compact
+    def __call__(self, obs, action) -> jax.Array:
+        x = jnp.concatenate([flatten_observations(obs, self.obs_ndim), action], -1)
+        features = MLP(self.hidden, self.activation, name="torso")(x)
+        return dense(1, 1.0, name="out")(features)[..., 0]
+
+
+class DeterministicActor(nn.Module):
+    """s ↦ DiagonalGaussian(μθ(s), log σ): μθ an MLP squashed into ``[low, high]`` by
+    μ = c + h ⊙ tanh(x) (c, h the Box's centre and half-width; unsquashed unless every
+    bound is finite), or linear in [s, 1] (θ from 0); σ fixed, not a parameter."""
+
+    action_dim: int
+    low: Sequence[float]  # the action Box's bounds, one per action dim (may be ±inf)
+    high: Sequence[float]
+    exploration_std: Sequence[float]  # σ per action dim
+    network: str = "mlp"
+    hidden: Sequence[int] = (64, 64)
+    activation: str = "relu"
+    obs_ndim: int = 1
+
+    @nn.compact
+    def __call__(self, obs) -> DiagonalGaussian:
+        obs = flatten_observations(obs, self.obs_ndim)
+        if self.network == "linear":
+            phi = with_bias(obs)
+            theta = self.param("theta", nn.initializers.zeros, (phi.shape[-1], self.action_dim))
+            mean = phi @ theta
+        else:
+            features = MLP(self.hidden, self.activation, name="torso")(obs)
+            mean = dense(self.action_dim, 0.01, name="out")(features)
+            low, high = np.asarray(self.low), np.asarray(self.high)
+            if np.isfinite(low).all() and np.isfinite(high).all():
+                centre, half_width = (jnp.asarray(v, mean.dtype) for v in
+                                      ((high + low) / 2, (high - low) / 2))
+                mean = centre + half_width * jnp.tanh(mean)
+        log_std = jnp.log(jnp.asarray(self.exploration_std, mean.dtype))
+        return DiagonalGaussian(mean, jnp.broadcast_to(log_std, mean.shape))
 
 
 def action_space_of(env, env_params) -> tuple[int, bool]:

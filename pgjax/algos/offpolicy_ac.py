@@ -3,9 +3,10 @@
 The off-policy actor-critic of "Reinforcement Learning: Theories & Applications",
 lecture 5 "Policy Gradient" ("The off-policy AC"): act with the current policy, store
 every transition (s, a, r, s′) in a buffer 𝓡, and learn from minibatches of old
-transitions drawn from it. Each update collects ``num_envs × num_steps`` transitions
-with :func:`pgjax.algos.rollout.make_rollout`, adds them to a :mod:`pgjax.algos.replay`
-buffer, then takes ``gradient_steps`` steps, each on a fresh uniform minibatch:
+transitions drawn from it. It is an :func:`pgjax.algos.learner.off_policy` learner: each
+update collects ``num_envs × num_steps`` transitions, adds them to a
+:mod:`pgjax.algos.replay` buffer, then takes ``gradient_steps`` steps, each on a fresh
+uniform minibatch:
 
 - critic: a Q network Q_φ(s, ·) with one output per action, regressed on the expected
   SARSA target (a′ integrated out under the current policy, not sampled)
@@ -43,10 +44,8 @@ et al. (2009) for expected SARSA.
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
@@ -56,44 +55,24 @@ import pgjax
 from pgjax.algos import config, learner, networks, replay, rollout, trainer
 
 
+# The parts are listed last-field-first (config.py): the fields keep the places saved
+# runs have them in, gamma between critic_learning_rate and tau.
 @config.define(total_timesteps=200_000, num_steps=4, learning_rate=3e-4, anneal_lr=False,
                max_grad_norm=10.0)
-class OffPolicyACConfig(config.Rollout, config.Network, config.Optimiser):
+class OffPolicyACConfig(config.TargetNetworks, config.Discount, config.Replay, config.Rollout,
+                        config.Network, config.Optimiser):
     """Settings of the off-policy actor-critic (validated on creation).
 
     Each update takes ``num_envs × num_steps`` env steps, then ``gradient_steps``
     minibatch steps of ``minibatch_size`` transitions from a buffer of the newest
     ``buffer_size``. The optimiser part is the actor's; the critic's Adam has its own
-    ``critic_learning_rate`` and the same clipping.
+    ``critic_learning_rate`` and the same clipping. ``tau`` is the Polyak step of the
+    target critic.
     """
 
-    buffer_size: int = config.declare(50_000, config.positive_int)
-    learning_starts: int = config.declare(1_000, config.nonnegative_int)
-    gradient_steps: int = config.declare(4, config.positive_int)
-    minibatch_size: int = config.declare(128, config.positive_int)
-    critic_learning_rate: float = config.declare(1e-3, config.positive)
-    gamma: float = config.declare(0.99, config.unit_interval)
-    tau: float = config.declare(0.01, config.unit_interval)  # Polyak step of the target net
     ent_coef: float = config.declare(0.0, config.nonnegative)
     actor_update: str = config.declare("expected", config.one_of("expected", "importance"))
     max_ratio: float = config.declare(10.0, config.positive)  # ρ_max of "importance"
-
-    def validate(self):
-        config.require(self.learning_starts <= self.buffer_size, self, "learning_starts",
-                       f"an int in [0, buffer_size = {self.buffer_size}]")
-        config.require(self.buffer_size >= self.batch_size, self, "buffer_size",
-                       f"at least one rollout, num_envs × num_steps = {self.batch_size}")
-
-
-class ReplayTransition(NamedTuple):
-    """What the buffer stores per transition."""
-
-    obs: jax.Array
-    action: jax.Array
-    reward: jax.Array
-    terminated: jax.Array
-    next_obs: jax.Array  # the true successor (the final observation at a time limit)
-    log_prob: jax.Array  # log β(a|s), the behaviour policy's
 
 
 class OffPolicyACState(NamedTuple):
@@ -117,31 +96,6 @@ def expected_sarsa_targets(reward, terminated, next_logits, next_q, gamma) -> ja
     return jax.lax.stop_gradient(reward + gamma * (1.0 - terminated) * next_value)
 
 
-def make_collect(env, env_params, actor: nn.Module, num_steps: int):
-    """``collect(actor_params, env_state, key) -> (env_state, transitions, stats)``:
-    one :func:`~pgjax.algos.rollout.make_rollout` rollout flattened to ``[T·N]``
-    :class:`ReplayTransition` s.
-
-    s′ is the rollout's ``next_obs``: the true successor, gymnax's final observation
-    where an episode ended (a time-limit cut included).
-    """
-
-    def policy_only(params, obs):
-        return actor.apply(params, obs), jnp.zeros(obs.shape[:-1])  # no critic: compiled away
-
-    run = rollout.make_rollout(env, env_params, policy_only, num_steps)
-
-    def collect(actor_params, env_state: rollout.EnvState, key: jax.Array):
-        env_state, tr, stats = run(actor_params, env_state, key)
-        transitions = ReplayTransition(tr.obs, tr.action, tr.reward,
-                                       tr.terminated.astype(jnp.float32), tr.next_obs,
-                                       tr.log_prob)
-        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), transitions)
-        return env_state, flat, stats
-
-    return collect
-
-
 def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for the off-policy actor-critic on `env`."""
     space = env.action_space(env_params)
@@ -153,9 +107,8 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
                                networks.observation_ndim(env, env_params))
     actor_tx = cfg.optimiser(cfg.num_updates * cfg.gradient_steps)
     critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
-    collect = make_collect(env, env_params, actor, cfg.num_steps)
 
-    def critic_loss(critic_params, target_params, actor_params, batch: ReplayTransition):
+    def critic_loss(critic_params, target_params, actor_params, batch: rollout.ReplayTransition):
         next_logits = actor.apply(actor_params, batch.next_obs).logits
         next_q = critic.apply(target_params, batch.next_obs)
         targets = expected_sarsa_targets(batch.reward, batch.terminated, next_logits, next_q,
@@ -164,7 +117,7 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
         q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
         return pgjax.value_loss(q_taken, targets), jnp.mean(q_taken)
 
-    def actor_loss(actor_params, critic_params, batch: ReplayTransition):
+    def actor_loss(actor_params, critic_params, batch: rollout.ReplayTransition):
         head = actor.apply(actor_params, batch.obs)
         q = jax.lax.stop_gradient(critic.apply(critic_params, batch.obs))
         probs = jax.nn.softmax(head.logits)
@@ -183,57 +136,29 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
     critic_step = learner.gradient_step(critic_loss, critic_tx)
     actor_step = learner.gradient_step(actor_loss, actor_tx)
 
-    def gradient_step(carry, key):
-        actor_params, critic_params, target_params, actor_opt, critic_opt, buffer = carry
-        batch = replay.sample(buffer, key, cfg.minibatch_size)
-        critic_stepped = critic_step(critic_params, critic_opt, target_params, actor_params,
-                                     batch)
-        critic_params, critic_opt = critic_stepped.params, critic_stepped.opt_state
-        actor_stepped = actor_step(actor_params, actor_opt, critic_params, batch)
-        target_params = optax.incremental_update(critic_params, target_params, cfg.tau)
+    def gradient_step(state: OffPolicyACState, batch: rollout.ReplayTransition):
+        critic_stepped = critic_step(state.critic_params, state.critic_opt_state,
+                                     state.target_critic_params, state.actor_params, batch)
+        actor_stepped = actor_step(state.actor_params, state.actor_opt_state,
+                                   critic_stepped.params, batch)
+        target_params = optax.incremental_update(critic_stepped.params,
+                                                 state.target_critic_params, cfg.tau)
         policy_loss, entropy = actor_stepped.aux
         metrics = {"policy_loss": policy_loss, "value_loss": critic_stepped.loss,
                    "entropy": entropy, "q_mean": critic_stepped.aux,
                    "grad_norm": actor_stepped.grad_norm,
                    "critic_grad_norm": critic_stepped.grad_norm}
-        return (actor_stepped.params, critic_params, target_params, actor_stepped.opt_state,
-                critic_opt, buffer), metrics
+        return state._replace(actor_params=actor_stepped.params,
+                              critic_params=critic_stepped.params,
+                              target_critic_params=target_params,
+                              actor_opt_state=actor_stepped.opt_state,
+                              critic_opt_state=critic_stepped.opt_state), metrics
 
-    metric_names = ("policy_loss", "value_loss", "entropy", "q_mean", "grad_norm",
-                    "critic_grad_norm")
-
-    def learn(carry, key):
-        keys = jax.random.split(key, cfg.gradient_steps)
-        carry, metrics = jax.lax.scan(gradient_step, carry, keys)
-        return carry, jax.tree.map(jnp.mean, metrics)
-
-    def warm_up(carry, _):
-        return carry, {name: jnp.float32(math.nan) for name in metric_names}
-
-    def init(key):
-        actor_key, critic_key, env_key, key = jax.random.split(key, 4)
-        env_state = rollout.reset(env_key, env, env_params, cfg.num_envs)
+    def init(actor_key, critic_key, env_state: rollout.EnvState, buffer, key):
         actor_params = actor.init(actor_key, env_state.obs)
         critic_params = critic.init(critic_key, env_state.obs)
-        obs = env_state.obs[0]
-        example = ReplayTransition(obs, jnp.zeros((), jnp.int32), jnp.float32(0),
-                                   jnp.float32(0), obs, jnp.float32(0))
         return OffPolicyACState(actor_params, critic_params, critic_params,
                                 actor_tx.init(actor_params), critic_tx.init(critic_params),
-                                replay.init(example, cfg.buffer_size), env_state, key)
+                                buffer, env_state, key)
 
-    def update(state: OffPolicyACState):
-        key, collect_key, learn_key = jax.random.split(state.key, 3)
-        env_state, transitions, episodes = collect(state.actor_params, state.env, collect_key)
-        buffer = replay.add(state.buffer, transitions)
-        carry = (state.actor_params, state.critic_params, state.target_critic_params,
-                 state.actor_opt_state, state.critic_opt_state, buffer)
-        carry, metrics = jax.lax.cond(buffer.size >= cfg.learning_starts, learn, warm_up,
-                                      carry, learn_key)
-        metrics = {**learner.episode_metrics(episodes), **metrics,
-                   "buffer_size": buffer.size}
-        return OffPolicyACState(*carry, env_state, key), metrics
-
-    return trainer.Trainer(init, update, cfg.num_updates, cfg.batch_size,
-                           trainer.Policy(actor, lambda state: state.actor_params,
-                                          has_critic=False))
+    return learner.off_policy(cfg, env, env_params, actor, init, gradient_step)

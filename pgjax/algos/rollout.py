@@ -15,6 +15,11 @@ larger operations than the same work done step by step.
 
 Episode bookkeeping counts completed episodes only: the return and length of every
 episode that ends inside the rollout, never the partial episode still running.
+
+The off-policy loops store what they collect: :func:`make_replay_rollout` is the same
+rollout of an actor alone, flattened into ``[T·N]`` :class:`ReplayTransition` s for
+:mod:`pgjax.algos.replay`, and :func:`example_transition` is one of them, the shape of a
+buffer's slots.
 """
 
 from __future__ import annotations
@@ -224,3 +229,53 @@ def episodes(env, env_params, apply_fn: Callable, num_envs: int, num_steps: int)
         return None, batch, stats
 
     return Sampler(lambda key: None, collect, num_envs * num_steps)
+
+
+class ReplayTransition(NamedTuple):
+    """What an off-policy loop's replay buffer stores per transition (s, a, r, s′)."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    terminated: jax.Array  # float: 1 where s′ is terminal (only this stops the bootstrap)
+    next_obs: jax.Array  # the true successor (the final observation at a time limit)
+    log_prob: jax.Array  # log β(a|s), the behaviour policy's
+
+
+def make_replay_rollout(
+    env, env_params, actor, num_steps: int
+) -> Callable[[Any, EnvState, jax.Array], tuple[EnvState, ReplayTransition, EpisodeStats]]:
+    """``rollout(actor_params, env_state, key) -> (env_state, transitions, episode_stats)``:
+    one :func:`make_rollout` rollout of `actor` (a module ``obs -> head``, no critic),
+    flattened to ``[T·N]`` :class:`ReplayTransition` s, step-major (row t·N + n is env n's
+    step t).
+
+    s′ is the rollout's ``next_obs``: the true successor, gymnax's final observation where
+    an episode ended (a time-limit cut included).
+    """
+
+    def policy_only(params, obs):
+        return actor.apply(params, obs), jnp.zeros(obs.shape[:-1])  # no critic: compiled away
+
+    run = make_rollout(env, env_params, policy_only, num_steps)
+
+    def rollout(actor_params, env_state: EnvState, key: jax.Array):
+        env_state, tr, stats = run(actor_params, env_state, key)
+        transitions = ReplayTransition(tr.obs, tr.action, tr.reward,
+                                       tr.terminated.astype(jnp.float32), tr.next_obs,
+                                       tr.log_prob)
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), transitions)
+        return env_state, flat, stats
+
+    return rollout
+
+
+def example_transition(env, env_params, obs: jax.Array) -> ReplayTransition:
+    """One :class:`ReplayTransition` shaped like those :func:`make_replay_rollout`
+    collects in `env` (`obs` one observation; zeros elsewhere): the example of
+    :func:`pgjax.algos.replay.init`. The action is an int32 scalar for a Discrete space,
+    a float32 vector of the Box's size otherwise."""
+    action_dim, discrete = networks.action_space_of(env, env_params)
+    action = jnp.zeros((), jnp.int32) if discrete else jnp.zeros((action_dim,), jnp.float32)
+    zero = jnp.float32(0)
+    return ReplayTransition(obs, action, zero, zero, obs, zero)

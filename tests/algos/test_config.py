@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from pgjax.algos import a2c, a3c, config, ppo, reinforce, trpo
+from pgjax.algos import a2c, a3c, config, dpg, offpolicy_ac, ppo, reinforce, trpo
 
 
 @pytest.mark.parametrize("check, good, bad", [
@@ -36,7 +36,7 @@ def test_define_changes_defaults_and_keeps_each_fields_check():
 
 def test_every_field_of_every_loop_config_has_a_check():
     for cls in (ppo.PPOConfig, a2c.A2CConfig, a3c.A3CConfig, trpo.TRPOConfig,
-                reinforce.ReinforceConfig):
+                reinforce.ReinforceConfig, offpolicy_ac.OffPolicyACConfig, dpg.DPGConfig):
         unchecked = [f.name for f in dataclasses.fields(cls) if "check" not in f.metadata]
         assert not unchecked, (cls.__name__, unchecked)
 
@@ -46,3 +46,37 @@ def test_part_conditions_run_after_the_field_checks():
         ppo.PPOConfig(total_timesteps=10)
     with pytest.raises(ValueError, match="PPOConfig.num_minibatches must be a divisor"):
         ppo.PPOConfig(num_minibatches=3)
+
+
+# The off-policy configs' fields in the order saved runs hold them: run.json's config, and
+# the repr of it that a checkpoint's fingerprint compares, so a reorder stops their
+# checkpoints from resuming (the shared parts keep these places, see config.py).
+ROLLOUT_FIELDS = ["learning_rate", "anneal_lr", "max_grad_norm", "network", "hidden",
+                  "activation", "total_timesteps", "num_envs", "num_steps", "buffer_size",
+                  "learning_starts", "gradient_steps", "minibatch_size",
+                  "critic_learning_rate", "gamma", "tau"]
+
+
+@pytest.mark.parametrize("cls, own", [
+    (offpolicy_ac.OffPolicyACConfig, ["ent_coef", "actor_update", "max_ratio"]),
+    (dpg.DPGConfig, ["exploration_noise"]),
+])
+def test_the_off_policy_configs_keep_their_saved_field_order(cls, own):
+    assert [f.name for f in dataclasses.fields(cls)] == ROLLOUT_FIELDS + own
+    assert [f.name for f in dataclasses.fields(config.Discounting)] == ["gamma", "gae_lambda"]
+
+
+def test_the_replay_part_checks_its_fields_in_every_loop_that_uses_it():
+    for cls in (offpolicy_ac.OffPolicyACConfig, dpg.DPGConfig):
+        name = cls.__name__
+        with pytest.raises(ValueError, match=f"{name}.minibatch_size must be a positive int"):
+            cls(minibatch_size=0)
+        with pytest.raises(ValueError, match=f"{name}.critic_learning_rate must be > 0"):
+            cls(critic_learning_rate=0.0)
+        with pytest.raises(ValueError, match=f"{name}.learning_starts must be an int in"):
+            cls(buffer_size=64, learning_starts=65)
+        with pytest.raises(ValueError, match=f"{name}.tau must be in"):
+            cls(tau=-0.1)
+        cls(buffer_size=64, learning_starts=64, num_envs=4, num_steps=16)  # the edge holds
+        with pytest.raises(ValueError, match=f"{name}.buffer_size must be at least one"):
+            cls(buffer_size=64, learning_starts=0, num_envs=5, num_steps=13)

@@ -9,13 +9,15 @@ import numpy as np
 import pytest
 
 import pgjax
-from pgjax.algos import dpg, networks, offpolicy_ac
+from pgjax.algos import dpg, networks, rollout
 
 NUM_SEEDS = 2
 # 2 updates of 2 envs × 4 steps: the 1st warms up (buffer < 16), the 2nd takes steps
 CONFIG = dpg.DPGConfig(total_timesteps=16, num_envs=2, num_steps=4, buffer_size=64,
                        learning_starts=16, minibatch_size=8, gradient_steps=2, hidden=(8,))
 GAMMA = 0.9
+# the metrics of the gradient steps: NaN while the buffer warms up
+LOSSES = ("q_policy", "value_loss", "q_mean", "grad_norm", "critic_grad_norm")
 
 
 @functools.cache
@@ -44,11 +46,12 @@ def test_two_seeds_train_under_jit_vmap_with_nan_losses_while_warming_up():
     np.testing.assert_array_equal(warm, np.arange(2)[None].repeat(NUM_SEEDS, 0) < 1)
     for name, values in metrics.items():
         assert values.shape == (NUM_SEEDS, 2), name
-        if name in dpg.METRICS:
+        if name in LOSSES:
             assert np.isnan(values[warm]).all() and np.isfinite(values[~warm]).all(), name
         elif name not in ("episode_return", "episode_length"):  # no 200-step episode ends
             assert np.isfinite(values).all(), name
     assert (metrics["episodes"] == 0).all()
+    assert set(LOSSES) < set(metrics)
     # two Polyak steps θ̄ ← τθ + (1 − τ)θ̄ from θ̄ = θ₀: θ̄ − θ₀ = τ(θ₂ − θ₀) + (1 − τ)τ(θ₁ − θ₀),
     # and Adam's first step moves each parameter by less than its learning rate α, so
     # ‖θ̄ − θ₀‖ ≤ τ(‖θ₂ − θ₀‖ + α√P) leaf by leaf; and the targets did move
@@ -102,11 +105,11 @@ def _numpy_critic(layers, obs, action):
 def _networks_and_batch():
     cfg = CONFIG
     actor = dpg.actor_for_env(*_pendulum(), cfg)
-    critic = dpg.ActionValueNet(cfg.hidden, cfg.activation)
+    critic = networks.ActionValueNet(cfg.hidden, cfg.activation)
     rng = np.random.default_rng(0)
     size = 6
     obs, next_obs = (rng.normal(size=(size, 3)).astype(np.float32) for _ in range(2))
-    batch = offpolicy_ac.ReplayTransition(
+    batch = rollout.ReplayTransition(
         obs, rng.uniform(-2, 2, (size, 1)).astype(np.float32),
         rng.normal(size=size).astype(np.float32),
         np.array([0, 1, 0, 0, 1, 0], np.float32), next_obs, np.zeros(size, np.float32))

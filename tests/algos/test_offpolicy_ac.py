@@ -9,7 +9,7 @@ import pytest
 from gymnax.environments.classic_control import cartpole
 
 import pgjax
-from pgjax.algos import networks, offpolicy_ac
+from pgjax.algos import networks, offpolicy_ac, rollout
 
 NUM_SEEDS = 2
 LOSSES = ("policy_loss", "value_loss", "entropy", "q_mean", "grad_norm", "critic_grad_norm")
@@ -50,6 +50,7 @@ def test_two_seeds_train_under_jit_vmap_with_finite_metrics(actor_update):
         else:
             assert np.isfinite(values).all(), key
     assert (metrics["episodes"] == config.batch_size).all()  # every bandit step ends one
+    assert set(LOSSES) < set(metrics)
 
 
 @pytest.mark.parametrize("actor_update", ["expected", "importance"])
@@ -96,7 +97,7 @@ def test_buffer_transitions_hold_the_true_successor_at_time_limits():
     trainer = offpolicy_ac.make_train(config, env, params)
     state = trainer.init(jax.random.key(3))
     actor = networks.PolicyNet(2, True, "mlp", config.hidden, config.activation)
-    collect = jax.jit(offpolicy_ac.make_collect(env, params, actor, num_steps))
+    collect = jax.jit(rollout.make_replay_rollout(env, params, actor, num_steps))
     _, flat, _ = collect(state.actor_params, state.env, jax.random.key(4))
     tr = jax.tree.map(lambda x: np.asarray(x).reshape((num_steps, num_envs) + x.shape[1:]), flat)
     # episodes of 3 steps that never terminate this early: steps 2 and 5 are time limits

@@ -1,11 +1,15 @@
-"""The replay buffer: ring-buffer order, sampling only filled slots, uniformity, vmap."""
+"""The replay buffer: ring-buffer order, sampling only filled slots, uniformity, vmap;
+the off-policy learner around it: its slots' shapes, when and how often it steps."""
+
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax.algos import replay
+import pgjax
+from pgjax.algos import config, learner, networks, replay, rollout
 
 
 def _example():
@@ -92,3 +96,75 @@ def test_bad_arguments_raise():
         replay.init(_example(), 0)
     with pytest.raises(ValueError, match="same leading size"):
         replay.add(replay.init(_example(), 3), {"obs": jnp.zeros((2, 2)), "id": jnp.zeros(3)})
+
+
+@pytest.mark.parametrize("env_name", ["CartPole-v1", "Pendulum-v1"])
+def test_the_example_transition_is_shaped_like_what_the_replay_rollout_collects(env_name):
+    env, params = pgjax.envs.make(env_name)
+    num_envs, num_steps = 3, 2
+    actor = networks.policy_for_env(env, params, hidden=(4,))
+    collect = rollout.make_replay_rollout(env, params, actor, num_steps)
+
+    def collected_and_example(key):  # shapes only: nothing runs
+        start = rollout.reset(key, env, params, num_envs)
+        _, transitions, _ = collect(actor.init(key, start.obs), start, key)
+        return transitions, rollout.example_transition(env, params, start.obs[0])
+
+    collected, example = jax.eval_shape(collected_and_example, jax.random.key(0))
+    for got, one in zip(jax.tree.leaves(collected), jax.tree.leaves(example), strict=True):
+        assert got.shape == (num_steps * num_envs,) + one.shape and got.dtype == one.dtype
+
+
+@config.define(total_timesteps=5 * 6, num_envs=2, num_steps=3, buffer_size=12,
+               learning_starts=9, gradient_steps=3, minibatch_size=4)
+class _CountingConfig(config.Replay, config.Rollout):
+    pass
+
+
+class _CountingState(NamedTuple):
+    actor_params: Any
+    steps: jax.Array
+    buffer: replay.ReplayBuffer
+    env: rollout.EnvState
+    key: jax.Array
+
+
+@pytest.fixture(scope="module")
+def counting_run():
+    """``learner.off_policy`` with a step that learns nothing: it counts itself and says
+    whether each minibatch row is one of the buffer's filled slots."""
+    cfg = _CountingConfig()
+    env, params = pgjax.envs.make("CartPole-v1")
+    actor = networks.policy_for_env(env, params, hidden=(4,))
+
+    def init(actor_key, critic_key, env_state, buffer, key):
+        return _CountingState(actor.init(actor_key, env_state.obs), jnp.int32(0), buffer,
+                              env_state, key)
+
+    def gradient_step(state, batch):
+        filled = jnp.arange(state.buffer.capacity) < state.buffer.size
+        same = jnp.all(batch.obs[:, None] == state.buffer.data.obs[None], axis=-1)
+        stored = jnp.any(same & filled[None], axis=1)
+        return state._replace(steps=state.steps + 1), {"stored": jnp.mean(stored),
+                                                       "step": state.steps.astype(jnp.float32)}
+
+    trainer = learner.off_policy(cfg, env, params, actor, init, gradient_step)
+    return cfg, trainer, jax.jit(trainer)(jax.random.key(0))
+
+
+def test_the_off_policy_learner_steps_gradient_steps_times_once_the_buffer_is_warm(counting_run):
+    cfg, trainer, (state, metrics) = counting_run
+    metrics = jax.tree.map(np.asarray, metrics)
+    assert trainer.num_updates == 5 and trainer.steps_per_update == 6
+    # the rules of the docstring in plain numpy: B transitions per update, a buffer of C
+    updates = np.arange(1, trainer.num_updates + 1)
+    size = np.minimum(updates * cfg.batch_size, cfg.buffer_size)
+    warm = size >= cfg.learning_starts
+    steps_before = cfg.gradient_steps * np.concatenate([[0], np.cumsum(warm)[:-1]])
+    np.testing.assert_array_equal(metrics["buffer_size"], size)
+    assert int(state.steps) == cfg.gradient_steps * warm.sum() and warm.sum() == 4
+    assert np.isnan(metrics["step"][~warm]).all() and np.isnan(metrics["stored"][~warm]).all()
+    # the reported metric is the mean over the update's steps n, n + 1, …, n + S − 1
+    np.testing.assert_array_equal(metrics["step"][warm],
+                                  steps_before[warm] + (cfg.gradient_steps - 1) / 2)
+    np.testing.assert_array_equal(metrics["stored"][warm], 1.0)
