@@ -12,6 +12,17 @@ then run with V ≡ 0 (:mod:`pgjax.variance.sampled`). A point where the referen
 gradient cannot be told from zero, or where most of the policy's parameters get no
 gradient, is reported as degenerate (table header, JSON ``degenerate``) with a
 suggestion of a point that is not.
+
+On continuous-action environments that can be differentiated (LQG, Pendulum-v1,
+MountainCarContinuous-v0) the pathwise estimators of :mod:`pgjax.variance.pathwise`
+(``pathwise``, ``pathwise_truncated(k)``, ``pathwise_no_dynamics``, ``score_function``,
+``score_function_baseline``, ``alpha_mixture(a)``, ``inverse_variance_mixture``) are
+compared instead, from n trajectories (``--episodes``) of H steps (``--horizon``, one or
+several), whenever ``--horizon`` is given, ``--estimators`` names them, or on LQG by
+default: against the exact gradient on LQG (``--theta 0``: K = 0, σ = 1, or
+``random``), against a large-sample reference of ``--reference-estimator`` elsewhere.
+The table is one block per H; the figure plots variance and cosine against n (at the
+largest H) and against H (at the largest n).
 """
 
 from __future__ import annotations
@@ -27,13 +38,14 @@ TABULAR_DEFAULT = ("episode_return", "reward_to_go", "reward_to_go_gamma_t", "me
                    "optimal_baseline", "true_v_baseline", "learned_v_baseline", "n_step(4)",
                    "gae(0)", "gae(0.9)", "qac_true_q")
 GYMNAX_SIZES, ALONG_SIZES = [1024, 8192, 65536], [512, 4096, 32768]
+CONTINUOUS_EPISODES, CONTINUOUS_HORIZONS = [8, 32, 128], [5, 20, 50]
 ROLLOUT_STEPS = 128
 SUGGESTION = ("compare estimators at a point that is not: --theta init (the network's "
               "random initialisation for --seed) or --checkpoint DIR of a pgjax train run")
 
 
 def add_parser(commands) -> argparse.ArgumentParser:
-    from pgjax.variance import sampled, tabular
+    from pgjax.variance import pathwise, sampled, tabular
 
     variance = commands.add_parser(
         "variance", help="compare the bias and variance of gradient estimators",
@@ -44,7 +56,9 @@ def add_parser(commands) -> argparse.ArgumentParser:
                     "--along-training, at every checkpoint of a training run.",
         epilog="estimators on tabular worlds: " + ", ".join(tabular.names())
                + "\nestimators elsewhere: " + ", ".join(sampled.names())
-               + "\n(policies without a critic: " + ", ".join(sampled.WITHOUT_CRITIC) + ")",
+               + "\n(policies without a critic: " + ", ".join(sampled.WITHOUT_CRITIC) + ")"
+               + "\npathwise estimators on LQG, Pendulum-v1, MountainCarContinuous-v0 "
+               "(with --horizon): " + ", ".join(pathwise.names()),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     variance.add_argument("env", metavar="ENV",
@@ -72,7 +86,17 @@ def add_parser(commands) -> argparse.ArgumentParser:
                           + ";".join(sampled.STUDY) + " with --along-training)")
     variance.add_argument("--episodes", type=_options.sizes, metavar="N[,N…]",
                           help="tabular: episodes per estimate, several for a curve "
-                               "(default 10,100,1000)")
+                               "(default 10,100,1000); pathwise estimators: trajectories "
+                               "of --horizon steps per estimate (default "
+                               + ",".join(map(str, CONTINUOUS_EPISODES)) + ")")
+    variance.add_argument("--horizon", type=_options.sizes, metavar="H[,H…]",
+                          help="continuous-action envs: compare the pathwise estimators "
+                               "over trajectories of H steps, several for a curve (default "
+                               + ",".join(map(str, CONTINUOUS_HORIZONS)) + ")")
+    variance.add_argument("--reference-estimator", metavar="NAME",
+                          help="pathwise estimators off LQG: the unbiased estimator whose "
+                               "large-sample mean is the reference (default "
+                               f"{pathwise.REFERENCE_ESTIMATOR})")
     variance.add_argument("--samples", type=_options.sizes, metavar="N[,N…]",
                           help="gymnax: state-action samples per estimate, multiples of "
                                "--rollout-steps (default 1024,8192,65536; 512,4096,32768 "
@@ -164,6 +188,148 @@ def _check_sizes(parser, problem, sizes, reference_samples) -> None:
                      f"{reference_samples}")
 
 
+CONTINUOUS_ONLY = "LQG, Pendulum-v1, MountainCarContinuous-v0"
+PATHWISE_SUGGESTION = ("a larger --reference-samples shrinks the reference's standard error "
+                       "(as 1/√N); or compare at another point: --theta, or --checkpoint DIR "
+                       "of a pgjax train run")
+
+
+def _continuous_mode(parser, args, env, env_params) -> bool:
+    """Whether this command line compares the pathwise estimators: on a continuous-action
+    env with --horizon, with --estimators naming them, or on LQG unless --estimators names
+    only others. Refuses --horizon, --reference-estimator and the pathwise names where
+    they cannot apply, and a mixture of both families' names."""
+    from pgjax.envs import LQG
+    from pgjax.variance import pathwise
+
+    given = args.estimators or []
+    ours = [name for name in given if pathwise.is_name(name)]
+    continuous = not hasattr(env, "tabular") and not isinstance(
+        env.action_space(env_params), _discrete_space())
+    if not continuous:
+        if args.horizon or args.reference_estimator or ours:
+            what = ("--horizon" if args.horizon else "--reference-estimator"
+                    if args.reference_estimator else f"--estimators {';'.join(ours)}")
+            parser.error(f"{what}: the pathwise estimators need a differentiable "
+                         f"continuous-action env ({CONTINUOUS_ONLY}), not {args.env}")
+        return False
+    mode = bool(args.horizon or ours or (isinstance(env, LQG) and not given))
+    if not mode:
+        if args.reference_estimator:
+            parser.error("--reference-estimator is for the pathwise estimators (give "
+                         "--horizon H)")
+        return False
+    others = [name for name in given if name not in ours]
+    if others:
+        parser.error(f"--estimators: {others} are not pathwise estimators; with --horizon "
+                     f"(or on LQG) choose from {', '.join(pathwise.names())}")
+    return True
+
+
+def _discrete_space():
+    from gymnax.environments import spaces
+
+    return spaces.Discrete
+
+
+def _continuous(parser, args) -> int:
+    """The pathwise estimators over horizons and numbers of trajectories."""
+    import jax
+
+    from pgjax import output
+    from pgjax.runs import store
+    from pgjax.variance import pathwise, report
+
+    for option, value in (("--samples", args.samples), ("--rollout-steps", args.rollout_steps),
+                          ("--along-training", args.along_training)):
+        if value:
+            parser.error(f"{option} is for the score-function family on gymnax envs; the "
+                         "pathwise estimators take --episodes (trajectories per estimate) "
+                         "and --horizon")
+    exact = args.env == "LQG" and args.checkpoint is None
+    if args.checkpoint is not None and args.theta is not None:
+        parser.error("give the policy once: --checkpoint or --theta")
+    allowed = ("0", "random") if exact else ("init", "0")
+    if args.theta is not None and args.theta not in allowed:
+        parser.error(f"--theta {args.theta}: on {args.env} with the pathwise estimators use "
+                     f"{' or '.join(allowed)}")
+    try:
+        chosen = pathwise.check_names(args.estimators)
+    except ValueError as error:
+        parser.error(f"--estimators: {error}")
+    if args.reference_estimator is not None:
+        if exact:
+            parser.error("--reference-estimator: LQG's reference is the exact gradient")
+        try:
+            pathwise.check_names([args.reference_estimator])
+        except ValueError as error:
+            parser.error(f"--reference-estimator: {error}")
+        if args.reference_estimator not in ("pathwise", "score_function",
+                                            "score_function_baseline"):
+            parser.error(f"--reference-estimator: {args.reference_estimator} is biased or "
+                         "has a sample-dependent weight; choose pathwise, score_function or "
+                         "score_function_baseline")
+    saved = None
+    if args.checkpoint is not None:
+        saved = _saved(parser, args.checkpoint, args.env, store.load)
+    try:
+        problem = (pathwise.from_saved(saved) if saved is not None
+                   else pathwise.problem(args.env))
+    except ValueError as error:
+        parser.error(f"ENV {error}" if saved is None else f"--checkpoint {error}")
+    horizons = args.horizon or CONTINUOUS_HORIZONS
+    if problem.max_horizon is not None and max(horizons) > problem.max_horizon:
+        parser.error(f"--horizon must be at most {args.env}'s episode length "
+                     f"{problem.max_horizon}, got {max(horizons)}")
+    sizes = args.episodes or CONTINUOUS_EPISODES
+    least = pathwise.minimum_samples(chosen)
+    if min(sizes) < least:
+        parser.error(f"--episodes must be at least {least} for inverse_variance_mixture "
+                     f"(its weight is a variance of the trajectories), got {min(sizes)}")
+    repeats = args.repeats or 64
+    _outputs(parser, args)
+
+    key = jax.random.key(args.seed)
+    if saved is not None:
+        theta, point = saved.params_of_seed(0), f"checkpoint {args.checkpoint}"
+    else:
+        theta_name = args.theta or ("0" if exact else "init")
+        theta, point = pathwise.init_params(problem, key, theta_name), f"θ = {theta_name}"
+    start = time.perf_counter()
+    steps = iter(range(1, len(horizons) * len(sizes) + 1))
+
+    def report_progress(horizon, name, n):
+        print(f"H = {horizon}, n = {n:,}: done ({next(steps)}/{len(horizons) * len(sizes)}, "
+              f"{time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
+
+    study = pathwise.study(
+        problem, theta, horizons=horizons, num_samples=sizes, repeats=repeats, key=key,
+        chosen=chosen, reference_steps=args.reference_samples,
+        reference_estimator=args.reference_estimator or pathwise.REFERENCE_ESTIMATOR,
+        on_progress=None if args.quiet else report_progress)
+    wall = time.perf_counter() - start
+    print(f"{args.env}, {point}, γ = {problem.gamma:g}: pathwise estimators from n "
+          f"trajectories of H steps; {repeats} repeats per estimator, H and n, {wall:.1f} s")
+    print(report.horizons_table(study))
+    degenerate = [h for h in horizons if study["references"][h].degenerate]
+    if degenerate:
+        print(f"{point} is a degenerate point at H = {degenerate}; {PATHWISE_SUGGESTION}")
+    try:
+        if args.json is not None:
+            output.write_text(args.json, report.horizons_json(
+                study, env=args.env, theta=point, gamma=problem.gamma, repeats=repeats,
+                wall_time_s=wall))
+            print(f"wrote {args.json}")
+        if args.plot is not None:
+            report.plot_horizons(study, args.plot,
+                                 title=f"{args.env}: pathwise and score-function estimators "
+                                       f"at {point}")
+            print(f"wrote {args.plot}")
+    except OSError as error:
+        parser.fault(f"cannot write {error.filename}: {error.strerror}")
+    return 0
+
+
 def _along_training(parser, args) -> int:
     from pgjax import output
     from pgjax.runs import store
@@ -233,9 +399,12 @@ def run(parser, args) -> int:
 
     key = jax.random.key(args.seed)
     try:
-        tabular_env = hasattr(pgjax.envs.make(args.env)[0], "tabular")
+        env, env_params = pgjax.envs.make(args.env)
     except (ValueError, TypeError) as error:
         parser.error(f"ENV {error}")
+    tabular_env = hasattr(env, "tabular")
+    if _continuous_mode(parser, args, env, env_params):
+        return _continuous(parser, args)
     degenerate = None
     if tabular_env:
         if args.samples or args.checkpoint or args.rollout_steps or args.along_training:

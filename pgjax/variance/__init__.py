@@ -7,6 +7,9 @@
   their exact gradients;
 - :mod:`pgjax.variance.sampled`: estimators on gymnax environments from rollouts of an
   actor-critic, large-sample references and the detection of degenerate points;
+- :mod:`pgjax.variance.pathwise`: pathwise, score-function and mixed estimators of a
+  Gaussian policy on continuous-action envs (LQG with its exact gradient, Pendulum-v1,
+  MountainCarContinuous-v0), over horizons H and numbers of trajectories n;
 - :func:`along_training` (:mod:`pgjax.variance.training`): the estimators at every
   checkpoint of a training run (Ilyas et al. 2020, "A Closer Look at Deep Policy
   Gradients").
@@ -23,16 +26,17 @@ from pgjax.variance._statistics import (
 
 
 def __getattr__(name):
-    """``sampled`` and ``along_training`` on first use: they need the training stack
-    (:mod:`pgjax.algos`, which sets XLA's flags), the rest of the package does not."""
+    """``sampled``, ``pathwise`` and ``along_training`` on first use: they need the
+    training stack (:mod:`pgjax.algos`, which sets XLA's flags), the rest of the package
+    does not."""
     import importlib
 
-    if name == "sampled":
-        return importlib.import_module("pgjax.variance.sampled")
+    if name in ("sampled", "pathwise"):
+        return importlib.import_module(f"pgjax.variance.{name}")
     if name == "along_training":
         return importlib.import_module("pgjax.variance.training").along_training
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["Family", "along_training", "compare", "estimate_repeats", "large_sample_reference",
-           "sampled", "statistics", "tabular"]
+           "pathwise", "sampled", "statistics", "tabular"]

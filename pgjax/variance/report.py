@@ -182,3 +182,108 @@ def plot_along_training(study: dict, path, title: str = "") -> None:
                     f"{study['reference_estimator']})")
     figure.tight_layout()
     figure.savefig(path, dpi=100)
+
+
+# ------------------------------------------------- horizons: the pathwise estimators
+
+HORIZON_PANELS = (("trace", "tr Cov (log scale)"), ("cosine", "cos(ĝ, g*)"))
+
+
+def _plain_values(value):
+    """A statistic as (nested) lists of floats, NaN and ±inf as None."""
+    array = np.asarray(value, np.float64)
+    if array.ndim == 0:
+        return float(array) if math.isfinite(float(array)) else None
+    return [_plain_values(row) for row in array]
+
+
+def horizons_table(study: dict) -> str:
+    """:func:`pgjax.variance.pathwise.study` as text: one :func:`table` per horizon H (at
+    the largest number of trajectories n), each under its reference."""
+    blocks = []
+    for horizon in study["horizons"]:
+        ref = study["references"][horizon]
+        blocks.append(f"H = {horizon} steps; reference: {ref.kind}"
+                      + ("" if ref.se is None else
+                         f", ‖SE‖ {float(np.linalg.norm(np.asarray(ref.se))):.3g}"))
+        blocks.append(table(study["results"][horizon], degenerate=ref.degenerate)
+                      .replace(" per estimate", " trajectories per estimate", 1))
+        blocks.append("")
+    return "\n".join(blocks[:-1])
+
+
+def horizons_json(study: dict, **context) -> str:
+    """Every figure of a :func:`pgjax.variance.pathwise.study`, per horizon: its reference
+    (gradient, standard error or null where exact, kind, degenerate) and per estimator
+    every statistic as lists over the numbers of trajectories."""
+    by_horizon = []
+    for horizon in study["horizons"]:
+        ref = study["references"][horizon]
+        by_horizon.append({
+            "horizon": horizon,
+            "reference": {"kind": ref.kind, "gradient": _plain_values(ref.gradient),
+                          "se": None if ref.se is None else _plain_values(ref.se),
+                          "degenerate": ref.degenerate},
+            "estimators": {name: {stat: _plain_values(values) for stat, values in row.items()}
+                           for name, row in study["results"][horizon].items()},
+        })
+    return json.dumps({**context, "horizons": list(study["horizons"]),
+                       "num_samples": list(study["num_samples"]), "by_horizon": by_horizon},
+                      indent=1, allow_nan=False)
+
+
+def horizons_figure(study: dict, title: str = ""):
+    """Variance (tr Cov, log scale) and cos(ĝ, g*) of every estimator, ± SE, against the
+    number of trajectories n at the largest H (left) and against the horizon H at the
+    largest n (right). A bare ``matplotlib.figure.Figure`` (no pyplot)."""
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    horizons, sizes = list(study["horizons"]), list(study["num_samples"])
+    results = study["results"]
+    names = list(results[horizons[0]])
+    figure = Figure(figsize=(12, 8))
+    axes = np.asarray(figure.subplots(len(HORIZON_PANELS), 2, squeeze=False))
+    colors = matplotlib.colormaps["tab10"](np.arange(len(names)) % 10)
+    fixed_h, fixed_n = horizons[-1], len(sizes) - 1
+    for row, (stat, label) in enumerate(HORIZON_PANELS):
+        by_n, by_h = axes[row]
+        for name, color in zip(names, colors, strict=True):
+            line = results[fixed_h][name]
+            by_n.errorbar(sizes, line[stat], yerr=line[f"{stat}_se"], marker="o", ms=3, lw=1,
+                          capsize=2, color=color, label=name)
+            values = [results[h][name][stat][fixed_n] for h in horizons]
+            errors = [results[h][name][f"{stat}_se"][fixed_n] for h in horizons]
+            by_h.errorbar(horizons, values, yerr=errors, marker="o", ms=3, lw=1, capsize=2,
+                          color=color, label=name)
+        for ax in (by_n, by_h):
+            ax.set_ylabel(label)
+            if stat == "trace":
+                ax.set_yscale("log")
+            else:
+                ax.axhline(0.0, color="0.6", lw=0.5)
+                ax.set_ylim(min(-0.05, ax.get_ylim()[0]), 1.02)
+        by_n.set_xscale("log")
+        by_n.set_xticks(sizes, [f"{n:,}" for n in sizes])
+        by_n.minorticks_off()
+        by_h.set_xticks(horizons, [str(h) for h in horizons])
+        by_n.set(xlabel=f"trajectories per estimate n (H = {fixed_h})")
+        by_h.set(xlabel=f"horizon H (n = {sizes[fixed_n]:,} trajectories)")
+    axes[0, 0].set_title("against the number of trajectories")
+    axes[0, 1].set_title("against the horizon")
+    axes[0, 1].legend(fontsize=7)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def plot_horizons(study: dict, path, title: str = ""):
+    """:func:`horizons_figure` as a PNG at `path`, through pgjax.output's atomic writer."""
+    import io
+
+    from pgjax import output
+
+    buffer = io.BytesIO()
+    horizons_figure(study, title).savefig(buffer, format="png", dpi=100)
+    return output.write_bytes(path, buffer.getvalue())
