@@ -5,6 +5,7 @@ import pathlib
 
 from pgjax import cli
 from pgjax.cli import bench as bench_command
+from pgjax.runs import registry
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -35,4 +36,4 @@ def test_algos_lists_what_each_acts_in_and_what_its_steps_count(capsys):
     assert cli.main(["algos"]) == 0
     text = capsys.readouterr().out
     assert "offpolicy_ac" in text and "acts in: discrete action spaces" in text
-    assert text.count("--steps counts:") == 9 and "masked out" in text
+    assert text.count("--steps counts:") == len(registry.ALGORITHMS) and "masked out" in text

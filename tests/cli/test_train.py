@@ -18,6 +18,9 @@ from pgjax.runs import progress, registry, store
 from tests.cli.tiny import NUM_UPDATES, TINY
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
+# XLA's cheapest code generation for the fresh processes below, whose checks are about
+# devices, files and output, not numbers: compiling dominates their time
+FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 
 def _train(out, *extra):
@@ -161,9 +164,10 @@ def test_console_script_is_declared():
 
 
 def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}"}
     completed = subprocess.run(
         [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--quiet"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120,
     )
     assert completed.returncode == 0, completed.stderr
     assert "final return" in completed.stdout
@@ -172,7 +176,8 @@ def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
 
 
 def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    env = {**os.environ,
+           "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {FAST_COMPILE}"}
     completed = subprocess.run(
         [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--seeds", "2",
          "--devices", "4", "--env-shards", "2", "--set", "shuffle=per_env",
@@ -215,7 +220,14 @@ EVERY_ALGORITHM = {
              "--set", "network=linear"],
     "es": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
     "cem": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
+    # continuous actions only: trained on Pendulum-v1 below
+    "apg": ["--steps", "32", "--set", "num_envs=2", "--set", "max_episode_steps=8",
+            "--set", "hidden=8"],
+    "dpg": ["--steps", "48", "--set", "num_envs=2", "--set", "num_steps=4",
+            "--set", "buffer_size=32", "--set", "learning_starts=8", "--set", "minibatch_size=4",
+            "--set", "gradient_steps=1", "--set", "hidden=8"],
 }
+CONTINUOUS_ONLY = {"apg", "dpg"}
 
 
 def test_every_registered_algorithm_has_tiny_settings_here():
@@ -224,7 +236,8 @@ def test_every_registered_algorithm_has_tiny_settings_here():
 
 @pytest.mark.parametrize("algo", sorted(EVERY_ALGORITHM))
 def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
-    assert cli.main(["train", algo, "ShortCorridor", "--seeds", "2", "--quiet",
+    env = "Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor"
+    assert cli.main(["train", algo, env, "--seeds", "2", "--quiet",
                      "--out", str(tmp_path), *EVERY_ALGORITHM[algo]]) == 0
     assert "final return" in capsys.readouterr().out
     contents = json.loads((tmp_path / "metrics.json").read_text())
@@ -237,7 +250,7 @@ def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
     assert [row["seed"] for row in evaluation["per_seed"]] == list(saved.spec.seeds)
     transitions = np.asarray(contents["transitions_total"])
     steps = np.asarray(contents["steps_total"])
-    if algo in ("reinforce", "es", "cem"):  # whole-episode samplers simulate masked steps
+    if algo in ("reinforce", "es", "cem", "apg"):  # whole-episode samplers: masked steps
         assert (transitions <= steps).all()
     else:
         assert (transitions == steps).all()
