@@ -36,6 +36,76 @@ def tolerance(dtype):
     return dict(rtol=1e-5, atol=1e-4) if dtype == np.float32 else dict(rtol=1e-10, atol=1e-10)
 
 
+# ------------------------------------------------------------------- xdist scheduling
+# `--dist loadgroup` (pyproject.toml): each test file is one unit of work, run on one
+# worker, so that its module fixtures are made once (what `--dist loadfile` does), except
+# in the files of SPLIT, whose tests that use no module- or class-scoped fixture are units
+# of their own (they share nothing compiled with the rest of the file). The units start
+# heaviest first (HEAVIEST_FIRST: measured on 2 cores, the rest after them in collection
+# order), so that a long one does not start last and leave the other worker idle at the
+# end. Only the order of the run and which worker runs what change; every test runs as
+# it is. A name here that no longer exists changes nothing.
+SPLIT = {
+    "tests/algos/test_no_deadlock.py",  # fresh processes only
+    "tests/cli/test_train.py",  # the `run` fixture's tests stay together
+    "tests/golden/test_golden.py",  # one training run per loop
+    "tests/runs/test_sharding.py",  # the `sharded_run` fixture's tests stay together
+    "tests/test_notebooks.py",  # one kernel per notebook
+}
+HEAVIEST_FIRST = [
+    "tests/runs/test_sharding.py",
+    "tests/runs/test_sharding.py::test_every_other_loop_trains_env_sharded_over_two_devices",
+    "tests/cli/test_faults.py",
+    "tests/cli/test_variance.py",
+    "tests/runs/test_sweep.py",
+    "tests/algos/test_no_deadlock.py::test_vmapped_ppo_over_seeds_finishes_in_fresh_processes",
+    "tests/cli/test_train.py",
+    "tests/cli/test_train.py::test_train_over_four_emulated_devices_in_a_fresh_process",
+    "tests/cli/test_train.py::test_a_finished_run_given_more_steps_continues",
+    "tests/runs/test_checkpoint.py",
+    "tests/cli/test_devices.py",
+    "tests/variance/test_tabular.py",
+    "tests/test_notebooks.py::test_notebook_runs_top_to_bottom_with_small_settings[es_cem",
+    "tests/variance/test_training.py",
+    "tests/algos/test_trpo.py",
+    "tests/algos/test_actor_critic.py",
+    "tests/algos/test_reinforce.py",
+    "tests/golden/test_golden.py::test_metrics_and_parameters_are_the_recorded_ones[a3c]",
+    "tests/algos/test_no_deadlock.py::test_gymnax_first_then_pgjax_algos_warns",
+]
+
+
+def _group(item) -> str:
+    path = item.nodeid.split("::")[0]
+    if path in SPLIT and not any(
+            fixture.scope in ("module", "class", "package") for name in item.fixturenames
+            for fixture in item._fixtureinfo.name2fixturedefs.get(name, ())):
+        return item.nodeid
+    return path
+
+
+def _rank(group: str) -> int:
+    for rank, prefix in enumerate(HEAVIEST_FIRST):  # a file exactly, a test by its prefix
+        if group == prefix or (group.startswith(prefix) and "::" in prefix):
+            return rank
+    return len(HEAVIEST_FIRST)
+
+
+def pytest_collection_modifyitems(config, items):
+    # a worker of `-n 2 --dist loadgroup` (xdist sets its own `dist` to "no"), or the controller
+    if not (getattr(config.option, "loadgroup", False)
+            or getattr(config.option, "dist", "no") == "loadgroup"):
+        return
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
+    if hasattr(config, "workerinput"):  # the workers' collection order is the schedule's
+        groups = {id(item): _group(item) for item in items}
+        first = {}
+        for index, item in enumerate(items):
+            first.setdefault(groups[id(item)], index)
+        items.sort(key=lambda item: (_rank(groups[id(item)]), first[groups[id(item)]]))
+
+
 def pytest_sessionfinish(session):
     if not hasattr(session.config, "workerinput"):  # the controller, or a run without xdist
         own = os.environ.get("PGJAX_TESTS_OWN_CACHE")

@@ -8,6 +8,11 @@ rounding: the sharded program is the same computation, its partial gradients sum
 another order, so differences are a few float32 ulps of the summed values (≈1e-6 here),
 where any real difference of the computation (other data, another update) moves the
 metrics by orders of magnitude more.
+
+Both processes compile with XLA's cheapest code generation (FAST_COMPILE), the sharded
+and the unsharded programs alike: the layout, the partitioning and the collectives these
+tests read are decided before it (SPMD partitioning is an HLO pass), and compiling
+dominates the processes' time.
 """
 
 import json
@@ -23,6 +28,16 @@ import pytest
 
 from pgjax.algos import layout
 from pgjax.runs import sharding
+
+# XLA:CPU's backend optimisations off (the device count flag is not affected by it)
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+
+def _environment(devices: int) -> dict[str, str]:
+    """This environment for a fresh process with `devices` emulated CPU devices."""
+    flags = f"--xla_force_host_platform_device_count={devices} {FAST_COMPILE}"
+    return {**os.environ, "XLA_FLAGS": flags}
+
 
 SHARDED = textwrap.dedent(
     """
@@ -96,7 +111,7 @@ SHARDED = textwrap.dedent(
 
 @pytest.fixture(scope="module")
 def sharded_run():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"}
+    env = _environment(4)
     env.pop("NPROC", None)  # import pgjax.algos must raise it itself
     out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True,
                          text=True, timeout=600)
@@ -191,7 +206,7 @@ def test_every_other_loop_trains_env_sharded_over_two_devices_as_on_one():
     settings = {algo: list(options) for algo, options in EVERY_ALGORITHM.items()
                 if algo not in ("ppo", "a2c", "es")}  # those three: the tests above
     settings["a3c"] += ["--set", "num_envs=2"]  # one env per worker cannot split in two
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env = _environment(2)
     out = subprocess.run([sys.executable, "-c", EVERY_OTHER_LOOP, json.dumps(settings)],
                          env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
