@@ -733,7 +733,8 @@ def _trace_of_mean_covariance(x: jax.Array, y: jax.Array) -> jax.Array:
     """tr Ĉov(x̄, ȳ) = Σ_d Σᵢ (xᵢd − x̄d)(yᵢd − ȳd) / ((n − 1) n) for paired ``[n, D]``."""
     n = x.shape[0]
     centred_x, centred_y = x - jnp.mean(x, axis=0), y - jnp.mean(y, axis=0)
-    return jnp.sum(centred_x * centred_y) / ((n - 1) * n)
+    # two divisions: (n − 1) n as one Python int overflows int32 from n = 46 342
+    return jnp.sum(centred_x * centred_y) / (n - 1) / n
 
 
 def inverse_variance_alpha(pathwise_samples, score_samples, *, max_bias=None,

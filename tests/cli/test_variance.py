@@ -6,23 +6,12 @@ Runs are trained as a user would (progress on, no --quiet); sizes are tiny.
 
 import json
 
-import pytest
-
 from pgjax import cli
 from pgjax.runs import store
-from tests.cli.tiny import TINY
+from tests.cli.tiny import TINY, refused
 
 TINY_VARIANCE = ["--samples", "32", "--repeats", "3", "--reference-samples", "128",
                  "--rollout-steps", "16"]
-
-
-def _refused(capsys, argv) -> str:
-    """The one-line error of a refused command line (exit status 2)."""
-    with pytest.raises(SystemExit) as stop:
-        cli.main(argv)
-    err = capsys.readouterr().err
-    assert stop.value.code == 2 and err.count("\n") == 1, err
-    return err
 
 
 def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tmp_path, capsys):
@@ -84,7 +73,7 @@ def test_variance_at_the_final_policy_and_a_checkpoint_of_a_run(tmp_path, capsys
                          *TINY_VARIANCE, "--estimators", "ppo_clip"]) == 0
         assert f"checkpoint {source}" in capsys.readouterr().out
     # a run on another environment is refused
-    assert "trained on CartPole-v1" in _refused(
+    assert "trained on CartPole-v1" in refused(
         capsys, ["variance", "Acrobot-v1", "--checkpoint", str(tmp_path)])
 
 
@@ -96,7 +85,7 @@ def test_a_run_without_checkpoints_has_its_final_policy_but_nothing_along_traini
     assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
                      *TINY_VARIANCE, "--estimators", "learned_v_baseline"]) == 0
     assert "learned_v_baseline" in capsys.readouterr().out
-    err = _refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
+    err = refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
                             "--along-training"])
     assert "--checkpoint" in err and "no checkpoints" in err
 
@@ -105,7 +94,7 @@ def test_a_policy_without_a_critic_gets_the_estimators_that_need_no_v(tmp_path, 
     assert cli.main(["train", "es", "CartPole-v1", "--out", str(tmp_path), "--steps", "96",
                      "--set", "population_size=4", "--set", "max_episode_steps=8"]) == 0
     capsys.readouterr()
-    err = _refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
+    err = refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
                             "--estimators", "reward_to_go;gae(0.95)"])
     assert "--estimators" in err and "no critic" in err and "gae(0.95)" in err
     assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
@@ -141,10 +130,10 @@ def test_along_training_studies_every_checkpoint_and_writes_json_and_png(tmp_pat
     png = tmp_path / "study" / "variance_along_training.png"
     assert png.read_bytes().startswith(b"\x89PNG")
     # bad input: one line naming the option
-    assert "--samples" in _refused(capsys, ["variance", "CartPole-v1", "--checkpoint",
+    assert "--samples" in refused(capsys, ["variance", "CartPole-v1", "--checkpoint",
                                             str(run), "--along-training", "--samples", "40",
                                             "--rollout-steps", "16"])
-    assert "--theta" in _refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(run),
+    assert "--theta" in refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(run),
                                           "--along-training", "--theta", "init"])
-    assert "--along-training needs --checkpoint" in _refused(
+    assert "--along-training needs --checkpoint" in refused(
         capsys, ["variance", "CartPole-v1", "--along-training"])

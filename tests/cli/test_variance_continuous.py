@@ -21,18 +21,10 @@ from pgjax import cli
 from pgjax.cli import _options
 from pgjax.cli import variance as variance_cli
 from pgjax.variance import pathwise
+from tests.cli.tiny import refused
 
 CHOSEN = ["pathwise", "score_function_baseline", "inverse_variance_mixture"]
 HORIZONS, EPISODES, REPEATS, SEED = [2, 3], [4], 4, 3
-
-
-def _refused(capsys, argv) -> str:
-    """The one-line error of a refused command line (exit status 2)."""
-    with pytest.raises(SystemExit) as stop:
-        cli.main(argv)
-    err = capsys.readouterr().err
-    assert stop.value.code == 2 and err.count("\n") == 1, err
-    return err
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +100,7 @@ def test_the_table_has_a_block_per_horizon(lqg_run):
     (["LQG", "--horizon", "0"], "--horizon"),
 ])
 def test_bad_command_lines_are_one_line_naming_the_option(capsys, tmp_path, argv, names):
-    err = _refused(capsys, ["variance", *argv, "--out", str(tmp_path / "never")])
+    err = refused(capsys, ["variance", *argv, "--out", str(tmp_path / "never")])
     assert names in err, err
     assert not (tmp_path / "never").exists()  # refused before anything is written
 

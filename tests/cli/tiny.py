@@ -1,5 +1,19 @@
-"""Tiny pgjax train settings: a few updates of PPO with a linear policy, compiled in seconds."""
+"""Tiny pgjax train settings: a few updates of PPO with a linear policy, compiled in seconds;
+and how a refused command line is read."""
+
+import pytest
+
+from pgjax import cli
 
 TINY = ["--steps", "80", "--set", "num_envs=2", "--set", "num_steps=8", "--set",
         "network=linear", "--set", "num_minibatches=1", "--set", "update_epochs=1"]
 NUM_UPDATES = 5  # 80 steps / (2 envs × 8 steps)
+
+
+def refused(capsys, argv) -> str:
+    """The one-line error of a refused command line (exit status 2)."""
+    with pytest.raises(SystemExit) as stop:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count("\n") == 1, err
+    return err

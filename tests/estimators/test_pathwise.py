@@ -825,3 +825,16 @@ def test_jit_shape_errors_of_the_array_functions():
     assert_input_error(
         lambda: jax.jit(pathwise.score_function_objective)(_R, _R[:-1], 0.9),
         InputError, "`log_probs`", "score_function_objective")
+
+
+def test_inverse_variance_alpha_for_more_samples_than_int32_can_square():
+    """(n − 1) n overflows int32 from n = 46 342; α must still be the numpy value."""
+    n = 50_000
+    rng = np.random.default_rng(0)
+    first_order = rng.normal(0.0, 1.0, (n, 2))
+    score = rng.normal(0.0, 3.0, (n, 2))
+    trace_pw = np.trace(np.cov(first_order, rowvar=False)) / n
+    trace_sf = np.trace(np.cov(score, rowvar=False)) / n
+    alpha = pathwise.inverse_variance_alpha(jnp.asarray(first_order, jnp.float32),
+                                                   jnp.asarray(score, jnp.float32))
+    np.testing.assert_allclose(alpha, trace_sf / (trace_pw + trace_sf), rtol=1e-4)
