@@ -9,7 +9,7 @@ import sys
 
 BENCHMARKS = ("estimators", "throughput", "many_runs", "deadlock", "scaling", "devices",
               "floor", "learning", "reinforce", "population", "variance",
-              "variance_along_training")
+              "variance_along_training", "pathwise")
 
 
 def add_parser(commands) -> argparse.ArgumentParser:
