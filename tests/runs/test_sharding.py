@@ -179,11 +179,11 @@ EVERY_OTHER_LOOP = textwrap.dedent(
 
     settings = json.loads(sys.argv[1])
     report = {}
-    for algo, options in settings.items():
+    for algo, (env, options) in settings.items():
         runs = []
         for devices in ([], ["--devices", "2", "--env-shards", "2"]):
             out = pathlib.Path(tempfile.mkdtemp())
-            assert cli.main(["train", algo, "ShortCorridor", *options, "--seeds", "2",
+            assert cli.main(["train", algo, env, *options, "--seeds", "2",
                              "--quiet", "--out", str(out), *devices]) == 0
             runs.append(json.loads((out / "metrics.json").read_text()))
         worst, same_nans = 0.0, True
@@ -201,11 +201,12 @@ EVERY_OTHER_LOOP = textwrap.dedent(
 
 
 def test_every_other_loop_trains_env_sharded_over_two_devices_as_on_one():
-    from tests.cli.test_train import EVERY_ALGORITHM
+    from tests.cli.test_train import CONTINUOUS_ONLY, EVERY_ALGORITHM
 
-    settings = {algo: list(options) for algo, options in EVERY_ALGORITHM.items()
+    settings = {algo: ["Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor",
+                       list(options)] for algo, options in EVERY_ALGORITHM.items()
                 if algo not in ("ppo", "a2c", "es")}  # those three: the tests above
-    settings["a3c"] += ["--set", "num_envs=2"]  # one env per worker cannot split in two
+    settings["a3c"][1] += ["--set", "num_envs=2"]  # one env per worker cannot split in two
     env = _environment(2)
     out = subprocess.run([sys.executable, "-c", EVERY_OTHER_LOOP, json.dumps(settings)],
                          env=env, capture_output=True, text=True, timeout=600)
