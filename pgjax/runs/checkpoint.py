@@ -346,6 +346,7 @@ def train_resumable(trainer: Trainer, key, directory, every: int, *,
     chunks = functools.partial(_train_in_chunks, trainer, every=every, seed_axis=seed_axis,
                                run_info=run_info or {}, keep=keep, extendable=extendable,
                                stop_requested=stop_requested, log=log, on_chunk=on_chunk,
+                               placement=None if mesh is None else sharding.seed_sharding(mesh),
                                directory=None if directory is None else pathlib.Path(directory))
     if mesh is None:
         return chunks(key)
@@ -389,7 +390,7 @@ def _newest_intact(directory, like_state, fingerprint, log) -> Checkpoint | None
 
 
 def _train_in_chunks(trainer, key, *, directory, every, seed_axis, run_info, keep, extendable,
-                     stop_requested, log, on_chunk) -> TrainResult:
+                     stop_requested, log, on_chunk, placement) -> TrainResult:
     init, compiled_init, run_chunk, policy_params = _compiled(trainer, seed_axis)
     like_state = jax.eval_shape(init, key)
     fingerprint = _run_fingerprint(trainer, key, like_state, run_info, extendable)
@@ -415,6 +416,11 @@ def _train_in_chunks(trainer, key, *, directory, every, seed_axis, run_info, kee
     update_axis = 0 if seed_axis is None else 1
     while done < trainer.num_updates:
         length = min(every, trainer.num_updates - done)
+        if placement is not None:
+            # Every leaf split over the seeds axis, as the chunks return it: the initial
+            # state's constants come out of init replicated, and a restored state as host
+            # arrays, either of which would compile the chunk a second time.
+            state = jax.device_put(state, placement)
         state, chunk = run_chunk(state, length)
         chunk = sharding.gather(chunk)  # on many hosts, every seed's metrics on each
         metrics = chunk if metrics is None else {

@@ -45,7 +45,7 @@ SHARDED = textwrap.dedent(
     import jax, numpy as np
     import pgjax
     from pgjax.algos import a2c, es, layout, ppo
-    from pgjax.runs import sharding
+    from pgjax.runs import checkpoint, sharding
 
     assert len(jax.devices()) == 4
     # collectives over 4 emulated devices need a thread pool of 8 (see pgjax/_xla.py)
@@ -89,6 +89,22 @@ SHARDED = textwrap.dedent(
                 "same_episodes": bool(np.array_equal(np.asarray(metrics["episodes"]),
                                                      plain["episodes"])),
             }
+    chunked = {}
+    plain = jax.tree.map(np.asarray, jax.jit(jax.vmap(trainers["ppo"]))(keys)[1])
+    compiles = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, *_, **__: compiles.append(event)
+        if event == "/jax/core/compile/backend_compile_duration" else None)
+    for env_shards in (1, 2):
+        mesh = sharding.make_mesh(2, env_shards=env_shards, devices=jax.devices()[:2])
+        compiles.clear()
+        result = checkpoint.train_resumable(trainers["ppo"], keys, None, 1,
+                                            seed_axis=sharding.SEED_AXIS, mesh=mesh)
+        chunked[f"envs {env_shards}"] = {
+            "compiles": len(compiles),  # init's and the chunk's
+            "worst": max(float(np.nanmax(np.abs(result.metrics[k] - plain[k])
+                                         / (1.0 + np.abs(plain[k])))) for k in plain),
+        }
     errors = {}
     bad = ppo.make_train(ppo.PPOConfig(total_timesteps=3 * 16, num_envs=3, num_steps=16,
                                        num_minibatches=1), env, params)
@@ -104,7 +120,7 @@ SHARDED = textwrap.dedent(
         sharding.make_mesh(2, env_shards=3)
     except ValueError as error:
         errors["env_shards"] = str(error)
-    print(json.dumps({"report": report, "errors": errors}))
+    print(json.dumps({"report": report, "chunked": chunked, "errors": errors}))
     """
 )
 
@@ -149,6 +165,15 @@ def _elements(hlo_shape: str) -> int:
 def test_seed_axis_of_the_results_stays_split_over_devices(sharded_run):
     assert sharded_run["report"]["ppo 4"]["mesh"] == {"seeds": 2, "envs": 2}
     assert sharded_run["report"]["ppo 4"]["seed_axis_of_output"] == "seeds"
+
+
+@pytest.mark.parametrize("mesh", ["envs 1", "envs 2"])
+def test_a_run_in_chunks_over_devices_compiles_its_chunk_once(sharded_run, mesh):
+    # init leaves its constants replicated where the chunks return them split over
+    # seeds: unless the state is placed before each chunk, the second compiles again
+    result = sharded_run["chunked"][mesh]
+    assert result["compiles"] == 2, result  # init and one chunk program
+    assert result["worst"] < 1e-5, result
 
 
 def test_batches_that_do_not_divide_over_the_mesh_are_refused_by_name(sharded_run):
