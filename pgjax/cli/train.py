@@ -20,8 +20,6 @@ import numpy as np
 
 from pgjax.cli import _options
 
-PROGRESS_REPORTS = 10  # per run, about
-
 OUTPUTS = """\
 files written to --out DIR:
   run.json            what the run is (algorithm, environment, config, seeds, pgjax
@@ -205,18 +203,6 @@ def prepare(argv: list[str]) -> None:
         _xla.use_cpu_cores(int(value))
 
 
-def _progress_chunk(num_updates: int) -> int:
-    """Updates between progress reports, about a tenth of the run: a divisor of
-    `num_updates` between a twentieth and a quarter where there is one, so that every
-    chunk has the same length and the chunks compile once."""
-    divisors = [d for d in range(max(1, num_updates // 20), num_updates // 4 + 1)
-                if num_updates % d == 0]
-    target = num_updates / PROGRESS_REPORTS
-    if divisors:
-        return min(divisors, key=lambda d: (abs(d - target), d))
-    return max(1, math.ceil(target))
-
-
 def _keep(parser, args) -> int | None:
     if args.keep_checkpoints == "all":
         return None
@@ -346,7 +332,7 @@ def run(parser, args) -> int:
     if writes:
         _prepare_out(parser, args, spec)
 
-    every = _progress_chunk(trainer.num_updates)
+    every = progress.chunk_length(trainer.num_updates)
     on_chunk = None if args.quiet else progress.chunk_reporter(
         every, trainer.num_updates, trainer.steps_per_update)
     chunk = args.checkpoint_every or (trainer.num_updates if args.quiet else every)

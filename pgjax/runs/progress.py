@@ -55,6 +55,19 @@ class ProgressState(NamedTuple):
     episodes: jax.Array  # their number
 
 
+def chunk_length(num_updates: int, reports: int = 10) -> int:
+    """Updates per chunk for about `reports` progress reports over `num_updates`: a
+    divisor of `num_updates` between a twentieth and a quarter of it where there is one,
+    so that every chunk has the same length and the chunk program compiles once (a
+    shorter last chunk would be a second program, seconds of compiling)."""
+    divisors = [d for d in range(max(1, num_updates // 20), num_updates // 4 + 1)
+                if num_updates % d == 0]
+    target = num_updates / reports
+    if divisors:
+        return min(divisors, key=lambda d: (abs(d - target), d))
+    return max(1, math.ceil(target))
+
+
 def chunk_reporter(every: int, num_updates: int, steps_per_update: int,
                    report_fn: Callable[[Progress], None] | None = None
                    ) -> Callable[[int, dict], None]:

@@ -215,7 +215,7 @@ def train(algo: str, env, env_params, config, sweeps: dict[str, Sequence],
                  for name in traced}
         rows = len(program.points) * len(seeds)
         program_trainer = trainer(make_train, base, env, env_params, table, len(seeds))
-        report_every = max(1, math.ceil(program_trainer.num_updates / 10))
+        report_every = progress_module.chunk_length(program_trainer.num_updates)
         on_chunk = progress_module.chunk_reporter(
             report_every, program_trainer.num_updates,
             program_trainer.steps_per_update) if progress else None

@@ -113,3 +113,14 @@ def test_chunk_reports_between_compiled_chunks_are_the_callbacks_reports(chunk):
             [r.mean_return for r in reports],
             _expected_mean_returns(np.asarray(result.metrics["episode_return"]), episodes),
             rtol=1e-5)
+
+
+# (num_updates, chunk): the divisor nearest a tenth, between a twentieth and a quarter
+# (976 = 8 × 122: PPOConfig()'s run), else a tenth rounded up and a shorter last chunk
+CHUNKS = [(976, 122), (1000, 100), (40, 4), (10, 1), (7, 1), (1, 1), (97, 10), (4883, 257)]
+
+
+@pytest.mark.parametrize(("num_updates", "expected"), CHUNKS)
+def test_chunk_length_divides_the_run_where_it_can_so_chunks_compile_once(num_updates,
+                                                                           expected):
+    assert progress.chunk_length(num_updates) == expected
