@@ -8,7 +8,11 @@ on 4 rows at each of the 128 steps; after it, one batched forward pass of both n
 over the 512 observations and of the critic over the 512 successors. This script times
 each of those products alone in a compiled loop (the loop's own cost subtracted), adds
 them up, and sets the sum beside a measured pgjax update. The sum is a floor: it leaves
-out the environment, the activations, the losses, Adam and the shuffles.
+out the environment, the activations, the losses, Adam and the shuffles. The
+environment's own time is measured apart: the same 4 envs × 128 steps of CartPole-v1
+per update with uniformly random actions (``_speed.random_action_ceiling``, gymnax's
+auto-reset included), so that products + environment is what no implementation of the
+same update can go below.
 
     python benchmarks/floor.py                      # ~1 minute
     taskset -c 1 python benchmarks/floor.py         # one core: steadier on a shared machine
@@ -25,9 +29,10 @@ import itertools
 import os
 import time
 
+import _speed  # benchmarks/ is on sys.path
 import jax
 import jax.numpy as jnp
-from estimators import machine  # benchmarks/ is on sys.path
+from estimators import machine
 
 import pgjax
 from pgjax import output
@@ -90,6 +95,19 @@ def update_products(config: ppo.PPOConfig, obs_dim: int, num_actions: int) -> li
     return products
 
 
+def env_seconds_per_update(config, env, env_params, updates: int = 200) -> float:
+    """The environment alone: one update's ``num_envs × num_steps`` steps, random actions."""
+    run = jax.jit(_speed.random_action_ceiling(env, env_params, config.num_envs,
+                                               config.num_steps), static_argnums=1)
+    compiled = run.lower(jax.random.key(0), updates).compile()
+    best = float("inf")
+    for _ in range(ROUNDS):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(jax.random.key(1)))
+        best = min(best, time.perf_counter() - start)
+    return best / updates
+
+
 def measured_update_seconds(config, env, env_params, updates: int = 100) -> float:
     trainer = ppo.make_train(config, env, env_params)
     state = jax.jit(trainer.init)(jax.random.key(0))
@@ -116,6 +134,7 @@ def main(argv=None):
     for p in products:
         p["us"] = 1e6 * product_seconds(p["rows"], p["inner"], p["cols"], p["kind"], loop_cost)
     floor_ms = sum(p["us"] * p["count"] for p in products) / 1e3
+    env_ms = 1e3 * env_seconds_per_update(config, env, env_params)
     update_ms = 1e3 * measured_update_seconds(config, env, env_params)
     info = machine()
     print(f"PPO update products, CartPole-v1, PPOConfig() — {info['cpu']}, {info['cores']} "
@@ -128,8 +147,12 @@ def main(argv=None):
     steps = config.batch_size
     print(f"\nproducts alone: {floor_ms:.2f} ms per update = at most "
           f"{steps / floor_ms * 1e3:,.0f} env steps/s")
+    print(f"the environment alone (random actions): {env_ms:.2f} ms per update")
+    print(f"products + environment: {floor_ms + env_ms:.2f} ms per update = at most "
+          f"{steps / (floor_ms + env_ms) * 1e3:,.0f} env steps/s")
     print(f"pgjax, measured: {update_ms:.2f} ms per update = {steps / update_ms * 1e3:,.0f} "
-          f"env steps/s ({floor_ms / update_ms:.0%} of it is the products)")
+          f"env steps/s ({floor_ms / update_ms:.0%} of it is the products); "
+          f"{update_ms / (floor_ms + env_ms):.2f}× products + environment")
     result = {"machine": info, "xla_flags": os.environ.get("XLA_FLAGS", ""),
               "config": {"num_envs": config.num_envs, "num_steps": config.num_steps,
                          "update_epochs": config.update_epochs,
@@ -137,7 +160,8 @@ def main(argv=None):
                          "hidden": list(config.hidden)},
               "products": products, "floor_ms_per_update": floor_ms,
               "floor_steps_per_s": steps / floor_ms * 1e3,
-              "pgjax_ms_per_update": update_ms}
+              "env_ms_per_update": env_ms, "pgjax_ms_per_update": update_ms,
+              "pgjax_over_products_and_env": update_ms / (floor_ms + env_ms)}
     output.write_json(args.json, result)
     print(f"wrote {args.json}")
 

@@ -1,6 +1,7 @@
 """Learning results: final returns and time-to-threshold of pgjax's training loops.
 
-Each task trains several seeds at once (``jax.jit(jax.vmap(trainer))``) and reports,
+Each task trains several seeds at once (``jax.jit(jax.vmap(trainer))``, the seeds laid
+over one XLA:CPU device per core as ``pgjax train`` does) and reports,
 per seed, the final return — the mean over the completed episodes of the last 10% of
 updates — and the env step at which the running mean return (completed episodes of
 the last 10,000 env steps, and at least 10 updates) first reached the task's
@@ -24,6 +25,10 @@ import numpy as np
 from estimators import machine  # benchmarks/ is on sys.path when run as a script
 
 import pgjax
+
+if __name__ == "__main__":  # as a script: one XLA:CPU device per core, before gymnax
+    pgjax.use_cpu_cores()     # starts JAX's backend (imported, e.g. by throughput.py: as is)
+
 from pgjax import output
 from pgjax.algos import (
     a2c,
@@ -38,6 +43,7 @@ from pgjax.algos import (
     reinforce,
     trpo,
 )
+from pgjax.runs import sharding
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,10 +179,12 @@ def run_task(name: str, task: Task, seeds: int, key):
     trainer = task.algo.make_train(task.config, env, env_params)
     keys = jax.random.split(key, seeds)
     start = time.perf_counter()
-    compiled = jax.jit(jax.vmap(trainer)).lower(keys).compile()
-    compile_s = time.perf_counter() - start
-    _, metrics = compiled(keys)
-    metrics = jax.device_get(metrics)
+    mesh = sharding.make_mesh(seeds, env_shards=1)  # the seeds over every core they divide
+    with sharding.on_mesh(keys, mesh) as placed_keys:
+        compiled = jax.jit(sharding.vmap_seeds(trainer)).lower(placed_keys).compile()
+        compile_s = time.perf_counter() - start
+        _, metrics = compiled(placed_keys)
+        metrics = sharding.gather(metrics)
     wall_s = time.perf_counter() - start
     final, running, steps_to = summarize(metrics, trainer.steps_per_update, task.threshold)
     solved = int(np.sum(final >= task.threshold))

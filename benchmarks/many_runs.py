@@ -2,22 +2,27 @@
 
 Every measurement is a whole ``pgjax train`` command in a fresh process, timed from the
 outside (process start to exit: imports, compilation, training, files), as a user sees
-it. PPO on CartPole-v1 with PureJaxRL's settings (``PPOConfig()``, 500k steps per seed
-unless ``--steps``). Each command gets a compile cache of its own, empty at its start
-(cold), except where the cache is what is measured. Measured side by side, in one run:
+it, progress reports included (the default: the run in ten compiled chunks). PPO on
+CartPole-v1 with PureJaxRL's settings (``PPOConfig()``, 500k steps per seed unless
+``--steps``). Each command gets a compile cache of its own, empty at its start (cold),
+except where the cache is what is measured. Measured side by side, in one run:
 
-1. ``--seeds 8``, the default (one XLA:CPU device per core) against ``--devices 1``;
+1. ``--seeds 8``, the default (one XLA:CPU device per core), against ``--devices 1``;
+   the default runs ``--pairs`` times, alternating with rejax (item 5): medians;
 2. the default ``--seeds 8`` against 8 sequential ``--seeds 1`` commands (one cache
    shared by the 8, as a user rerunning the command gets: the first compiles, the rest
    load it);
 3. a sweep of 3 learning rates × 4 seeds against 12 seeds of one config;
 4. compilation cold and warm: a one-update run twice on one cache;
-5. rejax 0.1.3's 8 seeds in one ``jit(vmap(train))`` (its own virtual environment, see
-   ``throughput.py``; skipped without it), with the XLA scheduler flag so it cannot hang.
+5. rejax 0.1.3's 8 seeds in one ``jit(vmap(train))``, alternating with the default (its
+   own virtual environment, see ``throughput.py``; skipped without it), with the XLA
+   scheduler flag so it cannot hang;
+6. scaling with cores: ``--seeds 8`` pinned to 1, 2, 4, … real cores with ``taskset``
+   (one device per core), then emulated devices beyond the cores, up to 8.
 
 Solve rate: seeds whose final return (the summary's, last 10% of updates) is ≥ 475.
 
-    python benchmarks/many_runs.py                    # ~10 minutes on 2 CPU cores
+    python benchmarks/many_runs.py                    # ~17 minutes on 2 CPU cores
     python benchmarks/many_runs.py --quick            # 50k steps: a smoke test
 """
 
@@ -26,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -45,12 +51,14 @@ def _env(cache: str, **extra) -> dict:
     return {**env, "XDG_CACHE_HOME": cache, **extra}
 
 
-def pgjax_train(args: list[str], cache: str) -> dict:
-    """One ``pgjax train`` command: wall seconds and the summary of its metrics.json."""
+def pgjax_train(args: list[str], cache: str, prefix: tuple[str, ...] = ()) -> dict:
+    """One ``pgjax train`` command (after `prefix`, e.g. ``taskset -c 0``): wall seconds
+    and the summary of its metrics.json."""
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "pgjax", "train", "ppo", "CartPole-v1",
-                               *args, "--quiet", "--out", out], env=_env(cache),
+        done = subprocess.run([*prefix, sys.executable, "-m", "pgjax", "train", "ppo",
+                               "CartPole-v1",
+                               *args, "--out", out], env=_env(cache),
                               capture_output=True, text=True)
         wall = time.perf_counter() - start
         if done.returncode:
@@ -68,9 +76,27 @@ def pgjax_train(args: list[str], cache: str) -> dict:
             "solved": int(np.sum(np.nan_to_num(finals) >= SOLVED))}
 
 
-def cold(args: list[str]) -> dict:
+def cold(args: list[str], prefix: tuple[str, ...] = ()) -> dict:
     with tempfile.TemporaryDirectory() as cache:
-        return pgjax_train(args, cache)
+        return pgjax_train(args, cache, prefix)
+
+
+def core_scaling(budget: list[str]) -> dict:
+    """``--seeds 8`` pinned to 1, 2, 4, … real cores (``taskset``; pgjax then makes one
+    device per core), then on every core with emulated devices beyond, up to 8."""
+    cores = sorted(os.sched_getaffinity(0))
+    rows = {}
+    count = 1
+    while count <= min(len(cores), 8):
+        pinned = ",".join(str(core) for core in cores[:count])
+        rows[f"{count} core(s), taskset -c {pinned}"] = cold(
+            [*budget, "--seeds", "8"], prefix=("taskset", "-c", pinned))
+        count *= 2
+    while count <= 8:
+        rows[f"{count} emulated devices on {len(cores)} cores"] = cold(
+            [*budget, "--seeds", "8", "--devices", str(count)])
+        count *= 2
+    return rows
 
 
 def rejax_seeds(steps: int, seeds: int) -> dict | None:
@@ -97,10 +123,17 @@ def rejax_seeds(steps: int, seeds: int) -> dict | None:
             "final_returns": finals, "solved": int(np.sum(np.asarray(finals) >= SOLVED))}
 
 
+def median_run(runs: list[dict]) -> dict:
+    """The run of median wall time (of an odd count; the lower middle of an even one)."""
+    return sorted(runs, key=lambda run: run["wall_s"])[(len(runs) - 1) // 2]
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="50k steps per seed")
     parser.add_argument("--steps", type=int, default=None, help="steps per seed")
+    parser.add_argument("--pairs", type=int, default=3,
+                        help="alternating pgjax-default / rejax pairs of 8 seeds (medians)")
     parser.add_argument("--json", default="benchmarks/results/many_runs.json")
     args = parser.parse_args(argv)
     steps = args.steps or (50_000 if args.quick else 500_000)
@@ -109,7 +142,14 @@ def main(argv=None) -> None:
     from estimators import machine
 
     result = {"steps_per_seed": steps, "date": time.strftime("%Y-%m-%d"), "machine": machine()}
-    result["seeds8_default"] = cold([*budget, "--seeds", "8"])
+    # pgjax's default and rejax alternate, `--pairs` times, so drift hits both; medians
+    pairs = [(cold([*budget, "--seeds", "8"]),
+              rejax_seeds(steps, 8) if os.path.exists(REJAX_PYTHON) else None)
+             for _ in range(args.pairs)]
+    result["seeds8_default"] = median_run([pgjax_run for pgjax_run, _ in pairs])
+    result["rejax_seeds8"] = (median_run([rejax_run for _, rejax_run in pairs])
+                              if pairs[0][1] else None)
+    result["pairs_wall_s"] = [[a["wall_s"], b and b["wall_s"]] for a, b in pairs]
     result["seeds8_one_device"] = cold([*budget, "--seeds", "8", "--devices", "1"])
     with tempfile.TemporaryDirectory() as cache:
         runs = [pgjax_train([*budget, "--seeds", "1", "--seed", str(seed)], cache)
@@ -124,7 +164,7 @@ def main(argv=None) -> None:
         one_update = ["--steps", "512", "--seeds", "1"]
         result["compile_cold"] = pgjax_train(one_update, cache)
         result["compile_warm"] = pgjax_train(one_update, cache)
-    result["rejax_seeds8"] = rejax_seeds(steps, 8)
+    result["cores"] = core_scaling(budget) if shutil.which("taskset") else None
 
     default = result["seeds8_default"]["wall_s"]
     result["ratios"] = {
@@ -147,6 +187,8 @@ def main(argv=None) -> None:
             continue
         total = 12 if name in ("sweep_3x4", "seeds12") else 8 if "8" in name else 1
         print(f"{name:<44} {row['wall_s']:>8.1f} {row['solved']:>4}/{total}")
+    for name, row in (result["cores"] or {}).items():
+        print(f"{name:<44} {row['wall_s']:>8.1f} {row['solved']:>4}/8  mesh {row['mesh']}")
     for name, ratio in result["ratios"].items():
         print(f"{name:<44} {ratio:>8.2f}×")
     from pgjax import output
