@@ -8,9 +8,9 @@ time limit is ``params.max_steps_in_episode``. A world is a :class:`SmallWorld` 
 ``table(params)`` method, and everything else is derived from it:
 
 - ``reset``: s₀ ~ μ, observation O[s₀];
-- ``step``: s' ~ P(·|s, a), reward r(s, a, s') + σε with ε ~ N(0, 1), ``terminated`` =
-  terminal[s'], observation O[s']; gymnax truncates once ``time ≥ max_steps_in_episode``
-  and auto-resets;
+- ``step``: s' ~ P(·|s, a) (looked up where the world declares every row one-hot),
+  reward r(s, a, s') + σε with ε ~ N(0, 1), ``terminated`` = terminal[s'], observation
+  O[s']; gymnax truncates once ``time ≥ max_steps_in_episode`` and auto-resets;
 - ``tabular(params)``: the :class:`pgjax.exact.TabularMDP` with the expected reward
   r(s, a) = Σ_s' P(s'|s, a) r(s, a, s') (Sutton & Barto 2018, eqs. 3.5–3.6), zero on
   terminal rows.
@@ -81,6 +81,17 @@ class WorldTable(NamedTuple):
         )
 
 
+def _is_static_zero(value) -> bool:
+    """Whether `value` is a zero known when tracing: a number, not a traced array.
+
+    Adding σε with σ = 0 adds exactly ±0.0, which changes no reward, so skipping the
+    draw gives the same rewards bit for bit."""
+    try:
+        return float(value) == 0.0
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return False
+
+
 @struct.dataclass
 class EnvState(environment.EnvState):
     time: jax.Array  # int32: steps taken in this episode
@@ -97,6 +108,10 @@ class SmallWorld(environment.Environment):
 
     state_type: type = EnvState
     index_field: str = "index"
+    # Every row P(·|s, a) of the world's table is one-hot: the step looks s' up instead of
+    # drawing it, the same s' for every key (jax.random.choice on a one-hot p returns its
+    # index), at a fraction of the cost: the draw is most of a step of these worlds.
+    deterministic_transitions: bool = False
 
     def table(self, params, state=None) -> WorldTable:
         """The world under `params` (in `state`, for a world whose table changes)."""
@@ -142,15 +157,21 @@ class SmallWorld(environment.Environment):
         self, key: jax.Array, state, action: jax.Array | int, params
     ) -> tuple[jax.Array, Any, jax.Array, jax.Array, dict[Any, Any]]:
         """s' ~ P(·|s, a), reward r(s, a, s') + σε, terminated if s' is terminal."""
-        table = self._arrays(params, state)
+        written = self.table(params, state)
+        table = written.arrays()
         index = self.tabular_index(state)
         action = jnp.asarray(action, jnp.int32)
-        next_key, noise_key = jax.random.split(key)
-        next_index = jax.random.choice(
-            next_key, self.num_states, p=table.transitions[index, action]
-        ).astype(jnp.int32)
-        noise = table.reward_noise_std * jax.random.normal(noise_key, (), jnp.float32)
-        reward = table.reward(index, action, next_index) + noise
+        next_key, noise_key = jax.random.split(key)  # unused keys: compiled away
+        if self.deterministic_transitions:  # P(·|s, a) one-hot: the draw could only give this
+            next_index = jnp.argmax(table.transitions[index, action]).astype(jnp.int32)
+        else:
+            next_index = jax.random.choice(
+                next_key, self.num_states, p=table.transitions[index, action]
+            ).astype(jnp.int32)
+        reward = table.reward(index, action, next_index)
+        if not _is_static_zero(written.reward_noise_std):  # no draw where σ is a written 0
+            reward = reward + table.reward_noise_std * jax.random.normal(noise_key, (),
+                                                                         jnp.float32)
         next_state = self.make_state(next_index, state.time + 1, state, action, params)
         observation = table.observations[next_index]
         return observation, next_state, reward, table.terminal[next_index], {}

@@ -103,6 +103,7 @@ class AliasedGridworld(SmallWorld):
 
     state_type = EnvState
     index_field = "cell"
+    deterministic_transitions = True  # the move is fixed by cell and action
 
     @property
     def default_params(self) -> EnvParams:

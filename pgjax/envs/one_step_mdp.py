@@ -62,6 +62,7 @@ class OneStepMDP(SmallWorld):
 
     state_type = EnvState
     index_field = "context"
+    deterministic_transitions = True  # every action ends the episode
 
     def __init__(self, num_contexts: int = 2, num_actions: int = 2):
         super().__init__()

@@ -58,6 +58,7 @@ class ShortCorridor(SmallWorld):
 
     state_type = EnvState
     index_field = "position"
+    deterministic_transitions = True  # the move is fixed by state and action
 
     @property
     def default_params(self) -> EnvParams:

@@ -1,6 +1,8 @@
 """The generic SmallWorld: a world given only as a table is a gymnax environment that
 samples from that table, and its rollouts agree with pgjax.exact on the same table."""
 
+import copy
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -140,6 +142,23 @@ def test_steps_sample_next_states_and_rewards_from_the_table(name):
             assert abs(got.mean() - rewards[s, a, s_next]) <= SE_BOUND * se + 1e-6
     np.testing.assert_array_equal(terminated, np.asarray(table.terminal)[next_rows])
     np.testing.assert_array_equal(next_obs, np.asarray(table.observations)[next_rows])
+
+
+@pytest.mark.parametrize("name", [name for name, world in ALL.items()
+                                  if world.env.deterministic_transitions])
+def test_a_world_that_looks_its_moves_up_steps_as_if_it_drew_them(name):
+    # the same worlds drawing s' ~ P(·|s, a) from the same keys: the same steps, bit for bit
+    world = ALL[name]
+    env, params = world.env, world.params
+    drawing = copy.copy(env)
+    drawing.deterministic_transitions = False
+    live = np.flatnonzero(~np.asarray(env.table(params).arrays().terminal))
+    rows = jnp.asarray(np.repeat(live, env.num_actions))
+    actions = jnp.asarray(np.tile(np.arange(env.num_actions), live.size))
+    looked_up, drawn = (worlds.transition_sampler(e, world.state_at)(
+        jax.random.key(3), params, rows, actions) for e in (env, drawing))
+    for a, b in zip(looked_up, drawn, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_the_reward_noise_has_the_tables_standard_deviation():
