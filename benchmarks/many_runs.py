@@ -143,8 +143,7 @@ def main(argv=None) -> None:
 
     result = {"steps_per_seed": steps, "date": time.strftime("%Y-%m-%d"), "machine": machine()}
     # pgjax's default and rejax alternate, `--pairs` times, so drift hits both; medians
-    pairs = [(cold([*budget, "--seeds", "8"]),
-              rejax_seeds(steps, 8) if os.path.exists(REJAX_PYTHON) else None)
+    pairs = [(cold([*budget, "--seeds", "8"]), rejax_seeds(steps, 8))
              for _ in range(args.pairs)]
     result["seeds8_default"] = median_run([pgjax_run for pgjax_run, _ in pairs])
     result["rejax_seeds8"] = (median_run([rejax_run for _, rejax_run in pairs])
