@@ -86,3 +86,19 @@ def test_devices_benchmark_on_the_devices_there_are(monkeypatch, tmp_path, capsy
     rows = json.loads(out.read_text())["rows"]
     assert rows[0]["devices"] == 1 and rows[0]["collectives"]["all-reduce"] == 0
     assert all(row["steps_per_s"] > 0 for row in rows) and figure.stat().st_size > 0
+
+
+def test_every_learning_task_builds_its_trainer(monkeypatch):
+    # each task's loop, config and env as learning.py builds them, traced and not run:
+    # a task that can no longer be built fails here, not 50 minutes into the benchmark
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import jax
+    import learning
+
+    import pgjax
+
+    for name, task in learning.TASKS.items():
+        env, env_params = pgjax.envs.make(task.env)
+        trainer = task.algo.make_train(task.config, env, env_params)
+        state = jax.eval_shape(trainer.init, jax.random.key(0))
+        assert jax.tree.leaves(state), name

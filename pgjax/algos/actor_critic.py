@@ -178,7 +178,8 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
         raise ValueError(f"ActorCriticVariantConfig.actor_weight={cfg.actor_weight!r} needs "
                          f"a Q critic on e_a ⊗ [s, 1], i.e. discrete actions, got {space}")
     obs_shape = env.observation_space(env_params).shape
-    if len(obs_shape) != 1:
+    linear_critic = cfg.uses_q or (cfg.uses_v and cfg.value_critic == "linear")
+    if linear_critic and len(obs_shape) != 1:
         raise ValueError(f"the linear critics need flat observations, got shape {obs_shape}")
     feature_dim = obs_shape[0] + 1
     num_actions = space.n if discrete else 0

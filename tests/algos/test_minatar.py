@@ -2,9 +2,10 @@
 
 import jax
 import numpy as np
+import pytest
 
 import pgjax
-from pgjax.algos import ppo
+from pgjax.algos import actor_critic, ppo
 
 
 def test_ppo_trains_on_breakout_minatar_frames():
@@ -21,3 +22,14 @@ def test_ppo_trains_on_breakout_minatar_frames():
     for name, value in metrics.items():
         if name not in ("episode_return", "episode_length"):  # NaN without a finished episode
             assert np.all(np.isfinite(np.asarray(value))), name
+
+
+def test_actor_critic_takes_frames_with_its_network_critic_and_refuses_a_linear_one():
+    env, env_params = pgjax.envs.make("Breakout-MinAtar")
+    network_critic = actor_critic.ActorCriticVariantConfig(num_envs=2, hidden=(8,))
+    trainer = actor_critic.make_train(network_critic, env, env_params)
+    assert jax.eval_shape(trainer.init, jax.random.key(0)).env.obs.shape == (2, 10, 10, 4)
+    for linear in (dict(value_critic="linear"), dict(actor_weight="q", network="linear")):
+        with pytest.raises(ValueError, match="linear critics need flat observations"):
+            actor_critic.make_train(actor_critic.ActorCriticVariantConfig(**linear), env,
+                                    env_params)
