@@ -210,19 +210,20 @@ def run_task(name: str, task: Task, seeds: int, key):
     }
 
 
-def print_table(rows):
+def table_header() -> str:
     header = (f"{'task':<29}{'env':<13}{'solved':>9}{'final return (mean ± sd)':>27}"
               f"{'median steps to thr.':>22}{'compile s':>11}{'wall s':>9}")
-    print(header)
-    print("-" * len(header))
-    for r in rows:
-        final = np.asarray(r["final_return"])
-        steps = [s for s in r["steps_to_threshold"] if s is not None]
-        median = f"{int(np.median(steps)):,}" if steps else "never"
-        mark = "ok" if r["passed"] else "FAIL"
-        print(f"{r['task']:<29}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{mark:>3}"
-              f"{np.nanmean(final):>18.1f} ± {np.nanstd(final):<6.1f}{median:>22}"
-              f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}")
+    return header + "\n" + "-" * len(header)
+
+
+def table_row(r) -> str:
+    final = np.asarray(r["final_return"])
+    steps = [s for s in r["steps_to_threshold"] if s is not None]
+    median = f"{int(np.median(steps)):,}" if steps else "never"
+    mark = "ok" if r["passed"] else "FAIL"
+    return (f"{r['task']:<29}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{mark:>3}"
+            f"{np.nanmean(final):>18.1f} ± {np.nanstd(final):<6.1f}{median:>22}"
+            f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}")
 
 
 def plot(rows, path):
@@ -265,9 +266,14 @@ def main(argv=None):
     info = machine()
     print(f"pgjax learning results — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
           f"{args.seeds} seeds per task\n")
-    rows = [run_task(name, TASKS[name], args.seeds, jax.random.key(0)) for name in args.tasks]
-    print_table(rows)
-    output.write_json(os.path.join(args.out, "learning.json"), {"machine": info, "results": rows})
+    print(table_header(), flush=True)
+    json_path = os.path.join(args.out, "learning.json")
+    rows = []
+    for name in args.tasks:  # each row printed and saved as it ends: a long run loses nothing
+        rows.append(run_task(name, TASKS[name], args.seeds, jax.random.key(0)))
+        print(table_row(rows[-1]), flush=True)
+        output.write_json(json_path, {"machine": info, "complete": len(rows) == len(args.tasks),
+                                      "results": rows})
     plot(rows, os.path.join(args.out, "learning.png"))
     print(f"\nwrote {args.out}/learning.json and learning.png")
 
