@@ -28,6 +28,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from pgjax.algos import replay, rollout
@@ -60,6 +61,39 @@ def gradient_step(loss_fn: Callable, tx: optax.GradientTransformation) -> Callab
     return step
 
 
+def stable_argsort(keys: jax.Array) -> jax.Array:
+    """``jnp.argsort(keys, stable=True)`` for 1-D uint32 `keys` of length ≤ 2¹⁶, from two
+    single-operand sorts.
+
+    XLA:CPU sorts one array several times faster than it sorts a key with a payload. The
+    rank of each key among the sorted keys (its first position, shared by equal keys),
+    packed above the key's index into one uint32, sorts into the stable order.
+    """
+    n = keys.shape[0]
+    bits = max(1, (n - 1).bit_length())
+    rank = jnp.searchsorted(jax.lax.sort(keys), keys, side="left").astype(jnp.uint32)
+    packed = (rank << bits) | jnp.arange(n, dtype=jnp.uint32)
+    return (jax.lax.sort(packed) & jnp.uint32((1 << bits) - 1)).astype(jnp.int32)
+
+
+def permutation(key: jax.Array, n: int) -> jax.Array:
+    """``jax.random.permutation(key, n)``, the same permutation for the same key, faster
+    on CPU for n ≤ 2¹⁶ (512 rows: ~2.5× on XLA:CPU; benchmarks/README.md, ``floor.py``).
+
+    JAX sorts ``arange(n)`` by fresh 32-bit random keys, stably, in as many rounds as its
+    collision bound asks (one up to n = 1625); each round here is :func:`stable_argsort`
+    of the same keys. Larger n go to JAX's own.
+    """
+    if n > 1 << 16:
+        return jax.random.permutation(key, n)
+    rounds = int(np.ceil(3 * np.log(max(1, n)) / np.log(np.iinfo(np.uint32).max)))
+    order = jnp.arange(n, dtype=jnp.int32)
+    for _ in range(rounds):
+        key, round_key = jax.random.split(key)
+        order = order[stable_argsort(jax.random.bits(round_key, (n,), jnp.uint32))]
+    return order
+
+
 def shuffled_epochs(step: Callable, params, opt_state, batch, key, *, epochs: int,
                     num_minibatches: int, per_env: bool = False):
     """`epochs` passes of `step` over `num_minibatches` shuffled minibatches of `batch`.
@@ -78,8 +112,8 @@ def shuffled_epochs(step: Callable, params, opt_state, batch, key, *, epochs: in
     def order_of(epoch_key):
         """One epoch's order: ``[B]`` over all rows, or ``[T, N]`` per env."""
         if not per_env:
-            return jax.random.permutation(epoch_key, size)
-        return jax.vmap(lambda k: jax.random.permutation(k, size))(
+            return permutation(epoch_key, size)
+        return jax.vmap(lambda k: permutation(k, size))(
             jax.random.split(epoch_key, envs)).T
 
     def minibatches(x, order):
