@@ -12,9 +12,12 @@ out the environment, the activations, the losses, Adam and the shuffles. The
 environment's own time is measured apart: the same 4 envs × 128 steps of CartPole-v1
 per update with uniformly random actions (``_speed.random_action_ceiling``, gymnax's
 auto-reset included), so that products + environment is what no implementation of the
-same update can go below.
+same update can go below. Last, where the rest goes: each part of the update (the
+rollout, GAE, the shuffles, ∇L on a minibatch, the Adam steps) is timed alone and set
+beside its products and the env, and what the parts cost together beyond their sum
+apart (the loops around them, the metrics) is the measured update minus that sum.
 
-    python benchmarks/floor.py                      # ~1 minute
+    python benchmarks/floor.py                      # ~2 minutes
     taskset -c 1 python benchmarks/floor.py         # one core: steadier on a shared machine
 
 Divide a library's measured ms per update (``throughput.py``: 512 env steps / its
@@ -32,11 +35,12 @@ import time
 import _speed  # benchmarks/ is on sys.path
 import jax
 import jax.numpy as jnp
+import optax
 from estimators import machine
 
 import pgjax
 from pgjax import output
-from pgjax.algos import ppo
+from pgjax.algos import networks, ppo, rollout
 
 LOOP = 2000  # products per timing
 ROUNDS = 7  # timings per product; the fastest is kept
@@ -120,6 +124,94 @@ def measured_update_seconds(config, env, env_params, updates: int = 100) -> floa
     return best / updates
 
 
+def seconds_per_repeat(body, carry, repeats: int = 200) -> float:
+    """Seconds per call of ``body(carry, key) -> carry`` in a compiled `repeats`-long scan."""
+    def step(carry, key):
+        return body(carry, key), None
+
+    run = jax.jit(lambda c, k: jax.lax.scan(step, c, jax.random.split(k, repeats))[0])
+    run = run.lower(carry, jax.random.key(0)).compile()
+    best = float("inf")
+    for _ in range(ROUNDS):
+        start = time.perf_counter()
+        jax.block_until_ready(run(carry, jax.random.key(1)))
+        best = min(best, time.perf_counter() - start)
+    return best / repeats
+
+
+def _checksum(tree) -> jax.Array:
+    """A scalar that depends on every leaf, so that nothing timed is dead code."""
+    return sum(jnp.sum(jnp.asarray(leaf, jnp.float32)) for leaf in jax.tree.leaves(tree))
+
+
+def update_parts(config: ppo.PPOConfig, env, env_params) -> dict[str, float]:
+    """ms per update of each part of a PPO update, each timed alone on its own inputs.
+
+    The parts are built from the same public pieces ``ppo.make_train`` composes: the
+    rollout (:func:`pgjax.algos.rollout.continuing`: the policy at every step, action
+    sampling, the env, the episode bookkeeping and the batched passes after it), GAE, the
+    epochs' shuffles (permutations and the minibatch gathers), ∇L of ``ppo.loss`` on one
+    minibatch, and one Adam step with global-norm clipping; the last two are counted once
+    per minibatch step.
+    """
+    model = networks.for_env(env, env_params, config)
+    tx = config.optimiser(config.num_updates * config.update_epochs * config.num_minibatches)
+    sampler = rollout.continuing(env, env_params, model.apply, config.num_envs,
+                                 config.num_steps)
+    obs_shape = env.observation_space(env_params).shape
+    params = model.init(jax.random.key(0), jnp.zeros((1,) + obs_shape))
+    env_state = sampler.reset(jax.random.key(1))
+    _, batch, _ = jax.jit(sampler.collect)(params, env_state, jax.random.key(2))
+    tr = batch.transitions
+    advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
+                           config.gamma, config.gae_lambda)
+    data = {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob, "value": tr.value,
+            "advantage": advantages, "target": advantages + tr.value}
+    data = jax.tree.map(lambda x: x.reshape((config.batch_size,) + x.shape[2:]), data)
+    rows = config.batch_size // config.num_minibatches
+    minibatch = jax.tree.map(lambda x: x[:rows], data)
+    steps = config.update_epochs * config.num_minibatches
+    grad_fn = jax.value_and_grad(lambda p, b: ppo.loss(model, config, p, b), has_aux=True)
+    grads = grad_fn(params, minibatch)[1]
+
+    def collect(carry, key):
+        state, total = carry
+        state, batch, stats = sampler.collect(params, state, key)
+        return state, total + _checksum((batch, stats))
+
+    def targets(total, key):
+        noise = jax.random.uniform(key) * 1e-9  # a new input each repeat: not hoisted
+        return total + jnp.sum(pgjax.gae(tr.reward, tr.value + noise, tr.next_value,
+                                         tr.terminated, tr.truncated, config.gamma,
+                                         config.gae_lambda))
+
+    def shuffles(total, key):
+        for epoch_key in jax.random.split(key, config.update_epochs):
+            order = jax.random.permutation(epoch_key, config.batch_size)
+            total = total + _checksum(jax.tree.map(
+                lambda x, order=order: x[order].reshape((config.num_minibatches, -1)
+                                                        + x.shape[1:]), data))
+        return total
+
+    def loss_gradient(p, key):
+        (_, _), g = grad_fn(p, minibatch)
+        return jax.tree.map(lambda w, d: w - 1e-9 * d, p, g)
+
+    def adam(carry, key):
+        p, opt_state = carry
+        updates, opt_state = tx.update(grads, opt_state, p)
+        return optax.apply_updates(p, updates), opt_state
+
+    ms = lambda seconds, count=1: 1e3 * seconds * count  # noqa: E731
+    return {
+        "rollout": ms(seconds_per_repeat(collect, (env_state, jnp.float32(0)))),
+        "GAE": ms(seconds_per_repeat(targets, jnp.float32(0))),
+        "shuffles": ms(seconds_per_repeat(shuffles, jnp.float32(0))),
+        "loss and gradient": ms(seconds_per_repeat(loss_gradient, params), steps),
+        "Adam": ms(seconds_per_repeat(adam, (params, tx.init(params))), steps),
+    }
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", default="benchmarks/results/floor.json")
@@ -153,6 +245,29 @@ def main(argv=None):
     print(f"pgjax, measured: {update_ms:.2f} ms per update = {steps / update_ms * 1e3:,.0f} "
           f"env steps/s ({floor_ms / update_ms:.0%} of it is the products); "
           f"{update_ms / (floor_ms + env_ms):.2f}× products + environment")
+    parts = update_parts(config, env, env_params)
+    products_of = {
+        "rollout": sum(p["us"] * p["count"] for p in products
+                       if not p["where"].startswith("minibatch")) / 1e3,
+        "loss and gradient": sum(p["us"] * p["count"] for p in products
+                                 if p["where"].startswith("minibatch")) / 1e3,
+    }
+    print("\nwhere an update's time goes, each part timed alone (ms per update)")
+    print(f"{'part':<22}{'measured':>10}{'products':>10}{'env':>8}{'the rest':>10}")
+    breakdown = []
+    for name, part_ms in parts.items():
+        row = {"part": name, "ms": part_ms, "products_ms": products_of.get(name, 0.0),
+               "env_ms": env_ms if name == "rollout" else 0.0}
+        row["rest_ms"] = part_ms - row["products_ms"] - row["env_ms"]
+        breakdown.append(row)
+    glue = update_ms - sum(parts.values())
+    breakdown.append({"part": "together, not apart", "ms": glue, "products_ms": 0.0,
+                      "env_ms": 0.0, "rest_ms": glue})
+    for row in breakdown:
+        print(f"{row['part']:<22}{row['ms']:>10.3f}{row['products_ms']:>10.3f}"
+              f"{row['env_ms']:>8.3f}{row['rest_ms']:>10.3f}")
+    print(f"{'the update':<22}{update_ms:>10.3f}{floor_ms:>10.3f}{env_ms:>8.3f}"
+          f"{update_ms - floor_ms - env_ms:>10.3f}")
     result = {"machine": info, "xla_flags": os.environ.get("XLA_FLAGS", ""),
               "config": {"num_envs": config.num_envs, "num_steps": config.num_steps,
                          "update_epochs": config.update_epochs,
@@ -161,7 +276,8 @@ def main(argv=None):
               "products": products, "floor_ms_per_update": floor_ms,
               "floor_steps_per_s": steps / floor_ms * 1e3,
               "env_ms_per_update": env_ms, "pgjax_ms_per_update": update_ms,
-              "pgjax_over_products_and_env": update_ms / (floor_ms + env_ms)}
+              "pgjax_over_products_and_env": update_ms / (floor_ms + env_ms),
+              "breakdown": breakdown}
     output.write_json(args.json, result)
     print(f"wrote {args.json}")
 
