@@ -20,7 +20,8 @@ BAD = [
                                                 "continuous"]),
     (["train", "actor_critic", "Pendulum-v1", "--set", "actor_weight=q"],
      ["actor_weight='q'", "discrete"]),
-    (["train", "actor_critic", "Breakout-MinAtar"], ["flat observations"]),
+    (["train", "actor_critic", "Breakout-MinAtar", "--set", "value_critic=linear"],
+     ["flat observations"]),
     # train: --set
     (["train", "ppo", "CartPole-v1", "--set", "lr=0.1"], ["no field 'lr'", "learning_rate"]),
     (["train", "ppo", "CartPole-v1", "--set", "learning_rate"], ["NAME=VALUE",
