@@ -40,7 +40,7 @@ from estimators import machine
 
 import pgjax
 from pgjax import output
-from pgjax.algos import networks, ppo, rollout
+from pgjax.algos import learner, networks, ppo, rollout
 
 LOOP = 2000  # products per timing
 ROUNDS = 7  # timings per product; the fastest is kept
@@ -150,9 +150,9 @@ def update_parts(config: ppo.PPOConfig, env, env_params) -> dict[str, float]:
     The parts are built from the same public pieces ``ppo.make_train`` composes: the
     rollout (:func:`pgjax.algos.rollout.continuing`: the policy at every step, action
     sampling, the env, the episode bookkeeping and the batched passes after it), GAE, the
-    epochs' shuffles (permutations and the minibatch gathers), ∇L of ``ppo.loss`` on one
-    minibatch, and one Adam step with global-norm clipping; the last two are counted once
-    per minibatch step.
+    epochs' shuffles (:func:`pgjax.algos.learner.permutation` and the minibatch gathers),
+    ∇L of ``ppo.loss`` on one minibatch, and one Adam step with global-norm clipping; the
+    last two are counted once per minibatch step.
     """
     model = networks.for_env(env, env_params, config)
     tx = config.optimiser(config.num_updates * config.update_epochs * config.num_minibatches)
@@ -187,7 +187,7 @@ def update_parts(config: ppo.PPOConfig, env, env_params) -> dict[str, float]:
 
     def shuffles(total, key):
         for epoch_key in jax.random.split(key, config.update_epochs):
-            order = jax.random.permutation(epoch_key, config.batch_size)
+            order = learner.permutation(epoch_key, config.batch_size)
             total = total + _checksum(jax.tree.map(
                 lambda x, order=order: x[order].reshape((config.num_minibatches, -1)
                                                         + x.shape[1:]), data))
