@@ -8,7 +8,7 @@ the last 10,000 env steps, and at least 10 updates) first reached the task's
 threshold. A task passes when at least
 ``need`` of its seeds end at or above the threshold. Curves of every seed go to a PNG.
 
-    python benchmarks/learning.py                 # every task, 8 seeds (~40 minutes, 2 cores)
+    python benchmarks/learning.py                 # every task, 8 seeds (~30 minutes, 2 cores)
     python benchmarks/learning.py --seeds 4 --tasks ppo-breakout a2c-breakout
     python benchmarks/learning.py --tasks ppo-cartpole --seeds 2
 """
