@@ -22,7 +22,8 @@ from :mod:`pgjax.exact`, or a very-large-sample mean):
 
 Every scalar and per-component figure comes with a standard error (``<name>_se``): from
 the sample itself where the statistic is a mean over repeats (cosine, trace, mse), and
-otherwise by the bootstrap over repeats (``bootstrap`` resamples with a fixed key).
+otherwise by the bootstrap over repeats (``bootstrap`` resamples with a fixed key, leaving
+out the resamples that drew a single repeat, which have no spread).
 Without a reference the reference-based figures are omitted.
 """
 
@@ -138,8 +139,17 @@ def _statistics_with_errors(estimates, reference, key, bootstrap: int) -> dict:
     batch = max(1, min(bootstrap, BOOTSTRAP_BATCH_ELEMENTS // max(1, r * dim)))
     boot = jax.lax.map(lambda idx: _point_statistics(estimates[idx], reference), resamples,
                        batch_size=batch)
+    # A resample that drew one repeat R times has no spread: its trace is 0 and its SNR
+    # ‖ḡ‖/√0 is no number (with few repeats, R = 4, one resample in 64). Such resamples
+    # are left out of every bootstrap error: the bootstrap conditioned on ≥ 2 distinct
+    # repeats. With R ≥ 10 none is ever drawn in practice, and nothing changes.
+    spread = jnp.any(resamples != resamples[:, :1], axis=1)
+    kept = jnp.maximum(jnp.sum(spread), 2).astype(estimates.dtype)
     for name, values in boot.items():
-        out[f"{name}_se"] = jnp.std(values, axis=0, ddof=1)
+        weight = spread.reshape((-1,) + (1,) * (values.ndim - 1))
+        centre = jnp.sum(jnp.where(weight, values, 0.0), axis=0) / kept
+        squares = jnp.where(weight, (values - centre) ** 2, 0.0)
+        out[f"{name}_se"] = jnp.sqrt(jnp.sum(squares, axis=0) / (kept - 1.0))
     # means over repeats: the plain standard error of a mean is exact and cheaper
     root_r = math.sqrt(r)  # a Python float: no integer to overflow, no float64 upcast
     out["mean_se"] = jnp.std(estimates, axis=0, ddof=1) / root_r

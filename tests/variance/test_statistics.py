@@ -178,3 +178,21 @@ def test_statistics_at_a_hundred_thousand_repeats_in_float64_mode():
 def test_bad_arguments_are_named(call, message):
     with pytest.raises((ValueError, TypeError), match=message):
         call()
+
+
+def test_bootstrap_errors_leave_out_resamples_of_one_repeat():
+    # with 4 repeats one resample in 64 draws a single repeat R times: zero spread and an
+    # SNR of ‖ḡ‖/√0. The errors are the spread over the other resamples, recomputed here
+    # in numpy from the same resample indices
+    estimates = np.array([[1.0, 0.5], [1.4, 0.2], [0.7, 0.9], [1.1, 0.4]], np.float32)
+    r = variance.statistics(estimates, bootstrap=200)
+    resamples = np.asarray(jax.random.randint(jax.random.key(0), (200, 4), 0, 4))
+    kept = [idx for idx in resamples if len(set(idx)) > 1]
+    assert len(kept) < 200  # the fixed key does draw degenerate resamples
+
+    def snr(sample):
+        return np.linalg.norm(sample.mean(0)) / np.sqrt(sample.var(0, ddof=1).sum())
+
+    expected = np.std([snr(estimates[idx]) for idx in kept], ddof=1)
+    np.testing.assert_allclose(r["snr_se"], expected, rtol=1e-4)
+    assert np.isfinite(r["snr_se"]) and r["snr_se"] < 10 * r["snr"]
