@@ -69,6 +69,9 @@ def stable_argsort(keys: jax.Array) -> jax.Array:
     rank of each key among the sorted keys (its first position, shared by equal keys),
     packed above the key's index into one uint32, sorts into the stable order.
     """
+    if keys.ndim != 1 or keys.dtype != jnp.uint32 or keys.shape[0] > 1 << 16:
+        raise ValueError(f"stable_argsort: `keys` must be 1-D uint32 of length ≤ 2¹⁶ (rank "
+                         f"and index share one uint32), got {keys.dtype}{list(keys.shape)}")
     n = keys.shape[0]
     bits = max(1, (n - 1).bit_length())
     rank = jnp.searchsorted(jax.lax.sort(keys), keys, side="left").astype(jnp.uint32)
@@ -78,7 +81,7 @@ def stable_argsort(keys: jax.Array) -> jax.Array:
 
 def permutation(key: jax.Array, n: int) -> jax.Array:
     """``jax.random.permutation(key, n)``, the same permutation for the same key, faster
-    on CPU for n ≤ 2¹⁶ (512 rows: ~2.5× on XLA:CPU; benchmarks/README.md, ``floor.py``).
+    on CPU for n ≤ 2¹⁶ (measured in benchmarks/README.md, ``floor.py``).
 
     JAX sorts ``arange(n)`` by fresh 32-bit random keys, stably, in as many rounds as its
     collision bound asks (one up to n = 1625); each round here is :func:`stable_argsort`

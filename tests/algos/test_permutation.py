@@ -31,3 +31,10 @@ def test_stable_argsort_breaks_ties_by_position():
     top = np.array([2**32 - 1, 0, 2**32 - 1, 2**31], np.uint32)  # the extremes of uint32
     np.testing.assert_array_equal(np.asarray(learner.stable_argsort(jnp.asarray(top))),
                                   np.argsort(top, kind="stable"))
+
+
+@pytest.mark.parametrize("keys", [jnp.zeros((2, 3), jnp.uint32), jnp.zeros(4, jnp.int32),
+                                  jnp.zeros((1 << 16) + 1, jnp.uint32)])
+def test_stable_argsort_refuses_keys_it_cannot_pack(keys):
+    with pytest.raises(ValueError, match="`keys` must be 1-D uint32 of length"):
+        learner.stable_argsort(keys)
