@@ -142,7 +142,7 @@ def _statistics_with_errors(estimates, reference, key, bootstrap: int) -> dict:
     # A resample that drew one repeat R times has no spread: its trace is 0 and its SNR
     # ‖ḡ‖/√0 is no number (with few repeats, R = 4, one resample in 64). Such resamples
     # are left out of every bootstrap error: the bootstrap conditioned on ≥ 2 distinct
-    # repeats. With R ≥ 10 none is ever drawn in practice, and nothing changes.
+    # repeats. With R ≥ 10 none is drawn in practice: the plain bootstrap, to rounding.
     spread = jnp.any(resamples != resamples[:, :1], axis=1)
     kept = jnp.maximum(jnp.sum(spread), 2).astype(estimates.dtype)
     for name, values in boot.items():
