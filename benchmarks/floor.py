@@ -163,11 +163,8 @@ def update_parts(config: ppo.PPOConfig, env, env_params) -> dict[str, float]:
     env_state = sampler.reset(jax.random.key(1))
     _, batch, _ = jax.jit(sampler.collect)(params, env_state, jax.random.key(2))
     tr = batch.transitions
-    advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
-                           config.gamma, config.gae_lambda)
-    data = {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob, "value": tr.value,
-            "advantage": advantages, "target": advantages + tr.value}
-    data = jax.tree.map(lambda x: x.reshape((config.batch_size,) + x.shape[2:]), data)
+    data = jax.tree.map(lambda x: x.reshape((config.batch_size,) + x.shape[2:]),
+                        ppo.minibatch_data(config, tr))
     rows = config.batch_size // config.num_minibatches
     minibatch = jax.tree.map(lambda x: x[:rows], data)
     steps = config.update_epochs * config.num_minibatches

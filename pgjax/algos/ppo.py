@@ -77,6 +77,16 @@ def loss(model, cfg: PPOConfig, params, batch: dict):
     }
 
 
+def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict:
+    """What the minibatches are cut from, each ``[T, N, ...]``: the rollout's observations,
+    actions, old log-probabilities and values, the GAE(γ, λ) advantages Âₜ and the value
+    targets Âₜ + V(sₜ)."""
+    advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
+                           cfg.gamma, cfg.gae_lambda)
+    return {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob, "value": tr.value,
+            "advantage": advantages, "target": advantages + tr.value}
+
+
 def make_train(cfg: PPOConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for PPO on `env`."""
     model = networks.for_env(env, env_params, cfg)
@@ -84,11 +94,7 @@ def make_train(cfg: PPOConfig, env, env_params):
     step = learner.gradient_step(lambda params, batch: loss(model, cfg, params, batch), tx)
 
     def learn(state: learner.LearnerState, batch: rollout.Batch, epoch_key):
-        tr = batch.transitions
-        advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
-                               cfg.gamma, cfg.gae_lambda)
-        data = {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob,
-                "value": tr.value, "advantage": advantages, "target": advantages + tr.value}
+        data = minibatch_data(cfg, batch.transitions)
         if cfg.shuffle == "batch":
             data = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), data)
         params, opt_state, info = learner.shuffled_epochs(
