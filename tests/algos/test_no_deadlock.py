@@ -5,6 +5,10 @@ once, when JAX's backend starts, so only a new process shows what users get. The
 import orders: pgjax.algos first (the flag is set), gymnax or JAX computation first (too
 late: a warning naming the fix comes before anything compiles), and plain ``import
 pgjax`` (nothing is set; see tests/test_imports.py).
+
+The warning tests build a linear-policy A2C: they check when the warning comes, not the
+hang (the MLP's initialisation, see pgjax/_xla.py), and it compiles in a fraction of the
+time.
 """
 
 import os
@@ -116,7 +120,8 @@ def test_the_opt_out_leaves_the_environment_alone_and_silences_the_warning():
         from pgjax.algos import a2c
         print("XLA_FLAGS" in os.environ)  # (tests/test_imports.py: nothing else is set)
         env, params = pgjax.envs.make("CartPole-v1")
-        trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=40), env, params)
+        trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=40, network="linear"), env,
+                                 params)
         # tracing calls the warning's check; nothing need compile under the unsafe scheduler
         jax.jit(trainer).lower(jax.random.key(0))
         print("traced")
@@ -167,7 +172,8 @@ def test_gymnax_first_then_pgjax_algos_warns_before_the_loop_compiles():
         import jax, pgjax.algos
         from pgjax.algos import a2c
         print("FLAGS", os.environ.get("XLA_FLAGS"))  # unchanged: it would do nothing now
-        trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=40), env, params)
+        trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=40, network="linear"), env,
+                                 params)
         keys = jax.random.split(jax.random.key(0), 2)
         listen_to_compiles()  # from here on, what compiles is the training loop
         jax.jit(jax.vmap(trainer))(keys)
@@ -188,7 +194,7 @@ def test_jax_computation_first_warns_in_train_resumable_before_compiling(tmp_pat
         from pgjax.runs import checkpoint
         env, params = pgjax.envs.make("CartPole-v1")
         trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=4 * 5 * 4, num_envs=4,
-                                               num_steps=5), env, params)
+                                               num_steps=5, network="linear"), env, params)
         key = jax.random.key(0)
         listen_to_compiles()  # from here on, what compiles is the training loop
         checkpoint.train_resumable(trainer, key, {str(tmp_path)!r}, every=2)
@@ -206,7 +212,8 @@ def test_following_the_warnings_advice_removes_it():
         import jax, pgjax
         from pgjax.algos import a2c
         env, params = pgjax.envs.make("CartPole-v1")
-        trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=40), env, params)
+        trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=40, network="linear"), env,
+                                 params)
         key = jax.random.key(0)
         listen_to_compiles()
         jax.jit(trainer)(key)
