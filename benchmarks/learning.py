@@ -5,8 +5,23 @@ over one XLA:CPU device per core as ``pgjax train`` does) and reports,
 per seed, the final return — the mean over the completed episodes of the last 10% of
 updates — and the env step at which the running mean return (completed episodes of
 the last 10,000 env steps, and at least 10 updates) first reached the task's
-threshold. A task passes when at least
-``need`` of its seeds end at or above the threshold. Curves of every seed go to a PNG.
+threshold. A task passes when at least ``need`` of its seeds end at or above the
+threshold. Curves of every seed go to a PNG.
+
+The seeds judged are split from ``jax.random.key(0)``. Each task's ``need`` follows by one
+rule from its solve count on 16 other seeds (split from key 1, never judged; recorded in
+``Task.calibrated`` by ``benchmarks/calibrate_learning.py``):
+
+    p̂ = (s + 1) / (16 + 2)                          Laplace's rule on s of 16 solved
+    need = max{k : P(Bin(n, p̂) ≥ k) ≥ 1 − α / T}    n seeds judged, α = 0.05,
+                                                     T tasks with s > 0
+
+so that a run of every task with no loop changed fails somewhere with probability at most
+5% (Bonferroni) if the rates are p̂: a change that moves a loop's random draws (another
+initialisation, a reordered split) gives the judged seeds a fresh draw of the same
+algorithm, and the bar must let that pass. A task never solved in calibration, or whose
+bar does not measure it (``Task.calibrated`` None), has need 0: it records, it claims
+nothing.
 
     python benchmarks/learning.py                 # every task, 8 seeds (~30 minutes, 2 cores)
     python benchmarks/learning.py --seeds 4 --tasks ppo-breakout a2c-breakout
@@ -17,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import time
 
@@ -45,6 +61,10 @@ from pgjax.algos import (
 )
 from pgjax.runs import sharding
 
+FAMILY_ALPHA = 0.05
+CALIBRATION_KEY = 1
+CALIBRATION_SEEDS = 16
+
 
 @dataclasses.dataclass(frozen=True)
 class Task:
@@ -52,91 +72,92 @@ class Task:
     config: object
     env: str
     threshold: float
-    need: int  # seeds out of 8 that must reach the threshold
+    # of the 16 calibration seeds (key 1), those that ended at or above the threshold;
+    # None: the bar does not measure this loop (it records). calibrate_learning.py, 2026-12-22
+    calibrated: int | None
 
 
 TASKS = {
-    "ppo-cartpole": Task(ppo, ppo.PPOConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 7),
-    "ppo-acrobot": Task(ppo, ppo.PPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 7),
+    "ppo-cartpole": Task(ppo, ppo.PPOConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 16),
+    "ppo-acrobot": Task(ppo, ppo.PPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
     "ppo-pendulum": Task(
         ppo,
         ppo.PPOConfig(total_timesteps=1_000_000, num_envs=16, num_steps=128, update_epochs=10,
                       num_minibatches=16, learning_rate=1e-3, gamma=0.95, ent_coef=0.0),
-        "Pendulum-v1", -300.0, 7,
+        "Pendulum-v1", -300.0, 16,
     ),
-    "a2c-cartpole": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 7),
-    "a3c-cartpole": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 6),
+    "a2c-cartpole": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 16),
+    "a3c-cartpole": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 16),
     "a3c-stale8-cartpole": Task(a3c, a3c.A3CConfig(total_timesteps=500_000, staleness=8),
-                                "CartPole-v1", 475.0, 6),
+                                "CartPole-v1", 475.0, 16),
     "trpo-cartpole": Task(trpo, trpo.TRPOConfig(total_timesteps=300_000), "CartPole-v1", 475.0,
-                          7),
+                          13),
     "trpo-pendulum": Task(
         trpo,
         trpo.TRPOConfig(total_timesteps=1_000_000, num_steps=512, gamma=0.95, gae_lambda=0.95,
                         max_kl=0.02),
-        "Pendulum-v1", -300.0, 7,
+        "Pendulum-v1", -300.0, 16,
     ),
     "reinforce-lsq-cartpole": Task(
         reinforce, reinforce.ReinforceConfig(total_timesteps=300_000, baseline="least_squares"),
-        "CartPole-v1", 475.0, 7),
+        "CartPole-v1", 475.0, 16),
     "reinforce-v-cartpole": Task(reinforce, reinforce.ReinforceConfig(total_timesteps=500_000),
-                                 "CartPole-v1", 475.0, 5),
+                                 "CartPole-v1", 475.0, 10),
     "qac-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        actor_weight="q", network="linear", total_timesteps=1_000_000), "CartPole-v1", 40.0, 7),
+        actor_weight="q", network="linear", total_timesteps=1_000_000), "CartPole-v1", 40.0, 16),
     "td-ac-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        total_timesteps=1_000_000), "CartPole-v1", 475.0, 6),
+        total_timesteps=1_000_000), "CartPole-v1", 475.0, 16),
     "td-ac-kstep-linear-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
         network="linear", value_critic="linear", critic_target="n_step", n=16, num_steps=32,
-        total_timesteps=3_000_000), "CartPole-v1", 200.0, 7),
+        total_timesteps=3_000_000), "CartPole-v1", 200.0, 16),
     "offpolicy-ac-cartpole": Task(offpolicy_ac, offpolicy_ac.OffPolicyACConfig(
-        total_timesteps=200_000), "CartPole-v1", 475.0, 6),
+        total_timesteps=200_000), "CartPole-v1", 475.0, 10),
     # derivative-free, linear policy; env steps count every simulated step of the population
-    "es-cartpole": Task(es, es.ESConfig(), "CartPole-v1", 475.0, 7),
-    "cem-cartpole": Task(cem, cem.CEMConfig(), "CartPole-v1", 475.0, 7),
+    "es-cartpole": Task(es, es.ESConfig(), "CartPole-v1", 475.0, 16),
+    "cem-cartpole": Task(cem, cem.CEMConfig(), "CartPole-v1", 475.0, 16),
     # Acrobot-v1 (random play ≈ −500, the time limit; −100 is gym's reward threshold):
     # each loop's CartPole configuration, unchanged
-    "a2c-acrobot": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 7),
-    "a3c-acrobot": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 7),
+    "a2c-acrobot": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
+    "a3c-acrobot": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
     "trpo-acrobot": Task(trpo, trpo.TRPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0,
-                         7),
+                         16),
     "reinforce-v-acrobot": Task(reinforce, reinforce.ReinforceConfig(total_timesteps=500_000),
-                                "Acrobot-v1", -100.0, 1),
+                                "Acrobot-v1", -100.0, 4),
     "td-ac-acrobot": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        total_timesteps=1_000_000), "Acrobot-v1", -100.0, 7),
+        total_timesteps=1_000_000), "Acrobot-v1", -100.0, 16),
     "offpolicy-ac-acrobot": Task(offpolicy_ac, offpolicy_ac.OffPolicyACConfig(
-        total_timesteps=200_000), "Acrobot-v1", -100.0, 7),
-    "es-acrobot": Task(es, es.ESConfig(), "Acrobot-v1", -100.0, 7),
-    "cem-acrobot": Task(cem, cem.CEMConfig(), "Acrobot-v1", -100.0, 7),
+        total_timesteps=200_000), "Acrobot-v1", -100.0, 16),
+    "es-acrobot": Task(es, es.ESConfig(), "Acrobot-v1", -100.0, 16),
+    "cem-acrobot": Task(cem, cem.CEMConfig(), "Acrobot-v1", -100.0, 16),
     # Pendulum-v1 (random play ≈ −1200): the continuous-action loops, γ = 0.95 as for PPO
-    # and TRPO above, one configuration each, not tuned. The bar stays PPO's −300; `need`
-    # is what a 4-seed trial reached (0 where no seed did: these rows record, they do
-    # not claim a solve; see benchmarks/README.md)
+    # and TRPO above, one configuration each, not tuned. The bar stays PPO's −300 (need 0
+    # where no calibration seed reached it: those rows record, they do not claim a solve)
     "a2c-pendulum": Task(a2c, a2c.A2CConfig(
         total_timesteps=1_000_000, num_envs=16, num_steps=16, gamma=0.95, gae_lambda=0.95,
         learning_rate=1e-3, normalize_advantages=True), "Pendulum-v1", -300.0, 0),
     "a3c-pendulum": Task(a3c, a3c.A3CConfig(
         total_timesteps=1_000_000, num_envs=4, num_steps=16, gamma=0.95, gae_lambda=0.95,
-        learning_rate=1e-3, normalize_advantages=True), "Pendulum-v1", -300.0, 3),
+        learning_rate=1e-3, normalize_advantages=True), "Pendulum-v1", -300.0, 1),
     "reinforce-v-pendulum": Task(reinforce, reinforce.ReinforceConfig(
         total_timesteps=1_000_000, gamma=0.95), "Pendulum-v1", -300.0, 0),
     "td-ac-pendulum": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
         total_timesteps=1_000_000, gamma=0.95), "Pendulum-v1", -300.0, 0),
-    "es-mlp-pendulum": Task(es, es.ESConfig(network="mlp"), "Pendulum-v1", -300.0, 3),
-    "cem-mlp-pendulum": Task(cem, cem.CEMConfig(network="mlp"), "Pendulum-v1", -300.0, 1),
+    "es-mlp-pendulum": Task(es, es.ESConfig(network="mlp"), "Pendulum-v1", -300.0, 8),
+    "cem-mlp-pendulum": Task(cem, cem.CEMConfig(network="mlp"), "Pendulum-v1", -300.0, 0),
     # the first-order loops at their defaults (their docstrings: greedy returns about −140
     # over 200-step episodes in 2-seed trials). APG's episode_return is that of its 50-step
     # unrolls from random starts, not of a 200-step episode, so the −300 bar does not
-    # measure it: it records (need 0); benchmarks/pathwise.py evaluates both greedily
-    "apg-pendulum": Task(apg, apg.APGConfig(), "Pendulum-v1", -300.0, 0),
-    "dpg-pendulum": Task(dpg, dpg.DPGConfig(), "Pendulum-v1", -300.0, 0),
+    # measure it: it records (None); benchmarks/pathwise.py evaluates both greedily
+    "apg-pendulum": Task(apg, apg.APGConfig(), "Pendulum-v1", -300.0, None),
+    "dpg-pendulum": Task(dpg, dpg.DPGConfig(), "Pendulum-v1", -300.0, 16),
     # Breakout-MinAtar (the networks flatten its [10, 10, 4] frames; random play ≈ 0.4, one wall
-    # of bricks is 30): ReLU MLPs, 64 environments; `need` as for Pendulum, from a 4-seed
-    # trial. TRPO (16 × 128, 1M: 6.2 ± 0.4, 0/4) and off-policy AC (defaults, 300k:
-    # 6.2 ± 0.2, 0/4) took ~400 s and ~630 s for 4 seeds, so they are not tasks; see
-    # benchmarks/README.md
+    # of bricks is 30): ReLU MLPs, 64 environments; need 0 as for Pendulum where no
+    # calibration seed solved it. TRPO (16 × 128, 1M: 6.2 ± 0.4, 0/4) and off-policy AC
+    # (defaults, 300k: 6.2 ± 0.2, 0/4) took ~400 s and ~630 s for 4 seeds, so they are
+    # not tasks; see benchmarks/README.md
     "ppo-breakout": Task(ppo, ppo.PPOConfig(
         total_timesteps=1_000_000, num_envs=64, num_steps=128, num_minibatches=8,
-        learning_rate=5e-3, activation="relu"), "Breakout-MinAtar", 15.0, 7),
+        learning_rate=5e-3, activation="relu"), "Breakout-MinAtar", 15.0, 15),
     "a2c-breakout": Task(a2c, a2c.A2CConfig(
         total_timesteps=5_000_000, num_envs=64, ent_coef=0.01, activation="relu"),
         "Breakout-MinAtar", 15.0, 0),
@@ -146,6 +167,30 @@ TASKS = {
     "es-breakout": Task(es, es.ESConfig(), "Breakout-MinAtar", 15.0, 0),
     "cem-breakout": Task(cem, cem.CEMConfig(), "Breakout-MinAtar", 15.0, 0),
 }
+
+
+def binomial_tail(k: int, n: int, p: float) -> float:
+    """P(Bin(n, p) ≥ k)."""
+    return sum(math.comb(n, j) * p**j * (1 - p) ** (n - j) for j in range(k, n + 1))
+
+
+def solve_rate(solved: int, seeds: int = CALIBRATION_SEEDS) -> float:
+    """Laplace's estimate (s + 1) / (K + 2) of a solve rate from s solved of K seeds."""
+    return (solved + 1) / (seeds + 2)
+
+
+def calibrated_tasks(tasks=None) -> int:
+    """T: the tasks whose calibration seeds solved them at least once."""
+    return sum(1 for t in (tasks or TASKS).values() if t.calibrated)
+
+
+def need(task: Task, seeds: int = 8, tasks: int | None = None) -> int:
+    """The largest k with P(Bin(seeds, p̂) ≥ k) ≥ 1 − α/T; 0 for a task that records."""
+    if not task.calibrated:
+        return 0
+    p = solve_rate(task.calibrated)
+    floor = 1 - FAMILY_ALPHA / (tasks or calibrated_tasks())
+    return max(k for k in range(seeds + 1) if binomial_tail(k, seeds, p) >= floor)
 
 
 def _weighted_mean(returns, counts):
@@ -174,7 +219,7 @@ def summarize(metrics, steps_per_update: int, threshold: float, window_steps: in
     return final, running, steps_to_threshold
 
 
-def run_task(name: str, task: Task, seeds: int, key):
+def run_task(name: str, task: Task, seeds: int, key, judge: bool = True):
     env, env_params = pgjax.envs.make(task.env)
     trainer = task.algo.make_train(task.config, env, env_params)
     keys = jax.random.split(key, seeds)
@@ -188,7 +233,7 @@ def run_task(name: str, task: Task, seeds: int, key):
     wall_s = time.perf_counter() - start
     final, running, steps_to = summarize(metrics, trainer.steps_per_update, task.threshold)
     solved = int(np.sum(final >= task.threshold))
-    need = int(np.ceil(task.need * seeds / 8))
+    needed = need(task, seeds) if judge else None
     return {
         "task": name,
         "algo": task.algo.__name__.rsplit(".", 1)[-1],
@@ -197,8 +242,8 @@ def run_task(name: str, task: Task, seeds: int, key):
         "threshold": task.threshold,
         "seeds": seeds,
         "solved": solved,
-        "needed": need,
-        "passed": solved >= need,
+        "needed": needed,
+        "passed": None if needed is None else solved >= needed,
         "final_return": final.tolist(),
         "steps_to_threshold": steps_to,
         "compile_s": compile_s,
@@ -211,7 +256,7 @@ def run_task(name: str, task: Task, seeds: int, key):
 
 
 def table_header() -> str:
-    header = (f"{'task':<29}{'env':<13}{'solved':>9}{'final return (mean ± sd)':>27}"
+    header = (f"{'task':<29}{'env':<13}{'solved':>7}{'need':>10}{'final return (mean ± sd)':>27}"
               f"{'median steps to thr.':>22}{'compile s':>11}{'wall s':>9}")
     return header + "\n" + "-" * len(header)
 
@@ -220,8 +265,9 @@ def table_row(r) -> str:
     final = np.asarray(r["final_return"])
     steps = [s for s in r["steps_to_threshold"] if s is not None]
     median = f"{int(np.median(steps)):,}" if steps else "never"
-    mark = "ok" if r["passed"] else "FAIL"
-    return (f"{r['task']:<29}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{mark:>3}"
+    judged = "" if r["needed"] is None else (
+        f"{r['needed']:>3} {'ok' if r['passed'] else 'FAIL':<4}")
+    return (f"{r['task']:<29}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{judged:>10}"
             f"{np.nanmean(final):>18.1f} ± {np.nanstd(final):<6.1f}{median:>22}"
             f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}")
 

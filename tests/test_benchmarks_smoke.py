@@ -102,3 +102,45 @@ def test_every_learning_task_builds_its_trainer(monkeypatch):
         trainer = task.algo.make_train(task.config, env, env_params)
         state = jax.eval_shape(trainer.init, jax.random.key(0))
         assert jax.tree.leaves(state), name
+
+
+@pytest.fixture
+def learning_module(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import learning
+
+    return learning
+
+
+def test_binomial_tail_is_scipys(learning_module):
+    from scipy import stats
+
+    for n in (1, 8, 16):
+        for p in (0.0, 0.05, 0.5, 17 / 18, 1.0):
+            for k in range(n + 2):
+                assert learning_module.binomial_tail(k, n, p) == pytest.approx(
+                    stats.binom.sf(k - 1, n, p), abs=1e-12), (k, n, p)
+
+
+def test_each_bar_is_the_highest_its_false_alarm_rate_allows(learning_module):
+    # the rule of learning.py's docstring, recomputed with scipy for every task and for
+    # other judged seed counts, and the Bonferroni claim: with every rate at p̂, a run of
+    # every task fails somewhere with probability at most α
+    from scipy import stats
+
+    tasks = learning_module.TASKS
+    counted = [t for t in tasks.values() if t.calibrated]
+    floor = 1 - learning_module.FAMILY_ALPHA / len(counted)
+    for seeds in (4, 8, 16):
+        all_pass = 1.0
+        for name, task in tasks.items():
+            k = learning_module.need(task, seeds)
+            assert task.calibrated is None or 0 <= task.calibrated <= 16, name
+            if not task.calibrated:
+                assert k == 0, name
+                continue
+            p = (task.calibrated + 1) / 18
+            assert stats.binom.sf(k - 1, seeds, p) >= floor, (name, seeds)
+            assert k == seeds or stats.binom.sf(k, seeds, p) < floor, (name, seeds)
+            all_pass *= stats.binom.sf(k - 1, seeds, p)
+        assert 1 - all_pass <= learning_module.FAMILY_ALPHA

@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 BENCHMARKS = ("estimators", "throughput", "many_runs", "deadlock", "scaling", "devices",
-              "floor", "learning", "reinforce", "population", "variance",
+              "floor", "learning", "calibrate_learning", "reinforce", "population", "variance",
               "variance_along_training", "pathwise")
 
 
