@@ -15,6 +15,17 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
+# XLA:CPU's backend (LLVM) at optimisation level 1, not its default 2: compiling dominates
+# the suite, level 1 compiles a tiny PPO in about two thirds of the time and runs it as
+# fast, and every HLO pass (fusion, layout, SPMD partitioning) is the same at both levels.
+# The float roundings are not: vector code orders sums differently. So the golden metrics,
+# which hold users' default-level arithmetic bit for bit, run in fresh processes at the
+# default level (tests/golden/test_golden.py); a level set by the user is kept. The fresh
+# processes of the other tests inherit this, unless they set XLA_FLAGS themselves.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = " ".join(
+        [*os.environ.get("XLA_FLAGS", "").split(), "--xla_backend_optimization_level=1"])
+
 import jax
 import numpy as np
 import pytest

@@ -16,8 +16,15 @@ the old tree order, gave the old golden metrics and parameters bit for bit for a
 loops; the new names draw different initial weights (flax derives a submodule's init key
 from its name) and reorder that sum, so the file was re-recorded then. A change that
 alters the arithmetic on purpose re-records them and says why.
+
+Each loop runs in a fresh process at XLA:CPU's default code generation, the arithmetic
+users get, whatever level the rest of the suite compiles at (tests/conftest.py).
 """
 
+import os
+import pathlib
+import subprocess
+import sys
 import warnings
 
 import jax
@@ -25,6 +32,23 @@ import numpy as np
 import pytest
 
 from tests.golden import record
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+RUN_ONE = "import sys, numpy\nfrom tests.golden import record\n" \
+          "numpy.savez(sys.argv[2], **record.flat(sys.argv[1]))"
+
+
+def _flat_at_the_default_codegen(algo, folder):
+    """record.flat(algo), computed in a fresh process without a codegen level flag."""
+    flags = [flag for flag in os.environ.get("XLA_FLAGS", "").split()
+             if not flag.startswith("--xla_backend_optimization_level")]
+    path = folder / f"{algo}.npz"
+    out = subprocess.run([sys.executable, "-c", RUN_ONE, algo, str(path)], cwd=ROOT,
+                         env={**os.environ, "XLA_FLAGS": " ".join(flags)},
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    with np.load(path) as data:
+        return {name: data[name] for name in data.files}
 
 GOLDEN = record.recorded()
 HERE = record.fingerprint()
@@ -39,8 +63,8 @@ def test_golden_files_cover_every_loop():
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="recorded on XLA:CPU")
 @pytest.mark.parametrize("algo", sorted(record.RUNS))
-def test_metrics_and_parameters_are_the_recorded_ones(algo):
-    actual = record.flat(algo)
+def test_metrics_and_parameters_are_the_recorded_ones(algo, tmp_path):
+    actual = _flat_at_the_default_codegen(algo, tmp_path)
     if HERE not in GOLDEN:
         warnings.warn(f"no golden file recorded on a {HERE} CPU: compared with "
                       f"{sorted(GOLDEN)} to float rounding only ({ROUNDING})", stacklevel=1)
