@@ -130,8 +130,9 @@ TASKS = {
     "es-acrobot": Task(es, es.ESConfig(), "Acrobot-v1", -100.0, 16),
     "cem-acrobot": Task(cem, cem.CEMConfig(), "Acrobot-v1", -100.0, 16),
     # Pendulum-v1 (random play ≈ −1200): the continuous-action loops, γ = 0.95 as for PPO
-    # and TRPO above, one configuration each, not tuned. The bar stays PPO's −300 (need 0
-    # where no calibration seed reached it: those rows record, they do not claim a solve)
+    # and TRPO above, one configuration each, not tuned. The bar stays PPO's −300; most of
+    # these solve too few calibration seeds for 8 judged ones to test (need 0): those rows
+    # record, they do not claim a solve
     "a2c-pendulum": Task(a2c, a2c.A2CConfig(
         total_timesteps=1_000_000, num_envs=16, num_steps=16, gamma=0.95, gae_lambda=0.95,
         learning_rate=1e-3, normalize_advantages=True), "Pendulum-v1", -300.0, 0),
