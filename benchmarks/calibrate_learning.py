@@ -35,15 +35,15 @@ from pgjax import output
 def bars(solved_by_task: dict) -> dict:
     """The bar each measured count gives (the other tasks keeping theirs), its false-alarm
     probability, and its chance of failing a task whose solve rate halves."""
-    tasks = {name: dataclasses.replace(task, calibrated=solved_by_task.get(
-        name, task.calibrated) if task.calibrated is not None else None)
-        for name, task in learning.TASKS.items()}
+    tasks = dict(learning.TASKS)
+    for name, solved in solved_by_task.items():
+        if tasks[name].calibrated is not None:  # a task the bar does not measure stays so
+            tasks[name] = dataclasses.replace(tasks[name], calibrated=solved)
     count = learning.calibrated_tasks(tasks)
     out = {}
     for name in solved_by_task:
-        task = tasks[name]
-        k = learning.need(task, tasks=count)
-        p = learning.solve_rate(task.calibrated) if task.calibrated else 0.0
+        k = learning.need(tasks[name], tasks=count)
+        p = learning.solve_rate(tasks[name].calibrated or 0)
         out[name] = {
             "calibrated": solved_by_task[name],
             "need": k,

@@ -144,3 +144,13 @@ def test_each_bar_is_the_highest_its_false_alarm_rate_allows(learning_module):
             assert k == seeds or stats.binom.sf(k, seeds, p) < floor, (name, seeds)
             all_pass *= stats.binom.sf(k - 1, seeds, p)
         assert 1 - all_pass <= learning_module.FAMILY_ALPHA
+
+
+def test_calibration_bars_use_the_new_count_and_keep_unmeasured_tasks(learning_module):
+    import calibrate_learning
+
+    bars = calibrate_learning.bars({"trpo-cartpole": 16, "apg-pendulum": 16})
+    assert bars["trpo-cartpole"]["need"] == learning_module.need(
+        learning_module.TASKS["ppo-cartpole"])  # now as a 16/16 task
+    assert bars["apg-pendulum"]["need"] == 0  # its bar does not measure it
+    assert 0 < bars["trpo-cartpole"]["false_alarm"] < learning_module.FAMILY_ALPHA
