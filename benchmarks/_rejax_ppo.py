@@ -39,10 +39,17 @@ def make_ppo(settings: dict) -> rejax.PPO:
     batch = settings["num_envs"] * settings["num_steps"]
     if settings["total_timesteps"] % batch:
         raise ValueError(f"total_timesteps must be a multiple of num_envs × num_steps = {batch}")
-    minibatch_steps = (settings["total_timesteps"] // batch * settings["update_epochs"]
-                       * settings["num_minibatches"])
-    learning_rate = (optax.linear_schedule(settings["learning_rate"], 0.0, minibatch_steps)
-                     if settings["anneal_lr"] else settings["learning_rate"])
+    minibatch_steps = (
+        settings["total_timesteps"]
+        // batch
+        * settings["update_epochs"]
+        * settings["num_minibatches"]
+    )
+    learning_rate = (
+        optax.linear_schedule(settings["learning_rate"], 0.0, minibatch_steps)
+        if settings["anneal_lr"]
+        else settings["learning_rate"]
+    )
     return rejax.PPO.create(
         env=settings["env"],
         total_timesteps=settings["total_timesteps"],
@@ -59,8 +66,10 @@ def make_ppo(settings: dict) -> rejax.PPO:
         ent_coef=settings["ent_coef"],
         vf_coef=settings["vf_coef"],
         max_grad_norm=settings["max_grad_norm"],
-        agent_kwargs={"hidden_layer_sizes": tuple(settings["hidden"]),
-                      "activation": settings["activation"]},
+        agent_kwargs={
+            "hidden_layer_sizes": tuple(settings["hidden"]),
+            "activation": settings["activation"],
+        },
     )
 
 
@@ -68,24 +77,41 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--settings", required=True, help="PPOConfig fields as JSON")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--seeds", type=int, default=None,
-                        help="train seeds S, S+1, …, S+N-1 in one jit(vmap(train)) instead")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="train seeds S, S+1, …, S+N-1 in one jit(vmap(train)) instead",
+    )
     args = parser.parse_args(argv)
     settings = json.loads(args.settings)
     algo = make_ppo(settings)
     if args.seeds is None:
-        (_, (_, returns)), compile_s, run_s = compile_and_run(algo.train,
-                                                              jax.random.key(args.seed))
+        (_, (_, returns)), compile_s, run_s = compile_and_run(algo.train, jax.random.key(args.seed))
         finals = [float(np.mean(returns[-1]))]
     else:
         keys = jax.vmap(jax.random.key)(np.arange(args.seed, args.seed + args.seeds))
         (_, (_, returns)), compile_s, run_s = compile_and_run(jax.vmap(algo.train), keys)
         finals = [float(np.mean(row[-1])) for row in np.asarray(returns)]
-    record = run_record(f"rejax {importlib.metadata.version('rejax')}", args.seed,
-                        settings["total_timesteps"], compile_s, run_s, float(np.mean(finals)))
-    print(json.dumps({**record, "final_returns": finals,
-                      "gymnax": importlib.metadata.version("gymnax"),
-                      "jax": jax.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}))
+    record = run_record(
+        f"rejax {importlib.metadata.version('rejax')}",
+        args.seed,
+        settings["total_timesteps"],
+        compile_s,
+        run_s,
+        float(np.mean(finals)),
+    )
+    print(
+        json.dumps(
+            {
+                **record,
+                "final_returns": finals,
+                "gymnax": importlib.metadata.version("gymnax"),
+                "jax": jax.__version__,
+                "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

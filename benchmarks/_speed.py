@@ -58,8 +58,10 @@ def rollout_shape(config, trainer) -> tuple[int, int]:
         num_envs = config.num_envs
     num_steps, rest = divmod(trainer.steps_per_update, num_envs)
     if rest:
-        raise ValueError(f"steps_per_update {trainer.steps_per_update} is not a multiple of "
-                         f"{num_envs} environments")
+        raise ValueError(
+            f"steps_per_update {trainer.steps_per_update} is not a multiple of "
+            f"{num_envs} environments"
+        )
     return num_envs, num_steps
 
 
@@ -74,25 +76,28 @@ def random_action_ceiling(env, env_params, num_envs: int, num_steps: int):
     def actions(key):
         if isinstance(space, spaces.Discrete):
             return jax.random.randint(key, (num_envs,), 0, space.n)
-        return jax.random.uniform(key, (num_envs, *space.shape), minval=space.low,
-                                  maxval=space.high)
+        return jax.random.uniform(
+            key, (num_envs, *space.shape), minval=space.low, maxval=space.high
+        )
 
     def env_step(carry, keys):
         env_state, total = carry
         action_key, env_keys = keys
-        _, env_state, reward, *_ = step_envs(env_keys, env_state, actions(action_key),
-                                             env_params)
+        _, env_state, reward, *_ = step_envs(env_keys, env_state, actions(action_key), env_params)
         return (env_state, total + jnp.sum(reward)), None
 
     def run(key, num_updates):
         reset_key, key = jax.random.split(key)
         _, env_state = jax.vmap(env.reset, in_axes=(0, None))(
-            jax.random.split(reset_key, num_envs), env_params)
+            jax.random.split(reset_key, num_envs), env_params
+        )
 
         def update(i, carry):
             action_key, env_key = jax.random.split(jax.random.fold_in(key, i))
-            keys = (jax.random.split(action_key, num_steps),
-                    jax.random.split(env_key, (num_steps, num_envs)))
+            keys = (
+                jax.random.split(action_key, num_steps),
+                jax.random.split(env_key, (num_steps, num_envs)),
+            )
             return jax.lax.scan(env_step, carry, keys)[0]
 
         return jax.lax.fori_loop(0, num_updates, update, (env_state, jnp.float32(0)))[1]
@@ -147,8 +152,10 @@ def compiled_memory(compiled) -> dict:
     temporaries, and ``total`` = their sum, the most the program holds at once (an
     upper bound: ``alias``, what outputs share with donated arguments, is 0 here)."""
     analysis = compiled.memory_analysis()
-    out = {name: int(getattr(analysis, f"{name}_size_in_bytes")) for name in
-           ("argument", "output", "temp", "alias", "generated_code")}
+    out = {
+        name: int(getattr(analysis, f"{name}_size_in_bytes"))
+        for name in ("argument", "output", "temp", "alias", "generated_code")
+    }
     out["total"] = out["argument"] + out["output"] + out["temp"]
     return out
 

@@ -29,8 +29,16 @@ def timed_call(compiled, *args):
     return output, time.perf_counter() - start
 
 
-def run_record(library: str, seed: int, steps: int, compile_s: float, run_s: float,
-               final_return: float) -> dict:
+def run_record(
+    library: str, seed: int, steps: int, compile_s: float, run_s: float, final_return: float
+) -> dict:
     """One training run as throughput.py tabulates it."""
-    return {"library": library, "seed": seed, "steps": steps, "compile_s": compile_s,
-            "run_s": run_s, "steps_per_s": steps / run_s, "final_return": final_return}
+    return {
+        "library": library,
+        "seed": seed,
+        "steps": steps,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "steps_per_s": steps / run_s,
+        "final_return": final_return,
+    }

@@ -94,24 +94,26 @@ jax.block_until_ready(run(states))
 SHAPES = {
     "nested_scan_vmap": NESTED_SCAN,
     "orthogonal_init_vmap": ORTHOGONAL_INIT,
-    "ppo_8_seeds": LOOP.format(module="ppo", config="PPOConfig",
-                               fields="total_timesteps=20 * 512"),
-    "a2c_8_seeds": LOOP.format(module="a2c", config="A2CConfig",
-                               fields="total_timesteps=200 * 40"),
-    "a2c_8_seeds_linear": LOOP.format(module="a2c", config="A2CConfig",
-                                      fields="total_timesteps=200 * 40, network='linear'"),
+    "ppo_8_seeds": LOOP.format(module="ppo", config="PPOConfig", fields="total_timesteps=20 * 512"),
+    "a2c_8_seeds": LOOP.format(module="a2c", config="A2CConfig", fields="total_timesteps=200 * 40"),
+    "a2c_8_seeds_linear": LOOP.format(
+        module="a2c", config="A2CConfig", fields="total_timesteps=200 * 40, network='linear'"
+    ),
     "a2c_8_seeds_init_apart": INIT_APART,
-    "es_8_seeds": LOOP.format(module="es", config="ESConfig",
-                              fields="population_size=16, max_episode_steps=100, "
-                                     "total_timesteps=10 * 17 * 100"),
+    "es_8_seeds": LOOP.format(
+        module="es",
+        config="ESConfig",
+        fields="population_size=16, max_episode_steps=100, total_timesteps=10 * 17 * 100",
+    ),
 }
 
 
 def environment(code: str, guarded: bool) -> dict:
     """This environment with the scheduler on, or with the guard: pgjax sets it itself
     where the program imports pgjax, a pure-JAX program gets the flag directly."""
-    flags = " ".join(flag for flag in os.environ.get("XLA_FLAGS", "").split()
-                     if not flag.startswith(FLAG))
+    flags = " ".join(
+        flag for flag in os.environ.get("XLA_FLAGS", "").split() if not flag.startswith(FLAG)
+    )
     env = {**os.environ, "XLA_FLAGS": flags}
     env.pop("PGJAX_NO_XLA_FLAGS", None)
     if not guarded:
@@ -140,8 +142,13 @@ def run_once(code: str, guarded: bool, idle: float, limit: float) -> tuple[str, 
     its CPU time stood still for `idle` seconds (then killed), or "limit" past `limit`."""
     env = environment(code, guarded)
     start = time.perf_counter()
-    process = subprocess.Popen([sys.executable, "-c", code], env=env, text=True,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    process = subprocess.Popen(
+        [sys.executable, "-c", code],
+        env=env,
+        text=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     used, moved_at = 0.0, time.perf_counter()
     while process.poll() is None:
         time.sleep(0.5)
@@ -166,10 +173,12 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--processes", type=int, default=20, help="unguarded, per shape")
     parser.add_argument("--guarded", type=int, default=3, help="guarded, per shape")
-    parser.add_argument("--parallel", type=int, default=4,
-                        help="processes at once (a hung one uses no CPU)")
-    parser.add_argument("--idle", type=float, default=10.0,
-                        help="seconds without CPU progress that make a hang")
+    parser.add_argument(
+        "--parallel", type=int, default=4, help="processes at once (a hung one uses no CPU)"
+    )
+    parser.add_argument(
+        "--idle", type=float, default=10.0, help="seconds without CPU progress that make a hang"
+    )
     parser.add_argument("--limit", type=float, default=900.0, help="seconds any run may take")
     parser.add_argument("--shapes", nargs="*", default=list(SHAPES), choices=list(SHAPES))
     parser.add_argument("--json", default="benchmarks/results/deadlock.json")
@@ -180,34 +189,51 @@ def main(argv=None) -> None:
     from pgjax import output
 
     output.ensure_file(args.json)
-    result = {"date": time.strftime("%Y-%m-%d"), "machine": machine(), "idle_s": args.idle,
-              "shapes": {}}
-    print(f"{'shape':<24} {'unguarded hangs':>16} {'guarded hangs':>14} "
-          f"{'CPU s at hang':>14} {'median s off':>13} {'median s on':>12}")
+    result = {
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": machine(),
+        "idle_s": args.idle,
+        "shapes": {},
+    }
+    print(
+        f"{'shape':<24} {'unguarded hangs':>16} {'guarded hangs':>14} "
+        f"{'CPU s at hang':>14} {'median s off':>13} {'median s on':>12}"
+    )
     for name in args.shapes:
         jobs = [False] * args.processes + [True] * args.guarded
         with concurrent.futures.ThreadPoolExecutor(args.parallel) as pool:
-            outcomes = list(pool.map(run_once, [SHAPES[name]] * len(jobs), jobs,
-                                     [args.idle] * len(jobs), [args.limit] * len(jobs)))
+            outcomes = list(
+                pool.map(
+                    run_once,
+                    [SHAPES[name]] * len(jobs),
+                    jobs,
+                    [args.idle] * len(jobs),
+                    [args.limit] * len(jobs),
+                )
+            )
         row = {}
         for guard, guarded in (("off", False), ("on", True)):
             mine = [outcome for outcome, job in zip(outcomes, jobs, strict=True) if job == guarded]
             walls = [wall for outcome, wall, _ in mine if outcome == "ok"]
-            row[guard] = {"runs": len(mine),
-                          "hangs": sum(outcome == "hang" for outcome, _, _ in mine),
-                          "over_limit": sum(outcome == "limit" for outcome, _, _ in mine),
-                          "cpu_s_at_hang": [cpu for outcome, _, cpu in mine if outcome == "hang"],
-                          "walls_s": walls,
-                          "median_s": statistics.median(walls) if walls else None}
+            row[guard] = {
+                "runs": len(mine),
+                "hangs": sum(outcome == "hang" for outcome, _, _ in mine),
+                "over_limit": sum(outcome == "limit" for outcome, _, _ in mine),
+                "cpu_s_at_hang": [cpu for outcome, _, cpu in mine if outcome == "hang"],
+                "walls_s": walls,
+                "median_s": statistics.median(walls) if walls else None,
+            }
         result["shapes"][name] = row
         output.write_json(args.json, result)  # each finished shape is kept
 
         off, on = (_seconds(row[guard]["median_s"]) for guard in ("off", "on"))
         at_hang = row["off"]["cpu_s_at_hang"]
         cpu = _seconds(statistics.median(at_hang)) if at_hang else "-"
-        print(f"{name:<24} {row['off']['hangs']:>9}/{row['off']['runs']:<6} "
-              f"{row['on']['hangs']:>7}/{row['on']['runs']:<6} {cpu:>14} {off:>13} {on:>12}",
-              flush=True)
+        print(
+            f"{name:<24} {row['off']['hangs']:>9}/{row['off']['runs']:<6} "
+            f"{row['on']['hangs']:>7}/{row['on']['runs']:<6} {cpu:>14} {off:>13} {on:>12}",
+            flush=True,
+        )
     print(f"wrote {args.json}")
 
 

@@ -34,10 +34,12 @@ import sys
 import time
 
 MAX_DEVICES = 8
-if "jax" not in sys.modules and "--xla_force_host_platform_device_count" not in \
-        os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               f" --xla_force_host_platform_device_count={MAX_DEVICES}")
+if "jax" not in sys.modules and "--xla_force_host_platform_device_count" not in os.environ.get(
+    "XLA_FLAGS", ""
+):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={MAX_DEVICES}"
+    )
 
 import _speed  # noqa: E402  benchmarks/ is on sys.path when run as a script
 import jax  # noqa: E402
@@ -54,10 +56,12 @@ COLLECTIVES = ("all-reduce", "all-gather", "all-to-all", "collective-permute")
 
 def trainers(env, env_params):
     return {
-        "ppo": ppo.make_train(ppo.PPOConfig(num_envs=16, num_steps=128, shuffle="per_env"),
-                              env, env_params),
-        "es": es.make_train(es.ESConfig(population_size=64, max_episode_steps=200),
-                            env, env_params),
+        "ppo": ppo.make_train(
+            ppo.PPOConfig(num_envs=16, num_steps=128, shuffle="per_env"), env, env_params
+        ),
+        "es": es.make_train(
+            es.ESConfig(population_size=64, max_episode_steps=200), env, env_params
+        ),
     }
 
 
@@ -83,11 +87,16 @@ def measure(name, trainer, counts, target_s, repeats):
             if devices == 1 and layout == "envs":
                 continue  # one device: the two layouts are the same program
             env_shards = devices if layout == "envs" else 1
-            mesh = sharding.make_mesh(NUM_SEEDS, env_shards=env_shards,
-                                      devices=jax.devices()[:devices])
+            mesh = sharding.make_mesh(
+                NUM_SEEDS, env_shards=env_shards, devices=jax.devices()[:devices]
+            )
             layouts[(devices, layout)] = (mesh, *compile_layout(trainer, mesh))
-            print(f"  {name}: compiled {devices} device(s), {layout} layout "
-                  f"({layouts[(devices, layout)][3]:.1f} s)", file=sys.stderr, flush=True)
+            print(
+                f"  {name}: compiled {devices} device(s), {layout} layout "
+                f"({layouts[(devices, layout)][3]:.1f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
     _, base_loop, base_state, *_ = layouts[(counts[0], "seeds")]
     updates = _speed.calibrate(base_loop, lambda n: (base_state, n), target_s)
     calls = {key: (loop, (state, updates)) for key, (_, loop, state, *_) in layouts.items()}
@@ -96,11 +105,20 @@ def measure(name, trainer, counts, target_s, repeats):
     rows = []
     for (devices, layout), (mesh, _, _, compile_s, collectives) in layouts.items():
         seconds = _speed.median(times[(devices, layout)])
-        rows.append({"algo": name, "devices": devices, "layout": layout,
-                     "mesh": dict(mesh.shape), "updates": updates,
-                     "seconds": seconds, "steps_per_s": steps / seconds,
-                     "compile_s": compile_s, "collectives": collectives,
-                     "all_times": times[(devices, layout)]})
+        rows.append(
+            {
+                "algo": name,
+                "devices": devices,
+                "layout": layout,
+                "mesh": dict(mesh.shape),
+                "updates": updates,
+                "seconds": seconds,
+                "steps_per_s": steps / seconds,
+                "compile_s": compile_s,
+                "collectives": collectives,
+                "all_times": times[(devices, layout)],
+            }
+        )
     base = next(r["steps_per_s"] for r in rows if r["devices"] == counts[0])
     for row in rows:
         row["relative"] = row["steps_per_s"] / base
@@ -108,15 +126,19 @@ def measure(name, trainer, counts, target_s, repeats):
 
 
 def print_table(rows):
-    header = (f"{'algo':<5} {'devices':>7} {'layout':<6} {'mesh':<11} {'steps/s':>11} "
-              f"{'vs 1':>6} {'compile s':>9}  collectives in the program")
+    header = (
+        f"{'algo':<5} {'devices':>7} {'layout':<6} {'mesh':<11} {'steps/s':>11} "
+        f"{'vs 1':>6} {'compile s':>9}  collectives in the program"
+    )
     print(header)
     print("-" * len(header))
     for r in rows:
         ops = ", ".join(f"{n} {op}" for op, n in r["collectives"].items() if n) or "none"
         mesh = f"{r['mesh']['seeds']}×{r['mesh']['envs']}"
-        print(f"{r['algo']:<5} {r['devices']:>7} {r['layout']:<6} {mesh:<11} "
-              f"{r['steps_per_s']:>11,.0f} {r['relative']:>5.2f}× {r['compile_s']:>9.1f}  {ops}")
+        print(
+            f"{r['algo']:<5} {r['devices']:>7} {r['layout']:<6} {mesh:<11} "
+            f"{r['steps_per_s']:>11,.0f} {r['relative']:>5.2f}× {r['compile_s']:>9.1f}  {ops}"
+        )
 
 
 def plot(rows, path):
@@ -129,8 +151,11 @@ def plot(rows, path):
     fig, axes = plt.subplots(1, len(algos), figsize=(4.5 * len(algos), 3.4), squeeze=False)
     for ax, algo in zip(axes[0], algos, strict=True):
         for layout, marker in (("seeds", "o"), ("envs", "s")):
-            points = sorted((r["devices"], r["steps_per_s"]) for r in rows
-                            if r["algo"] == algo and (r["layout"] == layout or r["devices"] == 1))
+            points = sorted(
+                (r["devices"], r["steps_per_s"])
+                for r in rows
+                if r["algo"] == algo and (r["layout"] == layout or r["devices"] == 1)
+            )
             ax.plot(*zip(*points, strict=True), marker=marker, label=f"split {layout}")
         ax.set(xscale="log", xlabel="devices", ylabel="env steps / s", title=algo.upper())
         counts = sorted({r["devices"] for r in rows if r["algo"] == algo})
@@ -144,11 +169,15 @@ def plot(rows, path):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="1 and 2 devices, short calls, one repeat: a smoke test")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="1 and 2 devices, short calls, one repeat: a smoke test",
+    )
     parser.add_argument("--algos", nargs="+", default=["ppo", "es"], choices=["ppo", "es"])
-    parser.add_argument("--target-s", type=float, default=1.5,
-                        help="seconds per timed call (default 1.5)")
+    parser.add_argument(
+        "--target-s", type=float, default=1.5, help="seconds per timed call (default 1.5)"
+    )
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--json", default="benchmarks/results/devices.json")
     parser.add_argument("--plot", default="benchmarks/results/devices.png")
@@ -164,9 +193,12 @@ def main(argv=None):
     for name in args.algos:
         rows += measure(name, trainers(env, env_params)[name], counts, target_s, repeats)
     print_table(rows)
-    result = {"machine": machine(), "devices": [str(d) for d in jax.devices()],
-              "load_average": {"start": load_start, "end": _speed.load_average()},
-              "rows": rows}
+    result = {
+        "machine": machine(),
+        "devices": [str(d) for d in jax.devices()],
+        "load_average": {"start": load_start, "end": _speed.load_average()},
+        "rows": rows,
+    }
     _speed.save(result, args.json, args.plot, lambda path: plot(rows, path))
 
 

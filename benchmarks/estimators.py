@@ -65,6 +65,7 @@ def _pairs():
     rlax_discounted = over_batch(rlax.discounted_returns, 1, 1, 1)
     rlax_n_step = over_batch(functools.partial(rlax.n_step_bootstrapped_returns, n=N_STEP), 1, 1, 1)
     rlax_td = jax.vmap(jax.vmap(rlax.td_learning))
+
     def with_discount(rlax_call):
         """(rlax from raw inputs, rlax given the precomputed discount)."""
         raw = lambda d: rlax_call(d, GAMMA * (1.0 - d["terminated"].astype(jnp.float32)))  # noqa: E731
@@ -73,31 +74,44 @@ def _pairs():
 
     return {
         "gae": (
-            lambda d: pgjax.gae(d["rewards"], d["values"], d["next_values"], d["terminated"],
-                                d["truncated"], GAMMA, LAMBDA),
+            lambda d: pgjax.gae(
+                d["rewards"],
+                d["values"],
+                d["next_values"],
+                d["terminated"],
+                d["truncated"],
+                GAMMA,
+                LAMBDA,
+            ),
             *with_discount(lambda d, disc: rlax_gae(d["rewards"], disc, LAMBDA, d["all_values"])),
         ),
         "lambda_returns": (
-            lambda d: pgjax.lambda_returns(d["rewards"], d["next_values"], d["terminated"],
-                                           d["truncated"], GAMMA, LAMBDA),
-            *with_discount(lambda d, disc: rlax_lambda(d["rewards"], disc, d["next_values"],
-                                                       LAMBDA)),
+            lambda d: pgjax.lambda_returns(
+                d["rewards"], d["next_values"], d["terminated"], d["truncated"], GAMMA, LAMBDA
+            ),
+            *with_discount(
+                lambda d, disc: rlax_lambda(d["rewards"], disc, d["next_values"], LAMBDA)
+            ),
         ),
         "discounted_returns": (
-            lambda d: pgjax.discounted_returns(d["rewards"], d["terminated"], d["truncated"],
-                                               GAMMA, d["next_values"]),
+            lambda d: pgjax.discounted_returns(
+                d["rewards"], d["terminated"], d["truncated"], GAMMA, d["next_values"]
+            ),
             *with_discount(lambda d, disc: rlax_discounted(d["rewards"], disc, d["next_values"])),
         ),
         f"n_step_returns (n={N_STEP})": (
-            lambda d: pgjax.n_step_returns(d["rewards"], d["next_values"], d["terminated"],
-                                           d["truncated"], GAMMA, N_STEP),
+            lambda d: pgjax.n_step_returns(
+                d["rewards"], d["next_values"], d["terminated"], d["truncated"], GAMMA, N_STEP
+            ),
             *with_discount(lambda d, disc: rlax_n_step(d["rewards"], disc, d["next_values"])),
         ),
         "td_errors": (
-            lambda d: pgjax.td_errors(d["rewards"], d["values"], d["next_values"],
-                                      d["terminated"], GAMMA),
-            *with_discount(lambda d, disc: rlax_td(d["values"], d["rewards"], disc,
-                                                   d["next_values"])),
+            lambda d: pgjax.td_errors(
+                d["rewards"], d["values"], d["next_values"], d["terminated"], GAMMA
+            ),
+            *with_discount(
+                lambda d, disc: rlax_td(d["values"], d["rewards"], disc, d["next_values"])
+            ),
         ),
         "episode_returns": (
             lambda d: pgjax.episode_returns(d["rewards"], d["terminated"], d["truncated"], 1.0),
@@ -175,8 +189,12 @@ def print_table(rows):
     for r in rows:
         cells = [f"{r['pgjax_us']:.1f}"]
         if "ratio" in r:
-            cells += [f"{r['rlax_us']:.1f}", f"{r['ratio']:.2f}",
-                      f"{r['rlax_given_discount_us']:.1f}", f"{r['ratio_given_discount']:.2f}"]
+            cells += [
+                f"{r['rlax_us']:.1f}",
+                f"{r['ratio']:.2f}",
+                f"{r['rlax_given_discount_us']:.1f}",
+                f"{r['ratio_given_discount']:.2f}",
+            ]
         else:
             cells += ["—"] * 4
         shape = f"[{r['T']}, {r['B']}]"
@@ -199,8 +217,12 @@ def plot(rows, path):
     y = np.arange(len(compared))
     figure, axes = plt.subplots(figsize=(8, 0.28 * len(compared) + 1.5))
     axes.barh(y - 0.2, [r["ratio"] for r in compared], height=0.4, label="pgjax / rlax")
-    axes.barh(y + 0.2, [r["ratio_given_discount"] for r in compared], height=0.4,
-              label="pgjax / rlax given its discounts")
+    axes.barh(
+        y + 0.2,
+        [r["ratio_given_discount"] for r in compared],
+        height=0.4,
+        label="pgjax / rlax given its discounts",
+    )
     axes.axvline(1.0, color="black", lw=0.8)
     axes.set_yticks(y, labels, fontsize=7)
     axes.set_xscale("log")
@@ -214,20 +236,29 @@ def plot(rows, path):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer, shorter timing rounds")
-    parser.add_argument("--json", default="benchmarks/results/estimators.json",
-                        help="where to write the results (default: %(default)s)")
-    parser.add_argument("--plot", default="benchmarks/results/estimators.png",
-                        help="where to draw the ratios (default: %(default)s)")
+    parser.add_argument(
+        "--json",
+        default="benchmarks/results/estimators.json",
+        help="where to write the results (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--plot",
+        default="benchmarks/results/estimators.png",
+        help="where to draw the ratios (default: %(default)s)",
+    )
     args = parser.parse_args(argv)
     output.check_destinations(files=[args.json, args.plot], on_error=parser.error)
     rounds, seconds = (3, 0.02) if args.quick else (15, 0.1)
     info = machine()
-    print(f"pgjax estimators vs rlax — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
-          f"{info['device']}; median of {rounds} alternating rounds\n")
+    print(
+        f"pgjax estimators vs rlax — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
+        f"{info['device']}; median of {rounds} alternating rounds\n"
+    )
     rows = run(rounds, seconds)
     print_table(rows)
-    output.write_json(args.json, {"machine": info, "rounds": rounds, "quick": args.quick,
-                                  "results": rows})
+    output.write_json(
+        args.json, {"machine": info, "rounds": rounds, "quick": args.quick, "results": rows}
+    )
     plot(rows, args.plot)
     print(f"\nwrote {args.json} and {args.plot}")
 

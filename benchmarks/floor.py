@@ -48,6 +48,7 @@ ROUNDS = 7  # timings per product; the fastest is kept
 
 def time_loop(body, *args) -> float:
     """Seconds per iteration of a compiled LOOP-long scan of `body` on `args`."""
+
     def step(carry, _):
         out = body(*[a + carry for a in args])  # depends on the carry: not hoisted
         return jnp.sum(out) * 1e-9, None
@@ -87,12 +88,26 @@ def update_products(config: ppo.PPOConfig, obs_dim: int, num_actions: int) -> li
             for kind in kinds:
                 if kind == "input gradient" and layer == 0:
                     continue  # nothing upstream of the observations needs a gradient
-                products.append({"where": where, "layer": layer, "rows": rows, "inner": inner,
-                                 "cols": cols, "kind": kind, "count": count})
+                products.append(
+                    {
+                        "where": where,
+                        "layer": layer,
+                        "rows": rows,
+                        "inner": inner,
+                        "cols": cols,
+                        "kind": kind,
+                        "count": count,
+                    }
+                )
 
     for name, sizes in (("actor", actor), ("critic", critic)):
-        add(f"minibatch step, {name}", sizes, minibatch, minibatch_steps,
-            ("forward", "weight gradient", "input gradient"))
+        add(
+            f"minibatch step, {name}",
+            sizes,
+            minibatch,
+            minibatch_steps,
+            ("forward", "weight gradient", "input gradient"),
+        )
     add("rollout step, actor", actor, config.num_envs, config.num_steps, ("forward",))
     add("after rollout, actor", actor, config.batch_size, 1, ("forward",))
     add("after rollout, critic", critic, config.batch_size, 2, ("forward",))  # V(s), V(s')
@@ -101,8 +116,10 @@ def update_products(config: ppo.PPOConfig, obs_dim: int, num_actions: int) -> li
 
 def env_seconds_per_update(config, env, env_params, updates: int = 200) -> float:
     """The environment alone: one update's ``num_envs × num_steps`` steps, random actions."""
-    run = jax.jit(_speed.random_action_ceiling(env, env_params, config.num_envs,
-                                               config.num_steps), static_argnums=1)
+    run = jax.jit(
+        _speed.random_action_ceiling(env, env_params, config.num_envs, config.num_steps),
+        static_argnums=1,
+    )
     compiled = run.lower(jax.random.key(0), updates).compile()
     best = float("inf")
     for _ in range(ROUNDS):
@@ -126,6 +143,7 @@ def measured_update_seconds(config, env, env_params, updates: int = 100) -> floa
 
 def seconds_per_repeat(body, carry, repeats: int = 200) -> float:
     """Seconds per call of ``body(carry, key) -> carry`` in a compiled `repeats`-long scan."""
+
     def step(carry, key):
         return body(carry, key), None
 
@@ -156,15 +174,15 @@ def update_parts(config: ppo.PPOConfig, env, env_params) -> dict[str, float]:
     """
     model = networks.for_env(env, env_params, config)
     tx = config.optimiser(config.num_updates * config.update_epochs * config.num_minibatches)
-    sampler = rollout.continuing(env, env_params, model.apply, config.num_envs,
-                                 config.num_steps)
+    sampler = rollout.continuing(env, env_params, model.apply, config.num_envs, config.num_steps)
     obs_shape = env.observation_space(env_params).shape
     params = model.init(jax.random.key(0), jnp.zeros((1,) + obs_shape))
     env_state = sampler.reset(jax.random.key(1))
     _, batch, _ = jax.jit(sampler.collect)(params, env_state, jax.random.key(2))
     tr = batch.transitions
-    data = jax.tree.map(lambda x: x.reshape((config.batch_size,) + x.shape[2:]),
-                        ppo.minibatch_data(config, tr))
+    data = jax.tree.map(
+        lambda x: x.reshape((config.batch_size,) + x.shape[2:]), ppo.minibatch_data(config, tr)
+    )
     rows = config.batch_size // config.num_minibatches
     minibatch = jax.tree.map(lambda x: x[:rows], data)
     steps = config.update_epochs * config.num_minibatches
@@ -178,16 +196,29 @@ def update_parts(config: ppo.PPOConfig, env, env_params) -> dict[str, float]:
 
     def targets(total, key):
         noise = jax.random.uniform(key) * 1e-9  # a new input each repeat: not hoisted
-        return total + jnp.sum(pgjax.gae(tr.reward, tr.value + noise, tr.next_value,
-                                         tr.terminated, tr.truncated, config.gamma,
-                                         config.gae_lambda))
+        return total + jnp.sum(
+            pgjax.gae(
+                tr.reward,
+                tr.value + noise,
+                tr.next_value,
+                tr.terminated,
+                tr.truncated,
+                config.gamma,
+                config.gae_lambda,
+            )
+        )
 
     def shuffles(total, key):
         for epoch_key in jax.random.split(key, config.update_epochs):
             order = learner.permutation(epoch_key, config.batch_size)
-            total = total + _checksum(jax.tree.map(
-                lambda x, order=order: x[order].reshape((config.num_minibatches, -1)
-                                                        + x.shape[1:]), data))
+            total = total + _checksum(
+                jax.tree.map(
+                    lambda x, order=order: x[order].reshape(
+                        (config.num_minibatches, -1) + x.shape[1:]
+                    ),
+                    data,
+                )
+            )
         return total
 
     def loss_gradient(p, key):
@@ -226,55 +257,92 @@ def main(argv=None):
     env_ms = 1e3 * env_seconds_per_update(config, env, env_params)
     update_ms = 1e3 * measured_update_seconds(config, env, env_params)
     info = machine()
-    print(f"PPO update products, CartPole-v1, PPOConfig() — {info['cpu']}, {info['cores']} "
-          f"cores, jax {info['jax']}")
+    print(
+        f"PPO update products, CartPole-v1, PPOConfig() — {info['cpu']}, {info['cores']} "
+        f"cores, jax {info['jax']}"
+    )
     print(f"{'where':<26}{'layer':>6}{'product':>16}{'kind':>17}{'µs':>8}{'×':>5}{'ms':>8}")
     for p in products:
         shape = f"{p['rows']}×{p['inner']}×{p['cols']}"
-        print(f"{p['where']:<26}{p['layer']:>6}{shape:>16}{p['kind']:>17}{p['us']:>8.2f}"
-              f"{p['count']:>5}{p['us'] * p['count'] / 1e3:>8.3f}")
+        print(
+            f"{p['where']:<26}{p['layer']:>6}{shape:>16}{p['kind']:>17}{p['us']:>8.2f}"
+            f"{p['count']:>5}{p['us'] * p['count'] / 1e3:>8.3f}"
+        )
     steps = config.batch_size
-    print(f"\nproducts alone: {floor_ms:.2f} ms per update = at most "
-          f"{steps / floor_ms * 1e3:,.0f} env steps/s")
+    print(
+        f"\nproducts alone: {floor_ms:.2f} ms per update = at most "
+        f"{steps / floor_ms * 1e3:,.0f} env steps/s"
+    )
     print(f"the environment alone (random actions): {env_ms:.2f} ms per update")
-    print(f"products + environment: {floor_ms + env_ms:.2f} ms per update = at most "
-          f"{steps / (floor_ms + env_ms) * 1e3:,.0f} env steps/s")
-    print(f"pgjax, measured: {update_ms:.2f} ms per update = {steps / update_ms * 1e3:,.0f} "
-          f"env steps/s ({floor_ms / update_ms:.0%} of it is the products); "
-          f"{update_ms / (floor_ms + env_ms):.2f}× products + environment")
+    print(
+        f"products + environment: {floor_ms + env_ms:.2f} ms per update = at most "
+        f"{steps / (floor_ms + env_ms) * 1e3:,.0f} env steps/s"
+    )
+    print(
+        f"pgjax, measured: {update_ms:.2f} ms per update = {steps / update_ms * 1e3:,.0f} "
+        f"env steps/s ({floor_ms / update_ms:.0%} of it is the products); "
+        f"{update_ms / (floor_ms + env_ms):.2f}× products + environment"
+    )
     parts = update_parts(config, env, env_params)
     products_of = {
-        "rollout": sum(p["us"] * p["count"] for p in products
-                       if not p["where"].startswith("minibatch")) / 1e3,
-        "loss and gradient": sum(p["us"] * p["count"] for p in products
-                                 if p["where"].startswith("minibatch")) / 1e3,
+        "rollout": sum(
+            p["us"] * p["count"] for p in products if not p["where"].startswith("minibatch")
+        )
+        / 1e3,
+        "loss and gradient": sum(
+            p["us"] * p["count"] for p in products if p["where"].startswith("minibatch")
+        )
+        / 1e3,
     }
     print("\nwhere an update's time goes, each part timed alone (ms per update)")
     print(f"{'part':<22}{'measured':>10}{'products':>10}{'env':>8}{'the rest':>10}")
     breakdown = []
     for name, part_ms in parts.items():
-        row = {"part": name, "ms": part_ms, "products_ms": products_of.get(name, 0.0),
-               "env_ms": env_ms if name == "rollout" else 0.0}
+        row = {
+            "part": name,
+            "ms": part_ms,
+            "products_ms": products_of.get(name, 0.0),
+            "env_ms": env_ms if name == "rollout" else 0.0,
+        }
         row["rest_ms"] = part_ms - row["products_ms"] - row["env_ms"]
         breakdown.append(row)
     glue = update_ms - sum(parts.values())
-    breakdown.append({"part": "together, not apart", "ms": glue, "products_ms": 0.0,
-                      "env_ms": 0.0, "rest_ms": glue})
+    breakdown.append(
+        {
+            "part": "together, not apart",
+            "ms": glue,
+            "products_ms": 0.0,
+            "env_ms": 0.0,
+            "rest_ms": glue,
+        }
+    )
     for row in breakdown:
-        print(f"{row['part']:<22}{row['ms']:>10.3f}{row['products_ms']:>10.3f}"
-              f"{row['env_ms']:>8.3f}{row['rest_ms']:>10.3f}")
-    print(f"{'the update':<22}{update_ms:>10.3f}{floor_ms:>10.3f}{env_ms:>8.3f}"
-          f"{update_ms - floor_ms - env_ms:>10.3f}")
-    result = {"machine": info, "xla_flags": os.environ.get("XLA_FLAGS", ""),
-              "config": {"num_envs": config.num_envs, "num_steps": config.num_steps,
-                         "update_epochs": config.update_epochs,
-                         "num_minibatches": config.num_minibatches,
-                         "hidden": list(config.hidden)},
-              "products": products, "floor_ms_per_update": floor_ms,
-              "floor_steps_per_s": steps / floor_ms * 1e3,
-              "env_ms_per_update": env_ms, "pgjax_ms_per_update": update_ms,
-              "pgjax_over_products_and_env": update_ms / (floor_ms + env_ms),
-              "breakdown": breakdown}
+        print(
+            f"{row['part']:<22}{row['ms']:>10.3f}{row['products_ms']:>10.3f}"
+            f"{row['env_ms']:>8.3f}{row['rest_ms']:>10.3f}"
+        )
+    print(
+        f"{'the update':<22}{update_ms:>10.3f}{floor_ms:>10.3f}{env_ms:>8.3f}"
+        f"{update_ms - floor_ms - env_ms:>10.3f}"
+    )
+    result = {
+        "machine": info,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "config": {
+            "num_envs": config.num_envs,
+            "num_steps": config.num_steps,
+            "update_epochs": config.update_epochs,
+            "num_minibatches": config.num_minibatches,
+            "hidden": list(config.hidden),
+        },
+        "products": products,
+        "floor_ms_per_update": floor_ms,
+        "floor_steps_per_s": steps / floor_ms * 1e3,
+        "env_ms_per_update": env_ms,
+        "pgjax_ms_per_update": update_ms,
+        "pgjax_over_products_and_env": update_ms / (floor_ms + env_ms),
+        "breakdown": breakdown,
+    }
     output.write_json(args.json, result)
     print(f"wrote {args.json}")
 

@@ -43,7 +43,7 @@ from estimators import machine  # benchmarks/ is on sys.path when run as a scrip
 import pgjax
 
 if __name__ == "__main__":  # as a script: one XLA:CPU device per core, before gymnax
-    pgjax.use_cpu_cores()     # starts JAX's backend (imported, e.g. by throughput.py: as is)
+    pgjax.use_cpu_cores()  # starts JAX's backend (imported, e.g. by throughput.py: as is)
 
 from pgjax import output
 from pgjax.algos import (
@@ -82,36 +82,82 @@ TASKS = {
     "ppo-acrobot": Task(ppo, ppo.PPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
     "ppo-pendulum": Task(
         ppo,
-        ppo.PPOConfig(total_timesteps=1_000_000, num_envs=16, num_steps=128, update_epochs=10,
-                      num_minibatches=16, learning_rate=1e-3, gamma=0.95, ent_coef=0.0),
-        "Pendulum-v1", -300.0, 16,
+        ppo.PPOConfig(
+            total_timesteps=1_000_000,
+            num_envs=16,
+            num_steps=128,
+            update_epochs=10,
+            num_minibatches=16,
+            learning_rate=1e-3,
+            gamma=0.95,
+            ent_coef=0.0,
+        ),
+        "Pendulum-v1",
+        -300.0,
+        16,
     ),
     "a2c-cartpole": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 16),
     "a3c-cartpole": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 16),
-    "a3c-stale8-cartpole": Task(a3c, a3c.A3CConfig(total_timesteps=500_000, staleness=8),
-                                "CartPole-v1", 475.0, 16),
-    "trpo-cartpole": Task(trpo, trpo.TRPOConfig(total_timesteps=300_000), "CartPole-v1", 475.0,
-                          13),
+    "a3c-stale8-cartpole": Task(
+        a3c, a3c.A3CConfig(total_timesteps=500_000, staleness=8), "CartPole-v1", 475.0, 16
+    ),
+    "trpo-cartpole": Task(trpo, trpo.TRPOConfig(total_timesteps=300_000), "CartPole-v1", 475.0, 13),
     "trpo-pendulum": Task(
         trpo,
-        trpo.TRPOConfig(total_timesteps=1_000_000, num_steps=512, gamma=0.95, gae_lambda=0.95,
-                        max_kl=0.02),
-        "Pendulum-v1", -300.0, 16,
+        trpo.TRPOConfig(
+            total_timesteps=1_000_000, num_steps=512, gamma=0.95, gae_lambda=0.95, max_kl=0.02
+        ),
+        "Pendulum-v1",
+        -300.0,
+        16,
     ),
     "reinforce-lsq-cartpole": Task(
-        reinforce, reinforce.ReinforceConfig(total_timesteps=300_000, baseline="least_squares"),
-        "CartPole-v1", 475.0, 16),
-    "reinforce-v-cartpole": Task(reinforce, reinforce.ReinforceConfig(total_timesteps=500_000),
-                                 "CartPole-v1", 475.0, 10),
-    "qac-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        actor_weight="q", network="linear", total_timesteps=1_000_000), "CartPole-v1", 40.0, 16),
-    "td-ac-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        total_timesteps=1_000_000), "CartPole-v1", 475.0, 16),
-    "td-ac-kstep-linear-cartpole": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        network="linear", value_critic="linear", critic_target="n_step", n=16, num_steps=32,
-        total_timesteps=3_000_000), "CartPole-v1", 200.0, 16),
-    "offpolicy-ac-cartpole": Task(offpolicy_ac, offpolicy_ac.OffPolicyACConfig(
-        total_timesteps=200_000), "CartPole-v1", 475.0, 10),
+        reinforce,
+        reinforce.ReinforceConfig(total_timesteps=300_000, baseline="least_squares"),
+        "CartPole-v1",
+        475.0,
+        16,
+    ),
+    "reinforce-v-cartpole": Task(
+        reinforce, reinforce.ReinforceConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 10
+    ),
+    "qac-cartpole": Task(
+        actor_critic,
+        actor_critic.ActorCriticVariantConfig(
+            actor_weight="q", network="linear", total_timesteps=1_000_000
+        ),
+        "CartPole-v1",
+        40.0,
+        16,
+    ),
+    "td-ac-cartpole": Task(
+        actor_critic,
+        actor_critic.ActorCriticVariantConfig(total_timesteps=1_000_000),
+        "CartPole-v1",
+        475.0,
+        16,
+    ),
+    "td-ac-kstep-linear-cartpole": Task(
+        actor_critic,
+        actor_critic.ActorCriticVariantConfig(
+            network="linear",
+            value_critic="linear",
+            critic_target="n_step",
+            n=16,
+            num_steps=32,
+            total_timesteps=3_000_000,
+        ),
+        "CartPole-v1",
+        200.0,
+        16,
+    ),
+    "offpolicy-ac-cartpole": Task(
+        offpolicy_ac,
+        offpolicy_ac.OffPolicyACConfig(total_timesteps=200_000),
+        "CartPole-v1",
+        475.0,
+        10,
+    ),
     # derivative-free, linear policy; env steps count every simulated step of the population
     "es-cartpole": Task(es, es.ESConfig(), "CartPole-v1", 475.0, 16),
     "cem-cartpole": Task(cem, cem.CEMConfig(), "CartPole-v1", 475.0, 16),
@@ -119,30 +165,74 @@ TASKS = {
     # each loop's CartPole configuration, unchanged
     "a2c-acrobot": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
     "a3c-acrobot": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
-    "trpo-acrobot": Task(trpo, trpo.TRPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0,
-                         16),
-    "reinforce-v-acrobot": Task(reinforce, reinforce.ReinforceConfig(total_timesteps=500_000),
-                                "Acrobot-v1", -100.0, 4),
-    "td-ac-acrobot": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        total_timesteps=1_000_000), "Acrobot-v1", -100.0, 16),
-    "offpolicy-ac-acrobot": Task(offpolicy_ac, offpolicy_ac.OffPolicyACConfig(
-        total_timesteps=200_000), "Acrobot-v1", -100.0, 16),
+    "trpo-acrobot": Task(trpo, trpo.TRPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
+    "reinforce-v-acrobot": Task(
+        reinforce, reinforce.ReinforceConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 4
+    ),
+    "td-ac-acrobot": Task(
+        actor_critic,
+        actor_critic.ActorCriticVariantConfig(total_timesteps=1_000_000),
+        "Acrobot-v1",
+        -100.0,
+        16,
+    ),
+    "offpolicy-ac-acrobot": Task(
+        offpolicy_ac,
+        offpolicy_ac.OffPolicyACConfig(total_timesteps=200_000),
+        "Acrobot-v1",
+        -100.0,
+        16,
+    ),
     "es-acrobot": Task(es, es.ESConfig(), "Acrobot-v1", -100.0, 16),
     "cem-acrobot": Task(cem, cem.CEMConfig(), "Acrobot-v1", -100.0, 16),
     # Pendulum-v1 (random play ≈ −1200): the continuous-action loops, γ = 0.95 as for PPO
     # and TRPO above, one configuration each, not tuned. The bar stays PPO's −300; most of
     # these solve too few calibration seeds for 8 judged ones to test (need 0): those rows
     # record, they do not claim a solve
-    "a2c-pendulum": Task(a2c, a2c.A2CConfig(
-        total_timesteps=1_000_000, num_envs=16, num_steps=16, gamma=0.95, gae_lambda=0.95,
-        learning_rate=1e-3, normalize_advantages=True), "Pendulum-v1", -300.0, 0),
-    "a3c-pendulum": Task(a3c, a3c.A3CConfig(
-        total_timesteps=1_000_000, num_envs=4, num_steps=16, gamma=0.95, gae_lambda=0.95,
-        learning_rate=1e-3, normalize_advantages=True), "Pendulum-v1", -300.0, 1),
-    "reinforce-v-pendulum": Task(reinforce, reinforce.ReinforceConfig(
-        total_timesteps=1_000_000, gamma=0.95), "Pendulum-v1", -300.0, 0),
-    "td-ac-pendulum": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        total_timesteps=1_000_000, gamma=0.95), "Pendulum-v1", -300.0, 0),
+    "a2c-pendulum": Task(
+        a2c,
+        a2c.A2CConfig(
+            total_timesteps=1_000_000,
+            num_envs=16,
+            num_steps=16,
+            gamma=0.95,
+            gae_lambda=0.95,
+            learning_rate=1e-3,
+            normalize_advantages=True,
+        ),
+        "Pendulum-v1",
+        -300.0,
+        0,
+    ),
+    "a3c-pendulum": Task(
+        a3c,
+        a3c.A3CConfig(
+            total_timesteps=1_000_000,
+            num_envs=4,
+            num_steps=16,
+            gamma=0.95,
+            gae_lambda=0.95,
+            learning_rate=1e-3,
+            normalize_advantages=True,
+        ),
+        "Pendulum-v1",
+        -300.0,
+        1,
+    ),
+    "reinforce-v-pendulum": Task(
+        reinforce,
+        reinforce.ReinforceConfig(total_timesteps=1_000_000, gamma=0.95),
+        "Pendulum-v1",
+        -300.0,
+        0,
+    ),
+    "td-ac-pendulum": Task(
+        actor_critic,
+        actor_critic.ActorCriticVariantConfig(total_timesteps=1_000_000, gamma=0.95),
+        "Pendulum-v1",
+        -300.0,
+        0,
+    ),
     "es-mlp-pendulum": Task(es, es.ESConfig(network="mlp"), "Pendulum-v1", -300.0, 8),
     "cem-mlp-pendulum": Task(cem, cem.CEMConfig(network="mlp"), "Pendulum-v1", -300.0, 0),
     # the first-order loops at their defaults (their docstrings: greedy returns about −140
@@ -156,15 +246,36 @@ TASKS = {
     # calibration seed solved it. TRPO (16 × 128, 1M: 6.2 ± 0.4, 0/4) and off-policy AC
     # (defaults, 300k: 6.2 ± 0.2, 0/4) took ~400 s and ~630 s for 4 seeds, so they are
     # not tasks; see benchmarks/README.md
-    "ppo-breakout": Task(ppo, ppo.PPOConfig(
-        total_timesteps=1_000_000, num_envs=64, num_steps=128, num_minibatches=8,
-        learning_rate=5e-3, activation="relu"), "Breakout-MinAtar", 15.0, 15),
-    "a2c-breakout": Task(a2c, a2c.A2CConfig(
-        total_timesteps=5_000_000, num_envs=64, ent_coef=0.01, activation="relu"),
-        "Breakout-MinAtar", 15.0, 0),
-    "td-ac-breakout": Task(actor_critic, actor_critic.ActorCriticVariantConfig(
-        total_timesteps=2_000_000, num_envs=64, activation="relu"), "Breakout-MinAtar", 15.0,
-        0),
+    "ppo-breakout": Task(
+        ppo,
+        ppo.PPOConfig(
+            total_timesteps=1_000_000,
+            num_envs=64,
+            num_steps=128,
+            num_minibatches=8,
+            learning_rate=5e-3,
+            activation="relu",
+        ),
+        "Breakout-MinAtar",
+        15.0,
+        15,
+    ),
+    "a2c-breakout": Task(
+        a2c,
+        a2c.A2CConfig(total_timesteps=5_000_000, num_envs=64, ent_coef=0.01, activation="relu"),
+        "Breakout-MinAtar",
+        15.0,
+        0,
+    ),
+    "td-ac-breakout": Task(
+        actor_critic,
+        actor_critic.ActorCriticVariantConfig(
+            total_timesteps=2_000_000, num_envs=64, activation="relu"
+        ),
+        "Breakout-MinAtar",
+        15.0,
+        0,
+    ),
     "es-breakout": Task(es, es.ESConfig(), "Breakout-MinAtar", 15.0, 0),
     "cem-breakout": Task(cem, cem.CEMConfig(), "Breakout-MinAtar", 15.0, 0),
 }
@@ -210,8 +321,13 @@ def summarize(metrics, steps_per_update: int, threshold: float, window_steps: in
     tail = max(1, updates // 10)
     final = _weighted_mean(returns[:, -tail:], counts[:, -tail:])
     running = np.stack(
-        [_weighted_mean(returns[:, max(0, u - window + 1): u + 1],
-                        counts[:, max(0, u - window + 1): u + 1]) for u in range(updates)],
+        [
+            _weighted_mean(
+                returns[:, max(0, u - window + 1) : u + 1],
+                counts[:, max(0, u - window + 1) : u + 1],
+            )
+            for u in range(updates)
+        ],
         axis=1,
     )
     reached = np.nan_to_num(running, nan=-np.inf) >= threshold
@@ -249,7 +365,9 @@ def run_task(name: str, task: Task, seeds: int, key, judge: bool = True):
         "steps_to_threshold": steps_to,
         "compile_s": compile_s,
         "wall_s": wall_s,
-        "env_steps_per_s": seeds * trainer.num_updates * trainer.steps_per_update
+        "env_steps_per_s": seeds
+        * trainer.num_updates
+        * trainer.steps_per_update
         / (wall_s - compile_s),
         "curve_steps": ((np.arange(running.shape[1]) + 1) * trainer.steps_per_update).tolist(),
         "curve": running.tolist(),
@@ -257,8 +375,10 @@ def run_task(name: str, task: Task, seeds: int, key, judge: bool = True):
 
 
 def table_header() -> str:
-    header = (f"{'task':<29}{'env':<13}{'solved':>7}{'need':>10}{'final return (mean ± sd)':>27}"
-              f"{'median steps to thr.':>22}{'compile s':>11}{'wall s':>9}")
+    header = (
+        f"{'task':<29}{'env':<13}{'solved':>7}{'need':>10}{'final return (mean ± sd)':>27}"
+        f"{'median steps to thr.':>22}{'compile s':>11}{'wall s':>9}"
+    )
     return header + "\n" + "-" * len(header)
 
 
@@ -266,11 +386,14 @@ def table_row(r) -> str:
     final = np.asarray(r["final_return"])
     steps = [s for s in r["steps_to_threshold"] if s is not None]
     median = f"{int(np.median(steps)):,}" if steps else "never"
-    judged = "" if r["needed"] is None else (
-        f"{r['needed']:>3} {'ok' if r['passed'] else 'FAIL':<4}")
-    return (f"{r['task']:<29}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{judged:>10}"
-            f"{np.nanmean(final):>18.1f} ± {np.nanstd(final):<6.1f}{median:>22}"
-            f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}")
+    judged = (
+        "" if r["needed"] is None else (f"{r['needed']:>3} {'ok' if r['passed'] else 'FAIL':<4}")
+    )
+    return (
+        f"{r['task']:<29}{r['env']:<13}{r['solved']:>4}/{r['seeds']:<2}{judged:>10}"
+        f"{np.nanmean(final):>18.1f} ± {np.nanstd(final):<6.1f}{median:>22}"
+        f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}"
+    )
 
 
 def plot(rows, path):
@@ -281,9 +404,10 @@ def plot(rows, path):
 
     columns = min(4, len(rows))
     grid_rows = -(-len(rows) // columns)
-    fig, axes = plt.subplots(grid_rows, columns, figsize=(4.5 * columns, 3.4 * grid_rows),
-                             squeeze=False)
-    for ax in axes.flat[len(rows):]:
+    fig, axes = plt.subplots(
+        grid_rows, columns, figsize=(4.5 * columns, 3.4 * grid_rows), squeeze=False
+    )
+    for ax in axes.flat[len(rows) :]:
         ax.set_visible(False)
     for ax, r in zip(axes.flat, rows, strict=False):  # spare panels hidden above
         steps = np.asarray(r["curve_steps"])
@@ -291,8 +415,13 @@ def plot(rows, path):
         for curve in curves:
             ax.plot(steps, curve, color="tab:blue", alpha=0.35, lw=1)
         every_seed = np.isfinite(curves).all(axis=0)
-        ax.plot(steps[every_seed], curves[:, every_seed].mean(axis=0), color="tab:blue", lw=2,
-                label="mean of seeds")
+        ax.plot(
+            steps[every_seed],
+            curves[:, every_seed].mean(axis=0),
+            color="tab:blue",
+            lw=2,
+            label="mean of seeds",
+        )
         ax.axhline(r["threshold"], color="tab:red", ls="--", lw=1, label="threshold")
         ax.set_title(f"{r['task']} ({r['solved']}/{r['seeds']} solved)", fontsize=10)
         ax.set_xlabel("env steps")
@@ -306,21 +435,27 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--seeds", type=int, default=8)
-    parser.add_argument("--out", default="benchmarks/results",
-                        help="folder for learning.json and learning.png (default: %(default)s)")
+    parser.add_argument(
+        "--out",
+        default="benchmarks/results",
+        help="folder for learning.json and learning.png (default: %(default)s)",
+    )
     args = parser.parse_args(argv)
     output.check_destinations(folders=[args.out], on_error=parser.error)
     info = machine()
-    print(f"pgjax learning results — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
-          f"{args.seeds} seeds per task\n")
+    print(
+        f"pgjax learning results — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
+        f"{args.seeds} seeds per task\n"
+    )
     print(table_header(), flush=True)
     json_path = os.path.join(args.out, "learning.json")
     rows = []
     for name in args.tasks:  # each row printed and saved as it ends: a long run loses nothing
         rows.append(run_task(name, TASKS[name], args.seeds, jax.random.key(0)))
         print(table_row(rows[-1]), flush=True)
-        output.write_json(json_path, {"machine": info, "complete": len(rows) == len(args.tasks),
-                                      "results": rows})
+        output.write_json(
+            json_path, {"machine": info, "complete": len(rows) == len(args.tasks), "results": rows}
+        )
     plot(rows, os.path.join(args.out, "learning.png"))
     print(f"\nwrote {args.out}/learning.json and learning.png")
 

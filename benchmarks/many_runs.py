@@ -45,9 +45,18 @@ REJAX_PYTHON = "/tmp/rejax_venv/bin/python"
 
 
 def _env(cache: str, **extra) -> dict:
-    env = {name: value for name, value in os.environ.items()
-           if name not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES", "NPROC",
-                           "JAX_COMPILATION_CACHE_DIR", "PGJAX_NO_COMPILE_CACHE")}
+    env = {
+        name: value
+        for name, value in os.environ.items()
+        if name
+        not in (
+            "XLA_FLAGS",
+            "JAX_NUM_CPU_DEVICES",
+            "NPROC",
+            "JAX_COMPILATION_CACHE_DIR",
+            "PGJAX_NO_COMPILE_CACHE",
+        )
+    }
     return {**env, "XDG_CACHE_HOME": cache, **extra}
 
 
@@ -56,10 +65,23 @@ def pgjax_train(args: list[str], cache: str, prefix: tuple[str, ...] = ()) -> di
     and the summary of its metrics.json."""
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        done = subprocess.run([*prefix, sys.executable, "-m", "pgjax", "train", "ppo",
-                               "CartPole-v1",
-                               *args, "--out", out], env=_env(cache),
-                              capture_output=True, text=True)
+        done = subprocess.run(
+            [
+                *prefix,
+                sys.executable,
+                "-m",
+                "pgjax",
+                "train",
+                "ppo",
+                "CartPole-v1",
+                *args,
+                "--out",
+                out,
+            ],
+            env=_env(cache),
+            capture_output=True,
+            text=True,
+        )
         wall = time.perf_counter() - start
         if done.returncode:
             raise RuntimeError(f"pgjax train {' '.join(args)} failed:\n{done.stderr[-3000:]}")
@@ -72,8 +94,13 @@ def pgjax_train(args: list[str], cache: str, prefix: tuple[str, ...] = ()) -> di
     else:
         finals = [row["final_return"] for row in contents["summary"]]
         mesh = contents["mesh"]
-    return {"args": args, "wall_s": wall, "final_returns": finals, "mesh": mesh,
-            "solved": int(np.sum(np.nan_to_num(finals) >= SOLVED))}
+    return {
+        "args": args,
+        "wall_s": wall,
+        "final_returns": finals,
+        "mesh": mesh,
+        "solved": int(np.sum(np.nan_to_num(finals) >= SOLVED)),
+    }
 
 
 def cold(args: list[str], prefix: tuple[str, ...] = ()) -> dict:
@@ -90,11 +117,13 @@ def core_scaling(budget: list[str]) -> dict:
     while count <= min(len(cores), 8):
         pinned = ",".join(str(core) for core in cores[:count])
         rows[f"{count} core(s), taskset -c {pinned}"] = cold(
-            [*budget, "--seeds", "8"], prefix=("taskset", "-c", pinned))
+            [*budget, "--seeds", "8"], prefix=("taskset", "-c", pinned)
+        )
         count *= 2
     while count <= 8:
         rows[f"{count} emulated devices on {len(cores)} cores"] = cold(
-            [*budget, "--seeds", "8", "--devices", str(count)])
+            [*budget, "--seeds", "8", "--devices", str(count)]
+        )
         count *= 2
     return rows
 
@@ -111,16 +140,31 @@ def rejax_seeds(steps: int, seeds: int) -> dict | None:
     with tempfile.TemporaryDirectory() as cache:
         env = _env(cache, XLA_FLAGS="--xla_cpu_enable_concurrency_optimized_scheduler=false")
         start = time.perf_counter()
-        done = subprocess.run([REJAX_PYTHON, os.path.join(HERE, "_rejax_ppo.py"), "--settings",
-                               json.dumps(settings), "--seeds", str(seeds)], env=env,
-                              capture_output=True, text=True)
+        done = subprocess.run(
+            [
+                REJAX_PYTHON,
+                os.path.join(HERE, "_rejax_ppo.py"),
+                "--settings",
+                json.dumps(settings),
+                "--seeds",
+                str(seeds),
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
         wall = time.perf_counter() - start
     if done.returncode:
         raise RuntimeError(f"rejax worker failed:\n{done.stderr[-3000:]}")
     record = json.loads(done.stdout.strip().splitlines()[-1])
     finals = record["final_returns"]
-    return {"wall_s": wall, "compile_s": record["compile_s"], "run_s": record["run_s"],
-            "final_returns": finals, "solved": int(np.sum(np.asarray(finals) >= SOLVED))}
+    return {
+        "wall_s": wall,
+        "compile_s": record["compile_s"],
+        "run_s": record["run_s"],
+        "final_returns": finals,
+        "solved": int(np.sum(np.asarray(finals) >= SOLVED)),
+    }
 
 
 def median_run(runs: list[dict]) -> dict:
@@ -132,8 +176,12 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="50k steps per seed")
     parser.add_argument("--steps", type=int, default=None, help="steps per seed")
-    parser.add_argument("--pairs", type=int, default=3,
-                        help="alternating pgjax-default / rejax pairs of 8 seeds (medians)")
+    parser.add_argument(
+        "--pairs",
+        type=int,
+        default=3,
+        help="alternating pgjax-default / rejax pairs of 8 seeds (medians)",
+    )
     parser.add_argument("--json", default="benchmarks/results/many_runs.json")
     args = parser.parse_args(argv)
     steps = args.steps or (50_000 if args.quick else 500_000)
@@ -143,21 +191,25 @@ def main(argv=None) -> None:
 
     result = {"steps_per_seed": steps, "date": time.strftime("%Y-%m-%d"), "machine": machine()}
     # pgjax's default and rejax alternate, `--pairs` times, so drift hits both; medians
-    pairs = [(cold([*budget, "--seeds", "8"]), rejax_seeds(steps, 8))
-             for _ in range(args.pairs)]
+    pairs = [(cold([*budget, "--seeds", "8"]), rejax_seeds(steps, 8)) for _ in range(args.pairs)]
     result["seeds8_default"] = median_run([pgjax_run for pgjax_run, _ in pairs])
-    result["rejax_seeds8"] = (median_run([rejax_run for _, rejax_run in pairs])
-                              if pairs[0][1] else None)
+    result["rejax_seeds8"] = (
+        median_run([rejax_run for _, rejax_run in pairs]) if pairs[0][1] else None
+    )
     result["pairs_wall_s"] = [[a["wall_s"], b and b["wall_s"]] for a, b in pairs]
     result["seeds8_one_device"] = cold([*budget, "--seeds", "8", "--devices", "1"])
     with tempfile.TemporaryDirectory() as cache:
-        runs = [pgjax_train([*budget, "--seeds", "1", "--seed", str(seed)], cache)
-                for seed in range(8)]
-    result["sequential8"] = {"wall_s": sum(run["wall_s"] for run in runs),
-                             "walls_s": [run["wall_s"] for run in runs],
-                             "solved": sum(run["solved"] for run in runs)}
-    result["sweep_3x4"] = cold([*budget, "--seeds", "4", "--sweep",
-                                "learning_rate=2.5e-4,1e-3,1e-4"])
+        runs = [
+            pgjax_train([*budget, "--seeds", "1", "--seed", str(seed)], cache) for seed in range(8)
+        ]
+    result["sequential8"] = {
+        "wall_s": sum(run["wall_s"] for run in runs),
+        "walls_s": [run["wall_s"] for run in runs],
+        "solved": sum(run["solved"] for run in runs),
+    }
+    result["sweep_3x4"] = cold(
+        [*budget, "--seeds", "4", "--sweep", "learning_rate=2.5e-4,1e-3,1e-4"]
+    )
     result["seeds12"] = cold([*budget, "--seeds", "12"])
     with tempfile.TemporaryDirectory() as cache:
         one_update = ["--steps", "512", "--seeds", "1"]
@@ -170,16 +222,26 @@ def main(argv=None) -> None:
         "one_device / default (8 seeds)": result["seeds8_one_device"]["wall_s"] / default,
         "8 sequential / default 8 seeds": result["sequential8"]["wall_s"] / default,
         "sweep 3x4 / 12 seeds": result["sweep_3x4"]["wall_s"] / result["seeds12"]["wall_s"],
-        "cold / warm one-update run": (result["compile_cold"]["wall_s"]
-                                       / result["compile_warm"]["wall_s"]),
+        "cold / warm one-update run": (
+            result["compile_cold"]["wall_s"] / result["compile_warm"]["wall_s"]
+        ),
     }
     if result["rejax_seeds8"]:
         result["ratios"]["rejax / pgjax default (8 seeds)"] = (
-            result["rejax_seeds8"]["wall_s"] / default)
+            result["rejax_seeds8"]["wall_s"] / default
+        )
 
     print(f"{'command':<44} {'wall s':>8} {'solved':>7}")
-    for name in ("seeds8_default", "seeds8_one_device", "sequential8", "sweep_3x4", "seeds12",
-                 "compile_cold", "compile_warm", "rejax_seeds8"):
+    for name in (
+        "seeds8_default",
+        "seeds8_one_device",
+        "sequential8",
+        "sweep_3x4",
+        "seeds12",
+        "compile_cold",
+        "compile_warm",
+        "rejax_seeds8",
+    ):
         row = result[name]
         if row is None:
             print(f"{name:<44} {'(no rejax venv)':>16}")

@@ -68,8 +68,13 @@ from pgjax.estimators import pathwise
 
 LQG_GAIN = ((-1.0, -1.5),)  # K [1, 2]: ρ(√γ (A + BK)) < 1 for the double integrator
 LQG_STD = (0.5,)
-LQG_ESTIMATORS = ("pathwise", "score_function", "score_function_baseline", "mixture_0.5",
-                  "mixture_alpha_star")
+LQG_ESTIMATORS = (
+    "pathwise",
+    "score_function",
+    "score_function_baseline",
+    "mixture_0.5",
+    "mixture_alpha_star",
+)
 
 
 def _lqg_policy(theta, x):
@@ -94,14 +99,21 @@ def make_lqg_sampler(env, env_params, theta, horizon: int, chunk: int):
     step = functools.partial(lqg_env.dynamics, env_params)
 
     def one(x0, eps, w, baseline):
-        g_pw, roll = pathwise.pathwise_gradient(_lqg_policy, step, theta, x0, eps, w,
-                                                discount=gamma)
-        g_sf, _ = pathwise.rollout_score_function_gradient(_lqg_policy, step, theta, x0, eps,
-                                                           w, discount=gamma)
-        g_b, _ = pathwise.rollout_score_function_gradient(_lqg_policy, step, theta, x0, eps, w,
-                                                          discount=gamma, baseline=baseline)
-        return (_flat_lqg(g_pw), _flat_lqg(g_sf), _flat_lqg(g_b),
-                _discounted_to_go(roll.rewards, gamma))
+        g_pw, roll = pathwise.pathwise_gradient(
+            _lqg_policy, step, theta, x0, eps, w, discount=gamma
+        )
+        g_sf, _ = pathwise.rollout_score_function_gradient(
+            _lqg_policy, step, theta, x0, eps, w, discount=gamma
+        )
+        g_b, _ = pathwise.rollout_score_function_gradient(
+            _lqg_policy, step, theta, x0, eps, w, discount=gamma, baseline=baseline
+        )
+        return (
+            _flat_lqg(g_pw),
+            _flat_lqg(g_sf),
+            _flat_lqg(g_b),
+            _discounted_to_go(roll.rewards, gamma),
+        )
 
     @jax.jit
     def sample(key, baseline):
@@ -117,8 +129,9 @@ def make_lqg_sampler(env, env_params, theta, horizon: int, chunk: int):
 
 def _draw(sample, key, baseline, n: int, chunk: int):
     parts = [jax.device_get(sample(k, baseline)) for k in jax.random.split(key, n // chunk)]
-    return [np.concatenate([p[i] for p in parts]).astype(np.float64) for i in range(3)], \
-        np.mean([p[3] for p in parts], axis=0)
+    return [np.concatenate([p[i] for p in parts]).astype(np.float64) for i in range(3)], np.mean(
+        [p[3] for p in parts], axis=0
+    )
 
 
 def _mean_test(samples: np.ndarray, exact: np.ndarray) -> dict:
@@ -129,10 +142,16 @@ def _mean_test(samples: np.ndarray, exact: np.ndarray) -> dict:
     z = (mean - exact) / se
     d = mean - exact
     t2 = float(n * d @ np.linalg.solve(cov, d))
-    return {"mean": mean.tolist(), "exact": exact.tolist(), "se": se.tolist(),
-            "z": z.tolist(), "max_abs_z": float(np.max(np.abs(z))),
-            "passed": bool(np.max(np.abs(z)) < 3), "hotelling_t2": t2,
-            "chi2_p": float(stats.chi2.sf(t2, df=samples.shape[1]))}
+    return {
+        "mean": mean.tolist(),
+        "exact": exact.tolist(),
+        "se": se.tolist(),
+        "z": z.tolist(),
+        "max_abs_z": float(np.max(np.abs(z))),
+        "passed": bool(np.max(np.abs(z)) < 3),
+        "hotelling_t2": t2,
+        "chi2_p": float(stats.chi2.sf(t2, df=samples.shape[1])),
+    }
 
 
 def _covariance_test(samples: np.ndarray, exact_cov: np.ndarray) -> dict:
@@ -147,12 +166,17 @@ def _covariance_test(samples: np.ndarray, exact_cov: np.ndarray) -> dict:
     products = centred[:, p] * centred[:, q]
     entry, entry_se = products.mean() * n / (n - 1), products.std(ddof=1) / math.sqrt(n)
     exact_entry = float(exact_cov[p, q])
-    return {"trace": float(trace), "exact_trace": exact_trace,
-            "trace_rel_error": float(trace / exact_trace - 1),
-            "trace_rel_se": float(trace_se / exact_trace),
-            "entry": [int(p), int(q)], "entry_value": float(entry), "exact_entry": exact_entry,
-            "entry_rel_error": float(entry / exact_entry - 1),
-            "entry_rel_se": float(entry_se / abs(exact_entry))}
+    return {
+        "trace": float(trace),
+        "exact_trace": exact_trace,
+        "trace_rel_error": float(trace / exact_trace - 1),
+        "trace_rel_se": float(trace_se / exact_trace),
+        "entry": [int(p), int(q)],
+        "entry_value": float(entry),
+        "exact_entry": exact_entry,
+        "entry_rel_error": float(entry / exact_entry - 1),
+        "entry_rel_se": float(entry_se / abs(exact_entry)),
+    }
 
 
 def lqg_study(horizons, n: int, chunk: int, key) -> dict:
@@ -173,39 +197,55 @@ def lqg_study(horizons, n: int, chunk: int, key) -> dict:
         # α* from the first 32768 pilot samples: the figures in benchmarks/README.md were
         # measured so (inverse_variance_alpha overflowed int32 beyond 46341 samples then;
         # fixed since), and a rerun with the same keys reproduces them
-        alpha_star = float(pathwise.inverse_variance_alpha(pilot_pw[:32768], pilot_b[:32768],
-                                                           paired=True))
+        alpha_star = float(
+            pathwise.inverse_variance_alpha(pilot_pw[:32768], pilot_b[:32768], paired=True)
+        )
         (pw, sf, sfb), _ = _draw(sample, main_key, baseline, n, chunk)
         estimates = {
-            "pathwise": pw, "score_function": sf, "score_function_baseline": sfb,
+            "pathwise": pw,
+            "score_function": sf,
+            "score_function_baseline": sfb,
             "mixture_0.5": np.asarray(pathwise.alpha_mixture(pw, sfb, 0.5)),
             "mixture_alpha_star": np.asarray(pathwise.alpha_mixture(pw, sfb, alpha_star)),
         }
-        exact = np.asarray(pgjax.exact.lqg_gradient(problem, K, std, horizon=horizon).flat(),
-                           np.float64)
-        row = {"horizon": horizon, "n": n, "alpha_star": alpha_star,
-               "estimators": {name: _mean_test(x, exact) for name, x in estimates.items()}}
+        exact = np.asarray(
+            pgjax.exact.lqg_gradient(problem, K, std, horizon=horizon).flat(), np.float64
+        )
+        row = {
+            "horizon": horizon,
+            "n": n,
+            "alpha_star": alpha_star,
+            "estimators": {name: _mean_test(x, exact) for name, x in estimates.items()},
+        }
         for name, x in estimates.items():
             row["estimators"][name]["trace_cov"] = float(np.trace(np.cov(x, rowvar=False)))
         if horizon == 1:
             b0 = float(baseline[0])
             exact_moments = {
                 "pathwise": pgjax.exact.lqg_one_step_moments(problem, K, std, "pathwise"),
-                "score_function": pgjax.exact.lqg_one_step_moments(problem, K, std,
-                                                                   "score_function"),
+                "score_function": pgjax.exact.lqg_one_step_moments(
+                    problem, K, std, "score_function"
+                ),
                 "score_function_baseline": pgjax.exact.lqg_one_step_moments(
-                    problem, K, std, "score_function", baseline=b0),
+                    problem, K, std, "score_function", baseline=b0
+                ),
             }
             row["covariance"] = {
                 name: _covariance_test(estimates[name], np.asarray(m.covariance, np.float64))
-                for name, m in exact_moments.items()}
+                for name, m in exact_moments.items()
+            }
             for name, m in exact_moments.items():  # the closed-form mean, too
-                row["covariance"][name]["exact_mean_matches_gradient"] = bool(np.allclose(
-                    np.asarray(m.mean), exact, rtol=1e-4, atol=1e-5))
+                row["covariance"][name]["exact_mean_matches_gradient"] = bool(
+                    np.allclose(np.asarray(m.mean), exact, rtol=1e-4, atol=1e-5)
+                )
         row["seconds"] = time.perf_counter() - start
         rows.append(row)
-    return {"K": np.asarray(K).tolist(), "std": np.asarray(std).tolist(),
-            "discount": float(env_params.discount), "rows": rows}
+    return {
+        "K": np.asarray(K).tolist(),
+        "std": np.asarray(std).tolist(),
+        "discount": float(env_params.discount),
+        "rows": rows,
+    }
 
 
 def print_lqg(result: dict) -> None:
@@ -213,19 +253,22 @@ def print_lqg(result: dict) -> None:
     for row in result["rows"]:
         for name, r in row["estimators"].items():
             label = name if name != "mixture_alpha_star" else f"mixture α*={row['alpha_star']:.3f}"
-            print(f"{row['horizon']:>4} {label:<26}{r['max_abs_z']:>8.2f}"
-                  f"{r['hotelling_t2']:>9.2f} ({r['chi2_p']:.2f})"
-                  f"{r['trace_cov']:>12.4g}  {'ok' if r['passed'] else 'FAIL'}")
+            print(
+                f"{row['horizon']:>4} {label:<26}{r['max_abs_z']:>8.2f}"
+                f"{r['hotelling_t2']:>9.2f} ({r['chi2_p']:.2f})"
+                f"{r['trace_cov']:>12.4g}  {'ok' if r['passed'] else 'FAIL'}"
+            )
     for row in result["rows"]:
         if "covariance" not in row:
             continue
         print(f"\nH = 1, sample covariance (n = {row['n']:,}) against lqg_one_step_moments:")
-        print(f"{'estimator':<26}{'tr rel. err ± SE':>22}{'max entry':>10}"
-              f"{'rel. err ± SE':>22}")
+        print(f"{'estimator':<26}{'tr rel. err ± SE':>22}{'max entry':>10}{'rel. err ± SE':>22}")
         for name, c in row["covariance"].items():
-            print(f"{name:<26}{c['trace_rel_error']:>+12.4f} ± {c['trace_rel_se']:<7.4f}"
-                  f"{tuple(c['entry'])!s:>10}{c['entry_rel_error']:>+12.4f} ± "
-                  f"{c['entry_rel_se']:<7.4f}")
+            print(
+                f"{name:<26}{c['trace_rel_error']:>+12.4f} ± {c['trace_rel_se']:<7.4f}"
+                f"{tuple(c['entry'])!s:>10}{c['entry_rel_error']:>+12.4f} ± "
+                f"{c['entry_rel_se']:<7.4f}"
+            )
 
 
 # ----------------------------------------------------------------------- 2. Pendulum-v1
@@ -235,11 +278,11 @@ def _pendulum_policy(actor):
     def policy(params, state):
         head = actor.apply(params, state[1])
         return head.mean, jnp.exp(head.log_std)
+
     return policy
 
 
-def make_pendulum_sampler(env, env_params, actor, params, horizon: int, chunk: int,
-                          gamma: float):
+def make_pendulum_sampler(env, env_params, actor, params, horizon: int, chunk: int, gamma: float):
     """``sample(key, baseline [H], direction [P]) -> sums`` over a chunk of trajectories
     of the pathwise, score-function and score-function-with-baseline estimates."""
     policy = _pendulum_policy(actor)
@@ -257,20 +300,21 @@ def make_pendulum_sampler(env, env_params, actor, params, horizon: int, chunk: i
         noise = jax.random.normal(noise_key, (horizon, 1))
         keys = jax.random.split(env_key, horizon)
         p = unravel(flat)
-        g_pw, roll = pathwise.pathwise_gradient(policy, step, p, start, noise, keys,
-                                                discount=gamma)
-        g_sf, _ = pathwise.rollout_score_function_gradient(policy, step, p, start, noise, keys,
-                                                           discount=gamma)
-        g_b, _ = pathwise.rollout_score_function_gradient(policy, step, p, start, noise, keys,
-                                                          discount=gamma, baseline=baseline)
+        g_pw, roll = pathwise.pathwise_gradient(policy, step, p, start, noise, keys, discount=gamma)
+        g_sf, _ = pathwise.rollout_score_function_gradient(
+            policy, step, p, start, noise, keys, discount=gamma
+        )
+        g_b, _ = pathwise.rollout_score_function_gradient(
+            policy, step, p, start, noise, keys, discount=gamma, baseline=baseline
+        )
         flat_of = lambda g: ravel_pytree(g)[0]  # noqa: E731
-        return flat_of(g_pw), flat_of(g_sf), flat_of(g_b), _discounted_to_go(roll.rewards,
-                                                                               gamma)
+        return flat_of(g_pw), flat_of(g_sf), flat_of(g_b), _discounted_to_go(roll.rewards, gamma)
 
     @jax.jit
     def sample(key, baseline, directions):
         pw, sf, sfb, to_go = jax.vmap(one, in_axes=(0, None, None))(
-            jax.random.split(key, chunk), baseline, flat0)
+            jax.random.split(key, chunk), baseline, flat0
+        )
         d = pw - sfb
         sums = {}
         for name, x in (("pw", pw), ("sf", sf), ("sfb", sfb), ("d", d)):
@@ -306,9 +350,13 @@ def _projected_test(projections: np.ndarray) -> dict:
     t2 = float(n * mean @ np.linalg.solve(cov, mean))
     f = (n - k) / (k * (n - 1)) * t2
     z = mean / np.sqrt(np.diag(cov) / n)
-    return {"projected_bias_z": float(z[0]), "projected_z_random": z[1:].tolist(),
-            "projected_t2": t2, "projected_k": k,
-            "projected_p": float(stats.f.sf(f, k, n - k))}
+    return {
+        "projected_bias_z": float(z[0]),
+        "projected_z_random": z[1:].tolist(),
+        "projected_t2": t2,
+        "projected_k": k,
+        "projected_p": float(stats.f.sf(f, k, n - k)),
+    }
 
 
 def _moments(sums: dict, name: str, n: int):
@@ -317,57 +365,72 @@ def _moments(sums: dict, name: str, n: int):
     return mean, np.maximum(var, 0.0)
 
 
-def pendulum_study(label: str, actor, params, horizons, n: int, chunk: int, gamma: float,
-                   key) -> dict:
+def pendulum_study(
+    label: str, actor, params, horizons, n: int, chunk: int, gamma: float, key
+) -> dict:
     env0, env_params = pgjax.envs.make("Pendulum-v1")
     env = env0.with_transition_gradients()
     rows = []
     for horizon in horizons:
         start = time.perf_counter()
-        sample, size = make_pendulum_sampler(env, env_params, actor, params, horizon, chunk,
-                                             gamma)
+        sample, size = make_pendulum_sampler(env, env_params, actor, params, horizon, chunk, gamma)
         pilot_key, main_key = jax.random.split(jax.random.fold_in(key, horizon))
         pilot_n = max(chunk, n // 8)
-        pilot, _ = _accumulate(sample, pilot_key, jnp.zeros((horizon,)),
-                               jnp.zeros((PROJECTIONS, size)), pilot_n, chunk)
+        pilot, _ = _accumulate(
+            sample, pilot_key, jnp.zeros((horizon,)), jnp.zeros((PROJECTIONS, size)), pilot_n, chunk
+        )
         baseline = jnp.asarray(pilot["to_go"] / pilot_n, jnp.float32)
         random = np.asarray(jax.random.normal(jax.random.key(5), (PROJECTIONS - 1, size)))
         directions = np.concatenate([pilot["pw"][None], random])
         directions /= np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), 1e-30)
-        sums, projections = _accumulate(sample, main_key, baseline,
-                                        jnp.asarray(directions, jnp.float32), n, chunk)
+        sums, projections = _accumulate(
+            sample, main_key, baseline, jnp.asarray(directions, jnp.float32), n, chunk
+        )
         means, traces = {}, {}
         for name in ("pw", "sf", "sfb", "d"):
             mean, var = _moments(sums, name, n)
             means[name], traces[name] = mean, float(np.sum(var))
         cross = float(np.sum((sums["cross"] - n * means["pw"] * means["sfb"]) / (n - 1)))
         denominator = traces["pw"] + traces["sfb"] - 2 * cross
-        alpha_star = float(np.clip((traces["sfb"] - cross) / denominator, 0, 1)) \
-            if denominator > 0 else 0.5
-        mix_trace = (alpha_star**2 * traces["pw"] + (1 - alpha_star) ** 2 * traces["sfb"]
-                     + 2 * alpha_star * (1 - alpha_star) * cross)
+        alpha_star = (
+            float(np.clip((traces["sfb"] - cross) / denominator, 0, 1)) if denominator > 0 else 0.5
+        )
+        mix_trace = (
+            alpha_star**2 * traces["pw"]
+            + (1 - alpha_star) ** 2 * traces["sfb"]
+            + 2 * alpha_star * (1 - alpha_star) * cross
+        )
         _, var_d = _moments(sums, "d", n)
         se_d = np.sqrt(var_d / n)
         z = np.where(se_d > 0, means["d"] / np.where(se_d > 0, se_d, 1), 0.0)
         norm_sf = float(np.linalg.norm(means["sfb"]))
-        rows.append({
-            "horizon": horizon, "n": n, "pilot_n": pilot_n, "parameters": int(size),
-            "trace_pathwise": traces["pw"], "trace_score_function": traces["sf"],
-            "trace_score_function_baseline": traces["sfb"], "trace_difference": traces["d"],
-            "alpha_star": alpha_star, "trace_mixture_alpha_star": float(mix_trace),
-            "norm_pathwise_mean": float(np.linalg.norm(means["pw"])),
-            "norm_score_function_mean": norm_sf,
-            "norm_difference": float(np.linalg.norm(means["d"])),
-            "cosine_pw_sf": float(means["pw"] @ means["sfb"] / max(
-                np.linalg.norm(means["pw"]) * norm_sf, 1e-30)),
-            # E = 1 without bias, but the components are strongly correlated, so its
-            # spread without bias is up to that of χ²₁ (and the |z| > 3 fraction is not
-            # calibrated at 0.27 %): reported, not tested; the test is the projected one
-            "bias_ratio": float(np.sum(means["d"] ** 2) / (traces["d"] / n)),
-            "frac_abs_z_over_3": float(np.mean(np.abs(z) > 3)),
-            **_projected_test(projections),
-            "seconds": time.perf_counter() - start,
-        })
+        rows.append(
+            {
+                "horizon": horizon,
+                "n": n,
+                "pilot_n": pilot_n,
+                "parameters": int(size),
+                "trace_pathwise": traces["pw"],
+                "trace_score_function": traces["sf"],
+                "trace_score_function_baseline": traces["sfb"],
+                "trace_difference": traces["d"],
+                "alpha_star": alpha_star,
+                "trace_mixture_alpha_star": float(mix_trace),
+                "norm_pathwise_mean": float(np.linalg.norm(means["pw"])),
+                "norm_score_function_mean": norm_sf,
+                "norm_difference": float(np.linalg.norm(means["d"])),
+                "cosine_pw_sf": float(
+                    means["pw"] @ means["sfb"] / max(np.linalg.norm(means["pw"]) * norm_sf, 1e-30)
+                ),
+                # E = 1 without bias, but the components are strongly correlated, so its
+                # spread without bias is up to that of χ²₁ (and the |z| > 3 fraction is not
+                # calibrated at 0.27 %): reported, not tested; the test is the projected one
+                "bias_ratio": float(np.sum(means["d"] ** 2) / (traces["d"] / n)),
+                "frac_abs_z_over_3": float(np.mean(np.abs(z) > 3)),
+                **_projected_test(projections),
+                "seconds": time.perf_counter() - start,
+            }
+        )
     return {"policy": label, "gamma": gamma, "rows": rows, "crossing": _crossing(rows)}
 
 
@@ -381,27 +444,42 @@ def _crossing(rows) -> dict:
 
 
 def print_pendulum(result: dict) -> None:
-    print(f"policy: {result['policy']}, γ = {result['gamma']}, "
-          f"P = {result['rows'][0]['parameters']} parameters")
-    print(f"{'H':>4}{'n':>7}{'tr Σ_pw':>11}{'tr Σ_sf':>11}{'tr Σ_sf,b':>11}{'α*':>7}"
-          f"{'tr Σ_α*':>11}{'‖d̄‖²/(trΣ_d/n)':>17}{'z_pilot':>9}{'T²₁₆ p':>9}")
+    print(
+        f"policy: {result['policy']}, γ = {result['gamma']}, "
+        f"P = {result['rows'][0]['parameters']} parameters"
+    )
+    print(
+        f"{'H':>4}{'n':>7}{'tr Σ_pw':>11}{'tr Σ_sf':>11}{'tr Σ_sf,b':>11}{'α*':>7}"
+        f"{'tr Σ_α*':>11}{'‖d̄‖²/(trΣ_d/n)':>17}{'z_pilot':>9}{'T²₁₆ p':>9}"
+    )
     for r in result["rows"]:
-        print(f"{r['horizon']:>4}{r['n']:>7}{r['trace_pathwise']:>11.3g}"
-              f"{r['trace_score_function']:>11.3g}{r['trace_score_function_baseline']:>11.3g}"
-              f"{r['alpha_star']:>7.3f}{r['trace_mixture_alpha_star']:>11.3g}"
-              f"{r['bias_ratio']:>17.3f}{r['projected_bias_z']:>9.2f}"
-              f"{r['projected_p']:>9.3f}")
+        print(
+            f"{r['horizon']:>4}{r['n']:>7}{r['trace_pathwise']:>11.3g}"
+            f"{r['trace_score_function']:>11.3g}{r['trace_score_function_baseline']:>11.3g}"
+            f"{r['alpha_star']:>7.3f}{r['trace_mixture_alpha_star']:>11.3g}"
+            f"{r['bias_ratio']:>17.3f}{r['projected_bias_z']:>9.2f}"
+            f"{r['projected_p']:>9.3f}"
+        )
     c = result["crossing"]
-    print(f"pathwise trace first above the score function's at H = "
-          f"{c['trace_score_function']} (no baseline), {c['trace_score_function_baseline']} "
-          f"(pilot baseline); None: never in the horizons run")
+    print(
+        f"pathwise trace first above the score function's at H = "
+        f"{c['trace_score_function']} (no baseline), {c['trace_score_function_baseline']} "
+        f"(pilot baseline); None: never in the horizons run"
+    )
 
 
 # ------------------------------------------------------------------ 3. APG, DPG, PPO
 
-PPO_PENDULUM = ppo.PPOConfig(total_timesteps=1_000_000, num_envs=16, num_steps=128,
-                             update_epochs=10, num_minibatches=16, learning_rate=1e-3,
-                             gamma=0.95, ent_coef=0.0)  # benchmarks/learning.py ppo-pendulum
+PPO_PENDULUM = ppo.PPOConfig(
+    total_timesteps=1_000_000,
+    num_envs=16,
+    num_steps=128,
+    update_epochs=10,
+    num_minibatches=16,
+    learning_rate=1e-3,
+    gamma=0.95,
+    ent_coef=0.0,
+)  # benchmarks/learning.py ppo-pendulum
 DPG_ENVS_ABOVE = (200_000, 64)  # at budgets ≥ 200k, 64 envs: 16× fewer gradient steps/step
 
 
@@ -427,8 +505,7 @@ def greedy_returns(policy, params, episodes: int, key) -> np.ndarray:
     env, env_params = pgjax.envs.make("Pendulum-v1")
     flat = jax.vmap(lambda p: ravel_pytree(p)[0])(params)
     _, unravel = ravel_pytree(jax.tree.map(lambda x: x[0], params))
-    evaluate = population.make_evaluate(env, env_params, _Head(policy), unravel,
-                                        deterministic=True)
+    evaluate = population.make_evaluate(env, env_params, _Head(policy), unravel, deterministic=True)
     seeds = flat.shape[0]
     points = jnp.repeat(flat, episodes, axis=0)  # member i·E + e: seed i's episode e
     returns = jax.jit(evaluate)(jax.random.split(key, seeds * episodes), points).mean
@@ -454,38 +531,56 @@ def learning_study(budgets, seeds: int, episodes: int, key, apg_alone=()):
         returns = greedy_returns(trainer.policy, params, episodes, jax.random.key(7))
         per_seed = returns.mean(axis=1)
         curve = np.asarray(metrics["episode_return"], np.float64)  # [seeds, updates]
-        tail = curve[:, -max(1, curve.shape[1] // 10):]
-        rows.append({
-            "algo": name, "budget": budget, "seeds": seeds,
-            "same_budget_comparison": budget in budgets,
-            "env_steps": trainer.num_updates * trainer.steps_per_update,
-            "updates": trainer.num_updates, "steps_per_update": trainer.steps_per_update,
-            "config": dataclasses.asdict(cfg), "compile_s": compile_s, "wall_s": wall_s,
-            "eval_episodes": episodes, "greedy_return_per_seed": per_seed.tolist(),
-            "greedy_return_mean": float(per_seed.mean()),
-            "greedy_return_sd": float(per_seed.std(ddof=1)) if seeds > 1 else 0.0,
-            # the loop's own episode_return over its last 10 % of updates (APG's: of
-            # its H-step unrolls; DPG's and PPO's: completed episodes, NaN-free mean)
-            "train_episode_return_last10pct": output.nan_as_none(
-                float(np.nanmean(tail)) if np.isfinite(tail).any() else math.nan),
-        })
-        print(f"  {name} @ {budget:,}: {rows[-1]['greedy_return_mean']:.1f} ± "
-              f"{rows[-1]['greedy_return_sd']:.1f}, wall {wall_s:.1f} s "
-              f"(compile {compile_s:.1f} s)", flush=True)
+        tail = curve[:, -max(1, curve.shape[1] // 10) :]
+        rows.append(
+            {
+                "algo": name,
+                "budget": budget,
+                "seeds": seeds,
+                "same_budget_comparison": budget in budgets,
+                "env_steps": trainer.num_updates * trainer.steps_per_update,
+                "updates": trainer.num_updates,
+                "steps_per_update": trainer.steps_per_update,
+                "config": dataclasses.asdict(cfg),
+                "compile_s": compile_s,
+                "wall_s": wall_s,
+                "eval_episodes": episodes,
+                "greedy_return_per_seed": per_seed.tolist(),
+                "greedy_return_mean": float(per_seed.mean()),
+                "greedy_return_sd": float(per_seed.std(ddof=1)) if seeds > 1 else 0.0,
+                # the loop's own episode_return over its last 10 % of updates (APG's: of
+                # its H-step unrolls; DPG's and PPO's: completed episodes, NaN-free mean)
+                "train_episode_return_last10pct": output.nan_as_none(
+                    float(np.nanmean(tail)) if np.isfinite(tail).any() else math.nan
+                ),
+            }
+        )
+        print(
+            f"  {name} @ {budget:,}: {rows[-1]['greedy_return_mean']:.1f} ± "
+            f"{rows[-1]['greedy_return_sd']:.1f}, wall {wall_s:.1f} s "
+            f"(compile {compile_s:.1f} s)",
+            flush=True,
+        )
         if name == "apg":
             trained[budget] = (trainer.policy, jax.tree.map(lambda x: x[0], params))
     return rows, trained
 
 
 def print_learning(rows) -> None:
-    print(f"{'algo':<5}{'budget':>11}{'env steps':>11}{'updates':>9}"
-          f"{'greedy return (mean ± sd)':>28}{'compile s':>11}{'wall s':>9}{'× PPO wall':>11}")
+    print(
+        f"{'algo':<5}{'budget':>11}{'env steps':>11}{'updates':>9}"
+        f"{'greedy return (mean ± sd)':>28}{'compile s':>11}{'wall s':>9}{'× PPO wall':>11}"
+    )
     for r in rows:
-        ppo_wall = next((x["wall_s"] for x in rows if x["algo"] == "ppo"
-                         and x["budget"] == r["budget"]), math.nan)
-        print(f"{r['algo']:<5}{r['budget']:>11,}{r['env_steps']:>11,}{r['updates']:>9,}"
-              f"{r['greedy_return_mean']:>18.1f} ± {r['greedy_return_sd']:<7.1f}"
-              f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}{r['wall_s'] / ppo_wall:>11.2f}")
+        ppo_wall = next(
+            (x["wall_s"] for x in rows if x["algo"] == "ppo" and x["budget"] == r["budget"]),
+            math.nan,
+        )
+        print(
+            f"{r['algo']:<5}{r['budget']:>11,}{r['env_steps']:>11,}{r['updates']:>9,}"
+            f"{r['greedy_return_mean']:>18.1f} ± {r['greedy_return_sd']:<7.1f}"
+            f"{r['compile_s']:>11.1f}{r['wall_s']:>9.1f}{r['wall_s'] / ppo_wall:>11.2f}"
+        )
 
 
 # ----------------------------------------------------------------------------- figures
@@ -506,27 +601,51 @@ def plot_pendulum(studies, path) -> None:
         rows = study["rows"]
         h = np.array([r["horizon"] for r in rows])
         top, bottom = axes[0, column], axes[1, column]
-        for key, label in (("trace_pathwise", "pathwise"),
-                           ("trace_score_function", "score function"),
-                           ("trace_score_function_baseline", "score function, pilot baseline"),
-                           ("trace_mixture_alpha_star", "α*-mixture (paired)")):
+        for key, label in (
+            ("trace_pathwise", "pathwise"),
+            ("trace_score_function", "score function"),
+            ("trace_score_function_baseline", "score function, pilot baseline"),
+            ("trace_mixture_alpha_star", "α*-mixture (paired)"),
+        ):
             top.plot(h, [r[key] for r in rows], marker="o", markersize=3, label=label)
-        top.set(xscale="log", yscale="log", xlabel="horizon H",
-                ylabel="tr Cov of one-trajectory estimate",
-                title=f"Pendulum-v1, {study['policy']} (n = {rows[0]['n']:,}/H)")
+        top.set(
+            xscale="log",
+            yscale="log",
+            xlabel="horizon H",
+            ylabel="tr Cov of one-trajectory estimate",
+            title=f"Pendulum-v1, {study['policy']} (n = {rows[0]['n']:,}/H)",
+        )
         top.legend(fontsize="small")
-        bottom.plot(h, [r["projected_bias_z"] for r in rows], marker="o", markersize=3,
-                    label="z of d̄ along the pilot pathwise direction")
-        bottom.plot(h, [r["bias_ratio"] for r in rows], marker="s", markersize=3,
-                    label="‖d̄‖² / (tr Σ_d / n)  (mean 1 if unbiased)")
-        bottom.plot(h, [-math.log10(max(r["projected_p"], 1e-300)) for r in rows],
-                    marker="^", markersize=3,
-                    label=f"−log₁₀ p of T² on {rows[0]['projected_k']} fixed directions")
+        bottom.plot(
+            h,
+            [r["projected_bias_z"] for r in rows],
+            marker="o",
+            markersize=3,
+            label="z of d̄ along the pilot pathwise direction",
+        )
+        bottom.plot(
+            h,
+            [r["bias_ratio"] for r in rows],
+            marker="s",
+            markersize=3,
+            label="‖d̄‖² / (tr Σ_d / n)  (mean 1 if unbiased)",
+        )
+        bottom.plot(
+            h,
+            [-math.log10(max(r["projected_p"], 1e-300)) for r in rows],
+            marker="^",
+            markersize=3,
+            label=f"−log₁₀ p of T² on {rows[0]['projected_k']} fixed directions",
+        )
         for level in (-3, 3):
             bottom.axhline(level, color="grey", ls="--", lw=0.8)
         bottom.axhline(1, color="grey", ls=":", lw=0.8)
-        bottom.set(xscale="log", xlabel="horizon H", ylabel="SE units / ratio",
-                   title="pathwise − score function (pilot baseline), same trajectories")
+        bottom.set(
+            xscale="log",
+            xlabel="horizon H",
+            ylabel="SE units / ratio",
+            title="pathwise − score function (pilot baseline), same trajectories",
+        )
         bottom.legend(fontsize="small")
     figure.tight_layout()
     _save(figure, path)
@@ -543,11 +662,14 @@ def plot_lqg(result, path) -> None:
         z = [row["estimators"][name]["max_abs_z"] for row in result["rows"]]
         ax.bar(np.arange(len(z)) + i * width, z, width, label=name)
     ax.axhline(3, color="tab:red", ls="--", lw=1, label="|z| = 3")
-    ax.set_xticks(np.arange(len(result["rows"])) + 0.4 - width / 2,
-                  [f"H = {row['horizon']}" for row in result["rows"]])
-    ax.set(ylabel="max_p |mean − exact| / SE",
-           title=f"LQG: every estimator against lqg_gradient (n = "
-                 f"{result['rows'][0]['n']:,} per H)")
+    ax.set_xticks(
+        np.arange(len(result["rows"])) + 0.4 - width / 2,
+        [f"H = {row['horizon']}" for row in result["rows"]],
+    )
+    ax.set(
+        ylabel="max_p |mean − exact| / SE",
+        title=f"LQG: every estimator against lqg_gradient (n = {result['rows'][0]['n']:,} per H)",
+    )
     ax.legend(fontsize="x-small")
     figure.tight_layout()
     _save(figure, path)
@@ -561,21 +683,41 @@ def plot_learning(rows, path) -> None:
     left, right = figure.subplots(1, 2)
     for algo in ("apg", "dpg", "ppo"):
         mine = [next(r for r in rows if r["algo"] == algo and r["budget"] == b) for b in budgets]
-        left.errorbar(budgets, [r["greedy_return_mean"] for r in mine],
-                      yerr=[r["greedy_return_sd"] for r in mine], marker="o", capsize=3,
-                      label=algo)
+        left.errorbar(
+            budgets,
+            [r["greedy_return_mean"] for r in mine],
+            yerr=[r["greedy_return_sd"] for r in mine],
+            marker="o",
+            capsize=3,
+            label=algo,
+        )
         right.plot(budgets, [r["wall_s"] for r in mine], marker="o", label=algo)
     for r in rows:
         if not r["same_budget_comparison"]:
-            left.errorbar([r["budget"]], [r["greedy_return_mean"]], yerr=[r["greedy_return_sd"]],
-                          marker="*", markersize=10, color="tab:blue", capsize=3,
-                          label=f"{r['algo']} alone at {r['budget']:,}")
-            right.plot([r["budget"]], [r["wall_s"]], marker="*", markersize=10,
-                       color="tab:blue")
-    left.set(xscale="log", xlabel="env-step budget", ylabel="greedy return (200 steps)",
-             title=f"Pendulum-v1, mean ± sd over {rows[0]['seeds']} seeds")
-    right.set(xscale="log", yscale="log", xlabel="env-step budget",
-              ylabel="wall s (compile included)", title="wall time, all seeds in one jit(vmap)")
+            left.errorbar(
+                [r["budget"]],
+                [r["greedy_return_mean"]],
+                yerr=[r["greedy_return_sd"]],
+                marker="*",
+                markersize=10,
+                color="tab:blue",
+                capsize=3,
+                label=f"{r['algo']} alone at {r['budget']:,}",
+            )
+            right.plot([r["budget"]], [r["wall_s"]], marker="*", markersize=10, color="tab:blue")
+    left.set(
+        xscale="log",
+        xlabel="env-step budget",
+        ylabel="greedy return (200 steps)",
+        title=f"Pendulum-v1, mean ± sd over {rows[0]['seeds']} seeds",
+    )
+    right.set(
+        xscale="log",
+        yscale="log",
+        xlabel="env-step budget",
+        ylabel="wall s (compile included)",
+        title="wall time, all seeds in one jit(vmap)",
+    )
     left.legend(fontsize="small")
     right.legend(fontsize="small")
     figure.tight_layout()
@@ -588,30 +730,43 @@ def plot_learning(rows, path) -> None:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--parts", nargs="+", default=["lqg", "learning", "pendulum"],
-                        choices=["lqg", "learning", "pendulum"])
+    parser.add_argument(
+        "--parts",
+        nargs="+",
+        default=["lqg", "learning", "pendulum"],
+        choices=["lqg", "learning", "pendulum"],
+    )
     parser.add_argument("--seeds", type=int, default=None)
-    parser.add_argument("--out", default="benchmarks/results",
-                        help="folder for pathwise*.json and *.png (default: %(default)s)")
+    parser.add_argument(
+        "--out",
+        default="benchmarks/results",
+        help="folder for pathwise*.json and *.png (default: %(default)s)",
+    )
     args = parser.parse_args(argv)
     output.check_destinations(folders=[args.out], on_error=parser.error)
     info = machine()
-    print(f"Pathwise vs score function — {info['cpu']}, {info['cores']} cores, jax "
-          f"{info['jax']}{' (--quick)' if args.quick else ''}\n", flush=True)
+    print(
+        f"Pathwise vs score function — {info['cpu']}, {info['cores']} cores, jax "
+        f"{info['jax']}{' (--quick)' if args.quick else ''}\n",
+        flush=True,
+    )
     quick = args.quick
     results = {"machine": info, "quick": quick}
     key = jax.random.key(0)
     t0 = time.perf_counter()
 
     if "lqg" in args.parts:
-        horizons, n, chunk = ([1, 10], 1 << 14, 1 << 12) if quick else \
-            ([1, 5, 20, 100], 1 << 20, 1 << 16)
+        horizons, n, chunk = (
+            ([1, 10], 1 << 14, 1 << 12) if quick else ([1, 5, 20, 100], 1 << 20, 1 << 16)
+        )
         start = time.perf_counter()
         results["lqg"] = lqg_study(horizons, n, chunk, jax.random.fold_in(key, 1))
         results["lqg"]["seconds"] = time.perf_counter() - start
-        print(f"1. LQG, K = {results['lqg']['K']}, σ = {results['lqg']['std']}, "
-              f"γ = {results['lqg']['discount']}, n = {n:,} per H (pilot n/16 for b and α*), "
-              f"{results['lqg']['seconds']:.1f} s; pass: every component's |z| < 3")
+        print(
+            f"1. LQG, K = {results['lqg']['K']}, σ = {results['lqg']['std']}, "
+            f"γ = {results['lqg']['discount']}, n = {n:,} per H (pilot n/16 for b and α*), "
+            f"{results['lqg']['seconds']:.1f} s; pass: every component's |z| < 3"
+        )
         print_lqg(results["lqg"])
         plot_lqg(results["lqg"], os.path.join(args.out, "pathwise_lqg.png"))
         print(flush=True)
@@ -622,12 +777,16 @@ def main(argv=None):
         apg_alone = [] if quick else [3_200_000]  # APGConfig's own budget (its docstring)
         seeds = args.seeds or (2 if quick else 3)
         episodes = 8 if quick else 16
-        print(f"3. APG vs DPG vs PPO on Pendulum-v1, {seeds} seeds per run, greedy return over "
-              f"{episodes} whole episodes per seed; 2 shared cores, so wall times compare "
-              f"only within this run", flush=True)
+        print(
+            f"3. APG vs DPG vs PPO on Pendulum-v1, {seeds} seeds per run, greedy return over "
+            f"{episodes} whole episodes per seed; 2 shared cores, so wall times compare "
+            f"only within this run",
+            flush=True,
+        )
         start = time.perf_counter()
-        rows, trained = learning_study(budgets, seeds, episodes, jax.random.fold_in(key, 3),
-                                       apg_alone)
+        rows, trained = learning_study(
+            budgets, seeds, episodes, jax.random.fold_in(key, 3), apg_alone
+        )
         results["learning"] = {"rows": rows, "seconds": time.perf_counter() - start}
         print_learning(rows)
         plot_learning(rows, os.path.join(args.out, "pathwise_learning.png"))
@@ -638,16 +797,13 @@ def main(argv=None):
         n, chunk = (512, 256) if quick else (4096, 512)
         cfg = apg.APGConfig()
         env, env_params = pgjax.envs.make("Pendulum-v1")
-        actor = networks.policy_for_env(env, env_params, cfg.network, cfg.hidden,
-                                        cfg.activation)
+        actor = networks.policy_for_env(env, env_params, cfg.network, cfg.hidden, cfg.activation)
         init = actor.init(jax.random.key(11), jnp.zeros((1, 3), jnp.float32))
         policies = [("APG's MLP at init", actor, init)]
         if not trained and not quick:  # the trained policy of part 3, trained here alone
-            print("training APG alone at 3,200,000 steps for part 2's trained policy",
-                  flush=True)
+            print("training APG alone at 3,200,000 steps for part 2's trained policy", flush=True)
             seeds = args.seeds or 3
-            _, trained = learning_study([], seeds, 16, jax.random.fold_in(key, 3),
-                                        [3_200_000])
+            _, trained = learning_study([], seeds, 16, jax.random.fold_in(key, 3), [3_200_000])
         if trained:
             budget = max(trained)
             policy, params = trained[budget]
@@ -655,12 +811,22 @@ def main(argv=None):
         studies = []
         for i, (label, module, params) in enumerate(policies):
             start = time.perf_counter()
-            study = pendulum_study(label, module, params, horizons, n, chunk, cfg.gamma,
-                                   jax.random.fold_in(key, 20 + i))
+            study = pendulum_study(
+                label,
+                module,
+                params,
+                horizons,
+                n,
+                chunk,
+                cfg.gamma,
+                jax.random.fold_in(key, 20 + i),
+            )
             study["seconds"] = time.perf_counter() - start
             studies.append(study)
-            print(f"2. Pendulum-v1, n = {n:,} trajectories per H (pilot n/8), "
-                  f"{study['seconds']:.1f} s")
+            print(
+                f"2. Pendulum-v1, n = {n:,} trajectories per H (pilot n/8), "
+                f"{study['seconds']:.1f} s"
+            )
             print_pendulum(study)
             print(flush=True)
         results["pendulum"] = studies

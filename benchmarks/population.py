@@ -35,18 +35,21 @@ def random_action_ceiling(env, env_params, members: int, num_steps: int):
     def run(key):
         reset_key, key = jax.random.split(key)
         _, state = jax.vmap(env.reset, in_axes=(0, None))(
-            jax.random.split(reset_key, members), env_params)
+            jax.random.split(reset_key, members), env_params
+        )
 
         def step(carry, key):
             state, total = carry
             action_key, env_key = jax.random.split(key)
             actions = jax.random.randint(action_key, (members,), 0, num_actions)
             _, state, reward, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(env_key, members), state, actions, env_params)
+                jax.random.split(env_key, members), state, actions, env_params
+            )
             return (state, total + jnp.sum(reward)), None
 
-        (_, total), _ = jax.lax.scan(step, (state, jnp.float32(0)),
-                                     jax.random.split(key, num_steps))
+        (_, total), _ = jax.lax.scan(
+            step, (state, jnp.float32(0)), jax.random.split(key, num_steps)
+        )
         return total
 
     return run
@@ -83,10 +86,14 @@ def measure(members: int, rounds: int) -> dict:
     }
     seconds = time_alternating(compiled, rounds)
     steps = members * num_steps
-    return {"members": members, "steps": steps, "seconds": seconds,
-            "evaluate_steps_per_s": steps / seconds["evaluate"],
-            "ceiling_steps_per_s": steps / seconds["ceiling"],
-            "fraction_of_ceiling": seconds["ceiling"] / seconds["evaluate"]}
+    return {
+        "members": members,
+        "steps": steps,
+        "seconds": seconds,
+        "evaluate_steps_per_s": steps / seconds["evaluate"],
+        "ceiling_steps_per_s": steps / seconds["ceiling"],
+        "fraction_of_ceiling": seconds["ceiling"] / seconds["evaluate"],
+    }
 
 
 def main(argv=None):
@@ -97,13 +104,17 @@ def main(argv=None):
     output.check_destinations(files=[args.json], on_error=parser.error)
     sizes, rounds = ((256,), 1) if args.quick else ((1024, 4096), 5)
     info = machine()
-    print(f"Population evaluation on {ENV}, linear policy, one 500-step episode per member — "
-          f"{info['cpu']}, {info['cores']} cores, jax {info['jax']}")
+    print(
+        f"Population evaluation on {ENV}, linear policy, one 500-step episode per member — "
+        f"{info['cpu']}, {info['cores']} cores, jax {info['jax']}"
+    )
     rows = [measure(m, rounds) for m in sizes]
     print(f"{'members':>8}{'evaluate steps/s':>18}{'env ceiling steps/s':>21}{'ratio':>8}")
     for r in rows:
-        print(f"{r['members']:>8}{r['evaluate_steps_per_s']:>18,.0f}"
-              f"{r['ceiling_steps_per_s']:>21,.0f}{r['fraction_of_ceiling']:>8.0%}")
+        print(
+            f"{r['members']:>8}{r['evaluate_steps_per_s']:>18,.0f}"
+            f"{r['ceiling_steps_per_s']:>21,.0f}{r['fraction_of_ceiling']:>8.0%}"
+        )
     output.write_json(args.json, {"machine": info, "env": ENV, "rounds": rounds, "rows": rows})
     print(f"wrote {args.json}")
 

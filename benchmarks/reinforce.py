@@ -43,15 +43,41 @@ CARTPOLE_VARIANTS = {
     "whole-episode return": dict(baseline="none", returns="episode"),
 }
 SMALL_WORLDS = {
-    "ShortCorridor": ({}, reinforce.ReinforceConfig(
-        total_timesteps=4_000_000, num_envs=8, max_episode_steps=200, gamma=1.0,
-        baseline="none", learning_rate=1e-2, anneal_lr=True, network="linear")),
-    "AliasedGridworld": ({}, reinforce.ReinforceConfig(
-        total_timesteps=1_000_000, num_envs=16, gamma=0.9, baseline="learned",
-        learning_rate=3e-2, network="linear")),
-    "RockPaperScissors": ({"best_responds": True}, reinforce.ReinforceConfig(
-        total_timesteps=1_000_000, num_envs=16, gamma=0.99, baseline="learned",
-        learning_rate=1e-2, network="linear")),
+    "ShortCorridor": (
+        {},
+        reinforce.ReinforceConfig(
+            total_timesteps=4_000_000,
+            num_envs=8,
+            max_episode_steps=200,
+            gamma=1.0,
+            baseline="none",
+            learning_rate=1e-2,
+            anneal_lr=True,
+            network="linear",
+        ),
+    ),
+    "AliasedGridworld": (
+        {},
+        reinforce.ReinforceConfig(
+            total_timesteps=1_000_000,
+            num_envs=16,
+            gamma=0.9,
+            baseline="learned",
+            learning_rate=3e-2,
+            network="linear",
+        ),
+    ),
+    "RockPaperScissors": (
+        {"best_responds": True},
+        reinforce.ReinforceConfig(
+            total_timesteps=1_000_000,
+            num_envs=16,
+            gamma=0.99,
+            baseline="learned",
+            learning_rate=1e-2,
+            network="linear",
+        ),
+    ),
 }
 
 
@@ -121,16 +147,25 @@ def cartpole_study(seeds, quick):
         metrics, train, wall = _train(config, "CartPole-v1", seeds, jax.random.key(0))
         final, running, steps_to = summarize(metrics, train.steps_per_update, 475.0)
         mean, se = _mean_se(final)
-        rows.append({
-            "study": "cartpole", "variant": name, "config": dataclasses.asdict(config),
-            "seeds": seeds, "final_return": final.tolist(), "mean": mean, "se": se,
-            "all_updates_return": np.nanmean(metrics["episode_return"], axis=1).tolist(),
-            "steps_to_475": steps_to, "valid_steps_per_update": float(
-                np.mean(metrics["transitions"])),
-            "wall_s": wall, "curve_steps": ((np.arange(running.shape[1]) + 1)
-                                            * train.steps_per_update).tolist(),
-            "curve": running.tolist(),
-        })
+        rows.append(
+            {
+                "study": "cartpole",
+                "variant": name,
+                "config": dataclasses.asdict(config),
+                "seeds": seeds,
+                "final_return": final.tolist(),
+                "mean": mean,
+                "se": se,
+                "all_updates_return": np.nanmean(metrics["episode_return"], axis=1).tolist(),
+                "steps_to_475": steps_to,
+                "valid_steps_per_update": float(np.mean(metrics["transitions"])),
+                "wall_s": wall,
+                "curve_steps": (
+                    (np.arange(running.shape[1]) + 1) * train.steps_per_update
+                ).tolist(),
+                "curve": running.tolist(),
+            }
+        )
     return rows
 
 
@@ -148,47 +183,70 @@ def short_corridor_optimum(env_params) -> float:
 
 
 def _quick(config):
-    return dataclasses.replace(config, total_timesteps=max(config.total_timesteps // 50,
-                                                           config.num_envs * 200))
+    return dataclasses.replace(
+        config, total_timesteps=max(config.total_timesteps // 50, config.num_envs * 200)
+    )
 
 
 def small_world_study(env_name, seeds, quick):
     overrides, config = SMALL_WORLDS[env_name]
     config = _quick(config) if quick else config
-    metrics, train, wall = _train(config, env_name, seeds, jax.random.key(1), probe=True,
-                                  **overrides)
+    metrics, train, wall = _train(
+        config, env_name, seeds, jax.random.key(1), probe=True, **overrides
+    )
     probe = np.asarray(metrics["probe"], np.float64)  # [seeds, updates, k]
     tail = max(1, probe.shape[1] // 10)
-    row = {"study": env_name, "config": dataclasses.asdict(config), "overrides": overrides,
-           "seeds": seeds, "wall_s": wall,
-           "curve_steps": ((np.arange(probe.shape[1]) + 1) * train.steps_per_update).tolist()}
+    row = {
+        "study": env_name,
+        "config": dataclasses.asdict(config),
+        "overrides": overrides,
+        "seeds": seeds,
+        "wall_s": wall,
+        "curve_steps": ((np.arange(probe.shape[1]) + 1) * train.steps_per_update).tolist(),
+    }
     if env_name == "ShortCorridor":
         _, env_params = pgjax.envs.make(env_name)
         optimum = short_corridor_optimum(env_params)
         p_right = probe[:, -tail:, 0].mean(axis=1)
-        row.update(target=optimum, final=p_right.tolist(), start=float(probe[0, 0, 0]),
-                   curve=probe[..., 0].tolist(), error=np.abs(p_right - optimum).tolist(),
-                   quantity="P(right)")
+        row.update(
+            target=optimum,
+            final=p_right.tolist(),
+            start=float(probe[0, 0, 0]),
+            curve=probe[..., 0].tolist(),
+            error=np.abs(p_right - optimum).tolist(),
+            quantity="P(right)",
+        )
     elif env_name == "AliasedGridworld":
-        east, west = (probe[:, -tail:, a].mean(axis=1)
-                      for a in (aliased_gridworld.EAST, aliased_gridworld.WEST))
+        east, west = (
+            probe[:, -tail:, a].mean(axis=1)
+            for a in (aliased_gridworld.EAST, aliased_gridworld.WEST)
+        )
         share = east / (east + west)
-        row.update(target=0.5, final=share.tolist(), p_east=east.tolist(),
-                   p_west=west.tolist(), error=np.abs(share - 0.5).tolist(),
-                   start=float(probe[0, 0, 1] / (probe[0, 0, 1] + probe[0, 0, 3])),
-                   curve=(probe[..., 1] / (probe[..., 1] + probe[..., 3])).tolist(),
-                   quantity="π(E|grey) / (π(E|grey) + π(W|grey))")
+        row.update(
+            target=0.5,
+            final=share.tolist(),
+            p_east=east.tolist(),
+            p_west=west.tolist(),
+            error=np.abs(share - 0.5).tolist(),
+            start=float(probe[0, 0, 1] / (probe[0, 0, 1] + probe[0, 0, 3])),
+            curve=(probe[..., 1] / (probe[..., 1] + probe[..., 3])).tolist(),
+            quantity="π(E|grey) / (π(E|grey) + π(W|grey))",
+        )
     else:
         policies = probe.reshape(probe.shape[:2] + (rock_paper_scissors.NUM_CONTEXTS, 3))
         # contexts 1..3 only: in the first round the opponent's model of the agent is still
         # uniform, so it plays ROCK (ties go to the lowest index) and PAPER is best there
         after = policies[:, :, 1:]
         distance = 0.5 * np.abs(after - 1 / 3).sum(axis=-1).max(axis=-1)  # [seeds, updates]
-        row.update(target=0.0, final=distance[:, -tail:].mean(axis=1).tolist(),
-                   start=float(distance[0, 0]), curve=distance.tolist(),
-                   error=distance[:, -tail:].mean(axis=1).tolist(),
-                   final_policies=policies[:, -1].tolist(),
-                   quantity="max over o of TV(π(·|o), uniform)")
+        row.update(
+            target=0.0,
+            final=distance[:, -tail:].mean(axis=1).tolist(),
+            start=float(distance[0, 0]),
+            curve=distance.tolist(),
+            error=distance[:, -tail:].mean(axis=1).tolist(),
+            final_policies=policies[:, -1].tolist(),
+            quantity="max over o of TV(π(·|o), uniform)",
+        )
     returns = np.asarray(metrics["episode_return"], np.float64)
     row["final_return"] = returns[:, -tail:].mean(axis=1).tolist()
     row["mean"], row["se"] = _mean_se(row["final"])
@@ -196,19 +254,27 @@ def small_world_study(env_name, seeds, quick):
 
 
 def print_tables(cartpole, worlds):
-    print(f"{'CartPole-v1 variant':<26}{'final return (mean ± se)':>26}"
-          f"{'all updates (mean ± se)':>25}{'valid steps/upd':>17}{'wall s':>8}")
+    print(
+        f"{'CartPole-v1 variant':<26}{'final return (mean ± se)':>26}"
+        f"{'all updates (mean ± se)':>25}{'valid steps/upd':>17}{'wall s':>8}"
+    )
     for r in cartpole:
         overall, overall_se = _mean_se(r["all_updates_return"])
-        print(f"{r['variant']:<26}{r['mean']:>17.1f} ± {r['se']:<6.1f}"
-              f"{overall:>16.1f} ± {overall_se:<6.1f}"
-              f"{r['valid_steps_per_update']:>17.0f}{r['wall_s']:>8.1f}")
+        print(
+            f"{r['variant']:<26}{r['mean']:>17.1f} ± {r['se']:<6.1f}"
+            f"{overall:>16.1f} ± {overall_se:<6.1f}"
+            f"{r['valid_steps_per_update']:>17.0f}{r['wall_s']:>8.1f}"
+        )
     print()
-    print(f"{'small world':<19}{'quantity':<38}{'start':>7}{'target':>8}"
-          f"{'final (mean ± se)':>20}{'max |err|':>10}{'wall s':>8}")
+    print(
+        f"{'small world':<19}{'quantity':<38}{'start':>7}{'target':>8}"
+        f"{'final (mean ± se)':>20}{'max |err|':>10}{'wall s':>8}"
+    )
     for r in worlds:
-        print(f"{r['study']:<19}{r['quantity']:<38}{r['start']:>7.3f}{r['target']:>8.3f}"
-              f"{r['mean']:>11.3f} ± {r['se']:<6.3f}{max(r['error']):>10.3f}{r['wall_s']:>8.1f}")
+        print(
+            f"{r['study']:<19}{r['quantity']:<38}{r['start']:>7.3f}{r['target']:>8.3f}"
+            f"{r['mean']:>11.3f} ± {r['se']:<6.3f}{max(r['error']):>10.3f}{r['wall_s']:>8.1f}"
+        )
 
 
 def plot(cartpole, worlds, path):
@@ -217,14 +283,19 @@ def plot(cartpole, worlds, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 1 + len(worlds), figsize=(4.5 * (1 + len(worlds)), 3.4),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        1, 1 + len(worlds), figsize=(4.5 * (1 + len(worlds)), 3.4), squeeze=False
+    )
     ax = axes[0, 0]
-    for r, color in zip(cartpole, plt.rcParams["axes.prop_cycle"].by_key()["color"],
-                        strict=False):
+    for r, color in zip(cartpole, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False):
         curves = np.asarray(r["curve"], np.float64)
-        ax.plot(r["curve_steps"], np.nanmean(curves, axis=0), color=color, lw=1.5,
-                label=f"{r['variant']} ({r['mean']:.0f})")
+        ax.plot(
+            r["curve_steps"],
+            np.nanmean(curves, axis=0),
+            color=color,
+            lw=1.5,
+            label=f"{r['variant']} ({r['mean']:.0f})",
+        )
     ax.set_title("REINFORCE on CartPole-v1 (mean of seeds)")
     ax.set_xlabel("simulated env steps")
     ax.set_ylabel("episode return")
@@ -245,19 +316,26 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=8)
     parser.add_argument("--quick", action="store_true", help="tiny settings, seconds")
-    parser.add_argument("--out", default="benchmarks/results",
-                        help="folder for reinforce.json and reinforce.png (default: %(default)s)")
+    parser.add_argument(
+        "--out",
+        default="benchmarks/results",
+        help="folder for reinforce.json and reinforce.png (default: %(default)s)",
+    )
     args = parser.parse_args(argv)
     output.check_destinations(folders=[args.out], on_error=parser.error)
     seeds = 2 if args.quick else args.seeds
     info = machine()
-    print(f"pgjax REINFORCE studies — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
-          f"{seeds} seeds\n")
+    print(
+        f"pgjax REINFORCE studies — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
+        f"{seeds} seeds\n"
+    )
     cartpole = cartpole_study(seeds, args.quick)
     worlds = [small_world_study(name, seeds, args.quick) for name in SMALL_WORLDS]
     print_tables(cartpole, worlds)
-    output.write_json(os.path.join(args.out, "reinforce.json"),
-                      {"machine": info, "cartpole": cartpole, "small_worlds": worlds})
+    output.write_json(
+        os.path.join(args.out, "reinforce.json"),
+        {"machine": info, "cartpole": cartpole, "small_worlds": worlds},
+    )
     plot(cartpole, worlds, os.path.join(args.out, "reinforce.png"))
     print(f"\nwrote {args.out}/reinforce.json and reinforce.png")
 

@@ -121,8 +121,9 @@ def points(axes) -> list[dict]:
 
 def ppo_config(num_envs: int, num_steps: int) -> ppo.PPOConfig:
     # total_timesteps sets only the learning-rate schedule's length here
-    return ppo.PPOConfig(num_envs=num_envs, num_steps=num_steps,
-                         total_timesteps=max(500_000, num_envs * num_steps))
+    return ppo.PPOConfig(
+        num_envs=num_envs, num_steps=num_steps, total_timesteps=max(500_000, num_envs * num_steps)
+    )
 
 
 def measure(point: dict, target_s: float, repeats: int) -> dict:
@@ -147,24 +148,46 @@ def measure(point: dict, target_s: float, repeats: int) -> dict:
     compile_s = time.perf_counter() - start
     ceiling = jax.jit(ceiling).lower(ceiling_key, 1).compile()
     updates = _speed.calibrate(loop, lambda n: (state, n), target_s)
-    times = _speed.alternate({"ppo": (loop, (state, updates)),
-                              "ceiling": (ceiling, (ceiling_key, updates))}, repeats)
+    times = _speed.alternate(
+        {"ppo": (loop, (state, updates)), "ceiling": (ceiling, (ceiling_key, updates))}, repeats
+    )
     steps = seeds * updates * trainer.steps_per_update
     ppo_s, ceiling_s = _speed.median(times["ppo"]), _speed.median(times["ceiling"])
-    return {**point, "batch": seeds * trainer.steps_per_update, "updates": updates,
-            "steps": steps, "compile_s": compile_s, "ppo_s": ppo_s, "ceiling_s": ceiling_s,
-            "ms_per_update": 1e3 * ppo_s / updates, "ppo_steps_per_s": steps / ppo_s,
-            "ceiling_steps_per_s": steps / ceiling_s, "ratio": ceiling_s / ppo_s,
-            "samples": times, "memory": _speed.compiled_memory(loop),
-            "ceiling_memory": _speed.compiled_memory(ceiling),
-            "rss_start": rss_start, "rss_peak": _speed.peak_rss_bytes()}
+    return {
+        **point,
+        "batch": seeds * trainer.steps_per_update,
+        "updates": updates,
+        "steps": steps,
+        "compile_s": compile_s,
+        "ppo_s": ppo_s,
+        "ceiling_s": ceiling_s,
+        "ms_per_update": 1e3 * ppo_s / updates,
+        "ppo_steps_per_s": steps / ppo_s,
+        "ceiling_steps_per_s": steps / ceiling_s,
+        "ratio": ceiling_s / ppo_s,
+        "samples": times,
+        "memory": _speed.compiled_memory(loop),
+        "ceiling_memory": _speed.compiled_memory(ceiling),
+        "rss_start": rss_start,
+        "rss_peak": _speed.peak_rss_bytes(),
+    }
 
 
 def measure_in_fresh_process(point: dict, target_s: float, repeats: int) -> dict:
     done = subprocess.run(
-        [sys.executable, os.path.abspath(__file__), "--worker", json.dumps(point),
-         "--target-s", str(target_s), "--repeats", str(repeats)],
-        capture_output=True, text=True, env=os.environ,
+        [
+            sys.executable,
+            os.path.abspath(__file__),
+            "--worker",
+            json.dumps(point),
+            "--target-s",
+            str(target_s),
+            "--repeats",
+            str(repeats),
+        ],
+        capture_output=True,
+        text=True,
+        env=os.environ,
     )
     if done.returncode != 0:
         raise RuntimeError(f"worker for {point} failed ({done.returncode}):\n{done.stderr}")
@@ -173,6 +196,7 @@ def measure_in_fresh_process(point: dict, target_s: float, repeats: int) -> dict
 
 def axis_rows(rows: list[dict], axis: dict) -> list[dict]:
     """The measured points of one axis (an :class:`Axis` as a dict), in its order."""
+
     def at(value):
         point = {**axis["base"], axis["name"]: value}
         return next(r for r in rows if all(r[k] == v for k, v in point.items()))
@@ -183,11 +207,16 @@ def axis_rows(rows: list[dict], axis: dict) -> list[dict]:
 def growth(rows: list[dict], axis: dict) -> list[dict]:
     """Each step along one axis: how much throughput and compiled memory grew."""
     on_axis = axis_rows(rows, axis)
-    return [{"from": a[axis["name"]], "to": b[axis["name"]],
-             "ppo_gain": b["ppo_steps_per_s"] / a["ppo_steps_per_s"],
-             "ceiling_gain": b["ceiling_steps_per_s"] / a["ceiling_steps_per_s"],
-             "memory_gain": b["memory"]["total"] / a["memory"]["total"]}
-            for a, b in itertools.pairwise(on_axis)]
+    return [
+        {
+            "from": a[axis["name"]],
+            "to": b[axis["name"]],
+            "ppo_gain": b["ppo_steps_per_s"] / a["ppo_steps_per_s"],
+            "ceiling_gain": b["ceiling_steps_per_s"] / a["ceiling_steps_per_s"],
+            "memory_gain": b["memory"]["total"] / a["memory"]["total"],
+        }
+        for a, b in itertools.pairwise(on_axis)
+    ]
 
 
 def memory_per_step(rows: list[dict]) -> dict | None:
@@ -202,33 +231,43 @@ def memory_per_step(rows: list[dict]) -> dict | None:
 
 
 def print_table(results: dict) -> None:
-    header = (f"{'axis':<10}{'envs':>6}{'steps':>6}{'seeds':>6}{'batch':>9}{'updates':>8}"
-              f"{'ms/upd':>9}{'PPO steps/s':>13}{'ceiling st/s':>14}{'ratio':>7}"
-              f"{'compile s':>10}{'compiled MiB':>13}{'temp MiB':>9}{'RSS MiB':>9}")
+    header = (
+        f"{'axis':<10}{'envs':>6}{'steps':>6}{'seeds':>6}{'batch':>9}{'updates':>8}"
+        f"{'ms/upd':>9}{'PPO steps/s':>13}{'ceiling st/s':>14}{'ratio':>7}"
+        f"{'compile s':>10}{'compiled MiB':>13}{'temp MiB':>9}{'RSS MiB':>9}"
+    )
     print(header)
     print("-" * len(header))
     for axis in results["axes"]:
         for r in axis_rows(results["rows"], axis):
             m = r["memory"]
-            print(f"{axis['name']:<10}{r['num_envs']:>6}{r['num_steps']:>6}{r['seeds']:>6}"
-                  f"{r['batch']:>9,}{r['updates']:>8,}{r['ms_per_update']:>9.2f}"
-                  f"{r['ppo_steps_per_s']:>13,.0f}{r['ceiling_steps_per_s']:>14,.0f}"
-                  f"{r['ratio']:>7.0%}{r['compile_s']:>10.1f}{m['total'] / MiB:>13.2f}"
-                  f"{m['temp'] / MiB:>9.2f}{r['rss_peak'] / MiB:>9.0f}")
-    print(f"(batch: env steps per update, seeds × envs × steps; compiled: argument + output "
-          f"+ temp bytes of the compiled update loop; RSS: peak resident set of "
-          f"{results['rss_scope']})")
+            print(
+                f"{axis['name']:<10}{r['num_envs']:>6}{r['num_steps']:>6}{r['seeds']:>6}"
+                f"{r['batch']:>9,}{r['updates']:>8,}{r['ms_per_update']:>9.2f}"
+                f"{r['ppo_steps_per_s']:>13,.0f}{r['ceiling_steps_per_s']:>14,.0f}"
+                f"{r['ratio']:>7.0%}{r['compile_s']:>10.1f}{m['total'] / MiB:>13.2f}"
+                f"{m['temp'] / MiB:>9.2f}{r['rss_peak'] / MiB:>9.0f}"
+            )
+    print(
+        f"(batch: env steps per update, seeds × envs × steps; compiled: argument + output "
+        f"+ temp bytes of the compiled update loop; RSS: peak resident set of "
+        f"{results['rss_scope']})"
+    )
     for axis in results["axes"]:
-        steps = ", ".join(f"{g['from']}→{g['to']}: PPO ×{g['ppo_gain']:.2f}, ceiling "
-                          f"×{g['ceiling_gain']:.2f}, memory ×{g['memory_gain']:.2f}"
-                          for g in axis["growth"])
+        steps = ", ".join(
+            f"{g['from']}→{g['to']}: PPO ×{g['ppo_gain']:.2f}, ceiling "
+            f"×{g['ceiling_gain']:.2f}, memory ×{g['memory_gain']:.2f}"
+            for g in axis["growth"]
+        )
         print(f"{axis['name']}: {steps}")
     fit = results["memory_fit"]
     if fit is None:
         return
-    print(f"compiled memory ≈ {fit['fixed_bytes'] / MiB:.2f} MiB + "
-          f"{fit['bytes_per_env_step']:.0f} bytes × env steps per update (least squares over "
-          "all points)")
+    print(
+        f"compiled memory ≈ {fit['fixed_bytes'] / MiB:.2f} MiB + "
+        f"{fit['bytes_per_env_step']:.0f} bytes × env steps per update (least squares over "
+        "all points)"
+    )
 
 
 def plot(results: dict, path: str) -> None:
@@ -238,24 +277,39 @@ def plot(results: dict, path: str) -> None:
     import matplotlib.pyplot as plt
 
     axes_info = results["axes"]
-    fig, grid = plt.subplots(2, len(axes_info), figsize=(4.6 * len(axes_info), 7.2),
-                             squeeze=False)
+    fig, grid = plt.subplots(2, len(axes_info), figsize=(4.6 * len(axes_info), 7.2), squeeze=False)
     for column, axis in enumerate(axes_info):
         rows = axis_rows(results["rows"], axis)
         x = [r[axis["name"]] for r in rows]
         top, bottom = grid[0, column], grid[1, column]
         top.plot(x, [r["ppo_steps_per_s"] for r in rows], "o-", label="PPO")
-        top.plot(x, [r["ceiling_steps_per_s"] for r in rows], "s--", color="tab:gray",
-                 label="env ceiling (random actions)")
+        top.plot(
+            x,
+            [r["ceiling_steps_per_s"] for r in rows],
+            "s--",
+            color="tab:gray",
+            label="env ceiling (random actions)",
+        )
         top.set_ylabel("env steps / s")
-        bottom.plot(x, [r["memory"]["total"] / MiB for r in rows], "o-",
-                    label="compiled: argument + output + temp")
-        bottom.plot(x, [r["memory"]["temp"] / MiB for r in rows], "^:",
-                    label="compiled: temp alone")
-        bottom.plot(x, [r["rss_peak"] / MiB for r in rows], "s--", color="tab:red",
-                    label="process peak RSS")
-        bottom.plot(x, [(r["rss_peak"] - r["rss_start"]) / MiB for r in rows], "d-.",
-                    color="tab:purple", label="peak RSS − RSS after start-up")
+        bottom.plot(
+            x,
+            [r["memory"]["total"] / MiB for r in rows],
+            "o-",
+            label="compiled: argument + output + temp",
+        )
+        bottom.plot(
+            x, [r["memory"]["temp"] / MiB for r in rows], "^:", label="compiled: temp alone"
+        )
+        bottom.plot(
+            x, [r["rss_peak"] / MiB for r in rows], "s--", color="tab:red", label="process peak RSS"
+        )
+        bottom.plot(
+            x,
+            [(r["rss_peak"] - r["rss_start"]) / MiB for r in rows],
+            "d-.",
+            color="tab:purple",
+            label="peak RSS − RSS after start-up",
+        )
         bottom.set_ylabel("MiB")
         others = ", ".join(f"{k} {v}" for k, v in axis["base"].items())
         for ax in (top, bottom):
@@ -265,8 +319,11 @@ def plot(results: dict, path: str) -> None:
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=7)
     info = results["machine"]
-    fig.suptitle(f"PPO on {ENV}: throughput and memory — {info['cpu']}, {info['cores']} "
-                 f"cores, jax {info['jax']}", fontsize=10)
+    fig.suptitle(
+        f"PPO on {ENV}: throughput and memory — {info['cpu']}, {info['cores']} "
+        f"cores, jax {info['jax']}",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -274,17 +331,31 @@ def plot(results: dict, path: str) -> None:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="two small points per axis, 0.1 s calls, 1 repeat, measured in "
-                             "this process: a smoke test")
-    parser.add_argument("--repeats", type=int, default=3,
-                        help="alternating calls per point (default: %(default)s)")
-    parser.add_argument("--target-s", type=float, default=1.0,
-                        help="seconds per timed PPO call (default: %(default)s)")
-    parser.add_argument("--json", default="benchmarks/results/scaling.json",
-                        help="where to write the results (default: %(default)s)")
-    parser.add_argument("--plot", default="benchmarks/results/scaling.png",
-                        help="where to draw the figure (default: %(default)s)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="two small points per axis, 0.1 s calls, 1 repeat, measured in "
+        "this process: a smoke test",
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="alternating calls per point (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--target-s",
+        type=float,
+        default=1.0,
+        help="seconds per timed PPO call (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--json",
+        default="benchmarks/results/scaling.json",
+        help="where to write the results (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--plot",
+        default="benchmarks/results/scaling.png",
+        help="where to draw the figure (default: %(default)s)",
+    )
     parser.add_argument("--worker", metavar="POINT", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     output.check_destinations(files=[args.json, args.plot], on_error=parser.error)
@@ -296,27 +367,42 @@ def main(argv=None):
     if args.quick:
         axes, repeats, target_s, run_point = QUICK_AXES, 1, 0.1, measure
     info = machine()
-    print(f"PPO scaling on {ENV} — {info['cpu']}, {info['cores']} cores, jax {info['jax']}; "
-          f"load average {_speed.load_average()}")
-    results = {"machine": info, "xla_flags": os.environ.get("XLA_FLAGS", ""), "env": ENV,
-               "quick": args.quick, "repeats": repeats, "target_s": target_s,
-               "load_average": {"start": _speed.load_average()},
-               "rss_scope": ("this process so far (--quick)" if args.quick else
-                             "a fresh process per point"),
-               "axes": [dataclasses.asdict(a) for a in axes], "rows": []}
+    print(
+        f"PPO scaling on {ENV} — {info['cpu']}, {info['cores']} cores, jax {info['jax']}; "
+        f"load average {_speed.load_average()}"
+    )
+    results = {
+        "machine": info,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "env": ENV,
+        "quick": args.quick,
+        "repeats": repeats,
+        "target_s": target_s,
+        "load_average": {"start": _speed.load_average()},
+        "rss_scope": (
+            "this process so far (--quick)" if args.quick else "a fresh process per point"
+        ),
+        "axes": [dataclasses.asdict(a) for a in axes],
+        "rows": [],
+    }
     for point in points(axes):
         row = run_point(point, target_s, repeats)
         results["rows"].append(row)
-        print(f"  {point}: PPO {row['ppo_steps_per_s']:,.0f} steps/s, ceiling "
-              f"{row['ceiling_steps_per_s']:,.0f}, compiled {row['memory']['total'] / MiB:.1f}"
-              f" MiB, peak RSS {row['rss_peak'] / MiB:.0f} MiB", file=sys.stderr)
+        print(
+            f"  {point}: PPO {row['ppo_steps_per_s']:,.0f} steps/s, ceiling "
+            f"{row['ceiling_steps_per_s']:,.0f}, compiled {row['memory']['total'] / MiB:.1f}"
+            f" MiB, peak RSS {row['rss_peak'] / MiB:.0f} MiB",
+            file=sys.stderr,
+        )
     results["load_average"]["end"] = _speed.load_average()
     for axis in results["axes"]:
         axis["growth"] = growth(results["rows"], axis)
     results["memory_fit"] = memory_per_step(results["rows"])
     print_table(results)
-    print(f"load average (1, 5, 15 min) at start {results['load_average']['start']}, at end "
-          f"{results['load_average']['end']}")
+    print(
+        f"load average (1, 5, 15 min) at start {results['load_average']['start']}, at end "
+        f"{results['load_average']['end']}"
+    )
     _speed.save(results, args.json, args.plot, lambda path: plot(results, path))
 
 

@@ -24,17 +24,32 @@ from estimators import machine  # benchmarks/ is on sys.path
 from pgjax import output, variance
 from pgjax.variance import report, sampled, tabular
 
-TEN = ["episode_return", "reward_to_go", "mean_baseline", "optimal_baseline", "true_v_baseline",
-       "learned_v_baseline", "n_step(4)", "gae(0)", "gae(0.9)", "qac_true_q"]
+TEN = [
+    "episode_return",
+    "reward_to_go",
+    "mean_baseline",
+    "optimal_baseline",
+    "true_v_baseline",
+    "learned_v_baseline",
+    "n_step(4)",
+    "gae(0)",
+    "gae(0.9)",
+    "qac_true_q",
+]
 
 
 def short_corridor(episodes: int, repeats: int) -> tuple[dict, float]:
     problem = tabular.tabular_problem("ShortCorridor", max_steps=128)
     theta = jnp.zeros(problem.num_parameters)
     start = time.perf_counter()
-    results = variance.compare(tabular.estimators(problem, TEN), theta, num_samples=episodes,
-                               repeats=repeats, key=jax.random.key(0),
-                               reference=tabular.exact_gradient(problem, theta))
+    results = variance.compare(
+        tabular.estimators(problem, TEN),
+        theta,
+        num_samples=episodes,
+        repeats=repeats,
+        key=jax.random.key(0),
+        reference=tabular.exact_gradient(problem, theta),
+    )
     return results, time.perf_counter() - start
 
 
@@ -45,10 +60,20 @@ def cartpole(sizes: list[int], repeats: int, reference_samples: int) -> tuple[di
     start = time.perf_counter()
     per_repeat = min(reference_samples, 65536)
     reference, _ = variance.large_sample_reference(
-        lambda k, p, n: family["sampled"].estimate(k, p, n)["reward_to_go"], theta,
-        num_samples=per_repeat, repeats=reference_samples // per_repeat, key=jax.random.key(1))
-    results = variance.compare(family, theta, num_samples=sizes, repeats=repeats,
-                               key=jax.random.key(2), reference=reference)
+        lambda k, p, n: family["sampled"].estimate(k, p, n)["reward_to_go"],
+        theta,
+        num_samples=per_repeat,
+        repeats=reference_samples // per_repeat,
+        key=jax.random.key(1),
+    )
+    results = variance.compare(
+        family,
+        theta,
+        num_samples=sizes,
+        repeats=repeats,
+        key=jax.random.key(2),
+        reference=reference,
+    )
     return results, time.perf_counter() - start
 
 
@@ -62,19 +87,26 @@ def main(argv=None):
     print(f"Estimator comparison — {info['cpu']}, {info['cores']} cores, jax {info['jax']}\n")
     episodes, repeats = (100, 100) if args.quick else (1000, 1000)
     corridor, corridor_s = short_corridor(episodes, repeats)
-    print(f"1. ShortCorridor, θ = 0, exact reference: {len(corridor)} estimators × "
-          f"{episodes * repeats:,} episodes in {corridor_s:.1f} s (compilation included)")
+    print(
+        f"1. ShortCorridor, θ = 0, exact reference: {len(corridor)} estimators × "
+        f"{episodes * repeats:,} episodes in {corridor_s:.1f} s (compilation included)"
+    )
     print(report.table(corridor))
-    sizes, cart_repeats, reference_samples = (([256, 1024], 4, 4096) if args.quick else
-                                              ([1024, 8192, 65536], 32, 1 << 20))
+    sizes, cart_repeats, reference_samples = (
+        ([256, 1024], 4, 4096) if args.quick else ([1024, 8192, 65536], 32, 1 << 20)
+    )
     cart, cart_s = cartpole(sizes, cart_repeats, reference_samples)
-    print(f"\n2. CartPole-v1, initial 64-64 actor-critic, reference: {reference_samples:,} "
-          f"samples of reward_to_go; curve to n = {sizes[-1]:,} × {cart_repeats} repeats in "
-          f"{cart_s:.1f} s (compilation included)")
+    print(
+        f"\n2. CartPole-v1, initial 64-64 actor-critic, reference: {reference_samples:,} "
+        f"samples of reward_to_go; curve to n = {sizes[-1]:,} × {cart_repeats} repeats in "
+        f"{cart_s:.1f} s (compilation included)"
+    )
     print(report.table(cart))
     os.makedirs(args.out, exist_ok=True)
-    for name, results, seconds in (("variance_short_corridor", corridor, corridor_s),
-                                   ("variance_cartpole", cart, cart_s)):
+    for name, results, seconds in (
+        ("variance_short_corridor", corridor, corridor_s),
+        ("variance_cartpole", cart, cart_s),
+    ):
         with open(os.path.join(args.out, f"{name}.json"), "w") as f:
             f.write(report.to_json(results, machine=info, wall_time_s=seconds))
         report.plot(results, os.path.join(args.out, f"{name}.png"), title=name)

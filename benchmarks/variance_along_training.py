@@ -51,15 +51,46 @@ class Run(NamedTuple):
 
 # PPO: PureJaxRL's CartPole config, 4 × 128 = 512 steps an update, 400 updates; A2C:
 # 8 × 5 = 40 steps an update, 5000 updates. Ten checkpoints each.
-RUNS = (Run("CartPole-v1", "ppo", 204_800, 40), Run("CartPole-v1", "a2c", 200_000, 500),
-        Run("Acrobot-v1", "ppo", 204_800, 40), Run("Acrobot-v1", "a2c", 200_000, 500))
-QUICK_RUNS = (Run("CartPole-v1", "ppo", 80, 2, ("--set", "num_envs=2", "--set", "num_steps=8",
-                                                "--set", "network=linear", "--set",
-                                                "num_minibatches=1", "--set", "update_epochs=1")),)
-FULL = {"sizes": (512, 4096, 32768), "repeats": 32, "reference_samples": 1 << 20,
-        "reference_repeats": 32, "rollout_steps": 128}
-QUICK = {"sizes": (32, 64), "repeats": 3, "reference_samples": 128, "reference_repeats": 4,
-         "rollout_steps": 16}
+RUNS = (
+    Run("CartPole-v1", "ppo", 204_800, 40),
+    Run("CartPole-v1", "a2c", 200_000, 500),
+    Run("Acrobot-v1", "ppo", 204_800, 40),
+    Run("Acrobot-v1", "a2c", 200_000, 500),
+)
+QUICK_RUNS = (
+    Run(
+        "CartPole-v1",
+        "ppo",
+        80,
+        2,
+        (
+            "--set",
+            "num_envs=2",
+            "--set",
+            "num_steps=8",
+            "--set",
+            "network=linear",
+            "--set",
+            "num_minibatches=1",
+            "--set",
+            "update_epochs=1",
+        ),
+    ),
+)
+FULL = {
+    "sizes": (512, 4096, 32768),
+    "repeats": 32,
+    "reference_samples": 1 << 20,
+    "reference_repeats": 32,
+    "rollout_steps": 128,
+}
+QUICK = {
+    "sizes": (32, 64),
+    "repeats": 3,
+    "reference_samples": 128,
+    "reference_repeats": 4,
+    "rollout_steps": 16,
+}
 
 
 def _finished(folder: pathlib.Path, run: Run) -> bool:
@@ -68,10 +99,13 @@ def _finished(folder: pathlib.Path, run: Run) -> bool:
         info = json.loads((folder / "run.json").read_text())
     except (OSError, ValueError):
         return False
-    return (info.get("status") == "finished" and info.get("algo") == run.algo
-            and info.get("env") == run.env
-            and info.get("config", {}).get("total_timesteps") == run.steps
-            and len(list((folder / "checkpoints").glob("checkpoint_*.msgpack"))) >= 2)
+    return (
+        info.get("status") == "finished"
+        and info.get("algo") == run.algo
+        and info.get("env") == run.env
+        and info.get("config", {}).get("total_timesteps") == run.steps
+        and len(list((folder / "checkpoints").glob("checkpoint_*.msgpack"))) >= 2
+    )
 
 
 def train(run: Run, folder: pathlib.Path) -> float:
@@ -80,25 +114,46 @@ def train(run: Run, folder: pathlib.Path) -> float:
         print(f"{run.name}: reusing the finished run in {folder}")
         return 0.0
     start = time.perf_counter()
-    assert cli.main(["train", run.algo, run.env, "--out", str(folder), "--steps",
-                     str(run.steps), "--checkpoint-every", str(run.every),
-                     "--keep-checkpoints", "all", "--quiet", *run.flags]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                run.algo,
+                run.env,
+                "--out",
+                str(folder),
+                "--steps",
+                str(run.steps),
+                "--checkpoint-every",
+                str(run.every),
+                "--keep-checkpoints",
+                "all",
+                "--quiet",
+                *run.flags,
+            ]
+        )
+        == 0
+    )
     return time.perf_counter() - start
 
 
 def summary_rows(study: dict, n_index: int = 0) -> list[str]:
     """Per checkpoint: cosine to g* and to the estimator's own mean at the first n."""
     names = study["estimators"]
-    rows = ["| update | env steps | return | " + " | ".join(names) + " |",
-            "| " + " | ".join(["---"] * (3 + len(names))) + " |"]
+    rows = [
+        "| update | env steps | return | " + " | ".join(names) + " |",
+        "| " + " | ".join(["---"] * (3 + len(names))) + " |",
+    ]
     for record in study["checkpoints"]:
         cells = []
         for name in names:
             stats = record["stats"][name]
             cells.append(f"{stats['cosine'][n_index]:.2f} ± {stats['cosine_se'][n_index]:.2f}")
         ret = record["episode_return"]
-        rows.append(f"| {record['step']} | {record['env_steps']:,} | "
-                    f"{'—' if ret is None else f'{ret:.0f}'} | " + " | ".join(cells) + " |")
+        rows.append(
+            f"| {record['step']} | {record['env_steps']:,} | "
+            f"{'—' if ret is None else f'{ret:.0f}'} | " + " | ".join(cells) + " |"
+        )
     return rows
 
 
@@ -121,21 +176,34 @@ def plot_summary(studies: dict, path) -> None:
             for estimator, color in zip(study["estimators"], colors, strict=True):
                 mean = np.array([r["stats"][estimator][stat][0] for r in records], float)
                 se = np.array([r["stats"][estimator][f"{stat}_se"][0] for r in records], float)
-                ax.errorbar(steps, mean, yerr=se, marker="o", ms=3, lw=1, capsize=2,
-                            color=color, label=estimator)
+                ax.errorbar(
+                    steps,
+                    mean,
+                    yerr=se,
+                    marker="o",
+                    ms=3,
+                    lw=1,
+                    capsize=2,
+                    color=color,
+                    label=estimator,
+                )
             ax.axhline(0.0, color="0.6", lw=0.5)
             ax.set_ylim(-1.0, 1.0)
             ax.xaxis.set_major_formatter(thousands)
-        axes[0, column].set_title(f"{study['algo'].upper()} on {study['env']}\n"
-                                  f"n = {study['sizes'][0]:,} samples per estimate",
-                                  fontsize=9)
-        returns = np.array([np.nan if r["episode_return"] is None else r["episode_return"]
-                            for r in records])
+        axes[0, column].set_title(
+            f"{study['algo'].upper()} on {study['env']}\n"
+            f"n = {study['sizes'][0]:,} samples per estimate",
+            fontsize=9,
+        )
+        returns = np.array(
+            [np.nan if r["episode_return"] is None else r["episode_return"] for r in records]
+        )
         axes[2, column].plot(steps, returns, marker="o", color="k")
         axes[2, column].set_xlabel("environment steps trained")
         axes[2, column].xaxis.set_major_formatter(thousands)
-    axes[0, 0].set_ylabel(f"cos(ĝ, g*), g* = E[{next(iter(studies.values()))['estimators'][0]}]",
-                          fontsize=8)
+    axes[0, 0].set_ylabel(
+        f"cos(ĝ, g*), g* = E[{next(iter(studies.values()))['estimators'][0]}]", fontsize=8
+    )
     axes[1, 0].set_ylabel("cos(ĝ, E ĝ): to its own large-sample mean", fontsize=8)
     axes[2, 0].set_ylabel("training episode return (since the last checkpoint)", fontsize=8)
     axes[0, -1].legend(fontsize=7)
@@ -146,14 +214,19 @@ def plot_summary(studies: dict, path) -> None:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="one tiny run, tiny sizes")
-    parser.add_argument("--out", default="benchmarks/results",
-                        help="folder for the runs and variance_along_training.json "
-                             "(default: %(default)s)")
-    parser.add_argument("--figures", default=None,
-                        help="folder for the figures (default: --out)")
-    parser.add_argument("--runs", default=None,
-                        help="comma-separated run names to do (default all: "
-                             + ", ".join(run.name for run in RUNS) + ")")
+    parser.add_argument(
+        "--out",
+        default="benchmarks/results",
+        help="folder for the runs and variance_along_training.json (default: %(default)s)",
+    )
+    parser.add_argument("--figures", default=None, help="folder for the figures (default: --out)")
+    parser.add_argument(
+        "--runs",
+        default=None,
+        help="comma-separated run names to do (default all: "
+        + ", ".join(run.name for run in RUNS)
+        + ")",
+    )
     args = parser.parse_args(argv)
     figures = args.figures or args.out
     output.check_destinations(folders=[args.out, figures], on_error=parser.error)
@@ -162,38 +235,57 @@ def main(argv=None):
         wanted = set(args.runs.split(","))
         todo = tuple(run for run in todo if run.name in wanted)
         if not todo:
-            parser.error(f"--runs: none of {sorted(wanted)}; choose from "
-                         + ", ".join(run.name for run in RUNS))
+            parser.error(
+                f"--runs: none of {sorted(wanted)}; choose from "
+                + ", ".join(run.name for run in RUNS)
+            )
     settings = QUICK if args.quick else FULL
     info = machine()
     load_start = os.getloadavg()
-    print(f"Gradient estimators along training — {info['cpu']}, {info['cores']} cores, "
-          f"jax {info['jax']}; load average {load_start[0]:.2f}\n")
+    print(
+        f"Gradient estimators along training — {info['cpu']}, {info['cores']} cores, "
+        f"jax {info['jax']}; load average {load_start[0]:.2f}\n"
+    )
     studies, trained = {}, {}
     for run in todo:
         folder = pathlib.Path(args.out) / "runs" / run.name
         trained[run.name] = train(run, folder)
-        study = training.along_training(folder, estimators=sampled.STUDY, **settings,
-                                        on_progress=lambda line: print("  " + line,
-                                                                       flush=True))
+        study = training.along_training(
+            folder,
+            estimators=sampled.STUDY,
+            **settings,
+            on_progress=lambda line: print("  " + line, flush=True),
+        )
         studies[run.name] = study
         timing = study["timing"]
-        print(f"\n{run.name}: trained in {trained[run.name]:.1f} s; study of "
-              f"{len(study['checkpoints'])} checkpoints in {timing['total_s']:.1f} s "
-              f"(compile {timing['compile_s']:.1f}, references {timing['reference_s']:.1f}, "
-              f"estimates {timing['estimates_s']:.1f}, statistics {timing['statistics_s']:.1f}, "
-              f"loading {timing['load_s']:.1f})")
+        print(
+            f"\n{run.name}: trained in {trained[run.name]:.1f} s; study of "
+            f"{len(study['checkpoints'])} checkpoints in {timing['total_s']:.1f} s "
+            f"(compile {timing['compile_s']:.1f}, references {timing['reference_s']:.1f}, "
+            f"estimates {timing['estimates_s']:.1f}, statistics {timing['statistics_s']:.1f}, "
+            f"loading {timing['load_s']:.1f})"
+        )
         print(report.along_training_table(study))
         print("\n".join(["", f"cos(ĝ, g*) at n = {study['sizes'][0]}:", *summary_rows(study)]))
-        report.plot_along_training(study, os.path.join(
-            figures, f"variance_along_training_{run.name}.png"))
+        report.plot_along_training(
+            study, os.path.join(figures, f"variance_along_training_{run.name}.png")
+        )
     load_end = os.getloadavg()
-    output.write_json(os.path.join(args.out, "variance_along_training.json"), {
-        "machine": info, "load_average": {"start": load_start, "end": load_end},
-        "settings": settings, "train_s": trained, "studies": studies})
+    output.write_json(
+        os.path.join(args.out, "variance_along_training.json"),
+        {
+            "machine": info,
+            "load_average": {"start": load_start, "end": load_end},
+            "settings": settings,
+            "train_s": trained,
+            "studies": studies,
+        },
+    )
     plot_summary(studies, os.path.join(figures, "variance_along_training.png"))
-    print(f"\nload average {load_end[0]:.2f} at the end; wrote {args.out}/"
-          f"variance_along_training.json and the figures in {figures}/")
+    print(
+        f"\nload average {load_end[0]:.2f} at the end; wrote {args.out}/"
+        f"variance_along_training.json and the figures in {figures}/"
+    )
 
 
 if __name__ == "__main__":

@@ -110,10 +110,12 @@ def use_cpu_cores(devices: int | None = None) -> int:
     """
     from jax._src import xla_bridge
 
-    if isinstance(devices, bool) or not (devices is None or isinstance(devices, int)) \
-            or (devices is not None and devices < 1):
-        raise ValueError(f"use_cpu_cores: devices must be a positive int or None, got "
-                         f"{devices!r}")
+    if (
+        isinstance(devices, bool)
+        or not (devices is None or isinstance(devices, int))
+        or (devices is not None and devices < 1)
+    ):
+        raise ValueError(f"use_cpu_cores: devices must be a positive int or None, got {devices!r}")
     global _cores_set
     own = user_cpu_devices()
     if own is not None and _cores_set is None:
@@ -128,10 +130,14 @@ def use_cpu_cores(devices: int | None = None) -> int:
             f"use_cpu_cores: JAX's backend has already started with "
             f"{jax.local_device_count('cpu')} CPU device(s); call it before any JAX "
             f"computation and before importing gymnax or pgjax.algos, or start Python "
-            f"with XLA_FLAGS={DEVICE_COUNT_FLAG}=N")
+            f"with XLA_FLAGS={DEVICE_COUNT_FLAG}=N"
+        )
     count = cores() if devices is None else devices
-    flags = " ".join(flag for flag in os.environ.get("XLA_FLAGS", "").split()
-                     if not flag.startswith(DEVICE_COUNT_FLAG + "="))  # a call before this one
+    flags = " ".join(
+        flag
+        for flag in os.environ.get("XLA_FLAGS", "").split()
+        if not flag.startswith(DEVICE_COUNT_FLAG + "=")
+    )  # a call before this one
     os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={count}".strip()
     _cores_set = count
     configure()
@@ -167,8 +173,12 @@ def use_compile_cache(folder: str | os.PathLike | None = None) -> pathlib.Path |
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        warnings.warn(f"pgjax: no compilation cache: cannot make {path} ({error.strerror}); "
-                      "every run compiles anew", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"pgjax: no compilation cache: cannot make {path} ({error.strerror}); "
+            "every run compiles anew",
+            RuntimeWarning,
+            stacklevel=2,
+        )
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
     return path

@@ -121,15 +121,17 @@ def write_json(path, contents) -> pathlib.Path:
     return write_bytes(path, (text + "\n").encode())
 
 
-def write_metrics_csv(path, seeds, columns: dict[str, np.ndarray],
-                      metrics: dict[str, np.ndarray]) -> pathlib.Path:
+def write_metrics_csv(
+    path, seeds, columns: dict[str, np.ndarray], metrics: dict[str, np.ndarray]
+) -> pathlib.Path:
     """Long format: one row per (seed, update), then `columns` (``[updates]`` or
     ``[seeds, updates]``) and `metrics` (``[seeds, updates]``); NaN as an empty cell."""
     return write_text(path, metrics_csv(seeds, columns, metrics))
 
 
-def metrics_csv(seeds, columns: dict[str, np.ndarray], metrics: dict[str, np.ndarray], *,
-                header: bool = True) -> str:
+def metrics_csv(
+    seeds, columns: dict[str, np.ndarray], metrics: dict[str, np.ndarray], *, header: bool = True
+) -> str:
     """The text of :func:`write_metrics_csv` (without its header row if not `header`)."""
     clash = sorted(set(columns) & set(metrics) | {"seed", "update"} & set(metrics))
     if clash:
@@ -149,10 +151,13 @@ def metrics_csv(seeds, columns: dict[str, np.ndarray], metrics: dict[str, np.nda
 
     for index, seed in enumerate(seeds):
         for update in range(num_updates):
-            fixed = [cell(values[update] if values.ndim == 1 else values[index, update])
-                     for values in columns.values()]
-            writer.writerow([seed, update + 1, *fixed,
-                             *(cell(metrics[name][index, update]) for name in names)])
+            fixed = [
+                cell(values[update] if values.ndim == 1 else values[index, update])
+                for values in columns.values()
+            ]
+            writer.writerow(
+                [seed, update + 1, *fixed, *(cell(metrics[name][index, update]) for name in names)]
+            )
     return buffer.getvalue()
 
 
@@ -162,16 +167,21 @@ def _bridged(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x[keep], y[keep]
 
 
-def plot_curves(path, curves: dict[str, tuple[np.ndarray, np.ndarray]], **labels
-                ) -> pathlib.Path:
+def plot_curves(path, curves: dict[str, tuple[np.ndarray, np.ndarray]], **labels) -> pathlib.Path:
     """:func:`curves_figure` as a PNG at `path`."""
     buffer = io.BytesIO()
     curves_figure(curves, **labels).savefig(buffer, format="png", dpi=120)
     return write_bytes(path, buffer.getvalue())
 
 
-def curves_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], *, title: str,
-                  xlabel: str, ylabel: str, markers: bool = False):
+def curves_figure(
+    curves: dict[str, tuple[np.ndarray, np.ndarray]],
+    *,
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    markers: bool = False,
+):
     """One line per label: the mean over rows of ``values [rows, points]`` against ``x``,
     with the min–max band over rows when there are several; points with no value (NaN,
     e.g. an update in which no episode completed) are bridged, not left as holes.
@@ -190,12 +200,22 @@ def curves_figure(curves: dict[str, tuple[np.ndarray, np.ndarray]], *, title: st
             mean = np.nanmean(values, axis=0)
             low, high = np.nanmin(values, axis=0), np.nanmax(values, axis=0)
         name = label if rows == 1 else f"{label}: mean over {rows} seeds"
-        line, = axes.plot(*_bridged(np.asarray(x), mean), marker="o" if markers else None,
-                          markersize=3, label=name)
+        (line,) = axes.plot(
+            *_bridged(np.asarray(x), mean),
+            marker="o" if markers else None,
+            markersize=3,
+            label=name,
+        )
         if rows > 1:
             keep = ~np.isnan(mean)
-            axes.fill_between(np.asarray(x)[keep], low[keep], high[keep], alpha=0.2,
-                              color=line.get_color(), label=f"{label}: min–max over seeds")
+            axes.fill_between(
+                np.asarray(x)[keep],
+                low[keep],
+                high[keep],
+                alpha=0.2,
+                color=line.get_color(),
+                label=f"{label}: min–max over seeds",
+            )
     axes.set(xlabel=xlabel, ylabel=ylabel, title=title)
     axes.legend(fontsize="small")
     figure.tight_layout()

@@ -24,7 +24,8 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 # processes of the other tests inherit this, unless they set XLA_FLAGS themselves.
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = " ".join(
-        [*os.environ.get("XLA_FLAGS", "").split(), "--xla_backend_optimization_level=1"])
+        [*os.environ.get("XLA_FLAGS", "").split(), "--xla_backend_optimization_level=1"]
+    )
 
 import jax
 import numpy as np
@@ -89,8 +90,10 @@ HEAVIEST_FIRST = [
 def _group(item) -> str:
     path = item.nodeid.split("::")[0]
     if path in SPLIT and not any(
-            fixture.scope in ("module", "class", "package") for name in item.fixturenames
-            for fixture in item._fixtureinfo.name2fixturedefs.get(name, ())):
+        fixture.scope in ("module", "class", "package")
+        for name in item.fixturenames
+        for fixture in item._fixtureinfo.name2fixturedefs.get(name, ())
+    ):
         return item.nodeid
     return path
 
@@ -104,8 +107,10 @@ def _rank(group: str) -> int:
 
 def pytest_collection_modifyitems(config, items):
     # a worker of `-n 2 --dist loadgroup` (xdist sets its own `dist` to "no"), or the controller
-    if not (getattr(config.option, "loadgroup", False)
-            or getattr(config.option, "dist", "no") == "loadgroup"):
+    if not (
+        getattr(config.option, "loadgroup", False)
+        or getattr(config.option, "dist", "no") == "loadgroup"
+    ):
         return
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_group(item)))
@@ -122,4 +127,3 @@ def pytest_sessionfinish(session):
         own = os.environ.get("PGJAX_TESTS_OWN_CACHE")
         if own:
             shutil.rmtree(own, ignore_errors=True)
-

@@ -28,8 +28,9 @@ def test_throughput_covers_every_training_loop(bench_modules):
 def test_throughput_loop_against_its_ceiling(bench_modules, tmp_path, capsys):
     throughput, _ = bench_modules
     out, figure = tmp_path / "throughput.json", tmp_path / "throughput.png"
-    throughput.main(["--quick", "--parts", "loops", "--loops", "a2c", "--json", str(out),
-                     "--plot", str(figure)])
+    throughput.main(
+        ["--quick", "--parts", "loops", "--loops", "a2c", "--json", str(out), "--plot", str(figure)]
+    )
     assert "ceiling steps/s" in capsys.readouterr().out
     results = json.loads(out.read_text())
     (row,) = results["every_loop"]["rows"]
@@ -41,24 +42,35 @@ def test_throughput_loop_against_its_ceiling(bench_modules, tmp_path, capsys):
 
 def test_scaling_end_to_end_on_one_point(bench_modules, tmp_path, monkeypatch, capsys):
     _, scaling = bench_modules
-    monkeypatch.setattr(scaling, "QUICK_AXES",
-                        (scaling.Axis("num_envs", (4,), {"num_steps": 8, "seeds": 1}),))
+    monkeypatch.setattr(
+        scaling, "QUICK_AXES", (scaling.Axis("num_envs", (4,), {"num_steps": 8, "seeds": 1}),)
+    )
     out, figure = tmp_path / "scaling.json", tmp_path / "scaling.png"
     scaling.main(["--quick", "--json", str(out), "--plot", str(figure)])
     assert "PPO steps/s" in capsys.readouterr().out
     results = json.loads(out.read_text())
     (row,) = results["rows"]
     assert (row["batch"], row["steps"]) == (32, 32 * row["updates"])
-    assert row["memory"]["total"] == sum(row["memory"][k] for k in
-                                         ("argument", "output", "temp")) > 0
+    assert (
+        row["memory"]["total"] == sum(row["memory"][k] for k in ("argument", "output", "temp")) > 0
+    )
     assert row["rss_peak"] >= row["rss_start"] > 0 and figure.stat().st_size > 0
 
 
 def test_scaling_growth_and_memory_fit(bench_modules):
     _, scaling = bench_modules
-    rows = [{"num_envs": n, "num_steps": 8, "seeds": 1, "batch": 8 * n,
-             "ppo_steps_per_s": 100.0 * n, "ceiling_steps_per_s": 1000.0,
-             "memory": {"total": 1000 + 50 * 8 * n}} for n in (8, 4)]
+    rows = [
+        {
+            "num_envs": n,
+            "num_steps": 8,
+            "seeds": 1,
+            "batch": 8 * n,
+            "ppo_steps_per_s": 100.0 * n,
+            "ceiling_steps_per_s": 1000.0,
+            "memory": {"total": 1000 + 50 * 8 * n},
+        }
+        for n in (8, 4)
+    ]
     axis = dataclasses.asdict(scaling.Axis("num_envs", (4, 8), {"num_steps": 8, "seeds": 1}))
     (step,) = scaling.growth(rows, axis)
     assert (step["from"], step["to"], step["ppo_gain"], step["ceiling_gain"]) == (4, 8, 2, 1)
@@ -119,7 +131,8 @@ def test_binomial_tail_is_scipys(learning_module):
         for p in (0.0, 0.05, 0.5, 17 / 18, 1.0):
             for k in range(n + 2):
                 assert learning_module.binomial_tail(k, n, p) == pytest.approx(
-                    stats.binom.sf(k - 1, n, p), abs=1e-12), (k, n, p)
+                    stats.binom.sf(k - 1, n, p), abs=1e-12
+                ), (k, n, p)
 
 
 def test_each_bar_is_the_highest_its_false_alarm_rate_allows(learning_module):
@@ -151,6 +164,7 @@ def test_calibration_bars_use_the_new_count_and_keep_unmeasured_tasks(learning_m
 
     bars = calibrate_learning.bars({"trpo-cartpole": 16, "apg-pendulum": 16})
     assert bars["trpo-cartpole"]["need"] == learning_module.need(
-        learning_module.TASKS["ppo-cartpole"])  # now as a 16/16 task
+        learning_module.TASKS["ppo-cartpole"]
+    )  # now as a 16/16 task
     assert bars["apg-pendulum"]["need"] == 0  # its bar does not measure it
     assert 0 < bars["trpo-cartpole"]["false_alarm"] < learning_module.FAMILY_ALPHA

@@ -291,40 +291,73 @@ def test_bad_inputs_fail_at_trace_time_naming_the_argument():
 # (function, argument, call on (mdp, features, theta, policy)): one bad argument each.
 BAD_CALLS = [
     ("state_values", "policy", lambda m, f, t, p: exact.state_values(m, p[:, :-1])),
-    ("action_values", "policy",
-     lambda m, f, t, p: exact.action_values(m, p.astype(jnp.int32))),
+    ("action_values", "policy", lambda m, f, t, p: exact.action_values(m, p.astype(jnp.int32))),
     ("start_value", "policy", lambda m, f, t, p: exact.start_value(m, p.at[0].multiply(2.0))),
     ("advantages", "policy", lambda m, f, t, p: exact.advantages(m, -p)),
     ("objective", "policy", lambda m, f, t, p: exact.objective(m, None)),
     ("objective", "name", lambda m, f, t, p: exact.objective(m, p, "J_1")),
-    ("average_reward", "mdp",
-     lambda m, f, t, p: exact.average_reward((m.transitions, m.rewards), p)),
-    ("stationary_distribution", "mdp.start",
-     lambda m, f, t, p: exact.stationary_distribution(m._replace(start=m.start[:-1]), p)),
-    ("discounted_visitation", "mdp.terminal",
-     lambda m, f, t, p: exact.discounted_visitation(m._replace(terminal=m.terminal[:-1]), p)),
-    ("differential_action_values", "mdp.transitions",
-     lambda m, f, t, p: exact.differential_action_values(
-         m._replace(transitions=m.transitions.astype(jnp.int32)), p)),
-    ("average_value", "mdp.discount",
-     lambda m, f, t, p: exact.average_value(m._replace(discount=jnp.asarray(-0.1)), p)),
+    (
+        "average_reward",
+        "mdp",
+        lambda m, f, t, p: exact.average_reward((m.transitions, m.rewards), p),
+    ),
+    (
+        "stationary_distribution",
+        "mdp.start",
+        lambda m, f, t, p: exact.stationary_distribution(m._replace(start=m.start[:-1]), p),
+    ),
+    (
+        "discounted_visitation",
+        "mdp.terminal",
+        lambda m, f, t, p: exact.discounted_visitation(m._replace(terminal=m.terminal[:-1]), p),
+    ),
+    (
+        "differential_action_values",
+        "mdp.transitions",
+        lambda m, f, t, p: exact.differential_action_values(
+            m._replace(transitions=m.transitions.astype(jnp.int32)), p
+        ),
+    ),
+    (
+        "average_value",
+        "mdp.discount",
+        lambda m, f, t, p: exact.average_value(m._replace(discount=jnp.asarray(-0.1)), p),
+    ),
     ("softmax_policy", "theta", lambda m, f, t, p: exact.softmax_policy(f)(t[:-1])),
-    ("softmax_policy", "theta",
-     lambda m, f, t, p: exact.softmax_policy(f)(jnp.zeros(t.shape, jnp.int32))),
-    ("softmax_policy", "features",
-     lambda m, f, t, p: exact.softmax_policy(f.astype(jnp.int32))),
-    ("softmax_policy", "theta",
-     lambda m, f, t, p: exact.theorem_gradient(m, exact.softmax_policy(f), t[:-1])),
-    ("theorem_gradient", "policy_fn(theta)",
-     lambda m, f, t, p: exact.theorem_gradient(m, lambda th: p[:, :-1], t)),
-    ("autodiff_gradient", "policy_fn(theta)",
-     lambda m, f, t, p: exact.autodiff_gradient(m, lambda th: p[:-1], t)),
+    (
+        "softmax_policy",
+        "theta",
+        lambda m, f, t, p: exact.softmax_policy(f)(jnp.zeros(t.shape, jnp.int32)),
+    ),
+    ("softmax_policy", "features", lambda m, f, t, p: exact.softmax_policy(f.astype(jnp.int32))),
+    (
+        "softmax_policy",
+        "theta",
+        lambda m, f, t, p: exact.theorem_gradient(m, exact.softmax_policy(f), t[:-1]),
+    ),
+    (
+        "theorem_gradient",
+        "policy_fn(theta)",
+        lambda m, f, t, p: exact.theorem_gradient(m, lambda th: p[:, :-1], t),
+    ),
+    (
+        "autodiff_gradient",
+        "policy_fn(theta)",
+        lambda m, f, t, p: exact.autodiff_gradient(m, lambda th: p[:-1], t),
+    ),
     ("autodiff_gradient", "policy_fn", lambda m, f, t, p: exact.autodiff_gradient(m, p, t)),
-    ("theorem_gradient", "objective",
-     lambda m, f, t, p: exact.theorem_gradient(m, exact.softmax_policy(f), t, "J_1")),
-    ("observation_action_features", "mdp.observations",
-     lambda m, f, t, p: exact.observation_action_features(
-         m._replace(observations=m.observations[:-1]))),
+    (
+        "theorem_gradient",
+        "objective",
+        lambda m, f, t, p: exact.theorem_gradient(m, exact.softmax_policy(f), t, "J_1"),
+    ),
+    (
+        "observation_action_features",
+        "mdp.observations",
+        lambda m, f, t, p: exact.observation_action_features(
+            m._replace(observations=m.observations[:-1])
+        ),
+    ),
 ]
 
 

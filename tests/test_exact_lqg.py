@@ -31,8 +31,14 @@ def random_problem(n: int, m: int, seed: int, discount: float = 0.5):
     R = root_r @ root_r.T / m + 0.5 * np.eye(m)
     root_w, root_0 = 0.3 * rng.normal(size=(n, n)), rng.normal(size=(n, n))
     problem = exact.LinearQuadraticGaussian(
-        A=A, B=B, Q=Q, R=R, W=root_w @ root_w.T, initial_cov=root_0 @ root_0.T,
-        discount=np.float64(discount))
+        A=A,
+        B=B,
+        Q=Q,
+        R=R,
+        W=root_w @ root_w.T,
+        initial_cov=root_0 @ root_0.T,
+        discount=np.float64(discount),
+    )
     P = Q.copy()
     for _ in range(2000):  # discounted Riccati iteration: the optimal gain
         K = -np.linalg.solve(R + discount * B.T @ P @ B, discount * B.T @ P @ A)
@@ -64,8 +70,10 @@ def numpy_cost_backward(problem, K, std, horizon: int) -> float:
     noise = W + B @ np.diag(std**2) @ B.T
     P, q = np.zeros_like(A), 0.0
     for _ in range(horizon):
-        P, q = (Q + K.T @ R @ K + gamma * L.T @ P @ L,
-                np.sum(np.diag(R) * std**2) + gamma * (np.trace(P @ noise) + q))
+        P, q = (
+            Q + K.T @ R @ K + gamma * L.T @ P @ L,
+            np.sum(np.diag(R) * std**2) + gamma * (np.trace(P @ noise) + q),
+        )
     return float(np.trace(P @ S0) + q)
 
 
@@ -94,7 +102,8 @@ HORIZONS = (None, LONG)
 def evaluate(problem, K, std, horizon):
     """Everything of one horizon in one compiled program, shared by the tests."""
     value, autodiff = jax.value_and_grad(
-        lambda k, s: exact.lqg_return(problem, k, s, horizon=horizon), argnums=(0, 1))(K, std)
+        lambda k, s: exact.lqg_return(problem, k, s, horizon=horizon), argnums=(0, 1)
+    )(K, std)
     return {
         "cost": -value,  # lqg_cost itself: test_vmap_over_gains_agrees_with_single_calls
         "return": value,
@@ -111,8 +120,9 @@ def one_step(problem, K, std, baseline):
     """The H = 1 moments of both estimators, and the H = 1 cost and gradient."""
     return {
         "pathwise": exact.lqg_one_step_moments(problem, K, std, "pathwise"),
-        "score_function": exact.lqg_one_step_moments(problem, K, std, "score_function",
-                                                     baseline=baseline),
+        "score_function": exact.lqg_one_step_moments(
+            problem, K, std, "score_function", baseline=baseline
+        ),
         "cost": exact.lqg_cost(problem, K, std, horizon=1),
         "gradient": exact.lqg_gradient(problem, K, std, horizon=1),
     }
@@ -142,8 +152,9 @@ def test_finite_horizon_cost_equals_two_numpy_recursions(problem_3x2, evaluated,
         np.testing.assert_allclose(result["return"], -result["cost"], rtol=1e-12)
     assert result["cost"].dtype == np.float64
     np.testing.assert_allclose(result["cost"], numpy_cost(problem, K, std, horizon), rtol=1e-10)
-    np.testing.assert_allclose(result["cost"], numpy_cost_backward(problem, K, std, horizon),
-                               rtol=1e-10)
+    np.testing.assert_allclose(
+        result["cost"], numpy_cost_backward(problem, K, std, horizon), rtol=1e-10
+    )
 
 
 def test_cost_within_three_standard_errors_of_numpy_monte_carlo(problem_3x2, evaluated):
@@ -165,8 +176,9 @@ def test_infinite_horizon_is_the_limit_of_the_finite_ones(problem_3x2, evaluated
     assert gaps[0] > 0.5 * infinite["cost"] and abs(gaps[1]) < 1e-9 * infinite["cost"]
     for name in ("state_covariance", "value_matrix"):
         np.testing.assert_allclose(infinite[name], evaluated[LONG][name], rtol=1e-9)
-    np.testing.assert_allclose(infinite["gradient"].flat(), evaluated[LONG]["gradient"].flat(),
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        infinite["gradient"].flat(), evaluated[LONG]["gradient"].flat(), rtol=1e-9
+    )
 
 
 @pytest.mark.parametrize("horizon", [None, LONG])
@@ -179,7 +191,8 @@ def test_closed_form_gradient_equals_autodiff_of_the_closed_form_cost(evaluated,
 
 @pytest.mark.parametrize("horizon", [None, 1, LONG])
 def test_closed_form_gradient_equals_finite_differences_of_the_numpy_recursion(
-        problem_3x2, evaluated, horizon):
+    problem_3x2, evaluated, horizon
+):
     problem, K, std = problem_3x2
     if horizon == 1:
         with jax.enable_x64(True):
@@ -191,39 +204,54 @@ def test_closed_form_gradient_equals_finite_differences_of_the_numpy_recursion(
     theta = np.concatenate([K.ravel(), std])
 
     def numpy_return(flat):
-        return -numpy_cost(problem, flat[:K.size].reshape(K.shape), flat[K.size:], steps)
+        return -numpy_cost(problem, flat[: K.size].reshape(K.shape), flat[K.size :], steps)
 
-    differences = np.array([
-        (numpy_return(theta + step * e) - numpy_return(theta - step * e)) / (2 * step)
-        for e in np.eye(theta.size)])
+    differences = np.array(
+        [
+            (numpy_return(theta + step * e) - numpy_return(theta - step * e)) / (2 * step)
+            for e in np.eye(theta.size)
+        ]
+    )
     np.testing.assert_allclose(closed.flat(), differences, rtol=1e-6, atol=1e-6)
 
 
 def test_environment_rollouts_within_three_standard_errors_of_the_exact_return(
-        problem_3x2, evaluated):
+    problem_3x2, evaluated
+):
     """The world of `problem_3x2` built by pgjax.envs.make, rolled through LQG.step
     (float32) with u = Kx + σε for LONG steps, against its exact LONG-step return."""
     problem, K, std = problem_3x2
     env, params = envs.make(
-        "LQG", A=problem.A, B=problem.B, Q=problem.Q, R=problem.R,
+        "LQG",
+        A=problem.A,
+        B=problem.B,
+        Q=problem.Q,
+        R=problem.R,
         noise_factor=np.linalg.cholesky(problem.W),
         initial_factor=np.linalg.cholesky(problem.initial_cov),
-        discount=float(problem.discount), max_steps_in_episode=LONG)
+        discount=float(problem.discount),
+        max_steps_in_episode=LONG,
+    )
     assert (env.num_states, env.num_actions) == (3, 2)
     for built, given in zip(env.problem(params), problem, strict=True):
         np.testing.assert_allclose(built, given, rtol=1e-5, atol=1e-6)
     horizon, episodes = LONG, 8192
-    reset = jax.jit(lambda key: jax.vmap(env.reset, in_axes=(0, None))(
-        jax.random.split(key, episodes), params))
-    step = jax.jit(lambda key, state, action: jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-        jax.random.split(key, episodes), state, action, params))
+    reset = jax.jit(
+        lambda key: jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, episodes), params)
+    )
+    step = jax.jit(
+        lambda key, state, action: jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            jax.random.split(key, episodes), state, action, params
+        )
+    )
     obs, state = reset(jax.random.key(0))
     rng = np.random.default_rng(0)
     returns = np.zeros(episodes)
     for t in range(horizon):  # the action noise is drawn here, the process noise by LQG
         action = np.asarray(obs, np.float64) @ K.T + std * rng.normal(size=(episodes, 2))
         obs, state, reward, terminated, truncated, _ = step(
-            jax.random.key(t + 1), state, action.astype(np.float32))
+            jax.random.key(t + 1), state, action.astype(np.float32)
+        )
         assert not np.any(terminated) and np.all(np.asarray(truncated) == (t == horizon - 1))
         returns += params.discount**t * np.asarray(reward, np.float64)
     # 8192 episodes (fixed keys and seed): SE ≈ 1 % of the mean here
@@ -272,8 +300,9 @@ def _assert_moments_match(exact_moments, samples):
     products = centred[:, :, None] * centred[:, None, :]
     covariance = products.sum(0) / (num - 1)
     covariance_se = products.std(0, ddof=1) / np.sqrt(num)
-    assert np.all(np.abs(np.asarray(exact_moments.covariance) - covariance)
-                  < FAMILY_SE * covariance_se)
+    assert np.all(
+        np.abs(np.asarray(exact_moments.covariance) - covariance) < FAMILY_SE * covariance_se
+    )
 
 
 @pytest.mark.parametrize("baseline", [0.0, -3.0])
@@ -314,8 +343,9 @@ def test_vmap_over_gains_agrees_with_single_calls(problem_3x2, evaluated):
         gains = jnp.stack([K, 0.9 * K, K + 0.05])  # all stabilising
         batched = jax.jit(jax.vmap(exact.lqg_cost, in_axes=(None, 0, None)))(problem, gains, std)
         for gain, cost in zip(gains, batched, strict=True):
-            np.testing.assert_allclose(cost, -evaluate(problem, gain, std, None)["return"],
-                                       rtol=1e-12)
+            np.testing.assert_allclose(
+                cost, -evaluate(problem, gain, std, None)["return"], rtol=1e-12
+            )
         np.testing.assert_allclose(batched[0], evaluated[None]["cost"], rtol=1e-12)
 
 
@@ -323,9 +353,12 @@ def test_float32_stays_float32(problem_3x2):
     problem, K, std = problem_3x2
     as32 = [np.asarray(x, np.float32) for x in (*problem, K, std)]
     shapes = jax.eval_shape(  # traced, not compiled: the dtypes of every output
-        lambda *x: evaluate(exact.LinearQuadraticGaussian(*x[:7]), x[7], x[8], None), *as32)
-    assert {np.dtype(leaf.dtype) for leaf in jax.tree.leaves(shapes)} == {np.dtype(np.float32),
-                                                                       np.dtype(bool)}
+        lambda *x: evaluate(exact.LinearQuadraticGaussian(*x[:7]), x[7], x[8], None), *as32
+    )
+    assert {np.dtype(leaf.dtype) for leaf in jax.tree.leaves(shapes)} == {
+        np.dtype(np.float32),
+        np.dtype(bool),
+    }
 
 
 def test_unstable_gains_are_reported_not_silently_wrong(problem_3x2):
@@ -347,36 +380,61 @@ def test_unstable_gains_are_reported_not_silently_wrong(problem_3x2):
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda p, K, s: exact.lqg_cost(p, K.T, s),
-         r"pgjax.exact.lqg_cost: `K` must be the gain shaped \[m, n\] = \(2, 3\), got \(3, 2\)"),
+        (
+            lambda p, K, s: exact.lqg_cost(p, K.T, s),
+            r"pgjax.exact.lqg_cost: `K` must be the gain shaped \[m, n\] = \(2, 3\), got \(3, 2\)",
+        ),
         (lambda p, K, s: exact.lqg_cost(p, K, s[:1]), r"`std` must be σ shaped \[m\]"),
         (lambda p, K, s: exact.lqg_cost(p, K, -s), r"`std` must be finite and ≥ 0"),
         (lambda p, K, s: exact.lqg_cost(p, K, s, horizon=0), r"`horizon` must be at least 1"),
-        (lambda p, K, s: exact.lqg_cost(p._replace(discount=np.float64(1.0)), K, s),
-         r"`problem.discount` must lie in \[0, 1\) for the infinite horizon"),
-        (lambda p, K, s: exact.lqg_cost(p._replace(discount=np.float64(1.5)), K, s, horizon=3),
-         r"`problem.discount` must lie in \[0, 1\]"),
-        (lambda p, K, s: exact.lqg_cost(p._replace(R=-p.R), K, s),
-         r"`problem.R` must be positive definite"),
-        (lambda p, K, s: exact.lqg_cost(p._replace(Q=-p.Q), K, s),
-         r"`problem.Q` must be positive semi-definite"),
+        (
+            lambda p, K, s: exact.lqg_cost(p._replace(discount=np.float64(1.0)), K, s),
+            r"`problem.discount` must lie in \[0, 1\) for the infinite horizon",
+        ),
+        (
+            lambda p, K, s: exact.lqg_cost(p._replace(discount=np.float64(1.5)), K, s, horizon=3),
+            r"`problem.discount` must lie in \[0, 1\]",
+        ),
+        (
+            lambda p, K, s: exact.lqg_cost(p._replace(R=-p.R), K, s),
+            r"`problem.R` must be positive definite",
+        ),
+        (
+            lambda p, K, s: exact.lqg_cost(p._replace(Q=-p.Q), K, s),
+            r"`problem.Q` must be positive semi-definite",
+        ),
         (lambda p, K, s: exact.lqg_cost(p._replace(W=-p.W), K, s), r"`problem.W` must be"),
-        (lambda p, K, s: exact.lqg_cost(p._replace(B=p.B[:2]), K, s),
-         r"`problem.B` must be the input matrix shaped \[n, m\] with n = 3"),
-        (lambda p, K, s: exact.lqg_cost(p._replace(initial_cov=p.Q[:2]), K, s),
-         r"`problem.initial_cov` must be Σ₀ shaped \[n, n\]"),
-        (lambda p, K, s: exact.lqg_cost(tuple(p), K, s),
-         r"`problem` must be a LinearQuadraticGaussian"),
+        (
+            lambda p, K, s: exact.lqg_cost(p._replace(B=p.B[:2]), K, s),
+            r"`problem.B` must be the input matrix shaped \[n, m\] with n = 3",
+        ),
+        (
+            lambda p, K, s: exact.lqg_cost(p._replace(initial_cov=p.Q[:2]), K, s),
+            r"`problem.initial_cov` must be Σ₀ shaped \[n, n\]",
+        ),
+        (
+            lambda p, K, s: exact.lqg_cost(tuple(p), K, s),
+            r"`problem` must be a LinearQuadraticGaussian",
+        ),
         (lambda p, K, s: exact.lqg_cost(p, K.astype(int), s), r"`K` must have a floating dtype"),
-        (lambda p, K, s: exact.lqg_one_step_moments(p, K, s, "reinforce"),
-         r"`estimator` must be one of \('pathwise', 'score_function'\)"),
-        (lambda p, K, s: exact.lqg_one_step_moments(p, K, 0 * s, "score_function"),
-         r"`std` must be finite and > 0"),
-        (lambda p, K, s: exact.lqg_one_step_moments(p, K, s, "pathwise", baseline=1.0),
-         r"`baseline` must be None for the pathwise estimator"),
-        (lambda p, K, s: exact.lqg_one_step_moments(p, K, s, "score_function",
-                                                    baseline=np.ones(2)),
-         r"`baseline` must be a scalar"),
+        (
+            lambda p, K, s: exact.lqg_one_step_moments(p, K, s, "reinforce"),
+            r"`estimator` must be one of \('pathwise', 'score_function'\)",
+        ),
+        (
+            lambda p, K, s: exact.lqg_one_step_moments(p, K, 0 * s, "score_function"),
+            r"`std` must be finite and > 0",
+        ),
+        (
+            lambda p, K, s: exact.lqg_one_step_moments(p, K, s, "pathwise", baseline=1.0),
+            r"`baseline` must be None for the pathwise estimator",
+        ),
+        (
+            lambda p, K, s: exact.lqg_one_step_moments(
+                p, K, s, "score_function", baseline=np.ones(2)
+            ),
+            r"`baseline` must be a scalar",
+        ),
     ],
 )
 def test_bad_input_is_one_named_error(problem_3x2, call, message):

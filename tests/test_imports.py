@@ -56,10 +56,14 @@ def _changed_by_pgjax(module, **env):
 
 
 def _snapshot(*modules, **env):
-    clean = {k: v for k, v in os.environ.items()
-             if k not in ("XLA_FLAGS", "NPROC", _xla.OPT_OUT)}
-    out = subprocess.run([sys.executable, "-c", SNAPSHOT, *modules], env={**clean, **env},
-                         capture_output=True, text=True, timeout=120)
+    clean = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "NPROC", _xla.OPT_OUT)}
+    out = subprocess.run(
+        [sys.executable, "-c", SNAPSHOT, *modules],
+        env={**clean, **env},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -86,8 +90,9 @@ def test_the_estimators_compute_without_setting_anything():
         """
     )
     clean = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True,
-                         text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=clean, capture_output=True, text=True, timeout=120
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.split() == ["True", "True", "False"]
 
@@ -102,7 +107,9 @@ def test_emulated_devices_also_get_a_thread_pool_large_enough_for_collectives():
     devices = 2 * (os.cpu_count() or 1) + 2
     flags = f"{_xla.DEVICE_COUNT_FLAG}={devices}"
     assert _changed_by_pgjax("pgjax.algos", XLA_FLAGS=flags) == {
-        "XLA_FLAGS": f"{flags} {_xla.SCHEDULER_FLAG}=false", "NPROC": str(2 * devices)}
+        "XLA_FLAGS": f"{flags} {_xla.SCHEDULER_FLAG}=false",
+        "NPROC": str(2 * devices),
+    }
 
 
 def test_the_opt_out_variable_keeps_the_training_stack_from_setting_anything():

@@ -34,8 +34,9 @@ def test_the_five_notebooks_exist():
 def _kernel_manager():
     """The native kernel of this interpreter (ipykernel installed here), whatever other
     kernelspecs named python3 the user's Jupyter directories hold."""
-    return AsyncKernelManager(kernel_name="python3",
-                              kernel_spec_manager=KernelSpecManager(kernel_dirs=[]))
+    return AsyncKernelManager(
+        kernel_name="python3", kernel_spec_manager=KernelSpecManager(kernel_dirs=[])
+    )
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda path: path.stem)
@@ -44,8 +45,12 @@ def test_notebook_runs_top_to_bottom_with_small_settings(path, monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip())
     notebook = nbformat.read(path, as_version=4)
     notebook.cells.insert(0, nbformat.v4.new_code_cell(PROBE))
-    client = NotebookClient(notebook, km=_kernel_manager(), timeout=600,
-                            resources={"metadata": {"path": str(path.parent)}})
+    client = NotebookClient(
+        notebook,
+        km=_kernel_manager(),
+        timeout=600,
+        resources={"metadata": {"path": str(path.parent)}},
+    )
     # raises CellExecutionError, naming the cell, on any error; and shuts the kernel down
     # (a kernel manager passed in is otherwise left running until this process exits)
     client.execute(cleanup_kc=True)
@@ -58,6 +63,7 @@ def test_notebook_runs_top_to_bottom_with_small_settings(path, monkeypatch):
 def test_notebook_is_stored_executed_without_errors(path):
     notebook = nbformat.read(path, as_version=4)
     code = [cell for cell in notebook.cells if cell.cell_type == "code"]
-    assert code and all(cell.execution_count is not None for cell in code), \
+    assert code and all(cell.execution_count is not None for cell in code), (
         f"{path.name}: run it with full settings before committing (see notebooks/README.md)"
+    )
     assert not [out for cell in code for out in cell.outputs if out.output_type == "error"]

@@ -11,36 +11,45 @@ from pgjax import output
 
 
 def test_json_writes_nan_as_null_at_any_depth(tmp_path):
-    path = output.write_json(tmp_path / "a.json", {"x": [1.0, math.nan], "y": {
-        "z": np.array([np.nan, 2.0]), "w": np.float32(np.nan)}})
-    assert json.loads(path.read_text()) == {"x": [1.0, None], "y": {"z": [None, 2.0],
-                                                                    "w": None}}
+    path = output.write_json(
+        tmp_path / "a.json",
+        {"x": [1.0, math.nan], "y": {"z": np.array([np.nan, 2.0]), "w": np.float32(np.nan)}},
+    )
+    assert json.loads(path.read_text()) == {"x": [1.0, None], "y": {"z": [None, 2.0], "w": None}}
 
 
 def test_csv_is_long_format_and_refuses_a_column_name_twice(tmp_path):
     metrics = {"loss": np.array([[1.0, np.nan], [3.0, 4.0]])}
-    path = output.write_metrics_csv(tmp_path / "m.csv", [7, 8],
-                                    {"steps_total": np.array([16, 32])}, metrics)
+    path = output.write_metrics_csv(
+        tmp_path / "m.csv", [7, 8], {"steps_total": np.array([16, 32])}, metrics
+    )
     rows = list(csv.DictReader(path.open()))
     assert [(r["seed"], r["update"], r["steps_total"], r["loss"]) for r in rows] == [
-        ("7", "1", "16", "1"), ("7", "2", "32", ""), ("8", "1", "16", "3"),
-        ("8", "2", "32", "4")]
+        ("7", "1", "16", "1"),
+        ("7", "2", "32", ""),
+        ("8", "1", "16", "3"),
+        ("8", "2", "32", "4"),
+    ]
     with pytest.raises(ValueError, match="steps_total"):
-        output.write_metrics_csv(tmp_path / "n.csv", [7, 8], {"steps_total": np.arange(2)},
-                                 {"steps_total": metrics["loss"]})
+        output.write_metrics_csv(
+            tmp_path / "n.csv",
+            [7, 8],
+            {"steps_total": np.arange(2)},
+            {"steps_total": metrics["loss"]},
+        )
 
 
 def _lines_and_bands(figure):
     axes = figure.axes[0]
-    return axes.get_lines(), axes.collections, [t.get_text() for t in
-                                                axes.get_legend().get_texts()]
+    return axes.get_lines(), axes.collections, [t.get_text() for t in axes.get_legend().get_texts()]
 
 
 def test_curves_bridge_updates_without_a_value_and_one_seed_has_no_band():
     x = np.arange(1, 7)
     returns = np.array([[1.0, np.nan, 3.0, np.nan, np.nan, 6.0]])
-    lines, bands, legend = _lines_and_bands(output.curves_figure(
-        {"PPO, seed 0": (x, returns)}, title="t", xlabel="x", ylabel="y"))
+    lines, bands, legend = _lines_and_bands(
+        output.curves_figure({"PPO, seed 0": (x, returns)}, title="t", xlabel="x", ylabel="y")
+    )
     (line,) = lines
     np.testing.assert_array_equal(line.get_xdata(), [1, 3, 6])  # one line through the gaps
     np.testing.assert_array_equal(line.get_ydata(), [1.0, 3.0, 6.0])
@@ -50,8 +59,9 @@ def test_curves_bridge_updates_without_a_value_and_one_seed_has_no_band():
 def test_several_seeds_get_their_mean_and_a_min_max_band():
     x = np.arange(1, 4)
     returns = np.array([[1.0, np.nan, 3.0], [3.0, np.nan, 5.0]])
-    lines, bands, legend = _lines_and_bands(output.curves_figure(
-        {"A2C": (x, returns)}, title="t", xlabel="x", ylabel="y", markers=True))
+    lines, bands, legend = _lines_and_bands(
+        output.curves_figure({"A2C": (x, returns)}, title="t", xlabel="x", ylabel="y", markers=True)
+    )
     np.testing.assert_array_equal(lines[0].get_ydata(), [2.0, 4.0])
     assert lines[0].get_marker() == "o"
     assert len(bands) == 1 and legend == ["A2C: mean over 2 seeds", "A2C: min–max over seeds"]

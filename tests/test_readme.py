@@ -59,19 +59,29 @@ def purejaxrl_gae(reward, value, done, last_val, gamma, gae_lambda):
 def test_the_purejaxrl_translation_is_its_gae():
     block = _block("last_val")
     ns = _run(block)
-    expected = purejaxrl_gae(*(np.asarray(ns[k], np.float64)
-                               for k in ("reward", "value", "done", "last_val")), 0.99, 0.95)
+    expected = purejaxrl_gae(
+        *(np.asarray(ns[k], np.float64) for k in ("reward", "value", "done", "last_val")),
+        0.99,
+        0.95,
+    )
     np.testing.assert_allclose(ns["advantages"], expected, rtol=1e-6)
     rng = np.random.default_rng(0)
     for shape in ((128, 4), (7, 2, 3)):
-        inputs = dict(reward=rng.normal(size=shape), value=rng.normal(size=shape),
-                      done=(rng.random(shape) < 0.1).astype(np.float64),
-                      last_val=rng.normal(size=shape[1:]))
-        got = _run(_translation(block), {**ns, **{k: v.astype(np.float32)
-                                                  for k, v in inputs.items()}})
-        np.testing.assert_allclose(got["advantages"],
-                                   purejaxrl_gae(**inputs, gamma=0.99, gae_lambda=0.95),
-                                   rtol=1e-4, atol=1e-4)
+        inputs = dict(
+            reward=rng.normal(size=shape),
+            value=rng.normal(size=shape),
+            done=(rng.random(shape) < 0.1).astype(np.float64),
+            last_val=rng.normal(size=shape[1:]),
+        )
+        got = _run(
+            _translation(block), {**ns, **{k: v.astype(np.float32) for k, v in inputs.items()}}
+        )
+        np.testing.assert_allclose(
+            got["advantages"],
+            purejaxrl_gae(**inputs, gamma=0.99, gae_lambda=0.95),
+            rtol=1e-4,
+            atol=1e-4,
+        )
 
 
 # ----------------------------------------------------------------------------------- rlax
@@ -81,17 +91,18 @@ def test_the_rlax_translation_is_rlax_gae():
     block = _block("discount_t")
     ns = _run(block)
     expected = rlax.truncated_generalized_advantage_estimation(
-        ns["r_t"], ns["discount_t"], 0.95, ns["values"])
+        ns["r_t"], ns["discount_t"], 0.95, ns["values"]
+    )
     np.testing.assert_allclose(ns["advantages"], expected, rtol=1e-6)
     rng = np.random.default_rng(1)
     for _ in range(3):
         r_t = rng.normal(size=50).astype(np.float32)
         discount_t = np.where(rng.random(50) < 0.1, 0.0, 0.99).astype(np.float32)
         values = rng.normal(size=51).astype(np.float32)
-        got = _run(_translation(block), {**ns, "r_t": r_t, "discount_t": discount_t,
-                                         "values": values})
-        expected = rlax.truncated_generalized_advantage_estimation(r_t, discount_t, 0.95,
-                                                                   values)
+        got = _run(
+            _translation(block), {**ns, "r_t": r_t, "discount_t": discount_t, "values": values}
+        )
+        expected = rlax.truncated_generalized_advantage_estimation(r_t, discount_t, 0.95, values)
         np.testing.assert_allclose(got["advantages"], expected, rtol=1e-5, atol=1e-5)
         # the README's other spelling: a per-step γ and no termination flags
         per_step = pgjax.gae(r_t, values[:-1], values[1:], None, None, discount_t, 0.95)
@@ -101,8 +112,9 @@ def test_the_rlax_translation_is_rlax_gae():
 def test_an_rlax_discount_passed_as_a_flag_fails_as_the_readme_says():
     ns = _run(_block("discount_t"))
     with pytest.raises(pgjax.InputError, match=r"must be booleans or exactly 0/1, got 0\.99"):
-        pgjax.gae(ns["r_t"], ns["values"][:-1], ns["values"][1:], ns["discount_t"], None,
-                  0.99, 0.95)
+        pgjax.gae(
+            ns["r_t"], ns["values"][:-1], ns["values"][1:], ns["discount_t"], None, 0.99, 0.95
+        )
 
 
 # ------------------------------------------------------------------------ what it says
@@ -115,8 +127,15 @@ def _prose(text: str) -> str:
 def test_the_quoted_error_message_is_the_real_one():
     ns = _run(_block("One rollout of 4 steps"))
     with pytest.raises(pgjax.InputError) as info:
-        pgjax.gae(ns["rewards"], ns["values"][:, 0], ns["next_values"], ns["terminated"],
-                  ns["truncated"], gamma=0.99, lambda_=0.95)
+        pgjax.gae(
+            ns["rewards"],
+            ns["values"][:, 0],
+            ns["next_values"],
+            ns["terminated"],
+            ns["truncated"],
+            gamma=0.99,
+            lambda_=0.95,
+        )
     assert f"`pgjax.InputError: {info.value}`" in _prose(README)
 
 
@@ -137,9 +156,7 @@ def test_the_readme_names_what_pgjax_sets_and_the_opt_out():
 def test_ci_runs_exactly_the_readme_commands():
     script = (ROOT / ".ci" / "run").read_text()
     for marker in ("install-command", "test-command"):
-        extract = (
-            f"sed -n '/<!-- {marker} -->/,/```$/{{/^python/p}}' README.md | head -n 1"
-        )
+        extract = f"sed -n '/<!-- {marker} -->/,/```$/{{/^python/p}}' README.md | head -n 1"
         assert extract in script
         command = subprocess.run(
             ["bash", "-c", extract], cwd=ROOT, capture_output=True, text=True, check=True

@@ -37,6 +37,25 @@ from pgjax.algos import (
 )
 from pgjax.algos.trainer import Trainer
 
-__all__ = ["Trainer", "a2c", "a3c", "actor_critic", "apg", "cem", "config", "dpg", "es",
-           "layout", "learner", "networks", "offpolicy_ac", "population", "ppo", "reinforce",
-           "replay", "rollout", "trainer", "trpo"]
+__all__ = [
+    "Trainer",
+    "a2c",
+    "a3c",
+    "actor_critic",
+    "apg",
+    "cem",
+    "config",
+    "dpg",
+    "es",
+    "layout",
+    "learner",
+    "networks",
+    "offpolicy_ac",
+    "population",
+    "ppo",
+    "reinforce",
+    "replay",
+    "rollout",
+    "trainer",
+    "trpo",
+]

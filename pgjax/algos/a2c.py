@@ -23,10 +23,21 @@ import pgjax
 from pgjax.algos import config, learner, networks, rollout
 
 
-@config.define(num_envs=8, num_steps=5, learning_rate=7e-4, gae_lambda=1.0, ent_coef=0.0,
-               normalize_advantages=False)
-class A2CConfig(config.Rollout, config.ActorCriticNetwork, config.Optimiser,
-                config.Discounting, config.LossWeights):
+@config.define(
+    num_envs=8,
+    num_steps=5,
+    learning_rate=7e-4,
+    gae_lambda=1.0,
+    ent_coef=0.0,
+    normalize_advantages=False,
+)
+class A2CConfig(
+    config.Rollout,
+    config.ActorCriticNetwork,
+    config.Optimiser,
+    config.Discounting,
+    config.LossWeights,
+):
     """A2C's settings, with the defaults of the module docstring."""
 
     advantage: str = config.declare("gae", config.one_of("gae", "n_step"))
@@ -36,18 +47,25 @@ class A2CConfig(config.Rollout, config.ActorCriticNetwork, config.Optimiser,
 def advantages_of(cfg: A2CConfig, tr: rollout.Transition) -> jax.Array:
     """A2C's advantages: GAE(γ, λ) or n-step, truncation-correct."""
     if cfg.advantage == "gae":
-        return pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
-                         cfg.gamma, cfg.gae_lambda)
-    return pgjax.n_step_advantages(tr.reward, tr.value, tr.next_value, tr.terminated,
-                                   tr.truncated, cfg.gamma, cfg.n)
+        return pgjax.gae(
+            tr.reward,
+            tr.value,
+            tr.next_value,
+            tr.terminated,
+            tr.truncated,
+            cfg.gamma,
+            cfg.gae_lambda,
+        )
+    return pgjax.n_step_advantages(
+        tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated, cfg.gamma, cfg.n
+    )
 
 
 def loss(model, cfg: A2CConfig, params, tr: rollout.Transition, advantages: jax.Array):
     """A2C's L = L_PG + c_v · L_V − c_H · H on one rollout: ``(loss, info)``."""
     head, value = model.apply(params, tr.obs)
     log_probs = networks.log_prob(head, tr.action)
-    weights = pgjax.normalize_advantages(advantages) if cfg.normalize_advantages \
-        else advantages
+    weights = pgjax.normalize_advantages(advantages) if cfg.normalize_advantages else advantages
     policy_loss = pgjax.policy_gradient_loss(log_probs, weights)
     v_loss = pgjax.value_loss(value, advantages + tr.value)
     entropy = jnp.mean(networks.entropy(head))
@@ -57,8 +75,9 @@ def loss(model, cfg: A2CConfig, params, tr: rollout.Transition, advantages: jax.
 
 def gradient_step(model, cfg: A2CConfig, tx):
     """The step on :func:`loss`: ``(params, opt_state, transitions, advantages[, at])``."""
-    return learner.gradient_step(lambda params, tr, advantages: loss(
-        model, cfg, params, tr, advantages), tx)
+    return learner.gradient_step(
+        lambda params, tr, advantages: loss(model, cfg, params, tr, advantages), tx
+    )
 
 
 def make_train(cfg: A2CConfig, env, env_params):
@@ -73,5 +92,6 @@ def make_train(cfg: A2CConfig, env, env_params):
         return stepped.params, stepped.opt_state, state.carry, stepped.metrics()
 
     sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
-    return learner.on_policy(env, env_params, model, tx, sampler, learn,
-                             num_updates=cfg.num_updates)
+    return learner.on_policy(
+        env, env_params, model, tx, sampler, learn, num_updates=cfg.num_updates
+    )

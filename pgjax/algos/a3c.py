@@ -71,15 +71,16 @@ def make_train(cfg: A3CConfig, env, env_params):
     model = networks.for_env(env, env_params, cfg)
     tx = cfg.optimiser(cfg.num_updates)
     step = a2c.gradient_step(model, cfg, tx)
-    worker_sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs,
-                                        cfg.num_steps)
+    worker_sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
 
     def reset(key):  # every worker's environments, [num_workers, num_envs, ...]
         return jax.vmap(worker_sampler.reset)(jax.random.split(key, cfg.num_workers))
 
     def init_carry(params):
-        return Versions(jax.tree.map(lambda p: jnp.stack([p] * (cfg.staleness + 1)), params),
-                        jnp.asarray(0, jnp.int32))
+        return Versions(
+            jax.tree.map(lambda p: jnp.stack([p] * (cfg.staleness + 1)), params),
+            jnp.asarray(0, jnp.int32),
+        )
 
     def worker_params(versions: Versions):
         return stale_version(versions.history, versions.update, cfg.staleness)
@@ -87,24 +88,43 @@ def make_train(cfg: A3CConfig, env, env_params):
     def collect(state: learner.LearnerState, key):
         worker = state.carry.update % cfg.num_workers
         versions = state.carry._replace(
-            history=push_version(state.carry.history, state.params, state.carry.update))
+            history=push_version(state.carry.history, state.params, state.carry.update)
+        )
         worker_env = jax.tree.map(lambda x: x[worker], state.env)
-        worker_env, batch, stats = worker_sampler.collect(worker_params(versions), worker_env,
-                                                          key)
+        worker_env, batch, stats = worker_sampler.collect(worker_params(versions), worker_env, key)
         envs = jax.tree.map(lambda all_, one: all_.at[worker].set(one), state.env, worker_env)
         return state._replace(env=envs, carry=versions), batch, stats
 
     def learn(state: learner.LearnerState, batch: rollout.Batch):
         tr, versions = batch.transitions, state.carry
-        stepped = step(state.params, state.opt_state, tr, a2c.advantages_of(cfg, tr),
-                       at=worker_params(versions))
-        metrics = {**stepped.metrics(),
-                   "staleness": jnp.minimum(versions.update, cfg.staleness),
-                   "worker": versions.update % cfg.num_workers}
-        return (stepped.params, stepped.opt_state,
-                versions._replace(update=versions.update + 1), metrics)
+        stepped = step(
+            state.params,
+            state.opt_state,
+            tr,
+            a2c.advantages_of(cfg, tr),
+            at=worker_params(versions),
+        )
+        metrics = {
+            **stepped.metrics(),
+            "staleness": jnp.minimum(versions.update, cfg.staleness),
+            "worker": versions.update % cfg.num_workers,
+        }
+        return (
+            stepped.params,
+            stepped.opt_state,
+            versions._replace(update=versions.update + 1),
+            metrics,
+        )
 
     sampler = worker_sampler._replace(reset=reset)
-    return learner.on_policy(env, env_params, model, tx, sampler, learn,
-                             num_updates=cfg.num_updates, init_carry=init_carry,
-                             collect=collect)
+    return learner.on_policy(
+        env,
+        env_params,
+        model,
+        tx,
+        sampler,
+        learn,
+        num_updates=cfg.num_updates,
+        init_carry=init_carry,
+        collect=collect,
+    )

@@ -60,10 +60,19 @@ CRITIC_TARGETS = ("td0", "n_step", "mc")
 VALUE_CRITICS = ("linear", "model")
 
 
-@config.define(num_envs=16, num_steps=1, learning_rate=1e-3, anneal_lr=False, ent_coef=0.0,
-               max_grad_norm=1.0, normalize_advantages=False, hidden=(32,))
-class ActorCriticVariantConfig(config.Rollout, config.ActorCriticNetwork, config.Optimiser,
-                               config.LossWeights):
+@config.define(
+    num_envs=16,
+    num_steps=1,
+    learning_rate=1e-3,
+    anneal_lr=False,
+    ent_coef=0.0,
+    max_grad_norm=1.0,
+    normalize_advantages=False,
+    hidden=(32,),
+)
+class ActorCriticVariantConfig(
+    config.Rollout, config.ActorCriticNetwork, config.Optimiser, config.LossWeights
+):
     """Which actor weight, critic targets and update schedule (module docstring).
 
     ``num_steps = 1`` is online, larger is batch; with ``critic_target="mc"``
@@ -81,12 +90,20 @@ class ActorCriticVariantConfig(config.Rollout, config.ActorCriticNetwork, config
     critic_learning_rate: float = config.declare(0.01, config.positive)
 
     def validate(self):
-        config.require(not (self.online and self.critic_target == "mc"), self, "critic_target",
-                       "'td0' or 'n_step' online (num_steps = 1): Monte-Carlo targets need "
-                       "whole episodes, set num_steps to the episode length for batch MC")
-        config.require(not (self.online and self.critic_target == "n_step" and self.n > 1),
-                       self, "n", "1 online (num_steps = 1): a one-step rollout has no k-step "
-                       "returns, use batch mode (num_steps > 1)")
+        config.require(
+            not (self.online and self.critic_target == "mc"),
+            self,
+            "critic_target",
+            "'td0' or 'n_step' online (num_steps = 1): Monte-Carlo targets need "
+            "whole episodes, set num_steps to the episode length for batch MC",
+        )
+        config.require(
+            not (self.online and self.critic_target == "n_step" and self.n > 1),
+            self,
+            "n",
+            "1 online (num_steps = 1): a one-step rollout has no k-step "
+            "returns, use batch mode (num_steps > 1)",
+        )
 
     @property
     def online(self) -> bool:
@@ -108,8 +125,9 @@ def action_features(psi: jax.Array, actions: jax.Array, num_actions: int) -> jax
     return (psi[..., :, None] * one_hot[..., None, :]).reshape(psi.shape[:-1] + (-1,))
 
 
-def next_actions(actions: jax.Array, terminated: jax.Array, truncated: jax.Array,
-                 sampled: jax.Array) -> jax.Array:
+def next_actions(
+    actions: jax.Array, terminated: jax.Array, truncated: jax.Array, sampled: jax.Array
+) -> jax.Array:
     """a'ₜ for Q_w(sₜ₊₁, a'ₜ): the action taken at t + 1 inside an episode, else `sampled`.
 
     ``[T, N]``. Where the episode ends at t, aₜ₊₁ belongs to the next episode's first
@@ -122,52 +140,64 @@ def next_actions(actions: jax.Array, terminated: jax.Array, truncated: jax.Array
     return jnp.where(inside, taken, sampled)
 
 
-def critic_targets(cfg: ActorCriticVariantConfig, tr: rollout.Transition,
-                   next_values: jax.Array) -> jax.Array:
+def critic_targets(
+    cfg: ActorCriticVariantConfig, tr: rollout.Transition, next_values: jax.Array
+) -> jax.Array:
     """yₜ of ``cfg.critic_target`` from X(sₜ₊₁) of the true successors, ``[T, N]``."""
     if cfg.critic_target == "mc":
-        return pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, cfg.gamma,
-                                        next_values)
+        return pgjax.discounted_returns(
+            tr.reward, tr.terminated, tr.truncated, cfg.gamma, next_values
+        )
     n = cfg.n if cfg.critic_target == "n_step" else 1
-    return pgjax.n_step_returns(tr.reward, next_values, tr.terminated, tr.truncated,
-                                cfg.gamma, n)
+    return pgjax.n_step_returns(tr.reward, next_values, tr.terminated, tr.truncated, cfg.gamma, n)
 
 
-def linear_v_step(cfg: ActorCriticVariantConfig, kappa: jax.Array, tr: rollout.Transition,
-                  mask: jax.Array):
+def linear_v_step(
+    cfg: ActorCriticVariantConfig, kappa: jax.Array, tr: rollout.Transition, mask: jax.Array
+):
     """The V critic's step κ ← κ + β · mean (yₜ − ψ(sₜ)ᵀκ) ψ(sₜ): ``(κ', V(sₜ), yₜ)``,
     ψ(s) = [s, 1]."""
     psi = networks.with_bias(tr.obs)
     values = psi @ kappa
     targets = critic_targets(cfg, tr, networks.with_bias(tr.next_obs) @ kappa)
-    new = pgjax.linear_critic_update(kappa, psi, targets, step_size=cfg.critic_learning_rate,
-                                     mask=mask)
+    new = pgjax.linear_critic_update(
+        kappa, psi, targets, step_size=cfg.critic_learning_rate, mask=mask
+    )
     return new, values, targets
 
 
-def linear_q_step(cfg: ActorCriticVariantConfig, w: jax.Array, tr: rollout.Transition,
-                  sampled: jax.Array, num_actions: int, mask: jax.Array):
+def linear_q_step(
+    cfg: ActorCriticVariantConfig,
+    w: jax.Array,
+    tr: rollout.Transition,
+    sampled: jax.Array,
+    num_actions: int,
+    mask: jax.Array,
+):
     """The Q critic's step w ← w + β · mean (yₜ − φ(sₜ, aₜ)ᵀw) φ(sₜ, aₜ): ``(w', Q, yₜ)``.
 
     For TD(0), yₜ − Q_w(sₜ, aₜ) = δₜ = rₜ + γQ_w(sₜ₊₁, a'ₜ) − Q_w(sₜ, aₜ) with a'ₜ from
     :func:`next_actions` (`sampled` ∼ π(·|sₜ₊₁) where the next action is not the taken one).
     """
     phi = action_features(networks.with_bias(tr.obs), tr.action, num_actions)
-    next_phi = action_features(networks.with_bias(tr.next_obs),
-                               next_actions(tr.action, tr.terminated, tr.truncated, sampled),
-                               num_actions)
+    next_phi = action_features(
+        networks.with_bias(tr.next_obs),
+        next_actions(tr.action, tr.terminated, tr.truncated, sampled),
+        num_actions,
+    )
     q = phi @ w
     targets = critic_targets(cfg, tr, next_phi @ w)
-    new = pgjax.linear_critic_update(w, phi, targets, step_size=cfg.critic_learning_rate,
-                                     mask=mask)
+    new = pgjax.linear_critic_update(w, phi, targets, step_size=cfg.critic_learning_rate, mask=mask)
     return new, q, targets
 
 
 def critic_metrics(targets, estimates, mask, name: str) -> dict:
     """½ mean squared and mean absolute error of a critic (mean |δ| for TD(0))."""
     errors = targets - estimates
-    return {f"{name}_critic_loss": pgjax.masked_mean(0.5 * errors**2, mask),
-            f"{name}_critic_abs_error": pgjax.masked_mean(jnp.abs(errors), mask)}
+    return {
+        f"{name}_critic_loss": pgjax.masked_mean(0.5 * errors**2, mask),
+        f"{name}_critic_abs_error": pgjax.masked_mean(jnp.abs(errors), mask),
+    }
 
 
 def make_train(cfg: ActorCriticVariantConfig, env, env_params):
@@ -175,8 +205,10 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
     space = env.action_space(env_params)
     discrete = isinstance(space, spaces.Discrete)
     if cfg.uses_q and not discrete:
-        raise ValueError(f"ActorCriticVariantConfig.actor_weight={cfg.actor_weight!r} needs "
-                         f"a Q critic on e_a ⊗ [s, 1], i.e. discrete actions, got {space}")
+        raise ValueError(
+            f"ActorCriticVariantConfig.actor_weight={cfg.actor_weight!r} needs "
+            f"a Q critic on e_a ⊗ [s, 1], i.e. discrete actions, got {space}"
+        )
     obs_shape = env.observation_space(env_params).shape
     linear_critic = cfg.uses_q or (cfg.uses_v and cfg.value_critic == "linear")
     if linear_critic and len(obs_shape) != 1:
@@ -185,8 +217,13 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
     num_actions = space.n if discrete else 0
     model = networks.for_env(env, env_params, cfg)
     if cfg.critic_target == "mc":
-        sampler = rollout.episodes(env, env_params, model.apply, cfg.num_envs,
-                                   rollout.max_episode_steps(env_params, cfg.num_steps))
+        sampler = rollout.episodes(
+            env,
+            env_params,
+            model.apply,
+            cfg.num_envs,
+            rollout.max_episode_steps(env_params, cfg.num_steps),
+        )
     else:
         sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
     num_updates = max(1, cfg.total_timesteps // sampler.steps_per_update)
@@ -196,8 +233,9 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
         head, value = model.apply(params, tr.obs)
         if cfg.normalize_advantages:
             actor_weights = pgjax.normalize_advantages(actor_weights, mask)
-        actor_loss = pgjax.policy_gradient_loss(networks.log_prob(head, tr.action),
-                                                actor_weights, mask)
+        actor_loss = pgjax.policy_gradient_loss(
+            networks.log_prob(head, tr.action), actor_weights, mask
+        )
         entropy = pgjax.masked_mean(networks.entropy(head), mask)
         total = actor_loss - cfg.ent_coef * entropy
         info = {"actor_loss": actor_loss, "entropy": entropy}
@@ -231,8 +269,9 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
         if cfg.uses_q:
             next_head, _ = model.apply(state.params, tr.next_obs)
             sampled = networks.sample(action_key, next_head)
-            critics["q"], q, q_targets = linear_q_step(cfg, state.carry["q"], tr, sampled,
-                                                       num_actions, mask)
+            critics["q"], q, q_targets = linear_q_step(
+                cfg, state.carry["q"], tr, sampled, num_actions, mask
+            )
             metrics |= critic_metrics(q_targets, q, mask, "q")
         if cfg.actor_weight == "q":
             actor_weights = q
@@ -243,5 +282,14 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
         stepped = step(state.params, state.opt_state, tr, actor_weights, model_v_targets, mask)
         return stepped.params, stepped.opt_state, critics, {**stepped.metrics(), **metrics}
 
-    return learner.on_policy(env, env_params, model, tx, sampler, learn,
-                             num_updates=num_updates, learn_keys=1, init_carry=init_carry)
+    return learner.on_policy(
+        env,
+        env_params,
+        model,
+        tx,
+        sampler,
+        learn,
+        num_updates=num_updates,
+        learn_keys=1,
+        init_carry=init_carry,
+    )

@@ -57,8 +57,14 @@ from pgjax.algos import config, layout, networks, rollout, trainer
 from pgjax.estimators import pathwise
 
 
-@config.define(total_timesteps=3_200_000, num_envs=64, max_episode_steps=50,
-               learning_rate=3e-3, anneal_lr=False, max_grad_norm=1.0)
+@config.define(
+    total_timesteps=3_200_000,
+    num_envs=64,
+    max_episode_steps=50,
+    learning_rate=3e-3,
+    anneal_lr=False,
+    max_grad_norm=1.0,
+)
 class APGConfig(config.Episodes, config.Network, config.Optimiser):
     """APG's settings (see the module docstring). Each update unrolls ``num_envs`` fresh
     episodes for H steps, the env's time limit or ``max_episode_steps`` if smaller (the
@@ -97,8 +103,7 @@ def make_step(env, env_params):
     step_envs = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
 
     def step(state: Unroll, action, key):
-        obs, env_state, reward, terminated, _ = step_envs(key, state.env_state, action,
-                                                          env_params)
+        obs, env_state, reward, terminated, _ = step_envs(key, state.env_state, action, env_params)
         reward = state.alive * reward.astype(jnp.float32)
         alive = state.alive * (1.0 - terminated.astype(jnp.float32))
         length = state.length + state.alive
@@ -111,14 +116,18 @@ def differentiable(env, env_params, cfg: APGConfig):
     """`env` with gymnax's transition gradients on; ValueError when it has discrete actions,
     or has no differentiable transition and ``cfg.dynamics_gradient`` asks for one."""
     if isinstance(env.action_space(env_params), spaces.Discrete):
-        raise ValueError("apg supports continuous action spaces only (the action is "
-                         "reparameterised), got a Discrete one")
+        raise ValueError(
+            "apg supports continuous action spaces only (the action is "
+            "reparameterised), got a Discrete one"
+        )
     if env.supports_transition_gradients:
         return env.with_transition_gradients()
     if cfg.dynamics_gradient:
-        raise ValueError(f"apg: {env.name} does not support transition gradients "
-                         "(gymnax's with_transition_gradients); train it with "
-                         "dynamics_gradient=False, or choose a differentiable env")
+        raise ValueError(
+            f"apg: {env.name} does not support transition gradients "
+            "(gymnax's with_transition_gradients); train it with "
+            "dynamics_gradient=False, or choose a differentiable env"
+        )
     return env
 
 
@@ -138,13 +147,25 @@ def make_gradient(cfg: APGConfig, env, env_params, actor: nn.Module):
     def gradient(params, key):
         reset_key, noise_key, env_key = jax.random.split(key, 3)
         start = rollout.reset(reset_key, env, env_params, cfg.num_envs)
-        start = Unroll(start.env_state, start.obs, jnp.ones((cfg.num_envs,), jnp.float32),
-                       jnp.zeros((cfg.num_envs,), jnp.float32))
+        start = Unroll(
+            start.env_state,
+            start.obs,
+            jnp.ones((cfg.num_envs,), jnp.float32),
+            jnp.zeros((cfg.num_envs,), jnp.float32),
+        )
         noise = jax.random.normal(noise_key, (horizon, cfg.num_envs, action_dim))
         env_keys = jax.random.split(env_key, (horizon, cfg.num_envs))
         return pathwise.pathwise_gradient(
-            policy, step, params, start, noise, env_keys, discount=cfg.gamma,
-            truncation=cfg.truncation, dynamics_gradient=cfg.dynamics_gradient)
+            policy,
+            step,
+            params,
+            start,
+            noise,
+            env_keys,
+            discount=cfg.gamma,
+            truncation=cfg.truncation,
+            dynamics_gradient=cfg.dynamics_gradient,
+        )
 
     return gradient
 
@@ -154,10 +175,18 @@ def make_train(cfg: APGConfig, env, env_params) -> trainer.Trainer:
     env = differentiable(env, env_params, cfg)
     horizon = rollout.max_episode_steps(env_params, cfg.max_episode_steps)
     batch_size = cfg.num_envs * horizon
-    config.require(cfg.total_timesteps >= batch_size, cfg, "total_timesteps",
-                   f"at least one update, num_envs × horizon = {batch_size}")
-    config.require(cfg.truncation is None or cfg.truncation <= horizon, cfg, "truncation",
-                   f"None or at most the horizon {horizon}")
+    config.require(
+        cfg.total_timesteps >= batch_size,
+        cfg,
+        "total_timesteps",
+        f"at least one update, num_envs × horizon = {batch_size}",
+    )
+    config.require(
+        cfg.truncation is None or cfg.truncation <= horizon,
+        cfg,
+        "truncation",
+        f"None or at most the horizon {horizon}",
+    )
     num_updates = cfg.total_timesteps // batch_size
     actor = networks.policy_for_env(env, env_params, cfg.network, cfg.hidden, cfg.activation)
     tx = cfg.optimiser(num_updates)
@@ -177,16 +206,21 @@ def make_train(cfg: APGConfig, env, env_params) -> trainer.Trainer:
         lengths = unroll.final_state.length
         metrics = {
             "episode_return": jnp.mean(jnp.sum(unroll.rewards, axis=0)),
-            "discounted_return": jnp.mean(pathwise.pathwise_objective(unroll.rewards,
-                                                                      cfg.gamma)),
+            "discounted_return": jnp.mean(pathwise.pathwise_objective(unroll.rewards, cfg.gamma)),
             "grad_norm": optax.tree_utils.tree_norm(grads),
-            "policy_std": jnp.mean(jnp.exp(actor.apply(state.params,
-                                                       unroll.final_state.obs).log_std)),
+            "policy_std": jnp.mean(
+                jnp.exp(actor.apply(state.params, unroll.final_state.obs).log_std)
+            ),
             "episode_length": jnp.mean(lengths),
             "episodes": jnp.float32(cfg.num_envs),
             "transitions": jnp.sum(lengths),
         }
         return APGState(optax.apply_updates(state.params, updates), opt_state, key), metrics
 
-    return trainer.Trainer(init, update, num_updates, batch_size,
-                           trainer.Policy(actor, lambda state: state.params, has_critic=False))
+    return trainer.Trainer(
+        init,
+        update,
+        num_updates,
+        batch_size,
+        trainer.Policy(actor, lambda state: state.params, has_critic=False),
+    )

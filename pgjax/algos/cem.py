@@ -28,8 +28,9 @@ class CEMConfig(population.SearchConfig):
 
     elite_fraction: float = config.declare(0.2, config.open_interval(0, 1, closed_high=True))
     initial_std: float = config.declare(1.0, config.positive)
-    smoothing: float = config.declare(0.0, config.Check(
-        lambda v: config.nonnegative(v) and v < 1, "in [0, 1)"))
+    smoothing: float = config.declare(
+        0.0, config.Check(lambda v: config.nonnegative(v) and v < 1, "in [0, 1)")
+    )
     noise_floor: float = config.declare(0.05, config.nonnegative)
 
 
@@ -41,12 +42,25 @@ def make_train(config: CEMConfig, env, env_params) -> trainer.Trainer:
         return pgjax.CEMState(mean, jnp.full_like(mean, config.initial_std))
 
     def generation(problem, old: pgjax.CEMState, sample_key, eval_key):
-        points, _ = pgjax.cem_population(sample_key, old.mean, old.std,
-                                         num_samples=config.population_size)
+        points, _ = pgjax.cem_population(
+            sample_key, old.mean, old.std, num_samples=config.population_size
+        )
         evaluated = problem.evaluate(jax.random.split(eval_key, config.population_size), points)
-        search = pgjax.cem_refit(points, evaluated.mean, old, elite_fraction=config.elite_fraction,
-                                 smoothing=config.smoothing, noise_floor=config.noise_floor)
+        search = pgjax.cem_refit(
+            points,
+            evaluated.mean,
+            old,
+            elite_fraction=config.elite_fraction,
+            smoothing=config.smoothing,
+            noise_floor=config.noise_floor,
+        )
         return search, evaluated, {"mean_std": jnp.mean(search.std)}
 
-    return population.search_loop(config, env, env_params, init=init, generation=generation,
-                                  policy_of=lambda search: search.mean)
+    return population.search_loop(
+        config,
+        env,
+        env_params,
+        init=init,
+        generation=generation,
+        policy_of=lambda search: search.mean,
+    )

@@ -62,14 +62,18 @@ positive = Check(lambda v: _is_real(v) and v > 0, "> 0")
 nonnegative = Check(lambda v: _is_real(v) and v >= 0, "≥ 0")
 unit_interval = Check(lambda v: _is_real(v) and 0 <= v <= 1, "in [0, 1]")
 boolean = Check(lambda v: isinstance(v, bool), "True or False")
-widths = Check(lambda v: isinstance(v, tuple) and all(_is_int(w) and w >= 1 for w in v),
-               "a tuple of positive ints")
+widths = Check(
+    lambda v: isinstance(v, tuple) and all(_is_int(w) and w >= 1 for w in v),
+    "a tuple of positive ints",
+)
 
 
 def open_interval(low: float, high: float, *, closed_high: bool = False) -> Check:
     right = "]" if closed_high else ")"
-    return Check(lambda v: _is_real(v) and low < v and (v <= high if closed_high else v < high),
-                 f"in ({low:g}, {high:g}{right}")
+    return Check(
+        lambda v: _is_real(v) and low < v and (v <= high if closed_high else v < high),
+        f"in ({low:g}, {high:g}{right}",
+    )
 
 
 def one_of(*options) -> Check:
@@ -88,8 +92,9 @@ def declare(default, check: Check):
 def require(condition: bool, config, field: str, requirement: str) -> None:
     """A ValueError naming the config class and `field` when `condition` fails."""
     if not condition:
-        raise ValueError(f"{type(config).__name__}.{field} must be {requirement}, "
-                         f"got {getattr(config, field)!r}")
+        raise ValueError(
+            f"{type(config).__name__}.{field} must be {requirement}, got {getattr(config, field)!r}"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,13 +117,16 @@ def define(**defaults):
     by `defaults` (each field keeps its declaration's check)."""
 
     def build(cls):
-        declared = {field.name: field for base in cls.__mro__[1:]
-                    if dataclasses.is_dataclass(base) for field in dataclasses.fields(base)}
+        declared = {
+            field.name: field
+            for base in cls.__mro__[1:]
+            if dataclasses.is_dataclass(base)
+            for field in dataclasses.fields(base)
+        }
         for name, value in defaults.items():
             if name not in declared:
                 raise TypeError(f"{cls.__name__}: no part declares a field {name!r}")
-            cls.__annotations__ = {**getattr(cls, "__annotations__", {}),
-                                   name: declared[name].type}
+            cls.__annotations__ = {**getattr(cls, "__annotations__", {}), name: declared[name].type}
             setattr(cls, name, declare(value, declared[name].metadata["check"]))
         return dataclasses.dataclass(frozen=True)(cls)
 
@@ -134,8 +142,12 @@ class Rollout(Part):
     num_steps: int = declare(128, positive_int)
 
     def validate(self):
-        require(self.total_timesteps >= self.batch_size, self, "total_timesteps",
-                f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+        require(
+            self.total_timesteps >= self.batch_size,
+            self,
+            "total_timesteps",
+            f"at least one rollout, num_envs × num_steps = {self.batch_size}",
+        )
 
     @property
     def batch_size(self) -> int:
@@ -186,16 +198,22 @@ class Optimiser(Part):
 
     def optimiser(self, num_steps: int) -> optax.GradientTransformation:
         """The optimiser for a run of `num_steps` optimiser steps."""
-        rate = (optax.linear_schedule(self.learning_rate, 0.0, num_steps) if self.anneal_lr
-                else self.learning_rate)
+        rate = (
+            optax.linear_schedule(self.learning_rate, 0.0, num_steps)
+            if self.anneal_lr
+            else self.learning_rate
+        )
         return adam(rate, self.max_grad_norm)
 
 
 def adam(learning_rate, max_grad_norm: float | None) -> optax.GradientTransformation:
     """Adam (ε = 1e-5, as in PPO's reference code) after global-norm gradient clipping."""
     step = optax.adam(learning_rate, eps=1e-5)
-    return step if max_grad_norm is None else optax.chain(
-        optax.clip_by_global_norm(max_grad_norm), step)
+    return (
+        step
+        if max_grad_norm is None
+        else optax.chain(optax.clip_by_global_norm(max_grad_norm), step)
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -227,10 +245,18 @@ class Replay(Part):
     critic_learning_rate: float = declare(1e-3, positive)
 
     def validate(self):
-        require(self.learning_starts <= self.buffer_size, self, "learning_starts",
-                f"an int in [0, buffer_size = {self.buffer_size}]")
-        require(self.buffer_size >= self.batch_size, self, "buffer_size",
-                f"at least one rollout, num_envs × num_steps = {self.batch_size}")
+        require(
+            self.learning_starts <= self.buffer_size,
+            self,
+            "learning_starts",
+            f"an int in [0, buffer_size = {self.buffer_size}]",
+        )
+        require(
+            self.buffer_size >= self.batch_size,
+            self,
+            "buffer_size",
+            f"at least one rollout, num_envs × num_steps = {self.batch_size}",
+        )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -66,11 +66,26 @@ from pgjax.estimators import pathwise
 
 # The parts are listed last-field-first (config.py): the fields keep the places saved
 # runs have them in, gamma between critic_learning_rate and tau.
-@config.define(total_timesteps=20_000, num_envs=4, num_steps=1, learning_rate=1e-3,
-               anneal_lr=False, max_grad_norm=None, activation="relu", buffer_size=100_000,
-               minibatch_size=256, tau=0.005)
-class DPGConfig(config.TargetNetworks, config.Discount, config.Replay, config.Rollout,
-                config.Network, config.Optimiser):
+@config.define(
+    total_timesteps=20_000,
+    num_envs=4,
+    num_steps=1,
+    learning_rate=1e-3,
+    anneal_lr=False,
+    max_grad_norm=None,
+    activation="relu",
+    buffer_size=100_000,
+    minibatch_size=256,
+    tau=0.005,
+)
+class DPGConfig(
+    config.TargetNetworks,
+    config.Discount,
+    config.Replay,
+    config.Rollout,
+    config.Network,
+    config.Optimiser,
+):
     """DDPG's settings (see the module docstring). Each update takes ``num_envs ×
     num_steps`` env steps, then ``gradient_steps`` minibatch steps of ``minibatch_size``
     transitions from a buffer of the newest ``buffer_size``; ``tau`` is the Polyak step
@@ -95,9 +110,16 @@ def actor_for_env(env, env_params, cfg: DPGConfig) -> networks.DeterministicActo
     high = np.broadcast_to(np.asarray(space.high, np.float64), shape)
     half_width = np.where(np.isfinite(high - low), (high - low) / 2, 1.0)
     std = np.maximum(cfg.exploration_noise * half_width, 1e-6)  # log σ finite at σ = 0
-    return networks.DeterministicActor(shape[0], tuple(low.tolist()), tuple(high.tolist()),
-                                       tuple(std.tolist()), cfg.network, tuple(cfg.hidden),
-                                       cfg.activation, networks.observation_ndim(env, env_params))
+    return networks.DeterministicActor(
+        shape[0],
+        tuple(low.tolist()),
+        tuple(high.tolist()),
+        tuple(std.tolist()),
+        cfg.network,
+        tuple(cfg.hidden),
+        cfg.activation,
+        networks.observation_ndim(env, env_params),
+    )
 
 
 def critic_targets(reward, terminated, next_q, gamma) -> jax.Array:
@@ -110,8 +132,7 @@ class Targets(NamedTuple):
     critic: Any  # φ̄
 
 
-def make_losses(actor: networks.DeterministicActor, critic: networks.ActionValueNet,
-                gamma: float):
+def make_losses(actor: networks.DeterministicActor, critic: networks.ActionValueNet, gamma: float):
     """``(critic_loss, actor_loss)`` on a minibatch of
     :class:`~pgjax.algos.rollout.ReplayTransition` s:
 
@@ -129,8 +150,9 @@ def make_losses(actor: networks.DeterministicActor, critic: networks.ActionValue
 
     def actor_loss(actor_params, critic_params, obs):
         action = actor.apply(actor_params, obs).mean  # μθ(s), [B, A]
-        q_sum, dq_da = jax.value_and_grad(
-            lambda a: jnp.sum(critic.apply(critic_params, obs, a)))(action)
+        q_sum, dq_da = jax.value_and_grad(lambda a: jnp.sum(critic.apply(critic_params, obs, a)))(
+            action
+        )
         loss = pathwise.deterministic_policy_gradient_loss(action, dq_da)
         return loss, jax.lax.stop_gradient(q_sum) / obs.shape[0]
 
@@ -151,11 +173,14 @@ class DPGState(NamedTuple):
 def make_train(cfg: DPGConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for DDPG on `env`."""
     if not isinstance(env.action_space(env_params), spaces.Box):
-        raise ValueError("dpg supports continuous (Box) action spaces only, got "
-                         f"{type(env.action_space(env_params)).__name__}")
+        raise ValueError(
+            "dpg supports continuous (Box) action spaces only, got "
+            f"{type(env.action_space(env_params)).__name__}"
+        )
     actor = actor_for_env(env, env_params, cfg)
-    critic = networks.ActionValueNet(tuple(cfg.hidden), cfg.activation,
-                                     networks.observation_ndim(env, env_params))
+    critic = networks.ActionValueNet(
+        tuple(cfg.hidden), cfg.activation, networks.observation_ndim(env, env_params)
+    )
     actor_tx = cfg.optimiser(cfg.num_updates * cfg.gradient_steps)
     critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
     critic_loss, actor_loss = make_losses(actor, critic, cfg.gamma)
@@ -163,28 +188,44 @@ def make_train(cfg: DPGConfig, env, env_params) -> trainer.Trainer:
     actor_step = learner.gradient_step(actor_loss, actor_tx)
 
     def gradient_step(state: DPGState, batch: rollout.ReplayTransition):
-        critic_stepped = critic_step(state.critic_params, state.critic_opt_state,
-                                     state.targets, batch)
-        actor_stepped = actor_step(state.actor_params, state.actor_opt_state,
-                                   critic_stepped.params, batch.obs)
+        critic_stepped = critic_step(
+            state.critic_params, state.critic_opt_state, state.targets, batch
+        )
+        actor_stepped = actor_step(
+            state.actor_params, state.actor_opt_state, critic_stepped.params, batch.obs
+        )
         targets = Targets(
             optax.incremental_update(actor_stepped.params, state.targets.actor, cfg.tau),
-            optax.incremental_update(critic_stepped.params, state.targets.critic, cfg.tau))
-        metrics = {"q_policy": actor_stepped.aux,
-                   "value_loss": critic_stepped.loss, "q_mean": critic_stepped.aux[0],
-                   "grad_norm": actor_stepped.grad_norm,
-                   "critic_grad_norm": critic_stepped.grad_norm}
-        return state._replace(actor_params=actor_stepped.params,
-                              critic_params=critic_stepped.params, targets=targets,
-                              actor_opt_state=actor_stepped.opt_state,
-                              critic_opt_state=critic_stepped.opt_state), metrics
+            optax.incremental_update(critic_stepped.params, state.targets.critic, cfg.tau),
+        )
+        metrics = {
+            "q_policy": actor_stepped.aux,
+            "value_loss": critic_stepped.loss,
+            "q_mean": critic_stepped.aux[0],
+            "grad_norm": actor_stepped.grad_norm,
+            "critic_grad_norm": critic_stepped.grad_norm,
+        }
+        return state._replace(
+            actor_params=actor_stepped.params,
+            critic_params=critic_stepped.params,
+            targets=targets,
+            actor_opt_state=actor_stepped.opt_state,
+            critic_opt_state=critic_stepped.opt_state,
+        ), metrics
 
     def init(actor_key, critic_key, env_state: rollout.EnvState, buffer, key):
         action = jnp.zeros((cfg.num_envs, actor.action_dim), jnp.float32)
         actor_params = actor.init(actor_key, env_state.obs)
         critic_params = critic.init(critic_key, env_state.obs, action)
-        return DPGState(actor_params, critic_params, Targets(actor_params, critic_params),
-                        actor_tx.init(actor_params), critic_tx.init(critic_params),
-                        buffer, env_state, key)
+        return DPGState(
+            actor_params,
+            critic_params,
+            Targets(actor_params, critic_params),
+            actor_tx.init(actor_params),
+            critic_tx.init(critic_params),
+            buffer,
+            env_state,
+            key,
+        )
 
     return learner.off_policy(cfg, env, env_params, actor, init, gradient_step)

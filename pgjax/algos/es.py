@@ -39,13 +39,18 @@ class ESConfig(population.SearchConfig):
     learning_rate: float = config.declare(0.05, config.positive)
     weight_decay: float = config.declare(0.0, config.nonnegative)
     antithetic: bool = config.declare(True, config.boolean)
-    fitness_shaping: str = config.declare("centered_ranks",
-                                          config.one_of(*derivative_free.FITNESS_SHAPINGS))
+    fitness_shaping: str = config.declare(
+        "centered_ranks", config.one_of(*derivative_free.FITNESS_SHAPINGS)
+    )
     common_random_numbers: bool = config.declare(True, config.boolean)
 
     def validate(self):
-        config.require(not self.antithetic or self.population_size % 2 == 0, self,
-                       "population_size", "even with antithetic pairs")
+        config.require(
+            not self.antithetic or self.population_size % 2 == 0,
+            self,
+            "population_size",
+            "even with antithetic pairs",
+        )
 
 
 class ESSearch(NamedTuple):
@@ -63,16 +68,35 @@ def make_train(config: ESConfig, env, env_params) -> trainer.Trainer:
         return ESSearch(params, tx.init(params))
 
     def generation(problem, search: ESSearch, noise_key, eval_key):
-        members = pgjax.es_population(noise_key, search.params, sigma=config.sigma,
-                                      num_samples=n, antithetic=config.antithetic)
-        keys = pgjax.es_evaluation_keys(eval_key, n, antithetic=config.antithetic,
-                                        common_random_numbers=config.common_random_numbers)
+        members = pgjax.es_population(
+            noise_key,
+            search.params,
+            sigma=config.sigma,
+            num_samples=n,
+            antithetic=config.antithetic,
+        )
+        keys = pgjax.es_evaluation_keys(
+            eval_key,
+            n,
+            antithetic=config.antithetic,
+            common_random_numbers=config.common_random_numbers,
+        )
         evaluated = problem.evaluate(keys, members.points)
-        gradient = pgjax.es_gradient_from_fitness(members, evaluated.mean, sigma=config.sigma,
-                                                  fitness_shaping=config.fitness_shaping)
+        gradient = pgjax.es_gradient_from_fitness(
+            members, evaluated.mean, sigma=config.sigma, fitness_shaping=config.fitness_shaping
+        )
         updates, opt_state = tx.update(-gradient, search.opt_state, search.params)  # ascent
-        return (ESSearch(optax.apply_updates(search.params, updates), opt_state), evaluated,
-                {"grad_norm": jnp.linalg.norm(gradient)})
+        return (
+            ESSearch(optax.apply_updates(search.params, updates), opt_state),
+            evaluated,
+            {"grad_norm": jnp.linalg.norm(gradient)},
+        )
 
-    return population.search_loop(config, env, env_params, init=init, generation=generation,
-                                  policy_of=lambda search: search.params)
+    return population.search_loop(
+        config,
+        env,
+        env_params,
+        init=init,
+        generation=generation,
+        policy_of=lambda search: search.params,
+    )

@@ -42,7 +42,8 @@ def shard_envs(tree, axis: int = 0):
             raise ShardingError(
                 f"the env batch ({leaf.shape[axis]} environments or population members, "
                 f"num_envs or population_size) must be divisible by the mesh's "
-                f"{shards} '{ENV_AXIS}' devices")
+                f"{shards} '{ENV_AXIS}' devices"
+            )
         return jax.lax.with_sharding_constraint(leaf, spec)
 
     return jax.tree.map(constrain, tree)

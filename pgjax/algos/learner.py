@@ -55,8 +55,13 @@ def gradient_step(loss_fn: Callable, tx: optax.GradientTransformation) -> Callab
     def step(params, opt_state, *args, at=None) -> Stepped:
         (loss, aux), grads = grad_fn(params if at is None else at, *args)
         updates, opt_state = tx.update(grads, opt_state, params)
-        return Stepped(optax.apply_updates(params, updates), opt_state, loss, aux,
-                       optax.tree_utils.tree_norm(grads))
+        return Stepped(
+            optax.apply_updates(params, updates),
+            opt_state,
+            loss,
+            aux,
+            optax.tree_utils.tree_norm(grads),
+        )
 
     return step
 
@@ -70,8 +75,10 @@ def stable_argsort(keys: jax.Array) -> jax.Array:
     packed above the key's index into one uint32, sorts into the stable order.
     """
     if keys.ndim != 1 or keys.dtype != jnp.uint32 or keys.shape[0] > 1 << 16:
-        raise ValueError(f"stable_argsort: `keys` must be 1-D uint32 of length ≤ 2¹⁶ (rank "
-                         f"and index share one uint32), got {keys.dtype}{list(keys.shape)}")
+        raise ValueError(
+            f"stable_argsort: `keys` must be 1-D uint32 of length ≤ 2¹⁶ (rank "
+            f"and index share one uint32), got {keys.dtype}{list(keys.shape)}"
+        )
     n = keys.shape[0]
     bits = max(1, (n - 1).bit_length())
     rank = jnp.searchsorted(jax.lax.sort(keys), keys, side="left").astype(jnp.uint32)
@@ -97,8 +104,17 @@ def permutation(key: jax.Array, n: int) -> jax.Array:
     return order
 
 
-def shuffled_epochs(step: Callable, params, opt_state, batch, key, *, epochs: int,
-                    num_minibatches: int, per_env: bool = False):
+def shuffled_epochs(
+    step: Callable,
+    params,
+    opt_state,
+    batch,
+    key,
+    *,
+    epochs: int,
+    num_minibatches: int,
+    per_env: bool = False,
+):
     """`epochs` passes of `step` over `num_minibatches` shuffled minibatches of `batch`.
 
     ``step(params, opt_state, minibatch) -> Stepped``. `batch` is a pytree of ``[B, ...]``
@@ -116,8 +132,7 @@ def shuffled_epochs(step: Callable, params, opt_state, batch, key, *, epochs: in
         """One epoch's order: ``[B]`` over all rows, or ``[T, N]`` per env."""
         if not per_env:
             return permutation(epoch_key, size)
-        return jax.vmap(lambda k: permutation(k, size))(
-            jax.random.split(epoch_key, envs)).T
+        return jax.vmap(lambda k: permutation(k, size))(jax.random.split(epoch_key, envs)).T
 
     def minibatches(x, order):
         """``[M, B/M, ...]`` of the flat batch, or ``[M, T/M, N, ...]`` per env."""
@@ -131,8 +146,9 @@ def shuffled_epochs(step: Callable, params, opt_state, batch, key, *, epochs: in
         return (stepped.params, stepped.opt_state), stepped.metrics()
 
     def epoch(carry, order):
-        return jax.lax.scan(minibatch_step, carry,
-                            jax.tree.map(lambda x: minibatches(x, order), batch))
+        return jax.lax.scan(
+            minibatch_step, carry, jax.tree.map(lambda x: minibatches(x, order), batch)
+        )
 
     orders = jax.vmap(order_of)(jax.random.split(key, epochs))
     (params, opt_state), info = jax.lax.scan(epoch, (params, opt_state), orders)
@@ -158,10 +174,19 @@ def episode_metrics(episodes: rollout.EpisodeStats) -> dict:
     }
 
 
-def on_policy(env, env_params, model, tx: optax.GradientTransformation,
-              sampler: rollout.Sampler, learn: Callable, *, num_updates: int,
-              learn_keys: int = 0, init_carry: Callable = lambda params: (),
-              collect: Callable | None = None) -> Trainer:
+def on_policy(
+    env,
+    env_params,
+    model,
+    tx: optax.GradientTransformation,
+    sampler: rollout.Sampler,
+    learn: Callable,
+    *,
+    num_updates: int,
+    learn_keys: int = 0,
+    init_carry: Callable = lambda params: (),
+    collect: Callable | None = None,
+) -> Trainer:
     """The on-policy loop: each update collects a batch with the current policy, then
 
         learn(state, batch, *keys) -> (params, opt_state, carry, metrics)
@@ -182,8 +207,9 @@ def on_policy(env, env_params, model, tx: optax.GradientTransformation,
     def init(key):
         net_key, env_key, key = jax.random.split(key, 3)
         params = model.init(net_key, example_obs)
-        return LearnerState(params, tx.init(params), sampler.reset(env_key),
-                            init_carry(params), key)
+        return LearnerState(
+            params, tx.init(params), sampler.reset(env_key), init_carry(params), key
+        )
 
     def update(state: LearnerState):
         key, collect_key, *keys = jax.random.split(state.key, 2 + learn_keys)
@@ -192,8 +218,13 @@ def on_policy(env, env_params, model, tx: optax.GradientTransformation,
         metrics = {**episode_metrics(stats), **info}
         return LearnerState(params, opt_state, state.env, carry, key), metrics
 
-    return Trainer(init, update, num_updates, sampler.steps_per_update,
-                   Policy(model, lambda state: state.params, has_critic=True))
+    return Trainer(
+        init,
+        update,
+        num_updates,
+        sampler.steps_per_update,
+        Policy(model, lambda state: state.params, has_critic=True),
+    )
 
 
 def off_policy(cfg, env, env_params, actor, init: Callable, gradient_step: Callable) -> Trainer:
@@ -226,15 +257,15 @@ def off_policy(cfg, env, env_params, actor, init: Callable, gradient_step: Calla
         actor_key, critic_key, env_key, key = jax.random.split(key, 4)
         env_state = rollout.reset(env_key, env, env_params, cfg.num_envs)
         example = rollout.example_transition(env, env_params, env_state.obs[0])
-        return init(actor_key, critic_key, env_state, replay.init(example, cfg.buffer_size),
-                    key)
+        return init(actor_key, critic_key, env_state, replay.init(example, cfg.buffer_size), key)
 
     def minibatch_step(state, key):
         return gradient_step(state, replay.sample(state.buffer, key, cfg.minibatch_size))
 
     def learn(state, key):
-        state, metrics = jax.lax.scan(minibatch_step, state,
-                                      jax.random.split(key, cfg.gradient_steps))
+        state, metrics = jax.lax.scan(
+            minibatch_step, state, jax.random.split(key, cfg.gradient_steps)
+        )
         return state, jax.tree.map(jnp.mean, metrics)
 
     def warm_up(state, key):
@@ -244,12 +275,16 @@ def off_policy(cfg, env, env_params, actor, init: Callable, gradient_step: Calla
     def update(state):
         key, collect_key, learn_key = jax.random.split(state.key, 3)
         env_state, transitions, episodes = collect(state.actor_params, state.env, collect_key)
-        state = state._replace(buffer=replay.add(state.buffer, transitions), env=env_state,
-                               key=key)
-        state, metrics = jax.lax.cond(state.buffer.size >= cfg.learning_starts, learn,
-                                      warm_up, state, learn_key)
-        return state, {**episode_metrics(episodes), **metrics,
-                       "buffer_size": state.buffer.size}
+        state = state._replace(buffer=replay.add(state.buffer, transitions), env=env_state, key=key)
+        state, metrics = jax.lax.cond(
+            state.buffer.size >= cfg.learning_starts, learn, warm_up, state, learn_key
+        )
+        return state, {**episode_metrics(episodes), **metrics, "buffer_size": state.buffer.size}
 
-    return Trainer(init_state, update, cfg.num_updates, cfg.batch_size,
-                   Policy(actor, lambda state: state.actor_params, has_critic=False))
+    return Trainer(
+        init_state,
+        update,
+        cfg.num_updates,
+        cfg.batch_size,
+        Policy(actor, lambda state: state.actor_params, has_critic=False),
+    )

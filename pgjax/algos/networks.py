@@ -74,7 +74,7 @@ ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu}
 def flatten_observations(obs: jax.Array, obs_ndim: int) -> jax.Array:
     """``[*batch, *obs_shape]`` -> ``[*batch, prod(obs_shape)]``, for an observation of
     `obs_ndim` dims (3 for MinAtar's ``[10, 10, C]`` frames, 1 for a vector)."""
-    return obs.reshape(obs.shape[:obs.ndim - obs_ndim] + (-1,))
+    return obs.reshape(obs.shape[: obs.ndim - obs_ndim] + (-1,))
 
 
 def with_bias(obs: jax.Array) -> jax.Array:
@@ -89,8 +89,12 @@ def observation_ndim(env, env_params) -> int:
 
 def dense(features: int, scale: float, name: str | None = None) -> nn.Dense:
     """A dense layer with orthogonal weights of gain `scale` and zero biases."""
-    return nn.Dense(features, kernel_init=nn.initializers.orthogonal(scale),
-                    bias_init=nn.initializers.zeros, name=name)
+    return nn.Dense(
+        features,
+        kernel_init=nn.initializers.orthogonal(scale),
+        bias_init=nn.initializers.zeros,
+        name=name,
+    )
 
 
 class MLP(nn.Module):
@@ -115,8 +119,7 @@ class PolicyHead(nn.Module):
 
     @nn.compact
     def __call__(self, x) -> Head:
-        return distribution(self, dense(self.action_dim, self.scale, name="out")(x),
-                            self.discrete)
+        return distribution(self, dense(self.action_dim, self.scale, name="out")(x), self.discrete)
 
 
 def distribution(module: nn.Module, out: jax.Array, discrete: bool) -> Head:
@@ -182,13 +185,22 @@ class ActorCritic(nn.Module):
     def __call__(self, obs) -> tuple[Head, jax.Array]:
         if self.shared_torso and self.network == "mlp":
             features = MLP(self.hidden, self.activation, name="torso")(
-                flatten_observations(obs, self.obs_ndim))
+                flatten_observations(obs, self.obs_ndim)
+            )
             head = PolicyHead(self.action_dim, self.discrete, name="policy")(features)
             return head, dense(1, 1.0, name="value")(features)[..., 0]
-        head = PolicyNet(self.action_dim, self.discrete, self.network, self.hidden,
-                         self.activation, self.obs_ndim, name="policy")(obs)
-        value = ValueNet(self.network, self.hidden, self.activation, self.obs_ndim,
-                         name="value")(obs)
+        head = PolicyNet(
+            self.action_dim,
+            self.discrete,
+            self.network,
+            self.hidden,
+            self.activation,
+            self.obs_ndim,
+            name="policy",
+        )(obs)
+        value = ValueNet(self.network, self.hidden, self.activation, self.obs_ndim, name="value")(
+            obs
+        )
         return head, value
 
 
@@ -222,7 +234,8 @@ class QNetwork(nn.Module):
     @nn.compact
     def __call__(self, obs) -> jax.Array:
         features = MLP(self.hidden, self.activation, name="torso")(
-            flatten_observations(obs, self.obs_ndim))
+            flatten_observations(obs, self.obs_ndim)
+        )
         return dense(self.action_dim, 1.0, name="out")(features)
 
 
@@ -266,8 +279,9 @@ class DeterministicActor(nn.Module):
             mean = dense(self.action_dim, 0.01, name="out")(features)
             low, high = np.asarray(self.low), np.asarray(self.high)
             if np.isfinite(low).all() and np.isfinite(high).all():
-                centre, half_width = (jnp.asarray(v, mean.dtype) for v in
-                                      ((high + low) / 2, (high - low) / 2))
+                centre, half_width = (
+                    jnp.asarray(v, mean.dtype) for v in ((high + low) / 2, (high - low) / 2)
+                )
                 mean = centre + half_width * jnp.tanh(mean)
         log_std = jnp.log(jnp.asarray(self.exploration_std, mean.dtype))
         return DiagonalGaussian(mean, jnp.broadcast_to(log_std, mean.shape))
@@ -287,18 +301,31 @@ def greedy(head: Head) -> jax.Array:
     return head.mean
 
 
-def policy_for_env(env, env_params, network: str = "mlp", hidden: Sequence[int] = (64, 64),
-                   activation: str = "tanh") -> PolicyNet:
+def policy_for_env(
+    env,
+    env_params,
+    network: str = "mlp",
+    hidden: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+) -> PolicyNet:
     """The :class:`PolicyNet` for `env`'s action space: categorical for Discrete,
     Gaussian for Box."""
     action_dim, discrete = action_space_of(env, env_params)
-    return PolicyNet(action_dim, discrete, network, tuple(hidden), activation,
-                     observation_ndim(env, env_params))
+    return PolicyNet(
+        action_dim, discrete, network, tuple(hidden), activation, observation_ndim(env, env_params)
+    )
 
 
 def for_env(env, env_params, config) -> ActorCritic:
     """The :class:`ActorCritic` of `config`'s network part (``network``, ``hidden``,
     ``activation``, ``shared_torso``) for `env`'s action space."""
     action_dim, discrete = action_space_of(env, env_params)
-    return ActorCritic(action_dim, discrete, config.network, tuple(config.hidden),
-                       config.activation, config.shared_torso, observation_ndim(env, env_params))
+    return ActorCritic(
+        action_dim,
+        discrete,
+        config.network,
+        tuple(config.hidden),
+        config.activation,
+        config.shared_torso,
+        observation_ndim(env, env_params),
+    )

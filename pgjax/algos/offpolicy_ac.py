@@ -57,10 +57,17 @@ from pgjax.algos import config, learner, networks, replay, rollout, trainer
 
 # The parts are listed last-field-first (config.py): the fields keep the places saved
 # runs have them in, gamma between critic_learning_rate and tau.
-@config.define(total_timesteps=200_000, num_steps=4, learning_rate=3e-4, anneal_lr=False,
-               max_grad_norm=10.0)
-class OffPolicyACConfig(config.TargetNetworks, config.Discount, config.Replay, config.Rollout,
-                        config.Network, config.Optimiser):
+@config.define(
+    total_timesteps=200_000, num_steps=4, learning_rate=3e-4, anneal_lr=False, max_grad_norm=10.0
+)
+class OffPolicyACConfig(
+    config.TargetNetworks,
+    config.Discount,
+    config.Replay,
+    config.Rollout,
+    config.Network,
+    config.Optimiser,
+):
     """Settings of the off-policy actor-critic (validated on creation).
 
     Each update takes ``num_envs × num_steps`` env steps, then ``gradient_steps``
@@ -100,19 +107,23 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for the off-policy actor-critic on `env`."""
     space = env.action_space(env_params)
     if not isinstance(space, spaces.Discrete):
-        raise ValueError("offpolicy_ac supports discrete action spaces only (the critic has "
-                         f"one output per action), got {type(space).__name__}")
+        raise ValueError(
+            "offpolicy_ac supports discrete action spaces only (the critic has "
+            f"one output per action), got {type(space).__name__}"
+        )
     actor = networks.policy_for_env(env, env_params, cfg.network, cfg.hidden, cfg.activation)
-    critic = networks.QNetwork(space.n, tuple(cfg.hidden), cfg.activation,
-                               networks.observation_ndim(env, env_params))
+    critic = networks.QNetwork(
+        space.n, tuple(cfg.hidden), cfg.activation, networks.observation_ndim(env, env_params)
+    )
     actor_tx = cfg.optimiser(cfg.num_updates * cfg.gradient_steps)
     critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
 
     def critic_loss(critic_params, target_params, actor_params, batch: rollout.ReplayTransition):
         next_logits = actor.apply(actor_params, batch.next_obs).logits
         next_q = critic.apply(target_params, batch.next_obs)
-        targets = expected_sarsa_targets(batch.reward, batch.terminated, next_logits, next_q,
-                                         cfg.gamma)
+        targets = expected_sarsa_targets(
+            batch.reward, batch.terminated, next_logits, next_q, cfg.gamma
+        )
         q = critic.apply(critic_params, batch.obs)
         q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
         return pgjax.value_loss(q_taken, targets), jnp.mean(q_taken)
@@ -126,8 +137,7 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
             policy_loss = -jnp.mean(jnp.sum(probs * q, axis=-1))
         else:
             log_probs = networks.log_prob(head, batch.action)
-            ratios = pgjax.truncated_ratios(log_probs, batch.log_prob,
-                                            rho_bar=cfg.max_ratio).rhos
+            ratios = pgjax.truncated_ratios(log_probs, batch.log_prob, rho_bar=cfg.max_ratio).rhos
             q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
             advantages = q_taken - jnp.sum(jax.lax.stop_gradient(probs) * q, axis=-1)
             policy_loss = pgjax.policy_gradient_loss(log_probs, ratios * advantages)
@@ -137,28 +147,48 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
     actor_step = learner.gradient_step(actor_loss, actor_tx)
 
     def gradient_step(state: OffPolicyACState, batch: rollout.ReplayTransition):
-        critic_stepped = critic_step(state.critic_params, state.critic_opt_state,
-                                     state.target_critic_params, state.actor_params, batch)
-        actor_stepped = actor_step(state.actor_params, state.actor_opt_state,
-                                   critic_stepped.params, batch)
-        target_params = optax.incremental_update(critic_stepped.params,
-                                                 state.target_critic_params, cfg.tau)
+        critic_stepped = critic_step(
+            state.critic_params,
+            state.critic_opt_state,
+            state.target_critic_params,
+            state.actor_params,
+            batch,
+        )
+        actor_stepped = actor_step(
+            state.actor_params, state.actor_opt_state, critic_stepped.params, batch
+        )
+        target_params = optax.incremental_update(
+            critic_stepped.params, state.target_critic_params, cfg.tau
+        )
         policy_loss, entropy = actor_stepped.aux
-        metrics = {"policy_loss": policy_loss, "value_loss": critic_stepped.loss,
-                   "entropy": entropy, "q_mean": critic_stepped.aux,
-                   "grad_norm": actor_stepped.grad_norm,
-                   "critic_grad_norm": critic_stepped.grad_norm}
-        return state._replace(actor_params=actor_stepped.params,
-                              critic_params=critic_stepped.params,
-                              target_critic_params=target_params,
-                              actor_opt_state=actor_stepped.opt_state,
-                              critic_opt_state=critic_stepped.opt_state), metrics
+        metrics = {
+            "policy_loss": policy_loss,
+            "value_loss": critic_stepped.loss,
+            "entropy": entropy,
+            "q_mean": critic_stepped.aux,
+            "grad_norm": actor_stepped.grad_norm,
+            "critic_grad_norm": critic_stepped.grad_norm,
+        }
+        return state._replace(
+            actor_params=actor_stepped.params,
+            critic_params=critic_stepped.params,
+            target_critic_params=target_params,
+            actor_opt_state=actor_stepped.opt_state,
+            critic_opt_state=critic_stepped.opt_state,
+        ), metrics
 
     def init(actor_key, critic_key, env_state: rollout.EnvState, buffer, key):
         actor_params = actor.init(actor_key, env_state.obs)
         critic_params = critic.init(critic_key, env_state.obs)
-        return OffPolicyACState(actor_params, critic_params, critic_params,
-                                actor_tx.init(actor_params), critic_tx.init(critic_params),
-                                buffer, env_state, key)
+        return OffPolicyACState(
+            actor_params,
+            critic_params,
+            critic_params,
+            actor_tx.init(actor_params),
+            critic_tx.init(critic_params),
+            buffer,
+            env_state,
+            key,
+        )
 
     return learner.off_policy(cfg, env, env_params, actor, init, gradient_step)

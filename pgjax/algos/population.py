@@ -36,8 +36,16 @@ class Returns(NamedTuple):
     transitions: jax.Array  # [M] env transitions inside its episodes (not the masked ones)
 
 
-def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: int = 1,
-                  max_steps: int | None = None, deterministic: bool = True) -> Callable:
+def make_evaluate(
+    env,
+    env_params,
+    policy,
+    unravel: Callable,
+    *,
+    num_episodes: int = 1,
+    max_steps: int | None = None,
+    deterministic: bool = True,
+) -> Callable:
     """``evaluate(keys [M], points [M, D]) -> Returns`` (mean return per member [M]).
 
     Member i's episodes depend on ``keys[i]`` only (its initial states and any noise of
@@ -68,8 +76,10 @@ def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: i
     def evaluate(keys, points):
         members = points.shape[0]
         if keys.shape != (members,):
-            raise ValueError(f"evaluate: `keys` must be one key per member, shaped "
-                             f"({members},), got {keys.shape}")
+            raise ValueError(
+                f"evaluate: `keys` must be one key per member, shaped "
+                f"({members},), got {keys.shape}"
+            )
         if members > 1:  # the current policy's own evaluation (one member) stays whole
             points, keys = layout.shard_envs((points, keys))
         batch = (members, num_episodes)
@@ -86,15 +96,21 @@ def make_evaluate(env, env_params, policy, unravel: Callable, *, num_episodes: i
             if not deterministic:
                 env_keys, action_keys = jnp.moveaxis(jax.vmap(jax.random.split)(env_keys), 1, 0)
             action = act(points, as_batch(obs), action_keys)
-            obs, state, reward, terminated, truncated, _ = step_envs(env_keys, state, action,
-                                                                     env_params)
+            obs, state, reward, terminated, truncated, _ = step_envs(
+                env_keys, state, action, env_params
+            )
             total = total + jnp.where(alive, as_batch(reward), 0.0)
             length = length + alive
             alive = alive & ~as_batch(terminated | truncated)
             return (obs, state, alive, total, length), None
 
-        carry = (obs, state, jnp.ones(batch, bool), jnp.zeros(batch, jnp.float32),
-                 jnp.zeros(batch, jnp.int32))
+        carry = (
+            obs,
+            state,
+            jnp.ones(batch, bool),
+            jnp.zeros(batch, jnp.float32),
+            jnp.zeros(batch, jnp.int32),
+        )
         (_, _, _, total, length), _ = jax.lax.scan(step, carry, jnp.arange(num_steps))
         return Returns(jnp.mean(total, axis=1), jnp.sum(length, axis=1))
 
@@ -128,21 +144,28 @@ class SearchProblem(NamedTuple):
 
 
 def search_problem(config: SearchConfig, env, env_params) -> SearchProblem:
-    policy = networks.policy_for_env(env, env_params, config.network, config.hidden,
-                                     config.activation)
+    policy = networks.policy_for_env(
+        env, env_params, config.network, config.hidden, config.activation
+    )
     example_obs = jnp.zeros(env.observation_space(env_params).shape, jnp.float32)
     _, unravel = ravel_pytree(policy.init(jax.random.key(0), example_obs))
 
     def init(key):
         return ravel_pytree(policy.init(key, example_obs))[0]
 
-    evaluate = make_evaluate(env, env_params, policy, unravel,
-                             num_episodes=config.num_episodes,
-                             max_steps=config.max_episode_steps,
-                             deterministic=config.deterministic)
+    evaluate = make_evaluate(
+        env,
+        env_params,
+        policy,
+        unravel,
+        num_episodes=config.num_episodes,
+        max_steps=config.max_episode_steps,
+        deterministic=config.deterministic,
+    )
     steps = rollout.max_episode_steps(env_params, config.max_episode_steps)
-    return SearchProblem(policy, init, unravel, evaluate,
-                         config.population_size * config.num_episodes * steps)
+    return SearchProblem(
+        policy, init, unravel, evaluate, config.population_size * config.num_episodes * steps
+    )
 
 
 def generation_metrics(population: Returns, policy: Returns, num_episodes: int) -> dict:
@@ -152,12 +175,14 @@ def generation_metrics(population: Returns, policy: Returns, num_episodes: int) 
     episode ended not counted), the steps the ``total_timesteps`` budget is spent on.
     The current policy's own evaluation is not part of the budget, nor of the count."""
     fitness = population.mean
-    return {"episode_return": policy.mean[0],
-            "episodes": jnp.float32(num_episodes),
-            "population_mean_return": jnp.mean(fitness),
-            "population_max_return": jnp.max(fitness),
-            "population_std_return": jnp.std(fitness),
-            "transitions": jnp.sum(population.transitions).astype(jnp.float32)}
+    return {
+        "episode_return": policy.mean[0],
+        "episodes": jnp.float32(num_episodes),
+        "population_mean_return": jnp.mean(fitness),
+        "population_max_return": jnp.max(fitness),
+        "population_std_return": jnp.std(fitness),
+        "transitions": jnp.sum(population.transitions).astype(jnp.float32),
+    }
 
 
 class SearchState(NamedTuple):
@@ -167,8 +192,15 @@ class SearchState(NamedTuple):
     key: jax.Array
 
 
-def search_loop(config: SearchConfig, env, env_params, *, init: Callable,
-                generation: Callable, policy_of: Callable) -> Trainer:
+def search_loop(
+    config: SearchConfig,
+    env,
+    env_params,
+    *,
+    init: Callable,
+    generation: Callable,
+    policy_of: Callable,
+) -> Trainer:
     """The loop ES and CEM specialise: each update is one generation, then the
     evaluation of the policy it leaves.
 
@@ -186,13 +218,20 @@ def search_loop(config: SearchConfig, env, env_params, *, init: Callable,
 
     def update(state: SearchState):
         key, propose_key, evaluate_key, policy_key = jax.random.split(state.key, 4)
-        search, evaluated, metrics = generation(problem, state.search, propose_key,
-                                                evaluate_key)
+        search, evaluated, metrics = generation(problem, state.search, propose_key, evaluate_key)
         policy = problem.evaluate(policy_key[None], policy_of(search)[None])
         return SearchState(search, key), {
-            **generation_metrics(evaluated, policy, config.num_episodes), **metrics}
+            **generation_metrics(evaluated, policy, config.num_episodes),
+            **metrics,
+        }
 
     num_generations = max(1, config.total_timesteps // problem.steps_per_generation)
-    return Trainer(init_state, update, num_generations, problem.steps_per_generation,
-                   Policy(problem.module, lambda state: problem.unravel(policy_of(state.search)),
-                          has_critic=False))
+    return Trainer(
+        init_state,
+        update,
+        num_generations,
+        problem.steps_per_generation,
+        Policy(
+            problem.module, lambda state: problem.unravel(policy_of(state.search)), has_critic=False
+        ),
+    )

@@ -35,8 +35,13 @@ from pgjax.algos import config, learner, networks, rollout
 
 
 @config.define()
-class PPOConfig(config.Rollout, config.ActorCriticNetwork, config.Optimiser,
-                config.Discounting, config.LossWeights):
+class PPOConfig(
+    config.Rollout,
+    config.ActorCriticNetwork,
+    config.Optimiser,
+    config.Discounting,
+    config.LossWeights,
+):
     """PPO's settings; the defaults of every part are PureJaxRL's CartPole configuration."""
 
     update_epochs: int = config.declare(4, config.positive_int)
@@ -46,11 +51,19 @@ class PPOConfig(config.Rollout, config.ActorCriticNetwork, config.Optimiser,
     shuffle: str = config.declare("batch", config.one_of("batch", "per_env"))
 
     def validate(self):
-        config.require(self.batch_size % self.num_minibatches == 0, self, "num_minibatches",
-                       f"a divisor of num_envs × num_steps = {self.batch_size}")
+        config.require(
+            self.batch_size % self.num_minibatches == 0,
+            self,
+            "num_minibatches",
+            f"a divisor of num_envs × num_steps = {self.batch_size}",
+        )
         if self.shuffle == "per_env":
-            config.require(self.num_steps % self.num_minibatches == 0, self, "num_minibatches",
-                           f"a divisor of num_steps = {self.num_steps} with shuffle='per_env'")
+            config.require(
+                self.num_steps % self.num_minibatches == 0,
+                self,
+                "num_minibatches",
+                f"a divisor of num_steps = {self.num_steps} with shuffle='per_env'",
+            )
 
 
 def loss(model, cfg: PPOConfig, params, batch: dict):
@@ -60,11 +73,15 @@ def loss(model, cfg: PPOConfig, params, batch: dict):
     advantages = batch["advantage"]
     if cfg.normalize_advantages:
         advantages = pgjax.normalize_advantages(advantages)
-    policy_loss = pgjax.ppo_clip_loss(log_probs, batch["log_prob"], advantages,
-                                      clip_epsilon=cfg.clip_eps)
-    v_loss = pgjax.value_loss(value, batch["target"],
-                              old_values=batch["value"] if cfg.clip_value else None,
-                              clip_epsilon=cfg.clip_eps if cfg.clip_value else None)
+    policy_loss = pgjax.ppo_clip_loss(
+        log_probs, batch["log_prob"], advantages, clip_epsilon=cfg.clip_eps
+    )
+    v_loss = pgjax.value_loss(
+        value,
+        batch["target"],
+        old_values=batch["value"] if cfg.clip_value else None,
+        clip_epsilon=cfg.clip_eps if cfg.clip_value else None,
+    )
     entropy = jnp.mean(networks.entropy(head))
     total = policy_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
     return total, {
@@ -72,8 +89,9 @@ def loss(model, cfg: PPOConfig, params, batch: dict):
         "value_loss": v_loss,
         "entropy": entropy,
         "approx_kl": pgjax.approx_kl(log_probs, batch["log_prob"]),
-        "clip_fraction": pgjax.clip_fraction(log_probs, batch["log_prob"],
-                                             clip_epsilon=cfg.clip_eps),
+        "clip_fraction": pgjax.clip_fraction(
+            log_probs, batch["log_prob"], clip_epsilon=cfg.clip_eps
+        ),
     }
 
 
@@ -81,10 +99,17 @@ def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict:
     """What the minibatches are cut from, each ``[T, N, ...]``: the rollout's observations,
     actions, old log-probabilities and values, the GAE(γ, λ) advantages Âₜ and the value
     targets Âₜ + V(sₜ)."""
-    advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
-                           cfg.gamma, cfg.gae_lambda)
-    return {"obs": tr.obs, "action": tr.action, "log_prob": tr.log_prob, "value": tr.value,
-            "advantage": advantages, "target": advantages + tr.value}
+    advantages = pgjax.gae(
+        tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated, cfg.gamma, cfg.gae_lambda
+    )
+    return {
+        "obs": tr.obs,
+        "action": tr.action,
+        "log_prob": tr.log_prob,
+        "value": tr.value,
+        "advantage": advantages,
+        "target": advantages + tr.value,
+    }
 
 
 def make_train(cfg: PPOConfig, env, env_params):
@@ -98,10 +123,18 @@ def make_train(cfg: PPOConfig, env, env_params):
         if cfg.shuffle == "batch":
             data = jax.tree.map(lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]), data)
         params, opt_state, info = learner.shuffled_epochs(
-            step, state.params, state.opt_state, data, epoch_key, epochs=cfg.update_epochs,
-            num_minibatches=cfg.num_minibatches, per_env=cfg.shuffle == "per_env")
+            step,
+            state.params,
+            state.opt_state,
+            data,
+            epoch_key,
+            epochs=cfg.update_epochs,
+            num_minibatches=cfg.num_minibatches,
+            per_env=cfg.shuffle == "per_env",
+        )
         return params, opt_state, state.carry, jax.tree.map(jnp.mean, info)
 
     sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
-    return learner.on_policy(env, env_params, model, tx, sampler, learn,
-                             num_updates=cfg.num_updates, learn_keys=1)
+    return learner.on_policy(
+        env, env_params, model, tx, sampler, learn, num_updates=cfg.num_updates, learn_keys=1
+    )

@@ -52,10 +52,16 @@ RETURNS = ("reward_to_go", "episode")
 BASELINES = ("none", "mean", "learned", "least_squares")
 
 
-@config.define(learning_rate=3e-3, anneal_lr=False, max_grad_norm=None,
-               normalize_advantages=False, ent_coef=0.0)
-class ReinforceConfig(config.Episodes, config.ActorCriticNetwork, config.Optimiser,
-                      config.LossWeights):
+@config.define(
+    learning_rate=3e-3,
+    anneal_lr=False,
+    max_grad_norm=None,
+    normalize_advantages=False,
+    ent_coef=0.0,
+)
+class ReinforceConfig(
+    config.Episodes, config.ActorCriticNetwork, config.Optimiser, config.LossWeights
+):
     """REINFORCE's settings (see the module docstring): 8 whole episodes an update, Adam
     at 3e-3, reward-to-go, the learned baseline, no clipping. The rollout length is the
     env's time limit (capped by ``max_episode_steps``), so :func:`make_train` checks the
@@ -72,8 +78,9 @@ def baseline_features(obs: jax.Array) -> jax.Array:
     """ψ(s, t) = [s, s², τ, τ², τ³, 1] with τ = t / T, for time-major obs ``[T, N, ...]``."""
     steps = obs.shape[0]
     s = obs.reshape(obs.shape[:2] + (-1,)).astype(jnp.float32)
-    tau = jnp.broadcast_to((jnp.arange(steps, dtype=jnp.float32) / steps)[:, None, None],
-                           s.shape[:2] + (1,))
+    tau = jnp.broadcast_to(
+        (jnp.arange(steps, dtype=jnp.float32) / steps)[:, None, None], s.shape[:2] + (1,)
+    )
     return jnp.concatenate([s, s**2, tau, tau**2, tau**3, jnp.ones_like(tau)], axis=-1)
 
 
@@ -93,15 +100,17 @@ def fit_least_squares_baseline(features, returns, mask, ridge) -> jax.Array:
 
 def returns_of(config: ReinforceConfig, tr: rollout.Transition) -> jax.Array:
     """Gₜ (``"reward_to_go"``) or R(τ) (``"episode"``), plain Monte-Carlo, ``[T, N]``."""
-    estimator = (pgjax.discounted_returns if config.returns == "reward_to_go"
-                 else pgjax.episode_returns)
+    estimator = (
+        pgjax.discounted_returns if config.returns == "reward_to_go" else pgjax.episode_returns
+    )
     return estimator(tr.reward, tr.terminated, tr.truncated, config.gamma)
 
 
 def policy_weights(config: ReinforceConfig, tr: rollout.Transition, mask, advantages):
     """Ψₜ of the policy term: the advantages (normalised over `mask` if asked), × γᵗ if asked."""
-    weights = (pgjax.normalize_advantages(advantages, mask) if config.normalize_advantages
-               else advantages)
+    weights = (
+        pgjax.normalize_advantages(advantages, mask) if config.normalize_advantages else advantages
+    )
     if config.discount_weighting:
         weights = weights * pgjax.discount_weights(tr.terminated, tr.truncated, config.gamma)
     return weights
@@ -112,8 +121,7 @@ def baseline_of(cfg: ReinforceConfig, tr: rollout.Transition, mask, returns, wei
     this batch (the incoming `weights` for the other baselines)."""
     if cfg.baseline == "least_squares":
         features = baseline_features(tr.obs)
-        return features @ weights, fit_least_squares_baseline(features, returns, mask,
-                                                              cfg.ridge)
+        return features @ weights, fit_least_squares_baseline(features, returns, mask, cfg.ridge)
     if cfg.baseline == "learned":
         return tr.value, weights  # V(sₜ) of the current parameters, a constant here
     if cfg.baseline == "mean":
@@ -140,8 +148,12 @@ def make_train(cfg: ReinforceConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for REINFORCE / vanilla PG on `env`."""
     num_steps = rollout.max_episode_steps(env_params, cfg.max_episode_steps)
     batch_size = cfg.num_envs * num_steps
-    config.require(cfg.total_timesteps >= batch_size, cfg, "total_timesteps",
-                   f"at least one batch of episodes, num_envs × rollout length = {batch_size}")
+    config.require(
+        cfg.total_timesteps >= batch_size,
+        cfg,
+        "total_timesteps",
+        f"at least one batch of episodes, num_envs × rollout length = {batch_size}",
+    )
     num_updates = cfg.total_timesteps // batch_size
     model = networks.for_env(env, env_params, cfg)
     tx = cfg.optimiser(num_updates)
@@ -156,12 +168,21 @@ def make_train(cfg: ReinforceConfig, env, env_params):
         advantages = returns - baseline
         weights = policy_weights(cfg, tr, mask, advantages)
         stepped = step(state.params, state.opt_state, tr, mask, weights, returns)
-        metrics = {**stepped.metrics(),
-                   "baseline_mse": pgjax.masked_mean(jnp.square(advantages), mask),
-                   "transitions": jnp.sum(mask).astype(jnp.float32)}
+        metrics = {
+            **stepped.metrics(),
+            "baseline_mse": pgjax.masked_mean(jnp.square(advantages), mask),
+            "transitions": jnp.sum(mask).astype(jnp.float32),
+        }
         return stepped.params, stepped.opt_state, baseline_weights, metrics
 
     sampler = rollout.episodes(env, env_params, model.apply, cfg.num_envs, num_steps)
-    return learner.on_policy(env, env_params, model, tx, sampler, learn,
-                             num_updates=num_updates,
-                             init_carry=lambda params: jnp.zeros(num_features))
+    return learner.on_policy(
+        env,
+        env_params,
+        model,
+        tx,
+        sampler,
+        learn,
+        num_updates=num_updates,
+        init_carry=lambda params: jnp.zeros(num_features),
+    )

@@ -53,11 +53,12 @@ def add(buffer: ReplayBuffer, batch) -> ReplayBuffer:
     capacity = buffer.capacity
     start = buffer.insert_index
     if num_new > capacity:  # scattering to repeated slots would leave the winner undefined
-        batch = jax.tree.map(lambda x: x[num_new - capacity:], batch)
+        batch = jax.tree.map(lambda x: x[num_new - capacity :], batch)
         start = (start + num_new - capacity) % capacity
     slots = (start + jnp.arange(min(num_new, capacity))) % capacity
-    data = jax.tree.map(lambda store, x: store.at[slots].set(x.astype(store.dtype)),
-                        buffer.data, batch)
+    data = jax.tree.map(
+        lambda store, x: store.at[slots].set(x.astype(store.dtype)), buffer.data, batch
+    )
     return ReplayBuffer(
         data,
         ((buffer.insert_index + num_new) % capacity).astype(jnp.int32),

@@ -112,25 +112,42 @@ def make_rollout(
             jnp.where(done, episode_return, 0.0),
             jnp.where(done, episode_length, 0),
         )
-        state = layout.shard_envs(EnvState(
-            env_state,
-            obs,
-            jnp.where(done, 0.0, episode_return),
-            jnp.where(done, 0, episode_length),
-        ))
+        state = layout.shard_envs(
+            EnvState(
+                env_state,
+                obs,
+                jnp.where(done, 0.0, episode_return),
+                jnp.where(done, 0, episode_length),
+            )
+        )
         return (params, state), record
 
     def rollout(params, state: EnvState, key: jax.Array):
         action_key, env_key = jax.random.split(key)
-        keys = (jax.random.split(action_key, num_steps),
-                jax.random.split(env_key, (num_steps, state.obs.shape[0])))
-        (_, state), (obs, action, reward, terminated, truncated, final_obs, ended_returns,
-                     ended_lengths) = jax.lax.scan(step, (params, state), keys)
+        keys = (
+            jax.random.split(action_key, num_steps),
+            jax.random.split(env_key, (num_steps, state.obs.shape[0])),
+        )
+        (
+            (_, state),
+            (obs, action, reward, terminated, truncated, final_obs, ended_returns, ended_lengths),
+        ) = jax.lax.scan(step, (params, state), keys)
         head, value = apply_fn(params, obs)
         _, next_value = apply_fn(params, final_obs)  # the unused head is compiled away
         transitions = layout.shard_envs(
-            Transition(obs, action, reward, terminated, truncated,
-                       networks.log_prob(head, action), value, next_value, final_obs), axis=1)
+            Transition(
+                obs,
+                action,
+                reward,
+                terminated,
+                truncated,
+                networks.log_prob(head, action),
+                value,
+                next_value,
+                final_obs,
+            ),
+            axis=1,
+        )
         stats = EpisodeStats(
             return_sum=jnp.sum(ended_returns),
             length_sum=jnp.sum(ended_lengths).astype(jnp.float32),
@@ -215,8 +232,7 @@ def continuing(env, env_params, apply_fn: Callable, num_envs: int, num_steps: in
         env_state, tr, stats = run(params, env_state, key)
         return env_state, Batch(tr, None), stats
 
-    return Sampler(lambda key: reset(key, env, env_params, num_envs), collect,
-                   num_envs * num_steps)
+    return Sampler(lambda key: reset(key, env, env_params, num_envs), collect, num_envs * num_steps)
 
 
 def episodes(env, env_params, apply_fn: Callable, num_envs: int, num_steps: int) -> Sampler:
@@ -261,9 +277,14 @@ def make_replay_rollout(
 
     def rollout(actor_params, env_state: EnvState, key: jax.Array):
         env_state, tr, stats = run(actor_params, env_state, key)
-        transitions = ReplayTransition(tr.obs, tr.action, tr.reward,
-                                       tr.terminated.astype(jnp.float32), tr.next_obs,
-                                       tr.log_prob)
+        transitions = ReplayTransition(
+            tr.obs,
+            tr.action,
+            tr.reward,
+            tr.terminated.astype(jnp.float32),
+            tr.next_obs,
+            tr.log_prob,
+        )
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), transitions)
         return env_state, flat, stats
 

@@ -36,10 +36,18 @@ import pgjax
 from pgjax.algos import config, learner, networks, rollout
 
 
-@config.define(num_envs=8, num_steps=256, learning_rate=1e-3, anneal_lr=False, gae_lambda=0.97,
-               ent_coef=0.0, max_grad_norm=1.0)
-class TRPOConfig(config.Rollout, config.Network, config.Optimiser, config.Discounting,
-                 config.LossWeights):
+@config.define(
+    num_envs=8,
+    num_steps=256,
+    learning_rate=1e-3,
+    anneal_lr=False,
+    gae_lambda=0.97,
+    ent_coef=0.0,
+    max_grad_norm=1.0,
+)
+class TRPOConfig(
+    config.Rollout, config.Network, config.Optimiser, config.Discounting, config.LossWeights
+):
     """TRPO's settings. The optimiser part is the critic's Adam; ``vf_coef`` is unused
     (the critic has its own optimiser), and there is no shared torso: a critic step would
     move the policy outside the trust region."""
@@ -55,8 +63,12 @@ class TRPOConfig(config.Rollout, config.Network, config.Optimiser, config.Discou
     shared_torso = False  # read by networks.for_env; not a field
 
     def validate(self):
-        config.require(self.batch_size % self.value_minibatches == 0, self, "value_minibatches",
-                       f"a divisor of num_envs × num_steps = {self.batch_size}")
+        config.require(
+            self.batch_size % self.value_minibatches == 0,
+            self,
+            "value_minibatches",
+            f"a divisor of num_envs × num_steps = {self.batch_size}",
+        )
 
 
 def kl_divergence(p: networks.Head, q: networks.Head) -> jax.Array:
@@ -72,14 +84,18 @@ def kl_divergence(p: networks.Head, q: networks.Head) -> jax.Array:
 
 def critic_optimizer(cfg: TRPOConfig, num_updates: int) -> optax.GradientTransformation:
     """The critic's Adam on the value's parameters; the policy's are left as they are."""
+
     def labels(params):
         roles = networks.ActorCriticParams.of(params)
-        return networks.ActorCriticParams(jax.tree.map(lambda _: "policy", roles.policy),
-                                          jax.tree.map(lambda _: "value", roles.value)).merged()
+        return networks.ActorCriticParams(
+            jax.tree.map(lambda _: "policy", roles.policy),
+            jax.tree.map(lambda _: "value", roles.value),
+        ).merged()
 
     steps = num_updates * cfg.value_epochs * cfg.value_minibatches
-    return optax.multi_transform({"value": cfg.optimiser(steps), "policy": optax.set_to_zero()},
-                                 labels)
+    return optax.multi_transform(
+        {"value": cfg.optimiser(steps), "policy": optax.set_to_zero()}, labels
+    )
 
 
 def make_train(cfg: TRPOConfig, env, env_params):
@@ -102,9 +118,15 @@ def make_train(cfg: TRPOConfig, env, env_params):
             return jnp.mean(kl_divergence(old_head, policy.apply({"params": actor}, obs)))
 
         actor, info = pgjax.trpo_step(
-            roles.policy, surrogate, mean_kl, max_kl=cfg.max_kl, damping=cfg.damping,
-            cg_iters=cfg.cg_iters, backtrack_ratio=cfg.backtrack_ratio,
-            line_search_steps=cfg.line_search_steps)
+            roles.policy,
+            surrogate,
+            mean_kl,
+            max_kl=cfg.max_kl,
+            damping=cfg.damping,
+            cg_iters=cfg.cg_iters,
+            backtrack_ratio=cfg.backtrack_ratio,
+            line_search_steps=cfg.line_search_steps,
+        )
         metrics = {
             "kl": info.kl,
             "step_fraction": info.step_fraction,
@@ -123,21 +145,40 @@ def make_train(cfg: TRPOConfig, env, env_params):
 
     def learn(state: learner.LearnerState, batch: rollout.Batch, critic_key):
         tr = batch.transitions
-        advantages = pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated,
-                               cfg.gamma, cfg.gae_lambda)
+        advantages = pgjax.gae(
+            tr.reward,
+            tr.value,
+            tr.next_value,
+            tr.terminated,
+            tr.truncated,
+            cfg.gamma,
+            cfg.gae_lambda,
+        )
         targets = advantages + tr.value
         if cfg.normalize_advantages:
             advantages = pgjax.normalize_advantages(advantages)
         obs, actions, advantages, targets = jax.tree.map(
             lambda x: x.reshape((cfg.batch_size,) + x.shape[2:]),
-            (tr.obs, tr.action, advantages, targets))
+            (tr.obs, tr.action, advantages, targets),
+        )
         params, policy_metrics = policy_step(state.params, obs, actions, advantages)
         params, opt_state, info = learner.shuffled_epochs(
-            value_step, params, state.opt_state, {"obs": obs, "target": targets}, critic_key,
-            epochs=cfg.value_epochs, num_minibatches=cfg.value_minibatches)
-        return params, opt_state, state.carry, {**policy_metrics,
-                                                "value_loss": jnp.mean(info["loss"])}
+            value_step,
+            params,
+            state.opt_state,
+            {"obs": obs, "target": targets},
+            critic_key,
+            epochs=cfg.value_epochs,
+            num_minibatches=cfg.value_minibatches,
+        )
+        return (
+            params,
+            opt_state,
+            state.carry,
+            {**policy_metrics, "value_loss": jnp.mean(info["loss"])},
+        )
 
     sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
-    return learner.on_policy(env, env_params, model, tx, sampler, learn,
-                             num_updates=cfg.num_updates, learn_keys=1)
+    return learner.on_policy(
+        env, env_params, model, tx, sampler, learn, num_updates=cfg.num_updates, learn_keys=1
+    )

@@ -21,8 +21,9 @@ def _parsers():
     from pgjax.runs import registry
 
     parser = _options.Parser(prog="pgjax", description="Policy-gradient training with pgjax.")
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
-                                     parser_class=_options.Parser)
+    commands = parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND", parser_class=_options.Parser
+    )
     runners = {
         "train": (train.add_parser(commands, registry.ALGORITHMS), train.run),
         "eval": (evaluate.add_parser(commands), evaluate.run),

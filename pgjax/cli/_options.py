@@ -143,16 +143,19 @@ def config(parser: Parser, config_class, overrides: list[str], steps: int | None
         name, equals, text = override.partition("=")
         name = name.strip()
         if not equals:
-            parser.error(f"--set {override!r}: expected NAME=VALUE, e.g. --set {name or 'gamma'}"
-                         f"={'…' if name not in hints else getattr(config_class, name, '…')}")
+            parser.error(
+                f"--set {override!r}: expected NAME=VALUE, e.g. --set {name or 'gamma'}"
+                f"={'…' if name not in hints else getattr(config_class, name, '…')}"
+            )
         if name not in hints:
-            parser.error(f"--set {override!r}: {config_class.__name__} has no field {name!r}"
-                         f"{did_you_mean(name, fields)}; the fields are {valid}")
+            parser.error(
+                f"--set {override!r}: {config_class.__name__} has no field {name!r}"
+                f"{did_you_mean(name, fields)}; the fields are {valid}"
+            )
         try:
             values[name] = parse_value(hints[name], text.strip())
         except (ValueError, OverflowError):
-            parser.error(f"--set {override!r}: {name} must be of type "
-                         f"{type_name(hints[name])}")
+            parser.error(f"--set {override!r}: {name} must be of type {type_name(hints[name])}")
     if steps is not None:
         if "total_timesteps" in values:
             parser.error("give the number of steps once: --steps or --set total_timesteps")

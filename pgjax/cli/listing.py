@@ -4,13 +4,19 @@ from __future__ import annotations
 
 
 def add_parsers(commands) -> None:
-    commands.add_parser("envs", help="list the environments, with their action spaces",
-                        description="Every environment name pgjax.envs.make accepts, its "
-                                    "observation shape and action space, and the algorithms "
-                                    "that can act in it.")
-    commands.add_parser("algos", help="list the algorithms and what they act in",
-                        description="Every algorithm of pgjax train, the action spaces it "
-                                    "acts in, and what its --steps counts.")
+    commands.add_parser(
+        "envs",
+        help="list the environments, with their action spaces",
+        description="Every environment name pgjax.envs.make accepts, its "
+        "observation shape and action space, and the algorithms "
+        "that can act in it.",
+    )
+    commands.add_parser(
+        "algos",
+        help="list the algorithms and what they act in",
+        description="Every algorithm of pgjax train, the action spaces it "
+        "acts in, and what its --steps counts.",
+    )
 
 
 def environments() -> list[dict]:
@@ -25,13 +31,25 @@ def environments() -> list[dict]:
             kind = registry.action_space_kind(env, env_params)
             space = env.action_space(env_params)
             actions = f"{space.n} actions" if kind == "discrete" else f"box {space.shape}"
-            rows.append({"env": name, "observation": tuple(env.observation_space(env_params).shape),
-                         "actions": f"{kind}, {actions}",
-                         "algos": [a for a in registry.names()
-                                   if kind in registry.ALGORITHMS[a].action_spaces]})
+            rows.append(
+                {
+                    "env": name,
+                    "observation": tuple(env.observation_space(env_params).shape),
+                    "actions": f"{kind}, {actions}",
+                    "algos": [
+                        a for a in registry.names() if kind in registry.ALGORITHMS[a].action_spaces
+                    ],
+                }
+            )
         except Exception as error:  # an env that cannot be built here (e.g. needs a download)
-            rows.append({"env": name, "observation": None,
-                         "actions": f"unavailable here ({type(error).__name__})", "algos": []})
+            rows.append(
+                {
+                    "env": name,
+                    "observation": None,
+                    "actions": f"unavailable here ({type(error).__name__})",
+                    "algos": [],
+                }
+            )
     return rows
 
 
@@ -49,7 +67,9 @@ def run_algos(parser, args) -> int:
 
     for name in registry.names():
         algorithm = registry.ALGORITHMS[name]
-        print(f"{name:<13} {algorithm.summary}\n{'':<13} acts in: "
-              f"{', '.join(algorithm.action_spaces)} action spaces\n{'':<13} --steps counts: "
-              f"{algorithm.steps}")
+        print(
+            f"{name:<13} {algorithm.summary}\n{'':<13} acts in: "
+            f"{', '.join(algorithm.action_spaces)} action spaces\n{'':<13} --steps counts: "
+            f"{algorithm.steps}"
+        )
     return 0

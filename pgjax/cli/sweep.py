@@ -28,21 +28,28 @@ def parse(parser, config_class, texts: list[str]) -> dict[str, list]:
         name, equals, values = text.partition("=")
         name = name.strip()
         if not equals or not values.strip():
-            parser.error(f"--sweep {text!r}: expected FIELD=v1,v2,…, e.g. --sweep "
-                         "learning_rate=1e-3,3e-4")
+            parser.error(
+                f"--sweep {text!r}: expected FIELD=v1,v2,…, e.g. --sweep learning_rate=1e-3,3e-4"
+            )
         if name not in hints:
-            parser.error(f"--sweep {text!r}: {config_class.__name__} has no field {name!r}"
-                         f"{did_you_mean(name, list(hints))}")
+            parser.error(
+                f"--sweep {text!r}: {config_class.__name__} has no field {name!r}"
+                f"{did_you_mean(name, list(hints))}"
+            )
         if name in sweeps:
             parser.error(f"--sweep {name}: given twice; list every value in one --sweep")
         tuple_field = typing.get_origin(hints[name]) is tuple
         try:
-            sweeps[name] = [_options.parse_value(hints[name], value.strip())
-                            for value in values.split("/" if tuple_field else ",")]
+            sweeps[name] = [
+                _options.parse_value(hints[name], value.strip())
+                for value in values.split("/" if tuple_field else ",")
+            ]
         except (ValueError, OverflowError):
-            parser.error(f"--sweep {text!r}: every value of {name} must be of type "
-                         f"{_options.type_name(hints[name])}"
-                         + (" (tuples separated by /, e.g. 64,64/32,32)" if tuple_field else ""))
+            parser.error(
+                f"--sweep {text!r}: every value of {name} must be of type "
+                f"{_options.type_name(hints[name])}"
+                + (" (tuples separated by /, e.g. 64,64/32,32)" if tuple_field else "")
+            )
     return sweeps
 
 
@@ -65,14 +72,23 @@ def run(parser, args, algorithm, config, env, env_params) -> int:
     def log(message):
         print(message, file=sys.stderr, flush=True)
 
-
     seeds = list(range(args.seed, args.seed + args.seeds))
     checkpoints = (args.out / "checkpoints") if args.checkpoint_every else None
     try:
-        result = sweep.train(args.algo, env, env_params, config, sweeps, seeds,
-                             devices=devices, checkpoints=checkpoints,
-                             every=args.checkpoint_every, progress=not args.quiet, log=log,
-                             run_info={"env": args.env})
+        result = sweep.train(
+            args.algo,
+            env,
+            env_params,
+            config,
+            sweeps,
+            seeds,
+            devices=devices,
+            checkpoints=checkpoints,
+            every=args.checkpoint_every,
+            progress=not args.quiet,
+            log=log,
+            run_info={"env": args.env},
+        )
     except checkpoint.CheckpointError as error:
         parser.error(str(error))
     except OSError as error:
@@ -83,8 +99,9 @@ def run(parser, args, algorithm, config, env, env_params) -> int:
         try:
             _write(args, result, summary)
         except OSError as error:
-            parser.fault(f"cannot write {error.filename or 'to ' + str(args.out)}: "
-                         f"{error.strerror}")
+            parser.fault(
+                f"cannot write {error.filename or 'to ' + str(args.out)}: {error.strerror}"
+            )
     return 0
 
 
@@ -93,14 +110,18 @@ def _devices(parser, args):
 
     devices = jax.devices()
     if args.env_shards is not None:
-        parser.error("--env-shards: a sweep lays its configs × seeds over the devices, never "
-                     "the environments")
+        parser.error(
+            "--env-shards: a sweep lays its configs × seeds over the devices, never "
+            "the environments"
+        )
     if args.devices is None:
         return devices
     if args.devices > len(devices):
-        parser.error(f"--devices {args.devices}: only {len(devices)} "
-                     f"{jax.default_backend()} device(s) available")
-    return devices[:args.devices]
+        parser.error(
+            f"--devices {args.devices}: only {len(devices)} "
+            f"{jax.default_backend()} device(s) available"
+        )
+    return devices[: args.devices]
 
 
 def _label(values: dict) -> str:
@@ -113,45 +134,74 @@ def _print(result, summary) -> None:
     print(header)
     print("-" * len(header))
     for rank, row in enumerate(summary, 1):
-        print(f"{rank:>4}  {_label(row['values']):<{width}}  {row['final_return_mean']:>12.2f}  "
-              f"{row['final_return_std']:>8.2f}  {len(result.seeds)}")
-    print(f"final return: mean over the episodes of the last 10% of updates, then mean ± sd "
-          f"over seeds; traced in one program: {', '.join(result.traced) or 'none'}; "
-          f"{len(result.wall_time_s)} program(s), {sum(result.wall_time_s):.1f}s in all, "
-          "compilation included")
+        print(
+            f"{rank:>4}  {_label(row['values']):<{width}}  {row['final_return_mean']:>12.2f}  "
+            f"{row['final_return_std']:>8.2f}  {len(result.seeds)}"
+        )
+    print(
+        f"final return: mean over the episodes of the last 10% of updates, then mean ± sd "
+        f"over seeds; traced in one program: {', '.join(result.traced) or 'none'}; "
+        f"{len(result.wall_time_s)} program(s), {sum(result.wall_time_s):.1f}s in all, "
+        "compilation included"
+    )
 
 
 def _write(args, result, summary) -> None:
     from pgjax import output
     from pgjax.runs import registry
 
-    output.write_json(args.out / "sweep.json", {
-        "algo": result.algo, "env": args.env, "seeds": result.seeds,
-        "sweep": {name: [point[name] for point in result.points] for name in result.fields},
-        "traced": result.traced, "wall_time_s": result.wall_time_s, "summary": summary,
-        "points": [{"values": point, "config": registry.config_as_dict(config),
+    output.write_json(
+        args.out / "sweep.json",
+        {
+            "algo": result.algo,
+            "env": args.env,
+            "seeds": result.seeds,
+            "sweep": {name: [point[name] for point in result.points] for name in result.fields},
+            "traced": result.traced,
+            "wall_time_s": result.wall_time_s,
+            "summary": summary,
+            "points": [
+                {
+                    "values": point,
+                    "config": registry.config_as_dict(config),
                     "steps_total": steps,
-                    "metrics": {name: values.astype(np.float64)
-                                for name, values in metrics.items()}}
-                   for point, config, metrics, steps in zip(
-                       result.points, result.configs, result.metrics, result.steps_total,
-                       strict=True)]})
+                    "metrics": {
+                        name: values.astype(np.float64) for name, values in metrics.items()
+                    },
+                }
+                for point, config, metrics, steps in zip(
+                    result.points, result.configs, result.metrics, result.steps_total, strict=True
+                )
+            ],
+        },
+    )
     text = []
-    for index, (point, metrics, steps) in enumerate(zip(result.points, result.metrics,
-                                                        result.steps_total, strict=True)):
-        columns = {"point": np.full(len(steps), index),
-                   **{name: np.full(len(steps), float(value) if isinstance(value, int | float)
-                                    else np.nan) for name, value in point.items()},
-                   "steps_total": steps}
+    for index, (point, metrics, steps) in enumerate(
+        zip(result.points, result.metrics, result.steps_total, strict=True)
+    ):
+        columns = {
+            "point": np.full(len(steps), index),
+            **{
+                name: np.full(
+                    len(steps), float(value) if isinstance(value, int | float) else np.nan
+                )
+                for name, value in point.items()
+            },
+            "steps_total": steps,
+        }
         text.append(output.metrics_csv(result.seeds, columns, metrics, header=index == 0))
     output.write_text(args.out / "sweep.csv", "".join(text))
     output.plot_curves(
         args.out / "learning_curves.png",
-        {_label(point): (steps, metrics["episode_return"])
-         for point, metrics, steps in zip(result.points, result.metrics, result.steps_total,
-                                          strict=True)},
+        {
+            _label(point): (steps, metrics["episode_return"])
+            for point, metrics, steps in zip(
+                result.points, result.metrics, result.steps_total, strict=True
+            )
+        },
         title=f"{result.algo.upper()} on {args.env}: sweep of {', '.join(result.fields)}",
-        xlabel="environment steps per seed", ylabel="episode return",
-        markers=result.algo in ("es", "cem"))
+        xlabel="environment steps per seed",
+        ylabel="episode return",
+        markers=result.algo in ("es", "cem"),
+    )
     print(f"wrote {args.out}/: {', '.join(OUTPUTS)}")
-

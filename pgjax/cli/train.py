@@ -44,67 +44,124 @@ def add_parser(commands, algorithms) -> argparse.ArgumentParser:
 
     steps_help = "".join(f"  {name:<13} {algorithms[name].steps}\n" for name in sorted(algorithms))
     train = commands.add_parser(
-        "train", help="train an algorithm on an environment over many seeds",
+        "train",
+        help="train an algorithm on an environment over many seeds",
         description="Train ALGO on ENV, all seeds at once under jit(vmap): progress on "
-                    "stderr while it runs, then a summary table per seed. Ctrl-C stops "
-                    "it (with --checkpoint-every: after saving; run the same command to "
-                    "resume).",
-        epilog=OUTPUTS + steps_help, formatter_class=argparse.RawDescriptionHelpFormatter,
+        "stderr while it runs, then a summary table per seed. Ctrl-C stops "
+        "it (with --checkpoint-every: after saving; run the same command to "
+        "resume).",
+        epilog=OUTPUTS + steps_help,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    train.add_argument("algo", metavar="ALGO",
-                       help=f"the algorithm: {', '.join(registry.names())} (`pgjax algos`)")
-    train.add_argument("env", metavar="ENV",
-                       help="an environment: one of pgjax's (ShortCorridor, …) or gymnax's "
-                            "(CartPole-v1, …); `pgjax envs` lists them")
-    train.add_argument("--seeds", type=_options.positive_int, default=1, metavar="N",
-                       help="number of seeds trained together (default 1)")
-    train.add_argument("--seed", type=_options.int_at_least(0), default=0, metavar="S",
-                       help="the first seed; the seeds are S, S+1, …, S+N-1 (default 0)")
-    train.add_argument("--steps", type=_options.positive_int, metavar="STEPS",
-                       help="the config's total_timesteps per seed; what it counts depends "
-                            "on the algorithm (see below)")
-    train.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                       dest="overrides",
-                       help="override a config field, parsed by its type (repeatable); "
-                            "bools take true/false, tuples comma-separated values "
-                            "(hidden=64,64), optional fields none")
-    train.add_argument("--sweep", action="append", default=[], metavar="FIELD=V1,V2,…",
-                       help="train every combination of these values (repeatable; tuple "
-                            "fields: FIELD=64,64/32,32) × the seeds. Fields that only enter "
-                            "the arithmetic (learning rate, clip, loss weights, gamma, lambda, "
-                            "sigma, …) are one compiled program over the grid; each "
-                            "combination of shape-changing ones (widths, num_envs, …) is a "
-                            "program of its own. Prints configs ranked by final return; "
-                            "--out DIR gets sweep.json, sweep.csv, learning_curves.png")
-    train.add_argument("--out", type=pathlib.Path, metavar="DIR",
-                       help="write the run's files here (created if missing; see below)")
-    train.add_argument("--overwrite", action="store_true",
-                       help="replace a different run already in --out DIR")
-    train.add_argument("--checkpoint-every", type=_options.positive_int, metavar="K",
-                       help="save a checkpoint to DIR/checkpoints every K updates and "
-                            "resume from it when rerun (needs --out)")
-    train.add_argument("--keep-checkpoints", default="2", metavar="K|all",
-                       help="how many checkpoints to keep, newest first, or all of them "
-                            "(a series to study along training; default 2)")
-    train.add_argument("--devices", type=_device_count, default=None, metavar="N",
-                       help="train over N devices, the seeds and then the environments split "
-                            "across them; on a CPU, N devices of about one core each (default "
-                            "'all': on a CPU one device per core, unless XLA_FLAGS sets a "
-                            "count; the seeds are laid over as many devices as divide them, "
-                            "and environments are never split; --devices 1: one device)")
-    train.add_argument("--env-shards", type=_options.positive_int, metavar="K",
-                       help="of the devices, K split each seed's environments (or ES/CEM "
-                            "population) and average gradients; the rest split the seeds "
-                            "(default: as many devices as divide --seeds go to seeds)")
+    train.add_argument(
+        "algo", metavar="ALGO", help=f"the algorithm: {', '.join(registry.names())} (`pgjax algos`)"
+    )
+    train.add_argument(
+        "env",
+        metavar="ENV",
+        help="an environment: one of pgjax's (ShortCorridor, …) or gymnax's "
+        "(CartPole-v1, …); `pgjax envs` lists them",
+    )
+    train.add_argument(
+        "--seeds",
+        type=_options.positive_int,
+        default=1,
+        metavar="N",
+        help="number of seeds trained together (default 1)",
+    )
+    train.add_argument(
+        "--seed",
+        type=_options.int_at_least(0),
+        default=0,
+        metavar="S",
+        help="the first seed; the seeds are S, S+1, …, S+N-1 (default 0)",
+    )
+    train.add_argument(
+        "--steps",
+        type=_options.positive_int,
+        metavar="STEPS",
+        help="the config's total_timesteps per seed; what it counts depends "
+        "on the algorithm (see below)",
+    )
+    train.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        dest="overrides",
+        help="override a config field, parsed by its type (repeatable); "
+        "bools take true/false, tuples comma-separated values "
+        "(hidden=64,64), optional fields none",
+    )
+    train.add_argument(
+        "--sweep",
+        action="append",
+        default=[],
+        metavar="FIELD=V1,V2,…",
+        help="train every combination of these values (repeatable; tuple "
+        "fields: FIELD=64,64/32,32) × the seeds. Fields that only enter "
+        "the arithmetic (learning rate, clip, loss weights, gamma, lambda, "
+        "sigma, …) are one compiled program over the grid; each "
+        "combination of shape-changing ones (widths, num_envs, …) is a "
+        "program of its own. Prints configs ranked by final return; "
+        "--out DIR gets sweep.json, sweep.csv, learning_curves.png",
+    )
+    train.add_argument(
+        "--out",
+        type=pathlib.Path,
+        metavar="DIR",
+        help="write the run's files here (created if missing; see below)",
+    )
+    train.add_argument(
+        "--overwrite", action="store_true", help="replace a different run already in --out DIR"
+    )
+    train.add_argument(
+        "--checkpoint-every",
+        type=_options.positive_int,
+        metavar="K",
+        help="save a checkpoint to DIR/checkpoints every K updates and "
+        "resume from it when rerun (needs --out)",
+    )
+    train.add_argument(
+        "--keep-checkpoints",
+        default="2",
+        metavar="K|all",
+        help="how many checkpoints to keep, newest first, or all of them "
+        "(a series to study along training; default 2)",
+    )
+    train.add_argument(
+        "--devices",
+        type=_device_count,
+        default=None,
+        metavar="N",
+        help="train over N devices, the seeds and then the environments split "
+        "across them; on a CPU, N devices of about one core each (default "
+        "'all': on a CPU one device per core, unless XLA_FLAGS sets a "
+        "count; the seeds are laid over as many devices as divide them, "
+        "and environments are never split; --devices 1: one device)",
+    )
+    train.add_argument(
+        "--env-shards",
+        type=_options.positive_int,
+        metavar="K",
+        help="of the devices, K split each seed's environments (or ES/CEM "
+        "population) and average gradients; the rest split the seeds "
+        "(default: as many devices as divide --seeds go to seeds)",
+    )
     add_distributed_options(train)
-    train.add_argument("--no-compile-cache", action="store_true",
-                       help="do not keep compiled programs in JAX's persistent cache (by "
-                            "default in $XDG_CACHE_HOME/pgjax/jax or ~/.cache/pgjax/jax, "
-                            "or $JAX_COMPILATION_CACHE_DIR if set), so a rerun of the same "
-                            "program compiles again")
-    train.add_argument("--quiet", action="store_true",
-                       help="no progress reports (by default about every 10%% of the "
-                            "updates, on stderr)")
+    train.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="do not keep compiled programs in JAX's persistent cache (by "
+        "default in $XDG_CACHE_HOME/pgjax/jax or ~/.cache/pgjax/jax, "
+        "or $JAX_COMPILATION_CACHE_DIR if set), so a rerun of the same "
+        "program compiles again",
+    )
+    train.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress reports (by default about every 10%% of the updates, on stderr)",
+    )
     return train
 
 
@@ -115,22 +172,35 @@ def _device_count(text: str) -> int | None:
 
 def add_distributed_options(parser) -> None:
     """``--distributed`` and the options that tell a process where the others are."""
-    parser.add_argument("--distributed", action="store_true",
-                        help="one process of a run over many processes or hosts: run the same "
-                             "command in each, which first calls jax.distributed.initialize(); "
-                             "under SLURM, Open MPI, Kubernetes or Cloud TPU it finds the "
-                             "processes itself, elsewhere give the three options below (CPU "
-                             "collectives: gloo, JAX's default; see docs/scaling.md)")
-    parser.add_argument("--coordinator", metavar="HOST:PORT",
-                        help="with --distributed: the address of process 0, where it serves "
-                             "the coordinator on a free PORT (the same on every process; "
-                             "default: $JAX_COORDINATOR_ADDRESS or the cluster's)")
-    parser.add_argument("--num-processes", type=_options.positive_int, metavar="N",
-                        help="with --distributed: how many processes take part (the same on "
-                             "every process)")
-    parser.add_argument("--process-id", type=_options.int_at_least(0), metavar="I",
-                        help="with --distributed: this process's id, 0 to N-1 (process 0 "
-                             "prints and writes the run's files)")
+    parser.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one process of a run over many processes or hosts: run the same "
+        "command in each, which first calls jax.distributed.initialize(); "
+        "under SLURM, Open MPI, Kubernetes or Cloud TPU it finds the "
+        "processes itself, elsewhere give the three options below (CPU "
+        "collectives: gloo, JAX's default; see docs/scaling.md)",
+    )
+    parser.add_argument(
+        "--coordinator",
+        metavar="HOST:PORT",
+        help="with --distributed: the address of process 0, where it serves "
+        "the coordinator on a free PORT (the same on every process; "
+        "default: $JAX_COORDINATOR_ADDRESS or the cluster's)",
+    )
+    parser.add_argument(
+        "--num-processes",
+        type=_options.positive_int,
+        metavar="N",
+        help="with --distributed: how many processes take part (the same on every process)",
+    )
+    parser.add_argument(
+        "--process-id",
+        type=_options.int_at_least(0),
+        metavar="I",
+        help="with --distributed: this process's id, 0 to N-1 (process 0 "
+        "prints and writes the run's files)",
+    )
 
 
 def _initialize_distributed(argv: list[str]) -> None:
@@ -152,22 +222,29 @@ def _initialize_distributed(argv: list[str]) -> None:
     if args.coordinator is not None:
         host, _, port = args.coordinator.rpartition(":")
         if not host or not port.isdigit() or not 0 < int(port) < 2**16:
-            parser.error(f"--coordinator {args.coordinator}: expected HOST:PORT with a port "
-                         "from 1 to 65535")
+            parser.error(
+                f"--coordinator {args.coordinator}: expected HOST:PORT with a port from 1 to 65535"
+            )
     if None not in (args.num_processes, args.process_id) and args.process_id >= args.num_processes:
-        parser.error(f"--process-id {args.process_id}: expected less than --num-processes "
-                     f"{args.num_processes}")
+        parser.error(
+            f"--process-id {args.process_id}: expected less than --num-processes "
+            f"{args.num_processes}"
+        )
     import jax
     from jax._src import xla_bridge
 
     if xla_bridge.backends_are_initialized():
-        parser.error("--distributed: JAX's backend has already started in this process; run "
-                     "pgjax train --distributed in a fresh process")
+        parser.error(
+            "--distributed: JAX's backend has already started in this process; run "
+            "pgjax train --distributed in a fresh process"
+        )
     try:
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     except ValueError as error:  # a setting neither given nor found in the environment
-        parser.error(f"--distributed: {error} Outside SLURM, Open MPI, Kubernetes and Cloud "
-                     "TPU give --coordinator, --num-processes and --process-id")
+        parser.error(
+            f"--distributed: {error} Outside SLURM, Open MPI, Kubernetes and Cloud "
+            "TPU give --coordinator, --num-processes and --process-id"
+        )
 
 
 def prepare(argv: list[str]) -> None:
@@ -209,8 +286,9 @@ def _keep(parser, args) -> int | None:
     try:
         keep = _options.positive_int(args.keep_checkpoints)
     except argparse.ArgumentTypeError:
-        parser.error(f"--keep-checkpoints {args.keep_checkpoints}: expected a positive int "
-                     "or 'all'")
+        parser.error(
+            f"--keep-checkpoints {args.keep_checkpoints}: expected a positive int or 'all'"
+        )
     return keep
 
 
@@ -228,14 +306,18 @@ def _mesh(parser, args):
         return sharding.make_mesh(args.seeds, env_shards=1, devices=devices[:used])
     wanted = len(devices) if args.devices is None else args.devices
     if wanted > len(devices):
-        hint = (" (on CPU, emulate devices by starting with "
-                f"XLA_FLAGS=--xla_force_host_platform_device_count={wanted})"
-                if jax.default_backend() == "cpu" else "")
-        parser.error(f"--devices {wanted}: only {len(devices)} "
-                     f"{jax.default_backend()} device(s) available{hint}")
+        hint = (
+            " (on CPU, emulate devices by starting with "
+            f"XLA_FLAGS=--xla_force_host_platform_device_count={wanted})"
+            if jax.default_backend() == "cpu"
+            else ""
+        )
+        parser.error(
+            f"--devices {wanted}: only {len(devices)} "
+            f"{jax.default_backend()} device(s) available{hint}"
+        )
     try:
-        return sharding.make_mesh(args.seeds, env_shards=args.env_shards,
-                                  devices=devices[:wanted])
+        return sharding.make_mesh(args.seeds, env_shards=args.env_shards, devices=devices[:wanted])
     except ValueError as error:
         parser.error(f"--env-shards {args.env_shards}: {error}")
 
@@ -262,9 +344,11 @@ def _prepare_out(parser, args, spec) -> None:
             parser.error(f"--out {args.out}: {error}; use --overwrite to replace it")
     if existing is not None and not existing.same_run(spec):
         if not args.overwrite:
-            parser.error(f"--out {args.out} holds another run ({existing.algo} on "
-                         f"{existing.env}, seeds {list(existing.seeds)}, other settings); "
-                         "use another folder, or --overwrite to replace it")
+            parser.error(
+                f"--out {args.out} holds another run ({existing.algo} on "
+                f"{existing.env}, seeds {list(existing.seeds)}, other settings); "
+                "use another folder, or --overwrite to replace it"
+            )
     if args.overwrite and existing is not None and not existing.same_run(spec):
         shutil.rmtree(args.out / store.CHECKPOINTS, ignore_errors=True)
         return
@@ -272,9 +356,11 @@ def _prepare_out(parser, args, spec) -> None:
         before, now = existing.config.total_timesteps, spec.config.total_timesteps
         why = registry.depends_on_total(spec.config)
         if before != now and why:
-            parser.error(f"--steps {now}: the run in --out {args.out} was started with "
-                         f"--steps {before}, and {why}, so it cannot be extended; use another "
-                         "folder")
+            parser.error(
+                f"--steps {now}: the run in --out {args.out} was started with "
+                f"--steps {before}, and {why}, so it cannot be extended; use another "
+                "folder"
+            )
 
 
 class _StopOnInterrupt:
@@ -293,8 +379,12 @@ class _StopOnInterrupt:
     def _handle(self, signum, frame):
         if self.checkpointing and not self.requested:
             self.requested = True
-            print("interrupt: stopping once the current chunk is saved (Ctrl-C again to "
-                  "stop at once)", file=sys.stderr, flush=True)
+            print(
+                "interrupt: stopping once the current chunk is saved (Ctrl-C again to "
+                "stop at once)",
+                file=sys.stderr,
+                flush=True,
+            )
             return
         raise KeyboardInterrupt
 
@@ -333,8 +423,11 @@ def run(parser, args) -> int:
         _prepare_out(parser, args, spec)
 
     every = progress.chunk_length(trainer.num_updates)
-    on_chunk = None if args.quiet else progress.chunk_reporter(
-        every, trainer.num_updates, trainer.steps_per_update)
+    on_chunk = (
+        None
+        if args.quiet
+        else progress.chunk_reporter(every, trainer.num_updates, trainer.steps_per_update)
+    )
     chunk = args.checkpoint_every or (trainer.num_updates if args.quiet else every)
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
     extendable = registry.depends_on_total(config) is None
@@ -351,9 +444,19 @@ def run(parser, args) -> int:
             store.write_status(args.out, spec, "running")
         with _StopOnInterrupt(checkpoints is not None) as interrupt:
             result = checkpoint.train_resumable(
-                trainer, keys, checkpoints, chunk, seed_axis=sharding.SEED_AXIS, mesh=mesh,
-                keep=keep, extendable=extendable, run_info=identity,
-                stop_requested=lambda: interrupt.requested, log=log, on_chunk=on_chunk)
+                trainer,
+                keys,
+                checkpoints,
+                chunk,
+                seed_axis=sharding.SEED_AXIS,
+                mesh=mesh,
+                keep=keep,
+                extendable=extendable,
+                run_info=identity,
+                stop_requested=lambda: interrupt.requested,
+                log=log,
+                on_chunk=on_chunk,
+            )
     except checkpoint.CheckpointError as error:
         parser.error(str(error))
     except sharding.ShardingError as error:  # seeds or envs that do not divide over the mesh
@@ -361,67 +464,104 @@ def run(parser, args) -> int:
     except checkpoint.TrainingInterrupted as stop:
         if writes:
             store.write_status(args.out, spec, "interrupted", updates_done=stop.step)
-        print(f"pgjax train: interrupted at update {stop.step} of {stop.num_updates}, saved to "
-              f"{stop.path}; run the same command to resume", file=sys.stderr)
+        print(
+            f"pgjax train: interrupted at update {stop.step} of {stop.num_updates}, saved to "
+            f"{stop.path}; run the same command to resume",
+            file=sys.stderr,
+        )
         return 130
     except KeyboardInterrupt:
         newest = checkpoint.latest(checkpoints) if checkpoints else None
-        where = (f"the newest checkpoint is {newest}; run the same command to resume"
-                 if newest else "nothing was saved (--checkpoint-every K makes a run "
-                                "resumable)")
+        where = (
+            f"the newest checkpoint is {newest}; run the same command to resume"
+            if newest
+            else "nothing was saved (--checkpoint-every K makes a run resumable)"
+        )
         if writes:
             store.write_status(args.out, spec, "interrupted")
         print(f"pgjax train: interrupted; {where}", file=sys.stderr)
         return 130
     except OSError as error:
-        parser.fault(f"cannot write {error.filename or 'a file'}: {error.strerror}; "
-                     + ("the run resumes from its newest checkpoint when rerun"
-                        if checkpoints else "nothing of the run was saved"))
+        parser.fault(
+            f"cannot write {error.filename or 'a file'}: {error.strerror}; "
+            + (
+                "the run resumes from its newest checkpoint when rerun"
+                if checkpoints
+                else "nothing of the run was saved"
+            )
+        )
 
-    metrics = {name: np.asarray(values)
-               for name, values in sharding.gather(result.metrics).items()}
+    metrics = {name: np.asarray(values) for name, values in sharding.gather(result.metrics).items()}
     # a collective over the mesh, so every process takes part before all but one leave
-    params = (sharding.gather(jax.jit(jax.vmap(trainer.policy.params_of))(result.state))
-              if args.out is not None else None)
+    params = (
+        sharding.gather(jax.jit(jax.vmap(trainer.policy.params_of))(result.state))
+        if args.out is not None
+        else None
+    )
     if jax.process_index() != 0:  # one host reports and writes for all
         return 0
     steps_total = trainer.steps_per_update * np.arange(1, trainer.num_updates + 1)
     transitions = metrics.get("transitions")
-    transitions_total = (np.cumsum(transitions, axis=1) if transitions is not None
-                         else np.broadcast_to(steps_total, (len(seeds), trainer.num_updates)))
-    rows = _summary(seeds, metrics, int(steps_total[-1]), transitions_total[:, -1],
-                    result.wall_time_s)
+    transitions_total = (
+        np.cumsum(transitions, axis=1)
+        if transitions is not None
+        else np.broadcast_to(steps_total, (len(seeds), trainer.num_updates))
+    )
+    rows = _summary(
+        seeds, metrics, int(steps_total[-1]), transitions_total[:, -1], result.wall_time_s
+    )
     _print_summary(rows, transitions is not None)
     if not writes:
         return 0
     try:
-        _write(args, spec, trainer, result, mesh, params, metrics, rows, steps_total,
-               transitions_total)
+        _write(
+            args, spec, trainer, result, mesh, params, metrics, rows, steps_total, transitions_total
+        )
     except OSError as error:
-        parser.fault(f"cannot write {error.filename or 'to ' + str(args.out)}: "
-                     f"{error.strerror}" + ("; rerun the same command to write it from the "
-                                            "last checkpoint" if checkpoints else ""))
+        parser.fault(
+            f"cannot write {error.filename or 'to ' + str(args.out)}: "
+            f"{error.strerror}"
+            + (
+                "; rerun the same command to write it from the last checkpoint"
+                if checkpoints
+                else ""
+            )
+        )
     return 0
 
 
-def _write(args, spec, trainer, result, mesh, params, metrics, rows, steps_total,
-           transitions_total):
+def _write(
+    args, spec, trainer, result, mesh, params, metrics, rows, steps_total, transitions_total
+):
 
     from pgjax import output
     from pgjax.runs import registry, store
 
-    store.save_policy(args.out / store.POLICY_FILE, spec, params,
-                     step=trainer.num_updates)
-    run_info = {**spec.as_dict(), "mesh": dict(mesh.shape),
-                "num_updates": trainer.num_updates, "steps_per_update": trainer.steps_per_update,
-                "steps_counts": registry.get(spec.algo).steps,
-                "wall_time_s": result.wall_time_s, "summary": rows}
-    output.write_json(args.out / "metrics.json", {
-        **run_info, "steps_total": steps_total, "transitions_total": transitions_total,
-        "metrics": {name: values.astype(np.float64) for name, values in metrics.items()}})
-    output.write_metrics_csv(args.out / "metrics.csv", spec.seeds,
-                             {"steps_total": steps_total, "transitions_total": transitions_total},
-                             metrics)
+    store.save_policy(args.out / store.POLICY_FILE, spec, params, step=trainer.num_updates)
+    run_info = {
+        **spec.as_dict(),
+        "mesh": dict(mesh.shape),
+        "num_updates": trainer.num_updates,
+        "steps_per_update": trainer.steps_per_update,
+        "steps_counts": registry.get(spec.algo).steps,
+        "wall_time_s": result.wall_time_s,
+        "summary": rows,
+    }
+    output.write_json(
+        args.out / "metrics.json",
+        {
+            **run_info,
+            "steps_total": steps_total,
+            "transitions_total": transitions_total,
+            "metrics": {name: values.astype(np.float64) for name, values in metrics.items()},
+        },
+    )
+    output.write_metrics_csv(
+        args.out / "metrics.csv",
+        spec.seeds,
+        {"steps_total": steps_total, "transitions_total": transitions_total},
+        metrics,
+    )
     population = spec.algo in ("es", "cem")
     label = spec.algo.upper()
     if len(spec.seeds) == 1:
@@ -432,7 +572,8 @@ def _write(args, spec, trainer, result, mesh, params, metrics, rows, steps_total
         title=f"{spec.algo.upper()} on {spec.env}",
         xlabel="environment steps per seed (the --steps budget)",
         ylabel="policy's episode return" if population else "episode return",
-        markers=population)
+        markers=population,
+    )
     store.write_status(args.out, spec, "finished", wall_time_s=result.wall_time_s)
     print(f"wrote {args.out}/: policy.msgpack, metrics.json, metrics.csv, learning_curve.png")
 
@@ -442,28 +583,44 @@ def _summary(seeds, metrics, steps: int, transitions, wall_time: float) -> list[
 
     rows = []
     for index, seed in enumerate(seeds):
-        final, best = final_and_best(metrics["episode_return"][index],
-                                      metrics["episodes"][index])
-        rows.append({"seed": seed, "final_return": final, "best_return": best,
-                     "steps": steps, "transitions": int(transitions[index]),
-                     "wall_time_s": wall_time})
+        final, best = final_and_best(metrics["episode_return"][index], metrics["episodes"][index])
+        rows.append(
+            {
+                "seed": seed,
+                "final_return": final,
+                "best_return": best,
+                "steps": steps,
+                "transitions": int(transitions[index]),
+                "wall_time_s": wall_time,
+            }
+        )
     return rows
 
 
 def _print_summary(rows: list[dict], masked: bool) -> None:
-    header = (f"{'seed':>6}  {'final return':>12}  {'best return':>11}  {'steps':>11}  "
-              f"{'transitions':>11}  {'wall time':>9}")
+    header = (
+        f"{'seed':>6}  {'final return':>12}  {'best return':>11}  {'steps':>11}  "
+        f"{'transitions':>11}  {'wall time':>9}"
+    )
     print(header)
     print("-" * len(header))
     for row in rows:
-        print(f"{row['seed']:>6}  {row['final_return']:>12.2f}  {row['best_return']:>11.2f}  "
-              f"{row['steps']:>11,}  {row['transitions']:>11,}  {row['wall_time_s']:>8.1f}s")
+        print(
+            f"{row['seed']:>6}  {row['final_return']:>12.2f}  {row['best_return']:>11.2f}  "
+            f"{row['steps']:>11,}  {row['transitions']:>11,}  {row['wall_time_s']:>8.1f}s"
+        )
     finals = np.array([row["final_return"] for row in rows])
     if len(rows) > 1 and not np.isnan(finals).all():
-        print(f"{'mean':>6}  {np.nanmean(finals):>12.2f}  ± {np.nanstd(finals):.2f} (std "
-              "over seeds)")
-    print("final return: mean over the episodes of the last 10% of updates; "
-          "steps: the --steps budget spent" + ("; transitions: the env steps that really "
-                                              "happened (the rest were simulated and masked)"
-                                              if masked else "")
-          + "; wall time: the whole run over every invocation, compilation included")
+        print(
+            f"{'mean':>6}  {np.nanmean(finals):>12.2f}  ± {np.nanstd(finals):.2f} (std over seeds)"
+        )
+    print(
+        "final return: mean over the episodes of the last 10% of updates; "
+        "steps: the --steps budget spent"
+        + (
+            "; transitions: the env steps that really happened (the rest were simulated and masked)"
+            if masked
+            else ""
+        )
+        + "; wall time: the whole run over every invocation, compilation included"
+    )

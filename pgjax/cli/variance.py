@@ -34,99 +34,181 @@ import time
 
 from pgjax.cli import _options
 
-TABULAR_DEFAULT = ("episode_return", "reward_to_go", "reward_to_go_gamma_t", "mean_baseline",
-                   "optimal_baseline", "true_v_baseline", "learned_v_baseline", "n_step(4)",
-                   "gae(0)", "gae(0.9)", "qac_true_q")
+TABULAR_DEFAULT = (
+    "episode_return",
+    "reward_to_go",
+    "reward_to_go_gamma_t",
+    "mean_baseline",
+    "optimal_baseline",
+    "true_v_baseline",
+    "learned_v_baseline",
+    "n_step(4)",
+    "gae(0)",
+    "gae(0.9)",
+    "qac_true_q",
+)
 GYMNAX_SIZES, ALONG_SIZES = [1024, 8192, 65536], [512, 4096, 32768]
 CONTINUOUS_EPISODES, CONTINUOUS_HORIZONS = [8, 32, 128], [5, 20, 50]
 ROLLOUT_STEPS = 128
-SUGGESTION = ("compare estimators at a point that is not: --theta init (the network's "
-              "random initialisation for --seed) or --checkpoint DIR of a pgjax train run")
+SUGGESTION = (
+    "compare estimators at a point that is not: --theta init (the network's "
+    "random initialisation for --seed) or --checkpoint DIR of a pgjax train run"
+)
 
 
 def add_parser(commands) -> argparse.ArgumentParser:
     from pgjax.variance import pathwise, sampled, tabular
 
     variance = commands.add_parser(
-        "variance", help="compare the bias and variance of gradient estimators",
+        "variance",
+        help="compare the bias and variance of gradient estimators",
         description="Compare policy-gradient estimators at one policy: bias against a "
-                    "reference gradient (exact on pgjax's tabular worlds, a very-large-"
-                    "sample mean elsewhere), covariance trace, SNR and cosine similarity, "
-                    "each with a standard error, over sample sizes; or, with "
-                    "--along-training, at every checkpoint of a training run.",
-        epilog="estimators on tabular worlds: " + ", ".join(tabular.names())
-               + "\nestimators elsewhere: " + ", ".join(sampled.names())
-               + "\n(policies without a critic: " + ", ".join(sampled.WITHOUT_CRITIC) + ")"
-               + "\npathwise estimators on LQG, Pendulum-v1, MountainCarContinuous-v0 "
-               "(with --horizon): " + ", ".join(pathwise.names()),
+        "reference gradient (exact on pgjax's tabular worlds, a very-large-"
+        "sample mean elsewhere), covariance trace, SNR and cosine similarity, "
+        "each with a standard error, over sample sizes; or, with "
+        "--along-training, at every checkpoint of a training run.",
+        epilog="estimators on tabular worlds: "
+        + ", ".join(tabular.names())
+        + "\nestimators elsewhere: "
+        + ", ".join(sampled.names())
+        + "\n(policies without a critic: "
+        + ", ".join(sampled.WITHOUT_CRITIC)
+        + ")"
+        + "\npathwise estimators on LQG, Pendulum-v1, MountainCarContinuous-v0 "
+        "(with --horizon): " + ", ".join(pathwise.names()),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    variance.add_argument("env", metavar="ENV",
-                          help="ShortCorridor, AliasedGridworld, RockPaperScissors, OneStepMDP "
-                               "(exact reference) or a gymnax name such as CartPole-v1")
-    variance.add_argument("--theta", choices=("0", "random", "init"),
-                          help="the policy: 0 (zero parameters: on tabular worlds the uniform "
-                               "policy; on gymnax networks a degenerate point), random "
-                               "(normal, σ 0.5, from --seed; tabular worlds) or init (gymnax "
-                               "envs: the network's own initialisation for --seed). Default: "
-                               "0 on tabular worlds, init elsewhere")
-    variance.add_argument("--checkpoint", type=pathlib.Path, metavar="DIR",
-                          help="gymnax: the policy of the first seed of a `pgjax train ... "
-                               "--out DIR` run (its final policy), or one of its checkpoint "
-                               "files; instead of --theta")
-    variance.add_argument("--along-training", action="store_true",
-                          help="with --checkpoint DIR: every checkpoint of the run (train "
-                               "with --checkpoint-every K --keep-checkpoints all), a large-"
-                               "sample reference at each; plots cosine, SNR and variance "
-                               "against the updates done")
-    variance.add_argument("--estimators", type=lambda t: [x.strip() for x in t.split(";")
-                                                          if x.strip()],
-                          metavar="A;B;…", help="which estimators, ';'-separated (default: "
-                          "ten on tabular worlds, all elsewhere, "
-                          + ";".join(sampled.STUDY) + " with --along-training)")
-    variance.add_argument("--episodes", type=_options.sizes, metavar="N[,N…]",
-                          help="tabular: episodes per estimate, several for a curve "
-                               "(default 10,100,1000); pathwise estimators: trajectories "
-                               "of --horizon steps per estimate (default "
-                               + ",".join(map(str, CONTINUOUS_EPISODES)) + ")")
-    variance.add_argument("--horizon", type=_options.sizes, metavar="H[,H…]",
-                          help="continuous-action envs: compare the pathwise estimators "
-                               "over trajectories of H steps, several for a curve (default "
-                               + ",".join(map(str, CONTINUOUS_HORIZONS)) + ")")
-    variance.add_argument("--reference-estimator", metavar="NAME",
-                          help="pathwise estimators off LQG: the unbiased estimator whose "
-                               "large-sample mean is the reference (default "
-                               f"{pathwise.REFERENCE_ESTIMATOR})")
-    variance.add_argument("--samples", type=_options.sizes, metavar="N[,N…]",
-                          help="gymnax: state-action samples per estimate, multiples of "
-                               "--rollout-steps (default 1024,8192,65536; 512,4096,32768 "
-                               "with --along-training)")
-    variance.add_argument("--rollout-steps", type=_options.positive_int, metavar="T",
-                          help="gymnax: steps of every rollout, an n-sample estimate being "
-                               "n/T freshly reset envs for T steps, so that every n samples "
-                               f"the same states (default {ROLLOUT_STEPS})")
-    variance.add_argument("--repeats", type=_options.int_at_least(2), metavar="R",
-                          help="independent estimates per estimator and size, at least 2 "
-                               "(default 1000 tabular, 64 elsewhere, 32 with "
-                               "--along-training)")
-    variance.add_argument("--reference-samples", type=_options.positive_int, default=1_048_576,
-                          metavar="N", help="gymnax: samples in the large-sample reference, "
-                                            "in 16 or more repeats (its spread gives its "
-                                            "standard error; default 1,048,576)")
-    variance.add_argument("--max-steps", type=_options.positive_int, default=128, metavar="T",
-                          help="tabular: episode length cap (default 128)")
+    variance.add_argument(
+        "env",
+        metavar="ENV",
+        help="ShortCorridor, AliasedGridworld, RockPaperScissors, OneStepMDP "
+        "(exact reference) or a gymnax name such as CartPole-v1",
+    )
+    variance.add_argument(
+        "--theta",
+        choices=("0", "random", "init"),
+        help="the policy: 0 (zero parameters: on tabular worlds the uniform "
+        "policy; on gymnax networks a degenerate point), random "
+        "(normal, σ 0.5, from --seed; tabular worlds) or init (gymnax "
+        "envs: the network's own initialisation for --seed). Default: "
+        "0 on tabular worlds, init elsewhere",
+    )
+    variance.add_argument(
+        "--checkpoint",
+        type=pathlib.Path,
+        metavar="DIR",
+        help="gymnax: the policy of the first seed of a `pgjax train ... "
+        "--out DIR` run (its final policy), or one of its checkpoint "
+        "files; instead of --theta",
+    )
+    variance.add_argument(
+        "--along-training",
+        action="store_true",
+        help="with --checkpoint DIR: every checkpoint of the run (train "
+        "with --checkpoint-every K --keep-checkpoints all), a large-"
+        "sample reference at each; plots cosine, SNR and variance "
+        "against the updates done",
+    )
+    variance.add_argument(
+        "--estimators",
+        type=lambda t: [x.strip() for x in t.split(";") if x.strip()],
+        metavar="A;B;…",
+        help="which estimators, ';'-separated (default: "
+        "ten on tabular worlds, all elsewhere, "
+        + ";".join(sampled.STUDY)
+        + " with --along-training)",
+    )
+    variance.add_argument(
+        "--episodes",
+        type=_options.sizes,
+        metavar="N[,N…]",
+        help="tabular: episodes per estimate, several for a curve "
+        "(default 10,100,1000); pathwise estimators: trajectories "
+        "of --horizon steps per estimate (default " + ",".join(map(str, CONTINUOUS_EPISODES)) + ")",
+    )
+    variance.add_argument(
+        "--horizon",
+        type=_options.sizes,
+        metavar="H[,H…]",
+        help="continuous-action envs: compare the pathwise estimators "
+        "over trajectories of H steps, several for a curve (default "
+        + ",".join(map(str, CONTINUOUS_HORIZONS))
+        + ")",
+    )
+    variance.add_argument(
+        "--reference-estimator",
+        metavar="NAME",
+        help="pathwise estimators off LQG: the unbiased estimator whose "
+        "large-sample mean is the reference (default "
+        f"{pathwise.REFERENCE_ESTIMATOR})",
+    )
+    variance.add_argument(
+        "--samples",
+        type=_options.sizes,
+        metavar="N[,N…]",
+        help="gymnax: state-action samples per estimate, multiples of "
+        "--rollout-steps (default 1024,8192,65536; 512,4096,32768 "
+        "with --along-training)",
+    )
+    variance.add_argument(
+        "--rollout-steps",
+        type=_options.positive_int,
+        metavar="T",
+        help="gymnax: steps of every rollout, an n-sample estimate being "
+        "n/T freshly reset envs for T steps, so that every n samples "
+        f"the same states (default {ROLLOUT_STEPS})",
+    )
+    variance.add_argument(
+        "--repeats",
+        type=_options.int_at_least(2),
+        metavar="R",
+        help="independent estimates per estimator and size, at least 2 "
+        "(default 1000 tabular, 64 elsewhere, 32 with "
+        "--along-training)",
+    )
+    variance.add_argument(
+        "--reference-samples",
+        type=_options.positive_int,
+        default=1_048_576,
+        metavar="N",
+        help="gymnax: samples in the large-sample reference, "
+        "in 16 or more repeats (its spread gives its "
+        "standard error; default 1,048,576)",
+    )
+    variance.add_argument(
+        "--max-steps",
+        type=_options.positive_int,
+        default=128,
+        metavar="T",
+        help="tabular: episode length cap (default 128)",
+    )
     variance.add_argument("--seed", type=_options.int_at_least(0), default=0, metavar="S")
-    variance.add_argument("--quiet", action="store_true",
-                          help="no progress lines (by default one per estimator and size, "
-                               "or per checkpoint, on stderr)")
-    variance.add_argument("--json", type=pathlib.Path, metavar="PATH",
-                          help="write every figure of the table, per estimator, as JSON")
-    variance.add_argument("--plot", type=pathlib.Path, metavar="PATH",
-                          help="write a PNG: variance per estimator, cosine vs sample size "
-                               "(with --along-training: cosine, SNR and variance vs updates)")
-    variance.add_argument("--out", type=pathlib.Path, metavar="DIR",
-                          help="write both, as DIR/variance.json and DIR/variance.png "
-                               "(variance_along_training.* with --along-training)")
+    variance.add_argument(
+        "--quiet",
+        action="store_true",
+        help="no progress lines (by default one per estimator and size, "
+        "or per checkpoint, on stderr)",
+    )
+    variance.add_argument(
+        "--json",
+        type=pathlib.Path,
+        metavar="PATH",
+        help="write every figure of the table, per estimator, as JSON",
+    )
+    variance.add_argument(
+        "--plot",
+        type=pathlib.Path,
+        metavar="PATH",
+        help="write a PNG: variance per estimator, cosine vs sample size "
+        "(with --along-training: cosine, SNR and variance vs updates)",
+    )
+    variance.add_argument(
+        "--out",
+        type=pathlib.Path,
+        metavar="DIR",
+        help="write both, as DIR/variance.json and DIR/variance.png "
+        "(variance_along_training.* with --along-training)",
+    )
     return variance
 
 
@@ -169,8 +251,10 @@ def _gymnax_problem(parser, args, saved):
         chosen = sampled.check_estimators(problem, args.estimators or default)
     except ValueError as error:
         if saved is not None and not problem.has_critic:
-            parser.error(f"--checkpoint {args.checkpoint}: the {saved.spec.algo} policy has no "
-                         f"critic; --estimators: {error}")
+            parser.error(
+                f"--checkpoint {args.checkpoint}: the {saved.spec.algo} policy has no "
+                f"critic; --estimators: {error}"
+            )
         parser.error(f"--estimators: {error}")
     return problem, chosen
 
@@ -180,18 +264,23 @@ def _check_sizes(parser, problem, sizes, reference_samples) -> None:
 
     bad = sampled.bad_sizes(problem, sizes)
     if bad:
-        parser.error(f"--samples must be multiples of --rollout-steps "
-                     f"{problem.rollout_steps}, got {bad}")
+        parser.error(
+            f"--samples must be multiples of --rollout-steps {problem.rollout_steps}, got {bad}"
+        )
     if reference_samples < 2 * problem.rollout_steps:
-        parser.error(f"--reference-samples must be at least 2 rollouts of --rollout-steps "
-                     f"{problem.rollout_steps} (for its standard error), got "
-                     f"{reference_samples}")
+        parser.error(
+            f"--reference-samples must be at least 2 rollouts of --rollout-steps "
+            f"{problem.rollout_steps} (for its standard error), got "
+            f"{reference_samples}"
+        )
 
 
 CONTINUOUS_ONLY = "LQG, Pendulum-v1, MountainCarContinuous-v0"
-PATHWISE_SUGGESTION = ("a larger --reference-samples shrinks the reference's standard error "
-                       "(as 1/√N); or compare at another point: --theta, or --checkpoint DIR "
-                       "of a pgjax train run")
+PATHWISE_SUGGESTION = (
+    "a larger --reference-samples shrinks the reference's standard error "
+    "(as 1/√N); or compare at another point: --theta, or --checkpoint DIR "
+    "of a pgjax train run"
+)
 
 
 def _continuous_mode(parser, args, env, env_params) -> bool:
@@ -205,24 +294,33 @@ def _continuous_mode(parser, args, env, env_params) -> bool:
     given = args.estimators or []
     ours = [name for name in given if pathwise.is_name(name)]
     continuous = not hasattr(env, "tabular") and not isinstance(
-        env.action_space(env_params), _discrete_space())
+        env.action_space(env_params), _discrete_space()
+    )
     if not continuous:
         if args.horizon or args.reference_estimator or ours:
-            what = ("--horizon" if args.horizon else "--reference-estimator"
-                    if args.reference_estimator else f"--estimators {';'.join(ours)}")
-            parser.error(f"{what}: the pathwise estimators need a differentiable "
-                         f"continuous-action env ({CONTINUOUS_ONLY}), not {args.env}")
+            what = (
+                "--horizon"
+                if args.horizon
+                else "--reference-estimator"
+                if args.reference_estimator
+                else f"--estimators {';'.join(ours)}"
+            )
+            parser.error(
+                f"{what}: the pathwise estimators need a differentiable "
+                f"continuous-action env ({CONTINUOUS_ONLY}), not {args.env}"
+            )
         return False
     mode = bool(args.horizon or ours or (isinstance(env, LQG) and not given))
     if not mode:
         if args.reference_estimator:
-            parser.error("--reference-estimator is for the pathwise estimators (give "
-                         "--horizon H)")
+            parser.error("--reference-estimator is for the pathwise estimators (give --horizon H)")
         return False
     others = [name for name in given if name not in ours]
     if others:
-        parser.error(f"--estimators: {others} are not pathwise estimators; with --horizon "
-                     f"(or on LQG) choose from {', '.join(pathwise.names())}")
+        parser.error(
+            f"--estimators: {others} are not pathwise estimators; with --horizon "
+            f"(or on LQG) choose from {', '.join(pathwise.names())}"
+        )
     return True
 
 
@@ -240,19 +338,26 @@ def _continuous(parser, args) -> int:
     from pgjax.runs import store
     from pgjax.variance import pathwise, report
 
-    for option, value in (("--samples", args.samples), ("--rollout-steps", args.rollout_steps),
-                          ("--along-training", args.along_training)):
+    for option, value in (
+        ("--samples", args.samples),
+        ("--rollout-steps", args.rollout_steps),
+        ("--along-training", args.along_training),
+    ):
         if value:
-            parser.error(f"{option} is for the score-function family on gymnax envs; the "
-                         "pathwise estimators take --episodes (trajectories per estimate) "
-                         "and --horizon")
+            parser.error(
+                f"{option} is for the score-function family on gymnax envs; the "
+                "pathwise estimators take --episodes (trajectories per estimate) "
+                "and --horizon"
+            )
     exact = args.env == "LQG" and args.checkpoint is None
     if args.checkpoint is not None and args.theta is not None:
         parser.error("give the policy once: --checkpoint or --theta")
     allowed = ("0", "random") if exact else ("init", "0")
     if args.theta is not None and args.theta not in allowed:
-        parser.error(f"--theta {args.theta}: on {args.env} with the pathwise estimators use "
-                     f"{' or '.join(allowed)}")
+        parser.error(
+            f"--theta {args.theta}: on {args.env} with the pathwise estimators use "
+            f"{' or '.join(allowed)}"
+        )
     try:
         chosen = pathwise.check_names(args.estimators)
     except ValueError as error:
@@ -264,28 +369,36 @@ def _continuous(parser, args) -> int:
             pathwise.check_names([args.reference_estimator])
         except ValueError as error:
             parser.error(f"--reference-estimator: {error}")
-        if args.reference_estimator not in ("pathwise", "score_function",
-                                            "score_function_baseline"):
-            parser.error(f"--reference-estimator: {args.reference_estimator} is biased or "
-                         "has a sample-dependent weight; choose pathwise, score_function or "
-                         "score_function_baseline")
+        if args.reference_estimator not in (
+            "pathwise",
+            "score_function",
+            "score_function_baseline",
+        ):
+            parser.error(
+                f"--reference-estimator: {args.reference_estimator} is biased or "
+                "has a sample-dependent weight; choose pathwise, score_function or "
+                "score_function_baseline"
+            )
     saved = None
     if args.checkpoint is not None:
         saved = _saved(parser, args.checkpoint, args.env, store.load)
     try:
-        problem = (pathwise.from_saved(saved) if saved is not None
-                   else pathwise.problem(args.env))
+        problem = pathwise.from_saved(saved) if saved is not None else pathwise.problem(args.env)
     except ValueError as error:
         parser.error(f"ENV {error}" if saved is None else f"--checkpoint {error}")
     horizons = args.horizon or CONTINUOUS_HORIZONS
     if problem.max_horizon is not None and max(horizons) > problem.max_horizon:
-        parser.error(f"--horizon must be at most {args.env}'s episode length "
-                     f"{problem.max_horizon}, got {max(horizons)}")
+        parser.error(
+            f"--horizon must be at most {args.env}'s episode length "
+            f"{problem.max_horizon}, got {max(horizons)}"
+        )
     sizes = args.episodes or CONTINUOUS_EPISODES
     least = pathwise.minimum_samples(chosen)
     if min(sizes) < least:
-        parser.error(f"--episodes must be at least {least} for inverse_variance_mixture "
-                     f"(its weight is a variance of the trajectories), got {min(sizes)}")
+        parser.error(
+            f"--episodes must be at least {least} for inverse_variance_mixture "
+            f"(its weight is a variance of the trajectories), got {min(sizes)}"
+        )
     repeats = args.repeats or 64
     _outputs(parser, args)
 
@@ -299,31 +412,54 @@ def _continuous(parser, args) -> int:
     steps = iter(range(1, len(horizons) * len(sizes) + 1))
 
     def report_progress(horizon, name, n):
-        print(f"H = {horizon}, n = {n:,}: done ({next(steps)}/{len(horizons) * len(sizes)}, "
-              f"{time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
+        print(
+            f"H = {horizon}, n = {n:,}: done ({next(steps)}/{len(horizons) * len(sizes)}, "
+            f"{time.perf_counter() - start:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     study = pathwise.study(
-        problem, theta, horizons=horizons, num_samples=sizes, repeats=repeats, key=key,
-        chosen=chosen, reference_steps=args.reference_samples,
+        problem,
+        theta,
+        horizons=horizons,
+        num_samples=sizes,
+        repeats=repeats,
+        key=key,
+        chosen=chosen,
+        reference_steps=args.reference_samples,
         reference_estimator=args.reference_estimator or pathwise.REFERENCE_ESTIMATOR,
-        on_progress=None if args.quiet else report_progress)
+        on_progress=None if args.quiet else report_progress,
+    )
     wall = time.perf_counter() - start
-    print(f"{args.env}, {point}, γ = {problem.gamma:g}: pathwise estimators from n "
-          f"trajectories of H steps; {repeats} repeats per estimator, H and n, {wall:.1f} s")
+    print(
+        f"{args.env}, {point}, γ = {problem.gamma:g}: pathwise estimators from n "
+        f"trajectories of H steps; {repeats} repeats per estimator, H and n, {wall:.1f} s"
+    )
     print(report.horizons_table(study))
     degenerate = [h for h in horizons if study["references"][h].degenerate]
     if degenerate:
         print(f"{point} is a degenerate point at H = {degenerate}; {PATHWISE_SUGGESTION}")
     try:
         if args.json is not None:
-            output.write_text(args.json, report.horizons_json(
-                study, env=args.env, theta=point, gamma=problem.gamma, repeats=repeats,
-                wall_time_s=wall))
+            output.write_text(
+                args.json,
+                report.horizons_json(
+                    study,
+                    env=args.env,
+                    theta=point,
+                    gamma=problem.gamma,
+                    repeats=repeats,
+                    wall_time_s=wall,
+                ),
+            )
             print(f"wrote {args.json}")
         if args.plot is not None:
-            report.plot_horizons(study, args.plot,
-                                 title=f"{args.env}: pathwise and score-function estimators "
-                                       f"at {point}")
+            report.plot_horizons(
+                study,
+                args.plot,
+                title=f"{args.env}: pathwise and score-function estimators at {point}",
+            )
             print(f"wrote {args.plot}")
     except OSError as error:
         parser.fault(f"cannot write {error.filename}: {error.strerror}")
@@ -336,41 +472,58 @@ def _along_training(parser, args) -> int:
     from pgjax.variance import report, training
 
     if args.checkpoint is None:
-        parser.error("--along-training needs --checkpoint DIR, the --out folder of a pgjax "
-                     "train run with --checkpoint-every K")
+        parser.error(
+            "--along-training needs --checkpoint DIR, the --out folder of a pgjax "
+            "train run with --checkpoint-every K"
+        )
     if args.theta is not None:
-        parser.error("--along-training studies the checkpoints of --checkpoint DIR; drop "
-                     "--theta")
+        parser.error("--along-training studies the checkpoints of --checkpoint DIR; drop --theta")
     if not args.checkpoint.is_dir():
-        parser.error(f"--checkpoint {args.checkpoint}: --along-training needs a run folder, "
-                     "not a file")
+        parser.error(
+            f"--checkpoint {args.checkpoint}: --along-training needs a run folder, not a file"
+        )
     saved_list = store.checkpoints(args.checkpoint)
     if not saved_list:
-        parser.error(f"--checkpoint {args.checkpoint}: no checkpoints to study along "
-                     "training; train with --checkpoint-every K --keep-checkpoints all")
-    first = _saved(parser, saved_list[0][1],
-                   args.env, lambda path: store.load_checkpoint(args.checkpoint, path))
+        parser.error(
+            f"--checkpoint {args.checkpoint}: no checkpoints to study along "
+            "training; train with --checkpoint-every K --keep-checkpoints all"
+        )
+    first = _saved(
+        parser,
+        saved_list[0][1],
+        args.env,
+        lambda path: store.load_checkpoint(args.checkpoint, path),
+    )
     problem, chosen = _gymnax_problem(parser, args, first)
     sizes, repeats = args.samples or ALONG_SIZES, args.repeats or 32
     _check_sizes(parser, problem, sizes, args.reference_samples)
     ref_repeats = max(2, min(32, args.reference_samples // problem.rollout_steps))
-    per_repeat = args.reference_samples // ref_repeats // problem.rollout_steps \
-        * problem.rollout_steps
+    per_repeat = (
+        args.reference_samples // ref_repeats // problem.rollout_steps * problem.rollout_steps
+    )
     _outputs(parser, args, "variance_along_training")
 
     def progress(line):
         print(line, file=sys.stderr, flush=True)
 
     study = training.along_training(
-        args.checkpoint, estimators=chosen, sizes=sizes, repeats=repeats,
-        reference_samples=per_repeat * ref_repeats, reference_repeats=ref_repeats,
-        rollout_steps=problem.rollout_steps, seed=args.seed,
-        on_progress=None if args.quiet else progress)
+        args.checkpoint,
+        estimators=chosen,
+        sizes=sizes,
+        repeats=repeats,
+        reference_samples=per_repeat * ref_repeats,
+        reference_repeats=ref_repeats,
+        rollout_steps=problem.rollout_steps,
+        seed=args.seed,
+        on_progress=None if args.quiet else progress,
+    )
     timing = study["timing"]
-    print(f"{args.env}, {len(study['checkpoints'])} checkpoints of {args.checkpoint}: "
-          f"{timing['total_s']:.1f} s (compile {timing['compile_s']:.1f}, references "
-          f"{timing['reference_s']:.1f}, estimates {timing['estimates_s']:.1f}, statistics "
-          f"{timing['statistics_s']:.1f})")
+    print(
+        f"{args.env}, {len(study['checkpoints'])} checkpoints of {args.checkpoint}: "
+        f"{timing['total_s']:.1f} s (compile {timing['compile_s']:.1f}, references "
+        f"{timing['reference_s']:.1f}, estimates {timing['estimates_s']:.1f}, statistics "
+        f"{timing['statistics_s']:.1f})"
+    )
     print(report.along_training_table(study))
     if any(record["degenerate"] for record in study["checkpoints"]):
         print(f"some checkpoints are degenerate points; {SUGGESTION}")
@@ -408,9 +561,11 @@ def run(parser, args) -> int:
     degenerate = None
     if tabular_env:
         if args.samples or args.checkpoint or args.rollout_steps or args.along_training:
-            parser.error("--samples, --rollout-steps, --checkpoint and --along-training are "
-                         "for gymnax environments; on tabular worlds use --episodes and "
-                         "--theta")
+            parser.error(
+                "--samples, --rollout-steps, --checkpoint and --along-training are "
+                "for gymnax environments; on tabular worlds use --episodes and "
+                "--theta"
+            )
         if args.theta == "init":
             parser.error("--theta init is for gymnax networks; on tabular worlds use 0 or random")
         problem = tabular.tabular_problem(args.env, max_steps=args.max_steps)
@@ -424,14 +579,19 @@ def run(parser, args) -> int:
         if args.episodes:
             parser.error("--episodes is for pgjax's tabular worlds; use --samples here")
         if args.theta == "random":
-            parser.error("--theta random is for tabular worlds; on gymnax envs the default, "
-                         "init, is a random initialisation of the network")
+            parser.error(
+                "--theta random is for tabular worlds; on gymnax envs the default, "
+                "init, is a random initialisation of the network"
+            )
         if args.along_training:
             return _along_training(parser, args)
         if args.checkpoint is not None and args.theta is not None:
             parser.error("give the policy once: --checkpoint or --theta")
-        saved = (None if args.checkpoint is None
-                 else _saved(parser, args.checkpoint, args.env, store.load))
+        saved = (
+            None
+            if args.checkpoint is None
+            else _saved(parser, args.checkpoint, args.env, store.load)
+        )
         problem, names = _gymnax_problem(parser, args, saved)
         chosen = sampled.estimators(problem, names)
         sizes, repeats = args.samples or GYMNAX_SIZES, args.repeats or 64
@@ -441,8 +601,11 @@ def run(parser, args) -> int:
 
     start = time.perf_counter()
     if tabular_env:
-        theta = (jnp.zeros(problem.num_parameters) if theta_name == "0" else
-                 0.5 * jax.random.normal(key, (problem.num_parameters,)))
+        theta = (
+            jnp.zeros(problem.num_parameters)
+            if theta_name == "0"
+            else 0.5 * jax.random.normal(key, (problem.num_parameters,))
+        )
         reference, reference_kind = tabular.exact_gradient(problem, theta), "exact ∇J₁"
     else:
         if saved is not None:
@@ -454,42 +617,74 @@ def run(parser, args) -> int:
         family = chosen["sampled"]
         first = family.names[0]
         per_repeat, ref_repeats = sampled.reference_shape(problem, args.reference_samples)
-        ref = sampled.reference(family, theta, num_samples=per_repeat, repeats=ref_repeats,
-                                key=jax.random.fold_in(key, 1))
+        ref = sampled.reference(
+            family,
+            theta,
+            num_samples=per_repeat,
+            repeats=ref_repeats,
+            key=jax.random.fold_in(key, 1),
+        )
         reference = jnp.asarray(ref.mean[first], jnp.float32)
-        reference_kind = (f"mean of {ref.total_samples:,} samples of {first} "
-                          f"({ref_repeats} repeats)")
+        reference_kind = f"mean of {ref.total_samples:,} samples of {first} ({ref_repeats} repeats)"
         degenerate = sampled.degeneracy(ref, first, sampled.policy_parameters(problem, theta))
     steps = iter(range(1, len(chosen) * len(sizes) + 1))
 
     def report_progress(name, n):
-        print(f"{name} at n = {n:,}: done ({next(steps)}/{len(chosen) * len(sizes)}, "
-              f"{time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
+        print(
+            f"{name} at n = {n:,}: done ({next(steps)}/{len(chosen) * len(sizes)}, "
+            f"{time.perf_counter() - start:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
 
-    results = variance.compare(chosen, theta, num_samples=sizes, repeats=repeats,
-                               key=jax.random.fold_in(key, 2), reference=reference,
-                               on_progress=None if args.quiet else report_progress)
+    results = variance.compare(
+        chosen,
+        theta,
+        num_samples=sizes,
+        repeats=repeats,
+        key=jax.random.fold_in(key, 2),
+        reference=reference,
+        on_progress=None if args.quiet else report_progress,
+    )
     wall = time.perf_counter() - start
     point = f"checkpoint {args.checkpoint}" if args.checkpoint else f"θ = {theta_name}"
-    print(f"{args.env}, {point}, reference: {reference_kind}; {repeats} repeats "
-          f"per estimator and size, {wall:.1f} s")
+    print(
+        f"{args.env}, {point}, reference: {reference_kind}; {repeats} repeats "
+        f"per estimator and size, {wall:.1f} s"
+    )
     print(report.table(results, degenerate=degenerate))
     if degenerate:
         print(f"{point} is a degenerate point; {SUGGESTION}")
     try:
         if args.json is not None:
-            context = {} if tabular_env else {
-                "degenerate": degenerate, "suggestion": SUGGESTION if degenerate else None}
-            output.write_text(args.json, report.to_json(
-                results, env=args.env, theta=point, reference=reference_kind,
-                reference_gradient=np.asarray(
-                    jax.flatten_util.ravel_pytree(reference)[0]).tolist(),
-                repeats=repeats, wall_time_s=wall, **context))
+            context = (
+                {}
+                if tabular_env
+                else {"degenerate": degenerate, "suggestion": SUGGESTION if degenerate else None}
+            )
+            output.write_text(
+                args.json,
+                report.to_json(
+                    results,
+                    env=args.env,
+                    theta=point,
+                    reference=reference_kind,
+                    reference_gradient=np.asarray(
+                        jax.flatten_util.ravel_pytree(reference)[0]
+                    ).tolist(),
+                    repeats=repeats,
+                    wall_time_s=wall,
+                    **context,
+                ),
+            )
             print(f"wrote {args.json}")
         if args.plot is not None:
-            report.plot(results, args.plot,
-                        title=f"{args.env}: gradient estimators at {point} ({reference_kind})"
-                        + (" — DEGENERATE POINT" if degenerate else ""))
+            report.plot(
+                results,
+                args.plot,
+                title=f"{args.env}: gradient estimators at {point} ({reference_kind})"
+                + (" — DEGENERATE POINT" if degenerate else ""),
+            )
             print(f"wrote {args.plot}")
     except OSError as error:
         parser.fault(f"cannot write {error.filename}: {error.strerror}")

@@ -157,5 +157,6 @@ def make(name: str, **overrides):
     if name in gymnax.registered_envs:
         env, params = gymnax.make(name)
         return env, _with_overrides(name, params, overrides)
-    raise ValueError(f"unknown environment {name!r}{did_you_mean(name, names())}; "
-                     "`pgjax envs` lists them all")
+    raise ValueError(
+        f"unknown environment {name!r}{did_you_mean(name, names())}; `pgjax envs` lists them all"
+    )

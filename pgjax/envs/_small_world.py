@@ -170,8 +170,7 @@ class SmallWorld(environment.Environment):
             ).astype(jnp.int32)
         reward = table.reward(index, action, next_index)
         if not _is_static_zero(written.reward_noise_std):  # no draw where σ is a written 0
-            reward = reward + table.reward_noise_std * jax.random.normal(noise_key, (),
-                                                                         jnp.float32)
+            reward = reward + table.reward_noise_std * jax.random.normal(noise_key, (), jnp.float32)
         next_state = self.make_state(next_index, state.time + 1, state, action, params)
         observation = table.observations[next_index]
         return observation, next_state, reward, table.terminal[next_index], {}

@@ -59,8 +59,9 @@ from pgjax.exact import LinearQuadraticGaussian
 TIME_STEP = 0.1  # dt of the default integrator chain
 
 
-def integrator_chain(num_states: int, num_inputs: int, dt: float = TIME_STEP
-                     ) -> tuple[np.ndarray, np.ndarray]:
+def integrator_chain(
+    num_states: int, num_inputs: int, dt: float = TIME_STEP
+) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of n integrators in a chain, input k driving level (n − 1 − k) mod n,
     discretised exactly with zero-order hold over `dt` (float64 numpy).
 
@@ -95,16 +96,19 @@ class EnvParams(environment.EnvParams):
     Q: jax.Array = struct.field(default_factory=lambda: jnp.eye(2, dtype=jnp.float32))
     R: jax.Array = struct.field(default_factory=lambda: 0.1 * jnp.eye(1, dtype=jnp.float32))
     noise_factor: jax.Array = struct.field(  # F, W = F Fᵀ
-        default_factory=lambda: 0.05 * jnp.eye(2, dtype=jnp.float32))
+        default_factory=lambda: 0.05 * jnp.eye(2, dtype=jnp.float32)
+    )
     initial_factor: jax.Array = struct.field(  # F₀, Σ₀ = F₀ F₀ᵀ
-        default_factory=lambda: jnp.eye(2, dtype=jnp.float32))
+        default_factory=lambda: jnp.eye(2, dtype=jnp.float32)
+    )
     discount: float = 0.99  # γ of the task (used by `problem`; rewards are undiscounted)
     action_bound: float = 100.0  # nominal: the action space's bound, never clipped to
     max_steps_in_episode: int = 200
 
 
-def dynamics(params, x: jax.Array, u: jax.Array, w: jax.Array | None
-             ) -> tuple[jax.Array, jax.Array]:
+def dynamics(
+    params, x: jax.Array, u: jax.Array, w: jax.Array | None
+) -> tuple[jax.Array, jax.Array]:
     """One transition: x' = A x + B u + w and r = −(xᵀQx + uᵀRu).
 
     Pure and differentiable in every argument; batched over leading axes, so it is the
@@ -124,13 +128,18 @@ def dynamics(params, x: jax.Array, u: jax.Array, w: jax.Array | None
     if w is not None:
         next_x = next_x + w
     cost = jnp.einsum("...i,ij,...j->...", x, params.Q, x) + jnp.einsum(
-        "...i,ij,...j->...", u, params.R, u)
+        "...i,ij,...j->...", u, params.R, u
+    )
     return next_x, -cost
 
 
 _FIELD_LAYOUTS = {  # field ↦ (the letters of its shape), for the shape checks
-    "A": ("n", "n"), "B": ("n", "m"), "Q": ("n", "n"), "R": ("m", "m"),
-    "noise_factor": ("n", "n"), "initial_factor": ("n", "n"),
+    "A": ("n", "n"),
+    "B": ("n", "m"),
+    "Q": ("n", "n"),
+    "R": ("m", "m"),
+    "noise_factor": ("n", "n"),
+    "initial_factor": ("n", "n"),
 }
 
 
@@ -148,8 +157,10 @@ class LQG(environment.Environment[EnvState, EnvParams]):
     def __init__(self, num_states: int = 2, num_inputs: int = 1):
         super().__init__()
         if int(num_states) < 1 or int(num_inputs) < 1:
-            raise ValueError(f"LQG needs at least one state and one input, got "
-                             f"num_states={num_states}, num_inputs={num_inputs}")
+            raise ValueError(
+                f"LQG needs at least one state and one input, got "
+                f"num_states={num_states}, num_inputs={num_inputs}"
+            )
         self.num_states = int(num_states)
         self.num_inputs = int(num_inputs)
         self.obs_shape = (self.num_states,)
@@ -164,14 +175,17 @@ class LQG(environment.Environment[EnvState, EnvParams]):
                 continue
             shape = np.shape(overrides[field])
             if len(shape) != 2:
-                raise ValueError(f"make('LQG'): `{field}` must be shaped "
-                                 f"[{', '.join(layout)}], got shape {shape}")
+                raise ValueError(
+                    f"make('LQG'): `{field}` must be shaped "
+                    f"[{', '.join(layout)}], got shape {shape}"
+                )
             for letter, size in zip(layout, shape, strict=True):
                 if letter in sizes and sizes[letter][0] != size:
                     known, source = sizes[letter]
                     raise ValueError(
                         f"make('LQG'): `{field}` must be shaped [{', '.join(layout)}] with "
-                        f"{letter} = {known} (from `{source}`), got shape {shape}")
+                        f"{letter} = {known} (from `{source}`), got shape {shape}"
+                    )
                 sizes.setdefault(letter, (size, field))
         return cls(sizes.get("n", (2, ""))[0], sizes.get("m", (1, ""))[0])
 
@@ -180,7 +194,9 @@ class LQG(environment.Environment[EnvState, EnvParams]):
         n, m = self.num_states, self.num_inputs
         A, B = integrator_chain(n, m)
         return EnvParams(
-            A=_float32(A), B=_float32(B), Q=jnp.eye(n, dtype=jnp.float32),
+            A=_float32(A),
+            B=_float32(B),
+            Q=jnp.eye(n, dtype=jnp.float32),
             R=0.1 * jnp.eye(m, dtype=jnp.float32),
             noise_factor=0.05 * jnp.eye(n, dtype=jnp.float32),
             initial_factor=jnp.eye(n, dtype=jnp.float32),
@@ -198,27 +214,34 @@ class LQG(environment.Environment[EnvState, EnvParams]):
             if actual != expected:
                 raise ValueError(
                     f"LQG({self.num_states}, {self.num_inputs}): `params.{field}` must be "
-                    f"shaped [{', '.join(layout)}] = {expected}, got {actual}")
+                    f"shaped [{', '.join(layout)}] = {expected}, got {actual}"
+                )
 
     def problem(self, params: EnvParams) -> LinearQuadraticGaussian:
         """The exact problem the world samples from: W = F Fᵀ, Σ₀ = F₀ F₀ᵀ, γ."""
         self.check_params(params)
         noise, initial = jnp.asarray(params.noise_factor), jnp.asarray(params.initial_factor)
         return LinearQuadraticGaussian(
-            A=jnp.asarray(params.A), B=jnp.asarray(params.B), Q=jnp.asarray(params.Q),
-            R=jnp.asarray(params.R), W=noise @ noise.T, initial_cov=initial @ initial.T,
+            A=jnp.asarray(params.A),
+            B=jnp.asarray(params.B),
+            Q=jnp.asarray(params.Q),
+            R=jnp.asarray(params.R),
+            W=noise @ noise.T,
+            initial_cov=initial @ initial.T,
             discount=jnp.asarray(params.discount, jnp.result_type(params.A)),
         )
 
-    def sample_initial_state(self, key: jax.Array, params: EnvParams, shape: tuple = ()
-                             ) -> jax.Array:
+    def sample_initial_state(
+        self, key: jax.Array, params: EnvParams, shape: tuple = ()
+    ) -> jax.Array:
         """x₀ = F₀ ξ, ξ ~ N(0, I): ``[*shape, n]`` float32."""
         self.check_params(params)
         xi = jax.random.normal(key, (*shape, self.num_states), jnp.float32)
         return xi @ _float32(params.initial_factor).T
 
-    def sample_process_noise(self, key: jax.Array, params: EnvParams, shape: tuple = ()
-                             ) -> jax.Array:
+    def sample_process_noise(
+        self, key: jax.Array, params: EnvParams, shape: tuple = ()
+    ) -> jax.Array:
         """w = F ξ, ξ ~ N(0, I): ``[*shape, n]`` float32 (e.g. shape (H, *batch) for
         the pathwise estimator's ``env_inputs``)."""
         self.check_params(params)
@@ -227,8 +250,7 @@ class LQG(environment.Environment[EnvState, EnvParams]):
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """x₀ ~ N(0, F₀F₀ᵀ)."""
-        state = EnvState(time=jnp.asarray(0, jnp.int32),
-                         x=self.sample_initial_state(key, params))
+        state = EnvState(time=jnp.asarray(0, jnp.int32), x=self.sample_initial_state(key, params))
         return self.observe(key, state, None, params), state
 
     def step_env(
@@ -237,14 +259,17 @@ class LQG(environment.Environment[EnvState, EnvParams]):
         """x' = Ax + Bu + w, w ~ N(0, FFᵀ); reward −(xᵀQx + uᵀRu); never terminates."""
         u = _float32(action)
         if u.shape != (self.num_inputs,) and not (u.shape == () and self.num_inputs == 1):
-            raise ValueError(f"LQG({self.num_states}, {self.num_inputs}).step: the action "
-                             f"must be shaped [m] = ({self.num_inputs},), got {u.shape}")
+            raise ValueError(
+                f"LQG({self.num_states}, {self.num_inputs}).step: the action "
+                f"must be shaped [m] = ({self.num_inputs},), got {u.shape}"
+            )
         u = jnp.reshape(u, (self.num_inputs,))
         w = self.sample_process_noise(key, params)
         next_x, reward = dynamics(params, _float32(state.x), u, w)
         next_state = EnvState(time=state.time + 1, x=_float32(next_x))
         observation, next_state = self._apply_transition_gradient_policy(
-            self.observe(key, next_state, action, params), next_state)
+            self.observe(key, next_state, action, params), next_state
+        )
         return observation, next_state, _float32(reward), jnp.asarray(False), {}
 
     def observe(self, key: jax.Array, state: EnvState, action, params: EnvParams) -> jax.Array:
@@ -278,7 +303,9 @@ class LQG(environment.Environment[EnvState, EnvParams]):
 
     def state_space(self, params: EnvParams) -> spaces.Dict:
         high = float(np.finfo(np.float32).max)
-        return spaces.Dict({
-            "x": spaces.Box(-high, high, (self.num_states,), jnp.float32),
-            "time": spaces.Discrete(params.max_steps_in_episode + 1),
-        })
+        return spaces.Dict(
+            {
+                "x": spaces.Box(-high, high, (self.num_states,), jnp.float32),
+                "time": spaces.Discrete(params.max_steps_in_episode + 1),
+            }
+        )

@@ -141,9 +141,7 @@ class RockPaperScissors(SmallWorld):
             frequencies = previous.agent_frequencies.at[context].set(
                 (1.0 - rate) * old + rate * played
             )
-        return EnvState(
-            time=time, previous_opponent_move=index - 1, agent_frequencies=frequencies
-        )
+        return EnvState(time=time, previous_opponent_move=index - 1, agent_frequencies=frequencies)
 
     def state_space(self, params: EnvParams) -> spaces.Dict:
         return spaces.Dict(

@@ -258,8 +258,10 @@ def _optimal_baseline_terms(fn, scores, returns, mask, per_component):
         leaf = checks.float_array(leaf, fn, "scores")
         if leaf.shape[: len(sample_shape)] != sample_shape:
             raise checks.error(
-                fn, "scores", f"every leaf must start with the sample shape of "
-                f"`returns` {sample_shape}, got a leaf of shape {leaf.shape}"
+                fn,
+                "scores",
+                f"every leaf must start with the sample shape of "
+                f"`returns` {sample_shape}, got a leaf of shape {leaf.shape}",
             )
         checked.append(leaf)
     dtype = jnp.result_type(returns, *checked)
@@ -365,8 +367,10 @@ def _reward_to_go_terms(fn, scores, returns, mask, weights):
         leaf = checks.float_array(leaf, fn, "scores")
         if leaf.shape[: returns.ndim] != returns.shape:
             raise checks.error(
-                fn, "scores", f"every leaf must be per step, starting with the shape of "
-                f"`returns` {returns.shape} ([T, *batch]), got a leaf of shape {leaf.shape}"
+                fn,
+                "scores",
+                f"every leaf must be per step, starting with the shape of "
+                f"`returns` {returns.shape} ([T, *batch]), got a leaf of shape {leaf.shape}",
             )
         checked.append(leaf)
     extra = () if weights is None else (weights,)
@@ -429,8 +433,9 @@ def reward_to_go_optimal_baseline(scores, returns, mask=None, *, weights=None) -
     return _ratio(jnp.sum(u_dot_v), jnp.sum(v_squared))
 
 
-def leave_one_out_reward_to_go_optimal_baseline(scores, returns, mask=None, *,
-                                                weights=None) -> jax.Array:
+def leave_one_out_reward_to_go_optimal_baseline(
+    scores, returns, mask=None, *, weights=None
+) -> jax.Array:
     """:func:`reward_to_go_optimal_baseline` of each batch column fitted on the others.
 
     b₋ᵢ = Σ_{j≠i} uⱼᵀvⱼ / Σ_{j≠i} ‖vⱼ‖² with uⱼ = Σₜ wₜGₜ∇log πₜ and vⱼ = Σₜ wₜ∇log πₜ
@@ -452,8 +457,9 @@ def leave_one_out_reward_to_go_optimal_baseline(scores, returns, mask=None, *,
         "leave_one_out_reward_to_go_optimal_baseline", scores, returns, mask, weights
     )
     batch_axes = u_dot_v.ndim
-    return _ratio(_sums_without_each(u_dot_v, batch_axes),
-                  _sums_without_each(v_squared, batch_axes))
+    return _ratio(
+        _sums_without_each(u_dot_v, batch_axes), _sums_without_each(v_squared, batch_axes)
+    )
 
 
 def normalize_advantages(advantages, mask=None, *, eps: float = 1e-8) -> jax.Array:

@@ -99,7 +99,8 @@ def float_array(x, fn: str, arg: str, *, min_rank: int = 0, layout: str | None =
     x = as_array(x, fn, arg)
     if not jnp.issubdtype(x.dtype, jnp.floating):
         raise error(
-            fn, arg,
+            fn,
+            arg,
             f"must have a floating dtype, got {x.dtype}; cast it first, e.g. "
             f"{arg}.astype(jnp.float32)",
         )
@@ -116,7 +117,8 @@ def same_shape(x, like, fn: str, arg: str, like_arg: str, *, layout: str | None 
     """`x` has exactly the shape of `like` (no broadcasting); `layout` names its axes."""
     if tuple(jnp.shape(x)) != tuple(like.shape):
         raise error(
-            fn, arg,
+            fn,
+            arg,
             f"must have the shape of `{like_arg}` {_shape_text(like.shape, layout)}, got "
             f"{tuple(jnp.shape(x))}",
         )
@@ -158,7 +160,8 @@ def _zero_one(raw, x: jax.Array, fn: str, arg: str) -> jax.Array:
                 else ""
             )
             raise error(
-                fn, arg,
+                fn,
+                arg,
                 f"must be booleans or exactly 0/1, got {bad.flat[0]:g} (in {bad.size} of "
                 f"{concrete.size} entries){hint}",
             )
@@ -191,18 +194,24 @@ def unit_interval(x, like: jax.Array, fn: str, arg: str, like_arg: str = "reward
     array = as_array(x, fn, arg)
     if array.ndim != 0 and array.shape != like.shape:
         raise error(
-            fn, arg,
+            fn,
+            arg,
             f"must be a scalar or per-step with the shape of `{like_arg}` "
             f"{_shape_text(like.shape, '[T, *batch]')}, got {array.shape}",
         )
     if not (jnp.issubdtype(array.dtype, jnp.floating) or jnp.issubdtype(array.dtype, jnp.integer)):
         raise error(fn, arg, f"must be a real number, got dtype {array.dtype}")
     concrete = concrete_values(x)
-    if concrete is not None and concrete.size and not (
-        np.all(concrete >= 0) and np.all(concrete <= 1)
+    if (
+        concrete is not None
+        and concrete.size
+        and not (np.all(concrete >= 0) and np.all(concrete <= 1))
     ):
-        got = (f"{concrete.item():g}" if concrete.size == 1
-               else f"values in [{concrete.min():g}, {concrete.max():g}]")
+        got = (
+            f"{concrete.item():g}"
+            if concrete.size == 1
+            else f"values in [{concrete.min():g}, {concrete.max():g}]"
+        )
         raise error(fn, arg, f"must lie in [0, 1], got {got}")
     return array.astype(like.dtype)
 
@@ -238,7 +247,8 @@ def integer_array(x, fn: str, arg: str, *, size: int | None = None) -> jax.Array
     array = as_array(x, fn, arg)
     if not jnp.issubdtype(array.dtype, jnp.integer):
         raise error(
-            fn, arg,
+            fn,
+            arg,
             f"must have an integer dtype, got {array.dtype}; cast it first, e.g. "
             f"{arg}.astype(jnp.int32)",
         )

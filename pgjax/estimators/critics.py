@@ -89,8 +89,10 @@ def _linear(fn, params, features, next_features=None):
     features = checks.float_array(features, fn, "features", min_rank=2)
     if features.shape[-1] != params.shape[0]:
         raise checks.error(
-            fn, "features", f"must end in the parameter dimension {params.shape[0]} "
-            f"([T, *batch, d]), got shape {features.shape}"
+            fn,
+            "features",
+            f"must end in the parameter dimension {params.shape[0]} "
+            f"([T, *batch, d]), got shape {features.shape}",
         )
     dtype = jnp.result_type(params, features)
     if next_features is not None:
@@ -291,8 +293,10 @@ def _score_matrix(fn, scores, sample_ndim: int):
     for leaf in leaves:
         if leaf.shape[:sample_ndim] != sample_shape:
             raise checks.error(
-                fn, "scores", f"every leaf must start with the same {sample_ndim} sample "
-                f"axes {sample_shape}, got a leaf of shape {leaf.shape}"
+                fn,
+                "scores",
+                f"every leaf must start with the same {sample_ndim} sample "
+                f"axes {sample_shape}, got a leaf of shape {leaf.shape}",
             )
     dtype = jnp.result_type(*leaves)
     count = math.prod(sample_shape)
@@ -309,8 +313,9 @@ def _sample_ndim_like(fn, scores, like, like_arg: str) -> int:
     like_leaves, like_tree = jax.tree_util.tree_flatten(like)
     if score_tree != like_tree:
         raise checks.error(
-            fn, "scores", f"must have the tree structure of `{like_arg}`, got {score_tree} "
-            f"and {like_tree}"
+            fn,
+            "scores",
+            f"must have the tree structure of `{like_arg}`, got {score_tree} and {like_tree}",
         )
     ndims = {jnp.ndim(s) - jnp.ndim(p) for s, p in zip(score_leaves, like_leaves, strict=False)}
     shapes_match = all(
@@ -319,9 +324,11 @@ def _sample_ndim_like(fn, scores, like, like_arg: str) -> int:
     )
     if len(ndims) != 1 or not shapes_match or min(ndims) < 1:
         raise checks.error(
-            fn, "scores", f"each leaf must be [*sample, *shape] with the shape of the "
+            fn,
+            "scores",
+            f"each leaf must be [*sample, *shape] with the shape of the "
             f"matching leaf of `{like_arg}`, got {[jnp.shape(s) for s in score_leaves]} and "
-            f"{[jnp.shape(p) for p in like_leaves]}"
+            f"{[jnp.shape(p) for p in like_leaves]}",
         )
     return ndims.pop()
 
@@ -389,8 +396,9 @@ def fit_compatible_critic(scores, targets, *, weights=None, ridge=0.0):
     matrix, sample_shape, unravel = _score_matrix(fn, scores, targets.ndim)
     if tuple(sample_shape) != targets.shape:
         raise checks.error(
-            fn, "targets", f"must have the sample shape of `scores` {tuple(sample_shape)}, "
-            f"got {targets.shape}"
+            fn,
+            "targets",
+            f"must have the sample shape of `scores` {tuple(sample_shape)}, got {targets.shape}",
         )
     dtype = jnp.result_type(matrix, targets)
     matrix = matrix.astype(dtype)

@@ -135,8 +135,9 @@ def _shape_fitness(fn: str, values: jax.Array, fitness_shaping: str) -> jax.Arra
     return values
 
 
-def es_gradient_from_fitness(population: ESPopulation, fitness, *, sigma,
-                             fitness_shaping: str = "none"):
+def es_gradient_from_fitness(
+    population: ESPopulation, fitness, *, sigma, fitness_shaping: str = "none"
+):
     """ĝ = 1/(nσ) Σᵢ Fᵢεᵢ from the population's evaluated J(θᵢ) (``fitness``, ``[n]``).
 
     `fitness_shaping`: ``"none"`` (Fᵢ = J(θᵢ)), ``"mean"`` (J minus the population mean,
@@ -148,16 +149,19 @@ def es_gradient_from_fitness(population: ESPopulation, fitness, *, sigma,
     fitness = checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
     if fitness.shape != noise.shape[:1]:
         raise checks.error(
-            fn, "fitness", f"must be shaped [n] = {noise.shape[:1]} (one value per "
-            f"population member), got {fitness.shape}"
+            fn,
+            "fitness",
+            f"must be shaped [n] = {noise.shape[:1]} (one value per "
+            f"population member), got {fitness.shape}",
         )
     sigma = checks.scalar_above(sigma, 0.0, fn, "sigma", noise.dtype)
     shaped = _shape_fitness(fn, fitness.astype(noise.dtype), fitness_shaping)
     return population.unravel(shaped @ noise / (noise.shape[0] * sigma))
 
 
-def es_evaluation_keys(key, num_samples: int, *, antithetic: bool,
-                       common_random_numbers: bool) -> jax.Array:
+def es_evaluation_keys(
+    key, num_samples: int, *, antithetic: bool, common_random_numbers: bool
+) -> jax.Array:
     """One evaluation key per population member, ``[n]``: the two members of an
     antithetic pair share theirs with `common_random_numbers`, otherwise all differ."""
     if common_random_numbers and antithetic:
@@ -165,9 +169,17 @@ def es_evaluation_keys(key, num_samples: int, *, antithetic: bool,
     return jax.random.split(key, num_samples)
 
 
-def es_gradient(key, objective: Callable, params, *, sigma, num_samples: int,
-                antithetic: bool = True, fitness_shaping: str = "none",
-                common_random_numbers: bool = False):
+def es_gradient(
+    key,
+    objective: Callable,
+    params,
+    *,
+    sigma,
+    num_samples: int,
+    antithetic: bool = True,
+    fitness_shaping: str = "none",
+    common_random_numbers: bool = False,
+):
     """The ES estimate of ∇θ E_ε[J(θ + σε)] from `num_samples` evaluations of `objective`.
 
     Args:
@@ -188,13 +200,19 @@ def es_gradient(key, objective: Callable, params, *, sigma, num_samples: int,
     """
     fn = "es_gradient"
     noise_key, eval_key = jax.random.split(key)
-    population = es_population(noise_key, params, sigma=sigma, num_samples=num_samples,
-                               antithetic=antithetic)
-    keys = es_evaluation_keys(eval_key, population.noise.shape[0], antithetic=antithetic,
-                              common_random_numbers=common_random_numbers)
+    population = es_population(
+        noise_key, params, sigma=sigma, num_samples=num_samples, antithetic=antithetic
+    )
+    keys = es_evaluation_keys(
+        eval_key,
+        population.noise.shape[0],
+        antithetic=antithetic,
+        common_random_numbers=common_random_numbers,
+    )
     fitness = _evaluate(fn, objective, keys, population.points, population.unravel)
-    gradient = es_gradient_from_fitness(population, fitness, sigma=sigma,
-                                        fitness_shaping=fitness_shaping)
+    gradient = es_gradient_from_fitness(
+        population, fitness, sigma=sigma, fitness_shaping=fitness_shaping
+    )
     return gradient, fitness
 
 
@@ -215,8 +233,9 @@ def _cem_state(fn: str, mean, std) -> tuple[CEMState, Callable]:
         flat_std = None
     if flat_std is None or flat_std.shape != flat_mean.shape:
         raise checks.error(
-            fn, "std", f"must be a scalar or a pytree shaped like `mean` "
-            f"({flat_mean.size} parameters)"
+            fn,
+            "std",
+            f"must be a scalar or a pytree shaped like `mean` ({flat_mean.size} parameters)",
         )
     checks.float_array(flat_std, fn, "std")
     return CEMState(flat_mean, flat_std.astype(flat_mean.dtype)), unravel
@@ -237,8 +256,9 @@ def _elite_count(fn: str, n: int, elite_fraction) -> int:
     return max(1, round(float(elite_fraction) * n))
 
 
-def cem_refit(points, fitness, old: CEMState, *, elite_fraction: float = 0.1,
-              smoothing=0.0, noise_floor=0.0) -> CEMState:
+def cem_refit(
+    points, fitness, old: CEMState, *, elite_fraction: float = 0.1, smoothing=0.0, noise_floor=0.0
+) -> CEMState:
     """The CEM refit: μ, σ of the top `elite_fraction` of `points` (``[n, D]``) by `fitness`.
 
     μ' = mean of the elite, σ' = its (maximum-likelihood, 1/k) standard deviation; then
@@ -251,8 +271,9 @@ def cem_refit(points, fitness, old: CEMState, *, elite_fraction: float = 0.1,
     fitness = checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
     if points.ndim != 2 or fitness.shape != points.shape[:1]:
         raise checks.error(
-            fn, "points", f"must be [n, D] and `fitness` [n], got {points.shape} and "
-            f"{fitness.shape}"
+            fn,
+            "points",
+            f"must be [n, D] and `fitness` [n], got {points.shape} and {fitness.shape}",
         )
     if old.mean.shape != points.shape[1:] or old.std.shape != points.shape[1:]:
         raise checks.error(fn, "old", f"must hold [D] = {points.shape[1:]} mean and std")
@@ -260,8 +281,7 @@ def cem_refit(points, fitness, old: CEMState, *, elite_fraction: float = 0.1,
     concrete = checks.concrete_values(smoothing)
     if concrete is not None and not concrete < 1.0:
         raise checks.error(fn, "smoothing", f"must be below 1, got {concrete}")
-    floor = checks.scalar_above(noise_floor, 0.0, fn, "noise_floor", points.dtype,
-                                 inclusive=True)
+    floor = checks.scalar_above(noise_floor, 0.0, fn, "noise_floor", points.dtype, inclusive=True)
     k = _elite_count(fn, points.shape[0], elite_fraction)
     _, elite_index = jax.lax.top_k(fitness, k)
     elite = points[elite_index]
@@ -273,8 +293,17 @@ def cem_refit(points, fitness, old: CEMState, *, elite_fraction: float = 0.1,
     )
 
 
-def cem_update(key, objective: Callable, mean, std, *, num_samples: int,
-               elite_fraction: float = 0.1, smoothing=0.0, noise_floor=0.0):
+def cem_update(
+    key,
+    objective: Callable,
+    mean,
+    std,
+    *,
+    num_samples: int,
+    elite_fraction: float = 0.1,
+    smoothing=0.0,
+    noise_floor=0.0,
+):
     """One CEM iteration: sample, evaluate `objective` at every sample, refit.
 
     Args:
@@ -292,20 +321,35 @@ def cem_update(key, objective: Callable, mean, std, *, num_samples: int,
     sample_key, eval_key = jax.random.split(key)
     old, unravel = _cem_state(fn, mean, std)
     points, _ = cem_population(sample_key, mean, std, num_samples=num_samples)
-    fitness = _evaluate(fn, objective, jax.random.split(eval_key, points.shape[0]), points,
-                        unravel)
-    new = cem_refit(points, fitness, old, elite_fraction=elite_fraction, smoothing=smoothing,
-                    noise_floor=noise_floor)
+    fitness = _evaluate(fn, objective, jax.random.split(eval_key, points.shape[0]), points, unravel)
+    new = cem_refit(
+        points,
+        fitness,
+        old,
+        elite_fraction=elite_fraction,
+        smoothing=smoothing,
+        noise_floor=noise_floor,
+    )
     return unravel(new.mean), unravel(new.std), fitness
 
 
 def _evaluation_keys(key, n: int, common_random_numbers: bool) -> jax.Array:
-    return (jnp.broadcast_to(key, (n,) + key.shape) if common_random_numbers
-            else jax.random.split(key, n))
+    return (
+        jnp.broadcast_to(key, (n,) + key.shape)
+        if common_random_numbers
+        else jax.random.split(key, n)
+    )
 
 
-def finite_difference_gradient(key, objective: Callable, params, *, epsilon,
-                               scheme: str = "central", common_random_numbers: bool = True):
+def finite_difference_gradient(
+    key,
+    objective: Callable,
+    params,
+    *,
+    epsilon,
+    scheme: str = "central",
+    common_random_numbers: bool = True,
+):
     """∇J by finite differences along each of the D coordinates.
 
     ``"forward"``: ĝₖ = (J(θ + εeₖ) − J(θ))/ε, D + 1 evaluations, bias ½εJ''ₖₖ + O(ε²);
@@ -322,17 +366,30 @@ def finite_difference_gradient(key, objective: Callable, params, *, epsilon,
     steps = epsilon * jnp.eye(flat.size, dtype=flat.dtype)
     if scheme == "forward":
         points = jnp.concatenate([flat[None], flat + steps])
-        values = _evaluate(fn, objective, _evaluation_keys(key, flat.size + 1,
-                                                          common_random_numbers), points, unravel)
+        values = _evaluate(
+            fn,
+            objective,
+            _evaluation_keys(key, flat.size + 1, common_random_numbers),
+            points,
+            unravel,
+        )
         return unravel((values[1:] - values[0]) / epsilon)
     points = jnp.concatenate([flat + steps, flat - steps])
-    values = _evaluate(fn, objective, _evaluation_keys(key, 2 * flat.size,
-                                                      common_random_numbers), points, unravel)
-    return unravel((values[:flat.size] - values[flat.size:]) / (2 * epsilon))
+    values = _evaluate(
+        fn, objective, _evaluation_keys(key, 2 * flat.size, common_random_numbers), points, unravel
+    )
+    return unravel((values[: flat.size] - values[flat.size :]) / (2 * epsilon))
 
 
-def spsa_gradient(key, objective: Callable, params, *, epsilon, num_directions: int = 1,
-                  common_random_numbers: bool = True):
+def spsa_gradient(
+    key,
+    objective: Callable,
+    params,
+    *,
+    epsilon,
+    num_directions: int = 1,
+    common_random_numbers: bool = True,
+):
     """Simultaneous-perturbation (random-direction) finite differences, Spall (1992).
 
     ĝₖ = mean over directions of (J(θ + εΔ) − J(θ − εΔ)) / (2εΔₖ), Δ with independent
@@ -348,9 +405,11 @@ def spsa_gradient(key, objective: Callable, params, *, epsilon, num_directions: 
     delta = jax.random.rademacher(direction_key, (m, flat.size), flat.dtype)
     points = jnp.concatenate([flat + epsilon * delta, flat - epsilon * delta])
     pair_keys = jax.random.split(eval_key, m)
-    keys = (jnp.concatenate([pair_keys, pair_keys]) if common_random_numbers
-            else jax.random.split(eval_key, 2 * m))
+    keys = (
+        jnp.concatenate([pair_keys, pair_keys])
+        if common_random_numbers
+        else jax.random.split(eval_key, 2 * m)
+    )
     values = _evaluate(fn, objective, keys, points, unravel)
     differences = (values[:m] - values[m:]) / (2 * epsilon)
     return unravel(jnp.mean(differences[:, None] / delta, axis=0))
-

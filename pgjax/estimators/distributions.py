@@ -78,8 +78,10 @@ def _gaussian_log_std(log_std, mean: jax.Array, fn: str) -> jax.Array:
     log_std = checks.float_array(log_std, fn, "log_std", min_rank=1, layout="[*batch, K] or [K]")
     if log_std.shape not in (mean.shape, mean.shape[-1:]):
         raise checks.error(
-            fn, "log_std", f"must have the shape of `mean` {mean.shape} or be "
-            f"state-independent with shape {mean.shape[-1:]}, got {log_std.shape}"
+            fn,
+            "log_std",
+            f"must have the shape of `mean` {mean.shape} or be "
+            f"state-independent with shape {mean.shape[-1:]}, got {log_std.shape}",
         )
     return log_std
 

@@ -131,14 +131,14 @@ def _inexact(x) -> bool:
 
 def _stop_state(state):
     """sg on the state's floating leaves (integers and PRNG keys carry no gradient)."""
-    return jax.tree_util.tree_map(
-        lambda x: jax.lax.stop_gradient(x) if _inexact(x) else x, state
-    )
+    return jax.tree_util.tree_map(lambda x: jax.lax.stop_gradient(x) if _inexact(x) else x, state)
 
 
 def _shapes(tree) -> list:
-    return [jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))
-            for x in jax.tree_util.tree_leaves(tree)]
+    return [
+        jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))
+        for x in jax.tree_util.tree_leaves(tree)
+    ]
 
 
 def _bool(x, fn: str, arg: str) -> bool:
@@ -171,22 +171,26 @@ class _Spec(NamedTuple):
     dynamics_gradient: bool
 
 
-def _validate(fn, policy, step, params, state, action_noise, env_inputs, truncation,
-              dynamics_gradient) -> tuple[_Spec, jax.Array]:
+def _validate(
+    fn, policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient
+) -> tuple[_Spec, jax.Array]:
     """Every trace-time check of a rollout: shapes and dtypes, and std > 0 if concrete."""
     if not callable(policy):
         raise checks.error(fn, "policy", f"must be callable, got {type(policy).__name__}")
     if not callable(step):
         raise checks.error(fn, "step", f"must be callable, got {type(step).__name__}")
-    action_noise = checks.float_array(action_noise, fn, "action_noise", min_rank=2,
-                                      layout="[H, *batch, A]")
+    action_noise = checks.float_array(
+        action_noise, fn, "action_noise", min_rank=2, layout="[H, *batch, A]"
+    )
     horizon = action_noise.shape[0]
     if truncation is not None:
         truncation = checks.positive_int(truncation, fn, "truncation")
         if truncation > horizon:
             raise checks.error(
-                fn, "truncation", f"must be at most the horizon H = {horizon} "
-                f"(`action_noise`'s first axis), got {truncation}"
+                fn,
+                "truncation",
+                f"must be at most the horizon H = {horizon} "
+                f"(`action_noise`'s first axis), got {truncation}",
             )
     dynamics_gradient = _bool(dynamics_gradient, fn, "dynamics_gradient")
     for leaf in jax.tree_util.tree_leaves(params):
@@ -198,8 +202,10 @@ def _validate(fn, policy, step, params, state, action_noise, env_inputs, truncat
     mean, std = _policy_output(jax.eval_shape(policy, params, state), fn)
     if mean.shape != action_noise.shape[1:]:
         raise checks.error(
-            fn, "action_noise", f"must be [H, *batch, A] with [*batch, A] the shape of the "
-            f"policy's mean {mean.shape}, got {action_noise.shape}"
+            fn,
+            "action_noise",
+            f"must be [H, *batch, A] with [*batch, A] the shape of the "
+            f"policy's mean {mean.shape}, got {action_noise.shape}",
         )
     try:
         broadcast = np.broadcast_shapes(std.shape, mean.shape)
@@ -207,14 +213,18 @@ def _validate(fn, policy, step, params, state, action_noise, env_inputs, truncat
         broadcast = None
     if broadcast != mean.shape:
         raise checks.error(
-            fn, "policy", f"must return a std broadcastable to the mean's shape {mean.shape}, "
-            f"got std of shape {std.shape}"
+            fn,
+            "policy",
+            f"must return a std broadcastable to the mean's shape {mean.shape}, "
+            f"got std of shape {std.shape}",
         )
     for leaf in jax.tree_util.tree_leaves(env_inputs):
         if jnp.ndim(leaf) < 1 or jnp.shape(leaf)[0] != horizon:
             raise checks.error(
-                fn, "env_inputs", f"must be a pytree whose every leaf has the leading axis "
-                f"H = {horizon} of `action_noise`, got a leaf of shape {jnp.shape(leaf)}"
+                fn,
+                "env_inputs",
+                f"must be a pytree whose every leaf has the leading axis "
+                f"H = {horizon} of `action_noise`, got a leaf of shape {jnp.shape(leaf)}",
             )
     batch = mean.shape[:-1]
     action = jax.ShapeDtypeStruct(mean.shape, mean.dtype)
@@ -224,36 +234,49 @@ def _validate(fn, policy, step, params, state, action_noise, env_inputs, truncat
     out = jax.eval_shape(step, state, action, first_input)
     if not (isinstance(out, (tuple, list)) and len(out) == 2):
         raise checks.error(
-            fn, "step", f"(state, action, env_input) must return (next_state, reward), got "
-            f"{type(out).__name__}"
+            fn,
+            "step",
+            f"(state, action, env_input) must return (next_state, reward), got "
+            f"{type(out).__name__}",
         )
     next_state, reward = out
     if jax.tree_util.tree_structure(next_state) != jax.tree_util.tree_structure(state):
         raise checks.error(
-            fn, "step", f"must return a next state with the tree structure of `state` "
+            fn,
+            "step",
+            f"must return a next state with the tree structure of `state` "
             f"{jax.tree_util.tree_structure(state)}, got "
-            f"{jax.tree_util.tree_structure(next_state)}"
+            f"{jax.tree_util.tree_structure(next_state)}",
         )
     for new, old in zip(_shapes(next_state), _shapes(state), strict=True):
         if (new.shape, new.dtype) != (old.shape, old.dtype):
             raise checks.error(
-                fn, "step", f"must return a next state whose leaves keep the shapes and "
+                fn,
+                "step",
+                f"must return a next state whose leaves keep the shapes and "
                 f"dtypes of `state`, got {new.dtype}{list(new.shape)} for "
-                f"{old.dtype}{list(old.shape)}"
+                f"{old.dtype}{list(old.shape)}",
             )
-    if not (hasattr(reward, "shape") and jnp.issubdtype(reward.dtype, jnp.floating)
-            and reward.shape == batch):
+    if not (
+        hasattr(reward, "shape")
+        and jnp.issubdtype(reward.dtype, jnp.floating)
+        and reward.shape == batch
+    ):
         raise checks.error(
-            fn, "step", f"must return a floating reward of the batch shape {batch} "
-            f"(the policy's mean without its action axis), got {reward}"
+            fn,
+            "step",
+            f"must return a floating reward of the batch shape {batch} "
+            f"(the policy's mean without its action axis), got {reward}",
         )
 
     if not _is_traced((params, state)):  # an eager call: the std's values can be looked at
         std_values = checks.concrete_values(policy(params, state)[1])
         if std_values is not None and std_values.size and not np.all(std_values > 0):
             raise checks.error(
-                fn, "policy", f"must return std > 0, got a minimum of {np.min(std_values):g} "
-                f"at the initial state"
+                fn,
+                "policy",
+                f"must return std > 0, got a minimum of {np.min(std_values):g} "
+                f"at the initial state",
             )
     spec = _Spec(horizon, tuple(batch), truncation, dynamics_gradient)
     return spec, action_noise
@@ -281,8 +304,9 @@ def _fixed_log_prob(mean, std, noise):
     return gaussian_log_prob(mean - jax.lax.stop_gradient(mean), jnp.log(std), offset)
 
 
-def _scan_rollout(policy, step, params, state, action_noise, env_inputs, spec: _Spec, *,
-                  pathwise: bool) -> Rollout:
+def _scan_rollout(
+    policy, step, params, state, action_noise, env_inputs, spec: _Spec, *, pathwise: bool
+) -> Rollout:
     k = spec.truncation
 
     def body(s, xs):
@@ -308,8 +332,7 @@ def _scan_rollout(policy, step, params, state, action_noise, env_inputs, spec: _
     final_state, (rewards, actions, log_probs) = jax.lax.scan(
         body, state, (steps, action_noise, env_inputs)
     )
-    return Rollout(rewards=rewards, actions=actions, log_probs=log_probs,
-                   final_state=final_state)
+    return Rollout(rewards=rewards, actions=actions, log_probs=log_probs, final_state=final_state)
 
 
 def _discount_weights(fn: str, rewards: jax.Array, discount) -> jax.Array:
@@ -341,8 +364,7 @@ def _score_objective(fn: str, rewards, log_probs, discount, baseline) -> jax.Arr
     if baseline is not None:
         baseline = checks.float_array(baseline, fn, "baseline")
         if baseline.ndim != 0:
-            checks.same_shape(baseline, rewards, fn, "baseline", "rewards",
-                              layout="[H, *batch]")
+            checks.same_shape(baseline, rewards, fn, "baseline", "rewards", layout="[H, *batch]")
         to_go = to_go - baseline.astype(dtype)
     return jnp.sum(log_probs * jax.lax.stop_gradient(to_go), axis=0)
 
@@ -354,9 +376,18 @@ def _batch_mean(x: jax.Array) -> jax.Array:
 # ----------------------------------------------------------------------- the rollout
 
 
-def reparameterised_rollout(policy: Callable, step: Callable, params, state, action_noise,
-                            env_inputs=None, *, truncation: int | None = None,
-                            dynamics_gradient: bool = True, pathwise: bool = True) -> Rollout:
+def reparameterised_rollout(
+    policy: Callable,
+    step: Callable,
+    params,
+    state,
+    action_noise,
+    env_inputs=None,
+    *,
+    truncation: int | None = None,
+    dynamics_gradient: bool = True,
+    pathwise: bool = True,
+) -> Rollout:
     """H steps of a Gaussian policy in a differentiable environment, as one ``lax.scan``.
 
     For t = 0, …, H − 1 (module docstring):
@@ -395,10 +426,12 @@ def reparameterised_rollout(policy: Callable, step: Callable, params, state, act
     """
     fn = "reparameterised_rollout"
     pathwise = _bool(pathwise, fn, "pathwise")
-    spec, action_noise = _validate(fn, policy, step, params, state, action_noise, env_inputs,
-                                   truncation, dynamics_gradient)
-    return _scan_rollout(policy, step, params, state, action_noise, env_inputs, spec,
-                         pathwise=pathwise)
+    spec, action_noise = _validate(
+        fn, policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient
+    )
+    return _scan_rollout(
+        policy, step, params, state, action_noise, env_inputs, spec, pathwise=pathwise
+    )
 
 
 def pathwise_objective(rewards, discount) -> jax.Array:
@@ -440,9 +473,18 @@ def score_function_objective(rewards, log_probs, discount, *, baseline=None) -> 
     return _score_objective("score_function_objective", rewards, log_probs, discount, baseline)
 
 
-def pathwise_gradient(policy: Callable, step: Callable, params, state, action_noise,
-                      env_inputs=None, *, discount, truncation: int | None = None,
-                      dynamics_gradient: bool = True):
+def pathwise_gradient(
+    policy: Callable,
+    step: Callable,
+    params,
+    state,
+    action_noise,
+    env_inputs=None,
+    *,
+    discount,
+    truncation: int | None = None,
+    dynamics_gradient: bool = True,
+):
     """The pathwise estimate ∇θ mean_b Σₜ γᵗ rₜ(θ; ε, w) of ∇θ E[Σₜ γᵗ rₜ].
 
     ``jax.grad`` of the batch mean of :func:`pathwise_objective` along
@@ -453,20 +495,31 @@ def pathwise_gradient(policy: Callable, step: Callable, params, state, action_no
       ``(grads, rollout)``: a pytree shaped like `params`, and the :class:`Rollout`.
     """
     fn = "pathwise_gradient"
-    spec, action_noise = _validate(fn, policy, step, params, state, action_noise, env_inputs,
-                                   truncation, dynamics_gradient)
+    spec, action_noise = _validate(
+        fn, policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient
+    )
     _pathwise_objective(fn, jnp.zeros((spec.horizon, *spec.batch)), discount)  # γ's checks
 
     def objective(p):
-        rollout = _scan_rollout(policy, step, p, state, action_noise, env_inputs, spec,
-                                pathwise=True)
+        rollout = _scan_rollout(
+            policy, step, p, state, action_noise, env_inputs, spec, pathwise=True
+        )
         return _batch_mean(_pathwise_objective(fn, rollout.rewards, discount)), rollout
 
     return jax.grad(objective, has_aux=True)(params)
 
 
-def score_function_gradient(policy: Callable, step: Callable, params, state, action_noise,
-                            env_inputs=None, *, discount, baseline=None):
+def score_function_gradient(
+    policy: Callable,
+    step: Callable,
+    params,
+    state,
+    action_noise,
+    env_inputs=None,
+    *,
+    discount,
+    baseline=None,
+):
     """The score-function estimate of ∇θ E[Σₜ γᵗ rₜ] on a rollout with fixed noise.
 
     ``jax.grad`` of the batch mean of :func:`score_function_objective` on a
@@ -485,16 +538,17 @@ def score_function_gradient(policy: Callable, step: Callable, params, state, act
       ``(grads, rollout)``: a pytree shaped like `params`, and the :class:`Rollout`.
     """
     fn = _SCORE_FN
-    spec, action_noise = _validate(fn, policy, step, params, state, action_noise, env_inputs,
-                                   None, True)
+    spec, action_noise = _validate(
+        fn, policy, step, params, state, action_noise, env_inputs, None, True
+    )
     like = jnp.zeros((spec.horizon, *spec.batch))
     _score_objective(fn, like, like, discount, baseline)  # γ's and the baseline's checks
 
     def objective(p):
-        rollout = _scan_rollout(policy, step, p, state, action_noise, env_inputs, spec,
-                                pathwise=False)
-        surrogate = _score_objective(fn, rollout.rewards, rollout.log_probs, discount,
-                                     baseline)
+        rollout = _scan_rollout(
+            policy, step, p, state, action_noise, env_inputs, spec, pathwise=False
+        )
+        surrogate = _score_objective(fn, rollout.rewards, rollout.log_probs, discount, baseline)
         return _batch_mean(surrogate), rollout
 
     return jax.grad(objective, has_aux=True)(params)
@@ -529,18 +583,17 @@ def deterministic_policy_gradient_loss(actions, action_value_grads, mask=None) -
     fn = "deterministic_policy_gradient_loss"
     actions = _action_batch(fn, actions)
     grads = checks.float_array(action_value_grads, fn, "action_value_grads")
-    checks.same_shape(grads, actions, fn, "action_value_grads", "actions",
-                      layout="[*batch, A]")
+    checks.same_shape(grads, actions, fn, "action_value_grads", "actions", layout="[*batch, A]")
     mask = checks.optional_mask(mask, jax.ShapeDtypeStruct(actions.shape[:-1], bool), fn)
     dtype = jnp.result_type(actions, grads)
-    per_state = jnp.sum(jax.lax.stop_gradient(grads.astype(dtype)) * actions.astype(dtype),
-                        axis=-1)
+    per_state = jnp.sum(jax.lax.stop_gradient(grads.astype(dtype)) * actions.astype(dtype), axis=-1)
     return -mean_over_valid(per_state, mask)
 
 
 def _jacobians(fn: str, policy_jacobians) -> jax.Array:
-    return checks.float_array(policy_jacobians, fn, "policy_jacobians", min_rank=2,
-                              layout="[*batch, P, A]")
+    return checks.float_array(
+        policy_jacobians, fn, "policy_jacobians", min_rank=2, layout="[*batch, P, A]"
+    )
 
 
 def compatible_deterministic_features(policy_jacobians, actions, mean_actions) -> jax.Array:
@@ -564,16 +617,18 @@ def compatible_deterministic_features(policy_jacobians, actions, mean_actions) -
     jac = _jacobians(fn, policy_jacobians)
     actions = _action_batch(fn, actions)
     mean_actions = checks.float_array(mean_actions, fn, "mean_actions")
-    checks.same_shape(mean_actions, actions, fn, "mean_actions", "actions",
-                      layout="[*batch, A]")
+    checks.same_shape(mean_actions, actions, fn, "mean_actions", "actions", layout="[*batch, A]")
     if jac.shape[:-2] + jac.shape[-1:] != actions.shape:
         raise checks.error(
-            fn, "policy_jacobians", f"must be [*batch, P, A] with [*batch, A] the shape of "
-            f"`actions` {actions.shape}, got {jac.shape}"
+            fn,
+            "policy_jacobians",
+            f"must be [*batch, P, A] with [*batch, A] the shape of "
+            f"`actions` {actions.shape}, got {jac.shape}",
         )
     dtype = jnp.result_type(jac, actions, mean_actions)
-    return jnp.einsum("...pa,...a->...p", jac.astype(dtype),
-                      actions.astype(dtype) - mean_actions.astype(dtype))
+    return jnp.einsum(
+        "...pa,...a->...p", jac.astype(dtype), actions.astype(dtype) - mean_actions.astype(dtype)
+    )
 
 
 def compatible_deterministic_gradient(policy_jacobians, weights, mask=None) -> jax.Array:
@@ -596,8 +651,10 @@ def compatible_deterministic_gradient(policy_jacobians, weights, mask=None) -> j
     weights = checks.float_array(weights, fn, "weights", min_rank=1, layout="[P]")
     if weights.shape != jac.shape[-2:-1]:
         raise checks.error(
-            fn, "weights", f"must be [P] with P = {jac.shape[-2]} (`policy_jacobians` "
-            f"[*batch, P, A] = {jac.shape}), got {weights.shape}"
+            fn,
+            "weights",
+            f"must be [P] with P = {jac.shape[-2]} (`policy_jacobians` "
+            f"[*batch, P, A] = {jac.shape}), got {weights.shape}",
         )
     batch = jac.shape[:-2]
     mask = checks.optional_mask(mask, jax.ShapeDtypeStruct(batch, bool), fn)
@@ -610,8 +667,9 @@ def compatible_deterministic_gradient(policy_jacobians, weights, mask=None) -> j
     return jnp.sum(per_state.reshape(-1, per_state.shape[-1]), axis=0) / count
 
 
-def deterministic_policy_jacobians(mean_fn: Callable, params, states, *,
-                                   batch_ndim: int = 1) -> jax.Array:
+def deterministic_policy_jacobians(
+    mean_fn: Callable, params, states, *, batch_ndim: int = 1
+) -> jax.Array:
     """∇θμθ(s) for every state of a batch: ``[*batch, P, A]``, entry [p, a] = ∂μₐ/∂θₚ.
 
     P counts the parameters in ``jax.flatten_util.ravel_pytree(params)`` order; the
@@ -627,19 +685,25 @@ def deterministic_policy_jacobians(mean_fn: Callable, params, states, *,
       ``[*batch, P, A]``.
     """
     fn = "deterministic_policy_jacobians"
-    if isinstance(batch_ndim, (bool, np.bool_)) or not isinstance(batch_ndim, (int, np.integer)) \
-            or batch_ndim < 0:
+    if (
+        isinstance(batch_ndim, (bool, np.bool_))
+        or not isinstance(batch_ndim, (int, np.integer))
+        or batch_ndim < 0
+    ):
         raise checks.error(fn, "batch_ndim", f"must be a Python int ≥ 0, got {batch_ndim!r}")
     flat, unravel = ravel_pytree(params)
     if flat.size == 0 or not _inexact(flat):
-        raise checks.error(fn, "params", f"must hold floating parameters, got {flat.dtype}"
-                           f"[{flat.size}]")
+        raise checks.error(
+            fn, "params", f"must hold floating parameters, got {flat.dtype}[{flat.size}]"
+        )
     leaves = jax.tree_util.tree_leaves(states)
     batch = {jnp.shape(x)[:batch_ndim] for x in leaves}
     if not leaves or len(batch) != 1 or any(jnp.ndim(x) < batch_ndim for x in leaves):
         raise checks.error(
-            fn, "states", f"every leaf must start with the same {batch_ndim} batch axes "
-            f"(`batch_ndim`), got leaf shapes {[jnp.shape(x) for x in leaves]}"
+            fn,
+            "states",
+            f"every leaf must start with the same {batch_ndim} batch axes "
+            f"(`batch_ndim`), got leaf shapes {[jnp.shape(x) for x in leaves]}",
         )
     one_state = jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(jnp.shape(x)[batch_ndim:], jnp.result_type(x)), states
@@ -647,8 +711,9 @@ def deterministic_policy_jacobians(mean_fn: Callable, params, states, *,
     out = jax.eval_shape(mean_fn, params, one_state)
     if not (hasattr(out, "shape") and out.ndim == 1 and jnp.issubdtype(out.dtype, jnp.floating)):
         raise checks.error(
-            fn, "mean_fn", f"(params, state) must return a floating action vector [A] for one "
-            f"state, got {out}"
+            fn,
+            "mean_fn",
+            f"(params, state) must return a floating action vector [A] for one state, got {out}",
         )
 
     def one(state):
@@ -668,8 +733,9 @@ def _alike(fn: str, first, second, first_arg: str, second_arg: str):
     second_leaves, second_tree = jax.tree_util.tree_flatten(second)
     if first_tree != second_tree:
         raise checks.error(
-            fn, second_arg, f"must have the tree structure of `{first_arg}` {first_tree}, got "
-            f"{second_tree}"
+            fn,
+            second_arg,
+            f"must have the tree structure of `{first_arg}` {first_tree}, got {second_tree}",
         )
     if not first_leaves:
         raise checks.error(fn, first_arg, "holds no arrays")
@@ -702,8 +768,9 @@ def alpha_mixture(pathwise, score, alpha):
         jnp.issubdtype(alpha_array.dtype, jnp.floating)
         or jnp.issubdtype(alpha_array.dtype, jnp.integer)
     ):
-        raise checks.error(fn, "alpha", f"must be a real scalar, got "
-                           f"{alpha_array.dtype}{list(alpha_array.shape)}")
+        raise checks.error(
+            fn, "alpha", f"must be a real scalar, got {alpha_array.dtype}{list(alpha_array.shape)}"
+        )
     concrete = checks.concrete_values(alpha)
     if concrete is not None and not 0 <= concrete <= 1:
         raise checks.error(fn, "alpha", f"must lie in [0, 1], got {concrete:g}")
@@ -720,8 +787,10 @@ def _flat_samples(fn: str, leaves: list, arg: str) -> jax.Array:
     counts = {x.shape[0] if x.ndim else None for x in leaves}
     if len(counts) != 1 or None in counts:
         raise checks.error(
-            fn, arg, f"every leaf must be [n, ...] with one sample count n, got leaf shapes "
-            f"{[x.shape for x in leaves]}"
+            fn,
+            arg,
+            f"every leaf must be [n, ...] with one sample count n, got leaf shapes "
+            f"{[x.shape for x in leaves]}",
         )
     n = counts.pop()
     if n < 2:
@@ -737,8 +806,9 @@ def _trace_of_mean_covariance(x: jax.Array, y: jax.Array) -> jax.Array:
     return jnp.sum(centred_x * centred_y) / (n - 1) / n
 
 
-def inverse_variance_alpha(pathwise_samples, score_samples, *, max_bias=None,
-                           confidence=2.0, paired: bool = False) -> jax.Array:
+def inverse_variance_alpha(
+    pathwise_samples, score_samples, *, max_bias=None, confidence=2.0, paired: bool = False
+) -> jax.Array:
     """α = tr Σ_sf / (tr Σ_pw + tr Σ_sf): the weight of the least-variance mixture.
 
     Σ_pw and Σ_sf are the sample covariances of the two estimators' means (Σ̂/n with the
@@ -776,23 +846,30 @@ def inverse_variance_alpha(pathwise_samples, score_samples, *, max_bias=None,
     """
     fn = "inverse_variance_alpha"
     paired = _bool(paired, fn, "paired")
-    first, second, _ = _alike(fn, pathwise_samples, score_samples, "pathwise_samples",
-                              "score_samples")
+    first, second, _ = _alike(
+        fn, pathwise_samples, score_samples, "pathwise_samples", "score_samples"
+    )
     for a, b in zip(first, second, strict=True):
         if a.shape[1:] != b.shape[1:]:
             raise checks.error(
-                fn, "score_samples", f"must have the per-sample leaf shapes of "
-                f"`pathwise_samples`, got {b.shape[1:]} for {a.shape[1:]}"
+                fn,
+                "score_samples",
+                f"must have the per-sample leaf shapes of "
+                f"`pathwise_samples`, got {b.shape[1:]} for {a.shape[1:]}",
             )
     dtype = jnp.result_type(*first, *second)
-    pw = _flat_samples(fn, [jax.lax.stop_gradient(x.astype(dtype)) for x in first],
-                       "pathwise_samples")
-    sf = _flat_samples(fn, [jax.lax.stop_gradient(x.astype(dtype)) for x in second],
-                       "score_samples")
+    pw = _flat_samples(
+        fn, [jax.lax.stop_gradient(x.astype(dtype)) for x in first], "pathwise_samples"
+    )
+    sf = _flat_samples(
+        fn, [jax.lax.stop_gradient(x.astype(dtype)) for x in second], "score_samples"
+    )
     if paired and pw.shape[0] != sf.shape[0]:
         raise checks.error(
-            fn, "score_samples", f"must have the sample count of `pathwise_samples` "
-            f"({pw.shape[0]}) when `paired`, got {sf.shape[0]}"
+            fn,
+            "score_samples",
+            f"must have the sample count of `pathwise_samples` "
+            f"({pw.shape[0]}) when `paired`, got {sf.shape[0]}",
         )
     trace_pw = _trace_of_mean_covariance(pw, pw)
     trace_sf = _trace_of_mean_covariance(sf, sf)

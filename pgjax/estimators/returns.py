@@ -229,7 +229,8 @@ def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
     fn = "discount_weights"
     if terminated is None and truncated is None:
         raise checks.error(
-            fn, "terminated",
+            fn,
+            "terminated",
             "and `truncated` cannot both be None: one of them gives the shape [T, *batch]",
         )
     shaped_arg = "truncated" if terminated is None else "terminated"
@@ -237,7 +238,8 @@ def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
     shaped = checks.as_array(shaped, fn, shaped_arg)
     if shaped.ndim < 1:
         raise checks.error(
-            fn, shaped_arg,
+            fn,
+            shaped_arg,
             f"must be time-major [T, *batch] (at least 1 axis), got shape {shaped.shape}",
         )
     if dtype is None:

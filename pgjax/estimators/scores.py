@@ -107,15 +107,19 @@ def gaussian_linear_score(theta, log_std, features, actions) -> GaussianLinearSc
     theta = checks.float_array(theta, fn, "theta", min_rank=1, layout="[D] or [D, K]")
     if theta.ndim > 2 or theta.shape[0] != features.shape[-1]:
         raise checks.error(
-            fn, "theta", f"must be [D] or [D, K] with D = features.shape[-1] = "
-            f"{features.shape[-1]}, got shape {theta.shape}"
+            fn,
+            "theta",
+            f"must be [D] or [D, K] with D = features.shape[-1] = "
+            f"{features.shape[-1]}, got shape {theta.shape}",
         )
     log_std = checks.float_array(log_std, fn, "log_std")
     allowed = ((), theta.shape[1:])
     if log_std.shape not in allowed:
         raise checks.error(
-            fn, "log_std", f"must have shape {' or '.join(map(str, sorted(set(allowed))))} "
-            f"for `theta` of shape {theta.shape}, got {log_std.shape}"
+            fn,
+            "log_std",
+            f"must have shape {' or '.join(map(str, sorted(set(allowed))))} "
+            f"for `theta` of shape {theta.shape}, got {log_std.shape}",
         )
     actions = checks.float_array(actions, fn, "actions")
     action_shape = features.shape[:-1] + theta.shape[1:]
@@ -172,8 +176,9 @@ def per_sample_scores(log_prob_fn: Callable, params, *samples, sample_ndim: int 
         and jnp.issubdtype(out.dtype, jnp.floating)
     ):
         raise checks.error(
-            fn, "log_prob_fn", f"must return one float scalar per sample of shape "
-            f"{sample_shape}, got {out}"
+            fn,
+            "log_prob_fn",
+            f"must return one float scalar per sample of shape {sample_shape}, got {out}",
         )
     score = jax.grad(log_prob_fn)
 
@@ -192,8 +197,10 @@ def _sample_shape(samples, sample_ndim: int, fn: str) -> tuple:
     leading = {shape[:sample_ndim] for shape in shapes if len(shape) >= sample_ndim}
     if len(leading) != 1 or any(len(shape) < sample_ndim for shape in shapes):
         raise checks.error(
-            fn, "samples", f"every leaf must start with the same {sample_ndim} sample "
-            f"axes (`sample_ndim`), got leaf shapes {sorted(shapes)}"
+            fn,
+            "samples",
+            f"every leaf must start with the same {sample_ndim} sample "
+            f"axes (`sample_ndim`), got leaf shapes {sorted(shapes)}",
         )
     return leading.pop()
 
@@ -261,9 +268,11 @@ def score_function_gradient(
         jnp.result_type(values), jnp.floating
     ):
         raise checks.error(
-            fn, "f", f"must return one float scalar per sample, got "
+            fn,
+            "f",
+            f"must return one float scalar per sample, got "
             f"{jax.ShapeDtypeStruct(jnp.shape(values), jnp.result_type(values))} for "
-            f"{num_samples} samples"
+            f"{num_samples} samples",
         )
     weights = values - _baseline(baseline, values, fn)
     scores = per_sample_scores(log_prob_fn, params, samples)

@@ -185,25 +185,34 @@ def _check_definite(x, fn: str, arg: str, name: str, *, strict: bool = False) ->
     scale = max(1.0, float(np.max(np.abs(eigenvalues))))
     smallest = float(eigenvalues.min())
     if strict and smallest <= 0.0:
-        raise _error(fn, arg, f"must be positive definite ({name} ≻ 0), got a smallest "
-                              f"eigenvalue of {smallest:.6g}")
+        raise _error(
+            fn,
+            arg,
+            f"must be positive definite ({name} ≻ 0), got a smallest eigenvalue of {smallest:.6g}",
+        )
     if smallest < -_PSD_TOLERANCE * scale:
-        raise _error(fn, arg, f"must be positive semi-definite ({name} ⪰ 0), got a smallest "
-                              f"eigenvalue of {smallest:.6g}")
+        raise _error(
+            fn,
+            arg,
+            f"must be positive semi-definite ({name} ⪰ 0), got a smallest "
+            f"eigenvalue of {smallest:.6g}",
+        )
 
 
 def _checked_problem(problem, fn: str, *, infinite: bool) -> LinearQuadraticGaussian:
     if not isinstance(problem, LinearQuadraticGaussian):
-        raise _error(fn, "problem",
-                     f"must be a LinearQuadraticGaussian, got {type(problem).__name__}")
+        raise _error(
+            fn, "problem", f"must be a LinearQuadraticGaussian, got {type(problem).__name__}"
+        )
     A = _float_array(problem.A, fn, "problem.A")
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise _error(fn, "problem.A", f"must be the dynamics shaped [n, n], got {A.shape}")
     n = A.shape[0]
     B = _float_array(problem.B, fn, "problem.B")
     if B.ndim != 2 or B.shape[0] != n:
-        raise _error(fn, "problem.B",
-                     f"must be the input matrix shaped [n, m] with n = {n}, got {B.shape}")
+        raise _error(
+            fn, "problem.B", f"must be the input matrix shaped [n, m] with n = {n}, got {B.shape}"
+        )
     m = B.shape[1]
     Q = _float_array(problem.Q, fn, "problem.Q")
     _shape(Q, (n, n), fn, "problem.Q", "the state cost shaped [n, n] =")
@@ -223,21 +232,29 @@ def _checked_problem(problem, fn: str, *, infinite: bool) -> LinearQuadraticGaus
     if gamma is not None:
         gamma = float(gamma)
         if infinite and not 0.0 <= gamma < 1.0:
-            raise _error(fn, "problem.discount",
-                         f"must lie in [0, 1) for the infinite horizon (pass horizon=H for "
-                         f"γ = 1), got {gamma:g}")
+            raise _error(
+                fn,
+                "problem.discount",
+                f"must lie in [0, 1) for the infinite horizon (pass horizon=H for "
+                f"γ = 1), got {gamma:g}",
+            )
         if not 0.0 <= gamma <= 1.0:
             raise _error(fn, "problem.discount", f"must lie in [0, 1], got {gamma:g}")
     dtype = jnp.result_type(A, B, Q, R, W, initial, discount)
     return LinearQuadraticGaussian(
-        A=A.astype(dtype), B=B.astype(dtype), Q=_symmetric(Q).astype(dtype),
-        R=_symmetric(R).astype(dtype), W=W.astype(dtype), initial_cov=initial.astype(dtype),
+        A=A.astype(dtype),
+        B=B.astype(dtype),
+        Q=_symmetric(Q).astype(dtype),
+        R=_symmetric(R).astype(dtype),
+        W=W.astype(dtype),
+        initial_cov=initial.astype(dtype),
         discount=discount.astype(dtype),
     )
 
 
-def _checked_policy(problem: LinearQuadraticGaussian, K, std, fn: str, *,
-                    positive_std: bool = False) -> tuple[jax.Array, jax.Array]:
+def _checked_policy(
+    problem: LinearQuadraticGaussian, K, std, fn: str, *, positive_std: bool = False
+) -> tuple[jax.Array, jax.Array]:
     n, m = problem.B.shape
     K = _float_array(K, fn, "K")
     _shape(K, (m, n), fn, "K", "the gain shaped [m, n] =")
@@ -250,15 +267,18 @@ def _checked_policy(problem: LinearQuadraticGaussian, K, std, fn: str, *,
             values.min() <= 0 if positive_std else values.min() < 0
         ):
             relation = "> 0" if positive_std else "≥ 0"
-            raise _error(fn, "std", f"must be finite and {relation}, got values in "
-                                    f"[{values.min():g}, {values.max():g}]")
+            raise _error(
+                fn,
+                "std",
+                f"must be finite and {relation}, got values in "
+                f"[{values.min():g}, {values.max():g}]",
+            )
     dtype = jnp.result_type(problem.A, K, std)
     return K.astype(dtype), jnp.broadcast_to(std, (m,)).astype(dtype)
 
 
 def _horizon(horizon, fn: str) -> int | None:
-    return None if horizon is None else checks.positive_int(horizon, f"pgjax.exact.{fn}",
-                                                            "horizon")
+    return None if horizon is None else checks.positive_int(horizon, f"pgjax.exact.{fn}", "horizon")
 
 
 def _checked(fn: str, problem, K, std, horizon, *, positive_std: bool = False):
@@ -281,7 +301,8 @@ def _raise_if_unstable(problem: LinearQuadraticGaussian, K: jax.Array, fn: str) 
     radius = float(np.max(np.abs(np.linalg.eigvals(np.sqrt(gamma) * (A + B @ K)))))
     if not radius < 1.0:
         raise _error(
-            fn, "K",
+            fn,
+            "K",
             f"must stabilise the discounted closed loop, ρ(√γ (A + B K)) < 1, got "
             f"ρ = {radius:.6g}: the infinite-horizon cost diverges (pass horizon=H for a "
             f"finite one)",
@@ -340,10 +361,18 @@ def _infinite(problem: LinearQuadraticGaussian, K, std) -> _Infinite:
     value = _stein_solve(L.T, gamma, state_cost[None])[0]
     # one solve for Σ_K and for the stability test's X = I + γ L X Lᵀ
     covariance, test = _stein_solve(
-        L, gamma, jnp.stack([problem.initial_cov + gamma / (1.0 - gamma) * noise,
-                             jnp.eye(L.shape[0], dtype=L.dtype)]))
+        L,
+        gamma,
+        jnp.stack(
+            [
+                problem.initial_cov + gamma / (1.0 - gamma) * noise,
+                jnp.eye(L.shape[0], dtype=L.dtype),
+            ]
+        ),
+    )
     cost = jnp.trace(value @ problem.initial_cov) + (
-        jnp.trace(problem.R @ policy_cov) + gamma * jnp.trace(value @ noise)) / (1.0 - gamma)
+        jnp.trace(problem.R @ policy_cov) + gamma * jnp.trace(value @ noise)
+    ) / (1.0 - gamma)
     return _Infinite(value, covariance, cost, _positive_definite(test))
 
 
@@ -361,18 +390,22 @@ def _finite(problem: LinearQuadraticGaussian, K, std, horizon: int) -> _Finite:
     def backward(value_next, _):
         return state_cost + gamma * L.T @ value_next @ L, value_next
 
-    value_0, value_next = jax.lax.scan(backward, jnp.zeros_like(state_cost), None,
-                                       length=horizon, reverse=True)
+    value_0, value_next = jax.lax.scan(
+        backward, jnp.zeros_like(state_cost), None, length=horizon, reverse=True
+    )
 
     def forward(covariance, _):
         return L @ covariance @ L.T + noise, covariance
 
     _, covariances = jax.lax.scan(forward, problem.initial_cov, None, length=horizon)
     weights = gamma ** jnp.arange(horizon, dtype=gamma.dtype)
-    per_step = jnp.einsum("ij,tji->t", state_cost, covariances) + jnp.trace(
-        problem.R @ policy_cov)
-    return _Finite(jnp.concatenate([value_0[None], value_next], axis=0), covariances,
-                   weights, weights @ per_step)
+    per_step = jnp.einsum("ij,tji->t", state_cost, covariances) + jnp.trace(problem.R @ policy_cov)
+    return _Finite(
+        jnp.concatenate([value_0[None], value_next], axis=0),
+        covariances,
+        weights,
+        weights @ per_step,
+    )
 
 
 def _cost(problem, K, std, horizon) -> jax.Array:
@@ -390,14 +423,16 @@ def _cost_gradient(problem, K, std, horizon) -> LQGGradient:
         curvature = R + gamma * B.T @ result.value @ B  # R + γBᵀPB
         grad_K = 2.0 * (curvature @ K + gamma * B.T @ result.value @ A) @ result.covariance
         grad_std = 2.0 * std * jnp.diag(curvature) / (1.0 - gamma)
-        return LQGGradient(jnp.where(result.stable, grad_K, jnp.nan),
-                           jnp.where(result.stable, grad_std, jnp.nan))
+        return LQGGradient(
+            jnp.where(result.stable, grad_K, jnp.nan), jnp.where(result.stable, grad_std, jnp.nan)
+        )
     result = _finite(problem, K, std, horizon)
     following = result.values[1:]  # P_{t+1}, t = 0 … H − 1
     curvature = R + gamma * jnp.einsum("ia,tij,jb->tab", B, following, B)
     coupling = gamma * jnp.einsum("ia,tij,jb->tab", B, following, A)  # γBᵀP_{t+1}A
-    grad_K = 2.0 * jnp.einsum("t,tab,tbc->ac", result.weights,
-                              curvature @ K + coupling, result.covariances)
+    grad_K = 2.0 * jnp.einsum(
+        "t,tab,tbc->ac", result.weights, curvature @ K + coupling, result.covariances
+    )
     grad_std = 2.0 * std * jnp.einsum("t,taa->a", result.weights, curvature)
     return LQGGradient(grad_K, grad_std)
 
@@ -405,8 +440,7 @@ def _cost_gradient(problem, K, std, horizon) -> LQGGradient:
 # ------------------------------------------------------------------------ public API
 
 
-def lqg_cost(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
-             ) -> jax.Array:
+def lqg_cost(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None) -> jax.Array:
     """The expected discounted cost C = E[Σₜ γᵗ (x_tᵀQx_t + u_tᵀRu_t)] of u = Kx + σ⊙ε.
 
     C_H = Σ_{t<H} γᵗ [tr(Q_K Σ_t) + tr(R Σ_u)] for ``horizon=H``; the infinite horizon
@@ -426,8 +460,9 @@ def lqg_cost(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = 
     return _cost(problem, K, std, horizon)
 
 
-def lqg_return(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
-               ) -> jax.Array:
+def lqg_return(
+    problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
+) -> jax.Array:
     """The expected discounted return J = E[Σₜ γᵗ r_t] = −:func:`lqg_cost`.
 
     What the discounted reward sum of a rollout of ``pgjax.envs.LQG`` estimates (H steps
@@ -446,8 +481,9 @@ def lqg_return(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None 
     return -_cost(problem, K, std, horizon)
 
 
-def lqg_gradient(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
-                 ) -> LQGGradient:
+def lqg_gradient(
+    problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
+) -> LQGGradient:
     """∇J of the return, by the closed form of Fazel et al. (2018), Lemma 1.
 
     ∇_K J = −2 [(R + γBᵀPB) K + γBᵀPA] Σ_K and ∂J/∂σ_i = −2σ_i [R + γBᵀPB]_ii/(1 − γ)
@@ -470,8 +506,9 @@ def lqg_gradient(problem: LinearQuadraticGaussian, K, std, *, horizon: int | Non
     return LQGGradient(-gradient.K, -gradient.std)
 
 
-def lqg_value_matrix(problem: LinearQuadraticGaussian, K, *, horizon: int | None = None
-                     ) -> jax.Array:
+def lqg_value_matrix(
+    problem: LinearQuadraticGaussian, K, *, horizon: int | None = None
+) -> jax.Array:
     """P: the cost-to-go from x is xᵀPx plus a constant (the noise's cost).
 
     Infinite horizon: P = Q_K + γLᵀPL (the discounted Lyapunov equation, solved exactly);
@@ -494,8 +531,9 @@ def lqg_value_matrix(problem: LinearQuadraticGaussian, K, *, horizon: int | None
     return _finite(problem, K, std, horizon).values[0]
 
 
-def lqg_state_covariance(problem: LinearQuadraticGaussian, K, std, *,
-                         horizon: int | None = None) -> jax.Array:
+def lqg_state_covariance(
+    problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
+) -> jax.Array:
     """Σ_K = Σₜ γᵗ E[x_t x_tᵀ], the discounted state covariance of ∇_K C = 2(…)Σ_K.
 
     Infinite horizon: Σ_K = Σ₀ + γ/(1 − γ)V + γLΣ_KLᵀ; ``horizon=H``: Σ_{t<H} γᵗ Σ_t.
@@ -540,6 +578,7 @@ def lqg_is_stable(problem: LinearQuadraticGaussian, K) -> jax.Array:
 
 # ------------------------------------------------------- one step: estimator moments
 
+
 # The set partitions of the four factors Y, Y, X_p, X_q of E[Y² X_p X_q] (labels 0, 1
 # for the two Y's, 2 and 3 for X_p and X_q), built once in pure Python.
 def _set_partitions(items: tuple) -> list:
@@ -550,7 +589,7 @@ def _set_partitions(items: tuple) -> list:
     for partition in _set_partitions(rest):
         partitions.append([(first,), *partition])
         for i, block in enumerate(partition):
-            partitions.append([*partition[:i], (first, *block), *partition[i + 1:]])
+            partitions.append([*partition[:i], (first, *block), *partition[i + 1 :]])
     return partitions
 
 
@@ -583,7 +622,8 @@ def _one_step_forms(problem: LinearQuadraticGaussian, K, std):
     gain = jnp.concatenate([K, jnp.diag(std)], axis=1)  # u = G z, [m, d]
     sigma_z = jax.scipy.linalg.block_diag(problem.initial_cov, jnp.eye(m, dtype=dtype))
     cost = jax.scipy.linalg.block_diag(problem.Q, jnp.zeros((m, m), dtype)) + (
-        gain.T @ problem.R @ gain)
+        gain.T @ problem.R @ gain
+    )
     picks_x = jnp.eye(n + m, dtype=dtype)[:n]  # [n, d]: x_j = picks_x[j] · z
     picks_eps = jnp.eye(n + m, dtype=dtype)[n:]  # [m, d]: ε_i = picks_eps[i] · z
     weighted_input = (gain.T @ problem.R).T  # [m, d]: (Ru)_i = weighted_input[i] · z
@@ -640,8 +680,9 @@ def _score_function_moments(problem, K, std, baseline) -> EstimatorMoments:
     return EstimatorMoments(mean, _symmetric(covariance))
 
 
-def lqg_one_step_moments(problem: LinearQuadraticGaussian, K, std, estimator: str, *,
-                         baseline=None) -> EstimatorMoments:
+def lqg_one_step_moments(
+    problem: LinearQuadraticGaussian, K, std, estimator: str, *, baseline=None
+) -> EstimatorMoments:
     """Exact mean and covariance of one single-sample gradient estimate of J₁, H = 1.
 
     One draw x₀ ~ N(0, Σ₀), ε₀ ~ N(0, I), u₀ = Kx₀ + σ⊙ε₀, r₀ = −(x₀ᵀQx₀ + u₀ᵀRu₀)
@@ -676,13 +717,20 @@ def lqg_one_step_moments(problem: LinearQuadraticGaussian, K, std, estimator: st
     problem, K, std, _ = _checked(fn, problem, K, std, 1, positive_std=True)
     if estimator == "pathwise":
         if baseline is not None:
-            raise _error(fn, "baseline", "must be None for the pathwise estimator (a baseline "
-                                         "only changes the score function's)")
+            raise _error(
+                fn,
+                "baseline",
+                "must be None for the pathwise estimator (a baseline "
+                "only changes the score function's)",
+            )
         return _pathwise_moments(problem, K, std)
     if baseline is None:
         baseline = jnp.zeros((), K.dtype)
-    baseline = _float_array(jnp.asarray(baseline, K.dtype) if isinstance(baseline, (int, float))
-                            else baseline, fn, "baseline")
+    baseline = _float_array(
+        jnp.asarray(baseline, K.dtype) if isinstance(baseline, (int, float)) else baseline,
+        fn,
+        "baseline",
+    )
     if baseline.ndim != 0:
         raise _error(fn, "baseline", f"must be a scalar, got shape {baseline.shape}")
     return _score_function_moments(problem, K, std, baseline.astype(K.dtype))

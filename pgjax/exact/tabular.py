@@ -147,7 +147,8 @@ def _checked_mdp(mdp: TabularMDP, fn: str) -> TabularMDP:
     transitions = _float_array(mdp.transitions, fn, "mdp.transitions")
     if transitions.ndim != 3 or transitions.shape[0] != transitions.shape[2]:
         raise _error(
-            fn, "mdp.transitions",
+            fn,
+            "mdp.transitions",
             f"must be P[s, a, s'] shaped [S, A, S], got {tuple(transitions.shape)}",
         )
     num_states, num_actions, _ = transitions.shape
@@ -165,7 +166,8 @@ def _checked_mdp(mdp: TabularMDP, fn: str) -> TabularMDP:
     observations = _any_array(mdp.observations, fn, "mdp.observations")
     if observations.ndim < 1 or observations.shape[0] != num_states:
         raise _error(
-            fn, "mdp.observations",
+            fn,
+            "mdp.observations",
             f"must have one row per state, [S = {num_states}, *obs_shape], got "
             f"{tuple(observations.shape)}",
         )
@@ -195,7 +197,8 @@ def _check_rows(policy, terminal, fn: str, arg: str) -> None:
         return
     if not np.all(np.isfinite(rows)) or rows.min() < -_ROW_SUM_TOLERANCE:
         raise _error(
-            fn, arg,
+            fn,
+            arg,
             f"must hold probabilities π(a|s) ≥ 0, got values in [{rows.min():g}, {rows.max():g}]",
         )
     sums = rows.sum(axis=-1)
@@ -203,15 +206,14 @@ def _check_rows(policy, terminal, fn: str, arg: str) -> None:
     if abs(sums[worst] - 1.0) > _ROW_SUM_TOLERANCE:
         state = int(np.flatnonzero(live)[worst])
         raise _error(
-            fn, arg,
+            fn,
+            arg,
             f"must have rows that sum to 1 on non-terminal states, got a sum of "
             f"{sums[worst]:.6g} for row {state}",
         )
 
 
-def _checked(
-    fn: str, mdp: TabularMDP, policy, arg: str = "policy"
-) -> tuple[TabularMDP, jax.Array]:
+def _checked(fn: str, mdp: TabularMDP, policy, arg: str = "policy") -> tuple[TabularMDP, jax.Array]:
     """The MDP and policy table checked and cast to one floating dtype."""
     mdp = _checked_mdp(mdp, fn)
     policy = _float_array(policy, fn, arg)
@@ -572,7 +574,8 @@ def softmax_policy(features) -> Callable[[jax.Array], jax.Array]:
     features = _float_array(features, "softmax_policy", "features")
     if features.ndim != 3:
         raise _error(
-            "softmax_policy", "features",
+            "softmax_policy",
+            "features",
             f"must be φ[s, a, k] shaped [S, A, K], got {tuple(features.shape)}",
         )
     num_features = features.shape[-1]

@@ -93,8 +93,10 @@ def _is_key(leaf) -> bool:
 def _encode_leaf(leaf):
     """A state leaf as msgpack-able numpy; typed PRNG keys as their raw data and impl."""
     if _is_key(leaf):
-        return {"prng_impl": str(jax.random.key_impl(leaf)),
-                "key_data": np.asarray(jax.random.key_data(leaf))}
+        return {
+            "prng_impl": str(jax.random.key_impl(leaf)),
+            "key_data": np.asarray(jax.random.key_data(leaf)),
+        }
     return np.asarray(leaf)
 
 
@@ -106,8 +108,10 @@ def _decode_leaf(entry):
 
 def flatten(tree) -> dict[str, Any]:
     """`tree`'s leaves by key path (``"['params']['actor']..."``)."""
-    return {jax.tree_util.keystr(path): leaf
-            for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]}
+    return {
+        jax.tree_util.keystr(path): leaf
+        for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]
+    }
 
 
 def encode(contents: dict, form: str = FORMAT) -> bytes:
@@ -131,12 +135,13 @@ def decode(path, form: str = FORMAT) -> dict:
     if not data.startswith(magic) or header_end != len(magic) + _DIGEST_CHARS:
         what = "an older pgjax checkpoint" if data.startswith(b"pgjax-") else "garbage"
         raise CheckpointCorruptError(f"{path}: not a {form} file ({what})")
-    expected = data[len(magic):header_end].decode("ascii", "replace")
-    payload = data[header_end + 1:]
+    expected = data[len(magic) : header_end].decode("ascii", "replace")
+    payload = data[header_end + 1 :]
     if hashlib.sha256(payload).hexdigest() != expected:
         raise CheckpointCorruptError(
             f"{path}: checksum mismatch, the file is truncated or overwritten "
-            f"({len(payload):,} payload bytes)")
+            f"({len(payload):,} payload bytes)"
+        )
     try:
         contents = serialization.msgpack_restore(payload)
     except Exception as error:  # a checksummed payload that still does not parse
@@ -146,8 +151,16 @@ def decode(path, form: str = FORMAT) -> dict:
     return contents
 
 
-def save(path, state, metrics: dict, *, step: int, fingerprint: dict[str, str] | None = None,
-         wall_time_s: float = 0.0, policy=None):
+def save(
+    path,
+    state,
+    metrics: dict,
+    *,
+    step: int,
+    fingerprint: dict[str, str] | None = None,
+    wall_time_s: float = 0.0,
+    policy=None,
+):
     """Writes `state`, `metrics`, `step` (and the `policy` parameters) to `path`
     atomically; returns the path."""
     contents = {
@@ -164,7 +177,8 @@ def save(path, state, metrics: dict, *, step: int, fingerprint: dict[str, str] |
 def _check_fingerprint(path, saved: dict, expected: dict) -> None:
     differing = [
         f"{name} (checkpoint: {saved.get(name, 'none')}, this run: {expected.get(name, 'none')})"
-        for name in sorted(set(saved) | set(expected)) if saved.get(name) != expected.get(name)
+        for name in sorted(set(saved) | set(expected))
+        if saved.get(name) != expected.get(name)
     ]
     if differing:
         raise CheckpointMismatchError(
@@ -217,9 +231,14 @@ def restore(path, like_state, *, fingerprint: dict[str, str] | None = None) -> C
     if fingerprint is not None:
         _check_fingerprint(path, contents["fingerprint"], fingerprint)
     state = unflatten(path, contents["state"], like_state)
-    return Checkpoint(state, dict(contents["metrics"]), int(contents["step"]),
-                      dict(contents["fingerprint"]), float(contents.get("wall_time_s", 0.0)),
-                      dict(contents.get("policy", {})))
+    return Checkpoint(
+        state,
+        dict(contents["metrics"]),
+        int(contents["step"]),
+        dict(contents["fingerprint"]),
+        float(contents.get("wall_time_s", 0.0)),
+        dict(contents.get("policy", {})),
+    )
 
 
 def checkpoint_path(directory, step: int) -> pathlib.Path:
@@ -234,7 +253,7 @@ def saved_steps(directory) -> list[int]:
         return []
     steps = []
     for path in directory.glob(f"{_PREFIX}*{_SUFFIX}"):
-        digits = path.name[len(_PREFIX):-len(_SUFFIX)]
+        digits = path.name[len(_PREFIX) : -len(_SUFFIX)]
         if digits.isdigit():
             steps.append(int(digits))
     return sorted(steps)
@@ -250,12 +269,14 @@ def _digest(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()[:16]
 
 
-def _run_fingerprint(trainer: Trainer, key, like_state, run_info: dict,
-                     extendable: bool) -> dict[str, str]:
+def _run_fingerprint(
+    trainer: Trainer, key, like_state, run_info: dict, extendable: bool
+) -> dict[str, str]:
     """What must match for a checkpoint to continue this run."""
     key_data = jax.random.key_data(key) if _is_key(key) else key
-    structure = "\n".join(f"{name} {leaf.dtype} {leaf.shape}"
-                          for name, leaf in flatten(like_state).items())
+    structure = "\n".join(
+        f"{name} {leaf.dtype} {leaf.shape}" for name, leaf in flatten(like_state).items()
+    )
     fingerprint = {
         **{name: repr(value) for name, value in run_info.items()},
         "steps_per_update": str(trainer.steps_per_update),
@@ -271,6 +292,7 @@ def _run_fingerprint(trainer: Trainer, key, like_state, run_info: dict,
 def _compiled(trainer: Trainer, seed_axis: str | None):
     """``(init, jit(init), jit(run), jit(policy params))`` of `trainer`, shared by calls
     that train it again."""
+
     def one_or_all(function):
         return function if seed_axis is None else sharding.vmap_seeds(function)
 
@@ -291,12 +313,21 @@ class TrainResult(NamedTuple):
     path: pathlib.Path | None  # the newest checkpoint written
 
 
-def train_resumable(trainer: Trainer, key, directory, every: int, *,
-                    seed_axis: str | None = None, run_info: dict[str, Any] | None = None,
-                    mesh=None, keep: int | None = DEFAULT_KEEP, extendable: bool = False,
-                    stop_requested: Callable[[], bool] = lambda: False,
-                    log: Callable[[str], None] | None = None,
-                    on_chunk: Callable[[int, dict], None] | None = None) -> TrainResult:
+def train_resumable(
+    trainer: Trainer,
+    key,
+    directory,
+    every: int,
+    *,
+    seed_axis: str | None = None,
+    run_info: dict[str, Any] | None = None,
+    mesh=None,
+    keep: int | None = DEFAULT_KEEP,
+    extendable: bool = False,
+    stop_requested: Callable[[], bool] = lambda: False,
+    log: Callable[[str], None] | None = None,
+    on_chunk: Callable[[int, dict], None] | None = None,
+) -> TrainResult:
     """``trainer(key)`` in chunks of `every` updates, checkpointed into `directory`.
 
     Resumes from the newest intact checkpoint in `directory` when there is one (a
@@ -343,18 +374,29 @@ def train_resumable(trainer: Trainer, key, directory, every: int, *,
     if keep is not None and (isinstance(keep, bool) or not isinstance(keep, int) or keep < 1):
         raise ValueError(f"keep must be a positive int or None, got {keep!r}")
     _xla.warn_if_unsafe()
-    chunks = functools.partial(_train_in_chunks, trainer, every=every, seed_axis=seed_axis,
-                               run_info=run_info or {}, keep=keep, extendable=extendable,
-                               stop_requested=stop_requested, log=log, on_chunk=on_chunk,
-                               placement=None if mesh is None else sharding.seed_sharding(mesh),
-                               directory=None if directory is None else pathlib.Path(directory))
+    chunks = functools.partial(
+        _train_in_chunks,
+        trainer,
+        every=every,
+        seed_axis=seed_axis,
+        run_info=run_info or {},
+        keep=keep,
+        extendable=extendable,
+        stop_requested=stop_requested,
+        log=log,
+        on_chunk=on_chunk,
+        placement=None if mesh is None else sharding.seed_sharding(mesh),
+        directory=None if directory is None else pathlib.Path(directory),
+    )
     if mesh is None:
         return chunks(key)
     if seed_axis is None:
         raise ValueError("train_resumable: a mesh shards seeds, so it needs seed_axis")
     if jax.process_count() > 1 and directory is not None:
-        raise ValueError("train_resumable: checkpoints of runs over many hosts are not "
-                         "supported (a checkpoint is one file of one host)")
+        raise ValueError(
+            "train_resumable: checkpoints of runs over many hosts are not "
+            "supported (a checkpoint is one file of one host)"
+        )
     with sharding.on_mesh(key, mesh) as placed_keys:
         return chunks(placed_keys)
 
@@ -385,12 +427,26 @@ def _newest_intact(directory, like_state, fingerprint, log) -> Checkpoint | None
     if corrupt:
         raise CheckpointCorruptError(
             f"no readable checkpoint in {directory}: {'; '.join(corrupt)}; delete the "
-            "folder to start the run afresh")
+            "folder to start the run afresh"
+        )
     return None
 
 
-def _train_in_chunks(trainer, key, *, directory, every, seed_axis, run_info, keep, extendable,
-                     stop_requested, log, on_chunk, placement) -> TrainResult:
+def _train_in_chunks(
+    trainer,
+    key,
+    *,
+    directory,
+    every,
+    seed_axis,
+    run_info,
+    keep,
+    extendable,
+    stop_requested,
+    log,
+    on_chunk,
+    placement,
+) -> TrainResult:
     init, compiled_init, run_chunk, policy_params = _compiled(trainer, seed_axis)
     like_state = jax.eval_shape(init, key)
     fingerprint = _run_fingerprint(trainer, key, like_state, run_info, extendable)
@@ -408,7 +464,8 @@ def _train_in_chunks(trainer, key, *, directory, every, seed_axis, run_info, kee
         if done > trainer.num_updates:
             raise CheckpointMismatchError(
                 f"checkpoint {checkpoint_path(directory, done)} is at update {done}, beyond "
-                f"this run's {trainer.num_updates} updates")
+                f"this run's {trainer.num_updates} updates"
+            )
     resumed_from, path = done, None if found is None else checkpoint_path(directory, done)
     if found is not None and log is not None:
         log(f"resuming from update {done} of {trainer.num_updates} ({path})")
@@ -423,23 +480,31 @@ def _train_in_chunks(trainer, key, *, directory, every, seed_axis, run_info, kee
             state = jax.device_put(state, placement)
         state, chunk = run_chunk(state, length)
         chunk = sharding.gather(chunk)  # on many hosts, every seed's metrics on each
-        metrics = chunk if metrics is None else {
-            name: np.concatenate([metrics[name], chunk[name]], axis=update_axis)
-            for name in chunk
-        }
+        metrics = (
+            chunk
+            if metrics is None
+            else {
+                name: np.concatenate([metrics[name], chunk[name]], axis=update_axis)
+                for name in chunk
+            }
+        )
         done += length
         if on_chunk is not None:
             on_chunk(done, chunk)
         if directory is not None:
-            path = save(checkpoint_path(directory, done), state, metrics, step=done,
-                        fingerprint=fingerprint,
-                        wall_time_s=spent + time.perf_counter() - started,
-                        policy=policy_params and policy_params(state))
+            path = save(
+                checkpoint_path(directory, done),
+                state,
+                metrics,
+                step=done,
+                fingerprint=fingerprint,
+                wall_time_s=spent + time.perf_counter() - started,
+                policy=policy_params and policy_params(state),
+            )
             _prune(directory, keep)
         if done < trainer.num_updates and stop_requested():
             raise TrainingInterrupted(done, trainer.num_updates, path)
-    return TrainResult(state, metrics, resumed_from, spent + time.perf_counter() - started,
-                       path)
+    return TrainResult(state, metrics, resumed_from, spent + time.perf_counter() - started, path)
 
 
 def _prune(directory, keep: int | None) -> None:

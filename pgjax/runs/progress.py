@@ -60,17 +60,21 @@ def chunk_length(num_updates: int, reports: int = 10) -> int:
     divisor of `num_updates` between a twentieth and a quarter of it where there is one,
     so that every chunk has the same length and the chunk program compiles once (a
     shorter last chunk would be a second program, seconds of compiling)."""
-    divisors = [d for d in range(max(1, num_updates // 20), num_updates // 4 + 1)
-                if num_updates % d == 0]
+    divisors = [
+        d for d in range(max(1, num_updates // 20), num_updates // 4 + 1) if num_updates % d == 0
+    ]
     target = num_updates / reports
     if divisors:
         return min(divisors, key=lambda d: (abs(d - target), d))
     return max(1, math.ceil(target))
 
 
-def chunk_reporter(every: int, num_updates: int, steps_per_update: int,
-                   report_fn: Callable[[Progress], None] | None = None
-                   ) -> Callable[[int, dict], None]:
+def chunk_reporter(
+    every: int,
+    num_updates: int,
+    steps_per_update: int,
+    report_fn: Callable[[Progress], None] | None = None,
+) -> Callable[[int, dict], None]:
     """``on_chunk(updates_done, chunk_metrics)`` for ``train_resumable``: a report every
     `every` updates (at the first chunk end at or past each multiple) and at the last.
 
@@ -92,11 +96,16 @@ def chunk_reporter(every: int, num_updates: int, steps_per_update: int,
         if done < pending["next"] and done < num_updates:
             return
         count = pending["episodes"]
-        report_fn(Progress(update=done, num_updates=num_updates,
-                           env_steps=done * steps_per_update,
-                           mean_return=pending["return_sum"] / count if count else math.nan,
-                           episodes=count,
-                           num_seeds=episodes.shape[0] if episodes.ndim > 1 else 1))
+        report_fn(
+            Progress(
+                update=done,
+                num_updates=num_updates,
+                env_steps=done * steps_per_update,
+                mean_return=pending["return_sum"] / count if count else math.nan,
+                episodes=count,
+                num_seeds=episodes.shape[0] if episodes.ndim > 1 else 1,
+            )
+        )
         pending.update(return_sum=0.0, episodes=0, next=(done // every + 1) * every)
 
     return on_chunk
@@ -109,13 +118,18 @@ def print_progress(progress: Progress) -> None:
     print(
         f"update {progress.update}/{progress.num_updates}  env steps {progress.env_steps:,}  "
         f"mean return {progress.mean_return:.2f} ({episodes}{seeds})",
-        file=sys.stderr, flush=True,
+        file=sys.stderr,
+        flush=True,
     )
 
 
-def with_progress(trainer: Trainer, every: int,
-                  report_fn: Callable[[Progress], None] = print_progress, *,
-                  seed_axis: str | None = None) -> Trainer:
+def with_progress(
+    trainer: Trainer,
+    every: int,
+    report_fn: Callable[[Progress], None] = print_progress,
+    *,
+    seed_axis: str | None = None,
+) -> Trainer:
     """`trainer` whose update calls ``report_fn(Progress)`` every `every` updates and last.
 
     The state becomes a :class:`ProgressState` around the wrapped one (``state.inner``);
@@ -140,8 +154,14 @@ def with_progress(trainer: Trainer, every: int,
         """The values over all seeds (unbatched under the seed vmap), and how many seeds."""
         if seed_axis is None:
             return (updates, return_sum, episodes), 1
-        return ((jax.lax.pmax(updates, seed_axis), jax.lax.psum(return_sum, seed_axis),
-                 jax.lax.psum(episodes, seed_axis)), jax.lax.axis_size(seed_axis))
+        return (
+            (
+                jax.lax.pmax(updates, seed_axis),
+                jax.lax.psum(return_sum, seed_axis),
+                jax.lax.psum(episodes, seed_axis),
+            ),
+            jax.lax.axis_size(seed_axis),
+        )
 
     def update(state: ProgressState):
         inner, metrics = trainer.update(state.inner)
@@ -150,33 +170,40 @@ def with_progress(trainer: Trainer, every: int,
             raise ValueError(f"with_progress needs the trainer's metrics to include {missing}")
         completed = metrics["episodes"]
         return_sum = state.return_sum + jnp.where(
-            completed > 0, metrics["episode_return"] * completed, 0.0)
+            completed > 0, metrics["episode_return"] * completed, 0.0
+        )
         episodes = state.episodes + completed
         updates = state.updates + 1
         (all_updates, all_return_sum, all_episodes), num_seeds = combined(
-            updates, return_sum, episodes)
+            updates, return_sum, episodes
+        )
 
         def report(done, total_return, count):
             done, count = int(done), int(count)
-            report_fn(Progress(
-                update=done,
-                num_updates=trainer.num_updates,
-                env_steps=done * trainer.steps_per_update,
-                mean_return=float(total_return) / count if count else math.nan,
-                episodes=count,
-                num_seeds=num_seeds,
-            ))
+            report_fn(
+                Progress(
+                    update=done,
+                    num_updates=trainer.num_updates,
+                    env_steps=done * trainer.steps_per_update,
+                    mean_return=float(total_return) / count if count else math.nan,
+                    episodes=count,
+                    num_seeds=num_seeds,
+                )
+            )
 
         due = (all_updates % every == 0) | (all_updates == trainer.num_updates)
-        jax.lax.cond(due,
-                     lambda: jax.debug.callback(report, all_updates, all_return_sum,
-                                                all_episodes),
-                     lambda: None)
+        jax.lax.cond(
+            due,
+            lambda: jax.debug.callback(report, all_updates, all_return_sum, all_episodes),
+            lambda: None,
+        )
         zero = jnp.zeros_like(return_sum)
-        state = ProgressState(inner, updates, jnp.where(due, zero, return_sum),
-                              jnp.where(due, zero, episodes))
+        state = ProgressState(
+            inner, updates, jnp.where(due, zero, return_sum), jnp.where(due, zero, episodes)
+        )
         return state, metrics
 
     policy = trainer.policy and trainer.policy._replace(
-        params_of=lambda state: trainer.policy.params_of(state.inner))
+        params_of=lambda state: trainer.policy.params_of(state.inner)
+    )
     return Trainer(init, update, trainer.num_updates, trainer.steps_per_update, policy)

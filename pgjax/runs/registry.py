@@ -31,12 +31,16 @@ from pgjax.algos.trainer import Trainer
 from pgjax.envs import did_you_mean
 
 ROLLOUT_STEPS = "environment transitions: num_envs × num_steps per update, all of them real"
-EPISODE_STEPS = ("simulated environment steps: num_envs whole episodes per update, each "
-                 "simulated to the episode-length cap; the steps after an episode ended are "
-                 "masked out, and the metric `transitions` counts the real ones")
-POPULATION_STEPS = ("simulated environment steps: population_size × num_episodes episodes per "
-                    "generation, each simulated to the episode-length cap (steps after an "
-                    "episode ended are masked out; `transitions` counts the real ones)")
+EPISODE_STEPS = (
+    "simulated environment steps: num_envs whole episodes per update, each "
+    "simulated to the episode-length cap; the steps after an episode ended are "
+    "masked out, and the metric `transitions` counts the real ones"
+)
+POPULATION_STEPS = (
+    "simulated environment steps: population_size × num_episodes episodes per "
+    "generation, each simulated to the episode-length cap (steps after an "
+    "episode ended are masked out; `transitions` counts the real ones)"
+)
 
 
 class Algorithm(NamedTuple):
@@ -48,34 +52,84 @@ class Algorithm(NamedTuple):
 
 
 ALGORITHMS: dict[str, Algorithm] = {
-    "ppo": Algorithm(ppo.PPOConfig, ppo.make_train, ("discrete", "continuous"), ROLLOUT_STEPS,
-                     "PPO with the clipped surrogate, GAE(λ), minibatch epochs"),
-    "a2c": Algorithm(a2c.A2CConfig, a2c.make_train, ("discrete", "continuous"), ROLLOUT_STEPS,
-                     "synchronous advantage actor-critic, n-step or GAE advantages"),
-    "a3c": Algorithm(a3c.A3CConfig, a3c.make_train, ("discrete", "continuous"), ROLLOUT_STEPS,
-                     "A3C simulated: round-robin workers with k-updates-old parameters"),
-    "trpo": Algorithm(trpo_module.TRPOConfig, trpo_module.make_train,
-                      ("discrete", "continuous"), ROLLOUT_STEPS,
-                      "TRPO: the KL-constrained natural step, Adam critic"),
-    "reinforce": Algorithm(reinforce.ReinforceConfig, reinforce.make_train,
-                           ("discrete", "continuous"), EPISODE_STEPS,
-                           "REINFORCE on whole episodes, with or without a baseline"),
-    "actor_critic": Algorithm(actor_critic.ActorCriticVariantConfig, actor_critic.make_train,
-                              ("discrete", "continuous"), ROLLOUT_STEPS + " (critic_target=mc: "
-                              + EPISODE_STEPS + ")",
-                              "QAC, advantage and TD actor-critic with linear or network "
-                              "critics (Q critics: discrete actions only)"),
-    "offpolicy_ac": Algorithm(offpolicy_ac.OffPolicyACConfig, offpolicy_ac.make_train,
-                              ("discrete",), ROLLOUT_STEPS,
-                              "off-policy actor-critic from a replay buffer, expected-SARSA Q"),
-    "dpg": Algorithm(dpg.DPGConfig, dpg.make_train, ("continuous",), ROLLOUT_STEPS,
-                     "deterministic policy gradient (DDPG): replayed Q(s, a), target networks"),
-    "apg": Algorithm(apg.APGConfig, apg.make_train, ("continuous",), EPISODE_STEPS,
-                     "analytic policy gradient: backpropagation through the env's dynamics"),
-    "es": Algorithm(es.ESConfig, es.make_train, ("discrete", "continuous"), POPULATION_STEPS,
-                    "evolution strategies (antithetic, centred ranks)"),
-    "cem": Algorithm(cem.CEMConfig, cem.make_train, ("discrete", "continuous"),
-                     POPULATION_STEPS, "the cross-entropy method"),
+    "ppo": Algorithm(
+        ppo.PPOConfig,
+        ppo.make_train,
+        ("discrete", "continuous"),
+        ROLLOUT_STEPS,
+        "PPO with the clipped surrogate, GAE(λ), minibatch epochs",
+    ),
+    "a2c": Algorithm(
+        a2c.A2CConfig,
+        a2c.make_train,
+        ("discrete", "continuous"),
+        ROLLOUT_STEPS,
+        "synchronous advantage actor-critic, n-step or GAE advantages",
+    ),
+    "a3c": Algorithm(
+        a3c.A3CConfig,
+        a3c.make_train,
+        ("discrete", "continuous"),
+        ROLLOUT_STEPS,
+        "A3C simulated: round-robin workers with k-updates-old parameters",
+    ),
+    "trpo": Algorithm(
+        trpo_module.TRPOConfig,
+        trpo_module.make_train,
+        ("discrete", "continuous"),
+        ROLLOUT_STEPS,
+        "TRPO: the KL-constrained natural step, Adam critic",
+    ),
+    "reinforce": Algorithm(
+        reinforce.ReinforceConfig,
+        reinforce.make_train,
+        ("discrete", "continuous"),
+        EPISODE_STEPS,
+        "REINFORCE on whole episodes, with or without a baseline",
+    ),
+    "actor_critic": Algorithm(
+        actor_critic.ActorCriticVariantConfig,
+        actor_critic.make_train,
+        ("discrete", "continuous"),
+        ROLLOUT_STEPS + " (critic_target=mc: " + EPISODE_STEPS + ")",
+        "QAC, advantage and TD actor-critic with linear or network "
+        "critics (Q critics: discrete actions only)",
+    ),
+    "offpolicy_ac": Algorithm(
+        offpolicy_ac.OffPolicyACConfig,
+        offpolicy_ac.make_train,
+        ("discrete",),
+        ROLLOUT_STEPS,
+        "off-policy actor-critic from a replay buffer, expected-SARSA Q",
+    ),
+    "dpg": Algorithm(
+        dpg.DPGConfig,
+        dpg.make_train,
+        ("continuous",),
+        ROLLOUT_STEPS,
+        "deterministic policy gradient (DDPG): replayed Q(s, a), target networks",
+    ),
+    "apg": Algorithm(
+        apg.APGConfig,
+        apg.make_train,
+        ("continuous",),
+        EPISODE_STEPS,
+        "analytic policy gradient: backpropagation through the env's dynamics",
+    ),
+    "es": Algorithm(
+        es.ESConfig,
+        es.make_train,
+        ("discrete", "continuous"),
+        POPULATION_STEPS,
+        "evolution strategies (antithetic, centred ranks)",
+    ),
+    "cem": Algorithm(
+        cem.CEMConfig,
+        cem.make_train,
+        ("discrete", "continuous"),
+        POPULATION_STEPS,
+        "the cross-entropy method",
+    ),
 }
 
 
@@ -86,8 +140,10 @@ def names() -> list[str]:
 def get(name: str) -> Algorithm:
     """The algorithm `name`; ValueError with close matches for an unknown one."""
     if name not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {name!r}{did_you_mean(name, ALGORITHMS)}; "
-                         f"the algorithms are {', '.join(names())}")
+        raise ValueError(
+            f"unknown algorithm {name!r}{did_you_mean(name, ALGORITHMS)}; "
+            f"the algorithms are {', '.join(names())}"
+        )
     return ALGORITHMS[name]
 
 
@@ -110,8 +166,10 @@ def check_acts_in(name: str, env, env_params, env_name: str) -> None:
     accepted = get(name).action_spaces
     if kind not in accepted:
         able = [other for other in names() if kind in ALGORITHMS[other].action_spaces]
-        raise ValueError(f"{name} acts in {' and '.join(accepted)} action spaces only; "
-                         f"{env_name} has a {kind} one (use one of {', '.join(able)})")
+        raise ValueError(
+            f"{name} acts in {' and '.join(accepted)} action spaces only; "
+            f"{env_name} has a {kind} one (use one of {', '.join(able)})"
+        )
 
 
 def depends_on_total(config) -> str | None:
@@ -124,8 +182,10 @@ def depends_on_total(config) -> str | None:
 
 def config_as_dict(config) -> dict[str, Any]:
     """The config's fields as JSON-able values (tuples as lists)."""
-    return {name: list(value) if isinstance(value, tuple) else value
-            for name, value in dataclasses.asdict(config).items()}
+    return {
+        name: list(value) if isinstance(value, tuple) else value
+        for name, value in dataclasses.asdict(config).items()
+    }
 
 
 def _from_json(annotation, value):
@@ -147,5 +207,6 @@ def config_from_dict(name: str, fields: dict[str, Any]):
     unknown = sorted(set(fields) - set(hints))
     if unknown:
         raise ValueError(f"{config_type.__name__} has no field(s) {unknown}")
-    return config_type(**{field: _from_json(hints[field], value)
-                          for field, value in fields.items()})
+    return config_type(
+        **{field: _from_json(hints[field], value) for field, value in fields.items()}
+    )

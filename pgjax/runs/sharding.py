@@ -44,8 +44,12 @@ from pgjax import _xla
 from pgjax.algos.layout import ENV_AXIS, SEED_AXIS, ShardingError
 
 
-def make_mesh(num_seeds: int | None = None, *, env_shards: int | None = None,
-              devices: Sequence[jax.Device] | None = None) -> Mesh:
+def make_mesh(
+    num_seeds: int | None = None,
+    *,
+    env_shards: int | None = None,
+    devices: Sequence[jax.Device] | None = None,
+) -> Mesh:
     """A ``(seeds, envs)`` mesh over `devices` (default: every device of every host).
 
     With `env_shards` given, the envs axis has that many devices and the seeds axis the
@@ -59,14 +63,22 @@ def make_mesh(num_seeds: int | None = None, *, env_shards: int | None = None,
     if env_shards is None:
         seed_shards = count if num_seeds is None else math.gcd(int(num_seeds), count)
         env_shards = count // seed_shards
-    elif isinstance(env_shards, bool) or not isinstance(env_shards, int) or env_shards < 1 \
-            or count % env_shards:
-        raise ValueError(f"make_mesh: env_shards must be a positive divisor of the "
-                         f"{count} devices, got {env_shards!r}")
-    return jax.make_mesh((count // env_shards, env_shards), (SEED_AXIS, ENV_AXIS),
-                         axis_types=(AxisType.Auto, AxisType.Auto), devices=devices)
-
-
+    elif (
+        isinstance(env_shards, bool)
+        or not isinstance(env_shards, int)
+        or env_shards < 1
+        or count % env_shards
+    ):
+        raise ValueError(
+            f"make_mesh: env_shards must be a positive divisor of the "
+            f"{count} devices, got {env_shards!r}"
+        )
+    return jax.make_mesh(
+        (count // env_shards, env_shards),
+        (SEED_AXIS, ENV_AXIS),
+        axis_types=(AxisType.Auto, AxisType.Auto),
+        devices=devices,
+    )
 
 
 def seed_sharding(mesh: Mesh) -> NamedSharding:
@@ -81,12 +93,15 @@ def global_keys(keys: jax.Array, mesh: Mesh) -> jax.Array:
     devices of other processes.
     """
     if keys.ndim != 1:
-        raise ValueError(f"keys must be one PRNG key per seed, shaped [seeds], got "
-                         f"shape {keys.shape}")
+        raise ValueError(
+            f"keys must be one PRNG key per seed, shaped [seeds], got shape {keys.shape}"
+        )
     seed_shards = mesh.shape[SEED_AXIS]
     if keys.shape[0] % seed_shards:
-        raise ShardingError(f"the {keys.shape[0]} seeds must be divisible by the mesh's "
-                         f"{seed_shards} '{SEED_AXIS}' devices")
+        raise ShardingError(
+            f"the {keys.shape[0]} seeds must be divisible by the mesh's "
+            f"{seed_shards} '{SEED_AXIS}' devices"
+        )
     data = np.asarray(jax.random.key_data(keys))
     sharding = NamedSharding(mesh, P(SEED_AXIS, None))
     global_data = jax.make_array_from_callback(data.shape, sharding, lambda index: data[index])
@@ -104,7 +119,8 @@ def on_mesh(keys: jax.Array, mesh: Mesh):
     """Makes `mesh` the context mesh and yields `keys` as a global array over it (with
     a warning where emulated CPU devices could hang in their collectives)."""
     _xla.warn_if_collectives_may_hang(  # this process's share of the mesh's devices
-        sum(device.process_index == jax.process_index() for device in mesh.devices.flat))
+        sum(device.process_index == jax.process_index() for device in mesh.devices.flat)
+    )
     with jax.set_mesh(mesh):
         yield global_keys(keys, mesh)
 
@@ -114,8 +130,7 @@ def _compiled_train(trainer, seed_axis: str):
     return jax.jit(vmap_seeds(trainer, seed_axis))
 
 
-def train(trainer, keys: jax.Array, *, mesh: Mesh | None = None,
-          seed_axis: str = SEED_AXIS):
+def train(trainer, keys: jax.Array, *, mesh: Mesh | None = None, seed_axis: str = SEED_AXIS):
     """``jax.jit(jax.vmap(trainer))(keys)`` sharded over `mesh`: ``(state, metrics)``.
 
     Args:

@@ -53,8 +53,12 @@ class RunSpec(NamedTuple):
     seeds: tuple[int, ...]
 
     def as_dict(self) -> dict:
-        return {"algo": self.algo, "env": self.env,
-                "config": registry.config_as_dict(self.config), "seeds": list(self.seeds)}
+        return {
+            "algo": self.algo,
+            "env": self.env,
+            "config": registry.config_as_dict(self.config),
+            "seeds": list(self.seeds),
+        }
 
     def same_run(self, other: RunSpec) -> bool:
         """Equal but for total_timesteps, which a resumed run may extend."""
@@ -72,9 +76,12 @@ def _version() -> str:
 
 def spec_from_dict(source, fields: dict) -> RunSpec:
     try:
-        return RunSpec(fields["algo"], fields["env"],
-                       registry.config_from_dict(fields["algo"], fields["config"]),
-                       tuple(int(seed) for seed in fields["seeds"]))
+        return RunSpec(
+            fields["algo"],
+            fields["env"],
+            registry.config_from_dict(fields["algo"], fields["config"]),
+            tuple(int(seed) for seed in fields["seeds"]),
+        )
     except (KeyError, TypeError, ValueError) as error:
         raise RunError(f"{source}: not a description of a pgjax run ({error})") from None
 
@@ -96,16 +103,20 @@ def read_spec(directory) -> RunSpec | None:
 def write_status(directory, spec: RunSpec, status: str, **details) -> None:
     """``DIR/run.json``: the run's identity, the pgjax version and its `status`."""
     contents = {**spec.as_dict(), "pgjax_version": _version(), "status": status, **details}
-    output.write_bytes(pathlib.Path(directory) / RUN_FILE,
-                                (json.dumps(contents, indent=1) + "\n").encode())
+    output.write_bytes(
+        pathlib.Path(directory) / RUN_FILE, (json.dumps(contents, indent=1) + "\n").encode()
+    )
 
 
 def save_policy(path, spec: RunSpec, params, *, step: int) -> pathlib.Path:
     """The policy parameters of every seed (leading seed axis) and `spec`, to `path`."""
-    contents = {"pgjax_version": _version(), **spec.as_dict(),
-                "config": json.dumps(registry.config_as_dict(spec.config)), "step": int(step),
-                "params": {name: np.asarray(leaf)
-                           for name, leaf in checkpoint.flatten(params).items()}}
+    contents = {
+        "pgjax_version": _version(),
+        **spec.as_dict(),
+        "config": json.dumps(registry.config_as_dict(spec.config)),
+        "step": int(step),
+        "params": {name: np.asarray(leaf) for name, leaf in checkpoint.flatten(params).items()},
+    }
     return output.write_bytes(path, checkpoint.encode(contents, POLICY_FORMAT))
 
 
@@ -142,14 +153,15 @@ def _rebuild(spec: RunSpec, source):
         env, env_params = pgjax.envs.make(spec.env)
         trainer = registry.make_train(spec.algo, spec.config, env, env_params)
     except (ValueError, TypeError) as error:
-        raise RunError(f"{source}: cannot rebuild its {spec.algo} on {spec.env} ({error})"
-                       ) from None
+        raise RunError(
+            f"{source}: cannot rebuild its {spec.algo} on {spec.env} ({error})"
+        ) from None
     if trainer.policy is None:
         raise RunError(f"{source}: {spec.algo} has no policy to load")
-    one = jax.eval_shape(lambda key: trainer.policy.params_of(trainer.init(key)),
-                         jax.random.key(0))
-    like = jax.tree.map(lambda leaf: jax.ShapeDtypeStruct((len(spec.seeds), *leaf.shape),
-                                                          leaf.dtype), one)
+    one = jax.eval_shape(lambda key: trainer.policy.params_of(trainer.init(key)), jax.random.key(0))
+    like = jax.tree.map(
+        lambda leaf: jax.ShapeDtypeStruct((len(spec.seeds), *leaf.shape), leaf.dtype), one
+    )
     return env, env_params, trainer.policy, like
 
 
@@ -169,8 +181,9 @@ def load(path) -> SavedPolicy:
     path = pathlib.Path(path)
     if path.is_dir():
         if not (path / POLICY_FILE).exists():
-            raise RunError(f"{path}: no {POLICY_FILE}; is it the --out folder of a finished "
-                           "pgjax train run?")
+            raise RunError(
+                f"{path}: no {POLICY_FILE}; is it the --out folder of a finished pgjax train run?"
+            )
         path = path / POLICY_FILE
     if not path.exists():
         raise RunError(f"{path}: no such file or folder")
@@ -194,8 +207,9 @@ def load(path) -> SavedPolicy:
 def checkpoints(directory) -> list[tuple[int, pathlib.Path]]:
     """``(updates done, file)`` of every checkpoint of a run folder, oldest first."""
     folder = pathlib.Path(directory) / CHECKPOINTS
-    return [(step, checkpoint.checkpoint_path(folder, step))
-            for step in checkpoint.saved_steps(folder)]
+    return [
+        (step, checkpoint.checkpoint_path(folder, step)) for step in checkpoint.saved_steps(folder)
+    ]
 
 
 def load_checkpoint(directory, path) -> SavedPolicy:
@@ -211,8 +225,9 @@ def load_checkpoint(directory, path) -> SavedPolicy:
         raise RunError(f"{path}: cannot read ({error.strerror})") from None
     env, env_params, policy, like = _rebuild(spec, path)
     params = _read_params(path, contents.get("policy", {}), like)
-    return SavedPolicy(spec, env, env_params, policy, params, int(contents["step"]),
-                       pathlib.Path(path))
+    return SavedPolicy(
+        spec, env, env_params, policy, params, int(contents["step"]), pathlib.Path(path)
+    )
 
 
 class Evaluation(NamedTuple):
@@ -222,9 +237,14 @@ class Evaluation(NamedTuple):
     def summary(self) -> list[dict]:
         """Per seed: mean and sample standard deviation of the return, and the count."""
         episodes = self.returns.shape[1]
-        return [{"mean_return": float(np.mean(row)),
-                 "std_return": float(np.std(row, ddof=1)) if episodes > 1 else 0.0,
-                 "episodes": episodes} for row in self.returns]
+        return [
+            {
+                "mean_return": float(np.mean(row)),
+                "std_return": float(np.std(row, ddof=1)) if episodes > 1 else 0.0,
+                "episodes": episodes,
+            }
+            for row in self.returns
+        ]
 
 
 class _Head(NamedTuple):
@@ -236,16 +256,28 @@ class _Head(NamedTuple):
         return self.policy.head(params, obs)
 
 
-def evaluate(saved: SavedPolicy, key, *, episodes: int = 10, deterministic: bool = False,
-             max_steps: int | None = None) -> Evaluation:
+def evaluate(
+    saved: SavedPolicy,
+    key,
+    *,
+    episodes: int = 10,
+    deterministic: bool = False,
+    max_steps: int | None = None,
+) -> Evaluation:
     """Every seed's policy for `episodes` whole episodes (to the env's time limit, or
     `max_steps`), all at once: returns ``[seeds, episodes]``."""
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"evaluate: episodes must be a positive int, got {episodes!r}")
     flat = jax.vmap(lambda p: jax.flatten_util.ravel_pytree(p)[0])(saved.params)
     _, unravel = jax.flatten_util.ravel_pytree(saved.params_of_seed(0))
-    run = population.make_evaluate(saved.env, saved.env_params, _Head(saved.policy), unravel,
-                                   max_steps=max_steps, deterministic=deterministic)
+    run = population.make_evaluate(
+        saved.env,
+        saved.env_params,
+        _Head(saved.policy),
+        unravel,
+        max_steps=max_steps,
+        deterministic=deterministic,
+    )
     seeds = flat.shape[0]
     points = jnp.repeat(flat, episodes, axis=0)
     returns = jax.jit(run)(jax.random.split(key, seeds * episodes), points).mean

@@ -80,23 +80,32 @@ def _is_float_field(config_class, name: str) -> bool:
     return float in options and all(option in (float, type(None)) for option in options)
 
 
-def trainer(make_train: Callable, config, env, env_params, table: dict[str, jax.Array],
-            num_seeds: int) -> Trainer:
+def trainer(
+    make_train: Callable, config, env, env_params, table: dict[str, jax.Array], num_seeds: int
+) -> Trainer:
     """The trainer of a whole grid: vmapped row r trains with ``table[name][r // num_seeds]``.
 
     Must run vmapped with ``axis_name=SEED_AXIS`` (``checkpoint.train_resumable`` or
     ``sharding.train`` with that seed axis), over ``len(grid) × num_seeds`` keys; the row's
     config is `config` with the traced values of its grid point.
     """
+
     def built():
         point = jax.lax.axis_index(SEED_AXIS) // num_seeds
-        return make_train(with_values(config, {name: column[point]
-                                               for name, column in table.items()}),
-                          env, env_params)
+        return make_train(
+            with_values(config, {name: column[point] for name, column in table.items()}),
+            env,
+            env_params,
+        )
 
     reference = make_train(config, env, env_params)
-    return Trainer(lambda key: built().init(key), lambda state: built().update(state),
-                   reference.num_updates, reference.steps_per_update, reference.policy)
+    return Trainer(
+        lambda key: built().init(key),
+        lambda state: built().update(state),
+        reference.num_updates,
+        reference.steps_per_update,
+        reference.policy,
+    )
 
 
 def traceable(make_train: Callable, config, env, env_params, name: str, value: float) -> bool:
@@ -105,6 +114,7 @@ def traceable(make_train: Callable, config, env, env_params, name: str, value: f
     Any failure to trace counts as "no": such a field runs as separate programs, which
     gives the same numbers, and an error of the loop itself shows there, concretely.
     """
+
     def one_update(traced_value, key):
         built = make_train(with_values(config, {name: traced_value}), env, env_params)
         return built.update(built.init(key))
@@ -123,17 +133,23 @@ class Program(NamedTuple):
     points: list[dict[str, Any]]  # the traced values of each of its grid points
 
 
-def plan(algo: str, config, env, env_params, sweeps: dict[str, Sequence]
-         ) -> tuple[list[str], list[Program]]:
+def plan(
+    algo: str, config, env, env_params, sweeps: dict[str, Sequence]
+) -> tuple[list[str], list[Program]]:
     """``(traced_fields, programs)``: which swept fields are traced, and the programs."""
     make_train = registry.get(algo).make_train
-    traced = [name for name in sweeps
-              if _is_float_field(type(config), name)
-              and all(value is not None for value in sweeps[name])
-              and traceable(make_train, config, env, env_params, name, sweeps[name][0])]
+    traced = [
+        name
+        for name in sweeps
+        if _is_float_field(type(config), name)
+        and all(value is not None for value in sweeps[name])
+        and traceable(make_train, config, env, env_params, name, sweeps[name][0])
+    ]
     static = [name for name in sweeps if name not in traced]
-    programs = [Program(values, grid({name: sweeps[name] for name in traced}))
-                for values in grid({name: sweeps[name] for name in static})]
+    programs = [
+        Program(values, grid({name: sweeps[name] for name in traced}))
+        for values in grid({name: sweeps[name] for name in static})
+    ]
     return traced, programs
 
 
@@ -155,23 +171,48 @@ class Result:
         """The grid points ranked by final return, mean over seeds (± sd over seeds)."""
         rows = []
         for index, (values, metrics) in enumerate(zip(self.points, self.metrics, strict=True)):
-            finals = np.array([final_and_best(returns, episodes)[0] for returns, episodes
-                               in zip(metrics["episode_return"], metrics["episodes"],
-                                      strict=True)])
+            finals = np.array(
+                [
+                    final_and_best(returns, episodes)[0]
+                    for returns, episodes in zip(
+                        metrics["episode_return"], metrics["episodes"], strict=True
+                    )
+                ]
+            )
             seen = finals[~np.isnan(finals)]
-            rows.append({"point": index, "values": values,
-                         "final_return_mean": float(np.mean(seen)) if seen.size else math.nan,
-                         "final_return_std": float(np.std(seen)) if seen.size else math.nan,
-                         "final_returns": finals.tolist()})
-        return sorted(rows, key=lambda row: (math.isnan(row["final_return_mean"]),
-                                             -np.nan_to_num(row["final_return_mean"])))
+            rows.append(
+                {
+                    "point": index,
+                    "values": values,
+                    "final_return_mean": float(np.mean(seen)) if seen.size else math.nan,
+                    "final_return_std": float(np.std(seen)) if seen.size else math.nan,
+                    "final_returns": finals.tolist(),
+                }
+            )
+        return sorted(
+            rows,
+            key=lambda row: (
+                math.isnan(row["final_return_mean"]),
+                -np.nan_to_num(row["final_return_mean"]),
+            ),
+        )
 
 
-def train(algo: str, env, env_params, config, sweeps: dict[str, Sequence],
-          seeds: Sequence[int], *, devices: Sequence[jax.Device] | None = None,
-          checkpoints=None, every: int | None = None, progress: bool = False,
-          log: Callable[[str], None] | None = None,
-          run_info: dict | None = None) -> Result:
+def train(
+    algo: str,
+    env,
+    env_params,
+    config,
+    sweeps: dict[str, Sequence],
+    seeds: Sequence[int],
+    *,
+    devices: Sequence[jax.Device] | None = None,
+    checkpoints=None,
+    every: int | None = None,
+    progress: bool = False,
+    log: Callable[[str], None] | None = None,
+    run_info: dict | None = None,
+) -> Result:
     """Trains the grid `sweeps` × `seeds` of `algo` on `env`, one program per static combination.
 
     Args:
@@ -209,43 +250,75 @@ def train(algo: str, env, env_params, config, sweeps: dict[str, Sequence],
     devices = list(jax.devices() if devices is None else devices)
     by_values, wall_times = {}, []
     for number, program in enumerate(programs):
-        base = dataclasses.replace(config, **program.static,
-                                   **(program.points[0] if program.points else {}))
-        table = {name: jnp.asarray([point[name] for point in program.points], jnp.float32)
-                 for name in traced}
+        base = dataclasses.replace(
+            config, **program.static, **(program.points[0] if program.points else {})
+        )
+        table = {
+            name: jnp.asarray([point[name] for point in program.points], jnp.float32)
+            for name in traced
+        }
         rows = len(program.points) * len(seeds)
         program_trainer = trainer(make_train, base, env, env_params, table, len(seeds))
         report_every = progress_module.chunk_length(program_trainer.num_updates)
-        on_chunk = progress_module.chunk_reporter(
-            report_every, program_trainer.num_updates,
-            program_trainer.steps_per_update) if progress else None
+        on_chunk = (
+            progress_module.chunk_reporter(
+                report_every, program_trainer.num_updates, program_trainer.steps_per_update
+            )
+            if progress
+            else None
+        )
         keys = jax.vmap(jax.random.key)(jnp.asarray(seeds * len(program.points)))
         # on many processes every one must hold devices of the mesh (as in pgjax train)
         used = len(devices) if jax.process_count() > 1 else math.gcd(rows, len(devices))
         mesh = sharding.make_mesh(rows, env_shards=1, devices=devices[:used])
         if log is not None:
-            log(f"sweep program {number + 1} of {len(programs)}: "
+            log(
+                f"sweep program {number + 1} of {len(programs)}: "
                 f"{program.static or 'no static fields'}, {len(program.points)} traced "
-                f"point(s) × {len(seeds)} seeds over {mesh.devices.size} device(s)")
+                f"point(s) × {len(seeds)} seeds over {mesh.devices.size} device(s)"
+            )
         started = time.perf_counter()
         directory = None if checkpoints is None else f"{checkpoints}/program-{number}"
         result = checkpoint.train_resumable(
-            program_trainer, keys, directory,
+            program_trainer,
+            keys,
+            directory,
             every or (report_every if progress else program_trainer.num_updates),
-            seed_axis=SEED_AXIS, mesh=mesh, log=log, on_chunk=on_chunk,
-            run_info={**(run_info or {}), "algo": algo, "config": base, "sweep_static":
-                      program.static, "sweep_traced": {name: [p[name] for p in program.points]
-                                                       for name in traced}})
-        metrics = {name: np.asarray(values) for name, values in
-                   sharding.gather(result.metrics).items()}
+            seed_axis=SEED_AXIS,
+            mesh=mesh,
+            log=log,
+            on_chunk=on_chunk,
+            run_info={
+                **(run_info or {}),
+                "algo": algo,
+                "config": base,
+                "sweep_static": program.static,
+                "sweep_traced": {name: [p[name] for p in program.points] for name in traced},
+            },
+        )
+        metrics = {
+            name: np.asarray(values) for name, values in sharding.gather(result.metrics).items()
+        }
         wall_times.append(time.perf_counter() - started)
         steps_total = program_trainer.steps_per_update * np.arange(
-            1, program_trainer.num_updates + 1)
+            1, program_trainer.num_updates + 1
+        )
         for index, point in enumerate(program.points or [{}]):
             rows_of_point = slice(index * len(seeds), (index + 1) * len(seeds))
             key = tuple(sorted({**program.static, **point}.items()))
-            by_values[key] = ({name: values[rows_of_point] for name, values in metrics.items()},
-                              steps_total)
+            by_values[key] = (
+                {name: values[rows_of_point] for name, values in metrics.items()},
+                steps_total,
+            )
     ordered = [by_values[tuple(sorted(point.items()))] for point in points]
-    return Result(algo, fields, traced, seeds, points, configs, [m for m, _ in ordered],
-                  [steps for _, steps in ordered], wall_times)
+    return Result(
+        algo,
+        fields,
+        traced,
+        seeds,
+        points,
+        configs,
+        [m for m, _ in ordered],
+        [steps for _, steps in ordered],
+        wall_times,
+    )

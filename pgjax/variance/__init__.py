@@ -38,5 +38,14 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["Family", "along_training", "compare", "estimate_repeats", "large_sample_reference",
-           "pathwise", "sampled", "statistics", "tabular"]
+__all__ = [
+    "Family",
+    "along_training",
+    "compare",
+    "estimate_repeats",
+    "large_sample_reference",
+    "pathwise",
+    "sampled",
+    "statistics",
+    "tabular",
+]

@@ -100,8 +100,9 @@ def _point_statistics(estimates: jax.Array, reference: jax.Array | None) -> dict
     return out
 
 
-def statistics(estimates, reference=None, *, bootstrap: int = 200,
-               key: jax.Array | None = None) -> dict:
+def statistics(
+    estimates, reference=None, *, bootstrap: int = 200, key: jax.Array | None = None
+) -> dict:
     """Every figure of the module table, and its standard error, from repeats ``[R, D]``.
 
     Args:
@@ -115,15 +116,19 @@ def statistics(estimates, reference=None, *, bootstrap: int = 200,
     """
     estimates = jnp.asarray(estimates)
     if estimates.ndim != 2 or estimates.shape[0] < 2:
-        raise ValueError(f"statistics: `estimates` must be [R, D] with R ≥ 2 repeats, got "
-                         f"shape {estimates.shape}")
+        raise ValueError(
+            f"statistics: `estimates` must be [R, D] with R ≥ 2 repeats, got "
+            f"shape {estimates.shape}"
+        )
     if not jnp.issubdtype(estimates.dtype, jnp.floating):
         raise TypeError(f"statistics: `estimates` must be floating, got {estimates.dtype}")
     if reference is not None:
         reference = jnp.asarray(reference, estimates.dtype)
         if reference.shape != estimates.shape[1:]:
-            raise ValueError(f"statistics: `reference` must be shaped [D] = "
-                             f"{estimates.shape[1:]}, got {reference.shape}")
+            raise ValueError(
+                f"statistics: `reference` must be shaped [D] = "
+                f"{estimates.shape[1:]}, got {reference.shape}"
+            )
     key = jax.random.key(0) if key is None else key
     return _statistics_with_errors(estimates, reference, key, bootstrap)
 
@@ -137,8 +142,9 @@ def _statistics_with_errors(estimates, reference, key, bootstrap: int) -> dict:
     # resamples in batches of about BOOTSTRAP_BATCH_ELEMENTS gathered entries, so that
     # memory stays bounded however many repeats (vmapping all of them gathers B·R·D)
     batch = max(1, min(bootstrap, BOOTSTRAP_BATCH_ELEMENTS // max(1, r * dim)))
-    boot = jax.lax.map(lambda idx: _point_statistics(estimates[idx], reference), resamples,
-                       batch_size=batch)
+    boot = jax.lax.map(
+        lambda idx: _point_statistics(estimates[idx], reference), resamples, batch_size=batch
+    )
     # A resample that drew one repeat R times has no spread: its trace is 0 and its SNR
     # ‖ḡ‖/√0 is no number (with few repeats, R = 4, one resample in 64). Such resamples
     # are left out of every bootstrap error: the bootstrap conditioned on ≥ 2 distinct
@@ -162,8 +168,14 @@ def _statistics_with_errors(estimates, reference, key, bootstrap: int) -> dict:
     return out
 
 
-def _flat_repeats(estimate: Callable, params, num_samples: int, repeats: int,
-                  key: jax.Array, names: tuple[str, ...] | None) -> dict:
+def _flat_repeats(
+    estimate: Callable,
+    params,
+    num_samples: int,
+    repeats: int,
+    key: jax.Array,
+    names: tuple[str, ...] | None,
+) -> dict:
     """{name: [repeats, D]} of `estimate` (one name, or a family's names), vmapped, jitted."""
     flat_params, _ = ravel_pytree(params)
 
@@ -190,17 +202,20 @@ def _flat_repeats(estimate: Callable, params, num_samples: int, repeats: int,
     # overhead on small n (see benchmarks/variance.py).
     batch = max(1, min(repeats, REPEAT_BATCH_SAMPLES // num_samples))
     return jax.jit(lambda keys: jax.lax.map(one, keys, batch_size=batch))(
-        jax.random.split(key, repeats))
+        jax.random.split(key, repeats)
+    )
 
 
-def estimate_repeats(estimate: Callable, params, num_samples: int, repeats: int,
-                     key: jax.Array) -> jax.Array:
+def estimate_repeats(
+    estimate: Callable, params, num_samples: int, repeats: int, key: jax.Array
+) -> jax.Array:
     """``[repeats, D]``: independent flat estimates ``estimate(keyᵣ, θ, n)``, vmapped, jitted."""
     return _flat_repeats(estimate, params, num_samples, repeats, key, None)[None]
 
 
-def large_sample_reference(estimate: Callable, params, *, num_samples: int, repeats: int,
-                           key: jax.Array) -> tuple[jax.Array, jax.Array]:
+def large_sample_reference(
+    estimate: Callable, params, *, num_samples: int, repeats: int, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """``(mean, standard error)`` of `repeats` estimates from `num_samples` samples each.
 
     With an unbiased estimator this is the reference of Ilyas et al. (2020) for
@@ -208,13 +223,20 @@ def large_sample_reference(estimate: Callable, params, *, num_samples: int, repe
     (millions), flat ``[D]``. Its standard error says how far from the truth it may be.
     """
     estimates = estimate_repeats(estimate, params, num_samples, repeats, key)
-    return (jnp.mean(estimates, axis=0),
-            jnp.std(estimates, axis=0, ddof=1) / math.sqrt(repeats))
+    return (jnp.mean(estimates, axis=0), jnp.std(estimates, axis=0, ddof=1) / math.sqrt(repeats))
 
 
-def compare(estimators: Mapping[str, Callable], params, *, num_samples: int | Sequence[int],
-            repeats: int, key: jax.Array, reference=None, bootstrap: int = 200,
-            on_progress: Callable[[str, int], None] | None = None) -> dict:
+def compare(
+    estimators: Mapping[str, Callable],
+    params,
+    *,
+    num_samples: int | Sequence[int],
+    repeats: int,
+    key: jax.Array,
+    reference=None,
+    bootstrap: int = 200,
+    on_progress: Callable[[str, int], None] | None = None,
+) -> dict:
     """Statistics of every estimator at every sample size.
 
     Args:
@@ -250,10 +272,17 @@ def compare(estimators: Mapping[str, Callable], params, *, num_samples: int | Se
                 repeated = _flat_repeats(family.estimate, params, n, repeats, key, family.names)
             for member, estimates in repeated.items():
                 rows.setdefault(member, []).append(
-                    statistics(estimates, flat_reference, bootstrap=bootstrap))
+                    statistics(estimates, flat_reference, bootstrap=bootstrap)
+                )
             if on_progress is not None:
                 on_progress(name, n)
-    return {member: {"num_samples": np.asarray(sizes),
-                     **{stat: np.stack([np.asarray(row[stat]) for row in member_rows])
-                        for stat in member_rows[0]}}
-            for member, member_rows in rows.items()}
+    return {
+        member: {
+            "num_samples": np.asarray(sizes),
+            **{
+                stat: np.stack([np.asarray(row[stat]) for row in member_rows])
+                for stat in member_rows[0]
+            },
+        }
+        for member, member_rows in rows.items()
+    }

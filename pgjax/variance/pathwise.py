@@ -78,19 +78,47 @@ from pgjax.estimators import pathwise as estimators_pathwise
 from pgjax.variance import _statistics
 from pgjax.variance._statistics import Family
 
-__all__ = ["DEFAULT", "UNBIASED", "ContinuousProblem", "check_names", "combine", "component",
-           "estimators",
-           "exact_gradient", "from_saved", "gymnax_problem", "init_params", "lqg_problem",
-           "names", "per_sample_gradients", "problem", "reference", "study", "trajectories"]
+__all__ = [
+    "DEFAULT",
+    "UNBIASED",
+    "ContinuousProblem",
+    "check_names",
+    "combine",
+    "component",
+    "estimators",
+    "exact_gradient",
+    "from_saved",
+    "gymnax_problem",
+    "init_params",
+    "lqg_problem",
+    "names",
+    "per_sample_gradients",
+    "problem",
+    "reference",
+    "study",
+    "trajectories",
+]
 
-DEFAULT = ("pathwise", "pathwise_truncated(5)", "pathwise_no_dynamics", "score_function",
-           "score_function_baseline", "alpha_mixture(0.5)", "inverse_variance_mixture")
+DEFAULT = (
+    "pathwise",
+    "pathwise_truncated(5)",
+    "pathwise_no_dynamics",
+    "score_function",
+    "score_function_baseline",
+    "alpha_mixture(0.5)",
+    "inverse_variance_mixture",
+)
 UNBIASED = ("pathwise", "score_function", "score_function_baseline", "alpha_mixture")
 REFERENCE_ESTIMATOR = "score_function_baseline"  # unbiased whatever the dynamics
 REFERENCE_REPEATS = 16
 
-_FIXED = ("pathwise", "pathwise_no_dynamics", "score_function", "score_function_baseline",
-          "inverse_variance_mixture")
+_FIXED = (
+    "pathwise",
+    "pathwise_no_dynamics",
+    "score_function",
+    "score_function_baseline",
+    "inverse_variance_mixture",
+)
 _TRUNCATED = re.compile(r"pathwise_truncated\((\d+)\)\Z")
 _ALPHA = re.compile(r"alpha_mixture\(([^()]*)\)\Z")
 
@@ -144,33 +172,46 @@ def lqg_problem(**overrides) -> ContinuousProblem:
         ``env.sample_process_noise`` draw them) from one standard-normal draw."""
         size = num_states + horizon * (num_inputs + num_states)
         xi = _flat_normal(key, (n, size))
-        start = xi[:, None, :num_states] @ jnp.asarray(env_params.initial_factor,
-                                                       jnp.float32).T
+        start = xi[:, None, :num_states] @ jnp.asarray(env_params.initial_factor, jnp.float32).T
         rest = xi[:, num_states:].reshape(n, horizon, 1, num_inputs + num_states)
         noise = rest[..., :num_inputs]
         inputs = rest[..., num_inputs:] @ jnp.asarray(env_params.noise_factor, jnp.float32).T
         return start, noise, inputs
 
-    return ContinuousProblem("LQG", env, env_params, policy, step, sample,
-                             action_dim=num_inputs, gamma=float(env_params.discount),
-                             max_horizon=None, exact=True)
+    return ContinuousProblem(
+        "LQG",
+        env,
+        env_params,
+        policy,
+        step,
+        sample,
+        action_dim=num_inputs,
+        gamma=float(env_params.discount),
+        max_horizon=None,
+        exact=True,
+    )
 
 
 def _check_env(name: str, env, env_params) -> int:
     """The action size of a differentiable continuous-action env; ValueError otherwise."""
     action_dim, discrete = networks.action_space_of(env, env_params)
     if discrete:
-        raise ValueError(f"{name} has a discrete action space; the pathwise estimators need "
-                         "continuous actions (LQG, Pendulum-v1, MountainCarContinuous-v0)")
+        raise ValueError(
+            f"{name} has a discrete action space; the pathwise estimators need "
+            "continuous actions (LQG, Pendulum-v1, MountainCarContinuous-v0)"
+        )
     if not env.supports_transition_gradients:
-        raise ValueError(f"{name} does not support transition gradients (gymnax's "
-                         "with_transition_gradients); choose LQG, Pendulum-v1 or "
-                         "MountainCarContinuous-v0")
+        raise ValueError(
+            f"{name} does not support transition gradients (gymnax's "
+            "with_transition_gradients); choose LQG, Pendulum-v1 or "
+            "MountainCarContinuous-v0"
+        )
     return action_dim
 
 
-def _gymnax(name: str, env, env_params, head_fn: Callable, gamma: float, module
-            ) -> ContinuousProblem:
+def _gymnax(
+    name: str, env, env_params, head_fn: Callable, gamma: float, module
+) -> ContinuousProblem:
     action_dim = _check_env(name, env, env_params)
     env = env.with_transition_gradients()
     step = apg.make_step(env, env_params)
@@ -179,8 +220,9 @@ def _gymnax(name: str, env, env_params, head_fn: Callable, gamma: float, module
         """n resets (one vmapped call), ε and the steps' keys ``[n, H, 1]``."""
         reset_key, noise_key, step_key = jax.random.split(key, 3)
         s = rollout.reset(reset_key, env, env_params, n)
-        start = apg.Unroll(s.env_state, s.obs, jnp.ones((n,), jnp.float32),
-                           jnp.zeros((n,), jnp.float32))
+        start = apg.Unroll(
+            s.env_state, s.obs, jnp.ones((n,), jnp.float32), jnp.zeros((n,), jnp.float32)
+        )
         start = jax.tree.map(lambda x: x[:, None], start)
         noise = _flat_normal(noise_key, (n, horizon, 1, action_dim))
         return start, noise, jax.random.split(step_key, n * horizon).reshape(n, horizon, 1)
@@ -190,13 +232,28 @@ def _gymnax(name: str, env, env_params, head_fn: Callable, gamma: float, module
         return head.mean, jnp.exp(head.log_std)
 
     return ContinuousProblem(
-        name, env, env_params, policy, step, sample, action_dim=action_dim, gamma=float(gamma),
-        max_horizon=int(env_params.max_steps_in_episode), module=module)
+        name,
+        env,
+        env_params,
+        policy,
+        step,
+        sample,
+        action_dim=action_dim,
+        gamma=float(gamma),
+        max_horizon=int(env_params.max_steps_in_episode),
+        module=module,
+    )
 
 
-def gymnax_problem(name: str, *, network: str = "mlp", hidden: Sequence[int] = (64, 64),
-                   activation: str = "tanh", gamma: float = 0.99, **overrides
-                   ) -> ContinuousProblem:
+def gymnax_problem(
+    name: str,
+    *,
+    network: str = "mlp",
+    hidden: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    gamma: float = 0.99,
+    **overrides,
+) -> ContinuousProblem:
     """A gymnax environment with transition gradients and a Gaussian ``PolicyNet``;
     ValueError for a discrete or non-differentiable environment."""
     env, env_params = pgjax.envs.make(name, **overrides)
@@ -212,8 +269,9 @@ def from_saved(saved) -> ContinuousProblem:
     with its config's γ (0.99 where it has none); the parameters are
     ``saved.params_of_seed(i)`` (a critic's, where the policy has one, get gradient 0)."""
     gamma = float(getattr(saved.spec.config, "gamma", 0.99))
-    return _gymnax(saved.spec.env, saved.env, saved.env_params, saved.policy.head, gamma,
-                   saved.policy.module)
+    return _gymnax(
+        saved.spec.env, saved.env, saved.env_params, saved.policy.head, gamma, saved.policy.module
+    )
 
 
 def problem(name: str, **options) -> ContinuousProblem:
@@ -232,8 +290,11 @@ def init_params(problem: ContinuousProblem, key, theta: str = "init") -> Any:
         m, n = problem.env.num_inputs, problem.env.num_states
         if theta not in ("0", "init", "random"):
             raise ValueError(f"theta must be 0 or random on LQG, got {theta!r}")
-        gain = (0.5 * jax.random.normal(key, (m, n)) if theta == "random"
-                else jnp.zeros((m, n), jnp.float32))
+        gain = (
+            0.5 * jax.random.normal(key, (m, n))
+            if theta == "random"
+            else jnp.zeros((m, n), jnp.float32)
+        )
         return {"K": gain, "log_std": jnp.zeros((m,), jnp.float32)}
     if theta not in ("0", "init"):
         raise ValueError(f"theta must be init or 0 on a network policy, got {theta!r}")
@@ -248,8 +309,9 @@ def exact_gradient(problem: ContinuousProblem, params, horizon: int) -> dict:
     if not problem.exact:
         raise ValueError(f"{problem.name} has no exact gradient; use reference()")
     std = jnp.exp(params["log_std"])
-    gradient = pgjax.exact.lqg_gradient(problem.env.problem(problem.env_params), params["K"],
-                                        std, horizon=int(horizon))
+    gradient = pgjax.exact.lqg_gradient(
+        problem.env.problem(problem.env_params), params["K"], std, horizon=int(horizon)
+    )
     return {"K": gradient.K, "log_std": std * gradient.std}
 
 
@@ -280,8 +342,15 @@ def _parse(name: str):
 
 def names() -> list[str]:
     """The registry's names, the parameterised ones with their argument as a letter."""
-    return ["pathwise", "pathwise_truncated(k)", "pathwise_no_dynamics", "score_function",
-            "score_function_baseline", "alpha_mixture(a)", "inverse_variance_mixture"]
+    return [
+        "pathwise",
+        "pathwise_truncated(k)",
+        "pathwise_no_dynamics",
+        "score_function",
+        "score_function_baseline",
+        "alpha_mixture(a)",
+        "inverse_variance_mixture",
+    ]
 
 
 def is_name(name: str) -> bool:
@@ -389,53 +458,76 @@ def per_sample_gradients(problem: ContinuousProblem, horizon: int, chosen=None) 
     if horizon < 1:
         raise ValueError(f"the horizon must be at least 1, got {horizon}")
     if problem.max_horizon is not None and horizon > problem.max_horizon:
-        raise ValueError(f"the horizon must be at most {problem.name}'s episode length "
-                         f"{problem.max_horizon}, got {horizon}")
+        raise ValueError(
+            f"the horizon must be at most {problem.name}'s episode length "
+            f"{problem.max_horizon}, got {horizon}"
+        )
     variants, scores = _requirements(chosen, horizon)
     gamma = problem.gamma
 
     def pathwise_one(params, truncation, dynamics_gradient, start, noise, inputs):
         return estimators_pathwise.pathwise_gradient(
-            problem.policy, problem.step, params, start, noise, inputs, discount=gamma,
-            truncation=truncation, dynamics_gradient=dynamics_gradient)
+            problem.policy,
+            problem.step,
+            params,
+            start,
+            noise,
+            inputs,
+            discount=gamma,
+            truncation=truncation,
+            dynamics_gradient=dynamics_gradient,
+        )
 
     def score_log_probs(params, start, noise, inputs):
         out = estimators_pathwise.reparameterised_rollout(
-            problem.policy, problem.step, params, start, noise, inputs, pathwise=False)
+            problem.policy, problem.step, params, start, noise, inputs, pathwise=False
+        )
         return out.log_probs, out.rewards
 
     def score_one(params, baselines, start, noise, inputs):
         """One rollout, one pull-back per baseline (its cotangent ∂S/∂ℓ)."""
         log_probs, pull_back, rewards = jax.vjp(
-            lambda p: score_log_probs(p, start, noise, inputs), params, has_aux=True)
+            lambda p: score_log_probs(p, start, noise, inputs), params, has_aux=True
+        )
 
         def cotangent(baseline):
-            return jax.grad(lambda lp: jnp.mean(estimators_pathwise.score_function_objective(
-                rewards, lp, gamma, baseline=baseline)))(log_probs)
+            return jax.grad(
+                lambda lp: jnp.mean(
+                    estimators_pathwise.score_function_objective(
+                        rewards, lp, gamma, baseline=baseline
+                    )
+                )
+            )(log_probs)
 
         return [pull_back(cotangent(b))[0] for b in baselines]
 
     def gradients(key, params, n: int) -> dict:
         if n < minimum_samples(chosen):
-            raise ValueError(f"inverse_variance_mixture needs at least 2 trajectories per "
-                             f"estimate, got n = {n}")
+            raise ValueError(
+                f"inverse_variance_mixture needs at least 2 trajectories per estimate, got n = {n}"
+            )
         start, noise, inputs = trajectories(problem, key, n, horizon)
         out, rewards = {}, None
         for truncation, dynamics_gradient in variants:
-            grads, unroll = jax.vmap(functools.partial(
-                pathwise_one, params, truncation, dynamics_gradient))(start, noise, inputs)
+            grads, unroll = jax.vmap(
+                functools.partial(pathwise_one, params, truncation, dynamics_gradient)
+            )(start, noise, inputs)
             out[component(truncation, dynamics_gradient)] = grads
             rewards = unroll.rewards
         if scores:
             if rewards is None:  # a forward pass only, for the baseline's rewards
                 rewards = jax.vmap(lambda s, e, i: score_log_probs(params, s, e, i)[1])(
-                    start, noise, inputs)
+                    start, noise, inputs
+                )
             rewards = jax.lax.stop_gradient(rewards)  # [n, H, 1]
-            baselines = {False: jnp.zeros_like(rewards),
-                         True: _leave_one_out(_reward_to_go(rewards, gamma))}
+            baselines = {
+                False: jnp.zeros_like(rewards),
+                True: _leave_one_out(_reward_to_go(rewards, gamma)),
+            }
             chosen_baselines = jnp.stack([baselines[b] for b in scores], axis=1)
-            grads = jax.vmap(lambda b, s, e, i: score_one(
-                params, list(b), s, e, i))(chosen_baselines, start, noise, inputs)
+            grads = jax.vmap(lambda b, s, e, i: score_one(params, list(b), s, e, i))(
+                chosen_baselines, start, noise, inputs
+            )
             for with_baseline, g in zip(scores, grads, strict=True):
                 out["score_function_baseline" if with_baseline else "score_function"] = g
         return out
@@ -459,13 +551,20 @@ def combine(horizon: int, chosen=None) -> Callable:
             kind, argument = _parse(name)
             if kind == "pathwise_truncated":
                 result[name] = _mean(samples[component(_truncation(argument, horizon))])
-            elif kind in ("pathwise", "pathwise_no_dynamics", "score_function",
-                          "score_function_baseline"):
+            elif kind in (
+                "pathwise",
+                "pathwise_no_dynamics",
+                "score_function",
+                "score_function_baseline",
+            ):
                 result[name] = _mean(samples[name])
             else:
                 pw, sf = samples[full], samples["score_function_baseline"]
-                alpha = (argument if kind == "alpha_mixture" else
-                         estimators_pathwise.inverse_variance_alpha(pw, sf, paired=True))
+                alpha = (
+                    argument
+                    if kind == "alpha_mixture"
+                    else estimators_pathwise.inverse_variance_alpha(pw, sf, paired=True)
+                )
                 result[name] = estimators_pathwise.alpha_mixture(_mean(pw), _mean(sf), alpha)
         return result
 
@@ -498,9 +597,16 @@ class Reference(NamedTuple):
     degenerate: str | None = None  # why θ is a degenerate point, or None
 
 
-def reference(problem: ContinuousProblem, params, horizon: int, *, num_samples: int = 0,
-              repeats: int = REFERENCE_REPEATS, key=None,
-              estimator: str = REFERENCE_ESTIMATOR) -> Reference:
+def reference(
+    problem: ContinuousProblem,
+    params,
+    horizon: int,
+    *,
+    num_samples: int = 0,
+    repeats: int = REFERENCE_REPEATS,
+    key=None,
+    estimator: str = REFERENCE_ESTIMATOR,
+) -> Reference:
     """g* at horizon H: exact on LQG; elsewhere the mean of `repeats` × `num_samples`
     trajectories of the unbiased `estimator` (:func:`pgjax.variance.large_sample_reference`),
     with its standard error and the degeneracy test of :func:`pgjax.variance.sampled.degeneracy`."""
@@ -511,33 +617,58 @@ def reference(problem: ContinuousProblem, params, horizon: int, *, num_samples: 
 
     check_names([estimator])
     if num_samples < minimum_samples([estimator]) or repeats < 2:
-        raise ValueError(f"a large-sample reference needs at least "
-                         f"{minimum_samples([estimator])} trajectories in each of at least "
-                         f"2 repeats, got {num_samples} × {repeats}")
+        raise ValueError(
+            f"a large-sample reference needs at least "
+            f"{minimum_samples([estimator])} trajectories in each of at least "
+            f"2 repeats, got {num_samples} × {repeats}"
+        )
     key = jax.random.key(0) if key is None else key
     family = estimators(problem, horizon, [estimator])["pathwise"]
     mean, se = _statistics.large_sample_reference(
-        lambda k, p, n: family.estimate(k, p, n)[estimator], params,
-        num_samples=num_samples, repeats=repeats, key=key)
-    summary = sampled.Reference({estimator: np.asarray(mean)}, {estimator: np.asarray(se)},
-                                {estimator: np.asarray((mean == 0) & (se == 0))},
-                                num_samples, repeats)
-    return Reference(mean, se, f"mean of {num_samples * repeats:,} trajectories of "
-                               f"{estimator} ({repeats} repeats, H = {horizon})",
-                     sampled.degeneracy(summary, estimator))
+        lambda k, p, n: family.estimate(k, p, n)[estimator],
+        params,
+        num_samples=num_samples,
+        repeats=repeats,
+        key=key,
+    )
+    summary = sampled.Reference(
+        {estimator: np.asarray(mean)},
+        {estimator: np.asarray(se)},
+        {estimator: np.asarray((mean == 0) & (se == 0))},
+        num_samples,
+        repeats,
+    )
+    return Reference(
+        mean,
+        se,
+        f"mean of {num_samples * repeats:,} trajectories of "
+        f"{estimator} ({repeats} repeats, H = {horizon})",
+        sampled.degeneracy(summary, estimator),
+    )
 
 
-def reference_shape(horizon: int, total_steps: int, repeats: int = REFERENCE_REPEATS
-                    ) -> tuple[int, int]:
+def reference_shape(
+    horizon: int, total_steps: int, repeats: int = REFERENCE_REPEATS
+) -> tuple[int, int]:
     """(trajectories per repeat, repeats) of a reference of about `total_steps` env
     steps at horizon H: `repeats` repeats of at least 2 trajectories each."""
     return max(2, total_steps // (int(horizon) * repeats)), repeats
 
 
-def study(problem: ContinuousProblem, params, *, horizons: Sequence[int],
-          num_samples: Sequence[int], repeats: int, key, chosen=None,
-          reference_steps: int = 1 << 20, reference_estimator: str = REFERENCE_ESTIMATOR,
-          bootstrap: int = 200, on_progress: Callable | None = None) -> dict:
+def study(
+    problem: ContinuousProblem,
+    params,
+    *,
+    horizons: Sequence[int],
+    num_samples: Sequence[int],
+    repeats: int,
+    key,
+    chosen=None,
+    reference_steps: int = 1 << 20,
+    reference_estimator: str = REFERENCE_ESTIMATOR,
+    bootstrap: int = 200,
+    on_progress: Callable | None = None,
+) -> dict:
     """Every chosen estimator at every horizon H and number of trajectories n.
 
     For each H: the reference (:func:`reference`: exact on LQG, else about
@@ -556,12 +687,29 @@ def study(problem: ContinuousProblem, params, *, horizons: Sequence[int],
     for horizon in horizons:
         family = estimators(problem, horizon, chosen)  # checks H first
         per_repeat, ref_repeats = reference_shape(horizon, reference_steps)
-        references[horizon] = reference(problem, params, horizon, num_samples=per_repeat,
-                                        repeats=ref_repeats, key=jax.random.fold_in(key, 1),
-                                        estimator=reference_estimator)
+        references[horizon] = reference(
+            problem,
+            params,
+            horizon,
+            num_samples=per_repeat,
+            repeats=ref_repeats,
+            key=jax.random.fold_in(key, 1),
+            estimator=reference_estimator,
+        )
         progress = None if on_progress is None else functools.partial(on_progress, horizon)
         results[horizon] = _statistics.compare(
-            family, params, num_samples=sizes, repeats=repeats, key=jax.random.fold_in(key, 2),
-            reference=references[horizon].gradient, bootstrap=bootstrap, on_progress=progress)
-    return {"horizons": horizons, "num_samples": sizes, "results": results,
-            "references": references}
+            family,
+            params,
+            num_samples=sizes,
+            repeats=repeats,
+            key=jax.random.fold_in(key, 2),
+            reference=references[horizon].gradient,
+            bootstrap=bootstrap,
+            on_progress=progress,
+        )
+    return {
+        "horizons": horizons,
+        "num_samples": sizes,
+        "results": results,
+        "references": references,
+    }

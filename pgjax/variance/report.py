@@ -13,8 +13,13 @@ import math
 
 import numpy as np
 
-COLUMNS = (("bias_norm", "bias ‖·‖"), ("trace", "tr Cov"), ("snr", "SNR"),
-           ("cosine", "cos(ĝ, g*)"), ("cosine_between", "cos(ĝ, ĝ′)"))
+COLUMNS = (
+    ("bias_norm", "bias ‖·‖"),
+    ("trace", "tr Cov"),
+    ("snr", "SNR"),
+    ("cosine", "cos(ĝ, g*)"),
+    ("cosine_between", "cos(ĝ, ĝ′)"),
+)
 
 
 def _cell(row: dict, stat: str, index: int) -> str:
@@ -34,27 +39,39 @@ def table(report: dict, degenerate: str | None = None) -> str:
     widths = [max(len("estimator"), *map(len, names))] + [22] * len(COLUMNS)
     header = ["estimator", *(label for _, label in COLUMNS)]
     lines = [f"DEGENERATE POINT: {degenerate}"] if degenerate else []
-    lines += [f"n = {n:,} per estimate",
-             "  ".join(h.ljust(w) if i == 0 else h.rjust(w)
-                       for i, (h, w) in enumerate(zip(header, widths, strict=True)))]
+    lines += [
+        f"n = {n:,} per estimate",
+        "  ".join(
+            h.ljust(w) if i == 0 else h.rjust(w)
+            for i, (h, w) in enumerate(zip(header, widths, strict=True))
+        ),
+    ]
     lines.append("-" * len(lines[-1]))
     for name in names:
         cells = [name.ljust(widths[0])]
-        cells += [_cell(report[name], stat, index).rjust(w)
-                  for (stat, _), w in zip(COLUMNS, widths[1:], strict=True)]
+        cells += [
+            _cell(report[name], stat, index).rjust(w)
+            for (stat, _), w in zip(COLUMNS, widths[1:], strict=True)
+        ]
         lines.append("  ".join(cells))
     return "\n".join(lines)
 
 
 def to_json(report: dict, **context) -> str:
     """Every figure, per estimator under its name, as lists over the sample sizes."""
+
     def plain(value):
         array = np.asarray(value, np.float64)
-        return [None if not math.isfinite(x) else x for x in array.reshape(-1)] \
-            if array.ndim == 1 else [plain(row) for row in array]
+        return (
+            [None if not math.isfinite(x) else x for x in array.reshape(-1)]
+            if array.ndim == 1
+            else [plain(row) for row in array]
+        )
 
-    estimators = {name: {stat: plain(values) for stat, values in stats.items()}
-                  for name, stats in report.items()}
+    estimators = {
+        name: {stat: plain(values) for stat, values in stats.items()}
+        for name, stats in report.items()
+    }
     return json.dumps({**context, "estimators": estimators}, indent=1, allow_nan=False)
 
 
@@ -78,8 +95,10 @@ def plot(report: dict, path, title: str = "") -> None:
     bars.set_yticks(np.arange(len(names)), [names[i] for i in order], fontsize=8)
     bars.set_xscale("log")
     n = int(np.asarray(report[names[0]]["num_samples"])[-1])
-    bars.set(xlabel=f"trace of the covariance at n = {n:,} (log scale)",
-             title="variance per estimator (lower is better)")
+    bars.set(
+        xlabel=f"trace of the covariance at n = {n:,} (log scale)",
+        title="variance per estimator (lower is better)",
+    )
     colors = matplotlib.colormaps["tab20"](np.linspace(0, 1, max(len(names), 2)))
     curves.set_prop_cycle(color=colors)
     for name in names:
@@ -87,10 +106,14 @@ def plot(report: dict, path, title: str = "") -> None:
         mean, se = np.asarray(report[name][cosine]), np.asarray(report[name][f"{cosine}_se"])
         curves.errorbar(sizes, mean, yerr=se, marker="o", ms=3, lw=1, capsize=2, label=name)
     curves.set_xscale("log")
-    curves.set(xlabel="samples per estimate", ylim=(min(0.0, curves.get_ylim()[0]), 1.02),
-               ylabel="cosine to the reference" if has_reference
-               else "cosine between independent estimates",
-               title="alignment vs sample size (higher is better)")
+    curves.set(
+        xlabel="samples per estimate",
+        ylim=(min(0.0, curves.get_ylim()[0]), 1.02),
+        ylabel="cosine to the reference"
+        if has_reference
+        else "cosine between independent estimates",
+        title="alignment vs sample size (higher is better)",
+    )
     curves.legend(fontsize=7, ncol=2)
     if title:
         figure.suptitle(title)
@@ -98,10 +121,12 @@ def plot(report: dict, path, title: str = "") -> None:
     figure.savefig(path, dpi=110)
 
 
-ALONG_TRAINING_PANELS = (("cosine", "cos(ĝ, g*), g* the reference"),
-                         ("cosine_own", "cos(ĝ, E ĝ), to its own large-sample mean"),
-                         ("snr_debiased", "SNR ‖E ĝ‖ / √tr Cov (debiased)"),
-                         ("trace", "tr Cov (log scale)"))
+ALONG_TRAINING_PANELS = (
+    ("cosine", "cos(ĝ, g*), g* the reference"),
+    ("cosine_own", "cos(ĝ, E ĝ), to its own large-sample mean"),
+    ("snr_debiased", "SNR ‖E ĝ‖ / √tr Cov (debiased)"),
+    ("trace", "tr Cov (log scale)"),
+)
 
 
 def along_training_table(study: dict) -> str:
@@ -110,29 +135,37 @@ def along_training_table(study: dict) -> str:
     reference, and whether its point is degenerate."""
     names, records = study["estimators"], study["checkpoints"]
     width = max(13, *map(len, names))
-    lines = [f"{study['algo']} on {study['env']}, {len(records)} checkpoints; reference g*: "
-             f"mean of {study['reference_samples']:,} samples of "
-             f"{study['reference_estimator']} at each; {study['repeats']} repeats, "
-             f"rollouts of {study['rollout_steps']} steps"]
+    lines = [
+        f"{study['algo']} on {study['env']}, {len(records)} checkpoints; reference g*: "
+        f"mean of {study['reference_samples']:,} samples of "
+        f"{study['reference_estimator']} at each; {study['repeats']} repeats, "
+        f"rollouts of {study['rollout_steps']} steps"
+    ]
     for i, n in enumerate(study["sizes"]):
-        lines += ["", f"cos(ĝ, g*) at n = {n:,}",
-                  "  ".join(["update".rjust(8), *(name.rjust(width) for name in names)])]
+        lines += [
+            "",
+            f"cos(ĝ, g*) at n = {n:,}",
+            "  ".join(["update".rjust(8), *(name.rjust(width) for name in names)]),
+        ]
         lines.append("-" * len(lines[-1]))
         for record in records:
             cells = []
             for name in names:
                 row = record["stats"][name]
                 value, se = row["cosine"][i], row["cosine_se"][i]
-                cells.append("—".rjust(width) if value is None
-                             else f"{value:.3f} ± {se:.3f}".rjust(width))
+                cells.append(
+                    "—".rjust(width) if value is None else f"{value:.3f} ± {se:.3f}".rjust(width)
+                )
             lines.append("  ".join([str(record["step"]).rjust(8), *cells]))
     lines += ["", "update  env steps   return   ‖g*‖      ref. SNR  point"]
     for record in records:
         ret = record.get("episode_return")
-        lines.append(f"{record['step']:>6}  {record['env_steps']:>9,}  "
-                     f"{'—' if ret is None else f'{ret:7.1f}':>7}  "
-                     f"{record['reference_norm']:<9.3g} {record['reference_snr']:<9.3g} "
-                     f"{'DEGENERATE: ' + record['degenerate'] if record['degenerate'] else 'ok'}")
+        lines.append(
+            f"{record['step']:>6}  {record['env_steps']:>9,}  "
+            f"{'—' if ret is None else f'{ret:7.1f}':>7}  "
+            f"{record['reference_norm']:<9.3g} {record['reference_snr']:<9.3g} "
+            f"{'DEGENERATE: ' + record['degenerate'] if record['degenerate'] else 'ok'}"
+        )
     return "\n".join(lines)
 
 
@@ -150,19 +183,41 @@ def plot_along_training(study: dict, path, title: str = "") -> None:
     names, records, sizes = study["estimators"], study["checkpoints"], study["sizes"]
     steps = np.array([record["step"] for record in records])
     figure = Figure(figsize=(4.2 * len(sizes), 2.9 * len(ALONG_TRAINING_PANELS)))
-    axes = np.asarray(figure.subplots(len(ALONG_TRAINING_PANELS), len(sizes), squeeze=False,
-                                      sharex=True))
+    axes = np.asarray(
+        figure.subplots(len(ALONG_TRAINING_PANELS), len(sizes), squeeze=False, sharex=True)
+    )
     colors = matplotlib.colormaps["tab10"](np.arange(len(names)) % 10)
     for column, n in enumerate(sizes):
         for row, (stat, label) in enumerate(ALONG_TRAINING_PANELS):
             ax = axes[row, column]
             for name, color in zip(names, colors, strict=True):
-                values = np.array([np.nan if r["stats"][name][stat][column] is None
-                                   else r["stats"][name][stat][column] for r in records])
-                errors = np.array([np.nan if r["stats"][name][f"{stat}_se"][column] is None
-                                   else r["stats"][name][f"{stat}_se"][column] for r in records])
-                ax.errorbar(steps, values, yerr=errors, marker="o", ms=3, lw=1, capsize=2,
-                            color=color, label=name)
+                values = np.array(
+                    [
+                        np.nan
+                        if r["stats"][name][stat][column] is None
+                        else r["stats"][name][stat][column]
+                        for r in records
+                    ]
+                )
+                errors = np.array(
+                    [
+                        np.nan
+                        if r["stats"][name][f"{stat}_se"][column] is None
+                        else r["stats"][name][f"{stat}_se"][column]
+                        for r in records
+                    ]
+                )
+                ax.errorbar(
+                    steps,
+                    values,
+                    yerr=errors,
+                    marker="o",
+                    ms=3,
+                    lw=1,
+                    capsize=2,
+                    color=color,
+                    label=name,
+                )
             for record in records:
                 if record["degenerate"]:
                     ax.axvspan(record["step"] - 0.5, record["step"] + 0.5, color="0.85")
@@ -177,9 +232,12 @@ def plot_along_training(study: dict, path, title: str = "") -> None:
             if row == len(ALONG_TRAINING_PANELS) - 1:
                 ax.set_xlabel("updates done (training step)")
     axes[0, -1].legend(fontsize=7)
-    figure.suptitle(title or f"{study['algo']} on {study['env']}: gradient estimates along "
-                    f"training (reference: {study['reference_samples']:,} samples of "
-                    f"{study['reference_estimator']})")
+    figure.suptitle(
+        title
+        or f"{study['algo']} on {study['env']}: gradient estimates along "
+        f"training (reference: {study['reference_samples']:,} samples of "
+        f"{study['reference_estimator']})"
+    )
     figure.tight_layout()
     figure.savefig(path, dpi=100)
 
@@ -203,11 +261,15 @@ def horizons_table(study: dict) -> str:
     blocks = []
     for horizon in study["horizons"]:
         ref = study["references"][horizon]
-        blocks.append(f"H = {horizon} steps; reference: {ref.kind}"
-                      + ("" if ref.se is None else
-                         f", ‖SE‖ {float(np.linalg.norm(np.asarray(ref.se))):.3g}"))
-        blocks.append(table(study["results"][horizon], degenerate=ref.degenerate)
-                      .replace(" per estimate", " trajectories per estimate", 1))
+        blocks.append(
+            f"H = {horizon} steps; reference: {ref.kind}"
+            + ("" if ref.se is None else f", ‖SE‖ {float(np.linalg.norm(np.asarray(ref.se))):.3g}")
+        )
+        blocks.append(
+            table(study["results"][horizon], degenerate=ref.degenerate).replace(
+                " per estimate", " trajectories per estimate", 1
+            )
+        )
         blocks.append("")
     return "\n".join(blocks[:-1])
 
@@ -219,17 +281,31 @@ def horizons_json(study: dict, **context) -> str:
     by_horizon = []
     for horizon in study["horizons"]:
         ref = study["references"][horizon]
-        by_horizon.append({
-            "horizon": horizon,
-            "reference": {"kind": ref.kind, "gradient": _plain_values(ref.gradient),
-                          "se": None if ref.se is None else _plain_values(ref.se),
-                          "degenerate": ref.degenerate},
-            "estimators": {name: {stat: _plain_values(values) for stat, values in row.items()}
-                           for name, row in study["results"][horizon].items()},
-        })
-    return json.dumps({**context, "horizons": list(study["horizons"]),
-                       "num_samples": list(study["num_samples"]), "by_horizon": by_horizon},
-                      indent=1, allow_nan=False)
+        by_horizon.append(
+            {
+                "horizon": horizon,
+                "reference": {
+                    "kind": ref.kind,
+                    "gradient": _plain_values(ref.gradient),
+                    "se": None if ref.se is None else _plain_values(ref.se),
+                    "degenerate": ref.degenerate,
+                },
+                "estimators": {
+                    name: {stat: _plain_values(values) for stat, values in row.items()}
+                    for name, row in study["results"][horizon].items()
+                },
+            }
+        )
+    return json.dumps(
+        {
+            **context,
+            "horizons": list(study["horizons"]),
+            "num_samples": list(study["num_samples"]),
+            "by_horizon": by_horizon,
+        },
+        indent=1,
+        allow_nan=False,
+    )
 
 
 def horizons_figure(study: dict, title: str = ""):
@@ -250,12 +326,30 @@ def horizons_figure(study: dict, title: str = ""):
         by_n, by_h = axes[row]
         for name, color in zip(names, colors, strict=True):
             line = results[fixed_h][name]
-            by_n.errorbar(sizes, line[stat], yerr=line[f"{stat}_se"], marker="o", ms=3, lw=1,
-                          capsize=2, color=color, label=name)
+            by_n.errorbar(
+                sizes,
+                line[stat],
+                yerr=line[f"{stat}_se"],
+                marker="o",
+                ms=3,
+                lw=1,
+                capsize=2,
+                color=color,
+                label=name,
+            )
             values = [results[h][name][stat][fixed_n] for h in horizons]
             errors = [results[h][name][f"{stat}_se"][fixed_n] for h in horizons]
-            by_h.errorbar(horizons, values, yerr=errors, marker="o", ms=3, lw=1, capsize=2,
-                          color=color, label=name)
+            by_h.errorbar(
+                horizons,
+                values,
+                yerr=errors,
+                marker="o",
+                ms=3,
+                lw=1,
+                capsize=2,
+                color=color,
+                label=name,
+            )
         for ax in (by_n, by_h):
             ax.set_ylabel(label)
             if stat == "trace":

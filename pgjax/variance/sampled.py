@@ -86,8 +86,7 @@ from pgjax.algos import networks, rollout
 from pgjax.variance._statistics import Family
 
 WITHOUT_CRITIC = ("reward_to_go", "episode_return")
-STUDY = ("ppo_clip", "gae(0)", "gae(0.95)", "learned_v_baseline", "reward_to_go",
-         "episode_return")
+STUDY = ("ppo_clip", "gae(0)", "gae(0.95)", "learned_v_baseline", "reward_to_go", "episode_return")
 PPO_LAMBDA = 0.95  # PPO's GAE λ (PureJaxRL and pgjax defaults)
 ZERO_FRACTION = 0.5  # more of the policy's parameters with all-zero gradient: degenerate
 REPEAT_BATCH_SAMPLES = 8192  # samples per vmapped batch of repeats (see _runner)
@@ -114,9 +113,16 @@ class _WithoutCritic(NamedTuple):
         return head, jnp.zeros(jax.tree.leaves(head)[0].shape[:-1], jnp.float32)
 
 
-def sampled_problem(name: str, *, network: str = "mlp", hidden=(64, 64), gamma: float = 0.99,
-                    num_envs: int = 16, rollout_steps: int | None = None,
-                    **overrides) -> SampledProblem:
+def sampled_problem(
+    name: str,
+    *,
+    network: str = "mlp",
+    hidden=(64, 64),
+    gamma: float = 0.99,
+    num_envs: int = 16,
+    rollout_steps: int | None = None,
+    **overrides,
+) -> SampledProblem:
     env, env_params = pgjax.envs.make(name, **overrides)
     action_dim, discrete = networks.action_space_of(env, env_params)
     model = networks.ActorCritic(action_dim, discrete, network, tuple(hidden))
@@ -129,12 +135,17 @@ def from_saved(saved, *, rollout_steps: int | None = 128) -> SampledProblem:
     PPO clip ε where it has one. A policy without a critic gets V ≡ 0 (see the module
     docstring). Its parameters: ``saved.params_of_seed(i)``."""
     config = saved.spec.config
-    model = (saved.policy.module if saved.policy.has_critic
-             else _WithoutCritic(saved.policy.module))
-    return SampledProblem(saved.env, saved.env_params, model,
-                          float(getattr(config, "gamma", 0.99)), 16, rollout_steps,
-                          bool(saved.policy.has_critic),
-                          float(getattr(config, "clip_eps", 0.2)))
+    model = saved.policy.module if saved.policy.has_critic else _WithoutCritic(saved.policy.module)
+    return SampledProblem(
+        saved.env,
+        saved.env_params,
+        model,
+        float(getattr(config, "gamma", 0.99)),
+        16,
+        rollout_steps,
+        bool(saved.policy.has_critic),
+        float(getattr(config, "clip_eps", 0.2)),
+    )
 
 
 def init_params(problem: SampledProblem, key) -> Any:
@@ -154,24 +165,25 @@ def episode_starts(terminated, truncated) -> jax.Array:
 
 def episode_returns(tr, gamma) -> jax.Array:
     """``[T, N]`` R(τ) per step: G_{t₀} of its episode, bootstrapped at cuts as Gₜ is."""
-    returns = pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, gamma,
-                                       tr.next_value)
+    returns = pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, gamma, tr.next_value)
     return jnp.take_along_axis(returns, episode_starts(tr.terminated, tr.truncated), axis=0)
 
 
 def _weights(n_steps, lambdas) -> dict:
     """name -> ``weight(tr, γ) -> [T, N]`` wₜ of the policy-gradient surrogates."""
+
     def gae(lam):
-        return lambda tr, g: pgjax.gae(tr.reward, tr.value, tr.next_value, tr.terminated,
-                                       tr.truncated, g, lam)
+        return lambda tr, g: pgjax.gae(
+            tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated, g, lam
+        )
 
     def n_step(k):
-        return lambda tr, g: pgjax.n_step_advantages(tr.reward, tr.value, tr.next_value,
-                                                     tr.terminated, tr.truncated, g, k)
+        return lambda tr, g: pgjax.n_step_advantages(
+            tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated, g, k
+        )
 
     def to_go(tr, g):
-        return pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, g,
-                                        tr.next_value)
+        return pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, g, tr.next_value)
 
     return {
         "reward_to_go": to_go,
@@ -187,12 +199,16 @@ def _weights(n_steps, lambdas) -> dict:
 def _cotangent(name: str, weights, log_probs, clip_eps: float):
     """∂S/∂ℓ of estimator `name`'s surrogate S at the rollout's log-probabilities ℓ."""
     if name == "ppo_clip":
+
         def surrogate(lp):
-            return -pgjax.ppo_clip_loss(lp, jax.lax.stop_gradient(lp), weights,
-                                        clip_epsilon=clip_eps)
+            return -pgjax.ppo_clip_loss(
+                lp, jax.lax.stop_gradient(lp), weights, clip_epsilon=clip_eps
+            )
     else:
+
         def surrogate(lp):
             return -pgjax.policy_gradient_loss(lp, weights)
+
     return jax.grad(surrogate)(log_probs)
 
 
@@ -204,12 +220,16 @@ def rollout_shape(problem: SampledProblem, n: int) -> tuple[int, int]:
     """``(environments, steps)`` of an n-sample estimate; ValueError if n does not fit."""
     if problem.rollout_steps is None:
         if n % problem.num_envs:
-            raise ValueError(f"the number of samples must be a multiple of num_envs = "
-                             f"{problem.num_envs}, got {n}")
+            raise ValueError(
+                f"the number of samples must be a multiple of num_envs = "
+                f"{problem.num_envs}, got {n}"
+            )
         return problem.num_envs, n // problem.num_envs
     if n % problem.rollout_steps:
-        raise ValueError(f"the number of samples must be a multiple of the rollout length "
-                         f"{problem.rollout_steps}, got {n}")
+        raise ValueError(
+            f"the number of samples must be a multiple of the rollout length "
+            f"{problem.rollout_steps}, got {n}"
+        )
     return n // problem.rollout_steps, problem.rollout_steps
 
 
@@ -222,8 +242,9 @@ def transitions(problem: SampledProblem, params, key, n: int) -> rollout.Transit
     return run(params, start, rollout_key)[1]
 
 
-def check_estimators(problem: SampledProblem, chosen, *, n_steps=(1, 8),
-                     lambdas=(0.0, 0.95, 1.0)) -> list[str]:
+def check_estimators(
+    problem: SampledProblem, chosen, *, n_steps=(1, 8), lambdas=(0.0, 0.95, 1.0)
+) -> list[str]:
     """`chosen` (default: every estimator, or :data:`WITHOUT_CRITIC` for a policy without
     a critic) as a list; ValueError naming the unknown or unusable ones."""
     rules = _weights(n_steps, lambdas)
@@ -234,15 +255,17 @@ def check_estimators(problem: SampledProblem, chosen, *, n_steps=(1, 8),
         raise ValueError(f"unknown {unknown}; choose from {list(rules)}")
     unusable = [name for name in chosen if name not in allowed]
     if unusable:
-        raise ValueError(f"{unusable} need a critic, which this policy has not; choose from "
-                         f"{allowed}")
+        raise ValueError(
+            f"{unusable} need a critic, which this policy has not; choose from {allowed}"
+        )
     if not chosen:
         raise ValueError("no estimator chosen")
     return chosen
 
 
-def estimators(problem: SampledProblem, chosen=None, *, n_steps=(1, 8),
-               lambdas=(0.0, 0.95, 1.0)) -> dict:
+def estimators(
+    problem: SampledProblem, chosen=None, *, n_steps=(1, 8), lambdas=(0.0, 0.95, 1.0)
+) -> dict:
     """``{"sampled": Family}`` of the `chosen` estimators (default all of :func:`names`;
     :data:`WITHOUT_CRITIC` for a policy without a critic).
 
@@ -261,11 +284,16 @@ def estimators(problem: SampledProblem, chosen=None, *, n_steps=(1, 8),
             return networks.log_prob(head, tr.action)
 
         current, pull_back = jax.vjp(log_probs, params)
-        cotangents = jnp.stack([_cotangent(name, rules[name](tr, problem.gamma), current,
-                                           problem.clip_eps) for name in chosen])
+        cotangents = jnp.stack(
+            [
+                _cotangent(name, rules[name](tr, problem.gamma), current, problem.clip_eps)
+                for name in chosen
+            ]
+        )
         (grads,) = jax.vmap(pull_back)(cotangents)
-        return {name: jax.tree.map(lambda leaf, i=i: leaf[i], grads)
-                for i, name in enumerate(chosen)}
+        return {
+            name: jax.tree.map(lambda leaf, i=i: leaf[i], grads) for i, name in enumerate(chosen)
+        }
 
     return {"sampled": Family(estimate, tuple(chosen))}
 
@@ -288,8 +316,10 @@ def policy_parameters(problem: SampledProblem, params, key=None) -> np.ndarray:
         head, _ = problem.model.apply(unravel(vector), obs)
         leaves = jax.tree.leaves(head)
         keys = jax.random.split(weight_key, len(leaves))
-        return sum(jnp.sum(jax.random.normal(k, leaf.shape) * leaf)
-                   for k, leaf in zip(keys, leaves, strict=True))
+        return sum(
+            jnp.sum(jax.random.normal(k, leaf.shape) * leaf)
+            for k, leaf in zip(keys, leaves, strict=True)
+        )
 
     return np.asarray(jax.jit(jax.grad(functional))(point) != 0)
 
@@ -339,8 +369,9 @@ def reference_from_estimates(estimates: dict, num_samples: int) -> Reference:
         values = np.asarray(values, np.float64)
         repeats = values.shape[0]
         if repeats < 2:
-            raise ValueError(f"a reference needs at least 2 repeats (for its standard "
-                             f"error), got {repeats}")
+            raise ValueError(
+                f"a reference needs at least 2 repeats (for its standard error), got {repeats}"
+            )
         mean[name] = values.mean(axis=0)
         se[name] = values.std(axis=0, ddof=1) / math.sqrt(repeats)
         zero[name] = np.all(values == 0, axis=0)
@@ -360,12 +391,12 @@ def reference(family: Family, params, *, num_samples: int, repeats: int, key) ->
     """Every member's large-sample mean and its standard error, from `repeats` estimates
     of `num_samples` samples each (Ilyas et al. 2020's "true gradient" is such a mean of
     about 10⁶ state-action pairs)."""
-    return reference_from_estimates(runner(family, num_samples, repeats)(params, key),
-                                    num_samples)
+    return reference_from_estimates(runner(family, num_samples, repeats)(params, key), num_samples)
 
 
-def degeneracy(ref: Reference, name: str, policy_mask=None,
-               zero_fraction: float = ZERO_FRACTION) -> str | None:
+def degeneracy(
+    ref: Reference, name: str, policy_mask=None, zero_fraction: float = ZERO_FRACTION
+) -> str | None:
     """Why θ is a degenerate point for comparing estimators, or None if it is not.
 
     With ḡ the reference mean of estimator `name` over R repeats and tr Ĉ/R = Σₖ seₖ²
@@ -380,15 +411,19 @@ def degeneracy(ref: Reference, name: str, policy_mask=None,
     reasons = []
     fraction = float(np.mean(zero[mask])) if mask.any() else 1.0
     if fraction > zero_fraction:
-        reasons.append(f"{int(zero[mask].sum()):,} of the policy's {int(mask.sum()):,} "
-                       f"parameters ({fraction:.2%}) get no gradient in any of "
-                       f"{ref.total_samples:,} samples")
+        reasons.append(
+            f"{int(zero[mask].sum()):,} of the policy's {int(mask.sum()):,} "
+            f"parameters ({fraction:.2%}) get no gradient in any of "
+            f"{ref.total_samples:,} samples"
+        )
     noise = float(np.sum(se[mask] ** 2))
     square = float(np.sum(mean[mask] ** 2))
     if square <= 2.0 * noise:
-        reasons.append(f"the reference gradient is within its standard error of zero "
-                       f"(‖ḡ‖ = {math.sqrt(square):.3g}, debiased "
-                       f"{math.sqrt(max(square - noise, 0.0)):.3g} vs SE {math.sqrt(noise):.3g})")
+        reasons.append(
+            f"the reference gradient is within its standard error of zero "
+            f"(‖ḡ‖ = {math.sqrt(square):.3g}, debiased "
+            f"{math.sqrt(max(square - noise, 0.0)):.3g} vs SE {math.sqrt(noise):.3g})"
+        )
     return "; ".join(reasons) or None
 
 

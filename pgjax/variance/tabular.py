@@ -123,9 +123,11 @@ def tabular_problem(name: str, *, max_steps: int | None = None, **overrides) -> 
     """
     env, env_params = pgjax.envs.make(name, **overrides)
     if not hasattr(env, "tabular"):
-        raise ValueError(f"tabular_problem: {name!r} has no exact MDP; use one of pgjax's "
-                         "small worlds (ShortCorridor, AliasedGridworld, RockPaperScissors, "
-                         "OneStepMDP)")
+        raise ValueError(
+            f"tabular_problem: {name!r} has no exact MDP; use one of pgjax's "
+            "small worlds (ShortCorridor, AliasedGridworld, RockPaperScissors, "
+            "OneStepMDP)"
+        )
     mdp = env.tabular(env_params)
     steps = int(env_params.max_steps_in_episode) if max_steps is None else int(max_steps)
     return TabularProblem(env, env_params, mdp, exact.observation_action_features(mdp), steps)
@@ -133,8 +135,9 @@ def tabular_problem(name: str, *, max_steps: int | None = None, **overrides) -> 
 
 def exact_gradient(problem: TabularProblem, theta) -> jax.Array:
     """∇J₁(θ), the start-state objective's exact gradient."""
-    gradient = jax.jit(lambda mdp, features, th: exact.theorem_gradient(
-        mdp, exact.softmax_policy(features), th))
+    gradient = jax.jit(
+        lambda mdp, features, th: exact.theorem_gradient(mdp, exact.softmax_policy(features), th)
+    )
     return gradient(problem.mdp, problem.features, theta)
 
 
@@ -155,7 +158,8 @@ def sample_episodes(problem: TabularProblem, key, policy, num_episodes: int) -> 
     env, params = problem.env, problem.env_params
     reset_key, key = jax.random.split(key)
     _, state = jax.vmap(env.reset_env, in_axes=(0, None))(
-        jax.random.split(reset_key, num_episodes), params)
+        jax.random.split(reset_key, num_episodes), params
+    )
     cumulative = jnp.cumsum(policy, axis=-1)[:, :-1]  # inverse-CDF sampling: one uniform
 
     def step(carry, step_key):
@@ -165,14 +169,22 @@ def sample_episodes(problem: TabularProblem, key, policy, num_episodes: int) -> 
         u = jax.random.uniform(action_key, (num_episodes, 1))
         a = jnp.sum(u > cumulative[s], axis=-1).astype(jnp.int32)
         _, state, r, terminated, _ = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))(
-            jax.random.split(env_key, num_episodes), state, a, params)
-        record = (s, a, r.astype(jnp.float32), terminated, jax.vmap(env.tabular_index)(state),
-                  alive)
+            jax.random.split(env_key, num_episodes), state, a, params
+        )
+        record = (
+            s,
+            a,
+            r.astype(jnp.float32),
+            terminated,
+            jax.vmap(env.tabular_index)(state),
+            alive,
+        )
         return (state, alive & ~terminated), record
 
     alive = jnp.ones(num_episodes, bool)
     (_, running), (s, a, r, term, s_next, mask) = jax.lax.scan(
-        step, (state, alive), jax.random.split(key, problem.max_steps))
+        step, (state, alive), jax.random.split(key, problem.max_steps)
+    )
     truncated = jnp.zeros_like(term).at[-1].set(running)
     return Episodes(s, a, r, term & mask, truncated, s_next, mask)
 
@@ -263,8 +275,7 @@ class _Batch:
         return {
             "mean_baseline": pgjax.leave_one_out_mean_baseline(to_go, mask),
             "mean_baseline_batch": pgjax.mean_baseline(to_go, mask),
-            "optimal_baseline": pgjax.leave_one_out_optimal_baseline(self.episode_scores,
-                                                                     returns),
+            "optimal_baseline": pgjax.leave_one_out_optimal_baseline(self.episode_scores, returns),
             "optimal_baseline_batch": pgjax.optimal_baseline(self.episode_scores, returns),
             "rtg_optimal_baseline": pgjax.leave_one_out_reward_to_go_optimal_baseline(**rtg),
             "rtg_optimal_baseline_batch": pgjax.reward_to_go_optimal_baseline(**rtg),
@@ -296,8 +307,7 @@ def _cross_fitted_values(problem: TabularProblem, ep: Episodes, returns):
     observation o in the *other* half of the batch (0 where that half never saw it), so
     that a step's baseline never depends on its own episode."""
     observations = problem.mdp.observations.reshape(problem.mdp.observations.shape[0], -1)
-    _, obs_index = jnp.unique(observations, axis=0, return_inverse=True,
-                              size=observations.shape[0])
+    _, obs_index = jnp.unique(observations, axis=0, return_inverse=True, size=observations.shape[0])
     obs_index = obs_index.reshape(-1)
     o = obs_index[ep.states]  # [T, n]
     n = ep.mask.shape[1]
@@ -324,38 +334,49 @@ def _on_policy_rules(n_steps, lambdas) -> dict[str, Callable[[_Batch], jax.Array
 
     def with_v(advantage_fn, learned: bool = False):
         """The rule of `advantage_fn` on the true V, or the learned V (cross-fitted)."""
+
         def rule(b: _Batch):
             values, next_values = b.learned_values if learned else b.values
             return b.gradient(b.gamma_t * advantage_fn(b, values, next_values))
+
         return rule
 
     def n_step(k):
         return lambda b, v, v_next: pgjax.n_step_advantages(
-            b.ep.rewards, v, v_next, b.ep.terminated, b.ep.truncated, b.gamma, k)
+            b.ep.rewards, v, v_next, b.ep.terminated, b.ep.truncated, b.gamma, k
+        )
 
     def gae(lam):
-        return lambda b, v, v_next: pgjax.gae(b.ep.rewards, v, v_next, b.ep.terminated,
-                                              b.ep.truncated, b.gamma, lam)
+        return lambda b, v, v_next: pgjax.gae(
+            b.ep.rewards, v, v_next, b.ep.terminated, b.ep.truncated, b.gamma, lam
+        )
 
     rules = {
         "episode_return": lambda b: b.gradient(b.whole),
         "reward_to_go": lambda b: b.gradient(b.to_go),
         "reward_to_go_gamma_t": lambda b: b.gradient(b.gamma_t * b.to_go),
-        **{name: functools.partial(_Batch.reward_to_go_baseline_gradient, name=name)
-           for name in ("mean_baseline", "mean_baseline_batch")},
-        **{name: functools.partial(_Batch.episode_baseline_gradient, name=name)
-           for name in ("optimal_baseline", "optimal_baseline_batch")},
-        **{name: functools.partial(_Batch.reward_to_go_baseline_gradient, name=name)
-           for name in ("rtg_optimal_baseline", "rtg_optimal_baseline_batch")},
+        **{
+            name: functools.partial(_Batch.reward_to_go_baseline_gradient, name=name)
+            for name in ("mean_baseline", "mean_baseline_batch")
+        },
+        **{
+            name: functools.partial(_Batch.episode_baseline_gradient, name=name)
+            for name in ("optimal_baseline", "optimal_baseline_batch")
+        },
+        **{
+            name: functools.partial(_Batch.reward_to_go_baseline_gradient, name=name)
+            for name in ("rtg_optimal_baseline", "rtg_optimal_baseline_batch")
+        },
         "true_v_baseline": lambda b: b.gradient(b.gamma_t * (b.to_go - b.values[0])),
-        "learned_v_baseline": lambda b: b.gradient(
-            b.gamma_t * (b.to_go - b.learned_values[0])),
+        "learned_v_baseline": lambda b: b.gradient(b.gamma_t * (b.to_go - b.learned_values[0])),
         **{f"n_step({k})": with_v(n_step(k)) for k in n_steps},
         **{f"gae({lam:g})": with_v(gae(lam)) for lam in lambdas},
-        **{f"gae({lam:g}), learned V": with_v(gae(lam), learned=True)
-           for lam in lambdas if lam < 1},
-        "qac_true_q": lambda b: b.gradient(b.gamma_t * exact.action_values(
-            b.problem.mdp, b.policy)[b.ep.states, b.ep.actions]),
+        **{
+            f"gae({lam:g}), learned V": with_v(gae(lam), learned=True) for lam in lambdas if lam < 1
+        },
+        "qac_true_q": lambda b: b.gradient(
+            b.gamma_t * exact.action_values(b.problem.mdp, b.policy)[b.ep.states, b.ep.actions]
+        ),
         "compatible_critic": _Batch.compatible_gradient,
     }
     return rules
@@ -381,8 +402,9 @@ def _off_policy_family(problem: TabularProblem, behaviour, wanted: tuple[str, ..
             rho = pgjax.trajectory_ratios(log_pi, log_mu, *flags)
             out["is_trajectory"] = batch.gradient(batch.gamma_t * rho * batch.to_go)
         if "is_per_decision" in wanted:
-            per_decision = pgjax.per_decision_returns(log_pi, log_mu, ep.rewards, *flags,
-                                                      batch.gamma)
+            per_decision = pgjax.per_decision_returns(
+                log_pi, log_mu, ep.rewards, *flags, batch.gamma
+            )
             out["is_per_decision"] = batch.gradient(batch.gamma_t * per_decision)
         return out
 
@@ -401,9 +423,16 @@ def _episode_return(problem: TabularProblem) -> Callable:
     return objective
 
 
-def estimators(problem: TabularProblem, names=None, *, n_steps=(1, 4, 16),
-               lambdas=(0.0, 0.5, 0.9, 1.0), behaviour=None, es_sigma: float = 0.5,
-               fd_epsilon: float = 0.5) -> dict:
+def estimators(
+    problem: TabularProblem,
+    names=None,
+    *,
+    n_steps=(1, 4, 16),
+    lambdas=(0.0, 0.5, 0.9, 1.0),
+    behaviour=None,
+    es_sigma: float = 0.5,
+    fd_epsilon: float = 0.5,
+) -> dict:
     """The registry for :func:`pgjax.variance.compare`: families and single estimators.
 
     Args:
@@ -429,15 +458,17 @@ def estimators(problem: TabularProblem, names=None, *, n_steps=(1, 4, 16),
 
     def es(key, theta, n):
         pairs = max(1, n // 2)
-        return pgjax.es_gradient(key, objective, theta, sigma=es_sigma, num_samples=2 * pairs,
-                                 common_random_numbers=True)[0]
+        return pgjax.es_gradient(
+            key, objective, theta, sigma=es_sigma, num_samples=2 * pairs, common_random_numbers=True
+        )[0]
 
     def finite_differences(key, theta, n):
         per_point = max(1, n // (2 * dim))
 
         def averaged(k, th):
-            return jnp.mean(jax.vmap(objective, in_axes=(0, None))(
-                jax.random.split(k, per_point), th))
+            return jnp.mean(
+                jax.vmap(objective, in_axes=(0, None))(jax.random.split(k, per_point), th)
+            )
 
         return pgjax.finite_difference_gradient(key, averaged, theta, epsilon=fd_epsilon)
 

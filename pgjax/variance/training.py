@@ -77,8 +77,7 @@ def _debiased_snr(estimates):
     total = jnp.sum(q)
 
     def snr(mean_square, trace, count):
-        return jnp.sqrt(jnp.maximum(mean_square - trace / count, 0.0)
-                        / jnp.maximum(trace, 1e-30))
+        return jnp.sqrt(jnp.maximum(mean_square - trace / count, 0.0) / jnp.maximum(trace, 1e-30))
 
     value = snr(mean @ mean, total / (r - 1), r)
     loo_square = mean @ mean - 2.0 * (centred @ mean) / (r - 1) + q / (r - 1) ** 2
@@ -97,8 +96,7 @@ def _returns_at(run_dir: pathlib.Path, steps: Sequence[int], seed_index: int) ->
     (since the previous one), from DIR/metrics.json of a finished run; {} without it."""
     path = run_dir / "metrics.json"
     try:
-        returns = np.asarray(json.loads(path.read_text())["metrics"]["episode_return"],
-                             np.float64)
+        returns = np.asarray(json.loads(path.read_text())["metrics"]["episode_return"], np.float64)
     except (OSError, ValueError, KeyError, TypeError):
         return {}
     if returns.ndim == 2:  # [seeds, updates]
@@ -122,18 +120,27 @@ def _reference_summary(ref, name: str, common: str, mask) -> dict:
     square, noise = float(mean @ mean), float(np.sum(ref.se[name][mask] ** 2))
     common_mean = ref.mean[common][mask]
     denominator = math.sqrt(square) * float(np.linalg.norm(common_mean))
-    return {"snr": sampled.reference_snr(ref, name, mask),
-            "ceiling": math.sqrt(max(square - noise, 0.0) / square) if square > 0 else 0.0,
-            "cosine_to_reference": float(mean @ common_mean) / denominator
-            if denominator > 0 else None}
+    return {
+        "snr": sampled.reference_snr(ref, name, mask),
+        "ceiling": math.sqrt(max(square - noise, 0.0) / square) if square > 0 else 0.0,
+        "cosine_to_reference": float(mean @ common_mean) / denominator if denominator > 0 else None,
+    }
 
 
-def along_training(run_dir, *, estimators: Sequence[str] = sampled.STUDY,
-                   sizes: Sequence[int] = (512, 4096, 32768), repeats: int = 32,
-                   reference_samples: int = 1 << 20, reference_repeats: int = 32,
-                   rollout_steps: int = 128, seed: int = 0, seed_index: int = 0,
-                   bootstrap: int = 100,
-                   on_progress: Callable[[str], None] | None = None) -> dict:
+def along_training(
+    run_dir,
+    *,
+    estimators: Sequence[str] = sampled.STUDY,
+    sizes: Sequence[int] = (512, 4096, 32768),
+    repeats: int = 32,
+    reference_samples: int = 1 << 20,
+    reference_repeats: int = 32,
+    rollout_steps: int = 128,
+    seed: int = 0,
+    seed_index: int = 0,
+    bootstrap: int = 100,
+    on_progress: Callable[[str], None] | None = None,
+) -> dict:
     """The estimators of `estimators` at every checkpoint of the run in `run_dir`.
 
     Args:
@@ -170,11 +177,15 @@ def along_training(run_dir, *, estimators: Sequence[str] = sampled.STUDY,
     run_dir = pathlib.Path(run_dir)
     saved_list = store.checkpoints(run_dir)
     if not saved_list:
-        raise store.RunError(f"{run_dir}: no checkpoints; train with --checkpoint-every K "
-                            "--keep-checkpoints all to study a run along its training")
+        raise store.RunError(
+            f"{run_dir}: no checkpoints; train with --checkpoint-every K "
+            "--keep-checkpoints all to study a run along its training"
+        )
     if repeats < 2 or reference_repeats < 2:
-        raise ValueError(f"repeats and reference_repeats must be at least 2, got {repeats} "
-                         f"and {reference_repeats}")
+        raise ValueError(
+            f"repeats and reference_repeats must be at least 2, got {repeats} "
+            f"and {reference_repeats}"
+        )
     first = store.load_checkpoint(run_dir, saved_list[0][1])
     problem = sampled.from_saved(first, rollout_steps=rollout_steps)
     chosen = sampled.check_estimators(problem, list(estimators))
@@ -182,19 +193,25 @@ def along_training(run_dir, *, estimators: Sequence[str] = sampled.STUDY,
     per_reference = reference_samples // reference_repeats
     bad = sampled.bad_sizes(problem, [*sizes, per_reference])
     if bad:
-        raise ValueError(f"sizes and reference_samples / reference_repeats must be "
-                         f"multiples of rollout_steps = {rollout_steps}, got {bad}")
+        raise ValueError(
+            f"sizes and reference_samples / reference_repeats must be "
+            f"multiples of rollout_steps = {rollout_steps}, got {bad}"
+        )
     family = sampled.estimators(problem, chosen)["sampled"]
     params = first.params_of_seed(seed_index)
     mask = sampled.policy_parameters(problem, params)
     index = jnp.asarray(np.flatnonzero(mask))
     key = jax.random.key(seed)
     estimate_key, reference_key = jax.random.split(key)
-    trainer = registry.make_train(first.spec.algo, first.spec.config, first.env,
-                                  first.env_params)
+    trainer = registry.make_train(first.spec.algo, first.spec.config, first.env, first.env_params)
 
-    timing = {"compile_s": 0.0, "reference_s": 0.0, "estimates_s": 0.0, "statistics_s": 0.0,
-              "load_s": 0.0}
+    timing = {
+        "compile_s": 0.0,
+        "reference_s": 0.0,
+        "estimates_s": 0.0,
+        "statistics_s": 0.0,
+        "load_s": 0.0,
+    }
     compiled = {}
     tick = time.perf_counter()
     for n, r in {*((n, repeats) for n in sizes), (per_reference, reference_repeats)}:
@@ -211,7 +228,8 @@ def along_training(run_dir, *, estimators: Sequence[str] = sampled.STUDY,
 
         tick = time.perf_counter()
         ref_estimates = jax.block_until_ready(
-            compiled[per_reference, reference_repeats](params, reference_key))
+            compiled[per_reference, reference_repeats](params, reference_key)
+        )
         timing["reference_s"] += time.perf_counter() - tick
         ref = sampled.reference_from_estimates(ref_estimates, per_reference)
         common = jnp.asarray(ref.mean[chosen[0]][mask], jnp.float32)
@@ -230,32 +248,51 @@ def along_training(run_dir, *, estimators: Sequence[str] = sampled.STUDY,
                 snr, snr_se = _debiased_snr(flat)
                 row = {stat: out[stat] for stat in STATISTICS if stat in out}
                 row.update({f"{stat}_se": out[f"{stat}_se"] for stat in row})
-                row.update(cosine_own=cos_own, cosine_own_se=cos_own_se,
-                           snr_debiased=snr, snr_debiased_se=snr_se)
+                row.update(
+                    cosine_own=cos_own,
+                    cosine_own_se=cos_own_se,
+                    snr_debiased=snr,
+                    snr_debiased_se=snr_se,
+                )
                 for stat, value in row.items():
                     stats[name].setdefault(stat, []).append(_plain(value))
             timing["statistics_s"] += time.perf_counter() - tick
-        records.append({
-            "step": int(step), "env_steps": int(step) * int(trainer.steps_per_update),
-            "file": str(path), "episode_return": returns.get(step),
-            "degenerate": sampled.degeneracy(ref, chosen[0], mask),
-            "reference_snr": sampled.reference_snr(ref, chosen[0], mask),
-            "reference_norm": float(np.linalg.norm(ref.mean[chosen[0]][mask])),
-            "references": {name: _reference_summary(ref, name, chosen[0], mask)
-                           for name in chosen},
-            "stats": stats,
-        })
+        records.append(
+            {
+                "step": int(step),
+                "env_steps": int(step) * int(trainer.steps_per_update),
+                "file": str(path),
+                "episode_return": returns.get(step),
+                "degenerate": sampled.degeneracy(ref, chosen[0], mask),
+                "reference_snr": sampled.reference_snr(ref, chosen[0], mask),
+                "reference_norm": float(np.linalg.norm(ref.mean[chosen[0]][mask])),
+                "references": {
+                    name: _reference_summary(ref, name, chosen[0], mask) for name in chosen
+                },
+                "stats": stats,
+            }
+        )
         if on_progress is not None:
-            on_progress(f"checkpoint {number + 1}/{len(saved_list)} (update {step}) done, "
-                        f"{time.perf_counter() - start:.1f} s")
+            on_progress(
+                f"checkpoint {number + 1}/{len(saved_list)} (update {step}) done, "
+                f"{time.perf_counter() - start:.1f} s"
+            )
     timing["total_s"] = time.perf_counter() - start
     return {
-        "run": str(run_dir), "algo": first.spec.algo, "env": first.spec.env,
-        "seed_of_run": first.spec.seeds[seed_index], "estimators": chosen,
-        "reference_estimator": chosen[0], "sizes": sizes, "repeats": repeats,
+        "run": str(run_dir),
+        "algo": first.spec.algo,
+        "env": first.spec.env,
+        "seed_of_run": first.spec.seeds[seed_index],
+        "estimators": chosen,
+        "reference_estimator": chosen[0],
+        "sizes": sizes,
+        "repeats": repeats,
         "reference_samples": per_reference * reference_repeats,
-        "reference_repeats": reference_repeats, "rollout_steps": rollout_steps,
-        "policy_parameters": int(mask.sum()), "gamma": problem.gamma,
+        "reference_repeats": reference_repeats,
+        "rollout_steps": rollout_steps,
+        "policy_parameters": int(mask.sum()),
+        "gamma": problem.gamma,
         "steps_per_update": int(trainer.steps_per_update),
-        "checkpoints": records, "timing": timing,
+        "checkpoints": records,
+        "timing": timing,
     }

@@ -8,8 +8,9 @@ import pgjax
 from pgjax.algos import a2c
 from tests.algos import bandit
 
-BANDIT_CONFIG = a2c.A2CConfig(total_timesteps=2048, num_envs=8, num_steps=8, learning_rate=3e-2,
-                              anneal_lr=False, hidden=(16,))
+BANDIT_CONFIG = a2c.A2CConfig(
+    total_timesteps=2048, num_envs=8, num_steps=8, learning_rate=3e-2, anneal_lr=False, hidden=(16,)
+)
 
 
 def test_two_seeds_train_under_jit_vmap_with_finite_metrics():

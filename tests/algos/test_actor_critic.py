@@ -11,24 +11,38 @@ import pytest
 import pgjax
 from pgjax.algos import actor_critic, networks, rollout
 
-Config = functools.partial(actor_critic.ActorCriticVariantConfig, total_timesteps=1600,
-                           num_envs=4, learning_rate=0.05, critic_learning_rate=0.1,
-                           network="linear", value_critic="linear")
+Config = functools.partial(
+    actor_critic.ActorCriticVariantConfig,
+    total_timesteps=1600,
+    num_envs=4,
+    learning_rate=0.05,
+    critic_learning_rate=0.1,
+    network="linear",
+    value_critic="linear",
+)
 
 # four trainers cover every actor weight, critic target, value critic and mode
 VARIANTS = {
     "qac-td0-online": Config(actor_weight="q", num_steps=1),
-    "advantage-kstep-batch": Config(actor_weight="advantage", critic_target="n_step", n=2,
-                                    num_steps=4),
+    "advantage-kstep-batch": Config(
+        actor_weight="advantage", critic_target="n_step", n=2, num_steps=4
+    ),
     "td-td0-online": Config(actor_weight="td_error", num_steps=1),
-    "td-mc-batch-mlp": Config(actor_weight="td_error", critic_target="mc", num_steps=2,
-                              value_critic="model", network="mlp", hidden=(4,)),
+    "td-mc-batch-mlp": Config(
+        actor_weight="td_error",
+        critic_target="mc",
+        num_steps=2,
+        value_critic="model",
+        network="mlp",
+        hidden=(4,),
+    ),
 }
 
 
 def _bandit():
-    return pgjax.envs.make("OneStepMDP", context_probs=[1.0], mean_rewards=[[0.0, 1.0]],
-                           reward_noise_std=0.5)
+    return pgjax.envs.make(
+        "OneStepMDP", context_probs=[1.0], mean_rewards=[[0.0, 1.0]], reward_noise_std=0.5
+    )
 
 
 @functools.cache
@@ -43,8 +57,15 @@ def _run(name):
 def test_two_seeds_train_with_finite_metrics(name):
     config = VARIANTS[name]
     _, _, trainer, state, metrics = _run(name)
-    expected = {"episode_return", "episode_length", "episodes", "actor_loss", "entropy",
-                "loss", "grad_norm"}
+    expected = {
+        "episode_return",
+        "episode_length",
+        "episodes",
+        "actor_loss",
+        "entropy",
+        "loss",
+        "grad_norm",
+    }
     if config.uses_q:
         expected |= {"q_critic_loss", "q_critic_abs_error"}
     if config.uses_v:
@@ -93,15 +114,29 @@ def test_linear_td0_q_critic_matches_a_numpy_loop():
     sampled = rng.integers(0, num_actions, (steps, envs))
     rewards = rng.normal(size=(steps, envs)).astype(np.float32)
     w = rng.normal(size=(dim + 1) * num_actions).astype(np.float32)
-    tr = rollout.Transition(jnp.asarray(obs), jnp.asarray(actions), jnp.asarray(rewards),
-                            jnp.asarray(terminated), jnp.asarray(truncated),
-                            jnp.zeros((steps, envs)), jnp.zeros((steps, envs)),
-                            jnp.zeros((steps, envs)), jnp.asarray(next_obs))
-    config = actor_critic.ActorCriticVariantConfig(actor_weight="q", gamma=gamma,
-                                                   critic_learning_rate=beta)
+    tr = rollout.Transition(
+        jnp.asarray(obs),
+        jnp.asarray(actions),
+        jnp.asarray(rewards),
+        jnp.asarray(terminated),
+        jnp.asarray(truncated),
+        jnp.zeros((steps, envs)),
+        jnp.zeros((steps, envs)),
+        jnp.zeros((steps, envs)),
+        jnp.asarray(next_obs),
+    )
+    config = actor_critic.ActorCriticVariantConfig(
+        actor_weight="q", gamma=gamma, critic_learning_rate=beta
+    )
     step = jax.jit(actor_critic.linear_q_step, static_argnums=(0, 4))  # one compile, not
-    new_w, q, targets = step(config, jnp.asarray(w), tr, jnp.asarray(sampled),  # op by op
-                             num_actions, jnp.ones((steps, envs), bool))
+    new_w, q, targets = step(
+        config,
+        jnp.asarray(w),
+        tr,
+        jnp.asarray(sampled),  # op by op
+        num_actions,
+        jnp.ones((steps, envs), bool),
+    )
 
     def phi(s, a):
         features = np.zeros((dim + 1, num_actions))
@@ -141,5 +176,6 @@ def test_bad_config_combinations_raise(fields, message):
 def test_q_critics_need_discrete_actions():
     env, params = pgjax.envs.make("Pendulum-v1")
     with pytest.raises(ValueError, match="discrete actions"):
-        actor_critic.make_train(actor_critic.ActorCriticVariantConfig(actor_weight="q"), env,
-                                params)
+        actor_critic.make_train(
+            actor_critic.ActorCriticVariantConfig(actor_weight="q"), env, params
+        )

@@ -7,19 +7,22 @@ import pytest
 from pgjax.algos import a2c, a3c, config, dpg, offpolicy_ac, ppo, reinforce, trpo
 
 
-@pytest.mark.parametrize("check, good, bad", [
-    (config.positive_int, [1, 10**9], [0, -1, 1.0, True, "2", None]),
-    (config.nonnegative_int, [0, 3], [-1, 0.5, False]),
-    (config.positive, [1e-9, 2], [0, -1.0, True, "1", None, float("nan")]),
-    (config.nonnegative, [0, 0.0, 5], [-1e-9, "0"]),
-    (config.unit_interval, [0, 0.5, 1], [-0.1, 1.1, True]),
-    (config.boolean, [True, False], [0, 1, "true"]),
-    (config.widths, [(), (8,), (64, 64)], [[64], (0,), (8.0,), "64"]),
-    (config.open_interval(0, 1), [0.5], [0, 1]),
-    (config.open_interval(0, 1, closed_high=True), [1, 0.2], [0, 1.5]),
-    (config.one_of("a", "b"), ["a"], ["c", None]),
-    (config.optional(config.positive_int), [None, 3], [0, "3"]),
-])
+@pytest.mark.parametrize(
+    "check, good, bad",
+    [
+        (config.positive_int, [1, 10**9], [0, -1, 1.0, True, "2", None]),
+        (config.nonnegative_int, [0, 3], [-1, 0.5, False]),
+        (config.positive, [1e-9, 2], [0, -1.0, True, "1", None, float("nan")]),
+        (config.nonnegative, [0, 0.0, 5], [-1e-9, "0"]),
+        (config.unit_interval, [0, 0.5, 1], [-0.1, 1.1, True]),
+        (config.boolean, [True, False], [0, 1, "true"]),
+        (config.widths, [(), (8,), (64, 64)], [[64], (0,), (8.0,), "64"]),
+        (config.open_interval(0, 1), [0.5], [0, 1]),
+        (config.open_interval(0, 1, closed_high=True), [1, 0.2], [0, 1.5]),
+        (config.one_of("a", "b"), ["a"], ["c", None]),
+        (config.optional(config.positive_int), [None, 3], [0, "3"]),
+    ],
+)
 def test_checks_accept_exactly_their_values(check, good, bad):
     assert all(check(value) for value in good)
     assert not any(check(value) for value in bad)
@@ -35,8 +38,15 @@ def test_define_changes_defaults_and_keeps_each_fields_check():
 
 
 def test_every_field_of_every_loop_config_has_a_check():
-    for cls in (ppo.PPOConfig, a2c.A2CConfig, a3c.A3CConfig, trpo.TRPOConfig,
-                reinforce.ReinforceConfig, offpolicy_ac.OffPolicyACConfig, dpg.DPGConfig):
+    for cls in (
+        ppo.PPOConfig,
+        a2c.A2CConfig,
+        a3c.A3CConfig,
+        trpo.TRPOConfig,
+        reinforce.ReinforceConfig,
+        offpolicy_ac.OffPolicyACConfig,
+        dpg.DPGConfig,
+    ):
         unchecked = [f.name for f in dataclasses.fields(cls) if "check" not in f.metadata]
         assert not unchecked, (cls.__name__, unchecked)
 
@@ -51,16 +61,33 @@ def test_part_conditions_run_after_the_field_checks():
 # The off-policy configs' fields in the order saved runs hold them: run.json's config, and
 # the repr of it that a checkpoint's fingerprint compares, so a reorder stops their
 # checkpoints from resuming (the shared parts keep these places, see config.py).
-ROLLOUT_FIELDS = ["learning_rate", "anneal_lr", "max_grad_norm", "network", "hidden",
-                  "activation", "total_timesteps", "num_envs", "num_steps", "buffer_size",
-                  "learning_starts", "gradient_steps", "minibatch_size",
-                  "critic_learning_rate", "gamma", "tau"]
+ROLLOUT_FIELDS = [
+    "learning_rate",
+    "anneal_lr",
+    "max_grad_norm",
+    "network",
+    "hidden",
+    "activation",
+    "total_timesteps",
+    "num_envs",
+    "num_steps",
+    "buffer_size",
+    "learning_starts",
+    "gradient_steps",
+    "minibatch_size",
+    "critic_learning_rate",
+    "gamma",
+    "tau",
+]
 
 
-@pytest.mark.parametrize("cls, own", [
-    (offpolicy_ac.OffPolicyACConfig, ["ent_coef", "actor_update", "max_ratio"]),
-    (dpg.DPGConfig, ["exploration_noise"]),
-])
+@pytest.mark.parametrize(
+    "cls, own",
+    [
+        (offpolicy_ac.OffPolicyACConfig, ["ent_coef", "actor_update", "max_ratio"]),
+        (dpg.DPGConfig, ["exploration_noise"]),
+    ],
+)
 def test_the_off_policy_configs_keep_their_saved_field_order(cls, own):
     assert [f.name for f in dataclasses.fields(cls)] == ROLLOUT_FIELDS + own
     assert [f.name for f in dataclasses.fields(config.Discounting)] == ["gamma", "gae_lambda"]

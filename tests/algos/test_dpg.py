@@ -13,8 +13,16 @@ from pgjax.algos import dpg, networks, rollout
 
 NUM_SEEDS = 2
 # 2 updates of 2 envs × 4 steps: the 1st warms up (buffer < 16), the 2nd takes steps
-CONFIG = dpg.DPGConfig(total_timesteps=16, num_envs=2, num_steps=4, buffer_size=64,
-                       learning_starts=16, minibatch_size=8, gradient_steps=2, hidden=(8,))
+CONFIG = dpg.DPGConfig(
+    total_timesteps=16,
+    num_envs=2,
+    num_steps=4,
+    buffer_size=64,
+    learning_starts=16,
+    minibatch_size=8,
+    gradient_steps=2,
+    hidden=(8,),
+)
 GAMMA = 0.9
 # the metrics of the gradient steps: NaN while the buffer warms up
 LOSSES = ("q_policy", "value_loss", "q_mean", "grad_norm", "critic_grad_norm")
@@ -35,8 +43,11 @@ def _seeds_run():
     chunk = jax.jit(jax.vmap(lambda state: trainer.run(state, 1)))
     first, first_metrics = chunk(start)
     state, last_metrics = chunk(first)
-    return trainer, start, (state, jax.tree.map(lambda a, b: np.concatenate([a, b], 1),
-                                                first_metrics, last_metrics))
+    return (
+        trainer,
+        start,
+        (state, jax.tree.map(lambda a, b: np.concatenate([a, b], 1), first_metrics, last_metrics)),
+    )
 
 
 def test_two_seeds_train_under_jit_vmap_with_nan_losses_while_warming_up():
@@ -56,10 +67,14 @@ def test_two_seeds_train_under_jit_vmap_with_nan_losses_while_warming_up():
     # and Adam's first step moves each parameter by less than its learning rate α, so
     # ‖θ̄ − θ₀‖ ≤ τ(‖θ₂ − θ₀‖ + α√P) leaf by leaf; and the targets did move
     for trained, target, initial, rate in (
-            (state.critic_params, state.targets.critic, start.critic_params,
-             CONFIG.critic_learning_rate),
-            (state.actor_params, state.targets.actor, start.actor_params,
-             CONFIG.learning_rate)):
+        (
+            state.critic_params,
+            state.targets.critic,
+            start.critic_params,
+            CONFIG.critic_learning_rate,
+        ),
+        (state.actor_params, state.targets.actor, start.actor_params, CONFIG.learning_rate),
+    ):
         for a, b, c in zip(*map(jax.tree.leaves, (trained, target, initial)), strict=True):
             a, b, c = (np.asarray(x, np.float64) for x in (a, b, c))
             followed, moved = np.linalg.norm(b - c), np.linalg.norm(a - c)
@@ -82,8 +97,10 @@ def _dense_layers(tree):
     """A numpy MLP's layers, (kernel, bias) in float64: the torso's Dense_i in order, then out."""
     torso = tree["torso"]
     names = sorted(torso, key=lambda name: int(name.split("_")[1])) if torso else []
-    return [(np.asarray(tree_["kernel"], np.float64), np.asarray(tree_["bias"], np.float64))
-            for tree_ in [torso[name] for name in names] + [tree["out"]]]
+    return [
+        (np.asarray(tree_["kernel"], np.float64), np.asarray(tree_["bias"], np.float64))
+        for tree_ in [torso[name] for name in names] + [tree["out"]]
+    ]
 
 
 def _numpy_mlp(layers, x):
@@ -110,21 +127,27 @@ def _networks_and_batch():
     size = 6
     obs, next_obs = (rng.normal(size=(size, 3)).astype(np.float32) for _ in range(2))
     batch = rollout.ReplayTransition(
-        obs, rng.uniform(-2, 2, (size, 1)).astype(np.float32),
+        obs,
+        rng.uniform(-2, 2, (size, 1)).astype(np.float32),
         rng.normal(size=size).astype(np.float32),
-        np.array([0, 1, 0, 0, 1, 0], np.float32), next_obs, np.zeros(size, np.float32))
+        np.array([0, 1, 0, 0, 1, 0], np.float32),
+        next_obs,
+        np.zeros(size, np.float32),
+    )
     keys = jax.random.split(jax.random.key(1), 4)
-    params = [net.init(key, obs, batch.action) if net is critic else net.init(key, obs)
-              for net, key in zip([actor, critic, actor, critic], keys, strict=True)]
+    params = [
+        net.init(key, obs, batch.action) if net is critic else net.init(key, obs)
+        for net, key in zip([actor, critic, actor, critic], keys, strict=True)
+    ]
     return actor, critic, batch, params
 
 
 def test_the_critic_target_uses_the_target_networks_at_the_true_successor():
-    actor, critic, batch, (_, critic_params, target_actor, target_critic) = \
-        _networks_and_batch()
+    actor, critic, batch, (_, critic_params, target_actor, target_critic) = _networks_and_batch()
     critic_loss, _ = dpg.make_losses(actor, critic, GAMMA)
     loss, (q_mean, targets) = jax.jit(critic_loss)(
-        critic_params, dpg.Targets(target_actor, target_critic), batch)
+        critic_params, dpg.Targets(target_actor, target_critic), batch
+    )
     b = jax.tree.map(lambda x: np.asarray(x, np.float64), batch)
     next_action = _numpy_actor(_dense_layers(target_actor["params"]), b.next_obs)
     next_q = _numpy_critic(_dense_layers(target_critic["params"]), b.next_obs, next_action)
@@ -142,8 +165,7 @@ def test_the_actor_gradient_is_minus_the_deterministic_policy_gradient():
     # the actor starts near 0 (its output gain is 0.01): spread it so tanh bends
     actor_params = jax.tree.map(lambda x: 30.0 * x, actor_params)
     _, actor_loss = dpg.make_losses(actor, critic, GAMMA)
-    grads = jax.jit(jax.grad(lambda p: actor_loss(p, critic_params, batch.obs)[0]))(
-        actor_params)
+    grads = jax.jit(jax.grad(lambda p: actor_loss(p, critic_params, batch.obs)[0]))(actor_params)
     # ∇θ mean_s Q(s, μθ(s)) = mean_s ∇θμθ(s) ∇ₐQ(s, a)|ₐ₌μθ(s) (the chain rule), by central
     # differences of the numpy networks in float64 (truncation error O(h²) ≈ 1e-10)
     leaves, tree = jax.tree.flatten(actor_params)
@@ -153,18 +175,26 @@ def test_the_actor_gradient_is_minus_the_deterministic_policy_gradient():
     obs = np.asarray(batch.obs, np.float64)
 
     def mean_q(theta):  # float64 throughout: the parameters unflattened by numpy
-        params = jax.tree.unflatten(tree, [part.reshape(leaf.shape) for part, leaf in
-                                           zip(np.split(theta, sizes), leaves, strict=True)])
-        return _numpy_critic(critic_layers, obs,
-                             _numpy_actor(_dense_layers(params["params"]), obs)).mean()
+        params = jax.tree.unflatten(
+            tree,
+            [
+                part.reshape(leaf.shape)
+                for part, leaf in zip(np.split(theta, sizes), leaves, strict=True)
+            ],
+        )
+        return _numpy_critic(
+            critic_layers, obs, _numpy_actor(_dense_layers(params["params"]), obs)
+        ).mean()
 
     h = 1e-5
-    dpg_gradient = np.array([(mean_q(flat + h * e) - mean_q(flat - h * e)) / (2 * h)
-                             for e in np.eye(flat.size)])
+    dpg_gradient = np.array(
+        [(mean_q(flat + h * e) - mean_q(flat - h * e)) / (2 * h) for e in np.eye(flat.size)]
+    )
     got = np.concatenate([np.ravel(leaf) for leaf in jax.tree.leaves(grads)])
     assert np.linalg.norm(dpg_gradient) > 1e-2
-    np.testing.assert_allclose(-got, dpg_gradient, rtol=1e-4,
-                               atol=1e-5 * np.abs(dpg_gradient).max())
+    np.testing.assert_allclose(
+        -got, dpg_gradient, rtol=1e-4, atol=1e-5 * np.abs(dpg_gradient).max()
+    )
 
 
 def test_the_linear_actor_is_linear_and_unsquashed():
@@ -175,8 +205,9 @@ def test_the_linear_actor_is_linear_and_unsquashed():
     theta = jax.random.normal(jax.random.key(1), (4, 1))
     params = {"params": {"theta": theta}}
     obs = jnp.array([[1.0, 2.0, 30.0]])
-    np.testing.assert_allclose(actor.apply(params, obs).mean,
-                               np.concatenate([obs, [[1.0]]], 1) @ theta, rtol=1e-6)
+    np.testing.assert_allclose(
+        actor.apply(params, obs).mean, np.concatenate([obs, [[1.0]]], 1) @ theta, rtol=1e-6
+    )
 
 
 def test_refuses_discrete_actions():
@@ -185,13 +216,18 @@ def test_refuses_discrete_actions():
         dpg.make_train(CONFIG, env, params)
 
 
-@pytest.mark.parametrize("overrides,message", [
-    ({"tau": 1.5}, "DPGConfig.tau must be in"),
-    ({"exploration_noise": -0.1}, "DPGConfig.exploration_noise must be ≥ 0"),
-    ({"learning_starts": 10**6}, "DPGConfig.learning_starts must be an int in"),
-    ({"buffer_size": 2, "learning_starts": 0, "num_envs": 4},
-     "DPGConfig.buffer_size must be at least one rollout"),
-])
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        ({"tau": 1.5}, "DPGConfig.tau must be in"),
+        ({"exploration_noise": -0.1}, "DPGConfig.exploration_noise must be ≥ 0"),
+        ({"learning_starts": 10**6}, "DPGConfig.learning_starts must be an int in"),
+        (
+            {"buffer_size": 2, "learning_starts": 0, "num_envs": 4},
+            "DPGConfig.buffer_size must be at least one rollout",
+        ),
+    ],
+)
 def test_bad_config_values_raise_naming_the_field(overrides, message):
     with pytest.raises(ValueError, match=message):
         dpg.DPGConfig(**overrides)

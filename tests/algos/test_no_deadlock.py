@@ -62,14 +62,22 @@ ORDER_PROBE = textwrap.dedent(
 
 
 def _clean_env(**extra):
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("XLA_FLAGS", "NPROC", _xla.OPT_OUT, "JAX_NUM_CPU_DEVICES")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("XLA_FLAGS", "NPROC", _xla.OPT_OUT, "JAX_NUM_CPU_DEVICES")
+    }
     return {**env, **extra}
 
 
 def _python(code, timeout, **env):
-    out = subprocess.run([sys.executable, "-c", code], env=_clean_env(**env),
-                         capture_output=True, text=True, timeout=timeout)
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=_clean_env(**env),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     return out.stdout
 
@@ -79,15 +87,19 @@ def _lines(stdout):
 
 
 def test_importing_pgjax_algos_first_switches_off_the_deadlocking_scheduler():
-    out = _python(textwrap.dedent(
-        """
+    out = _python(
+        textwrap.dedent(
+            """
         import os
         import pgjax.algos
         from pgjax import _xla
         from jax._src import xla_bridge
         print(os.environ["XLA_FLAGS"])
         print(_xla.configure(), xla_bridge.backends_are_initialized())
-        """), timeout=120)
+        """
+        ),
+        timeout=120,
+    )
     flags, outcome = out.strip().splitlines()
     assert flags == f"{FLAG}=false"
     assert outcome == "set True"  # set before gymnax (imported by pgjax.algos) started it
@@ -96,19 +108,26 @@ def test_importing_pgjax_algos_first_switches_off_the_deadlocking_scheduler():
 def test_reaching_pgjax_envs_first_also_switches_it_off():
     # `pgjax.envs.make(...)` before pgjax.algos (the README's order): envs pulls in gymnax,
     # which starts the backend, so the flag must be set when pgjax.envs is reached
-    out = _python(textwrap.dedent(
-        """
+    out = _python(
+        textwrap.dedent(
+            """
         import os, pgjax
         env, params = pgjax.envs.make("CartPole-v1")
         from pgjax import _xla
         print(os.environ["XLA_FLAGS"], _xla.configure())
-        """), timeout=120)
+        """
+        ),
+        timeout=120,
+    )
     assert out.strip() == f"{FLAG}=false set"
 
 
 def test_a_users_own_setting_is_respected():
-    out = _python("import os, pgjax.algos; print(os.environ['XLA_FLAGS'])", timeout=120,
-                  XLA_FLAGS=f"{FLAG}=true")
+    out = _python(
+        "import os, pgjax.algos; print(os.environ['XLA_FLAGS'])",
+        timeout=120,
+        XLA_FLAGS=f"{FLAG}=true",
+    )
     assert out.strip() == f"{FLAG}=true"
 
 
@@ -137,9 +156,16 @@ def test_the_opt_out_leaves_the_environment_alone_and_silences_the_warning():
 
 def test_vmapped_ppo_over_seeds_finishes_in_fresh_processes():
     # Two at once, as the hang was seen in most of several concurrent processes.
-    procs = [subprocess.Popen([sys.executable, "-c", TRAIN_SEEDS], env=_clean_env(),
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", TRAIN_SEEDS],
+            env=_clean_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
     try:
         outputs = [p.communicate(timeout=400) for p in procs]
     finally:

@@ -16,15 +16,25 @@ LOSSES = ("policy_loss", "value_loss", "entropy", "q_mean", "grad_norm", "critic
 
 
 def _bandit():  # one context; action 1 is better
-    return pgjax.envs.make("OneStepMDP", context_probs=[1.0], mean_rewards=[[0.0, 1.0]],
-                           reward_noise_std=0.5)
+    return pgjax.envs.make(
+        "OneStepMDP", context_probs=[1.0], mean_rewards=[[0.0, 1.0]], reward_noise_std=0.5
+    )
 
 
 def _config(actor_update):
     return offpolicy_ac.OffPolicyACConfig(
-        total_timesteps=1536, num_envs=4, num_steps=4, buffer_size=512, learning_starts=64,
-        gradient_steps=1, minibatch_size=32, learning_rate=3e-3, critic_learning_rate=1e-2,
-        tau=0.05, actor_update=actor_update, hidden=(16,),
+        total_timesteps=1536,
+        num_envs=4,
+        num_steps=4,
+        buffer_size=512,
+        learning_starts=64,
+        gradient_steps=1,
+        minibatch_size=32,
+        learning_rate=3e-3,
+        critic_learning_rate=1e-2,
+        tau=0.05,
+        actor_update=actor_update,
+        hidden=(16,),
     )
 
 
@@ -61,8 +71,9 @@ def test_learns_the_better_arm_of_a_bandit(actor_update):
     obs = jnp.ones((1, 1))  # the one context's observation
     for seed in range(NUM_SEEDS):
         pick = functools.partial(lambda s, x: x[s], seed)
-        p_better = float(jax.nn.softmax(actor.apply(jax.tree.map(pick, state.actor_params),
-                                                    obs).logits)[0, 1])
+        p_better = float(
+            jax.nn.softmax(actor.apply(jax.tree.map(pick, state.actor_params), obs).logits)[0, 1]
+        )
         assert p_better > 0.9, (actor_update, seed, p_better)
         # one-step episodes: Q(s, a) is the mean reward of a, 0 and 1 (the worse arm is
         # rarely taken once the policy prefers the better one, so its Q is only ranked)
@@ -76,24 +87,26 @@ def test_learns_the_better_arm_of_a_bandit(actor_update):
 def test_expected_sarsa_targets_match_a_numpy_reference():
     reward = np.array([1.0, -0.5, 0.0, 2.0], np.float32)
     terminated = np.array([0.0, 1.0, 0.0, 0.0], np.float32)
-    next_logits = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [5.0, -1.0, 0.5],
-                            [-2.0, 0.0, 2.0]], np.float32)
-    next_q = np.array([[1.0, 2.0, 3.0], [10.0, 10.0, 10.0], [0.5, -4.0, 1.0],
-                       [3.0, 0.0, -1.0]], np.float32)
+    next_logits = np.array(
+        [[0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [5.0, -1.0, 0.5], [-2.0, 0.0, 2.0]], np.float32
+    )
+    next_q = np.array(
+        [[1.0, 2.0, 3.0], [10.0, 10.0, 10.0], [0.5, -4.0, 1.0], [3.0, 0.0, -1.0]], np.float32
+    )
     gamma = 0.9
     probs = np.exp(next_logits) / np.exp(next_logits).sum(-1, keepdims=True)
     expected = reward + gamma * (1 - terminated) * (probs * next_q).sum(-1)
     np.testing.assert_allclose(expected[[0, 1]], [1.0 + 0.9 * 2.0, -0.5], rtol=1e-6)
-    targets = jax.jit(offpolicy_ac.expected_sarsa_targets)(reward, terminated, next_logits,
-                                                            next_q, gamma)
+    targets = jax.jit(offpolicy_ac.expected_sarsa_targets)(
+        reward, terminated, next_logits, next_q, gamma
+    )
     np.testing.assert_allclose(targets, expected, rtol=1e-6)
 
 
 def test_buffer_transitions_hold_the_true_successor_at_time_limits():
     env, params = pgjax.envs.make("CartPole-v1", max_steps_in_episode=3)
     num_envs, num_steps = 2, 8
-    config = offpolicy_ac.OffPolicyACConfig(num_envs=num_envs, num_steps=num_steps,
-                                            hidden=(4,))
+    config = offpolicy_ac.OffPolicyACConfig(num_envs=num_envs, num_steps=num_steps, hidden=(4,))
     trainer = offpolicy_ac.make_train(config, env, params)
     state = trainer.init(jax.random.key(3))
     actor = networks.PolicyNet(2, True, "mlp", config.hidden, config.activation)
@@ -108,8 +121,9 @@ def test_buffer_transitions_hold_the_true_successor_at_time_limits():
     for t in (2, 5):
         for n in range(num_envs):
             x, x_dot, theta, theta_dot = (jnp.asarray(v) for v in tr.obs[t, n])
-            env_state = cartpole.EnvState(time=2, x=x, x_dot=x_dot, theta=theta,
-                                          theta_dot=theta_dot)
+            env_state = cartpole.EnvState(
+                time=2, x=x, x_dot=x_dot, theta=theta, theta_dot=theta_dot
+            )
             true_next, *_ = env.step_env(jax.random.key(0), env_state, tr.action[t, n], params)
             np.testing.assert_allclose(tr.next_obs[t, n], true_next, rtol=1e-5)
             assert not np.allclose(tr.next_obs[t, n], tr.obs[t + 1, n])  # not the reset state
@@ -127,8 +141,10 @@ def test_continuous_actions_are_refused():
         ({"tau": 1.5}, "OffPolicyACConfig.tau must be in"),
         ({"actor_update": "sampled"}, "OffPolicyACConfig.actor_update must be one of"),
         ({"learning_starts": 10**6}, "OffPolicyACConfig.learning_starts must be an int in"),
-        ({"buffer_size": 8, "learning_starts": 0},
-         "OffPolicyACConfig.buffer_size must be at least one rollout"),
+        (
+            {"buffer_size": 8, "learning_starts": 0},
+            "OffPolicyACConfig.buffer_size must be at least one rollout",
+        ),
         ({"gradient_steps": 0}, "OffPolicyACConfig.gradient_steps must be a positive int"),
     ],
 )

@@ -18,23 +18,28 @@ def test_the_same_permutation_as_jax_for_the_same_key(n):
 
 def test_the_same_permutation_for_raw_uint32_keys():
     key = jax.random.PRNGKey(3)
-    np.testing.assert_array_equal(np.asarray(learner.permutation(key, 300)),
-                                  np.asarray(jax.random.permutation(key, 300)))
+    np.testing.assert_array_equal(
+        np.asarray(learner.permutation(key, 300)), np.asarray(jax.random.permutation(key, 300))
+    )
 
 
 def test_stable_argsort_breaks_ties_by_position():
     rng = np.random.default_rng(0)
     for size, high in [(6, 3), (512, 40), (1000, 2**32), (1 << 16, 7)]:
         keys = rng.integers(0, high, size, dtype=np.uint64).astype(np.uint32)
-        np.testing.assert_array_equal(np.asarray(learner.stable_argsort(jnp.asarray(keys))),
-                                      np.argsort(keys, kind="stable"))
+        np.testing.assert_array_equal(
+            np.asarray(learner.stable_argsort(jnp.asarray(keys))), np.argsort(keys, kind="stable")
+        )
     top = np.array([2**32 - 1, 0, 2**32 - 1, 2**31], np.uint32)  # the extremes of uint32
-    np.testing.assert_array_equal(np.asarray(learner.stable_argsort(jnp.asarray(top))),
-                                  np.argsort(top, kind="stable"))
+    np.testing.assert_array_equal(
+        np.asarray(learner.stable_argsort(jnp.asarray(top))), np.argsort(top, kind="stable")
+    )
 
 
-@pytest.mark.parametrize("keys", [jnp.zeros((2, 3), jnp.uint32), jnp.zeros(4, jnp.int32),
-                                  jnp.zeros((1 << 16) + 1, jnp.uint32)])
+@pytest.mark.parametrize(
+    "keys",
+    [jnp.zeros((2, 3), jnp.uint32), jnp.zeros(4, jnp.int32), jnp.zeros((1 << 16) + 1, jnp.uint32)],
+)
 def test_stable_argsort_refuses_keys_it_cannot_pack(keys):
     with pytest.raises(ValueError, match="`keys` must be 1-D uint32 of length"):
         learner.stable_argsort(keys)

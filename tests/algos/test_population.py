@@ -13,8 +13,9 @@ def _cartpole_problem(num_episodes=2, max_steps=40):
     env, params = pgjax.envs.make("CartPole-v1")
     policy = networks.policy_for_env(env, params, "linear")
     _, unravel = ravel_pytree(policy.init(jax.random.key(0), jnp.zeros(4)))
-    evaluate = population.make_evaluate(env, params, policy, unravel, num_episodes=num_episodes,
-                                        max_steps=max_steps)
+    evaluate = population.make_evaluate(
+        env, params, policy, unravel, num_episodes=num_episodes, max_steps=max_steps
+    )
     return env, params, policy, unravel, evaluate
 
 
@@ -30,7 +31,8 @@ def _loop_return(env, params, policy, unravel, point, key, num_episodes, max_ste
             logits = policy.apply(unravel(point), obs).logits
             action = int(np.argmax(np.asarray(logits)))
             obs, state, reward, terminated, truncated, _ = env.step(
-                jax.random.fold_in(episode_key, t + 1), state, action, params)
+                jax.random.fold_in(episode_key, t + 1), state, action, params
+            )
             total += float(reward)
             if terminated or truncated:
                 break
@@ -42,12 +44,19 @@ def test_population_returns_equal_a_plain_loop_over_each_members_episodes():
     env, params, policy, unravel, evaluate = _cartpole_problem()
     balancing = np.zeros((5, 2), np.float32)
     balancing[2:4, 1] = 1.0  # push right when the pole leans or turns right
-    points = jnp.stack([jnp.asarray(balancing.reshape(-1)), jnp.zeros(10),
-                        jax.random.normal(jax.random.key(1), (10,))])
+    points = jnp.stack(
+        [
+            jnp.asarray(balancing.reshape(-1)),
+            jnp.zeros(10),
+            jax.random.normal(jax.random.key(1), (10,)),
+        ]
+    )
     keys = jax.random.split(jax.random.key(2), 3)
     returns, transitions = jax.jit(evaluate)(keys, points)
-    expected, lengths = zip(*[_loop_return(env, params, policy, unravel, points[i], keys[i], 2,
-                                           40) for i in range(3)], strict=True)
+    expected, lengths = zip(
+        *[_loop_return(env, params, policy, unravel, points[i], keys[i], 2, 40) for i in range(3)],
+        strict=True,
+    )
     np.testing.assert_allclose(returns, expected)
     np.testing.assert_array_equal(transitions, lengths)  # the steps inside the episodes
     assert len(set(expected)) > 1 and len(set(lengths)) > 1  # the members really differ
@@ -59,6 +68,7 @@ def test_a_member_depends_on_its_own_key_only():
     keys = jax.random.split(jax.random.key(2), 4)
     same = jnp.stack([keys[0], keys[0], keys[2], keys[3]])
     returns = np.asarray(jax.jit(evaluate)(keys, points).mean)
-    again = np.asarray(jax.jit(evaluate)(same, jnp.stack([points[0], points[0], points[2],
-                                                          points[3]])).mean)
+    again = np.asarray(
+        jax.jit(evaluate)(same, jnp.stack([points[0], points[0], points[2], points[3]])).mean
+    )
     np.testing.assert_allclose(again, [returns[0], returns[0], returns[2], returns[3]])

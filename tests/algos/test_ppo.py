@@ -10,8 +10,16 @@ import pgjax
 from pgjax.algos import ppo
 from tests.algos import bandit
 
-BANDIT_CONFIG = ppo.PPOConfig(total_timesteps=2048, num_envs=4, num_steps=32, num_minibatches=2,
-                              update_epochs=2, learning_rate=3e-3, anneal_lr=False, hidden=(16,))
+BANDIT_CONFIG = ppo.PPOConfig(
+    total_timesteps=2048,
+    num_envs=4,
+    num_steps=32,
+    num_minibatches=2,
+    update_epochs=2,
+    learning_rate=3e-3,
+    anneal_lr=False,
+    hidden=(16,),
+)
 
 
 def test_two_seeds_train_under_jit_vmap_with_finite_metrics():
@@ -24,8 +32,14 @@ def test_learns_the_better_arm_of_a_bandit():
 
 def test_gaussian_policies_train_on_pendulum():
     env, params = pgjax.envs.make("Pendulum-v1")
-    config = ppo.PPOConfig(total_timesteps=512, num_envs=2, num_steps=64, num_minibatches=2,
-                           update_epochs=1, hidden=(8,))
+    config = ppo.PPOConfig(
+        total_timesteps=512,
+        num_envs=2,
+        num_steps=64,
+        num_minibatches=2,
+        update_epochs=1,
+        hidden=(8,),
+    )
     state, metrics = jax.jit(ppo.make_train(config, env, params))(jax.random.key(0))
     assert np.isfinite(np.asarray(metrics["loss"])).all()
     assert state.params["params"]["policy"]["head"]["log_std"].shape == (1,)

@@ -14,16 +14,22 @@ BASELINES = ("learned", "least_squares")
 
 
 def _bandit():
-    return pgjax.envs.make("OneStepMDP", context_probs=[1.0], mean_rewards=[[0.0, 1.0]],
-                           reward_noise_std=0.5)
+    return pgjax.envs.make(
+        "OneStepMDP", context_probs=[1.0], mean_rewards=[[0.0, 1.0]], reward_noise_std=0.5
+    )
 
 
 @functools.cache
 def _bandit_run(baseline):
     env, params = _bandit()
     # the time limit is 2 steps: every episode ends at step 0, step 1 is simulated and masked
-    config = reinforce.ReinforceConfig(total_timesteps=16 * 2 * 150, num_envs=16,
-                                       learning_rate=3e-2, baseline=baseline, hidden=(16,))
+    config = reinforce.ReinforceConfig(
+        total_timesteps=16 * 2 * 150,
+        num_envs=16,
+        learning_rate=3e-2,
+        baseline=baseline,
+        hidden=(16,),
+    )
     trainer = reinforce.make_train(config, env, params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 2))
     return env, params, config, trainer, state, metrics
@@ -69,10 +75,14 @@ def test_least_squares_fit_equals_numpy_lstsq_on_the_masked_steps(ridge):
     mask = rng.random((12, 5)) < 0.6
     features = np.asarray(reinforce.baseline_features(jnp.asarray(obs)))
     assert features.shape == (12, 5, 3 + 3 + 3 + 1)
-    np.testing.assert_allclose(features[4, 2], [*obs[4, 2], *obs[4, 2] ** 2, 4 / 12,
-                                                (4 / 12) ** 2, (4 / 12) ** 3, 1], rtol=1e-6)
-    w = reinforce.fit_least_squares_baseline(jnp.asarray(features), jnp.asarray(returns),
-                                             jnp.asarray(mask), ridge)
+    np.testing.assert_allclose(
+        features[4, 2],
+        [*obs[4, 2], *obs[4, 2] ** 2, 4 / 12, (4 / 12) ** 2, (4 / 12) ** 3, 1],
+        rtol=1e-6,
+    )
+    w = reinforce.fit_least_squares_baseline(
+        jnp.asarray(features), jnp.asarray(returns), jnp.asarray(mask), ridge
+    )
     n = mask.sum()
     design = np.concatenate([features[mask] / np.sqrt(n), np.sqrt(ridge) * np.eye(10)])
     target = np.concatenate([returns[mask] / np.sqrt(n), np.zeros(10)])
@@ -109,16 +119,21 @@ def _cartpole_episodes():
     env, params = pgjax.envs.make("CartPole-v1", max_steps_in_episode=30)
     model = networks.for_env(env, params, reinforce.ReinforceConfig(network="linear"))
     theta = np.asarray(jax.random.normal(jax.random.key(5), (5, 2))) * 0.3
-    net = {"params": {"policy": {"theta": jnp.asarray(theta, jnp.float32)},
-                      "value": {"kappa": jnp.zeros(5)}}}
+    net = {
+        "params": {
+            "policy": {"theta": jnp.asarray(theta, jnp.float32)},
+            "value": {"kappa": jnp.zeros(5)},
+        }
+    }
     run = jax.jit(rollout.make_episode_rollout(env, params, model.apply, 6, 30))
     return model, theta, net, run(net, jax.random.key(6))[0]
 
 
 @pytest.mark.parametrize("returns_kind", ["reward_to_go", "episode"])
 def test_batch_gradient_equals_the_gradient_of_each_whole_episode_alone(returns_kind):
-    config = reinforce.ReinforceConfig(network="linear", gamma=0.9, discount_weighting=True,
-                                       baseline="none", returns=returns_kind)
+    config = reinforce.ReinforceConfig(
+        network="linear", gamma=0.9, discount_weighting=True, baseline="none", returns=returns_kind
+    )
     model, theta, net, batch = _cartpole_episodes()
     tr, mask = batch.transitions, batch.mask
     assert not np.asarray(mask).all()  # some episodes end early, auto-reset steps follow
@@ -127,13 +142,15 @@ def test_batch_gradient_equals_the_gradient_of_each_whole_episode_alone(returns_
     def gradient(net, tr, mask):
         returns = reinforce.returns_of(config, tr)
         weights = reinforce.policy_weights(config, tr, mask, returns)
-        return jax.grad(lambda p: reinforce.loss(model, config, p, tr, mask, weights,
-                                                 returns)[0])(net)
+        return jax.grad(lambda p: reinforce.loss(model, config, p, tr, mask, weights, returns)[0])(
+            net
+        )
 
     grads = gradient(net, tr, mask)
     expected = _episode_reference_gradient(tr, config.gamma, theta, returns_kind)
-    np.testing.assert_allclose(-np.asarray(grads["params"]["policy"]["theta"]), expected,
-                               rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(
+        -np.asarray(grads["params"]["policy"]["theta"]), expected, rtol=1e-4, atol=1e-5
+    )
 
 
 @pytest.mark.parametrize(

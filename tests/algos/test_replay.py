@@ -115,8 +115,15 @@ def test_the_example_transition_is_shaped_like_what_the_replay_rollout_collects(
         assert got.shape == (num_steps * num_envs,) + one.shape and got.dtype == one.dtype
 
 
-@config.define(total_timesteps=5 * 6, num_envs=2, num_steps=3, buffer_size=12,
-               learning_starts=9, gradient_steps=3, minibatch_size=4)
+@config.define(
+    total_timesteps=5 * 6,
+    num_envs=2,
+    num_steps=3,
+    buffer_size=12,
+    learning_starts=9,
+    gradient_steps=3,
+    minibatch_size=4,
+)
 class _CountingConfig(config.Replay, config.Rollout):
     pass
 
@@ -138,15 +145,18 @@ def counting_run():
     actor = networks.policy_for_env(env, params, hidden=(4,))
 
     def init(actor_key, critic_key, env_state, buffer, key):
-        return _CountingState(actor.init(actor_key, env_state.obs), jnp.int32(0), buffer,
-                              env_state, key)
+        return _CountingState(
+            actor.init(actor_key, env_state.obs), jnp.int32(0), buffer, env_state, key
+        )
 
     def gradient_step(state, batch):
         filled = jnp.arange(state.buffer.capacity) < state.buffer.size
         same = jnp.all(batch.obs[:, None] == state.buffer.data.obs[None], axis=-1)
         stored = jnp.any(same & filled[None], axis=1)
-        return state._replace(steps=state.steps + 1), {"stored": jnp.mean(stored),
-                                                       "step": state.steps.astype(jnp.float32)}
+        return state._replace(steps=state.steps + 1), {
+            "stored": jnp.mean(stored),
+            "step": state.steps.astype(jnp.float32),
+        }
 
     trainer = learner.off_policy(cfg, env, params, actor, init, gradient_step)
     return cfg, trainer, jax.jit(trainer)(jax.random.key(0))
@@ -165,6 +175,7 @@ def test_the_off_policy_learner_steps_gradient_steps_times_once_the_buffer_is_wa
     assert int(state.steps) == cfg.gradient_steps * warm.sum() and warm.sum() == 4
     assert np.isnan(metrics["step"][~warm]).all() and np.isnan(metrics["stored"][~warm]).all()
     # the reported metric is the mean over the update's steps n, n + 1, …, n + S − 1
-    np.testing.assert_array_equal(metrics["step"][warm],
-                                  steps_before[warm] + (cfg.gradient_steps - 1) / 2)
+    np.testing.assert_array_equal(
+        metrics["step"][warm], steps_before[warm] + (cfg.gradient_steps - 1) / 2
+    )
     np.testing.assert_array_equal(metrics["stored"][warm], 1.0)

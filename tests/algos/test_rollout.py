@@ -41,8 +41,9 @@ def test_every_env_contributes_exactly_one_whole_episode():
     assert (mask[0]).all() and (lengths >= 1).all()
     np.testing.assert_allclose(float(stats.count), 6)
     np.testing.assert_allclose(float(stats.length_sum), lengths.sum())
-    np.testing.assert_allclose(float(stats.return_sum),
-                               np.sum(np.where(mask, np.asarray(tr.reward), 0.0)))
+    np.testing.assert_allclose(
+        float(stats.return_sum), np.sum(np.where(mask, np.asarray(tr.reward), 0.0))
+    )
 
 
 def test_a_shorter_rollout_cuts_the_episode_at_its_last_step():
@@ -81,8 +82,9 @@ def test_rollout_bootstraps_truncation_from_the_final_observation():
         x, x_dot, theta, theta_dot = (jnp.asarray(v) for v in obs)
         state = cartpole.EnvState(time=2, x=x, x_dot=x_dot, theta=theta, theta_dot=theta_dot)
         true_next, *_ = env.step_env(jax.random.key(0), state, tr.action[t, n], params)
-        np.testing.assert_allclose(next_value[t, n], np.asarray(true_next) @ np.arange(1.0, 5.0),
-                                   rtol=1e-5)
+        np.testing.assert_allclose(
+            next_value[t, n], np.asarray(true_next) @ np.arange(1.0, 5.0), rtol=1e-5
+        )
         if t + 1 < tr.obs.shape[0]:
             assert not np.isclose(next_value[t, n], value[t + 1, n])
 

@@ -11,8 +11,15 @@ import pgjax
 from pgjax.algos import networks, rollout, trpo
 
 BANDIT = {"context_probs": [1.0], "mean_rewards": [[0.0, 1.0]], "reward_noise_std": 0.5}
-TINY = trpo.TRPOConfig(total_timesteps=4 * 32 * 30, num_envs=4, num_steps=32, max_kl=0.05,
-                       hidden=(16,), value_minibatches=2, value_epochs=2)
+TINY = trpo.TRPOConfig(
+    total_timesteps=4 * 32 * 30,
+    num_envs=4,
+    num_steps=32,
+    max_kl=0.05,
+    hidden=(16,),
+    value_minibatches=2,
+    value_epochs=2,
+)
 
 
 @functools.cache
@@ -25,8 +32,16 @@ def _bandit_run():
 
 def test_two_seeds_train_under_jit_vmap_with_finite_metrics():
     _, _, _, metrics = _bandit_run()
-    for key in ("episode_return", "kl", "step_fraction", "backtracks", "surrogate_improvement",
-                "value_loss", "entropy", "grad_norm"):
+    for key in (
+        "episode_return",
+        "kl",
+        "step_fraction",
+        "backtracks",
+        "surrogate_improvement",
+        "value_loss",
+        "entropy",
+        "grad_norm",
+    ):
         values = np.asarray(metrics[key])
         assert values.shape == (2, TINY.num_updates), key
         assert np.isfinite(values).all(), key
@@ -59,9 +74,16 @@ def _replayed_update(env_name):
     """A small TRPO and a jitted ``state -> (state, metrics, old head, new head)`` whose
     heads are the policy before and after the update on the update's own batch."""
     env, env_params = pgjax.envs.make(env_name)
-    config = trpo.TRPOConfig(total_timesteps=4 * 32 * 5, num_envs=4, num_steps=32,
-                             max_kl=0.02, hidden=(8,), damping=0.01, value_epochs=1,
-                             value_minibatches=1)
+    config = trpo.TRPOConfig(
+        total_timesteps=4 * 32 * 5,
+        num_envs=4,
+        num_steps=32,
+        max_kl=0.02,
+        hidden=(8,),
+        damping=0.01,
+        value_epochs=1,
+        value_minibatches=1,
+    )
     trainer = trpo.make_train(config, env, env_params)
     model = networks.for_env(env, env_params, config)
     run_rollout = rollout.make_rollout(env, env_params, model.apply, config.num_steps)
@@ -72,8 +94,12 @@ def _replayed_update(env_name):
         _, rollout_key, _ = jax.random.split(state.key, 3)
         _, tr, _ = run_rollout(state.params, state.env, rollout_key)
         new_state, metrics = trainer.update(state)
-        return (new_state, metrics, model.apply(state.params, tr.obs)[0],
-                model.apply(new_state.params, tr.obs)[0])
+        return (
+            new_state,
+            metrics,
+            model.apply(state.params, tr.obs)[0],
+            model.apply(new_state.params, tr.obs)[0],
+        )
 
     return config, trainer, update_and_heads
 
@@ -106,14 +132,17 @@ def test_every_accepted_step_satisfies_the_kl_bound_recomputed_from_the_params()
     "head_class,make",
     [
         (networks.Categorical, lambda k: networks.Categorical(jax.random.normal(k, (3,)))),
-        (networks.DiagonalGaussian,
-         lambda k: networks.DiagonalGaussian(*jax.random.normal(k, (2, 2)) * 0.5)),
+        (
+            networks.DiagonalGaussian,
+            lambda k: networks.DiagonalGaussian(*jax.random.normal(k, (2, 2)) * 0.5),
+        ),
     ],
 )
 def test_closed_form_kl_matches_a_monte_carlo_estimate(head_class, make):
     p, q = make(jax.random.key(2)), make(jax.random.key(3))
-    many_p, many_q = (jax.tree.map(lambda x: jnp.broadcast_to(x, (200_000,) + x.shape), h)
-                      for h in (p, q))
+    many_p, many_q = (
+        jax.tree.map(lambda x: jnp.broadcast_to(x, (200_000,) + x.shape), h) for h in (p, q)
+    )
     samples = networks.sample(jax.random.key(4), many_p)
     estimate = jnp.mean(networks.log_prob(many_p, samples) - networks.log_prob(many_q, samples))
     exact = trpo.kl_divergence(p, q)
@@ -125,8 +154,9 @@ def test_closed_form_kl_matches_a_monte_carlo_estimate(head_class, make):
 @pytest.mark.parametrize("network", ["mlp", "linear"])
 def test_policy_and_critic_parameters_are_split_cleanly(network):
     env, env_params = pgjax.envs.make("Pendulum-v1")
-    config = trpo.TRPOConfig(total_timesteps=256, num_envs=2, num_steps=128, hidden=(8,),
-                             network=network)
+    config = trpo.TRPOConfig(
+        total_timesteps=256, num_envs=2, num_steps=128, hidden=(8,), network=network
+    )
     model = networks.for_env(env, env_params, config)
     obs = jax.random.normal(jax.random.key(5), (6, 3))
     params = model.init(jax.random.key(6), obs)
@@ -156,25 +186,30 @@ def test_critic_optimizer_leaves_the_actor_alone_and_trpo_moves_it():
     config, trainer, update_and_heads = _replayed_update("Pendulum-v1")
     state = trainer.init(jax.random.key(7))
     tx = trpo.critic_optimizer(config, trainer.num_updates)
-    updates, _ = tx.update(jax.tree.map(jnp.ones_like, state.params), tx.init(state.params),
-                           state.params)
+    updates, _ = tx.update(
+        jax.tree.map(jnp.ones_like, state.params), tx.init(state.params), state.params
+    )
     actor_updates, critic_updates = networks.ActorCriticParams.of(updates)
     assert _abs_sum(actor_updates) == 0 and _abs_sum(critic_updates) > 0
 
     new_state, metrics, _, _ = update_and_heads(state)
-    (actor, critic), (new_actor, new_critic) = map(networks.ActorCriticParams.of,
-                                                   (state.params, new_state.params))
+    (actor, critic), (new_actor, new_critic) = map(
+        networks.ActorCriticParams.of, (state.params, new_state.params)
+    )
     assert float(metrics["step_fraction"]) > 0
     assert _abs_sum(jax.tree.map(jnp.subtract, new_actor, actor)) > 0
     assert _abs_sum(jax.tree.map(jnp.subtract, new_critic, critic)) > 0
 
 
-@pytest.mark.parametrize("field,value,message", [
-    ("max_kl", 0.0, "TRPOConfig.max_kl must be > 0"),
-    ("backtrack_ratio", 1.0, "backtrack_ratio must be in"),
-    ("value_minibatches", 3, "a divisor of"),
-    ("cg_iters", 0, "cg_iters must be a positive int"),
-])
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("max_kl", 0.0, "TRPOConfig.max_kl must be > 0"),
+        ("backtrack_ratio", 1.0, "backtrack_ratio must be in"),
+        ("value_minibatches", 3, "a divisor of"),
+        ("cg_iters", 0, "cg_iters must be a positive int"),
+    ],
+)
 def test_bad_config_values_raise_naming_the_field(field, value, message):
     with pytest.raises(ValueError, match=message):
         trpo.TRPOConfig(**{field: value})

@@ -10,8 +10,14 @@ from pgjax.algos import ppo
 
 # 5 updates of 2 envs × 8 steps with a linear policy: cheap to compile, and 5 is not a
 # multiple of the chunk sizes the tests use, so a shorter last chunk is always exercised.
-CONFIG = ppo.PPOConfig(total_timesteps=80, num_envs=2, num_steps=8, num_minibatches=1,
-                       update_epochs=1, network="linear")
+CONFIG = ppo.PPOConfig(
+    total_timesteps=80,
+    num_envs=2,
+    num_steps=8,
+    num_minibatches=1,
+    update_epochs=1,
+    network="linear",
+)
 NUM_SEEDS = 2
 
 
@@ -33,6 +39,7 @@ def vmapped_run():
 
 def leaves(tree) -> list:
     """The tree's leaves as numpy arrays, PRNG keys as their raw data."""
+
     def as_numpy(leaf):
         if jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key):
             leaf = jax.random.key_data(leaf)

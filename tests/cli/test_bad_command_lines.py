@@ -16,16 +16,21 @@ BAD = [
     (["train", "ppo", "CartPol-v1"], ["did you mean 'CartPole-v1'"]),
     (["train", "ppo", "cartpole"], ["did you mean 'CartPole-v1'"]),
     # train: the algorithm cannot act in that env
-    (["train", "offpolicy_ac", "Pendulum-v1"], ["offpolicy_ac", "discrete", "Pendulum-v1",
-                                                "continuous"]),
-    (["train", "actor_critic", "Pendulum-v1", "--set", "actor_weight=q"],
-     ["actor_weight='q'", "discrete"]),
-    (["train", "actor_critic", "Breakout-MinAtar", "--set", "value_critic=linear"],
-     ["flat observations"]),
+    (
+        ["train", "offpolicy_ac", "Pendulum-v1"],
+        ["offpolicy_ac", "discrete", "Pendulum-v1", "continuous"],
+    ),
+    (
+        ["train", "actor_critic", "Pendulum-v1", "--set", "actor_weight=q"],
+        ["actor_weight='q'", "discrete"],
+    ),
+    (
+        ["train", "actor_critic", "Breakout-MinAtar", "--set", "value_critic=linear"],
+        ["flat observations"],
+    ),
     # train: --set
     (["train", "ppo", "CartPole-v1", "--set", "lr=0.1"], ["no field 'lr'", "learning_rate"]),
-    (["train", "ppo", "CartPole-v1", "--set", "learning_rate"], ["NAME=VALUE",
-                                                                 "learning_rate="]),
+    (["train", "ppo", "CartPole-v1", "--set", "learning_rate"], ["NAME=VALUE", "learning_rate="]),
     (["train", "ppo", "CartPole-v1", "--set", "gama=0.9"], ["did you mean 'gamma'"]),
     (["train", "a2c", "CartPole-v1", "--set", "gae=1"], ["gae_lambda (float)", "n (int)"]),
     (["train", "ppo", "CartPole-v1", "--set", "num_envs=two"], ["num_envs", "int"]),
@@ -50,19 +55,34 @@ BAD = [
     (["train", "ppo", "CartPole-v1", "--steps", "many"], ["--steps", "positive int"]),
     (["train", "ppo", "CartPole-v1", "--steps", "10"], ["total_timesteps", "at least one"]),
     (["train", "ppo", "CartPole-v1", "--checkpoint-every", "5"], ["--out"]),
-    (["train", "ppo", "CartPole-v1", "--checkpoint-every", "0", "--out", "x"],
-     ["--checkpoint-every", "positive int"]),
+    (
+        ["train", "ppo", "CartPole-v1", "--checkpoint-every", "0", "--out", "x"],
+        ["--checkpoint-every", "positive int"],
+    ),
     (["train", "ppo", "CartPole-v1", "--keep-checkpoints", "3"], ["--checkpoint-every"]),
-    (["train", "ppo", "CartPole-v1", "--out", "{tmp}", "--checkpoint-every", "2",
-      "--keep-checkpoints", "some"], ["--keep-checkpoints", "'all'"]),
-    (["train", "ppo", "CartPole-v1", "--steps", "9", "--set", "total_timesteps=9"],
-     ["--steps"]),
+    (
+        [
+            "train",
+            "ppo",
+            "CartPole-v1",
+            "--out",
+            "{tmp}",
+            "--checkpoint-every",
+            "2",
+            "--keep-checkpoints",
+            "some",
+        ],
+        ["--keep-checkpoints", "'all'"],
+    ),
+    (["train", "ppo", "CartPole-v1", "--steps", "9", "--set", "total_timesteps=9"], ["--steps"]),
     (["train", "ppo", "CartPole-v1", "--devices", "64"], ["--devices 64", "available"]),
     (["train", "ppo", "CartPole-v1", "--devices", "none"], ["--devices", "positive int"]),
     (["train", "ppo", "CartPole-v1", "--env-shards", "64"], ["--env-shards", "divisor"]),
     # train: outputs, checked before anything compiles
-    (["train", "ppo", "CartPole-v1", "--out", str(EXISTING_FILE)],
-     ["--out", "exists and is not a folder"]),
+    (
+        ["train", "ppo", "CartPole-v1", "--out", str(EXISTING_FILE)],
+        ["--out", "exists and is not a folder"],
+    ),
     (["train", "ppo", "CartPole-v1", "--out", "/proc/pgjax-run"], ["--out", "cannot create"]),
     (["train", "ppo", "CartPole-v1", "--out", "{readonly}/run"], ["--out", "cannot"]),
     # eval
@@ -79,10 +99,14 @@ BAD = [
     (["variance", "ShortCorridor", "--theta", "init"], ["--theta init", "tabular"]),
     (["variance", "CartPole-v1", "--episodes", "10"], ["--samples"]),
     (["variance", "CartPole-v1", "--samples", "100"], ["--samples", "multiples of"]),
-    (["variance", "CartPole-v1", "--checkpoint", "{tmp}/missing"], ["--checkpoint",
-                                                                    "no such file"]),
-    (["variance", "CartPole-v1", "--checkpoint", str(EXISTING_FILE)], ["--checkpoint",
-                                                                       "not a pgjax"]),
+    (
+        ["variance", "CartPole-v1", "--checkpoint", "{tmp}/missing"],
+        ["--checkpoint", "no such file"],
+    ),
+    (
+        ["variance", "CartPole-v1", "--checkpoint", str(EXISTING_FILE)],
+        ["--checkpoint", "not a pgjax"],
+    ),
     (["variance", "NoSuchEnv-v0"], ["unknown environment", "pgjax envs"]),
     (["variance", "ShortCorridor", "--theta", "1"], ["random"]),
     (["variance", "ShortCorridor", "--json", "/proc/pgjax/v.json"], ["--json", "cannot"]),
@@ -110,16 +134,20 @@ def folders(tmp_path_factory):
 
 
 @pytest.mark.parametrize("argv, names", BAD, ids=[" ".join(argv) or "(none)" for argv, _ in BAD])
-def test_a_bad_command_line_ends_in_one_line_naming_the_problem(argv, names, folders, capsys,
-                                                                monkeypatch):
+def test_a_bad_command_line_ends_in_one_line_naming_the_problem(
+    argv, names, folders, capsys, monkeypatch
+):
     if "readonly" in " ".join(argv) and __import__("os").geteuid() == 0:
         # root writes anywhere; stand in for an unwritable folder with a failing probe
         from pgjax import output
+
         monkeypatch.setattr(output, "_probe", lambda folder: "Permission denied")
     argv = [arg.format(**folders) for arg in argv]
     compiled = []
-    monkeypatch.setattr("pgjax.runs.checkpoint.train_resumable",
-                        lambda *a, **k: compiled.append(1) or pytest.fail("training started"))
+    monkeypatch.setattr(
+        "pgjax.runs.checkpoint.train_resumable",
+        lambda *a, **k: compiled.append(1) or pytest.fail("training started"),
+    )
     with pytest.raises(SystemExit) as exit_info:
         cli.main(argv)
     assert exit_info.value.code == 2

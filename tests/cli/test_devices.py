@@ -27,17 +27,37 @@ FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 def _clean_env(**extra):
     """This environment without a device count or a compilation cache of its own."""
-    env = {name: value for name, value in os.environ.items()
-           if name not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES", "NPROC",
-                           "JAX_COMPILATION_CACHE_DIR")}
+    env = {
+        name: value
+        for name, value in os.environ.items()
+        if name not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES", "NPROC", "JAX_COMPILATION_CACHE_DIR")
+    }
     return {**env, "XLA_FLAGS": FAST_COMPILE, **extra}
 
 
 def _train(out, *extra, env=None):
     completed = subprocess.run(
-        [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--seeds", "2",
-         "--quiet", "--out", str(out), *extra],
-        capture_output=True, text=True, timeout=300, env=env or _clean_env(), cwd=out.parent)
+        [
+            sys.executable,
+            "-m",
+            "pgjax",
+            "train",
+            "ppo",
+            "ShortCorridor",
+            *TINY,
+            "--seeds",
+            "2",
+            "--quiet",
+            "--out",
+            str(out),
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env or _clean_env(),
+        cwd=out.parent,
+    )
     assert completed.returncode == 0, completed.stderr[-3000:]
     return json.loads((out / "metrics.json").read_text())
 
@@ -51,13 +71,20 @@ def test_seeds_are_laid_over_every_core_by_default_with_one_devices_metrics(tmp_
     assert one["mesh"] == {"seeds": 1, "envs": 1}
     for name, values in one["metrics"].items():
         # the same per-seed program; only the vmap width per device differs
-        np.testing.assert_allclose(np.array(default["metrics"][name], float),
-                                   np.array(values, float), rtol=1e-5, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(
+            np.array(default["metrics"][name], float),
+            np.array(values, float),
+            rtol=1e-5,
+            atol=1e-6,
+            err_msg=name,
+        )
 
 
 def test_a_device_count_the_user_set_is_kept(tmp_path):
-    run = _train(tmp_path / "run", env=_clean_env(
-        XLA_FLAGS=f"{FAST_COMPILE} --xla_force_host_platform_device_count=1"))
+    run = _train(
+        tmp_path / "run",
+        env=_clean_env(XLA_FLAGS=f"{FAST_COMPILE} --xla_force_host_platform_device_count=1"),
+    )
     assert run["mesh"] == {"seeds": 1, "envs": 1}
 
 
@@ -77,7 +104,11 @@ except RuntimeError as error:
 def test_use_cpu_cores_gives_a_script_one_device_per_core_and_refuses_once_started():
     completed = subprocess.run(
         [sys.executable, "-c", SCRIPT.format(flag=_xla.SCHEDULER_FLAG)],
-        capture_output=True, text=True, timeout=120, env=_clean_env())
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=_clean_env(),
+    )
     assert completed.returncode == 0, completed.stderr[-3000:]
     first, refused = completed.stdout.splitlines()
     assert first == f"{CORES} {CORES} True"  # and the deadlock guard is on
@@ -90,9 +121,18 @@ def test_compiled_programs_are_cached_in_the_users_cache_folder_unless_turned_of
     entries = list((cache / "pgjax" / "jax").iterdir())
     assert entries, "no compiled program was cached"
     off = tmp_path / "xdg-off"
-    _train(tmp_path / "uncached", "--devices", "1", "--no-compile-cache",
-           env=_clean_env(XDG_CACHE_HOME=str(off)))
+    _train(
+        tmp_path / "uncached",
+        "--devices",
+        "1",
+        "--no-compile-cache",
+        env=_clean_env(XDG_CACHE_HOME=str(off)),
+    )
     assert not (off / "pgjax").exists()
-    _train(tmp_path / "uncached-env", "--devices", "1",
-           env=_clean_env(XDG_CACHE_HOME=str(off), PGJAX_NO_COMPILE_CACHE="1"))
+    _train(
+        tmp_path / "uncached-env",
+        "--devices",
+        "1",
+        env=_clean_env(XDG_CACHE_HOME=str(off), PGJAX_NO_COMPILE_CACHE="1"),
+    )
     assert not (off / "pgjax").exists()

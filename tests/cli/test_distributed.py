@@ -21,14 +21,37 @@ from pgjax import cli
 TIMEOUT_S = 150  # for all processes of one run together; a hang fails the test
 # A tiny PPO on CartPole-v1, 4 seeds: 4 updates of 4 envs × 8 steps, an 8-8 MLP, two
 # epochs of one minibatch, at a learning rate at which the policy visibly moves.
-TINY_PPO = ["ppo", "CartPole-v1", "--seeds", "4", "--steps", "128", "--set", "num_envs=4",
-            "--set", "num_steps=8", "--set", "hidden=8,8", "--set", "num_minibatches=1",
-            "--set", "update_epochs=2", "--set", "learning_rate=0.01", "--quiet"]
+TINY_PPO = [
+    "ppo",
+    "CartPole-v1",
+    "--seeds",
+    "4",
+    "--steps",
+    "128",
+    "--set",
+    "num_envs=4",
+    "--set",
+    "num_steps=8",
+    "--set",
+    "hidden=8,8",
+    "--set",
+    "num_minibatches=1",
+    "--set",
+    "update_epochs=2",
+    "--set",
+    "learning_rate=0.01",
+    "--quiet",
+]
 # Variables from which jax.distributed.initialize() would take a cluster's processes
 # instead of the ones the test starts (when the tests themselves run under SLURM, say).
 CLUSTER_PREFIXES = ("SLURM_", "OMPI_", "PMI_", "PMIX_", "TPU_")
-CLUSTER_NAMES = {"KUBERNETES_SERVICE_HOST", "JAX_COORDINATOR_ADDRESS", "JAX_COORDINATOR_PORT",
-                 "JAX_LOCAL_DEVICE_IDS", "JAX_NUM_CPU_DEVICES"}
+CLUSTER_NAMES = {
+    "KUBERNETES_SERVICE_HOST",
+    "JAX_COORDINATOR_ADDRESS",
+    "JAX_COORDINATOR_PORT",
+    "JAX_LOCAL_DEVICE_IDS",
+    "JAX_NUM_CPU_DEVICES",
+}
 DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
 # XLA:CPU's backend optimisations off: compiling each process's program then takes a
 # quarter of the time, and the one-process run is compiled the same way.
@@ -38,10 +61,14 @@ FAST_COMPILE_FLAG = "--xla_backend_optimization_level=0"
 def _environment() -> dict[str, str]:
     """This process's environment for a fresh CPU process with one XLA device (pgjax train
     would otherwise make one per core), compiling fast, and no cluster."""
-    env = {name: value for name, value in os.environ.items()
-           if name not in CLUSTER_NAMES and not name.startswith(CLUSTER_PREFIXES)}
-    flags = [flag for flag in env.get("XLA_FLAGS", "").split()
-             if not flag.startswith(DEVICE_COUNT_FLAG)]
+    env = {
+        name: value
+        for name, value in os.environ.items()
+        if name not in CLUSTER_NAMES and not name.startswith(CLUSTER_PREFIXES)
+    }
+    flags = [
+        flag for flag in env.get("XLA_FLAGS", "").split() if not flag.startswith(DEVICE_COUNT_FLAG)
+    ]
     env["XLA_FLAGS"] = " ".join([*flags, f"{DEVICE_COUNT_FLAG}=1", FAST_COMPILE_FLAG])
     env["JAX_PLATFORMS"] = "cpu"  # also on a machine with a GPU
     return env
@@ -64,9 +91,15 @@ def _run(commands: list[list[str]], folder) -> list[tuple[int, str, str]]:
     for index, command in enumerate(commands):
         out, err = folder / f"process{index}.out", folder / f"process{index}.err"
         with out.open("w") as stdout, err.open("w") as stderr:
-            processes.append(subprocess.Popen([sys.executable, "-m", "pgjax", *command],
-                                              cwd=folder, env=env, stdout=stdout,
-                                              stderr=stderr))
+            processes.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "pgjax", *command],
+                    cwd=folder,
+                    env=env,
+                    stdout=stdout,
+                    stderr=stderr,
+                )
+            )
         logs.append((out, err))
     deadline = time.monotonic() + TIMEOUT_S
     timed_out = False
@@ -79,28 +112,35 @@ def _run(commands: list[list[str]], folder) -> list[tuple[int, str, str]]:
         if process.poll() is None:
             process.kill()
             process.wait()
-    results = [(process.returncode, out.read_text(), err.read_text())
-               for process, (out, err) in zip(processes, logs, strict=True)]
+    results = [
+        (process.returncode, out.read_text(), err.read_text())
+        for process, (out, err) in zip(processes, logs, strict=True)
+    ]
     if timed_out:
         pytest.fail(f"still running after {TIMEOUT_S} s, killed:\n{_report(results)}")
     return results
 
 
 def _report(results) -> str:
-    return "\n".join(f"--- process {index}: exit status {status}, stderr:\n{stderr[-3000:]}"
-                     for index, (status, _, stderr) in enumerate(results))
+    return "\n".join(
+        f"--- process {index}: exit status {status}, stderr:\n{stderr[-3000:]}"
+        for index, (status, _, stderr) in enumerate(results)
+    )
 
 
 def _metrics(folder) -> dict:
     contents = json.loads((folder / "metrics.json").read_text())
     arrays = {f"metrics.{name}": values for name, values in contents["metrics"].items()}
-    arrays.update(steps_total=contents["steps_total"],
-                  transitions_total=contents["transitions_total"],
-                  final_return=[row["final_return"] for row in contents["summary"]])
+    arrays.update(
+        steps_total=contents["steps_total"],
+        transitions_total=contents["transitions_total"],
+        final_return=[row["final_return"] for row in contents["summary"]],
+    )
     # null (NaN in metrics.json: an update in which no episode ended) becomes NaN again
-    return {"mesh": contents["mesh"],
-            "arrays": {name: np.array(values, dtype=np.float64)
-                       for name, values in arrays.items()}}
+    return {
+        "mesh": contents["mesh"],
+        "arrays": {name: np.array(values, dtype=np.float64) for name, values in arrays.items()},
+    }
 
 
 @pytest.fixture(scope="module")
@@ -116,9 +156,22 @@ def test_two_processes_give_the_metrics_of_one(one_process, tmp_path):
     """The seeds split over two processes, two each: process 0 writes the metrics of
     the same run in one process."""
     coordinator = f"127.0.0.1:{_free_port()}"
-    commands = [["train", *TINY_PPO, "--out", str(tmp_path / f"out{index}"),
-                 "--distributed", "--coordinator", coordinator, "--num-processes", "2",
-                 "--process-id", str(index)] for index in range(2)]
+    commands = [
+        [
+            "train",
+            *TINY_PPO,
+            "--out",
+            str(tmp_path / f"out{index}"),
+            "--distributed",
+            "--coordinator",
+            coordinator,
+            "--num-processes",
+            "2",
+            "--process-id",
+            str(index),
+        ]
+        for index in range(2)
+    ]
     results = _run(commands, tmp_path)
     assert [status for status, _, _ in results] == [0, 0], _report(results)
     # process 0 alone prints the summary (gloo's "connected" line goes to both stdouts)
@@ -133,8 +186,9 @@ def test_two_processes_give_the_metrics_of_one(one_process, tmp_path):
         # device's share (2 seeds, not 4) and may fuse it differently, and sums across
         # devices may add in another order. That changes float32 results by a few ulps,
         # far inside rtol; atol covers metrics near 0 (policy_loss is about 1e-7).
-        np.testing.assert_allclose(distributed["arrays"][name], expected, rtol=1e-5, atol=1e-6,
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            distributed["arrays"][name], expected, rtol=1e-5, atol=1e-6, err_msg=name
+        )
 
 
 BAD = [

@@ -24,8 +24,21 @@ from tests.cli.tiny import TINY
 
 # One device, as the reference trained in this process has: the same seeds laid over
 # two devices round differently (vmap width), and these tests are about bitwise resumption.
-RUN = ["train", "ppo", "ShortCorridor", "--seeds", "2", "--seed", "3", *TINY[2:], "--quiet",
-       "--devices", "1", "--checkpoint-every", "1"]
+RUN = [
+    "train",
+    "ppo",
+    "ShortCorridor",
+    "--seeds",
+    "2",
+    "--seed",
+    "3",
+    *TINY[2:],
+    "--quiet",
+    "--devices",
+    "1",
+    "--checkpoint-every",
+    "1",
+]
 SHORT = ["--steps", "80"]  # 5 updates
 LONG = ["--steps", "8000"]  # 500 updates, a checkpoint after each: seconds to interrupt
 
@@ -40,8 +53,9 @@ def _command(out, steps, prelude=""):
 
 
 def _run(out, steps=SHORT, prelude=""):
-    return subprocess.run(_command(out, steps, prelude), capture_output=True, text=True,
-                          timeout=300)
+    return subprocess.run(
+        _command(out, steps, prelude), capture_output=True, text=True, timeout=300
+    )
 
 
 def _metrics(out):
@@ -52,7 +66,7 @@ def _metrics(out):
 def reference(tmp_path_factory):
     """The metrics of the short and the long run, never broken, trained in this process
     without checkpoints (bitwise the checkpointed run, which the resumed runs must be)."""
-    plain = RUN[:RUN.index("--checkpoint-every")]
+    plain = RUN[: RUN.index("--checkpoint-every")]
     expected = {}
     for name, steps in (("short", SHORT), ("long", LONG)):
         out = tmp_path_factory.mktemp(name)
@@ -84,7 +98,9 @@ def _assert_resumes_to(out, expected, steps=SHORT, says=()):
 
 
 def test_sigkill_in_the_middle_of_writing_a_checkpoint(tmp_path, reference):
-    killed = _run(tmp_path, prelude="""
+    killed = _run(
+        tmp_path,
+        prelude="""
         import os, signal
         real_fsync, calls = os.fsync, []
         def fsync_then_die(fd):
@@ -95,7 +111,8 @@ def test_sigkill_in_the_middle_of_writing_a_checkpoint(tmp_path, reference):
                 os.kill(os.getpid(), signal.SIGKILL)
             real_fsync(fd)
         os.fsync = fsync_then_die
-    """)
+    """,
+    )
     assert killed.returncode == -signal.SIGKILL
     folder = tmp_path / "checkpoints"
     assert checkpoint.saved_steps(folder) == [1, 2] and list(folder.glob(".*.tmp"))
@@ -104,21 +121,22 @@ def test_sigkill_in_the_middle_of_writing_a_checkpoint(tmp_path, reference):
 
 
 def test_sigkill_at_a_random_moment(tmp_path, reference):
-    process = subprocess.Popen(_command(tmp_path, LONG), stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(
+        _command(tmp_path, LONG), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     folder = tmp_path / "checkpoints"
     deadline = time.monotonic() + 120
     while len(checkpoint.saved_steps(folder)) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
     process.send_signal(signal.SIGKILL)
     assert process.wait(timeout=60) == -signal.SIGKILL
-    _assert_resumes_to(tmp_path, reference["long"], steps=LONG,
-                       says=["resuming from update "])
+    _assert_resumes_to(tmp_path, reference["long"], steps=LONG, says=["resuming from update "])
 
 
 def test_sigint_saves_says_where_it_stopped_and_exits_130(tmp_path, reference):
-    process = subprocess.Popen(_command(tmp_path, LONG), stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        _command(tmp_path, LONG), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     folder = tmp_path / "checkpoints"
     deadline = time.monotonic() + 120
     while not checkpoint.saved_steps(folder) and time.monotonic() < deadline:
@@ -132,12 +150,15 @@ def test_sigint_saves_says_where_it_stopped_and_exits_130(tmp_path, reference):
     stopped_at = int(last.split("update ")[1].split(" ")[0])
     assert checkpoint.saved_steps(folder)[-1] == stopped_at
     assert json.loads((tmp_path / "run.json").read_text())["status"] == "interrupted"
-    _assert_resumes_to(tmp_path, reference["long"], steps=LONG,
-                       says=[f"resuming from update {stopped_at} of 500"])
+    _assert_resumes_to(
+        tmp_path, reference["long"], steps=LONG, says=[f"resuming from update {stopped_at} of 500"]
+    )
 
 
 def test_a_full_disk_ends_in_one_line_and_the_run_resumes(tmp_path, reference):
-    full = _run(tmp_path, prelude="""
+    full = _run(
+        tmp_path,
+        prelude="""
         import errno
         from pgjax import output
         real, calls = output.write_bytes, []
@@ -148,7 +169,8 @@ def test_a_full_disk_ends_in_one_line_and_the_run_resumes(tmp_path, reference):
                 raise OSError(errno.ENOSPC, "No space left on device", str(path))
             return real(path, data)
         output.write_bytes = no_space
-    """)
+    """,
+    )
     assert full.returncode == 1, full.stderr[-2000:]
     assert full.stderr.count("\n") == 1 and "No space left on device" in full.stderr
     assert "checkpoint_000000004.msgpack" in full.stderr and "resumes" in full.stderr
@@ -161,28 +183,37 @@ def _damage(path, how):
         path.write_bytes(data[: len(data) // 3])
     elif how == "flipped bytes in the arrays":
         middle = len(data) // 2
-        path.write_bytes(data[:middle] + bytes(b ^ 0xFF for b in data[middle:middle + 256])
-                         + data[middle + 256:])
+        path.write_bytes(
+            data[:middle]
+            + bytes(b ^ 0xFF for b in data[middle : middle + 256])
+            + data[middle + 256 :]
+        )
     elif how == "empty":
         path.write_bytes(b"")
     elif how == "garbage":
         path.write_bytes(os.urandom(len(data)))
 
 
-@pytest.mark.parametrize("how, reason", [
-    ("truncated", "checksum mismatch"),
-    ("flipped bytes in the arrays", "checksum mismatch"),
-    ("empty", "empty file"),
-    ("garbage", "not a pgjax-checkpoint/2 file"),
-])
+@pytest.mark.parametrize(
+    "how, reason",
+    [
+        ("truncated", "checksum mismatch"),
+        ("flipped bytes in the arrays", "checksum mismatch"),
+        ("empty", "empty file"),
+        ("garbage", "not a pgjax-checkpoint/2 file"),
+    ],
+)
 def test_a_damaged_newest_checkpoint_is_named_and_the_run_resumes_from_the_one_before(
-        tmp_path, reference, finished, how, reason):
+    tmp_path, reference, finished, how, reason
+):
     tmp_path = _copy(finished, tmp_path)
     newest = checkpoint.latest(tmp_path / "checkpoints")
     _damage(newest, how)
-    resumed = _assert_resumes_to(tmp_path, reference["short"],
-                                 says=[f"skipping checkpoint {newest}: {reason}",
-                                       "resuming from update 4 of 5"])
+    resumed = _assert_resumes_to(
+        tmp_path,
+        reference["short"],
+        says=[f"skipping checkpoint {newest}: {reason}", "resuming from update 4 of 5"],
+    )
     assert resumed.stderr.count(str(newest)) == 1
 
 
@@ -192,16 +223,42 @@ def test_every_checkpoint_damaged_is_one_line_naming_them(tmp_path, finished):
         _damage(checkpoint.checkpoint_path(tmp_path / "checkpoints", step), "truncated")
     completed = _run(tmp_path)
     assert completed.returncode == 2 and completed.stderr.count("\n") == 1, completed.stderr
-    assert "no readable checkpoint" in completed.stderr and "checkpoint_000000004" in \
-        completed.stderr and "delete the folder" in completed.stderr
+    assert (
+        "no readable checkpoint" in completed.stderr
+        and "checkpoint_000000004" in completed.stderr
+        and "delete the folder" in completed.stderr
+    )
 
 
 def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, finished):
     other = tmp_path / "a2c"
-    assert cli.main(["train", "a2c", "ShortCorridor", "--seeds", "2", "--seed", "3", "--quiet",
-                     "--steps", "32", "--set", "num_envs=2", "--set", "num_steps=4",
-                     "--set", "network=linear", "--checkpoint-every", "1",
-                     "--out", str(other)]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "a2c",
+                "ShortCorridor",
+                "--seeds",
+                "2",
+                "--seed",
+                "3",
+                "--quiet",
+                "--steps",
+                "32",
+                "--set",
+                "num_envs=2",
+                "--set",
+                "num_steps=4",
+                "--set",
+                "network=linear",
+                "--checkpoint-every",
+                "1",
+                "--out",
+                str(other),
+            ]
+        )
+        == 0
+    )
     mine = pathlib.Path(shutil.copytree(finished, tmp_path / "ppo"))
     foreign = checkpoint.latest(other / "checkpoints")
     planted = checkpoint.checkpoint_path(mine / "checkpoints", 9)

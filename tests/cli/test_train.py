@@ -24,8 +24,23 @@ FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 
 def _train(out, *extra):
-    return cli.main(["train", "ppo", "ShortCorridor", "--seeds", "2", "--seed", "3", *TINY,
-                     "--out", str(out), "--checkpoint-every", "2", *extra])
+    return cli.main(
+        [
+            "train",
+            "ppo",
+            "ShortCorridor",
+            "--seeds",
+            "2",
+            "--seed",
+            "3",
+            *TINY,
+            "--out",
+            str(out),
+            "--checkpoint-every",
+            "2",
+            *extra,
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +57,11 @@ def run(tmp_path_factory):
 def test_metrics_json_holds_every_update_of_every_seed(run):
     out, _ = run
     contents = json.loads((out / "metrics.json").read_text())
-    assert (contents["algo"], contents["env"], contents["seeds"]) == ("ppo", "ShortCorridor",
-                                                                      [3, 4])
+    assert (contents["algo"], contents["env"], contents["seeds"]) == (
+        "ppo",
+        "ShortCorridor",
+        [3, 4],
+    )
     assert contents["config"]["network"] == "linear"
     assert contents["num_updates"] == NUM_UPDATES
     for name in ("episode_return", "episodes", "loss", "approx_kl"):
@@ -97,13 +115,32 @@ def test_rerun_resumes_the_finished_run_and_a_changed_one_is_refused(run, capsys
 
 def test_without_checkpoints_the_run_is_bitwise_the_checkpointed_one(run, tmp_path):
     out, _ = run
-    assert cli.main(["train", "ppo", "ShortCorridor", "--seeds", "2", "--seed", "3", *TINY,
-                     "--out", str(tmp_path), "--quiet"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "ppo",
+                "ShortCorridor",
+                "--seeds",
+                "2",
+                "--seed",
+                "3",
+                *TINY,
+                "--out",
+                str(tmp_path),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     plain = json.loads((tmp_path / "metrics.json").read_text())
     checkpointed = json.loads((out / "metrics.json").read_text())
     assert plain["metrics"] == checkpointed["metrics"]
-    for a, b in zip(jax.tree.leaves(store.load(tmp_path).params),
-                    jax.tree.leaves(store.load(out).params), strict=True):
+    for a, b in zip(
+        jax.tree.leaves(store.load(tmp_path).params),
+        jax.tree.leaves(store.load(out).params),
+        strict=True,
+    ):
         np.testing.assert_array_equal(a, b)
     assert not (tmp_path / "checkpoints").exists()
 
@@ -124,9 +161,19 @@ def test_every_run_saves_a_policy_that_loads_and_acts(run):
 
 
 def test_a_finished_run_given_more_steps_continues_where_nothing_depends_on_the_total(
-        tmp_path, capsys):
-    common = ["train", "ppo", "ShortCorridor", *TINY[2:], "--set", "anneal_lr=false", "--quiet",
-              "--checkpoint-every", "2"]
+    tmp_path, capsys
+):
+    common = [
+        "train",
+        "ppo",
+        "ShortCorridor",
+        *TINY[2:],
+        "--set",
+        "anneal_lr=false",
+        "--quiet",
+        "--checkpoint-every",
+        "2",
+    ]
     assert cli.main([*common, "--steps", "48", "--out", str(tmp_path / "a")]) == 0
     capsys.readouterr()
     assert cli.main([*common, "--steps", "80", "--out", str(tmp_path / "a")]) == 0
@@ -151,10 +198,26 @@ def test_help_explains_every_option(capsys):
         cli.main(["train", "--help"])
     assert exit_info.value.code == 0
     text = capsys.readouterr().out
-    for option in ("ALGO", "ENV", "--seeds", "--seed ", "--steps", "--set", "--out",
-                   "--checkpoint-every", "--keep-checkpoints", "--overwrite", "--devices",
-                   "--env-shards", "--distributed", "--quiet", "metrics.csv", "long format",
-                   "policy.msgpack", "what --steps counts"):
+    for option in (
+        "ALGO",
+        "ENV",
+        "--seeds",
+        "--seed ",
+        "--steps",
+        "--set",
+        "--out",
+        "--checkpoint-every",
+        "--keep-checkpoints",
+        "--overwrite",
+        "--devices",
+        "--env-shards",
+        "--distributed",
+        "--quiet",
+        "metrics.csv",
+        "long format",
+        "policy.msgpack",
+        "what --steps counts",
+    ):
         assert option in text, option
 
 
@@ -167,7 +230,11 @@ def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
     env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}"}
     completed = subprocess.run(
         [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--quiet"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120,
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert completed.returncode == 0, completed.stderr
     assert "final return" in completed.stdout
@@ -176,13 +243,32 @@ def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
 
 
 def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
-    env = {**os.environ,
-           "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {FAST_COMPILE}"}
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {FAST_COMPILE}"}
     completed = subprocess.run(
-        [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--seeds", "2",
-         "--devices", "4", "--env-shards", "2", "--set", "shuffle=per_env",
-         "--out", str(tmp_path)],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "pgjax",
+            "train",
+            "ppo",
+            "ShortCorridor",
+            *TINY,
+            "--seeds",
+            "2",
+            "--devices",
+            "4",
+            "--env-shards",
+            "2",
+            "--set",
+            "shuffle=per_env",
+            "--out",
+            str(tmp_path),
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert completed.returncode == 0, completed.stderr[-3000:]
     contents = json.loads((tmp_path / "metrics.json").read_text())
@@ -192,9 +278,26 @@ def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
     reports = [line for line in completed.stderr.splitlines() if line.startswith("update ")]
     assert len(reports) == NUM_UPDATES and "2 seeds" in reports[-1], completed.stderr
     refused = subprocess.run(  # 2 seeds cannot split over 4 devices' seeds axis
-        [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--seeds", "2",
-         "--devices", "4", "--env-shards", "1"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "pgjax",
+            "train",
+            "ppo",
+            "ShortCorridor",
+            *TINY,
+            "--seeds",
+            "2",
+            "--devices",
+            "4",
+            "--env-shards",
+            "1",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr[-2000:]
     assert "2 seeds" in refused.stderr and "'seeds'" in refused.stderr
@@ -203,29 +306,113 @@ def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
 # Tiny settings per algorithm, each a few updates on the short corridor.
 EVERY_ALGORITHM = {
     "ppo": TINY,
-    "a2c": ["--steps", "32", "--set", "num_envs=2", "--set", "num_steps=4",
-            "--set", "network=linear"],
-    "reinforce": ["--steps", "48", "--set", "num_envs=2", "--set", "max_episode_steps=8",
-                  "--set", "network=linear"],
-    "actor_critic": ["--steps", "16", "--set", "num_envs=2", "--set", "num_steps=1",
-                     "--set", "network=linear"],
-    "offpolicy_ac": ["--steps", "48", "--set", "num_envs=2", "--set", "num_steps=4",
-                     "--set", "buffer_size=32", "--set", "learning_starts=8",
-                     "--set", "minibatch_size=4", "--set", "gradient_steps=1",
-                     "--set", "hidden=8"],
-    "a3c": ["--steps", "24", "--set", "num_workers=2", "--set", "num_envs=1",
-            "--set", "num_steps=4", "--set", "staleness=1", "--set", "network=linear"],
-    "trpo": ["--steps", "48", "--set", "num_envs=2", "--set", "num_steps=8",
-             "--set", "value_minibatches=1", "--set", "value_epochs=1",
-             "--set", "network=linear"],
+    "a2c": [
+        "--steps",
+        "32",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "num_steps=4",
+        "--set",
+        "network=linear",
+    ],
+    "reinforce": [
+        "--steps",
+        "48",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "max_episode_steps=8",
+        "--set",
+        "network=linear",
+    ],
+    "actor_critic": [
+        "--steps",
+        "16",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "num_steps=1",
+        "--set",
+        "network=linear",
+    ],
+    "offpolicy_ac": [
+        "--steps",
+        "48",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "num_steps=4",
+        "--set",
+        "buffer_size=32",
+        "--set",
+        "learning_starts=8",
+        "--set",
+        "minibatch_size=4",
+        "--set",
+        "gradient_steps=1",
+        "--set",
+        "hidden=8",
+    ],
+    "a3c": [
+        "--steps",
+        "24",
+        "--set",
+        "num_workers=2",
+        "--set",
+        "num_envs=1",
+        "--set",
+        "num_steps=4",
+        "--set",
+        "staleness=1",
+        "--set",
+        "network=linear",
+    ],
+    "trpo": [
+        "--steps",
+        "48",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "num_steps=8",
+        "--set",
+        "value_minibatches=1",
+        "--set",
+        "value_epochs=1",
+        "--set",
+        "network=linear",
+    ],
     "es": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
     "cem": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
     # continuous actions only: trained on Pendulum-v1 below
-    "apg": ["--steps", "32", "--set", "num_envs=2", "--set", "max_episode_steps=8",
-            "--set", "hidden=8"],
-    "dpg": ["--steps", "48", "--set", "num_envs=2", "--set", "num_steps=4",
-            "--set", "buffer_size=32", "--set", "learning_starts=8", "--set", "minibatch_size=4",
-            "--set", "gradient_steps=1", "--set", "hidden=8"],
+    "apg": [
+        "--steps",
+        "32",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "max_episode_steps=8",
+        "--set",
+        "hidden=8",
+    ],
+    "dpg": [
+        "--steps",
+        "48",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "num_steps=4",
+        "--set",
+        "buffer_size=32",
+        "--set",
+        "learning_starts=8",
+        "--set",
+        "minibatch_size=4",
+        "--set",
+        "gradient_steps=1",
+        "--set",
+        "hidden=8",
+    ],
 }
 CONTINUOUS_ONLY = {"apg", "dpg"}
 
@@ -237,8 +424,22 @@ def test_every_registered_algorithm_has_tiny_settings_here():
 @pytest.mark.parametrize("algo", sorted(EVERY_ALGORITHM))
 def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
     env = "Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor"
-    assert cli.main(["train", algo, env, "--seeds", "2", "--quiet",
-                     "--out", str(tmp_path), *EVERY_ALGORITHM[algo]]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                algo,
+                env,
+                "--seeds",
+                "2",
+                "--quiet",
+                "--out",
+                str(tmp_path),
+                *EVERY_ALGORITHM[algo],
+            ]
+        )
+        == 0
+    )
     assert "final return" in capsys.readouterr().out
     contents = json.loads((tmp_path / "metrics.json").read_text())
     returns = contents["metrics"]["episode_return"]
@@ -254,5 +455,3 @@ def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
         assert (transitions <= steps).all()
     else:
         assert (transitions == steps).all()
-
-

@@ -10,16 +10,40 @@ from pgjax import cli
 from pgjax.runs import store
 from tests.cli.tiny import TINY, refused
 
-TINY_VARIANCE = ["--samples", "32", "--repeats", "3", "--reference-samples", "128",
-                 "--rollout-steps", "16"]
+TINY_VARIANCE = [
+    "--samples",
+    "32",
+    "--repeats",
+    "3",
+    "--reference-samples",
+    "128",
+    "--rollout-steps",
+    "16",
+]
 
 
 def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tmp_path, capsys):
     json_path, png_path = tmp_path / "v.json", tmp_path / "v.png"
     names = ["reward_to_go", "true_v_baseline", "gae(0.9)"]
-    assert cli.main(["variance", "ShortCorridor", "--episodes", "5,20", "--repeats", "30",
-                     "--estimators", ";".join(names), "--json", str(json_path),
-                     "--plot", str(png_path)]) == 0
+    assert (
+        cli.main(
+            [
+                "variance",
+                "ShortCorridor",
+                "--episodes",
+                "5,20",
+                "--repeats",
+                "30",
+                "--estimators",
+                ";".join(names),
+                "--json",
+                str(json_path),
+                "--plot",
+                str(png_path),
+            ]
+        )
+        == 0
+    )
     out, err = capsys.readouterr()
     assert "exact ∇J₁" in out and "n = 20 per estimate" in out
     # progress on stderr, one line per estimator (or family) and size
@@ -37,10 +61,27 @@ def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tm
 
 
 def test_variance_on_a_gymnax_env_at_the_default_init_point_is_not_degenerate(tmp_path, capsys):
-    assert cli.main(["variance", "CartPole-v1", "--samples", "128", "--repeats", "4",
-                     "--reference-samples", "4096", "--rollout-steps", "32",
-                     "--estimators", "reward_to_go;gae(0.95)",
-                     "--out", str(tmp_path / "run")]) == 0
+    assert (
+        cli.main(
+            [
+                "variance",
+                "CartPole-v1",
+                "--samples",
+                "128",
+                "--repeats",
+                "4",
+                "--reference-samples",
+                "4096",
+                "--rollout-steps",
+                "32",
+                "--estimators",
+                "reward_to_go;gae(0.95)",
+                "--out",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "θ = init" in out  # the default point: the network's initialisation for --seed
     assert "mean of 4,096 samples of reward_to_go (16 repeats)" in out and "gae(0.95)" in out
@@ -53,10 +94,24 @@ def test_variance_on_a_gymnax_env_at_the_default_init_point_is_not_degenerate(tm
 
 def test_theta_zero_on_cartpole_is_reported_as_a_degenerate_point(tmp_path, capsys):
     path = tmp_path / "v.json"
-    assert cli.main(["variance", "CartPole-v1", "--theta", "0", *TINY_VARIANCE,
-                     "--estimators", "reward_to_go", "--json", str(path)]) == 0
+    assert (
+        cli.main(
+            [
+                "variance",
+                "CartPole-v1",
+                "--theta",
+                "0",
+                *TINY_VARIANCE,
+                "--estimators",
+                "reward_to_go",
+                "--json",
+                str(path),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
-    header = out[out.index("DEGENERATE POINT"):].splitlines()[0]
+    header = out[out.index("DEGENERATE POINT") :].splitlines()[0]
     assert "4,608 of the policy's 4,610 parameters" in header  # only the output biases
     assert "θ = 0 is a degenerate point" in out and "--theta init" in out
     contents = json.loads(path.read_text())
@@ -65,55 +120,173 @@ def test_theta_zero_on_cartpole_is_reported_as_a_degenerate_point(tmp_path, caps
 
 
 def test_variance_at_the_final_policy_and_a_checkpoint_of_a_run(tmp_path, capsys):
-    assert cli.main(["train", "ppo", "CartPole-v1", "--out", str(tmp_path),
-                     "--checkpoint-every", "2", *TINY]) == 0  # progress on, as by default
+    assert (
+        cli.main(
+            [
+                "train",
+                "ppo",
+                "CartPole-v1",
+                "--out",
+                str(tmp_path),
+                "--checkpoint-every",
+                "2",
+                *TINY,
+            ]
+        )
+        == 0
+    )  # progress on, as by default
     newest = store.checkpoints(tmp_path)[-1][1]
     for source in (tmp_path, newest):
-        assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(source),
-                         *TINY_VARIANCE, "--estimators", "ppo_clip"]) == 0
+        assert (
+            cli.main(
+                [
+                    "variance",
+                    "CartPole-v1",
+                    "--checkpoint",
+                    str(source),
+                    *TINY_VARIANCE,
+                    "--estimators",
+                    "ppo_clip",
+                ]
+            )
+            == 0
+        )
         assert f"checkpoint {source}" in capsys.readouterr().out
     # a run on another environment is refused
     assert "trained on CartPole-v1" in refused(
-        capsys, ["variance", "Acrobot-v1", "--checkpoint", str(tmp_path)])
+        capsys, ["variance", "Acrobot-v1", "--checkpoint", str(tmp_path)]
+    )
 
 
 def test_a_run_without_checkpoints_has_its_final_policy_but_nothing_along_training(
-        tmp_path, capsys):
-    assert cli.main(["train", "a2c", "CartPole-v1", "--out", str(tmp_path), "--steps", "32",
-                     "--set", "num_envs=2", "--set", "num_steps=4",
-                     "--set", "network=linear"]) == 0
-    assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
-                     *TINY_VARIANCE, "--estimators", "learned_v_baseline"]) == 0
+    tmp_path, capsys
+):
+    assert (
+        cli.main(
+            [
+                "train",
+                "a2c",
+                "CartPole-v1",
+                "--out",
+                str(tmp_path),
+                "--steps",
+                "32",
+                "--set",
+                "num_envs=2",
+                "--set",
+                "num_steps=4",
+                "--set",
+                "network=linear",
+            ]
+        )
+        == 0
+    )
+    assert (
+        cli.main(
+            [
+                "variance",
+                "CartPole-v1",
+                "--checkpoint",
+                str(tmp_path),
+                *TINY_VARIANCE,
+                "--estimators",
+                "learned_v_baseline",
+            ]
+        )
+        == 0
+    )
     assert "learned_v_baseline" in capsys.readouterr().out
-    err = refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
-                            "--along-training"])
+    err = refused(
+        capsys, ["variance", "CartPole-v1", "--checkpoint", str(tmp_path), "--along-training"]
+    )
     assert "--checkpoint" in err and "no checkpoints" in err
 
 
 def test_a_policy_without_a_critic_gets_the_estimators_that_need_no_v(tmp_path, capsys):
-    assert cli.main(["train", "es", "CartPole-v1", "--out", str(tmp_path), "--steps", "96",
-                     "--set", "population_size=4", "--set", "max_episode_steps=8"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "es",
+                "CartPole-v1",
+                "--out",
+                str(tmp_path),
+                "--steps",
+                "96",
+                "--set",
+                "population_size=4",
+                "--set",
+                "max_episode_steps=8",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
-    err = refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
-                            "--estimators", "reward_to_go;gae(0.95)"])
+    err = refused(
+        capsys,
+        [
+            "variance",
+            "CartPole-v1",
+            "--checkpoint",
+            str(tmp_path),
+            "--estimators",
+            "reward_to_go;gae(0.95)",
+        ],
+    )
     assert "--estimators" in err and "no critic" in err and "gae(0.95)" in err
-    assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(tmp_path),
-                     *TINY_VARIANCE]) == 0  # by default: reward_to_go and episode_return
+    assert (
+        cli.main(["variance", "CartPole-v1", "--checkpoint", str(tmp_path), *TINY_VARIANCE]) == 0
+    )  # by default: reward_to_go and episode_return
     out = capsys.readouterr().out
     assert "episode_return" in out and "reward_to_go" in out and "gae" not in out
 
 
 def test_along_training_studies_every_checkpoint_and_writes_json_and_png(tmp_path, capsys):
     run = tmp_path / "run"
-    assert cli.main(["train", "ppo", "CartPole-v1", "--out", str(run), *TINY,
-                     "--checkpoint-every", "2", "--keep-checkpoints", "all"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "ppo",
+                "CartPole-v1",
+                "--out",
+                str(run),
+                *TINY,
+                "--checkpoint-every",
+                "2",
+                "--keep-checkpoints",
+                "all",
+            ]
+        )
+        == 0
+    )
     steps = [step for step, _ in store.checkpoints(run)]
     assert len(steps) >= 2
     names = ["ppo_clip", "reward_to_go", "episode_return"]
-    assert cli.main(["variance", "CartPole-v1", "--checkpoint", str(run), "--along-training",
-                     "--samples", "32,64", "--repeats", "3", "--reference-samples", "128",
-                     "--rollout-steps", "16", "--estimators", ";".join(names),
-                     "--out", str(tmp_path / "study")]) == 0
+    assert (
+        cli.main(
+            [
+                "variance",
+                "CartPole-v1",
+                "--checkpoint",
+                str(run),
+                "--along-training",
+                "--samples",
+                "32,64",
+                "--repeats",
+                "3",
+                "--reference-samples",
+                "128",
+                "--rollout-steps",
+                "16",
+                "--estimators",
+                ";".join(names),
+                "--out",
+                str(tmp_path / "study"),
+            ]
+        )
+        == 0
+    )
     out, err = capsys.readouterr()
     assert f"checkpoint {len(steps)}/{len(steps)}" in err  # progress per checkpoint
     assert "cos(ĝ, g*) at n = 64" in out and "samples of ppo_clip" in out
@@ -130,10 +303,32 @@ def test_along_training_studies_every_checkpoint_and_writes_json_and_png(tmp_pat
     png = tmp_path / "study" / "variance_along_training.png"
     assert png.read_bytes().startswith(b"\x89PNG")
     # bad input: one line naming the option
-    assert "--samples" in refused(capsys, ["variance", "CartPole-v1", "--checkpoint",
-                                            str(run), "--along-training", "--samples", "40",
-                                            "--rollout-steps", "16"])
-    assert "--theta" in refused(capsys, ["variance", "CartPole-v1", "--checkpoint", str(run),
-                                          "--along-training", "--theta", "init"])
+    assert "--samples" in refused(
+        capsys,
+        [
+            "variance",
+            "CartPole-v1",
+            "--checkpoint",
+            str(run),
+            "--along-training",
+            "--samples",
+            "40",
+            "--rollout-steps",
+            "16",
+        ],
+    )
+    assert "--theta" in refused(
+        capsys,
+        [
+            "variance",
+            "CartPole-v1",
+            "--checkpoint",
+            str(run),
+            "--along-training",
+            "--theta",
+            "init",
+        ],
+    )
     assert "--along-training needs --checkpoint" in refused(
-        capsys, ["variance", "CartPole-v1", "--along-training"])
+        capsys, ["variance", "CartPole-v1", "--along-training"]
+    )

@@ -21,18 +21,24 @@ FAMILY_SE = 4.5  # every entry of a sample mean / covariance, in its standard er
 def _tables(seed: int = 0, n: int = 3, m: int = 2) -> dict:
     rng = np.random.default_rng(seed)
     root_q, root_r = rng.normal(size=(n, n)), rng.normal(size=(m, m))
-    return dict(A=rng.normal(size=(n, n)) / np.sqrt(n), B=rng.normal(size=(n, m)),
-                Q=root_q @ root_q.T, R=root_r @ root_r.T + np.eye(m),
-                noise_factor=np.tril(rng.normal(size=(n, n))),
-                initial_factor=rng.normal(size=(n, n)))
+    return dict(
+        A=rng.normal(size=(n, n)) / np.sqrt(n),
+        B=rng.normal(size=(n, m)),
+        Q=root_q @ root_q.T,
+        R=root_r @ root_r.T + np.eye(m),
+        noise_factor=np.tril(rng.normal(size=(n, n))),
+        initial_factor=rng.normal(size=(n, n)),
+    )
 
 
 # one 3-state, 2-input world for the numpy comparisons, shared by the compiled functions
 ENV, PARAMS = envs.make("LQG", **_tables(), max_steps_in_episode=3)
-batched_reset = jax.jit(lambda keys, params: jax.vmap(ENV.reset, in_axes=(0, None))(
-    keys, params))
-batched_step = jax.jit(lambda keys, state, actions, params: jax.vmap(
-    ENV.step, in_axes=(0, 0, 0, None))(keys, state, actions, params))
+batched_reset = jax.jit(lambda keys, params: jax.vmap(ENV.reset, in_axes=(0, None))(keys, params))
+batched_step = jax.jit(
+    lambda keys, state, actions, params: jax.vmap(ENV.step, in_axes=(0, 0, 0, None))(
+        keys, state, actions, params
+    )
+)
 
 
 def _numpy(x) -> np.ndarray:
@@ -76,7 +82,8 @@ def test_spaces_shapes_and_dtypes():
     action = action_space.sample(jax.random.key(1))
     assert np.all(np.isfinite(action)) and bool(action_space.contains(action))
     obs, state, reward, terminated, truncated, info = env.step(
-        jax.random.key(2), state, action, params)
+        jax.random.key(2), state, action, params
+    )
     assert obs.shape == (2,) and obs.dtype == jnp.float32
     assert reward.shape == () and reward.dtype == jnp.float32
     assert terminated.shape == truncated.shape == () and terminated.dtype == jnp.bool_
@@ -91,8 +98,9 @@ def test_spaces_shapes_and_dtypes():
 def test_dynamics_equals_a_numpy_step_for_batches():
     rng = np.random.default_rng(1)
     x, u, w = rng.normal(size=(5, 3)), rng.normal(size=(5, 2)), rng.normal(size=(5, 3))
-    next_x, reward = lqg.dynamics(PARAMS, x.astype(np.float32), u.astype(np.float32),
-                                  w.astype(np.float32))
+    next_x, reward = lqg.dynamics(
+        PARAMS, x.astype(np.float32), u.astype(np.float32), w.astype(np.float32)
+    )
     A, B, Q, R = (_numpy(getattr(PARAMS, f)) for f in "ABQR")
     np.testing.assert_allclose(next_x, x @ A.T + u @ B.T + w, rtol=1e-5, atol=1e-5)
     expected = -(np.einsum("bi,ij,bj->b", x, Q, x) + np.einsum("bi,ij,bj->b", u, R, u))
@@ -107,15 +115,18 @@ def test_steps_move_by_the_tables_plus_noise_of_covariance_w():
     obs, state = batched_reset(keys, PARAMS)
     actions = np.random.default_rng(2).normal(size=(NUM_ENVS, 2)).astype(np.float32)
     next_obs, _, reward, terminated, truncated, info = batched_step(
-        jax.random.split(jax.random.key(5), NUM_ENVS), state, actions, PARAMS)
+        jax.random.split(jax.random.key(5), NUM_ENVS), state, actions, PARAMS
+    )
     x, u = _numpy(obs), _numpy(actions)
     A, B, Q, R = (_numpy(getattr(PARAMS, f)) for f in "ABQR")
     np.testing.assert_array_equal(next_obs, info["final_observation"])  # no reset at step 1
     assert not np.any(terminated) and not np.any(truncated)
     expected = -(np.einsum("bi,ij,bj->b", x, Q, x) + np.einsum("bi,ij,bj->b", u, R, u))
     np.testing.assert_allclose(reward, expected, rtol=1e-4, atol=1e-4)
-    for samples, factor in [(_numpy(next_obs) - x @ A.T - u @ B.T, PARAMS.noise_factor),
-                            (x, PARAMS.initial_factor)]:  # the noise, and x₀ of the reset
+    for samples, factor in [
+        (_numpy(next_obs) - x @ A.T - u @ B.T, PARAMS.noise_factor),
+        (x, PARAMS.initial_factor),
+    ]:  # the noise, and x₀ of the reset
         covariance = _numpy(factor) @ _numpy(factor).T
         se = np.sqrt(np.diag(covariance) / NUM_ENVS)
         assert np.all(np.abs(samples.mean(0)) < FAMILY_SE * se)
@@ -134,8 +145,7 @@ def test_truncation_at_the_time_limit_and_the_final_observation():
     for t in range(3):
         step_keys = jax.random.split(jax.random.key(10 + t), NUM_ENVS)
         expected = _numpy(obs) @ A.T + action @ B.T
-        obs, state, _, terminated, truncated, info = batched_step(step_keys, state, action,
-                                                                 params)
+        obs, state, _, terminated, truncated, info = batched_step(step_keys, state, action, params)
         assert not np.any(terminated) and np.all(np.asarray(truncated) == (t == 2))
         np.testing.assert_allclose(info["final_observation"], expected, rtol=1e-5, atol=1e-5)
     # after the limit: the observation and state of a reset with step's reset key
@@ -208,8 +218,9 @@ def test_transition_gradients_are_the_analytic_ones():
     A, B, Q, R = (_numpy(getattr(params, f)) for f in "ABQR")
     w0 = _numpy(env.sample_process_noise(keys[0], params))  # the noise step_env draws
     x1 = A @ _numpy(x0) + B @ _numpy(u0) + w0
-    np.testing.assert_allclose(with_gradient, -2 * R @ _numpy(u0) - 2 * B.T @ Q @ x1,
-                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        with_gradient, -2 * R @ _numpy(u0) - 2 * B.T @ Q @ x1, rtol=1e-5, atol=1e-6
+    )
     np.testing.assert_allclose(without, -2 * R @ _numpy(u0), rtol=1e-5, atol=1e-6)
     # and the pathwise estimator's step: dynamics with exogenous w, the same numbers
     step = functools.partial(lqg.dynamics, params)
@@ -218,5 +229,4 @@ def test_transition_gradients_are_the_analytic_ones():
         x1, r0 = step(x0, u0, jnp.asarray(w0, jnp.float32))
         return r0 + step(x1, u1, jnp.zeros(2))[1]
 
-    np.testing.assert_allclose(jax.jit(jax.grad(through_dynamics))(u0), with_gradient,
-                               rtol=1e-5)
+    np.testing.assert_allclose(jax.jit(jax.grad(through_dynamics))(u0), with_gradient, rtol=1e-5)

@@ -55,8 +55,11 @@ class Tiny(SmallWorld):
 
 TINY = Tiny()
 TINY_WORLD = worlds.World(
-    TINY, TINY.default_params, lambda row: TINY.make_state(jnp.int32(row), jnp.int32(0)),
-    (1, 1), 0,
+    TINY,
+    TINY.default_params,
+    lambda row: TINY.make_state(jnp.int32(row), jnp.int32(0)),
+    (1, 1),
+    0,
 )
 ALL = {"Tiny": TINY_WORLD, **WORLDS}
 
@@ -144,8 +147,9 @@ def test_steps_sample_next_states_and_rewards_from_the_table(name):
     np.testing.assert_array_equal(next_obs, np.asarray(table.observations)[next_rows])
 
 
-@pytest.mark.parametrize("name", [name for name, world in ALL.items()
-                                  if world.env.deterministic_transitions])
+@pytest.mark.parametrize(
+    "name", [name for name, world in ALL.items() if world.env.deterministic_transitions]
+)
 def test_a_world_that_looks_its_moves_up_steps_as_if_it_drew_them(name):
     # the same worlds drawing s' ~ P(·|s, a) from the same keys: the same steps, bit for bit
     world = ALL[name]
@@ -155,8 +159,10 @@ def test_a_world_that_looks_its_moves_up_steps_as_if_it_drew_them(name):
     live = np.flatnonzero(~np.asarray(env.table(params).arrays().terminal))
     rows = jnp.asarray(np.repeat(live, env.num_actions))
     actions = jnp.asarray(np.tile(np.arange(env.num_actions), live.size))
-    looked_up, drawn = (worlds.transition_sampler(e, world.state_at)(
-        jax.random.key(3), params, rows, actions) for e in (env, drawing))
+    looked_up, drawn = (
+        worlds.transition_sampler(e, world.state_at)(jax.random.key(3), params, rows, actions)
+        for e in (env, drawing)
+    )
     for a, b in zip(looked_up, drawn, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -165,8 +171,8 @@ def test_the_reward_noise_has_the_tables_standard_deviation():
     table = TINY.table(TINY.default_params)
     sample = worlds.transition_sampler(TINY, TINY_WORLD.state_at)
     next_rows, _, rewards, _ = (
-        np.asarray(x) for x in sample(jax.random.key(8), TINY.default_params,
-                                      jnp.array([0]), jnp.array([1]))
+        np.asarray(x)
+        for x in sample(jax.random.key(8), TINY.default_params, jnp.array([0]), jnp.array([1]))
     )
     residuals = rewards[0] - table.rewards[0, 1][next_rows[0]]
     # The sample standard deviation of n Gaussians has standard error ≈ σ / √(2n).

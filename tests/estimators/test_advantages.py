@@ -164,18 +164,20 @@ def test_leave_one_out_optimal_baseline_refits_without_each_sample(float_dtype):
         return (sq[:, component] * g)[keep].sum() / sq[keep, component].sum()
 
     got = pgjax.leave_one_out_optimal_baseline(scores, returns, mask)
-    np.testing.assert_allclose(got, _numpy_refit_without_each(samples, refit),
-                               **tolerance(float_dtype))
-    per_component = pgjax.leave_one_out_optimal_baseline(scores, returns, mask,
-                                                         per_component=True)
+    np.testing.assert_allclose(
+        got, _numpy_refit_without_each(samples, refit), **tolerance(float_dtype)
+    )
+    per_component = pgjax.leave_one_out_optimal_baseline(scores, returns, mask, per_component=True)
     assert per_component.shape == scores.shape
     for k in range(6):
         expected = _numpy_refit_without_each(samples, lambda kept, k=k: refit(kept, k))
-        np.testing.assert_allclose(np.asarray(per_component).reshape(12, 6)[:, k], expected,
-                                   **tolerance(float_dtype))
+        np.testing.assert_allclose(
+            np.asarray(per_component).reshape(12, 6)[:, k], expected, **tolerance(float_dtype)
+        )
     # a pytree of scores is one parameter vector, as for optimal_baseline
-    tree = pgjax.leave_one_out_optimal_baseline({"a": scores[:, 0], "b": scores[:, 1:]},
-                                                returns, mask)
+    tree = pgjax.leave_one_out_optimal_baseline(
+        {"a": scores[:, 0], "b": scores[:, 1:]}, returns, mask
+    )
     np.testing.assert_allclose(tree, got, **tolerance(float_dtype))
 
 
@@ -206,16 +208,20 @@ def test_reward_to_go_optimal_baseline_and_its_leave_one_out_match_numpy_loops(f
     np.testing.assert_allclose(got, dots.sum() / squares.sum(), **tolerance(float_dtype))
     columns = list(range(6))
     expected = _numpy_refit_without_each(
-        columns, lambda kept: dots[kept].sum() / squares[kept].sum())
-    loo = pgjax.leave_one_out_reward_to_go_optimal_baseline(scores, returns, mask,
-                                                            weights=weights)
+        columns, lambda kept: dots[kept].sum() / squares[kept].sum()
+    )
+    loo = pgjax.leave_one_out_reward_to_go_optimal_baseline(scores, returns, mask, weights=weights)
     assert loo.shape == (6,)
     np.testing.assert_allclose(loo, expected, **tolerance(float_dtype))
     # without weights every wₜ is 1
-    ones_dots, ones_squares = _numpy_reward_to_go_terms(scores.astype(np.float64), returns, mask,
-                                                        np.ones((9, 6)))
-    np.testing.assert_allclose(pgjax.reward_to_go_optimal_baseline(scores, returns, mask),
-                               ones_dots.sum() / ones_squares.sum(), **tolerance(float_dtype))
+    ones_dots, ones_squares = _numpy_reward_to_go_terms(
+        scores.astype(np.float64), returns, mask, np.ones((9, 6))
+    )
+    np.testing.assert_allclose(
+        pgjax.reward_to_go_optimal_baseline(scores, returns, mask),
+        ones_dots.sum() / ones_squares.sum(),
+        **tolerance(float_dtype),
+    )
 
 
 def test_reward_to_go_baseline_is_not_the_per_step_optimal_baseline():
@@ -224,8 +230,9 @@ def test_reward_to_go_baseline_is_not_the_per_step_optimal_baseline():
     # Σ ψₜ²Gₜ / Σ ψₜ² = (3 + 4) / (1 + 4) = 7/5 drops the cross term ψ₀ψ₁(G₀ + G₁).
     scores = np.array([[[1.0]], [[2.0]]], np.float32)  # [T = 2, batch = 1, K = 1]
     returns = np.array([[3.0], [1.0]], np.float32)
-    np.testing.assert_allclose(pgjax.reward_to_go_optimal_baseline(scores, returns), 5 / 3,
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        pgjax.reward_to_go_optimal_baseline(scores, returns), 5 / 3, rtol=1e-6
+    )
     np.testing.assert_allclose(pgjax.optimal_baseline(scores, returns), 7 / 5, rtol=1e-6)
 
 
@@ -245,14 +252,18 @@ def test_leave_one_out_baselines_work_under_jit_and_vmap():
     rng = np.random.default_rng(13)
     scores = rng.normal(size=(3, 5, 4, 2)).astype(np.float32)
     returns = rng.normal(size=(3, 5, 4)).astype(np.float32)
-    batched = jax.jit(jax.vmap(pgjax.leave_one_out_reward_to_go_optimal_baseline))(scores,
-                                                                                  returns)
+    batched = jax.jit(jax.vmap(pgjax.leave_one_out_reward_to_go_optimal_baseline))(scores, returns)
     for i in range(3):
         np.testing.assert_allclose(
-            batched[i], pgjax.leave_one_out_reward_to_go_optimal_baseline(scores[i], returns[i]),
-            rtol=1e-5)
-    np.testing.assert_allclose(jax.jit(pgjax.leave_one_out_mean_baseline)(returns[0]),
-                               pgjax.leave_one_out_mean_baseline(returns[0]), rtol=1e-6)
+            batched[i],
+            pgjax.leave_one_out_reward_to_go_optimal_baseline(scores[i], returns[i]),
+            rtol=1e-5,
+        )
+    np.testing.assert_allclose(
+        jax.jit(pgjax.leave_one_out_mean_baseline)(returns[0]),
+        pgjax.leave_one_out_mean_baseline(returns[0]),
+        rtol=1e-6,
+    )
 
 
 def test_normalize_advantages_over_valid_entries():
@@ -261,8 +272,9 @@ def test_normalize_advantages_over_valid_entries():
     mask = rng.random((7, 5)) < 0.7
     got = np.asarray(pgjax.normalize_advantages(adv, mask))
     valid = adv[mask]
-    np.testing.assert_allclose(got[mask], (valid - valid.mean()) / (valid.std() + 1e-8),
-                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        got[mask], (valid - valid.mean()) / (valid.std() + 1e-8), rtol=1e-5, atol=1e-6
+    )
     np.testing.assert_array_equal(got[~mask], 0.0)
 
 
@@ -278,10 +290,15 @@ def test_baselines_work_under_jit_and_vmap():
     scores = rng.normal(size=(3, 10, 4)).astype(np.float32)
     per_row = jax.jit(jax.vmap(pgjax.optimal_baseline))(scores, returns)
     for i in range(3):
-        np.testing.assert_allclose(per_row[i], pgjax.optimal_baseline(scores[i], returns[i]),
-                                   rtol=1e-6)
-    np.testing.assert_allclose(jax.jit(pgjax.normalize_advantages)(returns),
-                               pgjax.normalize_advantages(returns), rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(
+            per_row[i], pgjax.optimal_baseline(scores[i], returns[i]), rtol=1e-6
+        )
+    np.testing.assert_allclose(
+        jax.jit(pgjax.normalize_advantages)(returns),
+        pgjax.normalize_advantages(returns),
+        rtol=1e-6,
+        atol=1e-7,
+    )
 
 
 @pytest.mark.parametrize(
@@ -289,29 +306,51 @@ def test_baselines_work_under_jit_and_vmap():
     [
         (lambda: pgjax.mean_baseline(np.ones(3, np.int32)), "returns"),
         (lambda: pgjax.mean_baseline(np.ones(3, np.float32), np.ones(4, bool)), "mask"),
-        (lambda: pgjax.optimal_baseline(np.ones((4, 2), np.float32), np.ones(5, np.float32)),
-         "scores"),
-        (lambda: pgjax.optimal_baseline(np.ones((4, 2), np.int32), np.ones(4, np.float32)),
-         "scores"),
+        (
+            lambda: pgjax.optimal_baseline(np.ones((4, 2), np.float32), np.ones(5, np.float32)),
+            "scores",
+        ),
+        (
+            lambda: pgjax.optimal_baseline(np.ones((4, 2), np.int32), np.ones(4, np.float32)),
+            "scores",
+        ),
         (lambda: pgjax.optimal_baseline({}, np.ones(4, np.float32)), "scores"),
-        (lambda: pgjax.normalize_advantages(np.ones((3, 2), np.float32), np.ones((2, 3))),
-         "mask"),
+        (lambda: pgjax.normalize_advantages(np.ones((3, 2), np.float32), np.ones((2, 3))), "mask"),
         (lambda: pgjax.normalize_advantages(np.ones(3, np.int64)), "advantages"),
         (lambda: pgjax.leave_one_out_mean_baseline(np.ones((3, 2), np.int32)), "returns"),
-        (lambda: pgjax.leave_one_out_mean_baseline(np.ones((3, 2), np.float32),
-                                                   np.ones((3, 3), bool)), "mask"),
-        (lambda: pgjax.leave_one_out_optimal_baseline(np.ones((4, 2), np.float32),
-                                                      np.ones(5, np.float32)), "scores"),
-        (lambda: pgjax.reward_to_go_optimal_baseline(np.ones((3, 4, 2), np.float32),
-                                                     np.ones((3, 5), np.float32)), "scores"),
-        (lambda: pgjax.reward_to_go_optimal_baseline(np.ones((3, 4, 2), np.float32),
-                                                     np.ones((3, 4), np.float32),
-                                                     weights=np.ones((3, 5), np.float32)),
-         "weights"),
-        (lambda: pgjax.leave_one_out_reward_to_go_optimal_baseline(
-            np.ones((3, 4, 2), np.float32), np.ones(3, np.int32)), "returns"),
-        (lambda: pgjax.leave_one_out_reward_to_go_optimal_baseline({}, np.ones((3, 4))),
-         "scores"),
+        (
+            lambda: pgjax.leave_one_out_mean_baseline(
+                np.ones((3, 2), np.float32), np.ones((3, 3), bool)
+            ),
+            "mask",
+        ),
+        (
+            lambda: pgjax.leave_one_out_optimal_baseline(
+                np.ones((4, 2), np.float32), np.ones(5, np.float32)
+            ),
+            "scores",
+        ),
+        (
+            lambda: pgjax.reward_to_go_optimal_baseline(
+                np.ones((3, 4, 2), np.float32), np.ones((3, 5), np.float32)
+            ),
+            "scores",
+        ),
+        (
+            lambda: pgjax.reward_to_go_optimal_baseline(
+                np.ones((3, 4, 2), np.float32),
+                np.ones((3, 4), np.float32),
+                weights=np.ones((3, 5), np.float32),
+            ),
+            "weights",
+        ),
+        (
+            lambda: pgjax.leave_one_out_reward_to_go_optimal_baseline(
+                np.ones((3, 4, 2), np.float32), np.ones(3, np.int32)
+            ),
+            "returns",
+        ),
+        (lambda: pgjax.leave_one_out_reward_to_go_optimal_baseline({}, np.ones((3, 4))), "scores"),
     ],
 )
 def test_bad_input_names_the_argument(call, message):

@@ -30,6 +30,7 @@ def quadratic(noise_std=0.0):
     def objective(key, theta):
         d = theta - C
         return -0.5 * d @ A @ d + noise_std * jax.random.normal(key, ())
+
     return objective
 
 
@@ -50,12 +51,21 @@ def covariance_trace(estimates):
 
 
 @functools.cache
-def es_estimates(num_samples, antithetic, fitness_shaping="none", noise_std=0.0,
-                 common_random_numbers=False):
-    return repeated(lambda key: pgjax.es_gradient(
-        key, quadratic(noise_std), jnp.asarray(THETA), sigma=0.5, num_samples=num_samples,
-        antithetic=antithetic, fitness_shaping=fitness_shaping,
-        common_random_numbers=common_random_numbers)[0])
+def es_estimates(
+    num_samples, antithetic, fitness_shaping="none", noise_std=0.0, common_random_numbers=False
+):
+    return repeated(
+        lambda key: pgjax.es_gradient(
+            key,
+            quadratic(noise_std),
+            jnp.asarray(THETA),
+            sigma=0.5,
+            num_samples=num_samples,
+            antithetic=antithetic,
+            fitness_shaping=fitness_shaping,
+            common_random_numbers=common_random_numbers,
+        )[0]
+    )
 
 
 @pytest.mark.parametrize("antithetic", [False, True])
@@ -71,8 +81,11 @@ def test_es_is_unbiased_for_the_gradient_of_a_quadratic(antithetic, fitness_shap
 
 def test_es_mean_fitness_is_the_gaussian_smoothed_objective():
     sigma = 0.5
-    fitness = repeated(lambda key: pgjax.es_gradient(
-        key, quadratic(), jnp.asarray(THETA), sigma=sigma, num_samples=8, antithetic=False)[1])
+    fitness = repeated(
+        lambda key: pgjax.es_gradient(
+            key, quadratic(), jnp.asarray(THETA), sigma=sigma, num_samples=8, antithetic=False
+        )[1]
+    )
     d = THETA - C
     smoothed = -0.5 * d @ A @ d - 0.5 * sigma**2 * np.trace(A)
     per_repeat = fitness.mean(axis=1)
@@ -106,62 +119,80 @@ def test_common_random_numbers_cancel_evaluation_noise_within_a_pair():
     # same perturbations, so the difference is the noise term Σⱼ (z⁺ⱼ − z⁻ⱼ)εⱼ/(2σm):
     # covariance trace D η² / (2σ²m)
     expected = DIM * noise_std**2 / (2 * sigma**2 * pairs)
-    assert abs(covariance_trace(without - with_crn) - expected) <= Z * expected * np.sqrt(
-        2 / REPEATS) * 2
+    assert (
+        abs(covariance_trace(without - with_crn) - expected)
+        <= Z * expected * np.sqrt(2 / REPEATS) * 2
+    )
 
 
 def test_centered_ranks_span_minus_half_to_half_in_order():
     values = jnp.array([3.0, -1.0, 10.0, 0.5])
-    np.testing.assert_allclose(pgjax.centered_ranks(values), [1 / 6, -0.5, 0.5, -1 / 6],
-                               rtol=1e-6)
+    np.testing.assert_allclose(pgjax.centered_ranks(values), [1 / 6, -0.5, 0.5, -1 / 6], rtol=1e-6)
 
 
 def test_rank_shaping_is_invariant_to_increasing_transformations():
     def shaped(transform):
         objective = lambda key, theta: transform(quadratic()(key, theta))  # noqa: E731
-        return pgjax.es_gradient(jax.random.key(3), objective, jnp.asarray(THETA), sigma=0.5,
-                                 num_samples=16, fitness_shaping="centered_ranks")[0]
-    np.testing.assert_allclose(shaped(lambda j: j), shaped(lambda j: jnp.exp(j / 10) * 7 + 1),
-                               rtol=1e-6)
+        return pgjax.es_gradient(
+            jax.random.key(3),
+            objective,
+            jnp.asarray(THETA),
+            sigma=0.5,
+            num_samples=16,
+            fitness_shaping="centered_ranks",
+        )[0]
+
+    np.testing.assert_allclose(
+        shaped(lambda j: j), shaped(lambda j: jnp.exp(j / 10) * 7 + 1), rtol=1e-6
+    )
 
 
 def test_es_on_a_pytree_returns_a_pytree_of_the_same_structure():
     params = {"w": jnp.ones((2, 2)), "b": jnp.zeros(3)}
     objective = lambda key, p: -jnp.sum(p["w"] ** 2) - jnp.sum((p["b"] - 1) ** 2)  # noqa: E731
-    grad, fitness = pgjax.es_gradient(jax.random.key(0), objective, params, sigma=0.1,
-                                      num_samples=6)
+    grad, fitness = pgjax.es_gradient(
+        jax.random.key(0), objective, params, sigma=0.1, num_samples=6
+    )
     assert jax.tree.structure(grad) == jax.tree.structure(params)
     assert grad["w"].shape == (2, 2) and fitness.shape == (6,)
 
 
 @pytest.mark.parametrize("noise_std", [0.0, 0.5])
 def test_central_differences_are_exact_for_a_quadratic_with_common_random_numbers(noise_std):
-    grad = pgjax.finite_difference_gradient(jax.random.key(1), quadratic(noise_std),
-                                            jnp.asarray(THETA), epsilon=0.1)
+    grad = pgjax.finite_difference_gradient(
+        jax.random.key(1), quadratic(noise_std), jnp.asarray(THETA), epsilon=0.1
+    )
     np.testing.assert_allclose(grad, TRUE_GRADIENT, rtol=1e-4, atol=1e-4)
 
 
 def test_forward_differences_have_their_known_bias():
     epsilon = 0.1  # ĝₖ − ∇ₖJ = ½ε J''ₖₖ = −½ε Aₖₖ for this quadratic
-    grad = pgjax.finite_difference_gradient(jax.random.key(1), quadratic(), jnp.asarray(THETA),
-                                            epsilon=epsilon, scheme="forward")
+    grad = pgjax.finite_difference_gradient(
+        jax.random.key(1), quadratic(), jnp.asarray(THETA), epsilon=epsilon, scheme="forward"
+    )
     np.testing.assert_allclose(grad, TRUE_GRADIENT - 0.5 * epsilon * np.diag(A), atol=1e-4)
 
 
 def test_finite_differences_without_common_random_numbers_are_unbiased_but_noisy():
-    estimates = repeated(lambda key: pgjax.finite_difference_gradient(
-        key, quadratic(0.05), jnp.asarray(THETA), epsilon=0.1, common_random_numbers=False))
+    estimates = repeated(
+        lambda key: pgjax.finite_difference_gradient(
+            key, quadratic(0.05), jnp.asarray(THETA), epsilon=0.1, common_random_numbers=False
+        )
+    )
     assert_unbiased(estimates, TRUE_GRADIENT)
     # independent noise η on both sides: Var ĝₖ = 2η²/(2ε)² exactly
-    np.testing.assert_allclose(estimates.var(axis=0, ddof=1), 2 * 0.05**2 / 0.2**2,
-                               rtol=Z * np.sqrt(2 / REPEATS))
+    np.testing.assert_allclose(
+        estimates.var(axis=0, ddof=1), 2 * 0.05**2 / 0.2**2, rtol=Z * np.sqrt(2 / REPEATS)
+    )
 
 
 @pytest.mark.parametrize("num_directions", [1, 8])
 def test_spsa_is_unbiased_for_a_quadratic_and_averaging_lowers_its_variance(num_directions):
     def spsa(n, key):
-        return pgjax.spsa_gradient(key, quadratic(0.1), jnp.asarray(THETA), epsilon=0.1,
-                                   num_directions=n)
+        return pgjax.spsa_gradient(
+            key, quadratic(0.1), jnp.asarray(THETA), epsilon=0.1, num_directions=n
+        )
+
     estimates = repeated(functools.partial(spsa, num_directions))
     assert_unbiased(estimates, TRUE_GRADIENT)
     if num_directions > 1:
@@ -173,12 +204,14 @@ def test_spsa_is_unbiased_for_a_quadratic_and_averaging_lowers_its_variance(num_
 def test_cem_converges_on_a_quadratic():
     def step(state, key):
         mean, std = state
-        mean, std, _ = pgjax.cem_update(key, quadratic(), mean, std, num_samples=64,
-                                        elite_fraction=0.25, noise_floor=0.01)
+        mean, std, _ = pgjax.cem_update(
+            key, quadratic(), mean, std, num_samples=64, elite_fraction=0.25, noise_floor=0.01
+        )
         return (mean, std), None
 
-    (mean, std), _ = jax.lax.scan(step, (jnp.zeros(DIM), jnp.ones(DIM)),
-                                  jax.random.split(jax.random.key(2), 60))
+    (mean, std), _ = jax.lax.scan(
+        step, (jnp.zeros(DIM), jnp.ones(DIM)), jax.random.split(jax.random.key(2), 60)
+    )
     np.testing.assert_allclose(mean, C, atol=0.02)  # within ~2 floor widths
     np.testing.assert_allclose(std, 0.01)  # collapsed onto the noise floor
 
@@ -188,37 +221,89 @@ def test_cem_refit_is_the_maximum_likelihood_fit_of_the_elite():
     points = rng.normal(size=(20, 3)).astype(np.float32)
     fitness = rng.normal(size=20).astype(np.float32)
     old = pgjax.CEMState(jnp.full(3, 5.0), jnp.full(3, 2.0))
-    new = pgjax.cem_refit(points, fitness, old, elite_fraction=0.25, smoothing=0.3,
-                          noise_floor=0.4)
+    new = pgjax.cem_refit(points, fitness, old, elite_fraction=0.25, smoothing=0.3, noise_floor=0.4)
     elite = points[np.argsort(fitness)[-5:]]
     np.testing.assert_allclose(new.mean, 0.3 * 5.0 + 0.7 * elite.mean(0), rtol=1e-5)
-    np.testing.assert_allclose(new.std, np.maximum(0.3 * 2.0 + 0.7 * elite.std(0), 0.4),
-                               rtol=1e-5)
+    np.testing.assert_allclose(new.std, np.maximum(0.3 * 2.0 + 0.7 * elite.std(0), 0.4), rtol=1e-5)
 
 
-@pytest.mark.parametrize("call, message", [
-    (lambda: pgjax.es_gradient(jax.random.key(0), quadratic(), jnp.asarray(THETA), sigma=0.1,
-                               num_samples=5), "num_samples"),
-    (lambda: pgjax.es_gradient(jax.random.key(0), quadratic(), jnp.asarray(THETA), sigma=0.0,
-                               num_samples=4), "sigma"),
-    (lambda: pgjax.es_gradient(jax.random.key(0), lambda k, t: t, jnp.asarray(THETA),
-                               sigma=0.1, num_samples=4), "scalar"),
-    (lambda: pgjax.es_gradient(jax.random.key(0), quadratic(), jnp.asarray(THETA), sigma=0.1,
-                               num_samples=4, fitness_shaping="rank"), "fitness_shaping"),
-    (lambda: pgjax.es_gradient(jax.random.key(0), quadratic(), jnp.arange(3), sigma=0.1,
-                               num_samples=4), "params"),
-    (lambda: pgjax.cem_update(jax.random.key(0), quadratic(), jnp.zeros(3), 1.0,
-                              num_samples=10, elite_fraction=0.0), "elite_fraction"),
-    (lambda: pgjax.cem_update(jax.random.key(0), quadratic(), jnp.zeros(3), jnp.ones(2),
-                              num_samples=10), "std"),
-    (lambda: pgjax.cem_refit(jnp.zeros((4, 3)), jnp.zeros(4),
-                             pgjax.CEMState(jnp.zeros(3), jnp.ones(3)), smoothing=1.0),
-     "smoothing"),
-    (lambda: pgjax.finite_difference_gradient(jax.random.key(0), quadratic(),
-                                              jnp.asarray(THETA), epsilon=0.1,
-                                              scheme="backward"), "scheme"),
-    (lambda: pgjax.spsa_gradient(jax.random.key(0), quadratic(), jnp.asarray(THETA),
-                                 epsilon=-1.0), "epsilon"),
-])
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (
+            lambda: pgjax.es_gradient(
+                jax.random.key(0), quadratic(), jnp.asarray(THETA), sigma=0.1, num_samples=5
+            ),
+            "num_samples",
+        ),
+        (
+            lambda: pgjax.es_gradient(
+                jax.random.key(0), quadratic(), jnp.asarray(THETA), sigma=0.0, num_samples=4
+            ),
+            "sigma",
+        ),
+        (
+            lambda: pgjax.es_gradient(
+                jax.random.key(0), lambda k, t: t, jnp.asarray(THETA), sigma=0.1, num_samples=4
+            ),
+            "scalar",
+        ),
+        (
+            lambda: pgjax.es_gradient(
+                jax.random.key(0),
+                quadratic(),
+                jnp.asarray(THETA),
+                sigma=0.1,
+                num_samples=4,
+                fitness_shaping="rank",
+            ),
+            "fitness_shaping",
+        ),
+        (
+            lambda: pgjax.es_gradient(
+                jax.random.key(0), quadratic(), jnp.arange(3), sigma=0.1, num_samples=4
+            ),
+            "params",
+        ),
+        (
+            lambda: pgjax.cem_update(
+                jax.random.key(0),
+                quadratic(),
+                jnp.zeros(3),
+                1.0,
+                num_samples=10,
+                elite_fraction=0.0,
+            ),
+            "elite_fraction",
+        ),
+        (
+            lambda: pgjax.cem_update(
+                jax.random.key(0), quadratic(), jnp.zeros(3), jnp.ones(2), num_samples=10
+            ),
+            "std",
+        ),
+        (
+            lambda: pgjax.cem_refit(
+                jnp.zeros((4, 3)),
+                jnp.zeros(4),
+                pgjax.CEMState(jnp.zeros(3), jnp.ones(3)),
+                smoothing=1.0,
+            ),
+            "smoothing",
+        ),
+        (
+            lambda: pgjax.finite_difference_gradient(
+                jax.random.key(0), quadratic(), jnp.asarray(THETA), epsilon=0.1, scheme="backward"
+            ),
+            "scheme",
+        ),
+        (
+            lambda: pgjax.spsa_gradient(
+                jax.random.key(0), quadratic(), jnp.asarray(THETA), epsilon=-1.0
+            ),
+            "epsilon",
+        ),
+    ],
+)
 def test_bad_arguments_are_named(call, message):
     assert_input_error(call, InputError, message)

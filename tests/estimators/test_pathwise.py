@@ -26,8 +26,12 @@ from tests.estimators import assert_input_error
 H, B, GAMMA, R_COST = 4, 3, 0.9, 0.2
 SYSTEMS = {  # n → (A, b, q, gain); gᵀb ≠ 0, so a_t reaches a_{t+1} through the state
     1: (np.array([[0.9]]), np.array([0.7]), np.array([1.0]), np.array([-0.4])),
-    2: (np.array([[0.9, 0.3], [-0.2, 0.8]]), np.array([0.5, 1.0]), np.array([1.0, 0.5]),
-        np.array([-0.3, 0.4])),
+    2: (
+        np.array([[0.9, 0.3], [-0.2, 0.8]]),
+        np.array([0.5, 1.0]),
+        np.array([1.0, 0.5]),
+        np.array([-0.3, 0.4]),
+    ),
 }
 LOG_STD = np.log(0.5)
 
@@ -71,8 +75,7 @@ def inputs(n, seed=0, batch=(B,), horizon=H):
     return x0, eps, w
 
 
-def numpy_rollout(env, theta, x0, eps, w, *, frozen_times=(), nominal=None,
-                  freeze_dynamics=False):
+def numpy_rollout(env, theta, x0, eps, w, *, frozen_times=(), nominal=None, freeze_dynamics=False):
     """The rollout as a float64 numpy loop over t (batch vectorised).
 
     `frozen_times`: at those t the state is replaced by `nominal[t]` (the states of the
@@ -91,8 +94,7 @@ def numpy_rollout(env, theta, x0, eps, w, *, frozen_times=(), nominal=None,
         x_step = nominal[t] if freeze_dynamics else x
         rewards.append(-(np.sum(env.q * x_step**2, axis=-1) + R_COST * u**2))
         actions.append(u)
-        log_probs.append(-0.5 * ((u - mean) / sigma) ** 2 - np.log(sigma)
-                         - 0.5 * np.log(2 * np.pi))
+        log_probs.append(-0.5 * ((u - mean) / sigma) ** 2 - np.log(sigma) - 0.5 * np.log(2 * np.pi))
         x = x_step @ env.A.T + np.outer(u, env.b).reshape(x.shape) + w[t]
     states.append(x)
     return (np.array(rewards), np.array(actions), np.array(log_probs), np.array(states))
@@ -108,21 +110,32 @@ def central_differences(f, theta, h=1e-6):
 
 
 # Shared compiled functions (the env's policy and step are static).
-rollout = jax.jit(pathwise.reparameterised_rollout,
-                  static_argnames=("policy", "step", "truncation", "dynamics_gradient",
-                                   "pathwise"))
+rollout = jax.jit(
+    pathwise.reparameterised_rollout,
+    static_argnames=("policy", "step", "truncation", "dynamics_gradient", "pathwise"),
+)
 alpha_of = jax.jit(pathwise.inverse_variance_alpha, static_argnames=("paired",))
 mixture = jax.jit(pathwise.alpha_mixture)
 
 
 def _call(f, env, params, x0, eps, w, **kw):
-    return f(policy=env.policy, step=env.step, params=params, state=x0, action_noise=eps,
-             env_inputs=w, **kw)
+    return f(
+        policy=env.policy,
+        step=env.step,
+        params=params,
+        state=x0,
+        action_noise=eps,
+        env_inputs=w,
+        **kw,
+    )
 
 
 VARIANTS = {  # name → (truncation, dynamics_gradient)
-    "full": (None, True), "truncation_1": (1, True), "truncation_2": (2, True),
-    "truncation_H": (H, True), "no_dynamics_gradient": (None, False),
+    "full": (None, True),
+    "truncation_1": (1, True),
+    "truncation_2": (2, True),
+    "truncation_H": (H, True),
+    "no_dynamics_gradient": (None, False),
 }
 PER_STEP_BASELINE = np.random.default_rng(9).normal(size=(H, B))
 BASELINES = {"none": None, "constant": -2.0, "per_step": PER_STEP_BASELINE}
@@ -137,20 +150,43 @@ def float64_results(n):
     def everything(params, x0, eps, w):
         out = {"rollout": _call(pathwise.reparameterised_rollout, env, params, x0, eps, w)}
         for name, (truncation, dynamics_gradient) in VARIANTS.items():
-            out[name] = _call(pathwise.pathwise_gradient, env, params, x0, eps, w,
-                              discount=GAMMA, truncation=truncation,
-                              dynamics_gradient=dynamics_gradient)[0]
+            out[name] = _call(
+                pathwise.pathwise_gradient,
+                env,
+                params,
+                x0,
+                eps,
+                w,
+                discount=GAMMA,
+                truncation=truncation,
+                dynamics_gradient=dynamics_gradient,
+            )[0]
         for name, baseline in BASELINES.items():
-            out[f"score_{name}"] = _call(pathwise.score_function_gradient, env, params, x0, eps,
-                                         w, discount=GAMMA, baseline=baseline)[0]
-        out["held"] = _call(pathwise.reparameterised_rollout, env, params, x0, eps, w,
-                            pathwise=False)
-        out["held_reward_grad"] = jax.grad(lambda p: jnp.sum(_call(
-            pathwise.reparameterised_rollout, env, p, x0, eps, w, pathwise=False).rewards))(params)
+            out[f"score_{name}"] = _call(
+                pathwise.score_function_gradient,
+                env,
+                params,
+                x0,
+                eps,
+                w,
+                discount=GAMMA,
+                baseline=baseline,
+            )[0]
+        out["held"] = _call(
+            pathwise.reparameterised_rollout, env, params, x0, eps, w, pathwise=False
+        )
+        out["held_reward_grad"] = jax.grad(
+            lambda p: jnp.sum(
+                _call(pathwise.reparameterised_rollout, env, p, x0, eps, w, pathwise=False).rewards
+            )
+        )(params)
         # one batch entry at a time, batch shape ()
         out["singles"] = jax.vmap(
-            lambda x, e, ww: _call(pathwise.pathwise_gradient, env, params, x, e, ww,
-                                   discount=GAMMA)[0], in_axes=(0, 1, 1))(x0, eps, w)
+            lambda x, e, ww: _call(
+                pathwise.pathwise_gradient, env, params, x, e, ww, discount=GAMMA
+            )[0],
+            in_axes=(0, 1, 1),
+        )(x0, eps, w)
         return out
 
     with jax.enable_x64(True):
@@ -180,8 +216,12 @@ def test_rollout_matches_the_numpy_loop_in_float32():
     got = _call(rollout, env, env.params(env.theta0().astype(np.float32)), x0, eps, w)
     rewards, actions, log_probs, states = numpy_rollout(env, env.theta0(), x0, eps, w)
     assert got.rewards.dtype == np.float32 and got.log_probs.dtype == np.float32
-    for value, want in [(got.rewards, rewards), (got.actions[..., 0], actions),
-                        (got.log_probs, log_probs), (got.final_state, states[-1])]:
+    for value, want in [
+        (got.rewards, rewards),
+        (got.actions[..., 0], actions),
+        (got.log_probs, log_probs),
+        (got.final_state, states[-1]),
+    ]:
         np.testing.assert_allclose(value, want, rtol=1e-5, atol=1e-5)
 
 
@@ -189,8 +229,9 @@ def test_rollout_is_one_scan_over_the_horizon():
     env = ENVS[2]
     x0, eps, w = inputs(2)
     jaxpr = jax.make_jaxpr(
-        lambda p: pathwise.reparameterised_rollout(env.policy, env.step, p, x0, eps, w,
-                                                   truncation=2)
+        lambda p: pathwise.reparameterised_rollout(
+            env.policy, env.step, p, x0, eps, w, truncation=2
+        )
     )(env.params())
     scans = [e for e in jaxpr.jaxpr.eqns if e.primitive.name == "scan"]
     assert len(scans) == 1 and scans[0].params["length"] == H
@@ -202,10 +243,15 @@ def test_rollout_under_vmap_equals_the_batched_rollout():
     x0, eps, w = (x.astype(np.float32) for x in inputs(2))
     params = env.params(env.theta0().astype(np.float32))
     batched = _call(rollout, env, params, x0, eps, w)
-    one = jax.jit(jax.vmap(
-        lambda x, e, ww: pathwise.reparameterised_rollout(env.policy, env.step, params, x, e, ww),
-        in_axes=(0, 1, 1), out_axes=pathwise.Rollout(1, 1, 1, 0),
-    ))(x0, eps, w)
+    one = jax.jit(
+        jax.vmap(
+            lambda x, e, ww: pathwise.reparameterised_rollout(
+                env.policy, env.step, params, x, e, ww
+            ),
+            in_axes=(0, 1, 1),
+            out_axes=pathwise.Rollout(1, 1, 1, 0),
+        )
+    )(x0, eps, w)
     for got, want in zip(one, batched, strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-6)
 
@@ -225,8 +271,7 @@ def test_log_probs_stay_exact_for_a_tiny_std_in_float32():
 def test_pathwise_false_holds_the_actions(n):
     results = float64_results(n)
     np.testing.assert_allclose(results["held"].actions, results["rollout"].actions, rtol=1e-12)
-    np.testing.assert_allclose(results["held"].log_probs, results["rollout"].log_probs,
-                               rtol=1e-12)
+    np.testing.assert_allclose(results["held"].log_probs, results["rollout"].log_probs, rtol=1e-12)
     np.testing.assert_array_equal(flat(results["held_reward_grad"]), 0.0)
 
 
@@ -246,25 +291,40 @@ def test_pathwise_gradient_equals_finite_differences_of_the_numpy_return(n, vari
     frozen = () if truncation is None else tuple(range(truncation, H, truncation))
 
     def numpy_objective(theta):
-        rewards, *_ = numpy_rollout(env, theta, x0, eps, w, frozen_times=frozen,
-                                    nominal=nominal, freeze_dynamics=not dynamics_gradient)
+        rewards, *_ = numpy_rollout(
+            env,
+            theta,
+            x0,
+            eps,
+            w,
+            frozen_times=frozen,
+            nominal=nominal,
+            freeze_dynamics=not dynamics_gradient,
+        )
         return numpy_return(rewards)
 
     want = central_differences(numpy_objective, theta0)
     np.testing.assert_allclose(flat(float64_results(n)[variant]), want, rtol=1e-6, atol=1e-8)
     if truncation == 1 or not dynamics_gradient:  # the cut is not a no-op here
         full = central_differences(
-            lambda th: numpy_return(numpy_rollout(env, th, x0, eps, w)[0]), theta0)
+            lambda th: numpy_return(numpy_rollout(env, th, x0, eps, w)[0]), theta0
+        )
         assert np.max(np.abs(full - want)) > 1e-2
 
 
 @pytest.mark.parametrize("n", [1, 2])
 def test_a_scalar_batch_works_and_the_gradient_is_the_batch_mean(n):
     results = float64_results(n)
-    np.testing.assert_allclose(flat(results["full"]),
-                               np.mean(np.concatenate([results["singles"]["gain"],
-                                                       results["singles"]["log_std"][:, None]],
-                                                      axis=1), axis=0), rtol=1e-12)
+    np.testing.assert_allclose(
+        flat(results["full"]),
+        np.mean(
+            np.concatenate(
+                [results["singles"]["gain"], results["singles"]["log_std"][:, None]], axis=1
+            ),
+            axis=0,
+        ),
+        rtol=1e-12,
+    )
 
 
 def _numpy_score_gradient(env, theta, x0, eps, w, gamma, baseline):
@@ -309,20 +369,23 @@ def test_objectives_match_numpy_with_per_step_discounts():
         for t in range(5):
             to_go = sum(weight[k] * rewards[k, i] for k in range(t, 5)) - baseline[t, i]
             want_surrogate[i] += log_probs[t, i] * to_go
+
     def everything(rewards, log_probs, gamma, baseline):
         got_return = pathwise.pathwise_objective(rewards, gamma)
-        got_surrogate = pathwise.score_function_objective(rewards, log_probs, gamma,
-                                                          baseline=baseline)
+        got_surrogate = pathwise.score_function_objective(
+            rewards, log_probs, gamma, baseline=baseline
+        )
         # the surrogate's gradient flows to the log-probs only
         d_rewards, d_log_probs = jax.grad(
-            lambda r, lp: jnp.sum(pathwise.score_function_objective(r, lp, gamma)),
-            argnums=(0, 1))(rewards, log_probs)
+            lambda r, lp: jnp.sum(pathwise.score_function_objective(r, lp, gamma)), argnums=(0, 1)
+        )(rewards, log_probs)
         d_gamma = jax.grad(lambda g: jnp.sum(pathwise.pathwise_objective(rewards, g)))(0.0)
         return got_return, got_surrogate, d_rewards, d_log_probs, d_gamma
 
     with jax.enable_x64(True):
         got_return, got_surrogate, d_rewards, d_log_probs, d_gamma = jax.jit(everything)(
-            rewards, log_probs, gamma, baseline)
+            rewards, log_probs, gamma, baseline
+        )
     np.testing.assert_allclose(got_return, want_return, rtol=1e-12)
     np.testing.assert_allclose(got_surrogate, want_surrogate, rtol=1e-12)
     np.testing.assert_array_equal(d_rewards, 0.0)
@@ -375,8 +438,11 @@ def _per_sample_gradients():
         params, x0 = env.params(), jnp.asarray(X0)
         out = {}
         for name, (estimator, kw) in UNBIASED_RUNS.items():
-            tree = jax.vmap(lambda e, ww, f=estimator, kw=kw: f(
-                env.policy, env.step, params, x0, e, ww, discount=GAMMA, **kw)[0])(eps, w)
+            tree = jax.vmap(
+                lambda e, ww, f=estimator, kw=kw: f(
+                    env.policy, env.step, params, x0, e, ww, discount=GAMMA, **kw
+                )[0]
+            )(eps, w)
             out[name] = jnp.concatenate([tree["gain"], tree["log_std"][:, None]], axis=1)
         return out
 
@@ -504,6 +570,7 @@ def test_jacobians_features_and_compatible_gradient_against_numpy(kind):
     P = W.size + (0 if kind == "linear" else D_ACTION)
     weights = rng.normal(size=P)
     mask = np.array([True, False, True, True, True])
+
     def everything(params, states, actions, weights, mask):
         jac = pathwise.deterministic_policy_jacobians(mean_fn, params, states)
         means = jax.vmap(lambda s: mean_fn(params, s))(states)
@@ -516,14 +583,19 @@ def test_jacobians_features_and_compatible_gradient_against_numpy(kind):
 
         # Silver et al.: with ∇ₐQ^w = Jᵀw, the DPG loss gives the same gradient
         flat_params, unravel = ravel_pytree(params)
-        loss_gradient = -jax.grad(lambda f: pathwise.deterministic_policy_gradient_loss(
-            jax.vmap(lambda s: mean_fn(unravel(f), s))(states),
-            jnp.einsum("bpa,p->ba", jac, weights), mask))(flat_params)
+        loss_gradient = -jax.grad(
+            lambda f: pathwise.deterministic_policy_gradient_loss(
+                jax.vmap(lambda s: mean_fn(unravel(f), s))(states),
+                jnp.einsum("bpa,p->ba", jac, weights),
+                mask,
+            )
+        )(flat_params)
         return jac, means, features, gradient, jax.vmap(autodiff)(states), loss_gradient
 
     with jax.enable_x64(True):
         jac, means, features, gradient, autodiff, loss_gradient = jax.jit(everything)(
-            params, states, actions, weights, mask)
+            params, states, actions, weights, mask
+        )
     want_jac = _numpy_jacobians(kind, params, states)
     np.testing.assert_allclose(jac, want_jac, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(autodiff, want_jac, rtol=1e-12, atol=1e-14)
@@ -531,11 +603,14 @@ def test_jacobians_features_and_compatible_gradient_against_numpy(kind):
     want_features = np.array([want_jac[i] @ (actions[i] - mu[i]) for i in range(NB)])
     if kind == "linear":  # φ for W_ij is (a − μ)_i s_j: an outer product
         np.testing.assert_allclose(
-            want_features, [np.outer(actions[i] - mu[i], states[i]).ravel() for i in range(NB)],
-            rtol=1e-12)
+            want_features,
+            [np.outer(actions[i] - mu[i], states[i]).ravel() for i in range(NB)],
+            rtol=1e-12,
+        )
     np.testing.assert_allclose(features, want_features, rtol=1e-12, atol=1e-14)
-    want_gradient = np.mean([want_jac[i] @ want_jac[i].T @ weights for i in range(NB) if mask[i]],
-                            axis=0)
+    want_gradient = np.mean(
+        [want_jac[i] @ want_jac[i].T @ weights for i in range(NB) if mask[i]], axis=0
+    )
     np.testing.assert_allclose(gradient, want_gradient, rtol=1e-12)
     np.testing.assert_allclose(loss_gradient, want_gradient, rtol=1e-12)
 
@@ -546,8 +621,10 @@ def test_jacobians_features_and_compatible_gradient_against_numpy(kind):
 def _sample_trees(seed, n_pw=50, n_sf=70, scale_pw=0.5, scale_sf=2.0, shift=0.0):
     rng = np.random.default_rng(seed)
     pw = {"a": rng.normal(size=(n_pw, 3)) * scale_pw, "b": rng.normal(size=(n_pw, 2, 2)) * scale_pw}
-    sf = {"a": rng.normal(size=(n_sf, 3)) * scale_sf + shift,
-          "b": rng.normal(size=(n_sf, 2, 2)) * scale_sf}
+    sf = {
+        "a": rng.normal(size=(n_sf, 3)) * scale_sf + shift,
+        "b": rng.normal(size=(n_sf, 2, 2)) * scale_sf,
+    }
     return pw, sf
 
 
@@ -567,8 +644,7 @@ def test_alpha_mixture_matches_numpy():
     for k in pw:
         np.testing.assert_allclose(got[k], 0.3 * pw[k] + 0.7 * sf[k], rtol=1e-6, atol=1e-6)
     traced = jax.jit(pathwise.alpha_mixture)(pw, sf, jnp.float32(0.25))
-    np.testing.assert_allclose(traced["a"], 0.25 * pw["a"] + 0.75 * sf["a"], rtol=1e-6,
-                               atol=1e-6)
+    np.testing.assert_allclose(traced["a"], 0.25 * pw["a"] + 0.75 * sf["a"], rtol=1e-6, atol=1e-6)
 
 
 def test_inverse_variance_alpha_matches_numpy_covariances_and_minimises_the_variance():
@@ -581,8 +657,11 @@ def test_inverse_variance_alpha_matches_numpy_covariances_and_minimises_the_vari
     # from numpy's sample variances of each estimator
     grid = np.linspace(0.0, 1.0, 1001)
     mixture_variance = [
-        sum(np.sum(np.var(a * pw[k], axis=0, ddof=1)) / pw[k].shape[0]
-            + np.sum(np.var((1 - a) * sf[k], axis=0, ddof=1)) / sf[k].shape[0] for k in pw)
+        sum(
+            np.sum(np.var(a * pw[k], axis=0, ddof=1)) / pw[k].shape[0]
+            + np.sum(np.var((1 - a) * sf[k], axis=0, ddof=1)) / sf[k].shape[0]
+            for k in pw
+        )
         for a in grid
     ]
     assert abs(grid[int(np.argmin(mixture_variance))] - alpha) <= 1e-3
@@ -601,8 +680,9 @@ def test_paired_alpha_minimises_the_sample_variance_of_the_paired_mixture():
         alpha = float(alpha_of(pw, sf, paired=True))
         unpaired = float(alpha_of(pw, sf))
     grid = np.linspace(0.0, 1.0, 1001)
-    variance = [sum(np.sum(np.var(a * pw[k] + (1 - a) * sf[k], axis=0, ddof=1)) for k in pw)
-                for a in grid]
+    variance = [
+        sum(np.sum(np.var(a * pw[k] + (1 - a) * sf[k], axis=0, ddof=1)) for k in pw) for a in grid
+    ]
     best = grid[int(np.argmin(variance))]
     assert abs(best - alpha) <= 1e-3
     assert best > 0.9 and abs(best - unpaired) > 0.3
@@ -653,16 +733,27 @@ X0_, EPS_, W_ = inputs(2)
 P_ = ENV.params()
 
 
-def _rollout_call(fn="reparameterised_rollout", policy=ENV.policy, step=ENV.step, params=P_,
-                  state=X0_, noise=EPS_, env_inputs=W_, **kw):
+def _rollout_call(
+    fn="reparameterised_rollout",
+    policy=ENV.policy,
+    step=ENV.step,
+    params=P_,
+    state=X0_,
+    noise=EPS_,
+    env_inputs=W_,
+    **kw,
+):
     if fn == "reparameterised_rollout":
-        return pathwise.reparameterised_rollout(policy, step, params, state, noise, env_inputs,
-                                                **kw)
+        return pathwise.reparameterised_rollout(
+            policy, step, params, state, noise, env_inputs, **kw
+        )
     if fn == "pathwise_gradient":
-        return pathwise.pathwise_gradient(policy, step, params, state, noise, env_inputs,
-                                          discount=kw.pop("discount", 0.9), **kw)
-    return pathwise.score_function_gradient(policy, step, params, state, noise, env_inputs,
-                                            discount=kw.pop("discount", 0.9), **kw)
+        return pathwise.pathwise_gradient(
+            policy, step, params, state, noise, env_inputs, discount=kw.pop("discount", 0.9), **kw
+        )
+    return pathwise.score_function_gradient(
+        policy, step, params, state, noise, env_inputs, discount=kw.pop("discount", 0.9), **kw
+    )
 
 
 def _bad_std_shape(params, x):
@@ -710,8 +801,12 @@ ROLLOUT_ERRORS = [
     ("reparameterised_rollout", dict(step=_shrinking_step), "step", True),
     ("reparameterised_rollout", dict(step=_bad_reward_step), "step", True),
     ("reparameterised_rollout", dict(step=_tuple_state_step), "step", True),
-    ("reparameterised_rollout", dict(params={"gain": np.ones(2, int), "log_std": 0.0}),
-     "params", True),
+    (
+        "reparameterised_rollout",
+        dict(params={"gain": np.ones(2, int), "log_std": 0.0}),
+        "params",
+        True,
+    ),
     ("pathwise_gradient", dict(discount=1.5), "discount", False),
     ("pathwise_gradient", dict(discount=np.ones(3) * 0.9), "discount", True),
     ("pathwise_gradient", dict(noise=EPS_[0]), "action_noise", True),
@@ -722,19 +817,27 @@ ROLLOUT_ERRORS = [
 ]
 
 
-@pytest.mark.parametrize("fn, overrides, argument, _shape", ROLLOUT_ERRORS,
-                         ids=[f"{f.split('.')[-1]}-{a}-{i}"
-                              for i, (f, _, a, _s) in enumerate(ROLLOUT_ERRORS)])
+@pytest.mark.parametrize(
+    "fn, overrides, argument, _shape",
+    ROLLOUT_ERRORS,
+    ids=[f"{f.split('.')[-1]}-{a}-{i}" for i, (f, _, a, _s) in enumerate(ROLLOUT_ERRORS)],
+)
 def test_bad_rollout_input_names_function_and_argument(fn, overrides, argument, _shape):
-    error = assert_input_error(lambda: _rollout_call(fn, **overrides), InputError,
-                               f"`{argument}`", fn)
+    error = assert_input_error(
+        lambda: _rollout_call(fn, **overrides), InputError, f"`{argument}`", fn
+    )
     assert error.argument == argument
 
 
-@pytest.mark.parametrize("fn, overrides, argument",
-                         [(f, o, a) for f, o, a, shape in ROLLOUT_ERRORS
-                          if shape and ("noise" in o or "env_inputs" in o or "params" in o
-                                        or "policy" in o or "step" in o)])
+@pytest.mark.parametrize(
+    "fn, overrides, argument",
+    [
+        (f, o, a)
+        for f, o, a, shape in ROLLOUT_ERRORS
+        if shape
+        and ("noise" in o or "env_inputs" in o or "params" in o or "policy" in o or "step" in o)
+    ],
+)
 def test_shape_errors_are_raised_under_jit_too(fn, overrides, argument):
     arrays = {k: v for k, v in overrides.items() if k in ("noise", "env_inputs", "params")}
     statics = {k: v for k, v in overrides.items() if k not in arrays}
@@ -747,66 +850,139 @@ _JAC = np.ones((NB, 4, D_ACTION), np.float32)
 _ACT = np.ones((NB, D_ACTION), np.float32)
 _TREE = {"a": np.ones((5, 3), np.float32)}
 OTHER_ERRORS = [
-    (lambda: pathwise.pathwise_objective(np.ones((H, B), int), 0.9), "pathwise_objective",
-     "rewards"),
+    (
+        lambda: pathwise.pathwise_objective(np.ones((H, B), int), 0.9),
+        "pathwise_objective",
+        "rewards",
+    ),
     (lambda: pathwise.pathwise_objective(np.ones(()), 0.9), "pathwise_objective", "rewards"),
     (lambda: pathwise.pathwise_objective(_R, -0.1), "pathwise_objective", "discount"),
-    (lambda: pathwise.score_function_objective(_R, _R[:-1], 0.9), "score_function_objective",
-     "log_probs"),
-    (lambda: pathwise.score_function_objective(_R, _R, 0.9, baseline=_R[0]),
-     "score_function_objective", "baseline"),
-    (lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT[:, :1]),
-     "deterministic_policy_gradient_loss", "action_value_grads"),
-    (lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT, np.ones(NB + 1, bool)),
-     "deterministic_policy_gradient_loss", "mask"),
-    (lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT, np.full(NB, 0.5)),
-     "deterministic_policy_gradient_loss", "mask"),
-    (lambda: pathwise.deterministic_policy_gradient_loss(np.ones(()), np.ones(())),
-     "deterministic_policy_gradient_loss", "actions"),
-    (lambda: pathwise.compatible_deterministic_features(_JAC[:, :, :1], _ACT, _ACT),
-     "compatible_deterministic_features", "policy_jacobians"),
-    (lambda: pathwise.compatible_deterministic_features(_JAC[:-1], _ACT, _ACT),
-     "compatible_deterministic_features", "policy_jacobians"),
-    (lambda: pathwise.compatible_deterministic_features(_JAC, _ACT, _ACT[:-1]),
-     "compatible_deterministic_features", "mean_actions"),
-    (lambda: pathwise.compatible_deterministic_gradient(_JAC, np.ones(5)),
-     "compatible_deterministic_gradient", "weights"),
-    (lambda: pathwise.compatible_deterministic_gradient(_JAC, np.ones(4), np.ones(2, bool)),
-     "compatible_deterministic_gradient", "mask"),
-    (lambda: pathwise.compatible_deterministic_gradient(_JAC[0, 0], np.ones(4)),
-     "compatible_deterministic_gradient", "policy_jacobians"),
-    (lambda: pathwise.deterministic_policy_jacobians(lambda p, s: jnp.outer(s, s), {"W": _ACT},
-                                                     _ACT), "deterministic_policy_jacobians",
-     "mean_fn"),
-    (lambda: pathwise.deterministic_policy_jacobians(_linear_mean, {"W": _ACT}, _ACT,
-                                                     batch_ndim=-1),
-     "deterministic_policy_jacobians", "batch_ndim"),
-    (lambda: pathwise.deterministic_policy_jacobians(_linear_mean, {"W": _ACT},
-                                                     {"x": _ACT, "y": _R}),
-     "deterministic_policy_jacobians", "states"),
+    (
+        lambda: pathwise.score_function_objective(_R, _R[:-1], 0.9),
+        "score_function_objective",
+        "log_probs",
+    ),
+    (
+        lambda: pathwise.score_function_objective(_R, _R, 0.9, baseline=_R[0]),
+        "score_function_objective",
+        "baseline",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT[:, :1]),
+        "deterministic_policy_gradient_loss",
+        "action_value_grads",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT, np.ones(NB + 1, bool)),
+        "deterministic_policy_gradient_loss",
+        "mask",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT, np.full(NB, 0.5)),
+        "deterministic_policy_gradient_loss",
+        "mask",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_gradient_loss(np.ones(()), np.ones(())),
+        "deterministic_policy_gradient_loss",
+        "actions",
+    ),
+    (
+        lambda: pathwise.compatible_deterministic_features(_JAC[:, :, :1], _ACT, _ACT),
+        "compatible_deterministic_features",
+        "policy_jacobians",
+    ),
+    (
+        lambda: pathwise.compatible_deterministic_features(_JAC[:-1], _ACT, _ACT),
+        "compatible_deterministic_features",
+        "policy_jacobians",
+    ),
+    (
+        lambda: pathwise.compatible_deterministic_features(_JAC, _ACT, _ACT[:-1]),
+        "compatible_deterministic_features",
+        "mean_actions",
+    ),
+    (
+        lambda: pathwise.compatible_deterministic_gradient(_JAC, np.ones(5)),
+        "compatible_deterministic_gradient",
+        "weights",
+    ),
+    (
+        lambda: pathwise.compatible_deterministic_gradient(_JAC, np.ones(4), np.ones(2, bool)),
+        "compatible_deterministic_gradient",
+        "mask",
+    ),
+    (
+        lambda: pathwise.compatible_deterministic_gradient(_JAC[0, 0], np.ones(4)),
+        "compatible_deterministic_gradient",
+        "policy_jacobians",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_jacobians(
+            lambda p, s: jnp.outer(s, s), {"W": _ACT}, _ACT
+        ),
+        "deterministic_policy_jacobians",
+        "mean_fn",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_jacobians(
+            _linear_mean, {"W": _ACT}, _ACT, batch_ndim=-1
+        ),
+        "deterministic_policy_jacobians",
+        "batch_ndim",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_jacobians(
+            _linear_mean, {"W": _ACT}, {"x": _ACT, "y": _R}
+        ),
+        "deterministic_policy_jacobians",
+        "states",
+    ),
     (lambda: pathwise.alpha_mixture(_TREE, {"b": _TREE["a"]}, 0.5), "alpha_mixture", "score"),
-    (lambda: pathwise.alpha_mixture(_TREE, {"a": _TREE["a"][:-1]}, 0.5), "alpha_mixture",
-     "score"),
+    (lambda: pathwise.alpha_mixture(_TREE, {"a": _TREE["a"][:-1]}, 0.5), "alpha_mixture", "score"),
     (lambda: pathwise.alpha_mixture(_TREE, _TREE, 1.5), "alpha_mixture", "alpha"),
     (lambda: pathwise.alpha_mixture(_TREE, _TREE, np.ones(2)), "alpha_mixture", "alpha"),
-    (lambda: pathwise.inverse_variance_alpha(_TREE, [_TREE["a"]]), "inverse_variance_alpha",
-     "score_samples"),
-    (lambda: pathwise.inverse_variance_alpha(_TREE, {"a": np.ones((5, 2))}),
-     "inverse_variance_alpha", "score_samples"),
-    (lambda: pathwise.inverse_variance_alpha({"a": np.ones((1, 3))}, _TREE),
-     "inverse_variance_alpha", "pathwise_samples"),
-    (lambda: pathwise.inverse_variance_alpha({"a": np.ones((5, 3)), "b": np.ones((4, 3))},
-                                             {"a": np.ones((5, 3)), "b": np.ones((5, 3))}),
-     "inverse_variance_alpha", "pathwise_samples"),
-    (lambda: pathwise.inverse_variance_alpha(_TREE, _TREE, max_bias=-1.0),
-     "inverse_variance_alpha", "max_bias"),
-    (lambda: pathwise.inverse_variance_alpha(_TREE, _TREE, max_bias=1.0, confidence=-1.0),
-     "inverse_variance_alpha", "confidence"),
+    (
+        lambda: pathwise.inverse_variance_alpha(_TREE, [_TREE["a"]]),
+        "inverse_variance_alpha",
+        "score_samples",
+    ),
+    (
+        lambda: pathwise.inverse_variance_alpha(_TREE, {"a": np.ones((5, 2))}),
+        "inverse_variance_alpha",
+        "score_samples",
+    ),
+    (
+        lambda: pathwise.inverse_variance_alpha({"a": np.ones((1, 3))}, _TREE),
+        "inverse_variance_alpha",
+        "pathwise_samples",
+    ),
+    (
+        lambda: pathwise.inverse_variance_alpha(
+            {"a": np.ones((5, 3)), "b": np.ones((4, 3))},
+            {"a": np.ones((5, 3)), "b": np.ones((5, 3))},
+        ),
+        "inverse_variance_alpha",
+        "pathwise_samples",
+    ),
+    (
+        lambda: pathwise.inverse_variance_alpha(_TREE, _TREE, max_bias=-1.0),
+        "inverse_variance_alpha",
+        "max_bias",
+    ),
+    (
+        lambda: pathwise.inverse_variance_alpha(_TREE, _TREE, max_bias=1.0, confidence=-1.0),
+        "inverse_variance_alpha",
+        "confidence",
+    ),
 ]
 
 
-@pytest.mark.parametrize("call, fn, argument", OTHER_ERRORS,
-                         ids=[f"{f}-{a}-{i}" for i, (_, f, a) in enumerate(OTHER_ERRORS)])
+@pytest.mark.parametrize(
+    "call, fn, argument",
+    OTHER_ERRORS,
+    ids=[f"{f}-{a}-{i}" for i, (_, f, a) in enumerate(OTHER_ERRORS)],
+)
 def test_bad_input_names_function_and_argument(call, fn, argument):
     error = assert_input_error(call, InputError, f"`{argument}`", fn)
     assert error.argument == argument
@@ -815,16 +991,28 @@ def test_bad_input_names_function_and_argument(call, fn, argument):
 def test_jit_shape_errors_of_the_array_functions():
     assert_input_error(
         lambda: jax.jit(pathwise.compatible_deterministic_features)(_JAC[:-1], _ACT, _ACT),
-        InputError, "`policy_jacobians`", "compatible_deterministic_features")
+        InputError,
+        "`policy_jacobians`",
+        "compatible_deterministic_features",
+    )
     assert_input_error(
         lambda: jax.jit(pathwise.deterministic_policy_gradient_loss)(_ACT, _ACT[:, :1]),
-        InputError, "`action_value_grads`", "deterministic_policy_gradient_loss")
+        InputError,
+        "`action_value_grads`",
+        "deterministic_policy_gradient_loss",
+    )
     assert_input_error(
         lambda: jax.jit(pathwise.inverse_variance_alpha)(_TREE, {"a": np.ones((5, 2))}),
-        InputError, "`score_samples`", "inverse_variance_alpha")
+        InputError,
+        "`score_samples`",
+        "inverse_variance_alpha",
+    )
     assert_input_error(
         lambda: jax.jit(pathwise.score_function_objective)(_R, _R[:-1], 0.9),
-        InputError, "`log_probs`", "score_function_objective")
+        InputError,
+        "`log_probs`",
+        "score_function_objective",
+    )
 
 
 def test_inverse_variance_alpha_for_more_samples_than_int32_can_square():
@@ -835,6 +1023,7 @@ def test_inverse_variance_alpha_for_more_samples_than_int32_can_square():
     score = rng.normal(0.0, 3.0, (n, 2))
     trace_pw = np.trace(np.cov(first_order, rowvar=False)) / n
     trace_sf = np.trace(np.cov(score, rowvar=False)) / n
-    alpha = pathwise.inverse_variance_alpha(jnp.asarray(first_order, jnp.float32),
-                                                   jnp.asarray(score, jnp.float32))
+    alpha = pathwise.inverse_variance_alpha(
+        jnp.asarray(first_order, jnp.float32), jnp.asarray(score, jnp.float32)
+    )
     np.testing.assert_allclose(alpha, trace_sf / (trace_pw + trace_sf), rtol=1e-4)

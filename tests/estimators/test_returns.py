@@ -137,24 +137,36 @@ def test_truncated_batch_equals_each_episode_computed_alone():
     assert batch["truncated"][:-1].any() and batch["terminated"].any()
     full = {
         "returns": pgjax.discounted_returns(
-            batch["rewards"].astype(np.float32), batch["terminated"], batch["truncated"], 0.95,
+            batch["rewards"].astype(np.float32),
+            batch["terminated"],
+            batch["truncated"],
+            0.95,
             batch["next_values"].astype(np.float32),
         ),
         "gae": pgjax.gae(
             *[batch[k].astype(np.float32) for k in ("rewards", "values", "next_values")],
-            batch["terminated"], batch["truncated"], 0.95, 0.8,
+            batch["terminated"],
+            batch["truncated"],
+            0.95,
+            0.8,
         ),
     }
     start = 0
     for end in ends:
         piece = {k: v[start : end + 1] for k, v in batch.items()}
         alone_returns = pgjax.discounted_returns(
-            piece["rewards"].astype(np.float32), piece["terminated"], piece["truncated"], 0.95,
+            piece["rewards"].astype(np.float32),
+            piece["terminated"],
+            piece["truncated"],
+            0.95,
             piece["next_values"].astype(np.float32),
         )
         alone_gae = pgjax.gae(
             *[piece[k].astype(np.float32) for k in ("rewards", "values", "next_values")],
-            piece["terminated"], piece["truncated"], 0.95, 0.8,
+            piece["terminated"],
+            piece["truncated"],
+            0.95,
+            0.8,
         )
         np.testing.assert_allclose(full["returns"][start : end + 1], alone_returns, rtol=1e-6)
         np.testing.assert_allclose(full["gae"][start : end + 1], alone_gae, rtol=1e-5, atol=1e-6)
@@ -215,23 +227,28 @@ def test_agrees_with_rlax_without_truncation(seed):
     close = dict(rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(
         _PGJAX["gae"](rewards, v, nv, terminated, none, gamma, lam),
-        _RLAX["gae"](rewards, discount, lam, values), **close,
+        _RLAX["gae"](rewards, discount, lam, values),
+        **close,
     )
     np.testing.assert_allclose(
         _PGJAX["lambda"](rewards, nv, terminated, none, gamma, lam),
-        _RLAX["lambda"](rewards, discount, nv, lam), **close,
+        _RLAX["lambda"](rewards, discount, nv, lam),
+        **close,
     )
     np.testing.assert_allclose(
         _PGJAX["discounted"](rewards, terminated, none, gamma, nv),
-        _RLAX["discounted"](rewards, discount, nv), **close,
+        _RLAX["discounted"](rewards, discount, nv),
+        **close,
     )
     np.testing.assert_allclose(
         _PGJAX["n_step"](rewards, nv, terminated, none, gamma),
-        _RLAX["n_step"](rewards, discount, nv), **close,
+        _RLAX["n_step"](rewards, discount, nv),
+        **close,
     )
     np.testing.assert_allclose(
         _PGJAX["td"](rewards, v, nv, terminated, gamma),
-        _RLAX["td"](v, rewards, discount, nv), **close,
+        _RLAX["td"](v, rewards, discount, nv),
+        **close,
     )
 
 
@@ -247,17 +264,20 @@ def rollout():
 
 def test_gae_lambda_one_plus_values_is_bootstrapped_monte_carlo(rollout):
     b, gamma = rollout
-    advantages = pgjax.gae(b["rewards"], b["values"], b["next_values"], b["terminated"],
-                           b["truncated"], gamma, 1.0)
-    returns = pgjax.discounted_returns(b["rewards"], b["terminated"], b["truncated"], gamma,
-                                       b["next_values"])
+    advantages = pgjax.gae(
+        b["rewards"], b["values"], b["next_values"], b["terminated"], b["truncated"], gamma, 1.0
+    )
+    returns = pgjax.discounted_returns(
+        b["rewards"], b["terminated"], b["truncated"], gamma, b["next_values"]
+    )
     np.testing.assert_allclose(advantages + b["values"], returns, rtol=1e-5, atol=1e-5)
 
 
 def test_gae_lambda_zero_is_td_error(rollout):
     b, gamma = rollout
-    advantages = pgjax.gae(b["rewards"], b["values"], b["next_values"], b["terminated"],
-                           b["truncated"], gamma, 0.0)
+    advantages = pgjax.gae(
+        b["rewards"], b["values"], b["next_values"], b["terminated"], b["truncated"], gamma, 0.0
+    )
     deltas = pgjax.td_errors(b["rewards"], b["values"], b["next_values"], b["terminated"], gamma)
     np.testing.assert_allclose(advantages, deltas, rtol=1e-6, atol=1e-6)
 
@@ -265,27 +285,32 @@ def test_gae_lambda_zero_is_td_error(rollout):
 @pytest.mark.parametrize("lam", [0.0, 0.5, 0.95, 1.0])
 def test_lambda_returns_are_gae_plus_values(rollout, lam):
     b, gamma = rollout
-    advantages = pgjax.gae(b["rewards"], b["values"], b["next_values"], b["terminated"],
-                           b["truncated"], gamma, lam)
-    returns = pgjax.lambda_returns(b["rewards"], b["next_values"], b["terminated"],
-                                   b["truncated"], gamma, lam)
+    advantages = pgjax.gae(
+        b["rewards"], b["values"], b["next_values"], b["terminated"], b["truncated"], gamma, lam
+    )
+    returns = pgjax.lambda_returns(
+        b["rewards"], b["next_values"], b["terminated"], b["truncated"], gamma, lam
+    )
     np.testing.assert_allclose(returns, advantages + b["values"], rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("n", [30, 31, 100])
 def test_n_step_with_n_at_least_T_is_monte_carlo(rollout, n):
     b, gamma = rollout
-    n_step = pgjax.n_step_returns(b["rewards"], b["next_values"], b["terminated"],
-                                  b["truncated"], gamma, n)
-    returns = pgjax.discounted_returns(b["rewards"], b["terminated"], b["truncated"], gamma,
-                                       b["next_values"])
+    n_step = pgjax.n_step_returns(
+        b["rewards"], b["next_values"], b["terminated"], b["truncated"], gamma, n
+    )
+    returns = pgjax.discounted_returns(
+        b["rewards"], b["terminated"], b["truncated"], gamma, b["next_values"]
+    )
     np.testing.assert_allclose(n_step, returns, rtol=1e-5, atol=1e-5)
 
 
 def test_one_step_return_is_td_target(rollout):
     b, gamma = rollout
-    one = pgjax.n_step_returns(b["rewards"], b["next_values"], b["terminated"], b["truncated"],
-                               gamma, 1)
+    one = pgjax.n_step_returns(
+        b["rewards"], b["next_values"], b["terminated"], b["truncated"], gamma, 1
+    )
     deltas = pgjax.td_errors(b["rewards"], b["values"], b["next_values"], b["terminated"], gamma)
     np.testing.assert_allclose(one - b["values"], deltas, rtol=1e-6, atol=1e-6)
 
@@ -307,21 +332,28 @@ def _grad_inputs():
 
 RETURN_TARGETS = {
     "discounted_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.discounted_returns(
-        r, b["terminated"], b["truncated"], g, nv, **kw),
+        r, b["terminated"], b["truncated"], g, nv, **kw
+    ),
     "episode_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.episode_returns(
-        r, b["terminated"], b["truncated"], g, nv, **kw),
+        r, b["terminated"], b["truncated"], g, nv, **kw
+    ),
     "n_step_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.n_step_returns(
-        r, nv, b["terminated"], b["truncated"], g, 2, **kw),
+        r, nv, b["terminated"], b["truncated"], g, 2, **kw
+    ),
     "lambda_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.lambda_returns(
-        r, nv, b["terminated"], b["truncated"], g, lam, **kw),
+        r, nv, b["terminated"], b["truncated"], g, lam, **kw
+    ),
 }
 ADVANTAGES = {
     "td_errors": lambda b, r, v, nv, g, lam, **kw: pgjax.td_errors(
-        r, v, nv, b["terminated"], g, **kw),
+        r, v, nv, b["terminated"], g, **kw
+    ),
     "gae": lambda b, r, v, nv, g, lam, **kw: pgjax.gae(
-        r, v, nv, b["terminated"], b["truncated"], g, lam, **kw),
+        r, v, nv, b["terminated"], b["truncated"], g, lam, **kw
+    ),
     "n_step_advantages": lambda b, r, v, nv, g, lam, **kw: pgjax.n_step_advantages(
-        r, v, nv, b["terminated"], b["truncated"], g, 3, **kw),
+        r, v, nv, b["terminated"], b["truncated"], g, 3, **kw
+    ),
 }
 
 
@@ -331,7 +363,8 @@ def test_no_gradient_flows_into_targets_by_default(name):
     b, gamma, lam = _grad_inputs()
     r, v, nv = (b[k].astype(np.float32) for k in ("rewards", "values", "next_values"))
     grads = jax.grad(lambda r, v, nv: jnp.sum(fn(b, r, v, nv, gamma, lam)), argnums=(0, 1, 2))(
-        r, v, nv)
+        r, v, nv
+    )
     np.testing.assert_array_equal(grads[0], 0.0)
     np.testing.assert_array_equal(grads[2], 0.0)
     # advantages are target − V(sₜ): their only gradient is −1 into V(sₜ)
@@ -343,6 +376,7 @@ def test_gradients_flow_when_targets_are_not_stopped(name):
     fn = {**RETURN_TARGETS, **ADVANTAGES}[name]
     b, gamma, lam = _grad_inputs()
     with jax.enable_x64(True):
+
         def f(r, v, nv):
             return fn(b, r, v, nv, gamma, lam, stop_target_gradients=False)
 
@@ -359,8 +393,14 @@ def test_gradient_with_respect_to_per_step_gamma():
         gamma = jnp.asarray(np.random.default_rng(0).uniform(0.6, 0.9, (6, 2)))
 
         def f(g):
-            return pgjax.discounted_returns(b["rewards"], b["terminated"], b["truncated"], g,
-                                            b["next_values"], stop_target_gradients=False)
+            return pgjax.discounted_returns(
+                b["rewards"],
+                b["terminated"],
+                b["truncated"],
+                g,
+                b["next_values"],
+                stop_target_gradients=False,
+            )
 
         jax.test_util.check_grads(jax.jit(f), (gamma,), order=2, modes=["fwd", "rev"])
 
@@ -394,8 +434,7 @@ BAD_INPUTS = [
     ("td_errors", "next_values", np.zeros((5, 2), np.int32), TypeError, "next_values"),
     ("discount_weights", "gamma", 1.01, ValueError, "gamma"),
     ("discount_weights", "truncated", np.zeros((4, 2), bool), InputError, "truncated"),
-    ("episode_returns", "next_values", np.zeros((4, 2), np.float32), InputError,
-     "next_values"),
+    ("episode_returns", "next_values", np.zeros((4, 2), np.float32), InputError, "next_values"),
 ]
 SIGNATURES = {
     "discounted_returns": ("rewards", "terminated", "truncated", "gamma"),
@@ -403,15 +442,25 @@ SIGNATURES = {
     "gae": ("rewards", "values", "next_values", "terminated", "truncated", "gamma", "lambda_"),
     "lambda_returns": ("rewards", "next_values", "terminated", "truncated", "gamma", "lambda_"),
     "n_step_returns": ("rewards", "next_values", "terminated", "truncated", "gamma", "n"),
-    "n_step_advantages": ("rewards", "values", "next_values", "terminated", "truncated",
-                          "gamma", "n"),
+    "n_step_advantages": (
+        "rewards",
+        "values",
+        "next_values",
+        "terminated",
+        "truncated",
+        "gamma",
+        "n",
+    ),
     "td_errors": ("rewards", "values", "next_values", "terminated", "gamma"),
     "discount_weights": ("terminated", "truncated", "gamma"),
 }
 
 
-@pytest.mark.parametrize("name,arg,value,error,message", BAD_INPUTS,
-                         ids=[f"{c[0]}-{c[1]}-{i}" for i, c in enumerate(BAD_INPUTS)])
+@pytest.mark.parametrize(
+    "name,arg,value,error,message",
+    BAD_INPUTS,
+    ids=[f"{c[0]}-{c[1]}-{i}" for i, c in enumerate(BAD_INPUTS)],
+)
 @pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
 def test_bad_input_names_the_argument(name, arg, value, error, message, jit):
     kwargs = {**_good(), "gamma": 0.9, "lambda_": 0.9, "n": 2}
@@ -433,8 +482,9 @@ def test_bad_input_names_the_argument(name, arg, value, error, message, jit):
 
 def test_range_checks_skip_traced_gamma_without_error():
     b = _good()
-    out = jax.jit(pgjax.discounted_returns)(b["rewards"], b["terminated"], b["truncated"],
-                                            jnp.float32(0.9))
+    out = jax.jit(pgjax.discounted_returns)(
+        b["rewards"], b["terminated"], b["truncated"], jnp.float32(0.9)
+    )
     assert np.isfinite(out).all()
 
 

@@ -30,26 +30,64 @@ NUM_SEEDS = 2
 
 # Small shapes, few updates: each run compiles in seconds and exercises the whole update.
 RUNS = {
-    "ppo": ("CartPole-v1", dict(total_timesteps=3 * 64, num_envs=4, num_steps=16,
-                                num_minibatches=2, update_epochs=2, hidden=(8, 8))),
-    "a2c": ("CartPole-v1", dict(total_timesteps=3 * 20, num_envs=4, num_steps=5,
-                                hidden=(8, 8))),
-    "a3c": ("CartPole-v1", dict(total_timesteps=4 * 20, num_envs=4, num_steps=5,
-                                num_workers=2, staleness=1, hidden=(8, 8))),
-    "trpo": ("CartPole-v1", dict(total_timesteps=2 * 64, num_envs=4, num_steps=16,
-                                 hidden=(8, 8))),
-    "reinforce": ("ShortCorridor", dict(total_timesteps=3 * 4 * 20, num_envs=4,
-                                        max_episode_steps=20, baseline="learned",
-                                        network="linear")),
-    "actor_critic": ("CartPole-v1", dict(total_timesteps=3 * 32, num_envs=4, num_steps=8,
-                                         network="linear")),
-    "offpolicy_ac": ("CartPole-v1", dict(total_timesteps=3 * 32, num_envs=4, num_steps=8,
-                                         hidden=(8, 8), buffer_size=256, minibatch_size=16,
-                                         learning_starts=32)),
-    "es": ("CartPole-v1", dict(population_size=8, max_episode_steps=20,
-                               total_timesteps=3 * 9 * 20)),
-    "cem": ("CartPole-v1", dict(population_size=8, max_episode_steps=20,
-                                total_timesteps=3 * 9 * 20)),
+    "ppo": (
+        "CartPole-v1",
+        dict(
+            total_timesteps=3 * 64,
+            num_envs=4,
+            num_steps=16,
+            num_minibatches=2,
+            update_epochs=2,
+            hidden=(8, 8),
+        ),
+    ),
+    "a2c": ("CartPole-v1", dict(total_timesteps=3 * 20, num_envs=4, num_steps=5, hidden=(8, 8))),
+    "a3c": (
+        "CartPole-v1",
+        dict(
+            total_timesteps=4 * 20,
+            num_envs=4,
+            num_steps=5,
+            num_workers=2,
+            staleness=1,
+            hidden=(8, 8),
+        ),
+    ),
+    "trpo": ("CartPole-v1", dict(total_timesteps=2 * 64, num_envs=4, num_steps=16, hidden=(8, 8))),
+    "reinforce": (
+        "ShortCorridor",
+        dict(
+            total_timesteps=3 * 4 * 20,
+            num_envs=4,
+            max_episode_steps=20,
+            baseline="learned",
+            network="linear",
+        ),
+    ),
+    "actor_critic": (
+        "CartPole-v1",
+        dict(total_timesteps=3 * 32, num_envs=4, num_steps=8, network="linear"),
+    ),
+    "offpolicy_ac": (
+        "CartPole-v1",
+        dict(
+            total_timesteps=3 * 32,
+            num_envs=4,
+            num_steps=8,
+            hidden=(8, 8),
+            buffer_size=256,
+            minibatch_size=16,
+            learning_starts=32,
+        ),
+    ),
+    "es": (
+        "CartPole-v1",
+        dict(population_size=8, max_episode_steps=20, total_timesteps=3 * 9 * 20),
+    ),
+    "cem": (
+        "CartPole-v1",
+        dict(population_size=8, max_episode_steps=20, total_timesteps=3 * 9 * 20),
+    ),
 }
 
 

@@ -34,21 +34,32 @@ import pytest
 from tests.golden import record
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-RUN_ONE = "import sys, numpy\nfrom tests.golden import record\n" \
-          "numpy.savez(sys.argv[2], **record.flat(sys.argv[1]))"
+RUN_ONE = (
+    "import sys, numpy\nfrom tests.golden import record\n"
+    "numpy.savez(sys.argv[2], **record.flat(sys.argv[1]))"
+)
 
 
 def _flat_at_the_default_codegen(algo, folder):
     """record.flat(algo), computed in a fresh process without a codegen level flag."""
-    flags = [flag for flag in os.environ.get("XLA_FLAGS", "").split()
-             if not flag.startswith("--xla_backend_optimization_level")]
+    flags = [
+        flag
+        for flag in os.environ.get("XLA_FLAGS", "").split()
+        if not flag.startswith("--xla_backend_optimization_level")
+    ]
     path = folder / f"{algo}.npz"
-    out = subprocess.run([sys.executable, "-c", RUN_ONE, algo, str(path)], cwd=ROOT,
-                         env={**os.environ, "XLA_FLAGS": " ".join(flags)},
-                         capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", RUN_ONE, algo, str(path)],
+        cwd=ROOT,
+        env={**os.environ, "XLA_FLAGS": " ".join(flags)},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     with np.load(path) as data:
         return {name: data[name] for name in data.files}
+
 
 GOLDEN = record.recorded()
 HERE = record.fingerprint()
@@ -66,13 +77,15 @@ def test_golden_files_cover_every_loop():
 def test_metrics_and_parameters_are_the_recorded_ones(algo, tmp_path):
     actual = _flat_at_the_default_codegen(algo, tmp_path)
     if HERE not in GOLDEN:
-        warnings.warn(f"no golden file recorded on a {HERE} CPU: compared with "
-                      f"{sorted(GOLDEN)} to float rounding only ({ROUNDING})", stacklevel=1)
+        warnings.warn(
+            f"no golden file recorded on a {HERE} CPU: compared with "
+            f"{sorted(GOLDEN)} to float rounding only ({ROUNDING})",
+            stacklevel=1,
+        )
     for fingerprint, arrays in GOLDEN.items():
         if fingerprint != HERE and HERE in GOLDEN:
             continue
-        expected = {name: values for name, values in arrays.items()
-                    if name.startswith(algo + "/")}
+        expected = {name: values for name, values in arrays.items() if name.startswith(algo + "/")}
         assert sorted(actual) == sorted(expected)
         for name, values in expected.items():
             message = f"{name} (golden of {fingerprint})"

@@ -39,43 +39,53 @@ def test_one_seed_in_chunks_equals_the_uninterrupted_trainer_bit_for_bit(tmp_pat
     expected = jax.jit(trainer)(key)
     actual = checkpoint.train_with_checkpoints(trainer, key, tmp_path, every=2)
     tiny.assert_trees_equal(actual, expected)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint_000000004.msgpack",
-                                                           "checkpoint_000000005.msgpack"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "checkpoint_000000004.msgpack",
+        "checkpoint_000000005.msgpack",
+    ]
 
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     directory = tmp_path_factory.mktemp("uninterrupted")
-    result = checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), directory, every=2,
-                                               seed_axis="seeds")
+    result = checkpoint.train_with_checkpoints(
+        tiny.trainer(), tiny.keys(), directory, every=2, seed_axis="seeds"
+    )
     return directory, result
 
 
 def test_seeds_killed_after_a_checkpoint_and_resumed_equal_an_uninterrupted_run(
-        tmp_path, monkeypatch, uninterrupted):
+    tmp_path, monkeypatch, uninterrupted
+):
     _, expected = uninterrupted
     _die_after_saving(monkeypatch, at_step=4)
     with pytest.raises(Killed):
-        checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), tmp_path, every=2,
-                                          seed_axis="seeds")
+        checkpoint.train_with_checkpoints(
+            tiny.trainer(), tiny.keys(), tmp_path, every=2, seed_axis="seeds"
+        )
     assert checkpoint.latest(tmp_path).name == "checkpoint_000000004.msgpack"
     monkeypatch.undo()
 
-    resumed = checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), tmp_path, every=2,
-                                                seed_axis="seeds")
+    resumed = checkpoint.train_with_checkpoints(
+        tiny.trainer(), tiny.keys(), tmp_path, every=2, seed_axis="seeds"
+    )
     tiny.assert_trees_equal(resumed, expected)  # bit for bit
     _, metrics = resumed
     assert metrics["episode_return"].shape == (tiny.NUM_SEEDS, tiny.trainer().num_updates)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint_000000004.msgpack",
-                                                           "checkpoint_000000005.msgpack"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "checkpoint_000000004.msgpack",
+        "checkpoint_000000005.msgpack",
+    ]
 
 
 def test_keep_none_keeps_every_checkpoint_and_the_series_holds_each_policy(tmp_path):
-    checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), tmp_path, every=2,
-                                      seed_axis="seeds", keep=None)
+    checkpoint.train_with_checkpoints(
+        tiny.trainer(), tiny.keys(), tmp_path, every=2, seed_axis="seeds", keep=None
+    )
     assert checkpoint.saved_steps(tmp_path) == [2, 4, 5]
-    policies = [checkpoint.read(checkpoint.checkpoint_path(tmp_path, step))["policy"]
-                for step in (2, 4, 5)]
+    policies = [
+        checkpoint.read(checkpoint.checkpoint_path(tmp_path, step))["policy"] for step in (2, 4, 5)
+    ]
     assert all(policies) and policies[0].keys() == policies[2].keys()
     name = next(iter(policies[0]))
     assert policies[0][name].shape[0] == tiny.NUM_SEEDS  # every seed's policy
@@ -84,21 +94,28 @@ def test_keep_none_keeps_every_checkpoint_and_the_series_holds_each_policy(tmp_p
 
 def test_chunks_without_a_folder_give_the_checkpointed_result(uninterrupted):
     _, expected = uninterrupted
-    plain = checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), None, every=5,
-                                              seed_axis="seeds")
+    plain = checkpoint.train_with_checkpoints(
+        tiny.trainer(), tiny.keys(), None, every=5, seed_axis="seeds"
+    )
     tiny.assert_trees_equal(plain, expected)
 
 
-def test_a_stop_asked_for_saves_first_and_the_resumed_run_is_the_same(tmp_path,
-                                                                      uninterrupted):
+def test_a_stop_asked_for_saves_first_and_the_resumed_run_is_the_same(tmp_path, uninterrupted):
     _, expected = uninterrupted
     with pytest.raises(checkpoint.TrainingInterrupted) as stop:
-        checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), tmp_path, every=2,
-                                          seed_axis="seeds", stop_requested=lambda: True)
+        checkpoint.train_with_checkpoints(
+            tiny.trainer(),
+            tiny.keys(),
+            tmp_path,
+            every=2,
+            seed_axis="seeds",
+            stop_requested=lambda: True,
+        )
     assert stop.value.step == 2 and stop.value.path == checkpoint.checkpoint_path(tmp_path, 2)
     events = []
-    resumed = checkpoint.train_resumable(tiny.trainer(), tiny.keys(), tmp_path, every=2,
-                                         seed_axis="seeds", log=events.append)
+    resumed = checkpoint.train_resumable(
+        tiny.trainer(), tiny.keys(), tmp_path, every=2, seed_axis="seeds", log=events.append
+    )
     tiny.assert_trees_equal((resumed.state, resumed.metrics), expected)
     assert resumed.resumed_from == 2 and events[0].startswith("resuming from update 2 of 5")
     assert resumed.wall_time_s > 0
@@ -109,23 +126,28 @@ def test_seeds_in_chunks_agree_with_jit_vmap_trainer_to_float_rounding(uninterru
     expected_state, expected_metrics = tiny.vmapped_run()
     # Not bit for bit: XLA:CPU fuses the batched first update differently when the
     # initial state comes from a separate program (see pgjax/runs/checkpoint.py).
-    for actual, expected in zip(tiny.leaves((state, metrics)),
-                                tiny.leaves((expected_state, expected_metrics)), strict=True):
+    for actual, expected in zip(
+        tiny.leaves((state, metrics)), tiny.leaves((expected_state, expected_metrics)), strict=True
+    ):
         np.testing.assert_allclose(actual, expected, rtol=1e-5, atol=1e-6)
 
 
 def test_a_finished_run_returns_its_saved_result(uninterrupted):
     directory, expected = uninterrupted
-    again = checkpoint.train_with_checkpoints(tiny.trainer(), tiny.keys(), directory, every=2,
-                                              seed_axis="seeds")
+    again = checkpoint.train_with_checkpoints(
+        tiny.trainer(), tiny.keys(), directory, every=2, seed_axis="seeds"
+    )
     tiny.assert_trees_equal(again, expected)
 
 
-@pytest.mark.parametrize("change, field", [
-    ("keys", "keys"),
-    ("run_info", "config"),
-    ("num_updates", "num_updates"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ("keys", "keys"),
+        ("run_info", "config"),
+        ("num_updates", "num_updates"),
+    ],
+)
 def test_refuses_a_checkpoint_of_a_different_run(uninterrupted, change, field):
     directory, _ = uninterrupted
     trainer, keys, run_info = tiny.trainer(), tiny.keys(), None
@@ -135,24 +157,31 @@ def test_refuses_a_checkpoint_of_a_different_run(uninterrupted, change, field):
         run_info = {"config": tiny.CONFIG}
     else:
         env, env_params = pgjax.envs.make("ShortCorridor")
-        trainer = ppo.make_train(ppo.PPOConfig(**{**vars(tiny.CONFIG), "total_timesteps": 96}),
-                                 env, env_params)
+        trainer = ppo.make_train(
+            ppo.PPOConfig(**{**vars(tiny.CONFIG), "total_timesteps": 96}), env, env_params
+        )
     with pytest.raises(checkpoint.CheckpointMismatchError, match=rf"{field} \(checkpoint: "):
-        checkpoint.train_with_checkpoints(trainer, keys, directory, every=2, seed_axis="seeds",
-                                          run_info=run_info)
+        checkpoint.train_with_checkpoints(
+            trainer, keys, directory, every=2, seed_axis="seeds", run_info=run_info
+        )
 
 
 def _small_state():
-    return {"weights": jnp.arange(6.0).reshape(2, 3), "count": jnp.int32(3),
-            "done": jnp.array([True, False]), "key": jax.random.key(1),
-            "raw_key": jax.random.PRNGKey(2)}
+    return {
+        "weights": jnp.arange(6.0).reshape(2, 3),
+        "count": jnp.int32(3),
+        "done": jnp.array([True, False]),
+        "key": jax.random.key(1),
+        "raw_key": jax.random.PRNGKey(2),
+    }
 
 
 def test_save_and_restore_round_trip_with_typed_and_raw_keys(tmp_path):
     state = _small_state()
     metrics = {"loss": np.array([1.0, np.nan], np.float32)}
-    path = checkpoint.save(tmp_path / "one.msgpack", state, metrics, step=2,
-                           fingerprint={"run": "a"})
+    path = checkpoint.save(
+        tmp_path / "one.msgpack", state, metrics, step=2, fingerprint={"run": "a"}
+    )
     restored = checkpoint.restore(path, jax.eval_shape(lambda: state))
     tiny.assert_trees_equal(restored.state, state)
     assert restored.state["key"].dtype == state["key"].dtype  # a typed key again
@@ -173,11 +202,14 @@ def test_restore_names_the_leaf_that_does_not_fit(tmp_path):
         checkpoint.restore(path, _small_state(), fingerprint={"run": "b"})
 
 
-@pytest.mark.parametrize("contents, reason", [
-    (b"", "empty file"),
-    (b"\x93\x01\x02", "not a pgjax-checkpoint/2 file (garbage)"),
-    (b"pgjax-checkpoint/1\n", "an older pgjax checkpoint"),
-])
+@pytest.mark.parametrize(
+    "contents, reason",
+    [
+        (b"", "empty file"),
+        (b"\x93\x01\x02", "not a pgjax-checkpoint/2 file (garbage)"),
+        (b"pgjax-checkpoint/1\n", "an older pgjax checkpoint"),
+    ],
+)
 def test_restore_names_the_file_and_the_fault(tmp_path, contents, reason):
     path = tmp_path / "broken.msgpack"
     path.write_bytes(contents)
@@ -190,7 +222,7 @@ def test_any_changed_byte_of_a_checkpoint_is_detected(tmp_path):
     path = checkpoint.save(tmp_path / "one.msgpack", _small_state(), {}, step=1)
     data = path.read_bytes()
     for offset in range(len(data) - 1, 100, -37):  # through the header, keys and arrays
-        path.write_bytes(data[:offset] + bytes([data[offset] ^ 1]) + data[offset + 1:])
+        path.write_bytes(data[:offset] + bytes([data[offset] ^ 1]) + data[offset + 1 :])
         with pytest.raises(checkpoint.CheckpointCorruptError):
             checkpoint.restore(path, _small_state())
     path.write_bytes(data[:-1])
@@ -200,8 +232,12 @@ def test_any_changed_byte_of_a_checkpoint_is_detected(tmp_path):
 
 def test_latest_is_the_most_updates_and_ignores_temporary_files(tmp_path):
     assert checkpoint.latest(tmp_path / "missing") is None
-    for name in ("checkpoint_000000002.msgpack", "checkpoint_000000010.msgpack",
-                 ".checkpoint_000000012.msgpack.123.tmp", "checkpoint_notes.msgpack"):
+    for name in (
+        "checkpoint_000000002.msgpack",
+        "checkpoint_000000010.msgpack",
+        ".checkpoint_000000012.msgpack.123.tmp",
+        "checkpoint_notes.msgpack",
+    ):
         (tmp_path / name).write_bytes(b"")
     assert checkpoint.latest(tmp_path).name == "checkpoint_000000010.msgpack"
 
@@ -212,8 +248,12 @@ def test_every_must_be_a_positive_int(tmp_path):
 
 
 def test_no_pickle_anywhere_in_the_package():
-    pattern = re.compile(r"^\s*(import|from)\s+(c?pickle|dill|cloudpickle|joblib)\b|"
-                         r"allow_pickle\s*=\s*True", re.M)
-    offenders = [str(path) for path in (ROOT / "pgjax").rglob("*.py")
-                 if pattern.search(path.read_text())]
+    pattern = re.compile(
+        r"^\s*(import|from)\s+(c?pickle|dill|cloudpickle|joblib)\b|"
+        r"allow_pickle\s*=\s*True",
+        re.M,
+    )
+    offenders = [
+        str(path) for path in (ROOT / "pgjax").rglob("*.py") if pattern.search(path.read_text())
+    ]
     assert offenders == []

@@ -40,8 +40,11 @@ def test_one_seed_reports_every_n_updates_and_at_the_last():
     assert {(r.num_updates, r.num_seeds) for r in reports} == {(5, 1)}
     np.testing.assert_allclose(
         [r.mean_return for r in reports],
-        _expected_mean_returns(np.asarray(metrics["episode_return"]),
-                               np.asarray(metrics["episodes"])), rtol=1e-5)
+        _expected_mean_returns(
+            np.asarray(metrics["episode_return"]), np.asarray(metrics["episodes"])
+        ),
+        rtol=1e-5,
+    )
 
 
 def test_under_plain_vmap_jax_reports_once_per_seed():
@@ -53,8 +56,9 @@ def test_under_plain_vmap_jax_reports_once_per_seed():
 
 def test_with_a_seed_axis_it_reports_once_over_all_seeds_and_changes_nothing():
     reports = []
-    state, metrics = jax.jit(jax.vmap(_train(reports, seed_axis="seeds"),
-                                      axis_name="seeds"))(tiny.keys())
+    state, metrics = jax.jit(jax.vmap(_train(reports, seed_axis="seeds"), axis_name="seeds"))(
+        tiny.keys()
+    )
     jax.effects_barrier()
     assert [r.update for r in reports] == REPORTED_UPDATES
     assert {r.num_seeds for r in reports} == {tiny.NUM_SEEDS}
@@ -63,7 +67,9 @@ def test_with_a_seed_axis_it_reports_once_over_all_seeds_and_changes_nothing():
     assert [r.episodes for r in reports] == [int(w.sum()) for w in windows]
     np.testing.assert_allclose(
         [r.mean_return for r in reports],
-        _expected_mean_returns(np.asarray(metrics["episode_return"]), episodes), rtol=1e-5)
+        _expected_mean_returns(np.asarray(metrics["episode_return"]), episodes),
+        rtol=1e-5,
+    )
     assert isinstance(state, progress.ProgressState)
     tiny.assert_trees_equal((state.inner, metrics), tiny.vmapped_run())
 
@@ -75,10 +81,14 @@ def test_off_by_default_the_compiled_loop_has_no_callback():
 
 
 def test_print_progress_writes_one_line_to_stderr(capsys):
-    progress.print_progress(progress.Progress(update=4, num_updates=10, env_steps=2048,
-                                              mean_return=21.5, episodes=12, num_seeds=8))
+    progress.print_progress(
+        progress.Progress(
+            update=4, num_updates=10, env_steps=2048, mean_return=21.5, episodes=12, num_seeds=8
+        )
+    )
     assert capsys.readouterr().err == (
-        "update 4/10  env steps 2,048  mean return 21.50 (12 episodes, 8 seeds)\n")
+        "update 4/10  env steps 2,048  mean return 21.50 (12 episodes, 8 seeds)\n"
+    )
 
 
 def test_needs_episode_metrics_and_a_positive_every():
@@ -99,12 +109,19 @@ def test_chunk_reports_between_compiled_chunks_are_the_callbacks_reports(chunk):
     trainer = tiny.trainer()
     reports = []
     result = checkpoint.train_resumable(
-        trainer, tiny.keys(), None, chunk, seed_axis="seeds",
-        on_chunk=progress.chunk_reporter(EVERY, trainer.num_updates, trainer.steps_per_update,
-                                         reports.append))
+        trainer,
+        tiny.keys(),
+        None,
+        chunk,
+        seed_axis="seeds",
+        on_chunk=progress.chunk_reporter(
+            EVERY, trainer.num_updates, trainer.steps_per_update, reports.append
+        ),
+    )
     episodes = np.asarray(result.metrics["episodes"])
-    expected_at = sorted({min(-(-end // chunk) * chunk, trainer.num_updates)
-                          for end in REPORTED_UPDATES})  # the first chunk end at or past
+    expected_at = sorted(
+        {min(-(-end // chunk) * chunk, trainer.num_updates) for end in REPORTED_UPDATES}
+    )  # the first chunk end at or past
     assert [r.update for r in reports] == expected_at
     assert {r.num_seeds for r in reports} == {tiny.NUM_SEEDS}
     assert sum(r.episodes for r in reports) == int(episodes.sum())
@@ -112,7 +129,8 @@ def test_chunk_reports_between_compiled_chunks_are_the_callbacks_reports(chunk):
         np.testing.assert_allclose(
             [r.mean_return for r in reports],
             _expected_mean_returns(np.asarray(result.metrics["episode_return"]), episodes),
-            rtol=1e-5)
+            rtol=1e-5,
+        )
 
 
 # (num_updates, chunk): the divisor nearest a tenth, between a twentieth and a quarter
@@ -121,6 +139,5 @@ CHUNKS = [(976, 122), (1000, 100), (40, 4), (10, 1), (7, 1), (1, 1), (97, 10), (
 
 
 @pytest.mark.parametrize(("num_updates", "expected"), CHUNKS)
-def test_chunk_length_divides_the_run_where_it_can_so_chunks_compile_once(num_updates,
-                                                                           expected):
+def test_chunk_length_divides_the_run_where_it_can_so_chunks_compile_once(num_updates, expected):
     assert progress.chunk_length(num_updates) == expected

@@ -129,8 +129,9 @@ SHARDED = textwrap.dedent(
 def sharded_run():
     env = _environment(4)
     env.pop("NPROC", None)  # import pgjax.algos must raise it itself
-    out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True,
-                         text=True, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=600
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -228,13 +229,20 @@ EVERY_OTHER_LOOP = textwrap.dedent(
 def test_every_other_loop_trains_env_sharded_over_two_devices_as_on_one():
     from tests.cli.test_train import CONTINUOUS_ONLY, EVERY_ALGORITHM
 
-    settings = {algo: ["Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor",
-                       list(options)] for algo, options in EVERY_ALGORITHM.items()
-                if algo not in ("ppo", "a2c", "es")}  # those three: the tests above
+    settings = {
+        algo: ["Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor", list(options)]
+        for algo, options in EVERY_ALGORITHM.items()
+        if algo not in ("ppo", "a2c", "es")
+    }  # those three: the tests above
     settings["a3c"][1] += ["--set", "num_envs=2"]  # one env per worker cannot split in two
     env = _environment(2)
-    out = subprocess.run([sys.executable, "-c", EVERY_OTHER_LOOP, json.dumps(settings)],
-                         env=env, capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", EVERY_OTHER_LOOP, json.dumps(settings)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     report = json.loads(out.stdout.strip().splitlines()[-1])
     assert set(report) == set(settings)

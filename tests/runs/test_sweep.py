@@ -11,8 +11,14 @@ from pgjax.algos import cem, ppo
 from pgjax.runs import sweep
 
 ENV, ENV_PARAMS = pgjax.envs.make("ShortCorridor")
-TINY = ppo.PPOConfig(total_timesteps=5 * 16, num_envs=2, num_steps=8, network="linear",
-                     num_minibatches=1, update_epochs=1)
+TINY = ppo.PPOConfig(
+    total_timesteps=5 * 16,
+    num_envs=2,
+    num_steps=8,
+    network="linear",
+    num_minibatches=1,
+    update_epochs=1,
+)
 SEEDS = [3, 4]
 SWEEPS = {"learning_rate": [3e-2, 1e-3], "num_minibatches": [1, 2]}
 # The grid's program differs from each config's own in where the values live (traced
@@ -28,18 +34,22 @@ def result():
 
 def test_grid_is_every_combination_last_field_fastest():
     assert sweep.grid({"a": [1, 2], "b": ["x", "y", "z"]}) == [
-        {"a": a, "b": b} for a in (1, 2) for b in ("x", "y", "z")]
+        {"a": a, "b": b} for a in (1, 2) for b in ("x", "y", "z")
+    ]
 
 
 def test_float_fields_that_only_enter_the_arithmetic_are_traced_the_rest_static():
     traced, programs = sweep.plan("ppo", TINY, ENV, ENV_PARAMS, SWEEPS)
     assert traced == ["learning_rate"]
-    assert [program.static for program in programs] == [{"num_minibatches": 1},
-                                                         {"num_minibatches": 2}]
+    assert [program.static for program in programs] == [
+        {"num_minibatches": 1},
+        {"num_minibatches": 2},
+    ]
     # CEM turns its elite fraction into a number of elites: a float that changes shapes
     search = cem.CEMConfig(population_size=4, max_episode_steps=8, total_timesteps=96)
-    traced, programs = sweep.plan("cem", search, ENV, ENV_PARAMS,
-                                  {"elite_fraction": [0.25, 0.5], "smoothing": [0.0, 0.5]})
+    traced, programs = sweep.plan(
+        "cem", search, ENV, ENV_PARAMS, {"elite_fraction": [0.25, 0.5], "smoothing": [0.0, 0.5]}
+    )
     assert traced == ["smoothing"] and len(programs) == 2
 
 
@@ -51,14 +61,17 @@ def test_each_grid_point_equals_its_config_trained_alone(result):
         _, expected = jax.jit(jax.vmap(alone))(keys)
         assert sorted(metrics) == sorted(expected)
         for name, values in expected.items():
-            np.testing.assert_allclose(metrics[name], np.asarray(values), err_msg=f"{point} "
-                                       f"{name}", **ROUNDING)
+            np.testing.assert_allclose(
+                metrics[name], np.asarray(values), err_msg=f"{point} {name}", **ROUNDING
+            )
 
 
 def test_the_learning_rates_really_differ(result):
-    by_rate = {point["learning_rate"]: metrics["loss"]
-               for point, metrics in zip(result.points, result.metrics, strict=True)
-               if point["num_minibatches"] == 1}
+    by_rate = {
+        point["learning_rate"]: metrics["loss"]
+        for point, metrics in zip(result.points, result.metrics, strict=True)
+        if point["num_minibatches"] == 1
+    }
     assert not np.allclose(by_rate[3e-2], by_rate[1e-3])
 
 
@@ -68,17 +81,22 @@ def test_summary_ranks_configs_by_mean_final_return_over_seeds(result):
     assert means == sorted(means, reverse=True)
     for row in summary:
         metrics = result.metrics[row["point"]]
-        finals = [sweep.final_and_best(r, e)[0] for r, e in
-                  zip(metrics["episode_return"], metrics["episodes"], strict=True)]
+        finals = [
+            sweep.final_and_best(r, e)[0]
+            for r, e in zip(metrics["episode_return"], metrics["episodes"], strict=True)
+        ]
         assert row["final_return_mean"] == pytest.approx(np.mean(finals))
         assert row["final_return_std"] == pytest.approx(np.std(finals))
 
 
-@pytest.mark.parametrize("sweeps, words", [
-    ({"learning_rat": [1e-3]}, "no field 'learning_rat'"),
-    ({"learning_rate": []}, "no values for learning_rate"),
-    ({"learning_rate": [1e-3, -1.0]}, "PPOConfig.learning_rate must be > 0"),
-])
+@pytest.mark.parametrize(
+    "sweeps, words",
+    [
+        ({"learning_rat": [1e-3]}, "no field 'learning_rat'"),
+        ({"learning_rate": []}, "no values for learning_rate"),
+        ({"learning_rate": [1e-3, -1.0]}, "PPOConfig.learning_rate must be > 0"),
+    ],
+)
 def test_bad_sweeps_are_refused_naming_the_field(sweeps, words):
     with pytest.raises(ValueError, match=words):
         sweep.train("ppo", ENV, ENV_PARAMS, TINY, sweeps, SEEDS)

@@ -23,14 +23,23 @@ from pgjax.variance import pathwise
 
 HORIZON, TRAJECTORIES, REPEATS = 4, 16, 256
 GAIN, STD = np.array([[-0.8, -1.2]]), 0.5
-NAMES = ["pathwise", "pathwise_truncated(1)", f"pathwise_truncated({HORIZON})",
-         "pathwise_no_dynamics", "score_function", "score_function_baseline",
-         "alpha_mixture(0.3)", "inverse_variance_mixture"]
+NAMES = [
+    "pathwise",
+    "pathwise_truncated(1)",
+    f"pathwise_truncated({HORIZON})",
+    "pathwise_no_dynamics",
+    "score_function",
+    "score_function_baseline",
+    "alpha_mixture(0.3)",
+    "inverse_variance_mixture",
+]
 
 
 def _theta():
-    return {"K": jnp.asarray(GAIN, jnp.float32),
-            "log_std": jnp.log(jnp.full((1,), STD, jnp.float32))}
+    return {
+        "K": jnp.asarray(GAIN, jnp.float32),
+        "log_std": jnp.log(jnp.full((1,), STD, jnp.float32)),
+    }
 
 
 def _flat(tree) -> np.ndarray:
@@ -49,8 +58,11 @@ def lqg():
 
     def one(key):
         samples = gradients(key, theta, TRAJECTORIES)
-        return (pathwise.trajectories(problem, key, TRAJECTORIES, HORIZON), samples,
-                combine(samples))
+        return (
+            pathwise.trajectories(problem, key, TRAJECTORIES, HORIZON),
+            samples,
+            combine(samples),
+        )
 
     keys = jax.random.split(jax.random.key(7), REPEATS)
     noise, samples, estimates = jax.jit(jax.vmap(one))(keys)
@@ -60,8 +72,9 @@ def lqg():
 # ------------------------------------------------------------- an independent rollout
 
 
-def _numpy_rollout(problem, K, log_std, x0, eps, w, reference=None, *, truncation=None,
-                   dynamics=True):
+def _numpy_rollout(
+    problem, K, log_std, x0, eps, w, reference=None, *, truncation=None, dynamics=True
+):
     """Σₜ γᵗ rₜ of one trajectory in float64, and its states. With `reference` (the states
     of the unperturbed rollout) the pieces the estimator cuts are those constants: the
     state at t = k, 2k, … (`truncation`), or the step's state everywhere (not `dynamics`)."""
@@ -86,12 +99,10 @@ def _finite_differences(problem, x0, eps, w, **cut) -> np.ndarray:
     _, states = _numpy_rollout(problem, GAIN, math.log(STD), x0, eps, w)
 
     def value(v):
-        return _numpy_rollout(problem, v[:2].reshape(1, 2), v[2:], x0, eps, w, states,
-                              **cut)[0]
+        return _numpy_rollout(problem, v[:2].reshape(1, 2), v[2:], x0, eps, w, states, **cut)[0]
 
     h = 1e-6
-    return np.array([(value(point + h * e) - value(point - h * e)) / (2 * h)
-                     for e in np.eye(3)])
+    return np.array([(value(point + h * e) - value(point - h * e)) / (2 * h) for e in np.eye(3)])
 
 
 def _numpy_scores(problem, x0, eps, w) -> tuple[np.ndarray, np.ndarray]:
@@ -111,18 +122,25 @@ def _numpy_scores(problem, x0, eps, w) -> tuple[np.ndarray, np.ndarray]:
 def test_per_trajectory_estimates_equal_an_independent_float64_rollout(lqg):
     problem, _, noise, samples, estimates = lqg
     # repeat 0's trajectories: s₀ [n, 2], ε [n, H, 1], w [n, H, 2] (their batch of 1 dropped)
-    x0, eps, w = (np.asarray(a[0], np.float64)[:, 0] if i == 0 else
-                  np.asarray(a[0], np.float64)[:, :, 0] for i, a in enumerate(noise))
+    x0, eps, w = (
+        np.asarray(a[0], np.float64)[:, 0] if i == 0 else np.asarray(a[0], np.float64)[:, :, 0]
+        for i, a in enumerate(noise)
+    )
     first = jax.tree.map(lambda x: x[0], samples)  # repeat 0's n trajectories
-    cuts = {"pathwise": {}, "pathwise_truncated(1)": {"truncation": 1},
-            f"pathwise_truncated({HORIZON})": {"truncation": HORIZON},
-            "pathwise_no_dynamics": {"dynamics": False}}
+    cuts = {
+        "pathwise": {},
+        "pathwise_truncated(1)": {"truncation": 1},
+        f"pathwise_truncated({HORIZON})": {"truncation": HORIZON},
+        "pathwise_no_dynamics": {"dynamics": False},
+    }
     for component, cut in cuts.items():
-        expected = np.stack([_finite_differences(problem, x0[i], eps[i], w[i], **cut)
-                             for i in range(TRAJECTORIES)])
+        expected = np.stack(
+            [_finite_differences(problem, x0[i], eps[i], w[i], **cut) for i in range(TRAJECTORIES)]
+        )
         got = _flat(first[component])
-        np.testing.assert_allclose(got, expected, rtol=1e-3, atol=1e-3 * np.abs(expected).max(),
-                                   err_msg=str(component))
+        np.testing.assert_allclose(
+            got, expected, rtol=1e-3, atol=1e-3 * np.abs(expected).max(), err_msg=str(component)
+        )
     scored = [_numpy_scores(problem, x0[i], eps[i], w[i]) for i in range(TRAJECTORIES)]
     to_go = np.stack([g for _, g in scored])  # [n, H]
     loo = (to_go.sum(axis=0) - to_go) / (TRAJECTORIES - 1)
@@ -130,49 +148,64 @@ def test_per_trajectory_estimates_equal_an_independent_float64_rollout(lqg):
     baseline = np.stack([s.T @ (g - b) for (s, g), b in zip(scored, loo, strict=True)])
     for name, expected in (("score_function", plain), ("score_function_baseline", baseline)):
         got = _flat(first[name])
-        np.testing.assert_allclose(got, expected, rtol=1e-3, atol=1e-3 * np.abs(expected).max(),
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            got, expected, rtol=1e-3, atol=1e-3 * np.abs(expected).max(), err_msg=name
+        )
     # the estimates: means, and the mixtures of the means (α from the paired samples)
     pw, sfb = _flat(first["pathwise"]), _flat(first["score_function_baseline"])
     cpw, csf = pw - pw.mean(0), sfb - sfb.mean(0)
-    alpha = np.clip((np.sum(csf * csf) - np.sum(cpw * csf))
-                    / np.sum((cpw - csf) ** 2), 0.0, 1.0)
-    expected = {"pathwise": pw.mean(0), "score_function_baseline": sfb.mean(0),
-                f"pathwise_truncated({HORIZON})": pw.mean(0),
-                "alpha_mixture(0.3)": 0.3 * pw.mean(0) + 0.7 * sfb.mean(0),
-                "inverse_variance_mixture": alpha * pw.mean(0) + (1 - alpha) * sfb.mean(0)}
+    alpha = np.clip((np.sum(csf * csf) - np.sum(cpw * csf)) / np.sum((cpw - csf) ** 2), 0.0, 1.0)
+    expected = {
+        "pathwise": pw.mean(0),
+        "score_function_baseline": sfb.mean(0),
+        f"pathwise_truncated({HORIZON})": pw.mean(0),
+        "alpha_mixture(0.3)": 0.3 * pw.mean(0) + 0.7 * sfb.mean(0),
+        "inverse_variance_mixture": alpha * pw.mean(0) + (1 - alpha) * sfb.mean(0),
+    }
     for name, value in expected.items():
         got = _flat(jax.tree.map(lambda x: x[0], estimates[name]))
-        np.testing.assert_allclose(got, value, rtol=1e-4, atol=1e-4 * np.abs(value).max(),
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            got, value, rtol=1e-4, atol=1e-4 * np.abs(value).max(), err_msg=name
+        )
     assert 0.0 < alpha < 1.0  # an interior weight: the mixture is not one of its parts
 
 
 def test_pathwise_truncated_at_the_horizon_is_the_full_pathwise_gradient(lqg):
     _, _, _, samples, estimates = lqg
-    np.testing.assert_allclose(_flat(samples[f"pathwise_truncated({HORIZON})"]),
-                               _flat(samples["pathwise"]), rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(_flat(estimates[f"pathwise_truncated({HORIZON})"]),
-                               _flat(estimates["pathwise"]), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        _flat(samples[f"pathwise_truncated({HORIZON})"]),
+        _flat(samples["pathwise"]),
+        rtol=1e-6,
+        atol=1e-6,
+    )
+    np.testing.assert_allclose(
+        _flat(estimates[f"pathwise_truncated({HORIZON})"]),
+        _flat(estimates["pathwise"]),
+        rtol=1e-6,
+        atol=1e-6,
+    )
 
 
 def test_unbiased_estimators_agree_with_the_exact_gradient_and_biased_ones_do_not(lqg):
     problem, theta, _, _, estimates = lqg
-    exact, direct = jax.jit(lambda th: (  # one program, not op-by-op dispatch
-        ravel_pytree(pathwise.exact_gradient(problem, th, HORIZON))[0],
-        pgjax.exact.lqg_gradient(problem.env.problem(problem.env_params), GAIN, STD,
-                                 horizon=HORIZON)))(theta)
+    exact, direct = jax.jit(
+        lambda th: (  # one program, not op-by-op dispatch
+            ravel_pytree(pathwise.exact_gradient(problem, th, HORIZON))[0],
+            pgjax.exact.lqg_gradient(
+                problem.env.problem(problem.env_params), GAIN, STD, horizon=HORIZON
+            ),
+        )
+    )(theta)
     # the chain rule for log σ, checked against lqg_gradient directly
-    np.testing.assert_allclose(exact, np.concatenate([np.ravel(direct.K),
-                                                      STD * np.asarray(direct.std)]),
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        exact, np.concatenate([np.ravel(direct.K), STD * np.asarray(direct.std)]), rtol=1e-6
+    )
     exact = np.asarray(exact, np.float64)
     # each of the 256 estimates (n = 16 trajectories) is independent: the mean's SE is
     # std/√256 per component. 3 SE per component as a bound, Bonferroni-widened to a 1%
     # family-wise false-alarm rate over the 4 estimators × 3 components (z = 3.34).
     z = 3.34
-    for name in ("pathwise", "score_function", "score_function_baseline",
-                 "alpha_mixture(0.3)"):
+    for name in ("pathwise", "score_function", "score_function_baseline", "alpha_mixture(0.3)"):
         values = _flat(estimates[name])
         mean, se = values.mean(0), values.std(0, ddof=1) / math.sqrt(REPEATS)
         assert np.all(np.abs(mean - exact) <= z * se), (name, mean, exact, se)
@@ -192,10 +225,15 @@ def test_one_step_covariances_match_the_exact_moments():
     n = 20_000
     names = ("pathwise", "score_function")
     exact_problem = problem.env.problem(problem.env_params)
-    gradients, exact = jax.jit(lambda key: (  # one program, not op-by-op dispatch
-        pathwise.per_sample_gradients(problem, 1, names)(key, theta, n),
-        {name: pgjax.exact.lqg_one_step_moments(exact_problem, GAIN, STD, name)
-         for name in names}))(jax.random.key(3))
+    gradients, exact = jax.jit(
+        lambda key: (  # one program, not op-by-op dispatch
+            pathwise.per_sample_gradients(problem, 1, names)(key, theta, n),
+            {
+                name: pgjax.exact.lqg_one_step_moments(exact_problem, GAIN, STD, name)
+                for name in names
+            },
+        )
+    )(jax.random.key(3))
     jacobian = np.array([1.0, 1.0, STD])  # ∂/∂log σ = σ ∂/∂σ
     for name in names:
         moments = exact[name]
@@ -210,8 +248,7 @@ def test_one_step_covariances_match_the_exact_moments():
         cov_se = products.std(0, ddof=1) / math.sqrt(n)
         mean_se = samples.std(0, ddof=1) / math.sqrt(n)
         assert np.all(np.abs(samples.mean(0) - mean) <= 4 * mean_se), name
-        assert np.all(np.abs(sample_cov - covariance) <= 4 * cov_se), (name, sample_cov,
-                                                                       covariance)
+        assert np.all(np.abs(sample_cov - covariance) <= 4 * cov_se), (name, sample_cov, covariance)
         # a test that can fail: the SEs are small next to the variances compared
         assert np.all(cov_se.diagonal() < 0.2 * covariance.diagonal()), name
 
@@ -219,14 +256,17 @@ def test_one_step_covariances_match_the_exact_moments():
 # ------------------------------------------------------------------ names and problems
 
 
-@pytest.mark.parametrize("names,message", [
-    (["pathwise", "nope"], "unknown 'nope'"),
-    (["pathwise_truncated(0)"], "at least 1"),
-    (["alpha_mixture(1.5)"], "in [0, 1]"),
-    (["alpha_mixture(x)"], "in [0, 1]"),
-    (["pathwise", "pathwise"], "more than once"),
-    ([], "no estimator"),
-])
+@pytest.mark.parametrize(
+    "names,message",
+    [
+        (["pathwise", "nope"], "unknown 'nope'"),
+        (["pathwise_truncated(0)"], "at least 1"),
+        (["alpha_mixture(1.5)"], "in [0, 1]"),
+        (["alpha_mixture(x)"], "in [0, 1]"),
+        (["pathwise", "pathwise"], "more than once"),
+        ([], "no estimator"),
+    ],
+)
 def test_bad_names_are_refused_with_a_reason(names, message):
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("(", r"\(")):
         pathwise.check_names(names)
@@ -238,8 +278,9 @@ def test_problems_that_cannot_be_compared_are_refused():
     pendulum = pathwise.problem("Pendulum-v1", hidden=(4,))
     with pytest.raises(ValueError, match="episode length 200"):
         pathwise.estimators(pendulum, 201)
-    gradients = pathwise.per_sample_gradients(pathwise.lqg_problem(), 2,
-                                              ["inverse_variance_mixture"])
+    gradients = pathwise.per_sample_gradients(
+        pathwise.lqg_problem(), 2, ["inverse_variance_mixture"]
+    )
     with pytest.raises(ValueError, match="at least 2 trajectories"):
         gradients(jax.random.key(0), _theta(), 1)
     assert pathwise.is_name("pathwise_truncated(3)") and not pathwise.is_name("gae(0.95)")

@@ -21,8 +21,7 @@ GAMMA = 0.99
 def cartpole():
     """CartPole-v1 cut at 25 steps (so rollouts hold terminations *and* time-limit
     truncations), 64-64 actor-critic at its initialisation, 16-step rollouts."""
-    problem = sampled.sampled_problem("CartPole-v1", rollout_steps=16,
-                                      max_steps_in_episode=25)
+    problem = sampled.sampled_problem("CartPole-v1", rollout_steps=16, max_steps_in_episode=25)
     return problem, sampled.init_params(problem, jax.random.key(0))
 
 
@@ -32,6 +31,7 @@ def _rollout(problem, theta, key, n):
 
 def _separate_gradient(problem, theta, tr, weights):
     """(1/n) Σₜ wₜ ∇log π(aₜ|sₜ) by plain jax.grad over θ, no estimator code involved."""
+
     def gradient(params, obs, action, weights):
         def surrogate(p):
             head, _ = problem.model.apply(p, obs)
@@ -71,7 +71,7 @@ def _numpy_episode_returns(tr, gamma):
                 ret = sum(gamma ** (k - start) * r[k, e] for k in range(start, t + 1))
                 if not term[t, e]:
                     ret += gamma ** (t + 1 - start) * nv[t, e]
-                out[start:t + 1, e] = ret
+                out[start : t + 1, e] = ret
                 start = t + 1
     return out
 
@@ -88,8 +88,9 @@ def test_ppo_clip_at_ratio_one_is_the_normalised_gae_gradient_of_a_separate_path
     for name in family.names:
         flat = jax.flatten_util.ravel_pytree(got[name])[0]
         assert float(jnp.linalg.norm(expected)) > 1e-3  # a gradient worth comparing
-        np.testing.assert_allclose(flat, expected, rtol=0, atol=2e-4 * float(
-            jnp.max(jnp.abs(expected))), err_msg=name)
+        np.testing.assert_allclose(
+            flat, expected, rtol=0, atol=2e-4 * float(jnp.max(jnp.abs(expected))), err_msg=name
+        )
 
 
 def test_ppo_clip_differentiates_the_clipped_loss_itself(cartpole):
@@ -118,10 +119,12 @@ def test_episode_return_matches_a_numpy_loop_over_a_recorded_rollout(cartpole):
     np.testing.assert_allclose(sampled.episode_returns(tr, GAMMA), expected, rtol=1e-5)
     family = sampled.estimators(problem, ["episode_return"])["sampled"]
     got = jax.flatten_util.ravel_pytree(
-        jax.jit(family.estimate, static_argnums=2)(key, theta, n)["episode_return"])[0]
+        jax.jit(family.estimate, static_argnums=2)(key, theta, n)["episode_return"]
+    )[0]
     reference = _separate_gradient(problem, theta, tr, expected)
-    np.testing.assert_allclose(got, reference, rtol=0,
-                               atol=2e-4 * float(jnp.max(jnp.abs(reference))))
+    np.testing.assert_allclose(
+        got, reference, rtol=0, atol=2e-4 * float(jnp.max(jnp.abs(reference)))
+    )
 
 
 def test_learned_v_baseline_is_gae_one_and_the_baseline_adds_no_bias(cartpole):
@@ -194,8 +197,7 @@ def test_theta_zero_on_cartpole_is_degenerate_and_the_initialisation_is_not():
     mask = sampled.policy_parameters(problem, init)
     found = {}
     for name, theta in (("zero", zero), ("init", init)):
-        ref = sampled.reference(family, theta, num_samples=256, repeats=16,
-                                key=jax.random.key(1))
+        ref = sampled.reference(family, theta, num_samples=256, repeats=16, key=jax.random.key(1))
         found[name] = sampled.degeneracy(ref, "reward_to_go", mask)
     assert found["init"] is None
     # all MLP weights zero: only the 2 output biases get gradient. (By CartPole's left-

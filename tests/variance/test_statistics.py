@@ -15,8 +15,10 @@ import pytest
 from pgjax import variance
 
 MU = np.array([1.0, -0.5, 0.25, 2.0], np.float32)
-L = np.array([[1.0, 0.0, 0.0, 0.0], [0.5, 0.8, 0.0, 0.0], [0.0, -0.3, 0.6, 0.0],
-              [0.2, 0.0, 0.4, 1.5]], np.float32)
+L = np.array(
+    [[1.0, 0.0, 0.0, 0.0], [0.5, 0.8, 0.0, 0.0], [0.0, -0.3, 0.6, 0.0], [0.2, 0.0, 0.4, 1.5]],
+    np.float32,
+)
 REPEATS = 4000
 Z = 5.0
 
@@ -33,8 +35,14 @@ PARAMS = {"g": jnp.zeros(4)}
 @functools.cache
 def report():
     reference = {"g": jnp.asarray(MU)}
-    return variance.compare({"gauss": gaussian_estimator}, PARAMS, num_samples=[1, 4],
-                            repeats=REPEATS, key=jax.random.key(0), reference=reference)
+    return variance.compare(
+        {"gauss": gaussian_estimator},
+        PARAMS,
+        num_samples=[1, 4],
+        repeats=REPEATS,
+        key=jax.random.key(0),
+        reference=reference,
+    )
 
 
 def sigma(n):
@@ -60,21 +68,30 @@ def test_variance_falls_as_one_over_n_over_the_curve():
     r = report()["gauss"]
     np.testing.assert_array_equal(r["num_samples"], [1, 4])
     ratio = r["trace"][0] / r["trace"][1]
-    assert abs(ratio - 4) <= Z * 4 * np.hypot(r["trace_se"][0] / r["trace"][0],
-                                              r["trace_se"][1] / r["trace"][1])
+    assert abs(ratio - 4) <= Z * 4 * np.hypot(
+        r["trace_se"][0] / r["trace"][0], r["trace_se"][1] / r["trace"][1]
+    )
 
 
 def test_bias_is_zero_for_the_true_mean_and_the_shift_otherwise():
     unbiased = report()["gauss"]
     assert np.all(np.abs(unbiased["bias"]) <= Z * unbiased["bias_se"])
     shift = np.array([0.3, 0.0, -0.4, 0.0], np.float32)
-    shifted = variance.compare({"gauss": gaussian_estimator}, PARAMS, num_samples=4,
-                               repeats=REPEATS, key=jax.random.key(0),
-                               reference={"g": jnp.asarray(MU + shift)})["gauss"]
+    shifted = variance.compare(
+        {"gauss": gaussian_estimator},
+        PARAMS,
+        num_samples=4,
+        repeats=REPEATS,
+        key=jax.random.key(0),
+        reference={"g": jnp.asarray(MU + shift)},
+    )["gauss"]
     assert abs(shifted["bias_norm"][0] - np.linalg.norm(shift)) <= Z * shifted["bias_norm_se"][0]
     # mse = ‖bias‖² + trace (up to R/(R−1))
-    np.testing.assert_allclose(shifted["mse"][0], np.linalg.norm(shift) ** 2 + np.trace(sigma(4)),
-                               rtol=Z * shifted["mse_se"][0] / shifted["mse"][0])
+    np.testing.assert_allclose(
+        shifted["mse"][0],
+        np.linalg.norm(shift) ** 2 + np.trace(sigma(4)),
+        rtol=Z * shifted["mse_se"][0] / shifted["mse"][0],
+    )
 
 
 def test_snr_matches_its_definition():
@@ -97,15 +114,17 @@ def test_cosines_match_a_large_monte_carlo(index, n):
 
 
 def test_without_a_reference_only_reference_free_figures_are_given():
-    r = variance.compare({"gauss": gaussian_estimator}, PARAMS, num_samples=2, repeats=50,
-                         key=jax.random.key(0))["gauss"]
+    r = variance.compare(
+        {"gauss": gaussian_estimator}, PARAMS, num_samples=2, repeats=50, key=jax.random.key(0)
+    )["gauss"]
     assert "bias" not in r and "cosine" not in r
     assert {"mean", "trace", "snr", "cosine_between", "trace_se"} <= set(r)
 
 
 def test_large_sample_reference_is_the_mean_with_its_error():
-    mean, se = variance.large_sample_reference(gaussian_estimator, PARAMS, num_samples=100,
-                                               repeats=1000, key=jax.random.key(3))
+    mean, se = variance.large_sample_reference(
+        gaussian_estimator, PARAMS, num_samples=100, repeats=1000, key=jax.random.key(3)
+    )
     assert np.all(np.abs(np.asarray(mean) - MU) <= Z * np.asarray(se))
     np.testing.assert_allclose(se, np.sqrt(np.diag(sigma(100)) / 1000), rtol=0.15)
 
@@ -136,15 +155,22 @@ def _check_against_numpy(stats, estimates, rtol):
     np.testing.assert_allclose(stats["cosine_between"], _numpy_cosine_between(g), rtol=rtol)
     np.testing.assert_allclose(stats["variance"], np.var(g, axis=0, ddof=1), rtol=rtol)
     np.testing.assert_allclose(stats["trace"], np.var(g, axis=0, ddof=1).sum(), rtol=rtol)
-    np.testing.assert_allclose(stats["mean_se"], np.std(g, axis=0, ddof=1) / np.sqrt(len(g)),
-                               rtol=rtol)
+    np.testing.assert_allclose(
+        stats["mean_se"], np.std(g, axis=0, ddof=1) / np.sqrt(len(g)), rtol=rtol
+    )
 
 
 def test_compare_at_a_hundred_thousand_repeats_matches_numpy():
     params = {"g": jnp.array([0.3, -0.1, 0.2])}
     key = jax.random.key(7)
-    report = variance.compare({"g": _three_component_estimator}, params, num_samples=1,
-                              repeats=MANY, key=key, bootstrap=20)["g"]
+    report = variance.compare(
+        {"g": _three_component_estimator},
+        params,
+        num_samples=1,
+        repeats=MANY,
+        key=key,
+        bootstrap=20,
+    )["g"]
     estimates = variance.estimate_repeats(_three_component_estimator, params, 1, MANY, key)
     stats = {name: values[0] for name, values in report.items()}
     _check_against_numpy(stats, estimates, rtol=1e-4)  # float32 sums of 10⁵ terms
@@ -165,16 +191,35 @@ def test_statistics_at_a_hundred_thousand_repeats_in_float64_mode():
         np.testing.assert_allclose(single["cosine_between"], stats["cosine_between"], rtol=1e-4)
 
 
-@pytest.mark.parametrize("call, message", [
-    (lambda: variance.statistics(np.zeros((1, 3), np.float32)), "R ≥ 2"),
-    (lambda: variance.statistics(np.zeros((5, 3), np.float32), np.zeros(2)), "reference"),
-    (lambda: variance.compare({"g": gaussian_estimator}, PARAMS, num_samples=0, repeats=10,
-                              key=jax.random.key(0)), "num_samples"),
-    (lambda: variance.compare({"g": gaussian_estimator}, PARAMS, num_samples=2, repeats=1,
-                              key=jax.random.key(0)), "repeats"),
-    (lambda: variance.compare({"g": lambda k, p, n: jnp.zeros(3)}, PARAMS, num_samples=2,
-                              repeats=3, key=jax.random.key(0)), "shaped like"),
-])
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda: variance.statistics(np.zeros((1, 3), np.float32)), "R ≥ 2"),
+        (lambda: variance.statistics(np.zeros((5, 3), np.float32), np.zeros(2)), "reference"),
+        (
+            lambda: variance.compare(
+                {"g": gaussian_estimator}, PARAMS, num_samples=0, repeats=10, key=jax.random.key(0)
+            ),
+            "num_samples",
+        ),
+        (
+            lambda: variance.compare(
+                {"g": gaussian_estimator}, PARAMS, num_samples=2, repeats=1, key=jax.random.key(0)
+            ),
+            "repeats",
+        ),
+        (
+            lambda: variance.compare(
+                {"g": lambda k, p, n: jnp.zeros(3)},
+                PARAMS,
+                num_samples=2,
+                repeats=3,
+                key=jax.random.key(0),
+            ),
+            "shaped like",
+        ),
+    ],
+)
 def test_bad_arguments_are_named(call, message):
     with pytest.raises((ValueError, TypeError), match=message):
         call()

@@ -17,16 +17,35 @@ from pgjax import variance
 from pgjax.variance import tabular
 
 Z = 5.0
-UNBIASED = ["episode_return", "reward_to_go_gamma_t", "mean_baseline", "optimal_baseline",
-            "rtg_optimal_baseline", "true_v_baseline", "learned_v_baseline", "n_step(1)",
-            "n_step(4)", "gae(0)", "gae(0.5)", "gae(1)", "qac_true_q", "is_trajectory",
-            "is_per_decision"]
+UNBIASED = [
+    "episode_return",
+    "reward_to_go_gamma_t",
+    "mean_baseline",
+    "optimal_baseline",
+    "rtg_optimal_baseline",
+    "true_v_baseline",
+    "learned_v_baseline",
+    "n_step(1)",
+    "n_step(4)",
+    "gae(0)",
+    "gae(0.5)",
+    "gae(1)",
+    "qac_true_q",
+    "is_trajectory",
+    "is_per_decision",
+]
 # fitted on the batch they weigh: consistent, with a bias of order 1/n
-BATCH_FITTED = ["mean_baseline_batch", "optimal_baseline_batch", "rtg_optimal_baseline_batch",
-                "compatible_critic"]
-CROSS_FITTED = {"mean_baseline": "mean_baseline_batch",
-                "optimal_baseline": "optimal_baseline_batch",
-                "rtg_optimal_baseline": "rtg_optimal_baseline_batch"}
+BATCH_FITTED = [
+    "mean_baseline_batch",
+    "optimal_baseline_batch",
+    "rtg_optimal_baseline_batch",
+    "compatible_critic",
+]
+CROSS_FITTED = {
+    "mean_baseline": "mean_baseline_batch",
+    "optimal_baseline": "optimal_baseline_batch",
+    "rtg_optimal_baseline": "rtg_optimal_baseline_batch",
+}
 BIASED = ["reward_to_go", "gae(0), learned V", "gae(0.5), learned V", "es"]
 
 
@@ -40,10 +59,14 @@ def gridworld_report():
     problem = tabular.tabular_problem("AliasedGridworld", max_steps=64)
     theta = _theta(problem)
     chosen = UNBIASED + BATCH_FITTED + BIASED
-    return variance.compare(tabular.estimators(problem, chosen, n_steps=(1, 4),
-                                               lambdas=(0.0, 0.5, 1.0)),
-                            theta, num_samples=50, repeats=2000, key=jax.random.key(0),
-                            reference=tabular.exact_gradient(problem, theta))
+    return variance.compare(
+        tabular.estimators(problem, chosen, n_steps=(1, 4), lambdas=(0.0, 0.5, 1.0)),
+        theta,
+        num_samples=50,
+        repeats=2000,
+        key=jax.random.key(0),
+        reference=tabular.exact_gradient(problem, theta),
+    )
 
 
 def _max_z(row):
@@ -73,9 +96,14 @@ def test_short_corridor_importance_sampling_from_a_uniform_behaviour_is_unbiased
     problem = tabular.tabular_problem("ShortCorridor", max_steps=128)
     theta = jnp.array([-0.4, 0.3])
     names = ["is_trajectory", "is_per_decision", "reward_to_go", "gae(0.5)"]
-    report = variance.compare(tabular.estimators(problem, names, lambdas=(0.5,)), theta,
-                              num_samples=20, repeats=2000, key=jax.random.key(1),
-                              reference=tabular.exact_gradient(problem, theta))
+    report = variance.compare(
+        tabular.estimators(problem, names, lambdas=(0.5,)),
+        theta,
+        num_samples=20,
+        repeats=2000,
+        key=jax.random.key(1),
+        reference=tabular.exact_gradient(problem, theta),
+    )
     for name in names:
         assert _max_z(report[name]) <= Z, name
     assert report["is_per_decision"]["trace"][0] < report["is_trajectory"]["trace"][0]
@@ -86,19 +114,23 @@ def test_variance_is_a_quadratic_in_a_constant_baseline_minimal_at_b_star():
     # covariance trace is exactly quadratic in b, and b* = E[‖S‖²R]/E[‖S‖²] minimises it
     problem = tabular.tabular_problem("ShortCorridor", max_steps=128)
     theta = jnp.array([-0.4, 0.3])
-    ep = jax.jit(lambda key: tabular.sample_episodes(problem, key, problem.policy(theta),
-                                                     20_000))(jax.random.key(2))
+    ep = jax.jit(lambda key: tabular.sample_episodes(problem, key, problem.policy(theta), 20_000))(
+        jax.random.key(2)
+    )
     scores = pgjax.softmax_linear_score(theta, problem.features[ep.states], ep.actions)
     episode_scores = np.asarray(jnp.sum(scores * ep.mask[..., None], axis=0), np.float64)
-    returns = np.asarray(pgjax.episode_returns(ep.rewards, ep.terminated, ep.truncated,
-                                               1.0)[0], np.float64)
+    returns = np.asarray(
+        pgjax.episode_returns(ep.rewards, ep.terminated, ep.truncated, 1.0)[0], np.float64
+    )
     grid = np.linspace(-30.0, 10.0, 81)
-    traces = np.array([np.trace(np.cov(((returns - b)[:, None] * episode_scores).T))
-                       for b in grid])
+    traces = np.array([np.trace(np.cov(((returns - b)[:, None] * episode_scores).T)) for b in grid])
     second_differences = np.diff(traces, 2)
     np.testing.assert_allclose(second_differences, second_differences[0], rtol=1e-6)
-    b_star = float(pgjax.optimal_baseline(jnp.asarray(episode_scores, jnp.float32),
-                                          jnp.asarray(returns, jnp.float32)))
+    b_star = float(
+        pgjax.optimal_baseline(
+            jnp.asarray(episode_scores, jnp.float32), jnp.asarray(returns, jnp.float32)
+        )
+    )
     assert abs(grid[np.argmin(traces)] - b_star) <= grid[1] - grid[0]
     assert np.min(traces) < 0.5 * traces[np.argmin(np.abs(grid))]  # b = 0 is far worse
 
@@ -171,17 +203,29 @@ def _exact_constants(problem, theta) -> dict:
     grad_v = solve(on_policy(psi * q[..., None]), gamma)
     h = solve(on_policy(psi * q[..., None]), gamma**2)
     c = solve(on_policy(norms), gamma**2)
-    x = solve(on_policy(norms * q + gamma**2 * np.sum(psi * ahead(h), -1)
-                        + gamma * np.sum(psi * ahead(grad_v), -1)), gamma**2)
+    x = solve(
+        on_policy(
+            norms * q
+            + gamma**2 * np.sum(psi * ahead(h), -1)
+            + gamma * np.sum(psi * ahead(grad_v), -1)
+        ),
+        gamma**2,
+    )
     c_plain = solve(on_policy(norms), 1.0)
-    z = solve(on_policy(norms * q + 2 * gamma * np.sum(psi * ahead(grad_v), -1)
-                        + rewards * ahead(c_plain)), gamma)
+    z = solve(
+        on_policy(
+            norms * q + 2 * gamma * np.sum(psi * ahead(grad_v), -1) + rewards * ahead(c_plain)
+        ),
+        gamma,
+    )
     visits = np.linalg.solve((np.eye(len(start)) - live[:, None] * chain).T, start) * live
-    return {"mean_baseline": visits @ values / visits.sum(),
-            "per_step": visits @ on_policy(norms * q) / (visits @ on_policy(norms)),
-            "rtg_optimal_baseline": start @ x / (start @ c),
-            "optimal_baseline": start @ z / (start @ c_plain),
-            "E_v_squared": start @ c}
+    return {
+        "mean_baseline": visits @ values / visits.sum(),
+        "per_step": visits @ on_policy(norms * q) / (visits @ on_policy(norms)),
+        "rtg_optimal_baseline": start @ x / (start @ c),
+        "optimal_baseline": start @ z / (start @ c_plain),
+        "E_v_squared": start @ c,
+    }
 
 
 def _episode_terms(problem, theta, ep) -> dict:
@@ -201,9 +245,11 @@ def _episode_terms(problem, theta, ep) -> dict:
     v = np.einsum("tn,tnk->nk", weights, psi)
     whole_v = np.einsum("tn,tnk->nk", mask, psi)
     returns = to_go[0]
-    return {"mean_baseline": (np.sum(to_go * mask, 0), np.sum(mask, 0)),
-            "rtg_optimal_baseline": (np.sum(u * v, 1), np.sum(v * v, 1)),
-            "optimal_baseline": (np.sum(whole_v**2, 1) * returns, np.sum(whole_v**2, 1))}
+    return {
+        "mean_baseline": (np.sum(to_go * mask, 0), np.sum(mask, 0)),
+        "rtg_optimal_baseline": (np.sum(u * v, 1), np.sum(v * v, 1)),
+        "optimal_baseline": (np.sum(whole_v**2, 1) * returns, np.sum(whole_v**2, 1)),
+    }
 
 
 def test_exact_constants_at_theta_zero_are_the_derived_fractions():
@@ -258,9 +304,15 @@ def test_cross_fitted_baselines_are_unbiased_where_the_batch_fit_is_not():
     # leave-one-out fits' mean is the exact gradient within 3 of them
     problem, theta = _corridor_at_zero()
     names = [*CROSS_FITTED, *CROSS_FITTED.values()]
-    report = variance.compare(tabular.estimators(problem, names), theta, num_samples=5,
-                              repeats=20_000, key=jax.random.key(4), bootstrap=10,
-                              reference=tabular.exact_gradient(problem, theta))
+    report = variance.compare(
+        tabular.estimators(problem, names),
+        theta,
+        num_samples=5,
+        repeats=20_000,
+        key=jax.random.key(4),
+        bootstrap=10,
+        reference=tabular.exact_gradient(problem, theta),
+    )
     for cross_fitted, batch_fitted in CROSS_FITTED.items():
         assert _max_z(report[cross_fitted]) <= 3.0, cross_fitted
         assert _max_z(report[batch_fitted]) > Z, batch_fitted
@@ -277,8 +329,10 @@ def _fixed_rtg_baselines(problem, constants: dict):
         scores = pgjax.softmax_linear_score(theta, problem.features[ep.states], ep.actions)
         to_go = pgjax.discounted_returns(ep.rewards, ep.terminated, ep.truncated, gamma)
         weights = pgjax.discount_weights(ep.terminated, ep.truncated, gamma) * ep.mask
-        return {name: jnp.sum(scores * (weights * (to_go - b))[..., None], axis=(0, 1)) / n
-                for name, b in constants.items()}
+        return {
+            name: jnp.sum(scores * (weights * (to_go - b))[..., None], axis=(0, 1)) / n
+            for name, b in constants.items()
+        }
 
     return estimate
 
@@ -293,11 +347,14 @@ def test_the_reward_to_go_optimum_has_less_variance_than_the_per_step_constant()
     constants = {"per_step": PER_STEP_B, "rtg_optimal": RTG_B}
     params = {name: theta for name in constants}
     repeats = 40_000
-    flat = np.asarray(variance.estimate_repeats(_fixed_rtg_baselines(problem, constants),
-                                                params, 1, repeats, jax.random.key(6)))
+    flat = np.asarray(
+        variance.estimate_repeats(
+            _fixed_rtg_baselines(problem, constants), params, 1, repeats, jax.random.key(6)
+        )
+    )
     squares, traces = {}, {}
     for i, name in enumerate(sorted(constants)):  # ravel order: sorted keys
-        g = flat[:, 2 * i:2 * i + 2]
+        g = flat[:, 2 * i : 2 * i + 2]
         stats = variance.statistics(g, bootstrap=10)
         traces[name] = float(stats["trace"])
         g = g.astype(np.float64)
@@ -321,8 +378,7 @@ def test_the_registry_applies_the_constants_it_fits():
     @jax.jit
     def run(key):
         ep = tabular.sample_episodes(problem, key, problem.policy(theta), n)
-        return (family.estimate(key, theta, n), ep,
-                tabular.fitted_baselines(problem, theta, ep))
+        return (family.estimate(key, theta, n), ep, tabular.fitted_baselines(problem, theta, ep))
 
     got, ep, fitted = run(key)
     gamma = float(problem.mdp.discount)

@@ -20,8 +20,23 @@ BENCHMARKS = pathlib.Path(__file__).resolve().parents[2] / "benchmarks"
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("run")
-    assert cli.main(["train", "ppo", "CartPole-v1", "--out", str(folder), *TINY,
-                     "--checkpoint-every", "2", "--keep-checkpoints", "all"]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "ppo",
+                "CartPole-v1",
+                "--out",
+                str(folder),
+                *TINY,
+                "--checkpoint-every",
+                "2",
+                "--keep-checkpoints",
+                "all",
+            ]
+        )
+        == 0
+    )
     return folder
 
 
@@ -29,9 +44,16 @@ def test_each_checkpoint_is_studied_at_its_own_parameters(tiny_run):
     """The compiled programs are reused across checkpoints with θ an argument: the last
     checkpoint's figures match pgjax.variance.compare run afresh at that θ."""
     names, n, repeats = ["ppo_clip", "reward_to_go"], 32, 3
-    study = variance.along_training(tiny_run, estimators=names, sizes=[n], repeats=repeats,
-                                    reference_samples=64, reference_repeats=4,
-                                    rollout_steps=16, seed=5)
+    study = variance.along_training(
+        tiny_run,
+        estimators=names,
+        sizes=[n],
+        repeats=repeats,
+        reference_samples=64,
+        reference_repeats=4,
+        rollout_steps=16,
+        seed=5,
+    )
     saved_list = store.checkpoints(tiny_run)
     assert [record["step"] for record in study["checkpoints"]] == [s for s, _ in saved_list]
     saved = store.load_checkpoint(tiny_run, saved_list[-1][1])
@@ -39,22 +61,33 @@ def test_each_checkpoint_is_studied_at_its_own_parameters(tiny_run):
     family = sampled.estimators(problem, names)
     theta = saved.params_of_seed(0)
     estimate_key, reference_key = jax.random.split(jax.random.key(5))
-    ref = sampled.reference(family["sampled"], theta, num_samples=16, repeats=4,
-                            key=reference_key)
-    expected = variance.compare(family, theta, num_samples=n, repeats=repeats,
-                                key=estimate_key, reference=ref.mean["ppo_clip"])
+    ref = sampled.reference(family["sampled"], theta, num_samples=16, repeats=4, key=reference_key)
+    expected = variance.compare(
+        family,
+        theta,
+        num_samples=n,
+        repeats=repeats,
+        key=estimate_key,
+        reference=ref.mean["ppo_clip"],
+    )
     got = study["checkpoints"][-1]["stats"]
     for name in names:
         for stat in ("cosine", "snr", "trace", "cosine_between"):
-            np.testing.assert_allclose(got[name][stat][0], expected[name][stat][0],
-                                       rtol=1e-4, atol=1e-7, err_msg=f"{name} {stat}")
+            np.testing.assert_allclose(
+                got[name][stat][0],
+                expected[name][stat][0],
+                rtol=1e-4,
+                atol=1e-7,
+                err_msg=f"{name} {stat}",
+            )
     # the reference estimator's own large-sample mean is the common reference
     references = study["checkpoints"][-1]["references"]
     assert references["ppo_clip"]["cosine_to_reference"] == pytest.approx(1.0)
     assert all(0.0 <= references[name]["ceiling"] <= 1.0 for name in names)
     timing = study["timing"]
-    parts = sum(timing[k] for k in ("compile_s", "reference_s", "estimates_s",
-                                    "statistics_s", "load_s"))
+    parts = sum(
+        timing[k] for k in ("compile_s", "reference_s", "estimates_s", "statistics_s", "load_s")
+    )
     assert 0 < parts <= timing["total_s"]
 
 
