@@ -8,16 +8,18 @@ computed instead of broadcasting to a wrong answer. Every failure is one
 
 that is, ``<function>: `<argument>` <requirement>, got <what was passed>``.
 
-What is checked when:
+What is checked when, so that a call gives the same answer or the same error eagerly,
+under ``jit`` and under ``vmap``:
 
-- shapes, ranks and dtypes are static, so they are checked under ``jit`` too, at trace
-  time, before anything is compiled;
-- values (γ, λ in [0, 1]; flags exactly 0 or 1; indices in range; positive step sizes)
-  are checked whenever they are concrete — Python numbers, numpy arrays, JAX arrays
-  passed to an eager call or closed over by a jitted function, which is how they are
-  normally passed. A traced value (an argument of a jitted function) is unknown until
-  run time, and passes unchecked: there only its dtype is checked (a traced numeric
-  flag array counts every non-zero entry as True).
+- shapes, ranks and dtypes are static, so they are checked in every mode, at trace time,
+  before anything is compiled. Episode flags and masks must be boolean arrays: a bool
+  dtype means the same thing when traced, where a float array's values (a 0.99 discount,
+  gymnax's inverted ``info["discount"]``) could not be checked.
+- values (γ, λ in [0, 1]; indices in range; positive step sizes) are checked whenever
+  they are concrete — Python numbers, numpy arrays, JAX arrays passed to an eager call
+  or closed over by a jitted function. A traced value (an argument of a jitted or
+  vmapped function, such as an annealed γ) is unknown until run time: where it breaks
+  its rule, the outputs it enters are NaN, never a silently wrong number.
 """
 
 from __future__ import annotations
@@ -139,50 +141,38 @@ def concrete_values(x):
         return None
 
 
-def _zero_one(raw, x: jax.Array, fn: str, arg: str) -> jax.Array:
-    """Booleans as they are; numbers (exactly 0 or 1 where concrete) as ``x != 0``.
+def _boolean(x, fn: str, arg: str, hint: str) -> jax.Array:
+    """`x` (already an array) if its dtype is bool, else an :class:`InputError` with `hint`."""
+    if x.dtype != jnp.bool_:
+        raise error(fn, arg, f"must be a boolean array, got dtype {x.dtype}; {hint}")
+    return x
 
-    `raw` is the argument as passed, `x` the array made of it: under ``jit`` even a
-    constant's ``jnp.asarray`` is traced, so the values are read from `raw`.
-    """
-    if x.dtype == jnp.bool_:
-        return x
-    if not (jnp.issubdtype(x.dtype, jnp.integer) or jnp.issubdtype(x.dtype, jnp.floating)):
-        raise error(fn, arg, f"must be booleans or exactly 0/1, got dtype {x.dtype}")
-    concrete = concrete_values(raw)
-    if concrete is not None and concrete.size:
-        bad = concrete[(concrete != 0) & (concrete != 1)]
-        if bad.size:
-            hint = (
-                "; for rlax-style discounts pass terminated=(discount == 0) and "
-                "gamma=the non-zero discount"
-                if np.all((bad > 0) & (bad < 1))
-                else ""
-            )
-            raise error(
-                fn,
-                arg,
-                f"must be booleans or exactly 0/1, got {bad.flat[0]:g} (in {bad.size} of "
-                f"{concrete.size} entries){hint}",
-            )
-    return x != 0
+
+FLAG_HINT = (
+    "for an array x of 0/1 numbers pass {arg}=x.astype(bool); for rlax-style or gymnax "
+    "discounts (0 at a terminal) pass terminated=(discount == 0) and gamma=the non-zero "
+    "discount"
+)
 
 
 def flag_array(x, like, fn: str, arg: str, like_arg: str = "rewards") -> jax.Array:
     """Per-step episode flags (`terminated`, `truncated`) shaped like `like`, as booleans.
 
-    - None: no step is flagged (an all-False array, built here).
-    - booleans: as they are.
-    - integers or floats (PureJaxRL's float ``done``): each value must be exactly 0 or 1,
-      checked whenever the array is concrete; a 0.5 or a discount such as 0.99 is an
-      :class:`InputError`. A traced numeric array (an argument of a jitted function) has
-      only its dtype checked, and counts every non-zero entry as True.
+    None means no step is flagged (an all-False array, built here). Anything else must be
+    a boolean array of `like`'s shape: a number array is refused in every mode, since
+    under ``jit`` its values (0.99, or a discount that is 1 where the episode goes on)
+    could not be checked.
     """
     if x is None:
         return jnp.zeros(like.shape, bool)
     array = as_array(x, fn, arg)
     same_shape(array, like, fn, arg, like_arg, layout="[T, *batch]")
-    return _zero_one(x, array, fn, arg)
+    return _boolean(array, fn, arg, FLAG_HINT.format(arg=arg))
+
+
+def poison_if_outside(x: jax.Array, inside: jax.Array) -> jax.Array:
+    """`x` where `inside`, NaN elsewhere: a traced value that breaks its rule."""
+    return jnp.where(inside, x, jnp.array(jnp.nan, x.dtype))
 
 
 def unit_interval(x, like: jax.Array, fn: str, arg: str, like_arg: str = "rewards") -> jax.Array:
@@ -213,7 +203,10 @@ def unit_interval(x, like: jax.Array, fn: str, arg: str, like_arg: str = "reward
             else f"values in [{concrete.min():g}, {concrete.max():g}]"
         )
         raise error(fn, arg, f"must lie in [0, 1], got {got}")
-    return array.astype(like.dtype)
+    array = array.astype(like.dtype)
+    if concrete is None:
+        array = poison_if_outside(array, (array >= 0) & (array <= 1))
+    return array
 
 
 def positive_int(n, fn: str, arg: str) -> int:
@@ -226,16 +219,16 @@ def positive_int(n, fn: str, arg: str) -> int:
 
 
 def optional_mask(mask, like: jax.Array, fn: str, arg: str = "mask") -> jax.Array:
-    """A validity mask shaped like `like` as booleans; None means every entry is valid.
+    """A validity mask shaped like `like`, a boolean array; None means every entry is valid.
 
-    Like the episode flags: booleans, or numbers exactly 0 or 1 where concrete (a
-    weight such as 0.5 is refused: masks select, they do not weigh).
+    Like the episode flags, a number array is refused in every mode: masks select, they
+    do not weigh, and a traced 0.5 could not be told from a 1.
     """
     if mask is None:
         return jnp.ones(like.shape, dtype=bool)
     array = as_array(mask, fn, arg)
     same_shape(array, like, fn, arg, "the masked array")
-    return _zero_one(mask, array, fn, arg)
+    return _boolean(array, fn, arg, f"for an array x of 0/1 numbers pass {arg}=x.astype(bool)")
 
 
 def integer_array(x, fn: str, arg: str, *, size: int | None = None) -> jax.Array:
@@ -266,7 +259,8 @@ def scalar_above(
     """A real scalar > `bound` (≥ with `inclusive`), checked when concrete, in `dtype`.
 
     A traced value (e.g. an annealed clip ε or an adaptive KL coefficient inside a
-    training loop) passes unchecked, like γ and λ in :func:`unit_interval`.
+    training loop) is checked at run time like γ and λ in :func:`unit_interval`: outside
+    its bound it is NaN.
     """
     array = as_array(x, fn, arg)
     if array.ndim != 0:
@@ -277,7 +271,10 @@ def scalar_above(
     if concrete is not None and not (concrete >= bound if inclusive else concrete > bound):
         relation = "at least" if inclusive else "greater than"
         raise error(fn, arg, f"must be {relation} {bound}, got {concrete}")
-    return array.astype(dtype)
+    array = array.astype(dtype)
+    if concrete is None:
+        array = poison_if_outside(array, array >= bound if inclusive else array > bound)
+    return array
 
 
 def one_of(x, options: tuple, fn: str, arg: str):
