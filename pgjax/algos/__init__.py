@@ -2,7 +2,7 @@
 
 Each algorithm module has a frozen ``Config`` dataclass and
 ``make_train(config, env, env_params) -> Trainer``, where ``trainer(key)`` runs the
-whole training loop as one ``lax.scan``:
+whole training loop as one ``lax.scan``::
 
     import jax, pgjax
     env, params = pgjax.envs.make("CartPole-v1")

@@ -2,7 +2,7 @@
 
 ``num_envs`` parallel actors step in lockstep for ``num_steps`` steps; one gradient step
 then follows the batch actor-critic (Silver, UCL RL course (2015), lecture 7 "Policy
-Gradient"; Sutton & Barto 2018, §13.5):
+Gradient"; Sutton & Barto 2018, §13.5)::
 
     ∇θJ ≈ mean over the batch of ∇θ log πθ(aₜ|sₜ) Âₜ,  critic fitted to Âₜ + V(sₜ),
 

@@ -6,7 +6,7 @@ A2C gradient and send it to the shared optimiser, which applies it to the parame
 they are *then* — other workers may have updated them meanwhile. Here the asynchrony is
 made deterministic: at global update u, worker w = u mod W takes the turn, acting and
 differentiating with the parameters of ``staleness`` updates ago, θ_{u−k} (k = min(u,
-staleness)), and the shared Adam applies its gradient to the current θ_u:
+staleness)), and the shared Adam applies its gradient to the current θ_u::
 
     gᵤ = ∇θ [L_PG + c_v · L_V − c_H · H](θ_{u−k}; rollout of worker w under π_{θ_{u−k}}),
     θ_{u+1} = θ_u + Adam(gᵤ),

@@ -34,7 +34,7 @@ actor steps with Adam (``learning_rate``), the linear critics with plain SGD
 (``critic_learning_rate`` β).
 
 Truncation: at a time-limit cut every target bootstraps from the true final observation
-s_final (gymnax's ``final_observation``), for Q with Q_w(s_final, a'), a' ∼ π(·|s_final)
+s_final (gymnax's ``final_observation``), for Q with Q_w(s_final, a'), a' ∼ π(· | s_final)
 sampled from the current policy — the action the agent would have taken there. The same
 fresh sample stands in for the next action at the rollout's last step (in online mode:
 every step), where the action taken next is not yet known; elsewhere a' is the action the
@@ -132,7 +132,7 @@ def next_actions(
 
     ``[T, N]``. Where the episode ends at t, aₜ₊₁ belongs to the next episode's first
     state, and at the last step it is not in the batch: there a'ₜ is `sampled`, drawn
-    from π(·|sₜ₊₁) at the true successor (a termination ignores it).
+    from π(· | sₜ₊₁) at the true successor (a termination ignores it).
     """
     done = terminated | truncated
     taken = jnp.concatenate([actions[1:], sampled[-1:]], axis=0)
@@ -177,7 +177,7 @@ def linear_q_step(
     """The Q critic's step w ← w + β · mean (yₜ − φ(sₜ, aₜ)ᵀw) φ(sₜ, aₜ): ``(w', Q, yₜ)``.
 
     For TD(0), yₜ − Q_w(sₜ, aₜ) = δₜ = rₜ + γQ_w(sₜ₊₁, a'ₜ) − Q_w(sₜ, aₜ) with a'ₜ from
-    :func:`next_actions` (`sampled` ∼ π(·|sₜ₊₁) where the next action is not the taken one).
+    :func:`next_actions` (`sampled` ∼ π(· | sₜ₊₁) where the next action is not the taken one).
     """
     phi = action_features(networks.with_bias(tr.obs), tr.action, num_actions)
     next_phi = action_features(
@@ -192,7 +192,7 @@ def linear_q_step(
 
 
 def critic_metrics(targets, estimates, mask, name: str) -> dict:
-    """½ mean squared and mean absolute error of a critic (mean |δ| for TD(0))."""
+    """½ mean squared and mean absolute error of a critic (the mean of ``|δ|`` for TD(0))."""
     errors = targets - estimates
     return {
         f"{name}_critic_loss": pgjax.masked_mean(0.5 * errors**2, mask),

@@ -2,13 +2,13 @@
 
 Each update resets ``num_envs`` environments and unrolls them for H steps (the env's
 time limit, or ``max_episode_steps`` if smaller) through gymnax's pure transition
-``env.step_env``, with a Gaussian policy reparameterised as
+``env.step_env``, with a Gaussian policy reparameterised as::
 
     aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ,   εₜ ~ N(0, I),   sₜ₊₁, rₜ = f(sₜ, aₜ; ξₜ),
 
 the noise εₜ and the env's per-step PRNG keys ξₜ drawn before the unroll and held fixed.
 The return is then a differentiable function of θ, and one Adam step (after global-norm
-clipping) ascends the pathwise gradient of the mean discounted return
+clipping) ascends the pathwise gradient of the mean discounted return::
 
     ∇θJ ≈ (1/N) Σᵢ ∇θ Σₜ γᵗ rₜⁱ(θ),
 
@@ -30,7 +30,7 @@ counts the steps that really happened. Continuous action spaces only. Metrics pe
 ``episode_return`` (the mean undiscounted return of the unrolls, each a whole episode or
 its first H steps), ``discounted_return`` (the objective J), ``grad_norm`` (‖∇θJ‖
 before clipping), ``policy_std`` (the mean σ), ``episode_length``, ``episodes`` and
-``transitions``.
+``transitions``. ::
 
     trainer = make_train(APGConfig(), *pgjax.envs.make("Pendulum-v1"))
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 4))

@@ -2,12 +2,12 @@
 
 Each generation samples `population_size` flat policy parameter vectors
 θᵢ ∼ N(μ, diag σ²), evaluates each on whole episodes (:mod:`pgjax.algos.population`),
-keeps the top `elite_fraction` by return and refits
+keeps the top `elite_fraction` by return and refits::
 
     μ ← α μ + (1 − α) mean(elite),   σ ← max(α σ + (1 − α) std(elite), σ_min)
 
 (pgjax.cem_refit: α = `smoothing`, σ_min = `noise_floor`, which keeps the search from
-collapsing onto a lucky elite). The policy it reports is the mean μ.
+collapsing onto a lucky elite). The policy it reports is the mean μ. ::
 
     trainer = make_train(CEMConfig(), env, env_params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 4))

@@ -8,7 +8,7 @@ Each field is declared with
 :func:`declare`: its default and its :class:`Check`. Creating a config checks every
 field against its declaration, then runs each part's ``validate`` for the conditions
 that tie fields together (a rollout that fits the budget, minibatches that divide it).
-A loop changes a part's defaults with :func:`define`, never by re-declaring a field:
+A loop changes a part's defaults with :func:`define`, never by re-declaring a field::
 
     @config.define(num_envs=8, num_steps=5, learning_rate=7e-4)
     class A2CConfig(config.Rollout, config.Network, config.Optimiser, ...):

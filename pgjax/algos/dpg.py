@@ -6,13 +6,13 @@ update, once the buffer holds ``learning_starts`` transitions, takes ``gradient_
 steps, each on a fresh uniform minibatch — an :func:`pgjax.algos.learner.off_policy`
 learner, like :mod:`pgjax.algos.offpolicy_ac`, with its own step:
 
-- critic Q_φ(s, a), regressed on the target of the target networks φ̄, θ̄
+- critic Q_φ(s, a), regressed on the target of the target networks φ̄, θ̄::
 
       y = r + γ (1 − terminated) Q_φ̄(s′, μθ̄(s′)),   L(φ) = mean ½ (Q_φ(s, a) − y)²,
 
   s′ the true successor (gymnax's final observation at a time-limit cut, so only
   ``terminated`` stops the bootstrap, as in :mod:`pgjax.algos.offpolicy_ac`);
-- actor, the deterministic policy gradient (Silver et al. 2014, theorem 1)
+- actor, the deterministic policy gradient (Silver et al. 2014, theorem 1)::
 
       ∇θJ ≈ mean_s ∇θμθ(s) ∇ₐQ_φ(s, a)|ₐ₌μθ(s),
 

@@ -3,13 +3,13 @@
 Each generation perturbs the policy's flat parameters θ with `population_size`
 Gaussian directions (antithetic pairs by default), evaluates every θ + σεᵢ on whole
 episodes of the environment (:mod:`pgjax.algos.population`, vmapped over members and
-episodes), and steps θ with optax's Adam along the ES estimate
+episodes), and steps θ with optax's Adam along the ES estimate::
 
     ĝ = 1/(nσ) Σᵢ Fᵢ εᵢ   (pgjax.es_gradient_from_fitness)
 
 of the gradient of the Gaussian-smoothed return, with centred-rank fitness shaping and
 an optional L2 weight decay, as in the paper. No gradient of the policy or of the
-environment is ever taken: the policy may as well be non-differentiable.
+environment is ever taken: the policy may as well be non-differentiable. ::
 
     trainer = make_train(ESConfig(), env, env_params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 4))

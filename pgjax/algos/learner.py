@@ -1,6 +1,6 @@
 """The learner every loop specialises: one gradient step, epochs of minibatches, the
 on-policy skeleton collect → targets → loss → steps, and the off-policy one
-collect → store → steps on replayed minibatches.
+collect → store → steps on replayed minibatches. ::
 
     step = gradient_step(loss_fn, tx)              # loss_fn(params, *batch) -> (L, aux)
     stepped = step(params, opt_state, *batch)
@@ -187,7 +187,7 @@ def on_policy(
     init_carry: Callable = lambda params: (),
     collect: Callable | None = None,
 ) -> Trainer:
-    """The on-policy loop: each update collects a batch with the current policy, then
+    """The on-policy loop: each update collects a batch with the current policy, then::
 
         learn(state, batch, *keys) -> (params, opt_state, carry, metrics)
 
@@ -236,7 +236,7 @@ def off_policy(cfg, env, env_params, actor, init: Callable, gradient_step: Calla
        head, ``state.actor_params`` are its parameters) and adds them to the buffer;
     2. once the buffer holds ``learning_starts`` transitions, takes ``gradient_steps``
        steps, each on a fresh uniform minibatch of ``minibatch_size``
-       :class:`~pgjax.algos.rollout.ReplayTransition` s,
+       :class:`~pgjax.algos.rollout.ReplayTransition` s, ::
 
            gradient_step(state, minibatch) -> (state, metrics),
 

@@ -5,7 +5,7 @@ is a :class:`Categorical` (logits) or :class:`DiagonalGaussian` (mean, log σ), 
 V(s) a ``[*batch]`` array. :func:`sample`, :func:`log_prob` and :func:`entropy` work on
 either head and are built on pgjax's finite-for-extreme-inputs distribution helpers.
 
-- :class:`PolicyNet`: π(·|s) alone, an MLP (orthogonal initialisation, gains √2 hidden
+- :class:`PolicyNet`: π(· | s) alone, an MLP (orthogonal initialisation, gains √2 hidden
   and 0.01 at the head) or the linear-feature policies: softmax over φ(s, a)ᵀθ with
   φ(s, a) = e_a ⊗ [s, 1], or a Gaussian with μ(s) = [s, 1]ᵀθ and a learned
   state-independent log σ (Silver, UCL RL course (2015), lecture 7 "Policy Gradient").
@@ -47,7 +47,7 @@ Head = Categorical | DiagonalGaussian
 
 
 def sample(key: jax.Array, head: Head) -> jax.Array:
-    """a ∼ π(·|s): ``[*batch]`` ints (categorical) or ``[*batch, K]`` floats."""
+    """a ∼ π(· | s): ``[*batch]`` ints (categorical) or ``[*batch, K]`` floats."""
     if isinstance(head, Categorical):
         return jax.random.categorical(key, head.logits)
     noise = jax.random.normal(key, head.mean.shape, head.mean.dtype)
@@ -62,7 +62,7 @@ def log_prob(head: Head, actions: jax.Array) -> jax.Array:
 
 
 def entropy(head: Head) -> jax.Array:
-    """H(π(·|s)), ``[*batch]``."""
+    """H(π(· | s)), ``[*batch]``."""
     if isinstance(head, Categorical):
         return distributions.categorical_entropy(head.logits)
     return distributions.gaussian_entropy(head.log_std)
@@ -131,7 +131,7 @@ def distribution(module: nn.Module, out: jax.Array, discrete: bool) -> Head:
 
 
 class PolicyNet(nn.Module):
-    """π(·|s): an MLP under a policy head, or linear in [s, 1] (θ starts at 0)."""
+    """π(· | s): an MLP under a policy head, or linear in [s, 1] (θ starts at 0)."""
 
     action_dim: int
     discrete: bool

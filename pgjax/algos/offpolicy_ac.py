@@ -9,7 +9,7 @@ update collects ``num_envs × num_steps`` transitions, adds them to a
 uniform minibatch:
 
 - critic: a Q network Q_φ(s, ·) with one output per action, regressed on the expected
-  SARSA target (a′ integrated out under the current policy, not sampled)
+  SARSA target (a′ integrated out under the current policy, not sampled)::
 
       y = r + γ (1 − terminated) Σₐ′ πθ(a′|s′) Q_φ̄(s′, a′),
       L(φ) = mean ½ (Q_φ(s, a) − y)²,
@@ -17,7 +17,7 @@ uniform minibatch:
   with a target network φ̄ ← τφ + (1 − τ)φ̄ (Polyak averaging) after every step. s′ is
   the true successor: at a time-limit cut it is gymnax's final observation, not the
   auto-reset one, and only ``terminated`` stops the bootstrap.
-- actor, ``actor_update="expected"``: maximise, over the buffer's states s,
+- actor, ``actor_update="expected"``: maximise, over the buffer's states s, ::
 
       J(θ) = mean_s [Σₐ πθ(a|s) Q_φ(s, a) + c_H H(πθ(·|s))],
       ∇θJ = mean_s Σₐ ∇θπθ(a|s) Q_φ(s, a) + c_H ∇θH,
@@ -26,7 +26,7 @@ uniform minibatch:
   needed for it (the states still come from old policies' visitation, the usual
   off-policy approximation of Degris et al. 2012).
 - actor, ``actor_update="importance"``: the sampled-action form on the stored action and
-  its behaviour log-probability log β(a|s) (recorded when it was taken),
+  its behaviour log-probability log β(a|s) (recorded when it was taken), ::
 
       ∇θJ ≈ mean ρ̄ ∇θ log πθ(a|s) (Q_φ(s, a) − Σₐ′ πθ(a′|s) Q_φ(s, a′)) + c_H ∇θH,
       ρ̄ = min(ρ_max, πθ(a|s) / β(a|s)),
@@ -94,7 +94,7 @@ class OffPolicyACState(NamedTuple):
 
 
 def expected_sarsa_targets(reward, terminated, next_logits, next_q, gamma) -> jax.Array:
-    """y = r + γ (1 − terminated) Σₐ′ π(a′|s′) Q(s′, a′), ``[*batch]``, under stop_gradient.
+    """y = r + γ (1 − terminated) Σₐ′ π(a′ | s′) Q(s′, a′), ``[*batch]``, under stop_gradient.
 
     `next_logits` and `next_q` are ``[*batch, A]``: the policy's logits and the target
     critic's action values at the true successor s′.

@@ -3,7 +3,7 @@
 Each update: a rollout of ``num_steps`` steps in ``num_envs`` vmapped environments
 (truncation-correct: the bootstrap of a time-limit cut uses the true final
 observation), GAE(γ, λ) targets, then ``update_epochs`` passes over ``num_minibatches``
-shuffled minibatches minimising
+shuffled minibatches minimising::
 
     L = L_clip(θ) + c_v · L_V(θ) − c_H · H[πθ]
 
@@ -19,7 +19,7 @@ each environment's: the same data per epoch, each minibatch stratified over the 
 Sharded over an envs mesh axis (:mod:`pgjax.algos.layout`), ``"per_env"`` keeps every
 device's minibatch rows on that device, so the update is data-parallel — each device
 differentiates its share and the gradients are all-reduced — where ``"batch"`` has
-XLA gather the whole rollout onto every device and repeat the update there.
+XLA gather the whole rollout onto every device and repeat the update there. ::
 
     trainer = make_train(PPOConfig(), env, env_params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 8))

@@ -2,7 +2,7 @@
 
 Each update samples ``num_envs`` fresh episodes, run whole (:func:`rollout.make_episode_rollout`:
 to the env's time limit, or to ``max_episode_steps`` if smaller, where a still running
-episode is cut), and takes one Adam step on the Monte-Carlo policy gradient
+episode is cut), and takes one Adam step on the Monte-Carlo policy gradient::
 
     ∇θJ ≈ (1/Σᵢ Tᵢ) Σᵢ Σₜ wₜ ∇θ log πθ(aₜⁱ|sₜⁱ) (Gₜⁱ − b(sₜⁱ)),
 
@@ -21,7 +21,7 @@ the mean over the valid steps of all episodes, with
   feature baseline).
 
 The least-squares baseline uses ψ(s, t) = [s, s², τ, τ², τ³, 1] with τ = t / T (T the
-rollout length): s² lets a linear fit express values that depend on |s| (CartPole's
+rollout length): s² lets a linear fit express values that depend on ``|s|`` (CartPole's
 value is symmetric in the pole angle), and the cubic in τ the shape of the return-to-go
 over a finite horizon (≈ (1 − γ^(T−t))/(1 − γ) for a policy that survives), which no
 function of s alone can. Each iteration computes Âₜ = Gₜ − ψₜᵀw with the previous

@@ -6,7 +6,7 @@ of N transitions at once into slots (i, i + 1, …, i + N − 1) mod capacity, s
 buffer is full the oldest transitions are overwritten first (a ring buffer);
 :func:`sample` draws indices uniformly, with replacement, from the filled slots only.
 Every function is pure and jit-/vmap-safe: ``jax.vmap(init, ...)`` or a buffer inside
-a vmapped training state gives each seed its own buffer.
+a vmapped training state gives each seed its own buffer. ::
 
     buffer = replay.init(example_transition, capacity=10_000)
     buffer = replay.add(buffer, batch)  # every leaf of batch is [N, ...]

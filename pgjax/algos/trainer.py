@@ -30,7 +30,7 @@ class Policy(NamedTuple):
     has_critic: bool
 
     def head(self, params, obs):
-        """π(·|s) for `obs` (any leading batch shape)."""
+        """π(· | s) for `obs` (any leading batch shape)."""
         out = self.module.apply(params, obs)
         return out[0] if self.has_critic else out
 

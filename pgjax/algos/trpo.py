@@ -2,7 +2,7 @@
 
 Each update: a rollout of ``num_steps`` steps in ``num_envs`` vmapped environments
 (truncation-correct bootstraps), GAE(γ, λ) advantages Âₜ (normalised), then one policy
-step that maximises the importance-sampled surrogate inside a KL trust region,
+step that maximises the importance-sampled surrogate inside a KL trust region, ::
 
     max_θ'  L(θ') = mean_t[πθ'(aₜ|sₜ)/πθ(aₜ|sₜ) Âₜ] + c_H · mean_t H[πθ'(·|sₜ)]
     s.t.    KL(θ, θ') = mean_t KL(πθ(·|sₜ) ‖ πθ'(·|sₜ)) ≤ δ,

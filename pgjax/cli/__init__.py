@@ -1,5 +1,7 @@
 """The ``pgjax`` command: train, evaluate, compare estimators, list, benchmark.
 
+For example::
+
     pgjax train ppo CartPole-v1 --seeds 8 --out runs/ppo
     pgjax eval runs/ppo --episodes 20
     pgjax variance ShortCorridor --episodes 10,100,1000 --json v.json --plot v.png

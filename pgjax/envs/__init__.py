@@ -1,11 +1,11 @@
 """The environment layer: gymnax environments, the exact MDPs of four small worlds, and a
 linear-quadratic-Gaussian world with an exact answer.
 
-Each small world is defined once, as its table (:class:`WorldTable`: P(s'|s, a), rewards
+Each small world is defined once, as its table (:class:`WorldTable`: P(s' | s, a), rewards
 r(s, a, s') and their noise, start distribution, terminal mask, discount, the
 observation of every state), and :class:`SmallWorld` makes from that table both a
 ``gymnax.environments.environment.Environment`` (reset draws s₀ ~ μ, step draws
-s' ~ P(·|s, a); gymnax's auto-reset, ``terminated`` / ``truncated`` flags,
+s' ~ P(· | s, a); gymnax's auto-reset, ``terminated`` / ``truncated`` flags,
 ``info["final_observation"]`` and wrappers all apply unchanged) and
 ``tabular(params) -> pgjax.exact.TabularMDP``, with ``tabular_index(state)`` the row of an
 environment state in it, so that :mod:`pgjax.exact` gives true values and gradients of
@@ -64,7 +64,13 @@ __all__ = [
 
 
 def did_you_mean(name: str, choices) -> str:
-    """``" (did you mean 'x'?)"`` for the close matches of `name` among `choices`, or ``""``."""
+    """``" (did you mean 'x'?)"`` for the close matches of `name` among `choices`, or ``""``.
+
+    >>> did_you_mean("cartpole-v1", ["CartPole-v1", "Acrobot-v1"])
+    " (did you mean 'CartPole-v1'?)"
+    >>> did_you_mean("Pong", ["CartPole-v1"])
+    ''
+    """
     import difflib
 
     by_lower = {choice.lower(): choice for choice in choices}

@@ -1,18 +1,18 @@
 """One gymnax environment for every small world, generated from the world's table.
 
 A small world is a finite MDP (Sutton & Barto 2018, §3.1) written down once, as the
-arrays of a :class:`WorldTable`: P(s'|s, a), the reward r(s, a, s') (or r(s, a)) plus
+arrays of a :class:`WorldTable`: P(s' | s, a), the reward r(s, a, s') (or r(s, a)) plus
 zero-mean Gaussian noise σε, the start distribution μ, the terminal mask, the discount
 γ and the observation O[s] of every state; the action count is the table's A and the
 time limit is ``params.max_steps_in_episode``. A world is a :class:`SmallWorld` with a
 ``table(params)`` method, and everything else is derived from it:
 
 - ``reset``: s₀ ~ μ, observation O[s₀];
-- ``step``: s' ~ P(·|s, a) (looked up where the world declares every row one-hot),
+- ``step``: s' ~ P(· | s, a) (looked up where the world declares every row one-hot),
   reward r(s, a, s') + σε with ε ~ N(0, 1), ``terminated`` = terminal[s'], observation
   O[s']; gymnax truncates once ``time ≥ max_steps_in_episode`` and auto-resets;
 - ``tabular(params)``: the :class:`pgjax.exact.TabularMDP` with the expected reward
-  r(s, a) = Σ_s' P(s'|s, a) r(s, a, s') (Sutton & Barto 2018, eqs. 3.5–3.6), zero on
+  r(s, a) = Σ_s' P(s' | s, a) r(s, a, s') (Sutton & Barto 2018, eqs. 3.5–3.6), zero on
   terminal rows.
 
 So rollouts and :mod:`pgjax.exact` agree by construction. A world whose table changes
@@ -37,7 +37,7 @@ class WorldTable(NamedTuple):
     """A small world with S states and A actions, as arrays.
 
     Attributes:
-      transitions: ``[S, A, S]`` P(s'|s, a); each ``transitions[s, a]`` sums to 1.
+      transitions: ``[S, A, S]`` P(s' | s, a); each ``transitions[s, a]`` sums to 1.
       rewards: ``[S, A, S]`` r(s, a, s'), the mean reward of the step s →a→ s', or
         ``[S, A]`` r(s, a) where it does not depend on s'.
       start: ``[S]`` start distribution μ, on non-terminal states.
@@ -66,7 +66,7 @@ class WorldTable(NamedTuple):
         return self.rewards[s, a, s_next] if self.rewards.ndim == 3 else self.rewards[s, a]
 
     def mdp(self) -> TabularMDP:
-        """The exact MDP, with r(s, a) = Σ_s' P(s'|s, a) r(s, a, s')."""
+        """The exact MDP, with r(s, a) = Σ_s' P(s' | s, a) r(s, a, s')."""
         table = self.arrays()
         rewards = table.rewards
         if rewards.ndim == 3:
@@ -156,7 +156,7 @@ class SmallWorld(environment.Environment):
     def step_env(
         self, key: jax.Array, state, action: jax.Array | int, params
     ) -> tuple[jax.Array, Any, jax.Array, jax.Array, dict[Any, Any]]:
-        """s' ~ P(·|s, a), reward r(s, a, s') + σε, terminated if s' is terminal."""
+        """s' ~ P(· | s, a), reward r(s, a, s') + σε, terminated if s' is terminal."""
         written = self.table(params, state)
         table = written.arrays()
         index = self.tabular_index(state)

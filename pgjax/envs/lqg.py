@@ -2,7 +2,7 @@
 
 The state x ∈ ℝⁿ moves linearly under the action u ∈ ℝᵐ and Gaussian process noise,
 and every step costs a quadratic (Bertsekas 2017, vol. I, §3.1; Fazel, Ge, Kakade &
-Mesbahi 2018):
+Mesbahi 2018)::
 
     x' = A x + B u + w,   w ~ N(0, W),   W = F Fᵀ (``noise_factor`` F),
     reward r = −(xᵀ Q x + uᵀ R u)        (of the state the action is taken in),
@@ -242,7 +242,7 @@ class LQG(environment.Environment[EnvState, EnvParams]):
     def sample_process_noise(
         self, key: jax.Array, params: EnvParams, shape: tuple = ()
     ) -> jax.Array:
-        """w = F ξ, ξ ~ N(0, I): ``[*shape, n]`` float32 (e.g. shape (H, *batch) for
+        """w = F ξ, ξ ~ N(0, I): ``[*shape, n]`` float32 (e.g. shape ``(H, *batch)`` for
         the pathwise estimator's ``env_inputs``)."""
         self.check_params(params)
         xi = jax.random.normal(key, (*shape, self.num_states), jnp.float32)

@@ -18,6 +18,14 @@ Three non-terminal states in a row and the goal G to the right of the third::
 Exactly J(p) = V(0) = −2(2 − p) / (p(1 − p)), maximal at p = 2 − √2 ≈ 0.586 with
 J ≈ −11.66; both deterministic policies (p = 0 and p = 1) never reach the goal.
 
+>>> import jax.numpy as jnp
+>>> import pgjax
+>>> env, params = pgjax.envs.make("ShortCorridor")
+>>> p = 2 - 2**0.5
+>>> policy = jnp.tile(jnp.array([1 - p, p]), (env.num_states, 1))  # π(RIGHT) = p
+>>> round(float(pgjax.exact.start_value(env.tabular(params), policy)), 2)
+-11.66
+
 The world is its table, :meth:`ShortCorridor.table`; the generic
 :class:`~pgjax.envs._small_world.SmallWorld` makes the gymnax environment and the exact
 MDP from it.

@@ -2,12 +2,12 @@
 
 The ground truth for estimators run on :class:`pgjax.envs.LQG`. A problem is a
 :class:`LinearQuadraticGaussian` of arrays (``LQG.problem(params)`` gives the one an
-environment samples from):
+environment samples from)::
 
     x_{t+1} = A x_t + B u_t + w_t,   w_t ~ N(0, W),   x₀ ~ N(0, Σ₀),
     reward r_t = −c_t,   c_t = x_tᵀ Q x_t + u_tᵀ R u_t,
 
-with the linear Gaussian policy
+with the linear Gaussian policy::
 
     u_t = K x_t + σ ⊙ ε_t,   ε_t ~ N(0, I_m),   i.e.  π(u | x) = N(K x, diag(σ²)),
 
@@ -22,7 +22,7 @@ V = W + B Σ_u Bᵀ the noise entering the state, Σ_t = E[x_t x_tᵀ] (so
 
 **Finite horizon H** (``horizon=H``): the cost C_H = Σ_{t<H} γᵗ E[c_t] and the return
 J_H = −C_H = E[Σ_{t<H} γᵗ r_t], what an H-step rollout's discounted reward sum
-estimates. With the cost-to-go matrices P_H = 0, P_t = Q_K + γ Lᵀ P_{t+1} L,
+estimates. With the cost-to-go matrices P_H = 0, P_t = Q_K + γ Lᵀ P_{t+1} L, ::
 
     ∇_K C_H = 2 Σ_{t<H} γᵗ [(R + γBᵀP_{t+1}B) K + γBᵀP_{t+1}A] Σ_t,
     ∂C_H/∂σ_i = 2σ_i Σ_{t<H} γᵗ [R + γBᵀP_{t+1}B]_ii
@@ -35,7 +35,7 @@ shared by all steps). Any γ in [0, 1].
 discounted Lyapunov equation P = Q_K + γ Lᵀ P L and the discounted state covariance
 Σ_K = Σ_t γᵗ Σ_t solves Σ_K = Σ₀ + γ/(1 − γ) V + γ L Σ_K Lᵀ; both are solved exactly
 as n² × n² linear systems by vectorisation, (I − γ Lᵀ ⊗ Lᵀ) vec P = vec Q_K (row-major
-vec, vec(X Y Z) = (X ⊗ Zᵀ) vec Y). Then
+vec, vec(X Y Z) = (X ⊗ Zᵀ) vec Y). Then::
 
     C = tr(P Σ₀) + [tr(R Σ_u) + γ tr(P V)] / (1 − γ),
     ∇_K C = 2 [(R + γBᵀPB) K + γBᵀPA] Σ_K            (Fazel et al. 2018, Lemma 1, with

@@ -12,7 +12,7 @@ one-line message names the function and the argument, e.g.
 Shapes and dtypes are checked at trace time, under ``jit`` too; values (γ in [0, 1],
 policy rows that are distributions) whenever they are concrete.
 
-Notation: P_π[s, s'] = Σₐ π(a|s) P(s'|s, a), r_π[s] = Σₐ π(a|s) r(s, a), μ the start
+Notation: P_π[s, s'] = Σₐ π(a | s) P(s' | s, a), r_π[s] = Σₐ π(a | s) r(s, a), μ the start
 distribution, D = diag(1 − terminal), γ the discount.
 
 **Episodic problems.** Terminal states are absorbing and worth 0 whatever their rows of
@@ -88,7 +88,7 @@ class TabularMDP(NamedTuple):
     """A finite MDP with S states and A actions, as arrays (a pytree: jit and vmap take it).
 
     Attributes:
-      transitions: ``[S, A, S]`` P(s'|s, a); each ``transitions[s, a]`` sums to 1.
+      transitions: ``[S, A, S]`` P(s' | s, a); each ``transitions[s, a]`` sums to 1.
       rewards: ``[S, A]`` expected reward r(s, a) of taking a in s.
       start: ``[S]`` start (reset) distribution μ, on non-terminal states.
       terminal: ``[S]`` bool: terminal states (absorbing, worth 0).
@@ -252,7 +252,7 @@ def _live(mdp: TabularMDP) -> jax.Array:
 
 
 def _chain(transitions: jax.Array, policy: jax.Array) -> jax.Array:
-    """P_π[s, s'] = Σₐ π(a|s) P(s'|s, a)."""
+    """P_π[s, s'] = Σₐ π(a | s) P(s' | s, a)."""
     return jnp.einsum("sa,sat->st", policy, transitions)
 
 
@@ -295,7 +295,7 @@ def _stationary(chain: jax.Array) -> jax.Array:
 def _differential(
     transitions: jax.Array, policy: jax.Array, rewards: jax.Array, distribution: jax.Array
 ) -> jax.Array:
-    """Q̃(s, a) = r(s, a) − ρ + Σ_s' P(s'|s, a) h(s') on a continuing chain.
+    """Q̃(s, a) = r(s, a) − ρ + Σ_s' P(s' | s, a) h(s') on a continuing chain.
 
     h solves the Poisson equation (I − P_π) h = r_π − ρ1 with dᵀh = 0, i.e.
     (I − P_π + 1dᵀ) h = r_π − ρ1, where ρ = dᵀr_π and d = `distribution` is stationary.
@@ -336,7 +336,7 @@ def state_values(mdp: TabularMDP, policy) -> jax.Array:
 
 
 def action_values(mdp: TabularMDP, policy) -> jax.Array:
-    """Q^π(s, a) = r(s, a) + γ Σ_s' P(s'|s, a) V^π(s'); 0 on terminal states.
+    """Q^π(s, a) = r(s, a) + γ Σ_s' P(s' | s, a) V^π(s'); 0 on terminal states.
 
     Args:
       mdp: a :class:`TabularMDP`.
@@ -407,7 +407,7 @@ def stationary_distribution(mdp: TabularMDP, policy) -> jax.Array:
 def differential_action_values(mdp: TabularMDP, policy) -> jax.Array:
     """The average-reward (differential) action values Q̃^π(s, a).
 
-    Q̃(s, a) = r(s, a) − J_avR + Σ_s' P̄(s'|s, a) h(s'), where h = Ṽ^π solves
+    Q̃(s, a) = r(s, a) − J_avR + Σ_s' P̄(s' | s, a) h(s'), where h = Ṽ^π solves
     h = r_π − J_avR + P̄_π h with Σ_s d^π(s) h(s) = 0 (Sutton & Barto 2018, §10.3), on
     the chain P̄ of :func:`stationary_distribution`. No discount enters.
 

@@ -22,7 +22,7 @@ for one seed also as ``jax.jit(trainer)(key)``. Against ``jax.jit(jax.vmap(train
 they agree to float rounding only (≈1e-7 relative after a few updates on XLA:CPU): with
 the initial state computed in a separate program, XLA fuses the batched first update
 differently. ``pgjax train`` therefore always trains through this module, checkpointing
-or not, so that a run gives the same numbers with and without ``--checkpoint-every``.
+or not, so that a run gives the same numbers with and without ``--checkpoint-every``. ::
 
     trainer = ppo.make_train(config, env, env_params)
     state, metrics = train_with_checkpoints(trainer, jax.random.split(key, 8), "runs/ppo",

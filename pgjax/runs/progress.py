@@ -15,7 +15,7 @@ trainers (and so benchmarks) carry no callback.
 Under ``jax.vmap`` JAX unrolls a debug callback into one call per seed. To get one report
 for all seeds, vmap with an ``axis_name`` and pass it as `seed_axis`: the counts and
 return sums are then reduced over seeds in the compiled program (``psum``), and the
-callback fires once with the combined values.
+callback fires once with the combined values. ::
 
     trainer = with_progress(ppo.make_train(config, env, env_params), every=10,
                             seed_axis="seeds")

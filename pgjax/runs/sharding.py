@@ -14,7 +14,7 @@ A :func:`make_mesh` mesh has the axes ``("seeds", "envs")``:
 is given or one built from all devices. The program is the unsharded one with layout
 annotations, so sharded training gives the same metrics as ``jax.jit(jax.vmap(trainer))``
 with the same keys, to float rounding (the partial gradients are summed in another
-order).
+order). ::
 
     mesh = sharding.make_mesh(num_seeds=8, env_shards=2)  # 8 devices: 4 × 2
     state, metrics = sharding.train(trainer, jax.random.split(key, 8), mesh=mesh)

@@ -12,7 +12,7 @@ A run folder (``pgjax train … --out DIR``) holds
 
 :func:`load` reads a run folder (its final policy), a policy file or one of its
 checkpoints into a :class:`SavedPolicy`: the network, the parameters, and an ``act``
-function for your own code.
+function for your own code. ::
 
     saved = pgjax.runs.store.load("runs/ppo")
     action = saved.act(saved.params_of_seed(0), obs, key)            # one seed's policy

@@ -16,7 +16,7 @@ the same seeds (so configs are compared on common random numbers). Fields split 
   (:func:`traceable`).
 
 Every grid point is first built as an ordinary config, so each value passes the field's
-check; the traced copies skip the checks their concrete twins passed.
+check; the traced copies skip the checks their concrete twins passed. ::
 
     result = sweep.train("ppo", env, env_params, PPOConfig(),
                          {"learning_rate": [1e-3, 3e-4, 1e-4]}, seeds=range(4))

@@ -18,7 +18,7 @@ environments for n/num_envs steps.
 
 **The estimators.** Each is the gradient of a surrogate S(θ) of the rollout's log-
 probabilities ℓₜ = log πθ(aₜ|sₜ), taken with respect to θ (all parameters; those of the
-critic get 0). For all but ``ppo_clip`` it is
+critic get 0). For all but ``ppo_clip`` it is::
 
     S(θ) = (1/n) Σₜ sg(wₜ) ℓₜ   (−pgjax.policy_gradient_loss),  ∇S = (1/n) Σₜ wₜ ∇ℓₜ
 
@@ -299,7 +299,7 @@ def estimators(
 
 
 def policy_parameters(problem: SampledProblem, params, key=None) -> np.ndarray:
-    """``[D]`` bool over the flattened θ: the parameters π(·|s) depends on at all.
+    """``[D]`` bool over the flattened θ: the parameters π(· | s) depends on at all.
 
     Structural, not a property of θ: the gradient of a random linear functional of the
     head at a random point (normal parameters, normal observations) is nonzero, almost
