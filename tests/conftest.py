@@ -62,6 +62,7 @@ SPLIT = {
     "tests/cli/test_train.py",  # the `run` fixture's tests stay together
     "tests/golden/test_golden.py",  # one training run per loop
     "tests/runs/test_sharding.py",  # the `sharded_run` fixture's tests stay together
+    "tests/test_guides.py",  # one process per guide example, one import per module
     "tests/test_notebooks.py",  # one kernel per notebook
 }
 HEAVIEST_FIRST = [
@@ -75,8 +76,10 @@ HEAVIEST_FIRST = [
     "tests/cli/test_train.py::test_train_over_four_emulated_devices_in_a_fresh_process",
     "tests/cli/test_train.py::test_a_finished_run_given_more_steps_continues",
     "tests/runs/test_checkpoint.py",
+    "tests/test_guides.py::test_a_guide_example_runs[docs/scaling.md:0]",
     "tests/cli/test_devices.py",
     "tests/variance/test_tabular.py",
+    "tests/test_docs.py",
     "tests/test_notebooks.py::test_notebook_runs_top_to_bottom_with_small_settings[es_cem",
     "tests/variance/test_training.py",
     "tests/algos/test_trpo.py",
