@@ -377,6 +377,29 @@ def test_unstable_gains_are_reported_not_silently_wrong(problem_3x2):
         assert np.isfinite(evaluate(problem, unstable, std, LONG)["cost"])
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_autodiff_at_an_unstable_gain_is_nan_not_zero(problem_3x2, dtype):
+    # jnp.where(stable, cost, inf) alone differentiates to 0 at an unstable K: a
+    # gradient step would then stand still instead of reporting the divergence
+    with jax.enable_x64(dtype == np.float64):
+        problem, K, std = problem_3x2
+        problem = exact.LinearQuadraticGaussian(*(np.asarray(x, dtype) for x in problem))
+        unstable, std = np.zeros_like(K, dtype), np.asarray(std, dtype)
+        functions = {
+            "lqg_return": lambda k, s: exact.lqg_return(problem, k, s),
+            "lqg_cost": lambda k, s: exact.lqg_cost(problem, k, s),
+            "lqg_state_covariance": lambda k, s: exact.lqg_state_covariance(problem, k, s)[0, 1],
+            "lqg_value_matrix": lambda k, s: exact.lqg_value_matrix(problem, k)[1, 2] + 0 * s[0],
+        }
+        for name, fn in functions.items():
+            for gradient in (jax.grad, lambda f, **kw: jax.jit(jax.grad(f, **kw))):
+                grad_K, grad_std = gradient(fn, argnums=(0, 1))(unstable, std)
+                assert grad_K.dtype == dtype, name
+                assert np.all(np.isnan(grad_K)), (name, grad_K)
+                if name != "lqg_value_matrix":  # P does not depend on σ
+                    assert np.all(np.isnan(grad_std)), (name, grad_std)
+
+
 @pytest.mark.parametrize(
     "call, message",
     [

@@ -44,8 +44,9 @@ vec, vec(X Y Z) = (X ⊗ Zᵀ) vec Y). Then::
 
 The series converge iff the spectral radius ρ(√γ L) < 1. That is checked: with concrete
 arguments an unstable K is an :class:`pgjax.InputError` that names ρ; with traced ones
-(under ``jit`` or ``grad``) the cost is +inf (the return −inf) and the gradient NaN,
-never a finite garbage number. The traced test is the discrete Lyapunov theorem:
+(under ``jit`` or ``grad``) the cost is +inf (the return −inf), P and Σ_K are NaN, and
+the gradient is NaN, from :func:`lqg_gradient` and from ``jax.grad`` of each of them
+alike: never a finite garbage number. The traced test is the discrete Lyapunov theorem:
 ρ(√γ L) < 1 iff X = I + γ L X Lᵀ has a positive definite solution.
 
 **One step, single sample** (:func:`lqg_one_step_moments`): for H = 1 the gradient
@@ -348,6 +349,18 @@ def _stable(L: jax.Array, gamma: jax.Array) -> jax.Array:
     return _positive_definite(_stein_solve(L, gamma, identity[None])[0])
 
 
+def _where_stable(stable: jax.Array, x: jax.Array, unstable_value: float) -> jax.Array:
+    """`x` where the closed loop is stable, else `unstable_value` (inf or NaN) with a NaN
+    gradient: ``jnp.where`` alone would give the unselected branch a zero gradient.
+
+    The factor is 1 where stable (x · 1 and its cotangent · 1 are exact: the value and
+    the gradient there are those of `x`, bit for bit) and NaN where not, so the zero
+    cotangent that ``jnp.where`` sends to `x` becomes 0 · NaN = NaN.
+    """
+    factor = jax.lax.stop_gradient(jnp.where(stable, 1.0, jnp.nan).astype(x.dtype))
+    return jnp.where(stable, x * factor, unstable_value)
+
+
 class _Infinite(NamedTuple):
     value: jax.Array  # P
     covariance: jax.Array  # Σ_K
@@ -411,7 +424,7 @@ def _finite(problem: LinearQuadraticGaussian, K, std, horizon: int) -> _Finite:
 def _cost(problem, K, std, horizon) -> jax.Array:
     if horizon is None:
         result = _infinite(problem, K, std)
-        return jnp.where(result.stable, result.cost, jnp.inf)
+        return _where_stable(result.stable, result.cost, jnp.inf)
     return _finite(problem, K, std, horizon).cost
 
 
@@ -445,7 +458,7 @@ def lqg_cost(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = 
 
     C_H = Σ_{t<H} γᵗ [tr(Q_K Σ_t) + tr(R Σ_u)] for ``horizon=H``; the infinite horizon
     C = tr(PΣ₀) + [tr(RΣ_u) + γ tr(PV)]/(1 − γ) (see the module docstring), +inf for an
-    unstable traced K.
+    unstable traced K (and ``jax.grad`` of it NaN there).
 
     Args:
       problem: a :class:`LinearQuadraticGaussian`.
@@ -466,7 +479,8 @@ def lqg_return(
     """The expected discounted return J = E[Σₜ γᵗ r_t] = −:func:`lqg_cost`.
 
     What the discounted reward sum of a rollout of ``pgjax.envs.LQG`` estimates (H steps
-    for ``horizon=H``); −inf for an unstable traced K on the infinite horizon.
+    for ``horizon=H``); −inf for an unstable traced K on the infinite horizon, where
+    ``jax.grad`` of it is NaN.
 
     Args:
       problem: a :class:`LinearQuadraticGaussian`.
@@ -527,7 +541,7 @@ def lqg_value_matrix(
     std = jnp.zeros(problem.B.shape[1], K.dtype)
     if horizon is None:
         result = _infinite(problem, K, std)
-        return jnp.where(result.stable, result.value, jnp.nan)
+        return _where_stable(result.stable, result.value, jnp.nan)
     return _finite(problem, K, std, horizon).values[0]
 
 
@@ -550,7 +564,7 @@ def lqg_state_covariance(
     problem, K, std, horizon = _checked("lqg_state_covariance", problem, K, std, horizon)
     if horizon is None:
         result = _infinite(problem, K, std)
-        return jnp.where(result.stable, result.covariance, jnp.nan)
+        return _where_stable(result.stable, result.covariance, jnp.nan)
     result = _finite(problem, K, std, horizon)
     return jnp.einsum("t,tij->ij", result.weights, result.covariances)
 
