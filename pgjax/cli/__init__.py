@@ -10,10 +10,15 @@ For example::
 One module per command; each parses and checks its options and outputs before any
 work, and ends a bad command line in one line with exit status 2. Training, saving and
 loading live in :mod:`pgjax.algos`, the writers in :mod:`pgjax.output`.
+
+Every command needs the training stack, which ``pip install pgjax`` leaves out: without
+it, any command line ends in one line naming the missing modules and the install
+command (``pip install "pgjax[train]"``), exit status 2.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 
 from pgjax.cli import _options, bench, evaluate, listing, train, variance
@@ -38,9 +43,37 @@ def _parsers():
     return parser, runners
 
 
+# what the train extra installs (pyproject.toml), imported by every command
+TRAINING_STACK = ("flax", "optax", "gymnax", "matplotlib")
+COMMANDS = ("train", "eval", "variance", "bench", "envs", "algos")
+
+
+def missing_training_stack() -> list[str]:
+    """The modules of :data:`TRAINING_STACK` that cannot be imported; none is imported
+    (gymnax would start JAX's backend before :func:`train.prepare`)."""
+    missing = []
+    for name in TRAINING_STACK:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            missing.append(name)
+    return missing
+
+
 def main(argv: list[str] | None = None) -> int:
     """Runs the ``pgjax`` command line on `argv` (default ``sys.argv[1:]``)."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    missing = missing_training_stack()
+    if missing:
+        command = f"pgjax {argv[0]}" if argv and argv[0] in COMMANDS else "pgjax"
+        print(
+            f"{command} needs the training extras, which are not installed (no module "
+            f'{", ".join(missing)}): pip install "pgjax[train]"',
+            file=sys.stderr,
+        )
+        return _options.USAGE
     train.prepare(argv)  # before _parsers(): importing the loops starts JAX's backend
     parser, runners = _parsers()
     args = parser.parse_args(argv)

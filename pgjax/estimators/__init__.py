@@ -1,4 +1,4 @@
-"""The estimator layer: pure functions of arrays, built on jax and chex only.
+"""The estimator layer: pure functions of arrays, built on jax (and numpy) only.
 
 Every function is jit-, vmap- and grad-safe and takes time-major ``[T, *batch]`` arrays;
 see :mod:`pgjax.estimators.returns` for the conventions. One topic per module:
