@@ -5,6 +5,7 @@ import json
 import os
 import pathlib
 import re
+import shutil
 import subprocess
 import sys
 
@@ -13,8 +14,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import pgjax
 from pgjax import cli
-from pgjax.runs import progress, registry, store
+from pgjax.runs import checkpoint, progress, registry, store
 from tests.cli.tiny import NUM_UPDATES, TINY
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -157,7 +159,25 @@ def test_every_run_saves_a_policy_that_loads_and_acts(run):
     logits = saved.policy.head(saved.params_of_seed(1), obs).logits
     np.testing.assert_array_equal(greedy, np.argmax(logits, axis=-1))
     status = json.loads((out / "run.json").read_text())
-    assert status["status"] == "finished" and status["pgjax_version"]
+    assert status["status"] == "finished" and status["pgjax_version"] == pgjax.__version__
+
+
+def test_a_run_saved_by_pgjax_0_1_0_still_loads(run, tmp_path):
+    out, _ = run
+    old = shutil.copytree(out, tmp_path / "old")
+    status = json.loads((old / "run.json").read_text())
+    (old / "run.json").write_text(json.dumps({**status, "pgjax_version": "0.1.0"}))
+    policy = old / store.POLICY_FILE
+    contents = checkpoint.decode(policy, store.POLICY_FORMAT)
+    assert contents["pgjax_version"] == pgjax.__version__
+    policy.write_bytes(
+        checkpoint.encode({**contents, "pgjax_version": "0.1.0"}, store.POLICY_FORMAT)
+    )
+    saved, now = store.load(old), store.load(out)
+    assert saved.spec == now.spec and saved.step == now.step
+    for a, b in zip(jax.tree.leaves(saved.params), jax.tree.leaves(now.params), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert store.read_spec(old) == now.spec
 
 
 def test_a_finished_run_given_more_steps_continues_where_nothing_depends_on_the_total(
