@@ -195,8 +195,8 @@ def critic_metrics(targets, estimates, mask, name: str) -> dict:
     """½ mean squared and mean absolute error of a critic (mean |δ| for TD(0))."""
     errors = targets - estimates
     return {
-        f"{name}_critic_loss": pgjax.masked_mean(0.5 * errors**2, mask),
-        f"{name}_critic_abs_error": pgjax.masked_mean(jnp.abs(errors), mask),
+        f"{name}_critic_loss": pgjax.masked_mean(0.5 * errors**2, mask=mask),
+        f"{name}_critic_abs_error": pgjax.masked_mean(jnp.abs(errors), mask=mask),
     }
 
 
@@ -234,13 +234,13 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
         if cfg.normalize_advantages:
             actor_weights = pgjax.normalize_advantages(actor_weights, mask)
         actor_loss = pgjax.policy_gradient_loss(
-            networks.log_prob(head, tr.action), actor_weights, mask
+            networks.log_prob(head, tr.action), actor_weights, mask=mask
         )
-        entropy = pgjax.masked_mean(networks.entropy(head), mask)
+        entropy = pgjax.masked_mean(networks.entropy(head), mask=mask)
         total = actor_loss - cfg.ent_coef * entropy
         info = {"actor_loss": actor_loss, "entropy": entropy}
         if v_targets is not None:
-            total = total + cfg.vf_coef * pgjax.value_loss(value, v_targets, mask)
+            total = total + cfg.vf_coef * pgjax.value_loss(value, v_targets, mask=mask)
             info |= critic_metrics(v_targets, value, mask, "v")
         return total, info
 

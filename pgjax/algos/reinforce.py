@@ -134,12 +134,12 @@ def loss(model, cfg: ReinforceConfig, params, tr: rollout.Transition, mask, weig
     baseline, regressed on `returns`): ``(loss, info)``."""
     head, value = model.apply(params, tr.obs)
     log_probs = networks.log_prob(head, tr.action)
-    policy_loss = pgjax.policy_gradient_loss(log_probs, weights, mask)
-    entropy = pgjax.masked_mean(networks.entropy(head), mask)
+    policy_loss = pgjax.policy_gradient_loss(log_probs, weights, mask=mask)
+    entropy = pgjax.masked_mean(networks.entropy(head), mask=mask)
     total = policy_loss - cfg.ent_coef * entropy
     info = {"policy_loss": policy_loss, "entropy": entropy}
     if cfg.baseline == "learned":
-        info["value_loss"] = pgjax.value_loss(value, returns, mask)
+        info["value_loss"] = pgjax.value_loss(value, returns, mask=mask)
         total = total + cfg.vf_coef * info["value_loss"]
     return total, info
 
@@ -170,7 +170,7 @@ def make_train(cfg: ReinforceConfig, env, env_params):
         stepped = step(state.params, state.opt_state, tr, mask, weights, returns)
         metrics = {
             **stepped.metrics(),
-            "baseline_mse": pgjax.masked_mean(jnp.square(advantages), mask),
+            "baseline_mse": pgjax.masked_mean(jnp.square(advantages), mask=mask),
             "transitions": jnp.sum(mask).astype(jnp.float32),
         }
         return stepped.params, stepped.opt_state, baseline_weights, metrics

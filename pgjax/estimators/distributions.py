@@ -12,7 +12,7 @@ ever forming log(σ) from σ. Logits must be finite: mask an impossible action w
 large negative logit (e.g. −1e9), not −inf.
 
 References: Sutton & Barto (2018), 13.2 (softmax in action preferences) and 13.7
-(Gaussian policy parameterisation); Silver, UCL RL course (2015), lecture 7 "Policy
+(Gaussian policy parameterization); Silver, UCL RL course (2015), lecture 7 "Policy
 Gradient" ("Softmax Policy", "Gaussian Policy").
 """
 
@@ -43,7 +43,7 @@ def categorical_log_prob(logits, actions) -> jax.Array:
     :func:`pgjax.estimators.losses.policy_gradient_loss`).
 
     Args:
-      logits: ``[*batch, A]`` finite floats, the unnormalised log-probabilities.
+      logits: ``[*batch, A]`` finite floats, the unnormalized log-probabilities.
       actions: ``[*batch]`` integers in [0, A) (checked when concrete).
 
     Returns:

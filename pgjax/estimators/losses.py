@@ -1,10 +1,10 @@
 """Surrogate ("pseudo") losses whose gradient is a policy-gradient estimator, PPO's losses,
 and the diagnostics logged beside them.
 
-Every loss returns a scalar to MINIMISE: its negative gradient is the ascent direction
+Every loss returns a scalar to MINIMIZE: its negative gradient is the ascent direction
 of the estimator it stands for. Per-step arrays are time-major ``[T, *batch]`` (any
 trailing batch shape, no vmap needed). Weights — returns, advantages, TD errors, Q — and
-the behaviour policy's log-probabilities are always under ``stop_gradient``, so the
+the behavior policy's log-probabilities are always under ``stop_gradient``, so the
 only gradient is the one of the estimator.
 
 Reduction rule (all losses and diagnostics): with an optional boolean `mask` of the
@@ -12,6 +12,14 @@ per-step shape, the mean over the valid steps, Σₜ mₜ ℓₜ / Σₜ mₜ, a
 valid (never NaN). The ``per_step_*`` variants return ℓₜ unreduced for other rules
 (e.g. a sum over time and a mean over N trajectories, the 1/N Σᵢ Σₜ of the handout
 below).
+
+Calling convention: the per-step arrays are positional, in the order of a transition
+(``log_probs``, ``old_log_probs``, then ``values`` and the derived ``advantages``,
+``targets`` or ``weights``); ``mask`` and every option are keyword-only. Names shared
+with rlax mean rlax's quantity: :func:`policy_gradient_loss` is
+``rlax.policy_gradient_loss`` with log-probabilities in place of (logits, actions). The
+entropy term is :func:`entropy_bonus_loss`, of entropies, where ``rlax.entropy_loss``
+takes logits.
 
 References: Williams (1992) (REINFORCE); Sutton & Barto (2018), 13.3–13.5; the course
 handout "Reinforcement Learning: Theories & Applications", Lecture 5 "Policy Gradient",
@@ -35,7 +43,7 @@ from pgjax.estimators._core import mean_over_valid
 __all__ = [
     "approx_kl",
     "clip_fraction",
-    "entropy_loss",
+    "entropy_bonus_loss",
     "masked_mean",
     "per_step_policy_gradient_loss",
     "per_step_ppo_clip_loss",
@@ -58,12 +66,12 @@ def _per_step(fn: str, *named) -> list[jax.Array]:
     return [x.astype(dtype) for x in arrays]
 
 
-def masked_mean(x, mask=None) -> jax.Array:
+def masked_mean(x, *, mask=None) -> jax.Array:
     """The losses' reduction: Σₜ mₜ xₜ / Σₜ mₜ over the valid entries, 0 if none is valid.
 
     Args:
       x: float array of any shape (e.g. a ``per_step_*`` loss).
-      mask: optional flags of the same shape; None means every entry is valid.
+      mask: optional booleans of the same shape; None means every entry is valid.
 
     Returns:
       A scalar of `x`'s dtype.
@@ -91,7 +99,7 @@ def per_step_policy_gradient_loss(log_probs, weights) -> jax.Array:
     return _policy_gradient_terms("per_step_policy_gradient_loss", log_probs, weights)
 
 
-def policy_gradient_loss(log_probs, weights, mask=None) -> jax.Array:
+def policy_gradient_loss(log_probs, weights, *, mask=None) -> jax.Array:
     """The policy-gradient pseudo-loss L(θ) = −(1/Σₜmₜ) Σₜ mₜ log πθ(aₜ|sₜ)·Ψₜ.
 
     Ψₜ is under stop_gradient, so −∇θL = (1/Σₜmₜ) Σₜ mₜ Ψₜ ∇θ log πθ(aₜ|sₜ), the
@@ -99,7 +107,7 @@ def policy_gradient_loss(log_probs, weights, mask=None) -> jax.Array:
     return R(τ) (REINFORCE without causality), the reward-to-go Gₜ (REINFORCE), Gₜ − b
     (with a baseline), an advantage Âₜ (advantage actor-critic, GAE), the TD error δₜ
     (TD actor-critic) or a critic Q_w(sₜ, aₜ) (QAC), times γᵗ for the discounted J₁
-    (Sutton & Barto 13.3). A minimiser descends it. The pseudo-loss J̃(θ) =
+    (Sutton & Barto 13.3). A minimizer descends it. The pseudo-loss J̃(θ) =
     (1/N) Σᵢ Σₜ log πθ(aᵢₜ|sᵢₜ) Q̂ᵢₜ of the "Theories & Applications" handout (Lecture 5,
     "Implementing Policy Gradients") is −T times this for N full trajectories of length
     T: the same direction, a step size T times smaller.
@@ -112,13 +120,20 @@ def policy_gradient_loss(log_probs, weights, mask=None) -> jax.Array:
     - Gaussian π = N(μ(s), Σ) with a fixed Σ: −log π(a|s) = ½‖a − μ(s)‖²_{Σ⁻¹} + const,
       so L has the gradient of the Ψ-weighted mean squared error ½‖a − μ(s)‖²_{Σ⁻¹}.
 
+    The same quantity as ``rlax.policy_gradient_loss(logits_t, a_t, adv_t, w_t)``, which
+    takes a softmax's logits and the actions where this takes their log-probabilities:
+    ``policy_gradient_loss(categorical_log_prob(logits, a), adv)`` equals
+    ``rlax.policy_gradient_loss(logits, a, adv, ones)``. rlax's per-step weights wₜ
+    multiply a mean over all T steps, (1/T) Σₜ wₜℓₜ; a `mask` here averages over the
+    valid steps, Σₜ mₜℓₜ / Σₜ mₜ.
+
     Args:
       log_probs: ``[T, *batch]`` floats, log πθ(aₜ|sₜ).
       weights: ``[T, *batch]`` floats, Ψₜ.
-      mask: optional ``[T, *batch]`` flags of the valid steps.
+      mask: optional ``[T, *batch]`` booleans, the valid steps.
 
     Returns:
-      L, a scalar to minimise.
+      L, a scalar to minimize.
     """
     fn = "policy_gradient_loss"
     terms = _policy_gradient_terms(fn, log_probs, weights)
@@ -179,13 +194,13 @@ def ppo_clip_loss(
     log_probs,
     old_log_probs,
     advantages,
-    mask=None,
     *,
+    mask=None,
     clip_epsilon=0.2,
     dual_clip=None,
     kl_coef=None,
 ) -> jax.Array:
-    """PPO's clipped surrogate loss (Schulman et al. 2017, eq. 7), as a mean to minimise.
+    """PPO's clipped surrogate loss (Schulman et al. 2017, eq. 7), as a mean to minimize.
 
     ℓₜ = −min(rₜÂₜ, clip(rₜ, 1 − ε, 1 + ε)Âₜ) with rₜ = πθ(aₜ|sₜ)/πθ_old(aₜ|sₜ) =
     exp(log πθ − log πθ_old). Â and log πθ_old are under stop_gradient.
@@ -202,20 +217,20 @@ def ppo_clip_loss(
       log_probs: ``[T, *batch]`` floats, log πθ(aₜ|sₜ) under the current parameters.
       old_log_probs: ``[T, *batch]`` floats, log πθ_old(aₜ|sₜ) from the rollout.
       advantages: ``[T, *batch]`` floats, Âₜ.
-      mask: optional ``[T, *batch]`` flags of the valid steps.
+      mask: optional ``[T, *batch]`` booleans, the valid steps.
       clip_epsilon: ε > 0 (scalar; may be traced, e.g. annealed).
       dual_clip: None (off) or c > 1.
       kl_coef: None (off) or β ≥ 0.
 
     Returns:
-      Σₜ mₜ ℓₜ / Σₜ mₜ, a scalar to minimise.
+      Σₜ mₜ ℓₜ / Σₜ mₜ, a scalar to minimize.
     """
     fn = "ppo_clip_loss"
     terms = _ppo_terms(fn, log_probs, old_log_probs, advantages, clip_epsilon, dual_clip, kl_coef)
     return mean_over_valid(terms, checks.optional_mask(mask, terms, fn))
 
 
-def value_loss(values, targets, mask=None, *, old_values=None, clip_epsilon=None) -> jax.Array:
+def value_loss(values, targets, *, mask=None, old_values=None, clip_epsilon=None) -> jax.Array:
     """The critic's regression loss L(φ) = mean over valid steps of ½(V_φ(sₜ) − yₜ)².
 
     The targets yₜ (Monte-Carlo or λ-returns, TD targets) are under stop_gradient. With
@@ -230,12 +245,12 @@ def value_loss(values, targets, mask=None, *, old_values=None, clip_epsilon=None
     Args:
       values: ``[T, *batch]`` floats, V_φ(sₜ) (differentiable).
       targets: ``[T, *batch]`` floats, yₜ.
-      mask: optional ``[T, *batch]`` flags of the valid steps.
+      mask: optional ``[T, *batch]`` booleans, the valid steps.
       old_values: ``[T, *batch]`` floats; required with `clip_epsilon`, else unused.
       clip_epsilon: None (no clipping) or ε > 0.
 
     Returns:
-      L, a scalar to minimise.
+      L, a scalar to minimize.
     """
     fn = "value_loss"
     if (old_values is None) != (clip_epsilon is None):
@@ -256,27 +271,33 @@ def value_loss(values, targets, mask=None, *, old_values=None, clip_epsilon=None
     return mean_over_valid(per_step, checks.optional_mask(mask, per_step, fn))
 
 
-def entropy_loss(entropy, mask=None) -> jax.Array:
-    """−(mean entropy over valid steps): minimising it maximises the policy's entropy.
+def entropy_bonus_loss(entropies, *, mask=None) -> jax.Array:
+    """−(mean entropy over valid steps), −Σₜ mₜ Hₜ / Σₜ mₜ: minimizing it maximizes entropy.
 
-    Add c·entropy_loss to the total loss for the usual entropy bonus c·H (Williams &
-    Peng 1991; Mnih et al. 2016). Per-step entropies come from
+    Add c·entropy_bonus_loss to the total loss for the usual entropy bonus c·H (Williams
+    & Peng 1991; Mnih et al. 2016). It takes per-step ENTROPIES, from
     :func:`~pgjax.estimators.distributions.categorical_entropy` or
-    :func:`~pgjax.estimators.distributions.gaussian_entropy`.
+    :func:`~pgjax.estimators.distributions.gaussian_entropy`, not logits: this is why it
+    is not called ``entropy_loss``. ``rlax.entropy_loss(logits_t, w_t)`` takes ``[T, A]``
+    logits and computes the softmax entropy itself, −(1/T) Σₜ wₜ H(softmax(lₜ)) (a mean
+    over all T steps, wₜ a weight); logits passed here would be read as entropies and
+    give −mean(logits) without an error, since their shape cannot tell them apart.
+    ``entropy_bonus_loss(categorical_entropy(logits))`` equals
+    ``rlax.entropy_loss(logits, ones)``.
 
     Args:
-      entropy: ``[T, *batch]`` floats, H(πθ(·|sₜ)).
-      mask: optional ``[T, *batch]`` flags of the valid steps.
+      entropies: ``[T, *batch]`` floats, Hₜ = H(πθ(·|sₜ)).
+      mask: optional ``[T, *batch]`` booleans, the valid steps.
 
     Returns:
-      A scalar to minimise.
+      A scalar to minimize.
     """
-    fn = "entropy_loss"
-    (entropy,) = _per_step(fn, ("entropy", entropy))
-    return -mean_over_valid(entropy, checks.optional_mask(mask, entropy, fn))
+    fn = "entropy_bonus_loss"
+    (entropies,) = _per_step(fn, ("entropies", entropies))
+    return -mean_over_valid(entropies, checks.optional_mask(mask, entropies, fn))
 
 
-def approx_kl(log_probs, old_log_probs, mask=None) -> jax.Array:
+def approx_kl(log_probs, old_log_probs, *, mask=None) -> jax.Array:
     """The k3 estimate of KL(πθ_old ‖ πθ) from the actions taken under πθ_old.
 
     mean over valid steps of k3ₜ = (rₜ − 1) − log rₜ, rₜ = πθ(aₜ|sₜ)/πθ_old(aₜ|sₜ)
@@ -287,7 +308,7 @@ def approx_kl(log_probs, old_log_probs, mask=None) -> jax.Array:
 
     Args:
       log_probs, old_log_probs: ``[T, *batch]`` floats.
-      mask: optional ``[T, *batch]`` flags of the valid steps.
+      mask: optional ``[T, *batch]`` booleans, the valid steps.
 
     Returns:
       A scalar ≥ 0.
@@ -300,7 +321,7 @@ def approx_kl(log_probs, old_log_probs, mask=None) -> jax.Array:
     return mean_over_valid(k3, checks.optional_mask(mask, k3, fn))
 
 
-def clip_fraction(log_probs, old_log_probs, mask=None, *, clip_epsilon=0.2) -> jax.Array:
+def clip_fraction(log_probs, old_log_probs, *, mask=None, clip_epsilon=0.2) -> jax.Array:
     """The fraction of valid steps whose ratio lies outside the clip range, |rₜ − 1| > ε.
 
     The diagnostic of PPO implementations (a rising value means the policy moved too far
@@ -308,7 +329,7 @@ def clip_fraction(log_probs, old_log_probs, mask=None, *, clip_epsilon=0.2) -> j
 
     Args:
       log_probs, old_log_probs: ``[T, *batch]`` floats.
-      mask: optional ``[T, *batch]`` flags of the valid steps.
+      mask: optional ``[T, *batch]`` booleans, the valid steps.
       clip_epsilon: ε > 0, as passed to :func:`ppo_clip_loss`.
 
     Returns:

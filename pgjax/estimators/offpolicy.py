@@ -461,4 +461,4 @@ def off_policy_pg_loss(
         returns = ratios * discounted_returns(
             ep.rewards, ep.terminated, ep.truncated, ep.gamma, next_values
         )
-    return policy_gradient_loss(log_probs, returns, mask)
+    return policy_gradient_loss(log_probs, returns, mask=mask)

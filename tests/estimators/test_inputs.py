@@ -234,16 +234,14 @@ def test_traced_flags_have_only_their_dtype_checked():
 
 def test_masks_follow_the_flag_rule():
     weights = np.full((T, B), 0.5, np.float32)
-    assert_input_error(
-        lambda: pgjax.policy_gradient_loss(LP, R, weights),
-        InputError,
-        "`mask` must be booleans or exactly 0/1",
-        function="policy_gradient_loss",
-    )
-    _equal(
-        pgjax.policy_gradient_loss(LP, R, TERM.astype(np.float32)),
-        pgjax.policy_gradient_loss(LP, R, TERM),
-    )
+    for numbers in (weights, TERM.astype(np.float32)):  # 0.5s, and 0/1 numbers alike
+        assert_input_error(
+            lambda numbers=numbers: pgjax.policy_gradient_loss(LP, R, mask=numbers),
+            InputError,
+            r"`mask` must be a boolean array, got dtype float32; for an array x of 0/1 "
+            r"numbers pass mask=x\.astype\(bool\)$",
+            function="policy_gradient_loss",
+        )
 
 
 # ------------------------------------------------------------------------ the error itself

@@ -159,7 +159,7 @@ def softmax_linear_problem(seed):
 
 @jax.jit
 def softmax_pg_loss(theta, features, actions, weights, mask):
-    return policy_gradient_loss(categorical_log_prob(features @ theta, actions), weights, mask)
+    return policy_gradient_loss(categorical_log_prob(features @ theta, actions), weights, mask=mask)
 
 
 def expected_gradient_ascent(per_step_scores, weights, mask):
@@ -189,7 +189,7 @@ def test_gaussian_policy_gradient_loss_gradient_is_the_estimator():
 
     def loss(theta, log_std):
         log_probs = gaussian_log_prob(features @ theta, log_std, actions)
-        return policy_gradient_loss(log_probs, weights, mask)
+        return policy_gradient_loss(log_probs, weights, mask=mask)
 
     grad_theta, grad_log_std = jax.grad(loss, argnums=(0, 1))(theta, log_std)
     score = scores.gaussian_linear_score(theta, log_std, features, actions)
@@ -238,15 +238,32 @@ def test_per_step_policy_gradient_loss_and_its_reduction():
     per_step = losses.per_step_policy_gradient_loss(log_probs, weights)
     np.testing.assert_allclose(per_step, -log_probs * weights, rtol=1e-6)
     np.testing.assert_allclose(
-        losses.masked_mean(per_step, mask),
-        policy_gradient_loss(log_probs, weights, mask),
+        losses.masked_mean(per_step, mask=mask),
+        policy_gradient_loss(log_probs, weights, mask=mask),
         rtol=1e-6,
     )
     np.testing.assert_allclose(
-        policy_gradient_loss(log_probs, weights, mask),
+        policy_gradient_loss(log_probs, weights, mask=mask),
         np_masked_mean(-np.float64(log_probs) * weights, mask),
         rtol=1e-5,
     )
+
+
+def test_policy_gradient_loss_is_rlax_policy_gradient_loss():
+    """The name rlax also uses means rlax's quantity: rlax takes (logits, actions), pgjax
+    their log-probabilities; with rlax's weights all 1, value and gradient agree."""
+    logits = normal(55, (16, NUM_ACTIONS), scale=2.0)
+    actions = np.random.default_rng(56).integers(0, NUM_ACTIONS, 16)
+    advantages = normal(57, (16,))
+
+    def ours(logits):
+        return policy_gradient_loss(categorical_log_prob(logits, actions), advantages)
+
+    def theirs(logits):
+        return rlax.policy_gradient_loss(logits, actions, advantages, jnp.ones(16))
+
+    np.testing.assert_allclose(ours(logits), theirs(logits), rtol=1e-6)
+    np.testing.assert_allclose(jax.grad(ours)(logits), jax.grad(theirs)(logits), atol=1e-7)
 
 
 # --- PPO -------------------------------------------------------------------------------------
@@ -273,7 +290,7 @@ def test_ppo_clip_loss_matches_numpy(dual_clip, kl_coef):
         log_probs,
         old_log_probs,
         advantages,
-        mask,
+        mask=mask,
         clip_epsilon=0.2,
         dual_clip=dual_clip,
         kl_coef=kl_coef,
@@ -314,15 +331,15 @@ def test_ppo_dual_clip_and_clip_fraction_by_hand():
     np.testing.assert_allclose(clip_fraction(log_probs, old, clip_epsilon=0.2), 4 / 6, rtol=1e-6)
     mask = np.array([True, True, True, True, False, False])
     np.testing.assert_allclose(
-        clip_fraction(log_probs, old, mask, clip_epsilon=0.2), 3 / 4, rtol=1e-6
+        clip_fraction(log_probs, old, mask=mask, clip_epsilon=0.2), 3 / 4, rtol=1e-6
     )
 
 
 def test_ppo_gradient_at_the_old_policy_is_the_policy_gradient():
     log_probs, _, advantages = ppo_inputs(80)
     mask = random_mask(81)
-    ppo_grad = jax.grad(lambda lp: ppo_clip_loss(lp, lp, advantages, mask))(log_probs)
-    pg_grad = jax.grad(lambda lp: policy_gradient_loss(lp, advantages, mask))(log_probs)
+    ppo_grad = jax.grad(lambda lp: ppo_clip_loss(lp, lp, advantages, mask=mask))(log_probs)
+    pg_grad = jax.grad(lambda lp: policy_gradient_loss(lp, advantages, mask=mask))(log_probs)
     np.testing.assert_allclose(ppo_grad, pg_grad, rtol=1e-6, atol=1e-7)
 
 
@@ -366,31 +383,53 @@ def test_value_loss_matches_numpy(clipped):
         kwargs = dict(old_values=old_values, clip_epsilon=0.2)
     else:
         kwargs = {}
-    got = value_loss(values, targets, mask, **kwargs)
+    got = value_loss(values, targets, mask=mask, **kwargs)
     np.testing.assert_allclose(got, np_masked_mean(0.5 * squared, mask), rtol=1e-5)
-    grads = jax.grad(lambda *x: value_loss(*x, mask, **kwargs), argnums=(0, 1))(values, targets)
+    grads = jax.grad(lambda *x: value_loss(*x, mask=mask, **kwargs), argnums=(0, 1))(
+        values, targets
+    )
     np.testing.assert_array_equal(grads[1], np.zeros(SHAPE))
     if not clipped:
         expected = np.where(mask, v - g, 0.0) / mask.sum()
         np.testing.assert_allclose(grads[0], expected, rtol=1e-5, atol=1e-7)
 
 
-def test_entropy_loss_is_minus_the_mean_entropy():
-    entropy, mask = np.abs(normal(110, SHAPE)), random_mask(111)
+def test_entropy_bonus_loss_is_minus_the_mean_entropy():
+    entropies, mask = np.abs(normal(110, SHAPE)), random_mask(111)
     np.testing.assert_allclose(
-        losses.entropy_loss(entropy, mask), -np_masked_mean(np.float64(entropy), mask), rtol=1e-6
+        losses.entropy_bonus_loss(entropies, mask=mask),
+        -np_masked_mean(np.float64(entropies), mask),
+        rtol=1e-6,
     )
+
+
+def test_entropy_bonus_loss_of_the_entropies_is_rlax_entropy_loss_of_the_logits():
+    """rlax.entropy_loss takes logits and pgjax.entropy_bonus_loss entropies (hence the
+    other name): fed H(softmax(l)) it is rlax's loss of l, value and gradient."""
+    logits = normal(112, (16, NUM_ACTIONS), scale=2.0)
+
+    def ours(logits):
+        return losses.entropy_bonus_loss(categorical_entropy(logits))
+
+    def theirs(logits):
+        return rlax.entropy_loss(logits, jnp.ones(16))
+
+    np.testing.assert_allclose(ours(logits), theirs(logits), rtol=1e-6)
+    np.testing.assert_allclose(jax.grad(ours)(logits), jax.grad(theirs)(logits), atol=1e-7)
+    assert not hasattr(losses, "entropy_loss")  # renamed in 0.2.0, no alias
 
 
 # --- reductions, dtypes, transformations --------------------------------------------------------
 
 LOSSES_OF_LOG_PROBS = {
-    "policy_gradient_loss": lambda lp, w, m: policy_gradient_loss(lp, w, m),
-    "ppo_clip_loss": lambda lp, w, m: ppo_clip_loss(lp, lp - 0.1, w, m, dual_clip=2.0, kl_coef=0.1),
-    "value_loss": lambda lp, w, m: value_loss(lp, w, m, old_values=w, clip_epsilon=0.2),
-    "entropy_loss": lambda lp, w, m: losses.entropy_loss(lp, m),
-    "approx_kl": lambda lp, w, m: approx_kl(lp, w, m),
-    "masked_mean": lambda lp, w, m: losses.masked_mean(lp, m),
+    "policy_gradient_loss": lambda lp, w, m: policy_gradient_loss(lp, w, mask=m),
+    "ppo_clip_loss": lambda lp, w, m: ppo_clip_loss(
+        lp, lp - 0.1, w, mask=m, dual_clip=2.0, kl_coef=0.1
+    ),
+    "value_loss": lambda lp, w, m: value_loss(lp, w, mask=m, old_values=w, clip_epsilon=0.2),
+    "entropy_bonus_loss": lambda lp, w, m: losses.entropy_bonus_loss(lp, mask=m),
+    "approx_kl": lambda lp, w, m: approx_kl(lp, w, mask=m),
+    "masked_mean": lambda lp, w, m: losses.masked_mean(lp, mask=m),
 }
 
 
@@ -408,11 +447,11 @@ def test_losses_in_float64():
     with jax.enable_x64(True):
         log_probs, old_log_probs, advantages = (x.astype(np.float64) for x in ppo_inputs(130))
         mask = random_mask(131)
-        got = ppo_clip_loss(log_probs, old_log_probs, advantages, mask, dual_clip=3.0)
+        got = ppo_clip_loss(log_probs, old_log_probs, advantages, mask=mask, dual_clip=3.0)
         assert got.dtype == np.float64
         expected = np_ppo_objective(log_probs, old_log_probs, advantages, 0.2, 3.0)
         np.testing.assert_allclose(got, np_masked_mean(expected, mask), rtol=1e-12)
-        pg = policy_gradient_loss(log_probs, advantages, mask)
+        pg = policy_gradient_loss(log_probs, advantages, mask=mask)
         assert pg.dtype == np.float64
         np.testing.assert_allclose(pg, np_masked_mean(-log_probs * advantages, mask), rtol=1e-12)
 
@@ -431,6 +470,37 @@ def test_per_step_losses_under_vmap_over_a_batch_axis():
     )
 
 
+# --- the calling convention: masks and options keyword-only --------------------------------
+
+MASKED = {
+    "policy_gradient_loss": lambda *a, **k: losses.policy_gradient_loss(a[0], a[0], *a[1:], **k),
+    "ppo_clip_loss": lambda *a, **k: losses.ppo_clip_loss(a[0], a[0], a[0], *a[1:], **k),
+    "value_loss": lambda *a, **k: losses.value_loss(a[0], a[0], *a[1:], **k),
+    "entropy_bonus_loss": lambda *a, **k: losses.entropy_bonus_loss(*a, **k),
+    "approx_kl": lambda *a, **k: losses.approx_kl(a[0], a[0], *a[1:], **k),
+    "clip_fraction": lambda *a, **k: losses.clip_fraction(a[0], a[0], *a[1:], **k),
+    "masked_mean": lambda *a, **k: losses.masked_mean(*a, **k),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MASKED))
+def test_the_mask_is_keyword_only(name):
+    call = MASKED[name]
+    x, mask = normal(150, SHAPE), random_mask(151)
+    with pytest.raises(TypeError, match="positional argument"):
+        call(x, mask)
+    assert np.isfinite(call(x, mask=mask))
+
+
+@pytest.mark.parametrize("name", sorted(MASKED))
+@pytest.mark.parametrize("mode", ["eager", "jit"])
+def test_a_number_mask_is_refused_in_every_mode(name, mode):
+    call = MASKED[name]
+    x, numbers = normal(152, SHAPE), random_mask(153).astype(np.float32)
+    run = (lambda m: call(x, mask=m)) if mode == "eager" else jax.jit(lambda m: call(x, mask=m))
+    assert_input_error(lambda: run(numbers), InputError, "`mask` must be a boolean array", name)
+
+
 # --- bad input fails at trace time, naming the argument ---------------------------------------
 
 X = np.zeros(SHAPE, np.float32)  # numpy: importing a test module starts no JAX backend
@@ -442,7 +512,7 @@ X = np.zeros(SHAPE, np.float32)  # numpy: importing a test module starts no JAX 
         (lambda: policy_gradient_loss(X, jnp.zeros(SHAPE, int)), TypeError, "`weights`"),
         (lambda: policy_gradient_loss(X, X[:, 0]), InputError, "`weights`"),
         (lambda: policy_gradient_loss(jnp.zeros(()), jnp.zeros(())), ValueError, "`log_probs`"),
-        (lambda: policy_gradient_loss(X, X, X[0]), InputError, "`mask`"),
+        (lambda: policy_gradient_loss(X, X, mask=X[0].astype(bool)), InputError, "`mask`"),
         (lambda: losses.per_step_policy_gradient_loss(X, X[:1]), InputError, "`weights`"),
         (lambda: ppo_clip_loss(X, X, X[..., :1]), InputError, "`advantages`"),
         (lambda: ppo_clip_loss(X, X.astype(int), X), TypeError, "`old_log_probs`"),
