@@ -24,6 +24,8 @@ under ``jit`` and under ``vmap``:
 
 from __future__ import annotations
 
+import inspect
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -282,3 +284,31 @@ def one_of(x, options: tuple, fn: str, arg: str):
     if x not in options:
         raise error(fn, arg, f"must be one of {options}, got {x!r}")
     return x
+
+
+def callable_taking(f, num_args: int, fn: str, arg: str, call: str) -> None:
+    """`f` must be callable with `num_args` positional arguments, as `call` shows.
+
+    Checked before `f` is ever called or traced: with ``inspect.signature(f).bind`` on
+    `num_args` placeholders, so a missing or extra parameter, or one that is
+    keyword-only, is an :class:`InputError` naming `arg` and the expected call. A
+    callable whose signature cannot be read (some builtins and C extensions) is
+    accepted. Arity is all it can see: a function of the right arity that reads its
+    arguments in another order is not detected.
+    """
+    if not callable(f):
+        raise error(fn, arg, f"must be a callable {call}, got {_describe(f)}")
+    try:
+        signature = inspect.signature(f)
+    except (TypeError, ValueError):
+        return
+    try:
+        signature.bind(*range(num_args))
+    except TypeError as failure:
+        plural = "" if num_args == 1 else "s"
+        raise error(
+            fn,
+            arg,
+            f"must be callable as {call}, with {num_args} positional argument{plural}, "
+            f"got a callable of signature {signature} ({failure})",
+        ) from failure

@@ -79,7 +79,7 @@ def gaussian_linear_score(theta, log_std, features, actions) -> GaussianLinearSc
     """Scores of the linear-Gaussian policy a ~ N(μ(s), σ²) with μ(s) = φ(s)ᵀθ.
 
     ∇θ log π(a|s) = (a − μ(s)) φ(s) / σ²  (Silver's lecture 7 score, module docstring;
-    for a fixed σ it is the whole score), and for a learned σ parameterised by log σ,
+    for a fixed σ it is the whole score), and for a learned σ parameterized by log σ,
     ∂ log π(a|s) / ∂ log σ = (a − μ(s))²/σ² − 1.
 
     Scalar or vector actions, told apart by θ's rank:
@@ -150,7 +150,9 @@ def per_sample_scores(log_prob_fn: Callable, params, *samples, sample_ndim: int 
 
     Args:
       log_prob_fn: ``log_prob_fn(params, *one_sample) -> scalar`` float, log p(x; θ) of
-        one sample (e.g. one (state, action) pair).
+        one sample (e.g. one (state, action) pair), with one positional argument per
+        pytree in `samples`. One that cannot be called so is an
+        :class:`~pgjax.InputError` naming it, raised before anything is traced.
       params: a pytree of float arrays, θ.
       *samples: one or more pytrees of arrays whose leaves all start with the same
         sample shape ``[*sample]`` (``sample_ndim`` axes, e.g. ``[T, B]``).
@@ -163,6 +165,13 @@ def per_sample_scores(log_prob_fn: Callable, params, *samples, sample_ndim: int 
     sample_ndim = checks.positive_int(sample_ndim, fn, "sample_ndim")
     if not samples:
         raise checks.error(fn, "samples", "must be at least one array, passed after `params`")
+    checks.callable_taking(
+        log_prob_fn,
+        1 + len(samples),
+        fn,
+        "log_prob_fn",
+        f"log_prob_fn(params, {', '.join(f'samples[{i}]' for i in range(len(samples)))}) -> scalar",
+    )
     for leaf in jax.tree_util.tree_leaves(params):
         checks.float_array(leaf, fn, "params")
     sample_shape = _sample_shape(samples, sample_ndim, fn)
@@ -217,13 +226,13 @@ class ScoreFunctionEstimate(NamedTuple):
 
 
 def score_function_gradient(
+    key,
     f: Callable,
     sample_fn: Callable,
     log_prob_fn: Callable,
     params,
-    key,
-    num_samples: int,
     *,
+    num_samples: int,
     baseline=None,
 ) -> ScoreFunctionEstimate:
     """The likelihood-ratio estimator of ∇θ E_{x∼p(x;θ)}[f(x)] for a black-box f.
@@ -241,16 +250,24 @@ def score_function_gradient(
       needs N ≥ 2. Its per-sample terms are then dependent, so the standard error
       computed from them is approximate.
 
-    This is an ascent direction for E[f]; descend it to minimise E[f]. Under ``jit``,
+    This is an ascent direction for E[f]; descend it to minimize E[f]. Under ``jit``,
     close over (or mark static) the three functions, `num_samples` and a string
     `baseline`.
 
+    The callables take the parameters first, ``sample_fn(params, key)`` and
+    ``log_prob_fn(params, x)``. One that cannot be called so (not callable, or a
+    signature that cannot take those arguments) is an :class:`~pgjax.InputError`
+    naming it, raised before anything is traced; a callable whose signature cannot be
+    read (some builtins) is accepted. Only the number of arguments can be checked: a
+    ``sample_fn(key, params)`` written for pgjax 0.1's order has the right arity and
+    is not detected (it would receive θ as its key), so reorder its arguments.
+
     Args:
+      key: a PRNG key, the only source of randomness; it is split into `num_samples`.
       f: ``f(x) -> scalar`` float for one sample.
-      sample_fn: ``sample_fn(key, params) -> x``, one sample of p(·; θ) (a pytree).
+      sample_fn: ``sample_fn(params, key) -> x``, one sample of p(·; θ) (a pytree).
       log_prob_fn: ``log_prob_fn(params, x) -> scalar`` float, log p(x; θ).
       params: a pytree of float arrays, θ.
-      key: a PRNG key, the only source of randomness; it is split into `num_samples`.
       num_samples: N, a static Python int ≥ 1.
       baseline: ``None``, a scalar, or ``"leave_one_out"``.
 
@@ -259,9 +276,12 @@ def score_function_gradient(
       ``per_sample`` terms whose mean it is.
     """
     fn = "score_function_gradient"
+    checks.callable_taking(f, 1, fn, "f", "f(x) -> scalar")
+    checks.callable_taking(sample_fn, 2, fn, "sample_fn", "sample_fn(params, key) -> x")
+    checks.callable_taking(log_prob_fn, 2, fn, "log_prob_fn", "log_prob_fn(params, x) -> log p(x)")
     num_samples = checks.positive_int(num_samples, fn, "num_samples")
     keys = jax.random.split(key, num_samples)
-    samples = jax.vmap(sample_fn, in_axes=(0, None))(keys, params)
+    samples = jax.vmap(sample_fn, in_axes=(None, 0))(params, keys)
     samples = jax.lax.stop_gradient(samples)
     values = jax.vmap(f)(samples)
     if jnp.shape(values) != (num_samples,) or not jnp.issubdtype(

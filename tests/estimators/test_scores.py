@@ -138,7 +138,7 @@ def test_per_sample_scores_match_the_softmax_closed_form():
 # --- the score-function estimator on problems with a known gradient -------------------
 
 
-def gaussian_sample(key, params):
+def gaussian_sample(params, key):
     return params["mu"] + params["sigma"] * jax.random.normal(key, dtype=params["mu"].dtype)
 
 
@@ -165,7 +165,7 @@ EXACT = {
 NUM_SAMPLES = 4000
 estimate = jax.jit(
     scores.score_function_gradient,
-    static_argnums=(0, 1, 2),
+    static_argnums=(1, 2, 3),
     static_argnames=("num_samples", "baseline"),
 )
 
@@ -186,11 +186,11 @@ def assert_within_4_standard_errors(result, exact):
 @pytest.mark.parametrize("baseline", [None, "leave_one_out"], ids=["no_baseline", "loo"])
 def test_score_function_gradient_is_unbiased_for_a_gaussian(f, baseline):
     result = estimate(
+        jax.random.PRNGKey(0),
         f,
         gaussian_sample,
         gaussian_log_prob,
         GAUSSIAN_PARAMS,
-        jax.random.PRNGKey(0),
         num_samples=NUM_SAMPLES,
         baseline=baseline,
     )
@@ -200,7 +200,7 @@ def test_score_function_gradient_is_unbiased_for_a_gaussian(f, baseline):
 
 def test_a_constant_baseline_keeps_the_mean_and_reduces_the_variance():
     key = jax.random.PRNGKey(1)
-    args = (square, gaussian_sample, gaussian_log_prob, GAUSSIAN_PARAMS, key)
+    args = (key, square, gaussian_sample, gaussian_log_prob, GAUSSIAN_PARAMS)
     plain = estimate(*args, num_samples=NUM_SAMPLES)
     expected_f = MU**2 + SIGMA**2  # a good constant: E[f]
     with_baseline = estimate(*args, num_samples=NUM_SAMPLES, baseline=expected_f)
@@ -215,7 +215,7 @@ def test_a_constant_baseline_keeps_the_mean_and_reduces_the_variance():
 def test_a_baseline_equal_to_a_constant_f_cancels_every_term():
     args = (lambda x: jnp.float32(3.0), gaussian_sample, gaussian_log_prob, GAUSSIAN_PARAMS)
     for baseline in ("leave_one_out", 3.0):
-        result = estimate(*args, jax.random.PRNGKey(4), num_samples=64, baseline=baseline)
+        result = estimate(jax.random.PRNGKey(4), *args, num_samples=64, baseline=baseline)
         for name in GAUSSIAN_PARAMS:
             np.testing.assert_allclose(result.per_sample[name], np.zeros(64), atol=1e-5)
 
@@ -224,7 +224,7 @@ REWARDS = np.array([1.0, -0.5, 2.0, 0.3])
 BANDIT_LOGITS = np.asarray([0.2, -0.4, 0.1, 0.5], np.float32)
 
 
-def bandit_sample(key, logits):
+def bandit_sample(logits, key):
     return jax.random.categorical(key, logits)
 
 
@@ -245,11 +245,11 @@ def test_score_function_gradient_is_unbiased_for_a_softmax_bandit(baseline):
     # Σₐ ∇π(a) R(a) with ∂π(a)/∂θ_b = π(a)(1[a = b] − π(b)).
     exact = probs * (REWARDS - probs @ REWARDS)
     result = estimate(
+        jax.random.PRNGKey(2),
         bandit_reward,
         bandit_sample,
         bandit_log_prob,
         BANDIT_LOGITS,
-        jax.random.PRNGKey(2),
         num_samples=NUM_SAMPLES,
         baseline=baseline,
     )
@@ -261,7 +261,7 @@ def test_score_function_gradient_is_unbiased_for_a_softmax_bandit(baseline):
 def test_the_bandit_baseline_reduces_the_total_variance():
     # A scalar baseline minimises the trace of the covariance, not every component's
     # variance: here the component of the worst arm gets noisier.
-    args = (bandit_reward, bandit_sample, bandit_log_prob, BANDIT_LOGITS, jax.random.PRNGKey(3))
+    args = (jax.random.PRNGKey(3), bandit_reward, bandit_sample, bandit_log_prob, BANDIT_LOGITS)
     plain = estimate(*args, num_samples=NUM_SAMPLES)
     loo = estimate(*args, num_samples=NUM_SAMPLES, baseline="leave_one_out")
     _, plain_se = mean_and_standard_error(plain.per_sample)
@@ -355,12 +355,12 @@ F32 = jnp.float32
         ),
         (
             lambda: scores.score_function_gradient(
+                jax.random.PRNGKey(0),
                 bandit_reward,
                 bandit_sample,
                 bandit_log_prob,
                 BANDIT_LOGITS,
-                jax.random.PRNGKey(0),
-                8,
+                num_samples=8,
                 baseline="mean",
             ),
             ValueError,
@@ -368,24 +368,24 @@ F32 = jnp.float32
         ),
         (
             lambda: scores.score_function_gradient(
+                jax.random.PRNGKey(0),
                 lambda a: jnp.ones(2),
                 bandit_sample,
                 bandit_log_prob,
                 BANDIT_LOGITS,
-                jax.random.PRNGKey(0),
-                8,
+                num_samples=8,
             ),
             ValueError,
             "`f`",
         ),
         (
             lambda: scores.score_function_gradient(
+                jax.random.PRNGKey(0),
                 bandit_reward,
                 bandit_sample,
                 bandit_log_prob,
                 BANDIT_LOGITS,
-                jax.random.PRNGKey(0),
-                0,
+                num_samples=0,
             ),
             ValueError,
             "`num_samples`",
@@ -394,3 +394,139 @@ F32 = jnp.float32
 )
 def test_bad_input_names_the_argument(call, error, match):
     assert_input_error(call, error, match)
+
+
+# --- the callables: parameters first, and a bad one is an InputError before tracing ------
+
+
+def never_called(*args):
+    raise AssertionError("called before the callables were checked")
+
+
+def sample_with_keyword_only_key(params, *, key):
+    return bandit_sample(params, key)
+
+
+GOOD = {"f": bandit_reward, "sample_fn": bandit_sample, "log_prob_fn": bandit_log_prob}
+EXPECTED_CALL = {
+    "f": "f(x) -> scalar",
+    "sample_fn": "sample_fn(params, key) -> x",
+    "log_prob_fn": "log_prob_fn(params, x) -> log p(x)",
+}
+BAD_CALLABLES = [
+    ("f", 3.0, "must be a callable"),
+    ("sample_fn", None, "must be a callable"),
+    ("log_prob_fn", "bandit_log_prob", "must be a callable"),
+    ("f", lambda x, y: x, "must be callable as .*, with 1 positional argument,"),
+    ("f", lambda: 0.0, "must be callable as .*, with 1 positional argument,"),
+    ("sample_fn", lambda key: key, "must be callable as .*, with 2 positional arguments,"),
+    (
+        "sample_fn",
+        sample_with_keyword_only_key,
+        "must be callable as .*, with 2 positional arguments,",
+    ),
+    ("log_prob_fn", lambda x: x, "must be callable as .*, with 2 positional arguments,"),
+    (
+        "log_prob_fn",
+        lambda params, obs, action: obs,
+        "must be callable as .*, with 2 positional arguments,",
+    ),
+]
+
+
+@pytest.mark.parametrize("mode", ["eager", "jit"])
+@pytest.mark.parametrize(
+    "argument, bad, problem",
+    BAD_CALLABLES,
+    ids=[f"{argument}-{i}" for i, (argument, _, _) in enumerate(BAD_CALLABLES)],
+)
+def test_a_bad_callable_is_an_input_error_naming_it(argument, bad, problem, mode):
+    # every other callable raises if called: the check comes before any of them runs
+    callables = {name: never_called for name in GOOD} | {argument: bad}
+
+    def call(key):
+        return scores.score_function_gradient(
+            key,
+            callables["f"],
+            callables["sample_fn"],
+            callables["log_prob_fn"],
+            BANDIT_LOGITS,
+            num_samples=8,
+        )
+
+    run = call if mode == "eager" else jax.jit(call)
+    error = assert_input_error(
+        lambda: run(jax.random.PRNGKey(0)),
+        InputError,
+        rf"`{argument}` {problem}",
+        function="score_function_gradient",
+    )
+    assert EXPECTED_CALL[argument] in str(error)
+
+
+class Unreadable:
+    """A callable whose signature inspect cannot read, like some builtins."""
+
+    __signature__ = "unreadable"
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def __call__(self, *args):
+        return self.fn(*args)
+
+
+def test_callables_whose_signature_cannot_be_read_and_partials_are_accepted():
+    import functools
+
+    key = jax.random.PRNGKey(5)
+    expected = scores.score_function_gradient(
+        key, bandit_reward, bandit_sample, bandit_log_prob, BANDIT_LOGITS, num_samples=16
+    )
+    got = scores.score_function_gradient(
+        key,
+        Unreadable(bandit_reward),
+        Unreadable(bandit_sample),
+        functools.partial(lambda scale, logits, a: scale * bandit_log_prob(logits, a), 1.0),
+        BANDIT_LOGITS,
+        num_samples=16,
+    )
+    np.testing.assert_array_equal(got.per_sample, expected.per_sample)
+
+
+def test_the_samples_come_from_sample_fn_params_first():
+    """sample_fn(params, key): θ is the first argument, one key per sample."""
+    seen = []
+
+    def sample(params, key):
+        seen.append((jnp.shape(params), jnp.shape(key)))
+        return bandit_sample(params, key)
+
+    scores.score_function_gradient(
+        jax.random.PRNGKey(6), bandit_reward, sample, bandit_log_prob, BANDIT_LOGITS, num_samples=8
+    )
+    assert seen == [(BANDIT_LOGITS.shape, jax.random.PRNGKey(6).shape)]  # traced once, vmapped
+
+
+@pytest.mark.parametrize(
+    "bad, problem",
+    [
+        (None, "must be a callable"),
+        (lambda params, obs: obs, "must be callable as .*, with 3 positional arguments,"),
+        (
+            lambda params, obs, action, extra: obs,
+            "must be callable as .*, with 3 positional arguments,",
+        ),
+    ],
+    ids=["not_callable", "too_few", "too_many"],
+)
+def test_per_sample_scores_checks_log_prob_fn(bad, problem):
+    (obs,) = random_arrays(10, np.float32, (5, 3))
+    actions = np.zeros(5, int)
+    error = assert_input_error(
+        lambda: scores.per_sample_scores(bad, PARAMS, obs, actions),
+        InputError,
+        rf"`log_prob_fn` {problem}",
+        function="per_sample_scores",
+    )
+    assert "log_prob_fn(params, samples[0], samples[1])" in str(error)
