@@ -26,7 +26,7 @@ uniform minibatch:
   needed for it (the states still come from old policies' visitation, the usual
   off-policy approximation of Degris et al. 2012).
 - actor, ``actor_update="importance"``: the sampled-action form on the stored action and
-  its behaviour log-probability log β(a|s) (recorded when it was taken),
+  its behavior log-probability log β(a|s) (recorded when it was taken),
 
       ∇θJ ≈ mean ρ̄ ∇θ log πθ(a|s) (Q_φ(s, a) − Σₐ′ πθ(a′|s) Q_φ(s, a′)) + c_H ∇θH,
       ρ̄ = min(ρ_max, πθ(a|s) / β(a|s)),

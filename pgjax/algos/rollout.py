@@ -255,7 +255,7 @@ class ReplayTransition(NamedTuple):
     reward: jax.Array
     terminated: jax.Array  # float: 1 where s′ is terminal (only this stops the bootstrap)
     next_obs: jax.Array  # the true successor (the final observation at a time limit)
-    log_prob: jax.Array  # log β(a|s), the behaviour policy's
+    log_prob: jax.Array  # log β(a|s), the behavior policy's
 
 
 def make_replay_rollout(

@@ -1,8 +1,8 @@
-"""Importance sampling: ratios, self-normalised weights and off-policy policy gradients.
+"""Importance sampling: ratios, self-normalized weights and off-policy policy gradients.
 
-The data were collected by a behaviour policy μ; expectations and gradients are wanted
+The data were collected by a behavior policy μ; expectations and gradients are wanted
 under the target policy πθ. Every function takes per-step log-probabilities of the
-actions taken, ``log_probs[t] = log πθ(aₜ|sₜ)`` and ``behaviour_log_probs[t] =
+actions taken, ``log_probs[t] = log πθ(aₜ|sₜ)`` and ``behavior_log_probs[t] =
 log μ(aₜ|sₜ)``, time-major ``[T, *batch]`` with the conventions of
 :mod:`pgjax.estimators.returns`: step t is the transition (sₜ, aₜ, rₜ, sₜ₊₁), and either
 ``terminated[t]`` or ``truncated[t]`` ends an episode, so no product of ratios crosses
@@ -18,10 +18,15 @@ a ratio exceeds ~10¹⁹ (float32), far beyond any usable importance weight, and
 extreme log-prob gaps (±10⁴, ±inf) finite. NaN inputs stay NaN.
 
 Gradients. Where ratios are weights they carry no gradient: every function returns them
-under ``stop_gradient`` unless ``stop_ratio_gradients=False`` (wanted only when the ratio
+under ``stop_gradient`` unless ``differentiate_ratios=True`` (wanted only when the ratio
 is itself the surrogate, as in PPO's ρₜÂₜ, whose gradient ρₜ∇log πθ is the
 importance-sampled policy gradient). The off-policy losses differentiate only through
 the ``log πθ(aₜ|sₜ)`` factor.
+
+Calling convention (``docs/design.md``): the arrays are positional in transition order
+(``log_probs``, ``behavior_log_probs``, ``rewards``, ``next_values``); the episode flags,
+γ, masks and every option are keyword-only, and ``terminated``, ``truncated`` and
+``gamma`` have no default (``truncated=None`` says "no time limits" in so many words).
 
 References: Precup, Sutton & Singh (2000), "Eligibility Traces for Off-Policy Policy
 Evaluation" (per-decision importance sampling); Sutton & Barto (2018), 5.5 (ordinary and
@@ -66,14 +71,14 @@ def _max_log_ratio(max_log_ratio, dtype, fn: str):
     return checks.scalar_above(max_log_ratio, 0.0, fn, "max_log_ratio", dtype)
 
 
-def _log_ratios(fn, log_probs, behaviour_log_probs, max_log_ratio, *, min_rank: int):
+def _log_ratios(fn, log_probs, behavior_log_probs, max_log_ratio, *, min_rank: int):
     """Checked, clipped log ρₜ = clip(log πθ − log μ, −L, L) and the bound L."""
     log_probs = checks.float_array(log_probs, fn, "log_probs", min_rank=min_rank)
-    behaviour_log_probs = checks.float_array(behaviour_log_probs, fn, "behaviour_log_probs")
-    checks.same_shape(behaviour_log_probs, log_probs, fn, "behaviour_log_probs", "log_probs")
-    dtype = jnp.result_type(log_probs, behaviour_log_probs)
+    behavior_log_probs = checks.float_array(behavior_log_probs, fn, "behavior_log_probs")
+    checks.same_shape(behavior_log_probs, log_probs, fn, "behavior_log_probs", "log_probs")
+    dtype = jnp.result_type(log_probs, behavior_log_probs)
     bound = _max_log_ratio(max_log_ratio, dtype, fn)
-    log_rho = log_probs.astype(dtype) - behaviour_log_probs.astype(dtype)
+    log_rho = log_probs.astype(dtype) - behavior_log_probs.astype(dtype)
     return jnp.clip(log_rho, -bound, bound), bound
 
 
@@ -95,7 +100,7 @@ def _restart_sum(total_before, flag, x):
 
 
 def _latest_flagged(y_after, flag, x):
-    """xₜ where `flag` is set, else the value carried from the neighbouring step."""
+    """xₜ where `flag` is set, else the value carried from the neighboring step."""
     return jnp.where(flag, x, y_after)
 
 
@@ -107,42 +112,43 @@ def _cumulative(log_rho: jax.Array, starts: jax.Array) -> jax.Array:
 
 def importance_ratios(
     log_probs,
-    behaviour_log_probs,
+    behavior_log_probs,
     *,
     log: bool = False,
     max_log_ratio=None,
-    stop_ratio_gradients: bool = True,
+    differentiate_ratios: bool = False,
 ) -> jax.Array:
     """Per-step importance ratios ρₜ = πθ(aₜ|sₜ) / μ(aₜ|sₜ) = exp(log πθ − log μ).
 
     Args:
       log_probs: log πθ(aₜ|sₜ), floats of any shape (``[T, *batch]``, or ``[N]`` samples
         of a bandit).
-      behaviour_log_probs: log μ(aₜ|sₜ), the same shape.
+      behavior_log_probs: log μ(aₜ|sₜ), the same shape.
       log: return log ρₜ (clipped to [−L, L]) instead of ρₜ.
       max_log_ratio: L, the clip on |log ρₜ| (see the module docstring); None for the
         dtype's default.
-      stop_ratio_gradients: return the ratios under ``stop_gradient``.
+      differentiate_ratios: let gradients flow through the ratios (by default they are
+        under ``stop_gradient``).
 
     Returns:
       ρ (or log ρ), shaped like `log_probs`.
     """
     log_rho, bound = _log_ratios(
-        "importance_ratios", log_probs, behaviour_log_probs, max_log_ratio, min_rank=0
+        "importance_ratios", log_probs, behavior_log_probs, max_log_ratio, min_rank=0
     )
     out = log_rho if log else _exp_capped(log_rho, bound)
-    return stop(out, stop_ratio_gradients)
+    return stop(out, not differentiate_ratios)
 
 
 def per_decision_ratios(
     log_probs,
-    behaviour_log_probs,
+    behavior_log_probs,
+    *,
     terminated,
     truncated,
-    *,
     log: bool = False,
     max_log_ratio=None,
-    stop_ratio_gradients: bool = True,
+    differentiate_ratios: bool = False,
 ) -> jax.Array:
     """Per-decision cumulative ratios ρ_{t₀:t} = Π_{k=t₀}^{t} πθ(aₖ|sₖ) / μ(aₖ|sₖ).
 
@@ -152,34 +158,35 @@ def per_decision_ratios(
     (Precup et al. 2000; Sutton & Barto, 7.3).
 
     Args:
-      log_probs, behaviour_log_probs: ``[T, *batch]`` floats, log πθ(aₜ|sₜ), log μ(aₜ|sₜ).
-      terminated, truncated: ``[T, *batch]`` episode flags, either of which ends an
-        episode: booleans or exactly-0/1 numbers; None means no step is flagged.
+      log_probs, behavior_log_probs: ``[T, *batch]`` floats, log πθ(aₜ|sₜ), log μ(aₜ|sₜ).
+      terminated, truncated: ``[T, *batch]`` boolean episode flags, either of which ends
+        an episode; None means no step is flagged. Required keywords.
       log: return Σ_{k=t₀}^{t} log ρₖ (of the clipped per-step log ratios, not capped)
         instead; the form to pass to :func:`self_normalized_weights`.
       max_log_ratio: L, see the module docstring.
-      stop_ratio_gradients: return the ratios under ``stop_gradient``.
+      differentiate_ratios: let gradients flow through the ratios (by default they are
+        under ``stop_gradient``).
 
     Returns:
       ρ_{t₀:t} (or its log), ``[T, *batch]``.
     """
     fn = "per_decision_ratios"
-    log_rho, bound = _log_ratios(fn, log_probs, behaviour_log_probs, max_log_ratio, min_rank=1)
+    log_rho, bound = _log_ratios(fn, log_probs, behavior_log_probs, max_log_ratio, min_rank=1)
     starts, _ = _episode_flags(fn, terminated, truncated, log_rho)
     cumulative = _cumulative(log_rho, starts)
     out = cumulative if log else _exp_capped(cumulative, bound)
-    return stop(out, stop_ratio_gradients)
+    return stop(out, not differentiate_ratios)
 
 
 def trajectory_ratios(
     log_probs,
-    behaviour_log_probs,
+    behavior_log_probs,
+    *,
     terminated,
     truncated,
-    *,
     log: bool = False,
     max_log_ratio=None,
-    stop_ratio_gradients: bool = True,
+    differentiate_ratios: bool = False,
 ) -> jax.Array:
     """The whole-trajectory ratio p_θ(τ)/p_μ(τ) = Π_{k∈τ} πθ(aₖ|sₖ) / μ(aₖ|sₖ) per step.
 
@@ -194,7 +201,7 @@ def trajectory_ratios(
       p_θ(τ)/p_μ(τ) of step t's episode (or its log), ``[T, *batch]``.
     """
     fn = "trajectory_ratios"
-    log_rho, bound = _log_ratios(fn, log_probs, behaviour_log_probs, max_log_ratio, min_rank=1)
+    log_rho, bound = _log_ratios(fn, log_probs, behavior_log_probs, max_log_ratio, min_rank=1)
     starts, ends = _episode_flags(fn, terminated, truncated, log_rho)
     cumulative = _cumulative(log_rho, starts)
     # Backwards from each episode's last step, whose cumulative sum is the total.
@@ -206,7 +213,7 @@ def trajectory_ratios(
         x=cumulative,
     )
     out = total if log else _exp_capped(total, bound)
-    return stop(out, stop_ratio_gradients)
+    return stop(out, not differentiate_ratios)
 
 
 class TruncatedRatios(NamedTuple):
@@ -218,12 +225,12 @@ class TruncatedRatios(NamedTuple):
 
 def truncated_ratios(
     log_probs,
-    behaviour_log_probs,
+    behavior_log_probs,
     *,
     rho_bar=1.0,
     c_bar=1.0,
     max_log_ratio=None,
-    stop_ratio_gradients: bool = True,
+    differentiate_ratios: bool = False,
 ) -> TruncatedRatios:
     """Clipped ratios ρₜ = min(ρ̄, πθ(aₜ|sₜ)/μ(aₜ|sₜ)) and cₜ = min(c̄, πθ(aₜ|sₜ)/μ(aₜ|sₜ)).
 
@@ -232,22 +239,24 @@ def truncated_ratios(
     cap e^L of the module docstring).
 
     Args:
-      log_probs, behaviour_log_probs: floats of any (equal) shape.
+      log_probs, behavior_log_probs: floats of any (equal) shape.
       rho_bar, c_bar: truncation levels ρ̄, c̄ > 0.
       max_log_ratio: L, see the module docstring.
-      stop_ratio_gradients: return the ratios under ``stop_gradient``.
+      differentiate_ratios: let gradients flow through the ratios (by default they are
+        under ``stop_gradient``).
 
     Returns:
       :class:`TruncatedRatios` ``(rhos, cs)``, each shaped like `log_probs`.
     """
     fn = "truncated_ratios"
-    log_rho, bound = _log_ratios(fn, log_probs, behaviour_log_probs, max_log_ratio, min_rank=0)
+    log_rho, bound = _log_ratios(fn, log_probs, behavior_log_probs, max_log_ratio, min_rank=0)
     dtype = log_rho.dtype
     log_rho_bar = jnp.log(checks.scalar_above(rho_bar, 0.0, fn, "rho_bar", dtype))
     log_c_bar = jnp.log(checks.scalar_above(c_bar, 0.0, fn, "c_bar", dtype))
     rhos = _exp_capped(jnp.minimum(log_rho, log_rho_bar), bound)
     cs = _exp_capped(jnp.minimum(log_rho, log_c_bar), bound)
-    return TruncatedRatios(stop(rhos, stop_ratio_gradients), stop(cs, stop_ratio_gradients))
+    enabled = not differentiate_ratios
+    return TruncatedRatios(stop(rhos, enabled), stop(cs, enabled))
 
 
 def _axes(axis, ndim: int, fn: str) -> tuple:
@@ -260,8 +269,8 @@ def _axes(axis, ndim: int, fn: str) -> tuple:
     return tuple(sorted(a % ndim for a in axes))
 
 
-def self_normalized_weights(log_weights, mask=None, *, axis=None) -> jax.Array:
-    """Self-normalised importance weights w̃ᵢ = wᵢ / Σⱼ wⱼ, from log wᵢ.
+def self_normalized_weights(log_weights, *, mask=None, axis=None) -> jax.Array:
+    """Self-normalized importance weights w̃ᵢ = wᵢ / Σⱼ wⱼ, from log wᵢ.
 
     The weights of weighted importance sampling (Sutton & Barto, eq. 5.6): biased for a
     finite sample but consistent, with far lower variance than the ordinary estimate
@@ -269,11 +278,11 @@ def self_normalized_weights(log_weights, mask=None, *, axis=None) -> jax.Array:
     weight is exponentiated on its own and arbitrarily large log gaps are exact. For
     per-trajectory weighting pass one log p_θ(τ)/p_μ(τ) per episode; for per-decision
     weighting (Precup et al. 2000) pass ``per_decision_ratios(..., log=True)`` and
-    normalise over the batch axes at each step, ``axis=tuple(range(1, ndim))``.
+    normalize over the batch axes at each step, ``axis=tuple(range(1, ndim))``.
 
     Args:
       log_weights: finite floats of any shape, log wᵢ (e.g. ``log=True`` ratios).
-      mask: optional flags of the same shape; False entries get weight 0.
+      mask: optional boolean array of the same shape; False entries get weight 0.
       axis: the axis or axes summed over in Σⱼ wⱼ; None for all of them.
 
     Returns:
@@ -292,16 +301,16 @@ def self_normalized_weights(log_weights, mask=None, *, axis=None) -> jax.Array:
     return unnormalized / jnp.where(total > 0, total, 1.0)
 
 
-def weighted_importance_sampling(log_weights, values, mask=None, *, axis=None) -> jax.Array:
+def weighted_importance_sampling(log_weights, values, *, mask=None, axis=None) -> jax.Array:
     """The weighted importance-sampling estimate Σᵢ wᵢ fᵢ / Σᵢ wᵢ of E_π[f].
 
     With wᵢ = p_θ(τᵢ)/p_μ(τᵢ) and fᵢ = R(τᵢ) it is the weighted estimate of J(θ) from
-    behaviour data (Sutton & Barto, eq. 5.6); weights as in :func:`self_normalized_weights`.
+    behavior data (Sutton & Barto, eq. 5.6); weights as in :func:`self_normalized_weights`.
 
     Args:
       log_weights: finite floats, log wᵢ.
       values: fᵢ, floats of the same shape.
-      mask: optional flags of the same shape; False entries are left out.
+      mask: optional boolean array of the same shape; False entries are left out.
       axis: the axis or axes the estimate averages over; None for all of them.
 
     Returns:
@@ -312,22 +321,22 @@ def weighted_importance_sampling(log_weights, values, mask=None, *, axis=None) -
     values = checks.float_array(values, fn, "values")
     log_weights = checks.float_array(log_weights, fn, "log_weights")
     checks.same_shape(values, log_weights, fn, "values", "log_weights")
-    weights = self_normalized_weights(log_weights, mask, axis=axis)
+    weights = self_normalized_weights(log_weights, mask=mask, axis=axis)
     axes = _axes(axis, values.ndim, fn)
     return jnp.sum(jnp.where(weights > 0, weights * values, 0.0), axis=axes)
 
 
 def per_decision_returns(
     log_probs,
-    behaviour_log_probs,
+    behavior_log_probs,
     rewards,
+    next_values=None,
+    *,
     terminated,
     truncated,
     gamma,
-    next_values=None,
-    *,
     max_log_ratio=None,
-    stop_target_gradients: bool = True,
+    differentiate_targets: bool = False,
 ) -> jax.Array:
     """Per-decision importance-sampled returns Ĝₜ = Σ_{k=t}^{end} (Π_{i=t}^{k−1} γᵢ) ρ_{t₀:k} rₖ.
 
@@ -341,21 +350,22 @@ def per_decision_returns(
     weighted rewards ρ_{t₀:k}rₖ). `next_values` must be values under πθ, not μ.
 
     Args:
-      log_probs, behaviour_log_probs: ``[T, *batch]`` floats.
+      log_probs, behavior_log_probs: ``[T, *batch]`` floats.
       rewards: ``[T, *batch]`` floats.
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
-      gamma: scalar or ``[T, *batch]`` in [0, 1].
       next_values: optional ``[T, *batch]`` V^π(sₜ₊₁), used where the episode is cut.
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits). Required keywords.
+      gamma: scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
       max_log_ratio: L, see the module docstring.
-      stop_target_gradients: return Ĝ under ``stop_gradient`` (the ratios in it never
-        carry gradient; this stops the rewards' and `next_values`').
+      differentiate_targets: let gradients of the rewards and `next_values` flow
+        through Ĝ (by default Ĝ is under ``stop_gradient``; the ratios in it never carry
+        gradient).
 
     Returns:
       Ĝ, ``[T, *batch]``.
     """
     fn = "per_decision_returns"
-    ep, (next_values, log_probs, behaviour_log_probs) = episodes(
+    ep, (next_values, log_probs, behavior_log_probs) = episodes(
         fn,
         rewards,
         terminated,
@@ -363,9 +373,9 @@ def per_decision_returns(
         gamma,
         ("next_values", next_values),
         ("log_probs", log_probs),
-        ("behaviour_log_probs", behaviour_log_probs),
+        ("behavior_log_probs", behavior_log_probs),
     )
-    log_rho, bound = _log_ratios(fn, log_probs, behaviour_log_probs, max_log_ratio, min_rank=1)
+    log_rho, bound = _log_ratios(fn, log_probs, behavior_log_probs, max_log_ratio, min_rank=1)
     starts = episode_starts(ep.terminated | ep.truncated)
     weights = jax.lax.stop_gradient(_exp_capped(_cumulative(log_rho, starts), bound))
     return discounted_returns(
@@ -374,24 +384,24 @@ def per_decision_returns(
         ep.truncated,
         ep.gamma,
         None if next_values is None else weights * next_values,
-        stop_target_gradients=stop_target_gradients,
+        stop_target_gradients=not differentiate_targets,
     )
 
 
 def off_policy_pg_loss(
     log_probs,
-    behaviour_log_probs,
+    behavior_log_probs,
     rewards,
+    next_values=None,
+    *,
     terminated,
     truncated,
     gamma,
-    next_values=None,
-    *,
     weighting: str = "per_decision",
     mask=None,
     max_log_ratio=None,
 ) -> jax.Array:
-    """Surrogate loss of the importance-sampled REINFORCE gradient from behaviour data.
+    """Surrogate loss of the importance-sampled REINFORCE gradient from behavior data.
 
     L(θ) = −(1/N) Σ_{valid t} sg(Ĝₜ) · log πθ(aₜ|sₜ), so −∇L = (1/N) Σₜ Ĝₜ ∇θ log πθ(aₜ|sₜ)
     with N the number of valid steps, and
@@ -411,15 +421,15 @@ def off_policy_pg_loss(
 
     Args:
       log_probs: log πθ(aₜ|sₜ), ``[T, *batch]``, differentiable in θ.
-      behaviour_log_probs: log μ(aₜ|sₜ), ``[T, *batch]``.
+      behavior_log_probs: log μ(aₜ|sₜ), ``[T, *batch]``.
       rewards: ``[T, *batch]`` floats.
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
-      gamma: scalar or ``[T, *batch]`` in [0, 1].
       next_values: optional ``[T, *batch]`` V^π(sₜ₊₁), bootstrapped where episodes are cut.
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits). Required keywords.
+      gamma: scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
       weighting: ``"per_decision"`` or ``"trajectory"``.
-      mask: optional ``[T, *batch]`` flags of the steps averaged over (the returns are
-        still computed over every step).
+      mask: optional ``[T, *batch]`` boolean array of the steps averaged over (the returns
+        are still computed over every step).
       max_log_ratio: L, see the module docstring.
 
     Returns:
@@ -427,7 +437,7 @@ def off_policy_pg_loss(
     """
     fn = "off_policy_pg_loss"
     checks.one_of(weighting, ("per_decision", "trajectory"), fn, "weighting")
-    ep, (next_values, log_probs, behaviour_log_probs) = episodes(
+    ep, (next_values, log_probs, behavior_log_probs) = episodes(
         fn,
         rewards,
         terminated,
@@ -435,27 +445,27 @@ def off_policy_pg_loss(
         gamma,
         ("next_values", next_values),
         ("log_probs", log_probs),
-        ("behaviour_log_probs", behaviour_log_probs),
+        ("behavior_log_probs", behavior_log_probs),
     )
     mask = checks.optional_mask(mask, ep.rewards, fn)
     target = jax.lax.stop_gradient(log_probs)
     if weighting == "per_decision":
         returns = per_decision_returns(
             target,
-            behaviour_log_probs,
+            behavior_log_probs,
             ep.rewards,
-            ep.terminated,
-            ep.truncated,
-            ep.gamma,
             next_values,
+            terminated=ep.terminated,
+            truncated=ep.truncated,
+            gamma=ep.gamma,
             max_log_ratio=max_log_ratio,
         )
     else:
         ratios = trajectory_ratios(
             target,
-            behaviour_log_probs,
-            ep.terminated,
-            ep.truncated,
+            behavior_log_probs,
+            terminated=ep.terminated,
+            truncated=ep.truncated,
             max_log_ratio=max_log_ratio,
         )
         returns = ratios * discounted_returns(

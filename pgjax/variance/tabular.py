@@ -18,7 +18,7 @@ steps is 2·10⁻⁶).
 
 :func:`estimators` builds the registry: every on-policy estimator shares one batch of
 n episodes per repeat (a :class:`~pgjax.variance.Family`), the off-policy ones a batch
-from the behaviour policy, and ES and finite differences spend their n episodes on
+from the behavior policy, and ES and finite differences spend their n episodes on
 their own evaluations. Each weight below multiplies ∇log π(aₜ|sₜ) = φ(sₜ, aₜ) −
 Σ_b π(b|sₜ)φ(sₜ, b), summed over an episode's steps and averaged over its n episodes
 (γᵗ Gₜ is unbiased for ∇J₁; see Sutton & Barto 2018, §13.3):
@@ -53,8 +53,8 @@ their own evaluations. Each weight below multiplies ∇log π(aₜ|sₜ) = φ(s�
 ``qac_true_q``                    γᵗ Q^π(sₜ, aₜ)
 ``compatible_critic``             γᵗ ψₜᵀŵ ψₜ, ŵ the least-squares compatible critic fitted to
                                   Gₜ (on the batch: an O(1/n) bias)
-``is_trajectory``                 behaviour data, γᵗ ρ(τ) Gₜ with ρ(τ) = p_θ(τ)/p_μ(τ)
-``is_per_decision``               behaviour data, γᵗ Ĝₜ with per-decision ratios (Precup et
+``is_trajectory``                 behavior data, γᵗ ρ(τ) Gₜ with ρ(τ) = p_θ(τ)/p_μ(τ)
+``is_per_decision``               behavior data, γᵗ Ĝₜ with per-decision ratios (Precup et
                                   al. 2000)
 ``es``                            ES on J(θ) = return of one episode, n antithetic
                                   evaluations
@@ -390,20 +390,20 @@ def _on_policy_family(problem: TabularProblem, rules: dict) -> Family:
     return Family(estimate, tuple(rules))
 
 
-def _off_policy_family(problem: TabularProblem, behaviour, wanted: tuple[str, ...]) -> Family:
+def _off_policy_family(problem: TabularProblem, behavior, wanted: tuple[str, ...]) -> Family:
     def estimate(key, theta, n):
-        batch = _Batch(problem, theta, sample_episodes(problem, key, behaviour, n))
+        batch = _Batch(problem, theta, sample_episodes(problem, key, behavior, n))
         ep = batch.ep
         log_pi = jnp.log(batch.policy)[ep.states, ep.actions]
-        log_mu = jnp.log(behaviour)[ep.states, ep.actions]
-        flags = (ep.terminated, ep.truncated)
+        log_mu = jnp.log(behavior)[ep.states, ep.actions]
+        flags = {"terminated": ep.terminated, "truncated": ep.truncated}
         out = {}
         if "is_trajectory" in wanted:
-            rho = pgjax.trajectory_ratios(log_pi, log_mu, *flags)
+            rho = pgjax.trajectory_ratios(log_pi, log_mu, **flags)
             out["is_trajectory"] = batch.gradient(batch.gamma_t * rho * batch.to_go)
         if "is_per_decision" in wanted:
             per_decision = pgjax.per_decision_returns(
-                log_pi, log_mu, ep.rewards, *flags, batch.gamma
+                log_pi, log_mu, ep.rewards, **flags, gamma=batch.gamma
             )
             out["is_per_decision"] = batch.gradient(batch.gamma_t * per_decision)
         return out
@@ -429,7 +429,7 @@ def estimators(
     *,
     n_steps=(1, 4, 16),
     lambdas=(0.0, 0.5, 0.9, 1.0),
-    behaviour=None,
+    behavior=None,
     es_sigma: float = 0.5,
     fd_epsilon: float = 0.5,
 ) -> dict:
@@ -440,7 +440,7 @@ def estimators(
       names: the estimators wanted (default: all of :func:`names`); the on-policy ones
         share one batch per repeat, the two off-policy ones another.
       n_steps, lambdas: the n-step and GAE(λ) variants.
-      behaviour: the behaviour policy table ``[S, A]`` of the off-policy estimators
+      behavior: the behavior policy table ``[S, A]`` of the off-policy estimators
         (default uniform).
       es_sigma, fd_epsilon: the ES perturbation scale and the finite-difference step.
     """
@@ -451,8 +451,8 @@ def estimators(
     if unknown:
         raise ValueError(f"estimators: unknown {unknown}; choose from {available}")
     num_states, num_actions = problem.mdp.rewards.shape
-    if behaviour is None:
-        behaviour = jnp.full((num_states, num_actions), 1.0 / num_actions)
+    if behavior is None:
+        behavior = jnp.full((num_states, num_actions), 1.0 / num_actions)
     objective = _episode_return(problem)
     dim = problem.num_parameters
 
@@ -478,7 +478,7 @@ def estimators(
         out["on_policy"] = _on_policy_family(problem, chosen)
     wanted = tuple(name for name in OFF_POLICY if name in names)
     if wanted:
-        out["off_policy"] = _off_policy_family(problem, behaviour, wanted)
+        out["off_policy"] = _off_policy_family(problem, behavior, wanted)
     for name, fn in (("es", es), ("finite_differences", finite_differences)):
         if name in names:
             out[name] = fn

@@ -5,6 +5,7 @@ deterministic and can still fail.
 """
 
 import functools
+import inspect
 import itertools
 
 import jax
@@ -18,7 +19,7 @@ from tests.conftest import tolerance
 from tests.estimators import assert_input_error
 
 # Shared jitted functions: one compilation per shape and static flag.
-_STATIC = ("log", "max_log_ratio", "stop_ratio_gradients")
+_STATIC = ("log", "max_log_ratio", "differentiate_ratios")
 per_decision_ratios = jax.jit(offpolicy.per_decision_ratios, static_argnames=_STATIC)
 trajectory_ratios = jax.jit(offpolicy.trajectory_ratios, static_argnames=_STATIC)
 importance_ratios = jax.jit(offpolicy.importance_ratios, static_argnames=_STATIC)
@@ -50,9 +51,9 @@ def _segments(done):
     return out
 
 
-def _reference_ratios(log_probs, behaviour, terminated, truncated):
+def _reference_ratios(log_probs, behavior, terminated, truncated):
     """(per-decision Π_{k=t₀}^{t} ρₖ, trajectory Π_{k∈τ} ρₖ) by an explicit episode loop."""
-    rho = np.exp(np.asarray(log_probs, np.float64) - np.asarray(behaviour, np.float64))
+    rho = np.exp(np.asarray(log_probs, np.float64) - np.asarray(behavior, np.float64))
     done = np.asarray(terminated, bool) | np.asarray(truncated, bool)
     per_decision, trajectory = np.zeros_like(rho), np.zeros_like(rho)
     for index in np.ndindex(*rho.shape[1:]):
@@ -70,10 +71,10 @@ def _episode_batch(shape, dtype, seed=0):
     """Random log-probs and flags with several episodes back to back in each column."""
     rng = np.random.default_rng(seed)
     log_probs = np.log(rng.uniform(0.05, 1.0, shape)).astype(dtype)
-    behaviour = np.log(rng.uniform(0.05, 1.0, shape)).astype(dtype)
+    behavior = np.log(rng.uniform(0.05, 1.0, shape)).astype(dtype)
     terminated = rng.uniform(size=shape) < 0.25
     truncated = (rng.uniform(size=shape) < 0.2) & ~terminated
-    return log_probs, behaviour, terminated, truncated
+    return log_probs, behavior, terminated, truncated
 
 
 # ------------------------------------------------------------------------ ratio tests
@@ -84,16 +85,20 @@ def test_cumulative_ratios_restart_at_episode_boundaries(shape, float_dtype):
     lp, lb, term, trunc = _episode_batch(shape, float_dtype)
     want_pd, want_traj = _reference_ratios(lp, lb, term, trunc)
     tol = tolerance(float_dtype)
-    got_pd = per_decision_ratios(lp, lb, term, trunc)
-    got_traj = trajectory_ratios(lp, lb, term, trunc)
+    got_pd = per_decision_ratios(lp, lb, terminated=term, truncated=trunc)
+    got_traj = trajectory_ratios(lp, lb, terminated=term, truncated=trunc)
     assert got_pd.dtype == float_dtype and got_traj.dtype == float_dtype
     np.testing.assert_allclose(got_pd, want_pd, **tol)
     np.testing.assert_allclose(got_traj, want_traj, **tol)
     np.testing.assert_allclose(
-        per_decision_ratios(lp, lb, term, trunc, log=True), np.log(want_pd), **tol
+        per_decision_ratios(lp, lb, terminated=term, truncated=trunc, log=True),
+        np.log(want_pd),
+        **tol,
     )
     np.testing.assert_allclose(
-        trajectory_ratios(lp, lb, term, trunc, log=True), np.log(want_traj), **tol
+        trajectory_ratios(lp, lb, terminated=term, truncated=trunc, log=True),
+        np.log(want_traj),
+        **tol,
     )
     np.testing.assert_allclose(importance_ratios(lp, lb), np.exp(lp - lb.astype(np.float64)), **tol)
 
@@ -109,11 +114,19 @@ def test_two_episodes_back_to_back_and_vmap():
     want_pd, want_traj = _reference_ratios(lp, lb, term, trunc)
     # the second episode of column 0 starts afresh at t = 3
     np.testing.assert_allclose(want_pd[3, 0], np.exp(lp[3, 0] - lb[3, 0]), rtol=1e-6)
-    np.testing.assert_allclose(per_decision_ratios(lp, lb, term, trunc), want_pd, rtol=1e-5)
-    np.testing.assert_allclose(trajectory_ratios(lp, lb, term, trunc), want_traj, rtol=1e-5)
-    one_column = jax.vmap(offpolicy.per_decision_ratios, in_axes=1, out_axes=1)
+    np.testing.assert_allclose(
+        per_decision_ratios(lp, lb, terminated=term, truncated=trunc), want_pd, rtol=1e-5
+    )
+    np.testing.assert_allclose(
+        trajectory_ratios(lp, lb, terminated=term, truncated=trunc), want_traj, rtol=1e-5
+    )
+
+    def per_column(lp, lb, term, trunc):
+        return offpolicy.per_decision_ratios(lp, lb, terminated=term, truncated=trunc)
+
+    one_column = jax.vmap(per_column, in_axes=1, out_axes=1)
     np.testing.assert_allclose(one_column(lp, lb, term, trunc), want_pd, rtol=1e-5)
-    eager = offpolicy.trajectory_ratios(lp, lb, term, trunc)
+    eager = offpolicy.trajectory_ratios(lp, lb, terminated=term, truncated=trunc)
     np.testing.assert_allclose(eager, want_traj, rtol=1e-5)
 
 
@@ -139,9 +152,11 @@ def test_weighted_importance_sampling_matches_numpy(float_dtype):
     )
     wm = np.where(mask, w, 0.0)
     np.testing.assert_allclose(
-        weighted_importance_sampling(log_w, values, mask), np.sum(wm * values) / np.sum(wm), **tol
+        weighted_importance_sampling(log_w, values, mask=mask),
+        np.sum(wm * values) / np.sum(wm),
+        **tol,
     )
-    # per-decision weighting: normalise over the batch at each step
+    # per-decision weighting: normalize over the batch at each step
     np.testing.assert_allclose(
         weighted_importance_sampling(log_w, values, axis=1),
         np.sum(w * values, axis=1) / np.sum(w, axis=1),
@@ -158,14 +173,15 @@ def test_extreme_log_prob_gaps_stay_finite():
     term = np.array([[0, 1, 0], [1, 0, 0], [0, 0, 1]], bool)
     trunc = np.zeros_like(term)
     rewards = np.ones_like(gap)
+    flags = dict(terminated=term, truncated=trunc)
     outputs = [
         importance_ratios(lp, lb),
         importance_ratios(lp, lb, log=True),
-        per_decision_ratios(lp, lb, term, trunc),
-        trajectory_ratios(lp, lb, term, trunc),
+        per_decision_ratios(lp, lb, **flags),
+        trajectory_ratios(lp, lb, **flags),
         *truncated_ratios(lp, lb, rho_bar=1.0, c_bar=1.0),
-        per_decision_returns(lp, lb, rewards, term, trunc, 0.99),
-        self_normalized_weights(trajectory_ratios(lp, lb, term, trunc, log=True)),
+        per_decision_returns(lp, lb, rewards, **flags, gamma=0.99),
+        self_normalized_weights(trajectory_ratios(lp, lb, **flags, log=True)),
     ]
     for out in outputs:
         assert np.all(np.isfinite(out)), out
@@ -179,7 +195,7 @@ def test_extreme_log_prob_gaps_stay_finite():
     for weighting in ("per_decision", "trajectory"):
         loss = functools.partial(
             offpolicy.off_policy_pg_loss,
-            behaviour_log_probs=lb,
+            behavior_log_probs=lb,
             rewards=rewards,
             terminated=term,
             truncated=trunc,
@@ -193,12 +209,14 @@ def test_extreme_log_prob_gaps_stay_finite():
 def test_ratios_carry_no_gradient_unless_asked():
     lp, lb, term, trunc = _episode_batch((4, 2), np.float32, seed=4)
 
-    def total(lp, stop):
+    def total(lp, differentiate):
         return jnp.sum(
-            offpolicy.per_decision_ratios(lp, lb, term, trunc, stop_ratio_gradients=stop)
+            offpolicy.per_decision_ratios(
+                lp, lb, terminated=term, truncated=trunc, differentiate_ratios=differentiate
+            )
         )
 
-    np.testing.assert_array_equal(jax.grad(total)(jnp.asarray(lp), True), 0.0)
+    np.testing.assert_array_equal(jax.grad(total)(jnp.asarray(lp), False), 0.0)
     # d/d log πₜ Σ_s ρ_{t₀:s} = Σ_{s ≥ t in t's episode} ρ_{t₀:s}
     pd, _ = _reference_ratios(lp, lb, term, trunc)
     done = term | trunc
@@ -207,7 +225,62 @@ def test_ratios_carry_no_gradient_unless_asked():
         for start, end in _segments(done[:, b]):
             for t in range(start, end + 1):
                 want[t, b] = pd[t : end + 1, b].sum()
-    np.testing.assert_allclose(jax.grad(total)(jnp.asarray(lp), False), want, rtol=1e-5)
+    np.testing.assert_allclose(jax.grad(total)(jnp.asarray(lp), True), want, rtol=1e-5)
+    # the default is the stopped one
+    default = jax.grad(
+        lambda lp: jnp.sum(offpolicy.per_decision_ratios(lp, lb, terminated=term, truncated=trunc))
+    )
+    np.testing.assert_array_equal(default(jnp.asarray(lp)), 0.0)
+
+
+def test_differentiate_ratios_lets_the_per_step_ratio_gradients_through():
+    lp, lb, _, _ = _episode_batch((5, 3), np.float32, seed=9)
+    rho = np.exp(lp.astype(np.float64) - lb)
+
+    def total(fn, differentiate):
+        return jax.grad(lambda x: jnp.sum(fn(x, differentiate)))(jnp.asarray(lp))
+
+    def plain(x, differentiate):
+        return offpolicy.importance_ratios(x, lb, differentiate_ratios=differentiate)
+
+    def truncated(x, differentiate):  # ρ̄ = ∞: d min(ρ̄, ρ)/d log π = ρ; c̄ = 0.5 where ρ < 0.5
+        out = offpolicy.truncated_ratios(
+            x, lb, rho_bar=jnp.inf, c_bar=0.5, differentiate_ratios=differentiate
+        )
+        return out.rhos + out.cs
+
+    np.testing.assert_allclose(total(plain, True), rho, rtol=1e-5)
+    np.testing.assert_allclose(total(truncated, True), rho + np.where(rho < 0.5, rho, 0), rtol=1e-5)
+    for fn in (plain, truncated):
+        np.testing.assert_array_equal(total(fn, False), 0.0)
+    np.testing.assert_array_equal(
+        jax.grad(lambda x: jnp.sum(offpolicy.importance_ratios(x, lb)))(jnp.asarray(lp)), 0.0
+    )
+
+
+def test_differentiate_targets_lets_the_reward_gradients_through():
+    # Ĝ is linear in the rewards: ∂ Σₜ Ĝₜ / ∂rₖ = ρ_{t₀:k} Σ_{t=t₀}^{k} γ^{k−t}.
+    lp, lb, term, trunc = _episode_batch((6, 2), np.float32, seed=10)
+    rewards = np.random.default_rng(11).normal(size=lp.shape).astype(np.float32)
+    pd, _ = _reference_ratios(lp, lb, term, trunc)
+    want = np.zeros_like(pd)
+    for b in range(2):
+        for start, end in _segments((term | trunc)[:, b]):
+            for k in range(start, end + 1):
+                want[k, b] = pd[k, b] * sum(0.9 ** (k - t) for t in range(start, k + 1))
+
+    def grad(**kw):
+        def total(r):
+            returns = offpolicy.per_decision_returns(
+                lp, lb, r, terminated=term, truncated=trunc, gamma=0.9, **kw
+            )
+            return jnp.sum(returns)
+
+        return jax.grad(total)(jnp.asarray(rewards))
+
+    np.testing.assert_allclose(grad(differentiate_targets=True), want, rtol=1e-5)
+    np.testing.assert_array_equal(grad(differentiate_targets=False), 0.0)
+    np.testing.assert_array_equal(grad(), 0.0)  # the default stops them
 
 
 # ---------------------------------------------------- unbiasedness: a bandit
@@ -235,7 +308,12 @@ def test_bandit_importance_sampling_is_unbiased():
     def loss(theta):
         log_probs = jax.nn.log_softmax(theta)[actions][None]
         return offpolicy.off_policy_pg_loss(
-            log_probs, np.log(mu[actions])[None], rewards[None].astype(np.float32), one, ~one, 1.0
+            log_probs,
+            np.log(mu[actions])[None],
+            rewards[None].astype(np.float32),
+            terminated=one,
+            truncated=~one,
+            gamma=1.0,
         )
 
     grad = -np.asarray(jax.jit(jax.grad(loss))(jnp.asarray(theta, jnp.float32)))
@@ -244,7 +322,7 @@ def test_bandit_importance_sampling_is_unbiased():
     exact = (pi * mean_reward) @ (np.eye(3) - pi)  # Σ_a π(a) r̄(a) ∇log π(a)
     _within(grad, per_sample, exact)
 
-    # weighted IS is the numpy self-normalised formula
+    # weighted IS is the numpy self-normalized formula
     wis = weighted_importance_sampling(np.log(rho).astype(np.float32), rewards.astype(np.float32))
     np.testing.assert_allclose(wis, np.sum(rho * rewards) / np.sum(rho), rtol=1e-4)
 
@@ -255,7 +333,7 @@ def test_bandit_importance_sampling_is_unbiased():
 HORIZON, GAMMA = 3, 0.9
 REWARD = np.array([[1.0, 0.0], [-1.0, 2.0]])  # r(s, a)
 THETA = np.array([[0.5, -0.5], [-1.0, 0.3]])  # softmax logits of πθ(a|s)
-MU = np.array([[0.5, 0.5], [0.7, 0.3]])  # behaviour μ(a|s)
+MU = np.array([[0.5, 0.5], [0.7, 0.3]])  # behavior μ(a|s)
 
 
 def _softmax(theta):
@@ -280,7 +358,7 @@ def _exact_episodic():
     return value, grad
 
 
-def _behaviour_batch(columns, seed=6):
+def _behavior_batch(columns, seed=6):
     """Two episodes back to back per column: [T = 6, columns] arrays sampled from μ."""
     rng = np.random.default_rng(seed)
     states = np.zeros((2 * HORIZON, columns), int)
@@ -295,33 +373,33 @@ def _behaviour_batch(columns, seed=6):
 
 
 @functools.partial(jax.jit, static_argnames="weighting")
-def _column_gradients(theta, states, actions, behaviour, rewards, terminated, weighting):
+def _column_gradients(theta, states, actions, behavior, rewards, terminated, weighting):
     """Per column −T·∇L: the sum over its two episodes of Ĝₜ∇log πθ(aₜ|sₜ)."""
 
-    def column(states, actions, behaviour, rewards, terminated):
+    def column(states, actions, behavior, rewards, terminated):
         def loss(theta):
             log_probs = jax.nn.log_softmax(theta)[states, actions]
             return offpolicy.off_policy_pg_loss(
                 log_probs,
-                behaviour,
+                behavior,
                 rewards,
-                terminated,
-                jnp.zeros_like(terminated),
-                GAMMA,
+                terminated=terminated,
+                truncated=jnp.zeros_like(terminated),
+                gamma=GAMMA,
                 weighting=weighting,
             )
 
         return -states.shape[0] * jax.grad(loss)(theta)
 
-    return jax.vmap(column, in_axes=1)(states, actions, behaviour, rewards, terminated)
+    return jax.vmap(column, in_axes=1)(states, actions, behavior, rewards, terminated)
 
 
 def test_episodic_importance_sampling_is_unbiased():
     exact_value, exact_grad = _exact_episodic()
-    states, actions, terminated = _behaviour_batch(4000)
+    states, actions, terminated = _behavior_batch(4000)
     pi = _softmax(THETA)
     log_probs = np.log(pi[states, actions]).astype(np.float32)
-    behaviour = np.log(MU[states, actions]).astype(np.float32)
+    behavior = np.log(MU[states, actions]).astype(np.float32)
     rewards = REWARD[states, actions].astype(np.float32)
     truncated = np.zeros_like(terminated)
     starts = [0, HORIZON]
@@ -331,12 +409,13 @@ def test_episodic_importance_sampling_is_unbiased():
     episode_return = np.stack(
         [(discount[:, None] * rewards)[s : s + HORIZON].sum(axis=0) for s in starts]
     )
-    weights = np.asarray(trajectory_ratios(log_probs, behaviour, terminated, truncated))[starts]
+    flags = dict(terminated=terminated, truncated=truncated)
+    weights = np.asarray(trajectory_ratios(log_probs, behavior, **flags))[starts]
     samples = (weights * episode_return).reshape(-1)
     _within(samples.mean(), samples, exact_value)
-    pdis = np.asarray(
-        per_decision_returns(log_probs, behaviour, rewards, terminated, truncated, GAMMA)
-    )[starts].reshape(-1)
+    pdis = np.asarray(per_decision_returns(log_probs, behavior, rewards, **flags, gamma=GAMMA))[
+        starts
+    ].reshape(-1)
     _within(pdis.mean(), pdis, exact_value)
     assert pdis.std() < samples.std()  # per-decision weighting reduces the variance here
 
@@ -348,7 +427,7 @@ def test_episodic_importance_sampling_is_unbiased():
                 jnp.asarray(THETA, jnp.float32),
                 states,
                 actions,
-                behaviour,
+                behavior,
                 rewards,
                 terminated,
                 weighting,
@@ -360,7 +439,7 @@ def test_episodic_importance_sampling_is_unbiased():
     # one call on the whole [T, B] batch is the mean of the per-column ones
     def batched(theta):
         lp = jax.nn.log_softmax(theta)[states, actions]
-        return offpolicy.off_policy_pg_loss(lp, behaviour, rewards, terminated, truncated, GAMMA)
+        return offpolicy.off_policy_pg_loss(lp, behavior, rewards, **flags, gamma=GAMMA)
 
     grad = -2 * HORIZON * jax.jit(jax.grad(batched))(jnp.asarray(THETA, jnp.float32))
     np.testing.assert_allclose(
@@ -387,7 +466,9 @@ def test_per_decision_returns_match_numpy_and_bootstrap(float_dtype):
                 if not term[end, b]:  # cut by truncation or the batch's end: bootstrap
                     total += discount * pd[end, b] * next_values[end, b]
                 want[t, b] = total
-    got = per_decision_returns(lp, lb, rewards, term, trunc, gamma, next_values)
+    got = per_decision_returns(
+        lp, lb, rewards, next_values, terminated=term, truncated=trunc, gamma=gamma
+    )
     np.testing.assert_allclose(got, want, **tolerance(float_dtype))
 
 
@@ -396,6 +477,7 @@ def test_per_decision_returns_match_numpy_and_bootstrap(float_dtype):
 
 _LP = np.zeros((4, 2), np.float32)
 _FLAGS = np.zeros((4, 2), bool)
+_KW = dict(terminated=_FLAGS, truncated=_FLAGS, gamma=0.9)
 
 BAD_INPUTS = {
     "int log_probs": (
@@ -403,23 +485,25 @@ BAD_INPUTS = {
         TypeError,
         "`log_probs`",
     ),
-    "behaviour shape": (
+    "behavior shape": (
         lambda: offpolicy.importance_ratios(_LP, _LP[:3]),
         InputError,
-        "`behaviour_log_probs`",
+        "`behavior_log_probs`",
     ),
     "scalar log_probs": (
-        lambda: offpolicy.per_decision_ratios(0.0, 0.0, False, False),
+        lambda: offpolicy.per_decision_ratios(0.0, 0.0, terminated=False, truncated=False),
         ValueError,
         "`log_probs`",
     ),
     "terminated shape": (
-        lambda: offpolicy.trajectory_ratios(_LP, _LP, _FLAGS[:, :1], _FLAGS),
+        lambda: offpolicy.trajectory_ratios(_LP, _LP, terminated=_FLAGS[:, :1], truncated=_FLAGS),
         InputError,
         "`terminated`",
     ),
     "truncated dtype": (
-        lambda: offpolicy.per_decision_ratios(_LP, _LP, _FLAGS, _FLAGS.astype(np.complex64)),
+        lambda: offpolicy.per_decision_ratios(
+            _LP, _LP, terminated=_FLAGS, truncated=_FLAGS.astype(np.complex64)
+        ),
         TypeError,
         "`truncated`",
     ),
@@ -435,27 +519,33 @@ BAD_INPUTS = {
         "`max_log_ratio`",
     ),
     "weighting": (
-        lambda: offpolicy.off_policy_pg_loss(_LP, _LP, _LP, _FLAGS, _FLAGS, 0.9, weighting="x"),
+        lambda: offpolicy.off_policy_pg_loss(_LP, _LP, _LP, **_KW, weighting="x"),
         ValueError,
         "`weighting`",
     ),
     "loss log_probs shape": (
-        lambda: offpolicy.off_policy_pg_loss(_LP[:2], _LP, _LP, _FLAGS, _FLAGS, 0.9),
+        lambda: offpolicy.off_policy_pg_loss(_LP[:2], _LP, _LP, **_KW),
         InputError,
         "`log_probs`",
     ),
     "gamma": (
-        lambda: offpolicy.per_decision_returns(_LP, _LP, _LP, _FLAGS, _FLAGS, 1.5),
+        lambda: offpolicy.per_decision_returns(
+            _LP, _LP, _LP, terminated=_FLAGS, truncated=_FLAGS, gamma=1.5
+        ),
         ValueError,
         "`gamma`",
     ),
     "int rewards": (
-        lambda: offpolicy.per_decision_returns(_LP, _LP, _FLAGS.astype(int), _FLAGS, _FLAGS, 0.9),
+        lambda: offpolicy.per_decision_returns(_LP, _LP, _FLAGS.astype(int), **_KW),
         TypeError,
         "`rewards`",
     ),
     "axis": (lambda: offpolicy.self_normalized_weights(_LP, axis=2), ValueError, "`axis`"),
-    "mask": (lambda: offpolicy.self_normalized_weights(_LP, _FLAGS[:1]), InputError, "`mask`"),
+    "mask": (
+        lambda: offpolicy.self_normalized_weights(_LP, mask=_FLAGS[:1]),
+        InputError,
+        "`mask`",
+    ),
     "values": (
         lambda: offpolicy.weighted_importance_sampling(_LP, _LP[:, :1]),
         InputError,
@@ -468,3 +558,63 @@ BAD_INPUTS = {
 def test_bad_input_names_the_argument(case):
     call, error, message = BAD_INPUTS[case]
     assert_input_error(call, error, message)
+
+
+# ------------------------------------------------------------ the calling convention
+
+
+def _layout(fn):
+    """The signature as text without annotations or default values: `a, b=, *, c, d=`."""
+    parts, star = [], False
+    for p in inspect.signature(fn).parameters.values():
+        if p.kind is p.KEYWORD_ONLY and not star:
+            parts.append("*")
+            star = True
+        parts.append(p.name + ("=" if p.default is not p.empty else ""))
+    return ", ".join(parts)
+
+
+SIGNATURES = {
+    "importance_ratios": (
+        "log_probs, behavior_log_probs, *, log=, max_log_ratio=, differentiate_ratios="
+    ),
+    "per_decision_ratios": (
+        "log_probs, behavior_log_probs, *, terminated, truncated, log=, max_log_ratio=, "
+        "differentiate_ratios="
+    ),
+    "trajectory_ratios": (
+        "log_probs, behavior_log_probs, *, terminated, truncated, log=, max_log_ratio=, "
+        "differentiate_ratios="
+    ),
+    "truncated_ratios": (
+        "log_probs, behavior_log_probs, *, rho_bar=, c_bar=, max_log_ratio=, differentiate_ratios="
+    ),
+    "per_decision_returns": (
+        "log_probs, behavior_log_probs, rewards, next_values=, *, terminated, truncated, "
+        "gamma, max_log_ratio=, differentiate_targets="
+    ),
+    "off_policy_pg_loss": (
+        "log_probs, behavior_log_probs, rewards, next_values=, *, terminated, truncated, "
+        "gamma, weighting=, mask=, max_log_ratio="
+    ),
+    "self_normalized_weights": "log_weights, *, mask=, axis=",
+    "weighted_importance_sampling": "log_weights, values, *, mask=, axis=",
+}
+
+
+def test_signatures_follow_the_calling_convention():
+    public = {name for name in offpolicy.__all__ if not inspect.isclass(getattr(offpolicy, name))}
+    assert public == set(SIGNATURES)
+    for name, layout in SIGNATURES.items():
+        assert _layout(getattr(offpolicy, name)) == layout, name
+
+
+def test_flags_and_gamma_cannot_be_passed_by_position_or_left_out():
+    with pytest.raises(TypeError, match="positional"):
+        offpolicy.per_decision_ratios(_LP, _LP, _FLAGS, _FLAGS)
+    with pytest.raises(TypeError, match="truncated"):
+        offpolicy.trajectory_ratios(_LP, _LP, terminated=_FLAGS)
+    with pytest.raises(TypeError, match="gamma"):
+        offpolicy.per_decision_returns(_LP, _LP, _LP, terminated=_FLAGS, truncated=None)
+    with pytest.raises(TypeError, match="positional"):
+        offpolicy.off_policy_pg_loss(_LP, _LP, _LP, None, _FLAGS, _FLAGS, 0.9)
