@@ -118,9 +118,9 @@ def make_train(cfg: TRPOConfig, env, env_params):
             return jnp.mean(kl_divergence(old_head, policy.apply({"params": actor}, obs)))
 
         actor, info = pgjax.trpo_step(
-            roles.policy,
             surrogate,
             mean_kl,
+            roles.policy,
             max_kl=cfg.max_kl,
             damping=cfg.damping,
             cg_iters=cfg.cg_iters,

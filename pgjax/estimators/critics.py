@@ -17,7 +17,10 @@ conventions (terminated successors are worth 0; truncated ones bootstrap from th
 critic's value of the true successor, ``next_features``) and carry no gradient. The
 batch reduction is ``"mean"`` over valid steps (the step size does not depend on the
 batch size; the expected update of a sample) or ``"sum"`` (all per-sample updates of one
-sweep, every one evaluated at the incoming κ).
+sweep, every one evaluated at the incoming κ). Each update takes κ first, then the
+per-step arrays in transition order (``rewards``, ``features``, ``next_features``); the
+flags, γ, ``n``, the step size and every option are keyword-only, and ``terminated``,
+``truncated`` and ``gamma`` have no default (``docs/design.md``, "Calling convention").
 
 The natural gradient works on per-sample scores gᵢ = ∇θ log πθ(aᵢ|sᵢ), given as an array
 or a pytree shaped like the policy parameters with leading sample axes (each leaf
@@ -28,7 +31,10 @@ the Fisher matrix F = E[g gᵀ]. Flat vectors follow ``jax.flatten_util.ravel_py
 order of one sample. F⁻¹g is available densely (a solve with F + λI) and matrix-free by
 conjugate gradient on Fisher-vector products F v = E[g (gᵀv)] or on any ``fvp``
 callable, such as the Hessian-vector product of a KL divergence. :func:`trpo_step`
-builds the TRPO update on top.
+builds the TRPO update on top. Callables come before the parameters they are evaluated
+at (``trpo_step(surrogate_fn, kl_fn, params, …)``, ``hessian_vector_product(fn,
+params)``), each takes one argument, and one that cannot be called so is an
+:class:`~pgjax.InputError` naming it before anything is traced.
 
 References: Sutton & Barto (2018), 9.3–9.4 (semi-gradient TD(0) and its fixed point),
 7.1 (n-step returns), 10.1 (SARSA), 13.5 (actor-critic); Sutton, McAllester, Singh &
@@ -42,6 +48,7 @@ backtracking line search).
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable
 from typing import NamedTuple
@@ -72,6 +79,38 @@ __all__ = [
 ]
 
 _REDUCTIONS = ("mean", "sum")
+
+
+def _callable_taking(f, num_args: int, fn: str, arg: str, call: str) -> None:
+    """`f` must be callable with `num_args` positional arguments, as `call` shows.
+
+    Checked before `f` is called or traced, by ``inspect.signature(f).bind`` on
+    `num_args` placeholders: something that is not callable, or a callable with a
+    missing, extra or keyword-only parameter, is an :class:`~pgjax.InputError` naming
+    `arg` and the expected call. A callable whose signature cannot be read (some
+    builtins) is accepted.
+    """
+    if not callable(f):
+        raise checks.error(fn, arg, f"must be a callable {call}, got {_describe(f)}")
+    try:
+        signature = inspect.signature(f)
+    except (TypeError, ValueError):
+        return
+    try:
+        signature.bind(*range(num_args))
+    except TypeError as failure:
+        plural = "" if num_args == 1 else "s"
+        raise checks.error(
+            fn,
+            arg,
+            f"must be callable as {call}, with {num_args} positional argument{plural}, "
+            f"got a callable of signature {signature} ({failure})",
+        ) from failure
+
+
+def _describe(x) -> str:
+    text = repr(x)
+    return text if len(text) <= 40 else f"a {type(x).__name__}"
 
 
 # --------------------------------------------------------------------------- linear critics
@@ -139,7 +178,7 @@ def linear_critic_update(
       features: ψ(sₜ) (or φ(sₜ, aₜ)), ``[T, *batch, d]``.
       targets: ``[T, *batch]`` floats, used as constants.
       step_size: α > 0.
-      mask: optional ``[T, *batch]`` flags of the steps that count.
+      mask: optional ``[T, *batch]`` boolean array of the steps that count.
       reduction: ``"mean"`` over valid steps or ``"sum"`` (module docstring).
 
     Returns:
@@ -155,13 +194,13 @@ def linear_critic_update(
 
 def linear_mc_update(
     params,
-    features,
     rewards,
+    features,
+    next_features=None,
+    *,
     terminated,
     truncated,
     gamma,
-    next_features=None,
-    *,
     step_size,
     mask=None,
     reduction: str = "mean",
@@ -174,12 +213,12 @@ def linear_mc_update(
 
     Args:
       params: κ, ``[d]``.
-      features: ψ(sₜ), ``[T, *batch, d]``.
       rewards: ``[T, *batch]`` floats.
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
-      gamma: scalar or ``[T, *batch]`` in [0, 1].
+      features: ψ(sₜ), ``[T, *batch, d]``.
       next_features: optional ψ(sₜ₊₁) of the true successors, ``[T, *batch, d]``.
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits). Required keywords.
+      gamma: scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
       step_size, mask, reduction: as :func:`linear_critic_update`.
 
     Returns:
@@ -195,32 +234,34 @@ def linear_mc_update(
 
 def linear_td0_update(
     params,
+    rewards,
     features,
     next_features,
-    rewards,
-    terminated,
-    gamma,
     *,
+    terminated,
+    truncated,
+    gamma,
     step_size,
     mask=None,
     reduction: str = "mean",
 ) -> jax.Array:
     """TD(0) update Δκ = α · reduce δₜ ψ(sₜ), δₜ = rₜ + γ(1 − terminatedₜ)ψ(sₜ₊₁)ᵀκ − ψ(sₜ)ᵀκ.
 
-    δₜ is :func:`~pgjax.estimators.returns.td_errors`. A truncated successor needs no
-    flag: `next_features` is the true successor's, which a truncation bootstraps from.
-    For a Q critic pass φ(sₜ, aₜ) and φ(sₜ₊₁, aₜ₊₁) with aₜ₊₁ the next action taken:
-    this is SARSA's target rₜ + γQ_w(sₜ₊₁, aₜ₊₁) and the critic step of QAC. Repeated
-    "mean" steps on on-policy data converge (for small α) to the TD fixed point
-    κ* solving Ψᵀ D (r + γPΨκ* − Ψκ*) = 0 (Sutton & Barto, 9.4).
+    δₜ is :func:`~pgjax.estimators.returns.td_errors`. `truncated` is taken (and
+    checked) like everywhere else, but it does not change the TD(0) target: a truncated
+    step bootstraps from ψ(sₜ₊₁)ᵀκ like any other step, since `next_features` is the true
+    successor's, which is not terminal. For a Q critic pass φ(sₜ, aₜ) and φ(sₜ₊₁, aₜ₊₁)
+    with aₜ₊₁ the next action taken: this is SARSA's target rₜ + γQ_w(sₜ₊₁, aₜ₊₁) and
+    the critic step of QAC. Repeated "mean" steps on on-policy data converge (for small
+    α) to the TD fixed point κ* solving Ψᵀ D (r + γPΨκ* − Ψκ*) = 0 (Sutton & Barto, 9.4).
 
     Args:
       params: κ, ``[d]``.
-      features, next_features: ψ(sₜ), ψ(sₜ₊₁), ``[T, *batch, d]``.
       rewards: ``[T, *batch]`` floats.
-      terminated: ``[T, *batch]`` flags, booleans or exactly-0/1 numbers; None means
-        no step terminated.
-      gamma: scalar or ``[T, *batch]`` in [0, 1].
+      features, next_features: ψ(sₜ), ψ(sₜ₊₁), ``[T, *batch, d]``.
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged. Required keywords; `truncated` leaves the target unchanged (above).
+      gamma: scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
       step_size, mask, reduction: as :func:`linear_critic_update`.
 
     Returns:
@@ -230,21 +271,21 @@ def linear_td0_update(
     require(next_features, fn, "next_features")
     params, features, values, next_values = _linear(fn, params, features, next_features)
     rewards = _rewards(fn, rewards, values)
-    ep, _ = episodes(fn, rewards, terminated, None, gamma)
+    ep, _ = episodes(fn, rewards, terminated, truncated, gamma)  # truncated: checked only
     deltas = td_errors(ep.rewards, values, next_values, ep.terminated, ep.gamma)
     return _step(fn, params, features, deltas, step_size, mask, reduction)
 
 
 def linear_n_step_update(
     params,
+    rewards,
     features,
     next_features,
-    rewards,
+    *,
     terminated,
     truncated,
     gamma,
     n: int,
-    *,
     step_size,
     mask=None,
     reduction: str = "mean",
@@ -259,12 +300,12 @@ def linear_n_step_update(
 
     Args:
       params: κ, ``[d]``.
-      features, next_features: ψ(sₜ), ψ(sₜ₊₁), ``[T, *batch, d]``.
       rewards: ``[T, *batch]`` floats.
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
-      gamma: scalar or ``[T, *batch]`` in [0, 1].
-      n: static Python int ≥ 1.
+      features, next_features: ψ(sₜ), ψ(sₜ₊₁), ``[T, *batch, d]``.
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits). Required keywords.
+      gamma: scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
+      n: static Python int ≥ 1. Required keyword.
       step_size, mask, reduction: as :func:`linear_critic_update`.
 
     Returns:
@@ -334,7 +375,7 @@ def _sample_ndim_like(fn, scores, like, like_arg: str) -> int:
 
 
 def _probabilities(fn, weights, sample_shape, dtype) -> jax.Array:
-    """Sample weights normalised to sum to 1, flat ``[N]``; uniform when None."""
+    """Sample weights normalized to sum to 1, flat ``[N]``; uniform when None."""
     count = math.prod(sample_shape)
     if weights is None:
         return jnp.full((count,), 1.0 / max(count, 1), dtype)
@@ -374,7 +415,7 @@ def compatible_features(scores, *, sample_ndim: int = 1) -> jax.Array:
 def fit_compatible_critic(scores, targets, *, weights=None, ridge=0.0):
     """Least-squares compatible critic w = argmin_w Σᵢ pᵢ (wᵀgᵢ − Q̂ᵢ)² + ridge·‖w‖².
 
-    gᵢ = ∇θ log πθ(aᵢ|sᵢ) and pᵢ are the weights normalised to sum to 1, so the solution
+    gᵢ = ∇θ log πθ(aᵢ|sᵢ) and pᵢ are the weights normalized to sum to 1, so the solution
     is w = (F + ridge·I)⁻¹ E_p[g Q̂] with F = E_p[g gᵀ]: with Q̂ = Q^π and p = d(s)πθ(a|s),
     E_p[g Q̂] = ∇J and w is the natural gradient F⁻¹∇J (Sutton et al. 1999; Kakade 2002),
     the ridge acting as the damping of :func:`natural_gradient`. Solved by least squares
@@ -414,7 +455,7 @@ def fit_compatible_critic(scores, targets, *, weights=None, ridge=0.0):
 def fisher_matrix(scores, *, sample_ndim: int = 1, weights=None) -> jax.Array:
     """The empirical Fisher information F = Σᵢ pᵢ gᵢ gᵢᵀ from per-sample scores.
 
-    gᵢ = ∇θ log πθ(aᵢ|sᵢ); pᵢ are the weights normalised to sum to 1 (1/N when None),
+    gᵢ = ∇θ log πθ(aᵢ|sᵢ); pᵢ are the weights normalized to sum to 1 (1/N when None),
     so F estimates E_{s∼d, a∼πθ}[∇log πθ ∇log πθᵀ] (Kakade 2002).
 
     Args:
@@ -508,6 +549,7 @@ def conjugate_gradient(matvec: Callable, b, *, max_iters: int = 10, tol=1e-10) -
       :class:`CGResult` ``(x, iterations, residual_norm)`` with x shaped like `b`.
     """
     fn = "conjugate_gradient"
+    _callable_taking(matvec, 1, fn, "matvec", "matvec(v)")
     max_iters = checks.positive_int(max_iters, fn, "max_iters")
     flat_b, unravel = ravel_pytree(b)
     if not jnp.issubdtype(flat_b.dtype, jnp.floating):
@@ -529,12 +571,13 @@ def hessian_vector_product(fn: Callable, params) -> Callable:
     without per-sample scores; pass it as ``fvp`` to :func:`natural_gradient`.
 
     Args:
-      fn: a scalar function of a parameter pytree.
+      fn: a scalar function of a parameter pytree, ``fn(params)``.
       params: the point θ.
 
     Returns:
       A function from a pytree shaped like `params` to one of the same shape.
     """
+    _callable_taking(fn, 1, "hessian_vector_product", "fn", "fn(params)")
     gradient = jax.grad(fn)
     return lambda v: jax.jvp(gradient, (params,), (v,))[1]
 
@@ -576,6 +619,8 @@ def natural_gradient(
     checks.one_of(solver, ("cg", "dense"), fn, "solver")
     if (scores is None) == (fvp is None):
         raise checks.error(fn, None, "pass exactly one of `scores` and `fvp`")
+    if fvp is not None:
+        _callable_taking(fvp, 1, fn, "fvp", "fvp(v)")
     if fvp is not None and solver == "dense":
         raise checks.error(fn, "solver", "'dense' needs `scores`, not `fvp`")
     if fvp is not None and weights is not None:
@@ -622,9 +667,9 @@ class TRPOInfo(NamedTuple):
 
 
 def trpo_step(
-    params,
     surrogate_fn: Callable,
     kl_fn: Callable,
+    params,
     *,
     max_kl,
     fvp: Callable | None = None,
@@ -633,7 +678,7 @@ def trpo_step(
     backtrack_ratio=0.5,
     line_search_steps: int = 10,
 ):
-    """One trust-region policy-optimisation step (Schulman et al. 2015, appendix C).
+    """One trust-region policy-optimization step (Schulman et al. 2015, appendix C).
 
     Maximises the surrogate L(θ') subject to KL(θ, θ') ≤ δ:
 
@@ -652,10 +697,11 @@ def trpo_step(
     closed over.
 
     Args:
+      surrogate_fn: θ' ↦ L(θ'), a scalar to maximize (e.g. the importance-sampled
+        advantage E[πθ'(a|s)/πθ(a|s) Â]), called as ``surrogate_fn(params)``.
+      kl_fn: θ' ↦ KL(θ, θ'), a scalar, e.g. E_s[KL(πθ(·|s) ‖ πθ'(·|s))], called as
+        ``kl_fn(params)``.
       params: θ, a pytree of float arrays.
-      surrogate_fn: θ' ↦ L(θ'), a scalar to maximise (e.g. the importance-sampled
-        advantage E[πθ'(a|s)/πθ(a|s) Â]).
-      kl_fn: θ' ↦ KL(θ, θ'), a scalar, e.g. E_s[KL(πθ(·|s) ‖ πθ'(·|s))].
       max_kl: δ > 0.
       fvp: optional pure function v ↦ F v on pytrees shaped like `params` (e.g.
         ``functools.partial(fisher_vector_product, scores)``).
@@ -668,6 +714,10 @@ def trpo_step(
       ``(new_params, TRPOInfo)``.
     """
     fn = "trpo_step"
+    _callable_taking(surrogate_fn, 1, fn, "surrogate_fn", "surrogate_fn(params)")
+    _callable_taking(kl_fn, 1, fn, "kl_fn", "kl_fn(params)")
+    if fvp is not None:
+        _callable_taking(fvp, 1, fn, "fvp", "fvp(v)")
     cg_iters = checks.positive_int(cg_iters, fn, "cg_iters")
     line_search_steps = checks.positive_int(line_search_steps, fn, "line_search_steps")
     flat, unravel = ravel_pytree(params)

@@ -5,6 +5,7 @@ from their definitions; float64 cases switch x64 on inside the test only.
 """
 
 import functools
+import inspect
 
 import jax
 import jax.numpy as jnp
@@ -60,27 +61,42 @@ def _numpy_update(params, features, targets, step_size, mask, reduction):
 @pytest.mark.parametrize("kind", ["mc", "mc_bootstrap", "td0", "n_step_2", "n_step_long", "given"])
 @pytest.mark.parametrize("reduction", ["mean", "sum"])
 def test_linear_critic_updates_match_numpy_loop(kind, reduction, float_dtype):
-    params, psi, next_psi, r, term, trunc, gamma, mask = _critic_batch(float_dtype)
+    params, psi, next_psi, r, term, trunc, gamma, mask = _critic_batch(float_dtype, seed=2)
+    assert term.any() and trunc.any()  # both kinds of episode end are exercised
     alpha = 0.1
     v_next = np.asarray(next_psi, np.float64) @ np.asarray(params, np.float64)
     v = np.asarray(psi, np.float64) @ np.asarray(params, np.float64)
-    kw = dict(step_size=alpha, mask=mask, reduction=reduction)
+    kw = dict(
+        terminated=term,
+        truncated=trunc,
+        gamma=gamma,
+        step_size=alpha,
+        mask=mask,
+        reduction=reduction,
+    )
     if kind == "mc":
         targets = reference.discounted_returns(r, term, trunc, gamma)
-        got = mc_update(params, psi, r, term, trunc, gamma, **kw)
+        got = mc_update(params, r, psi, **kw)
     elif kind == "mc_bootstrap":
         targets = reference.discounted_returns(r, term, trunc, gamma, v_next)
-        got = mc_update(params, psi, r, term, trunc, gamma, next_psi, **kw)
-    elif kind == "td0":
+        got = mc_update(params, r, psi, next_psi, **kw)
+    elif kind == "td0":  # a truncated step bootstraps like any other: `trunc` changes nothing
         targets = r + gamma * np.where(term, 0.0, v_next)
-        got = td0_update(params, psi, next_psi, r, term, gamma, **kw)
+        got = td0_update(params, r, psi, next_psi, **kw)
     elif kind.startswith("n_step"):
         n = 2 if kind == "n_step_2" else 10
         targets = reference.n_step_returns(r, v_next, term, trunc, gamma, n)
-        got = n_step_update(params, psi, next_psi, r, term, trunc, gamma, n, **kw)
+        got = n_step_update(params, r, psi, next_psi, n=n, **kw)
     else:
         targets = v + np.asarray(r, np.float64)
-        got = critic_update(params, psi, targets.astype(float_dtype), **kw)
+        got = critic_update(
+            params,
+            psi,
+            targets.astype(float_dtype),
+            step_size=alpha,
+            mask=mask,
+            reduction=reduction,
+        )
     want = _numpy_update(params, psi, targets, alpha, mask, reduction)
     assert got.dtype == float_dtype
     np.testing.assert_allclose(got, want, **tolerance(float_dtype))
@@ -88,13 +104,17 @@ def test_linear_critic_updates_match_numpy_loop(kind, reduction, float_dtype):
 
 def test_sum_reduction_adds_up_over_columns_under_vmap():
     params, psi, next_psi, r, term, trunc, gamma, _mask = _critic_batch(np.float32)
-    kw = dict(step_size=0.1, reduction="sum")
-    batched = n_step_update(params, psi, next_psi, r, term, trunc, gamma, 2, **kw)
+    kw = dict(n=2, step_size=0.1, reduction="sum")
+    batched = n_step_update(
+        params, r, psi, next_psi, terminated=term, truncated=trunc, gamma=gamma, **kw
+    )
 
-    def column(psi, next_psi, r, term, trunc, gamma):
-        return critics.linear_n_step_update(params, psi, next_psi, r, term, trunc, gamma, 2, **kw)
+    def column(r, psi, next_psi, term, trunc, gamma):
+        return critics.linear_n_step_update(
+            params, r, psi, next_psi, terminated=term, truncated=trunc, gamma=gamma, **kw
+        )
 
-    per_column = jax.jit(jax.vmap(column, in_axes=1))(psi, next_psi, r, term, trunc, gamma)
+    per_column = jax.jit(jax.vmap(column, in_axes=1))(r, psi, next_psi, term, trunc, gamma)
     np.testing.assert_allclose(
         batched - params, np.sum(per_column - params, axis=0), rtol=1e-5, atol=1e-6
     )
@@ -109,7 +129,16 @@ def test_sarsa_update_of_a_q_critic_matches_numpy_loop():
     r = rng.normal(size=(5, 4)).astype(np.float32)
     term = rng.uniform(size=(5, 4)) < 0.3
     w = rng.normal(size=6).astype(np.float32)
-    got = td0_update(w, phi[2 * s + a], phi[2 * s2 + a2], r, term, 0.9, step_size=0.5)
+    got = td0_update(
+        w,
+        r,
+        phi[2 * s + a],
+        phi[2 * s2 + a2],
+        terminated=term,
+        truncated=None,
+        gamma=0.9,
+        step_size=0.5,
+    )
     want = w.astype(np.float64)
     delta_sum = np.zeros(6)
     for index in np.ndindex(5, 4):
@@ -124,7 +153,14 @@ def test_sarsa_update_of_a_q_critic_matches_numpy_loop():
 def _run_td0(kappa, psi, next_psi, rewards):
     def sweep(_, kappa):
         return critics.linear_td0_update(
-            kappa, psi, next_psi, rewards, jnp.zeros(rewards.shape, bool), 0.9, step_size=0.5
+            kappa,
+            rewards,
+            psi,
+            next_psi,
+            terminated=jnp.zeros(rewards.shape, bool),
+            truncated=None,
+            gamma=0.9,
+            step_size=0.5,
         )
 
     return jax.lax.fori_loop(0, 3000, sweep, kappa)
@@ -312,7 +348,7 @@ def _fvp(v):
 
 
 def _trpo(surrogate_fn, kl_fn, **kw):
-    step = functools.partial(critics.trpo_step, surrogate_fn=surrogate_fn, kl_fn=kl_fn, **kw)
+    step = functools.partial(critics.trpo_step, surrogate_fn, kl_fn, **kw)
     return jax.jit(step)
 
 
@@ -366,38 +402,37 @@ _P = np.zeros(3, np.float32)
 _PSI = np.zeros((4, 2, 3), np.float32)
 _R = np.zeros((4, 2), np.float32)
 _FLAGS = np.zeros((4, 2), bool)
+_KW = dict(terminated=_FLAGS, truncated=None, gamma=0.9, step_size=0.1)
 _SCORES = np.zeros((5, 3), np.float32)
 
 BAD_INPUTS = {
     "params rank": (
-        lambda: critics.linear_td0_update(_P[None], _PSI, _PSI, _R, _FLAGS, 0.9, step_size=0.1),
+        lambda: critics.linear_td0_update(_P[None], _R, _PSI, _PSI, **_KW),
         ValueError,
         "`params`",
     ),
     "features dim": (
-        lambda: critics.linear_mc_update(_P[:2], _PSI, _R, _FLAGS, _FLAGS, 0.9, step_size=0.1),
+        lambda: critics.linear_mc_update(_P[:2], _R, _PSI, **_KW),
         ValueError,
         "`features`",
     ),
     "next_features shape": (
-        lambda: critics.linear_td0_update(_P, _PSI, _PSI[:2], _R, _FLAGS, 0.9, step_size=0.1),
+        lambda: critics.linear_td0_update(_P, _R, _PSI, _PSI[:2], **_KW),
         InputError,
         "`next_features`",
     ),
     "rewards shape": (
-        lambda: critics.linear_td0_update(_P, _PSI, _PSI, _R[:3], _FLAGS, 0.9, step_size=0.1),
+        lambda: critics.linear_td0_update(_P, _R[:3], _PSI, _PSI, **_KW),
         InputError,
         "`rewards`",
     ),
     "int rewards": (
-        lambda: critics.linear_td0_update(
-            _P, _PSI, _PSI, _FLAGS.astype(int), _FLAGS, 0.9, step_size=0.1
-        ),
+        lambda: critics.linear_td0_update(_P, _FLAGS.astype(int), _PSI, _PSI, **_KW),
         TypeError,
         "`rewards`",
     ),
     "step_size": (
-        lambda: critics.linear_td0_update(_P, _PSI, _PSI, _R, _FLAGS, 0.9, step_size=-0.1),
+        lambda: critics.linear_td0_update(_P, _R, _PSI, _PSI, **{**_KW, "step_size": -0.1}),
         ValueError,
         "`step_size`",
     ),
@@ -412,19 +447,17 @@ BAD_INPUTS = {
         "`targets`",
     ),
     "n": (
-        lambda: critics.linear_n_step_update(
-            _P, _PSI, _PSI, _R, _FLAGS, _FLAGS, 0.9, 0, step_size=0.1
-        ),
+        lambda: critics.linear_n_step_update(_P, _R, _PSI, _PSI, **_KW, n=0),
         ValueError,
         "`n`",
     ),
     "gamma": (
-        lambda: critics.linear_mc_update(_P, _PSI, _R, _FLAGS, _FLAGS, 1.2, step_size=0.1),
+        lambda: critics.linear_mc_update(_P, _R, _PSI, **{**_KW, "gamma": 1.2}),
         ValueError,
         "`gamma`",
     ),
     "terminated shape": (
-        lambda: critics.linear_mc_update(_P, _PSI, _R, _FLAGS[:1], _FLAGS, 0.9, step_size=0.1),
+        lambda: critics.linear_mc_update(_P, _R, _PSI, **{**_KW, "terminated": _FLAGS[:1]}),
         InputError,
         "`terminated`",
     ),
@@ -463,16 +496,68 @@ BAD_INPUTS = {
         "`max_iters`",
     ),
     "max_kl": (
-        lambda: critics.trpo_step(_THETA0, _quadratic(0.1), _kl(1.0), max_kl=0.0),
+        lambda: critics.trpo_step(_quadratic(0.1), _kl(1.0), _THETA0, max_kl=0.0),
         ValueError,
         "`max_kl`",
     ),
     "backtrack_ratio": (
         lambda: critics.trpo_step(
-            _THETA0, _quadratic(0.1), _kl(1.0), max_kl=0.01, backtrack_ratio=1.5
+            _quadratic(0.1), _kl(1.0), _THETA0, max_kl=0.01, backtrack_ratio=1.5
         ),
         ValueError,
         "`backtrack_ratio`",
+    ),
+    "td0 truncated shape": (
+        lambda: critics.linear_td0_update(_P, _R, _PSI, _PSI, **{**_KW, "truncated": _FLAGS[:1]}),
+        InputError,
+        "`truncated`",
+    ),
+    "td0 truncated dtype": (
+        lambda: critics.linear_td0_update(
+            _P, _R, _PSI, _PSI, **{**_KW, "truncated": _FLAGS.astype(np.float32)}
+        ),
+        InputError,
+        "`truncated` must be a boolean array",
+    ),
+    "matvec": (
+        lambda: critics.conjugate_gradient(_P, _P),
+        InputError,
+        r"`matvec` must be a callable matvec\(v\)",
+    ),
+    "matvec arity": (
+        lambda: critics.conjugate_gradient(lambda u, v: v, _P),
+        InputError,
+        r"`matvec` must be callable as matvec\(v\), with 1 positional argument",
+    ),
+    "hessian fn": (
+        lambda: critics.hessian_vector_product(_THETA0, _quadratic(0.1)),
+        InputError,
+        r"`fn` must be a callable fn\(params\)",
+    ),
+    "fvp": (
+        lambda: critics.natural_gradient(_P, fvp=np.eye(3)),
+        InputError,
+        r"`fvp` must be a callable fvp\(v\)",
+    ),
+    "surrogate_fn": (
+        lambda: critics.trpo_step(_THETA0, _kl(1.0), _THETA0, max_kl=0.01),
+        InputError,
+        r"`surrogate_fn` must be a callable surrogate_fn\(params\)",
+    ),
+    "kl_fn": (
+        lambda: critics.trpo_step(_quadratic(0.1), None, _THETA0, max_kl=0.01),
+        InputError,
+        r"`kl_fn` must be a callable kl_fn\(params\), got None",
+    ),
+    "kl_fn arity": (
+        lambda: critics.trpo_step(_quadratic(0.1), lambda: 0.0, _THETA0, max_kl=0.01),
+        InputError,
+        r"`kl_fn` must be callable as kl_fn\(params\)",
+    ),
+    "trpo fvp": (
+        lambda: critics.trpo_step(_quadratic(0.1), _kl(1.0), _THETA0, max_kl=0.01, fvp=_F),
+        InputError,
+        r"`fvp` must be a callable fvp\(v\)",
     ),
 }
 
@@ -481,3 +566,69 @@ BAD_INPUTS = {
 def test_bad_input_names_the_argument(case):
     call, error, message = BAD_INPUTS[case]
     assert_input_error(call, error, message)
+
+
+# ------------------------------------------------------------ the calling convention
+
+
+def _layout(fn):
+    """The signature as text without annotations or default values: `a, b=, *, c, d=`."""
+    parts, star = [], False
+    for p in inspect.signature(fn).parameters.values():
+        if p.kind is p.KEYWORD_ONLY and not star:
+            parts.append("*")
+            star = True
+        parts.append(p.name + ("=" if p.default is not p.empty else ""))
+    return ", ".join(parts)
+
+
+_OPTIONS = "step_size, mask=, reduction="
+SIGNATURES = {
+    "linear_critic_update": f"params, features, targets, *, {_OPTIONS}",
+    "linear_mc_update": (
+        f"params, rewards, features, next_features=, *, terminated, truncated, gamma, {_OPTIONS}"
+    ),
+    "linear_td0_update": (
+        f"params, rewards, features, next_features, *, terminated, truncated, gamma, {_OPTIONS}"
+    ),
+    "linear_n_step_update": (
+        f"params, rewards, features, next_features, *, terminated, truncated, gamma, n, {_OPTIONS}"
+    ),
+    "compatible_features": "scores, *, sample_ndim=",
+    "fit_compatible_critic": "scores, targets, *, weights=, ridge=",
+    "fisher_matrix": "scores, *, sample_ndim=, weights=",
+    "fisher_vector_product": "scores, v, *, weights=",
+    "conjugate_gradient": "matvec, b, *, max_iters=, tol=",
+    "hessian_vector_product": "fn, params",
+    "natural_gradient": ("grad, scores=, *, fvp=, damping=, weights=, solver=, max_iters=, tol="),
+    "trpo_step": (
+        "surrogate_fn, kl_fn, params, *, max_kl, fvp=, damping=, cg_iters=, backtrack_ratio=, "
+        "line_search_steps="
+    ),
+}
+
+
+def test_signatures_follow_the_calling_convention():
+    public = {name for name in critics.__all__ if not inspect.isclass(getattr(critics, name))}
+    assert public == set(SIGNATURES)
+    for name, layout in SIGNATURES.items():
+        assert _layout(getattr(critics, name)) == layout, name
+
+
+def test_flags_and_gamma_cannot_be_passed_by_position_or_left_out():
+    with pytest.raises(TypeError, match="positional"):
+        critics.linear_td0_update(_P, _R, _PSI, _PSI, _FLAGS, None, 0.9, step_size=0.1)
+    with pytest.raises(TypeError, match="truncated"):
+        critics.linear_td0_update(_P, _R, _PSI, _PSI, terminated=_FLAGS, gamma=0.9, step_size=0.1)
+    with pytest.raises(TypeError, match="'n'"):
+        critics.linear_n_step_update(_P, _R, _PSI, _PSI, **_KW)
+
+
+def test_a_truncated_step_leaves_the_td0_target_unchanged():
+    params, psi, next_psi, r, term, trunc, gamma, mask = _critic_batch(np.float32, seed=2)
+    assert trunc.any()
+    kw = dict(terminated=term, gamma=gamma, step_size=0.1, mask=mask)
+    np.testing.assert_array_equal(
+        td0_update(params, r, psi, next_psi, truncated=trunc, **kw),
+        td0_update(params, r, psi, next_psi, truncated=None, **kw),
+    )

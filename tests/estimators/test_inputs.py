@@ -65,40 +65,66 @@ FLAGGED = {
         True,
     ),
     "per_decision_ratios": (
-        lambda terminated, truncated: pgjax.per_decision_ratios(LP, LP_MU, terminated, truncated),
+        lambda terminated, truncated: pgjax.per_decision_ratios(
+            LP, LP_MU, terminated=terminated, truncated=truncated
+        ),
         True,
     ),
     "trajectory_ratios": (
-        lambda terminated, truncated: pgjax.trajectory_ratios(LP, LP_MU, terminated, truncated),
+        lambda terminated, truncated: pgjax.trajectory_ratios(
+            LP, LP_MU, terminated=terminated, truncated=truncated
+        ),
         True,
     ),
     "per_decision_returns": (
         lambda terminated, truncated: pgjax.per_decision_returns(
-            LP, LP_MU, R, terminated, truncated, 0.9, NV
+            LP, LP_MU, R, NV, terminated=terminated, truncated=truncated, gamma=0.9
         ),
         True,
     ),
     "off_policy_pg_loss": (
         lambda terminated, truncated: pgjax.off_policy_pg_loss(
-            LP, LP_MU, R, terminated, truncated, 0.9, NV
+            LP, LP_MU, R, NV, terminated=terminated, truncated=truncated, gamma=0.9
         ),
         True,
     ),
     "linear_mc_update": (
         lambda terminated, truncated: critics.linear_mc_update(
-            KAPPA, PSI, R, terminated, truncated, 0.9, NEXT_PSI, step_size=0.1
+            KAPPA,
+            R,
+            PSI,
+            NEXT_PSI,
+            terminated=terminated,
+            truncated=truncated,
+            gamma=0.9,
+            step_size=0.1,
         ),
         True,
     ),
     "linear_td0_update": (
         lambda terminated, truncated: critics.linear_td0_update(
-            KAPPA, PSI, NEXT_PSI, R, terminated, 0.9, step_size=0.1
+            KAPPA,
+            R,
+            PSI,
+            NEXT_PSI,
+            terminated=terminated,
+            truncated=truncated,
+            gamma=0.9,
+            step_size=0.1,
         ),
-        False,
+        False,  # takes (and checks) `truncated`, which leaves the TD(0) target unchanged
     ),
     "linear_n_step_update": (
         lambda terminated, truncated: critics.linear_n_step_update(
-            KAPPA, PSI, NEXT_PSI, R, terminated, truncated, 0.9, 2, step_size=0.1
+            KAPPA,
+            R,
+            PSI,
+            NEXT_PSI,
+            terminated=terminated,
+            truncated=truncated,
+            gamma=0.9,
+            n=2,
+            step_size=0.1,
         ),
         True,
     ),
