@@ -99,14 +99,12 @@ def make_lqg_sampler(env, env_params, theta, horizon: int, chunk: int):
     step = functools.partial(lqg_env.dynamics, env_params)
 
     def one(x0, eps, w, baseline):
-        g_pw, roll = pathwise.pathwise_gradient(
-            _lqg_policy, step, theta, x0, eps, w, discount=gamma
-        )
+        g_pw, roll = pathwise.pathwise_gradient(_lqg_policy, step, theta, x0, eps, w, gamma=gamma)
         g_sf, _ = pathwise.rollout_score_function_gradient(
-            _lqg_policy, step, theta, x0, eps, w, discount=gamma
+            _lqg_policy, step, theta, x0, eps, w, gamma=gamma
         )
         g_b, _ = pathwise.rollout_score_function_gradient(
-            _lqg_policy, step, theta, x0, eps, w, discount=gamma, baseline=baseline
+            _lqg_policy, step, theta, x0, eps, w, gamma=gamma, baseline=baseline
         )
         return (
             _flat_lqg(g_pw),
@@ -158,12 +156,12 @@ def _covariance_test(samples: np.ndarray, exact_cov: np.ndarray) -> dict:
     """Sample covariance against the exact one: relative errors of the trace and of the
     largest |entry|, with SEs from the spread of the per-sample products."""
     n = samples.shape[0]
-    centred = samples - samples.mean(axis=0)
-    squares = np.sum(centred**2, axis=1)
+    centered = samples - samples.mean(axis=0)
+    squares = np.sum(centered**2, axis=1)
     trace, trace_se = squares.mean() * n / (n - 1), squares.std(ddof=1) / math.sqrt(n)
     exact_trace = float(np.trace(exact_cov))
     p, q = np.unravel_index(np.argmax(np.abs(exact_cov)), exact_cov.shape)
-    products = centred[:, p] * centred[:, q]
+    products = centered[:, p] * centered[:, q]
     entry, entry_se = products.mean() * n / (n - 1), products.std(ddof=1) / math.sqrt(n)
     exact_entry = float(exact_cov[p, q])
     return {
@@ -205,8 +203,8 @@ def lqg_study(horizons, n: int, chunk: int, key) -> dict:
             "pathwise": pw,
             "score_function": sf,
             "score_function_baseline": sfb,
-            "mixture_0.5": np.asarray(pathwise.alpha_mixture(pw, sfb, 0.5)),
-            "mixture_alpha_star": np.asarray(pathwise.alpha_mixture(pw, sfb, alpha_star)),
+            "mixture_0.5": np.asarray(pathwise.alpha_mixture(pw, sfb, alpha=0.5)),
+            "mixture_alpha_star": np.asarray(pathwise.alpha_mixture(pw, sfb, alpha=alpha_star)),
         }
         exact = np.asarray(
             pgjax.exact.lqg_gradient(problem, K, std, horizon=horizon).flat(), np.float64
@@ -300,12 +298,12 @@ def make_pendulum_sampler(env, env_params, actor, params, horizon: int, chunk: i
         noise = jax.random.normal(noise_key, (horizon, 1))
         keys = jax.random.split(env_key, horizon)
         p = unravel(flat)
-        g_pw, roll = pathwise.pathwise_gradient(policy, step, p, start, noise, keys, discount=gamma)
+        g_pw, roll = pathwise.pathwise_gradient(policy, step, p, start, noise, keys, gamma=gamma)
         g_sf, _ = pathwise.rollout_score_function_gradient(
-            policy, step, p, start, noise, keys, discount=gamma
+            policy, step, p, start, noise, keys, gamma=gamma
         )
         g_b, _ = pathwise.rollout_score_function_gradient(
-            policy, step, p, start, noise, keys, discount=gamma, baseline=baseline
+            policy, step, p, start, noise, keys, gamma=gamma, baseline=baseline
         )
         flat_of = lambda g: ravel_pytree(g)[0]  # noqa: E731
         return flat_of(g_pw), flat_of(g_sf), flat_of(g_b), _discounted_to_go(roll.rewards, gamma)

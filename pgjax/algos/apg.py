@@ -2,7 +2,7 @@
 
 Each update resets ``num_envs`` environments and unrolls them for H steps (the env's
 time limit, or ``max_episode_steps`` if smaller) through gymnax's pure transition
-``env.step_env``, with a Gaussian policy reparameterised as
+``env.step_env``, with a Gaussian policy reparameterized as
 
     aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ,   εₜ ~ N(0, I),   sₜ₊₁, rₜ = f(sₜ, aₜ; ξₜ),
 
@@ -118,7 +118,7 @@ def differentiable(env, env_params, cfg: APGConfig):
     if isinstance(env.action_space(env_params), spaces.Discrete):
         raise ValueError(
             "apg supports continuous action spaces only (the action is "
-            "reparameterised), got a Discrete one"
+            "reparameterized), got a Discrete one"
         )
     if env.supports_transition_gradients:
         return env.with_transition_gradients()
@@ -162,7 +162,7 @@ def make_gradient(cfg: APGConfig, env, env_params, actor: nn.Module):
             start,
             noise,
             env_keys,
-            discount=cfg.gamma,
+            gamma=cfg.gamma,
             truncation=cfg.truncation,
             dynamics_gradient=cfg.dynamics_gradient,
         )
@@ -206,7 +206,9 @@ def make_train(cfg: APGConfig, env, env_params) -> trainer.Trainer:
         lengths = unroll.final_state.length
         metrics = {
             "episode_return": jnp.mean(jnp.sum(unroll.rewards, axis=0)),
-            "discounted_return": jnp.mean(pathwise.pathwise_objective(unroll.rewards, cfg.gamma)),
+            "discounted_return": jnp.mean(
+                pathwise.pathwise_objective(unroll.rewards, gamma=cfg.gamma)
+            ),
             "grad_norm": optax.tree_utils.tree_norm(grads),
             "policy_std": jnp.mean(
                 jnp.exp(actor.apply(state.params, unroll.final_state.obs).log_std)

@@ -35,7 +35,7 @@ Mesbahi 2018):
 r)`` that :meth:`LQG.step_env` uses, batched over leading axes, so that the pathwise
 estimator can roll the world with exogenous noise w_t:
 ``pgjax.pathwise_gradient(policy, functools.partial(dynamics, params), theta, x0, eps,
-w, discount=γ)`` with w = ``env.sample_process_noise(key, params, (H, *batch))``. The
+w, gamma=γ)`` with w = ``env.sample_process_noise(key, params, (H, *batch))``. The
 environment also supports gymnax's ``with_transition_gradients()``.
 
 :meth:`LQG.problem` gives the :class:`pgjax.exact.LinearQuadraticGaussian` the world

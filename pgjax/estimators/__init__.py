@@ -11,7 +11,7 @@ see :mod:`pgjax.estimators.returns` for the conventions. One topic per module:
 - ``offpolicy``: importance ratios and the off-policy policy gradient;
 - ``critics``: linear critics, compatible features, natural gradient, TRPO step;
 - ``derivative_free``: evolution strategies, the cross-entropy method, finite differences;
-- ``pathwise``: reparameterised rollouts, pathwise and rollout score-function gradients,
+- ``pathwise``: reparameterized rollouts, pathwise and rollout score-function gradients,
   the deterministic policy gradient and its compatible critic, α-mixtures of the two.
 
 A bad argument is one :class:`InputError` (a ValueError and a TypeError), raised at

@@ -1,4 +1,4 @@
-"""Pathwise (reparameterised), deterministic and mixed policy-gradient estimators.
+"""Pathwise (reparameterized), deterministic and mixed policy-gradient estimators.
 
 Where the dynamics and the reward are differentiable — a differentiable simulator, a
 learned model, a linear-quadratic system — the gradient of the expected return
@@ -6,7 +6,7 @@ J(θ) = E[Σₜ γᵗ rₜ] can be taken *through* the trajectory instead of thr
 log-likelihood of its actions. Three families live here, next to the score function
 they are compared with.
 
-- **Pathwise (reparameterisation) gradient** (Mohamed, Rosca, Figurnov & Mnih 2020,
+- **Pathwise (reparameterization) gradient** (Mohamed, Rosca, Figurnov & Mnih 2020,
   "Monte Carlo Gradient Estimation in Machine Learning", §5). A Gaussian policy acts by
   aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ with εₜ ∼ N(0, I) drawn before the rollout, so that the
   whole trajectory sₜ₊₁ = f(sₜ, aₜ, wₜ), rₜ = r(sₜ, aₜ, wₜ) (wₜ exogenous noise or a
@@ -16,7 +16,7 @@ they are compared with.
 
   and the sample mean of ∇θ Σₜ γᵗ rₜ over a batch is unbiased whenever f and r are
   differentiable almost everywhere along the trajectories (Mohamed et al., §5.3).
-  :func:`reparameterised_rollout` runs this rollout as one ``lax.scan`` over the
+  :func:`reparameterized_rollout` runs this rollout as one ``lax.scan`` over the
   horizon H; :func:`pathwise_gradient` differentiates it. Two standard ways of cutting
   the backward pass are options of the rollout (both biased, both lower-variance over
   long or chaotic horizons; Parmas et al. 2018, §2–3, and Suh et al. 2022, §3, analyse
@@ -76,6 +76,7 @@ gradients are pytrees shaped like the policy parameters (samples with a leading 
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -98,7 +99,7 @@ __all__ = [
     "inverse_variance_alpha",
     "pathwise_gradient",
     "pathwise_objective",
-    "reparameterised_rollout",
+    "reparameterized_rollout",
     "rollout_score_function_gradient",
     "score_function_objective",
 ]
@@ -110,11 +111,15 @@ _SCORE_FN = "pgjax.estimators.pathwise.score_function_gradient"
 
 
 class Rollout(NamedTuple):
-    """One reparameterised rollout of H steps (:func:`reparameterised_rollout`)."""
+    """One reparameterized rollout of H steps (:func:`reparameterized_rollout`).
 
-    rewards: jax.Array  # [H, *batch] rₜ, differentiable in θ along the pathwise chain
+    The per-step fields come in the order of a transition: what the policy did
+    (``actions``, ``log_probs``), then what the environment returned (``rewards``).
+    """
+
     actions: jax.Array  # [H, *batch, A] aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ
     log_probs: jax.Array  # [H, *batch] log πθ(sg(aₜ) | sg(sₜ)), the score-function term
+    rewards: jax.Array  # [H, *batch] rₜ, differentiable in θ along the pathwise chain
     final_state: Any  # s_H, a pytree like the initial state
 
 
@@ -147,6 +152,28 @@ def _bool(x, fn: str, arg: str) -> bool:
     return bool(x)
 
 
+def _callable(f, fn: str, arg: str, call: str) -> None:
+    """An InputError naming `arg` unless `f` can be called as `call` (its positional
+    arguments counted from the text), checked before anything is traced."""
+    if not callable(f):
+        raise checks.error(fn, arg, f"must be callable as {call}, got {_describe(f)}")
+    try:
+        signature = inspect.signature(f)
+    except (TypeError, ValueError):  # a builtin or extension without one: call it
+        return
+    try:
+        signature.bind(*range(call.count(",") + 1))
+    except TypeError:
+        raise checks.error(
+            fn, arg, f"must be callable as {call}, got a callable of signature {signature}"
+        ) from None
+
+
+def _describe(x) -> str:
+    text = repr(x)
+    return text if len(text) <= 40 else f"a {type(x).__name__}"
+
+
 def _policy_output(out, fn: str):
     """(mean, std) of `policy` (abstract or concrete), or an InputError naming `policy`."""
     if not (isinstance(out, (tuple, list)) and len(out) == 2):
@@ -175,10 +202,8 @@ def _validate(
     fn, policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient
 ) -> tuple[_Spec, jax.Array]:
     """Every trace-time check of a rollout: shapes and dtypes, and std > 0 if concrete."""
-    if not callable(policy):
-        raise checks.error(fn, "policy", f"must be callable, got {type(policy).__name__}")
-    if not callable(step):
-        raise checks.error(fn, "step", f"must be callable, got {type(step).__name__}")
+    _callable(policy, fn, "policy", "policy(params, state)")
+    _callable(step, fn, "step", "step(state, action, env_input)")
     action_noise = checks.float_array(
         action_noise, fn, "action_noise", min_rank=2, layout="[H, *batch, A]"
     )
@@ -332,13 +357,13 @@ def _scan_rollout(
     final_state, (rewards, actions, log_probs) = jax.lax.scan(
         body, state, (steps, action_noise, env_inputs)
     )
-    return Rollout(rewards=rewards, actions=actions, log_probs=log_probs, final_state=final_state)
+    return Rollout(actions=actions, log_probs=log_probs, rewards=rewards, final_state=final_state)
 
 
-def _discount_weights(fn: str, rewards: jax.Array, discount) -> jax.Array:
+def _discount_weights(fn: str, rewards: jax.Array, gamma) -> jax.Array:
     """wₜ = Π_{i<t} γᵢ (γᵗ for a scalar γ), ``[H, *batch]``, built by products (no γ⁰
     power whose γ-derivative would be NaN at γ = 0)."""
-    gamma = checks.unit_interval(discount, rewards, fn, "discount")
+    gamma = checks.unit_interval(gamma, rewards, fn, "gamma")
     gamma = jnp.broadcast_to(gamma, rewards.shape)
     shifted = jnp.concatenate([jnp.ones_like(gamma[:1]), gamma[:-1]], axis=0)
     return jnp.cumprod(shifted, axis=0)
@@ -348,18 +373,18 @@ def _rewards(fn: str, rewards) -> jax.Array:
     return checks.float_array(rewards, fn, "rewards", min_rank=1)
 
 
-def _pathwise_objective(fn: str, rewards, discount) -> jax.Array:
+def _pathwise_objective(fn: str, rewards, gamma) -> jax.Array:
     rewards = _rewards(fn, rewards)
-    return jnp.sum(_discount_weights(fn, rewards, discount) * rewards, axis=0)
+    return jnp.sum(_discount_weights(fn, rewards, gamma) * rewards, axis=0)
 
 
-def _score_objective(fn: str, rewards, log_probs, discount, baseline) -> jax.Array:
+def _score_objective(fn: str, log_probs, rewards, gamma, baseline) -> jax.Array:
     rewards = _rewards(fn, rewards)
     log_probs = checks.float_array(log_probs, fn, "log_probs")
     checks.same_shape(log_probs, rewards, fn, "log_probs", "rewards", layout="[H, *batch]")
     dtype = jnp.result_type(rewards, log_probs)
     rewards, log_probs = rewards.astype(dtype), log_probs.astype(dtype)
-    weighted = _discount_weights(fn, rewards, discount) * rewards
+    weighted = _discount_weights(fn, rewards, gamma) * rewards
     to_go = jax.lax.cumsum(weighted, axis=0, reverse=True)  # Σ_{t'≥t} γ^{t'} r_{t'}
     if baseline is not None:
         baseline = checks.float_array(baseline, fn, "baseline")
@@ -376,7 +401,7 @@ def _batch_mean(x: jax.Array) -> jax.Array:
 # ----------------------------------------------------------------------- the rollout
 
 
-def reparameterised_rollout(
+def reparameterized_rollout(
     policy: Callable,
     step: Callable,
     params,
@@ -421,10 +446,10 @@ def reparameterised_rollout(
         per step instead of twice.
 
     Returns:
-      :class:`Rollout` with rewards ``[H, *batch]``, actions ``[H, *batch, A]``,
-      log_probs ``[H, *batch]`` and the final state s_H.
+      :class:`Rollout` with actions ``[H, *batch, A]``, log_probs ``[H, *batch]``,
+      rewards ``[H, *batch]`` and the final state s_H.
     """
-    fn = "reparameterised_rollout"
+    fn = "reparameterized_rollout"
     pathwise = _bool(pathwise, fn, "pathwise")
     spec, action_noise = _validate(
         fn, policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient
@@ -434,24 +459,24 @@ def reparameterised_rollout(
     )
 
 
-def pathwise_objective(rewards, discount) -> jax.Array:
+def pathwise_objective(rewards, *, gamma) -> jax.Array:
     """The discounted return Σₜ wₜ rₜ of each trajectory, differentiable in the rewards.
 
     wₜ = γᵗ for a scalar γ (Πᵢ₍ᵢ₎₌₀ᵗ⁻¹ γᵢ for per-step discounts). Its θ-gradient along a
-    :func:`reparameterised_rollout` is the pathwise estimate; no bootstrap, no episode
+    :func:`reparameterized_rollout` is the pathwise estimate; no bootstrap, no episode
     boundaries (a pathwise rollout is one fixed-horizon episode per batch entry).
 
     Args:
       rewards: ``[H, *batch]`` floats.
-      discount: γ, a scalar or ``[H, *batch]``, in [0, 1].
+      gamma: γ, a scalar or ``[H, *batch]``, in [0, 1] (keyword-only, required).
 
     Returns:
       ``[*batch]``.
     """
-    return _pathwise_objective("pathwise_objective", rewards, discount)
+    return _pathwise_objective("pathwise_objective", rewards, gamma)
 
 
-def score_function_objective(rewards, log_probs, discount, *, baseline=None) -> jax.Array:
+def score_function_objective(log_probs, rewards, *, gamma, baseline=None) -> jax.Array:
     """The score-function surrogate Σₜ log πθ(aₜ|sₜ) · sg(Σ_{t'≥t} γ^{t'} r_{t'} − bₜ).
 
     Its θ-gradient is the REINFORCE estimate of ∇θ E[Σₜ γᵗ rₜ] with reward-to-go
@@ -460,17 +485,17 @@ def score_function_objective(rewards, log_probs, discount, *, baseline=None) -> 
     gradient here.
 
     Args:
-      rewards: ``[H, *batch]`` floats.
       log_probs: ``[H, *batch]`` log πθ(aₜ|sₜ) with the actions and states held fixed
         (:attr:`Rollout.log_probs`).
-      discount: γ, a scalar or ``[H, *batch]``, in [0, 1].
+      rewards: ``[H, *batch]`` floats.
+      gamma: γ, a scalar or ``[H, *batch]``, in [0, 1] (keyword-only, required).
       baseline: None, a scalar, or ``[H, *batch]`` bₜ, subtracted from the discounted
         reward-to-go (b is on the scale of γᵗGₜ; used as a constant).
 
     Returns:
       ``[*batch]``.
     """
-    return _score_objective("score_function_objective", rewards, log_probs, discount, baseline)
+    return _score_objective("score_function_objective", log_probs, rewards, gamma, baseline)
 
 
 def pathwise_gradient(
@@ -481,15 +506,20 @@ def pathwise_gradient(
     action_noise,
     env_inputs=None,
     *,
-    discount,
+    gamma,
     truncation: int | None = None,
     dynamics_gradient: bool = True,
 ):
     """The pathwise estimate ∇θ mean_b Σₜ γᵗ rₜ(θ; ε, w) of ∇θ E[Σₜ γᵗ rₜ].
 
     ``jax.grad`` of the batch mean of :func:`pathwise_objective` along
-    :func:`reparameterised_rollout` (arguments as there). The gradient of the
-    objective: ascend it (negate it for an optimiser that minimises).
+    :func:`reparameterized_rollout`. The gradient of the objective: ascend it (negate
+    it for an optimizer that minimizes).
+
+    Args:
+      policy, step, params, state, action_noise, env_inputs, truncation,
+        dynamics_gradient: as :func:`reparameterized_rollout`.
+      gamma: γ, a scalar or ``[H, *batch]``, in [0, 1] (keyword-only, required).
 
     Returns:
       ``(grads, rollout)``: a pytree shaped like `params`, and the :class:`Rollout`.
@@ -498,13 +528,13 @@ def pathwise_gradient(
     spec, action_noise = _validate(
         fn, policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient
     )
-    _pathwise_objective(fn, jnp.zeros((spec.horizon, *spec.batch)), discount)  # γ's checks
+    _pathwise_objective(fn, jnp.zeros((spec.horizon, *spec.batch)), gamma)  # γ's checks
 
     def objective(p):
         rollout = _scan_rollout(
             policy, step, p, state, action_noise, env_inputs, spec, pathwise=True
         )
-        return _batch_mean(_pathwise_objective(fn, rollout.rewards, discount)), rollout
+        return _batch_mean(_pathwise_objective(fn, rollout.rewards, gamma)), rollout
 
     return jax.grad(objective, has_aux=True)(params)
 
@@ -517,21 +547,21 @@ def score_function_gradient(
     action_noise,
     env_inputs=None,
     *,
-    discount,
+    gamma,
     baseline=None,
 ):
     """The score-function estimate of ∇θ E[Σₜ γᵗ rₜ] on a rollout with fixed noise.
 
     ``jax.grad`` of the batch mean of :func:`score_function_objective` on a
-    ``reparameterised_rollout(..., pathwise=False)``: the actions are sampled as
+    ``reparameterized_rollout(..., pathwise=False)``: the actions are sampled as
     aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ but held fixed, so the step is never differentiated.
     Flat name: ``pgjax.rollout_score_function_gradient`` (``pgjax.score_function_gradient``
     is the black-box estimator of :mod:`pgjax.estimators.scores`).
 
     Args:
       policy, step, params, state, action_noise, env_inputs: as
-        :func:`reparameterised_rollout`.
-      discount: γ, a scalar or ``[H, *batch]``, in [0, 1].
+        :func:`reparameterized_rollout`.
+      gamma: γ, a scalar or ``[H, *batch]``, in [0, 1] (keyword-only, required).
       baseline: None, a scalar or ``[H, *batch]`` (:func:`score_function_objective`).
 
     Returns:
@@ -542,13 +572,13 @@ def score_function_gradient(
         fn, policy, step, params, state, action_noise, env_inputs, None, True
     )
     like = jnp.zeros((spec.horizon, *spec.batch))
-    _score_objective(fn, like, like, discount, baseline)  # γ's and the baseline's checks
+    _score_objective(fn, like, like, gamma, baseline)  # γ's and the baseline's checks
 
     def objective(p):
         rollout = _scan_rollout(
             policy, step, p, state, action_noise, env_inputs, spec, pathwise=False
         )
-        surrogate = _score_objective(fn, rollout.rewards, rollout.log_probs, discount, baseline)
+        surrogate = _score_objective(fn, rollout.log_probs, rollout.rewards, gamma, baseline)
         return _batch_mean(surrogate), rollout
 
     return jax.grad(objective, has_aux=True)(params)
@@ -564,18 +594,18 @@ def _action_batch(fn: str, actions, arg: str = "actions") -> jax.Array:
     return checks.float_array(actions, fn, arg, min_rank=1, layout="[*batch, A]")
 
 
-def deterministic_policy_gradient_loss(actions, action_value_grads, mask=None) -> jax.Array:
+def deterministic_policy_gradient_loss(actions, action_value_grads, *, mask=None) -> jax.Array:
     """The DPG surrogate L = −mean_b Σₐ sg(∇ₐQ(s, a)|_{a=μθ(s)}) · μθ(s)ₐ.
 
     −∇θL = mean_b ∇θμθ(s) ∇ₐQ(s, a)|_{a=μθ(s)}, the sample deterministic policy
     gradient of Silver et al. (2014), theorem 1 (off-policy with a critic: their
-    eq. 15). Minimise it.
+    eq. 15). Minimize it.
 
     Args:
       actions: ``[*batch, A]`` μθ(s), differentiable in θ.
       action_value_grads: ``[*batch, A]`` ∇ₐQ(s, a) at a = μθ(s), used as constants.
-      mask: optional ``[*batch]`` booleans (or exactly 0/1) of the states that count;
-        the mean is over the valid ones (0 when none is).
+      mask: None (every state counts) or a ``[*batch]`` boolean array of the states
+        that count; the mean is over the valid ones (0 when none is).
 
     Returns:
       The scalar loss.
@@ -631,7 +661,7 @@ def compatible_deterministic_features(policy_jacobians, actions, mean_actions) -
     )
 
 
-def compatible_deterministic_gradient(policy_jacobians, weights, mask=None) -> jax.Array:
+def compatible_deterministic_gradient(policy_jacobians, weights, *, mask=None) -> jax.Array:
     """The DPG with a compatible critic: mean_b ∇θμθ(s) ∇θμθ(s)ᵀ w (Silver et al. 2014, §4.3).
 
     With Q^w of :func:`compatible_deterministic_features`, ∇ₐQ^w = ∇θμθ(s)ᵀ w, and the
@@ -641,7 +671,8 @@ def compatible_deterministic_gradient(policy_jacobians, weights, mask=None) -> j
     Args:
       policy_jacobians: ``[*batch, P, A]`` ∇θμθ(s).
       weights: w, ``[P]``.
-      mask: optional ``[*batch]`` flags of the states that count (mean over valid ones).
+      mask: None (every state counts) or a ``[*batch]`` boolean array of the states
+        that count (the mean is over the valid ones).
 
     Returns:
       ``[P]``, in the flattened parameter order of the Jacobians (an ascent direction).
@@ -685,6 +716,7 @@ def deterministic_policy_jacobians(
       ``[*batch, P, A]``.
     """
     fn = "deterministic_policy_jacobians"
+    _callable(mean_fn, fn, "mean_fn", "mean_fn(params, state)")
     if (
         isinstance(batch_ndim, (bool, np.bool_))
         or not isinstance(batch_ndim, (int, np.integer))
@@ -744,7 +776,7 @@ def _alike(fn: str, first, second, first_arg: str, second_arg: str):
     return first_leaves, second_leaves, first_tree
 
 
-def alpha_mixture(pathwise, score, alpha):
+def alpha_mixture(pathwise, score, *, alpha):
     """The α-order gradient ĝ_α = α ĝ_pw + (1 − α) ĝ_sf (Suh et al. 2022, §4).
 
     α = 1 is the pathwise (first-order) estimate, α = 0 the score-function
@@ -753,7 +785,7 @@ def alpha_mixture(pathwise, score, alpha):
     Args:
       pathwise: ĝ_pw, a pytree of float arrays.
       score: ĝ_sf, a pytree of the same structure and leaf shapes.
-      alpha: a scalar in [0, 1] (checked when concrete; e.g. from
+      alpha: a scalar in [0, 1] (keyword-only; checked when concrete; e.g. from
         :func:`inverse_variance_alpha`).
 
     Returns:
@@ -801,9 +833,9 @@ def _flat_samples(fn: str, leaves: list, arg: str) -> jax.Array:
 def _trace_of_mean_covariance(x: jax.Array, y: jax.Array) -> jax.Array:
     """tr Ĉov(x̄, ȳ) = Σ_d Σᵢ (xᵢd − x̄d)(yᵢd − ȳd) / ((n − 1) n) for paired ``[n, D]``."""
     n = x.shape[0]
-    centred_x, centred_y = x - jnp.mean(x, axis=0), y - jnp.mean(y, axis=0)
+    centered_x, centered_y = x - jnp.mean(x, axis=0), y - jnp.mean(y, axis=0)
     # two divisions: (n − 1) n as one Python int overflows int32 from n = 46 342
-    return jnp.sum(centred_x * centred_y) / (n - 1) / n
+    return jnp.sum(centered_x * centered_y) / (n - 1) / n
 
 
 def inverse_variance_alpha(
@@ -821,7 +853,7 @@ def inverse_variance_alpha(
     above can then give a mixture noisier than either estimate. With ``paired=True``
     (sample i of both estimators from one trajectory, so n = m) the cross-covariance C
     of the means is included: α = (tr Σ_sf − tr C) / tr(Σ_pw + Σ_sf − 2C), the
-    minimiser over [0, 1] (clipped) of the mixture's variance
+    minimizer over [0, 1] (clipped) of the mixture's variance
     α² tr Σ_pw + (1 − α)² tr Σ_sf + 2α(1 − α) tr C; ½ when the two never differ.
 
     With `max_bias` = γ, α is shrunk as in Suh et al.'s bias-constrained α-order

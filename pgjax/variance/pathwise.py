@@ -473,13 +473,13 @@ def per_sample_gradients(problem: ContinuousProblem, horizon: int, chosen=None) 
             start,
             noise,
             inputs,
-            discount=gamma,
+            gamma=gamma,
             truncation=truncation,
             dynamics_gradient=dynamics_gradient,
         )
 
     def score_log_probs(params, start, noise, inputs):
-        out = estimators_pathwise.reparameterised_rollout(
+        out = estimators_pathwise.reparameterized_rollout(
             problem.policy, problem.step, params, start, noise, inputs, pathwise=False
         )
         return out.log_probs, out.rewards
@@ -494,7 +494,7 @@ def per_sample_gradients(problem: ContinuousProblem, horizon: int, chosen=None) 
             return jax.grad(
                 lambda lp: jnp.mean(
                     estimators_pathwise.score_function_objective(
-                        rewards, lp, gamma, baseline=baseline
+                        lp, rewards, gamma=gamma, baseline=baseline
                     )
                 )
             )(log_probs)
@@ -565,7 +565,7 @@ def combine(horizon: int, chosen=None) -> Callable:
                     if kind == "alpha_mixture"
                     else estimators_pathwise.inverse_variance_alpha(pw, sf, paired=True)
                 )
-                result[name] = estimators_pathwise.alpha_mixture(_mean(pw), _mean(sf), alpha)
+                result[name] = estimators_pathwise.alpha_mixture(_mean(pw), _mean(sf), alpha=alpha)
         return result
 
     return estimates

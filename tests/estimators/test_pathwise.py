@@ -10,6 +10,7 @@ switch x64 on inside the test only.
 """
 
 import functools
+import inspect
 
 import jax
 import jax.numpy as jnp
@@ -76,7 +77,7 @@ def inputs(n, seed=0, batch=(B,), horizon=H):
 
 
 def numpy_rollout(env, theta, x0, eps, w, *, frozen_times=(), nominal=None, freeze_dynamics=False):
-    """The rollout as a float64 numpy loop over t (batch vectorised).
+    """The rollout as a float64 numpy loop over t (batch vectorized).
 
     `frozen_times`: at those t the state is replaced by `nominal[t]` (the states of the
     unperturbed rollout); `freeze_dynamics`: the step's state argument (dynamics and
@@ -111,7 +112,7 @@ def central_differences(f, theta, h=1e-6):
 
 # Shared compiled functions (the env's policy and step are static).
 rollout = jax.jit(
-    pathwise.reparameterised_rollout,
+    pathwise.reparameterized_rollout,
     static_argnames=("policy", "step", "truncation", "dynamics_gradient", "pathwise"),
 )
 alpha_of = jax.jit(pathwise.inverse_variance_alpha, static_argnames=("paired",))
@@ -148,7 +149,7 @@ def float64_results(n):
     x0, eps, w = inputs(n, seed=n)
 
     def everything(params, x0, eps, w):
-        out = {"rollout": _call(pathwise.reparameterised_rollout, env, params, x0, eps, w)}
+        out = {"rollout": _call(pathwise.reparameterized_rollout, env, params, x0, eps, w)}
         for name, (truncation, dynamics_gradient) in VARIANTS.items():
             out[name] = _call(
                 pathwise.pathwise_gradient,
@@ -157,7 +158,7 @@ def float64_results(n):
                 x0,
                 eps,
                 w,
-                discount=GAMMA,
+                gamma=GAMMA,
                 truncation=truncation,
                 dynamics_gradient=dynamics_gradient,
             )[0]
@@ -169,22 +170,22 @@ def float64_results(n):
                 x0,
                 eps,
                 w,
-                discount=GAMMA,
+                gamma=GAMMA,
                 baseline=baseline,
             )[0]
         out["held"] = _call(
-            pathwise.reparameterised_rollout, env, params, x0, eps, w, pathwise=False
+            pathwise.reparameterized_rollout, env, params, x0, eps, w, pathwise=False
         )
         out["held_reward_grad"] = jax.grad(
             lambda p: jnp.sum(
-                _call(pathwise.reparameterised_rollout, env, p, x0, eps, w, pathwise=False).rewards
+                _call(pathwise.reparameterized_rollout, env, p, x0, eps, w, pathwise=False).rewards
             )
         )(params)
         # one batch entry at a time, batch shape ()
         out["singles"] = jax.vmap(
-            lambda x, e, ww: _call(
-                pathwise.pathwise_gradient, env, params, x, e, ww, discount=GAMMA
-            )[0],
+            lambda x, e, ww: _call(pathwise.pathwise_gradient, env, params, x, e, ww, gamma=GAMMA)[
+                0
+            ],
             in_axes=(0, 1, 1),
         )(x0, eps, w)
         return out
@@ -229,7 +230,7 @@ def test_rollout_is_one_scan_over_the_horizon():
     env = ENVS[2]
     x0, eps, w = inputs(2)
     jaxpr = jax.make_jaxpr(
-        lambda p: pathwise.reparameterised_rollout(
+        lambda p: pathwise.reparameterized_rollout(
             env.policy, env.step, p, x0, eps, w, truncation=2
         )
     )(env.params())
@@ -245,7 +246,7 @@ def test_rollout_under_vmap_equals_the_batched_rollout():
     batched = _call(rollout, env, params, x0, eps, w)
     one = jax.jit(
         jax.vmap(
-            lambda x, e, ww: pathwise.reparameterised_rollout(
+            lambda x, e, ww: pathwise.reparameterized_rollout(
                 env.policy, env.step, params, x, e, ww
             ),
             in_axes=(0, 1, 1),
@@ -371,15 +372,16 @@ def test_objectives_match_numpy_with_per_step_discounts():
             want_surrogate[i] += log_probs[t, i] * to_go
 
     def everything(rewards, log_probs, gamma, baseline):
-        got_return = pathwise.pathwise_objective(rewards, gamma)
+        got_return = pathwise.pathwise_objective(rewards, gamma=gamma)
         got_surrogate = pathwise.score_function_objective(
-            rewards, log_probs, gamma, baseline=baseline
+            log_probs, rewards, gamma=gamma, baseline=baseline
         )
         # the surrogate's gradient flows to the log-probs only
         d_rewards, d_log_probs = jax.grad(
-            lambda r, lp: jnp.sum(pathwise.score_function_objective(r, lp, gamma)), argnums=(0, 1)
+            lambda r, lp: jnp.sum(pathwise.score_function_objective(lp, r, gamma=gamma)),
+            argnums=(0, 1),
         )(rewards, log_probs)
-        d_gamma = jax.grad(lambda g: jnp.sum(pathwise.pathwise_objective(rewards, g)))(0.0)
+        d_gamma = jax.grad(lambda g: jnp.sum(pathwise.pathwise_objective(rewards, gamma=g)))(0.0)
         return got_return, got_surrogate, d_rewards, d_log_probs, d_gamma
 
     with jax.enable_x64(True):
@@ -440,7 +442,7 @@ def _per_sample_gradients():
         for name, (estimator, kw) in UNBIASED_RUNS.items():
             tree = jax.vmap(
                 lambda e, ww, f=estimator, kw=kw: f(
-                    env.policy, env.step, params, x0, e, ww, discount=GAMMA, **kw
+                    env.policy, env.step, params, x0, e, ww, gamma=GAMMA, **kw
                 )[0]
             )(eps, w)
             out[name] = jnp.concatenate([tree["gain"], tree["log_std"][:, None]], axis=1)
@@ -476,16 +478,16 @@ def test_mixtures_with_inverse_variance_alpha_are_unbiased_and_less_variable():
     half = UNBIASED_N // 2
     truth = exact_gradient()
     # independent estimates: pathwise from one half of the trajectories, score function
-    # from the other; α* then minimises the variance of the mixture
+    # from the other; α* then minimizes the variance of the mixture
     alpha = float(alpha_of(pw[:half], sf[half:]))
-    mixed = np.asarray(mixture(pw[:half], sf[half:], alpha))
+    mixed = np.asarray(mixture(pw[:half], sf[half:], alpha=alpha))
     se = mixed.std(axis=0, ddof=1) / np.sqrt(half)
     assert 0.5 < alpha < 1.0
     assert np.all(np.abs(mixed.mean(axis=0) - truth) < 3 * se), (mixed.mean(0), truth, se)
     assert np.sum(mixed.var(axis=0)) < np.sum(pw[:half].var(axis=0))
     # paired estimates (the same trajectories): α from the first half, judged on the other
     paired = float(alpha_of(pw[:half], sf[:half], paired=True))
-    mixed = np.asarray(mixture(pw[half:], sf[half:], paired))
+    mixed = np.asarray(mixture(pw[half:], sf[half:], alpha=paired))
     se = mixed.std(axis=0, ddof=1) / np.sqrt(half)
     assert np.all(np.abs(mixed.mean(axis=0) - truth) < 3 * se), (mixed.mean(0), truth, se)
     assert np.sum(mixed.var(axis=0)) <= np.sum(pw[half:].var(axis=0)) * (1 + 1e-5)
@@ -517,7 +519,7 @@ def test_dpg_loss_gradient_is_the_mean_of_jacobian_times_action_gradient():
 
     def loss(W, mask):
         actions = states @ W.T
-        return pathwise.deterministic_policy_gradient_loss(actions, dq_da(actions), mask)
+        return pathwise.deterministic_policy_gradient_loss(actions, dq_da(actions), mask=mask)
 
     @jax.jit
     def everything(W):
@@ -575,7 +577,7 @@ def test_jacobians_features_and_compatible_gradient_against_numpy(kind):
         jac = pathwise.deterministic_policy_jacobians(mean_fn, params, states)
         means = jax.vmap(lambda s: mean_fn(params, s))(states)
         features = pathwise.compatible_deterministic_features(jac, actions, means)
-        gradient = pathwise.compatible_deterministic_gradient(jac, weights, mask)
+        gradient = pathwise.compatible_deterministic_gradient(jac, weights, mask=mask)
 
         def autodiff(s):  # jax.jacobian of μ for one state, flattened the same way
             leaves = jax.tree_util.tree_leaves(jax.jacobian(mean_fn)(params, s))
@@ -587,7 +589,7 @@ def test_jacobians_features_and_compatible_gradient_against_numpy(kind):
             lambda f: pathwise.deterministic_policy_gradient_loss(
                 jax.vmap(lambda s: mean_fn(unravel(f), s))(states),
                 jnp.einsum("bpa,p->ba", jac, weights),
-                mask,
+                mask=mask,
             )
         )(flat_params)
         return jac, means, features, gradient, jax.vmap(autodiff)(states), loss_gradient
@@ -640,14 +642,14 @@ def _numpy_traces(tree):
 
 def test_alpha_mixture_matches_numpy():
     pw, sf = _sample_trees(0, n_sf=50)
-    got = pathwise.alpha_mixture(pw, sf, 0.3)
+    got = pathwise.alpha_mixture(pw, sf, alpha=0.3)
     for k in pw:
         np.testing.assert_allclose(got[k], 0.3 * pw[k] + 0.7 * sf[k], rtol=1e-6, atol=1e-6)
-    traced = jax.jit(pathwise.alpha_mixture)(pw, sf, jnp.float32(0.25))
+    traced = jax.jit(pathwise.alpha_mixture)(pw, sf, alpha=jnp.float32(0.25))
     np.testing.assert_allclose(traced["a"], 0.25 * pw["a"] + 0.75 * sf["a"], rtol=1e-6, atol=1e-6)
 
 
-def test_inverse_variance_alpha_matches_numpy_covariances_and_minimises_the_variance():
+def test_inverse_variance_alpha_matches_numpy_covariances_and_minimizes_the_variance():
     pw, sf = _sample_trees(1)
     trace_pw, trace_sf = _numpy_traces(pw), _numpy_traces(sf)
     with jax.enable_x64(True):
@@ -670,8 +672,8 @@ def test_inverse_variance_alpha_matches_numpy_covariances_and_minimises_the_vari
     assert abs(float(alpha_of(big_pw, big_sf)) - 16 / 17) < 0.01
 
 
-def test_paired_alpha_minimises_the_sample_variance_of_the_paired_mixture():
-    # correlated pairs (sf = pw + noise): the paired α is the grid minimiser of numpy's
+def test_paired_alpha_minimizes_the_sample_variance_of_the_paired_mixture():
+    # correlated pairs (sf = pw + noise): the paired α is the grid minimizer of numpy's
     # sample variance of the mixture samples α pwᵢ + (1 − α) sfᵢ; the unpaired one is not
     pw, _ = _sample_trees(5, n_pw=60, n_sf=60, scale_pw=1.0)
     rng = np.random.default_rng(6)
@@ -734,7 +736,7 @@ P_ = ENV.params()
 
 
 def _rollout_call(
-    fn="reparameterised_rollout",
+    fn="reparameterized_rollout",
     policy=ENV.policy,
     step=ENV.step,
     params=P_,
@@ -743,16 +745,16 @@ def _rollout_call(
     env_inputs=W_,
     **kw,
 ):
-    if fn == "reparameterised_rollout":
-        return pathwise.reparameterised_rollout(
+    if fn == "reparameterized_rollout":
+        return pathwise.reparameterized_rollout(
             policy, step, params, state, noise, env_inputs, **kw
         )
     if fn == "pathwise_gradient":
         return pathwise.pathwise_gradient(
-            policy, step, params, state, noise, env_inputs, discount=kw.pop("discount", 0.9), **kw
+            policy, step, params, state, noise, env_inputs, gamma=kw.pop("gamma", 0.9), **kw
         )
     return pathwise.score_function_gradient(
-        policy, step, params, state, noise, env_inputs, discount=kw.pop("discount", 0.9), **kw
+        policy, step, params, state, noise, env_inputs, gamma=kw.pop("gamma", 0.9), **kw
     )
 
 
@@ -783,36 +785,43 @@ def _tuple_state_step(x, u, w):
 _SCORE = "estimators.pathwise.score_function_gradient"
 ROLLOUT_ERRORS = [
     # (function, keyword overrides, argument named, a shape check: also under jit)
-    ("reparameterised_rollout", dict(noise=EPS_[:, :, 0]), "action_noise", True),
-    ("reparameterised_rollout", dict(noise=EPS_[0]), "action_noise", True),
-    ("reparameterised_rollout", dict(noise=np.ones((H, B, 2))), "action_noise", True),
-    ("reparameterised_rollout", dict(noise=np.ones((H, B + 1, 1))), "action_noise", True),
-    ("reparameterised_rollout", dict(noise=np.ones((H, B, 1), int)), "action_noise", True),
-    ("reparameterised_rollout", dict(env_inputs=W_[:-1]), "env_inputs", True),
-    ("reparameterised_rollout", dict(truncation=0), "truncation", False),
-    ("reparameterised_rollout", dict(truncation=H + 1), "truncation", False),
-    ("reparameterised_rollout", dict(truncation=1.5), "truncation", False),
-    ("reparameterised_rollout", dict(dynamics_gradient="no"), "dynamics_gradient", False),
-    ("reparameterised_rollout", dict(pathwise=1), "pathwise", False),
-    ("reparameterised_rollout", dict(policy=_bad_std_shape), "policy", True),
-    ("reparameterised_rollout", dict(policy=_negative_std), "policy", False),
-    ("reparameterised_rollout", dict(policy=_mean_only), "policy", True),
-    ("reparameterised_rollout", dict(policy=None), "policy", False),
-    ("reparameterised_rollout", dict(step=_shrinking_step), "step", True),
-    ("reparameterised_rollout", dict(step=_bad_reward_step), "step", True),
-    ("reparameterised_rollout", dict(step=_tuple_state_step), "step", True),
+    ("reparameterized_rollout", dict(noise=EPS_[:, :, 0]), "action_noise", True),
+    ("reparameterized_rollout", dict(noise=EPS_[0]), "action_noise", True),
+    ("reparameterized_rollout", dict(noise=np.ones((H, B, 2))), "action_noise", True),
+    ("reparameterized_rollout", dict(noise=np.ones((H, B + 1, 1))), "action_noise", True),
+    ("reparameterized_rollout", dict(noise=np.ones((H, B, 1), int)), "action_noise", True),
+    ("reparameterized_rollout", dict(env_inputs=W_[:-1]), "env_inputs", True),
+    ("reparameterized_rollout", dict(truncation=0), "truncation", False),
+    ("reparameterized_rollout", dict(truncation=H + 1), "truncation", False),
+    ("reparameterized_rollout", dict(truncation=1.5), "truncation", False),
+    ("reparameterized_rollout", dict(dynamics_gradient="no"), "dynamics_gradient", False),
+    ("reparameterized_rollout", dict(pathwise=1), "pathwise", False),
+    ("reparameterized_rollout", dict(policy=_bad_std_shape), "policy", True),
+    ("reparameterized_rollout", dict(policy=_negative_std), "policy", False),
+    ("reparameterized_rollout", dict(policy=_mean_only), "policy", True),
+    ("reparameterized_rollout", dict(policy=None), "policy", False),
+    ("reparameterized_rollout", dict(policy=lambda x: x), "policy", False),
+    ("reparameterized_rollout", dict(step=None), "step", False),
+    ("reparameterized_rollout", dict(step=lambda x, u: (x, u)), "step", False),
+    ("pathwise_gradient", dict(policy="policy"), "policy", False),
+    ("pathwise_gradient", dict(step=lambda x, u: (x, u)), "step", False),
+    (_SCORE, dict(step=None), "step", False),
+    (_SCORE, dict(policy=lambda p, x, e, extra: x), "policy", False),
+    ("reparameterized_rollout", dict(step=_shrinking_step), "step", True),
+    ("reparameterized_rollout", dict(step=_bad_reward_step), "step", True),
+    ("reparameterized_rollout", dict(step=_tuple_state_step), "step", True),
     (
-        "reparameterised_rollout",
+        "reparameterized_rollout",
         dict(params={"gain": np.ones(2, int), "log_std": 0.0}),
         "params",
         True,
     ),
-    ("pathwise_gradient", dict(discount=1.5), "discount", False),
-    ("pathwise_gradient", dict(discount=np.ones(3) * 0.9), "discount", True),
+    ("pathwise_gradient", dict(gamma=1.5), "gamma", False),
+    ("pathwise_gradient", dict(gamma=np.ones(3) * 0.9), "gamma", True),
     ("pathwise_gradient", dict(noise=EPS_[0]), "action_noise", True),
     ("pathwise_gradient", dict(truncation=H + 1), "truncation", False),
     (_SCORE, dict(baseline=np.ones((H,))), "baseline", True),
-    (_SCORE, dict(discount=-0.1), "discount", False),
+    (_SCORE, dict(gamma=-0.1), "gamma", False),
     (_SCORE, dict(policy=_negative_std), "policy", False),
 ]
 
@@ -851,19 +860,19 @@ _ACT = np.ones((NB, D_ACTION), np.float32)
 _TREE = {"a": np.ones((5, 3), np.float32)}
 OTHER_ERRORS = [
     (
-        lambda: pathwise.pathwise_objective(np.ones((H, B), int), 0.9),
+        lambda: pathwise.pathwise_objective(np.ones((H, B), int), gamma=0.9),
         "pathwise_objective",
         "rewards",
     ),
-    (lambda: pathwise.pathwise_objective(np.ones(()), 0.9), "pathwise_objective", "rewards"),
-    (lambda: pathwise.pathwise_objective(_R, -0.1), "pathwise_objective", "discount"),
+    (lambda: pathwise.pathwise_objective(np.ones(()), gamma=0.9), "pathwise_objective", "rewards"),
+    (lambda: pathwise.pathwise_objective(_R, gamma=-0.1), "pathwise_objective", "gamma"),
     (
-        lambda: pathwise.score_function_objective(_R, _R[:-1], 0.9),
+        lambda: pathwise.score_function_objective(_R[:-1], _R, gamma=0.9),
         "score_function_objective",
         "log_probs",
     ),
     (
-        lambda: pathwise.score_function_objective(_R, _R, 0.9, baseline=_R[0]),
+        lambda: pathwise.score_function_objective(_R, _R, gamma=0.9, baseline=_R[0]),
         "score_function_objective",
         "baseline",
     ),
@@ -873,12 +882,12 @@ OTHER_ERRORS = [
         "action_value_grads",
     ),
     (
-        lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT, np.ones(NB + 1, bool)),
+        lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT, mask=np.ones(NB + 1, bool)),
         "deterministic_policy_gradient_loss",
         "mask",
     ),
     (
-        lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT, np.full(NB, 0.5)),
+        lambda: pathwise.deterministic_policy_gradient_loss(_ACT, _ACT, mask=np.full(NB, 0.5)),
         "deterministic_policy_gradient_loss",
         "mask",
     ),
@@ -908,7 +917,14 @@ OTHER_ERRORS = [
         "weights",
     ),
     (
-        lambda: pathwise.compatible_deterministic_gradient(_JAC, np.ones(4), np.ones(2, bool)),
+        lambda: pathwise.compatible_deterministic_gradient(_JAC, np.ones(4), mask=np.ones(2, bool)),
+        "compatible_deterministic_gradient",
+        "mask",
+    ),
+    (  # 0/1 numbers are refused like any number array: masks are boolean
+        lambda: pathwise.compatible_deterministic_gradient(
+            _JAC, np.ones(4), mask=np.ones(NB, np.float32)
+        ),
         "compatible_deterministic_gradient",
         "mask",
     ),
@@ -921,6 +937,16 @@ OTHER_ERRORS = [
         lambda: pathwise.deterministic_policy_jacobians(
             lambda p, s: jnp.outer(s, s), {"W": _ACT}, _ACT
         ),
+        "deterministic_policy_jacobians",
+        "mean_fn",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_jacobians(None, {"W": _ACT}, _ACT),
+        "deterministic_policy_jacobians",
+        "mean_fn",
+    ),
+    (
+        lambda: pathwise.deterministic_policy_jacobians(lambda s: s, {"W": _ACT}, _ACT),
         "deterministic_policy_jacobians",
         "mean_fn",
     ),
@@ -938,10 +964,18 @@ OTHER_ERRORS = [
         "deterministic_policy_jacobians",
         "states",
     ),
-    (lambda: pathwise.alpha_mixture(_TREE, {"b": _TREE["a"]}, 0.5), "alpha_mixture", "score"),
-    (lambda: pathwise.alpha_mixture(_TREE, {"a": _TREE["a"][:-1]}, 0.5), "alpha_mixture", "score"),
-    (lambda: pathwise.alpha_mixture(_TREE, _TREE, 1.5), "alpha_mixture", "alpha"),
-    (lambda: pathwise.alpha_mixture(_TREE, _TREE, np.ones(2)), "alpha_mixture", "alpha"),
+    (
+        lambda: pathwise.alpha_mixture(_TREE, {"b": _TREE["a"]}, alpha=0.5),
+        "alpha_mixture",
+        "score",
+    ),
+    (
+        lambda: pathwise.alpha_mixture(_TREE, {"a": _TREE["a"][:-1]}, alpha=0.5),
+        "alpha_mixture",
+        "score",
+    ),
+    (lambda: pathwise.alpha_mixture(_TREE, _TREE, alpha=1.5), "alpha_mixture", "alpha"),
+    (lambda: pathwise.alpha_mixture(_TREE, _TREE, alpha=np.ones(2)), "alpha_mixture", "alpha"),
     (
         lambda: pathwise.inverse_variance_alpha(_TREE, [_TREE["a"]]),
         "inverse_variance_alpha",
@@ -1008,7 +1042,7 @@ def test_jit_shape_errors_of_the_array_functions():
         "inverse_variance_alpha",
     )
     assert_input_error(
-        lambda: jax.jit(pathwise.score_function_objective)(_R, _R[:-1], 0.9),
+        lambda: jax.jit(pathwise.score_function_objective)(_R[:-1], _R, gamma=0.9),
         InputError,
         "`log_probs`",
         "score_function_objective",
@@ -1027,3 +1061,111 @@ def test_inverse_variance_alpha_for_more_samples_than_int32_can_square():
         jnp.asarray(first_order, jnp.float32), jnp.asarray(score, jnp.float32)
     )
     np.testing.assert_allclose(alpha, trace_sf / (trace_pw + trace_sf), rtol=1e-4)
+
+
+def test_a_callable_that_cannot_be_called_so_is_named_before_anything_runs():
+    calls = []
+
+    def policy(params, state, extra):  # one argument too many
+        calls.append("policy")
+        return ENV.policy(params, state)
+
+    error = assert_input_error(
+        lambda: _rollout_call("reparameterized_rollout", policy=policy),
+        InputError,
+        r"`policy` must be callable as policy\(params, state\), got a callable of "
+        r"signature \(params, state, extra\)",
+        "reparameterized_rollout",
+    )
+    assert error.argument == "policy" and not calls
+    assert_input_error(
+        lambda: _rollout_call("pathwise_gradient", step=3),
+        InputError,
+        r"`step` must be callable as step\(state, action, env_input\), got 3",
+        "pathwise_gradient",
+    )
+    assert_input_error(
+        lambda: pathwise.deterministic_policy_jacobians("mu", {"W": _ACT}, _ACT),
+        InputError,
+        r"`mean_fn` must be callable as mean_fn\(params, state\), got 'mu'",
+        "deterministic_policy_jacobians",
+    )
+
+
+def test_callables_with_defaults_varargs_or_jit_are_accepted():
+    def policy(params, state, scale=1.0):
+        mean, std = ENV.policy(params, state)
+        return scale * mean, std
+
+    def step(*args):
+        return ENV.step(*args)
+
+    want = _rollout_call("reparameterized_rollout")
+    for p, f in [(policy, ENV.step), (ENV.policy, step), (jax.jit(ENV.policy), jax.jit(ENV.step))]:
+        got = _rollout_call("reparameterized_rollout", policy=p, step=f)
+        np.testing.assert_allclose(got.rewards, want.rewards, rtol=1e-6)
+    scaled = functools.partial(lambda scale, p, s: scale * _linear_mean(p, s), 2.0)
+    np.testing.assert_allclose(
+        pathwise.deterministic_policy_jacobians(scaled, {"W": _ACT}, _ACT),
+        2.0 * pathwise.deterministic_policy_jacobians(_linear_mean, {"W": _ACT}, _ACT),
+        rtol=1e-6,
+    )
+
+
+def test_the_rollout_lists_its_arrays_in_transition_order():
+    assert pathwise.Rollout._fields == ("actions", "log_probs", "rewards", "final_state")
+
+
+SIGNATURES = [  # (function, positional parameters, keyword-only parameters without default)
+    (
+        pathwise.reparameterized_rollout,
+        ["policy", "step", "params", "state", "action_noise", "env_inputs"],
+        [],
+    ),
+    (
+        pathwise.pathwise_gradient,
+        ["policy", "step", "params", "state", "action_noise", "env_inputs"],
+        ["gamma"],
+    ),
+    (
+        pathwise.rollout_score_function_gradient,
+        ["policy", "step", "params", "state", "action_noise", "env_inputs"],
+        ["gamma"],
+    ),
+    (pathwise.pathwise_objective, ["rewards"], ["gamma"]),
+    (pathwise.score_function_objective, ["log_probs", "rewards"], ["gamma"]),
+    (pathwise.deterministic_policy_gradient_loss, ["actions", "action_value_grads"], []),
+    (pathwise.deterministic_policy_jacobians, ["mean_fn", "params", "states"], []),
+    (
+        pathwise.compatible_deterministic_features,
+        ["policy_jacobians", "actions", "mean_actions"],
+        [],
+    ),
+    (pathwise.compatible_deterministic_gradient, ["policy_jacobians", "weights"], []),
+    (pathwise.alpha_mixture, ["pathwise", "score"], ["alpha"]),
+    (pathwise.inverse_variance_alpha, ["pathwise_samples", "score_samples"], []),
+]
+
+
+@pytest.mark.parametrize(
+    "function, positional, required", SIGNATURES, ids=[f.__name__ for f, *_ in SIGNATURES]
+)
+def test_arrays_are_positional_and_gamma_and_every_option_keyword_only(
+    function, positional, required
+):
+    parameters = inspect.signature(function).parameters.values()
+    assert [p.name for p in parameters if p.kind == p.POSITIONAL_OR_KEYWORD] == positional
+    keyword_only = [p for p in parameters if p.kind == p.KEYWORD_ONLY]
+    assert len(keyword_only) == len(parameters) - len(positional)
+    assert [p.name for p in keyword_only if p.default is p.empty] == required
+
+
+def test_gamma_is_required_and_discount_is_no_longer_a_keyword():
+    with pytest.raises(TypeError, match="gamma"):
+        pathwise.pathwise_objective(_R)
+    with pytest.raises(TypeError, match="discount"):
+        pathwise.pathwise_objective(_R, discount=0.9)
+    with pytest.raises(TypeError, match="gamma"):
+        pathwise.pathwise_gradient(ENV.policy, ENV.step, P_, X0_, EPS_, W_)
+    with pytest.raises(TypeError, match="gamma"):
+        pathwise.rollout_score_function_gradient(ENV.policy, ENV.step, P_, X0_, EPS_, W_)
