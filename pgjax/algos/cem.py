@@ -47,9 +47,9 @@ def make_train(config: CEMConfig, env, env_params) -> trainer.Trainer:
         )
         evaluated = problem.evaluate(jax.random.split(eval_key, config.population_size), points)
         search = pgjax.cem_refit(
+            old,
             points,
             evaluated.mean,
-            old,
             elite_fraction=config.elite_fraction,
             smoothing=config.smoothing,
             noise_floor=config.noise_floor,

@@ -77,7 +77,7 @@ def make_train(config: ESConfig, env, env_params) -> trainer.Trainer:
         )
         keys = pgjax.es_evaluation_keys(
             eval_key,
-            n,
+            num_samples=n,
             antithetic=config.antithetic,
             common_random_numbers=config.common_random_numbers,
         )

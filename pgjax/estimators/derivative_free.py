@@ -13,7 +13,7 @@ its points at once with ``jax.vmap``, so a population runs in one batched call.
 
   an unbiased estimate of ∇θ E_ε[J(θ + σε)], the gradient of J smoothed by a Gaussian
   of width σ (for a quadratic J smoothing shifts J by a constant, so ĝ is unbiased for
-  ∇J itself). Fᵢ is the fitness: J(θᵢ) itself, J minus the population mean, or centred
+  ∇J itself). Fᵢ is the fitness: J(θᵢ) itself, J minus the population mean, or centered
   ranks in [−½, ½]. Antithetic (mirrored) sampling evaluates θ ± σεⱼ in pairs, ĝ =
   1/(2mσ) Σⱼ (J(θ + σεⱼ) − J(θ − σεⱼ)) εⱼ over m pairs, which cancels every even term of
   J's expansion (all of a quadratic's curvature) from the estimate; with common random
@@ -39,6 +39,7 @@ evaluate the population themselves, e.g. sharded across devices.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -73,6 +74,26 @@ def _flat(fn: str, params) -> tuple[jax.Array, Callable]:
     if not jnp.issubdtype(flat.dtype, jnp.floating):
         raise checks.error(fn, "params", f"must hold floating arrays, got {flat.dtype}")
     return flat, unravel
+
+
+def _objective(fn: str, objective) -> None:
+    """An InputError naming `objective` unless it can be called as objective(key, params),
+    checked before anything is traced."""
+    call = "objective(key, params)"
+    if not callable(objective):
+        text = repr(objective)
+        text = text if len(text) <= 40 else f"a {type(objective).__name__}"
+        raise checks.error(fn, "objective", f"must be callable as {call}, got {text}")
+    try:
+        signature = inspect.signature(objective)
+    except (TypeError, ValueError):  # a builtin or extension without one: call it
+        return
+    try:
+        signature.bind(0, 0)
+    except TypeError:
+        raise checks.error(
+            fn, "objective", f"must be callable as {call}, got a callable of signature {signature}"
+        ) from None
 
 
 def _evaluate(fn: str, objective: Callable, keys: jax.Array, points: jax.Array, unravel):
@@ -160,13 +181,20 @@ def es_gradient_from_fitness(
 
 
 def es_evaluation_keys(
-    key, num_samples: int, *, antithetic: bool, common_random_numbers: bool
+    key, *, num_samples: int, antithetic: bool, common_random_numbers: bool
 ) -> jax.Array:
     """One evaluation key per population member, ``[n]``: the two members of an
-    antithetic pair share theirs with `common_random_numbers`, otherwise all differ."""
+    antithetic pair share theirs with `common_random_numbers`, otherwise all differ.
+
+    `num_samples` is n, even when `antithetic` (the pairs of :func:`es_population`).
+    """
+    fn = "es_evaluation_keys"
+    n = checks.positive_int(num_samples, fn, "num_samples")
+    if antithetic and n % 2:
+        raise checks.error(fn, "num_samples", f"must be even with antithetic pairs, got {n}")
     if common_random_numbers and antithetic:
-        return jnp.repeat(jax.random.split(key, num_samples // 2), 2, axis=0)
-    return jax.random.split(key, num_samples)
+        return jnp.repeat(jax.random.split(key, n // 2), 2, axis=0)
+    return jax.random.split(key, n)
 
 
 def es_gradient(
@@ -199,13 +227,14 @@ def es_gradient(
       perturbation, ``[n]``.
     """
     fn = "es_gradient"
+    _objective(fn, objective)
     noise_key, eval_key = jax.random.split(key)
     population = es_population(
         noise_key, params, sigma=sigma, num_samples=num_samples, antithetic=antithetic
     )
     keys = es_evaluation_keys(
         eval_key,
-        population.noise.shape[0],
+        num_samples=population.noise.shape[0],
         antithetic=antithetic,
         common_random_numbers=common_random_numbers,
     )
@@ -257,7 +286,7 @@ def _elite_count(fn: str, n: int, elite_fraction) -> int:
 
 
 def cem_refit(
-    points, fitness, old: CEMState, *, elite_fraction: float = 0.1, smoothing=0.0, noise_floor=0.0
+    old: CEMState, points, fitness, *, elite_fraction: float = 0.1, smoothing=0.0, noise_floor=0.0
 ) -> CEMState:
     """The CEM refit: μ, σ of the top `elite_fraction` of `points` (``[n, D]``) by `fitness`.
 
@@ -265,8 +294,23 @@ def cem_refit(
     μ ← α μ_old + (1 − α) μ' and σ ← max(α σ_old + (1 − α) σ', floor) with α =
     `smoothing` in [0, 1) and floor = `noise_floor` ≥ 0. The elite size is
     round(elite_fraction · n), at least 1.
+
+    Args:
+      old: the search distribution refitted, a :class:`CEMState` of flat ``[D]`` arrays.
+      points: ``[n, D]`` the samples θᵢ (:func:`cem_population`).
+      fitness: ``[n]`` J(θᵢ).
+      elite_fraction: the fraction of the samples kept, in (0, 1].
+      smoothing: α in [0, 1).
+      noise_floor: the floor of σ, ≥ 0.
+
+    Returns:
+      The new :class:`CEMState`.
     """
     fn = "cem_refit"
+    if not isinstance(old, CEMState):
+        raise checks.error(
+            fn, "old", f"must be a CEMState(mean, std) of [D] arrays, got {type(old).__name__}"
+        )
     points = checks.float_array(points, fn, "points", min_rank=2, layout="[n, D]")
     fitness = checks.float_array(fitness, fn, "fitness", min_rank=1, layout="[n]")
     if points.ndim != 2 or fitness.shape != points.shape[:1]:
@@ -318,14 +362,15 @@ def cem_update(
       sample, ``[n]``.
     """
     fn = "cem_update"
+    _objective(fn, objective)
     sample_key, eval_key = jax.random.split(key)
     old, unravel = _cem_state(fn, mean, std)
     points, _ = cem_population(sample_key, mean, std, num_samples=num_samples)
     fitness = _evaluate(fn, objective, jax.random.split(eval_key, points.shape[0]), points, unravel)
     new = cem_refit(
+        old,
         points,
         fitness,
-        old,
         elite_fraction=elite_fraction,
         smoothing=smoothing,
         noise_floor=noise_floor,
@@ -360,6 +405,7 @@ def finite_difference_gradient(
     Returns the gradient as a pytree shaped like `params`.
     """
     fn = "finite_difference_gradient"
+    _objective(fn, objective)
     checks.one_of(scheme, ("forward", "central"), fn, "scheme")
     flat, unravel = _flat(fn, params)
     epsilon = checks.scalar_above(epsilon, 0.0, fn, "epsilon", flat.dtype)
@@ -398,6 +444,7 @@ def spsa_gradient(
     key (directions differ).
     """
     fn = "spsa_gradient"
+    _objective(fn, objective)
     flat, unravel = _flat(fn, params)
     epsilon = checks.scalar_above(epsilon, 0.0, fn, "epsilon", flat.dtype)
     m = checks.positive_int(num_directions, fn, "num_directions")

@@ -7,6 +7,7 @@ tolerances of a few standard errors computed from the repeats themselves.
 """
 
 import functools
+import inspect
 
 import jax
 import jax.numpy as jnp
@@ -221,7 +222,7 @@ def test_cem_refit_is_the_maximum_likelihood_fit_of_the_elite():
     points = rng.normal(size=(20, 3)).astype(np.float32)
     fitness = rng.normal(size=20).astype(np.float32)
     old = pgjax.CEMState(jnp.full(3, 5.0), jnp.full(3, 2.0))
-    new = pgjax.cem_refit(points, fitness, old, elite_fraction=0.25, smoothing=0.3, noise_floor=0.4)
+    new = pgjax.cem_refit(old, points, fitness, elite_fraction=0.25, smoothing=0.3, noise_floor=0.4)
     elite = points[np.argsort(fitness)[-5:]]
     np.testing.assert_allclose(new.mean, 0.3 * 5.0 + 0.7 * elite.mean(0), rtol=1e-5)
     np.testing.assert_allclose(new.std, np.maximum(0.3 * 2.0 + 0.7 * elite.std(0), 0.4), rtol=1e-5)
@@ -284,12 +285,32 @@ def test_cem_refit_is_the_maximum_likelihood_fit_of_the_elite():
         ),
         (
             lambda: pgjax.cem_refit(
+                pgjax.CEMState(jnp.zeros(3), jnp.ones(3)),
                 jnp.zeros((4, 3)),
                 jnp.zeros(4),
-                pgjax.CEMState(jnp.zeros(3), jnp.ones(3)),
                 smoothing=1.0,
             ),
             "smoothing",
+        ),
+        (  # the order before 0.2.0: the samples where the search distribution goes
+            lambda: pgjax.cem_refit(
+                jnp.zeros((4, 3)),
+                jnp.zeros(4),
+                pgjax.CEMState(jnp.zeros(3), jnp.ones(3)),
+            ),
+            "`old` must be a CEMState",
+        ),
+        (
+            lambda: pgjax.es_evaluation_keys(
+                jax.random.key(0), num_samples=5, antithetic=True, common_random_numbers=True
+            ),
+            "`num_samples` must be even",
+        ),
+        (
+            lambda: pgjax.es_evaluation_keys(
+                jax.random.key(0), num_samples=0, antithetic=False, common_random_numbers=False
+            ),
+            "`num_samples`",
         ),
         (
             lambda: pgjax.finite_difference_gradient(
@@ -307,3 +328,98 @@ def test_cem_refit_is_the_maximum_likelihood_fit_of_the_elite():
 )
 def test_bad_arguments_are_named(call, message):
     assert_input_error(call, InputError, message)
+
+
+def test_evaluation_keys_are_shared_within_antithetic_pairs_only_with_common_random_numbers():
+    key = jax.random.key(4)
+    shared = jax.random.key_data(
+        pgjax.es_evaluation_keys(key, num_samples=6, antithetic=True, common_random_numbers=True)
+    )
+    assert shared.shape[0] == 6
+    np.testing.assert_array_equal(shared[0::2], shared[1::2])
+    assert len({tuple(np.ravel(k)) for k in np.asarray(shared)}) == 3
+    for antithetic, crn in [(True, False), (False, True), (False, False)]:
+        keys = jax.random.key_data(
+            pgjax.es_evaluation_keys(
+                key, num_samples=6, antithetic=antithetic, common_random_numbers=crn
+            )
+        )
+        assert len({tuple(np.ravel(k)) for k in np.asarray(keys)}) == 6
+
+
+def _not_a_function():
+    return 0.0
+
+
+OBJECTIVE_CALLS = {  # name → call(objective)
+    "es_gradient": lambda f: pgjax.es_gradient(
+        jax.random.key(0), f, jnp.asarray(THETA), sigma=0.1, num_samples=4
+    ),
+    "cem_update": lambda f: pgjax.cem_update(
+        jax.random.key(0), f, jnp.asarray(THETA), 1.0, num_samples=4
+    ),
+    "finite_difference_gradient": lambda f: pgjax.finite_difference_gradient(
+        jax.random.key(0), f, jnp.asarray(THETA), epsilon=0.1
+    ),
+    "spsa_gradient": lambda f: pgjax.spsa_gradient(
+        jax.random.key(0), f, jnp.asarray(THETA), epsilon=0.1
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(OBJECTIVE_CALLS))
+@pytest.mark.parametrize(
+    "objective, got",
+    [
+        (None, "got None"),
+        (np.ones(3), "got array"),
+        (
+            lambda theta: -jnp.sum(theta**2),
+            "got a callable of signature \\(theta\\)",
+        ),  # (params) only
+        (_not_a_function, "got a callable of signature \\(\\)"),
+    ],
+    ids=["none", "array", "one_argument", "no_argument"],
+)
+def test_an_objective_that_cannot_be_called_with_key_and_params_is_named(name, objective, got):
+    error = assert_input_error(
+        lambda: OBJECTIVE_CALLS[name](objective),
+        InputError,
+        f"`objective` must be callable as objective\\(key, params\\), {got}",
+        name,
+    )
+    assert error.argument == "objective"
+
+
+@pytest.mark.parametrize("name", list(OBJECTIVE_CALLS))
+def test_objectives_with_defaults_or_varargs_are_accepted(name):
+    def with_default(key, theta, scale=1.0):
+        return scale * quadratic()(key, theta)
+
+    def variadic(*args):
+        return quadratic()(*args)
+
+    for objective in (with_default, variadic, jax.jit(quadratic())):
+        OBJECTIVE_CALLS[name](objective)
+
+
+@pytest.mark.parametrize(
+    "function, positional",
+    [
+        (pgjax.es_gradient, ["key", "objective", "params"]),
+        (pgjax.es_population, ["key", "params"]),
+        (pgjax.es_gradient_from_fitness, ["population", "fitness"]),
+        (pgjax.es_evaluation_keys, ["key"]),
+        (pgjax.cem_update, ["key", "objective", "mean", "std"]),
+        (pgjax.cem_population, ["key", "mean", "std"]),
+        (pgjax.cem_refit, ["old", "points", "fitness"]),
+        (pgjax.centered_ranks, ["values"]),
+        (pgjax.finite_difference_gradient, ["key", "objective", "params"]),
+        (pgjax.spsa_gradient, ["key", "objective", "params"]),
+    ],
+    ids=lambda x: x.__name__ if callable(x) else "arguments",
+)
+def test_arrays_are_positional_and_every_option_keyword_only(function, positional):
+    parameters = inspect.signature(function).parameters.values()
+    assert [p.name for p in parameters if p.kind == p.POSITIONAL_OR_KEYWORD] == positional
+    assert all(p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) for p in parameters)
