@@ -173,7 +173,7 @@ def update_parts(config: ppo.PPOConfig, env, env_params) -> dict[str, float]:
     last two are counted once per minibatch step.
     """
     model = networks.for_env(env, env_params, config)
-    tx = config.optimiser(config.num_updates * config.update_epochs * config.num_minibatches)
+    tx = config.optimizer(config.num_updates * config.update_epochs * config.num_minibatches)
     sampler = rollout.continuing(env, env_params, model.apply, config.num_envs, config.num_steps)
     obs_shape = env.observation_space(env_params).shape
     params = model.init(jax.random.key(0), jnp.zeros((1,) + obs_shape))

@@ -34,7 +34,7 @@ from pgjax.algos import config, learner, networks, rollout
 class A2CConfig(
     config.Rollout,
     config.ActorCriticNetwork,
-    config.Optimiser,
+    config.Optimizer,
     config.Discounting,
     config.LossWeights,
 ):
@@ -83,7 +83,7 @@ def gradient_step(model, cfg: A2CConfig, tx):
 def make_train(cfg: A2CConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for A2C on `env`."""
     model = networks.for_env(env, env_params, cfg)
-    tx = cfg.optimiser(cfg.num_updates)
+    tx = cfg.optimizer(cfg.num_updates)
     step = gradient_step(model, cfg, tx)
 
     def learn(state: learner.LearnerState, batch: rollout.Batch):

@@ -69,7 +69,7 @@ def stale_version(history, version, staleness: int) -> Any:
 def make_train(cfg: A3CConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for simulated A3C on `env`."""
     model = networks.for_env(env, env_params, cfg)
-    tx = cfg.optimiser(cfg.num_updates)
+    tx = cfg.optimizer(cfg.num_updates)
     step = a2c.gradient_step(model, cfg, tx)
     worker_sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
 

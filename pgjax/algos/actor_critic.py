@@ -71,7 +71,7 @@ VALUE_CRITICS = ("linear", "model")
     hidden=(32,),
 )
 class ActorCriticVariantConfig(
-    config.Rollout, config.ActorCriticNetwork, config.Optimiser, config.LossWeights
+    config.Rollout, config.ActorCriticNetwork, config.Optimizer, config.LossWeights
 ):
     """Which actor weight, critic targets and update schedule (module docstring).
 
@@ -227,7 +227,7 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
     else:
         sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
     num_updates = max(1, cfg.total_timesteps // sampler.steps_per_update)
-    tx = cfg.optimiser(num_updates)
+    tx = cfg.optimizer(num_updates)
 
     def loss(params, tr, actor_weights, v_targets, mask):
         head, value = model.apply(params, tr.obs)

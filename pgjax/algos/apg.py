@@ -65,7 +65,7 @@ from pgjax.estimators import pathwise
     anneal_lr=False,
     max_grad_norm=1.0,
 )
-class APGConfig(config.Episodes, config.Network, config.Optimiser):
+class APGConfig(config.Episodes, config.Network, config.Optimizer):
     """APG's settings (see the module docstring). Each update unrolls ``num_envs`` fresh
     episodes for H steps, the env's time limit or ``max_episode_steps`` if smaller (the
     horizon), and takes one step of the optimiser part's Adam.
@@ -189,7 +189,7 @@ def make_train(cfg: APGConfig, env, env_params) -> trainer.Trainer:
     )
     num_updates = cfg.total_timesteps // batch_size
     actor = networks.policy_for_env(env, env_params, cfg.network, cfg.hidden, cfg.activation)
-    tx = cfg.optimiser(num_updates)
+    tx = cfg.optimizer(num_updates)
     gradient = make_gradient(cfg, env, env_params, actor)
 
     def init(key):

@@ -1,7 +1,7 @@
 """Configs as data: small parts, each field declared once with the check it must pass.
 
 A loop's config is a frozen dataclass composed of parts — :class:`Rollout` (or
-:class:`Episodes`), :class:`Network`, :class:`Optimiser`, :class:`Discount` (γ) or
+:class:`Episodes`), :class:`Network`, :class:`Optimizer`, :class:`Discount` (γ) or
 :class:`Discounting` (γ and λ), :class:`LossWeights`, and for the loops that learn from a
 replay buffer :class:`Replay` and :class:`TargetNetworks` — plus the fields of its own.
 Each field is declared with
@@ -11,7 +11,7 @@ that tie fields together (a rollout that fits the budget, minibatches that divid
 A loop changes a part's defaults with :func:`define`, never by re-declaring a field:
 
     @config.define(num_envs=8, num_steps=5, learning_rate=7e-4)
-    class A2CConfig(config.Rollout, config.Network, config.Optimiser, ...):
+    class A2CConfig(config.Rollout, config.Network, config.Optimizer, ...):
         advantage: str = config.declare("gae", config.one_of("gae", "n_step"))
 
 A failed check is a ``ValueError`` naming the config and the field:
@@ -188,7 +188,7 @@ class ActorCriticNetwork(Network):
 
 
 @dataclasses.dataclass(frozen=True)
-class Optimiser(Part):
+class Optimizer(Part):
     """Adam (ε = 1e-5) after global-norm clipping at ``max_grad_norm`` (None: none), its
     learning rate annealed linearly to 0 over the run when ``anneal_lr``."""
 
@@ -196,8 +196,8 @@ class Optimiser(Part):
     anneal_lr: bool = declare(True, boolean)
     max_grad_norm: float | None = declare(0.5, optional(positive))
 
-    def optimiser(self, num_steps: int) -> optax.GradientTransformation:
-        """The optimiser for a run of `num_steps` optimiser steps."""
+    def optimizer(self, num_steps: int) -> optax.GradientTransformation:
+        """The optimizer for a run of `num_steps` optimizer steps."""
         rate = (
             optax.linear_schedule(self.learning_rate, 0.0, num_steps)
             if self.anneal_lr
@@ -236,7 +236,7 @@ class Replay(Part):
     buffer): a buffer of the newest ``buffer_size`` transitions; once it holds
     ``learning_starts``, ``gradient_steps`` gradient steps per update, each on a fresh
     uniform minibatch of ``minibatch_size``; the critic's own Adam at
-    ``critic_learning_rate`` (the :class:`Optimiser` part is the actor's)."""
+    ``critic_learning_rate`` (the :class:`Optimizer` part is the actor's)."""
 
     buffer_size: int = declare(50_000, positive_int)
     learning_starts: int = declare(1_000, nonnegative_int)

@@ -84,7 +84,7 @@ class DPGConfig(
     config.Replay,
     config.Rollout,
     config.Network,
-    config.Optimiser,
+    config.Optimizer,
 ):
     """DDPG's settings (see the module docstring). Each update takes ``num_envs ×
     num_steps`` env steps, then ``gradient_steps`` minibatch steps of ``minibatch_size``
@@ -181,7 +181,7 @@ def make_train(cfg: DPGConfig, env, env_params) -> trainer.Trainer:
     critic = networks.ActionValueNet(
         tuple(cfg.hidden), cfg.activation, networks.observation_ndim(env, env_params)
     )
-    actor_tx = cfg.optimiser(cfg.num_updates * cfg.gradient_steps)
+    actor_tx = cfg.optimizer(cfg.num_updates * cfg.gradient_steps)
     critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
     critic_loss, actor_loss = make_losses(actor, critic, cfg.gamma)
     critic_step = learner.gradient_step(critic_loss, critic_tx)

@@ -66,7 +66,7 @@ class OffPolicyACConfig(
     config.Replay,
     config.Rollout,
     config.Network,
-    config.Optimiser,
+    config.Optimizer,
 ):
     """Settings of the off-policy actor-critic (validated on creation).
 
@@ -115,7 +115,7 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
     critic = networks.QNetwork(
         space.n, tuple(cfg.hidden), cfg.activation, networks.observation_ndim(env, env_params)
     )
-    actor_tx = cfg.optimiser(cfg.num_updates * cfg.gradient_steps)
+    actor_tx = cfg.optimizer(cfg.num_updates * cfg.gradient_steps)
     critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
 
     def critic_loss(critic_params, target_params, actor_params, batch: rollout.ReplayTransition):

@@ -38,7 +38,7 @@ from pgjax.algos import config, learner, networks, rollout
 class PPOConfig(
     config.Rollout,
     config.ActorCriticNetwork,
-    config.Optimiser,
+    config.Optimizer,
     config.Discounting,
     config.LossWeights,
 ):
@@ -115,7 +115,7 @@ def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict:
 def make_train(cfg: PPOConfig, env, env_params):
     """A :class:`~pgjax.algos.trainer.Trainer` for PPO on `env`."""
     model = networks.for_env(env, env_params, cfg)
-    tx = cfg.optimiser(cfg.num_updates * cfg.update_epochs * cfg.num_minibatches)
+    tx = cfg.optimizer(cfg.num_updates * cfg.update_epochs * cfg.num_minibatches)
     step = learner.gradient_step(lambda params, batch: loss(model, cfg, params, batch), tx)
 
     def learn(state: learner.LearnerState, batch: rollout.Batch, epoch_key):

@@ -60,7 +60,7 @@ BASELINES = ("none", "mean", "learned", "least_squares")
     ent_coef=0.0,
 )
 class ReinforceConfig(
-    config.Episodes, config.ActorCriticNetwork, config.Optimiser, config.LossWeights
+    config.Episodes, config.ActorCriticNetwork, config.Optimizer, config.LossWeights
 ):
     """REINFORCE's settings (see the module docstring): 8 whole episodes an update, Adam
     at 3e-3, reward-to-go, the learned baseline, no clipping. The rollout length is the
@@ -156,7 +156,7 @@ def make_train(cfg: ReinforceConfig, env, env_params):
     )
     num_updates = cfg.total_timesteps // batch_size
     model = networks.for_env(env, env_params, cfg)
-    tx = cfg.optimiser(num_updates)
+    tx = cfg.optimizer(num_updates)
     step = learner.gradient_step(lambda params, *batch: loss(model, cfg, params, *batch), tx)
     obs_shape = env.observation_space(env_params).shape
     num_features = baseline_features(jnp.zeros((1, 1) + obs_shape)).shape[-1]

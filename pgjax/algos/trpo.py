@@ -46,7 +46,7 @@ from pgjax.algos import config, learner, networks, rollout
     max_grad_norm=1.0,
 )
 class TRPOConfig(
-    config.Rollout, config.Network, config.Optimiser, config.Discounting, config.LossWeights
+    config.Rollout, config.Network, config.Optimizer, config.Discounting, config.LossWeights
 ):
     """TRPO's settings. The optimiser part is the critic's Adam; ``vf_coef`` is unused
     (the critic has its own optimiser), and there is no shared torso: a critic step would
@@ -94,7 +94,7 @@ def critic_optimizer(cfg: TRPOConfig, num_updates: int) -> optax.GradientTransfo
 
     steps = num_updates * cfg.value_epochs * cfg.value_minibatches
     return optax.multi_transform(
-        {"value": cfg.optimiser(steps), "policy": optax.set_to_zero()}, labels
+        {"value": cfg.optimizer(steps), "policy": optax.set_to_zero()}, labels
     )
 
 
