@@ -390,12 +390,12 @@ def _on_policy_family(problem: TabularProblem, rules: dict) -> Family:
     return Family(estimate, tuple(rules))
 
 
-def _off_policy_family(problem: TabularProblem, behaviour, wanted: tuple[str, ...]) -> Family:
+def _off_policy_family(problem: TabularProblem, behavior, wanted: tuple[str, ...]) -> Family:
     def estimate(key, theta, n):
-        batch = _Batch(problem, theta, sample_episodes(problem, key, behaviour, n))
+        batch = _Batch(problem, theta, sample_episodes(problem, key, behavior, n))
         ep = batch.ep
         log_pi = jnp.log(batch.policy)[ep.states, ep.actions]
-        log_mu = jnp.log(behaviour)[ep.states, ep.actions]
+        log_mu = jnp.log(behavior)[ep.states, ep.actions]
         flags = (ep.terminated, ep.truncated)
         out = {}
         if "is_trajectory" in wanted:
@@ -429,7 +429,7 @@ def estimators(
     *,
     n_steps=(1, 4, 16),
     lambdas=(0.0, 0.5, 0.9, 1.0),
-    behaviour=None,
+    behavior=None,
     es_sigma: float = 0.5,
     fd_epsilon: float = 0.5,
 ) -> dict:
@@ -440,7 +440,7 @@ def estimators(
       names: the estimators wanted (default: all of :func:`names`); the on-policy ones
         share one batch per repeat, the two off-policy ones another.
       n_steps, lambdas: the n-step and GAE(λ) variants.
-      behaviour: the behaviour policy table ``[S, A]`` of the off-policy estimators
+      behavior: the behavior policy table ``[S, A]`` of the off-policy estimators
         (default uniform).
       es_sigma, fd_epsilon: the ES perturbation scale and the finite-difference step.
     """
@@ -451,8 +451,8 @@ def estimators(
     if unknown:
         raise ValueError(f"estimators: unknown {unknown}; choose from {available}")
     num_states, num_actions = problem.mdp.rewards.shape
-    if behaviour is None:
-        behaviour = jnp.full((num_states, num_actions), 1.0 / num_actions)
+    if behavior is None:
+        behavior = jnp.full((num_states, num_actions), 1.0 / num_actions)
     objective = _episode_return(problem)
     dim = problem.num_parameters
 
@@ -478,7 +478,7 @@ def estimators(
         out["on_policy"] = _on_policy_family(problem, chosen)
     wanted = tuple(name for name in OFF_POLICY if name in names)
     if wanted:
-        out["off_policy"] = _off_policy_family(problem, behaviour, wanted)
+        out["off_policy"] = _off_policy_family(problem, behavior, wanted)
     for name, fn in (("es", es), ("finite_differences", finite_differences)):
         if name in names:
             out[name] = fn
