@@ -297,18 +297,14 @@ def callable_taking(f, num_args: int, fn: str, arg: str, call: str) -> None:
     arguments in another order is not detected.
     """
     if not callable(f):
-        raise error(fn, arg, f"must be a callable {call}, got {_describe(f)}")
+        raise error(fn, arg, f"must be callable as {call}, got {_describe(f)}")
     try:
         signature = inspect.signature(f)
     except (TypeError, ValueError):
         return
     try:
         signature.bind(*range(num_args))
-    except TypeError as failure:
-        plural = "" if num_args == 1 else "s"
+    except TypeError:
         raise error(
-            fn,
-            arg,
-            f"must be callable as {call}, with {num_args} positional argument{plural}, "
-            f"got a callable of signature {signature} ({failure})",
-        ) from failure
+            fn, arg, f"must be callable as {call}, got a callable of signature {signature}"
+        ) from None

@@ -48,7 +48,6 @@ backtracking line search).
 
 from __future__ import annotations
 
-import inspect
 import math
 from collections.abc import Callable
 from typing import NamedTuple
@@ -79,38 +78,6 @@ __all__ = [
 ]
 
 _REDUCTIONS = ("mean", "sum")
-
-
-def _callable_taking(f, num_args: int, fn: str, arg: str, call: str) -> None:
-    """`f` must be callable with `num_args` positional arguments, as `call` shows.
-
-    Checked before `f` is called or traced, by ``inspect.signature(f).bind`` on
-    `num_args` placeholders: something that is not callable, or a callable with a
-    missing, extra or keyword-only parameter, is an :class:`~pgjax.InputError` naming
-    `arg` and the expected call. A callable whose signature cannot be read (some
-    builtins) is accepted.
-    """
-    if not callable(f):
-        raise checks.error(fn, arg, f"must be a callable {call}, got {_describe(f)}")
-    try:
-        signature = inspect.signature(f)
-    except (TypeError, ValueError):
-        return
-    try:
-        signature.bind(*range(num_args))
-    except TypeError as failure:
-        plural = "" if num_args == 1 else "s"
-        raise checks.error(
-            fn,
-            arg,
-            f"must be callable as {call}, with {num_args} positional argument{plural}, "
-            f"got a callable of signature {signature} ({failure})",
-        ) from failure
-
-
-def _describe(x) -> str:
-    text = repr(x)
-    return text if len(text) <= 40 else f"a {type(x).__name__}"
 
 
 # --------------------------------------------------------------------------- linear critics
@@ -549,7 +516,7 @@ def conjugate_gradient(matvec: Callable, b, *, max_iters: int = 10, tol=1e-10) -
       :class:`CGResult` ``(x, iterations, residual_norm)`` with x shaped like `b`.
     """
     fn = "conjugate_gradient"
-    _callable_taking(matvec, 1, fn, "matvec", "matvec(v)")
+    checks.callable_taking(matvec, 1, fn, "matvec", "matvec(v)")
     max_iters = checks.positive_int(max_iters, fn, "max_iters")
     flat_b, unravel = ravel_pytree(b)
     if not jnp.issubdtype(flat_b.dtype, jnp.floating):
@@ -577,7 +544,7 @@ def hessian_vector_product(fn: Callable, params) -> Callable:
     Returns:
       A function from a pytree shaped like `params` to one of the same shape.
     """
-    _callable_taking(fn, 1, "hessian_vector_product", "fn", "fn(params)")
+    checks.callable_taking(fn, 1, "hessian_vector_product", "fn", "fn(params)")
     gradient = jax.grad(fn)
     return lambda v: jax.jvp(gradient, (params,), (v,))[1]
 
@@ -620,7 +587,7 @@ def natural_gradient(
     if (scores is None) == (fvp is None):
         raise checks.error(fn, None, "pass exactly one of `scores` and `fvp`")
     if fvp is not None:
-        _callable_taking(fvp, 1, fn, "fvp", "fvp(v)")
+        checks.callable_taking(fvp, 1, fn, "fvp", "fvp(v)")
     if fvp is not None and solver == "dense":
         raise checks.error(fn, "solver", "'dense' needs `scores`, not `fvp`")
     if fvp is not None and weights is not None:
@@ -714,10 +681,10 @@ def trpo_step(
       ``(new_params, TRPOInfo)``.
     """
     fn = "trpo_step"
-    _callable_taking(surrogate_fn, 1, fn, "surrogate_fn", "surrogate_fn(params)")
-    _callable_taking(kl_fn, 1, fn, "kl_fn", "kl_fn(params)")
+    checks.callable_taking(surrogate_fn, 1, fn, "surrogate_fn", "surrogate_fn(params)")
+    checks.callable_taking(kl_fn, 1, fn, "kl_fn", "kl_fn(params)")
     if fvp is not None:
-        _callable_taking(fvp, 1, fn, "fvp", "fvp(v)")
+        checks.callable_taking(fvp, 1, fn, "fvp", "fvp(v)")
     cg_iters = checks.positive_int(cg_iters, fn, "cg_iters")
     line_search_steps = checks.positive_int(line_search_steps, fn, "line_search_steps")
     flat, unravel = ravel_pytree(params)

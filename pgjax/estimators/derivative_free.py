@@ -39,7 +39,6 @@ evaluate the population themselves, e.g. sharded across devices.
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -77,23 +76,8 @@ def _flat(fn: str, params) -> tuple[jax.Array, Callable]:
 
 
 def _objective(fn: str, objective) -> None:
-    """An InputError naming `objective` unless it can be called as objective(key, params),
-    checked before anything is traced."""
-    call = "objective(key, params)"
-    if not callable(objective):
-        text = repr(objective)
-        text = text if len(text) <= 40 else f"a {type(objective).__name__}"
-        raise checks.error(fn, "objective", f"must be callable as {call}, got {text}")
-    try:
-        signature = inspect.signature(objective)
-    except (TypeError, ValueError):  # a builtin or extension without one: call it
-        return
-    try:
-        signature.bind(0, 0)
-    except TypeError:
-        raise checks.error(
-            fn, "objective", f"must be callable as {call}, got a callable of signature {signature}"
-        ) from None
+    """An InputError naming `objective` unless it can be called as objective(key, params)."""
+    checks.callable_taking(objective, 2, fn, "objective", "objective(key, params)")
 
 
 def _evaluate(fn: str, objective: Callable, keys: jax.Array, points: jax.Array, unravel):

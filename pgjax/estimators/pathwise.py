@@ -76,7 +76,6 @@ gradients are pytrees shaped like the policy parameters (samples with a leading 
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -152,28 +151,6 @@ def _bool(x, fn: str, arg: str) -> bool:
     return bool(x)
 
 
-def _callable(f, fn: str, arg: str, call: str) -> None:
-    """An InputError naming `arg` unless `f` can be called as `call` (its positional
-    arguments counted from the text), checked before anything is traced."""
-    if not callable(f):
-        raise checks.error(fn, arg, f"must be callable as {call}, got {_describe(f)}")
-    try:
-        signature = inspect.signature(f)
-    except (TypeError, ValueError):  # a builtin or extension without one: call it
-        return
-    try:
-        signature.bind(*range(call.count(",") + 1))
-    except TypeError:
-        raise checks.error(
-            fn, arg, f"must be callable as {call}, got a callable of signature {signature}"
-        ) from None
-
-
-def _describe(x) -> str:
-    text = repr(x)
-    return text if len(text) <= 40 else f"a {type(x).__name__}"
-
-
 def _policy_output(out, fn: str):
     """(mean, std) of `policy` (abstract or concrete), or an InputError naming `policy`."""
     if not (isinstance(out, (tuple, list)) and len(out) == 2):
@@ -202,8 +179,8 @@ def _validate(
     fn, policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient
 ) -> tuple[_Spec, jax.Array]:
     """Every trace-time check of a rollout: shapes and dtypes, and std > 0 if concrete."""
-    _callable(policy, fn, "policy", "policy(params, state)")
-    _callable(step, fn, "step", "step(state, action, env_input)")
+    checks.callable_taking(policy, 2, fn, "policy", "policy(params, state)")
+    checks.callable_taking(step, 3, fn, "step", "step(state, action, env_input)")
     action_noise = checks.float_array(
         action_noise, fn, "action_noise", min_rank=2, layout="[H, *batch, A]"
     )
@@ -716,7 +693,7 @@ def deterministic_policy_jacobians(
       ``[*batch, P, A]``.
     """
     fn = "deterministic_policy_jacobians"
-    _callable(mean_fn, fn, "mean_fn", "mean_fn(params, state)")
+    checks.callable_taking(mean_fn, 2, fn, "mean_fn", "mean_fn(params, state)")
     if (
         isinstance(batch_ndim, (bool, np.bool_))
         or not isinstance(batch_ndim, (int, np.integer))

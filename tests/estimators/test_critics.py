@@ -522,32 +522,32 @@ BAD_INPUTS = {
     "matvec": (
         lambda: critics.conjugate_gradient(_P, _P),
         InputError,
-        r"`matvec` must be a callable matvec\(v\)",
+        r"`matvec` must be callable as matvec\(v\)",
     ),
     "matvec arity": (
         lambda: critics.conjugate_gradient(lambda u, v: v, _P),
         InputError,
-        r"`matvec` must be callable as matvec\(v\), with 1 positional argument",
+        r"`matvec` must be callable as matvec\(v\), got a callable of signature",
     ),
     "hessian fn": (
         lambda: critics.hessian_vector_product(_THETA0, _quadratic(0.1)),
         InputError,
-        r"`fn` must be a callable fn\(params\)",
+        r"`fn` must be callable as fn\(params\)",
     ),
     "fvp": (
         lambda: critics.natural_gradient(_P, fvp=np.eye(3)),
         InputError,
-        r"`fvp` must be a callable fvp\(v\)",
+        r"`fvp` must be callable as fvp\(v\)",
     ),
     "surrogate_fn": (
         lambda: critics.trpo_step(_THETA0, _kl(1.0), _THETA0, max_kl=0.01),
         InputError,
-        r"`surrogate_fn` must be a callable surrogate_fn\(params\)",
+        r"`surrogate_fn` must be callable as surrogate_fn\(params\)",
     ),
     "kl_fn": (
         lambda: critics.trpo_step(_quadratic(0.1), None, _THETA0, max_kl=0.01),
         InputError,
-        r"`kl_fn` must be a callable kl_fn\(params\), got None",
+        r"`kl_fn` must be callable as kl_fn\(params\), got None",
     ),
     "kl_fn arity": (
         lambda: critics.trpo_step(_quadratic(0.1), lambda: 0.0, _THETA0, max_kl=0.01),
@@ -557,7 +557,7 @@ BAD_INPUTS = {
     "trpo fvp": (
         lambda: critics.trpo_step(_quadratic(0.1), _kl(1.0), _THETA0, max_kl=0.01, fvp=_F),
         InputError,
-        r"`fvp` must be a callable fvp\(v\)",
+        r"`fvp` must be callable as fvp\(v\)",
     ),
 }
 

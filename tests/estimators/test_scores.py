@@ -414,22 +414,22 @@ EXPECTED_CALL = {
     "log_prob_fn": "log_prob_fn(params, x) -> log p(x)",
 }
 BAD_CALLABLES = [
-    ("f", 3.0, "must be a callable"),
-    ("sample_fn", None, "must be a callable"),
-    ("log_prob_fn", "bandit_log_prob", "must be a callable"),
-    ("f", lambda x, y: x, "must be callable as .*, with 1 positional argument,"),
-    ("f", lambda: 0.0, "must be callable as .*, with 1 positional argument,"),
-    ("sample_fn", lambda key: key, "must be callable as .*, with 2 positional arguments,"),
+    ("f", 3.0, "must be callable as"),
+    ("sample_fn", None, "must be callable as"),
+    ("log_prob_fn", "bandit_log_prob", "must be callable as"),
+    ("f", lambda x, y: x, "must be callable as .*, got a callable of signature"),
+    ("f", lambda: 0.0, "must be callable as .*, got a callable of signature"),
+    ("sample_fn", lambda key: key, "must be callable as .*, got a callable of signature"),
     (
         "sample_fn",
         sample_with_keyword_only_key,
-        "must be callable as .*, with 2 positional arguments,",
+        "must be callable as .*, got a callable of signature",
     ),
-    ("log_prob_fn", lambda x: x, "must be callable as .*, with 2 positional arguments,"),
+    ("log_prob_fn", lambda x: x, "must be callable as .*, got a callable of signature"),
     (
         "log_prob_fn",
         lambda params, obs, action: obs,
-        "must be callable as .*, with 2 positional arguments,",
+        "must be callable as .*, got a callable of signature",
     ),
 ]
 
@@ -511,11 +511,11 @@ def test_the_samples_come_from_sample_fn_params_first():
 @pytest.mark.parametrize(
     "bad, problem",
     [
-        (None, "must be a callable"),
-        (lambda params, obs: obs, "must be callable as .*, with 3 positional arguments,"),
+        (None, "must be callable as"),
+        (lambda params, obs: obs, "must be callable as .*, got a callable of signature"),
         (
             lambda params, obs, action, extra: obs,
-            "must be callable as .*, with 3 positional arguments,",
+            "must be callable as .*, got a callable of signature",
         ),
     ],
     ids=["not_callable", "too_few", "too_many"],
