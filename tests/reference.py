@@ -2,7 +2,9 @@
 
 Nothing here shares code or recursions with pgjax: each quantity is an explicit sum
 over one episode at a time (episodes found by scanning the flags), in float64. Every
-array is ``[T, *batch]``; each batch column is processed on its own.
+array is ``[T, *batch]``; each batch column is processed on its own. Signatures follow
+pgjax's calling convention (arrays positional, flags, γ, λ and n keyword-only), so a test
+can pass one set of arguments to both.
 """
 
 from __future__ import annotations
@@ -36,10 +38,15 @@ def _discount(gamma, t, k):
     return float(np.prod(gamma[t:k]))
 
 
+def _flags(flags, shape):
+    """A flag array as numpy booleans; None (no step flagged) as all False."""
+    return np.zeros(shape, bool) if flags is None else np.asarray(flags).astype(bool)
+
+
 def _prepare(rewards, terminated, truncated, gamma, *others):
     rewards = np.asarray(rewards, np.float64)
-    term = np.asarray(terminated).astype(bool)
-    trunc = np.asarray(truncated).astype(bool)
+    term = _flags(terminated, rewards.shape)
+    trunc = _flags(truncated, rewards.shape)
     gamma = _full(gamma, rewards.shape)
     others = [None if o is None else np.asarray(o, np.float64) for o in others]
     return rewards, term, trunc, gamma, others
@@ -53,7 +60,7 @@ def _return_from(t, end, r, term, gamma, next_values, last):
     return total + _discount(gamma, t, last + 1) * next_values[last]
 
 
-def discounted_returns(rewards, terminated, truncated, gamma, next_values=None):
+def discounted_returns(rewards, next_values=None, *, terminated, truncated, gamma):
     r, term, trunc, gamma, (nv,) = _prepare(rewards, terminated, truncated, gamma, next_values)
     out = np.zeros_like(r)
     for index, (rc, tc, uc, gc, vc) in _columns(r, term, trunc, gamma, nv):
@@ -63,7 +70,7 @@ def discounted_returns(rewards, terminated, truncated, gamma, next_values=None):
     return out
 
 
-def episode_returns(rewards, terminated, truncated, gamma, next_values=None):
+def episode_returns(rewards, next_values=None, *, terminated, truncated, gamma):
     r, term, trunc, gamma, (nv,) = _prepare(rewards, terminated, truncated, gamma, next_values)
     out = np.zeros_like(r)
     for index, (rc, tc, uc, gc, vc) in _columns(r, term, trunc, gamma, nv):
@@ -73,9 +80,10 @@ def episode_returns(rewards, terminated, truncated, gamma, next_values=None):
     return out
 
 
-def discount_weights(terminated, truncated, gamma):
-    term = np.asarray(terminated).astype(bool)
-    trunc = np.asarray(truncated).astype(bool)
+def discount_weights(*, terminated, truncated, gamma):
+    shape = np.shape(truncated if terminated is None else terminated)
+    term = _flags(terminated, shape)
+    trunc = _flags(truncated, shape)
     gamma = _full(gamma, term.shape)
     out = np.zeros(term.shape)
     for index, (tc, uc, gc) in _columns(term, trunc, gamma):
@@ -85,7 +93,7 @@ def discount_weights(terminated, truncated, gamma):
     return out
 
 
-def n_step_returns(rewards, next_values, terminated, truncated, gamma, n):
+def n_step_returns(rewards, next_values, *, terminated, truncated, gamma, n):
     r, term, trunc, gamma, (nv,) = _prepare(rewards, terminated, truncated, gamma, next_values)
     out = np.zeros_like(r)
     for index, (rc, tc, uc, gc, vc) in _columns(r, term, trunc, gamma, nv):
@@ -96,14 +104,15 @@ def n_step_returns(rewards, next_values, terminated, truncated, gamma, n):
     return out
 
 
-def td_errors(rewards, values, next_values, terminated, gamma):
+def td_errors(rewards, values, next_values, *, terminated, truncated, gamma):
+    """δₜ; truncation does not enter it (`next_values` is the true successor's value)."""
     r, term, _, gamma, (v, nv) = _prepare(
-        rewards, terminated, terminated, gamma, values, next_values
+        rewards, terminated, truncated, gamma, values, next_values
     )
     return r + gamma * np.where(term, 0.0, nv) - v
 
 
-def lambda_returns(rewards, next_values, terminated, truncated, gamma, lambda_):
+def lambda_returns(rewards, next_values, *, terminated, truncated, gamma, lambda_):
     """The λ-return as its mixture of n-step returns (Sutton & Barto, eq. 12.3)."""
     r, term, trunc, gamma, (nv, lam) = _prepare(
         rewards, terminated, truncated, gamma, next_values, _full(lambda_, np.shape(rewards))
@@ -123,13 +132,15 @@ def lambda_returns(rewards, next_values, terminated, truncated, gamma, lambda_):
     return out
 
 
-def gae(rewards, values, next_values, terminated, truncated, gamma, lambda_):
+def gae(rewards, values, next_values, *, terminated, truncated, gamma, lambda_):
     """Âₜ = Σ_{k=t}^{end} (Π_{i=t}^{k-1} γᵢλᵢ) δₖ within step t's episode."""
-    deltas = td_errors(rewards, values, next_values, terminated, gamma)
+    deltas = td_errors(
+        rewards, values, next_values, terminated=terminated, truncated=truncated, gamma=gamma
+    )
     gamma = _full(gamma, deltas.shape)
     decay = gamma * _full(lambda_, deltas.shape)
-    term = np.asarray(terminated).astype(bool)
-    trunc = np.asarray(truncated).astype(bool)
+    term = _flags(terminated, deltas.shape)
+    trunc = _flags(truncated, deltas.shape)
     out = np.zeros_like(deltas)
     for index, (dc, kc, tc, uc) in _columns(deltas, decay, term, trunc):
         for start, end in _segments(tc | uc):

@@ -77,7 +77,7 @@ def episodes(fn, rewards, terminated, truncated, gamma, *value_arrays) -> tuple:
 
 
 def stop(x: jax.Array, enabled: bool) -> jax.Array:
-    """`x` under stop_gradient when `enabled` (the estimators' stop_target_gradients)."""
+    """`x` under stop_gradient when `enabled` (``not differentiate_targets``)."""
     return jax.lax.stop_gradient(x) if enabled else x
 
 

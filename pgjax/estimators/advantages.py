@@ -1,9 +1,9 @@
-"""Advantage estimators, baselines and advantage normalisation.
+"""Advantage estimators, baselines and advantage normalization.
 
 Same time-major ``[T, *batch]`` contract and termination/truncation semantics as
-:mod:`pgjax.estimators.returns`. Advantages are Âₜ = (a target) − V(sₜ): with
-``stop_target_gradients`` (the default) the target carries no gradient and Âₜ's
-gradient is exactly −∇V(sₜ), as for the TD error δₜ. Policy losses stop the gradient of
+:mod:`pgjax.estimators.returns`. Advantages are Âₜ = (a target) − V(sₜ): by default
+(``differentiate_targets=False``) the target carries no gradient and Âₜ's gradient is
+exactly −∇V(sₜ), as for the TD error δₜ. Policy losses stop the gradient of
 their weights themselves, so an advantage never trains the critic through the actor.
 
 References: Schulman et al. (2016), "High-Dimensional Continuous Control Using
@@ -75,14 +75,14 @@ def gae(
     rewards,
     values,
     next_values,
+    *,
     terminated,
     truncated,
     gamma,
     lambda_,
-    *,
-    stop_target_gradients: bool = True,
+    differentiate_targets: bool = False,
 ) -> jax.Array:
-    """Generalised advantage estimation, GAE(γ, λ).
+    """Generalized advantage estimation, GAE(γ, λ).
 
     δₜ = rₜ + γₜ(1 − terminatedₜ)·V(sₜ₊₁) − V(sₜ) and
     Âₜ = δₜ + γₜλₜ(1 − doneₜ)·Âₜ₊₁ with doneₜ = terminatedₜ ∨ truncatedₜ and Â_T = 0.
@@ -94,10 +94,11 @@ def gae(
     Args:
       rewards, values, next_values: ``[T, *batch]`` floats (rₜ, V(sₜ), V(sₜ₊₁) of the
         true successor — gymnax's ``final_observation`` after an auto-reset).
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits).
       gamma, lambda_: scalars or ``[T, *batch]`` in [0, 1].
-      stop_target_gradients: gradients flow only through −V(sₜ).
+      differentiate_targets: let gradients flow through the targets (rewards and
+        bootstrapped next values) as well; by default they flow only through −V(sₜ).
 
     Returns:
       Â, ``[T, *batch]``.
@@ -127,19 +128,19 @@ def gae(
         gamma=ep.gamma,
         lam=lambda_,
     )
-    return _minus_values(advantages, values, stop_target_gradients)
+    return _minus_values(advantages, values, not differentiate_targets)
 
 
 def n_step_advantages(
     rewards,
     values,
     next_values,
+    *,
     terminated,
     truncated,
     gamma,
     n: int,
-    *,
-    stop_target_gradients: bool = True,
+    differentiate_targets: bool = False,
 ) -> jax.Array:
     """n-step advantages Â⁽ⁿ⁾ₜ = G⁽ⁿ⁾ₜ − V(sₜ) (see :func:`n_step_returns`).
 
@@ -148,12 +149,13 @@ def n_step_advantages(
     Optimization I: Policy Gradient and Actor-Critic" ("Actors at Different Time-Scales").
 
     Args:
-      rewards, values, next_values: ``[T, *batch]`` floats.
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
+      rewards, values, next_values: ``[T, *batch]`` floats (rₜ, V(sₜ), V(sₜ₊₁)).
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits).
       gamma: scalar or ``[T, *batch]`` in [0, 1].
       n: static Python int ≥ 1.
-      stop_target_gradients: gradients flow only through −V(sₜ).
+      differentiate_targets: let gradients flow through the n-step targets as well; by
+        default they flow only through −V(sₜ).
 
     Returns:
       Â⁽ⁿ⁾, ``[T, *batch]``.
@@ -167,29 +169,29 @@ def n_step_advantages(
     returns = n_step_returns(
         ep.rewards,
         next_values,
-        ep.terminated,
-        ep.truncated,
-        ep.gamma,
-        n,
-        stop_target_gradients=stop_target_gradients,
+        terminated=ep.terminated,
+        truncated=ep.truncated,
+        gamma=ep.gamma,
+        n=n,
+        differentiate_targets=differentiate_targets,
     )
-    return _minus_values(returns - values, values, stop_target_gradients)
+    return _minus_values(returns - values, values, not differentiate_targets)
 
 
-def mean_baseline(returns, mask=None) -> jax.Array:
+def mean_baseline(returns, *, mask=None) -> jax.Array:
     """The mean-return baseline b = Σ mᵢGᵢ / Σ mᵢ over the valid entries (a scalar).
 
     Args:
       returns: float array of any shape (e.g. ``[T, *batch]`` returns-to-go).
-      mask: optional flags of the same shape; False entries are ignored. With no valid
-        entry the baseline is 0.
+      mask: optional boolean array of the same shape; False entries are ignored. With
+        no valid entry the baseline is 0.
 
     Returns:
       b, a scalar of `returns`' dtype.
     """
     fn = "mean_baseline"
     returns = checks.float_array(returns, fn, "returns")
-    mask = checks.optional_mask(mask, returns, fn)
+    mask = checks.optional_mask(mask, returns, fn, like_arg="returns")
     return mean_over_valid(returns, mask)
 
 
@@ -214,7 +216,7 @@ def _ratio(num: jax.Array, den: jax.Array) -> jax.Array:
     return jnp.where(positive, num / jnp.where(positive, den, 1.0), 0.0).astype(num.dtype)
 
 
-def leave_one_out_mean_baseline(returns, mask=None) -> jax.Array:
+def leave_one_out_mean_baseline(returns, *, mask=None) -> jax.Array:
     """The mean-return baseline of every batch column, fitted on the *other* columns.
 
     b₋ᵢ = Σₜ Σ_{j≠i} mₜⱼ Gₜⱼ / Σₜ Σ_{j≠i} mₜⱼ for each column i of ``[T, *batch]``
@@ -226,14 +228,14 @@ def leave_one_out_mean_baseline(returns, mask=None) -> jax.Array:
 
     Args:
       returns: ``[T, *batch]`` floats (e.g. returns-to-go Gₜ).
-      mask: optional ``[T, *batch]`` flags of valid steps.
+      mask: optional ``[T, *batch]`` booleans, True at valid steps.
 
     Returns:
       b₋ᵢ, ``[*batch]`` (broadcast it against ``[T, *batch]`` as ``b[None]``).
     """
     fn = "leave_one_out_mean_baseline"
     returns = checks.float_array(returns, fn, "returns", min_rank=1)
-    mask = checks.optional_mask(mask, returns, fn)
+    mask = checks.optional_mask(mask, returns, fn, like_arg="returns")
     totals = jnp.sum(jnp.where(mask, returns, jnp.zeros((), returns.dtype)), axis=0)
     counts = jnp.sum(mask.astype(returns.dtype), axis=0)
     batch_axes = returns.ndim - 1
@@ -248,7 +250,7 @@ def _optimal_baseline_terms(fn, scores, returns, mask, per_component):
     Returns ``(numerators, denominators, treedef, number of sample axes)``.
     """
     returns = checks.float_array(returns, fn, "returns")
-    mask = checks.optional_mask(mask, returns, fn)
+    mask = checks.optional_mask(mask, returns, fn, like_arg="returns")
     sample_shape = returns.shape
     leaves, treedef = jax.tree_util.tree_flatten(scores)
     if not leaves:
@@ -280,11 +282,11 @@ def _optimal_baseline_terms(fn, scores, returns, mask, per_component):
     return [weight * norms * returns], [weight * norms], None, len(sample_shape)
 
 
-def optimal_baseline(scores, returns, mask=None, *, per_component: bool = False):
-    """The variance-minimising constant baseline for ĝ = ∇log p(x)·(G − b).
+def optimal_baseline(scores, returns, *, mask=None, per_component: bool = False):
+    """The variance-minimizing constant baseline for ĝ = ∇log p(x)·(G − b).
 
     b* = E[‖g‖² G] / E[‖g‖²] with g = ∇θ log p(x) the per-sample score (Greensmith et
-    al. 2004; Peters & Schaal 2008); per component, b*ₖ = E[gₖ² G] / E[gₖ²] minimises
+    al. 2004; Peters & Schaal 2008); per component, b*ₖ = E[gₖ² G] / E[gₖ²] minimizes
     each component's variance separately. Expectations are sample means over the valid
     samples. Where the denominator is 0 (every score is zero) any b gives the same
     variance and 0 is returned.
@@ -300,7 +302,7 @@ def optimal_baseline(scores, returns, mask=None, *, per_component: bool = False)
       scores: per-sample scores, an array or a pytree of arrays, each leaf shaped
         ``[*sample, *param_shape]`` where ``sample`` is `returns`' shape.
       returns: ``[*sample]`` floats, the return each score is multiplied by.
-      mask: optional ``[*sample]`` flags of valid samples.
+      mask: optional ``[*sample]`` booleans, True at valid samples.
       per_component: return one baseline per parameter (a pytree shaped like one
         sample of `scores`) instead of one scalar.
 
@@ -318,11 +320,11 @@ def optimal_baseline(scores, returns, mask=None, *, per_component: bool = False)
     return jax.tree_util.tree_unflatten(treedef, out) if per_component else out[0]
 
 
-def leave_one_out_optimal_baseline(scores, returns, mask=None, *, per_component: bool = False):
+def leave_one_out_optimal_baseline(scores, returns, *, mask=None, per_component: bool = False):
     """:func:`optimal_baseline` fitted for each sample on the other samples only.
 
     b*₋ᵢ = Σ_{j≠i} mⱼ‖gⱼ‖²Gⱼ / Σ_{j≠i} mⱼ‖gⱼ‖² (per component: gⱼₖ² in place of ‖gⱼ‖²),
-    the cross-fitted variance-minimising constant (Greensmith et al. 2004 for b*; the
+    the cross-fitted variance-minimizing constant (Greensmith et al. 2004 for b*; the
     leave-one-out fit as in Kool et al. 2019). Sample i's estimate gᵢ(Gᵢ − b*₋ᵢ) is
     then exactly unbiased, since b*₋ᵢ is independent of gᵢ and E[gᵢ] = 0; the batch-
     fitted b* is not (an O(1/n) bias). The samples must be independent: one entry per
@@ -333,8 +335,8 @@ def leave_one_out_optimal_baseline(scores, returns, mask=None, *, per_component:
       scores: per-sample scores, an array or a pytree of arrays, each leaf shaped
         ``[*sample, *param_shape]`` where ``sample`` is `returns`' shape.
       returns: ``[*sample]`` floats.
-      mask: optional ``[*sample]`` flags of valid samples (invalid ones are left out of
-        every fit; they still get a baseline).
+      mask: optional ``[*sample]`` booleans, True at valid samples (invalid ones are
+        left out of every fit; they still get a baseline).
       per_component: one baseline per parameter and sample.
 
     Returns:
@@ -355,7 +357,7 @@ def _reward_to_go_terms(fn, scores, returns, mask, weights):
     """Per batch column, uᵢᵀvᵢ and ‖vᵢ‖² (``[*batch]`` each) with uᵢ = Σₜ wₜGₜψₜ and
     vᵢ = Σₜ wₜψₜ over the column's valid steps."""
     returns = checks.float_array(returns, fn, "returns", min_rank=1)
-    mask = checks.optional_mask(mask, returns, fn)
+    mask = checks.optional_mask(mask, returns, fn, like_arg="returns")
     if weights is not None:
         weights = checks.float_array(weights, fn, "weights")
         checks.same_shape(weights, returns, fn, "weights", "returns")
@@ -389,8 +391,8 @@ def _reward_to_go_terms(fn, scores, returns, mask, weights):
     return u_dot_v, v_squared
 
 
-def reward_to_go_optimal_baseline(scores, returns, mask=None, *, weights=None) -> jax.Array:
-    """The constant b that minimises the variance of the reward-to-go estimator.
+def reward_to_go_optimal_baseline(scores, returns, *, mask=None, weights=None) -> jax.Array:
+    """The constant b that minimizes the variance of the reward-to-go estimator.
 
     Per episode (or batch column) the estimator with a constant baseline is
 
@@ -421,7 +423,7 @@ def reward_to_go_optimal_baseline(scores, returns, mask=None, *, weights=None) -
       scores: per-step scores ∇θ log π(aₜ|sₜ), an array or pytree, each leaf
         ``[T, *batch, *param_shape]``.
       returns: ``[T, *batch]`` returns-to-go Gₜ.
-      mask: optional ``[T, *batch]`` flags of valid steps.
+      mask: optional ``[T, *batch]`` booleans, True at valid steps.
       weights: optional ``[T, *batch]`` wₜ (γᵗ); default 1.
 
     Returns:
@@ -434,7 +436,7 @@ def reward_to_go_optimal_baseline(scores, returns, mask=None, *, weights=None) -
 
 
 def leave_one_out_reward_to_go_optimal_baseline(
-    scores, returns, mask=None, *, weights=None
+    scores, returns, *, mask=None, weights=None
 ) -> jax.Array:
     """:func:`reward_to_go_optimal_baseline` of each batch column fitted on the others.
 
@@ -447,7 +449,7 @@ def leave_one_out_reward_to_go_optimal_baseline(
     Args:
       scores: per-step scores, leaves ``[T, *batch, *param_shape]``.
       returns: ``[T, *batch]`` returns-to-go Gₜ.
-      mask: optional ``[T, *batch]`` flags of valid steps.
+      mask: optional ``[T, *batch]`` booleans, True at valid steps.
       weights: optional ``[T, *batch]`` wₜ (γᵗ); default 1.
 
     Returns:
@@ -462,7 +464,7 @@ def leave_one_out_reward_to_go_optimal_baseline(
     )
 
 
-def normalize_advantages(advantages, mask=None, *, eps: float = 1e-8) -> jax.Array:
+def normalize_advantages(advantages, *, mask=None, eps: float = 1e-8) -> jax.Array:
     """(Â − mean) / (std + eps) with mean and std over the valid entries.
 
     The standard trick of PPO/A2C implementations (not an unbiased estimator: it
@@ -471,7 +473,7 @@ def normalize_advantages(advantages, mask=None, *, eps: float = 1e-8) -> jax.Arr
 
     Args:
       advantages: float array of any shape.
-      mask: optional flags of the same shape.
+      mask: optional booleans of the same shape, True at valid entries.
       eps: added to the std so a constant batch maps to 0, not NaN.
 
     Returns:
@@ -479,7 +481,7 @@ def normalize_advantages(advantages, mask=None, *, eps: float = 1e-8) -> jax.Arr
     """
     fn = "normalize_advantages"
     advantages = checks.float_array(advantages, fn, "advantages")
-    mask = checks.optional_mask(mask, advantages, fn)
+    mask = checks.optional_mask(mask, advantages, fn, like_arg="advantages")
     mean = mean_over_valid(advantages, mask)
     var = mean_over_valid(jnp.square(advantages - mean), mask)
     normalized = (advantages - mean) / (jnp.sqrt(var) + eps)

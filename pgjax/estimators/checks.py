@@ -148,10 +148,10 @@ def _boolean(x, fn: str, arg: str, hint: str) -> jax.Array:
     return x
 
 
-FLAG_HINT = (
-    "for an array x of 0/1 numbers pass {arg}=x.astype(bool); for rlax-style or gymnax "
-    "discounts (0 at a terminal) pass terminated=(discount == 0) and gamma=the non-zero "
-    "discount"
+FLAG_HINT = "for an array x of 0/1 numbers pass {arg}=x.astype(bool)"
+DISCOUNT_HINT = (
+    "; for rlax-style or gymnax discounts (0 at a terminal) pass terminated=(discount == 0) "
+    "and gamma=the non-zero discount"
 )
 
 
@@ -161,13 +161,15 @@ def flag_array(x, like, fn: str, arg: str, like_arg: str = "rewards") -> jax.Arr
     None means no step is flagged (an all-False array, built here). Anything else must be
     a boolean array of `like`'s shape: a number array is refused in every mode, since
     under ``jit`` its values (0.99, or a discount that is 1 where the episode goes on)
-    could not be checked.
+    could not be checked. The hint on `terminated` also says how to translate a discount
+    array, the number array most often passed in its place.
     """
     if x is None:
         return jnp.zeros(like.shape, bool)
     array = as_array(x, fn, arg)
     same_shape(array, like, fn, arg, like_arg, layout="[T, *batch]")
-    return _boolean(array, fn, arg, FLAG_HINT.format(arg=arg))
+    hint = FLAG_HINT.format(arg=arg) + (DISCOUNT_HINT if arg == "terminated" else "")
+    return _boolean(array, fn, arg, hint)
 
 
 def poison_if_outside(x: jax.Array, inside: jax.Array) -> jax.Array:
@@ -218,8 +220,13 @@ def positive_int(n, fn: str, arg: str) -> int:
     return int(n)
 
 
-def optional_mask(mask, like: jax.Array, fn: str, arg: str = "mask") -> jax.Array:
+def optional_mask(
+    mask, like: jax.Array, fn: str, arg: str = "mask", *, like_arg: str | None = None
+) -> jax.Array:
     """A validity mask shaped like `like`, a boolean array; None means every entry is valid.
+
+    `like_arg` names the masked argument in the shape error (``returns``); without it the
+    message says "the masked array".
 
     Like the episode flags, a number array is refused in every mode: masks select, they
     do not weigh, and a traced 0.5 could not be told from a 1.
@@ -227,8 +234,12 @@ def optional_mask(mask, like: jax.Array, fn: str, arg: str = "mask") -> jax.Arra
     if mask is None:
         return jnp.ones(like.shape, dtype=bool)
     array = as_array(mask, fn, arg)
-    same_shape(array, like, fn, arg, "the masked array")
-    return _boolean(array, fn, arg, f"for an array x of 0/1 numbers pass {arg}=x.astype(bool)")
+    if tuple(array.shape) != tuple(like.shape):
+        named = f"`{like_arg}`" if like_arg else "the masked array"
+        raise error(
+            fn, arg, f"must have the shape of {named} {tuple(like.shape)}, got {tuple(array.shape)}"
+        )
+    return _boolean(array, fn, arg, FLAG_HINT.format(arg=arg))
 
 
 def integer_array(x, fn: str, arg: str, *, size: int | None = None) -> jax.Array:

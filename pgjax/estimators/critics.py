@@ -189,7 +189,13 @@ def linear_mc_update(
     params, features, values, next_values = _linear(fn, params, features, next_features)
     rewards = _rewards(fn, rewards, values)
     ep, _ = episodes(fn, rewards, terminated, truncated, gamma)
-    targets = discounted_returns(ep.rewards, ep.terminated, ep.truncated, ep.gamma, next_values)
+    targets = discounted_returns(
+        ep.rewards,
+        next_values,
+        terminated=ep.terminated,
+        truncated=ep.truncated,
+        gamma=ep.gamma,
+    )
     return _step(fn, params, features, targets - values, step_size, mask, reduction)
 
 
@@ -231,7 +237,9 @@ def linear_td0_update(
     params, features, values, next_values = _linear(fn, params, features, next_features)
     rewards = _rewards(fn, rewards, values)
     ep, _ = episodes(fn, rewards, terminated, None, gamma)
-    deltas = td_errors(ep.rewards, values, next_values, ep.terminated, ep.gamma)
+    deltas = td_errors(
+        ep.rewards, values, next_values, terminated=ep.terminated, truncated=None, gamma=ep.gamma
+    )
     return _step(fn, params, features, deltas, step_size, mask, reduction)
 
 
@@ -276,7 +284,14 @@ def linear_n_step_update(
     params, features, values, next_values = _linear(fn, params, features, next_features)
     rewards = _rewards(fn, rewards, values)
     ep, _ = episodes(fn, rewards, terminated, truncated, gamma)
-    targets = n_step_returns(ep.rewards, next_values, ep.terminated, ep.truncated, ep.gamma, n)
+    targets = n_step_returns(
+        ep.rewards,
+        next_values,
+        terminated=ep.terminated,
+        truncated=ep.truncated,
+        gamma=ep.gamma,
+        n=n,
+    )
     return _step(fn, params, features, targets - values, step_size, mask, reduction)
 
 

@@ -370,11 +370,11 @@ def per_decision_returns(
     weights = jax.lax.stop_gradient(_exp_capped(_cumulative(log_rho, starts), bound))
     return discounted_returns(
         weights * ep.rewards,
-        ep.terminated,
-        ep.truncated,
-        ep.gamma,
         None if next_values is None else weights * next_values,
-        stop_target_gradients=stop_target_gradients,
+        terminated=ep.terminated,
+        truncated=ep.truncated,
+        gamma=ep.gamma,
+        differentiate_targets=not stop_target_gradients,
     )
 
 
@@ -459,6 +459,10 @@ def off_policy_pg_loss(
             max_log_ratio=max_log_ratio,
         )
         returns = ratios * discounted_returns(
-            ep.rewards, ep.terminated, ep.truncated, ep.gamma, next_values
+            ep.rewards,
+            next_values,
+            terminated=ep.terminated,
+            truncated=ep.truncated,
+            gamma=ep.gamma,
         )
     return policy_gradient_loss(log_probs, returns, mask)

@@ -14,21 +14,24 @@ Either flag ends the episode: no credit crosses an episode boundary inside a bat
 last step of the batch is cut like a truncation (bootstrapped from ``next_values[T-1]``
 unless it terminated). γ and λ are scalars or per-step arrays in [0, 1].
 
-Flags are booleans, or integers or floats that are exactly 0 or 1 (PureJaxRL's float
-``done``). ``None`` means no step is flagged: ``truncated=None`` for an environment
-without time limits (or data that does not record them), ``terminated=None`` for a
-continuing task. Any other number (0.5, or an rlax-style per-step discount such as
-0.99) is a :class:`pgjax.InputError` naming the function and the
-flag, raised at trace time whenever the flag array is concrete (a numpy array, or a JAX
-array passed eagerly or closed over). A flag array that is an argument of a jitted
-function is traced: its values are unknown at trace time, so only its dtype is checked
-(bool, integer or float) and any non-zero entry counts as True. To translate rlax's
-discounts, pass ``terminated = (discount == 0)`` and ``gamma`` = the non-zero discount.
+Flags are boolean arrays. ``None`` means no step is flagged: ``truncated=None`` for an
+environment without time limits (or data that does not record them), ``terminated=None``
+for a continuing task. A number array (float or int 0/1, an rlax-style per-step discount
+such as 0.99, gymnax's ``info["discount"]``, which is 1 where the episode goes on) is a
+:class:`pgjax.InputError` naming the function and the flag in every mode, eagerly,
+under ``jit`` and under ``vmap``: its dtype is known at trace time where its values are
+not. Pass ``x.astype(bool)`` for a 0/1 array; to translate rlax's discounts, pass
+``terminated=(discount == 0)`` and ``gamma`` = the non-zero discount. ``terminated``,
+``truncated`` and ``gamma`` are keyword-only and required (no default), so two flags
+cannot be swapped by position and "no time limits" is said in so many words.
+
+A γ or λ outside [0, 1] is an error whenever its value is concrete; a traced one (an
+argument of a jitted function, such as an annealed γ) makes the outputs it enters NaN.
 
 All of them reduce to one linear recurrence yₜ = aₜ + cₜ·yₜ₊₁ (run backwards for
 returns and advantages, forwards for per-episode quantities) evaluated by a plain
 ``lax.scan`` over time that carries the whole batch, so that every step is one
-vectorised update of the batch row with all its per-step terms fused into it; a vmap
+vectorized update of the batch row with all its per-step terms fused into it; a vmap
 of per-trajectory scans and an associative scan were the alternatives considered (how
 they compared: ``benchmarks/README.md``, section ``estimators.py``).
 
@@ -67,23 +70,28 @@ def td_errors(
     rewards,
     values,
     next_values,
-    terminated,
-    gamma,
     *,
-    stop_target_gradients: bool = True,
+    terminated,
+    truncated,
+    gamma,
+    differentiate_targets: bool = False,
 ) -> jax.Array:
     """One-step TD errors δₜ = rₜ + γₜ(1 − terminatedₜ)·V(sₜ₊₁) − V(sₜ).
 
-    Truncation needs no flag here: `next_values` already holds the true successor's
-    value, which is exactly what a truncated step bootstraps from.
+    Truncation does not change δₜ: `next_values` already holds the true successor's
+    value, which is exactly what a truncated step bootstraps from. `truncated` is taken
+    (and checked) all the same, so that every estimator is called with the same flags.
 
     Args:
       rewards, values, next_values: ``[T, *batch]`` floats (rₜ, V(sₜ), V(sₜ₊₁)).
-      terminated: ``[T, *batch]`` flags, booleans or exactly-0/1 numbers; a terminal
-        sₜ₊₁ is worth 0. None means no step terminated.
+      terminated: ``[T, *batch]`` booleans; a terminal sₜ₊₁ is worth 0. None means no
+        step terminated.
+      truncated: ``[T, *batch]`` booleans or None; checked like `terminated`, and
+        without effect on δ.
       gamma: scalar or ``[T, *batch]`` discount in [0, 1].
-      stop_target_gradients: the target rₜ + γV(sₜ₊₁) carries no gradient, so that
-        δ's gradient is −∇V(sₜ) as in semi-gradient TD(0) (Sutton & Barto, 9.3).
+      differentiate_targets: let gradients flow through the target rₜ + γV(sₜ₊₁). By
+        default it carries none, so that δ's gradient is −∇V(sₜ) as in semi-gradient
+        TD(0) (Sutton & Barto, 9.3).
 
     Returns:
       δ, ``[T, *batch]``.
@@ -93,7 +101,7 @@ def td_errors(
         fn,
         rewards,
         terminated,
-        None,
+        truncated,
         gamma,
         ("values", values),
         ("next_values", next_values),
@@ -101,17 +109,17 @@ def td_errors(
     require(values, fn, "values")
     require(next_values, fn, "next_values")
     target = ep.rewards + ep.continuing * next_values
-    return stop(target, stop_target_gradients) - values
+    return stop(target, not differentiate_targets) - values
 
 
 def discounted_returns(
     rewards,
+    next_values=None,
+    *,
     terminated,
     truncated,
     gamma,
-    next_values=None,
-    *,
-    stop_target_gradients: bool = True,
+    differentiate_targets: bool = False,
 ) -> jax.Array:
     """Reward-to-go Gₜ = Σₖ (Πᵢ₌ₜᵏ⁻¹ γᵢ) rₖ over the rest of step t's episode.
 
@@ -124,12 +132,13 @@ def discounted_returns(
 
     Args:
       rewards: ``[T, *batch]`` floats.
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
-      gamma: scalar or ``[T, *batch]`` in [0, 1].
       next_values: optional ``[T, *batch]`` values of the true successor states, used
         only at truncations and at the batch's last step.
-      stop_target_gradients: return the returns under ``stop_gradient``.
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits).
+      gamma: scalar or ``[T, *batch]`` in [0, 1].
+      differentiate_targets: let gradients flow into the returns (through `rewards`,
+        `next_values` and `gamma`); by default they are under ``stop_gradient``.
 
     Returns:
       G, ``[T, *batch]``.
@@ -138,7 +147,7 @@ def discounted_returns(
         "discounted_returns", rewards, terminated, truncated, gamma, ("next_values", next_values)
     )
     returns = _cut_returns(ep, next_values, lambda_=None)
-    return stop(returns, stop_target_gradients)
+    return stop(returns, not differentiate_targets)
 
 
 def _cut_returns(ep: Episodes, next_values, lambda_) -> jax.Array:
@@ -170,12 +179,12 @@ def _cut_returns(ep: Episodes, next_values, lambda_) -> jax.Array:
 
 def episode_returns(
     rewards,
+    next_values=None,
+    *,
     terminated,
     truncated,
     gamma,
-    next_values=None,
-    *,
-    stop_target_gradients: bool = True,
+    differentiate_targets: bool = False,
 ) -> jax.Array:
     """The whole-episode return R(τ) given to every step of its episode.
 
@@ -205,10 +214,10 @@ def episode_returns(
         start=episode_starts(ep.terminated | ep.truncated),
         g=to_go,
     )
-    return stop(fill, stop_target_gradients)
+    return stop(fill, not differentiate_targets)
 
 
-def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
+def discount_weights(*, terminated, truncated, gamma, dtype=None) -> jax.Array:
     """γᵗ counted from each episode's start: wₜ = Πᵢ₌ₜ₀ᵗ⁻¹ γᵢ (w = 1 at t₀).
 
     The factor of Sutton & Barto's episodic REINFORCE update θ ← θ + α γᵗ Gₜ ∇ln π(Aₜ|Sₜ)
@@ -216,9 +225,9 @@ def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
     objective J₁. An episode already running when the batch starts is counted from 0.
 
     Args:
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
-        They set the shape of the result, so at most one of them may be None.
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits). They set the shape of the
+        result, so at most one of them may be None.
       gamma: scalar or ``[T, *batch]`` in [0, 1].
       dtype: floating dtype of the result; defaults to gamma's if it is a float array,
         else JAX's default float.
@@ -269,12 +278,12 @@ def discount_weights(terminated, truncated, gamma, *, dtype=None) -> jax.Array:
 def n_step_returns(
     rewards,
     next_values,
+    *,
     terminated,
     truncated,
     gamma,
     n: int,
-    *,
-    stop_target_gradients: bool = True,
+    differentiate_targets: bool = False,
 ) -> jax.Array:
     """n-step bootstrapped returns G⁽ⁿ⁾ₜ = Σₖ₌₀^{m−1} (Πᵢ<ₖ γₜ₊ᵢ) rₜ₊ₖ + (Πᵢ<ₘ γₜ₊ᵢ)·V(sₜ₊ₘ).
 
@@ -285,11 +294,12 @@ def n_step_returns(
 
     Args:
       rewards, next_values: ``[T, *batch]`` floats (rₜ, V(sₜ₊₁)).
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits).
       gamma: scalar or ``[T, *batch]`` in [0, 1].
       n: static Python int ≥ 1.
-      stop_target_gradients: return the targets under ``stop_gradient``.
+      differentiate_targets: let gradients flow into the targets; by default they are
+        under ``stop_gradient``.
 
     Returns:
       G⁽ⁿ⁾, ``[T, *batch]``.
@@ -300,7 +310,7 @@ def n_step_returns(
         fn, rewards, terminated, truncated, gamma, ("next_values", next_values)
     )
     require(next_values, fn, "next_values")
-    return stop(_n_step(ep, next_values, n), stop_target_gradients)
+    return stop(_n_step(ep, next_values, n), not differentiate_targets)
 
 
 def _n_step(ep: Episodes, next_values: jax.Array, n: int) -> jax.Array:
@@ -323,12 +333,12 @@ def _n_step(ep: Episodes, next_values: jax.Array, n: int) -> jax.Array:
 def lambda_returns(
     rewards,
     next_values,
+    *,
     terminated,
     truncated,
     gamma,
     lambda_,
-    *,
-    stop_target_gradients: bool = True,
+    differentiate_targets: bool = False,
 ) -> jax.Array:
     """λ-returns Gᵗ^λ = rₜ + γₜ(1 − terminatedₜ)[(1 − λₜ)V(sₜ₊₁) + λₜ Gᵗ₊₁^λ].
 
@@ -338,11 +348,12 @@ def lambda_returns(
     ``next_values[t] == values[t+1]`` inside episodes, Gᵗ^λ = GAE(γ, λ)ₜ + V(sₜ).
 
     Args:
-      rewards, next_values: ``[T, *batch]`` floats.
-      terminated, truncated: ``[T, *batch]`` episode flags, booleans or exactly-0/1
-        numbers; None means no step is flagged (``truncated=None``: no time limits).
+      rewards, next_values: ``[T, *batch]`` floats (rₜ, V(sₜ₊₁)).
+      terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
+        is flagged (``truncated=None``: no time limits).
       gamma, lambda_: scalars or ``[T, *batch]`` in [0, 1].
-      stop_target_gradients: return the targets under ``stop_gradient``.
+      differentiate_targets: let gradients flow into the targets; by default they are
+        under ``stop_gradient``.
 
     Returns:
       G^λ, ``[T, *batch]``.
@@ -353,4 +364,4 @@ def lambda_returns(
     )
     require(next_values, fn, "next_values")
     lambda_ = checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
-    return stop(_cut_returns(ep, next_values, lambda_), stop_target_gradients)
+    return stop(_cut_returns(ep, next_values, lambda_), not differentiate_targets)

@@ -4,6 +4,8 @@ gae and n_step_advantages are checked with the other return estimators in
 test_returns.py (same numpy references, rlax cross-checks and properties).
 """
 
+import inspect
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,9 +21,11 @@ def test_mean_baseline_is_the_masked_mean():
     rng = np.random.default_rng(0)
     returns = rng.normal(size=(6, 4)).astype(np.float32)
     mask = rng.random((6, 4)) < 0.6
-    np.testing.assert_allclose(pgjax.mean_baseline(returns, mask), returns[mask].mean(), rtol=1e-6)
+    np.testing.assert_allclose(
+        pgjax.mean_baseline(returns, mask=mask), returns[mask].mean(), rtol=1e-6
+    )
     np.testing.assert_allclose(pgjax.mean_baseline(returns), returns.mean(), rtol=1e-6)
-    assert pgjax.mean_baseline(returns, np.zeros_like(mask)) == 0.0
+    assert pgjax.mean_baseline(returns, mask=np.zeros_like(mask)) == 0.0
 
 
 def _numpy_optimal(scores, returns, mask):
@@ -39,8 +43,8 @@ def test_optimal_baseline_matches_the_numpy_formula():
     mask = rng.random(50) < 0.8
     scalar, per_component = _numpy_optimal(scores, returns, mask)
     with jax.enable_x64(True):
-        got = pgjax.optimal_baseline(scores, returns, mask)
-        got_pc = pgjax.optimal_baseline(scores, returns, mask, per_component=True)
+        got = pgjax.optimal_baseline(scores, returns, mask=mask)
+        got_pc = pgjax.optimal_baseline(scores, returns, mask=mask, per_component=True)
     np.testing.assert_allclose(got, scalar, rtol=1e-12)
     np.testing.assert_allclose(np.asarray(got_pc).reshape(-1), per_component, rtol=1e-12)
 
@@ -141,11 +145,11 @@ def test_leave_one_out_mean_baseline_refits_without_each_column(float_dtype):
         return values.astype(np.float64).mean() if values.size else 0.0
 
     expected = _numpy_refit_without_each(columns, refit).reshape(3, 4)
-    got = pgjax.leave_one_out_mean_baseline(returns, mask)
+    got = pgjax.leave_one_out_mean_baseline(returns, mask=mask)
     assert got.shape == (3, 4) and got.dtype == float_dtype
     np.testing.assert_allclose(got, expected, **tolerance(float_dtype))
     # one column: no other column to fit on
-    assert pgjax.leave_one_out_mean_baseline(returns[:, :1, 0], mask[:, :1, 0])[0] == 0.0
+    assert pgjax.leave_one_out_mean_baseline(returns[:, :1, 0], mask=mask[:, :1, 0])[0] == 0.0
 
 
 def test_leave_one_out_optimal_baseline_refits_without_each_sample(float_dtype):
@@ -163,11 +167,13 @@ def test_leave_one_out_optimal_baseline_refits_without_each_sample(float_dtype):
             return (sq.sum(1) * g)[keep].sum() / sq.sum(1)[keep].sum()
         return (sq[:, component] * g)[keep].sum() / sq[keep, component].sum()
 
-    got = pgjax.leave_one_out_optimal_baseline(scores, returns, mask)
+    got = pgjax.leave_one_out_optimal_baseline(scores, returns, mask=mask)
     np.testing.assert_allclose(
         got, _numpy_refit_without_each(samples, refit), **tolerance(float_dtype)
     )
-    per_component = pgjax.leave_one_out_optimal_baseline(scores, returns, mask, per_component=True)
+    per_component = pgjax.leave_one_out_optimal_baseline(
+        scores, returns, mask=mask, per_component=True
+    )
     assert per_component.shape == scores.shape
     for k in range(6):
         expected = _numpy_refit_without_each(samples, lambda kept, k=k: refit(kept, k))
@@ -176,7 +182,7 @@ def test_leave_one_out_optimal_baseline_refits_without_each_sample(float_dtype):
         )
     # a pytree of scores is one parameter vector, as for optimal_baseline
     tree = pgjax.leave_one_out_optimal_baseline(
-        {"a": scores[:, 0], "b": scores[:, 1:]}, returns, mask
+        {"a": scores[:, 0], "b": scores[:, 1:]}, returns, mask=mask
     )
     np.testing.assert_allclose(tree, got, **tolerance(float_dtype))
 
@@ -204,13 +210,15 @@ def test_reward_to_go_optimal_baseline_and_its_leave_one_out_match_numpy_loops(f
     weights = (0.9 ** np.arange(9))[:, None] * np.ones((1, 6))
     weights = weights.astype(float_dtype)
     dots, squares = _numpy_reward_to_go_terms(scores.astype(np.float64), returns, mask, weights)
-    got = pgjax.reward_to_go_optimal_baseline(scores, returns, mask, weights=weights)
+    got = pgjax.reward_to_go_optimal_baseline(scores, returns, mask=mask, weights=weights)
     np.testing.assert_allclose(got, dots.sum() / squares.sum(), **tolerance(float_dtype))
     columns = list(range(6))
     expected = _numpy_refit_without_each(
         columns, lambda kept: dots[kept].sum() / squares[kept].sum()
     )
-    loo = pgjax.leave_one_out_reward_to_go_optimal_baseline(scores, returns, mask, weights=weights)
+    loo = pgjax.leave_one_out_reward_to_go_optimal_baseline(
+        scores, returns, mask=mask, weights=weights
+    )
     assert loo.shape == (6,)
     np.testing.assert_allclose(loo, expected, **tolerance(float_dtype))
     # without weights every wₜ is 1
@@ -218,7 +226,7 @@ def test_reward_to_go_optimal_baseline_and_its_leave_one_out_match_numpy_loops(f
         scores.astype(np.float64), returns, mask, np.ones((9, 6))
     )
     np.testing.assert_allclose(
-        pgjax.reward_to_go_optimal_baseline(scores, returns, mask),
+        pgjax.reward_to_go_optimal_baseline(scores, returns, mask=mask),
         ones_dots.sum() / ones_squares.sum(),
         **tolerance(float_dtype),
     )
@@ -270,7 +278,7 @@ def test_normalize_advantages_over_valid_entries():
     rng = np.random.default_rng(3)
     adv = rng.normal(3.0, 2.0, size=(7, 5)).astype(np.float32)
     mask = rng.random((7, 5)) < 0.7
-    got = np.asarray(pgjax.normalize_advantages(adv, mask))
+    got = np.asarray(pgjax.normalize_advantages(adv, mask=mask))
     valid = adv[mask]
     np.testing.assert_allclose(
         got[mask], (valid - valid.mean()) / (valid.std() + 1e-8), rtol=1e-5, atol=1e-6
@@ -280,7 +288,7 @@ def test_normalize_advantages_over_valid_entries():
 
 def test_normalize_constant_or_empty_batch_is_finite():
     np.testing.assert_array_equal(pgjax.normalize_advantages(jnp.full((4, 2), 7.0)), 0.0)
-    out = pgjax.normalize_advantages(jnp.ones((4, 2)), jnp.zeros((4, 2), bool))
+    out = pgjax.normalize_advantages(jnp.ones((4, 2)), mask=jnp.zeros((4, 2), bool))
     np.testing.assert_array_equal(out, 0.0)
 
 
@@ -305,7 +313,10 @@ def test_baselines_work_under_jit_and_vmap():
     "call,message",
     [
         (lambda: pgjax.mean_baseline(np.ones(3, np.int32)), "returns"),
-        (lambda: pgjax.mean_baseline(np.ones(3, np.float32), np.ones(4, bool)), "mask"),
+        (
+            lambda: pgjax.mean_baseline(np.ones(3, np.float32), mask=np.ones(4, bool)),
+            r"`mask` must have the shape of `returns` \(3,\), got \(4,\)$",
+        ),
         (
             lambda: pgjax.optimal_baseline(np.ones((4, 2), np.float32), np.ones(5, np.float32)),
             "scores",
@@ -315,14 +326,19 @@ def test_baselines_work_under_jit_and_vmap():
             "scores",
         ),
         (lambda: pgjax.optimal_baseline({}, np.ones(4, np.float32)), "scores"),
-        (lambda: pgjax.normalize_advantages(np.ones((3, 2), np.float32), np.ones((2, 3))), "mask"),
+        (
+            lambda: pgjax.normalize_advantages(
+                np.ones((3, 2), np.float32), mask=np.ones((2, 3), bool)
+            ),
+            r"`mask` must have the shape of `advantages` \(3, 2\), got \(2, 3\)$",
+        ),
         (lambda: pgjax.normalize_advantages(np.ones(3, np.int64)), "advantages"),
         (lambda: pgjax.leave_one_out_mean_baseline(np.ones((3, 2), np.int32)), "returns"),
         (
             lambda: pgjax.leave_one_out_mean_baseline(
-                np.ones((3, 2), np.float32), np.ones((3, 3), bool)
+                np.ones((3, 2), np.float32), mask=np.ones((3, 3), bool)
             ),
-            "mask",
+            r"`mask` must have the shape of `returns` \(3, 2\), got \(3, 3\)$",
         ),
         (
             lambda: pgjax.leave_one_out_optimal_baseline(
@@ -355,3 +371,37 @@ def test_baselines_work_under_jit_and_vmap():
 )
 def test_bad_input_names_the_argument(call, message):
     assert_input_error(call, InputError, message)
+
+
+@pytest.mark.parametrize(
+    "fn, arrays",
+    [
+        (pgjax.mean_baseline, (np.ones(4, np.float32),)),
+        (pgjax.leave_one_out_mean_baseline, (np.ones((4, 2), np.float32),)),
+        (pgjax.optimal_baseline, (np.ones((4, 2), np.float32), np.ones(4, np.float32))),
+        (
+            pgjax.leave_one_out_optimal_baseline,
+            (np.ones((4, 2), np.float32), np.ones(4, np.float32)),
+        ),
+        (
+            pgjax.reward_to_go_optimal_baseline,
+            (np.ones((3, 4, 2), np.float32), np.ones((3, 4), np.float32)),
+        ),
+        (
+            pgjax.leave_one_out_reward_to_go_optimal_baseline,
+            (np.ones((3, 4, 2), np.float32), np.ones((3, 4), np.float32)),
+        ),
+        (pgjax.normalize_advantages, (np.ones((3, 4), np.float32),)),
+    ],
+)
+def test_mask_and_options_are_keyword_only(fn, arrays):
+    parameters = inspect.signature(fn).parameters
+    positional = [
+        name
+        for name, p in parameters.items()
+        if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+    ]
+    assert len(positional) == len(arrays) and "mask" not in positional
+    assert parameters["mask"].kind is inspect.Parameter.KEYWORD_ONLY
+    with pytest.raises(TypeError, match="positional"):
+        fn(*arrays, np.ones(np.shape(arrays[-1]), bool))

@@ -66,17 +66,21 @@ def test_linear_critic_updates_match_numpy_loop(kind, reduction, float_dtype):
     v = np.asarray(psi, np.float64) @ np.asarray(params, np.float64)
     kw = dict(step_size=alpha, mask=mask, reduction=reduction)
     if kind == "mc":
-        targets = reference.discounted_returns(r, term, trunc, gamma)
+        targets = reference.discounted_returns(r, terminated=term, truncated=trunc, gamma=gamma)
         got = mc_update(params, psi, r, term, trunc, gamma, **kw)
     elif kind == "mc_bootstrap":
-        targets = reference.discounted_returns(r, term, trunc, gamma, v_next)
+        targets = reference.discounted_returns(
+            r, v_next, terminated=term, truncated=trunc, gamma=gamma
+        )
         got = mc_update(params, psi, r, term, trunc, gamma, next_psi, **kw)
     elif kind == "td0":
         targets = r + gamma * np.where(term, 0.0, v_next)
         got = td0_update(params, psi, next_psi, r, term, gamma, **kw)
     elif kind.startswith("n_step"):
         n = 2 if kind == "n_step_2" else 10
-        targets = reference.n_step_returns(r, v_next, term, trunc, gamma, n)
+        targets = reference.n_step_returns(
+            r, v_next, terminated=term, truncated=trunc, gamma=gamma, n=n
+        )
         got = n_step_update(params, psi, next_psi, r, term, trunc, gamma, n, **kw)
     else:
         targets = v + np.asarray(r, np.float64)

@@ -1,10 +1,13 @@
-"""The estimators' input contract: None flags, 0/1 flags, and one-line InputErrors.
+"""The estimators' input contract: None flags, boolean flags and masks, traced γ, and
+one-line InputErrors, the same eagerly, under jit and under vmap.
 
 Every function that takes `terminated` / `truncated` is listed once in FLAGGED with a
 call that takes the flags by keyword, so each property below is checked on all of them.
 """
 
+import inspect
 import pickle
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,78 +34,83 @@ NEXT_PSI = np.random.default_rng(4).normal(size=(T, B, D)).astype(np.float32)
 KAPPA = np.ones(D, np.float32)
 NO = np.zeros((T, B), bool)
 
-# name → (call taking terminated= and truncated=, whether it takes `truncated`)
+
+class Flagged(NamedTuple):
+    """One flag-taking estimator: `call(terminated, truncated, gamma=0.9)` with the rest fixed."""
+
+    call: object
+    takes_truncated: bool  # `truncated` is an argument (checked like `terminated`)
+    truncation_matters: bool  # and a truncation changes the result
+
+
+def _flagged(fn, *args, truncation_matters=True, takes_gamma=True, **kwargs):
+    takes_truncated = "truncated" in inspect.signature(fn).parameters
+
+    def call(terminated, truncated, gamma=0.9):
+        flags = {"terminated": terminated}
+        if takes_truncated:
+            flags["truncated"] = truncated
+        if takes_gamma:
+            flags["gamma"] = gamma
+        return fn(*args, **kwargs, **flags)
+
+    return Flagged(call, takes_truncated, takes_truncated and truncation_matters)
+
+
+# Every flag-taking estimator, called with its flags (and γ) by keyword. The modules of
+# other helpers are called with every argument after the leading arrays by keyword, so
+# that one call fits both their 0.1 and 0.2 signatures.
 FLAGGED = {
-    "gae": (
-        lambda terminated, truncated: pgjax.gae(R, V, NV, terminated, truncated, 0.9, 0.8),
-        True,
+    "gae": _flagged(pgjax.gae, R, V, NV, lambda_=0.8),
+    "discounted_returns": _flagged(pgjax.discounted_returns, R, NV),
+    "episode_returns": _flagged(pgjax.episode_returns, R, NV),
+    "lambda_returns": _flagged(pgjax.lambda_returns, R, NV, lambda_=0.7),
+    "n_step_returns": _flagged(pgjax.n_step_returns, R, NV, n=3),
+    "n_step_advantages": _flagged(pgjax.n_step_advantages, R, V, NV, n=3),
+    "td_errors": _flagged(pgjax.td_errors, R, V, NV, truncation_matters=False),
+    "discount_weights": _flagged(pgjax.discount_weights),
+    "per_decision_ratios": _flagged(pgjax.per_decision_ratios, LP, LP_MU, takes_gamma=False),
+    "trajectory_ratios": _flagged(pgjax.trajectory_ratios, LP, LP_MU, takes_gamma=False),
+    "per_decision_returns": _flagged(pgjax.per_decision_returns, LP, LP_MU, R, next_values=NV),
+    "off_policy_pg_loss": _flagged(pgjax.off_policy_pg_loss, LP, LP_MU, R, next_values=NV),
+    "linear_mc_update": _flagged(
+        critics.linear_mc_update,
+        KAPPA,
+        rewards=R,
+        features=PSI,
+        next_features=NEXT_PSI,
+        step_size=0.1,
     ),
-    "discounted_returns": (
-        lambda terminated, truncated: pgjax.discounted_returns(R, terminated, truncated, 0.9, NV),
-        True,
+    "linear_td0_update": _flagged(
+        critics.linear_td0_update,
+        KAPPA,
+        rewards=R,
+        features=PSI,
+        next_features=NEXT_PSI,
+        step_size=0.1,
+        truncation_matters=False,
     ),
-    "episode_returns": (
-        lambda terminated, truncated: pgjax.episode_returns(R, terminated, truncated, 0.9, NV),
-        True,
-    ),
-    "lambda_returns": (
-        lambda terminated, truncated: pgjax.lambda_returns(R, NV, terminated, truncated, 0.9, 0.7),
-        True,
-    ),
-    "n_step_returns": (
-        lambda terminated, truncated: pgjax.n_step_returns(R, NV, terminated, truncated, 0.9, 3),
-        True,
-    ),
-    "n_step_advantages": (
-        lambda terminated, truncated: pgjax.n_step_advantages(
-            R, V, NV, terminated, truncated, 0.9, 3
-        ),
-        True,
-    ),
-    "td_errors": (lambda terminated, truncated: pgjax.td_errors(R, V, NV, terminated, 0.9), False),
-    "discount_weights": (
-        lambda terminated, truncated: pgjax.discount_weights(terminated, truncated, 0.9),
-        True,
-    ),
-    "per_decision_ratios": (
-        lambda terminated, truncated: pgjax.per_decision_ratios(LP, LP_MU, terminated, truncated),
-        True,
-    ),
-    "trajectory_ratios": (
-        lambda terminated, truncated: pgjax.trajectory_ratios(LP, LP_MU, terminated, truncated),
-        True,
-    ),
-    "per_decision_returns": (
-        lambda terminated, truncated: pgjax.per_decision_returns(
-            LP, LP_MU, R, terminated, truncated, 0.9, NV
-        ),
-        True,
-    ),
-    "off_policy_pg_loss": (
-        lambda terminated, truncated: pgjax.off_policy_pg_loss(
-            LP, LP_MU, R, terminated, truncated, 0.9, NV
-        ),
-        True,
-    ),
-    "linear_mc_update": (
-        lambda terminated, truncated: critics.linear_mc_update(
-            KAPPA, PSI, R, terminated, truncated, 0.9, NEXT_PSI, step_size=0.1
-        ),
-        True,
-    ),
-    "linear_td0_update": (
-        lambda terminated, truncated: critics.linear_td0_update(
-            KAPPA, PSI, NEXT_PSI, R, terminated, 0.9, step_size=0.1
-        ),
-        False,
-    ),
-    "linear_n_step_update": (
-        lambda terminated, truncated: critics.linear_n_step_update(
-            KAPPA, PSI, NEXT_PSI, R, terminated, truncated, 0.9, 2, step_size=0.1
-        ),
-        True,
+    "linear_n_step_update": _flagged(
+        critics.linear_n_step_update,
+        KAPPA,
+        rewards=R,
+        features=PSI,
+        next_features=NEXT_PSI,
+        n=2,
+        step_size=0.1,
     ),
 }
+# the estimators of returns.py and advantages.py, which take γ
+DISCOUNTED = [
+    "gae",
+    "discounted_returns",
+    "episode_returns",
+    "lambda_returns",
+    "n_step_returns",
+    "n_step_advantages",
+    "td_errors",
+    "discount_weights",
+]
 
 
 def _equal(a, b):
@@ -111,8 +119,6 @@ def _equal(a, b):
 
 
 def test_every_flag_taking_estimator_is_listed():
-    import inspect
-
     takes_flags = {
         name
         for name in pgjax.estimators.__all__
@@ -128,10 +134,10 @@ def test_every_flag_taking_estimator_is_listed():
 
 @pytest.mark.parametrize("name", list(FLAGGED))
 def test_none_flags_equal_all_false_arrays(name):
-    call, has_truncated = FLAGGED[name]
+    call, _, truncation_matters = FLAGGED[name]
     _equal(call(terminated=TERM, truncated=None), call(terminated=TERM, truncated=NO))
     # a real difference is visible: the flags used here do change the result
-    if has_truncated:
+    if truncation_matters:
         assert not np.array_equal(
             np.asarray(jax.tree.leaves(call(TERM, TRUNC))[0]),
             np.asarray(jax.tree.leaves(call(TERM, None))[0]),
@@ -143,107 +149,225 @@ def test_none_flags_equal_all_false_arrays(name):
 
 @pytest.mark.parametrize("name", ["gae", "discounted_returns", "per_decision_ratios"])
 def test_none_flags_work_under_jit(name):
-    call, _ = FLAGGED[name]
+    call = FLAGGED[name].call
     expected = call(terminated=TERM, truncated=NO)
     _equal(jax.jit(lambda term: call(terminated=term, truncated=None))(TERM), expected)
 
 
 def test_discount_weights_needs_one_flag_array_for_its_shape():
     assert_input_error(
-        lambda: pgjax.discount_weights(None, None, 0.9),
+        lambda: pgjax.discount_weights(terminated=None, truncated=None, gamma=0.9),
         InputError,
         "`terminated` and `truncated` cannot both be None",
         function="discount_weights",
     )
 
 
-# --------------------------------------------------------------------------- 0/1 flags
-
-
-@pytest.mark.parametrize("dtype", [np.float32, np.int32, np.uint8])
-@pytest.mark.parametrize("name", list(FLAGGED))
-def test_numeric_zero_one_flags_equal_booleans(name, dtype):
-    call, _ = FLAGGED[name]
-    _equal(call(TERM.astype(dtype), TRUNC.astype(dtype)), call(TERM, TRUNC))
-
-
-@pytest.mark.parametrize("bad", [0.5, 0.99, 2.0, -1.0, np.nan])
-@pytest.mark.parametrize("name", list(FLAGGED))
-def test_a_flag_other_than_zero_or_one_names_the_function_and_the_argument(name, bad):
-    call, has_truncated = FLAGGED[name]
-    flags = np.where(TERM, 1.0, 0.0).astype(np.float32)
-    flags[2, 1] = bad
-    assert_input_error(
-        lambda: call(flags, TRUNC),
-        InputError,
-        r"`terminated` must be booleans or exactly 0/1",
-        function=name,
+@pytest.mark.parametrize("name", DISCOUNTED)
+def test_flags_and_gamma_are_required_keywords(name):
+    fn = getattr(pgjax, name)
+    parameters = inspect.signature(fn).parameters
+    for arg in ("terminated", "truncated", "gamma"):
+        assert parameters[arg].kind is inspect.Parameter.KEYWORD_ONLY, arg
+        assert parameters[arg].default is inspect.Parameter.empty, arg
+    # so leaving one out is Python's TypeError naming it, and flags cannot be positional
+    arrays = {"discount_weights": (), "gae": (R, V, NV), "n_step_advantages": (R, V, NV)}
+    arrays = arrays.get(name, (R, V, NV) if name == "td_errors" else (R, NV))
+    options = {"gae": {"lambda_": 0.8}, "lambda_returns": {"lambda_": 0.7}}.get(
+        name, {"n": 3} if name.startswith("n_step") else {}
     )
-    if has_truncated:
-        assert_input_error(
-            lambda: call(TERM, flags),
-            InputError,
-            r"`truncated` must be booleans or exactly 0/1",
-            function=name,
-        )
+    with pytest.raises(TypeError, match="truncated"):
+        fn(*arrays, terminated=TERM, gamma=0.9, **options)
+    with pytest.raises(TypeError, match="positional"):
+        fn(*arrays, TERM, TRUNC, 0.9, **options)
 
 
-def test_an_rlax_style_discount_gets_the_translation_in_the_message():
-    discount = np.where(TERM, 0.0, 0.99).astype(np.float32)
+# ------------------------------------------------------ number arrays are not flags or masks
+# Refused by dtype, so the same call is refused eagerly, under jit (the flag a traced
+# argument, whose values are unknown while tracing) and under vmap. Each of these would
+# otherwise mean something else than it says: a float/int 0/1 array only by luck, an rlax
+# discount (0.99 to go on, 0 at a terminal) or gymnax's info["discount"] (1 to go on, 0
+# at a terminal) inverted.
+
+NUMBER_FLAGS = {
+    "float 0/1": TERM.astype(np.float32),
+    "int 0/1": TERM.astype(np.int32),
+    "uint8 0/1": TERM.astype(np.uint8),
+    "rlax discount 0.99/0": np.where(TERM, 0.0, 0.99).astype(np.float32),
+    "gymnax info['discount'] 1/0": np.where(TERM, 0.0, 1.0).astype(np.float32),
+}
+MODES = {
+    "eager": lambda f, x: f(x),
+    "jit": lambda f, x: jax.jit(f)(x),
+    # a batch of two such arrays, mapped over its new leading axis
+    "vmap": lambda f, x: jax.vmap(f)(np.stack([x, x])),
+}
+
+
+def _refused(call, flags, arg, function, mode):
     error = assert_input_error(
-        lambda: pgjax.gae(R, V, NV, discount, None, 0.99, 0.95),
+        lambda: MODES[mode](call, flags),
         InputError,
-        r"got 0\.99",
-        function="gae",
+        rf"`{arg}` must be a boolean array, got dtype {np.dtype(flags.dtype)}; for an array "
+        rf"x of 0/1 numbers pass {arg}=x\.astype\(bool\)",
+        function=function,
     )
-    assert "terminated=(discount == 0)" in str(error)
+    assert error.argument == arg
+    return error
 
 
-@pytest.mark.parametrize(
-    "name", ["gae", "discounted_returns", "trajectory_ratios", "linear_mc_update"]
-)
-def test_concrete_bad_flags_fail_at_trace_time_under_jit(name):
-    call, _ = FLAGGED[name]
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("kind", list(NUMBER_FLAGS))
+@pytest.mark.parametrize("name", list(FLAGGED))
+def test_number_array_flags_are_refused_in_every_mode(name, kind, mode):
+    call, takes_truncated, _ = FLAGGED[name]
+    flags = NUMBER_FLAGS[kind]
+    error = _refused(lambda f: call(f, TRUNC), flags, "terminated", name, mode)
+    # the hint on `terminated` says how to translate a discount array
+    assert "pass terminated=(discount == 0) and gamma=the non-zero discount" in str(error)
+    if takes_truncated:
+        error = _refused(lambda f: call(TERM, f), flags, "truncated", name, mode)
+        assert "discount" not in error.problem
+
+
+@pytest.mark.parametrize("name", list(FLAGGED))
+def test_closed_over_number_flags_fail_at_trace_time_under_jit(name):
+    call = FLAGGED[name].call
     flags = np.full((T, B), 0.5, np.float32)
-    # closed over: a constant of the trace, so it is checked while tracing (.lower
-    # traces and lowers, and never compiles or runs)
+    # closed over: a constant of the trace, refused while tracing (.lower traces and
+    # lowers, and never compiles or runs)
     assert_input_error(
         lambda: jax.jit(lambda: call(flags, TRUNC)).lower(),
         InputError,
-        "`terminated` must be booleans or exactly 0/1",
+        "`terminated` must be a boolean array, got dtype float32",
         function=name,
     )
 
 
-def test_traced_flags_have_only_their_dtype_checked():
-    # An argument of a jitted function is unknown at trace time: a float flag array is
-    # accepted and read as `!= 0` (documented in returns.py); a dtype that cannot be a
-    # flag still fails while tracing.
-    half = np.full((T, B), 0.5, np.float32)
-    traced = jax.jit(lambda term: pgjax.discounted_returns(R, term, None, 0.9))(half)
-    _equal(traced, pgjax.discounted_returns(R, np.ones((T, B), bool), None, 0.9))
+def test_a_dtype_that_is_no_number_is_refused_too():
     assert_input_error(
-        lambda: jax.jit(lambda term: pgjax.gae(R, V, NV, term, None, 0.9, 0.9)).lower(
+        lambda: jax.jit(lambda term: FLAGGED["gae"].call(term, None)).lower(
             jnp.zeros((T, B), jnp.complex64)
         ),
         InputError,
-        r"`terminated` must be booleans or exactly 0/1, got dtype complex64",
+        r"`terminated` must be a boolean array, got dtype complex64",
         function="gae",
     )
 
 
-def test_masks_follow_the_flag_rule():
-    weights = np.full((T, B), 0.5, np.float32)
+MASKED = {
+    "mean_baseline": lambda mask: pgjax.mean_baseline(R, mask=mask),
+    "leave_one_out_mean_baseline": lambda mask: pgjax.leave_one_out_mean_baseline(R, mask=mask),
+    "optimal_baseline": lambda mask: pgjax.optimal_baseline(PSI, R, mask=mask),
+    "leave_one_out_optimal_baseline": lambda mask: pgjax.leave_one_out_optimal_baseline(
+        PSI, R, mask=mask
+    ),
+    "reward_to_go_optimal_baseline": lambda mask: pgjax.reward_to_go_optimal_baseline(
+        PSI, R, mask=mask
+    ),
+    "leave_one_out_reward_to_go_optimal_baseline": (
+        lambda mask: pgjax.leave_one_out_reward_to_go_optimal_baseline(PSI, R, mask=mask)
+    ),
+    "normalize_advantages": lambda mask: pgjax.normalize_advantages(R, mask=mask),
+    "policy_gradient_loss": lambda mask: pgjax.policy_gradient_loss(LP, R, mask=mask),
+}
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("kind", list(NUMBER_FLAGS))
+@pytest.mark.parametrize("name", list(MASKED))
+def test_number_array_masks_are_refused_in_every_mode(name, kind, mode):
+    error = _refused(MASKED[name], NUMBER_FLAGS[kind], "mask", name, mode)
+    assert "discount" not in error.problem  # the rlax hint belongs to `terminated` only
+    # and a boolean mask is what it takes, in every mode, with the eager answer
+    expected = np.asarray(MASKED[name](TERM))
+    got = np.asarray(MODES[mode](MASKED[name], TERM))
+    for row in got if mode == "vmap" else [got]:
+        np.testing.assert_allclose(row, expected, rtol=1e-6, atol=1e-7)
+
+
+# ---------------------------------------------------------------- traced γ out of range
+# A γ outside [0, 1] is an error whenever its value is concrete. Traced (an argument of a
+# jitted or vmapped function) it cannot be checked while tracing: the outputs it enters
+# are NaN, and the others are what the eager call gives. Which outputs a value enters is
+# found here without pgjax's help: those that change when it takes two other legal values.
+
+
+def _depends(call, bad_at, legal=(0.3, 0.8)):
+    """The outputs that change when γ (or the entry `bad_at` of a per-step γ) changes."""
+
+    def with_gamma(value):
+        if bad_at is None:
+            return np.asarray(call(gamma=np.float32(value)))
+        gamma = np.full((T, B), 0.9, np.float32)
+        gamma[bad_at] = value
+        return np.asarray(call(gamma=gamma))
+
+    a, b = with_gamma(legal[0]), with_gamma(legal[1])
+    return a != b
+
+
+@pytest.mark.parametrize("bad", [1.5, -0.25])
+@pytest.mark.parametrize("per_step", [False, True], ids=["scalar", "per_step"])
+@pytest.mark.parametrize("name", DISCOUNTED)
+def test_traced_gamma_outside_the_unit_interval_gives_nan_where_it_enters(name, per_step, bad):
+    base = FLAGGED[name].call
+
+    def call(gamma):
+        return base(TERM, TRUNC, gamma=gamma)
+
+    bad_at = (2, 1) if per_step else None  # a step inside an episode of column 1
+    gamma = np.full((T, B), 0.9, np.float32) if per_step else np.float32(0.9)
+    if per_step:
+        gamma[bad_at] = bad
+    else:
+        gamma = np.float32(bad)
     assert_input_error(
-        lambda: pgjax.policy_gradient_loss(LP, R, weights),
-        InputError,
-        "`mask` must be booleans or exactly 0/1",
-        function="policy_gradient_loss",
+        lambda: call(gamma), InputError, r"`gamma` must lie in \[0, 1\]", function=name
     )
-    _equal(
-        pgjax.policy_gradient_loss(LP, R, TERM.astype(np.float32)),
-        pgjax.policy_gradient_loss(LP, R, TERM),
+    enters = _depends(call, bad_at)
+    assert enters.any() and not enters.all()
+    legal = np.where(gamma == bad, np.float32(0.3), gamma).astype(np.float32)
+    expected = np.asarray(call(legal))
+    # under jit; and under vmap, one legal γ and one that is not in one batch
+    traced = np.asarray(jax.jit(call)(gamma))
+    both = np.asarray(jax.vmap(call)(np.stack([legal, gamma])))
+    np.testing.assert_allclose(both[0], expected, rtol=1e-6, atol=1e-6)
+    for out in (traced, both[1]):
+        assert np.isnan(out[enters]).all()  # every output the bad γ enters is NaN
+        finite = ~np.isnan(out)  # and no other is a wrong number
+        np.testing.assert_allclose(out[finite], expected[finite], rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", DISCOUNTED)
+def test_traced_gamma_inside_the_unit_interval_gives_the_eager_answer(name):
+    base = FLAGGED[name].call
+
+    def call(gamma):
+        return base(TERM, TRUNC, gamma=gamma)
+
+    for gamma in (np.float32(0.0), np.float32(0.9), np.float32(1.0)):
+        np.testing.assert_allclose(jax.jit(call)(gamma), call(gamma), rtol=1e-6, atol=1e-6)
+        assert np.all(np.isfinite(np.asarray(jax.jit(call)(gamma))))
+
+
+@pytest.mark.parametrize("name", ["gae", "lambda_returns"])
+def test_traced_lambda_outside_the_unit_interval_gives_nan(name):
+    fn = getattr(pgjax, name)
+    arrays = (R, V, NV) if name == "gae" else (R, NV)
+
+    def call(lam):
+        return fn(*arrays, terminated=TERM, truncated=TRUNC, gamma=0.9, lambda_=lam)
+
+    assert_input_error(
+        lambda: call(np.float32(1.2)), InputError, r"`lambda_` must lie in \[0, 1\]", function=name
     )
+    out = np.asarray(jax.jit(call)(np.float32(1.2)))
+    enters = np.asarray(call(np.float32(0.2))) != np.asarray(call(np.float32(0.7)))
+    assert enters.any() and not enters.all()
+    assert np.isnan(out[enters]).all()
+    finite = ~np.isnan(out)
+    np.testing.assert_allclose(out[finite], np.asarray(call(np.float32(0.2)))[finite], rtol=1e-6)
 
 
 # ------------------------------------------------------------------------ the error itself
@@ -255,10 +379,10 @@ def test_the_message_is_one_line_naming_function_argument_shapes_and_layout():
             np.zeros((128, 4), np.float32),
             np.zeros(128, np.float32),
             np.zeros((128, 4), np.float32),
-            None,
-            None,
-            0.99,
-            0.95,
+            terminated=None,
+            truncated=None,
+            gamma=0.99,
+            lambda_=0.95,
         ),
         InputError,
         "values",
@@ -275,7 +399,7 @@ def test_the_message_is_one_line_naming_function_argument_shapes_and_layout():
 
 @pytest.mark.parametrize("name", list(FLAGGED))
 def test_a_wrong_flag_shape_fails_at_trace_time_naming_the_function(name):
-    call, _ = FLAGGED[name]
+    call = FLAGGED[name].call
     if name == "discount_weights":  # `terminated` gives the shape there: cut `truncated`
         wrong = lambda flags: call(TERM, flags)  # noqa: E731
         arg = "truncated"
@@ -301,7 +425,7 @@ def test_a_wrong_flag_shape_fails_at_trace_time_naming_the_function(name):
 )
 def test_a_bad_rewards_argument_is_named(value, message):
     assert_input_error(
-        lambda: pgjax.discounted_returns(value, None, None, 0.9),
+        lambda: pgjax.discounted_returns(value, terminated=None, truncated=None, gamma=0.9),
         InputError,
         f"`rewards` {message}",
         function="discounted_returns",
@@ -310,7 +434,7 @@ def test_a_bad_rewards_argument_is_named(value, message):
 
 def test_a_missing_required_array_is_named():
     assert_input_error(
-        lambda: pgjax.gae(R, None, NV, None, None, 0.9, 0.9),
+        lambda: pgjax.gae(R, None, NV, terminated=None, truncated=None, gamma=0.9, lambda_=0.9),
         InputError,
         "`values` is required",
         function="gae",
@@ -321,15 +445,32 @@ def test_a_missing_required_array_is_named():
 def test_range_errors_are_short(gamma, got):
     if got is None:  # a wrong-shaped γ is a shape error, before its values are looked at
         assert_input_error(
-            lambda: pgjax.discounted_returns(R, None, None, gamma),
+            lambda: pgjax.discounted_returns(R, terminated=None, truncated=None, gamma=gamma),
             InputError,
             r"`gamma` must be a scalar or per-step",
             function="discounted_returns",
         )
     else:
         assert_input_error(
-            lambda: pgjax.discounted_returns(R, None, None, gamma),
+            lambda: pgjax.discounted_returns(R, terminated=None, truncated=None, gamma=gamma),
             InputError,
             rf"`gamma` must lie in \[0, 1\], {got}$",
             function="discounted_returns",
         )
+
+
+@pytest.mark.parametrize(
+    "call, named",
+    [
+        (lambda m: pgjax.mean_baseline(R, mask=m), "returns"),
+        (lambda m: pgjax.leave_one_out_mean_baseline(R, mask=m), "returns"),
+        (lambda m: pgjax.optimal_baseline(PSI, R, mask=m), "returns"),
+        (lambda m: pgjax.reward_to_go_optimal_baseline(PSI, R, mask=m), "returns"),
+        (lambda m: pgjax.normalize_advantages(R, mask=m), "advantages"),
+    ],
+)
+def test_a_wrong_mask_shape_names_the_masked_argument(call, named):
+    error = assert_input_error(
+        lambda: call(TERM[:, :1]), InputError, rf"`mask` must have the shape of `{named}`"
+    )
+    assert str(error).endswith(f"`{named}` {(T, B)}, got {(T, 1)}")

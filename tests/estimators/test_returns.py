@@ -16,77 +16,114 @@ from tests.estimators import assert_input_error
 
 SHAPES = [(7,), (12, 3), (9, 2, 3)]
 
-# (pgjax function, reference, argument names in order, extra keyword arguments)
+# (pgjax function, reference, positional argument names in order, keyword argument
+# names, extra keyword arguments): both are called as f(*positional, **keywords, **extra)
+FLAGS = ("terminated", "truncated", "gamma")
 CASES = {
     "discounted_returns": (
         pgjax.discounted_returns,
         reference.discounted_returns,
-        ("rewards", "terminated", "truncated", "gamma"),
+        ("rewards",),
+        FLAGS,
         {},
     ),
     "discounted_returns_bootstrapped": (
         pgjax.discounted_returns,
         reference.discounted_returns,
-        ("rewards", "terminated", "truncated", "gamma", "next_values"),
+        ("rewards", "next_values"),
+        FLAGS,
         {},
     ),
     "episode_returns": (
         pgjax.episode_returns,
         reference.episode_returns,
-        ("rewards", "terminated", "truncated", "gamma"),
+        ("rewards",),
+        FLAGS,
         {},
     ),
     "episode_returns_bootstrapped": (
         pgjax.episode_returns,
         reference.episode_returns,
-        ("rewards", "terminated", "truncated", "gamma", "next_values"),
+        ("rewards", "next_values"),
+        FLAGS,
         {},
     ),
     "discount_weights": (
         pgjax.discount_weights,
         reference.discount_weights,
-        ("terminated", "truncated", "gamma"),
+        (),
+        FLAGS,
         {},
     ),
     "td_errors": (
         pgjax.td_errors,
         reference.td_errors,
-        ("rewards", "values", "next_values", "terminated", "gamma"),
+        ("rewards", "values", "next_values"),
+        FLAGS,
         {},
     ),
     "n_step_returns_3": (
         pgjax.n_step_returns,
         reference.n_step_returns,
-        ("rewards", "next_values", "terminated", "truncated", "gamma"),
+        ("rewards", "next_values"),
+        FLAGS,
         {"n": 3},
     ),
     "n_step_returns_1": (
         pgjax.n_step_returns,
         reference.n_step_returns,
-        ("rewards", "next_values", "terminated", "truncated", "gamma"),
+        ("rewards", "next_values"),
+        FLAGS,
         {"n": 1},
     ),
     "lambda_returns": (
         pgjax.lambda_returns,
         reference.lambda_returns,
-        ("rewards", "next_values", "terminated", "truncated", "gamma", "lambda_"),
+        ("rewards", "next_values"),
+        (*FLAGS, "lambda_"),
         {},
     ),
     "gae": (
         pgjax.gae,
         reference.gae,
-        ("rewards", "values", "next_values", "terminated", "truncated", "gamma", "lambda_"),
+        ("rewards", "values", "next_values"),
+        (*FLAGS, "lambda_"),
         {},
     ),
 }
 CASES["n_step_advantages_2"] = (
     pgjax.n_step_advantages,
-    lambda rewards, values, next_values, terminated, truncated, gamma, n: (
-        reference.n_step_returns(rewards, next_values, terminated, truncated, gamma, n) - values
+    lambda rewards, values, next_values, *, terminated, truncated, gamma, n: (
+        reference.n_step_returns(
+            rewards, next_values, terminated=terminated, truncated=truncated, gamma=gamma, n=n
+        )
+        - values
     ),
-    ("rewards", "values", "next_values", "terminated", "truncated", "gamma"),
+    ("rewards", "values", "next_values"),
+    FLAGS,
     {"n": 2},
 )
+
+
+def _split(name, inputs):
+    """The positional and keyword arguments of case `name`, taken from `inputs`."""
+    _, _, positional, keywords, _ = CASES[name]
+    return [inputs[k] for k in positional], {k: inputs[k] for k in keywords}
+
+
+def _all_positional(name):
+    """Case `name` as a function of all its arrays positionally, in the order of _split
+    (jax.vmap maps positional arguments only)."""
+    fn, _, positional, keywords, extra = CASES[name]
+
+    def call(*arrays):
+        args, kwargs = (
+            arrays[: len(positional)],
+            dict(zip(keywords, arrays[len(positional) :], strict=True)),
+        )
+        return fn(*args, **kwargs, **extra)
+
+    return call
 
 
 def _inputs(seed, shape, dtype, per_step):
@@ -100,8 +137,8 @@ def _inputs(seed, shape, dtype, per_step):
 
 @functools.cache
 def _compiled(name, jit):
-    fn, _, _names, kwargs = CASES[name]
-    bound = functools.partial(fn, **kwargs)
+    fn, _, _positional, _keywords, extra = CASES[name]
+    bound = functools.partial(fn, **extra)
     return jax.jit(bound) if jit else bound
 
 
@@ -112,22 +149,22 @@ def _compiled(name, jit):
     ids=["T-scalar-jit", "TxB-per_step-jit", "TxBxB-per_step-jit", "TxB-scalar-eager"],
 )
 def test_matches_numpy_reference(name, shape, per_step, jit, float_dtype):
-    _, ref, names, kwargs = CASES[name]
+    _, ref, _, _, extra = CASES[name]
     inputs = _inputs(sum(shape) + 7 * per_step, shape, float_dtype, per_step)
-    args = [inputs[k] for k in names]
-    got = _compiled(name, jit)(*args)
+    args, kwargs = _split(name, inputs)
+    got = _compiled(name, jit)(*args, **kwargs)
     assert got.shape == shape
     assert got.dtype == float_dtype
-    np.testing.assert_allclose(got, ref(*args, **kwargs), **tolerance(float_dtype))
+    np.testing.assert_allclose(got, ref(*args, **kwargs, **extra), **tolerance(float_dtype))
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_vmap_over_a_batch_axis_equals_batched_call(name):
-    fn, _, names, kwargs = CASES[name]
     inputs = _inputs(3, (10, 4), np.float32, per_step=True)
-    args = [inputs[k] for k in names]
-    vmapped = jax.vmap(functools.partial(fn, **kwargs), in_axes=1, out_axes=1)(*args)
-    np.testing.assert_allclose(vmapped, fn(*args, **kwargs), rtol=1e-6, atol=1e-6)
+    args, kwargs = _split(name, inputs)
+    call = _all_positional(name)
+    vmapped = jax.vmap(call, in_axes=1, out_axes=1)(*args, *kwargs.values())
+    np.testing.assert_allclose(vmapped, call(*args, *kwargs.values()), rtol=1e-6, atol=1e-6)
 
 
 def test_truncated_batch_equals_each_episode_computed_alone():
@@ -138,17 +175,17 @@ def test_truncated_batch_equals_each_episode_computed_alone():
     full = {
         "returns": pgjax.discounted_returns(
             batch["rewards"].astype(np.float32),
-            batch["terminated"],
-            batch["truncated"],
-            0.95,
             batch["next_values"].astype(np.float32),
+            terminated=batch["terminated"],
+            truncated=batch["truncated"],
+            gamma=0.95,
         ),
         "gae": pgjax.gae(
             *[batch[k].astype(np.float32) for k in ("rewards", "values", "next_values")],
-            batch["terminated"],
-            batch["truncated"],
-            0.95,
-            0.8,
+            terminated=batch["terminated"],
+            truncated=batch["truncated"],
+            gamma=0.95,
+            lambda_=0.8,
         ),
     }
     start = 0
@@ -156,17 +193,17 @@ def test_truncated_batch_equals_each_episode_computed_alone():
         piece = {k: v[start : end + 1] for k, v in batch.items()}
         alone_returns = pgjax.discounted_returns(
             piece["rewards"].astype(np.float32),
-            piece["terminated"],
-            piece["truncated"],
-            0.95,
             piece["next_values"].astype(np.float32),
+            terminated=piece["terminated"],
+            truncated=piece["truncated"],
+            gamma=0.95,
         )
         alone_gae = pgjax.gae(
             *[piece[k].astype(np.float32) for k in ("rewards", "values", "next_values")],
-            piece["terminated"],
-            piece["truncated"],
-            0.95,
-            0.8,
+            terminated=piece["terminated"],
+            truncated=piece["truncated"],
+            gamma=0.95,
+            lambda_=0.8,
         )
         np.testing.assert_allclose(full["returns"][start : end + 1], alone_returns, rtol=1e-6)
         np.testing.assert_allclose(full["gae"][start : end + 1], alone_gae, rtol=1e-5, atol=1e-6)
@@ -178,11 +215,25 @@ def test_truncation_bootstraps_but_termination_does_not():
     next_values = jnp.full(3, 10.0)
     flags = jnp.array([False, True, False])
     none = jnp.zeros(3, bool)
-    truncated = pgjax.discounted_returns(rewards, none, flags, 0.5, next_values)
-    terminated = pgjax.discounted_returns(rewards, flags, none, 0.5, next_values)
+    truncated = pgjax.discounted_returns(
+        rewards, next_values, terminated=none, truncated=flags, gamma=0.5
+    )
+    terminated = pgjax.discounted_returns(
+        rewards, next_values, terminated=flags, truncated=none, gamma=0.5
+    )
     # step 1 is cut: truncation completes it with γ·V(s₂) = 5, termination with 0
     np.testing.assert_allclose(truncated, [1 + 0.5 * 6, 6, 1 + 5])
     np.testing.assert_allclose(terminated, [1 + 0.5 * 1, 1, 1 + 5])
+    # δₜ bootstraps from V(sₜ₊₁) at a truncation as anywhere else: the flag changes nothing
+    values = jnp.zeros(3)
+    np.testing.assert_array_equal(
+        pgjax.td_errors(rewards, values, next_values, terminated=none, truncated=flags, gamma=0.5),
+        [6.0, 6.0, 6.0],
+    )
+    np.testing.assert_array_equal(
+        pgjax.td_errors(rewards, values, next_values, terminated=flags, truncated=none, gamma=0.5),
+        [6.0, 1.0, 6.0],
+    )
 
 
 # --- rlax, on inputs it can express: no truncation, one shared values array -------------
@@ -211,11 +262,11 @@ _RLAX = {
     "td": jax.jit(jax.vmap(jax.vmap(rlax.td_learning))),
 }
 _PGJAX = {
-    "gae": jax.jit(pgjax.gae),
-    "lambda": jax.jit(pgjax.lambda_returns),
-    "discounted": jax.jit(pgjax.discounted_returns),
-    "n_step": jax.jit(functools.partial(pgjax.n_step_returns, n=4)),
-    "td": jax.jit(pgjax.td_errors),
+    "gae": jax.jit(functools.partial(pgjax.gae, truncated=None)),
+    "lambda": jax.jit(functools.partial(pgjax.lambda_returns, truncated=None)),
+    "discounted": jax.jit(functools.partial(pgjax.discounted_returns, truncated=None)),
+    "n_step": jax.jit(functools.partial(pgjax.n_step_returns, truncated=None, n=4)),
+    "td": jax.jit(functools.partial(pgjax.td_errors, truncated=None)),
 }
 
 
@@ -223,30 +274,33 @@ _PGJAX = {
 def test_agrees_with_rlax_without_truncation(seed):
     rewards, terminated, values, gamma, lam, discount = _rlax_batch(seed)
     v, nv = values[:-1], values[1:]
-    none = np.zeros_like(terminated)
+    # rlax's per-step discounts, translated as the error hint says: terminated =
+    # (discount == 0), γ = the non-zero discount
+    flags = dict(terminated=discount == 0, gamma=gamma)
+    assert np.array_equal(flags["terminated"], terminated)
     close = dict(rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(
-        _PGJAX["gae"](rewards, v, nv, terminated, none, gamma, lam),
+        _PGJAX["gae"](rewards, v, nv, **flags, lambda_=lam),
         _RLAX["gae"](rewards, discount, lam, values),
         **close,
     )
     np.testing.assert_allclose(
-        _PGJAX["lambda"](rewards, nv, terminated, none, gamma, lam),
+        _PGJAX["lambda"](rewards, nv, **flags, lambda_=lam),
         _RLAX["lambda"](rewards, discount, nv, lam),
         **close,
     )
     np.testing.assert_allclose(
-        _PGJAX["discounted"](rewards, terminated, none, gamma, nv),
+        _PGJAX["discounted"](rewards, nv, **flags),
         _RLAX["discounted"](rewards, discount, nv),
         **close,
     )
     np.testing.assert_allclose(
-        _PGJAX["n_step"](rewards, nv, terminated, none, gamma),
+        _PGJAX["n_step"](rewards, nv, **flags),
         _RLAX["n_step"](rewards, discount, nv),
         **close,
     )
     np.testing.assert_allclose(
-        _PGJAX["td"](rewards, v, nv, terminated, gamma),
+        _PGJAX["td"](rewards, v, nv, **flags),
         _RLAX["td"](v, rewards, discount, nv),
         **close,
     )
@@ -262,23 +316,25 @@ def rollout():
     return batch, 0.97
 
 
+def _flags(b, gamma):
+    return dict(terminated=b["terminated"], truncated=b["truncated"], gamma=gamma)
+
+
 def test_gae_lambda_one_plus_values_is_bootstrapped_monte_carlo(rollout):
     b, gamma = rollout
     advantages = pgjax.gae(
-        b["rewards"], b["values"], b["next_values"], b["terminated"], b["truncated"], gamma, 1.0
+        b["rewards"], b["values"], b["next_values"], **_flags(b, gamma), lambda_=1.0
     )
-    returns = pgjax.discounted_returns(
-        b["rewards"], b["terminated"], b["truncated"], gamma, b["next_values"]
-    )
+    returns = pgjax.discounted_returns(b["rewards"], b["next_values"], **_flags(b, gamma))
     np.testing.assert_allclose(advantages + b["values"], returns, rtol=1e-5, atol=1e-5)
 
 
 def test_gae_lambda_zero_is_td_error(rollout):
     b, gamma = rollout
     advantages = pgjax.gae(
-        b["rewards"], b["values"], b["next_values"], b["terminated"], b["truncated"], gamma, 0.0
+        b["rewards"], b["values"], b["next_values"], **_flags(b, gamma), lambda_=0.0
     )
-    deltas = pgjax.td_errors(b["rewards"], b["values"], b["next_values"], b["terminated"], gamma)
+    deltas = pgjax.td_errors(b["rewards"], b["values"], b["next_values"], **_flags(b, gamma))
     np.testing.assert_allclose(advantages, deltas, rtol=1e-6, atol=1e-6)
 
 
@@ -286,39 +342,31 @@ def test_gae_lambda_zero_is_td_error(rollout):
 def test_lambda_returns_are_gae_plus_values(rollout, lam):
     b, gamma = rollout
     advantages = pgjax.gae(
-        b["rewards"], b["values"], b["next_values"], b["terminated"], b["truncated"], gamma, lam
+        b["rewards"], b["values"], b["next_values"], **_flags(b, gamma), lambda_=lam
     )
-    returns = pgjax.lambda_returns(
-        b["rewards"], b["next_values"], b["terminated"], b["truncated"], gamma, lam
-    )
+    returns = pgjax.lambda_returns(b["rewards"], b["next_values"], **_flags(b, gamma), lambda_=lam)
     np.testing.assert_allclose(returns, advantages + b["values"], rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("n", [30, 31, 100])
 def test_n_step_with_n_at_least_T_is_monte_carlo(rollout, n):
     b, gamma = rollout
-    n_step = pgjax.n_step_returns(
-        b["rewards"], b["next_values"], b["terminated"], b["truncated"], gamma, n
-    )
-    returns = pgjax.discounted_returns(
-        b["rewards"], b["terminated"], b["truncated"], gamma, b["next_values"]
-    )
+    n_step = pgjax.n_step_returns(b["rewards"], b["next_values"], **_flags(b, gamma), n=n)
+    returns = pgjax.discounted_returns(b["rewards"], b["next_values"], **_flags(b, gamma))
     np.testing.assert_allclose(n_step, returns, rtol=1e-5, atol=1e-5)
 
 
 def test_one_step_return_is_td_target(rollout):
     b, gamma = rollout
-    one = pgjax.n_step_returns(
-        b["rewards"], b["next_values"], b["terminated"], b["truncated"], gamma, 1
-    )
-    deltas = pgjax.td_errors(b["rewards"], b["values"], b["next_values"], b["terminated"], gamma)
+    one = pgjax.n_step_returns(b["rewards"], b["next_values"], **_flags(b, gamma), n=1)
+    deltas = pgjax.td_errors(b["rewards"], b["values"], b["next_values"], **_flags(b, gamma))
     np.testing.assert_allclose(one - b["values"], deltas, rtol=1e-6, atol=1e-6)
 
 
 def test_discount_weights_restart_at_every_episode():
     terminated = np.array([False, False, True, False, False, False])
     truncated = np.array([False, False, False, False, True, False])
-    weights = pgjax.discount_weights(terminated, truncated, 0.5)
+    weights = pgjax.discount_weights(terminated=terminated, truncated=truncated, gamma=0.5)
     np.testing.assert_allclose(weights, [1, 0.5, 0.25, 1, 0.5, 1])
 
 
@@ -332,27 +380,23 @@ def _grad_inputs():
 
 RETURN_TARGETS = {
     "discounted_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.discounted_returns(
-        r, b["terminated"], b["truncated"], g, nv, **kw
+        r, nv, **_flags(b, g), **kw
     ),
     "episode_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.episode_returns(
-        r, b["terminated"], b["truncated"], g, nv, **kw
+        r, nv, **_flags(b, g), **kw
     ),
     "n_step_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.n_step_returns(
-        r, nv, b["terminated"], b["truncated"], g, 2, **kw
+        r, nv, **_flags(b, g), n=2, **kw
     ),
     "lambda_returns": lambda b, r, v, nv, g, lam, **kw: pgjax.lambda_returns(
-        r, nv, b["terminated"], b["truncated"], g, lam, **kw
+        r, nv, **_flags(b, g), lambda_=lam, **kw
     ),
 }
 ADVANTAGES = {
-    "td_errors": lambda b, r, v, nv, g, lam, **kw: pgjax.td_errors(
-        r, v, nv, b["terminated"], g, **kw
-    ),
-    "gae": lambda b, r, v, nv, g, lam, **kw: pgjax.gae(
-        r, v, nv, b["terminated"], b["truncated"], g, lam, **kw
-    ),
+    "td_errors": lambda b, r, v, nv, g, lam, **kw: pgjax.td_errors(r, v, nv, **_flags(b, g), **kw),
+    "gae": lambda b, r, v, nv, g, lam, **kw: pgjax.gae(r, v, nv, **_flags(b, g), lambda_=lam, **kw),
     "n_step_advantages": lambda b, r, v, nv, g, lam, **kw: pgjax.n_step_advantages(
-        r, v, nv, b["terminated"], b["truncated"], g, 3, **kw
+        r, v, nv, **_flags(b, g), n=3, **kw
     ),
 }
 
@@ -378,7 +422,7 @@ def test_gradients_flow_when_targets_are_not_stopped(name):
     with jax.enable_x64(True):
 
         def f(r, v, nv):
-            return fn(b, r, v, nv, gamma, lam, stop_target_gradients=False)
+            return fn(b, r, v, nv, gamma, lam, differentiate_targets=True)
 
         args = tuple(jnp.asarray(b[k]) for k in ("rewards", "values", "next_values"))
         # every estimator is linear in (r, V, V'), so first order is the whole story
@@ -395,11 +439,11 @@ def test_gradient_with_respect_to_per_step_gamma():
         def f(g):
             return pgjax.discounted_returns(
                 b["rewards"],
-                b["terminated"],
-                b["truncated"],
-                g,
                 b["next_values"],
-                stop_target_gradients=False,
+                terminated=b["terminated"],
+                truncated=b["truncated"],
+                gamma=g,
+                differentiate_targets=True,
             )
 
         jax.test_util.check_grads(jax.jit(f), (gamma,), order=2, modes=["fwd", "rev"])
@@ -432,27 +476,23 @@ BAD_INPUTS = [
     ("n_step_returns", "n", 2.0, TypeError, "`n`"),
     ("n_step_advantages", "n", -3, ValueError, "`n`"),
     ("td_errors", "next_values", np.zeros((5, 2), np.int32), TypeError, "next_values"),
+    ("td_errors", "truncated", np.zeros((5, 3), bool), InputError, "truncated"),
+    ("td_errors", "truncated", np.zeros((5, 2), np.float32), InputError, "`truncated` must be a"),
+    ("gae", "terminated", np.zeros((5, 2), np.float32), InputError, "`terminated` must be a"),
+    ("gae", "gamma", np.zeros((), bool), InputError, "`gamma` must be a real number"),
     ("discount_weights", "gamma", 1.01, ValueError, "gamma"),
     ("discount_weights", "truncated", np.zeros((4, 2), bool), InputError, "truncated"),
     ("episode_returns", "next_values", np.zeros((4, 2), np.float32), InputError, "next_values"),
 ]
-SIGNATURES = {
-    "discounted_returns": ("rewards", "terminated", "truncated", "gamma"),
-    "episode_returns": ("rewards", "terminated", "truncated", "gamma", "next_values"),
-    "gae": ("rewards", "values", "next_values", "terminated", "truncated", "gamma", "lambda_"),
-    "lambda_returns": ("rewards", "next_values", "terminated", "truncated", "gamma", "lambda_"),
-    "n_step_returns": ("rewards", "next_values", "terminated", "truncated", "gamma", "n"),
-    "n_step_advantages": (
-        "rewards",
-        "values",
-        "next_values",
-        "terminated",
-        "truncated",
-        "gamma",
-        "n",
-    ),
-    "td_errors": ("rewards", "values", "next_values", "terminated", "gamma"),
-    "discount_weights": ("terminated", "truncated", "gamma"),
+SIGNATURES = {  # every argument each takes (all passed by keyword below)
+    "discounted_returns": ("rewards", *FLAGS),
+    "episode_returns": ("rewards", "next_values", *FLAGS),
+    "gae": ("rewards", "values", "next_values", *FLAGS, "lambda_"),
+    "lambda_returns": ("rewards", "next_values", *FLAGS, "lambda_"),
+    "n_step_returns": ("rewards", "next_values", *FLAGS, "n"),
+    "n_step_advantages": ("rewards", "values", "next_values", *FLAGS, "n"),
+    "td_errors": ("rewards", "values", "next_values", *FLAGS),
+    "discount_weights": FLAGS,
 }
 
 
@@ -483,7 +523,7 @@ def test_bad_input_names_the_argument(name, arg, value, error, message, jit):
 def test_range_checks_skip_traced_gamma_without_error():
     b = _good()
     out = jax.jit(pgjax.discounted_returns)(
-        b["rewards"], b["terminated"], b["truncated"], jnp.float32(0.9)
+        b["rewards"], terminated=b["terminated"], truncated=b["truncated"], gamma=jnp.float32(0.9)
     )
     assert np.isfinite(out).all()
 
@@ -492,7 +532,8 @@ def test_extreme_but_legal_inputs_stay_finite():
     rewards = jnp.full((200, 3), 1e30, jnp.float32)
     flags = jnp.zeros((200, 3), bool)
     for gamma in (0.0, 1.0):
-        out = pgjax.discounted_returns(rewards, flags, flags, gamma)
+        out = pgjax.discounted_returns(rewards, terminated=flags, truncated=flags, gamma=gamma)
         assert not np.isnan(out).any()
-    tiny = pgjax.gae(rewards * 0, rewards * 0, rewards * 0, flags, flags, 1.0, 1.0)
+    zeros = rewards * 0
+    tiny = pgjax.gae(zeros, zeros, zeros, terminated=flags, truncated=flags, gamma=1.0, lambda_=1.0)
     assert np.all(tiny == 0)
