@@ -53,6 +53,11 @@ def _inputs(shape, seed=0):
     return {k: jax.device_put(v) for k, v in data.items()}
 
 
+def _flags(d, gamma=GAMMA):
+    """pgjax's keyword arguments ``terminated``, ``truncated`` and ``gamma`` of batch `d`."""
+    return dict(terminated=d["terminated"], truncated=d["truncated"], gamma=gamma)
+
+
 def _pairs():
     """name -> (pgjax, rlax from raw inputs, rlax given its discount) or (pgjax,)."""
     import rlax
@@ -78,47 +83,35 @@ def _pairs():
                 d["rewards"],
                 d["values"],
                 d["next_values"],
-                d["terminated"],
-                d["truncated"],
-                GAMMA,
-                LAMBDA,
+                **_flags(d),
+                lambda_=LAMBDA,
             ),
             *with_discount(lambda d, disc: rlax_gae(d["rewards"], disc, LAMBDA, d["all_values"])),
         ),
         "lambda_returns": (
             lambda d: pgjax.lambda_returns(
-                d["rewards"], d["next_values"], d["terminated"], d["truncated"], GAMMA, LAMBDA
+                d["rewards"], d["next_values"], **_flags(d), lambda_=LAMBDA
             ),
             *with_discount(
                 lambda d, disc: rlax_lambda(d["rewards"], disc, d["next_values"], LAMBDA)
             ),
         ),
         "discounted_returns": (
-            lambda d: pgjax.discounted_returns(
-                d["rewards"], d["terminated"], d["truncated"], GAMMA, d["next_values"]
-            ),
+            lambda d: pgjax.discounted_returns(d["rewards"], d["next_values"], **_flags(d)),
             *with_discount(lambda d, disc: rlax_discounted(d["rewards"], disc, d["next_values"])),
         ),
         f"n_step_returns (n={N_STEP})": (
-            lambda d: pgjax.n_step_returns(
-                d["rewards"], d["next_values"], d["terminated"], d["truncated"], GAMMA, N_STEP
-            ),
+            lambda d: pgjax.n_step_returns(d["rewards"], d["next_values"], **_flags(d), n=N_STEP),
             *with_discount(lambda d, disc: rlax_n_step(d["rewards"], disc, d["next_values"])),
         ),
         "td_errors": (
-            lambda d: pgjax.td_errors(
-                d["rewards"], d["values"], d["next_values"], d["terminated"], GAMMA
-            ),
+            lambda d: pgjax.td_errors(d["rewards"], d["values"], d["next_values"], **_flags(d)),
             *with_discount(
                 lambda d, disc: rlax_td(d["values"], d["rewards"], disc, d["next_values"])
             ),
         ),
-        "episode_returns": (
-            lambda d: pgjax.episode_returns(d["rewards"], d["terminated"], d["truncated"], 1.0),
-        ),
-        "discount_weights": (
-            lambda d: pgjax.discount_weights(d["terminated"], d["truncated"], GAMMA),
-        ),
+        "episode_returns": (lambda d: pgjax.episode_returns(d["rewards"], **_flags(d, gamma=1.0)),),
+        "discount_weights": (lambda d: pgjax.discount_weights(**_flags(d)),),
     }
 
 

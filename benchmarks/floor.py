@@ -201,10 +201,10 @@ def update_parts(config: ppo.PPOConfig, env, env_params) -> dict[str, float]:
                 tr.reward,
                 tr.value + noise,
                 tr.next_value,
-                tr.terminated,
-                tr.truncated,
-                config.gamma,
-                config.gae_lambda,
+                terminated=tr.terminated,
+                truncated=tr.truncated,
+                gamma=config.gamma,
+                lambda_=config.gae_lambda,
             )
         )
 

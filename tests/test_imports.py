@@ -84,7 +84,7 @@ def test_the_estimators_compute_without_setting_anything():
         before = dict(os.environ)
         import jax.numpy as jnp, pgjax
         advantages = pgjax.gae(jnp.ones((4, 2)), jnp.zeros((4, 2)), jnp.zeros((4, 2)),
-                               None, None, 0.99, 0.95)
+                               terminated=None, truncated=None, gamma=0.99, lambda_=0.95)
         print(float(advantages[0, 0]) > 1, dict(os.environ) == before,
               "XLA_FLAGS" in os.environ)
         """

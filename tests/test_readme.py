@@ -8,6 +8,7 @@ import pathlib
 import re
 import subprocess
 
+import jax
 import numpy as np
 import pytest
 import rlax
@@ -105,16 +106,38 @@ def test_the_rlax_translation_is_rlax_gae():
         expected = rlax.truncated_generalized_advantage_estimation(r_t, discount_t, 0.95, values)
         np.testing.assert_allclose(got["advantages"], expected, rtol=1e-5, atol=1e-5)
         # the README's other spelling: a per-step γ and no termination flags
-        per_step = pgjax.gae(r_t, values[:-1], values[1:], None, None, discount_t, 0.95)
+        per_step = pgjax.gae(
+            r_t,
+            values[:-1],
+            values[1:],
+            terminated=None,
+            truncated=None,
+            gamma=discount_t,
+            lambda_=0.95,
+        )
         np.testing.assert_allclose(per_step, expected, rtol=1e-5, atol=1e-5)
 
 
-def test_an_rlax_discount_passed_as_a_flag_fails_as_the_readme_says():
+@pytest.mark.parametrize("mode", ["eager", "jit"])
+def test_an_rlax_discount_passed_as_a_flag_fails_as_the_readme_says(mode):
     ns = _run(_block("discount_t"))
-    with pytest.raises(pgjax.InputError, match=r"must be booleans or exactly 0/1, got 0\.99"):
-        pgjax.gae(
-            ns["r_t"], ns["values"][:-1], ns["values"][1:], ns["discount_t"], None, 0.99, 0.95
+
+    def call(discount_t):
+        return pgjax.gae(
+            ns["r_t"],
+            ns["values"][:-1],
+            ns["values"][1:],
+            terminated=discount_t,
+            truncated=None,
+            gamma=0.99,
+            lambda_=0.95,
         )
+
+    with pytest.raises(pgjax.InputError) as info:
+        (jax.jit(call) if mode == "jit" else call)(ns["discount_t"])
+    quoted = re.search(r"\(`(pgjax\.gae: .*?); …`", _prose(README)).group(1)
+    assert str(info.value).startswith(quoted)
+    assert "terminated=(discount == 0) and gamma=the non-zero discount" in str(info.value)
 
 
 # ------------------------------------------------------------------------ what it says
@@ -131,8 +154,8 @@ def test_the_quoted_error_message_is_the_real_one():
             ns["rewards"],
             ns["values"][:, 0],
             ns["next_values"],
-            ns["terminated"],
-            ns["truncated"],
+            terminated=ns["terminated"],
+            truncated=ns["truncated"],
             gamma=0.99,
             lambda_=0.95,
         )

@@ -51,13 +51,19 @@ def advantages_of(cfg: A2CConfig, tr: rollout.Transition) -> jax.Array:
             tr.reward,
             tr.value,
             tr.next_value,
-            tr.terminated,
-            tr.truncated,
-            cfg.gamma,
-            cfg.gae_lambda,
+            terminated=tr.terminated,
+            truncated=tr.truncated,
+            gamma=cfg.gamma,
+            lambda_=cfg.gae_lambda,
         )
     return pgjax.n_step_advantages(
-        tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated, cfg.gamma, cfg.n
+        tr.reward,
+        tr.value,
+        tr.next_value,
+        terminated=tr.terminated,
+        truncated=tr.truncated,
+        gamma=cfg.gamma,
+        n=cfg.n,
     )
 
 

@@ -146,10 +146,21 @@ def critic_targets(
     """yₜ of ``cfg.critic_target`` from X(sₜ₊₁) of the true successors, ``[T, N]``."""
     if cfg.critic_target == "mc":
         return pgjax.discounted_returns(
-            tr.reward, tr.terminated, tr.truncated, cfg.gamma, next_values
+            tr.reward,
+            next_values,
+            terminated=tr.terminated,
+            truncated=tr.truncated,
+            gamma=cfg.gamma,
         )
     n = cfg.n if cfg.critic_target == "n_step" else 1
-    return pgjax.n_step_returns(tr.reward, next_values, tr.terminated, tr.truncated, cfg.gamma, n)
+    return pgjax.n_step_returns(
+        tr.reward,
+        next_values,
+        terminated=tr.terminated,
+        truncated=tr.truncated,
+        gamma=cfg.gamma,
+        n=n,
+    )
 
 
 def linear_v_step(
@@ -232,7 +243,7 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
     def loss(params, tr, actor_weights, v_targets, mask):
         head, value = model.apply(params, tr.obs)
         if cfg.normalize_advantages:
-            actor_weights = pgjax.normalize_advantages(actor_weights, mask)
+            actor_weights = pgjax.normalize_advantages(actor_weights, mask=mask)
         actor_loss = pgjax.policy_gradient_loss(
             networks.log_prob(head, tr.action), actor_weights, mask
         )

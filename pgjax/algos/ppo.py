@@ -100,7 +100,13 @@ def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict:
     actions, old log-probabilities and values, the GAE(γ, λ) advantages Âₜ and the value
     targets Âₜ + V(sₜ)."""
     advantages = pgjax.gae(
-        tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated, cfg.gamma, cfg.gae_lambda
+        tr.reward,
+        tr.value,
+        tr.next_value,
+        terminated=tr.terminated,
+        truncated=tr.truncated,
+        gamma=cfg.gamma,
+        lambda_=cfg.gae_lambda,
     )
     return {
         "obs": tr.obs,

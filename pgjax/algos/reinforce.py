@@ -103,16 +103,22 @@ def returns_of(config: ReinforceConfig, tr: rollout.Transition) -> jax.Array:
     estimator = (
         pgjax.discounted_returns if config.returns == "reward_to_go" else pgjax.episode_returns
     )
-    return estimator(tr.reward, tr.terminated, tr.truncated, config.gamma)
+    return estimator(
+        tr.reward, terminated=tr.terminated, truncated=tr.truncated, gamma=config.gamma
+    )
 
 
 def policy_weights(config: ReinforceConfig, tr: rollout.Transition, mask, advantages):
     """Ψₜ of the policy term: the advantages (normalised over `mask` if asked), × γᵗ if asked."""
     weights = (
-        pgjax.normalize_advantages(advantages, mask) if config.normalize_advantages else advantages
+        pgjax.normalize_advantages(advantages, mask=mask)
+        if config.normalize_advantages
+        else advantages
     )
     if config.discount_weighting:
-        weights = weights * pgjax.discount_weights(tr.terminated, tr.truncated, config.gamma)
+        weights = weights * pgjax.discount_weights(
+            terminated=tr.terminated, truncated=tr.truncated, gamma=config.gamma
+        )
     return weights
 
 
@@ -125,7 +131,7 @@ def baseline_of(cfg: ReinforceConfig, tr: rollout.Transition, mask, returns, wei
     if cfg.baseline == "learned":
         return tr.value, weights  # V(sₜ) of the current parameters, a constant here
     if cfg.baseline == "mean":
-        return pgjax.mean_baseline(returns, mask), weights
+        return pgjax.mean_baseline(returns, mask=mask), weights
     return jnp.zeros_like(returns), weights
 
 

@@ -149,10 +149,10 @@ def make_train(cfg: TRPOConfig, env, env_params):
             tr.reward,
             tr.value,
             tr.next_value,
-            tr.terminated,
-            tr.truncated,
-            cfg.gamma,
-            cfg.gae_lambda,
+            terminated=tr.terminated,
+            truncated=tr.truncated,
+            gamma=cfg.gamma,
+            lambda_=cfg.gae_lambda,
         )
         targets = advantages + tr.value
         if cfg.normalize_advantages:

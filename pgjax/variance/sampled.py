@@ -165,8 +165,13 @@ def episode_starts(terminated, truncated) -> jax.Array:
 
 def episode_returns(tr, gamma) -> jax.Array:
     """``[T, N]`` R(τ) per step: G_{t₀} of its episode, bootstrapped at cuts as Gₜ is."""
-    returns = pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, gamma, tr.next_value)
+    returns = pgjax.discounted_returns(tr.reward, tr.next_value, **_flags(tr, gamma))
     return jnp.take_along_axis(returns, episode_starts(tr.terminated, tr.truncated), axis=0)
+
+
+def _flags(tr, gamma) -> dict:
+    """The keyword arguments ``terminated``, ``truncated`` and ``gamma`` of a rollout."""
+    return dict(terminated=tr.terminated, truncated=tr.truncated, gamma=gamma)
 
 
 def _weights(n_steps, lambdas) -> dict:
@@ -174,16 +179,16 @@ def _weights(n_steps, lambdas) -> dict:
 
     def gae(lam):
         return lambda tr, g: pgjax.gae(
-            tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated, g, lam
+            tr.reward, tr.value, tr.next_value, **_flags(tr, g), lambda_=lam
         )
 
     def n_step(k):
         return lambda tr, g: pgjax.n_step_advantages(
-            tr.reward, tr.value, tr.next_value, tr.terminated, tr.truncated, g, k
+            tr.reward, tr.value, tr.next_value, **_flags(tr, g), n=k
         )
 
     def to_go(tr, g):
-        return pgjax.discounted_returns(tr.reward, tr.terminated, tr.truncated, g, tr.next_value)
+        return pgjax.discounted_returns(tr.reward, tr.next_value, **_flags(tr, g))
 
     return {
         "reward_to_go": to_go,

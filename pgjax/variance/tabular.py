@@ -222,7 +222,7 @@ class _Batch:
         self.size = num_states * num_actions
         self.pair = ep.states * num_actions + ep.actions  # [T, n] the (s, a) of each step
         self.mask = ep.mask.astype(jnp.float32)
-        self.flags = (ep.rewards, ep.terminated, ep.truncated, self.gamma)
+        self.flags = dict(terminated=ep.terminated, truncated=ep.truncated, gamma=self.gamma)
         self.policy = problem.policy(theta)
 
     @functools.cached_property
@@ -240,15 +240,15 @@ class _Batch:
 
     @functools.cached_property
     def gamma_t(self):
-        return pgjax.discount_weights(self.ep.terminated, self.ep.truncated, self.gamma)
+        return pgjax.discount_weights(**self.flags)
 
     @functools.cached_property
     def to_go(self):
-        return pgjax.discounted_returns(*self.flags)
+        return pgjax.discounted_returns(self.ep.rewards, **self.flags)
 
     @functools.cached_property
     def whole(self):
-        return pgjax.episode_returns(*self.flags)
+        return pgjax.episode_returns(self.ep.rewards, **self.flags)
 
     @functools.cached_property
     def values(self):
@@ -273,8 +273,8 @@ class _Batch:
         step_scores = self.score_table[self.pair]  # [T, n, K]; masked steps weigh 0
         rtg = dict(scores=step_scores, returns=to_go, mask=mask, weights=self.gamma_t)
         return {
-            "mean_baseline": pgjax.leave_one_out_mean_baseline(to_go, mask),
-            "mean_baseline_batch": pgjax.mean_baseline(to_go, mask),
+            "mean_baseline": pgjax.leave_one_out_mean_baseline(to_go, mask=mask),
+            "mean_baseline_batch": pgjax.mean_baseline(to_go, mask=mask),
             "optimal_baseline": pgjax.leave_one_out_optimal_baseline(self.episode_scores, returns),
             "optimal_baseline_batch": pgjax.optimal_baseline(self.episode_scores, returns),
             "rtg_optimal_baseline": pgjax.leave_one_out_reward_to_go_optimal_baseline(**rtg),
@@ -342,14 +342,10 @@ def _on_policy_rules(n_steps, lambdas) -> dict[str, Callable[[_Batch], jax.Array
         return rule
 
     def n_step(k):
-        return lambda b, v, v_next: pgjax.n_step_advantages(
-            b.ep.rewards, v, v_next, b.ep.terminated, b.ep.truncated, b.gamma, k
-        )
+        return lambda b, v, v_next: pgjax.n_step_advantages(b.ep.rewards, v, v_next, **b.flags, n=k)
 
     def gae(lam):
-        return lambda b, v, v_next: pgjax.gae(
-            b.ep.rewards, v, v_next, b.ep.terminated, b.ep.truncated, b.gamma, lam
-        )
+        return lambda b, v, v_next: pgjax.gae(b.ep.rewards, v, v_next, **b.flags, lambda_=lam)
 
     rules = {
         "episode_return": lambda b: b.gradient(b.whole),
@@ -417,7 +413,10 @@ def _episode_return(problem: TabularProblem) -> Callable:
 
     def objective(key, theta):
         ep = sample_episodes(problem, key, problem.policy(theta), 1)
-        weights = pgjax.discount_weights(ep.terminated, ep.truncated, gamma) * ep.mask
+        weights = (
+            pgjax.discount_weights(terminated=ep.terminated, truncated=ep.truncated, gamma=gamma)
+            * ep.mask
+        )
         return jnp.sum(weights * ep.rewards)
 
     return objective

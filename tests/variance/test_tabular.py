@@ -120,7 +120,10 @@ def test_variance_is_a_quadratic_in_a_constant_baseline_minimal_at_b_star():
     scores = pgjax.softmax_linear_score(theta, problem.features[ep.states], ep.actions)
     episode_scores = np.asarray(jnp.sum(scores * ep.mask[..., None], axis=0), np.float64)
     returns = np.asarray(
-        pgjax.episode_returns(ep.rewards, ep.terminated, ep.truncated, 1.0)[0], np.float64
+        pgjax.episode_returns(
+            ep.rewards, terminated=ep.terminated, truncated=ep.truncated, gamma=1.0
+        )[0],
+        np.float64,
     )
     grid = np.linspace(-30.0, 10.0, 81)
     traces = np.array([np.trace(np.cov(((returns - b)[:, None] * episode_scores).T)) for b in grid])
@@ -327,8 +330,9 @@ def _fixed_rtg_baselines(problem, constants: dict):
         theta = next(iter(params.values()))
         ep = tabular.sample_episodes(problem, key, problem.policy(theta), n)
         scores = pgjax.softmax_linear_score(theta, problem.features[ep.states], ep.actions)
-        to_go = pgjax.discounted_returns(ep.rewards, ep.terminated, ep.truncated, gamma)
-        weights = pgjax.discount_weights(ep.terminated, ep.truncated, gamma) * ep.mask
+        flags = dict(terminated=ep.terminated, truncated=ep.truncated, gamma=gamma)
+        to_go = pgjax.discounted_returns(ep.rewards, **flags)
+        weights = pgjax.discount_weights(**flags) * ep.mask
         return {
             name: jnp.sum(scores * (weights * (to_go - b))[..., None], axis=(0, 1)) / n
             for name, b in constants.items()
