@@ -75,17 +75,21 @@ def test_linear_critic_updates_match_numpy_loop(kind, reduction, float_dtype):
         reduction=reduction,
     )
     if kind == "mc":
-        targets = reference.discounted_returns(r, term, trunc, gamma)
+        targets = reference.discounted_returns(r, terminated=term, truncated=trunc, gamma=gamma)
         got = mc_update(params, r, psi, **kw)
     elif kind == "mc_bootstrap":
-        targets = reference.discounted_returns(r, term, trunc, gamma, v_next)
+        targets = reference.discounted_returns(
+            r, v_next, terminated=term, truncated=trunc, gamma=gamma
+        )
         got = mc_update(params, r, psi, next_psi, **kw)
     elif kind == "td0":  # a truncated step bootstraps like any other: `trunc` changes nothing
         targets = r + gamma * np.where(term, 0.0, v_next)
         got = td0_update(params, r, psi, next_psi, **kw)
     elif kind.startswith("n_step"):
         n = 2 if kind == "n_step_2" else 10
-        targets = reference.n_step_returns(r, v_next, term, trunc, gamma, n)
+        targets = reference.n_step_returns(
+            r, v_next, terminated=term, truncated=trunc, gamma=gamma, n=n
+        )
         got = n_step_update(params, r, psi, next_psi, n=n, **kw)
     else:
         targets = v + np.asarray(r, np.float64)
