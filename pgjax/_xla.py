@@ -58,6 +58,25 @@ _outcome: str | None = None
 _cores_set: int | None = None  # the CPU device count use_cpu_cores set, if it did
 
 
+def backend_started() -> bool:
+    """Whether JAX's backend has started in this process, asked through public API only.
+
+    ``jax_num_cpu_devices`` can change only before the backend starts (JAX raises a
+    RuntimeError after), and nothing reads it until then: changing it and changing it
+    back answers the question and leaves every setting as it was. Importing jax does not
+    start the backend; the first computation, device query or gymnax import does.
+    """
+    import jax
+
+    current = jax.config.jax_num_cpu_devices
+    try:
+        jax.config.update("jax_num_cpu_devices", 2 if current == 1 else 1)
+    except RuntimeError:
+        return True
+    jax.config.update("jax_num_cpu_devices", current)
+    return False
+
+
 def opted_out() -> bool:
     """Whether ``PGJAX_NO_XLA_FLAGS`` asks pgjax to leave XLA's environment alone."""
     return os.environ.get(OPT_OUT, "").strip().lower() not in ("", "0", "false", "no")
@@ -108,7 +127,6 @@ def use_cpu_cores(devices: int | None = None) -> int:
     Raises:
       RuntimeError: JAX's backend has already started, so the count cannot change.
     """
-    from jax._src import xla_bridge
 
     if (
         isinstance(devices, bool)
@@ -121,7 +139,7 @@ def use_cpu_cores(devices: int | None = None) -> int:
     if own is not None and _cores_set is None:
         configure()
         return own
-    if xla_bridge.backends_are_initialized():
+    if backend_started():
         import jax
 
         if _cores_set is not None and devices in (None, _cores_set):
@@ -198,19 +216,18 @@ def configure() -> str:
     global _outcome
     if _outcome is not None:
         return _outcome
-    from jax._src import xla_bridge  # importing jax does not start the backend
 
     flags = os.environ.get("XLA_FLAGS", "")
     if opted_out():
         _outcome = "opted_out"
     elif SCHEDULER_FLAG in flags:
         _outcome = "user"
-    elif xla_bridge.backends_are_initialized():
+    elif backend_started():
         _outcome = "too_late"
     else:
         os.environ["XLA_FLAGS"] = f"{flags} {SCHEDULER_FLAG}=false".strip()
         _outcome = "set"
-    if _outcome in ("set", "user") and not xla_bridge.backends_are_initialized():
+    if _outcome in ("set", "user") and not backend_started():
         threads = collective_threads(requested_cpu_devices())
         if "NPROC" not in os.environ and threads > (os.cpu_count() or 1):
             os.environ["NPROC"] = str(threads)

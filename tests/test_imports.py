@@ -291,3 +291,24 @@ def test_emulated_devices_also_get_a_thread_pool_large_enough_for_collectives():
 
 def test_the_opt_out_variable_keeps_the_training_stack_from_setting_anything():
     assert _changed_by_pgjax("pgjax.algos", **{_xla.OPT_OUT: "1"}) == {}
+
+
+def test_backend_started_answers_without_changing_a_setting():
+    code = textwrap.dedent(
+        """
+        import jax
+        from pgjax import _xla
+        before = (jax.config.jax_num_cpu_devices, _xla.backend_started(),
+                  jax.config.jax_num_cpu_devices)
+        jax.numpy.zeros(1).block_until_ready()
+        print(before, _xla.backend_started(), len(jax.devices("cpu")))
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=3"
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    # not started, then started; and the probe left the device count the user asked for
+    assert out.stdout.split("\n")[-2] == "(-1, False, -1) True 3"

@@ -100,3 +100,19 @@ def test_ci_checks_the_style_and_the_install_without_extras_before_the_tests():
     assert positions == sorted(positions)
     smoke = (ROOT / ".ci" / "smoke_core.py").read_text()
     assert all(f'"{name}"' in smoke for name in ("flax", "gymnax", "optax", "matplotlib"))
+
+
+def test_nothing_imports_jax_private_modules():
+    private = []
+    for folder in ("pgjax", "tests", "benchmarks", "docs"):
+        for path in (ROOT / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                names = (
+                    [a.name for a in node.names]
+                    if isinstance(node, ast.Import)
+                    else [node.module or ""]
+                    if isinstance(node, ast.ImportFrom)
+                    else []
+                )
+                private += [f"{path.relative_to(ROOT)}: {n}" for n in names if "._src" in n]
+    assert private == []

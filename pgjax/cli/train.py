@@ -231,9 +231,10 @@ def _initialize_distributed(argv: list[str]) -> None:
             f"{args.num_processes}"
         )
     import jax
-    from jax._src import xla_bridge
 
-    if xla_bridge.backends_are_initialized():
+    from pgjax import _xla
+
+    if _xla.backend_started():
         parser.error(
             "--distributed: JAX's backend has already started in this process; run "
             "pgjax train --distributed in a fresh process"
@@ -257,8 +258,6 @@ def prepare(argv: list[str]) -> None:
     started (``pgjax.cli.main`` called from a Python process that used JAX). A malformed
     ``--devices`` is left to the parser to report.
     """
-    from jax._src import xla_bridge
-
     from pgjax import _xla
 
     if not argv or argv[0] != "train":
@@ -266,7 +265,7 @@ def prepare(argv: list[str]) -> None:
     _initialize_distributed(argv[1:])
     if "--no-compile-cache" not in argv:
         _xla.use_compile_cache()
-    if _xla.opted_out() or _xla.user_cpu_devices() or xla_bridge.backends_are_initialized():
+    if _xla.opted_out() or _xla.user_cpu_devices() or _xla.backend_started():
         return
     value = "all"
     for index, word in enumerate(argv):

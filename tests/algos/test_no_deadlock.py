@@ -93,9 +93,8 @@ def test_importing_pgjax_algos_first_switches_off_the_deadlocking_scheduler():
         import os
         import pgjax.algos
         from pgjax import _xla
-        from jax._src import xla_bridge
         print(os.environ["XLA_FLAGS"])
-        print(_xla.configure(), xla_bridge.backends_are_initialized())
+        print(_xla.configure(), _xla.backend_started())
         """
         ),
         timeout=120,
