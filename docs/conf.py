@@ -39,6 +39,7 @@ root_doc = "index"
 include_patterns = [
     "index.md",
     "readme.md",
+    "changelog.md",
     "design.md",
     "scaling.md",
     "cli.md",
