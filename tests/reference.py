@@ -149,6 +149,55 @@ def gae(rewards, values, next_values, *, terminated, truncated, gamma, lambda_):
     return out
 
 
+def _log_ratios(log_probs, behavior_log_probs):
+    return np.asarray(log_probs, np.float64) - np.asarray(behavior_log_probs, np.float64)
+
+
+def per_decision_ratios(log_probs, behavior_log_probs, *, terminated, truncated):
+    """ρ_{t₀:t} = Π_{k=t₀}^{t} exp(log πₖ − log μₖ) from step t's episode start t₀."""
+    log_rho = _log_ratios(log_probs, behavior_log_probs)
+    term = _flags(terminated, log_rho.shape)
+    trunc = _flags(truncated, log_rho.shape)
+    out = np.zeros_like(log_rho)
+    for index, (lc, tc, uc) in _columns(log_rho, term, trunc):
+        for start, end in _segments(tc | uc):
+            for t in range(start, end + 1):
+                out[(t,) + index] = float(np.prod(np.exp(lc[start : t + 1])))
+    return out
+
+
+def trajectory_ratios(log_probs, behavior_log_probs, *, terminated, truncated):
+    """Π_{k∈τ} exp(log πₖ − log μₖ) over step t's whole episode τ."""
+    log_rho = _log_ratios(log_probs, behavior_log_probs)
+    term = _flags(terminated, log_rho.shape)
+    trunc = _flags(truncated, log_rho.shape)
+    out = np.zeros_like(log_rho)
+    for index, (lc, tc, uc) in _columns(log_rho, term, trunc):
+        for start, end in _segments(tc | uc):
+            out[(slice(start, end + 1),) + index] = float(np.prod(np.exp(lc[start : end + 1])))
+    return out
+
+
+def per_decision_returns(
+    log_probs, behavior_log_probs, rewards, next_values=None, *, terminated, truncated, gamma
+):
+    """Ĝₜ = Σ_{k=t}^{end} (Π_{i=t}^{k−1} γᵢ) ρ_{t₀:k} rₖ, plus (Π_{i=t}^{end} γᵢ) ρ_{t₀:end}
+    V(s_{end+1}) where the episode is cut (not terminated) and `next_values` is given."""
+    ratios = per_decision_ratios(
+        log_probs, behavior_log_probs, terminated=terminated, truncated=truncated
+    )
+    r, term, trunc, gamma, (nv,) = _prepare(rewards, terminated, truncated, gamma, next_values)
+    out = np.zeros_like(r)
+    for index, (rc, tc, uc, gc, wc, vc) in _columns(r, term, trunc, gamma, ratios, nv):
+        for start, end in _segments(tc | uc):
+            for t in range(start, end + 1):
+                total = sum(_discount(gc, t, k) * wc[k] * rc[k] for k in range(t, end + 1))
+                if vc is not None and not tc[end]:
+                    total += _discount(gc, t, end + 1) * wc[end] * vc[end]
+                out[(t,) + index] = total
+    return out
+
+
 def random_batch(seed, shape, *, p_terminated=0.1, p_truncated=0.1, consistent=True):
     """Random rollout-like data with episode ends mid-batch.
 
