@@ -1,21 +1,24 @@
 """Property-based tests: the returns, advantages and off-policy ratios on thousands of cases.
 
-Every case is drawn by hypothesis (fixed, reproducible draws: ``derandomize=True``, no
-example database): T from 1 to 8 with a trailing batch of (), (k,) or (k, m); random
-terminated and truncated patterns, both flags set on the same step included (then
-``terminated`` wins: nothing is bootstrapped, as the docstrings' γₜ(1 − terminatedₜ)
-factor says); γ and λ in [0, 1] with both ends drawn exactly, as scalars or per-step
-arrays; n from 1 to T + 2; float32 and float64. Each is compared with the plain-numpy
-loops of :mod:`tests.reference`, or with another estimator by an identity the docstrings
-state.
+The structure of every case is drawn by hypothesis (fixed, reproducible draws:
+``derandomize=True``, no example database): T of 1, 2, 3, 5 or 8 with a trailing batch
+of (), (k,) or (k, m); random terminated and truncated patterns, both flags set on the
+same step included (then ``terminated`` wins: nothing is bootstrapped, as the
+docstrings' γₜ(1 − terminatedₜ) factor says); γ and λ in [0, 1] with both ends drawn
+exactly, as scalars or per-step arrays; n from 1 to T + 2; float32 and float64. Rewards,
+values and log-probs are uniform floats from a numpy generator seeded by a drawn
+integer. Each case is compared with the plain-numpy loops of :mod:`tests.reference`, or
+with another estimator by an identity the docstrings state.
 
 Cost: every new shape, dtype or static argument compiles a new XLA program, so shapes
 come from the fixed set SHAPES, and one jitted function (`_estimators`) computes every
 estimator of a case at once: all the properties share its few programs (6 shapes × 2
 dtypes × scalar or per-step coefficients). The n-step estimators, whose n is static, have
-their own. The estimators are called under ``jit`` (an eager call re-traces its
-``lax.scan`` each time, ~0.1 s, too slow for thousands of cases); their eager and vmap
-modes are tested against jit in test_returns.py, test_advantages.py and test_inputs.py.
+their own. The estimators are called under ``jit`` (an eager call traces and compiles its
+``lax.scan`` again each time, ~0.1 s, too slow for thousands of cases); eager and vmap
+calls of the same functions are compared with the references and with the batched call
+in test_returns.py and test_offpolicy.py, and test_inputs.py checks their errors in all
+three modes.
 """
 
 from __future__ import annotations
@@ -60,10 +63,6 @@ class Case(NamedTuple):
     def flags(self) -> dict:
         return dict(terminated=self.terminated, truncated=self.truncated)
 
-    @property
-    def episode(self) -> dict:
-        return dict(terminated=self.terminated, truncated=self.truncated, gamma=self.gamma)
-
 
 def _values_from_states(states, finals, terminated, truncated):
     """values[t] = V(sₜ) and next_values[t] = V(sₜ₊₁), equal to values[t+1] inside
@@ -94,7 +93,8 @@ def cases(draw, *, consistent=None, n_at_least_T=False):
     The structure is drawn by hypothesis: dtype, shape, the flags, γ and λ (both ends
     exactly among them, scalar or per step), n; the rewards, values and log-probs are
     uniform floats from a numpy generator seeded by a drawn integer: drawing each float
-    through hypothesis took most of the time, for no case these estimators single out.
+    through hypothesis took most of the time, and no value of theirs is special to these
+    estimators (theirs are γ, λ ∈ {0, 1} and the flags, which hypothesis draws).
     """
     dtype = draw(st.sampled_from(DTYPES))
     shape = draw(st.sampled_from(SHAPES))
@@ -257,22 +257,27 @@ def run(case: Case, *, lambda_=None, n=None) -> dict:
 # size ≤ M with weights ≤ 1, and a λ-return is a convex mixture of them; a TD error is
 # ≤ 3M and GAE sums at most T of them). The longest per-step update, GAE's
 # rₜ + γₜ·V(sₜ₊₁) − V(sₜ) + (γₜλₜ)·Aₜ₊₁, rounds 6 times. So one side's error is at most
-# 6T(u·Y + tiny), and the two sides compared (pgjax and a float64 reference, or two
-# pgjax estimators) at most twice that:
 #
-#     atol = 12 T (3 (T + 1) M u + tiny) = 36 u T (T + 1) M + 12 T tiny,
+#     6T(u·Y + tiny) = 18 u T (T + 1) M + 6 T tiny,
 #
-# e.g. 1.5e-3 for float32 at T = 8 and M = 10 (against returns of up to 90), 1.5e-5 at
-# T = 1; 2.9e-12 for float64. No relative term: the bound is absolute.
+# which also bounds the float64 references' (each output a sum of at most T + 1 products
+# of at most T + 1 factors: fewer than 6T roundings). The tolerance is the sum of the two
+# sides' bounds, each with its own dtype's u and tiny: pgjax against a float64 reference,
+# or two pgjax estimators against each other. E.g. against the reference, 7.7e-4 for
+# float32 at T = 8 and M = 10 (returns of up to 90) and 2.1e-5 at T = 1; 2.9e-12 for
+# float64 at T = 8. No relative term: the bound is absolute. (Measured over this file's
+# cases, the largest error is 5% of its bound.)
 
 
-def _u(case: Case) -> float:
-    return float(np.finfo(case.dtype).eps) / 2
+def _one_side(dtype, T: int, magnitude: float) -> float:
+    u, tiny = float(np.finfo(dtype).eps) / 2, float(np.finfo(dtype).tiny)
+    return 18 * u * T * (T + 1) * magnitude + 6 * T * tiny
 
 
-def atol(case: Case, magnitude: float) -> float:
-    T, tiny = case.T, float(np.finfo(case.dtype).tiny)
-    return 36 * _u(case) * T * (T + 1) * magnitude + 12 * T * tiny
+def atol(case: Case, magnitude: float, against: str = "reference") -> float:
+    """The bound above for `case`; `against`: "reference" (float64) or "pgjax"."""
+    other = np.float64 if against == "reference" else case.dtype
+    return _one_side(case.dtype, case.T, magnitude) + _one_side(other, case.T, magnitude)
 
 
 def magnitude(case: Case) -> float:
@@ -285,16 +290,17 @@ def magnitude(case: Case) -> float:
 # bounded by S = T·max|log ρ| (≤ 2T here) is off by at most (T + 1)·u·S, which exp turns
 # into the same relative error, plus exp's own: within 4u (2 ulp; measured ≤ 1.8u for
 # XLA's CPU exp in float32 and float64 over [−16, 16]). The float64 reference takes at
-# most T + 1 exps (u each, and u from its subtraction) and T products: ≤ 4(T + 1)u
+# most T + 1 exps (u₆₄ each, and u₆₄ from its subtraction) and T products: ≤ 4(T + 1)u₆₄
 # relative. Both sides:
 #
-#     rtol = ((T + 1)·S + 4 + 4(T + 1))·u = ((T + 1)(S + 4) + 4)·u.
+#     rtol = ((T + 1)·S + 4)·u + 4(T + 1)·u₆₄.
 
 
 def ratio_rtol(case: Case) -> float:
     T = case.T
     S = T * float(np.abs(case.log_probs.astype(np.float64) - case.behavior_log_probs).max())
-    return ((T + 1) * (S + 4) + 4) * _u(case)
+    u, u64 = (float(np.finfo(d).eps) / 2 for d in (case.dtype, np.float64))
+    return ((T + 1) * S + 4) * u + 4 * (T + 1) * u64
 
 
 def assert_close(got, want, tolerance, **kwargs):
@@ -451,7 +457,7 @@ def test_gae_with_lambda_one_is_the_bootstrapped_return_minus_the_values(case):
     assert_close(
         got["gae"],
         got["discounted_returns_bootstrapped"] - case.values,
-        atol(case, magnitude(case)),
+        atol(case, magnitude(case), against="pgjax"),
     )
 
 
@@ -462,7 +468,11 @@ def test_gae_plus_values_is_the_lambda_return(case):
     # lambda_returns: "With next_values[t] == values[t+1] inside episodes,
     # Gᵗ^λ = GAE(γ, λ)ₜ + V(sₜ)", for any γ and λ, scalar or per step.
     got = run(case)
-    assert_close(got["gae"] + case.values, got["lambda_returns"], atol(case, magnitude(case)))
+    assert_close(
+        got["gae"] + case.values,
+        got["lambda_returns"],
+        atol(case, magnitude(case), against="pgjax"),
+    )
 
 
 @SETTINGS
@@ -473,7 +483,7 @@ def test_lambda_return_with_lambda_zero_is_the_one_step_target(case):
     # target rₜ + γV(sₜ₊₁)"; and the target minus V(sₜ) is the TD error (and gae at λ = 0).
     got = run(case, lambda_=0.0)
     one_step = run(case, n=1)
-    tol = atol(case, magnitude(case))
+    tol = atol(case, magnitude(case), against="pgjax")
     assert_close(got["lambda_returns"], one_step["n_step_returns"], tol, err_msg="n = 1")
     assert_close(got["lambda_returns"] - case.values, got["td_errors"], tol, err_msg="td")
     assert_close(got["gae"], got["td_errors"], tol, err_msg="gae at λ = 0")
@@ -487,6 +497,6 @@ def test_n_step_returns_with_n_at_least_T_are_the_bootstrapped_returns(case):
     n = max(case.n, case.T)  # the explicit examples' n = 1 becomes T
     got = run(case, n=n)
     full = run(case)["discounted_returns_bootstrapped"]
-    tol = atol(case, magnitude(case))
+    tol = atol(case, magnitude(case), against="pgjax")
     assert_close(got["n_step_returns"], full, tol, err_msg="returns")
     assert_close(got["n_step_advantages"], full - case.values, tol, err_msg="advantages")
