@@ -291,7 +291,8 @@ def test_pgjax_and_brax_differ_at_and_before_a_cut_as_the_readme_says():
     np.testing.assert_allclose(targets - vs, expected, rtol=1e-5, atol=1e-5)
     assert (expected != 0).mean() > 0.3 and (expected == 0).mean() > 0.1
     prose = _prose(README)
-    assert "a truncated step gets advantage 0 and target vs = V(sₜ)" in prose
+    assert "a truncated step gets advantage 0 (before Brax normalizes the advantages)" in prose
+    assert "and target vs = V(sₜ), its current value" in prose
     assert "the step before it gets only its own TD error" in prose
     assert "its target exceeds Brax's vs by (γλ)ᵏ·(r_c + γV(s_final) − V(s_c))" in prose
 
