@@ -23,6 +23,7 @@ that many seeds train on every core (``pgjax train`` does it by default).
 """
 
 import importlib
+import types
 
 from pgjax import exact
 from pgjax._xla import use_compile_cache, use_cpu_cores
@@ -40,7 +41,7 @@ _LAZY_SUBPACKAGES = ("envs", "algos", "runs", "variance")
 __all__ = [*_estimators_all, "exact", "use_compile_cache", "use_cpu_cores"]
 
 
-def __getattr__(name):
+def __getattr__(name: str) -> types.ModuleType:
     if name in _LAZY_SUBPACKAGES:
         from pgjax import _xla
 

@@ -15,8 +15,16 @@ import math
 import os
 import pathlib
 import warnings
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:  # matplotlib is imported only to draw (the training extra)
+    from matplotlib.figure import Figure
+
+#: A file or folder name: a string or a path (``pathlib.Path``, any ``os.PathLike``).
+StrPath = str | os.PathLike[str]
 
 
 class OutputError(ValueError):
@@ -35,7 +43,7 @@ def _probe(folder: pathlib.Path) -> str | None:
     return None
 
 
-def ensure_folder(path) -> pathlib.Path:
+def ensure_folder(path: StrPath) -> pathlib.Path:
     """`path` as a folder that exists (made, with its parents) and can be written to."""
     path = pathlib.Path(path)
     if path.exists() and not path.is_dir():
@@ -50,7 +58,7 @@ def ensure_folder(path) -> pathlib.Path:
     return path
 
 
-def ensure_file(path) -> pathlib.Path:
+def ensure_file(path: StrPath) -> pathlib.Path:
     """`path` as a file that can be written, its missing parent folders made."""
     path = pathlib.Path(path)
     if path.is_dir():
@@ -64,7 +72,12 @@ def ensure_file(path) -> pathlib.Path:
     return path
 
 
-def check_destinations(*, files=(), folders=(), on_error=None) -> None:
+def check_destinations(
+    *,
+    files: Iterable[StrPath] = (),
+    folders: Iterable[StrPath] = (),
+    on_error: Callable[[str], object] | None = None,
+) -> None:
     """Every destination made writable before any work; the first that cannot be goes to
     ``on_error(message)`` (e.g. ``argparse.ArgumentParser.error``), or raises."""
     try:
@@ -78,7 +91,7 @@ def check_destinations(*, files=(), folders=(), on_error=None) -> None:
         on_error(str(error))
 
 
-def write_bytes(path, data: bytes) -> pathlib.Path:
+def write_bytes(path: StrPath, data: bytes) -> pathlib.Path:
     """`data` to `path` through a temporary file in the same folder, flushed, synced and
     renamed over it: a reader, or a process killed at any moment, sees the old file or
     the new one, never part of either."""
@@ -96,7 +109,7 @@ def write_bytes(path, data: bytes) -> pathlib.Path:
     return path
 
 
-def nan_as_none(value):
+def nan_as_none(value: Any) -> Any:
     """`value` with every NaN float, at any depth of lists, tuples and dicts, as None."""
     if isinstance(value, dict):
         return {key: nan_as_none(item) for key, item in value.items()}
@@ -111,18 +124,21 @@ def nan_as_none(value):
     return value
 
 
-def write_text(path, text: str) -> pathlib.Path:
+def write_text(path: StrPath, text: str) -> pathlib.Path:
     return write_bytes(path, text.encode())
 
 
-def write_json(path, contents) -> pathlib.Path:
+def write_json(path: StrPath, contents: Any) -> pathlib.Path:
     """`contents` as indented JSON, NaN as null (strict JSON, readable anywhere)."""
     text = json.dumps(nan_as_none(contents), indent=1, allow_nan=False)
     return write_bytes(path, (text + "\n").encode())
 
 
 def write_metrics_csv(
-    path, seeds, columns: dict[str, np.ndarray], metrics: dict[str, np.ndarray]
+    path: StrPath,
+    seeds: Iterable[int],
+    columns: dict[str, np.ndarray],
+    metrics: dict[str, np.ndarray],
 ) -> pathlib.Path:
     """Long format: one row per (seed, update), then `columns` (``[updates]`` or
     ``[seeds, updates]``) and `metrics` (``[seeds, updates]``); NaN as an empty cell."""
@@ -130,7 +146,11 @@ def write_metrics_csv(
 
 
 def metrics_csv(
-    seeds, columns: dict[str, np.ndarray], metrics: dict[str, np.ndarray], *, header: bool = True
+    seeds: Iterable[int],
+    columns: dict[str, np.ndarray],
+    metrics: dict[str, np.ndarray],
+    *,
+    header: bool = True,
 ) -> str:
     """The text of :func:`write_metrics_csv` (without its header row if not `header`)."""
     clash = sorted(set(columns) & set(metrics) | {"seed", "update"} & set(metrics))
@@ -167,7 +187,9 @@ def _bridged(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x[keep], y[keep]
 
 
-def plot_curves(path, curves: dict[str, tuple[np.ndarray, np.ndarray]], **labels) -> pathlib.Path:
+def plot_curves(
+    path: StrPath, curves: dict[str, tuple[np.ndarray, np.ndarray]], **labels: Any
+) -> pathlib.Path:
     """:func:`curves_figure` as a PNG at `path`."""
     buffer = io.BytesIO()
     curves_figure(curves, **labels).savefig(buffer, format="png", dpi=120)
@@ -181,7 +203,7 @@ def curves_figure(
     xlabel: str,
     ylabel: str,
     markers: bool = False,
-):
+) -> Figure:
     """One line per label: the mean over rows of ``values [rows, points]`` against ``x``,
     with the min–max band over rows when there are several; points with no value (NaN,
     e.g. an update in which no episode completed) are bridged, not left as holes.

@@ -6,15 +6,19 @@ returns, λ-returns, GAE, importance ratios and per-episode quantities are built
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from pgjax.estimators import checks
 
 
-def scan_over_time(update, init: jax.Array, *, reverse: bool, **inputs) -> jax.Array:
+def scan_over_time(
+    update: Callable[..., jax.Array], init: jax.Array, *, reverse: bool, **inputs: ArrayLike
+) -> jax.Array:
     """yₜ = update(yₜ₊₁, **inputsₜ) (``reverse=True``, y_T = init), or with yₜ₋₁ forwards.
 
     Array inputs (``[T, *batch]``) are scanned over axis 0 and reach `update` one step
@@ -50,12 +54,22 @@ class Episodes(NamedTuple):
         return self.gamma * (~self.terminated).astype(self.rewards.dtype)
 
 
-def episodes(fn, rewards, terminated, truncated, gamma, *value_arrays) -> tuple:
+def episodes(
+    fn: str,
+    rewards: ArrayLike,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
+    *value_arrays: tuple[str, ArrayLike | None],
+) -> tuple[Episodes, list[Any]]:
     """Checks the common arguments; returns the episodes and value arrays in one dtype.
 
     `value_arrays` are (name, array or None) pairs that must be float and shaped like
     `rewards`; all floats are promoted to a common dtype. `terminated` and `truncated`
     may be None (no step flagged); see :func:`pgjax.estimators.checks.flag_array`.
+    The value arrays come back in their order, each a ``jax.Array`` or None where None
+    was passed (typed ``Any``: callers that require one check it with :func:`require`,
+    which a type checker cannot follow).
     """
     rewards = checks.float_array(rewards, fn, "rewards", min_rank=1)
     arrays = []
@@ -86,7 +100,7 @@ def episode_starts(done: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.ones_like(done[:1]), done[:-1]], axis=0)
 
 
-def require(x, fn: str, arg: str) -> None:
+def require(x: object, fn: str, arg: str) -> None:
     """A required array argument was passed as None."""
     if x is None:
         raise checks.error(fn, arg, "is required")

@@ -29,7 +29,9 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
+from pgjax._typing import PyTree
 from pgjax.estimators import checks
 from pgjax.estimators._core import episodes, mean_over_valid, require, scan_over_time
 from pgjax.estimators.returns import n_step_returns
@@ -58,7 +60,9 @@ def _gradient_only_through_values(advantages: jax.Array, values: jax.Array) -> j
 
 
 @_gradient_only_through_values.defjvp
-def _gradient_only_through_values_jvp(primals, tangents):
+def _gradient_only_through_values_jvp(
+    primals: tuple[jax.Array, jax.Array], tangents: tuple[jax.Array, jax.Array]
+) -> tuple[jax.Array, jax.Array]:
     advantages, _ = primals
     _, values_dot = tangents
     return advantages, -values_dot
@@ -72,14 +76,14 @@ def _minus_values(target_minus_values: jax.Array, values: jax.Array, stop: bool)
 
 
 def gae(
-    rewards,
-    values,
-    next_values,
+    rewards: ArrayLike,
+    values: ArrayLike,
+    next_values: ArrayLike,
     *,
-    terminated,
-    truncated,
-    gamma,
-    lambda_,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
+    lambda_: ArrayLike,
     differentiate_targets: bool = False,
 ) -> jax.Array:
     """Generalized advantage estimation, GAE(γ, λ).
@@ -132,13 +136,13 @@ def gae(
 
 
 def n_step_advantages(
-    rewards,
-    values,
-    next_values,
+    rewards: ArrayLike,
+    values: ArrayLike,
+    next_values: ArrayLike,
     *,
-    terminated,
-    truncated,
-    gamma,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
     n: int,
     differentiate_targets: bool = False,
 ) -> jax.Array:
@@ -178,7 +182,7 @@ def n_step_advantages(
     return _minus_values(returns - values, values, not differentiate_targets)
 
 
-def mean_baseline(returns, *, mask=None) -> jax.Array:
+def mean_baseline(returns: ArrayLike, *, mask: ArrayLike | None = None) -> jax.Array:
     """The mean-return baseline b = Σ mᵢGᵢ / Σ mᵢ over the valid entries (a scalar).
 
     Args:
@@ -216,7 +220,7 @@ def _ratio(num: jax.Array, den: jax.Array) -> jax.Array:
     return jnp.where(positive, num / jnp.where(positive, den, 1.0), 0.0).astype(num.dtype)
 
 
-def leave_one_out_mean_baseline(returns, *, mask=None) -> jax.Array:
+def leave_one_out_mean_baseline(returns: ArrayLike, *, mask: ArrayLike | None = None) -> jax.Array:
     """The mean-return baseline of every batch column, fitted on the *other* columns.
 
     b₋ᵢ = Σₜ Σ_{j≠i} mₜⱼ Gₜⱼ / Σₜ Σ_{j≠i} mₜⱼ for each column i of ``[T, *batch]``
@@ -242,7 +246,9 @@ def leave_one_out_mean_baseline(returns, *, mask=None) -> jax.Array:
     return _ratio(_sums_without_each(totals, batch_axes), _sums_without_each(counts, batch_axes))
 
 
-def _optimal_baseline_terms(fn, scores, returns, mask, per_component):
+def _optimal_baseline_terms(
+    fn: str, scores: PyTree, returns: ArrayLike, mask: ArrayLike | None, per_component: bool
+) -> tuple[list[jax.Array], list[jax.Array], jax.tree_util.PyTreeDef | None, int]:
     """The per-sample terms of b*'s numerator and denominator, as lists of leaves.
 
     Scalar b*: one leaf each, ``[*sample]``: mᵢ‖gᵢ‖²Gᵢ and mᵢ‖gᵢ‖². Per component:
@@ -282,7 +288,13 @@ def _optimal_baseline_terms(fn, scores, returns, mask, per_component):
     return [weight * norms * returns], [weight * norms], None, len(sample_shape)
 
 
-def optimal_baseline(scores, returns, *, mask=None, per_component: bool = False):
+def optimal_baseline(
+    scores: PyTree,
+    returns: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    per_component: bool = False,
+) -> PyTree:
     """The variance-minimizing constant baseline for ĝ = ∇log p(x)·(G − b).
 
     b* = E[‖g‖² G] / E[‖g‖²] with g = ∇θ log p(x) the per-sample score (Greensmith et
@@ -320,7 +332,13 @@ def optimal_baseline(scores, returns, *, mask=None, per_component: bool = False)
     return jax.tree_util.tree_unflatten(treedef, out) if per_component else out[0]
 
 
-def leave_one_out_optimal_baseline(scores, returns, *, mask=None, per_component: bool = False):
+def leave_one_out_optimal_baseline(
+    scores: PyTree,
+    returns: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    per_component: bool = False,
+) -> PyTree:
     """:func:`optimal_baseline` fitted for each sample on the other samples only.
 
     b*₋ᵢ = Σ_{j≠i} mⱼ‖gⱼ‖²Gⱼ / Σ_{j≠i} mⱼ‖gⱼ‖² (per component: gⱼₖ² in place of ‖gⱼ‖²),
@@ -353,7 +371,9 @@ def leave_one_out_optimal_baseline(scores, returns, *, mask=None, per_component:
     return jax.tree_util.tree_unflatten(treedef, out) if per_component else out[0]
 
 
-def _reward_to_go_terms(fn, scores, returns, mask, weights):
+def _reward_to_go_terms(
+    fn: str, scores: PyTree, returns: ArrayLike, mask: ArrayLike | None, weights: ArrayLike | None
+) -> tuple[jax.Array, jax.Array]:
     """Per batch column, uᵢᵀvᵢ and ‖vᵢ‖² (``[*batch]`` each) with uᵢ = Σₜ wₜGₜψₜ and
     vᵢ = Σₜ wₜψₜ over the column's valid steps."""
     returns = checks.float_array(returns, fn, "returns", min_rank=1)
@@ -391,7 +411,13 @@ def _reward_to_go_terms(fn, scores, returns, mask, weights):
     return u_dot_v, v_squared
 
 
-def reward_to_go_optimal_baseline(scores, returns, *, mask=None, weights=None) -> jax.Array:
+def reward_to_go_optimal_baseline(
+    scores: PyTree,
+    returns: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    weights: ArrayLike | None = None,
+) -> jax.Array:
     """The constant b that minimizes the variance of the reward-to-go estimator.
 
     Per episode (or batch column) the estimator with a constant baseline is
@@ -436,7 +462,11 @@ def reward_to_go_optimal_baseline(scores, returns, *, mask=None, weights=None) -
 
 
 def leave_one_out_reward_to_go_optimal_baseline(
-    scores, returns, *, mask=None, weights=None
+    scores: PyTree,
+    returns: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    weights: ArrayLike | None = None,
 ) -> jax.Array:
     """:func:`reward_to_go_optimal_baseline` of each batch column fitted on the others.
 
@@ -464,7 +494,9 @@ def leave_one_out_reward_to_go_optimal_baseline(
     )
 
 
-def normalize_advantages(advantages, *, mask=None, eps: float = 1e-8) -> jax.Array:
+def normalize_advantages(
+    advantages: ArrayLike, *, mask: ArrayLike | None = None, eps: float = 1e-8
+) -> jax.Array:
     """(Â − mean) / (std + eps) with mean and std over the valid entries.
 
     The standard trick of PPO/A2C implementations (not an unbiased estimator: it

@@ -25,10 +25,14 @@ under ``jit`` and under ``vmap``:
 from __future__ import annotations
 
 import inspect
+from typing import Any, TypeVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
+
+_T = TypeVar("_T")
 
 
 class InputError(ValueError, TypeError):
@@ -40,14 +44,15 @@ class InputError(ValueError, TypeError):
     is a ValueError by convention, a wrong dtype a TypeError) keeps working.
     """
 
-    def __init__(self, function: str, argument: str | None, problem: str):
+    def __init__(self, function: str, argument: str | None, problem: str) -> None:
         self.function = function
         self.argument = argument
         self.problem = " ".join(problem.split())  # one line, whatever was passed in
         subject = f"{function}: `{argument}`" if argument else f"{function}:"
         super().__init__(f"{subject} {self.problem}")
 
-    def __reduce__(self):  # picklable, e.g. across multiprocessing workers
+    # picklable, e.g. across multiprocessing workers
+    def __reduce__(self) -> tuple[type[InputError], tuple[str, str | None, str]]:
         return type(self), (self.function, self.argument, self.problem)
 
 
@@ -72,11 +77,11 @@ def error(fn: str, arg: str | None, problem: str) -> InputError:
     return InputError(qualified(fn), arg, problem)
 
 
-def _shape_text(shape: tuple, layout: str | None) -> str:
+def _shape_text(shape: tuple[int, ...], layout: str | None) -> str:
     return f"{layout} = {tuple(shape)}" if layout else f"{tuple(shape)}"
 
 
-def as_array(x, fn: str, arg: str) -> jax.Array:
+def as_array(x: Any, fn: str, arg: str) -> jax.Array:
     """`x` as a JAX array; anything that is not array-like (None, a string, a dict) is
     an :class:`InputError` instead of JAX's message, which names no argument."""
     if x is None or isinstance(x, (str, bytes, dict)):
@@ -87,14 +92,16 @@ def as_array(x, fn: str, arg: str) -> jax.Array:
         raise error(fn, arg, f"must be an array, got {_describe(x)}") from failure
 
 
-def _describe(x) -> str:
+def _describe(x: object) -> str:
     if x is None:
         return "None"
     text = repr(x)
     return text if len(text) <= 40 else f"a {type(x).__name__}"
 
 
-def float_array(x, fn: str, arg: str, *, min_rank: int = 0, layout: str | None = None) -> jax.Array:
+def float_array(
+    x: Any, fn: str, arg: str, *, min_rank: int = 0, layout: str | None = None
+) -> jax.Array:
     """`x` as an array of a floating dtype with at least `min_rank` axes.
 
     `layout` (e.g. ``"[*batch, A]"``) names the expected axes in the rank error for
@@ -117,7 +124,15 @@ def float_array(x, fn: str, arg: str, *, min_rank: int = 0, layout: str | None =
     return x
 
 
-def same_shape(x, like, fn: str, arg: str, like_arg: str, *, layout: str | None = None) -> None:
+def same_shape(
+    x: Any,
+    like: jax.Array | jax.ShapeDtypeStruct,
+    fn: str,
+    arg: str,
+    like_arg: str,
+    *,
+    layout: str | None = None,
+) -> None:
     """`x` has exactly the shape of `like` (no broadcasting); `layout` names its axes."""
     if tuple(jnp.shape(x)) != tuple(like.shape):
         raise error(
@@ -128,7 +143,7 @@ def same_shape(x, like, fn: str, arg: str, like_arg: str, *, layout: str | None 
         )
 
 
-def concrete_values(x):
+def concrete_values(x: Any) -> np.ndarray | None:
     """`x` as a numpy array, or None when it is traced (unknown until run time).
 
     numpy, not jnp: inside a ``jit`` trace every jnp operation is staged, even on a
@@ -143,7 +158,7 @@ def concrete_values(x):
         return None
 
 
-def _boolean(x, fn: str, arg: str, hint: str) -> jax.Array:
+def _boolean(x: jax.Array, fn: str, arg: str, hint: str) -> jax.Array:
     """`x` (already an array) if its dtype is bool, else an :class:`InputError` with `hint`."""
     if x.dtype != jnp.bool_:
         raise error(fn, arg, f"must be a boolean array, got dtype {x.dtype}; {hint}")
@@ -157,7 +172,7 @@ DISCOUNT_HINT = (
 )
 
 
-def flag_array(x, like, fn: str, arg: str, like_arg: str = "rewards") -> jax.Array:
+def flag_array(x: Any, like: jax.Array, fn: str, arg: str, like_arg: str = "rewards") -> jax.Array:
     """Per-step episode flags (`terminated`, `truncated`) shaped like `like`, as booleans.
 
     None means no step is flagged (an all-False array, built here). Anything else must be
@@ -179,7 +194,9 @@ def poison_if_outside(x: jax.Array, inside: jax.Array) -> jax.Array:
     return jnp.where(inside, x, jnp.array(jnp.nan, x.dtype))
 
 
-def unit_interval(x, like: jax.Array, fn: str, arg: str, like_arg: str = "rewards") -> jax.Array:
+def unit_interval(
+    x: Any, like: jax.Array, fn: str, arg: str, like_arg: str = "rewards"
+) -> jax.Array:
     """γ or λ: a scalar or a per-step array shaped like `like`, inside [0, 1].
 
     Returned in `like`'s dtype so that float64 inputs stay float64 and float32 inputs
@@ -213,7 +230,7 @@ def unit_interval(x, like: jax.Array, fn: str, arg: str, like_arg: str = "reward
     return array
 
 
-def positive_int(n, fn: str, arg: str) -> int:
+def positive_int(n: Any, fn: str, arg: str) -> int:
     """A static Python integer ≥ 1 (it sets the shape of the computation)."""
     if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)):
         raise error(fn, arg, f"must be a Python int (static), got {_describe(n)}")
@@ -223,7 +240,12 @@ def positive_int(n, fn: str, arg: str) -> int:
 
 
 def optional_mask(
-    mask, like: jax.Array, fn: str, arg: str = "mask", *, like_arg: str | None = None
+    mask: Any,
+    like: jax.Array | jax.ShapeDtypeStruct,
+    fn: str,
+    arg: str = "mask",
+    *,
+    like_arg: str | None = None,
 ) -> jax.Array:
     """A validity mask shaped like `like`, a boolean array; None means every entry is valid.
 
@@ -244,7 +266,7 @@ def optional_mask(
     return _boolean(array, fn, arg, FLAG_HINT.format(arg=arg))
 
 
-def integer_array(x, fn: str, arg: str, *, size: int | None = None) -> jax.Array:
+def integer_array(x: Any, fn: str, arg: str, *, size: int | None = None) -> jax.Array:
     """`x` as an array of an integer dtype (actions, indices; booleans are refused).
 
     With `size`, every value must lie in [0, size); that is checked whenever the values
@@ -267,7 +289,7 @@ def integer_array(x, fn: str, arg: str, *, size: int | None = None) -> jax.Array
 
 
 def scalar_above(
-    x, bound: float, fn: str, arg: str, dtype, *, inclusive: bool = False
+    x: Any, bound: float, fn: str, arg: str, dtype: DTypeLike, *, inclusive: bool = False
 ) -> jax.Array:
     """A real scalar > `bound` (≥ with `inclusive`), checked when concrete, in `dtype`.
 
@@ -290,14 +312,14 @@ def scalar_above(
     return array
 
 
-def one_of(x, options: tuple, fn: str, arg: str):
+def one_of(x: _T, options: tuple[_T, ...], fn: str, arg: str) -> _T:
     """A static choice among `options` (a string switch such as a reduction rule)."""
     if x not in options:
         raise error(fn, arg, f"must be one of {options}, got {x!r}")
     return x
 
 
-def callable_taking(f, num_args: int, fn: str, arg: str, call: str) -> None:
+def callable_taking(f: object, num_args: int, fn: str, arg: str, call: str) -> None:
     """`f` must be callable with `num_args` positional arguments, as `call` shows.
 
     Checked before `f` is ever called or traced: with ``inspect.signature(f).bind`` on

@@ -55,7 +55,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
+from jax.typing import ArrayLike, DTypeLike
 
+from pgjax._typing import PyTree
 from pgjax.estimators import checks
 from pgjax.estimators._core import episodes, require
 from pgjax.estimators.returns import discounted_returns, n_step_returns, td_errors
@@ -83,7 +85,9 @@ _REDUCTIONS = ("mean", "sum")
 # --------------------------------------------------------------------------- linear critics
 
 
-def _linear(fn, params, features, next_features=None):
+def _linear(
+    fn: str, params: ArrayLike, features: ArrayLike, next_features: ArrayLike | None = None
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array | None]:
     """Checked κ ``[d]``, ψ ``[T, *batch, d]`` and the values ψᵀκ, ψ'ᵀκ.
 
     Values and features are in the common dtype of the inputs; κ keeps its own, so an
@@ -111,7 +115,15 @@ def _linear(fn, params, features, next_features=None):
     return params, features.astype(dtype), values, next_values
 
 
-def _step(fn, params, features, errors, step_size, mask, reduction):
+def _step(
+    fn: str,
+    params: jax.Array,
+    features: jax.Array,
+    errors: jax.Array,
+    step_size: ArrayLike,
+    mask: ArrayLike | None,
+    reduction: str,
+) -> jax.Array:
     """κ + α · reduce(eₜ ψₜ) for the errors eₜ = targetₜ − ψₜᵀκ."""
     checks.one_of(reduction, _REDUCTIONS, fn, "reduction")
     mask = checks.optional_mask(mask, errors, fn)
@@ -124,14 +136,20 @@ def _step(fn, params, features, errors, step_size, mask, reduction):
     return (params + step_size * update).astype(params.dtype)
 
 
-def _rewards(fn, rewards, values):
+def _rewards(fn: str, rewards: ArrayLike, values: jax.Array) -> jax.Array:
     rewards = checks.float_array(rewards, fn, "rewards", min_rank=1)
     checks.same_shape(rewards, values, fn, "rewards", "features[..., 0]")
     return rewards
 
 
 def linear_critic_update(
-    params, features, targets, *, step_size, mask=None, reduction: str = "mean"
+    params: ArrayLike,
+    features: ArrayLike,
+    targets: ArrayLike,
+    *,
+    step_size: ArrayLike,
+    mask: ArrayLike | None = None,
+    reduction: str = "mean",
 ) -> jax.Array:
     """One semi-gradient step of a linear critic towards given targets.
 
@@ -160,16 +178,16 @@ def linear_critic_update(
 
 
 def linear_mc_update(
-    params,
-    rewards,
-    features,
-    next_features=None,
+    params: ArrayLike,
+    rewards: ArrayLike,
+    features: ArrayLike,
+    next_features: ArrayLike | None = None,
     *,
-    terminated,
-    truncated,
-    gamma,
-    step_size,
-    mask=None,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
+    step_size: ArrayLike,
+    mask: ArrayLike | None = None,
     reduction: str = "mean",
 ) -> jax.Array:
     """Monte-Carlo update Δκ = α · reduce (Gₜ − ψ(sₜ)ᵀκ) ψ(sₜ).
@@ -206,16 +224,16 @@ def linear_mc_update(
 
 
 def linear_td0_update(
-    params,
-    rewards,
-    features,
-    next_features,
+    params: ArrayLike,
+    rewards: ArrayLike,
+    features: ArrayLike,
+    next_features: ArrayLike,
     *,
-    terminated,
-    truncated,
-    gamma,
-    step_size,
-    mask=None,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
+    step_size: ArrayLike,
+    mask: ArrayLike | None = None,
     reduction: str = "mean",
 ) -> jax.Array:
     """TD(0) update Δκ = α · reduce δₜ ψ(sₜ), δₜ = rₜ + γ(1 − terminatedₜ)ψ(sₜ₊₁)ᵀκ − ψ(sₜ)ᵀκ.
@@ -243,6 +261,7 @@ def linear_td0_update(
     fn = "linear_td0_update"
     require(next_features, fn, "next_features")
     params, features, values, next_values = _linear(fn, params, features, next_features)
+    assert next_values is not None  # `next_features` is required above
     rewards = _rewards(fn, rewards, values)
     ep, _ = episodes(fn, rewards, terminated, truncated, gamma)  # truncated: checked only
     deltas = td_errors(
@@ -257,17 +276,17 @@ def linear_td0_update(
 
 
 def linear_n_step_update(
-    params,
-    rewards,
-    features,
-    next_features,
+    params: ArrayLike,
+    rewards: ArrayLike,
+    features: ArrayLike,
+    next_features: ArrayLike,
     *,
-    terminated,
-    truncated,
-    gamma,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
     n: int,
-    step_size,
-    mask=None,
+    step_size: ArrayLike,
+    mask: ArrayLike | None = None,
     reduction: str = "mean",
 ) -> jax.Array:
     """k-step update Δκ = α · reduce (G⁽ᵏ⁾ₜ − ψ(sₜ)ᵀκ) ψ(sₜ), k = `n`.
@@ -295,6 +314,7 @@ def linear_n_step_update(
     require(next_features, fn, "next_features")
     n = checks.positive_int(n, fn, "n")
     params, features, values, next_values = _linear(fn, params, features, next_features)
+    assert next_values is not None  # `next_features` is required above
     rewards = _rewards(fn, rewards, values)
     ep, _ = episodes(fn, rewards, terminated, truncated, gamma)
     targets = n_step_returns(
@@ -311,7 +331,9 @@ def linear_n_step_update(
 # --------------------------------------------------------------- scores, Fisher, CG
 
 
-def _score_matrix(fn, scores, sample_ndim: int):
+def _score_matrix(
+    fn: str, scores: PyTree, sample_ndim: int
+) -> tuple[jax.Array, tuple[int, ...], Callable[[jax.Array], PyTree]]:
     """Per-sample scores as G ``[N, n]``, the sample shape, and unravel for one sample."""
     leaves, treedef = jax.tree_util.tree_flatten(scores)
     if not leaves:
@@ -335,11 +357,12 @@ def _score_matrix(fn, scores, sample_ndim: int):
     return matrix, sample_shape, ravel_pytree(one)[1]
 
 
-def _sample_ndim_like(fn, scores, like, like_arg: str) -> int:
+def _sample_ndim_like(fn: str, scores: PyTree, like: PyTree, like_arg: str) -> int:
     """How many sample axes `scores` has in front of a pytree shaped like `like`."""
     score_leaves, score_tree = jax.tree_util.tree_flatten(scores)
     like_leaves, like_tree = jax.tree_util.tree_flatten(like)
-    if score_tree != like_tree:
+    # mypy cannot compare PyTreeDefs (a compiled class without type stubs)
+    if score_tree != like_tree:  # type: ignore[operator]
         raise checks.error(
             fn,
             "scores",
@@ -361,7 +384,9 @@ def _sample_ndim_like(fn, scores, like, like_arg: str) -> int:
     return ndims.pop()
 
 
-def _probabilities(fn, weights, sample_shape, dtype) -> jax.Array:
+def _probabilities(
+    fn: str, weights: ArrayLike | None, sample_shape: tuple[int, ...], dtype: DTypeLike
+) -> jax.Array:
     """Sample weights normalized to sum to 1, flat ``[N]``; uniform when None."""
     count = math.prod(sample_shape)
     if weights is None:
@@ -378,7 +403,7 @@ def _probabilities(fn, weights, sample_shape, dtype) -> jax.Array:
     return weights / jnp.where(total > 0, total, 1.0)
 
 
-def compatible_features(scores, *, sample_ndim: int = 1) -> jax.Array:
+def compatible_features(scores: PyTree, *, sample_ndim: int = 1) -> jax.Array:
     """The compatible features ∇θ log πθ(a|s) as one flat vector per sample.
 
     The features of the critic Q_w(s, a) = wᵀ∇θ log πθ(a|s), whose gradient in w is the
@@ -399,7 +424,9 @@ def compatible_features(scores, *, sample_ndim: int = 1) -> jax.Array:
     return matrix.reshape(tuple(sample_shape) + (matrix.shape[1],))
 
 
-def fit_compatible_critic(scores, targets, *, weights=None, ridge=0.0):
+def fit_compatible_critic(
+    scores: PyTree, targets: ArrayLike, *, weights: ArrayLike | None = None, ridge: ArrayLike = 0.0
+) -> PyTree:
     """Least-squares compatible critic w = argmin_w Σᵢ pᵢ (wᵀgᵢ − Q̂ᵢ)² + ridge·‖w‖².
 
     gᵢ = ∇θ log πθ(aᵢ|sᵢ) and pᵢ are the weights normalized to sum to 1, so the solution
@@ -439,7 +466,9 @@ def fit_compatible_critic(scores, targets, *, weights=None, ridge=0.0):
     return unravel(solution)
 
 
-def fisher_matrix(scores, *, sample_ndim: int = 1, weights=None) -> jax.Array:
+def fisher_matrix(
+    scores: PyTree, *, sample_ndim: int = 1, weights: ArrayLike | None = None
+) -> jax.Array:
     """The empirical Fisher information F = Σᵢ pᵢ gᵢ gᵢᵀ from per-sample scores.
 
     gᵢ = ∇θ log πθ(aᵢ|sᵢ); pᵢ are the weights normalized to sum to 1 (1/N when None),
@@ -460,12 +489,12 @@ def fisher_matrix(scores, *, sample_ndim: int = 1, weights=None) -> jax.Array:
     return (matrix * probabilities[:, None]).T @ matrix
 
 
-def _fisher_matvec(matrix: jax.Array, probabilities: jax.Array) -> Callable:
+def _fisher_matvec(matrix: jax.Array, probabilities: jax.Array) -> Callable[[jax.Array], jax.Array]:
     """v ↦ F v = Gᵀ(p ⊙ (G v)), without forming F."""
     return lambda v: matrix.T @ (probabilities * (matrix @ v))
 
 
-def fisher_vector_product(scores, v, *, weights=None):
+def fisher_vector_product(scores: PyTree, v: PyTree, *, weights: ArrayLike | None = None) -> PyTree:
     """Matrix-free Fisher-vector product F v = Σᵢ pᵢ gᵢ (gᵢᵀ v), O(N n) instead of O(N n²).
 
     Args:
@@ -487,12 +516,14 @@ def fisher_vector_product(scores, v, *, weights=None):
 class CGResult(NamedTuple):
     """The conjugate-gradient solution and how it stopped."""
 
-    x: object  # the solution, shaped like b
+    x: PyTree  # the solution, shaped like b
     iterations: jax.Array  # iterations run
     residual_norm: jax.Array  # ‖b − A x‖ at exit
 
 
-def _cg(matvec: Callable, b: jax.Array, max_iters: int, tol) -> CGResult:
+def _cg(
+    matvec: Callable[[jax.Array], jax.Array], b: jax.Array, max_iters: int, tol: ArrayLike
+) -> CGResult:
     """CG on flat vectors for a symmetric positive-definite A (Nocedal & Wright, alg. 5.2)."""
     threshold = jnp.square(tol) * jnp.vdot(b, b)
 
@@ -517,7 +548,9 @@ def _cg(matvec: Callable, b: jax.Array, max_iters: int, tol) -> CGResult:
     return CGResult(x, k, jnp.sqrt(rr))
 
 
-def conjugate_gradient(matvec: Callable, b, *, max_iters: int = 10, tol=1e-10) -> CGResult:
+def conjugate_gradient(
+    matvec: Callable[[PyTree], PyTree], b: PyTree, *, max_iters: int = 10, tol: ArrayLike = 1e-10
+) -> CGResult:
     """Solves A x = b for symmetric positive-definite A given only x ↦ A x.
 
     Starting from x₀ = 0, each iteration costs one product A p; in exact arithmetic CG
@@ -550,7 +583,9 @@ def conjugate_gradient(matvec: Callable, b, *, max_iters: int = 10, tol=1e-10) -
     return result._replace(x=unravel(result.x))
 
 
-def hessian_vector_product(fn: Callable, params) -> Callable:
+def hessian_vector_product(
+    fn: Callable[[PyTree], ArrayLike], params: PyTree
+) -> Callable[[PyTree], PyTree]:
     """v ↦ ∇²f(θ) v at θ = `params`, by forward-over-reverse autodiff (jvp of grad).
 
     With f(θ') = E_s[KL(πθ(·|s) ‖ πθ'(·|s))] the Hessian at θ' = θ is the Fisher matrix
@@ -570,16 +605,16 @@ def hessian_vector_product(fn: Callable, params) -> Callable:
 
 
 def natural_gradient(
-    grad,
-    scores=None,
+    grad: PyTree,
+    scores: PyTree | None = None,
     *,
-    fvp: Callable | None = None,
-    damping=0.0,
-    weights=None,
+    fvp: Callable[[PyTree], PyTree] | None = None,
+    damping: ArrayLike = 0.0,
+    weights: ArrayLike | None = None,
     solver: str = "cg",
     max_iters: int = 10,
-    tol=1e-10,
-):
+    tol: ArrayLike = 1e-10,
+) -> PyTree:
     """The natural gradient (F + λI)⁻¹ g (Kakade 2002; Peters & Schaal 2008).
 
     F is the Fisher matrix Σᵢ pᵢ gᵢgᵢᵀ of per-sample `scores` (see :func:`fisher_matrix`),
@@ -654,17 +689,17 @@ class TRPOInfo(NamedTuple):
 
 
 def trpo_step(
-    surrogate_fn: Callable,
-    kl_fn: Callable,
-    params,
+    surrogate_fn: Callable[[PyTree], ArrayLike],
+    kl_fn: Callable[[PyTree], ArrayLike],
+    params: PyTree,
     *,
-    max_kl,
-    fvp: Callable | None = None,
-    damping=0.0,
+    max_kl: ArrayLike,
+    fvp: Callable[[PyTree], PyTree] | None = None,
+    damping: ArrayLike = 0.0,
     cg_iters: int = 10,
-    backtrack_ratio=0.5,
+    backtrack_ratio: ArrayLike = 0.5,
     line_search_steps: int = 10,
-):
+) -> tuple[PyTree, TRPOInfo]:
     """One trust-region policy-optimization step (Schulman et al. 2015, appendix C).
 
     Maximises the surrogate L(θ') subject to KL(θ, θ') ≤ δ:

@@ -40,12 +40,14 @@ evaluate the population themselves, e.g. sharded across devices.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
+from jax.typing import ArrayLike
 
+from pgjax._typing import PyTree
 from pgjax.estimators import checks
 
 __all__ = [
@@ -66,7 +68,7 @@ __all__ = [
 FITNESS_SHAPINGS = ("none", "mean", "centered_ranks")
 
 
-def _flat(fn: str, params) -> tuple[jax.Array, Callable]:
+def _flat(fn: str, params: PyTree) -> tuple[jax.Array, Callable[[jax.Array], PyTree]]:
     flat, unravel = ravel_pytree(params)
     if flat.size == 0:
         raise checks.error(fn, "params", "has no parameters")
@@ -75,13 +77,20 @@ def _flat(fn: str, params) -> tuple[jax.Array, Callable]:
     return flat, unravel
 
 
-def _objective(fn: str, objective) -> None:
+def _objective(fn: str, objective: object) -> None:
     """An InputError naming `objective` unless it can be called as objective(key, params)."""
     checks.callable_taking(objective, 2, fn, "objective", "objective(key, params)")
 
 
-def _evaluate(fn: str, objective: Callable, keys: jax.Array, points: jax.Array, unravel):
-    values = jax.vmap(lambda k, p: objective(k, unravel(p)))(keys, points)
+def _evaluate(
+    fn: str,
+    objective: Callable[[jax.Array, PyTree], ArrayLike],
+    keys: jax.Array,
+    points: jax.Array,
+    unravel: Callable[[jax.Array], PyTree],
+) -> jax.Array:
+    # vmap returns arrays, whatever the type of `objective`'s return
+    values = cast(jax.Array, jax.vmap(lambda k, p: objective(k, unravel(p)))(keys, points))
     if values.shape != (points.shape[0],):
         raise checks.error(
             fn, "objective", f"(key, params) must return a scalar, got shape {values.shape[1:]}"
@@ -89,7 +98,7 @@ def _evaluate(fn: str, objective: Callable, keys: jax.Array, points: jax.Array, 
     return values.astype(points.dtype)
 
 
-def centered_ranks(values) -> jax.Array:
+def centered_ranks(values: ArrayLike) -> jax.Array:
     """The ranks of `values` (``[n]``) scaled to [−½, ½]: Salimans et al.'s fitness shaping.
 
     The smallest value gets −½, the largest ½, ties are broken by position. Invariant to
@@ -109,10 +118,12 @@ class ESPopulation(NamedTuple):
 
     noise: jax.Array  # [n, D] the εᵢ; antithetic pairs are rows 2j and 2j + 1 (= −row 2j)
     points: jax.Array  # [n, D] flat θᵢ
-    unravel: Callable  # flat vector -> params pytree
+    unravel: Callable[[jax.Array], PyTree]  # flat vector -> params pytree
 
 
-def es_population(key, params, *, sigma, num_samples: int, antithetic: bool = True) -> ESPopulation:
+def es_population(
+    key: ArrayLike, params: PyTree, *, sigma: ArrayLike, num_samples: int, antithetic: bool = True
+) -> ESPopulation:
     """The `num_samples` perturbations θᵢ = θ + σεᵢ of one ES step (flattened).
 
     With `antithetic`, `num_samples` must be even and the rows come in pairs ε, −ε.
@@ -141,8 +152,8 @@ def _shape_fitness(fn: str, values: jax.Array, fitness_shaping: str) -> jax.Arra
 
 
 def es_gradient_from_fitness(
-    population: ESPopulation, fitness, *, sigma, fitness_shaping: str = "none"
-):
+    population: ESPopulation, fitness: ArrayLike, *, sigma: ArrayLike, fitness_shaping: str = "none"
+) -> PyTree:
     """ĝ = 1/(nσ) Σᵢ Fᵢεᵢ from the population's evaluated J(θᵢ) (``fitness``, ``[n]``).
 
     `fitness_shaping`: ``"none"`` (Fᵢ = J(θᵢ)), ``"mean"`` (J minus the population mean,
@@ -165,7 +176,7 @@ def es_gradient_from_fitness(
 
 
 def es_evaluation_keys(
-    key, *, num_samples: int, antithetic: bool, common_random_numbers: bool
+    key: ArrayLike, *, num_samples: int, antithetic: bool, common_random_numbers: bool
 ) -> jax.Array:
     """One evaluation key per population member, ``[n]``: the two members of an
     antithetic pair share theirs with `common_random_numbers`, otherwise all differ.
@@ -182,16 +193,16 @@ def es_evaluation_keys(
 
 
 def es_gradient(
-    key,
-    objective: Callable,
-    params,
+    key: ArrayLike,
+    objective: Callable[[jax.Array, PyTree], ArrayLike],
+    params: PyTree,
     *,
-    sigma,
+    sigma: ArrayLike,
     num_samples: int,
     antithetic: bool = True,
     fitness_shaping: str = "none",
     common_random_numbers: bool = False,
-):
+) -> tuple[PyTree, jax.Array]:
     """The ES estimate of ∇θ E_ε[J(θ + σε)] from `num_samples` evaluations of `objective`.
 
     Args:
@@ -236,11 +247,14 @@ class CEMState(NamedTuple):
     std: jax.Array
 
 
-def _cem_state(fn: str, mean, std) -> tuple[CEMState, Callable]:
+def _cem_state(
+    fn: str, mean: PyTree, std: PyTree
+) -> tuple[CEMState, Callable[[jax.Array], PyTree]]:
     flat_mean, unravel = _flat(fn, mean)
     if not isinstance(std, (dict, list, tuple)) and jnp.ndim(std) == 0:
         flat_std = jnp.full(flat_mean.shape, std, flat_mean.dtype)
-    elif jax.tree.structure(std) == jax.tree.structure(mean):
+    # mypy cannot compare PyTreeDefs (a compiled class without type stubs)
+    elif jax.tree.structure(std) == jax.tree.structure(mean):  # type: ignore[operator]
         flat_std = ravel_pytree(std)[0]
     else:
         flat_std = None
@@ -254,7 +268,9 @@ def _cem_state(fn: str, mean, std) -> tuple[CEMState, Callable]:
     return CEMState(flat_mean, flat_std.astype(flat_mean.dtype)), unravel
 
 
-def cem_population(key, mean, std, *, num_samples: int):
+def cem_population(
+    key: ArrayLike, mean: PyTree, std: PyTree, *, num_samples: int
+) -> tuple[jax.Array, Callable[[jax.Array], PyTree]]:
     """``(points [n, D], unravel)``: θᵢ ∼ N(μ, diag σ²); `std` a scalar or a pytree like `mean`."""
     fn = "cem_population"
     n = checks.positive_int(num_samples, fn, "num_samples")
@@ -263,14 +279,20 @@ def cem_population(key, mean, std, *, num_samples: int):
     return state.mean + state.std * noise, unravel
 
 
-def _elite_count(fn: str, n: int, elite_fraction) -> int:
+def _elite_count(fn: str, n: int, elite_fraction: float) -> int:
     if not 0.0 < float(elite_fraction) <= 1.0:
         raise checks.error(fn, "elite_fraction", f"must be in (0, 1], got {elite_fraction}")
     return max(1, round(float(elite_fraction) * n))
 
 
 def cem_refit(
-    old: CEMState, points, fitness, *, elite_fraction: float = 0.1, smoothing=0.0, noise_floor=0.0
+    old: CEMState,
+    points: ArrayLike,
+    fitness: ArrayLike,
+    *,
+    elite_fraction: float = 0.1,
+    smoothing: ArrayLike = 0.0,
+    noise_floor: ArrayLike = 0.0,
 ) -> CEMState:
     """The CEM refit: μ, σ of the top `elite_fraction` of `points` (``[n, D]``) by `fitness`.
 
@@ -322,16 +344,16 @@ def cem_refit(
 
 
 def cem_update(
-    key,
-    objective: Callable,
-    mean,
-    std,
+    key: ArrayLike,
+    objective: Callable[[jax.Array, PyTree], ArrayLike],
+    mean: PyTree,
+    std: PyTree,
     *,
     num_samples: int,
     elite_fraction: float = 0.1,
-    smoothing=0.0,
-    noise_floor=0.0,
-):
+    smoothing: ArrayLike = 0.0,
+    noise_floor: ArrayLike = 0.0,
+) -> tuple[PyTree, PyTree, jax.Array]:
     """One CEM iteration: sample, evaluate `objective` at every sample, refit.
 
     Args:
@@ -362,23 +384,23 @@ def cem_update(
     return unravel(new.mean), unravel(new.std), fitness
 
 
-def _evaluation_keys(key, n: int, common_random_numbers: bool) -> jax.Array:
+def _evaluation_keys(key: ArrayLike, n: int, common_random_numbers: bool) -> jax.Array:
     return (
-        jnp.broadcast_to(key, (n,) + key.shape)
+        jnp.broadcast_to(key, (n, *jnp.shape(key)))
         if common_random_numbers
         else jax.random.split(key, n)
     )
 
 
 def finite_difference_gradient(
-    key,
-    objective: Callable,
-    params,
+    key: ArrayLike,
+    objective: Callable[[jax.Array, PyTree], ArrayLike],
+    params: PyTree,
     *,
-    epsilon,
+    epsilon: ArrayLike,
     scheme: str = "central",
     common_random_numbers: bool = True,
-):
+) -> PyTree:
     """∇J by finite differences along each of the D coordinates.
 
     ``"forward"``: ĝₖ = (J(θ + εeₖ) − J(θ))/ε, D + 1 evaluations, bias ½εJ''ₖₖ + O(ε²);
@@ -412,14 +434,14 @@ def finite_difference_gradient(
 
 
 def spsa_gradient(
-    key,
-    objective: Callable,
-    params,
+    key: ArrayLike,
+    objective: Callable[[jax.Array, PyTree], ArrayLike],
+    params: PyTree,
     *,
-    epsilon,
+    epsilon: ArrayLike,
     num_directions: int = 1,
     common_random_numbers: bool = True,
-):
+) -> PyTree:
     """Simultaneous-perturbation (random-direction) finite differences, Spall (1992).
 
     ĝₖ = mean over directions of (J(θ + εΔ) − J(θ − εΔ)) / (2εΔₖ), Δ with independent

@@ -22,6 +22,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from pgjax.estimators import checks
 
@@ -35,7 +36,7 @@ __all__ = [
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def categorical_log_prob(logits, actions) -> jax.Array:
+def categorical_log_prob(logits: ArrayLike, actions: ArrayLike) -> jax.Array:
     """log π(a|s) = lₐ − log Σ_b exp(l_b) for a softmax over `logits`.
 
     Its negative is the softmax cross-entropy with label a, which is why the policy
@@ -58,7 +59,7 @@ def categorical_log_prob(logits, actions) -> jax.Array:
     return jnp.take_along_axis(log_probs, actions[..., None], axis=-1)[..., 0]
 
 
-def categorical_entropy(logits) -> jax.Array:
+def categorical_entropy(logits: ArrayLike) -> jax.Array:
     """H(π(·|s)) = −Σₐ π(a|s) log π(a|s) for a softmax over `logits`.
 
     Args:
@@ -74,7 +75,7 @@ def categorical_entropy(logits) -> jax.Array:
     return -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
 
 
-def _gaussian_log_std(log_std, mean: jax.Array, fn: str) -> jax.Array:
+def _gaussian_log_std(log_std: ArrayLike, mean: jax.Array, fn: str) -> jax.Array:
     log_std = checks.float_array(log_std, fn, "log_std", min_rank=1, layout="[*batch, K] or [K]")
     if log_std.shape not in (mean.shape, mean.shape[-1:]):
         raise checks.error(
@@ -86,7 +87,7 @@ def _gaussian_log_std(log_std, mean: jax.Array, fn: str) -> jax.Array:
     return log_std
 
 
-def gaussian_log_prob(mean, log_std, actions) -> jax.Array:
+def gaussian_log_prob(mean: ArrayLike, log_std: ArrayLike, actions: ArrayLike) -> jax.Array:
     """log π(a|s) for a diagonal Gaussian N(μ(s), diag σ(s)²) over K action dimensions.
 
     log π(a|s) = −Σₖ [½ zₖ² + log σₖ + ½ log 2π] with zₖ = (aₖ − μₖ)/σₖ.
@@ -114,7 +115,7 @@ def gaussian_log_prob(mean, log_std, actions) -> jax.Array:
     return -jnp.sum(0.5 * jnp.square(z) + log_std + _HALF_LOG_2PI, axis=-1)
 
 
-def gaussian_entropy(log_std) -> jax.Array:
+def gaussian_entropy(log_std: ArrayLike) -> jax.Array:
     """H(N(μ, diag σ²)) = Σₖ [log σₖ + ½ log(2πe)] (independent of μ).
 
     Args:

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from pgjax.estimators import checks
 from pgjax.estimators._core import mean_over_valid
@@ -53,7 +54,7 @@ __all__ = [
 ]
 
 
-def _per_step(fn: str, *named) -> list[jax.Array]:
+def _per_step(fn: str, *named: tuple[str, ArrayLike | None]) -> list[jax.Array]:
     """(name, array) pairs → float arrays of the first one's shape, in their common dtype."""
     (first_name, first), *others = named
     first = checks.float_array(first, fn, first_name, min_rank=1)
@@ -66,7 +67,7 @@ def _per_step(fn: str, *named) -> list[jax.Array]:
     return [x.astype(dtype) for x in arrays]
 
 
-def masked_mean(x, *, mask=None) -> jax.Array:
+def masked_mean(x: ArrayLike, *, mask: ArrayLike | None = None) -> jax.Array:
     """The losses' reduction: Σₜ mₜ xₜ / Σₜ mₜ over the valid entries, 0 if none is valid.
 
     Args:
@@ -81,12 +82,12 @@ def masked_mean(x, *, mask=None) -> jax.Array:
     return mean_over_valid(x, checks.optional_mask(mask, x, fn))
 
 
-def _policy_gradient_terms(fn: str, log_probs, weights) -> jax.Array:
+def _policy_gradient_terms(fn: str, log_probs: ArrayLike, weights: ArrayLike) -> jax.Array:
     log_probs, weights = _per_step(fn, ("log_probs", log_probs), ("weights", weights))
     return -log_probs * jax.lax.stop_gradient(weights)
 
 
-def per_step_policy_gradient_loss(log_probs, weights) -> jax.Array:
+def per_step_policy_gradient_loss(log_probs: ArrayLike, weights: ArrayLike) -> jax.Array:
     """ℓₜ = −log πθ(aₜ|sₜ)·Ψₜ with Ψₜ under stop_gradient (see :func:`policy_gradient_loss`).
 
     Args:
@@ -99,7 +100,9 @@ def per_step_policy_gradient_loss(log_probs, weights) -> jax.Array:
     return _policy_gradient_terms("per_step_policy_gradient_loss", log_probs, weights)
 
 
-def policy_gradient_loss(log_probs, weights, *, mask=None) -> jax.Array:
+def policy_gradient_loss(
+    log_probs: ArrayLike, weights: ArrayLike, *, mask: ArrayLike | None = None
+) -> jax.Array:
     """The policy-gradient pseudo-loss L(θ) = −(1/Σₜmₜ) Σₜ mₜ log πθ(aₜ|sₜ)·Ψₜ.
 
     Ψₜ is under stop_gradient, so −∇θL = (1/Σₜmₜ) Σₜ mₜ Ψₜ ∇θ log πθ(aₜ|sₜ), the
@@ -145,7 +148,15 @@ def _k3(log_ratio: jax.Array) -> jax.Array:
     return jnp.expm1(log_ratio) - log_ratio
 
 
-def _ppo_terms(fn, log_probs, old_log_probs, advantages, clip_epsilon, dual_clip, kl_coef):
+def _ppo_terms(
+    fn: str,
+    log_probs: ArrayLike,
+    old_log_probs: ArrayLike,
+    advantages: ArrayLike,
+    clip_epsilon: ArrayLike,
+    dual_clip: ArrayLike | None,
+    kl_coef: ArrayLike | None,
+) -> jax.Array:
     log_probs, old_log_probs, advantages = _per_step(
         fn,
         ("log_probs", log_probs),
@@ -170,13 +181,13 @@ def _ppo_terms(fn, log_probs, old_log_probs, advantages, clip_epsilon, dual_clip
 
 
 def per_step_ppo_clip_loss(
-    log_probs,
-    old_log_probs,
-    advantages,
+    log_probs: ArrayLike,
+    old_log_probs: ArrayLike,
+    advantages: ArrayLike,
     *,
-    clip_epsilon=0.2,
-    dual_clip=None,
-    kl_coef=None,
+    clip_epsilon: ArrayLike = 0.2,
+    dual_clip: ArrayLike | None = None,
+    kl_coef: ArrayLike | None = None,
 ) -> jax.Array:
     """Unreduced PPO clipped surrogate ℓₜ (see :func:`ppo_clip_loss`), ``[T, *batch]``."""
     return _ppo_terms(
@@ -191,14 +202,14 @@ def per_step_ppo_clip_loss(
 
 
 def ppo_clip_loss(
-    log_probs,
-    old_log_probs,
-    advantages,
+    log_probs: ArrayLike,
+    old_log_probs: ArrayLike,
+    advantages: ArrayLike,
     *,
-    mask=None,
-    clip_epsilon=0.2,
-    dual_clip=None,
-    kl_coef=None,
+    mask: ArrayLike | None = None,
+    clip_epsilon: ArrayLike = 0.2,
+    dual_clip: ArrayLike | None = None,
+    kl_coef: ArrayLike | None = None,
 ) -> jax.Array:
     """PPO's clipped surrogate loss (Schulman et al. 2017, eq. 7), as a mean to minimize.
 
@@ -230,7 +241,14 @@ def ppo_clip_loss(
     return mean_over_valid(terms, checks.optional_mask(mask, terms, fn))
 
 
-def value_loss(values, targets, *, mask=None, old_values=None, clip_epsilon=None) -> jax.Array:
+def value_loss(
+    values: ArrayLike,
+    targets: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    old_values: ArrayLike | None = None,
+    clip_epsilon: ArrayLike | None = None,
+) -> jax.Array:
     """The critic's regression loss L(φ) = mean over valid steps of ½(V_φ(sₜ) − yₜ)².
 
     The targets yₜ (Monte-Carlo or λ-returns, TD targets) are under stop_gradient. With
@@ -271,7 +289,7 @@ def value_loss(values, targets, *, mask=None, old_values=None, clip_epsilon=None
     return mean_over_valid(per_step, checks.optional_mask(mask, per_step, fn))
 
 
-def entropy_bonus_loss(entropies, *, mask=None) -> jax.Array:
+def entropy_bonus_loss(entropies: ArrayLike, *, mask: ArrayLike | None = None) -> jax.Array:
     """−(mean entropy over valid steps), −Σₜ mₜ Hₜ / Σₜ mₜ: minimizing it maximizes entropy.
 
     Add c·entropy_bonus_loss to the total loss for the usual entropy bonus c·H (Williams
@@ -297,7 +315,9 @@ def entropy_bonus_loss(entropies, *, mask=None) -> jax.Array:
     return -mean_over_valid(entropies, checks.optional_mask(mask, entropies, fn))
 
 
-def approx_kl(log_probs, old_log_probs, *, mask=None) -> jax.Array:
+def approx_kl(
+    log_probs: ArrayLike, old_log_probs: ArrayLike, *, mask: ArrayLike | None = None
+) -> jax.Array:
     """The k3 estimate of KL(πθ_old ‖ πθ) from the actions taken under πθ_old.
 
     mean over valid steps of k3ₜ = (rₜ − 1) − log rₜ, rₜ = πθ(aₜ|sₜ)/πθ_old(aₜ|sₜ)
@@ -321,7 +341,13 @@ def approx_kl(log_probs, old_log_probs, *, mask=None) -> jax.Array:
     return mean_over_valid(k3, checks.optional_mask(mask, k3, fn))
 
 
-def clip_fraction(log_probs, old_log_probs, *, mask=None, clip_epsilon=0.2) -> jax.Array:
+def clip_fraction(
+    log_probs: ArrayLike,
+    old_log_probs: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    clip_epsilon: ArrayLike = 0.2,
+) -> jax.Array:
     """The fraction of valid steps whose ratio lies outside the clip range, |rₜ − 1| > ε.
 
     The diagnostic of PPO implementations (a rising value means the policy moved too far

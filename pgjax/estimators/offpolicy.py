@@ -41,10 +41,12 @@ weighted importance sampling) and 7.3 (per-decision ratios); the course handout
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike, DTypeLike
 
 from pgjax.estimators import checks
 from pgjax.estimators._core import episode_starts, episodes, scan_over_time, stop
@@ -64,14 +66,21 @@ __all__ = [
 ]
 
 
-def _max_log_ratio(max_log_ratio, dtype, fn: str):
+def _max_log_ratio(max_log_ratio: ArrayLike | None, dtype: DTypeLike, fn: str) -> float | jax.Array:
     """L: the given bound, or ½·log(largest finite number of `dtype`)."""
     if max_log_ratio is None:
         return 0.5 * math.log(float(jnp.finfo(dtype).max))
     return checks.scalar_above(max_log_ratio, 0.0, fn, "max_log_ratio", dtype)
 
 
-def _log_ratios(fn, log_probs, behavior_log_probs, max_log_ratio, *, min_rank: int):
+def _log_ratios(
+    fn: str,
+    log_probs: ArrayLike,
+    behavior_log_probs: ArrayLike,
+    max_log_ratio: ArrayLike | None,
+    *,
+    min_rank: int,
+) -> tuple[jax.Array, float | jax.Array]:
     """Checked, clipped log ρₜ = clip(log πθ − log μ, −L, L) and the bound L."""
     log_probs = checks.float_array(log_probs, fn, "log_probs", min_rank=min_rank)
     behavior_log_probs = checks.float_array(behavior_log_probs, fn, "behavior_log_probs")
@@ -82,11 +91,13 @@ def _log_ratios(fn, log_probs, behavior_log_probs, max_log_ratio, *, min_rank: i
     return jnp.clip(log_rho, -bound, bound), bound
 
 
-def _exp_capped(log_ratio: jax.Array, bound) -> jax.Array:
+def _exp_capped(log_ratio: jax.Array, bound: float | jax.Array) -> jax.Array:
     return jnp.exp(jnp.minimum(log_ratio, bound))
 
 
-def _episode_flags(fn, terminated, truncated, like: jax.Array):
+def _episode_flags(
+    fn: str, terminated: ArrayLike | None, truncated: ArrayLike | None, like: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """(startₜ, endₜ): step t begins / closes its episode (the batch's edges included)."""
     term = checks.flag_array(terminated, like, fn, "terminated", like_arg="log_probs")
     trunc = checks.flag_array(truncated, like, fn, "truncated", like_arg="log_probs")
@@ -94,12 +105,12 @@ def _episode_flags(fn, terminated, truncated, like: jax.Array):
     return episode_starts(done), done.at[-1].set(True)
 
 
-def _restart_sum(total_before, flag, x):
+def _restart_sum(total_before: jax.Array, flag: jax.Array, x: jax.Array) -> jax.Array:
     """xₜ where `flag` is set, else xₜ + the running total: the sum restarts there."""
     return jnp.where(flag, x, x + total_before)
 
 
-def _latest_flagged(y_after, flag, x):
+def _latest_flagged(y_after: jax.Array, flag: jax.Array, x: jax.Array) -> jax.Array:
     """xₜ where `flag` is set, else the value carried from the neighboring step."""
     return jnp.where(flag, x, y_after)
 
@@ -111,11 +122,11 @@ def _cumulative(log_rho: jax.Array, starts: jax.Array) -> jax.Array:
 
 
 def importance_ratios(
-    log_probs,
-    behavior_log_probs,
+    log_probs: ArrayLike,
+    behavior_log_probs: ArrayLike,
     *,
     log: bool = False,
-    max_log_ratio=None,
+    max_log_ratio: ArrayLike | None = None,
     differentiate_ratios: bool = False,
 ) -> jax.Array:
     """Per-step importance ratios ρₜ = πθ(aₜ|sₜ) / μ(aₜ|sₜ) = exp(log πθ − log μ).
@@ -141,13 +152,13 @@ def importance_ratios(
 
 
 def per_decision_ratios(
-    log_probs,
-    behavior_log_probs,
+    log_probs: ArrayLike,
+    behavior_log_probs: ArrayLike,
     *,
-    terminated,
-    truncated,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
     log: bool = False,
-    max_log_ratio=None,
+    max_log_ratio: ArrayLike | None = None,
     differentiate_ratios: bool = False,
 ) -> jax.Array:
     """Per-decision cumulative ratios ρ_{t₀:t} = Π_{k=t₀}^{t} πθ(aₖ|sₖ) / μ(aₖ|sₖ).
@@ -179,13 +190,13 @@ def per_decision_ratios(
 
 
 def trajectory_ratios(
-    log_probs,
-    behavior_log_probs,
+    log_probs: ArrayLike,
+    behavior_log_probs: ArrayLike,
     *,
-    terminated,
-    truncated,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
     log: bool = False,
-    max_log_ratio=None,
+    max_log_ratio: ArrayLike | None = None,
     differentiate_ratios: bool = False,
 ) -> jax.Array:
     """The whole-trajectory ratio p_θ(τ)/p_μ(τ) = Π_{k∈τ} πθ(aₖ|sₖ) / μ(aₖ|sₖ) per step.
@@ -224,12 +235,12 @@ class TruncatedRatios(NamedTuple):
 
 
 def truncated_ratios(
-    log_probs,
-    behavior_log_probs,
+    log_probs: ArrayLike,
+    behavior_log_probs: ArrayLike,
     *,
-    rho_bar=1.0,
-    c_bar=1.0,
-    max_log_ratio=None,
+    rho_bar: ArrayLike = 1.0,
+    c_bar: ArrayLike = 1.0,
+    max_log_ratio: ArrayLike | None = None,
     differentiate_ratios: bool = False,
 ) -> TruncatedRatios:
     """Clipped ratios ρₜ = min(ρ̄, πθ(aₜ|sₜ)/μ(aₜ|sₜ)) and cₜ = min(c̄, πθ(aₜ|sₜ)/μ(aₜ|sₜ)).
@@ -259,7 +270,7 @@ def truncated_ratios(
     return TruncatedRatios(stop(rhos, enabled), stop(cs, enabled))
 
 
-def _axes(axis, ndim: int, fn: str) -> tuple:
+def _axes(axis: int | Sequence[int] | None, ndim: int, fn: str) -> tuple:
     if axis is None:
         return tuple(range(ndim))
     axes = (axis,) if isinstance(axis, int) else tuple(axis)
@@ -269,7 +280,12 @@ def _axes(axis, ndim: int, fn: str) -> tuple:
     return tuple(sorted(a % ndim for a in axes))
 
 
-def self_normalized_weights(log_weights, *, mask=None, axis=None) -> jax.Array:
+def self_normalized_weights(
+    log_weights: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    axis: int | Sequence[int] | None = None,
+) -> jax.Array:
     """Self-normalized importance weights w̃ᵢ = wᵢ / Σⱼ wⱼ, from log wᵢ.
 
     The weights of weighted importance sampling (Sutton & Barto, eq. 5.6): biased for a
@@ -301,7 +317,13 @@ def self_normalized_weights(log_weights, *, mask=None, axis=None) -> jax.Array:
     return unnormalized / jnp.where(total > 0, total, 1.0)
 
 
-def weighted_importance_sampling(log_weights, values, *, mask=None, axis=None) -> jax.Array:
+def weighted_importance_sampling(
+    log_weights: ArrayLike,
+    values: ArrayLike,
+    *,
+    mask: ArrayLike | None = None,
+    axis: int | Sequence[int] | None = None,
+) -> jax.Array:
     """The weighted importance-sampling estimate Σᵢ wᵢ fᵢ / Σᵢ wᵢ of E_π[f].
 
     With wᵢ = p_θ(τᵢ)/p_μ(τᵢ) and fᵢ = R(τᵢ) it is the weighted estimate of J(θ) from
@@ -327,15 +349,15 @@ def weighted_importance_sampling(log_weights, values, *, mask=None, axis=None) -
 
 
 def per_decision_returns(
-    log_probs,
-    behavior_log_probs,
-    rewards,
-    next_values=None,
+    log_probs: ArrayLike,
+    behavior_log_probs: ArrayLike,
+    rewards: ArrayLike,
+    next_values: ArrayLike | None = None,
     *,
-    terminated,
-    truncated,
-    gamma,
-    max_log_ratio=None,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
+    max_log_ratio: ArrayLike | None = None,
     differentiate_targets: bool = False,
 ) -> jax.Array:
     """Per-decision importance-sampled returns Ĝₜ = Σ_{k=t}^{end} (Π_{i=t}^{k−1} γᵢ) ρ_{t₀:k} rₖ.
@@ -389,17 +411,17 @@ def per_decision_returns(
 
 
 def off_policy_pg_loss(
-    log_probs,
-    behavior_log_probs,
-    rewards,
-    next_values=None,
+    log_probs: ArrayLike,
+    behavior_log_probs: ArrayLike,
+    rewards: ArrayLike,
+    next_values: ArrayLike | None = None,
     *,
-    terminated,
-    truncated,
-    gamma,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
     weighting: str = "per_decision",
-    mask=None,
-    max_log_ratio=None,
+    mask: ArrayLike | None = None,
+    max_log_ratio: ArrayLike | None = None,
 ) -> jax.Array:
     """Surrogate loss of the importance-sampled REINFORCE gradient from behavior data.
 

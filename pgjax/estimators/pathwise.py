@@ -77,13 +77,15 @@ gradients are pytrees shaped like the policy parameters (samples with a leading 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
+from jax.typing import ArrayLike
 
+from pgjax._typing import PyTree
 from pgjax.estimators import checks
 from pgjax.estimators._core import mean_over_valid
 from pgjax.estimators.distributions import gaussian_log_prob
@@ -119,39 +121,39 @@ class Rollout(NamedTuple):
     actions: jax.Array  # [H, *batch, A] aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ
     log_probs: jax.Array  # [H, *batch] log πθ(sg(aₜ) | sg(sₜ)), the score-function term
     rewards: jax.Array  # [H, *batch] rₜ, differentiable in θ along the pathwise chain
-    final_state: Any  # s_H, a pytree like the initial state
+    final_state: PyTree  # s_H, a pytree like the initial state
 
 
 # ------------------------------------------------------------------------------ helpers
 
 
-def _is_traced(tree) -> bool:
+def _is_traced(tree: PyTree) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
 
 
-def _inexact(x) -> bool:
+def _inexact(x: ArrayLike) -> bool:
     return jnp.issubdtype(jnp.result_type(x), jnp.inexact)
 
 
-def _stop_state(state):
+def _stop_state(state: PyTree) -> PyTree:
     """sg on the state's floating leaves (integers and PRNG keys carry no gradient)."""
     return jax.tree_util.tree_map(lambda x: jax.lax.stop_gradient(x) if _inexact(x) else x, state)
 
 
-def _shapes(tree) -> list:
+def _shapes(tree: PyTree) -> list[jax.ShapeDtypeStruct]:
     return [
         jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))
         for x in jax.tree_util.tree_leaves(tree)
     ]
 
 
-def _bool(x, fn: str, arg: str) -> bool:
+def _bool(x: object, fn: str, arg: str) -> bool:
     if not isinstance(x, (bool, np.bool_)):
         raise checks.error(fn, arg, f"must be a Python bool (static), got {x!r}")
     return bool(x)
 
 
-def _policy_output(out, fn: str):
+def _policy_output(out: object, fn: str) -> tuple[jax.Array, jax.Array]:
     """(mean, std) of `policy` (abstract or concrete), or an InputError naming `policy`."""
     if not (isinstance(out, (tuple, list)) and len(out) == 2):
         raise checks.error(
@@ -170,13 +172,21 @@ def _policy_output(out, fn: str):
 
 class _Spec(NamedTuple):
     horizon: int
-    batch: tuple
+    batch: tuple[int, ...]
     truncation: int | None
     dynamics_gradient: bool
 
 
 def _validate(
-    fn, policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient
+    fn: str,
+    policy: Callable[[PyTree, PyTree], tuple[jax.Array, jax.Array]],
+    step: Callable[[PyTree, jax.Array, PyTree], tuple[PyTree, jax.Array]],
+    params: PyTree,
+    state: PyTree,
+    action_noise: ArrayLike,
+    env_inputs: PyTree,
+    truncation: int | None,
+    dynamics_gradient: bool,
 ) -> tuple[_Spec, jax.Array]:
     """Every trace-time check of a rollout: shapes and dtypes, and std > 0 if concrete."""
     checks.callable_taking(policy, 2, fn, "policy", "policy(params, state)")
@@ -242,13 +252,15 @@ def _validate(
             f"{type(out).__name__}",
         )
     next_state, reward = out
-    if jax.tree_util.tree_structure(next_state) != jax.tree_util.tree_structure(state):
+    next_tree = jax.tree_util.tree_structure(next_state)
+    state_tree = jax.tree_util.tree_structure(state)
+    # mypy cannot compare PyTreeDefs (a compiled class without type stubs)
+    if next_tree != state_tree:  # type: ignore[operator]
         raise checks.error(
             fn,
             "step",
             f"must return a next state with the tree structure of `state` "
-            f"{jax.tree_util.tree_structure(state)}, got "
-            f"{jax.tree_util.tree_structure(next_state)}",
+            f"{state_tree}, got {next_tree}",
         )
     for new, old in zip(_shapes(next_state), _shapes(state), strict=True):
         if (new.shape, new.dtype) != (old.shape, old.dtype):
@@ -284,7 +296,12 @@ def _validate(
     return spec, action_noise
 
 
-def _gaussian_action(policy, params, state, noise):
+def _gaussian_action(
+    policy: Callable[[PyTree, PyTree], tuple[jax.Array, jax.Array]],
+    params: PyTree,
+    state: PyTree,
+    noise: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(a, μ, σ broadcast to μ): a = μθ(s) + σθ(s) ⊙ ε."""
     mean, std = policy(params, state)
     std = jnp.broadcast_to(std, mean.shape).astype(mean.dtype)
@@ -292,7 +309,7 @@ def _gaussian_action(policy, params, state, noise):
     return mean + std * noise, mean, std
 
 
-def _fixed_log_prob(mean, std, noise):
+def _fixed_log_prob(mean: jax.Array, std: jax.Array, noise: jax.Array) -> jax.Array:
     """log πθ(sg(a) | ·) for a = μ + σ ⊙ ε, with a − μ formed as σ ⊙ ε.
 
     The value of log N(a; μ, σ) depends on a − μ only, which is σ ⊙ ε exactly; writing
@@ -307,7 +324,15 @@ def _fixed_log_prob(mean, std, noise):
 
 
 def _scan_rollout(
-    policy, step, params, state, action_noise, env_inputs, spec: _Spec, *, pathwise: bool
+    policy: Callable[[PyTree, PyTree], tuple[jax.Array, jax.Array]],
+    step: Callable[[PyTree, jax.Array, PyTree], tuple[PyTree, jax.Array]],
+    params: PyTree,
+    state: PyTree,
+    action_noise: jax.Array,
+    env_inputs: PyTree,
+    spec: _Spec,
+    *,
+    pathwise: bool,
 ) -> Rollout:
     k = spec.truncation
 
@@ -337,7 +362,7 @@ def _scan_rollout(
     return Rollout(actions=actions, log_probs=log_probs, rewards=rewards, final_state=final_state)
 
 
-def _discount_weights(fn: str, rewards: jax.Array, gamma) -> jax.Array:
+def _discount_weights(fn: str, rewards: jax.Array, gamma: ArrayLike) -> jax.Array:
     """wₜ = Π_{i<t} γᵢ (γᵗ for a scalar γ), ``[H, *batch]``, built by products (no γ⁰
     power whose γ-derivative would be NaN at γ = 0)."""
     gamma = checks.unit_interval(gamma, rewards, fn, "gamma")
@@ -346,16 +371,18 @@ def _discount_weights(fn: str, rewards: jax.Array, gamma) -> jax.Array:
     return jnp.cumprod(shifted, axis=0)
 
 
-def _rewards(fn: str, rewards) -> jax.Array:
+def _rewards(fn: str, rewards: ArrayLike) -> jax.Array:
     return checks.float_array(rewards, fn, "rewards", min_rank=1)
 
 
-def _pathwise_objective(fn: str, rewards, gamma) -> jax.Array:
+def _pathwise_objective(fn: str, rewards: ArrayLike, gamma: ArrayLike) -> jax.Array:
     rewards = _rewards(fn, rewards)
     return jnp.sum(_discount_weights(fn, rewards, gamma) * rewards, axis=0)
 
 
-def _score_objective(fn: str, log_probs, rewards, gamma, baseline) -> jax.Array:
+def _score_objective(
+    fn: str, log_probs: ArrayLike, rewards: ArrayLike, gamma: ArrayLike, baseline: ArrayLike | None
+) -> jax.Array:
     rewards = _rewards(fn, rewards)
     log_probs = checks.float_array(log_probs, fn, "log_probs")
     checks.same_shape(log_probs, rewards, fn, "log_probs", "rewards", layout="[H, *batch]")
@@ -379,12 +406,12 @@ def _batch_mean(x: jax.Array) -> jax.Array:
 
 
 def reparameterized_rollout(
-    policy: Callable,
-    step: Callable,
-    params,
-    state,
-    action_noise,
-    env_inputs=None,
+    policy: Callable[[PyTree, PyTree], tuple[jax.Array, jax.Array]],
+    step: Callable[[PyTree, jax.Array, PyTree], tuple[PyTree, jax.Array]],
+    params: PyTree,
+    state: PyTree,
+    action_noise: ArrayLike,
+    env_inputs: PyTree | None = None,
     *,
     truncation: int | None = None,
     dynamics_gradient: bool = True,
@@ -436,7 +463,7 @@ def reparameterized_rollout(
     )
 
 
-def pathwise_objective(rewards, *, gamma) -> jax.Array:
+def pathwise_objective(rewards: ArrayLike, *, gamma: ArrayLike) -> jax.Array:
     """The discounted return Σₜ wₜ rₜ of each trajectory, differentiable in the rewards.
 
     wₜ = γᵗ for a scalar γ (Πᵢ₍ᵢ₎₌₀ᵗ⁻¹ γᵢ for per-step discounts). Its θ-gradient along a
@@ -453,7 +480,9 @@ def pathwise_objective(rewards, *, gamma) -> jax.Array:
     return _pathwise_objective("pathwise_objective", rewards, gamma)
 
 
-def score_function_objective(log_probs, rewards, *, gamma, baseline=None) -> jax.Array:
+def score_function_objective(
+    log_probs: ArrayLike, rewards: ArrayLike, *, gamma: ArrayLike, baseline: ArrayLike | None = None
+) -> jax.Array:
     """The score-function surrogate Σₜ log πθ(aₜ|sₜ) · sg(Σ_{t'≥t} γ^{t'} r_{t'} − bₜ).
 
     Its θ-gradient is the REINFORCE estimate of ∇θ E[Σₜ γᵗ rₜ] with reward-to-go
@@ -476,17 +505,17 @@ def score_function_objective(log_probs, rewards, *, gamma, baseline=None) -> jax
 
 
 def pathwise_gradient(
-    policy: Callable,
-    step: Callable,
-    params,
-    state,
-    action_noise,
-    env_inputs=None,
+    policy: Callable[[PyTree, PyTree], tuple[jax.Array, jax.Array]],
+    step: Callable[[PyTree, jax.Array, PyTree], tuple[PyTree, jax.Array]],
+    params: PyTree,
+    state: PyTree,
+    action_noise: ArrayLike,
+    env_inputs: PyTree | None = None,
     *,
-    gamma,
+    gamma: ArrayLike,
     truncation: int | None = None,
     dynamics_gradient: bool = True,
-):
+) -> tuple[PyTree, Rollout]:
     """The pathwise estimate ∇θ mean_b Σₜ γᵗ rₜ(θ; ε, w) of ∇θ E[Σₜ γᵗ rₜ].
 
     ``jax.grad`` of the batch mean of :func:`pathwise_objective` along
@@ -517,16 +546,16 @@ def pathwise_gradient(
 
 
 def score_function_gradient(
-    policy: Callable,
-    step: Callable,
-    params,
-    state,
-    action_noise,
-    env_inputs=None,
+    policy: Callable[[PyTree, PyTree], tuple[jax.Array, jax.Array]],
+    step: Callable[[PyTree, jax.Array, PyTree], tuple[PyTree, jax.Array]],
+    params: PyTree,
+    state: PyTree,
+    action_noise: ArrayLike,
+    env_inputs: PyTree | None = None,
     *,
-    gamma,
-    baseline=None,
-):
+    gamma: ArrayLike,
+    baseline: ArrayLike | None = None,
+) -> tuple[PyTree, Rollout]:
     """The score-function estimate of ∇θ E[Σₜ γᵗ rₜ] on a rollout with fixed noise.
 
     ``jax.grad`` of the batch mean of :func:`score_function_objective` on a
@@ -567,11 +596,13 @@ rollout_score_function_gradient = score_function_gradient
 # --------------------------------------------------------- deterministic policy gradient
 
 
-def _action_batch(fn: str, actions, arg: str = "actions") -> jax.Array:
+def _action_batch(fn: str, actions: ArrayLike, arg: str = "actions") -> jax.Array:
     return checks.float_array(actions, fn, arg, min_rank=1, layout="[*batch, A]")
 
 
-def deterministic_policy_gradient_loss(actions, action_value_grads, *, mask=None) -> jax.Array:
+def deterministic_policy_gradient_loss(
+    actions: ArrayLike, action_value_grads: ArrayLike, *, mask: ArrayLike | None = None
+) -> jax.Array:
     """The DPG surrogate L = −mean_b Σₐ sg(∇ₐQ(s, a)|_{a=μθ(s)}) · μθ(s)ₐ.
 
     −∇θL = mean_b ∇θμθ(s) ∇ₐQ(s, a)|_{a=μθ(s)}, the sample deterministic policy
@@ -597,13 +628,15 @@ def deterministic_policy_gradient_loss(actions, action_value_grads, *, mask=None
     return -mean_over_valid(per_state, mask)
 
 
-def _jacobians(fn: str, policy_jacobians) -> jax.Array:
+def _jacobians(fn: str, policy_jacobians: ArrayLike) -> jax.Array:
     return checks.float_array(
         policy_jacobians, fn, "policy_jacobians", min_rank=2, layout="[*batch, P, A]"
     )
 
 
-def compatible_deterministic_features(policy_jacobians, actions, mean_actions) -> jax.Array:
+def compatible_deterministic_features(
+    policy_jacobians: ArrayLike, actions: ArrayLike, mean_actions: ArrayLike
+) -> jax.Array:
     """φ(s, a) = ∇θμθ(s) (a − μθ(s)): the features of the compatible DPG critic.
 
     Q^w(s, a) = φ(s, a)ᵀ w + V(s) has ∇ₐQ^w(s, a) = ∇θμθ(s)ᵀ w, the condition of the
@@ -638,7 +671,9 @@ def compatible_deterministic_features(policy_jacobians, actions, mean_actions) -
     )
 
 
-def compatible_deterministic_gradient(policy_jacobians, weights, *, mask=None) -> jax.Array:
+def compatible_deterministic_gradient(
+    policy_jacobians: ArrayLike, weights: ArrayLike, *, mask: ArrayLike | None = None
+) -> jax.Array:
     """The DPG with a compatible critic: mean_b ∇θμθ(s) ∇θμθ(s)ᵀ w (Silver et al. 2014, §4.3).
 
     With Q^w of :func:`compatible_deterministic_features`, ∇ₐQ^w = ∇θμθ(s)ᵀ w, and the
@@ -676,7 +711,11 @@ def compatible_deterministic_gradient(policy_jacobians, weights, *, mask=None) -
 
 
 def deterministic_policy_jacobians(
-    mean_fn: Callable, params, states, *, batch_ndim: int = 1
+    mean_fn: Callable[[PyTree, PyTree], jax.Array],
+    params: PyTree,
+    states: PyTree,
+    *,
+    batch_ndim: int = 1,
 ) -> jax.Array:
     """∇θμθ(s) for every state of a batch: ``[*batch, P, A]``, entry [p, a] = ∂μₐ/∂θₚ.
 
@@ -736,11 +775,14 @@ def deterministic_policy_jacobians(
 # ------------------------------------------------------------------------------ mixtures
 
 
-def _alike(fn: str, first, second, first_arg: str, second_arg: str):
+def _alike(
+    fn: str, first: PyTree, second: PyTree, first_arg: str, second_arg: str
+) -> tuple[list[jax.Array], list[jax.Array], jax.tree_util.PyTreeDef]:
     """The leaves of two pytrees of one structure and matching float leaves."""
     first_leaves, first_tree = jax.tree_util.tree_flatten(first)
     second_leaves, second_tree = jax.tree_util.tree_flatten(second)
-    if first_tree != second_tree:
+    # mypy cannot compare PyTreeDefs (a compiled class without type stubs)
+    if first_tree != second_tree:  # type: ignore[operator]
         raise checks.error(
             fn,
             second_arg,
@@ -753,7 +795,7 @@ def _alike(fn: str, first, second, first_arg: str, second_arg: str):
     return first_leaves, second_leaves, first_tree
 
 
-def alpha_mixture(pathwise, score, *, alpha):
+def alpha_mixture(pathwise: PyTree, score: PyTree, *, alpha: ArrayLike) -> PyTree:
     """The α-order gradient ĝ_α = α ĝ_pw + (1 − α) ĝ_sf (Suh et al. 2022, §4).
 
     α = 1 is the pathwise (first-order) estimate, α = 0 the score-function
@@ -791,7 +833,7 @@ def alpha_mixture(pathwise, score, *, alpha):
     return jax.tree_util.tree_unflatten(tree, mixed)
 
 
-def _flat_samples(fn: str, leaves: list, arg: str) -> jax.Array:
+def _flat_samples(fn: str, leaves: list[jax.Array], arg: str) -> jax.Array:
     """The samples as one ``[n, D]`` matrix (leaves ``[n, ...]`` with one n ≥ 2)."""
     counts = {x.shape[0] if x.ndim else None for x in leaves}
     if len(counts) != 1 or None in counts:
@@ -802,6 +844,7 @@ def _flat_samples(fn: str, leaves: list, arg: str) -> jax.Array:
             f"{[x.shape for x in leaves]}",
         )
     n = counts.pop()
+    assert n is not None  # refused above
     if n < 2:
         raise checks.error(fn, arg, f"needs at least 2 samples (axis 0) for a variance, got {n}")
     return jnp.concatenate([x.reshape(n, -1) for x in leaves], axis=1)
@@ -816,7 +859,12 @@ def _trace_of_mean_covariance(x: jax.Array, y: jax.Array) -> jax.Array:
 
 
 def inverse_variance_alpha(
-    pathwise_samples, score_samples, *, max_bias=None, confidence=2.0, paired: bool = False
+    pathwise_samples: PyTree,
+    score_samples: PyTree,
+    *,
+    max_bias: ArrayLike | None = None,
+    confidence: ArrayLike = 2.0,
+    paired: bool = False,
 ) -> jax.Array:
     """α = tr Σ_sf / (tr Σ_pw + tr Σ_sf): the weight of the least-variance mixture.
 

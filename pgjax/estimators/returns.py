@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike, DTypeLike
 
 from pgjax.estimators import checks
 from pgjax.estimators._core import (
@@ -67,13 +68,13 @@ __all__ = [
 
 
 def td_errors(
-    rewards,
-    values,
-    next_values,
+    rewards: ArrayLike,
+    values: ArrayLike,
+    next_values: ArrayLike,
     *,
-    terminated,
-    truncated,
-    gamma,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
     differentiate_targets: bool = False,
 ) -> jax.Array:
     """One-step TD errors δₜ = rₜ + γₜ(1 − terminatedₜ)·V(sₜ₊₁) − V(sₜ).
@@ -113,12 +114,12 @@ def td_errors(
 
 
 def discounted_returns(
-    rewards,
-    next_values=None,
+    rewards: ArrayLike,
+    next_values: ArrayLike | None = None,
     *,
-    terminated,
-    truncated,
-    gamma,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
     differentiate_targets: bool = False,
 ) -> jax.Array:
     """Reward-to-go Gₜ = Σₖ (Πᵢ₌ₜᵏ⁻¹ γᵢ) rₖ over the rest of step t's episode.
@@ -150,7 +151,9 @@ def discounted_returns(
     return stop(returns, not differentiate_targets)
 
 
-def _cut_returns(ep: Episodes, next_values, lambda_) -> jax.Array:
+def _cut_returns(
+    ep: Episodes, next_values: jax.Array | None, lambda_: jax.Array | None
+) -> jax.Array:
     """Gₜ = rₜ + γₜ(1−termₜ)[(1−λₜ)V'ₜ + λₜ·(truncₜ ? V'ₜ : Gₜ₊₁)], G_T = V'_{T−1}.
 
     λ = 1 when `lambda_` is None; V' = 0 (no bootstrap) when `next_values` is None.
@@ -178,12 +181,12 @@ def _cut_returns(ep: Episodes, next_values, lambda_) -> jax.Array:
 
 
 def episode_returns(
-    rewards,
-    next_values=None,
+    rewards: ArrayLike,
+    next_values: ArrayLike | None = None,
     *,
-    terminated,
-    truncated,
-    gamma,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
     differentiate_targets: bool = False,
 ) -> jax.Array:
     """The whole-episode return R(τ) given to every step of its episode.
@@ -217,7 +220,13 @@ def episode_returns(
     return stop(fill, not differentiate_targets)
 
 
-def discount_weights(*, terminated, truncated, gamma, dtype=None) -> jax.Array:
+def discount_weights(
+    *,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
+    dtype: DTypeLike | None = None,
+) -> jax.Array:
     """γᵗ counted from each episode's start: wₜ = Πᵢ₌ₜ₀ᵗ⁻¹ γᵢ (w = 1 at t₀).
 
     The factor of Sutton & Barto's episodic REINFORCE update θ ← θ + α γᵗ Gₜ ∇ln π(Aₜ|Sₜ)
@@ -276,12 +285,12 @@ def discount_weights(*, terminated, truncated, gamma, dtype=None) -> jax.Array:
 
 
 def n_step_returns(
-    rewards,
-    next_values,
+    rewards: ArrayLike,
+    next_values: ArrayLike,
     *,
-    terminated,
-    truncated,
-    gamma,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
     n: int,
     differentiate_targets: bool = False,
 ) -> jax.Array:
@@ -331,13 +340,13 @@ def _n_step(ep: Episodes, next_values: jax.Array, n: int) -> jax.Array:
 
 
 def lambda_returns(
-    rewards,
-    next_values,
+    rewards: ArrayLike,
+    next_values: ArrayLike,
     *,
-    terminated,
-    truncated,
-    gamma,
-    lambda_,
+    terminated: ArrayLike | None,
+    truncated: ArrayLike | None,
+    gamma: ArrayLike,
+    lambda_: ArrayLike,
     differentiate_targets: bool = False,
 ) -> jax.Array:
     """λ-returns Gᵗ^λ = rₜ + γₜ(1 − terminatedₜ)[(1 − λₜ)V(sₜ₊₁) + λₜ Gᵗ₊₁^λ].

@@ -21,11 +21,13 @@ Welling (2019), "Buy 4 REINFORCE Samples, Get a Baseline for Free!"
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
+from pgjax._typing import PyTree
 from pgjax.estimators import checks
 
 __all__ = [
@@ -38,12 +40,12 @@ __all__ = [
 ]
 
 
-def _shape(shape: tuple) -> jax.ShapeDtypeStruct:
+def _shape(shape: tuple[int, ...]) -> jax.ShapeDtypeStruct:
     """A stand-in with just a shape, for the shape checks of `checks.same_shape`."""
     return jax.ShapeDtypeStruct(shape, jnp.float32)
 
 
-def softmax_linear_score(theta, features, actions) -> jax.Array:
+def softmax_linear_score(theta: ArrayLike, features: ArrayLike, actions: ArrayLike) -> jax.Array:
     """∇θ log πθ(a|s) = φ(s, a) − Σ_b πθ(b|s) φ(s, b) for πθ(a|s) ∝ exp(φ(s, a)ᵀθ).
 
     Args:
@@ -75,7 +77,9 @@ class GaussianLinearScore(NamedTuple):
     log_std: jax.Array  # ∂ log π / ∂ log σ, [*batch, *log_std.shape]
 
 
-def gaussian_linear_score(theta, log_std, features, actions) -> GaussianLinearScore:
+def gaussian_linear_score(
+    theta: ArrayLike, log_std: ArrayLike, features: ArrayLike, actions: ArrayLike
+) -> GaussianLinearScore:
     """Scores of the linear-Gaussian policy a ~ N(μ(s), σ²) with μ(s) = φ(s)ᵀθ.
 
     ∇θ log π(a|s) = (a − μ(s)) φ(s) / σ²  (Silver's lecture 7 score, module docstring;
@@ -141,7 +145,9 @@ def gaussian_linear_score(theta, log_std, features, actions) -> GaussianLinearSc
     return GaussianLinearScore(theta=theta_score, log_std=log_std_score)
 
 
-def per_sample_scores(log_prob_fn: Callable, params, *samples, sample_ndim: int = 1):
+def per_sample_scores(
+    log_prob_fn: Callable[..., ArrayLike], params: PyTree, *samples: PyTree, sample_ndim: int = 1
+) -> PyTree:
     """Per-sample scores gᵢ = ∇θ log p(xᵢ; θ) by autodiff, for any parameter pytree.
 
     ``jax.grad(log_prob_fn)`` vmapped over the leading `sample_ndim` axes of every
@@ -199,7 +205,7 @@ def per_sample_scores(log_prob_fn: Callable, params, *samples, sample_ndim: int 
     return one(*samples)
 
 
-def _sample_shape(samples, sample_ndim: int, fn: str) -> tuple:
+def _sample_shape(samples: tuple[PyTree, ...], sample_ndim: int, fn: str) -> tuple[int, ...]:
     shapes = {jnp.shape(leaf) for leaf in jax.tree_util.tree_leaves(samples)}
     if not shapes:
         raise checks.error(fn, "samples", "hold no arrays")
@@ -221,19 +227,19 @@ class ScoreFunctionEstimate(NamedTuple):
     ``jnp.std(per_sample, axis=0, ddof=1) / sqrt(N)`` (leaf by leaf).
     """
 
-    gradient: Any  # pytree like params: the mean of `per_sample`
-    per_sample: Any  # pytree like params, leaves [N, *leaf.shape]: (f(xᵢ) − bᵢ)∇θ log p(xᵢ; θ)
+    gradient: PyTree  # pytree like params: the mean of `per_sample`
+    per_sample: PyTree  # pytree like params, leaves [N, *leaf.shape]: (f(xᵢ) − bᵢ)∇θ log p(xᵢ; θ)
 
 
 def score_function_gradient(
-    key,
-    f: Callable,
-    sample_fn: Callable,
-    log_prob_fn: Callable,
-    params,
+    key: ArrayLike,
+    f: Callable[[PyTree], ArrayLike],
+    sample_fn: Callable[[PyTree, jax.Array], PyTree],
+    log_prob_fn: Callable[[PyTree, PyTree], ArrayLike],
+    params: PyTree,
     *,
     num_samples: int,
-    baseline=None,
+    baseline: ArrayLike | str | None = None,
 ) -> ScoreFunctionEstimate:
     """The likelihood-ratio estimator of ∇θ E_{x∼p(x;θ)}[f(x)] for a black-box f.
 
@@ -283,7 +289,7 @@ def score_function_gradient(
     keys = jax.random.split(key, num_samples)
     samples = jax.vmap(sample_fn, in_axes=(None, 0))(params, keys)
     samples = jax.lax.stop_gradient(samples)
-    values = jax.vmap(f)(samples)
+    values = cast(jax.Array, jax.vmap(f)(samples))  # an array, whatever `f`'s type says
     if jnp.shape(values) != (num_samples,) or not jnp.issubdtype(
         jnp.result_type(values), jnp.floating
     ):
@@ -305,7 +311,7 @@ def score_function_gradient(
     return ScoreFunctionEstimate(gradient=gradient, per_sample=per_sample)
 
 
-def _baseline(baseline, values: jax.Array, fn: str) -> jax.Array:
+def _baseline(baseline: ArrayLike | str | None, values: jax.Array, fn: str) -> jax.Array:
     if baseline is None:
         return jnp.zeros((), values.dtype)
     if isinstance(baseline, str):

@@ -76,11 +76,12 @@ forms in normal variables", Statistica Neerlandica 32; Mathai & Provost (1992),
 from __future__ import annotations
 
 import itertools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from pgjax.estimators import InputError, checks
 
@@ -165,16 +166,16 @@ def _error(fn: str, arg: str | None, problem: str) -> InputError:
     return InputError(f"pgjax.exact.{fn}", arg, problem)
 
 
-def _float_array(x, fn: str, arg: str) -> jax.Array:
+def _float_array(x: Any, fn: str, arg: str) -> jax.Array:
     return checks.float_array(x, f"pgjax.exact.{fn}", arg)
 
 
-def _shape(x: jax.Array, shape: tuple, fn: str, arg: str, meaning: str) -> None:
+def _shape(x: jax.Array, shape: tuple[int, ...], fn: str, arg: str, meaning: str) -> None:
     if tuple(jnp.shape(x)) != tuple(shape):
         raise _error(fn, arg, f"must be {meaning} {tuple(shape)}, got {tuple(jnp.shape(x))}")
 
 
-def _check_definite(x, fn: str, arg: str, name: str, *, strict: bool = False) -> None:
+def _check_definite(x: Any, fn: str, arg: str, name: str, *, strict: bool = False) -> None:
     """Where `x` is concrete, its symmetric part is ⪰ 0 (≻ 0 with `strict`)."""
     values = checks.concrete_values(x)
     if values is None or values.size == 0:
@@ -200,7 +201,7 @@ def _check_definite(x, fn: str, arg: str, name: str, *, strict: bool = False) ->
         )
 
 
-def _checked_problem(problem, fn: str, *, infinite: bool) -> LinearQuadraticGaussian:
+def _checked_problem(problem: object, fn: str, *, infinite: bool) -> LinearQuadraticGaussian:
     if not isinstance(problem, LinearQuadraticGaussian):
         raise _error(
             fn, "problem", f"must be a LinearQuadraticGaussian, got {type(problem).__name__}"
@@ -229,9 +230,9 @@ def _checked_problem(problem, fn: str, *, infinite: bool) -> LinearQuadraticGaus
     _check_definite(problem.R, fn, "problem.R", "R", strict=True)
     _check_definite(problem.W, fn, "problem.W", "W")
     _check_definite(problem.initial_cov, fn, "problem.initial_cov", "Σ₀")
-    gamma = checks.concrete_values(problem.discount)
-    if gamma is not None:
-        gamma = float(gamma)
+    concrete_discount = checks.concrete_values(problem.discount)
+    if concrete_discount is not None:
+        gamma = float(concrete_discount)
         if infinite and not 0.0 <= gamma < 1.0:
             raise _error(
                 fn,
@@ -254,7 +255,12 @@ def _checked_problem(problem, fn: str, *, infinite: bool) -> LinearQuadraticGaus
 
 
 def _checked_policy(
-    problem: LinearQuadraticGaussian, K, std, fn: str, *, positive_std: bool = False
+    problem: LinearQuadraticGaussian,
+    K: ArrayLike,
+    std: ArrayLike,
+    fn: str,
+    *,
+    positive_std: bool = False,
 ) -> tuple[jax.Array, jax.Array]:
     n, m = problem.B.shape
     K = _float_array(K, fn, "K")
@@ -278,11 +284,19 @@ def _checked_policy(
     return K.astype(dtype), jnp.broadcast_to(std, (m,)).astype(dtype)
 
 
-def _horizon(horizon, fn: str) -> int | None:
+def _horizon(horizon: object, fn: str) -> int | None:
     return None if horizon is None else checks.positive_int(horizon, f"pgjax.exact.{fn}", "horizon")
 
 
-def _checked(fn: str, problem, K, std, horizon, *, positive_std: bool = False):
+def _checked(
+    fn: str,
+    problem: object,
+    K: ArrayLike,
+    std: ArrayLike,
+    horizon: object,
+    *,
+    positive_std: bool = False,
+) -> tuple[LinearQuadraticGaussian, jax.Array, jax.Array, int | None]:
     horizon = _horizon(horizon, fn)
     problem = _checked_problem(problem, fn, infinite=horizon is None)
     K, std = _checked_policy(problem, K, std, fn, positive_std=positive_std)
@@ -298,8 +312,8 @@ def _raise_if_unstable(problem: LinearQuadraticGaussian, K: jax.Array, fn: str) 
     values = [checks.concrete_values(x) for x in (problem.A, problem.B, K, problem.discount)]
     if any(v is None for v in values):
         return
-    A, B, K, gamma = (np.asarray(v, np.float64) for v in values)
-    radius = float(np.max(np.abs(np.linalg.eigvals(np.sqrt(gamma) * (A + B @ K)))))
+    A, B, gain, gamma = (np.asarray(v, np.float64) for v in values)
+    radius = float(np.max(np.abs(np.linalg.eigvals(np.sqrt(gamma) * (A + B @ gain)))))
     if not radius < 1.0:
         raise _error(
             fn,
@@ -317,7 +331,9 @@ def _symmetric(x: jax.Array) -> jax.Array:
     return 0.5 * (x + x.T)
 
 
-def _closed_loop(problem: LinearQuadraticGaussian, K, std):
+def _closed_loop(
+    problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """L = A + BK, Q_K = Q + KᵀRK, Σ_u = diag(σ²), V = W + B Σ_u Bᵀ."""
     L = problem.A + problem.B @ K
     state_cost = problem.Q + K.T @ problem.R @ K
@@ -368,7 +384,7 @@ class _Infinite(NamedTuple):
     stable: jax.Array
 
 
-def _infinite(problem: LinearQuadraticGaussian, K, std) -> _Infinite:
+def _infinite(problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array) -> _Infinite:
     gamma = problem.discount
     L, state_cost, policy_cov, noise = _closed_loop(problem, K, std)
     value = _stein_solve(L.T, gamma, state_cost[None])[0]
@@ -396,7 +412,9 @@ class _Finite(NamedTuple):
     cost: jax.Array
 
 
-def _finite(problem: LinearQuadraticGaussian, K, std, horizon: int) -> _Finite:
+def _finite(
+    problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array, horizon: int
+) -> _Finite:
     gamma = problem.discount
     L, state_cost, policy_cov, noise = _closed_loop(problem, K, std)
 
@@ -421,14 +439,18 @@ def _finite(problem: LinearQuadraticGaussian, K, std, horizon: int) -> _Finite:
     )
 
 
-def _cost(problem, K, std, horizon) -> jax.Array:
+def _cost(
+    problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array, horizon: int | None
+) -> jax.Array:
     if horizon is None:
         result = _infinite(problem, K, std)
         return _where_stable(result.stable, result.cost, jnp.inf)
     return _finite(problem, K, std, horizon).cost
 
 
-def _cost_gradient(problem, K, std, horizon) -> LQGGradient:
+def _cost_gradient(
+    problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array, horizon: int | None
+) -> LQGGradient:
     """∇C (of the cost; the return's gradient is its negative)."""
     A, B, R, gamma = problem.A, problem.B, problem.R, problem.discount
     if horizon is None:
@@ -439,21 +461,23 @@ def _cost_gradient(problem, K, std, horizon) -> LQGGradient:
         return LQGGradient(
             jnp.where(result.stable, grad_K, jnp.nan), jnp.where(result.stable, grad_std, jnp.nan)
         )
-    result = _finite(problem, K, std, horizon)
-    following = result.values[1:]  # P_{t+1}, t = 0 … H − 1
+    finite = _finite(problem, K, std, horizon)
+    following = finite.values[1:]  # P_{t+1}, t = 0 … H − 1
     curvature = R + gamma * jnp.einsum("ia,tij,jb->tab", B, following, B)
     coupling = gamma * jnp.einsum("ia,tij,jb->tab", B, following, A)  # γBᵀP_{t+1}A
     grad_K = 2.0 * jnp.einsum(
-        "t,tab,tbc->ac", result.weights, curvature @ K + coupling, result.covariances
+        "t,tab,tbc->ac", finite.weights, curvature @ K + coupling, finite.covariances
     )
-    grad_std = 2.0 * std * jnp.einsum("t,taa->a", result.weights, curvature)
+    grad_std = 2.0 * std * jnp.einsum("t,taa->a", finite.weights, curvature)
     return LQGGradient(grad_K, grad_std)
 
 
 # ------------------------------------------------------------------------ public API
 
 
-def lqg_cost(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None) -> jax.Array:
+def lqg_cost(
+    problem: LinearQuadraticGaussian, K: ArrayLike, std: ArrayLike, *, horizon: int | None = None
+) -> jax.Array:
     """The expected discounted cost C = E[Σₜ γᵗ (x_tᵀQx_t + u_tᵀRu_t)] of u = Kx + σ⊙ε.
 
     C_H = Σ_{t<H} γᵗ [tr(Q_K Σ_t) + tr(R Σ_u)] for ``horizon=H``; the infinite horizon
@@ -474,7 +498,7 @@ def lqg_cost(problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = 
 
 
 def lqg_return(
-    problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
+    problem: LinearQuadraticGaussian, K: ArrayLike, std: ArrayLike, *, horizon: int | None = None
 ) -> jax.Array:
     """The expected discounted return J = E[Σₜ γᵗ r_t] = −:func:`lqg_cost`.
 
@@ -496,7 +520,7 @@ def lqg_return(
 
 
 def lqg_gradient(
-    problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
+    problem: LinearQuadraticGaussian, K: ArrayLike, std: ArrayLike, *, horizon: int | None = None
 ) -> LQGGradient:
     """∇J of the return, by the closed form of Fazel et al. (2018), Lemma 1.
 
@@ -521,7 +545,7 @@ def lqg_gradient(
 
 
 def lqg_value_matrix(
-    problem: LinearQuadraticGaussian, K, *, horizon: int | None = None
+    problem: LinearQuadraticGaussian, K: ArrayLike, *, horizon: int | None = None
 ) -> jax.Array:
     """P: the cost-to-go from x is xᵀPx plus a constant (the noise's cost).
 
@@ -546,7 +570,7 @@ def lqg_value_matrix(
 
 
 def lqg_state_covariance(
-    problem: LinearQuadraticGaussian, K, std, *, horizon: int | None = None
+    problem: LinearQuadraticGaussian, K: ArrayLike, std: ArrayLike, *, horizon: int | None = None
 ) -> jax.Array:
     """Σ_K = Σₜ γᵗ E[x_t x_tᵀ], the discounted state covariance of ∇_K C = 2(…)Σ_K.
 
@@ -565,11 +589,11 @@ def lqg_state_covariance(
     if horizon is None:
         result = _infinite(problem, K, std)
         return _where_stable(result.stable, result.covariance, jnp.nan)
-    result = _finite(problem, K, std, horizon)
-    return jnp.einsum("t,tij->ij", result.weights, result.covariances)
+    finite = _finite(problem, K, std, horizon)
+    return jnp.einsum("t,tij->ij", finite.weights, finite.covariances)
 
 
-def lqg_is_stable(problem: LinearQuadraticGaussian, K) -> jax.Array:
+def lqg_is_stable(problem: LinearQuadraticGaussian, K: ArrayLike) -> jax.Array:
     """Whether ρ(√γ (A + BK)) < 1, i.e. the infinite-horizon cost of K is finite.
 
     Computed without eigenvalues of a non-symmetric matrix (so it runs on every
@@ -595,7 +619,7 @@ def lqg_is_stable(problem: LinearQuadraticGaussian, K) -> jax.Array:
 
 # The set partitions of the four factors Y, Y, X_p, X_q of E[Y² X_p X_q] (labels 0, 1
 # for the two Y's, 2 and 3 for X_p and X_q), built once in pure Python.
-def _set_partitions(items: tuple) -> list:
+def _set_partitions(items: tuple[int, ...]) -> list[list[tuple[int, ...]]]:
     if not items:
         return [[]]
     first, rest = items[0], items[1:]
@@ -610,7 +634,9 @@ def _set_partitions(items: tuple) -> list:
 _FOUR_PARTITIONS = _set_partitions((0, 1, 2, 3))  # 15 of them
 
 
-def _joint_cumulant(matrices: list, means: list, block: tuple) -> jax.Array:
+def _joint_cumulant(
+    matrices: list[jax.Array], means: list[jax.Array], block: tuple[int, ...]
+) -> jax.Array | float:
     """κ of the quadratic forms zᵀA_i z + c_i (i in `block`) of z ~ N(0, Σ).
 
     `matrices[i]` is Ã_i = A_iΣ (``[..., d, d]``, batched alike), `means[i]` the mean
@@ -619,7 +645,7 @@ def _joint_cumulant(matrices: list, means: list, block: tuple) -> jax.Array:
     """
     if len(block) == 1:
         return means[block[0]]
-    total = 0.0
+    total: jax.Array | float = 0.0  # an array after the first of ≥ 1 orderings
     for order in itertools.permutations(block[1:]):
         product = matrices[block[0]]
         for i in order:
@@ -628,7 +654,9 @@ def _joint_cumulant(matrices: list, means: list, block: tuple) -> jax.Array:
     return 2.0 ** (len(block) - 1) * total
 
 
-def _one_step_forms(problem: LinearQuadraticGaussian, K, std):
+def _one_step_forms(
+    problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
     """z = (x₀, ε₀) ~ N(0, Σ_z): Σ_z, the reward's matrix −M (r = −zᵀMz), and the
     d-dimensional vectors that pick x_j, ε_i and (Ru)_i out of z."""
     n, m = problem.B.shape
@@ -650,7 +678,9 @@ def _outer_sym(a: jax.Array, b: jax.Array) -> jax.Array:
     return 0.5 * (outer + jnp.swapaxes(outer, -1, -2))
 
 
-def _pathwise_moments(problem, K, std) -> EstimatorMoments:
+def _pathwise_moments(
+    problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array
+) -> EstimatorMoments:
     """∇_θ r(x₀, Kx₀ + σ⊙ε₀): ∂/∂K_ij = −2(Ru)_i x_j, ∂/∂σ_i = −2(Ru)_i ε_i, each a
     quadratic form zᵀA_p z; mean tr(A_pΣ), covariance 2 tr(A_pΣA_qΣ)."""
     sigma_z, _, picks_x, picks_eps, weighted_input = _one_step_forms(problem, K, std)
@@ -664,7 +694,9 @@ def _pathwise_moments(problem, K, std) -> EstimatorMoments:
     return EstimatorMoments(mean, _symmetric(covariance))
 
 
-def _score_function_moments(problem, K, std, baseline) -> EstimatorMoments:
+def _score_function_moments(
+    problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array, baseline: jax.Array
+) -> EstimatorMoments:
     """(r − b) ∇_θ log π(u₀|x₀) with ∇_{K_ij} log π = ε_i x_j / σ_i and
     ∇_{σ_i} log π = (ε_i² − 1)/σ_i: each component Y·X_p with Y = −zᵀMz − b and
     X_p = zᵀN_p z + c_p, so E[Y X_p] and E[Y² X_p X_q] are sums over set partitions of
@@ -686,7 +718,7 @@ def _score_function_moments(problem, K, std, baseline) -> EstimatorMoments:
     means = [mean_y, mean_y, mean_x[:, None], mean_x[None, :]]
     second = jnp.zeros((num, num), K.dtype)
     for partition in _FOUR_PARTITIONS:
-        term = 1.0
+        term: jax.Array | float = 1.0
         for block in partition:
             term = term * _joint_cumulant(matrices, means, block)
         second = second + term
@@ -695,7 +727,12 @@ def _score_function_moments(problem, K, std, baseline) -> EstimatorMoments:
 
 
 def lqg_one_step_moments(
-    problem: LinearQuadraticGaussian, K, std, estimator: str, *, baseline=None
+    problem: LinearQuadraticGaussian,
+    K: ArrayLike,
+    std: ArrayLike,
+    estimator: str,
+    *,
+    baseline: ArrayLike | None = None,
 ) -> EstimatorMoments:
     """Exact mean and covariance of one single-sample gradient estimate of J₁, H = 1.
 

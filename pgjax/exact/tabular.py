@@ -54,12 +54,14 @@ d^π and the differential values).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
+from pgjax._typing import PyTree
 from pgjax.estimators import InputError, checks
 
 __all__ = [
@@ -121,22 +123,22 @@ def _error(fn: str, arg: str | None, problem: str) -> InputError:
     return InputError(f"pgjax.exact.{fn}", arg, problem)
 
 
-def _describe(x) -> str:
+def _describe(x: object) -> str:
     text = repr(x)
     return text if len(text) <= 40 else f"an object of type {type(x).__name__}"
 
 
-def _any_array(x, fn: str, arg: str) -> jax.Array:
+def _any_array(x: Any, fn: str, arg: str) -> jax.Array:
     """`x` as an array (the estimator layer's check)."""
     return checks.as_array(x, f"pgjax.exact.{fn}", arg)
 
 
-def _float_array(x, fn: str, arg: str) -> jax.Array:
+def _float_array(x: Any, fn: str, arg: str) -> jax.Array:
     """`x` as an array of a floating dtype (the estimator layer's check)."""
     return checks.float_array(x, f"pgjax.exact.{fn}", arg)
 
 
-def _shape(x: jax.Array, shape: tuple, fn: str, arg: str, meaning: str) -> None:
+def _shape(x: jax.Array, shape: tuple[int, ...], fn: str, arg: str, meaning: str) -> None:
     if tuple(jnp.shape(x)) != tuple(shape):
         raise _error(fn, arg, f"must be {meaning} {tuple(shape)}, got {tuple(jnp.shape(x))}")
 
@@ -181,7 +183,7 @@ def _checked_mdp(mdp: TabularMDP, fn: str) -> TabularMDP:
     )
 
 
-def _check_rows(policy, terminal, fn: str, arg: str) -> None:
+def _check_rows(policy: jax.Array, terminal: jax.Array, fn: str, arg: str) -> None:
     """Where `policy` is concrete, every non-terminal row is a distribution over actions.
 
     Terminal rows are never used (a terminal state is worth 0 whatever the policy does
@@ -213,7 +215,9 @@ def _check_rows(policy, terminal, fn: str, arg: str) -> None:
         )
 
 
-def _checked(fn: str, mdp: TabularMDP, policy, arg: str = "policy") -> tuple[TabularMDP, jax.Array]:
+def _checked(
+    fn: str, mdp: TabularMDP, policy: Any, arg: str = "policy"
+) -> tuple[TabularMDP, jax.Array]:
     """The MDP and policy table checked and cast to one floating dtype."""
     mdp = _checked_mdp(mdp, fn)
     policy = _float_array(policy, fn, arg)
@@ -229,13 +233,13 @@ def _checked(fn: str, mdp: TabularMDP, policy, arg: str = "policy") -> tuple[Tab
     return mdp, policy.astype(dtype)
 
 
-def _objective_name(name, fn: str, arg: str) -> str:
+def _objective_name(name: object, fn: str, arg: str) -> str:
     if not isinstance(name, str) or name not in OBJECTIVES:
         raise _error(fn, arg, f"must be one of {OBJECTIVES}, got {name!r}")
     return name
 
 
-def _policy_function(policy_fn, fn: str) -> Callable:
+def _policy_function(policy_fn: object, fn: str) -> Callable[[PyTree], jax.Array]:
     if not callable(policy_fn):
         raise _error(
             fn, "policy_fn", f"must be a function θ ↦ π_θ [S, A], got {_describe(policy_fn)}"
@@ -321,7 +325,7 @@ def _objective(mdp: TabularMDP, policy: jax.Array, name: str) -> jax.Array:
 # ------------------------------------------------------------------------ public API
 
 
-def state_values(mdp: TabularMDP, policy) -> jax.Array:
+def state_values(mdp: TabularMDP, policy: ArrayLike) -> jax.Array:
     """V^π(s) = E_π[Σₜ γᵗ rₜ | s₀ = s], from (I − γ D P_π) V = D r_π.
 
     Args:
@@ -335,7 +339,7 @@ def state_values(mdp: TabularMDP, policy) -> jax.Array:
     return _values(mdp, policy)
 
 
-def action_values(mdp: TabularMDP, policy) -> jax.Array:
+def action_values(mdp: TabularMDP, policy: ArrayLike) -> jax.Array:
     """Q^π(s, a) = r(s, a) + γ Σ_s' P(s' | s, a) V^π(s'); 0 on terminal states.
 
     Args:
@@ -349,7 +353,7 @@ def action_values(mdp: TabularMDP, policy) -> jax.Array:
     return _action_values(mdp, _values(mdp, policy))
 
 
-def advantages(mdp: TabularMDP, policy) -> jax.Array:
+def advantages(mdp: TabularMDP, policy: ArrayLike) -> jax.Array:
     """A^π(s, a) = Q^π(s, a) − V^π(s); Σₐ π(a|s) A^π(s, a) = 0.
 
     Args:
@@ -364,7 +368,9 @@ def advantages(mdp: TabularMDP, policy) -> jax.Array:
     return _action_values(mdp, values) - values[:, None]
 
 
-def discounted_visitation(mdp: TabularMDP, policy, *, normalize: bool = False) -> jax.Array:
+def discounted_visitation(
+    mdp: TabularMDP, policy: ArrayLike, *, normalize: bool = False
+) -> jax.Array:
     """η^π(s) = Σₜ γᵗ Pr(sₜ = s, the episode still running | s₀ ~ μ).
 
     ηᵀ = μᵀ D (I − γ P_π D)⁻¹, so that Σ_s η(s) r_π(s) = J₁. With γ = 1 it is the expected
@@ -385,7 +391,7 @@ def discounted_visitation(mdp: TabularMDP, policy, *, normalize: bool = False) -
     return visits / jnp.sum(visits) if normalize else visits
 
 
-def stationary_distribution(mdp: TabularMDP, policy) -> jax.Array:
+def stationary_distribution(mdp: TabularMDP, policy: ArrayLike) -> jax.Array:
     """d^π with d^πᵀ P̄_π = d^πᵀ and Σ d^π = 1, where P̄ is the chain the agent steps through.
 
     P̄ = P for a continuing MDP; with terminal states P̄ sends every transition into a
@@ -404,7 +410,7 @@ def stationary_distribution(mdp: TabularMDP, policy) -> jax.Array:
     return _stationary(_chain(_restarting_transitions(mdp), policy))
 
 
-def differential_action_values(mdp: TabularMDP, policy) -> jax.Array:
+def differential_action_values(mdp: TabularMDP, policy: ArrayLike) -> jax.Array:
     """The average-reward (differential) action values Q̃^π(s, a).
 
     Q̃(s, a) = r(s, a) − J_avR + Σ_s' P̄(s' | s, a) h(s'), where h = Ṽ^π solves
@@ -424,32 +430,37 @@ def differential_action_values(mdp: TabularMDP, policy) -> jax.Array:
     return _differential(restarting, policy, mdp.rewards, distribution)
 
 
-def start_value(mdp: TabularMDP, policy) -> jax.Array:
+def start_value(mdp: TabularMDP, policy: ArrayLike) -> jax.Array:
     """J₁ = Σ_s μ(s) V^π(s), the expected return from the start distribution (scalar)."""
     mdp, policy = _checked("start_value", mdp, policy)
     return _objective(mdp, policy, "start_value")
 
 
-def average_value(mdp: TabularMDP, policy) -> jax.Array:
+def average_value(mdp: TabularMDP, policy: ArrayLike) -> jax.Array:
     """J_avV = Σ_s d^π(s) V^π(s) (scalar); J_avR / (1 − γ) for a continuing MDP."""
     mdp, policy = _checked("average_value", mdp, policy)
     return _objective(mdp, policy, "average_value")
 
 
-def average_reward(mdp: TabularMDP, policy) -> jax.Array:
+def average_reward(mdp: TabularMDP, policy: ArrayLike) -> jax.Array:
     """J_avR = Σ_s d^π(s) Σₐ π(a|s) r(s, a), the reward per step (scalar)."""
     mdp, policy = _checked("average_reward", mdp, policy)
     return _objective(mdp, policy, "average_reward")
 
 
-def objective(mdp: TabularMDP, policy, name: str = "start_value") -> jax.Array:
+def objective(mdp: TabularMDP, policy: ArrayLike, name: str = "start_value") -> jax.Array:
     """The objective `name` (one of :data:`OBJECTIVES`) of the policy table `policy`."""
     name = _objective_name(name, "objective", "name")
     mdp, policy = _checked("objective", mdp, policy)
     return _objective(mdp, policy, name)
 
 
-def autodiff_gradient(mdp: TabularMDP, policy_fn: Callable, theta, objective: str = "start_value"):
+def autodiff_gradient(
+    mdp: TabularMDP,
+    policy_fn: Callable[[PyTree], jax.Array],
+    theta: PyTree,
+    objective: str = "start_value",
+) -> PyTree:
     """∇θJ(θ) by differentiating the exact objective through its linear solves.
 
     Args:
@@ -465,14 +476,19 @@ def autodiff_gradient(mdp: TabularMDP, policy_fn: Callable, theta, objective: st
     name = _objective_name(objective, fn, "objective")
     policy_fn = _policy_function(policy_fn, fn)
 
-    def value(parameters):
+    def value(parameters: PyTree) -> jax.Array:
         checked_mdp, policy = _checked(fn, mdp, policy_fn(parameters), "policy_fn(theta)")
         return _objective(checked_mdp, policy, name)
 
     return jax.grad(value)(theta)
 
 
-def theorem_gradient(mdp: TabularMDP, policy_fn: Callable, theta, objective: str = "start_value"):
+def theorem_gradient(
+    mdp: TabularMDP,
+    policy_fn: Callable[[PyTree], jax.Array],
+    theta: PyTree,
+    objective: str = "start_value",
+) -> PyTree:
     """∇θJ(θ) = Σ_s Σₐ ∇θπ(a|s) G(s, a), the policy gradient theorem, exactly.
 
     G = w(s) Q(s, a) with exact visitations and action values held fixed, then
@@ -555,7 +571,7 @@ def observation_action_features(mdp: TabularMDP) -> jax.Array:
     return blocks.reshape(num_states, num_actions, -1)
 
 
-def softmax_policy(features) -> Callable[[jax.Array], jax.Array]:
+def softmax_policy(features: ArrayLike) -> Callable[[ArrayLike], jax.Array]:
     """θ ↦ π_θ(a|s) = exp(φ(s, a)ᵀθ) / Σ_b exp(φ(s, b)ᵀθ), the linear softmax policy.
 
     Its score is ∇θ log π_θ(a|s) = φ(s, a) − Σ_b π_θ(b|s) φ(s, b) (Silver, UCL RL course
@@ -580,7 +596,7 @@ def softmax_policy(features) -> Callable[[jax.Array], jax.Array]:
         )
     num_features = features.shape[-1]
 
-    def policy(theta) -> jax.Array:
+    def policy(theta: ArrayLike) -> jax.Array:
         theta = _float_array(theta, "softmax_policy", "theta")
         _shape(theta, (num_features,), "softmax_policy", "theta", "a vector of length K =")
         return jax.nn.softmax(jnp.einsum("sak,k->sa", features, theta), axis=-1)
