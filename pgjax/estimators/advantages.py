@@ -420,7 +420,7 @@ def reward_to_go_optimal_baseline(
 ) -> jax.Array:
     """The constant b that minimizes the variance of the reward-to-go estimator.
 
-    Per episode (or batch column) the estimator with a constant baseline is
+    Per episode (or batch column) the estimator with a constant baseline is ::
 
         ĝ(b) = Σₜ wₜ ∇log π(aₜ|sₜ)(Gₜ − b) = u − b v,
         u = Σₜ wₜ Gₜ ∇log π(aₜ|sₜ),   v = Σₜ wₜ ∇log π(aₜ|sₜ),
@@ -428,11 +428,11 @@ def reward_to_go_optimal_baseline(
     with wₜ = γᵗ (:func:`~pgjax.discount_weights`, unbiased for ∇J₁) or 1. By the score
     identity E[∇log π(aₜ|sₜ) | s₀, a₀, …, sₜ] = Σₐ ∇π(a|sₜ) = ∇1 = 0, and wₜ and whether
     step t belongs to the episode are fixed by that history (a time limit too), so
-    E[v] = 0: every constant b leaves E[ĝ] = E[u] unchanged, and
+    E[v] = 0: every constant b leaves E[ĝ] = E[u] unchanged, and ::
 
         tr Cov[ĝ(b)] = E‖u‖² − 2b E[uᵀv] + b² E‖v‖² − ‖E u‖²,
 
-    a parabola in b with its minimum at
+    a parabola in b with its minimum at ::
 
         b = E[uᵀv] / E[‖v‖²],
 

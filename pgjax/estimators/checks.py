@@ -2,7 +2,7 @@
 
 Each check names the offending argument, so a wrong call fails before anything is
 computed instead of broadcasting to a wrong answer. Every failure is one
-:class:`InputError`, one line of the form
+:class:`InputError`, one line of the form ::
 
     pgjax.gae: `values` must have the shape of `rewards` [T, *batch] = (128, 4), got (128,)
 

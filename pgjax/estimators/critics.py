@@ -6,7 +6,7 @@ state-value critic V_κ(s) = ψ(s)ᵀκ and a linear action-value critic Q_w(s, 
 serves both: pass ψ(sₜ) for V, φ(sₜ, aₜ) for Q. Each is the semi-gradient update of
 "Critic at Different Time-Scales" in the UCLA course notes, Week 5 "Policy Optimization I:
 Policy Gradient and Actor-Critic" (also Silver, UCL RL course (2015), lecture 7 "Policy
-Gradient"),
+Gradient"), ::
 
     Δκ = α · reduce_{valid t} (targetₜ − ψ(sₜ)ᵀκ) ψ(sₜ),
 
@@ -588,7 +588,7 @@ def hessian_vector_product(
 ) -> Callable[[PyTree], PyTree]:
     """v ↦ ∇²f(θ) v at θ = `params`, by forward-over-reverse autodiff (jvp of grad).
 
-    With f(θ') = E_s[KL(πθ(·|s) ‖ πθ'(·|s))] the Hessian at θ' = θ is the Fisher matrix
+    With f(θ') = E_s[KL(πθ(· | s) ‖ πθ'(· | s))] the Hessian at θ' = θ is the Fisher matrix
     F, so this is the exact Fisher-vector product of TRPO (Schulman et al. 2015, app. C)
     without per-sample scores; pass it as ``fvp`` to :func:`natural_gradient`.
 
@@ -721,7 +721,7 @@ def trpo_step(
     Args:
       surrogate_fn: θ' ↦ L(θ'), a scalar to maximize (e.g. the importance-sampled
         advantage E[πθ'(a|s)/πθ(a|s) Â]), called as ``surrogate_fn(params)``.
-      kl_fn: θ' ↦ KL(θ, θ'), a scalar, e.g. E_s[KL(πθ(·|s) ‖ πθ'(·|s))], called as
+      kl_fn: θ' ↦ KL(θ, θ'), a scalar, e.g. E_s[KL(πθ(· | s) ‖ πθ'(· | s))], called as
         ``kl_fn(params)``.
       params: θ, a pytree of float arrays.
       max_kl: δ > 0.

@@ -7,7 +7,7 @@ is the evaluation's randomness, e.g. the episodes of a rollout) and evaluates it
 its points at once with ``jax.vmap``, so a population runs in one batched call.
 
 - **Evolution strategies** (Salimans et al. 2017, "Evolution Strategies as a Scalable
-  Alternative to Reinforcement Learning"): θᵢ = θ + σεᵢ, εᵢ ∼ N(0, I),
+  Alternative to Reinforcement Learning"): θᵢ = θ + σεᵢ, εᵢ ∼ N(0, I), ::
 
       ĝ = 1/(nσ) Σᵢ Fᵢ εᵢ,
 

@@ -60,7 +60,7 @@ def categorical_log_prob(logits: ArrayLike, actions: ArrayLike) -> jax.Array:
 
 
 def categorical_entropy(logits: ArrayLike) -> jax.Array:
-    """H(π(·|s)) = −Σₐ π(a|s) log π(a|s) for a softmax over `logits`.
+    """H(π(· | s)) = −Σₐ π(a|s) log π(a|s) for a softmax over `logits`.
 
     Args:
       logits: ``[*batch, A]`` finite floats.

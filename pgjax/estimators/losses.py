@@ -253,7 +253,7 @@ def value_loss(
 
     The targets yₜ (Monte-Carlo or λ-returns, TD targets) are under stop_gradient. With
     `clip_epsilon` ε (and `old_values` V_old, the rollout's values), the PPO-style clipped
-    loss of OpenAI Baselines' ppo2:
+    loss of OpenAI Baselines' ppo2::
 
       ½ max((V − y)², (V_old + clip(V − V_old, −ε, ε) − y)²),
 
@@ -304,7 +304,7 @@ def entropy_bonus_loss(entropies: ArrayLike, *, mask: ArrayLike | None = None) -
     ``rlax.entropy_loss(logits, ones)``.
 
     Args:
-      entropies: ``[T, *batch]`` floats, Hₜ = H(πθ(·|sₜ)).
+      entropies: ``[T, *batch]`` floats, Hₜ = H(πθ(· | sₜ)).
       mask: optional ``[T, *batch]`` booleans, the valid steps.
 
     Returns:
@@ -348,7 +348,7 @@ def clip_fraction(
     mask: ArrayLike | None = None,
     clip_epsilon: ArrayLike = 0.2,
 ) -> jax.Array:
-    """The fraction of valid steps whose ratio lies outside the clip range, |rₜ − 1| > ε.
+    """The fraction of valid steps whose ratio lies outside the clip range, ``|rₜ − 1| > ε``.
 
     The diagnostic of PPO implementations (a rising value means the policy moved too far
     from the rollout's); it carries no gradient.

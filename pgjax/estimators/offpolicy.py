@@ -136,7 +136,7 @@ def importance_ratios(
         of a bandit).
       behavior_log_probs: log μ(aₜ|sₜ), the same shape.
       log: return log ρₜ (clipped to [−L, L]) instead of ρₜ.
-      max_log_ratio: L, the clip on |log ρₜ| (see the module docstring); None for the
+      max_log_ratio: L, the clip on ``|log ρₜ|`` (see the module docstring); None for the
         dtype's default.
       differentiate_ratios: let gradients flow through the ratios (by default they are
         under ``stop_gradient``).

@@ -10,7 +10,7 @@ they are compared with.
   "Monte Carlo Gradient Estimation in Machine Learning", §5). A Gaussian policy acts by
   aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ with εₜ ∼ N(0, I) drawn before the rollout, so that the
   whole trajectory sₜ₊₁ = f(sₜ, aₜ, wₜ), rₜ = r(sₜ, aₜ, wₜ) (wₜ exogenous noise or a
-  PRNG key) is a deterministic, differentiable function of θ at fixed (ε, w). Then
+  PRNG key) is a deterministic, differentiable function of θ at fixed (ε, w). Then ::
 
       ∇θ J = E_{ε,w}[∇θ Σₜ γᵗ rₜ(θ; ε, w)],
 
@@ -27,7 +27,7 @@ they are compared with.
 
 - **Score-function (likelihood-ratio) gradient** on the same rollout (Williams 1992,
   "Simple statistical gradient-following algorithms for connectionist reinforcement
-  learning"; Mohamed et al. 2020, §4):
+  learning"; Mohamed et al. 2020, §4)::
 
       ∇θ J = E[Σₜ ∇θ log πθ(aₜ|sₜ) (Σ_{t'≥t} γ^{t'} r_{t'} − bₜ)],
 
@@ -41,7 +41,7 @@ they are compared with.
 
 - **Deterministic policy gradient** (Silver, Lever, Heess, Degris, Wierstra & Riedmiller
   2014, "Deterministic Policy Gradient Algorithms", theorem 1 and §4.3): for a
-  deterministic policy a = μθ(s),
+  deterministic policy a = μθ(s), ::
 
       ∇θ J = E_{s∼ρ^μ}[∇θμθ(s) ∇ₐQ^μ(s, a)|_{a=μθ(s)}],
 
@@ -419,7 +419,7 @@ def reparameterized_rollout(
 ) -> Rollout:
     """H steps of a Gaussian policy in a differentiable environment, as one ``lax.scan``.
 
-    For t = 0, …, H − 1 (module docstring):
+    For t = 0, …, H − 1 (module docstring)::
 
         aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ,   (sₜ₊₁, rₜ) = step(sₜ, aₜ, env_inputsₜ),
 
@@ -523,8 +523,8 @@ def pathwise_gradient(
     it for an optimizer that minimizes).
 
     Args:
-      policy, step, params, state, action_noise, env_inputs, truncation,
-        dynamics_gradient: as :func:`reparameterized_rollout`.
+      policy, step, params, state, action_noise, env_inputs, truncation, dynamics_gradient: as
+        :func:`reparameterized_rollout`.
       gamma: γ, a scalar or ``[H, *batch]``, in [0, 1] (keyword-only, required).
 
     Returns:
