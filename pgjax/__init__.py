@@ -22,13 +22,15 @@ gymnax starts the backend as it is imported. ``PGJAX_NO_XLA_FLAGS=1`` turns this
 that many seeds train on every core (``pgjax train`` does it by default).
 """
 
+# `__all__` names what the star imports bring (tests/test_types.py checks it)
+# ruff: noqa: F405
+
 import importlib
 import types
 
 from pgjax import exact
 from pgjax._xla import use_compile_cache, use_cpu_cores
 from pgjax.estimators import *  # noqa: F403
-from pgjax.estimators import __all__ as _estimators_all
 
 # the one place the version is written: pyproject.toml reads it (tool.setuptools.dynamic)
 # and saved runs record it (pgjax.runs.store)
@@ -38,7 +40,95 @@ __version__ = "0.2.0"
 # training extras (pip install "pgjax[train]") and configure XLA before JAX starts
 _LAZY_SUBPACKAGES = ("envs", "algos", "runs", "variance")
 
-__all__ = [*_estimators_all, "exact", "use_compile_cache", "use_cpu_cores"]
+# pgjax.estimators' names, then these three, written out for type checkers (which read
+# only a literal `__all__`); tests/test_types.py checks it against pgjax.estimators'.
+__all__ = [  # noqa: RUF022 (the order of sorted(), as before)
+    "CEMState",
+    "CGResult",
+    "ESPopulation",
+    "GaussianLinearScore",
+    "InputError",
+    "Rollout",
+    "ScoreFunctionEstimate",
+    "TRPOInfo",
+    "TruncatedRatios",
+    "alpha_mixture",
+    "approx_kl",
+    "categorical_entropy",
+    "categorical_log_prob",
+    "cem_population",
+    "cem_refit",
+    "cem_update",
+    "centered_ranks",
+    "clip_fraction",
+    "compatible_deterministic_features",
+    "compatible_deterministic_gradient",
+    "compatible_features",
+    "conjugate_gradient",
+    "deterministic_policy_gradient_loss",
+    "deterministic_policy_jacobians",
+    "discount_weights",
+    "discounted_returns",
+    "entropy_bonus_loss",
+    "episode_returns",
+    "es_evaluation_keys",
+    "es_gradient",
+    "es_gradient_from_fitness",
+    "es_population",
+    "finite_difference_gradient",
+    "fisher_matrix",
+    "fisher_vector_product",
+    "fit_compatible_critic",
+    "gae",
+    "gaussian_entropy",
+    "gaussian_linear_score",
+    "gaussian_log_prob",
+    "hessian_vector_product",
+    "importance_ratios",
+    "inverse_variance_alpha",
+    "lambda_returns",
+    "leave_one_out_mean_baseline",
+    "leave_one_out_optimal_baseline",
+    "leave_one_out_reward_to_go_optimal_baseline",
+    "linear_critic_update",
+    "linear_mc_update",
+    "linear_n_step_update",
+    "linear_td0_update",
+    "masked_mean",
+    "mean_baseline",
+    "n_step_advantages",
+    "n_step_returns",
+    "natural_gradient",
+    "normalize_advantages",
+    "off_policy_pg_loss",
+    "optimal_baseline",
+    "pathwise_gradient",
+    "pathwise_objective",
+    "per_decision_ratios",
+    "per_decision_returns",
+    "per_sample_scores",
+    "per_step_policy_gradient_loss",
+    "per_step_ppo_clip_loss",
+    "policy_gradient_loss",
+    "ppo_clip_loss",
+    "reparameterized_rollout",
+    "reward_to_go_optimal_baseline",
+    "rollout_score_function_gradient",
+    "score_function_gradient",
+    "score_function_objective",
+    "self_normalized_weights",
+    "softmax_linear_score",
+    "spsa_gradient",
+    "td_errors",
+    "trajectory_ratios",
+    "trpo_step",
+    "truncated_ratios",
+    "value_loss",
+    "weighted_importance_sampling",
+    "exact",
+    "use_compile_cache",
+    "use_cpu_cores",
+]
 
 
 def __getattr__(name: str) -> types.ModuleType:

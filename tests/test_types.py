@@ -20,6 +20,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import inspect
+import os
 import pathlib
 import pkgutil
 import subprocess
@@ -128,17 +129,75 @@ def test_every_public_function_is_annotated(module_name):
     assert not unannotated, unannotated
 
 
-@pytest.mark.slow
-def test_mypy_finds_no_error(tmp_path):
+def test_package_exports_are_their_modules_exports():
+    # written out in the packages (type checkers read only a literal `__all__`), so
+    # checked here against the modules they re-export
+    import pgjax
+    import pgjax.estimators
+    import pgjax.exact
+
+    estimator_modules = (
+        "advantages",
+        "critics",
+        "derivative_free",
+        "distributions",
+        "losses",
+        "offpolicy",
+        "pathwise",
+        "returns",
+        "scores",
+    )
+    union = ["InputError"]
+    for name in estimator_modules:
+        union += importlib.import_module(f"pgjax.estimators.{name}").__all__
+    assert pgjax.estimators.__all__ == sorted(union)
+    assert pgjax.exact.__all__ == sorted([*pgjax.exact.tabular.__all__, *pgjax.exact.lqg.__all__])
+    assert pgjax.__all__ == [
+        *pgjax.estimators.__all__,
+        "exact",
+        "use_compile_cache",
+        "use_cpu_cores",
+    ]
+
+
+def _mypy(*arguments: str, cwd: pathlib.Path) -> subprocess.CompletedProcess[str]:
     if importlib.util.find_spec("mypy") is None:
         pytest.skip(
             'mypy is not installed (it comes with the lint extra: pip install "pgjax[lint]")'
         )
-    result = subprocess.run(
-        [sys.executable, "-m", "mypy", "--cache-dir", str(tmp_path / "mypy_cache")],
-        cwd=ROOT,  # the configuration: pyproject.toml's [tool.mypy], files = pgjax
+    return subprocess.run(
+        [sys.executable, "-m", "mypy", *arguments],
+        cwd=cwd,
+        env={**os.environ, "MYPYPATH": str(ROOT)},
         capture_output=True,
         text=True,
         timeout=900,
     )
+
+
+@pytest.mark.slow
+def test_a_type_checker_sees_the_flat_namespace(tmp_path):
+    # to a user's type checker pgjax.gae is the estimator with its types, not the
+    # module's __getattr__ (of the lazy subpackages) nor Any
+    program = tmp_path / "user.py"
+    program.write_text(
+        "import pgjax\n"
+        "from pgjax import *\n"
+        "reveal_type(pgjax.gae)\n"
+        "reveal_type(gae)\n"
+        "reveal_type(pgjax.exact.lqg_cost)\n"
+        "pgjax.gae(1.0, 1.0, 1.0, terminated=None, truncated=None, gamma=0.9, lambda_='0.9')\n"
+    )
+    cache = str(tmp_path / "mypy_cache")
+    result = _mypy("--cache-dir", cache, "--ignore-missing-imports", str(program), cwd=tmp_path)
+    revealed = [line for line in result.stdout.splitlines() if "Revealed type" in line]
+    assert len(revealed) == 3, result.stdout + result.stderr
+    assert all('"def (' in line for line in revealed), revealed
+    assert 'Argument "lambda_" to "gae" has incompatible type "str"' in result.stdout, result.stdout
+
+
+@pytest.mark.slow
+def test_mypy_finds_no_error(tmp_path):
+    # the configuration: pyproject.toml's [tool.mypy], files = pgjax
+    result = _mypy("--cache-dir", str(tmp_path / "mypy_cache"), cwd=ROOT)
     assert result.returncode == 0, result.stdout + result.stderr

@@ -12,8 +12,41 @@ re-exported here flat (``pgjax.exact.state_values``, ``pgjax.exact.theorem_gradi
 ``pgjax.exact.lqg_gradient``, …).
 """
 
-from pgjax.exact import lqg, tabular
+# `__all__` names what the star imports bring (tests/test_types.py checks it)
+# ruff: noqa: F405
+
+from pgjax.exact import lqg, tabular  # noqa: F401 (the submodules, as attributes)
 from pgjax.exact.lqg import *  # noqa: F403
 from pgjax.exact.tabular import *  # noqa: F403
 
-__all__ = sorted([*tabular.__all__, *lqg.__all__])
+# Written out for type checkers, which read only a literal `__all__`; tests/test_types.py
+# checks that it is the sorted union of the modules' `__all__`.
+__all__ = [  # noqa: RUF022 (the order of sorted(), as before)
+    "EstimatorMoments",
+    "LQGGradient",
+    "LinearQuadraticGaussian",
+    "OBJECTIVES",
+    "ONE_STEP_ESTIMATORS",
+    "TabularMDP",
+    "action_values",
+    "advantages",
+    "autodiff_gradient",
+    "average_reward",
+    "average_value",
+    "differential_action_values",
+    "discounted_visitation",
+    "lqg_cost",
+    "lqg_gradient",
+    "lqg_is_stable",
+    "lqg_one_step_moments",
+    "lqg_return",
+    "lqg_state_covariance",
+    "lqg_value_matrix",
+    "objective",
+    "observation_action_features",
+    "softmax_policy",
+    "start_value",
+    "state_values",
+    "stationary_distribution",
+    "theorem_gradient",
+]
