@@ -23,8 +23,8 @@ import numpy as np
 if TYPE_CHECKING:  # matplotlib is imported only to draw (the training extra)
     from matplotlib.figure import Figure
 
-#: A file or folder name: a string or a path (``pathlib.Path``, any ``os.PathLike``).
-StrPath = str | os.PathLike[str]
+# a file or folder name: a string or a path (pathlib.Path, any os.PathLike)
+_StrPath = str | os.PathLike[str]
 
 
 class OutputError(ValueError):
@@ -43,7 +43,7 @@ def _probe(folder: pathlib.Path) -> str | None:
     return None
 
 
-def ensure_folder(path: StrPath) -> pathlib.Path:
+def ensure_folder(path: _StrPath) -> pathlib.Path:
     """`path` as a folder that exists (made, with its parents) and can be written to."""
     path = pathlib.Path(path)
     if path.exists() and not path.is_dir():
@@ -58,7 +58,7 @@ def ensure_folder(path: StrPath) -> pathlib.Path:
     return path
 
 
-def ensure_file(path: StrPath) -> pathlib.Path:
+def ensure_file(path: _StrPath) -> pathlib.Path:
     """`path` as a file that can be written, its missing parent folders made."""
     path = pathlib.Path(path)
     if path.is_dir():
@@ -74,8 +74,8 @@ def ensure_file(path: StrPath) -> pathlib.Path:
 
 def check_destinations(
     *,
-    files: Iterable[StrPath] = (),
-    folders: Iterable[StrPath] = (),
+    files: Iterable[_StrPath] = (),
+    folders: Iterable[_StrPath] = (),
     on_error: Callable[[str], object] | None = None,
 ) -> None:
     """Every destination made writable before any work; the first that cannot be goes to
@@ -91,7 +91,7 @@ def check_destinations(
         on_error(str(error))
 
 
-def write_bytes(path: StrPath, data: bytes) -> pathlib.Path:
+def write_bytes(path: _StrPath, data: bytes) -> pathlib.Path:
     """`data` to `path` through a temporary file in the same folder, flushed, synced and
     renamed over it: a reader, or a process killed at any moment, sees the old file or
     the new one, never part of either."""
@@ -124,18 +124,18 @@ def nan_as_none(value: Any) -> Any:
     return value
 
 
-def write_text(path: StrPath, text: str) -> pathlib.Path:
+def write_text(path: _StrPath, text: str) -> pathlib.Path:
     return write_bytes(path, text.encode())
 
 
-def write_json(path: StrPath, contents: Any) -> pathlib.Path:
+def write_json(path: _StrPath, contents: Any) -> pathlib.Path:
     """`contents` as indented JSON, NaN as null (strict JSON, readable anywhere)."""
     text = json.dumps(nan_as_none(contents), indent=1, allow_nan=False)
     return write_bytes(path, (text + "\n").encode())
 
 
 def write_metrics_csv(
-    path: StrPath,
+    path: _StrPath,
     seeds: Iterable[int],
     columns: dict[str, np.ndarray],
     metrics: dict[str, np.ndarray],
@@ -188,7 +188,7 @@ def _bridged(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_curves(
-    path: StrPath, curves: dict[str, tuple[np.ndarray, np.ndarray]], **labels: Any
+    path: _StrPath, curves: dict[str, tuple[np.ndarray, np.ndarray]], **labels: Any
 ) -> pathlib.Path:
     """:func:`curves_figure` as a PNG at `path`."""
     buffer = io.BytesIO()
