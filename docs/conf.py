@@ -7,6 +7,7 @@ Build with warnings as errors, as tests/test_docs.py does::
 """
 
 import pathlib
+import re
 import sys
 
 DOCS = pathlib.Path(__file__).resolve().parent
@@ -39,7 +40,7 @@ root_doc = "index"
 include_patterns = [
     "index.md",
     "readme.md",
-    "changelog.md",
+    "CHANGELOG.md",
     "design.md",
     "scaling.md",
     "cli.md",
@@ -79,5 +80,24 @@ def _skip_namedtuple_aliases(app, what, name, obj, skip, options):
     return None
 
 
+# Annotations by their alias's name: autodoc spells jax.typing.ArrayLike out as its union
+# (and Sphinx 9.0's autodoc_type_aliases prints TypeAliasForwardRef(...) inside unions).
+# A version whose union reads otherwise leaves the signature as autodoc wrote it.
+_ALIASES = {
+    r"~?jax\.jaxlib\._jax\.Array \| ~?numpy\.ndarray \| ~?numpy\.bool \| ~?numpy\.number"
+    r" \| bool \| int \| float \| complex": "~jax.typing.ArrayLike",
+}
+
+
+def _named_aliases(app, what, name, obj, options, signature, return_annotation):
+    for expanded, alias in _ALIASES.items():
+        if signature:
+            signature = re.sub(expanded, alias, signature)
+        if return_annotation:
+            return_annotation = re.sub(expanded, alias, return_annotation)
+    return signature, return_annotation
+
+
 def setup(app):
     app.connect("autodoc-skip-member", _skip_namedtuple_aliases)
+    app.connect("autodoc-process-signature", _named_aliases)
