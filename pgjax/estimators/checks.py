@@ -88,8 +88,16 @@ def as_array(x, fn: str, arg: str) -> jax.Array:
 
 
 def _describe(x) -> str:
+    """`x` for a message, read the same eagerly, under ``jit`` and under ``vmap``: an array
+    (a traced one too) by its dtype and shape, as JAX sees them, never by its values or
+    its tracer; a container of arrays by its type."""
     if x is None:
         return "None"
+    if hasattr(x, "shape") and hasattr(x, "dtype"):
+        dtype = jnp.result_type(x)
+        return f"{'an' if str(dtype)[0] in 'aeiou' else 'a'} {dtype}{list(x.shape)} array"
+    if any(hasattr(leaf, "shape") for leaf in jax.tree_util.tree_leaves(x)):
+        return f"a {type(x).__name__}"
     text = repr(x)
     return text if len(text) <= 40 else f"a {type(x).__name__}"
 

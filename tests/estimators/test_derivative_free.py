@@ -372,7 +372,7 @@ OBJECTIVE_CALLS = {  # name → call(objective)
     "objective, got",
     [
         (None, "got None"),
-        (np.ones(3), "got array"),
+        (np.ones(3), "got a float32\\[3\\] array"),
         (
             lambda theta: -jnp.sum(theta**2),
             "got a callable of signature \\(theta\\)",
