@@ -694,7 +694,8 @@ def trpo_step(
         ``functools.partial(fisher_vector_product, scores)``).
       damping: λ ≥ 0, added to F in both the solve and β.
       cg_iters: static Python int ≥ 1.
-      backtrack_ratio: η in (0, 1).
+      backtrack_ratio: η in (0, 1) (checked when concrete; a traced η outside makes
+        the new parameters NaN).
       line_search_steps: static Python int ≥ 1, the number of candidates tried.
 
     Returns:
@@ -743,6 +744,8 @@ def trpo_step(
     positive = curvature > 0  # 0 when g = 0: no step, not NaN
     beta = jnp.where(positive, jnp.sqrt(2 * max_kl / jnp.where(positive, curvature, 1)), 0)
     full_step = beta * direction
+    if concrete_ratio is None:  # traced η ∉ (0, 1): a NaN step (η⁰ = 1 would hide it)
+        full_step = checks.poison_if_outside(full_step, ratio < 1)
 
     def cond(carry):
         j, accepted, _, _, _ = carry

@@ -284,7 +284,7 @@ def cem_refit(
       points: ``[n, D]`` the samples θᵢ (:func:`cem_population`).
       fitness: ``[n]`` J(θᵢ).
       elite_fraction: the fraction of the samples kept, in (0, 1].
-      smoothing: α in [0, 1).
+      smoothing: α in [0, 1) (checked when concrete; a traced α outside makes μ, σ NaN).
       noise_floor: the floor of σ, ≥ 0.
 
     Returns:
@@ -309,6 +309,8 @@ def cem_refit(
     concrete = checks.concrete_values(smoothing)
     if concrete is not None and not concrete < 1.0:
         raise checks.error(fn, "smoothing", f"must be below 1, got {concrete}")
+    if concrete is None:  # traced: α ≥ 1 is NaN, as α < 0 already is
+        alpha = checks.poison_if_outside(alpha, alpha < 1)
     floor = checks.scalar_above(noise_floor, 0.0, fn, "noise_floor", points.dtype, inclusive=True)
     k = _elite_count(fn, points.shape[0], elite_fraction)
     _, elite_index = jax.lax.top_k(fitness, k)

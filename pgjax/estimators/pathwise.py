@@ -762,8 +762,8 @@ def alpha_mixture(pathwise, score, *, alpha):
     Args:
       pathwise: ĝ_pw, a pytree of float arrays.
       score: ĝ_sf, a pytree of the same structure and leaf shapes.
-      alpha: a scalar in [0, 1] (keyword-only; checked when concrete; e.g. from
-        :func:`inverse_variance_alpha`).
+      alpha: a scalar in [0, 1] (keyword-only; checked when concrete, and a traced α
+        outside [0, 1] makes the mixture NaN; e.g. from :func:`inverse_variance_alpha`).
 
     Returns:
       A pytree like `pathwise`.
@@ -787,6 +787,8 @@ def alpha_mixture(pathwise, score, *, alpha):
     for a, b in zip(first, second, strict=True):
         dtype = jnp.result_type(a, b)
         weight = alpha_array.astype(dtype)
+        if concrete is None:  # traced: outside [0, 1] it is NaN, as γ and λ are
+            weight = checks.poison_if_outside(weight, (weight >= 0) & (weight <= 1))
         mixed.append(weight * a.astype(dtype) + (1 - weight) * b.astype(dtype))
     return jax.tree_util.tree_unflatten(tree, mixed)
 
