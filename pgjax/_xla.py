@@ -68,7 +68,8 @@ def backend_started() -> bool:
     """
     import jax
 
-    current = jax.config.jax_num_cpu_devices
+    # jax's Config declares no attribute per option (they are registered at run time)
+    current = jax.config.jax_num_cpu_devices  # type: ignore[attr-defined]
     try:
         jax.config.update("jax_num_cpu_devices", 2 if current == 1 else 1)
     except RuntimeError:
@@ -184,7 +185,9 @@ def use_compile_cache(folder: str | os.PathLike | None = None) -> pathlib.Path |
 
     if os.environ.get("PGJAX_NO_COMPILE_CACHE", "").strip().lower() not in ("", "0", "false"):
         return None
-    own = jax.config.jax_compilation_cache_dir
+    # jax's Config declares no attribute per option (they are registered at run time)
+    own = jax.config.jax_compilation_cache_dir  # type: ignore[attr-defined]
+
     if own:
         return pathlib.Path(own)
     path = pathlib.Path(compile_cache_folder() if folder is None else folder)
@@ -234,7 +237,7 @@ def configure() -> str:
     return _outcome
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> str:
     # ``from pgjax._xla import configured_for_training``, the first line of pgjax.algos:
     # one import statement that applies configure() before the lines below it import
     # gymnax (which starts JAX's backend).

@@ -16,11 +16,21 @@ CartPole-v1: benchmarks/README.md).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
+import optax
 
 import pgjax
+from pgjax._typing import PyTree
 from pgjax.algos import config, learner, networks, rollout
+from pgjax.algos.trainer import Trainer
+
+if TYPE_CHECKING:
+    import flax.linen as nn
+    from gymnax.environments import environment
 
 
 @config.define(
@@ -67,7 +77,9 @@ def advantages_of(cfg: A2CConfig, tr: rollout.Transition) -> jax.Array:
     )
 
 
-def loss(model, cfg: A2CConfig, params, tr: rollout.Transition, advantages: jax.Array):
+def loss(
+    model: nn.Module, cfg: A2CConfig, params: PyTree, tr: rollout.Transition, advantages: jax.Array
+) -> tuple[jax.Array, dict[str, jax.Array]]:
     """A2C's L = L_PG + c_v · L_V − c_H · H on one rollout: ``(loss, info)``."""
     head, value = model.apply(params, tr.obs)
     log_probs = networks.log_prob(head, tr.action)
@@ -79,14 +91,18 @@ def loss(model, cfg: A2CConfig, params, tr: rollout.Transition, advantages: jax.
     return total, {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy}
 
 
-def gradient_step(model, cfg: A2CConfig, tx):
+def gradient_step(
+    model: nn.Module, cfg: A2CConfig, tx: optax.GradientTransformation
+) -> Callable[..., learner.Stepped]:
     """The step on :func:`loss`: ``(params, opt_state, transitions, advantages[, at])``."""
     return learner.gradient_step(
         lambda params, tr, advantages: loss(model, cfg, params, tr, advantages), tx
     )
 
 
-def make_train(cfg: A2CConfig, env, env_params):
+def make_train(
+    cfg: A2CConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for A2C on `env`."""
     model = networks.for_env(env, env_params, cfg)
     tx = cfg.optimizer(cfg.num_updates)

@@ -28,12 +28,17 @@ Actor-Critic" (synchronised and asynchronous parallel actor-critic).
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from pgjax._typing import PyTree
 from pgjax.algos import a2c, config, learner, networks, rollout
+from pgjax.algos.trainer import Trainer
+
+if TYPE_CHECKING:
+    from gymnax.environments import environment
 
 
 @config.define(num_envs=2)
@@ -52,13 +57,13 @@ class Versions(NamedTuple):
     update: jax.Array  # u, the number of updates applied so far
 
 
-def push_version(history, params, version) -> Any:
+def push_version(history: PyTree, params: PyTree, version: jax.Array | int) -> PyTree:
     """The ring buffer with `params` (version `version`) in slot version mod capacity."""
     capacity = jax.tree.leaves(history)[0].shape[0]
     return jax.tree.map(lambda h, p: h.at[version % capacity].set(p), history, params)
 
 
-def stale_version(history, version, staleness: int) -> Any:
+def stale_version(history: PyTree, version: jax.Array | int, staleness: int) -> PyTree:
     """θ_{version − staleness} from a ring buffer of capacity staleness + 1 holding the
     versions up to `version`; the initial θ₀ while fewer have been pushed (slots not yet
     written still hold θ₀)."""
@@ -66,7 +71,9 @@ def stale_version(history, version, staleness: int) -> Any:
     return jax.tree.map(lambda h: h[slot], history)
 
 
-def make_train(cfg: A3CConfig, env, env_params):
+def make_train(
+    cfg: A3CConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for simulated A3C on `env`."""
     model = networks.for_env(env, env_params, cfg)
     tx = cfg.optimizer(cfg.num_updates)

@@ -50,10 +50,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from gymnax.environments import spaces
+from gymnax.environments import environment, spaces
 
 import pgjax
 from pgjax.algos import config, learner, networks, rollout
+from pgjax.algos.trainer import Trainer
 
 ACTOR_WEIGHTS = ("q", "advantage", "td_error")
 CRITIC_TARGETS = ("td0", "n_step", "mc")
@@ -89,7 +90,7 @@ class ActorCriticVariantConfig(
     value_critic: str = config.declare("model", config.one_of(*VALUE_CRITICS))
     critic_learning_rate: float = config.declare(0.01, config.positive)
 
-    def validate(self):
+    def validate(self) -> None:
         config.require(
             not (self.online and self.critic_target == "mc"),
             self,
@@ -165,7 +166,7 @@ def critic_targets(
 
 def linear_v_step(
     cfg: ActorCriticVariantConfig, kappa: jax.Array, tr: rollout.Transition, mask: jax.Array
-):
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The V critic's step κ ← κ + β · mean (yₜ − ψ(sₜ)ᵀκ) ψ(sₜ): ``(κ', V(sₜ), yₜ)``,
     ψ(s) = [s, 1]."""
     psi = networks.with_bias(tr.obs)
@@ -184,7 +185,7 @@ def linear_q_step(
     sampled: jax.Array,
     num_actions: int,
     mask: jax.Array,
-):
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The Q critic's step w ← w + β · mean (yₜ − φ(sₜ, aₜ)ᵀw) φ(sₜ, aₜ): ``(w', Q, yₜ)``.
 
     For TD(0), yₜ − Q_w(sₜ, aₜ) = δₜ = rₜ + γQ_w(sₜ₊₁, a'ₜ) − Q_w(sₜ, aₜ) with a'ₜ from
@@ -202,7 +203,9 @@ def linear_q_step(
     return new, q, targets
 
 
-def critic_metrics(targets, estimates, mask, name: str) -> dict:
+def critic_metrics(
+    targets: jax.Array, estimates: jax.Array, mask: jax.Array | None, name: str
+) -> dict[str, jax.Array]:
     """½ mean squared and mean absolute error of a critic (the mean of ``|δ|`` for TD(0))."""
     errors = targets - estimates
     return {
@@ -211,7 +214,9 @@ def critic_metrics(targets, estimates, mask, name: str) -> dict:
     }
 
 
-def make_train(cfg: ActorCriticVariantConfig, env, env_params):
+def make_train(
+    cfg: ActorCriticVariantConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for the variant `cfg` names."""
     space = env.action_space(env_params)
     discrete = isinstance(space, spaces.Discrete)
@@ -268,7 +273,9 @@ def make_train(cfg: ActorCriticVariantConfig, env, env_params):
     def learn(state: learner.LearnerState, batch: rollout.Batch, action_key):
         tr = batch.transitions
         mask = jnp.ones_like(tr.terminated) if batch.mask is None else batch.mask
-        critics, metrics = {}, {}
+        critics: dict[str, jax.Array] = {}
+        metrics: dict[str, jax.Array] = {}
+
         model_v_targets = None
         if cfg.uses_v:
             if cfg.value_critic == "linear":

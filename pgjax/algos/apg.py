@@ -45,14 +45,16 @@ Learning", §5 (pathwise).
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple, cast
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
-from gymnax.environments import spaces
+from gymnax.environments import environment, spaces
 
+from pgjax._typing import PyTree
 from pgjax.algos import config, layout, networks, rollout, trainer
 from pgjax.estimators import pathwise
 
@@ -97,7 +99,9 @@ class Unroll(NamedTuple):
     length: jax.Array  # float: the transitions that really happened so far
 
 
-def make_step(env, env_params):
+def make_step(
+    env: environment.Environment, env_params: environment.EnvParams
+) -> Callable[[Unroll, jax.Array, jax.Array], tuple[Unroll, jax.Array]]:
     """``step(unroll, action, key) -> (unroll, reward)`` over ``[N]`` environments:
     ``env.step_env`` vmapped, rewards after a termination masked to 0 (no reset)."""
     step_envs = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
@@ -112,7 +116,9 @@ def make_step(env, env_params):
     return step
 
 
-def differentiable(env, env_params, cfg: APGConfig):
+def differentiable(
+    env: environment.Environment, env_params: environment.EnvParams, cfg: APGConfig
+) -> environment.Environment:
     """`env` with gymnax's transition gradients on; ValueError when it has discrete actions,
     or has no differentiable transition and ``cfg.dynamics_gradient`` asks for one."""
     if isinstance(env.action_space(env_params), spaces.Discrete):
@@ -131,7 +137,12 @@ def differentiable(env, env_params, cfg: APGConfig):
     return env
 
 
-def make_gradient(cfg: APGConfig, env, env_params, actor: nn.Module):
+def make_gradient(
+    cfg: APGConfig,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    actor: nn.Module,
+) -> Callable[[PyTree, jax.Array], tuple[PyTree, pathwise.Rollout]]:
     """``gradient(params, key) -> (∇θJ, rollout)``: the pathwise gradient of the mean
     discounted return of ``num_envs`` fresh unrolls of H steps (`env` differentiable:
     :func:`differentiable`), and the :class:`~pgjax.estimators.pathwise.Rollout`, whose
@@ -141,7 +152,7 @@ def make_gradient(cfg: APGConfig, env, env_params, actor: nn.Module):
     step = make_step(env, env_params)
 
     def policy(params, state: Unroll):
-        head = actor.apply(params, state.obs)
+        head = cast(networks.DiagonalGaussian, actor.apply(params, state.obs))  # Box actions
         return head.mean, jnp.exp(head.log_std)
 
     def gradient(params, key):
@@ -170,7 +181,9 @@ def make_gradient(cfg: APGConfig, env, env_params, actor: nn.Module):
     return gradient
 
 
-def make_train(cfg: APGConfig, env, env_params) -> trainer.Trainer:
+def make_train(
+    cfg: APGConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for APG on `env`."""
     env = differentiable(env, env_params, cfg)
     horizon = rollout.max_episode_steps(env_params, cfg.max_episode_steps)
@@ -211,7 +224,11 @@ def make_train(cfg: APGConfig, env, env_params) -> trainer.Trainer:
             ),
             "grad_norm": optax.tree_utils.tree_norm(grads),
             "policy_std": jnp.mean(
-                jnp.exp(actor.apply(state.params, unroll.final_state.obs).log_std)
+                jnp.exp(
+                    cast(
+                        networks.DiagonalGaussian, actor.apply(state.params, unroll.final_state.obs)
+                    ).log_std
+                )
             ),
             "episode_length": jnp.mean(lengths),
             "episodes": jnp.float32(cfg.num_envs),

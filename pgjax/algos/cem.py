@@ -15,11 +15,16 @@ collapsing onto a lucky elite). The policy it reports is the mean μ. ::
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
 import pgjax
 from pgjax.algos import config, population, trainer
+
+if TYPE_CHECKING:
+    from gymnax.environments import environment
 
 
 @config.define()
@@ -34,7 +39,9 @@ class CEMConfig(population.SearchConfig):
     noise_floor: float = config.declare(0.05, config.nonnegative)
 
 
-def make_train(config: CEMConfig, env, env_params) -> trainer.Trainer:
+def make_train(
+    config: CEMConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for CEM on `env`."""
 
     def init(problem, key):

@@ -27,9 +27,11 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
 import optax
+
+_C = TypeVar("_C")
 
 ACTIVATIONS = ("tanh", "relu")
 NETWORKS = ("mlp", "linear")
@@ -41,18 +43,18 @@ class Check(NamedTuple):
     holds: Callable[[Any], bool]
     requirement: str
 
-    def __call__(self, value) -> bool:
+    def __call__(self, value: object) -> bool:
         try:
             return bool(self.holds(value))
         except TypeError:  # a value of the wrong type: "2" > 0
             return False
 
 
-def _is_int(value) -> bool:
+def _is_int(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _is_real(value) -> bool:
+def _is_real(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
@@ -76,7 +78,7 @@ def open_interval(low: float, high: float, *, closed_high: bool = False) -> Chec
     )
 
 
-def one_of(*options) -> Check:
+def one_of(*options: object) -> Check:
     return Check(lambda v: v in options, f"one of {options}")
 
 
@@ -84,12 +86,15 @@ def optional(check: Check) -> Check:
     return Check(lambda v: v is None or check(v), f"None or {check.requirement}")
 
 
-def declare(default, check: Check):
-    """A config field: its default and the check every value must pass."""
+def declare(default: Any, check: Check) -> Any:
+    """A config field: its default and the check every value must pass.
+
+    Typed ``Any`` like ``dataclasses.field``'s default (the field object stands for a
+    value of the field's type in the class body)."""
     return dataclasses.field(default=default, metadata={"check": check})
 
 
-def require(condition: bool, config, field: str, requirement: str) -> None:
+def require(condition: bool, config: object, field: str, requirement: str) -> None:
     """A ValueError naming the config class and `field` when `condition` fails."""
     if not condition:
         raise ValueError(
@@ -101,7 +106,7 @@ def require(condition: bool, config, field: str, requirement: str) -> None:
 class Part:
     """The base of every part and config: checks each field, then each part's ``validate``."""
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             check = field.metadata.get("check")
             if check is not None:
@@ -112,11 +117,11 @@ class Part:
                 validate(self)
 
 
-def define(**defaults):
+def define(**defaults: Any) -> Callable[[type[_C]], type[_C]]:
     """A frozen config dataclass from the decorated class, its parts' defaults replaced
     by `defaults` (each field keeps its declaration's check)."""
 
-    def build(cls):
+    def build(cls: type[_C]) -> type[_C]:
         declared = {
             field.name: field
             for base in cls.__mro__[1:]
@@ -141,7 +146,7 @@ class Rollout(Part):
     num_envs: int = declare(4, positive_int)
     num_steps: int = declare(128, positive_int)
 
-    def validate(self):
+    def validate(self) -> None:
         require(
             self.total_timesteps >= self.batch_size,
             self,
@@ -206,7 +211,9 @@ class Optimizer(Part):
         return adam(rate, self.max_grad_norm)
 
 
-def adam(learning_rate, max_grad_norm: float | None) -> optax.GradientTransformation:
+def adam(
+    learning_rate: float | optax.Schedule, max_grad_norm: float | None
+) -> optax.GradientTransformation:
     """Adam (ε = 1e-5, as in PPO's reference code) after global-norm gradient clipping."""
     step = optax.adam(learning_rate, eps=1e-5)
     return (
@@ -244,7 +251,12 @@ class Replay(Part):
     minibatch_size: int = declare(128, positive_int)
     critic_learning_rate: float = declare(1e-3, positive)
 
-    def validate(self):
+    if TYPE_CHECKING:  # a part of configs with a Rollout part, whose batch_size it reads
+
+        @property
+        def batch_size(self) -> int: ...
+
+    def validate(self) -> None:
         require(
             self.learning_starts <= self.buffer_size,
             self,

@@ -51,13 +51,14 @@ Methods" (the re-tuned DDPG whose settings the defaults follow).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from gymnax.environments import spaces
+from gymnax.environments import environment, spaces
 
 import pgjax
 from pgjax.algos import config, learner, networks, replay, rollout, trainer
@@ -101,7 +102,9 @@ class DPGConfig(
     exploration_noise: float = config.declare(0.1, config.nonnegative)
 
 
-def actor_for_env(env, env_params, cfg: DPGConfig) -> networks.DeterministicActor:
+def actor_for_env(
+    env: environment.Environment, env_params: environment.EnvParams, cfg: DPGConfig
+) -> networks.DeterministicActor:
     """The :class:`~pgjax.algos.networks.DeterministicActor` of `cfg` for `env`'s Box
     action space."""
     space = env.action_space(env_params)
@@ -122,7 +125,9 @@ def actor_for_env(env, env_params, cfg: DPGConfig) -> networks.DeterministicActo
     )
 
 
-def critic_targets(reward, terminated, next_q, gamma) -> jax.Array:
+def critic_targets(
+    reward: jax.Array, terminated: jax.Array, next_q: jax.Array, gamma: float | jax.Array
+) -> jax.Array:
     """y = r + γ (1 − terminated) Q̄(s′, μ̄(s′)), ``[*batch]``, under stop_gradient."""
     return jax.lax.stop_gradient(reward + gamma * (1.0 - terminated) * next_q)
 
@@ -132,7 +137,9 @@ class Targets(NamedTuple):
     critic: Any  # φ̄
 
 
-def make_losses(actor: networks.DeterministicActor, critic: networks.ActionValueNet, gamma: float):
+def make_losses(
+    actor: networks.DeterministicActor, critic: networks.ActionValueNet, gamma: float
+) -> tuple[Callable, Callable]:
     """``(critic_loss, actor_loss)`` on a minibatch of
     :class:`~pgjax.algos.rollout.ReplayTransition` s:
 
@@ -146,6 +153,7 @@ def make_losses(actor: networks.DeterministicActor, critic: networks.ActionValue
         next_q = critic.apply(targets.critic, batch.next_obs, next_action)
         y = critic_targets(batch.reward, batch.terminated, next_q, gamma)
         q = critic.apply(critic_params, batch.obs, batch.action)
+
         return pgjax.value_loss(q, y), (jnp.mean(q), y)
 
     def actor_loss(actor_params, critic_params, obs):
@@ -170,7 +178,9 @@ class DPGState(NamedTuple):
     key: jax.Array
 
 
-def make_train(cfg: DPGConfig, env, env_params) -> trainer.Trainer:
+def make_train(
+    cfg: DPGConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for DDPG on `env`."""
     if not isinstance(env.action_space(env_params), spaces.Box):
         raise ValueError(

@@ -20,7 +20,7 @@ mesh's envs axis, each device simulating its share of the members.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +28,10 @@ import optax
 
 import pgjax
 from pgjax.algos import config, population, trainer
+
+if TYPE_CHECKING:
+    from gymnax.environments import environment
+
 from pgjax.estimators import derivative_free
 
 
@@ -44,7 +48,7 @@ class ESConfig(population.SearchConfig):
     )
     common_random_numbers: bool = config.declare(True, config.boolean)
 
-    def validate(self):
+    def validate(self) -> None:
         config.require(
             not self.antithetic or self.population_size % 2 == 0,
             self,
@@ -58,7 +62,9 @@ class ESSearch(NamedTuple):
     opt_state: optax.OptState
 
 
-def make_train(config: ESConfig, env, env_params) -> trainer.Trainer:
+def make_train(
+    config: ESConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for ES on `env`."""
     tx = optax.adamw(config.learning_rate, weight_decay=config.weight_decay)
     n = config.population_size

@@ -13,8 +13,12 @@ run with ``jax.jit(jax.vmap(trainer))`` is the unannotated program.
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import jax
 from jax.sharding import PartitionSpec as P
+
+_T = TypeVar("_T")  # a pytree, returned with the same structure
 
 SEED_AXIS = "seeds"
 ENV_AXIS = "envs"
@@ -24,7 +28,7 @@ class ShardingError(ValueError):
     """A batch that does not divide over the mesh axis it is laid out on."""
 
 
-def shard_envs(tree, axis: int = 0):
+def shard_envs(tree: _T, axis: int = 0) -> _T:
     """`tree` with axis `axis` of every leaf laid out over the context mesh's envs axis.
 
     A no-op outside a mesh (``jax.set_mesh``, as :func:`train` sets) or when the envs

@@ -24,15 +24,20 @@ uniform minibatches of it. The off-policy actor-critic and DDPG are each an
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+from pgjax._typing import PyTree
 from pgjax.algos import replay, rollout
 from pgjax.algos.trainer import Policy, Trainer
+
+if TYPE_CHECKING:
+    import flax.linen as nn
+    from gymnax.environments import environment
 
 
 class Stepped(NamedTuple):
@@ -42,7 +47,7 @@ class Stepped(NamedTuple):
     aux: Any  # loss_fn's auxiliary output
     grad_norm: jax.Array  # ‖∇L‖₂ over every parameter
 
-    def metrics(self) -> dict:
+    def metrics(self) -> dict[str, Any]:
         """The loss's auxiliary dict with the loss and the gradient norm."""
         return {**(self.aux or {}), "loss": self.loss, "grad_norm": self.grad_norm}
 
@@ -106,15 +111,15 @@ def permutation(key: jax.Array, n: int) -> jax.Array:
 
 def shuffled_epochs(
     step: Callable,
-    params,
-    opt_state,
-    batch,
-    key,
+    params: PyTree,
+    opt_state: PyTree,
+    batch: PyTree,
+    key: jax.Array,
     *,
     epochs: int,
     num_minibatches: int,
     per_env: bool = False,
-):
+) -> tuple[PyTree, PyTree, dict[str, jax.Array]]:
     """`epochs` passes of `step` over `num_minibatches` shuffled minibatches of `batch`.
 
     ``step(params, opt_state, minibatch) -> Stepped``. `batch` is a pytree of ``[B, ...]``
@@ -165,7 +170,7 @@ class LearnerState(NamedTuple):
     key: jax.Array
 
 
-def episode_metrics(episodes: rollout.EpisodeStats) -> dict:
+def episode_metrics(episodes: rollout.EpisodeStats) -> dict[str, jax.Array]:
     """Completed-episode metrics of one update (NaN returns when none completed)."""
     return {
         "episode_return": episodes.mean_return(),
@@ -175,9 +180,9 @@ def episode_metrics(episodes: rollout.EpisodeStats) -> dict:
 
 
 def on_policy(
-    env,
-    env_params,
-    model,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    model: nn.Module,
     tx: optax.GradientTransformation,
     sampler: rollout.Sampler,
     learn: Callable,
@@ -227,7 +232,35 @@ def on_policy(
     )
 
 
-def off_policy(cfg, env, env_params, actor, init: Callable, gradient_step: Callable) -> Trainer:
+class _ReplayConfig(Protocol):
+    """What :func:`off_policy` reads of its config: the Rollout and Replay parts."""
+
+    @property
+    def num_envs(self) -> int: ...
+    @property
+    def num_steps(self) -> int: ...
+    @property
+    def num_updates(self) -> int: ...
+    @property
+    def batch_size(self) -> int: ...
+    @property
+    def buffer_size(self) -> int: ...
+    @property
+    def learning_starts(self) -> int: ...
+    @property
+    def gradient_steps(self) -> int: ...
+    @property
+    def minibatch_size(self) -> int: ...
+
+
+def off_policy(
+    cfg: _ReplayConfig,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    actor: nn.Module,
+    init: Callable,
+    gradient_step: Callable,
+) -> Trainer:
     """The off-policy loop of `cfg`, a config with the :class:`~pgjax.algos.config.Rollout`
     and :class:`~pgjax.algos.config.Replay` parts. Each update
 

@@ -22,15 +22,16 @@ either head and are built on pgjax's finite-for-extreme-inputs distribution help
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-from gymnax.environments import spaces
+from gymnax.environments import environment, spaces
 
+from pgjax._typing import PyTree
 from pgjax.estimators import distributions
 
 
@@ -82,7 +83,7 @@ def with_bias(obs: jax.Array) -> jax.Array:
     return jnp.concatenate([obs, jnp.ones(obs.shape[:-1] + (1,), obs.dtype)], axis=-1)
 
 
-def observation_ndim(env, env_params) -> int:
+def observation_ndim(env: environment.Environment, env_params: environment.EnvParams) -> int:
     """The number of dims of one observation of `env`."""
     return len(env.observation_space(env_params).shape)
 
@@ -103,8 +104,12 @@ class MLP(nn.Module):
     hidden: Sequence[int]
     activation: str
 
+    if TYPE_CHECKING:  # what `apply(variables, *inputs)` returns without `mutable=`
+
+        def apply(self, variables: Mapping[str, Any], *args: Any, **kwargs: Any) -> jax.Array: ...
+
     @nn.compact
-    def __call__(self, x):
+    def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
             x = ACTIVATIONS[self.activation](dense(width, np.sqrt(2))(x))
         return x
@@ -117,8 +122,12 @@ class PolicyHead(nn.Module):
     discrete: bool
     scale: float = 0.01  # the output layer's gain: small, so π starts near uniform
 
+    if TYPE_CHECKING:  # what `apply(variables, *inputs)` returns without `mutable=`
+
+        def apply(self, variables: Mapping[str, Any], *args: Any, **kwargs: Any) -> Head: ...
+
     @nn.compact
-    def __call__(self, x) -> Head:
+    def __call__(self, x: jax.Array) -> Head:
         return distribution(self, dense(self.action_dim, self.scale, name="out")(x), self.discrete)
 
 
@@ -140,8 +149,12 @@ class PolicyNet(nn.Module):
     activation: str = "tanh"
     obs_ndim: int = 1
 
+    if TYPE_CHECKING:  # what `apply(variables, *inputs)` returns without `mutable=`
+
+        def apply(self, variables: Mapping[str, Any], *args: Any, **kwargs: Any) -> Head: ...
+
     @nn.compact
-    def __call__(self, obs) -> Head:
+    def __call__(self, obs: jax.Array) -> Head:
         obs = flatten_observations(obs, self.obs_ndim)
         if self.network == "mlp":
             features = MLP(self.hidden, self.activation, name="torso")(obs)
@@ -159,8 +172,12 @@ class ValueNet(nn.Module):
     activation: str = "tanh"
     obs_ndim: int = 1
 
+    if TYPE_CHECKING:  # what `apply(variables, *inputs)` returns without `mutable=`
+
+        def apply(self, variables: Mapping[str, Any], *args: Any, **kwargs: Any) -> jax.Array: ...
+
     @nn.compact
-    def __call__(self, obs) -> jax.Array:
+    def __call__(self, obs: jax.Array) -> jax.Array:
         obs = flatten_observations(obs, self.obs_ndim)
         if self.network == "mlp":
             features = MLP(self.hidden, self.activation, name="torso")(obs)
@@ -181,8 +198,14 @@ class ActorCritic(nn.Module):
     shared_torso: bool = False
     obs_ndim: int = 1
 
+    if TYPE_CHECKING:  # what `apply(variables, *inputs)` returns without `mutable=`
+
+        def apply(
+            self, variables: Mapping[str, Any], *args: Any, **kwargs: Any
+        ) -> tuple[Head, jax.Array]: ...
+
     @nn.compact
-    def __call__(self, obs) -> tuple[Head, jax.Array]:
+    def __call__(self, obs: jax.Array) -> tuple[Head, jax.Array]:
         if self.shared_torso and self.network == "mlp":
             features = MLP(self.hidden, self.activation, name="torso")(
                 flatten_observations(obs, self.obs_ndim)
@@ -211,7 +234,7 @@ class ActorCriticParams(NamedTuple):
     value: dict
 
     @classmethod
-    def of(cls, params) -> ActorCriticParams:
+    def of(cls, params: PyTree) -> ActorCriticParams:
         """Split a separate-torso :class:`ActorCritic`'s parameter tree by role."""
         inner = params["params"]
         if "torso" in inner:
@@ -231,8 +254,12 @@ class QNetwork(nn.Module):
     activation: str
     obs_ndim: int = 1
 
+    if TYPE_CHECKING:  # what `apply(variables, *inputs)` returns without `mutable=`
+
+        def apply(self, variables: Mapping[str, Any], *args: Any, **kwargs: Any) -> jax.Array: ...
+
     @nn.compact
-    def __call__(self, obs) -> jax.Array:
+    def __call__(self, obs: jax.Array) -> jax.Array:
         features = MLP(self.hidden, self.activation, name="torso")(
             flatten_observations(obs, self.obs_ndim)
         )
@@ -246,8 +273,12 @@ class ActionValueNet(nn.Module):
     activation: str = "relu"
     obs_ndim: int = 1
 
+    if TYPE_CHECKING:  # what `apply(variables, *inputs)` returns without `mutable=`
+
+        def apply(self, variables: Mapping[str, Any], *args: Any, **kwargs: Any) -> jax.Array: ...
+
     @nn.compact
-    def __call__(self, obs, action) -> jax.Array:
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         x = jnp.concatenate([flatten_observations(obs, self.obs_ndim), action], -1)
         features = MLP(self.hidden, self.activation, name="torso")(x)
         return dense(1, 1.0, name="out")(features)[..., 0]
@@ -267,8 +298,14 @@ class DeterministicActor(nn.Module):
     activation: str = "relu"
     obs_ndim: int = 1
 
+    if TYPE_CHECKING:  # what `apply(variables, *inputs)` returns without `mutable=`
+
+        def apply(
+            self, variables: Mapping[str, Any], *args: Any, **kwargs: Any
+        ) -> DiagonalGaussian: ...
+
     @nn.compact
-    def __call__(self, obs) -> DiagonalGaussian:
+    def __call__(self, obs: jax.Array) -> DiagonalGaussian:
         obs = flatten_observations(obs, self.obs_ndim)
         if self.network == "linear":
             phi = with_bias(obs)
@@ -287,7 +324,9 @@ class DeterministicActor(nn.Module):
         return DiagonalGaussian(mean, jnp.broadcast_to(log_std, mean.shape))
 
 
-def action_space_of(env, env_params) -> tuple[int, bool]:
+def action_space_of(
+    env: environment.Environment, env_params: environment.EnvParams
+) -> tuple[int, bool]:
     """``(action_dim, discrete)``: the number of actions, or the size of a Box action."""
     space = env.action_space(env_params)
     discrete = isinstance(space, spaces.Discrete)
@@ -302,8 +341,8 @@ def greedy(head: Head) -> jax.Array:
 
 
 def policy_for_env(
-    env,
-    env_params,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
     network: str = "mlp",
     hidden: Sequence[int] = (64, 64),
     activation: str = "tanh",
@@ -316,7 +355,23 @@ def policy_for_env(
     )
 
 
-def for_env(env, env_params, config) -> ActorCritic:
+class _NetworkConfig(Protocol):
+    """What :func:`for_env` reads of a config: the fields of
+    :class:`~pgjax.algos.config.ActorCriticNetwork` (a config may fix ``shared_torso``)."""
+
+    @property
+    def network(self) -> str: ...
+    @property
+    def hidden(self) -> tuple[int, ...]: ...
+    @property
+    def activation(self) -> str: ...
+    @property
+    def shared_torso(self) -> bool: ...
+
+
+def for_env(
+    env: environment.Environment, env_params: environment.EnvParams, config: _NetworkConfig
+) -> ActorCritic:
     """The :class:`ActorCritic` of `config`'s network part (``network``, ``hidden``,
     ``activation``, ``shared_torso``) for `env`'s action space."""
     action_dim, discrete = action_space_of(env, env_params)

@@ -44,12 +44,12 @@ et al. (2009) for expected SARSA.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
 import optax
-from gymnax.environments import spaces
+from gymnax.environments import environment, spaces
 
 import pgjax
 from pgjax.algos import config, learner, networks, replay, rollout, trainer
@@ -93,7 +93,13 @@ class OffPolicyACState(NamedTuple):
     key: jax.Array
 
 
-def expected_sarsa_targets(reward, terminated, next_logits, next_q, gamma) -> jax.Array:
+def expected_sarsa_targets(
+    reward: jax.Array,
+    terminated: jax.Array,
+    next_logits: jax.Array,
+    next_q: jax.Array,
+    gamma: float | jax.Array,
+) -> jax.Array:
     """y = r + γ (1 − terminated) Σₐ′ π(a′ | s′) Q(s′, a′), ``[*batch]``, under stop_gradient.
 
     `next_logits` and `next_q` are ``[*batch, A]``: the policy's logits and the target
@@ -103,7 +109,9 @@ def expected_sarsa_targets(reward, terminated, next_logits, next_q, gamma) -> ja
     return jax.lax.stop_gradient(reward + gamma * (1.0 - terminated) * next_value)
 
 
-def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
+def make_train(
+    cfg: OffPolicyACConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> trainer.Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for the off-policy actor-critic on `env`."""
     space = env.action_space(env_params)
     if not isinstance(space, spaces.Discrete):
@@ -119,7 +127,7 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
     critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
 
     def critic_loss(critic_params, target_params, actor_params, batch: rollout.ReplayTransition):
-        next_logits = actor.apply(actor_params, batch.next_obs).logits
+        next_logits = cast(networks.Categorical, actor.apply(actor_params, batch.next_obs)).logits
         next_q = critic.apply(target_params, batch.next_obs)
         targets = expected_sarsa_targets(
             batch.reward, batch.terminated, next_logits, next_q, cfg.gamma
@@ -129,7 +137,7 @@ def make_train(cfg: OffPolicyACConfig, env, env_params) -> trainer.Trainer:
         return pgjax.value_loss(q_taken, targets), jnp.mean(q_taken)
 
     def actor_loss(actor_params, critic_params, batch: rollout.ReplayTransition):
-        head = actor.apply(actor_params, batch.obs)
+        head = cast(networks.Categorical, actor.apply(actor_params, batch.obs))  # Discrete
         q = jax.lax.stop_gradient(critic.apply(critic_params, batch.obs))
         probs = jax.nn.softmax(head.logits)
         entropy = jnp.mean(networks.entropy(head))

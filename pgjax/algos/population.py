@@ -19,7 +19,7 @@ own key.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +27,10 @@ from jax.flatten_util import ravel_pytree
 
 from pgjax.algos import config, layout, networks, rollout
 from pgjax.algos.trainer import Policy, Trainer
+
+if TYPE_CHECKING:
+    import flax.linen as nn
+    from gymnax.environments import environment
 
 
 class Returns(NamedTuple):
@@ -37,9 +41,9 @@ class Returns(NamedTuple):
 
 
 def make_evaluate(
-    env,
-    env_params,
-    policy,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    policy: nn.Module,
     unravel: Callable,
     *,
     num_episodes: int = 1,
@@ -143,7 +147,9 @@ class SearchProblem(NamedTuple):
     steps_per_generation: int
 
 
-def search_problem(config: SearchConfig, env, env_params) -> SearchProblem:
+def search_problem(
+    config: SearchConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> SearchProblem:
     policy = networks.policy_for_env(
         env, env_params, config.network, config.hidden, config.activation
     )
@@ -168,7 +174,9 @@ def search_problem(config: SearchConfig, env, env_params) -> SearchProblem:
     )
 
 
-def generation_metrics(population: Returns, policy: Returns, num_episodes: int) -> dict:
+def generation_metrics(
+    population: Returns, policy: Returns, num_episodes: int
+) -> dict[str, jax.Array]:
     """A generation's metrics: the current policy's return (``episode_return``, as the
     other loops report it), the population's spread, and ``transitions``: the env steps
     of the population's episodes that really happened (the masked steps after an
@@ -194,8 +202,8 @@ class SearchState(NamedTuple):
 
 def search_loop(
     config: SearchConfig,
-    env,
-    env_params,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
     *,
     init: Callable,
     generation: Callable,

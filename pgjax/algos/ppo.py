@@ -27,11 +27,19 @@ XLA gather the whole rollout onto every device and repeat the update there. ::
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
 import pgjax
+from pgjax._typing import PyTree
 from pgjax.algos import config, learner, networks, rollout
+from pgjax.algos.trainer import Trainer
+
+if TYPE_CHECKING:
+    import flax.linen as nn
+    from gymnax.environments import environment
 
 
 @config.define()
@@ -50,7 +58,7 @@ class PPOConfig(
     clip_value: bool = config.declare(True, config.boolean)
     shuffle: str = config.declare("batch", config.one_of("batch", "per_env"))
 
-    def validate(self):
+    def validate(self) -> None:
         config.require(
             self.batch_size % self.num_minibatches == 0,
             self,
@@ -66,7 +74,9 @@ class PPOConfig(
             )
 
 
-def loss(model, cfg: PPOConfig, params, batch: dict):
+def loss(
+    model: nn.Module, cfg: PPOConfig, params: PyTree, batch: dict[str, jax.Array]
+) -> tuple[jax.Array, dict[str, jax.Array]]:
     """L = L_clip + c_v · L_V − c_H · H on one minibatch: ``(loss, info)``."""
     head, value = model.apply(params, batch["obs"])
     log_probs = networks.log_prob(head, batch["action"])
@@ -95,7 +105,7 @@ def loss(model, cfg: PPOConfig, params, batch: dict):
     }
 
 
-def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict:
+def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict[str, jax.Array]:
     """What the minibatches are cut from, each ``[T, N, ...]``: the rollout's observations,
     actions, old log-probabilities and values, the GAE(γ, λ) advantages Âₜ and the value
     targets Âₜ + V(sₜ)."""
@@ -118,7 +128,9 @@ def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict:
     }
 
 
-def make_train(cfg: PPOConfig, env, env_params):
+def make_train(
+    cfg: PPOConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for PPO on `env`."""
     model = networks.for_env(env, env_params, cfg)
     tx = cfg.optimizer(cfg.num_updates * cfg.update_epochs * cfg.num_minibatches)

@@ -42,11 +42,19 @@ LinearFeatureBaseline).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
 import pgjax
+from pgjax._typing import PyTree
 from pgjax.algos import config, learner, networks, rollout
+from pgjax.algos.trainer import Trainer
+
+if TYPE_CHECKING:
+    import flax.linen as nn
+    from gymnax.environments import environment
 
 RETURNS = ("reward_to_go", "episode")
 BASELINES = ("none", "mean", "learned", "least_squares")
@@ -84,7 +92,9 @@ def baseline_features(obs: jax.Array) -> jax.Array:
     return jnp.concatenate([s, s**2, tau, tau**2, tau**3, jnp.ones_like(tau)], axis=-1)
 
 
-def fit_least_squares_baseline(features, returns, mask, ridge) -> jax.Array:
+def fit_least_squares_baseline(
+    features: jax.Array, returns: jax.Array, mask: jax.Array, ridge: float
+) -> jax.Array:
     """w = argmin Σₜ mₜ(ψₜᵀw − Gₜ)²/n + λ‖w‖², n = Σₜ mₜ, by the normal equations.
 
     `features` ``[*batch, K]``, `returns` and `mask` ``[*batch]``; returns w, ``[K]``.
@@ -108,7 +118,9 @@ def returns_of(config: ReinforceConfig, tr: rollout.Transition) -> jax.Array:
     )
 
 
-def policy_weights(config: ReinforceConfig, tr: rollout.Transition, mask, advantages):
+def policy_weights(
+    config: ReinforceConfig, tr: rollout.Transition, mask: jax.Array, advantages: jax.Array
+) -> jax.Array:
     """Ψₜ of the policy term: the advantages (normalised over `mask` if asked), × γᵗ if asked."""
     weights = (
         pgjax.normalize_advantages(advantages, mask=mask)
@@ -122,7 +134,13 @@ def policy_weights(config: ReinforceConfig, tr: rollout.Transition, mask, advant
     return weights
 
 
-def baseline_of(cfg: ReinforceConfig, tr: rollout.Transition, mask, returns, weights):
+def baseline_of(
+    cfg: ReinforceConfig,
+    tr: rollout.Transition,
+    mask: jax.Array,
+    returns: jax.Array,
+    weights: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
     """``(b, w')``: the baseline of every step, and the least-squares weights refitted to
     this batch (the incoming `weights` for the other baselines)."""
     if cfg.baseline == "least_squares":
@@ -135,7 +153,15 @@ def baseline_of(cfg: ReinforceConfig, tr: rollout.Transition, mask, returns, wei
     return jnp.zeros_like(returns), weights
 
 
-def loss(model, cfg: ReinforceConfig, params, tr: rollout.Transition, mask, weights, returns):
+def loss(
+    model: nn.Module,
+    cfg: ReinforceConfig,
+    params: PyTree,
+    tr: rollout.Transition,
+    mask: jax.Array,
+    weights: jax.Array,
+    returns: jax.Array,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
     """−mean over `mask` of Ψₜ log π(aₜ|sₜ) − c_H · H (+ c_v · L_V with the learned
     baseline, regressed on `returns`): ``(loss, info)``."""
     head, value = model.apply(params, tr.obs)
@@ -150,7 +176,9 @@ def loss(model, cfg: ReinforceConfig, params, tr: rollout.Transition, mask, weig
     return total, info
 
 
-def make_train(cfg: ReinforceConfig, env, env_params):
+def make_train(
+    cfg: ReinforceConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for REINFORCE / vanilla PG on `env`."""
     num_steps = rollout.max_episode_steps(env_params, cfg.max_episode_steps)
     batch_size = cfg.num_envs * num_steps
@@ -169,6 +197,8 @@ def make_train(cfg: ReinforceConfig, env, env_params):
 
     def learn(state: learner.LearnerState, batch: rollout.Batch):
         tr, mask = batch.transitions, batch.mask
+        assert mask is not None  # the episode sampler always masks
+
         returns = returns_of(cfg, tr)
         baseline, baseline_weights = baseline_of(cfg, tr, mask, returns, state.carry)
         advantages = returns - baseline

@@ -20,6 +20,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from pgjax._typing import PyTree
+
 
 class ReplayBuffer(NamedTuple):
     data: Any  # a pytree, every leaf [capacity, ...]
@@ -31,7 +33,7 @@ class ReplayBuffer(NamedTuple):
         return jax.tree.leaves(self.data)[0].shape[0]
 
 
-def init(example_transition, capacity: int) -> ReplayBuffer:
+def init(example_transition: PyTree, capacity: int) -> ReplayBuffer:
     """An empty buffer of `capacity` slots shaped like `example_transition` (one
     transition, no leading axis: only its leaves' shapes and dtypes are used)."""
     if not isinstance(capacity, int) or capacity < 1:
@@ -42,7 +44,7 @@ def init(example_transition, capacity: int) -> ReplayBuffer:
     return ReplayBuffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
-def add(buffer: ReplayBuffer, batch) -> ReplayBuffer:
+def add(buffer: ReplayBuffer, batch: PyTree) -> ReplayBuffer:
     """`buffer` with the N transitions of `batch` (leaves ``[N, ...]``) written after the
     newest ones, overwriting the oldest when full. With N > capacity only the newest
     `capacity` of the batch are kept, each in the slot it would have reached."""
@@ -72,7 +74,7 @@ def sample_indices(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> jax
     return jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
 
 
-def sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int):
+def sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> PyTree:
     """A minibatch of `batch_size` transitions drawn uniformly from the filled slots,
     every leaf ``[batch_size, ...]``."""
     indices = sample_indices(buffer, key, batch_size)

@@ -25,12 +25,16 @@ buffer's slots.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from pgjax.algos import layout, networks
+
+if TYPE_CHECKING:
+    import flax.linen as nn
+    from gymnax.environments import environment
 
 
 class Transition(NamedTuple):
@@ -61,7 +65,8 @@ class EpisodeStats(NamedTuple):
 
     return_sum: jax.Array
     length_sum: jax.Array
-    count: jax.Array
+    # the field `count` shadows tuple.count (a method): the field is the API
+    count: jax.Array  # type: ignore[assignment]
 
     def mean_return(self) -> jax.Array:
         """Mean return of the completed episodes; NaN when none completed."""
@@ -71,7 +76,9 @@ class EpisodeStats(NamedTuple):
         return jnp.where(self.count > 0, self.length_sum / jnp.maximum(self.count, 1), jnp.nan)
 
 
-def reset(key: jax.Array, env, env_params, num_envs: int) -> EnvState:
+def reset(
+    key: jax.Array, env: environment.Environment, env_params: environment.EnvParams, num_envs: int
+) -> EnvState:
     obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
         jax.random.split(key, num_envs), env_params
     )
@@ -80,7 +87,10 @@ def reset(key: jax.Array, env, env_params, num_envs: int) -> EnvState:
 
 
 def make_rollout(
-    env, env_params, apply_fn: Callable, num_steps: int
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    apply_fn: Callable,
+    num_steps: int,
 ) -> Callable[[Any, EnvState, jax.Array], tuple[EnvState, Transition, EpisodeStats]]:
     """``rollout(params, env_state, key) -> (env_state, transitions, episode_stats)``.
 
@@ -176,14 +186,18 @@ class Batch(NamedTuple):
     mask: jax.Array | None  # [T, N] bool: the steps that belong to the batch; None: all
 
 
-def max_episode_steps(env_params, limit: int | None = None) -> int:
+def max_episode_steps(env_params: environment.EnvParams, limit: int | None = None) -> int:
     """The rollout length of whole episodes: the env's time limit, or `limit` if smaller."""
     time_limit = int(env_params.max_steps_in_episode)
     return time_limit if limit is None else min(time_limit, int(limit))
 
 
 def make_episode_rollout(
-    env, env_params, apply_fn: Callable, num_envs: int, num_steps: int
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    apply_fn: Callable,
+    num_envs: int,
+    num_steps: int,
 ) -> Callable[[Any, jax.Array], tuple[Batch, EpisodeStats]]:
     """``rollout(params, key) -> (batch, episode_stats)``: `num_envs` fresh episodes, whole.
 
@@ -224,7 +238,13 @@ class Sampler(NamedTuple):
     steps_per_update: int  # the env steps one collect simulates
 
 
-def continuing(env, env_params, apply_fn: Callable, num_envs: int, num_steps: int) -> Sampler:
+def continuing(
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    apply_fn: Callable,
+    num_envs: int,
+    num_steps: int,
+) -> Sampler:
     """``num_steps`` steps of ``num_envs`` environments that keep running between updates."""
     run = make_rollout(env, env_params, apply_fn, num_steps)
 
@@ -235,7 +255,13 @@ def continuing(env, env_params, apply_fn: Callable, num_envs: int, num_steps: in
     return Sampler(lambda key: reset(key, env, env_params, num_envs), collect, num_envs * num_steps)
 
 
-def episodes(env, env_params, apply_fn: Callable, num_envs: int, num_steps: int) -> Sampler:
+def episodes(
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    apply_fn: Callable,
+    num_envs: int,
+    num_steps: int,
+) -> Sampler:
     """``num_envs`` fresh whole episodes per update (:func:`make_episode_rollout`); no env
     state is kept between updates."""
     run = make_episode_rollout(env, env_params, apply_fn, num_envs, num_steps)
@@ -259,7 +285,10 @@ class ReplayTransition(NamedTuple):
 
 
 def make_replay_rollout(
-    env, env_params, actor, num_steps: int
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    actor: nn.Module,
+    num_steps: int,
 ) -> Callable[[Any, EnvState, jax.Array], tuple[EnvState, ReplayTransition, EpisodeStats]]:
     """``rollout(actor_params, env_state, key) -> (env_state, transitions, episode_stats)``:
     one :func:`make_rollout` rollout of `actor` (a module ``obs -> head``, no critic),
@@ -291,7 +320,9 @@ def make_replay_rollout(
     return rollout
 
 
-def example_transition(env, env_params, obs: jax.Array) -> ReplayTransition:
+def example_transition(
+    env: environment.Environment, env_params: environment.EnvParams, obs: jax.Array
+) -> ReplayTransition:
     """One :class:`ReplayTransition` shaped like those :func:`make_replay_rollout`
     collects in `env` (`obs` one observation; zeros elsewhere): the example of
     :func:`pgjax.algos.replay.init`. The action is an int32 scalar for a Discrete space,

@@ -11,11 +11,15 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 
 from pgjax import _xla
+from pgjax._typing import PyTree
+
+if TYPE_CHECKING:
+    from pgjax.algos.networks import Head
 
 
 class Policy(NamedTuple):
@@ -29,7 +33,7 @@ class Policy(NamedTuple):
     params_of: Callable[[Any], Any]  # training state -> the module's parameters
     has_critic: bool
 
-    def head(self, params, obs):
+    def head(self, params: PyTree, obs: jax.typing.ArrayLike) -> Head:
         """π(· | s) for `obs` (any leading batch shape)."""
         out = self.module.apply(params, obs)
         return out[0] if self.has_critic else out
@@ -50,10 +54,10 @@ class Trainer:
     steps_per_update: int
     policy: Policy | None = None  # None: a trainer that cannot be saved as a policy
 
-    def run(self, state, num_updates: int):
+    def run(self, state: PyTree, num_updates: int) -> tuple[PyTree, dict[str, jax.Array]]:
         """`num_updates` more updates from `state`: ``(state, metrics)``."""
         return jax.lax.scan(lambda s, _: self.update(s), state, None, length=num_updates)
 
-    def __call__(self, key: jax.Array):
+    def __call__(self, key: jax.Array) -> tuple[PyTree, dict[str, jax.Array]]:
         _xla.warn_if_unsafe()
         return self.run(self.init(key), self.num_updates)

@@ -28,12 +28,18 @@ Control Using Generalized Advantage Estimation" (GAE with TRPO; λ = 0.97).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, cast
+
 import jax
 import jax.numpy as jnp
 import optax
 
 import pgjax
 from pgjax.algos import config, learner, networks, rollout
+from pgjax.algos.trainer import Trainer
+
+if TYPE_CHECKING:
+    from gymnax.environments import environment
 
 
 @config.define(
@@ -62,7 +68,7 @@ class TRPOConfig(
 
     shared_torso = False  # read by networks.for_env; not a field
 
-    def validate(self):
+    def validate(self) -> None:
         config.require(
             self.batch_size % self.value_minibatches == 0,
             self,
@@ -74,9 +80,11 @@ class TRPOConfig(
 def kl_divergence(p: networks.Head, q: networks.Head) -> jax.Array:
     """KL(p ‖ q) of two heads of the same kind, ``[*batch]`` (closed form)."""
     if isinstance(p, networks.Categorical):
+        q = cast(networks.Categorical, q)  # a head of p's kind
         log_p = jax.nn.log_softmax(p.logits, axis=-1)
         log_q = jax.nn.log_softmax(q.logits, axis=-1)
         return jnp.sum(jnp.exp(log_p) * (log_p - log_q), axis=-1)
+    q = cast(networks.DiagonalGaussian, q)
     variance_ratio = jnp.exp(2 * (p.log_std - q.log_std))
     mean_term = jnp.square(p.mean - q.mean) * jnp.exp(-2 * q.log_std)
     return jnp.sum(q.log_std - p.log_std + 0.5 * (variance_ratio + mean_term) - 0.5, axis=-1)
@@ -98,7 +106,9 @@ def critic_optimizer(cfg: TRPOConfig, num_updates: int) -> optax.GradientTransfo
     )
 
 
-def make_train(cfg: TRPOConfig, env, env_params):
+def make_train(
+    cfg: TRPOConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> Trainer:
     """A :class:`~pgjax.algos.trainer.Trainer` for TRPO on `env`."""
     model = networks.for_env(env, env_params, cfg)
     policy = networks.policy_for_env(env, env_params, cfg.network, cfg.hidden, cfg.activation)

@@ -36,11 +36,14 @@ from pgjax._xla import configured_for_training  # noqa: F401  before gymnax star
 
 # isort: split
 import dataclasses
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import gymnax
 import jax
 import jax.numpy as jnp
 import numpy as np
+from gymnax.environments import environment
 
 from pgjax.envs._small_world import SmallWorld, WorldTable
 from pgjax.envs.aliased_gridworld import AliasedGridworld
@@ -63,7 +66,7 @@ __all__ = [
 ]
 
 
-def did_you_mean(name: str, choices) -> str:
+def did_you_mean(name: str, choices: Iterable[str]) -> str:
     """``" (did you mean 'x'?)"`` for the close matches of `name` among `choices`, or ``""``.
 
     >>> did_you_mean("cartpole-v1", ["CartPole-v1", "Acrobot-v1"])
@@ -107,7 +110,7 @@ def _one_step_mdp(overrides: dict) -> OneStepMDP:
     return OneStepMDP()
 
 
-_OURS = {
+_OURS: dict[str, Callable[[dict[str, Any]], SmallWorld | LQG]] = {
     "ShortCorridor": lambda overrides: ShortCorridor(),
     "AliasedGridworld": lambda overrides: AliasedGridworld(),
     "RockPaperScissors": lambda overrides: RockPaperScissors(),
@@ -116,7 +119,9 @@ _OURS = {
 }
 
 
-def _with_overrides(name: str, params, overrides: dict):
+def _with_overrides(
+    name: str, params: environment.EnvParams, overrides: dict[str, Any]
+) -> environment.EnvParams:
     """`params` with `overrides` replacing its fields; array fields take array-likes."""
     fields = {field.name: field for field in dataclasses.fields(params)}
     unknown = sorted(set(overrides) - set(fields))
@@ -134,7 +139,7 @@ def _with_overrides(name: str, params, overrides: dict):
     return params.replace(**converted)
 
 
-def make(name: str, **overrides):
+def make(name: str, **overrides: Any) -> tuple[environment.Environment, environment.EnvParams]:
     """The environment `name` and its parameters, with `overrides` replacing fields.
 
     Args:

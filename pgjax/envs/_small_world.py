@@ -51,7 +51,7 @@ class WorldTable(NamedTuple):
     rewards: jax.Array
     start: jax.Array
     terminal: jax.Array
-    discount: jax.Array
+    discount: jax.Array | float
     observations: jax.Array
     reward_noise_std: jax.Array | float = 0.0
 
@@ -76,12 +76,12 @@ class WorldTable(NamedTuple):
             rewards=jnp.where(table.terminal[:, None], 0.0, rewards),
             start=table.start,
             terminal=table.terminal,
-            discount=table.discount,
+            discount=jnp.asarray(table.discount),  # already an array: asarray is for mypy
             observations=table.observations,
         )
 
 
-def _is_static_zero(value) -> bool:
+def _is_static_zero(value: jax.Array | float) -> bool:
     """Whether `value` is a zero known when tracing: a number, not a traced array.
 
     Adding σε with σ = 0 adds exactly ±0.0, which changes no reward, so skipping the
@@ -113,11 +113,15 @@ class SmallWorld(environment.Environment):
     # index), at a fraction of the cost: the draw is most of a step of these worlds.
     deterministic_transitions: bool = False
 
-    def table(self, params, state=None) -> WorldTable:
+    def table(
+        self, params: environment.EnvParams, state: environment.EnvState | None = None
+    ) -> WorldTable:
         """The world under `params` (in `state`, for a world whose table changes)."""
         raise NotImplementedError
 
-    def _arrays(self, params, state=None) -> WorldTable:
+    def _arrays(
+        self, params: environment.EnvParams, state: environment.EnvState | None = None
+    ) -> WorldTable:
         return self.table(params, state).arrays()
 
     @functools.cached_property
@@ -132,21 +136,30 @@ class SmallWorld(environment.Environment):
     def num_states(self) -> int:
         return self._shapes.transitions.shape[0]
 
-    def make_state(self, index, time, previous=None, action=None, params=None):
+    def make_state(
+        self,
+        index: jax.Array,
+        time: jax.Array,
+        previous: environment.EnvState | None = None,
+        action: jax.Array | None = None,
+        params: environment.EnvParams | None = None,
+    ) -> environment.EnvState:
         """The state in row `index` after `time` steps, reached from `previous` by
         `action` (both None after a reset)."""
         del previous, action, params
         return self.state_type(time=time, **{self.index_field: index})
 
-    def tabular_index(self, state) -> jax.Array:
+    def tabular_index(self, state: environment.EnvState) -> jax.Array:
         """The row of `state` in :meth:`tabular`."""
         return getattr(state, self.index_field)
 
-    def tabular(self, params) -> TabularMDP:
+    def tabular(self, params: environment.EnvParams) -> TabularMDP:
         """The exact MDP of the world, as :class:`pgjax.exact.TabularMDP`."""
         return self.table(params).mdp()
 
-    def reset_env(self, key: jax.Array, params) -> tuple[jax.Array, Any]:
+    def reset_env(
+        self, key: jax.Array, params: environment.EnvParams
+    ) -> tuple[jax.Array, environment.EnvState]:
         """s₀ ~ μ."""
         start = self._arrays(params).start
         index = jax.random.choice(key, self.num_states, p=start).astype(jnp.int32)
@@ -154,8 +167,12 @@ class SmallWorld(environment.Environment):
         return self.observe(key, state, None, params), state
 
     def step_env(
-        self, key: jax.Array, state, action: jax.Array | int, params
-    ) -> tuple[jax.Array, Any, jax.Array, jax.Array, dict[Any, Any]]:
+        self,
+        key: jax.Array,
+        state: environment.EnvState,
+        action: jax.Array | int,
+        params: environment.EnvParams,
+    ) -> tuple[jax.Array, environment.EnvState, jax.Array, jax.Array, dict[Any, Any]]:
         """s' ~ P(· | s, a), reward r(s, a, s') + σε, terminated if s' is terminal."""
         written = self.table(params, state)
         table = written.arrays()
@@ -175,24 +192,33 @@ class SmallWorld(environment.Environment):
         observation = table.observations[next_index]
         return observation, next_state, reward, table.terminal[next_index], {}
 
-    def observe(self, key: jax.Array, state, action, params) -> jax.Array:
+    def observe(
+        self,
+        key: jax.Array,
+        state: environment.EnvState,
+        action: jax.typing.ArrayLike | None,
+        params: environment.EnvParams,
+    ) -> jax.Array:
         """O[s], the table's row of the state."""
         del key, action
         return self._arrays(params, state).observations[self.tabular_index(state)]
 
-    def is_terminated(self, state, params) -> jax.Array:
+    def is_terminated(
+        self, state: environment.EnvState, params: environment.EnvParams
+    ) -> jax.Array:
         """terminal[s]."""
         return self._arrays(params, state).terminal[self.tabular_index(state)]
 
-    def action_space(self, params=None) -> spaces.Discrete:
+    def action_space(self, params: environment.EnvParams | None = None) -> spaces.Discrete:
         del params
         return spaces.Discrete(self.num_actions)
 
-    def observation_space(self, params) -> spaces.Box:
+    def observation_space(self, params: environment.EnvParams | None) -> spaces.Box:
         del params
         return spaces.Box(0.0, 1.0, self._shapes.observations.shape[1:], jnp.float32)
 
-    def state_space(self, params) -> spaces.Dict:
+    def state_space(self, params: environment.EnvParams) -> spaces.Dict:
+
         return spaces.Dict(
             {
                 self.index_field: spaces.Discrete(self.num_states),

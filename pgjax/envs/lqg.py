@@ -76,7 +76,7 @@ def integrator_chain(
     inputs = np.zeros((num_states, num_inputs))
     for k in range(num_inputs):
         inputs[(num_states - 1 - k) % num_states, k] = 1.0
-    return A, held @ inputs
+    return np.asarray(A), held @ inputs  # asarray: for mypy, sum's start 0 (never returned)
 
 
 @struct.dataclass
@@ -85,7 +85,7 @@ class EnvState(environment.EnvState):
     x: jax.Array  # [n] float32: the state vector
 
 
-def _float32(x) -> jax.Array:
+def _float32(x: jax.typing.ArrayLike) -> jax.Array:
     return jnp.asarray(x, jnp.float32)
 
 
@@ -107,7 +107,7 @@ class EnvParams(environment.EnvParams):
 
 
 def dynamics(
-    params, x: jax.Array, u: jax.Array, w: jax.Array | None
+    params: EnvParams, x: jax.Array, u: jax.Array, w: jax.Array | None
 ) -> tuple[jax.Array, jax.Array]:
     """One transition: x' = A x + B u + w and r = −(xᵀQx + uᵀRu).
 
@@ -154,7 +154,7 @@ class LQG(environment.Environment[EnvState, EnvParams]):
     _supports_transition_gradients = True
     dynamics = staticmethod(dynamics)
 
-    def __init__(self, num_states: int = 2, num_inputs: int = 1):
+    def __init__(self, num_states: int = 2, num_inputs: int = 1) -> None:
         super().__init__()
         if int(num_states) < 1 or int(num_inputs) < 1:
             raise ValueError(
@@ -272,7 +272,13 @@ class LQG(environment.Environment[EnvState, EnvParams]):
         )
         return observation, next_state, _float32(reward), jnp.asarray(False), {}
 
-    def observe(self, key: jax.Array, state: EnvState, action, params: EnvParams) -> jax.Array:
+    def observe(
+        self,
+        key: jax.Array,
+        state: EnvState,
+        action: jax.typing.ArrayLike | None,
+        params: EnvParams,
+    ) -> jax.Array:
         """x itself."""
         del key, action, params
         return _float32(state.x)

@@ -128,7 +128,14 @@ class RockPaperScissors(SmallWorld):
         """The row of `state` in :meth:`table`: 1 + the opponent's previous move."""
         return state.previous_opponent_move + 1
 
-    def make_state(self, index, time, previous=None, action=None, params=None) -> EnvState:
+    def make_state(
+        self,
+        index: jax.Array,
+        time: jax.Array,
+        previous: environment.EnvState | None = None,
+        action: jax.Array | None = None,
+        params: environment.EnvParams | None = None,
+    ) -> EnvState:
         """Context `index`; the opponent's frequencies move toward the agent's `action`,
         f_s ← (1 − α) f_s + α e_a in the context s of `previous` (uniform after a reset)."""
         if previous is None:
@@ -137,7 +144,9 @@ class RockPaperScissors(SmallWorld):
             context = self.tabular_index(previous)
             old = previous.agent_frequencies[context]
             played = jax.nn.one_hot(action, NUM_MOVES, dtype=old.dtype)
+            assert params is not None, "make_state(previous=…) needs the params"
             rate = params.adaptation_rate
+
             frequencies = previous.agent_frequencies.at[context].set(
                 (1.0 - rate) * old + rate * played
             )
