@@ -19,7 +19,7 @@ own key.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +29,6 @@ from pgjax.algos import config, layout, networks, rollout
 from pgjax.algos.trainer import Policy, Trainer
 
 if TYPE_CHECKING:
-    import flax.linen as nn
     from gymnax.environments import environment
 
 
@@ -40,10 +39,16 @@ class Returns(NamedTuple):
     transitions: jax.Array  # [M] env transitions inside its episodes (not the masked ones)
 
 
+class _Actor(Protocol):
+    """What :func:`make_evaluate` needs of a policy: a flax module's ``apply``."""
+
+    def apply(self, variables: Any, obs: jax.Array, /) -> networks.Head: ...
+
+
 def make_evaluate(
     env: environment.Environment,
     env_params: environment.EnvParams,
-    policy: nn.Module,
+    policy: _Actor,
     unravel: Callable,
     *,
     num_episodes: int = 1,

@@ -34,11 +34,12 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import os
 import pathlib
 import time
 import warnings
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -46,8 +47,12 @@ import numpy as np
 from flax import serialization
 
 from pgjax import _xla, output
+from pgjax._typing import PyTree
 from pgjax.algos.trainer import Trainer
 from pgjax.runs import sharding
+
+if TYPE_CHECKING:
+    from jax.sharding import Mesh
 
 FORMAT = "pgjax-checkpoint/2"
 _MAGIC = FORMAT.encode() + b" "
@@ -72,7 +77,7 @@ class CheckpointMismatchError(CheckpointError):
 class TrainingInterrupted(Exception):
     """A stop asked for between chunks: the run was saved at update `step`."""
 
-    def __init__(self, step: int, num_updates: int, path: pathlib.Path | None):
+    def __init__(self, step: int, num_updates: int, path: pathlib.Path | None) -> None:
         super().__init__(f"stopped at update {step} of {num_updates}")
         self.step, self.num_updates, self.path = step, num_updates, path
 
@@ -86,7 +91,7 @@ class Checkpoint(NamedTuple):
     policy: dict[str, np.ndarray]  # the policy's parameter leaves by key path
 
 
-def _is_key(leaf) -> bool:
+def _is_key(leaf: jax.Array | np.ndarray) -> bool:
     return jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.prng_key)
 
 
@@ -106,7 +111,7 @@ def _decode_leaf(entry):
     return jnp.asarray(entry)
 
 
-def flatten(tree) -> dict[str, Any]:
+def flatten(tree: PyTree) -> dict[str, Any]:
     """`tree`'s leaves by key path (``"['params']['actor']..."``)."""
     return {
         jax.tree_util.keystr(path): leaf
@@ -120,7 +125,7 @@ def encode(contents: dict, form: str = FORMAT) -> bytes:
     return f"{form} {hashlib.sha256(payload).hexdigest()}\n".encode() + payload
 
 
-def decode(path, form: str = FORMAT) -> dict:
+def decode(path: str | os.PathLike[str], form: str = FORMAT) -> dict:
     """The contents of a file written by :func:`encode`, after checking its checksum.
 
     Raises :class:`CheckpointCorruptError`, naming `path`, for an empty, truncated,
@@ -152,15 +157,15 @@ def decode(path, form: str = FORMAT) -> dict:
 
 
 def save(
-    path,
-    state,
+    path: str | os.PathLike[str],
+    state: PyTree,
     metrics: dict,
     *,
     step: int,
     fingerprint: dict[str, str] | None = None,
     wall_time_s: float = 0.0,
-    policy=None,
-):
+    policy: PyTree = None,
+) -> pathlib.Path:
     """Writes `state`, `metrics`, `step` (and the `policy` parameters) to `path`
     atomically; returns the path."""
     contents = {
@@ -187,7 +192,9 @@ def _check_fingerprint(path, saved: dict, expected: dict) -> None:
         )
 
 
-def unflatten(path, entries: dict, like, what: str = "state"):
+def unflatten(
+    path: str | os.PathLike[str], entries: dict, like: PyTree, what: str = "state"
+) -> PyTree:
     """`like`'s tree with its leaves read from `entries`, checked leaf by leaf."""
     like_leaves = flatten(like)
     missing = sorted(set(like_leaves) - set(entries))
@@ -209,7 +216,7 @@ def unflatten(path, entries: dict, like, what: str = "state"):
     return jax.tree.unflatten(jax.tree.structure(like), leaves)
 
 
-def read(path) -> dict:
+def read(path: str | os.PathLike[str]) -> dict:
     """A checkpoint's raw contents (checked as :func:`decode` does), state not rebuilt."""
     contents = decode(path)
     missing = sorted({"step", "fingerprint", "state", "metrics"} - set(contents))
@@ -218,7 +225,9 @@ def read(path) -> dict:
     return contents
 
 
-def restore(path, like_state, *, fingerprint: dict[str, str] | None = None) -> Checkpoint:
+def restore(
+    path: str | os.PathLike[str], like_state: PyTree, *, fingerprint: dict[str, str] | None = None
+) -> Checkpoint:
     """Reads a checkpoint into the structure of `like_state` (arrays or ``jax.eval_shape``).
 
     Raises:
@@ -241,12 +250,12 @@ def restore(path, like_state, *, fingerprint: dict[str, str] | None = None) -> C
     )
 
 
-def checkpoint_path(directory, step: int) -> pathlib.Path:
+def checkpoint_path(directory: str | os.PathLike[str], step: int) -> pathlib.Path:
     """The file of the checkpoint after `step` updates in `directory`."""
     return pathlib.Path(directory) / f"{_PREFIX}{step:09d}{_SUFFIX}"
 
 
-def saved_steps(directory) -> list[int]:
+def saved_steps(directory: str | os.PathLike[str]) -> list[int]:
     """The update counts of the checkpoint files in `directory`, oldest first."""
     directory = pathlib.Path(directory)
     if not directory.is_dir():
@@ -259,7 +268,7 @@ def saved_steps(directory) -> list[int]:
     return sorted(steps)
 
 
-def latest(directory) -> pathlib.Path | None:
+def latest(directory: str | os.PathLike[str]) -> pathlib.Path | None:
     """The newest checkpoint file in `directory` (most updates done), or None."""
     steps = saved_steps(directory)
     return checkpoint_path(directory, steps[-1]) if steps else None
@@ -315,13 +324,13 @@ class TrainResult(NamedTuple):
 
 def train_resumable(
     trainer: Trainer,
-    key,
-    directory,
+    key: jax.Array,
+    directory: str | os.PathLike[str] | None,
     every: int,
     *,
     seed_axis: str | None = None,
     run_info: dict[str, Any] | None = None,
-    mesh=None,
+    mesh: Mesh | None = None,
     keep: int | None = DEFAULT_KEEP,
     extendable: bool = False,
     stop_requested: Callable[[], bool] = lambda: False,
@@ -401,7 +410,13 @@ def train_resumable(
         return chunks(placed_keys)
 
 
-def train_with_checkpoints(trainer: Trainer, key, directory, every: int, **options):
+def train_with_checkpoints(
+    trainer: Trainer,
+    key: jax.Array,
+    directory: str | os.PathLike[str] | None,
+    every: int,
+    **options: Any,
+) -> tuple[PyTree, dict[str, np.ndarray]]:
     """:func:`train_resumable`'s ``(state, metrics)``, as from ``trainer(key)`` (or
     ``jax.vmap(trainer)(key)``), the metrics as numpy arrays."""
     result = train_resumable(trainer, key, directory, every, **options)
@@ -504,6 +519,9 @@ def _train_in_chunks(
             _prune(directory, keep)
         if done < trainer.num_updates and stop_requested():
             raise TrainingInterrupted(done, trainer.num_updates, path)
+    if metrics is None:  # no update to run (num_updates = 0): trainer(key)'s empty metrics
+        state, metrics = run_chunk(state, 0)
+        metrics = sharding.gather(metrics)
     return TrainResult(state, metrics, resumed_from, spent + time.perf_counter() - started, path)
 
 

@@ -84,7 +84,7 @@ def chunk_reporter(
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be a positive int, got {every!r}")
     report_fn = report_fn or print_progress
-    pending = {"return_sum": 0.0, "episodes": 0, "next": every}
+    pending: dict[str, Any] = {"return_sum": 0.0, "episodes": 0, "next": every}
 
     def on_chunk(done: int, metrics: dict) -> None:
         import numpy as np
@@ -203,7 +203,9 @@ def with_progress(
         )
         return state, metrics
 
-    policy = trainer.policy and trainer.policy._replace(
-        params_of=lambda state: trainer.policy.params_of(state.inner)
+    inner_policy = trainer.policy  # a name, so that the lambda's use is known not None
+    policy = inner_policy and inner_policy._replace(
+        params_of=lambda state: inner_policy.params_of(state.inner)
     )
+
     return Trainer(init, update, trainer.num_updates, trainer.steps_per_update, policy)

@@ -11,7 +11,7 @@ import dataclasses
 import types
 import typing
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from pgjax.algos import (
     a2c,
@@ -29,6 +29,11 @@ from pgjax.algos import (
 from pgjax.algos import trpo as trpo_module
 from pgjax.algos.trainer import Trainer
 from pgjax.envs import did_you_mean
+
+if TYPE_CHECKING:
+    from gymnax.environments import environment
+
+    from pgjax.algos.config import Part
 
 ROLLOUT_STEPS = "environment transitions: num_envs × num_steps per update, all of them real"
 EPISODE_STEPS = (
@@ -151,16 +156,20 @@ def config_class(name: str) -> type:
     return get(name).config_class
 
 
-def make_train(name: str, config, env, env_params) -> Trainer:
+def make_train(
+    name: str, config: Part, env: environment.Environment, env_params: environment.EnvParams
+) -> Trainer:
     return get(name).make_train(config, env, env_params)
 
 
-def action_space_kind(env, env_params) -> str:
+def action_space_kind(env: environment.Environment, env_params: environment.EnvParams) -> str:
     """``"discrete"`` or ``"continuous"``."""
     return "discrete" if networks.action_space_of(env, env_params)[1] else "continuous"
 
 
-def check_acts_in(name: str, env, env_params, env_name: str) -> None:
+def check_acts_in(
+    name: str, env: environment.Environment, env_params: environment.EnvParams, env_name: str
+) -> None:
     """ValueError when algorithm `name` cannot act in `env`'s action space."""
     kind = action_space_kind(env, env_params)
     accepted = get(name).action_spaces
@@ -172,7 +181,7 @@ def check_acts_in(name: str, env, env_params, env_name: str) -> None:
         )
 
 
-def depends_on_total(config) -> str | None:
+def depends_on_total(config: Part) -> str | None:
     """Why `config`'s arithmetic depends on its total_timesteps, or None if it does not
     (then a finished run can be continued to a larger total)."""
     if getattr(config, "anneal_lr", False):
@@ -180,7 +189,7 @@ def depends_on_total(config) -> str | None:
     return None
 
 
-def config_as_dict(config) -> dict[str, Any]:
+def config_as_dict(config: Part) -> dict[str, Any]:
     """The config's fields as JSON-able values (tuples as lists)."""
     return {
         name: list(value) if isinstance(value, tuple) else value
@@ -188,7 +197,7 @@ def config_as_dict(config) -> dict[str, Any]:
     }
 
 
-def _from_json(annotation, value):
+def _from_json(annotation: Any, value: Any) -> Any:
     origin = typing.get_origin(annotation)
     if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(annotation) if a is not type(None)]
@@ -200,7 +209,7 @@ def _from_json(annotation, value):
     return value
 
 
-def config_from_dict(name: str, fields: dict[str, Any]):
+def config_from_dict(name: str, fields: dict[str, Any]) -> Part:
     """The config of algorithm `name` from :func:`config_as_dict`'s output (validated)."""
     config_type = config_class(name)
     hints = typing.get_type_hints(config_type)

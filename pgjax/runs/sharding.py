@@ -32,7 +32,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import jax
 import numpy as np
@@ -41,7 +41,9 @@ from jax.sharding import AxisType, Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from pgjax import _xla
+from pgjax._typing import PyTree
 from pgjax.algos.layout import ENV_AXIS, SEED_AXIS, ShardingError
+from pgjax.algos.trainer import Trainer
 
 
 def make_mesh(
@@ -108,14 +110,14 @@ def global_keys(keys: jax.Array, mesh: Mesh) -> jax.Array:
     return jax.random.wrap_key_data(global_data, impl=jax.random.key_impl(keys))
 
 
-def vmap_seeds(fn, seed_axis: str = SEED_AXIS):
+def vmap_seeds(fn: Callable, seed_axis: str = SEED_AXIS) -> Callable:
     """`fn` vmapped over a leading seed axis named `seed_axis` for collectives, laid out
     over the mesh's seeds axis."""
     return jax.vmap(fn, axis_name=seed_axis, spmd_axis_name=SEED_AXIS)
 
 
 @contextlib.contextmanager
-def on_mesh(keys: jax.Array, mesh: Mesh):
+def on_mesh(keys: jax.Array, mesh: Mesh) -> Iterator[jax.Array]:
     """Makes `mesh` the context mesh and yields `keys` as a global array over it (with
     a warning where emulated CPU devices could hang in their collectives)."""
     _xla.warn_if_collectives_may_hang(  # this process's share of the mesh's devices
@@ -126,11 +128,13 @@ def on_mesh(keys: jax.Array, mesh: Mesh):
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled_train(trainer, seed_axis: str):
+def _compiled_train(trainer: Trainer, seed_axis: str) -> Callable:
     return jax.jit(vmap_seeds(trainer, seed_axis))
 
 
-def train(trainer, keys: jax.Array, *, mesh: Mesh | None = None, seed_axis: str = SEED_AXIS):
+def train(
+    trainer: Trainer, keys: jax.Array, *, mesh: Mesh | None = None, seed_axis: str = SEED_AXIS
+) -> tuple[PyTree, dict[str, jax.Array]]:
     """``jax.jit(jax.vmap(trainer))(keys)`` sharded over `mesh`: ``(state, metrics)``.
 
     Args:
@@ -150,7 +154,7 @@ def train(trainer, keys: jax.Array, *, mesh: Mesh | None = None, seed_axis: str 
         return _compiled_train(trainer, seed_axis)(placed_keys)
 
 
-def gather(tree):
+def gather(tree: PyTree) -> PyTree:
     """Every leaf of `tree` as a numpy array of its global value, on every host."""
     if jax.process_count() == 1:
         return jax.device_get(tree)

@@ -22,17 +22,22 @@ function for your own code. ::
 from __future__ import annotations
 
 import json
+import os
 import pathlib
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from pgjax import output
+from pgjax._typing import PyTree
 from pgjax.algos import networks, population
 from pgjax.algos.trainer import Policy
 from pgjax.runs import checkpoint, registry
+
+if TYPE_CHECKING:
+    from gymnax.environments import environment
 
 RUN_FILE = "run.json"
 POLICY_FILE = "policy.msgpack"
@@ -52,7 +57,7 @@ class RunSpec(NamedTuple):
     config: Any  # the algorithm's config dataclass
     seeds: tuple[int, ...]
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "algo": self.algo,
             "env": self.env,
@@ -74,7 +79,7 @@ def _version() -> str:
     return pgjax.__version__
 
 
-def spec_from_dict(source, fields: dict) -> RunSpec:
+def spec_from_dict(source: str | os.PathLike[str], fields: dict) -> RunSpec:
     try:
         return RunSpec(
             fields["algo"],
@@ -86,7 +91,7 @@ def spec_from_dict(source, fields: dict) -> RunSpec:
         raise RunError(f"{source}: not a description of a pgjax run ({error})") from None
 
 
-def read_spec(directory) -> RunSpec | None:
+def read_spec(directory: str | os.PathLike[str]) -> RunSpec | None:
     """The run described by ``DIR/run.json``, None if there is none."""
     path = pathlib.Path(directory) / RUN_FILE
     if not path.exists():
@@ -100,7 +105,9 @@ def read_spec(directory) -> RunSpec | None:
     return spec_from_dict(path, fields)
 
 
-def write_status(directory, spec: RunSpec, status: str, **details) -> None:
+def write_status(
+    directory: str | os.PathLike[str], spec: RunSpec, status: str, **details: Any
+) -> None:
     """``DIR/run.json``: the run's identity, the pgjax version and its `status`."""
     contents = {**spec.as_dict(), "pgjax_version": _version(), "status": status, **details}
     output.write_bytes(
@@ -108,7 +115,9 @@ def write_status(directory, spec: RunSpec, status: str, **details) -> None:
     )
 
 
-def save_policy(path, spec: RunSpec, params, *, step: int) -> pathlib.Path:
+def save_policy(
+    path: str | os.PathLike[str], spec: RunSpec, params: PyTree, *, step: int
+) -> pathlib.Path:
     """The policy parameters of every seed (leading seed axis) and `spec`, to `path`."""
     contents = {
         "pgjax_version": _version(),
@@ -131,11 +140,18 @@ class SavedPolicy(NamedTuple):
     step: int  # updates the parameters had been trained for
     source: pathlib.Path
 
-    def params_of_seed(self, index: int):
+    def params_of_seed(self, index: int) -> PyTree:
         """The parameters of ``spec.seeds[index]``."""
         return jax.tree.map(lambda leaf: leaf[index], self.params)
 
-    def act(self, params, obs, key=None, *, deterministic: bool = False):
+    def act(
+        self,
+        params: PyTree,
+        obs: jax.typing.ArrayLike,
+        key: jax.Array | None = None,
+        *,
+        deterministic: bool = False,
+    ) -> jax.Array:
         """An action for `obs`: sampled with `key`, or the most likely one."""
         head = self.policy.head(params, obs)
         if deterministic:
@@ -145,7 +161,9 @@ class SavedPolicy(NamedTuple):
         return networks.sample(key, head)
 
 
-def _rebuild(spec: RunSpec, source):
+def _rebuild(
+    spec: RunSpec, source: str | os.PathLike[str]
+) -> tuple[environment.Environment, environment.EnvParams, Policy, PyTree]:
     """The env and the trainer of `spec`, with the shape of its policy parameters."""
     import pgjax
 
@@ -156,23 +174,24 @@ def _rebuild(spec: RunSpec, source):
         raise RunError(
             f"{source}: cannot rebuild its {spec.algo} on {spec.env} ({error})"
         ) from None
-    if trainer.policy is None:
+    policy = trainer.policy  # a name, so that the lambda's use is known not None
+    if policy is None:
         raise RunError(f"{source}: {spec.algo} has no policy to load")
-    one = jax.eval_shape(lambda key: trainer.policy.params_of(trainer.init(key)), jax.random.key(0))
+    one = jax.eval_shape(lambda key: policy.params_of(trainer.init(key)), jax.random.key(0))
     like = jax.tree.map(
         lambda leaf: jax.ShapeDtypeStruct((len(spec.seeds), *leaf.shape), leaf.dtype), one
     )
-    return env, env_params, trainer.policy, like
+    return env, env_params, policy, like
 
 
-def _read_params(path, entries: dict, like):
+def _read_params(path: str | os.PathLike[str], entries: dict, like: PyTree) -> PyTree:
     try:
         return checkpoint.unflatten(path, entries, like, what="policy")
     except checkpoint.CheckpointMismatchError as error:
         raise RunError(str(error)) from None
 
 
-def load(path) -> SavedPolicy:
+def load(path: str | os.PathLike[str]) -> SavedPolicy:
     """A run folder's final policy, a ``policy.msgpack`` file, or a checkpoint file's policy.
 
     Raises :class:`RunError` (naming the file and what is wrong) for anything that is not
@@ -204,7 +223,7 @@ def load(path) -> SavedPolicy:
     return SavedPolicy(spec, env, env_params, policy, params, int(contents.get("step", 0)), path)
 
 
-def checkpoints(directory) -> list[tuple[int, pathlib.Path]]:
+def checkpoints(directory: str | os.PathLike[str]) -> list[tuple[int, pathlib.Path]]:
     """``(updates done, file)`` of every checkpoint of a run folder, oldest first."""
     folder = pathlib.Path(directory) / CHECKPOINTS
     return [
@@ -212,7 +231,7 @@ def checkpoints(directory) -> list[tuple[int, pathlib.Path]]:
     ]
 
 
-def load_checkpoint(directory, path) -> SavedPolicy:
+def load_checkpoint(directory: str | os.PathLike[str], path: str | os.PathLike[str]) -> SavedPolicy:
     """The policy saved in checkpoint `path` of the run folder `directory`."""
     spec = read_spec(directory)
     if spec is None:
@@ -234,7 +253,7 @@ class Evaluation(NamedTuple):
     returns: np.ndarray  # [seeds, episodes] undiscounted episode returns
     deterministic: bool
 
-    def summary(self) -> list[dict]:
+    def summary(self) -> list[dict[str, Any]]:
         """Per seed: mean and sample standard deviation of the return, and the count."""
         episodes = self.returns.shape[1]
         return [
@@ -252,13 +271,13 @@ class _Head(NamedTuple):
 
     policy: Policy
 
-    def apply(self, params, obs):
+    def apply(self, params: PyTree, obs: jax.Array) -> networks.Head:
         return self.policy.head(params, obs)
 
 
 def evaluate(
     saved: SavedPolicy,
-    key,
+    key: jax.Array,
     *,
     episodes: int = 10,
     deterministic: bool = False,

@@ -30,11 +30,12 @@ import copy
 import dataclasses
 import itertools
 import math
+import os
 import time
 import types
 import typing
-from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -44,6 +45,13 @@ from pgjax.algos.layout import SEED_AXIS
 from pgjax.algos.trainer import Trainer
 from pgjax.runs import checkpoint, registry, sharding
 from pgjax.runs import progress as progress_module
+
+if TYPE_CHECKING:
+    from gymnax.environments import environment
+
+    from pgjax.algos.config import Part
+
+_C = TypeVar("_C")  # a config class
 
 FINAL_FRACTION = 0.1  # of the updates: the window of the final return
 
@@ -59,13 +67,13 @@ def final_and_best(returns: np.ndarray, episodes: np.ndarray) -> tuple[float, fl
     return final, best
 
 
-def grid(sweeps: dict[str, Sequence]) -> list[dict[str, Any]]:
+def grid(sweeps: Mapping[str, Sequence]) -> list[dict[str, Any]]:
     """Every combination of the `sweeps` values, the last field varying fastest."""
     names = list(sweeps)
     return [dict(zip(names, values, strict=True)) for values in itertools.product(*sweeps.values())]
 
 
-def with_values(config, values: dict[str, Any]):
+def with_values(config: _C, values: dict[str, Any]) -> _C:
     """A copy of `config` with `values` set as they are (traced scalars included), without
     the checks: the concrete config of each grid point passed them."""
     copied = copy.copy(config)
@@ -74,14 +82,19 @@ def with_values(config, values: dict[str, Any]):
     return copied
 
 
-def _is_float_field(config_class, name: str) -> bool:
+def _is_float_field(config_class: type, name: str) -> bool:
     hint = typing.get_type_hints(config_class)[name]
     options = typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)
     return float in options and all(option in (float, type(None)) for option in options)
 
 
 def trainer(
-    make_train: Callable, config, env, env_params, table: dict[str, jax.Array], num_seeds: int
+    make_train: Callable,
+    config: Part,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    table: dict[str, jax.Array],
+    num_seeds: int,
 ) -> Trainer:
     """The trainer of a whole grid: vmapped row r trains with ``table[name][r // num_seeds]``.
 
@@ -108,7 +121,14 @@ def trainer(
     )
 
 
-def traceable(make_train: Callable, config, env, env_params, name: str, value: float) -> bool:
+def traceable(
+    make_train: Callable,
+    config: Part,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    name: str,
+    value: float,
+) -> bool:
     """Whether the loop builds and takes an update with field `name` traced (at `value`).
 
     Any failure to trace counts as "no": such a field runs as separate programs, which
@@ -134,7 +154,11 @@ class Program(NamedTuple):
 
 
 def plan(
-    algo: str, config, env, env_params, sweeps: dict[str, Sequence]
+    algo: str,
+    config: Part,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    sweeps: Mapping[str, Sequence],
 ) -> tuple[list[str], list[Program]]:
     """``(traced_fields, programs)``: which swept fields are traced, and the programs."""
     make_train = registry.get(algo).make_train
@@ -200,14 +224,14 @@ class Result:
 
 def train(
     algo: str,
-    env,
-    env_params,
-    config,
-    sweeps: dict[str, Sequence],
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    config: Part,
+    sweeps: Mapping[str, Sequence],
     seeds: Sequence[int],
     *,
     devices: Sequence[jax.Device] | None = None,
-    checkpoints=None,
+    checkpoints: str | os.PathLike[str] | None = None,
     every: int | None = None,
     progress: bool = False,
     log: Callable[[str], None] | None = None,

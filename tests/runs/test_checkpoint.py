@@ -1,5 +1,6 @@
 """Checkpoints: chunked and resumed runs equal uninterrupted ones; mismatches refused."""
 
+import dataclasses
 import pathlib
 import re
 
@@ -119,6 +120,18 @@ def test_a_stop_asked_for_saves_first_and_the_resumed_run_is_the_same(tmp_path, 
     tiny.assert_trees_equal((resumed.state, resumed.metrics), expected)
     assert resumed.resumed_from == 2 and events[0].startswith("resuming from update 2 of 5")
     assert resumed.wall_time_s > 0
+
+
+def test_a_trainer_of_no_updates_gives_its_empty_metrics_not_none():
+    # found by mypy: with nothing to run, the metrics were None, not trainer(key)'s
+    trainer = dataclasses.replace(tiny.trainer(), num_updates=0)
+    key = tiny.keys()[0]
+    expected = jax.jit(trainer)(key)
+    actual = checkpoint.train_with_checkpoints(trainer, key, None, every=2)
+    tiny.assert_trees_equal(actual, expected)
+    assert all(np.shape(m) == (0,) for m in actual[1].values())
+    seeds = checkpoint.train_with_checkpoints(trainer, tiny.keys(), None, every=2, seed_axis="s")
+    assert all(np.shape(m) == (len(tiny.keys()), 0) for m in seeds[1].values())
 
 
 def test_seeds_in_chunks_agree_with_jit_vmap_trainer_to_float_rounding(uninterrupted):
