@@ -15,6 +15,8 @@
   Gradients").
 """
 
+from typing import Any
+
 from pgjax.variance import tabular
 from pgjax.variance._statistics import (
     Family,
@@ -25,7 +27,7 @@ from pgjax.variance._statistics import (
 )
 
 
-def __getattr__(name):
+def __getattr__(name: str) -> Any:
     """``sampled``, ``pathwise`` and ``along_training`` on first use: they need the
     training stack (:mod:`pgjax.algos`, which sets XLA's flags), the rest of the package
     does not."""

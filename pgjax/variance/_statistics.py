@@ -39,6 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from pgjax._typing import PyTree
+
 __all__ = ["Family", "compare", "estimate_repeats", "large_sample_reference", "statistics"]
 
 _TINY = 1e-30
@@ -101,8 +103,12 @@ def _point_statistics(estimates: jax.Array, reference: jax.Array | None) -> dict
 
 
 def statistics(
-    estimates, reference=None, *, bootstrap: int = 200, key: jax.Array | None = None
-) -> dict:
+    estimates: jax.typing.ArrayLike,
+    reference: jax.typing.ArrayLike | None = None,
+    *,
+    bootstrap: int = 200,
+    key: jax.Array | None = None,
+) -> dict[str, jax.Array]:
     """Every figure of the module table, and its standard error, from repeats ``[R, D]``.
 
     Args:
@@ -134,7 +140,9 @@ def statistics(
 
 
 @functools.partial(jax.jit, static_argnums=3)
-def _statistics_with_errors(estimates, reference, key, bootstrap: int) -> dict:
+def _statistics_with_errors(
+    estimates: jax.Array, reference: jax.Array | None, key: jax.Array, bootstrap: int
+) -> dict:
     """:func:`statistics` after its checks: one compiled program, not op-by-op dispatch."""
     r, dim = estimates.shape
     out = _point_statistics(estimates, reference)
@@ -170,7 +178,7 @@ def _statistics_with_errors(estimates, reference, key, bootstrap: int) -> dict:
 
 def _flat_repeats(
     estimate: Callable,
-    params,
+    params: PyTree,
     num_samples: int,
     repeats: int,
     key: jax.Array,
@@ -207,14 +215,14 @@ def _flat_repeats(
 
 
 def estimate_repeats(
-    estimate: Callable, params, num_samples: int, repeats: int, key: jax.Array
+    estimate: Callable, params: PyTree, num_samples: int, repeats: int, key: jax.Array
 ) -> jax.Array:
     """``[repeats, D]``: independent flat estimates ``estimate(keyᵣ, θ, n)``, vmapped, jitted."""
     return _flat_repeats(estimate, params, num_samples, repeats, key, None)[None]
 
 
 def large_sample_reference(
-    estimate: Callable, params, *, num_samples: int, repeats: int, key: jax.Array
+    estimate: Callable, params: PyTree, *, num_samples: int, repeats: int, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """``(mean, standard error)`` of `repeats` estimates from `num_samples` samples each.
 
@@ -227,13 +235,13 @@ def large_sample_reference(
 
 
 def compare(
-    estimators: Mapping[str, Callable],
-    params,
+    estimators: Mapping[str, Callable | Family],
+    params: PyTree,
     *,
     num_samples: int | Sequence[int],
     repeats: int,
     key: jax.Array,
-    reference=None,
+    reference: PyTree = None,
     bootstrap: int = 200,
     on_progress: Callable[[str, int], None] | None = None,
 ) -> dict:
@@ -264,12 +272,12 @@ def compare(
     flat_reference = None if reference is None else ravel_pytree(reference)[0]
     rows: dict[str, list] = {}
     for name, estimate in estimators.items():
-        family = estimate if isinstance(estimate, Family) else None
         for n in sizes:
-            if family is None:
-                repeated = {name: estimate_repeats(estimate, params, n, repeats, key)}
+            if isinstance(estimate, Family):
+                repeated = _flat_repeats(estimate.estimate, params, n, repeats, key, estimate.names)
             else:
-                repeated = _flat_repeats(family.estimate, params, n, repeats, key, family.names)
+                repeated = {name: estimate_repeats(estimate, params, n, repeats, key)}
+
             for member, estimates in repeated.items():
                 rows.setdefault(member, []).append(
                     statistics(estimates, flat_reference, bootstrap=bootstrap)

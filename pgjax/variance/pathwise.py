@@ -63,8 +63,8 @@ from __future__ import annotations
 import functools
 import math
 import re
-from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -72,11 +72,17 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 import pgjax
+from pgjax._typing import PyTree
 from pgjax.algos import apg, networks, rollout
 from pgjax.envs import lqg
 from pgjax.estimators import pathwise as estimators_pathwise
 from pgjax.variance import _statistics
 from pgjax.variance._statistics import Family
+
+if TYPE_CHECKING:
+    from gymnax.environments import environment
+
+    from pgjax.runs.store import SavedPolicy
 
 __all__ = [
     "DEFAULT",
@@ -148,14 +154,14 @@ class ContinuousProblem(NamedTuple):
 # ------------------------------------------------------------------------ problems
 
 
-def _flat_normal(key, shape: tuple) -> jax.Array:
+def _flat_normal(key: jax.Array, shape: tuple) -> jax.Array:
     """Standard normals of `shape`, drawn flat and reshaped: the same numbers as a draw
     of shape (size,), and XLA:CPU compiles the flat threefry circuit in a fraction of the
     time it takes for a rank-3 one (jax 0.10: 0.6 s against 12 s for 16 × 16 × 10)."""
     return jax.random.normal(key, (math.prod(shape),), jnp.float32).reshape(shape)
 
 
-def lqg_problem(**overrides) -> ContinuousProblem:
+def lqg_problem(**overrides: Any) -> ContinuousProblem:
     """The LQG world of ``pgjax.envs.make("LQG", **overrides)`` with u = Kx + σ ⊙ ε."""
     env, env_params = pgjax.envs.make("LQG", **overrides)
 
@@ -192,7 +198,7 @@ def lqg_problem(**overrides) -> ContinuousProblem:
     )
 
 
-def _check_env(name: str, env, env_params) -> int:
+def _check_env(name: str, env: environment.Environment, env_params: environment.EnvParams) -> int:
     """The action size of a differentiable continuous-action env; ValueError otherwise."""
     action_dim, discrete = networks.action_space_of(env, env_params)
     if discrete:
@@ -210,7 +216,12 @@ def _check_env(name: str, env, env_params) -> int:
 
 
 def _gymnax(
-    name: str, env, env_params, head_fn: Callable, gamma: float, module
+    name: str,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    head_fn: Callable,
+    gamma: float,
+    module: Any,
 ) -> ContinuousProblem:
     action_dim = _check_env(name, env, env_params)
     env = env.with_transition_gradients()
@@ -252,7 +263,7 @@ def gymnax_problem(
     hidden: Sequence[int] = (64, 64),
     activation: str = "tanh",
     gamma: float = 0.99,
-    **overrides,
+    **overrides: Any,
 ) -> ContinuousProblem:
     """A gymnax environment with transition gradients and a Gaussian ``PolicyNet``;
     ValueError for a discrete or non-differentiable environment."""
@@ -264,7 +275,7 @@ def gymnax_problem(
     return _gymnax(name, env, env_params, module.apply, gamma, module)
 
 
-def from_saved(saved) -> ContinuousProblem:
+def from_saved(saved: SavedPolicy) -> ContinuousProblem:
     """The problem of a saved policy (:func:`pgjax.runs.store.load`) on its environment,
     with its config's γ (0.99 where it has none); the parameters are
     ``saved.params_of_seed(i)`` (a critic's, where the policy has one, get gradient 0)."""
@@ -274,12 +285,12 @@ def from_saved(saved) -> ContinuousProblem:
     )
 
 
-def problem(name: str, **options) -> ContinuousProblem:
+def problem(name: str, **options: Any) -> ContinuousProblem:
     """:func:`lqg_problem` for ``"LQG"``, :func:`gymnax_problem` otherwise."""
     return lqg_problem(**options) if name == "LQG" else gymnax_problem(name, **options)
 
 
-def init_params(problem: ContinuousProblem, key, theta: str = "init") -> Any:
+def init_params(problem: ContinuousProblem, key: jax.Array, theta: str = "init") -> PyTree:
     """θ of a named point.
 
     LQG: ``"0"`` (K = 0, σ = 1; the default ``"init"`` is the same) or ``"random"``
@@ -303,7 +314,7 @@ def init_params(problem: ContinuousProblem, key, theta: str = "init") -> Any:
     return jax.tree.map(jnp.zeros_like, params) if theta == "0" else params
 
 
-def exact_gradient(problem: ContinuousProblem, params, horizon: int) -> dict:
+def exact_gradient(problem: ContinuousProblem, params: PyTree, horizon: int) -> dict:
     """∇θ J_H on LQG at θ = {"K", "log_std"}: ``lqg_gradient`` with the chain rule
     ∂J/∂log σ = σ ∂J/∂σ. A pytree like θ."""
     if not problem.exact:
@@ -318,7 +329,7 @@ def exact_gradient(problem: ContinuousProblem, params, horizon: int) -> dict:
 # ------------------------------------------------------------------------ the names
 
 
-def _parse(name: str):
+def _parse(name: str) -> tuple[str, Any]:
     """(kind, argument) of a registry name; ValueError for anything else."""
     if name in _FIXED:
         return name, None
@@ -362,7 +373,7 @@ def is_name(name: str) -> bool:
     return True
 
 
-def check_names(chosen=None) -> list[str]:
+def check_names(chosen: Iterable[str] | None = None) -> list[str]:
     """`chosen` (default :data:`DEFAULT`) as a list; ValueError naming an unknown, a
     repeated or a malformed one."""
     chosen = list(DEFAULT) if chosen is None else list(chosen)
@@ -379,7 +390,7 @@ def check_names(chosen=None) -> list[str]:
     return chosen
 
 
-def minimum_samples(chosen) -> int:
+def minimum_samples(chosen: Iterable[str]) -> int:
     """The least n the chosen estimators work with (2 for ``inverse_variance_mixture``)."""
     return 2 if "inverse_variance_mixture" in chosen else 1
 
@@ -387,13 +398,15 @@ def minimum_samples(chosen) -> int:
 # ------------------------------------------------------------------------ estimates
 
 
-def trajectories(problem: ContinuousProblem, key, n: int, horizon: int):
+def trajectories(
+    problem: ContinuousProblem, key: jax.Array, n: int, horizon: int
+) -> tuple[PyTree, jax.Array, PyTree]:
     """The randomness of the n trajectories of an estimate with `key`: s₀ ``[n, 1, …]``,
     ε ``[n, H, 1, A]`` and the env inputs ``[n, H, 1, …]`` (trajectory i: index i)."""
     return problem.sample(key, n, horizon)
 
 
-def _reward_to_go(rewards, gamma: float) -> jax.Array:
+def _reward_to_go(rewards: jax.Array, gamma: float) -> jax.Array:
     """Σ_{t'≥t} γ^{t'} r_{t'} along axis 1 of ``[n, H, 1]`` rewards (plain cumulative sums)."""
     weights = gamma ** np.arange(rewards.shape[1], dtype=np.float64)
     weighted = rewards * jnp.asarray(weights, rewards.dtype)[None, :, None]
@@ -422,10 +435,13 @@ def component(truncation: int | None, dynamics_gradient: bool = True) -> str:
     return "pathwise" if truncation is None else f"pathwise_truncated({truncation})"
 
 
-def _requirements(chosen, horizon: int):
+def _requirements(
+    chosen: Iterable[str], horizon: int
+) -> tuple[list[tuple[int | None, bool]], list[bool]]:
     """The pathwise variants {(truncation, dynamics_gradient)} and score functions
     {baseline?} that the chosen estimators are built from."""
-    variants, scores = set(), set()
+    variants: set[tuple[int | None, bool]] = set()
+    scores: set[bool] = set()
     for name in chosen:
         kind, argument = _parse(name)
         if kind == "pathwise":
@@ -443,7 +459,9 @@ def _requirements(chosen, horizon: int):
     return sorted(variants, key=lambda v: component(*v)), sorted(scores)
 
 
-def per_sample_gradients(problem: ContinuousProblem, horizon: int, chosen=None) -> Callable:
+def per_sample_gradients(
+    problem: ContinuousProblem, horizon: int, chosen: Iterable[str] | None = None
+) -> Callable:
     """``gradients(key, θ, n) -> {component: pytree like θ with leading axis [n]}``.
 
     The per-trajectory estimates gᵢ of the n trajectories of `key`, those that the
@@ -535,11 +553,11 @@ def per_sample_gradients(problem: ContinuousProblem, horizon: int, chosen=None) 
     return gradients
 
 
-def _mean(samples):
+def _mean(samples: PyTree) -> PyTree:
     return jax.tree.map(lambda x: jnp.mean(x, axis=0), samples)
 
 
-def combine(horizon: int, chosen=None) -> Callable:
+def combine(horizon: int, chosen: Iterable[str] | None = None) -> Callable:
     """``combine(samples) -> {name: gradient like θ}``: the `chosen` estimators' estimates
     from the per-trajectory estimates of :func:`per_sample_gradients` at horizon H."""
     chosen = check_names(chosen)
@@ -571,7 +589,9 @@ def combine(horizon: int, chosen=None) -> Callable:
     return estimates
 
 
-def estimators(problem: ContinuousProblem, horizon: int, chosen=None) -> dict:
+def estimators(
+    problem: ContinuousProblem, horizon: int, chosen: Iterable[str] | None = None
+) -> dict[str, Family]:
     """``{"pathwise": Family}`` of the `chosen` estimators (default :data:`DEFAULT`) at
     horizon H, for :func:`pgjax.variance.compare`: ``estimate(key, θ, n) -> {name:
     gradient like θ}``, every name from the same n trajectories
@@ -599,12 +619,12 @@ class Reference(NamedTuple):
 
 def reference(
     problem: ContinuousProblem,
-    params,
+    params: PyTree,
     horizon: int,
     *,
     num_samples: int = 0,
     repeats: int = REFERENCE_REPEATS,
-    key=None,
+    key: jax.Array | None = None,
     estimator: str = REFERENCE_ESTIMATOR,
 ) -> Reference:
     """g* at horizon H: exact on LQG; elsewhere the mean of `repeats` × `num_samples`
@@ -657,13 +677,13 @@ def reference_shape(
 
 def study(
     problem: ContinuousProblem,
-    params,
+    params: PyTree,
     *,
     horizons: Sequence[int],
     num_samples: Sequence[int],
     repeats: int,
-    key,
-    chosen=None,
+    key: jax.Array,
+    chosen: Iterable[str] | None = None,
     reference_steps: int = 1 << 20,
     reference_estimator: str = REFERENCE_ESTIMATOR,
     bootstrap: int = 200,

@@ -10,8 +10,14 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import pathlib
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 COLUMNS = (
     ("bias_norm", "bias ‖·‖"),
@@ -57,7 +63,7 @@ def table(report: dict, degenerate: str | None = None) -> str:
     return "\n".join(lines)
 
 
-def to_json(report: dict, **context) -> str:
+def to_json(report: dict, **context: Any) -> str:
     """Every figure, per estimator under its name, as lists over the sample sizes."""
 
     def plain(value):
@@ -75,7 +81,7 @@ def to_json(report: dict, **context) -> str:
     return json.dumps({**context, "estimators": estimators}, indent=1, allow_nan=False)
 
 
-def plot(report: dict, path, title: str = "") -> None:
+def plot(report: dict, path: str | os.PathLike[str], title: str = "") -> None:
     """Covariance trace per estimator (log scale, ± SE) and cosine vs sample size.
 
     Drawn on a bare ``matplotlib.figure.Figure``, without pyplot, so it never changes the
@@ -169,11 +175,11 @@ def along_training_table(study: dict) -> str:
     return "\n".join(lines)
 
 
-def along_training_json(study: dict, **context) -> str:
+def along_training_json(study: dict, **context: Any) -> str:
     return json.dumps({**context, **study}, indent=1, allow_nan=False)
 
 
-def plot_along_training(study: dict, path, title: str = "") -> None:
+def plot_along_training(study: dict, path: str | os.PathLike[str], title: str = "") -> None:
     """A grid: rows cos(ĝ, g*), cos(ĝ, E ĝ), SNR and tr Cov; columns the sample sizes;
     x the updates done; one line per estimator, ± SE. Degenerate checkpoints are marked
     with a grey band. Drawn without pyplot (see :func:`plot`)."""
@@ -247,7 +253,7 @@ def plot_along_training(study: dict, path, title: str = "") -> None:
 HORIZON_PANELS = (("trace", "tr Cov (log scale)"), ("cosine", "cos(ĝ, g*)"))
 
 
-def _plain_values(value):
+def _plain_values(value: Any) -> Any:
     """A statistic as (nested) lists of floats, NaN and ±inf as None."""
     array = np.asarray(value, np.float64)
     if array.ndim == 0:
@@ -308,7 +314,7 @@ def horizons_json(study: dict, **context) -> str:
     )
 
 
-def horizons_figure(study: dict, title: str = ""):
+def horizons_figure(study: dict, title: str = "") -> Figure:
     """Variance (tr Cov, log scale) and cos(ĝ, g*) of every estimator, ± SE, against the
     number of trajectories n at the largest H (left) and against the horizon H at the
     largest n (right). A bare ``matplotlib.figure.Figure`` (no pyplot)."""
@@ -372,7 +378,7 @@ def horizons_figure(study: dict, title: str = ""):
     return figure
 
 
-def plot_horizons(study: dict, path, title: str = ""):
+def plot_horizons(study: dict, path: str | os.PathLike[str], title: str = "") -> pathlib.Path:
     """:func:`horizons_figure` as a PNG at `path`, through pgjax.output's atomic writer."""
     import io
 

@@ -73,8 +73,8 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
-from typing import Any, NamedTuple
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -82,8 +82,12 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 import pgjax
+from pgjax._typing import PyTree
 from pgjax.algos import networks, rollout
 from pgjax.variance._statistics import Family
+
+if TYPE_CHECKING:
+    from pgjax.runs.store import SavedPolicy
 
 WITHOUT_CRITIC = ("reward_to_go", "episode_return")
 STUDY = ("ppo_clip", "gae(0)", "gae(0.95)", "learned_v_baseline", "reward_to_go", "episode_return")
@@ -108,7 +112,7 @@ class _WithoutCritic(NamedTuple):
 
     module: Any
 
-    def apply(self, params, obs):
+    def apply(self, params: PyTree, obs: jax.Array) -> tuple[networks.Head, jax.Array]:
         head = self.module.apply(params, obs)
         return head, jnp.zeros(jax.tree.leaves(head)[0].shape[:-1], jnp.float32)
 
@@ -117,11 +121,11 @@ def sampled_problem(
     name: str,
     *,
     network: str = "mlp",
-    hidden=(64, 64),
+    hidden: Sequence[int] = (64, 64),
     gamma: float = 0.99,
     num_envs: int = 16,
     rollout_steps: int | None = None,
-    **overrides,
+    **overrides: Any,
 ) -> SampledProblem:
     env, env_params = pgjax.envs.make(name, **overrides)
     action_dim, discrete = networks.action_space_of(env, env_params)
@@ -129,7 +133,7 @@ def sampled_problem(
     return SampledProblem(env, env_params, model, gamma, num_envs, rollout_steps)
 
 
-def from_saved(saved, *, rollout_steps: int | None = 128) -> SampledProblem:
+def from_saved(saved: SavedPolicy, *, rollout_steps: int | None = 128) -> SampledProblem:
     """The problem of a saved policy (:func:`pgjax.runs.store.load`): its network, its
     environment and its config's γ (0.99 where the config has none, as ES's), and the
     PPO clip ε where it has one. A policy without a critic gets V ≡ 0 (see the module
@@ -148,13 +152,13 @@ def from_saved(saved, *, rollout_steps: int | None = 128) -> SampledProblem:
     )
 
 
-def init_params(problem: SampledProblem, key) -> Any:
+def init_params(problem: SampledProblem, key: jax.Array) -> PyTree:
     """Network parameters as flax initialises them (a random, untrained policy)."""
     obs = jnp.zeros(problem.env.observation_space(problem.env_params).shape)
     return jax.jit(problem.model.init)(key, obs)  # one program, not op-by-op dispatch
 
 
-def episode_starts(terminated, truncated) -> jax.Array:
+def episode_starts(terminated: jax.Array, truncated: jax.Array) -> jax.Array:
     """``[T, N]`` int: the index t₀ of the first step of the episode each step is in
     (0 for the episode already running when the rollout began)."""
     done = terminated | truncated
@@ -163,18 +167,18 @@ def episode_starts(terminated, truncated) -> jax.Array:
     return jax.lax.cummax(jnp.where(starts, steps, 0), axis=0)
 
 
-def episode_returns(tr, gamma) -> jax.Array:
+def episode_returns(tr: rollout.Transition, gamma: float | jax.Array) -> jax.Array:
     """``[T, N]`` R(τ) per step: G_{t₀} of its episode, bootstrapped at cuts as Gₜ is."""
     returns = pgjax.discounted_returns(tr.reward, tr.next_value, **_flags(tr, gamma))
     return jnp.take_along_axis(returns, episode_starts(tr.terminated, tr.truncated), axis=0)
 
 
-def _flags(tr, gamma) -> dict:
+def _flags(tr: rollout.Transition, gamma: float | jax.Array) -> dict:
     """The keyword arguments ``terminated``, ``truncated`` and ``gamma`` of a rollout."""
     return dict(terminated=tr.terminated, truncated=tr.truncated, gamma=gamma)
 
 
-def _weights(n_steps, lambdas) -> dict:
+def _weights(n_steps: Sequence[int], lambdas: Sequence[float]) -> dict:
     """name -> ``weight(tr, γ) -> [T, N]`` wₜ of the policy-gradient surrogates."""
 
     def gae(lam):
@@ -201,7 +205,7 @@ def _weights(n_steps, lambdas) -> dict:
     }
 
 
-def _cotangent(name: str, weights, log_probs, clip_eps: float):
+def _cotangent(name: str, weights: jax.Array, log_probs: jax.Array, clip_eps: float) -> jax.Array:
     """∂S/∂ℓ of estimator `name`'s surrogate S at the rollout's log-probabilities ℓ."""
     if name == "ppo_clip":
 
@@ -217,7 +221,9 @@ def _cotangent(name: str, weights, log_probs, clip_eps: float):
     return jax.grad(surrogate)(log_probs)
 
 
-def names(n_steps=(1, 8), lambdas=(0.0, 0.95, 1.0)) -> list[str]:
+def names(
+    n_steps: Sequence[int] = (1, 8), lambdas: Sequence[float] = (0.0, 0.95, 1.0)
+) -> list[str]:
     return list(_weights(n_steps, lambdas))
 
 
@@ -238,7 +244,9 @@ def rollout_shape(problem: SampledProblem, n: int) -> tuple[int, int]:
     return n // problem.rollout_steps, problem.rollout_steps
 
 
-def transitions(problem: SampledProblem, params, key, n: int) -> rollout.Transition:
+def transitions(
+    problem: SampledProblem, params: PyTree, key: jax.Array, n: int
+) -> rollout.Transition:
     """The ``[T, N]`` rollout an n-sample estimate with `key` is computed from."""
     num_envs, num_steps = rollout_shape(problem, n)
     reset_key, rollout_key = jax.random.split(key)
@@ -248,7 +256,11 @@ def transitions(problem: SampledProblem, params, key, n: int) -> rollout.Transit
 
 
 def check_estimators(
-    problem: SampledProblem, chosen, *, n_steps=(1, 8), lambdas=(0.0, 0.95, 1.0)
+    problem: SampledProblem,
+    chosen: Iterable[str] | None,
+    *,
+    n_steps: Sequence[int] = (1, 8),
+    lambdas: Sequence[float] = (0.0, 0.95, 1.0),
 ) -> list[str]:
     """`chosen` (default: every estimator, or :data:`WITHOUT_CRITIC` for a policy without
     a critic) as a list; ValueError naming the unknown or unusable ones."""
@@ -269,8 +281,12 @@ def check_estimators(
 
 
 def estimators(
-    problem: SampledProblem, chosen=None, *, n_steps=(1, 8), lambdas=(0.0, 0.95, 1.0)
-) -> dict:
+    problem: SampledProblem,
+    chosen: Iterable[str] | None = None,
+    *,
+    n_steps: Sequence[int] = (1, 8),
+    lambdas: Sequence[float] = (0.0, 0.95, 1.0),
+) -> dict[str, Family]:
     """``{"sampled": Family}`` of the `chosen` estimators (default all of :func:`names`;
     :data:`WITHOUT_CRITIC` for a policy without a critic).
 
@@ -303,7 +319,9 @@ def estimators(
     return {"sampled": Family(estimate, tuple(chosen))}
 
 
-def policy_parameters(problem: SampledProblem, params, key=None) -> np.ndarray:
+def policy_parameters(
+    problem: SampledProblem, params: PyTree, key: jax.Array | None = None
+) -> np.ndarray:
     """``[D]`` bool over the flattened θ: the parameters π(· | s) depends on at all.
 
     Structural, not a property of θ: the gradient of a random linear functional of the
@@ -345,7 +363,7 @@ class Reference(NamedTuple):
         return self.num_samples * self.repeats
 
 
-def _runner(family: Family, n: int, repeats: int):
+def _runner(family: Family, n: int, repeats: int) -> jax.stages.Wrapped:
     """``run(params, key) -> {name: [repeats, D]}``, jitted with θ an argument: one
     compilation serves every θ of the same shapes (every checkpoint of a run). Repeats
     are vmapped in batches of about REPEAT_BATCH_SAMPLES samples."""
@@ -362,7 +380,7 @@ def _runner(family: Family, n: int, repeats: int):
 
 
 @functools.lru_cache(maxsize=32)
-def runner(family: Family, n: int, repeats: int):
+def runner(family: Family, n: int, repeats: int) -> jax.stages.Wrapped:
     """:func:`_runner`, one per (family, n, repeats) for the life of the process."""
     return _runner(family, n, repeats)
 
@@ -392,7 +410,9 @@ def reference_shape(problem: SampledProblem, total: int, *, repeats: int = 16) -
     return per_repeat, max(2, total // per_repeat)
 
 
-def reference(family: Family, params, *, num_samples: int, repeats: int, key) -> Reference:
+def reference(
+    family: Family, params: PyTree, *, num_samples: int, repeats: int, key: jax.Array
+) -> Reference:
     """Every member's large-sample mean and its standard error, from `repeats` estimates
     of `num_samples` samples each (Ilyas et al. 2020's "true gradient" is such a mean of
     about 10⁶ state-action pairs)."""
@@ -400,7 +420,10 @@ def reference(family: Family, params, *, num_samples: int, repeats: int, key) ->
 
 
 def degeneracy(
-    ref: Reference, name: str, policy_mask=None, zero_fraction: float = ZERO_FRACTION
+    ref: Reference,
+    name: str,
+    policy_mask: np.ndarray | None = None,
+    zero_fraction: float = ZERO_FRACTION,
 ) -> str | None:
     """Why θ is a degenerate point for comparing estimators, or None if it is not.
 
@@ -432,7 +455,7 @@ def degeneracy(
     return "; ".join(reasons) or None
 
 
-def reference_snr(ref: Reference, name: str, policy_mask=None) -> float:
+def reference_snr(ref: Reference, name: str, policy_mask: np.ndarray | None = None) -> float:
     """‖ḡ‖ / √(tr Ĉ/R): the reference's length in units of its own noise (√2 and below
     is :func:`degeneracy`'s first test)."""
     mask = slice(None) if policy_mask is None else np.asarray(policy_mask)

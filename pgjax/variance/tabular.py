@@ -84,8 +84,8 @@ larger variance than −37/3 (tests/variance/test_tabular.py derives all three).
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
-from typing import NamedTuple
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -94,6 +94,11 @@ import pgjax
 from pgjax import exact
 from pgjax.variance._statistics import Family
 
+if TYPE_CHECKING:
+    from gymnax.environments import environment
+
+    from pgjax.envs import SmallWorld
+
 OFF_POLICY = ("is_trajectory", "is_per_decision")
 BLACK_BOX = ("es", "finite_differences")
 
@@ -101,8 +106,8 @@ BLACK_BOX = ("es", "finite_differences")
 class TabularProblem(NamedTuple):
     """A small world, its exact MDP and the softmax policy over its features."""
 
-    env: object
-    env_params: object
+    env: SmallWorld  # or any environment with SmallWorld's tabular view
+    env_params: environment.EnvParams
     mdp: exact.TabularMDP
     features: jax.Array  # [S, A, K] φ(s, a)
     max_steps: int
@@ -111,12 +116,12 @@ class TabularProblem(NamedTuple):
     def num_parameters(self) -> int:
         return self.features.shape[-1]
 
-    def policy(self, theta) -> jax.Array:
+    def policy(self, theta: jax.Array) -> jax.Array:
         """π_θ[s, a]."""
         return exact.softmax_policy(self.features)(theta)
 
 
-def tabular_problem(name: str, *, max_steps: int | None = None, **overrides) -> TabularProblem:
+def tabular_problem(name: str, *, max_steps: int | None = None, **overrides: Any) -> TabularProblem:
     """The problem of the small world `name` (``pgjax.envs.make(name, **overrides)``).
 
     `max_steps` caps the episodes (default: the env's ``max_steps_in_episode``).
@@ -133,7 +138,7 @@ def tabular_problem(name: str, *, max_steps: int | None = None, **overrides) -> 
     return TabularProblem(env, env_params, mdp, exact.observation_action_features(mdp), steps)
 
 
-def exact_gradient(problem: TabularProblem, theta) -> jax.Array:
+def exact_gradient(problem: TabularProblem, theta: jax.Array) -> jax.Array:
     """∇J₁(θ), the start-state objective's exact gradient."""
     gradient = jax.jit(
         lambda mdp, features, th: exact.theorem_gradient(mdp, exact.softmax_policy(features), th)
@@ -153,7 +158,9 @@ class Episodes(NamedTuple):
     mask: jax.Array
 
 
-def sample_episodes(problem: TabularProblem, key, policy, num_episodes: int) -> Episodes:
+def sample_episodes(
+    problem: TabularProblem, key: jax.Array, policy: jax.Array, num_episodes: int
+) -> Episodes:
     """`num_episodes` episodes acting by the table `policy[s, a]`, run to ``max_steps``."""
     env, params = problem.env, problem.env_params
     reset_key, key = jax.random.split(key)
@@ -189,7 +196,9 @@ def sample_episodes(problem: TabularProblem, key, policy, num_episodes: int) -> 
     return Episodes(s, a, r, term & mask, truncated, s_next, mask)
 
 
-def fitted_baselines(problem: TabularProblem, theta, episodes: Episodes) -> dict:
+def fitted_baselines(
+    problem: TabularProblem, theta: jax.Array, episodes: Episodes
+) -> dict[str, jax.Array]:
     """The constant baselines the registry's estimators fit on a batch of `episodes`.
 
     ``{name: b}`` for ``mean_baseline``, ``optimal_baseline`` and ``rtg_optimal_baseline``
@@ -424,14 +433,14 @@ def _episode_return(problem: TabularProblem) -> Callable:
 
 def estimators(
     problem: TabularProblem,
-    names=None,
+    names: Iterable[str] | None = None,
     *,
-    n_steps=(1, 4, 16),
-    lambdas=(0.0, 0.5, 0.9, 1.0),
-    behavior=None,
+    n_steps: Sequence[int] = (1, 4, 16),
+    lambdas: Sequence[float] = (0.0, 0.5, 0.9, 1.0),
+    behavior: jax.Array | None = None,
     es_sigma: float = 0.5,
     fd_epsilon: float = 0.5,
-) -> dict:
+) -> dict[str, Callable | Family]:
     """The registry for :func:`pgjax.variance.compare`: families and single estimators.
 
     Args:
@@ -471,7 +480,7 @@ def estimators(
 
         return pgjax.finite_difference_gradient(key, averaged, theta, epsilon=fd_epsilon)
 
-    out = {}
+    out: dict[str, Callable | Family] = {}
     chosen = {name: rule for name, rule in on_policy.items() if name in names}
     if chosen:
         out["on_policy"] = _on_policy_family(problem, chosen)
@@ -484,6 +493,8 @@ def estimators(
     return out
 
 
-def names(n_steps=(1, 4, 16), lambdas=(0.0, 0.5, 0.9, 1.0)) -> list[str]:
+def names(
+    n_steps: Sequence[int] = (1, 4, 16), lambdas: Sequence[float] = (0.0, 0.5, 0.9, 1.0)
+) -> list[str]:
     """Every estimator name of the registry with these variants."""
     return [*_on_policy_rules(n_steps, lambdas), *OFF_POLICY, *BLACK_BOX]

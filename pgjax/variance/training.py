@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import pathlib
 import time
 from collections.abc import Callable, Sequence
@@ -86,7 +87,7 @@ def _debiased_snr(estimates):
     return value, jnp.sqrt((r - 1) / r * jnp.sum((loo - jnp.mean(loo)) ** 2))
 
 
-def _plain(x) -> float | None:
+def _plain(x: jax.Array | float) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
 
@@ -110,7 +111,7 @@ def _returns_at(run_dir: pathlib.Path, steps: Sequence[int], seed_index: int) ->
     return out
 
 
-def _reference_summary(ref, name: str, common: str, mask) -> dict:
+def _reference_summary(ref: sampled.Reference, name: str, common: str, mask: np.ndarray) -> dict:
     """Of estimator `name`'s large-sample mean ḡ at one checkpoint: its SNR ‖ḡ‖/√(tr Ĉ/R),
     its ceiling √(max(0, ‖ḡ‖² − tr Ĉ/R))/‖ḡ‖ — the cosine between ḡ and its expectation
     (E‖ḡ‖² = ‖g‖² + tr C/R), so the most that an estimate equal to the expectation would
@@ -128,7 +129,7 @@ def _reference_summary(ref, name: str, common: str, mask) -> dict:
 
 
 def along_training(
-    run_dir,
+    run_dir: str | os.PathLike[str],
     *,
     estimators: Sequence[str] = sampled.STUDY,
     sizes: Sequence[int] = (512, 4096, 32768),
@@ -235,7 +236,7 @@ def along_training(
         common = jnp.asarray(ref.mean[chosen[0]][mask], jnp.float32)
         own = {name: jnp.asarray(ref.mean[name][mask], jnp.float32) for name in chosen}
 
-        stats = {name: {} for name in chosen}
+        stats: dict[str, dict[str, list[float | None]]] = {name: {} for name in chosen}
         for n in sizes:
             tick = time.perf_counter()
             estimates = jax.block_until_ready(compiled[n, repeats](params, estimate_key))
