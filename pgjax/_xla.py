@@ -187,7 +187,6 @@ def use_compile_cache(folder: str | os.PathLike | None = None) -> pathlib.Path |
         return None
     # jax's Config declares no attribute per option (they are registered at run time)
     own = jax.config.jax_compilation_cache_dir  # type: ignore[attr-defined]
-
     if own:
         return pathlib.Path(own)
     path = pathlib.Path(compile_cache_folder() if folder is None else folder)

@@ -275,7 +275,6 @@ def make_train(
         mask = jnp.ones_like(tr.terminated) if batch.mask is None else batch.mask
         critics: dict[str, jax.Array] = {}
         metrics: dict[str, jax.Array] = {}
-
         model_v_targets = None
         if cfg.uses_v:
             if cfg.value_critic == "linear":

@@ -153,7 +153,6 @@ def make_losses(
         next_q = critic.apply(targets.critic, batch.next_obs, next_action)
         y = critic_targets(batch.reward, batch.terminated, next_q, gamma)
         q = critic.apply(critic_params, batch.obs, batch.action)
-
         return pgjax.value_loss(q, y), (jnp.mean(q), y)
 
     def actor_loss(actor_params, critic_params, obs):

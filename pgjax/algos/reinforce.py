@@ -198,7 +198,6 @@ def make_train(
     def learn(state: learner.LearnerState, batch: rollout.Batch):
         tr, mask = batch.transitions, batch.mask
         assert mask is not None  # the episode sampler always masks
-
         returns = returns_of(cfg, tr)
         baseline, baseline_weights = baseline_of(cfg, tr, mask, returns, state.carry)
         advantages = returns - baseline

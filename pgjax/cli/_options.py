@@ -7,6 +7,12 @@ import dataclasses
 import pathlib
 import types
 import typing
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, NoReturn
+
+if TYPE_CHECKING:
+    from pgjax.algos.config import Part
+
 
 USAGE = 2  # exit status of a bad command line
 FAULT = 1  # exit status of a fault met while working (a file that cannot be written)
@@ -17,10 +23,10 @@ _TRUE, _FALSE = ("true", "yes", "on", "1"), ("false", "no", "off", "0")
 class Parser(argparse.ArgumentParser):
     """Usage errors as one line, ``pgjax train: error: ...``, exit status 2."""
 
-    def error(self, message):
+    def error(self, message: str) -> NoReturn:
         self.exit(USAGE, f"{self.prog}: error: {message}\n")
 
-    def fault(self, message):
+    def fault(self, message: str) -> NoReturn:
         """A fault met while working, not a usage error: one line, exit status 1."""
         self.exit(FAULT, f"{self.prog}: {message}\n")
 
@@ -46,7 +52,7 @@ def positive_int(text: str) -> int:
     return value
 
 
-def int_at_least(minimum: int):
+def int_at_least(minimum: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
             value = integer(text)
@@ -89,7 +95,7 @@ def output_file(parser: Parser, option: str, path: pathlib.Path) -> pathlib.Path
         parser.error(f"{option} {error}")
 
 
-def parse_value(annotation, text: str):
+def parse_value(annotation: Any, text: str) -> Any:
     """`text` as a value of the type `annotation`; ValueError when it is not one."""
     origin, args = typing.get_origin(annotation), typing.get_args(annotation)
     if origin in (typing.Union, types.UnionType):
@@ -125,13 +131,15 @@ def parse_value(annotation, text: str):
     raise ValueError
 
 
-def type_name(annotation) -> str:
+def type_name(annotation: Any) -> str:
     if isinstance(annotation, type):
         return annotation.__name__
     return str(annotation).replace("typing.", "")
 
 
-def config(parser: Parser, config_class, overrides: list[str], steps: int | None):
+def config(
+    parser: Parser, config_class: type[Part], overrides: list[str], steps: int | None
+) -> Part:
     """The config with ``--set`` overrides and ``--steps`` applied; usage errors otherwise."""
     from pgjax.envs import did_you_mean
 

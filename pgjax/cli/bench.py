@@ -6,6 +6,11 @@ import argparse
 import pathlib
 import subprocess
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pgjax.cli import _options
+
 
 BENCHMARKS = (
     "estimators",
@@ -25,7 +30,7 @@ BENCHMARKS = (
 )
 
 
-def add_parser(commands) -> argparse.ArgumentParser:
+def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
     bench = commands.add_parser(
         "bench",
         help="run one of the benchmark scripts of benchmarks/",
@@ -47,7 +52,7 @@ def directory() -> pathlib.Path:
     return pathlib.Path(pgjax.__file__).resolve().parents[1] / "benchmarks"
 
 
-def run(parser, args) -> int:
+def run(parser: _options.Parser, args: argparse.Namespace) -> int:
     from pgjax.envs import did_you_mean
 
     if args.name not in BENCHMARKS:

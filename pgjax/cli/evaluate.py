@@ -8,7 +8,7 @@ import pathlib
 from pgjax.cli import _options
 
 
-def add_parser(commands) -> argparse.ArgumentParser:
+def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
     evaluate = commands.add_parser(
         "eval",
         help="evaluate the policy a pgjax train run saved",
@@ -56,7 +56,7 @@ def add_parser(commands) -> argparse.ArgumentParser:
     return evaluate
 
 
-def run(parser, args) -> int:
+def run(parser: _options.Parser, args: argparse.Namespace) -> int:
     import jax
 
     from pgjax import output

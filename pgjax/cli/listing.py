@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
 
-def add_parsers(commands) -> None:
+if TYPE_CHECKING:
+    import argparse
+
+    from pgjax.cli import _options
+
+
+def add_parsers(commands: argparse._SubParsersAction) -> None:
     commands.add_parser(
         "envs",
         help="list the environments, with their action spaces",
@@ -19,12 +26,12 @@ def add_parsers(commands) -> None:
     )
 
 
-def environments() -> list[dict]:
+def environments() -> list[dict[str, Any]]:
     """One row per environment name: observation shape, action space, algorithms."""
     import pgjax
     from pgjax.runs import registry
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name in pgjax.envs.names():
         try:
             env, env_params = pgjax.envs.make(name)
@@ -53,7 +60,7 @@ def environments() -> list[dict]:
     return rows
 
 
-def run_envs(parser, args) -> int:
+def run_envs(parser: _options.Parser, args: argparse.Namespace) -> int:
     rows = environments()
     print(f"{'environment':<26}{'observation':<14}{'actions':<28}algorithms")
     for row in rows:
@@ -62,7 +69,7 @@ def run_envs(parser, args) -> int:
     return 0
 
 
-def run_algos(parser, args) -> int:
+def run_algos(parser: _options.Parser, args: argparse.Namespace) -> int:
     from pgjax.runs import registry
 
     for name in registry.names():

@@ -8,17 +8,25 @@ summary ranks the configs by final return, mean ± sd over seeds.
 
 from __future__ import annotations
 
+import argparse
 import sys
 import typing
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pgjax.cli import _options
 
+if TYPE_CHECKING:
+    from gymnax.environments import environment
+
+    from pgjax.algos.config import Part
+    from pgjax.runs.registry import Algorithm
+
 OUTPUTS = ("sweep.json", "sweep.csv", "learning_curves.png")
 
 
-def parse(parser, config_class, texts: list[str]) -> dict[str, list]:
+def parse(parser: _options.Parser, config_class: type, texts: list[str]) -> dict[str, list]:
     """``FIELD=v1,v2,…`` (tuple fields: ``FIELD=a,b/c,d``) -> field -> parsed values."""
     from pgjax.envs import did_you_mean
 
@@ -53,7 +61,14 @@ def parse(parser, config_class, texts: list[str]) -> dict[str, list]:
     return sweeps
 
 
-def run(parser, args, algorithm, config, env, env_params) -> int:
+def run(
+    parser: _options.Parser,
+    args: argparse.Namespace,
+    algorithm: Algorithm,
+    config: Part,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+) -> int:
     """Trains the sweep of ``args.sweep`` on top of `config`; prints and writes its results."""
     import dataclasses
 

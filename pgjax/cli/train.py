@@ -15,10 +15,16 @@ import pathlib
 import shutil
 import signal
 import sys
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pgjax.cli import _options
+
+if TYPE_CHECKING:
+    from pgjax.runs.registry import Algorithm
+
 
 OUTPUTS = """\
 files written to --out DIR:
@@ -39,7 +45,9 @@ what --steps counts, per algorithm:
 """
 
 
-def add_parser(commands, algorithms) -> argparse.ArgumentParser:
+def add_parser(
+    commands: argparse._SubParsersAction, algorithms: Mapping[str, Algorithm]
+) -> argparse.ArgumentParser:
     from pgjax.runs import registry
 
     steps_help = "".join(f"  {name:<13} {algorithms[name].steps}\n" for name in sorted(algorithms))
@@ -170,7 +178,7 @@ def _device_count(text: str) -> int | None:
     return None if text == "all" else _options.positive_int(text)
 
 
-def add_distributed_options(parser) -> None:
+def add_distributed_options(parser: argparse.ArgumentParser) -> None:
     """``--distributed`` and the options that tell a process where the others are."""
     parser.add_argument(
         "--distributed",
@@ -388,7 +396,7 @@ class _StopOnInterrupt:
         raise KeyboardInterrupt
 
 
-def run(parser, args) -> int:
+def run(parser: _options.Parser, args: argparse.Namespace) -> int:
     import jax
     import jax.numpy as jnp
 
@@ -491,6 +499,7 @@ def run(parser, args) -> int:
         )
 
     metrics = {name: np.asarray(values) for name, values in sharding.gather(result.metrics).items()}
+    assert trainer.policy is not None  # every registered algorithm's trainer has one
     # a collective over the mesh, so every process takes part before all but one leave
     params = (
         sharding.gather(jax.jit(jax.vmap(trainer.policy.params_of))(result.state))

@@ -31,8 +31,14 @@ import argparse
 import pathlib
 import sys
 import time
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING
 
 from pgjax.cli import _options
+
+if TYPE_CHECKING:
+    from pgjax.runs.store import SavedPolicy
+    from pgjax.variance import Family, sampled, tabular
 
 TABULAR_DEFAULT = (
     "episode_return",
@@ -56,7 +62,7 @@ SUGGESTION = (
 )
 
 
-def add_parser(commands) -> argparse.ArgumentParser:
+def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
     from pgjax.variance import pathwise, sampled, tabular
 
     variance = commands.add_parser(
@@ -237,7 +243,9 @@ def _saved(parser, path: pathlib.Path, env_name: str, load):
     return saved
 
 
-def _gymnax_problem(parser, args, saved):
+def _gymnax_problem(
+    parser: _options.Parser, args: argparse.Namespace, saved: SavedPolicy | None
+) -> tuple[sampled.SampledProblem, list[str]]:
     """The problem and the chosen estimators' names, every option checked."""
     from pgjax.variance import sampled
 
@@ -495,6 +503,7 @@ def _along_training(parser, args) -> int:
         lambda path: store.load_checkpoint(args.checkpoint, path),
     )
     problem, chosen = _gymnax_problem(parser, args, first)
+    assert problem.rollout_steps is not None  # _gymnax_problem always sets it
     sizes, repeats = args.samples or ALONG_SIZES, args.repeats or 32
     _check_sizes(parser, problem, sizes, args.reference_samples)
     ref_repeats = max(2, min(32, args.reference_samples // problem.rollout_steps))
@@ -539,7 +548,7 @@ def _along_training(parser, args) -> int:
     return 0
 
 
-def run(parser, args) -> int:
+def run(parser: _options.Parser, args: argparse.Namespace) -> int:
     import jax
     import jax.flatten_util
     import jax.numpy as jnp
@@ -550,6 +559,8 @@ def run(parser, args) -> int:
     from pgjax.runs import store
     from pgjax.variance import report, sampled, tabular
 
+    problem: tabular.TabularProblem | sampled.SampledProblem
+    chosen: Mapping[str, Callable | Family]
     key = jax.random.key(args.seed)
     try:
         env, env_params = pgjax.envs.make(args.env)
@@ -600,7 +611,7 @@ def run(parser, args) -> int:
     _outputs(parser, args)
 
     start = time.perf_counter()
-    if tabular_env:
+    if isinstance(problem, tabular.TabularProblem):  # tabular_env, as mypy can follow
         theta = (
             jnp.zeros(problem.num_parameters)
             if theta_name == "0"
@@ -615,6 +626,7 @@ def run(parser, args) -> int:
             if theta_name == "0":
                 theta = jax.tree.map(jnp.zeros_like, theta)
         family = chosen["sampled"]
+        assert isinstance(family, variance.Family)  # for mypy: sampled.estimators' one
         first = family.names[0]
         per_repeat, ref_repeats = sampled.reference_shape(problem, args.reference_samples)
         ref = sampled.reference(

@@ -218,7 +218,6 @@ class SmallWorld(environment.Environment):
         return spaces.Box(0.0, 1.0, self._shapes.observations.shape[1:], jnp.float32)
 
     def state_space(self, params: environment.EnvParams) -> spaces.Dict:
-
         return spaces.Dict(
             {
                 self.index_field: spaces.Discrete(self.num_states),

@@ -65,7 +65,6 @@ class OneStepMDP(SmallWorld):
     deterministic_transitions = True  # every action ends the episode
 
     def __init__(self, num_contexts: int = 2, num_actions: int = 2) -> None:
-
         super().__init__()
         if num_contexts < 1 or num_actions < 1:
             raise ValueError(

@@ -146,7 +146,6 @@ class RockPaperScissors(SmallWorld):
             played = jax.nn.one_hot(action, NUM_MOVES, dtype=old.dtype)
             assert params is not None, "make_state(previous=…) needs the params"
             rate = params.adaptation_rate
-
             frequencies = previous.agent_frequencies.at[context].set(
                 (1.0 - rate) * old + rate * played
             )

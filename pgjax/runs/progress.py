@@ -207,5 +207,4 @@ def with_progress(
     policy = inner_policy and inner_policy._replace(
         params_of=lambda state: inner_policy.params_of(state.inner)
     )
-
     return Trainer(init, update, trainer.num_updates, trainer.steps_per_update, policy)

@@ -277,7 +277,6 @@ def compare(
                 repeated = _flat_repeats(estimate.estimate, params, n, repeats, key, estimate.names)
             else:
                 repeated = {name: estimate_repeats(estimate, params, n, repeats, key)}
-
             for member, estimates in repeated.items():
                 rows.setdefault(member, []).append(
                     statistics(estimates, flat_reference, bootstrap=bootstrap)

@@ -280,7 +280,7 @@ def horizons_table(study: dict) -> str:
     return "\n".join(blocks[:-1])
 
 
-def horizons_json(study: dict, **context) -> str:
+def horizons_json(study: dict, **context: Any) -> str:
     """Every figure of a :func:`pgjax.variance.pathwise.study`, per horizon: its reference
     (gradient, standard error or null where exact, kind, degenerate) and per estimator
     every statistic as lists over the numbers of trajectories."""
