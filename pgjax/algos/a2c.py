@@ -29,7 +29,6 @@ from pgjax.algos import config, learner, networks, rollout
 from pgjax.algos.trainer import Trainer
 
 if TYPE_CHECKING:
-    import flax.linen as nn
     from gymnax.environments import environment
 
 
@@ -78,7 +77,11 @@ def advantages_of(cfg: A2CConfig, tr: rollout.Transition) -> jax.Array:
 
 
 def loss(
-    model: nn.Module, cfg: A2CConfig, params: PyTree, tr: rollout.Transition, advantages: jax.Array
+    model: networks.ActorCritic,
+    cfg: A2CConfig,
+    params: PyTree,
+    tr: rollout.Transition,
+    advantages: jax.Array,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """A2C's L = L_PG + c_v · L_V − c_H · H on one rollout: ``(loss, info)``."""
     head, value = model.apply(params, tr.obs)
@@ -92,7 +95,7 @@ def loss(
 
 
 def gradient_step(
-    model: nn.Module, cfg: A2CConfig, tx: optax.GradientTransformation
+    model: networks.ActorCritic, cfg: A2CConfig, tx: optax.GradientTransformation
 ) -> Callable[..., learner.Stepped]:
     """The step on :func:`loss`: ``(params, opt_state, transitions, advantages[, at])``."""
     return learner.gradient_step(

@@ -38,7 +38,6 @@ from pgjax.algos import config, learner, networks, rollout
 from pgjax.algos.trainer import Trainer
 
 if TYPE_CHECKING:
-    import flax.linen as nn
     from gymnax.environments import environment
 
 
@@ -75,7 +74,7 @@ class PPOConfig(
 
 
 def loss(
-    model: nn.Module, cfg: PPOConfig, params: PyTree, batch: dict[str, jax.Array]
+    model: networks.ActorCritic, cfg: PPOConfig, params: PyTree, batch: dict[str, jax.Array]
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """L = L_clip + c_v · L_V − c_H · H on one minibatch: ``(loss, info)``."""
     head, value = model.apply(params, batch["obs"])

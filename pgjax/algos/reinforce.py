@@ -53,7 +53,6 @@ from pgjax.algos import config, learner, networks, rollout
 from pgjax.algos.trainer import Trainer
 
 if TYPE_CHECKING:
-    import flax.linen as nn
     from gymnax.environments import environment
 
 RETURNS = ("reward_to_go", "episode")
@@ -154,7 +153,7 @@ def baseline_of(
 
 
 def loss(
-    model: nn.Module,
+    model: networks.ActorCritic,
     cfg: ReinforceConfig,
     params: PyTree,
     tr: rollout.Transition,
