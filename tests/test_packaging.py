@@ -18,7 +18,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 PROJECT = PYPROJECT["project"]
 # modules that come with a declared distribution under another name
-PROVIDED_BY = {"jaxlib": "jax", "jupyter_client": "nbclient"}
+PROVIDED_BY = {"jaxlib": "jax", "jupyter_client": "nbclient", "absl": "absl-py"}
 
 
 def _names(requirements) -> set[str]:
