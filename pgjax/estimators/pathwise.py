@@ -33,11 +33,9 @@ they are compared with.
 
   with the sampled actions and states held fixed, for any baseline bₜ that does not
   depend on aₜ. :func:`score_function_objective` is the surrogate whose θ-gradient is
-  this estimate; the rollout records log πθ(sg(aₜ) | sg(sₜ)) for it. (The generic
-  black-box estimator ∇θ E_{x∼p(x;θ)}[f(x)] of
-  :func:`pgjax.estimators.scores.score_function_gradient` is a different function of
-  the same name; this module's rollout version is exported flat as
-  ``rollout_score_function_gradient``.)
+  this estimate; the rollout records log πθ(sg(aₜ) | sg(sₜ)) for it. Its name,
+  :func:`rollout_score_function_gradient`, tells it from the generic black-box
+  estimator ∇θ E_{x∼p(x;θ)}[f(x)] of :func:`pgjax.estimators.scores.score_function_gradient`.
 
 - **Deterministic policy gradient** (Silver, Lever, Heess, Degris, Wierstra & Riedmiller
   2014, "Deterministic Policy Gradient Algorithms", theorem 1 and §4.3): for a
@@ -104,11 +102,7 @@ __all__ = [
     "rollout_score_function_gradient",
     "score_function_objective",
 ]
-# `score_function_gradient` (this module's rollout estimator, the agreed name) is kept out
-# of `__all__`: the flat namespace already has scores.score_function_gradient, the
-# black-box estimator. It is exported flat as `rollout_score_function_gradient`.
-
-_SCORE_FN = "pgjax.estimators.pathwise.score_function_gradient"
+_SCORE_FN = "rollout_score_function_gradient"
 
 
 class Rollout(NamedTuple):
@@ -545,7 +539,7 @@ def pathwise_gradient(
     return jax.grad(objective, has_aux=True)(params)
 
 
-def score_function_gradient(
+def rollout_score_function_gradient(
     policy: Callable[[PyTree, PyTree], tuple[jax.Array, jax.Array]],
     step: Callable[[PyTree, jax.Array, PyTree], tuple[PyTree, jax.Array]],
     params: PyTree,
@@ -561,8 +555,6 @@ def score_function_gradient(
     ``jax.grad`` of the batch mean of :func:`score_function_objective` on a
     ``reparameterized_rollout(..., pathwise=False)``: the actions are sampled as
     aₜ = μθ(sₜ) + σθ(sₜ) ⊙ εₜ but held fixed, so the step is never differentiated.
-    Flat name: ``pgjax.rollout_score_function_gradient`` (``pgjax.score_function_gradient``
-    is the black-box estimator of :mod:`pgjax.estimators.scores`).
 
     Args:
       policy, step, params, state, action_noise, env_inputs: as
@@ -588,9 +580,6 @@ def score_function_gradient(
         return _batch_mean(surrogate), rollout
 
     return jax.grad(objective, has_aux=True)(params)
-
-
-rollout_score_function_gradient = score_function_gradient
 
 
 # --------------------------------------------------------- deterministic policy gradient

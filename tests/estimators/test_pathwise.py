@@ -164,7 +164,7 @@ def float64_results(n):
             )[0]
         for name, baseline in BASELINES.items():
             out[f"score_{name}"] = _call(
-                pathwise.score_function_gradient,
+                pathwise.rollout_score_function_gradient,
                 env,
                 params,
                 x0,
@@ -422,8 +422,8 @@ def exact_gradient():
 
 UNBIASED_RUNS = {  # name → (estimator, keywords)
     "pathwise": (pathwise.pathwise_gradient, {}),
-    "score": (pathwise.score_function_gradient, {}),
-    "score_baseline": (pathwise.score_function_gradient, {"baseline": -1.5}),
+    "score": (pathwise.rollout_score_function_gradient, {}),
+    "score_baseline": (pathwise.rollout_score_function_gradient, {"baseline": -1.5}),
     "truncated": (pathwise.pathwise_gradient, {"truncation": 1}),
 }
 
@@ -753,7 +753,7 @@ def _rollout_call(
         return pathwise.pathwise_gradient(
             policy, step, params, state, noise, env_inputs, gamma=kw.pop("gamma", 0.9), **kw
         )
-    return pathwise.score_function_gradient(
+    return pathwise.rollout_score_function_gradient(
         policy, step, params, state, noise, env_inputs, gamma=kw.pop("gamma", 0.9), **kw
     )
 
@@ -782,7 +782,7 @@ def _tuple_state_step(x, u, w):
     return (x,), jnp.zeros(x.shape[:-1])
 
 
-_SCORE = "estimators.pathwise.score_function_gradient"
+_SCORE = "rollout_score_function_gradient"
 ROLLOUT_ERRORS = [
     # (function, keyword overrides, argument named, a shape check: also under jit)
     ("reparameterized_rollout", dict(noise=EPS_[:, :, 0]), "action_noise", True),
