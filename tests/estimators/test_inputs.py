@@ -39,26 +39,21 @@ class Flagged(NamedTuple):
     """One flag-taking estimator: `call(terminated, truncated, gamma=0.9)` with the rest fixed."""
 
     call: object
-    takes_truncated: bool  # `truncated` is an argument (checked like `terminated`)
-    truncation_matters: bool  # and a truncation changes the result
+    truncation_matters: bool  # a truncation changes the result
 
 
 def _flagged(fn, *args, truncation_matters=True, takes_gamma=True, **kwargs):
-    takes_truncated = "truncated" in inspect.signature(fn).parameters
-
     def call(terminated, truncated, gamma=0.9):
-        flags = {"terminated": terminated}
-        if takes_truncated:
-            flags["truncated"] = truncated
+        flags = {"terminated": terminated, "truncated": truncated}
         if takes_gamma:
             flags["gamma"] = gamma
         return fn(*args, **kwargs, **flags)
 
-    return Flagged(call, takes_truncated, takes_truncated and truncation_matters)
+    return Flagged(call, truncation_matters)
 
 
 # Every flag-taking estimator, called with its flags (and γ) by keyword, as the calling
-# convention has them; whether it takes `truncated` is read from its signature.
+# convention has them (every one takes `truncated`).
 FLAGGED = {
     "gae": _flagged(pgjax.gae, R, V, NV, lambda_=0.8),
     "discounted_returns": _flagged(pgjax.discounted_returns, R, NV),
@@ -133,7 +128,7 @@ def test_every_flag_taking_estimator_is_listed():
 
 @pytest.mark.parametrize("name", list(FLAGGED))
 def test_none_flags_equal_all_false_arrays(name):
-    call, _, truncation_matters = FLAGGED[name]
+    call, truncation_matters = FLAGGED[name]
     _equal(call(terminated=TERM, truncated=None), call(terminated=TERM, truncated=NO))
     # a real difference is visible: the flags used here do change the result
     if truncation_matters:
@@ -219,14 +214,13 @@ def _refused(call, flags, arg, function, mode):
 @pytest.mark.parametrize("kind", list(NUMBER_FLAGS))
 @pytest.mark.parametrize("name", list(FLAGGED))
 def test_number_array_flags_are_refused_in_every_mode(name, kind, mode):
-    call, takes_truncated, _ = FLAGGED[name]
+    call = FLAGGED[name].call
     flags = NUMBER_FLAGS[kind]
     error = _refused(lambda f: call(f, TRUNC), flags, "terminated", name, mode)
     # the hint on `terminated` says how to translate a discount array
     assert "pass terminated=(discount == 0) and gamma=the non-zero discount" in str(error)
-    if takes_truncated:
-        error = _refused(lambda f: call(TERM, f), flags, "truncated", name, mode)
-        assert "discount" not in error.problem
+    error = _refused(lambda f: call(TERM, f), flags, "truncated", name, mode)
+    assert "discount" not in error.problem
 
 
 @pytest.mark.parametrize("name", list(FLAGGED))
