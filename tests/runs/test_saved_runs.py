@@ -1,0 +1,74 @@
+"""Runs saved by pgjax 0.2.0 still load, act as they did, and resume.
+
+The folders in ``saved_0_2_0/`` were written by ``pgjax train`` on 2026-12-23 and
+``expected.json`` by ``saved_0_2_0/record.py`` with the same code: the action distribution
+of every seed on fixed observations, from the final policy, from the checkpoint, and from
+the policy a resume with more steps leaves. Changes to the config classes, the run
+fingerprint or the parameters' layout must keep all three.
+"""
+
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pgjax.runs import store
+
+HERE = pathlib.Path(__file__).parent / "saved_0_2_0"
+sys.path.insert(0, str(HERE))
+import record  # noqa: E402  the recorder's own observations and resume command
+
+EXPECTED = json.loads((HERE / "expected.json").read_text())
+RUNS = sorted(EXPECTED)
+
+
+def assert_same(got, want):
+    assert len(got) == len(want)
+    for seed_got, seed_want in zip(got, want, strict=True):
+        assert len(seed_got) == len(seed_want)
+        for leaf_got, leaf_want in zip(seed_got, seed_want, strict=True):
+            np.testing.assert_array_equal(np.asarray(leaf_got), np.asarray(leaf_want))
+
+
+@pytest.mark.parametrize("name", RUNS)
+def test_a_saved_policy_of_0_2_0_loads_and_acts_as_it_did(name):
+    assert_same(record.head_parameters(store.load(HERE / name)), EXPECTED[name]["policy"])
+
+
+@pytest.mark.parametrize("name", RUNS)
+def test_a_checkpoint_of_0_2_0_loads_and_acts_as_it_did(name):
+    newest = store.checkpoints(HERE / name)[-1][1]
+    assert_same(
+        record.head_parameters(store.load_checkpoint(HERE / name, newest)),
+        EXPECTED[name]["checkpoint"],
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", RUNS)
+def test_a_run_of_0_2_0_resumes_from_its_checkpoint_to_the_same_policy(name, tmp_path):
+    copy = tmp_path / name
+    shutil.copytree(HERE / name, copy)
+    command = [arg for arg in record.resume_command(name, copy) if arg != "--quiet"]
+    # at XLA's default optimisation level, as the recording ran (conftest.py lowers it)
+    flags = [
+        flag
+        for flag in os.environ.get("XLA_FLAGS", "").split()
+        if not flag.startswith("--xla_backend_optimization_level")
+    ]
+    done = subprocess.run(
+        [sys.executable, "-m", "pgjax", "train", *command],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "XLA_FLAGS": " ".join(flags)},
+    )
+    assert done.returncode == 0, done.stderr
+    assert "resuming from update" in done.stderr
+    resumed = store.load(copy)
+    assert resumed.step == EXPECTED[name]["resumed_step"]
+    assert_same(record.head_parameters(resumed), EXPECTED[name]["resumed_policy"])
