@@ -1,12 +1,14 @@
 """Golden metrics: every loop, two seeds, a few updates, a fixed key, on CPU.
 
-``python -m tests.golden.record`` writes ``tests/golden/metrics-<fingerprint>.npz``: the
+``python -m tests.golden.record [ALGO …]`` writes ``tests/golden/metrics-<fingerprint>.npz``: the
 metrics of every update and the final parameters of each algorithm's tiny run, recorded
 on this machine's kind of CPU. XLA:CPU compiles for the host's instruction set, and the
 vector widths and fused multiply-adds it picks change the order of float roundings, so
 the same program gives the same bits only on the same kind of CPU (:func:`fingerprint`).
 tests/golden/test_golden.py checks the code against the file of this CPU's kind bit for
-bit, so a refactor that claims to keep the arithmetic is held to it. Where a change
+bit, so a refactor that claims to keep the arithmetic is held to it. Naming loops records
+only those, into this CPU kind's file, keeping its other entries (how apg and dpg were
+added on 2026-12-23, recorded on the AVX2 AMD CPU only). Where a change
 alters the arithmetic on purpose, rerun this script on each kind of CPU at hand (a file
 for a kind that cannot be rerun is removed) and say why in the commit.
 """
@@ -80,6 +82,23 @@ RUNS = {
             learning_starts=32,
         ),
     ),
+    "apg": (
+        "Pendulum-v1",
+        dict(total_timesteps=3 * 2 * 8, num_envs=2, max_episode_steps=8, hidden=(8, 8)),
+    ),
+    "dpg": (
+        "Pendulum-v1",
+        dict(
+            total_timesteps=4 * 16,
+            num_envs=2,
+            num_steps=8,
+            hidden=(8, 8),
+            buffer_size=64,
+            minibatch_size=8,
+            learning_starts=16,
+            gradient_steps=2,
+        ),
+    ),
     "es": (
         "CartPole-v1",
         dict(population_size=8, max_episode_steps=20, total_timesteps=3 * 9 * 20),
@@ -144,15 +163,23 @@ def flat(algo: str) -> dict[str, np.ndarray]:
     return arrays
 
 
-def main() -> None:
+def main(algos: list[str]) -> None:
+    """Records `algos` (default: every loop) into this CPU kind's file, keeping the
+    other loops' entries it already holds."""
+    path = path_for(fingerprint())
     arrays = {FINGERPRINT: np.array(fingerprint())}
-    for algo in RUNS:
+    if algos and path.exists():
+        with np.load(path) as data:
+            kept = {name: data[name] for name in data.files if name.split("/")[0] not in algos}
+        arrays.update(kept)
+    for algo in algos or RUNS:
         arrays.update(flat(algo))
         print(f"{algo}: {sum(name.startswith(algo + '/') for name in arrays)} arrays")
-    path = path_for(fingerprint())
     np.savez(path, **arrays)
     print(f"wrote {path}")
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(sys.argv[1:])

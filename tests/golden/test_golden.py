@@ -31,6 +31,7 @@ import jax
 import numpy as np
 import pytest
 
+from pgjax.runs import registry
 from tests.golden import record
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -66,14 +67,24 @@ HERE = record.fingerprint()
 ROUNDING = dict(atol=2e-5, rtol=1e-4)
 
 
-def test_golden_files_cover_every_loop():
+def test_every_registered_loop_has_a_golden_run():
+    assert set(record.RUNS) == set(registry.ALGORITHMS)
+
+
+def test_this_cpu_kinds_golden_file_covers_every_registered_loop():
     assert GOLDEN, "no golden file: run python -m tests.golden.record"
+    if HERE not in GOLDEN:
+        pytest.skip(f"no golden file recorded on a {HERE} CPU")
+    assert {name.split("/")[0] for name in GOLDEN[HERE]} == set(registry.ALGORITHMS)
+
+
+def test_other_cpu_kinds_golden_files_hold_registered_loops_only():
     for fingerprint, arrays in GOLDEN.items():
-        assert {name.split("/")[0] for name in arrays} == set(record.RUNS), fingerprint
+        assert {name.split("/")[0] for name in arrays} <= set(registry.ALGORITHMS), fingerprint
 
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="recorded on XLA:CPU")
-@pytest.mark.parametrize("algo", sorted(record.RUNS))
+@pytest.mark.parametrize("algo", sorted(registry.ALGORITHMS))
 def test_metrics_and_parameters_are_the_recorded_ones(algo, tmp_path):
     actual = _flat_at_the_default_codegen(algo, tmp_path)
     if HERE not in GOLDEN:
@@ -82,14 +93,21 @@ def test_metrics_and_parameters_are_the_recorded_ones(algo, tmp_path):
             f"{sorted(GOLDEN)} to float rounding only ({ROUNDING})",
             stacklevel=1,
         )
+    compared = []
     for fingerprint, arrays in GOLDEN.items():
         if fingerprint != HERE and HERE in GOLDEN:
             continue
         expected = {name: values for name, values in arrays.items() if name.startswith(algo + "/")}
+        if not expected:  # a loop added after that CPU kind's file was recorded
+            assert fingerprint != HERE, f"{algo} has no golden entry in {fingerprint}'s file"
+            continue
         assert sorted(actual) == sorted(expected)
+        compared.append(fingerprint)
         for name, values in expected.items():
             message = f"{name} (golden of {fingerprint})"
             if fingerprint == HERE:
                 np.testing.assert_array_equal(actual[name], values, err_msg=message)
             else:
                 np.testing.assert_allclose(actual[name], values, err_msg=message, **ROUNDING)
+    if not compared:
+        pytest.skip(f"no golden file holds {algo}")
