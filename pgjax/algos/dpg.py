@@ -4,7 +4,7 @@ A deterministic actor μθ(s) acts with Gaussian exploration noise, every transi
 (s, a, r, s′) goes to an on-device replay buffer (:mod:`pgjax.algos.replay`), and each
 update, once the buffer holds ``learning_starts`` transitions, takes ``gradient_steps``
 steps, each on a fresh uniform minibatch — an :func:`pgjax.algos.learner.off_policy`
-learner, like :mod:`pgjax.algos.offpolicy_ac`, with its own step:
+learner, like :mod:`pgjax.algos.offpolicy_ac`, with its own losses:
 
 - critic Q_φ(s, a), regressed on the target of the target networks φ̄, θ̄::
 
@@ -18,7 +18,10 @@ learner, like :mod:`pgjax.algos.offpolicy_ac`, with its own step:
 
   as the loss of :func:`pgjax.estimators.pathwise.deterministic_policy_gradient_loss`,
   ∇ₐQ from ``jax.grad`` of the critic (just updated), held constant;
-- targets φ̄ ← τφ + (1 − τ)φ̄, θ̄ ← τθ + (1 − τ)θ̄ (Polyak averaging, ``optax.incremental_update``).
+- targets φ̄ ← τφ + (1 − τ)φ̄, θ̄ ← τθ + (1 − τ)θ̄ (Polyak averaging);
+
+the three in that order: :func:`pgjax.algos.learner.critic_actor_step`, the step
+:mod:`pgjax.algos.offpolicy_ac` takes too.
 
 The actor (:class:`~pgjax.algos.networks.DeterministicActor`) is an MLP whose output is
 squashed into the action Box by tanh, μ = c + h ⊙ tanh(x) (c, h the Box's centre and
@@ -57,7 +60,6 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from gymnax.environments import environment, spaces
 
 import pgjax
@@ -141,21 +143,25 @@ def make_losses(
     actor: networks.DeterministicActor, critic: networks.ActionValueNet, gamma: float
 ) -> tuple[Callable, Callable]:
     """``(critic_loss, actor_loss)`` on a minibatch of
-    :class:`~pgjax.algos.rollout.ReplayTransition` s:
+    :class:`~pgjax.algos.rollout.ReplayTransition` s, in the signatures of
+    :func:`pgjax.algos.learner.critic_actor_step`:
 
-    - ``critic_loss(φ, targets, batch) -> (L(φ), (mean Q_φ(s, a), y))``;
-    - ``actor_loss(θ, φ, obs) -> (L(θ), mean Q_φ(s, μθ(s)))``, whose θ-gradient is minus
-      the deterministic policy gradient.
+    - ``critic_loss(φ, targets, θ, batch) -> (L(φ), (mean Q_φ(s, a), y))``, y from the
+      target networks alone (θ, the current actor, is not used);
+    - ``actor_loss(θ, φ, batch) -> (L(θ), mean Q_φ(s, μθ(s)))``, whose θ-gradient is
+      minus the deterministic policy gradient.
     """
 
-    def critic_loss(critic_params, targets: Targets, batch: rollout.ReplayTransition):
+    def critic_loss(critic_params, targets: Targets, actor_params, batch: rollout.ReplayTransition):
+        del actor_params  # DDPG's target acts with the target actor θ̄
         next_action = actor.apply(targets.actor, batch.next_obs).mean
         next_q = critic.apply(targets.critic, batch.next_obs, next_action)
         y = critic_targets(batch.reward, batch.terminated, next_q, gamma)
         q = critic.apply(critic_params, batch.obs, batch.action)
         return pgjax.value_loss(q, y), (jnp.mean(q), y)
 
-    def actor_loss(actor_params, critic_params, obs):
+    def actor_loss(actor_params, critic_params, batch: rollout.ReplayTransition):
+        obs = batch.obs
         action = actor.apply(actor_params, obs).mean  # μθ(s), [B, A]
         q_sum, dq_da = jax.value_and_grad(lambda a: jnp.sum(critic.apply(critic_params, obs, a)))(
             action
@@ -193,34 +199,20 @@ def make_train(
     actor_tx = cfg.optimizer(cfg.num_updates * cfg.gradient_steps)
     critic_tx = config.adam(cfg.critic_learning_rate, cfg.max_grad_norm)
     critic_loss, actor_loss = make_losses(actor, critic, cfg.gamma)
-    critic_step = learner.gradient_step(critic_loss, critic_tx)
-    actor_step = learner.gradient_step(actor_loss, actor_tx)
+    step = learner.critic_actor_step(
+        critic_loss, critic_tx, actor_loss, actor_tx, tau=cfg.tau, online_of=Targets
+    )
 
     def gradient_step(state: DPGState, batch: rollout.ReplayTransition):
-        critic_stepped = critic_step(
-            state.critic_params, state.critic_opt_state, state.targets, batch
-        )
-        actor_stepped = actor_step(
-            state.actor_params, state.actor_opt_state, critic_stepped.params, batch.obs
-        )
-        targets = Targets(
-            optax.incremental_update(actor_stepped.params, state.targets.actor, cfg.tau),
-            optax.incremental_update(critic_stepped.params, state.targets.critic, cfg.tau),
-        )
+        stepped = step(state, state.targets, batch)
         metrics = {
-            "q_policy": actor_stepped.aux,
-            "value_loss": critic_stepped.loss,
-            "q_mean": critic_stepped.aux[0],
-            "grad_norm": actor_stepped.grad_norm,
-            "critic_grad_norm": critic_stepped.grad_norm,
+            "q_policy": stepped.actor.aux,
+            "value_loss": stepped.critic.loss,
+            "q_mean": stepped.critic.aux[0],
+            "grad_norm": stepped.actor.grad_norm,
+            "critic_grad_norm": stepped.critic.grad_norm,
         }
-        return state._replace(
-            actor_params=actor_stepped.params,
-            critic_params=critic_stepped.params,
-            targets=targets,
-            actor_opt_state=actor_stepped.opt_state,
-            critic_opt_state=critic_stepped.opt_state,
-        ), metrics
+        return stepped.applied_to(state)._replace(targets=stepped.targets), metrics
 
     def init(actor_key, critic_key, env_state: rollout.EnvState, buffer, key):
         action = jnp.zeros((cfg.num_envs, actor.action_dim), jnp.float32)

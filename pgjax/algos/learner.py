@@ -18,13 +18,15 @@ REINFORCE and the actor-critic family are each an ``on_policy`` learner with the
 that collected them: each update the current actor's rollout goes into a replay buffer
 (:mod:`pgjax.algos.replay`), and the algorithm's ``gradient_step`` learns from fresh
 uniform minibatches of it. The off-policy actor-critic and DDPG are each an
-``off_policy`` learner with their own step (critic target, actor loss, target networks).
+``off_policy`` learner whose step is one :func:`critic_actor_step` with their own losses:
+the critic's step, the actor's at the stepped critic, then the target networks' Polyak
+step.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, TypeVar
 
 import jax
 import jax.numpy as jnp
@@ -321,3 +323,75 @@ def off_policy(
         cfg.batch_size,
         Policy(actor, lambda state: state.actor_params, has_critic=False),
     )
+
+
+class _CriticActorState(Protocol):
+    """What :func:`critic_actor_step` reads of a replay learner's state."""
+
+    @property
+    def actor_params(self) -> Any: ...
+    @property
+    def critic_params(self) -> Any: ...
+    @property
+    def actor_opt_state(self) -> Any: ...
+    @property
+    def critic_opt_state(self) -> Any: ...
+
+
+_T = TypeVar("_T")  # a replay learner's state NamedTuple
+
+
+class CriticActorStepped(NamedTuple):
+    """One :func:`critic_actor_step`: the critic's step, the actor's, the new targets."""
+
+    critic: Stepped  # φ′ and the critic's optimiser state
+    actor: Stepped  # θ′, stepped against φ′
+    targets: Any  # τ · online_of(θ′, φ′) + (1 − τ) · the old targets
+
+    def applied_to(self, state: _T) -> _T:
+        """`state` with θ′, φ′ and both optimiser states; the targets are the caller's
+        field (each algorithm names its own)."""
+        return state._replace(  # type: ignore[attr-defined]
+            actor_params=self.actor.params,
+            critic_params=self.critic.params,
+            actor_opt_state=self.actor.opt_state,
+            critic_opt_state=self.critic.opt_state,
+        )
+
+
+def critic_actor_step(
+    critic_loss: Callable,
+    critic_tx: optax.GradientTransformation,
+    actor_loss: Callable,
+    actor_tx: optax.GradientTransformation,
+    *,
+    tau: float | jax.Array,
+    online_of: Callable,
+) -> Callable:
+    """``step(state, targets, batch) -> CriticActorStepped``, the gradient step of a
+    replay learner with a critic φ, an actor θ and target networks. In order::
+
+        φ′ = critic_tx step on ∇φ critic_loss(φ, targets, θ, batch)
+        θ′ = actor_tx step on ∇θ actor_loss(θ, φ′, batch)
+        targets′ = τ · online_of(θ′, φ′) + (1 − τ) · targets      (optax.incremental_update)
+
+    `critic_loss` and `actor_loss` return ``(loss, aux)`` as for :func:`gradient_step`;
+    the critic's target may act with the current actor θ (expected SARSA) or with target
+    networks in `targets` (DDPG). ``online_of(θ′, φ′)`` is the tree the targets follow,
+    shaped like `targets`: φ′ alone for a target critic, ``(θ′, φ′)`` for a target actor
+    and critic. `state` holds ``actor_params``, ``critic_params`` and their optimiser
+    states (:class:`DPGState <pgjax.algos.dpg.DPGState>`,
+    :class:`OffPolicyACState <pgjax.algos.offpolicy_ac.OffPolicyACState>`).
+    """
+    critic_step = gradient_step(critic_loss, critic_tx)
+    actor_step = gradient_step(actor_loss, actor_tx)
+
+    def step(state: _CriticActorState, targets: PyTree, batch: Any) -> CriticActorStepped:
+        critic = critic_step(
+            state.critic_params, state.critic_opt_state, targets, state.actor_params, batch
+        )
+        actor = actor_step(state.actor_params, state.actor_opt_state, critic.params, batch)
+        targets = optax.incremental_update(online_of(actor.params, critic.params), targets, tau)
+        return CriticActorStepped(critic, actor, targets)
+
+    return step

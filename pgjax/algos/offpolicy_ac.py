@@ -14,7 +14,9 @@ uniform minibatch:
       y = r + γ (1 − terminated) Σₐ′ πθ(a′|s′) Q_φ̄(s′, a′),
       L(φ) = mean ½ (Q_φ(s, a) − y)²,
 
-  with a target network φ̄ ← τφ + (1 − τ)φ̄ (Polyak averaging) after every step. s′ is
+  with a target network φ̄ ← τφ + (1 − τ)φ̄ (Polyak averaging) after every step (the
+  critic → actor → target sequence of :func:`pgjax.algos.learner.critic_actor_step`,
+  DDPG's too: :mod:`pgjax.algos.dpg`). s′ is
   the true successor: at a time-limit cut it is gymnax's final observation, not the
   auto-reset one, and only ``terminated`` stops the bootstrap.
 - actor, ``actor_update="expected"``: maximise, over the buffer's states s, ::
@@ -48,7 +50,6 @@ from typing import Any, NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
-import optax
 from gymnax.environments import environment, spaces
 
 import pgjax
@@ -151,39 +152,27 @@ def make_train(
             policy_loss = pgjax.policy_gradient_loss(log_probs, ratios * advantages)
         return policy_loss - cfg.ent_coef * entropy, (policy_loss, entropy)
 
-    critic_step = learner.gradient_step(critic_loss, critic_tx)
-    actor_step = learner.gradient_step(actor_loss, actor_tx)
+    step = learner.critic_actor_step(
+        critic_loss,
+        critic_tx,
+        actor_loss,
+        actor_tx,
+        tau=cfg.tau,
+        online_of=lambda actor, critic: critic,
+    )
 
     def gradient_step(state: OffPolicyACState, batch: rollout.ReplayTransition):
-        critic_stepped = critic_step(
-            state.critic_params,
-            state.critic_opt_state,
-            state.target_critic_params,
-            state.actor_params,
-            batch,
-        )
-        actor_stepped = actor_step(
-            state.actor_params, state.actor_opt_state, critic_stepped.params, batch
-        )
-        target_params = optax.incremental_update(
-            critic_stepped.params, state.target_critic_params, cfg.tau
-        )
-        policy_loss, entropy = actor_stepped.aux
+        stepped = step(state, state.target_critic_params, batch)
+        policy_loss, entropy = stepped.actor.aux
         metrics = {
             "policy_loss": policy_loss,
-            "value_loss": critic_stepped.loss,
+            "value_loss": stepped.critic.loss,
             "entropy": entropy,
-            "q_mean": critic_stepped.aux,
-            "grad_norm": actor_stepped.grad_norm,
-            "critic_grad_norm": critic_stepped.grad_norm,
+            "q_mean": stepped.critic.aux,
+            "grad_norm": stepped.actor.grad_norm,
+            "critic_grad_norm": stepped.critic.grad_norm,
         }
-        return state._replace(
-            actor_params=actor_stepped.params,
-            critic_params=critic_stepped.params,
-            target_critic_params=target_params,
-            actor_opt_state=actor_stepped.opt_state,
-            critic_opt_state=critic_stepped.opt_state,
-        ), metrics
+        return stepped.applied_to(state)._replace(target_critic_params=stepped.targets), metrics
 
     def init(actor_key, critic_key, env_state: rollout.EnvState, buffer, key):
         actor_params = actor.init(actor_key, env_state.obs)

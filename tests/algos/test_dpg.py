@@ -143,10 +143,12 @@ def _networks_and_batch():
 
 
 def test_the_critic_target_uses_the_target_networks_at_the_true_successor():
-    actor, critic, batch, (_, critic_params, target_actor, target_critic) = _networks_and_batch()
+    actor, critic, batch, (actor_params, critic_params, target_actor, target_critic) = (
+        _networks_and_batch()
+    )
     critic_loss, _ = dpg.make_losses(actor, critic, GAMMA)
     loss, (q_mean, targets) = jax.jit(critic_loss)(
-        critic_params, dpg.Targets(target_actor, target_critic), batch
+        critic_params, dpg.Targets(target_actor, target_critic), actor_params, batch
     )
     b = jax.tree.map(lambda x: np.asarray(x, np.float64), batch)
     next_action = _numpy_actor(_dense_layers(target_actor["params"]), b.next_obs)
@@ -165,7 +167,7 @@ def test_the_actor_gradient_is_minus_the_deterministic_policy_gradient():
     # the actor starts near 0 (its output gain is 0.01): spread it so tanh bends
     actor_params = jax.tree.map(lambda x: 30.0 * x, actor_params)
     _, actor_loss = dpg.make_losses(actor, critic, GAMMA)
-    grads = jax.jit(jax.grad(lambda p: actor_loss(p, critic_params, batch.obs)[0]))(actor_params)
+    grads = jax.jit(jax.grad(lambda p: actor_loss(p, critic_params, batch)[0]))(actor_params)
     # ∇θ mean_s Q(s, μθ(s)) = mean_s ∇θμθ(s) ∇ₐQ(s, a)|ₐ₌μθ(s) (the chain rule), by central
     # differences of the numpy networks in float64 (truncation error O(h²) ≈ 1e-10)
     leaves, tree = jax.tree.flatten(actor_params)
