@@ -13,6 +13,11 @@ either head and are built on pgjax's finite-for-extreme-inputs distribution help
 - :class:`ActorCritic`: the two by role, its parameters ``{"policy": …, "value": …}``
   (:class:`ActorCriticParams` splits and merges them), or with ``shared_torso`` one
   torso under a policy head and a value head.
+- :func:`by_role`, :class:`PolicyParams`, :class:`ValueParams`: read-only views that
+  reach the parameters by what they do, whatever the network form —
+  ``by_role(state.params).policy.log_std``, ``.policy.hidden[0].kernel``,
+  ``.value.out.bias`` — over flax's tree, which is what training, checkpoints and saved
+  policies keep.
 - :class:`QNetwork`: Q(s, ·), one output per action.
 - :class:`ActionValueNet`: Q(s, a) of a continuous action, an MLP on [s, a].
 - :class:`DeterministicActor`: a deterministic policy μθ(s) (an MLP squashed into the
@@ -244,6 +249,95 @@ class ActorCriticParams(NamedTuple):
     def merged(self) -> dict:
         """The flax parameter tree :class:`ActorCritic` applies."""
         return {"params": {"policy": self.policy, "value": self.value}}
+
+
+class Dense(NamedTuple):
+    """One dense layer's parameters: ``x ↦ x @ kernel + bias``."""
+
+    kernel: jax.Array  # [in, out]
+    bias: jax.Array  # [out]
+
+
+def hidden_layers(torso: Mapping[str, Any] | None) -> tuple[Dense, ...]:
+    """An :class:`MLP`'s layers in the order they apply (flax names them ``Dense_0``,
+    ``Dense_1``, …, ``Dense_10``: ordered by index, not by name)."""
+    if not torso:
+        return ()
+    order = sorted(torso, key=lambda name: int(name.rpartition("_")[2]))
+    return tuple(Dense(torso[name]["kernel"], torso[name]["bias"]) for name in order)
+
+
+def _inner(params: Mapping[str, Any]) -> Mapping[str, Any]:
+    """A module's parameters without flax's ``"params"`` collection level."""
+    return params["params"] if set(params) == {"params"} else params
+
+
+def _dense(layer: Mapping[str, Any] | None) -> Dense | None:
+    return None if layer is None else Dense(layer["kernel"], layer["bias"])
+
+
+class PolicyParams(NamedTuple):
+    """A policy's parameters by what they do; None (or no layers) where its network has
+    none. An MLP policy is ``hidden`` then ``out`` (the logits or the Gaussian's means), a
+    linear one ``theta``; a Gaussian head adds its state-independent ``log_std``
+    (:class:`DeterministicActor`'s σ is fixed, so it has none)."""
+
+    hidden: tuple[Dense, ...]  # the torso's layers in order (a shared torso's for both roles)
+    out: Dense | None  # the output layer, [F, A] and [A]
+    theta: jax.Array | None  # the linear policy's θ, [d + 1, A]
+    log_std: jax.Array | None  # log σ of a Gaussian head, [K]
+
+    @classmethod
+    def of(cls, params: Mapping[str, Any]) -> PolicyParams:
+        """The view of a :class:`PolicyNet`'s or :class:`DeterministicActor`'s parameters
+        (with or without flax's ``"params"`` level)."""
+        tree = _inner(params)
+        return _policy_view(tree, tree.get("torso"))
+
+
+def _policy_view(tree: Mapping[str, Any], torso: Mapping[str, Any] | None) -> PolicyParams:
+    head = tree.get("head", tree)  # an MLP PolicyNet keeps its output layer under "head"
+    return PolicyParams(
+        hidden_layers(torso), _dense(head.get("out")), tree.get("theta"), head.get("log_std")
+    )
+
+
+class ValueParams(NamedTuple):
+    """A critic's parameters by what they do: an MLP's ``hidden`` and ``out`` (V(s), or
+    :class:`QNetwork`'s Q(s, ·), :class:`ActionValueNet`'s Q(s, a)), or the linear
+    :class:`ValueNet`'s ``kappa``."""
+
+    hidden: tuple[Dense, ...]  # the torso's layers in order (a shared torso's for both roles)
+    out: Dense | None  # the output layer, [F, 1] and [1] (Q(s, ·): [F, A] and [A])
+    kappa: jax.Array | None  # the linear critic's κ, [d + 1]
+
+    @classmethod
+    def of(cls, params: Mapping[str, Any]) -> ValueParams:
+        """The view of a :class:`ValueNet`'s, :class:`QNetwork`'s or
+        :class:`ActionValueNet`'s parameters (with or without flax's ``"params"`` level)."""
+        tree = _inner(params)
+        return cls(hidden_layers(tree.get("torso")), _dense(tree.get("out")), tree.get("kappa"))
+
+
+class ParamsByRole(NamedTuple):
+    """An :class:`ActorCritic`'s parameters by role and by what they do, a read-only view
+    of flax's tree: ``by_role(state.params).policy.log_std`` is the policy's log σ
+    whatever the network form (MLP, linear, shared torso). The tree itself, which
+    optimisers, checkpoints and saved policies hold, is unchanged."""
+
+    policy: PolicyParams
+    value: ValueParams
+
+
+def by_role(params: Mapping[str, Any]) -> ParamsByRole:
+    """The :class:`ParamsByRole` view of an :class:`ActorCritic`'s parameters (any
+    leading seed axes stay on every leaf)."""
+    tree = _inner(params)
+    if "torso" in tree:  # shared: one torso, then the policy's head and the value's layer
+        hidden = hidden_layers(tree["torso"])
+        policy = _policy_view(tree["policy"], None)._replace(hidden=hidden)
+        return ParamsByRole(policy, ValueParams(hidden, _dense(tree["value"]), None))
+    return ParamsByRole(PolicyParams.of(tree["policy"]), ValueParams.of(tree["value"]))
 
 
 class QNetwork(nn.Module):

@@ -27,7 +27,7 @@ XLA gather the whole rollout onto every device and repeat the update there. ::
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -73,22 +73,35 @@ class PPOConfig(
             )
 
 
+class Minibatch(NamedTuple):
+    """The rows PPO learns from: :func:`minibatch_data` gives the rollout's, every leaf
+    ``[T, N, ...]``, and each minibatch cut from them holds ``[B/M, ...]`` (or
+    ``[T/M, N, ...]`` per env); ``*batch`` below is either leading shape."""
+
+    obs: jax.Array  # sₜ, [*batch, *obs_shape]
+    action: jax.Array  # aₜ, [*batch] ints or [*batch, K] floats
+    old_log_prob: jax.Array  # log π_old(aₜ|sₜ) of the policy that acted, [*batch]
+    old_value: jax.Array  # V_old(sₜ) of the critic that acted, [*batch]
+    advantage: jax.Array  # GAE(γ, λ) Âₜ, [*batch]
+    value_target: jax.Array  # Âₜ + V_old(sₜ), [*batch]
+
+
 def loss(
-    model: networks.ActorCritic, cfg: PPOConfig, params: PyTree, batch: dict[str, jax.Array]
+    model: networks.ActorCritic, cfg: PPOConfig, params: PyTree, batch: Minibatch
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """L = L_clip + c_v · L_V − c_H · H on one minibatch: ``(loss, info)``."""
-    head, value = model.apply(params, batch["obs"])
-    log_probs = networks.log_prob(head, batch["action"])
-    advantages = batch["advantage"]
+    head, value = model.apply(params, batch.obs)
+    log_probs = networks.log_prob(head, batch.action)
+    advantages = batch.advantage
     if cfg.normalize_advantages:
         advantages = pgjax.normalize_advantages(advantages)
     policy_loss = pgjax.ppo_clip_loss(
-        log_probs, batch["log_prob"], advantages, clip_epsilon=cfg.clip_eps
+        log_probs, batch.old_log_prob, advantages, clip_epsilon=cfg.clip_eps
     )
     v_loss = pgjax.value_loss(
         value,
-        batch["target"],
-        old_values=batch["value"] if cfg.clip_value else None,
+        batch.value_target,
+        old_values=batch.old_value if cfg.clip_value else None,
         clip_epsilon=cfg.clip_eps if cfg.clip_value else None,
     )
     entropy = jnp.mean(networks.entropy(head))
@@ -97,17 +110,17 @@ def loss(
         "policy_loss": policy_loss,
         "value_loss": v_loss,
         "entropy": entropy,
-        "approx_kl": pgjax.approx_kl(log_probs, batch["log_prob"]),
+        "approx_kl": pgjax.approx_kl(log_probs, batch.old_log_prob),
         "clip_fraction": pgjax.clip_fraction(
-            log_probs, batch["log_prob"], clip_epsilon=cfg.clip_eps
+            log_probs, batch.old_log_prob, clip_epsilon=cfg.clip_eps
         ),
     }
 
 
-def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict[str, jax.Array]:
-    """What the minibatches are cut from, each ``[T, N, ...]``: the rollout's observations,
-    actions, old log-probabilities and values, the GAE(γ, λ) advantages Âₜ and the value
-    targets Âₜ + V(sₜ)."""
+def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> Minibatch:
+    """What the minibatches are cut from, each leaf ``[T, N, ...]``: the rollout's
+    observations, actions, old log-probabilities and values, the GAE(γ, λ) advantages Âₜ
+    and the value targets Âₜ + V(sₜ)."""
     advantages = pgjax.gae(
         tr.reward,
         tr.value,
@@ -117,14 +130,14 @@ def minibatch_data(cfg: PPOConfig, tr: rollout.Transition) -> dict[str, jax.Arra
         gamma=cfg.gamma,
         lambda_=cfg.gae_lambda,
     )
-    return {
-        "obs": tr.obs,
-        "action": tr.action,
-        "log_prob": tr.log_prob,
-        "value": tr.value,
-        "advantage": advantages,
-        "target": advantages + tr.value,
-    }
+    return Minibatch(
+        obs=tr.obs,
+        action=tr.action,
+        old_log_prob=tr.log_prob,
+        old_value=tr.value,
+        advantage=advantages,
+        value_target=advantages + tr.value,
+    )
 
 
 def make_train(

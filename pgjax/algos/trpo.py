@@ -28,7 +28,7 @@ Control Using Generalized Advantage Estimation" (GAE with TRPO; λ = 0.97).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
@@ -90,6 +90,14 @@ def kl_divergence(p: networks.Head, q: networks.Head) -> jax.Array:
     return jnp.sum(q.log_std - p.log_std + 0.5 * (variance_ratio + mean_term) - 0.5, axis=-1)
 
 
+class ValueBatch(NamedTuple):
+    """The rows the critic is fitted on, ``[B, ...]`` (B = num_envs × num_steps, or a
+    minibatch's B/M)."""
+
+    obs: jax.Array  # sₜ, [B, *obs_shape]
+    value_target: jax.Array  # Âₜ + V(sₜ), [B]
+
+
 def critic_optimizer(cfg: TRPOConfig, num_updates: int) -> optax.GradientTransformation:
     """The critic's Adam on the value's parameters; the policy's are left as they are."""
 
@@ -148,8 +156,8 @@ def make_train(
         }
         return roles._replace(policy=actor).merged(), metrics
 
-    def value_loss(params, batch):
-        return pgjax.value_loss(model.apply(params, batch["obs"])[1], batch["target"]), None
+    def value_loss(params, batch: ValueBatch):
+        return pgjax.value_loss(model.apply(params, batch.obs)[1], batch.value_target), None
 
     value_step = learner.gradient_step(value_loss, tx)
 
@@ -176,7 +184,7 @@ def make_train(
             value_step,
             params,
             state.opt_state,
-            {"obs": obs, "target": targets},
+            ValueBatch(obs, targets),
             critic_key,
             epochs=cfg.value_epochs,
             num_minibatches=cfg.value_minibatches,

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import pgjax
-from pgjax.algos import a2c
+from pgjax.algos import a2c, networks
 from tests.algos import bandit
 
 BANDIT_CONFIG = a2c.A2CConfig(
@@ -25,7 +25,7 @@ def test_linear_feature_policy_trains():
     env, params = pgjax.envs.make("CartPole-v1")
     config = a2c.A2CConfig(total_timesteps=400, network="linear")
     state, metrics = jax.jit(a2c.make_train(config, env, params))(jax.random.key(0))
-    assert state.params["params"]["policy"]["theta"].shape == (5, 2)
+    assert networks.by_role(state.params).policy.theta.shape == (5, 2)
     assert np.isfinite(np.asarray(metrics["loss"])).all()
 
 

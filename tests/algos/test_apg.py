@@ -179,8 +179,8 @@ def test_the_gradient_on_the_lqg_world_is_the_exact_finite_horizon_gradient_in_m
     )
     samples = np.concatenate(
         [
-            np.asarray(grads["params"]["theta"]).reshape(num_batches, -1),
-            np.asarray(grads["params"]["log_std"]),
+            np.asarray(networks.PolicyParams.of(grads).theta).reshape(num_batches, -1),
+            np.asarray(networks.PolicyParams.of(grads).log_std),
         ],
         axis=1,
     )
@@ -206,8 +206,8 @@ def test_learns_a_near_optimal_linear_gain_on_the_lqg_world():
         gamma=float(env_params.discount),
     )
     state, _ = jax.jit(apg.make_train(cfg, env, env_params))(jax.random.key(0))
-    theta = np.asarray(state.params["params"]["theta"])
-    std = np.exp(np.asarray(state.params["params"]["log_std"]))
+    policy = networks.PolicyParams.of(state.params)
+    theta, std = np.asarray(policy.theta), np.exp(np.asarray(policy.log_std))
     problem = env.problem(env_params)
     learned = float(pgjax.exact.lqg_return(problem, theta[:-1].T, std, horizon=horizon))
     # near-optimal: the finite-horizon Riccati recursion's first gain, used at every step

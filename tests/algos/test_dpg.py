@@ -93,13 +93,12 @@ def test_the_saved_policy_acts_greedily_with_the_actor_inside_the_action_box():
     np.testing.assert_allclose(np.exp(head.log_std), CONFIG.exploration_noise * 2.0, rtol=1e-6)
 
 
-def _dense_layers(tree):
-    """A numpy MLP's layers, (kernel, bias) in float64: the torso's Dense_i in order, then out."""
-    torso = tree["torso"]
-    names = sorted(torso, key=lambda name: int(name.split("_")[1])) if torso else []
+def _dense_layers(view):
+    """A numpy MLP's layers, (kernel, bias) in float64: the hidden layers in order, then
+    out, of a :class:`~pgjax.algos.networks.PolicyParams` or ``ValueParams`` view."""
     return [
-        (np.asarray(tree_["kernel"], np.float64), np.asarray(tree_["bias"], np.float64))
-        for tree_ in [torso[name] for name in names] + [tree["out"]]
+        (np.asarray(layer.kernel, np.float64), np.asarray(layer.bias, np.float64))
+        for layer in (*view.hidden, view.out)
     ]
 
 
@@ -151,13 +150,15 @@ def test_the_critic_target_uses_the_target_networks_at_the_true_successor():
         critic_params, dpg.Targets(target_actor, target_critic), actor_params, batch
     )
     b = jax.tree.map(lambda x: np.asarray(x, np.float64), batch)
-    next_action = _numpy_actor(_dense_layers(target_actor["params"]), b.next_obs)
-    next_q = _numpy_critic(_dense_layers(target_critic["params"]), b.next_obs, next_action)
+    next_action = _numpy_actor(_dense_layers(networks.PolicyParams.of(target_actor)), b.next_obs)
+    next_q = _numpy_critic(
+        _dense_layers(networks.ValueParams.of(target_critic)), b.next_obs, next_action
+    )
     expected = b.reward + GAMMA * (1.0 - b.terminated) * next_q
     np.testing.assert_allclose(targets, expected, rtol=1e-5, atol=1e-6)
     terminal = b.terminated == 1
     np.testing.assert_allclose(np.asarray(targets)[terminal], b.reward[terminal], rtol=1e-6)
-    q = _numpy_critic(_dense_layers(critic_params["params"]), b.obs, b.action)
+    q = _numpy_critic(_dense_layers(networks.ValueParams.of(critic_params)), b.obs, b.action)
     np.testing.assert_allclose(q_mean, q.mean(), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(loss, 0.5 * np.mean((q - expected) ** 2), rtol=1e-5)
 
@@ -173,7 +174,7 @@ def test_the_actor_gradient_is_minus_the_deterministic_policy_gradient():
     leaves, tree = jax.tree.flatten(actor_params)
     sizes = np.cumsum([leaf.size for leaf in leaves])[:-1]
     flat = np.concatenate([np.ravel(np.asarray(leaf, np.float64)) for leaf in leaves])
-    critic_layers = _dense_layers(critic_params["params"])
+    critic_layers = _dense_layers(networks.ValueParams.of(critic_params))
     obs = np.asarray(batch.obs, np.float64)
 
     def mean_q(theta):  # float64 throughout: the parameters unflattened by numpy
@@ -185,7 +186,7 @@ def test_the_actor_gradient_is_minus_the_deterministic_policy_gradient():
             ],
         )
         return _numpy_critic(
-            critic_layers, obs, _numpy_actor(_dense_layers(params["params"]), obs)
+            critic_layers, obs, _numpy_actor(_dense_layers(networks.PolicyParams.of(params)), obs)
         ).mean()
 
     h = 1e-5

@@ -1,4 +1,5 @@
-"""Networks name their parameters by role; heads sample, score and rank actions."""
+"""Networks name their parameters by role, and the by-role views reach them by what they
+do; heads sample, score and rank actions."""
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +28,71 @@ def test_a_shared_torso_cannot_be_split_by_role():
     model = networks.ActorCritic(2, False, "mlp", (8,), shared_torso=True)
     params = model.init(jax.random.key(0), jnp.zeros((1, 3)))
     assert set(params["params"]) == {"torso", "policy", "value"}
-    assert params["params"]["policy"]["log_std"].shape == (2,)
     with pytest.raises(ValueError, match="shared torso"):
         networks.ActorCriticParams.of(params)
+
+
+def _numpy_mlp(layers, x):
+    """The hidden layers (tanh, the default activation), in float64."""
+    for layer in layers:
+        x = np.tanh(x @ np.asarray(layer.kernel, np.float64) + np.asarray(layer.bias, np.float64))
+    return x
+
+
+def _numpy_dense(layer, x):
+    return x @ np.asarray(layer.kernel, np.float64) + np.asarray(layer.bias, np.float64)
+
+
+@pytest.mark.parametrize("network,shared_torso", [("mlp", False), ("linear", False), ("mlp", True)])
+@pytest.mark.parametrize("discrete", [True, False])
+def test_the_by_role_view_computes_the_actor_critic_in_numpy(network, shared_torso, discrete):
+    model = networks.ActorCritic(2, discrete, network, (8, 6), shared_torso=shared_torso)
+    params = model.init(jax.random.key(0), jnp.zeros((1, 3)))
+    params = jax.tree.map(  # away from the initial zeros, so every part shows
+        lambda x: jax.random.normal(jax.random.key(x.size), x.shape), params
+    )
+    obs = jax.random.normal(jax.random.key(1), (5, 3))
+    head, value = model.apply(params, obs)
+    obs = np.asarray(obs, np.float64)
+    view = networks.by_role(params)
+    if network == "linear":
+        features = np.concatenate([obs, np.ones((5, 1))], -1)
+        out = features @ np.asarray(view.policy.theta, np.float64)
+        want_value = features @ np.asarray(view.value.kappa, np.float64)
+        assert view.policy.hidden == () and view.policy.out is None and view.value.out is None
+    else:
+        out = _numpy_dense(view.policy.out, _numpy_mlp(view.policy.hidden, obs))
+        want_value = _numpy_dense(view.value.out, _numpy_mlp(view.value.hidden, obs))[:, 0]
+        assert view.policy.theta is None and view.value.kappa is None
+        assert [layer.kernel.shape for layer in view.policy.hidden] == [(3, 8), (8, 6)]
+    np.testing.assert_allclose(head.logits if discrete else head.mean, out, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(value, want_value, rtol=1e-5, atol=1e-5)
+    if discrete:
+        assert view.policy.log_std is None
+    else:
+        np.testing.assert_array_equal(head.log_std, np.broadcast_to(view.policy.log_std, (5, 2)))
+
+
+def test_the_policy_and_value_views_read_the_networks_on_their_own():
+    obs = jnp.zeros((1, 4))
+    policy = networks.PolicyNet(2, False, "linear")
+    policy_params = policy.init(jax.random.key(0), obs)
+    view = networks.PolicyParams.of(policy_params)
+    assert view.theta.shape == (5, 2) and view.log_std.shape == (2,)
+    assert networks.PolicyParams.of(policy_params["params"]) == view  # without flax's level
+    critic = networks.QNetwork(3, (8,), "tanh")
+    q_view = networks.ValueParams.of(critic.init(jax.random.key(0), obs))
+    assert q_view.out.kernel.shape == (8, 3) and len(q_view.hidden) == 1
+    actor = networks.DeterministicActor(2, (-1.0, -1.0), (1.0, 1.0), (0.1, 0.1), hidden=(8,))
+    actor_view = networks.PolicyParams.of(actor.init(jax.random.key(0), obs))
+    assert actor_view.out.kernel.shape == (8, 2) and actor_view.log_std is None  # σ is fixed
+
+
+def test_hidden_layers_are_in_the_order_they_apply_past_ten():
+    widths = tuple(range(2, 14))  # 12 layers: Dense_10 and Dense_11 sort before Dense_2 by name
+    mlp = networks.MLP(widths, "tanh")
+    params = mlp.init(jax.random.key(0), jnp.zeros((1, 1)))
+    layers = networks.hidden_layers(params["params"])
+    assert [layer.kernel.shape for layer in layers] == list(
+        zip((1, *widths[:-1]), widths, strict=True)
+    )

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import pgjax
-from pgjax.algos import ppo
+from pgjax.algos import networks, ppo
 from tests.algos import bandit
 
 BANDIT_CONFIG = ppo.PPOConfig(
@@ -42,7 +42,7 @@ def test_gaussian_policies_train_on_pendulum():
     )
     state, metrics = jax.jit(ppo.make_train(config, env, params))(jax.random.key(0))
     assert np.isfinite(np.asarray(metrics["loss"])).all()
-    assert state.params["params"]["policy"]["head"]["log_std"].shape == (1,)
+    assert networks.by_role(state.params).policy.log_std.shape == (1,)
 
 
 @pytest.mark.parametrize(

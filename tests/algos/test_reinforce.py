@@ -149,7 +149,7 @@ def test_batch_gradient_equals_the_gradient_of_each_whole_episode_alone(returns_
     grads = gradient(net, tr, mask)
     expected = _episode_reference_gradient(tr, config.gamma, theta, returns_kind)
     np.testing.assert_allclose(
-        -np.asarray(grads["params"]["policy"]["theta"]), expected, rtol=1e-4, atol=1e-5
+        -np.asarray(networks.by_role(grads).policy.theta), expected, rtol=1e-4, atol=1e-5
     )
 
 

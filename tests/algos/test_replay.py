@@ -6,6 +6,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 import pgjax
@@ -179,3 +180,40 @@ def test_the_off_policy_learner_steps_gradient_steps_times_once_the_buffer_is_wa
         metrics["step"][warm], steps_before[warm] + (cfg.gradient_steps - 1) / 2
     )
     np.testing.assert_array_equal(metrics["stored"][warm], 1.0)
+
+
+class _ScalarLearner(NamedTuple):
+    actor_params: jax.Array
+    critic_params: jax.Array
+    actor_opt_state: Any
+    critic_opt_state: Any
+    targets: tuple[jax.Array, jax.Array]  # (θ̄, φ̄)
+
+
+def test_the_critic_actor_step_steps_the_critic_then_the_actor_at_it_then_the_targets():
+    # scalar θ, φ, SGD at rate η: the step's three stages in closed form, checked by hand
+    rate, tau, batch = 0.5, 0.25, jnp.float32(3.0)
+    tx = optax.sgd(rate)
+
+    def critic_loss(phi, targets, theta, b):  # ∇φ = φ − (b + φ̄ + θ)
+        return 0.5 * (phi - (b + targets[1] + theta)) ** 2, phi
+
+    def actor_loss(theta, phi, b):  # ∇θ = θ − φ′ − b
+        return 0.5 * (theta - phi - b) ** 2, None
+
+    theta, phi, targets = jnp.float32(1.0), jnp.float32(2.0), (jnp.float32(-1.0), jnp.float32(4.0))
+    state = _ScalarLearner(theta, phi, tx.init(theta), tx.init(phi), targets)
+    step = learner.critic_actor_step(
+        critic_loss, tx, actor_loss, tx, tau=tau, online_of=lambda actor, critic: (actor, critic)
+    )
+    stepped = jax.jit(step)(state, state.targets, batch)
+    new_phi = 2.0 - rate * (2.0 - (3.0 + 4.0 + 1.0))  # 5
+    new_theta = 1.0 - rate * (1.0 - new_phi - 3.0)  # 4.5: the actor saw φ′, not φ
+    assert float(stepped.critic.params) == new_phi and float(stepped.actor.params) == new_theta
+    assert float(stepped.critic.grad_norm) == 6.0 and float(stepped.actor.grad_norm) == 7.0
+    assert float(stepped.critic.aux) == 2.0  # the loss's aux at the parameters it stepped from
+    want = (tau * new_theta + (1 - tau) * -1.0, tau * new_phi + (1 - tau) * 4.0)
+    assert tuple(map(float, stepped.targets)) == want
+    applied = stepped.applied_to(state)
+    assert (float(applied.actor_params), float(applied.critic_params)) == (new_theta, new_phi)
+    assert applied.targets is state.targets  # the targets' field is the caller's to set
