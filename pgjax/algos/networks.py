@@ -331,12 +331,24 @@ class ParamsByRole(NamedTuple):
 
 def by_role(params: Mapping[str, Any]) -> ParamsByRole:
     """The :class:`ParamsByRole` view of an :class:`ActorCritic`'s parameters (any
-    leading seed axes stay on every leaf)."""
+    leading seed axes stay on every leaf).
+
+    Raises:
+        ValueError: `params` are not an :class:`ActorCritic`'s (no ``"policy"`` and
+            ``"value"``), e.g. a lone policy's, whose view is :meth:`PolicyParams.of`.
+    """
     tree = _inner(params)
+    if not {"policy", "value"} <= set(tree):
+        raise ValueError(
+            f"by_role: `params` must be an ActorCritic's, with 'policy' and 'value', got "
+            f"{sorted(tree)}; a lone policy's view is PolicyParams.of(params)"
+        )
     if "torso" in tree:  # shared: one torso, then the policy's head and the value's layer
         hidden = hidden_layers(tree["torso"])
-        policy = _policy_view(tree["policy"], None)._replace(hidden=hidden)
-        return ParamsByRole(policy, ValueParams(hidden, _dense(tree["value"]), None))
+        return ParamsByRole(
+            _policy_view(tree["policy"], tree["torso"]),
+            ValueParams(hidden, _dense(tree["value"]), None),
+        )
     return ParamsByRole(PolicyParams.of(tree["policy"]), ValueParams.of(tree["value"]))
 
 

@@ -14,9 +14,7 @@ uniform minibatch:
       y = r + γ (1 − terminated) Σₐ′ πθ(a′|s′) Q_φ̄(s′, a′),
       L(φ) = mean ½ (Q_φ(s, a) − y)²,
 
-  with a target network φ̄ ← τφ + (1 − τ)φ̄ (Polyak averaging) after every step (the
-  critic → actor → target sequence of :func:`pgjax.algos.learner.critic_actor_step`,
-  DDPG's too: :mod:`pgjax.algos.dpg`). s′ is
+  with a target network φ̄ ← τφ + (1 − τ)φ̄ (Polyak averaging) after every step. s′ is
   the true successor: at a time-limit cut it is gymnax's final observation, not the
   auto-reset one, and only ``terminated`` stops the bootstrap.
 - actor, ``actor_update="expected"``: maximise, over the buffer's states s, ::
@@ -36,7 +34,9 @@ uniform minibatch:
   the off-policy actor-critic gradient of Degris, White & Sutton (2012) with the
   truncated ratio of ACER/V-trace (``max_ratio``), and the policy's value as baseline.
 
-No gradient step is taken until the buffer holds ``learning_starts`` transitions; the
+Each step is the critic's, then the actor's at the stepped critic, then the target's:
+:func:`pgjax.algos.learner.critic_actor_step`, :mod:`pgjax.algos.dpg`'s step too. No
+gradient step is taken until the buffer holds ``learning_starts`` transitions; the
 losses of those updates are NaN (no value, like the return of an update in which no
 episode ended). Continuous action spaces are not supported (Σₐ′ needs a finite action
 set). References: the lecture above; Degris, White & Sutton (2012), "Off-Policy

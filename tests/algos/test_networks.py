@@ -96,3 +96,14 @@ def test_hidden_layers_are_in_the_order_they_apply_past_ten():
     assert [layer.kernel.shape for layer in layers] == list(
         zip((1, *widths[:-1]), widths, strict=True)
     )
+
+
+def test_by_role_names_what_it_expects_of_a_lone_policy():
+    policy = networks.PolicyNet(2, True, "mlp", (4,))
+    params = policy.init(jax.random.key(0), jnp.zeros((1, 3)))
+    message = (
+        r"^by_role: `params` must be an ActorCritic's, with 'policy' and 'value', got "
+        r"\['head', 'torso'\]; a lone policy's view is PolicyParams.of\(params\)$"
+    )
+    with pytest.raises(ValueError, match=message):
+        networks.by_role(params)
