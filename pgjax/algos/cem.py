@@ -31,7 +31,11 @@ if TYPE_CHECKING:
 class CEMConfig(population.SearchConfig):
     """CEM settings on top of :class:`~pgjax.algos.population.SearchConfig`."""
 
-    elite_fraction: float = config.declare(0.2, config.open_interval(0, 1, closed_high=True))
+    elite_fraction: float = config.declare(
+        0.2,
+        config.open_interval(0, 1, closed_high=True),
+        static="it sets the number of elites, a shape",
+    )
     initial_std: float = config.declare(1.0, config.positive)
     smoothing: float = config.declare(
         0.0, config.Check(lambda v: config.nonnegative(v) and v < 1, "in [0, 1)")

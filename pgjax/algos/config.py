@@ -17,18 +17,42 @@ A loop changes a part's defaults with :func:`define`, never by re-declaring a fi
 A failed check is a ``ValueError`` naming the config and the field:
 ``A2CConfig.num_envs must be a positive int, got 0``.
 
-A config's fields (and so its saved JSON, and the run identity a checkpoint is checked
-against) run from its last part's fields to its first part's, then its own: the parts of
-``class C(P, Q, R)`` give R's fields, then Q's, then P's. A loop that moves a field of its
-own into a part lists that part where the field's place is kept.
+Every field is also either a **leaf** or **static**. A leaf (learning rates, loss
+weights, γ, λ, clip ε, ES σ, …) only enters the arithmetic, so it may be a traced
+array: configs are pytrees (:func:`define` registers them) whose leaves are these
+fields, and one compiled program can train a whole grid of their values
+(:mod:`pgjax.runs.sweep` stacks the configs and vmaps over them). A static field fixes
+shapes or control flow (ints, bools, strings, widths, and the floats a loop turns into
+Python values); it is the pytree's metadata, and configs that differ in it are
+different programs. The rule: a field's :class:`Check` says which — the real-number
+checks (:data:`positive`, :data:`nonnegative`, :data:`unit_interval`,
+:func:`open_interval`, and :func:`optional` of them) make leaves, every other check
+makes the field static with its reason (``positive_int``: "an int: it sets array shapes
+or loop lengths"); a real-valued field that fixes the program says so in its
+declaration, ``declare(0.2, open_interval(0, 1), static="it sets the number of
+elites, a shape")``. :func:`require_leaf` is the one-line error a static field gets.
+A leaf may hold ``None`` (``max_grad_norm=None``: no clipping); ``None`` is no pytree
+leaf, so it too is part of the program's structure.
+
+Only concrete values are checked: a config rebuilt from its pytree leaves (arrays or
+tracers, inside a program) skips the checks, which the concrete configs it came from
+passed.
+
+A config's fields (and so its saved JSON) run from its last part's fields to its first
+part's, then its own: the parts of ``class C(P, Q, R)`` give R's fields, then Q's, then
+P's. Nothing depends on that order: run identity (:mod:`pgjax.runs.checkpoint`) is a
+canonical form with sorted names.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
+import jax
 import optax
 
 _C = TypeVar("_C")
@@ -37,11 +61,18 @@ ACTIVATIONS = ("tanh", "relu")
 NETWORKS = ("mlp", "linear")
 
 
+SHAPES = "an int: it sets array shapes or loop lengths"
+CODE = "it selects code"
+UNDECLARED = "not declared with config.declare"
+
+
 class Check(NamedTuple):
-    """A field's condition and the words that say it (``"a positive int"``)."""
+    """A field's condition, the words that say it (``"a positive int"``), and why a field
+    with this check is static (None: the field is a pytree leaf, it may be traced)."""
 
     holds: Callable[[Any], bool]
     requirement: str
+    static: str | None = None
 
     def __call__(self, value: object) -> bool:
         try:
@@ -58,15 +89,16 @@ def _is_real(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
-positive_int = Check(lambda v: _is_int(v) and v >= 1, "a positive int")
-nonnegative_int = Check(lambda v: _is_int(v) and v >= 0, "an int ≥ 0")
+positive_int = Check(lambda v: _is_int(v) and v >= 1, "a positive int", SHAPES)
+nonnegative_int = Check(lambda v: _is_int(v) and v >= 0, "an int ≥ 0", SHAPES)
 positive = Check(lambda v: _is_real(v) and v > 0, "> 0")
 nonnegative = Check(lambda v: _is_real(v) and v >= 0, "≥ 0")
 unit_interval = Check(lambda v: _is_real(v) and 0 <= v <= 1, "in [0, 1]")
-boolean = Check(lambda v: isinstance(v, bool), "True or False")
+boolean = Check(lambda v: isinstance(v, bool), "True or False", f"a bool: {CODE}")
 widths = Check(
     lambda v: isinstance(v, tuple) and all(_is_int(w) and w >= 1 for w in v),
     "a tuple of positive ints",
+    "widths: they set the network's shapes",
 )
 
 
@@ -79,19 +111,63 @@ def open_interval(low: float, high: float, *, closed_high: bool = False) -> Chec
 
 
 def one_of(*options: object) -> Check:
-    return Check(lambda v: v in options, f"one of {options}")
+    return Check(lambda v: v in options, f"one of {options}", f"a choice: {CODE}")
 
 
 def optional(check: Check) -> Check:
-    return Check(lambda v: v is None or check(v), f"None or {check.requirement}")
+    return Check(lambda v: v is None or check(v), f"None or {check.requirement}", check.static)
 
 
-def declare(default: Any, check: Check) -> Any:
-    """A config field: its default and the check every value must pass.
+def declare(default: Any, check: Check, *, static: str | None = None) -> Any:
+    """A config field: its default, the check every value must pass, and whether it is
+    static — `static` (why it fixes the program) or else its check's ``static``.
 
     Typed ``Any`` like ``dataclasses.field``'s default (the field object stands for a
     value of the field's type in the class body)."""
-    return dataclasses.field(default=default, metadata={"check": check})
+    return dataclasses.field(
+        default=default, metadata={"check": check, "static": static or check.static}
+    )
+
+
+def static_reason(config_class: type, name: str) -> str | None:
+    """Why field `name` of `config_class` is static, or None for a leaf."""
+    fields = {field.name: field for field in dataclasses.fields(config_class)}
+    return fields[name].metadata.get("static", UNDECLARED)
+
+
+def leaf_fields(config_class: type) -> tuple[str, ...]:
+    """The fields that may vary inside one compiled program, in field order."""
+    return tuple(
+        field.name for field in dataclasses.fields(config_class) if field.metadata["static"] is None
+    )
+
+
+def static_fields(config_class: type) -> tuple[str, ...]:
+    """The fields that fix shapes or control flow, in field order."""
+    leaves = leaf_fields(config_class)
+    return tuple(f.name for f in dataclasses.fields(config_class) if f.name not in leaves)
+
+
+def require_leaf(config_class: type, name: str) -> None:
+    """The one-line ValueError of a static field asked to vary inside one program."""
+    reason = static_reason(config_class, name)
+    if reason is not None:
+        raise ValueError(
+            f"{config_class.__name__}.{name} is static ({reason}), so it cannot vary "
+            "inside one compiled program"
+        )
+
+
+_UNCHECKED: contextvars.ContextVar[bool] = contextvars.ContextVar("unchecked", default=False)
+
+
+@contextlib.contextmanager
+def _unchecked() -> Iterator[None]:
+    token = _UNCHECKED.set(True)
+    try:
+        yield
+    finally:
+        _UNCHECKED.reset(token)
 
 
 def require(condition: bool, config: object, field: str, requirement: str) -> None:
@@ -107,6 +183,8 @@ class Part:
     """The base of every part and config: checks each field, then each part's ``validate``."""
 
     def __post_init__(self) -> None:
+        if _UNCHECKED.get():  # rebuilt from pytree leaves (see _register_pytree)
+            return
         for field in dataclasses.fields(self):
             check = field.metadata.get("check")
             if check is not None:
@@ -117,9 +195,37 @@ class Part:
                 validate(self)
 
 
+def _register_pytree(cls: type[_C]) -> type[_C]:
+    """`cls` as a pytree: its leaf fields the children, its static fields the metadata.
+
+    Not ``jax.tree_util.register_dataclass``, whose unflatten runs the checks on
+    whatever leaves JAX unflattens with (tracers, shapes, axis specs); here a config
+    rebuilt from leaves skips them."""
+    leaves, static = leaf_fields(cls), static_fields(cls)
+    keys = tuple(jax.tree_util.GetAttrKey(name) for name in leaves)
+
+    def flatten_with_keys(config):
+        children = [(key, getattr(config, key.name)) for key in keys]
+        return children, tuple(getattr(config, name) for name in static)
+
+    def flatten(config):
+        children = [getattr(config, name) for name in leaves]
+        return children, tuple(getattr(config, name) for name in static)
+
+    def unflatten(meta, children):
+        with _unchecked():
+            return cls(
+                **dict(zip(static, meta, strict=True)), **dict(zip(leaves, children, strict=True))
+            )
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
+
+
 def define(**defaults: Any) -> Callable[[type[_C]], type[_C]]:
     """A frozen config dataclass from the decorated class, its parts' defaults replaced
-    by `defaults` (each field keeps its declaration's check)."""
+    by `defaults` (each field keeps its declaration), registered as a pytree whose
+    leaves are its leaf fields."""
 
     def build(cls: type[_C]) -> type[_C]:
         declared = {
@@ -132,8 +238,9 @@ def define(**defaults: Any) -> Callable[[type[_C]], type[_C]]:
             if name not in declared:
                 raise TypeError(f"{cls.__name__}: no part declares a field {name!r}")
             cls.__annotations__ = {**getattr(cls, "__annotations__", {}), name: declared[name].type}
-            setattr(cls, name, declare(value, declared[name].metadata["check"]))
-        return dataclasses.dataclass(frozen=True)(cls)
+            metadata = declared[name].metadata
+            setattr(cls, name, declare(value, metadata["check"], static=metadata["static"]))
+        return _register_pytree(dataclasses.dataclass(frozen=True)(cls))
 
     return build
 

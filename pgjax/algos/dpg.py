@@ -99,7 +99,9 @@ class DPGConfig(
     20 000 steps."""
 
     # σ of the exploration noise, a fraction of the Box's half-width
-    exploration_noise: float = config.declare(0.1, config.nonnegative)
+    exploration_noise: float = config.declare(
+        0.1, config.nonnegative, static="the noise scale σ is computed in numpy, a constant"
+    )
 
 
 def actor_for_env(

@@ -1,22 +1,27 @@
 """Hyperparameter sweeps: the grid × seeds of any loop, trained as one compiled program.
 
 A sweep trains every combination of the values given for some config fields, each with
-the same seeds (so configs are compared on common random numbers). Fields split in two:
+the same seeds (so configs are compared on common random numbers). Each field's
+declaration (:mod:`pgjax.algos.config`) says which of two kinds it is:
 
-- **traced** fields — floats whose value only enters the arithmetic (learning rate, clip
-  ε, loss weights, γ, λ, gradient clip, ES σ, …): the whole grid of them is one
-  program. Each row of the vmapped batch is one (config, seed) pair; the loop is built
-  inside the program with that row's values as traced scalars (:func:`trainer`), and
-  the rows are laid over the devices like seeds.
-- **static** fields — everything else: ints, bools, strings, tuples, and floats the
-  loop turns into Python values or shapes (CEM's elite fraction becomes a number of
-  elites). These change the program, so each combination of their values is a program
-  of its own, run one after the other. Which float is which is found by tracing: a
-  float field is traced unless building and stepping the loop with it traced fails
-  (:func:`traceable`).
+- **leaf** fields — the values that only enter the arithmetic (learning rate, clip ε,
+  loss weights, γ, λ, gradient clip, ES σ, …): the whole grid of them is one program.
+  Configs are pytrees whose leaves are these fields; :func:`stack` lays the grid's
+  configs into one config whose swept leaves are ``[points]`` arrays, and each row of
+  the vmapped batch — one (config, seed) pair — trains with its point's slice of them
+  (:func:`trainer`). The rows are laid over the devices like seeds.
+- **static** fields — shapes and control flow: ints, bools, strings, widths, and the
+  floats a loop turns into Python values (CEM's elite fraction becomes a number of
+  elites). Each combination of their values is a program of its own, run one after the
+  other; asking one program to vary one is the one-line error its declaration gives
+  (``CEMConfig.elite_fraction is static (it sets the number of elites, a shape), so it
+  cannot vary inside one compiled program``). A leaf swept with ``None`` among its
+  values (``max_grad_norm=None`` selects no clipping) is static for that sweep.
 
 Every grid point is first built as an ordinary config, so each value passes the field's
-check; the traced copies skip the checks their concrete twins passed. ::
+check; the stacked config is built from those checked configs. Each grid point's final
+policy is kept (:attr:`Result.policies`), so the best config can be evaluated or saved
+(``pgjax train --sweep … --out DIR`` writes ``DIR/policies/point-K.msgpack``). ::
 
     result = sweep.train("ppo", env, env_params, PPOConfig(),
                          {"learning_rate": [1e-3, 3e-4, 1e-4]}, seeds=range(4))
@@ -26,14 +31,11 @@ check; the traced copies skip the checks their concrete twins passed. ::
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import itertools
 import math
 import os
 import time
-import types
-import typing
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple, TypeVar
 
@@ -41,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pgjax.algos import config as config_module
 from pgjax.algos.layout import SEED_AXIS
 from pgjax.algos.trainer import Trainer
 from pgjax.runs import checkpoint, registry, sharding
@@ -73,45 +76,86 @@ def grid(sweeps: Mapping[str, Sequence]) -> list[dict[str, Any]]:
     return [dict(zip(names, values, strict=True)) for values in itertools.product(*sweeps.values())]
 
 
-def with_values(config: _C, values: dict[str, Any]) -> _C:
-    """A copy of `config` with `values` set as they are (traced scalars included), without
-    the checks: the concrete config of each grid point passed them."""
-    copied = copy.copy(config)
-    for name, value in values.items():
-        object.__setattr__(copied, name, value)
-    return copied
+def with_leaves(config: _C, values: Mapping[str, Any]) -> _C:
+    """`config` with the leaf fields `values` replaced (arrays or tracers included) by
+    rebuilding its pytree, so without the checks; a static field is refused.
+
+    Raises:
+      ValueError: a field of `values` is static (its declaration's one-line error).
+    """
+    for name in values:
+        config_module.require_leaf(type(config), name)
+    return jax.tree_util.tree_map_with_path(
+        lambda path, leaf: values.get(path[0].name, leaf), config
+    )
 
 
-def _is_float_field(config_class: type, name: str) -> bool:
-    hint = typing.get_type_hints(config_class)[name]
-    options = typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)
-    return float in options and all(option in (float, type(None)) for option in options)
+def stack(configs: Sequence[_C], fields: Sequence[str]) -> _C:
+    """One config of `configs`' common values whose leaf `fields` are ``[len(configs)]``
+    float32 arrays, row i holding ``configs[i]``'s value (the layout :func:`trainer`
+    reads).
+
+    Raises:
+      ValueError: configs of different classes, a static field that differs among them
+        (its declaration's error), a listed field that is None in some, or a leaf that
+        differs but is not in `fields`; each one line naming the field.
+    """
+    first = configs[0]
+    config_class = type(first)
+    if any(type(other) is not config_class for other in configs):
+        raise ValueError("sweep.stack: the configs are not all of one class")
+    for field in dataclasses.fields(first):
+        values = [getattr(other, field.name) for other in configs]
+        if field.name in fields:
+            config_module.require_leaf(config_class, field.name)
+            if any(value is None for value in values):
+                raise ValueError(
+                    f"{config_class.__name__}.{field.name}: None selects other code than "
+                    "a number, so it cannot vary inside one compiled program"
+                )
+        elif any(value != values[0] for value in values):
+            config_module.require_leaf(config_class, field.name)
+            raise ValueError(
+                f"{config_class.__name__}.{field.name} differs among the configs but is "
+                "not one of the stacked fields"
+            )
+    return with_leaves(
+        first,
+        {
+            name: jnp.asarray([getattr(other, name) for other in configs], jnp.float32)
+            for name in fields
+        },
+    )
 
 
 def trainer(
     make_train: Callable,
-    config: Part,
+    stacked: Part,
     env: environment.Environment,
     env_params: environment.EnvParams,
-    table: dict[str, jax.Array],
+    fields: Sequence[str],
     num_seeds: int,
 ) -> Trainer:
-    """The trainer of a whole grid: vmapped row r trains with ``table[name][r // num_seeds]``.
+    """The trainer of a whole grid: vmapped row r trains the config of point
+    ``r // num_seeds`` of `stacked` (:func:`stack`'s output over `fields`).
 
     Must run vmapped with ``axis_name=SEED_AXIS`` (``checkpoint.train_resumable`` or
-    ``sharding.train`` with that seed axis), over ``len(grid) × num_seeds`` keys; the row's
-    config is `config` with the traced values of its grid point.
+    ``sharding.train`` with that seed axis), over ``points × num_seeds`` keys. The loop is
+    built from the row's config once per trace of ``init`` and of ``update`` (its leaves
+    are traced values, so it cannot be built outside them); building it is Python only,
+    nothing compiles twice.
     """
 
-    def built():
+    def built() -> Trainer:
         point = jax.lax.axis_index(SEED_AXIS) // num_seeds
-        return make_train(
-            with_values(config, {name: column[point] for name, column in table.items()}),
-            env,
-            env_params,
-        )
+        row = with_leaves(stacked, {name: getattr(stacked, name)[point] for name in fields})
+        return make_train(row, env, env_params)
 
-    reference = make_train(config, env, env_params)
+    reference = make_train(
+        with_leaves(stacked, {name: getattr(stacked, name)[0] for name in fields}),
+        env,
+        env_params,
+    )
     return Trainer(
         lambda key: built().init(key),
         lambda state: built().update(state),
@@ -121,31 +165,6 @@ def trainer(
     )
 
 
-def traceable(
-    make_train: Callable,
-    config: Part,
-    env: environment.Environment,
-    env_params: environment.EnvParams,
-    name: str,
-    value: float,
-) -> bool:
-    """Whether the loop builds and takes an update with field `name` traced (at `value`).
-
-    Any failure to trace counts as "no": such a field runs as separate programs, which
-    gives the same numbers, and an error of the loop itself shows there, concretely.
-    """
-
-    def one_update(traced_value, key):
-        built = make_train(with_values(config, {name: traced_value}), env, env_params)
-        return built.update(built.init(key))
-
-    try:
-        jax.eval_shape(one_update, jnp.float32(value), jax.random.key(0))
-    except Exception:  # tracer conversions, and whatever else refuses a tracer
-        return False
-    return True
-
-
 class Program(NamedTuple):
     """One compiled program of a sweep: its static values and its traced grid."""
 
@@ -153,21 +172,15 @@ class Program(NamedTuple):
     points: list[dict[str, Any]]  # the traced values of each of its grid points
 
 
-def plan(
-    algo: str,
-    config: Part,
-    env: environment.Environment,
-    env_params: environment.EnvParams,
-    sweeps: Mapping[str, Sequence],
-) -> tuple[list[str], list[Program]]:
-    """``(traced_fields, programs)``: which swept fields are traced, and the programs."""
-    make_train = registry.get(algo).make_train
+def plan(config: Part, sweeps: Mapping[str, Sequence]) -> tuple[list[str], list[Program]]:
+    """``(traced_fields, programs)``: the swept leaf fields (by their declarations; a leaf
+    swept with None among its values is static here), and the programs — one per
+    combination of the static swept fields' values."""
     traced = [
         name
         for name in sweeps
-        if _is_float_field(type(config), name)
+        if config_module.static_reason(type(config), name) is None
         and all(value is not None for value in sweeps[name])
-        and traceable(make_train, config, env, env_params, name, sweeps[name][0])
     ]
     static = [name for name in sweeps if name not in traced]
     programs = [
@@ -190,6 +203,8 @@ class Result:
     metrics: list[dict[str, np.ndarray]]
     steps_total: list[np.ndarray]  # per point [updates]: env steps per seed after each update
     wall_time_s: list[float]  # per program, compilation included
+    # per point its final policy parameters, leading axis the seeds (None: no policy)
+    policies: list[Any] = dataclasses.field(default_factory=list)
 
     def summary(self) -> list[dict[str, Any]]:
         """The grid points ranked by final return, mean over seeds (± sd over seeds)."""
@@ -254,8 +269,8 @@ def train(
       run_info: more identity for the checkpoints (e.g. the environment's name).
 
     Raises:
-      ValueError: a swept field the config does not have, an empty list of values, or a
-        value its check refuses (the message names the field).
+      ValueError: a swept field the config does not have, an empty list of values, a
+        value given twice, or a value its check refuses (the message names the field).
     """
     fields = list(sweeps)
     if not fields:
@@ -266,23 +281,23 @@ def train(
             raise ValueError(f"sweep: {type(config).__name__} has no field {name!r}")
         if len(values) == 0:
             raise ValueError(f"sweep: no values for {name}")
+        repeated = [value for i, value in enumerate(values) if value in list(values)[:i]]
+        if repeated:
+            raise ValueError(f"sweep: {name}={repeated[0]} is given twice; each value trains once")
     points = grid(sweeps)
     configs = [dataclasses.replace(config, **values) for values in points]  # checked here
     make_train = registry.get(algo).make_train
-    traced, programs = plan(algo, config, env, env_params, sweeps)
+    traced, programs = plan(config, sweeps)
     seeds = list(seeds)
     devices = list(jax.devices() if devices is None else devices)
     by_values, wall_times = {}, []
     for number, program in enumerate(programs):
-        base = dataclasses.replace(
-            config, **program.static, **(program.points[0] if program.points else {})
-        )
-        table = {
-            name: jnp.asarray([point[name] for point in program.points], jnp.float32)
-            for name in traced
-        }
-        rows = len(program.points) * len(seeds)
-        program_trainer = trainer(make_train, base, env, env_params, table, len(seeds))
+        program_configs = [
+            configs[points.index({**program.static, **point})] for point in (program.points or [{}])
+        ]
+        stacked = stack(program_configs, traced)
+        rows = len(program_configs) * len(seeds)
+        program_trainer = trainer(make_train, stacked, env, env_params, traced, len(seeds))
         report_every = progress_module.chunk_length(program_trainer.num_updates)
         on_chunk = (
             progress_module.chunk_reporter(
@@ -291,7 +306,7 @@ def train(
             if progress
             else None
         )
-        keys = jax.vmap(jax.random.key)(jnp.asarray(seeds * len(program.points)))
+        keys = jax.vmap(jax.random.key)(jnp.asarray(seeds * len(program_configs)))
         # on many processes every one must hold devices of the mesh (as in pgjax train)
         used = len(devices) if jax.process_count() > 1 else math.gcd(rows, len(devices))
         mesh = sharding.make_mesh(rows, env_shards=1, devices=devices[:used])
@@ -315,7 +330,7 @@ def train(
             run_info={
                 **(run_info or {}),
                 "algo": algo,
-                "config": base,
+                "config": program_configs[0],
                 "sweep_static": program.static,
                 "sweep_traced": {name: [p[name] for p in program.points] for name in traced},
             },
@@ -323,6 +338,10 @@ def train(
         metrics = {
             name: np.asarray(values) for name, values in sharding.gather(result.metrics).items()
         }
+        policy = program_trainer.policy
+        params = policy and sharding.gather(
+            jax.jit(jax.vmap(policy.params_of, axis_name=SEED_AXIS))(result.state)
+        )
         wall_times.append(time.perf_counter() - started)
         steps_total = program_trainer.steps_per_update * np.arange(
             1, program_trainer.num_updates + 1
@@ -333,6 +352,7 @@ def train(
             by_values[key] = (
                 {name: values[rows_of_point] for name, values in metrics.items()},
                 steps_total,
+                params and jax.tree.map(lambda leaf, rows=rows_of_point: leaf[rows], params),
             )
     ordered = [by_values[tuple(sorted(point.items()))] for point in points]
     return Result(
@@ -342,7 +362,8 @@ def train(
         seeds,
         points,
         configs,
-        [m for m, _ in ordered],
-        [steps for _, steps in ordered],
+        [m for m, _, _ in ordered],
+        [steps for _, steps, _ in ordered],
         wall_times,
+        [params for _, _, params in ordered],
     )

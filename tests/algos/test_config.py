@@ -1,7 +1,10 @@
 """Config parts: every field checked by its own declaration, defaults changed by define."""
 
 import dataclasses
+import re
 
+import jax
+import jax.numpy as jnp
 import pytest
 
 from pgjax.algos import a2c, a3c, config, dpg, offpolicy_ac, ppo, reinforce, trpo
@@ -107,3 +110,100 @@ def test_the_replay_part_checks_its_fields_in_every_loop_that_uses_it():
         cls(buffer_size=64, learning_starts=64, num_envs=4, num_steps=16)  # the edge holds
         with pytest.raises(ValueError, match=f"{name}.buffer_size must be at least one"):
             cls(buffer_size=64, learning_starts=0, num_envs=5, num_steps=13)
+
+
+# Sweepability, by declaration: every field of every registered config is declared as a
+# pytree leaf (may be traced) or static (fixes shapes or control flow, with its reason).
+def _registry_configs():
+    from pgjax.runs import registry
+
+    return sorted(registry.ALGORITHMS.items())
+
+
+def _env_for(algorithm):
+    import pgjax
+
+    return pgjax.envs.make(
+        "ShortCorridor" if "discrete" in algorithm.action_spaces else "Pendulum-v1"
+    )
+
+
+@pytest.mark.parametrize("name, algorithm", _registry_configs(), ids=lambda v: str(v)[:12])
+def test_every_field_of_every_registered_config_declares_leaf_or_static(name, algorithm):
+    cls = algorithm.config_class
+    for field in dataclasses.fields(cls):
+        assert {"check", "static"} <= set(field.metadata), (cls.__name__, field.name)
+    leaves, static = config.leaf_fields(cls), config.static_fields(cls)
+    assert sorted(leaves + static) == sorted(f.name for f in dataclasses.fields(cls))
+    hints = __import__("typing").get_type_hints(cls)
+    for field in leaves:  # a leaf is a real number (or None): ints, strings, bools fix code
+        assert hints[field] in (float, float | None), (cls.__name__, field)
+    # the pytree's leaves are exactly the leaf fields that hold a number
+    instance = cls()
+    flat, _ = jax.tree_util.tree_flatten_with_path(instance)
+    assert [path[0].name for path, _ in flat] == [
+        f for f in leaves if getattr(instance, f) is not None
+    ]
+
+
+@pytest.mark.parametrize("name, algorithm", _registry_configs(), ids=lambda v: str(v)[:12])
+def test_every_leaf_field_traces_through_build_init_and_update_without_changing_shapes(
+    name, algorithm
+):
+    """With every leaf field a traced float32 at once, the loop builds, initialises and
+    takes one update, and its state has the same shapes as with the concrete config."""
+    env, env_params = _env_for(algorithm)
+    cls = algorithm.config_class
+    concrete = cls(**{f: 0.5 for f in config.leaf_fields(cls) if getattr(cls(), f) is None})
+
+    def one_update(cfg, key):
+        trainer = algorithm.make_train(cfg, env, env_params)
+        return trainer.update(trainer.init(key))
+
+    key = jax.random.key(0)
+    expected = jax.eval_shape(lambda k: one_update(concrete, k), key)
+    traced_leaves = jax.tree.map(lambda v: jax.ShapeDtypeStruct((), jnp.float32), concrete)
+    assert len(jax.tree.leaves(traced_leaves)) == len(config.leaf_fields(cls))
+    got = jax.eval_shape(one_update, traced_leaves, key)
+    assert jax.tree.structure(got) == jax.tree.structure(expected)
+    for g, e in zip(jax.tree.leaves(got), jax.tree.leaves(expected), strict=True):
+        assert (g.shape, g.dtype) == (e.shape, e.dtype)
+
+
+@pytest.mark.parametrize("name, algorithm", _registry_configs(), ids=lambda v: str(v)[:12])
+def test_every_static_field_is_refused_inside_one_program_with_its_declarations_line(
+    name, algorithm
+):
+    from pgjax.runs import sweep
+
+    cls = algorithm.config_class
+    instance = cls()
+    for field in config.static_fields(cls):
+        reason = config.static_reason(cls, field)
+        words = f"{cls.__name__}.{field} is static ({reason}), so it cannot vary inside one"
+        with pytest.raises(ValueError) as error:
+            sweep.stack([instance, instance], [field])
+        assert str(error.value).startswith(words) and "\n" not in str(error.value)
+        with pytest.raises(ValueError, match=re.escape(words)):
+            sweep.with_leaves(instance, {field: getattr(instance, field)})
+
+
+def test_the_rule_and_the_declarations_that_override_it():
+    from pgjax.algos import cem
+
+    assert config.static_reason(ppo.PPOConfig, "num_envs") == config.SHAPES
+    assert config.static_reason(ppo.PPOConfig, "learning_rate") is None
+    assert config.static_reason(ppo.PPOConfig, "max_grad_norm") is None  # optional(positive)
+    assert "number of elites" in config.static_reason(cem.CEMConfig, "elite_fraction")
+    assert "numpy" in config.static_reason(dpg.DPGConfig, "exploration_noise")
+    # define() keeps the declaration of the field whose default it changes
+    assert config.static_reason(a2c.A2CConfig, "num_envs") == config.SHAPES
+
+
+def test_a_config_rebuilt_from_its_leaves_skips_the_checks_a_new_one_runs():
+    base = ppo.PPOConfig()
+    rebuilt = jax.tree.map(lambda v: -1.0, base)  # what JAX may unflatten with
+    assert rebuilt.learning_rate == -1.0 and rebuilt.num_envs == base.num_envs
+    with pytest.raises(ValueError, match="PPOConfig.ent_coef must be ≥ 0, got -1.0"):
+        dataclasses.replace(rebuilt)  # a new config from the same values is checked
+    assert jax.tree.unflatten(*reversed(jax.tree.flatten(base))) == base
