@@ -4,7 +4,8 @@ A checkpoint file is a one-line header, ``pgjax-checkpoint/2 <sha256 of the payl
 then the payload: one msgpack document (``flax.serialization``; never pickle) holding
 the training state, the policy's parameters (``trainer.policy``), the metrics of every
 update so far, the number of updates done, the wall time spent so far and a fingerprint
-of the run that wrote it. Loading checks the header and the checksum before it parses
+of the run that wrote it (:func:`canonical` forms of what identifies the run, see
+:func:`train_resumable`). Loading checks the header and the checksum before it parses
 anything, so a truncated, overwritten, empty or foreign file is reported as such
 (:class:`CheckpointError`, naming the file) and never reaches the msgpack parser.
 
@@ -12,7 +13,9 @@ Files are written atomically — a temporary file in the same folder, flushed an
 then renamed over the final name — so a process killed at any moment leaves every
 complete checkpoint intact. The newest ``keep`` checkpoints are kept (default 2): when
 the newest is unreadable, :func:`train_resumable` says so in one line and resumes from
-the newest intact one.
+the newest intact one. A readable checkpoint of another run stops it instead, in one
+line naming the settings that differ: resuming past it would train settings nobody
+asked for, and the run's next saves would overwrite or prune the other run's files.
 
 :func:`train_resumable` runs a :class:`~pgjax.algos.trainer.Trainer` in chunks of
 ``every`` updates with ``trainer.run`` — the scan body of ``trainer(key)`` — saving after
@@ -32,13 +35,18 @@ or not, so that a run gives the same numbers with and without ``--checkpoint-eve
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 import functools
 import hashlib
+import json
+import math
+import numbers
 import os
 import pathlib
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
@@ -60,6 +68,16 @@ _DIGEST_CHARS = 64
 _PREFIX = "checkpoint_"
 _SUFFIX = ".msgpack"
 DEFAULT_KEEP = 2
+# The fingerprint's form, saved in it: entries of run_info as canonical(value). Without it
+# (pgjax 0.2.0) they are repr(value), translated by _from_repr when compared.
+FINGERPRINT_FORM = "canonical/1"
+_FORM_ENTRY = "fingerprint_form"
+_TRAINER_ENTRIES = {  # the fingerprint's own entries, and what they stand for
+    "steps_per_update": "steps per update",
+    "keys": "seeds (their keys)",
+    "state_structure": "state's structure (network, sizes)",
+    "num_updates": "number of updates",
+}
 
 
 class CheckpointError(ValueError):
@@ -125,6 +143,13 @@ def encode(contents: dict, form: str = FORMAT) -> bytes:
     return f"{form} {hashlib.sha256(payload).hexdigest()}\n".encode() + payload
 
 
+def form_of(data: bytes) -> str | None:
+    """The format a pgjax file's header names (``"pgjax-checkpoint/2"``), else None."""
+    if not data.startswith(b"pgjax-"):
+        return None
+    return data[:80].split(b"\n", 1)[0].split(b" ", 1)[0].decode("ascii", "replace")
+
+
 def decode(path: str | os.PathLike[str], form: str = FORMAT) -> dict:
     """The contents of a file written by :func:`encode`, after checking its checksum.
 
@@ -138,7 +163,10 @@ def decode(path: str | os.PathLike[str], form: str = FORMAT) -> dict:
         raise CheckpointCorruptError(f"{path}: empty file")
     header_end = data.find(b"\n", 0, len(magic) + _DIGEST_CHARS + 1)
     if not data.startswith(magic) or header_end != len(magic) + _DIGEST_CHARS:
-        what = "an older pgjax checkpoint" if data.startswith(b"pgjax-") else "garbage"
+        found = form_of(data)
+        what = "garbage" if found is None else f"a {found} file"
+        if found is not None and found.split("/")[0] == form.split("/")[0]:
+            what += ", another version of the format"
         raise CheckpointCorruptError(f"{path}: not a {form} file ({what})")
     expected = data[len(magic) : header_end].decode("ascii", "replace")
     payload = data[header_end + 1 :]
@@ -179,16 +207,113 @@ def save(
     return output.write_bytes(path, encode(contents))
 
 
+def _plain(value: Any) -> Any:
+    """`value` as JSON-able data in one form: dataclasses as their fields (and
+    ``"__class__"``), tuples as lists, integral numbers as ints, other reals as floats,
+    non-finite ones and unknown objects as text (an unknown object as its repr read back,
+    as a 0.2.0 fingerprint holds it)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {"__class__": type(value).__name__, **fields}
+    if isinstance(value, Mapping):
+        return {str(key): _plain(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(item) for item in value]
+    if value is None or isinstance(value, bool | str):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        number = float(value)
+        if not math.isfinite(number):
+            return repr(number)
+        return int(number) if number.is_integer() else number
+    read_back = _from_repr(repr(value))
+    return read_back if isinstance(read_back, str) else _plain(read_back)
+
+
+def canonical(value: Any) -> str:
+    """The canonical text of `value`: JSON of :func:`_plain` with sorted keys, no spaces,
+    each number in one format (``1`` and ``1.0`` alike, floats as their shortest
+    round-trip repr). Independent of field order, of how a config class is composed, and
+    of whether a config is given as its dataclass or its fields' dict but for the class
+    name the dataclass adds."""
+    return json.dumps(_plain(value), sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+
+
+def _from_repr(text: str) -> Any:
+    """A 0.2.0 fingerprint entry, the repr of a value, read back as the value: literals,
+    and a dataclass repr ``Name(field=literal, …)`` as its fields' dict with
+    ``"__class__"``; text that is neither stays text."""
+    try:
+        node = ast.parse(text, mode="eval").body
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and not node.args:
+            fields = {item.arg: ast.literal_eval(item.value) for item in node.keywords}
+            return {"__class__": node.func.id, **fields}
+        return ast.literal_eval(node)
+    except (SyntaxError, ValueError, TypeError, RecursionError):  # not Python literals
+        return text
+
+
+def _in_current_form(fingerprint: dict) -> dict:
+    """`fingerprint` with its run entries in :data:`FINGERPRINT_FORM` (0.2.0's translated)."""
+    if fingerprint.get(_FORM_ENTRY) == FINGERPRINT_FORM:
+        return fingerprint
+    return {
+        **{
+            name: text if name in _TRAINER_ENTRIES else canonical(_from_repr(str(text)))
+            for name, text in fingerprint.items()
+        },
+        _FORM_ENTRY: FINGERPRINT_FORM,
+    }
+
+
+_SHORT = 24  # characters: values longer than this are named, not shown
+_DIGESTS = ("keys", "state_structure")
+
+
+def _difference(name: str, there: Any, here: Any) -> str:
+    """`name`, and its two values when they are short."""
+    shown = [value if name in _TRAINER_ENTRIES else json.dumps(value) for value in (there, here)]
+    words = _TRAINER_ENTRIES.get(name, name)
+    if name in _DIGESTS or any(len(str(text)) > _SHORT for text in shown):
+        return words
+    return f"{words} ({shown[0]} there, {shown[1]} here)"
+
+
+def _differences(saved: dict, expected: dict) -> list[str]:
+    """The entries (for dicts such as a config: the fields) that differ, as words."""
+    differing = []
+    for name in sorted(set(saved) | set(expected)):
+        there, here = saved.get(name), expected.get(name)
+        if there == here:
+            continue
+        if name in _TRAINER_ENTRIES:
+            differing.append(_difference(name, there, here))
+            continue
+        there, here = (None if text is None else json.loads(text) for text in (there, here))
+        if not (isinstance(there, dict) and isinstance(here, dict)):
+            differing.append(_difference(name, there, here))
+            continue
+        differing += [
+            _difference(f"{name}.{key}", there.get(key), here.get(key))
+            for key in sorted(set(there) | set(here))
+            if there.get(key) != here.get(key)
+        ]
+    return differing
+
+
+_NAMED = 4  # differences named in the message, the rest counted
+
+
 def _check_fingerprint(path, saved: dict, expected: dict) -> None:
-    differing = [
-        f"{name} (checkpoint: {saved.get(name, 'none')}, this run: {expected.get(name, 'none')})"
-        for name in sorted(set(saved) | set(expected))
-        if saved.get(name) != expected.get(name)
-    ]
+    differing = _differences(_in_current_form(saved), _in_current_form(expected))
     if differing:
+        more = len(differing) - _NAMED
+        named = ", ".join(differing[:_NAMED]) + (f" and {more} more" if more > 0 else "")
         raise CheckpointMismatchError(
-            f"checkpoint {path} was written by a different run: {'; '.join(differing)} "
-            "differ; resume with the run's original settings or use another directory"
+            f"checkpoint {path} was written by a different run: its {named} differ; "
+            "resume with that run's settings or use another folder"
         )
 
 
@@ -232,8 +357,9 @@ def restore(
 
     Raises:
       CheckpointCorruptError: the file is empty, truncated, overwritten or foreign.
-      CheckpointMismatchError: `fingerprint` is given and differs from the saved one
-        (naming the fields that differ), or the saved state's leaves, shapes or dtypes
+      CheckpointMismatchError: `fingerprint` is given and differs from the saved one by
+        content (one line naming the fields that differ; a 0.2.0 fingerprint is read in
+        the current form first), or the saved state's leaves, shapes or dtypes
         differ from `like_state`'s.
     """
     contents = read(path)
@@ -287,7 +413,8 @@ def _run_fingerprint(
         f"{name} {leaf.dtype} {leaf.shape}" for name, leaf in flatten(like_state).items()
     )
     fingerprint = {
-        **{name: repr(value) for name, value in run_info.items()},
+        _FORM_ENTRY: FINGERPRINT_FORM,
+        **{name: canonical(value) for name, value in run_info.items()},
         "steps_per_update": str(trainer.steps_per_update),
         "keys": _digest(np.asarray(sharding.gather(key_data)).tobytes()),  # global on many hosts
         "state_structure": _digest(structure.encode()),
@@ -357,8 +484,11 @@ def train_resumable(
         ``jax.vmap(trainer)``), which collectives such as
         ``progress.with_progress(..., seed_axis=...)`` reduce over.
       run_info: what identifies the run beyond the trainer and keys, e.g.
-        ``{"config": config, "env": "CartPole-v1"}``; the repr of each entry is a
-        fingerprint field of its own, named in the error when it differs.
+        ``{"config": config, "env": "CartPole-v1"}``; the :func:`canonical` form of
+        each entry is a fingerprint field of its own, compared by content (the order of
+        a config's fields does not matter), and named in the error when it differs —
+        for a config or dict, the fields that differ. Checkpoints of pgjax 0.2.0, whose
+        fingerprints hold each entry's repr, are compared by content too.
       mesh: with `seed_axis`, train sharded over this :func:`pgjax.runs.sharding.make_mesh`
         mesh, as ``sharding.train`` does (one host only: a checkpoint is one file).
       keep: how many checkpoints to keep, newest first (None: all of them).
@@ -373,8 +503,9 @@ def train_resumable(
         as host arrays (``progress.chunk_reporter`` prints progress from them).
 
     Raises:
-      CheckpointMismatchError: the newest intact checkpoint belongs to another run, or
-        is further along than this run's ``num_updates``.
+      CheckpointMismatchError: the newest intact checkpoint belongs to another run (it
+        stops the run rather than being skipped, so that no save overwrites it), or is
+        further along than this run's ``num_updates``.
       CheckpointCorruptError: checkpoints exist but none of them is readable.
       TrainingInterrupted: `stop_requested` said so; the run was saved.
     """

@@ -66,11 +66,12 @@ class RunSpec(NamedTuple):
         }
 
     def same_run(self, other: RunSpec) -> bool:
-        """Equal but for total_timesteps, which a resumed run may extend."""
+        """Equal by content (:func:`pgjax.runs.checkpoint.canonical`: field order and
+        number format aside) but for total_timesteps, which a resumed run may extend."""
         mine, theirs = self.as_dict(), other.as_dict()
         mine["config"].pop("total_timesteps")
         theirs["config"].pop("total_timesteps")
-        return mine == theirs
+        return checkpoint.canonical(mine) == checkpoint.canonical(theirs)
 
 
 def _version() -> str:
@@ -191,6 +192,14 @@ def _read_params(path: str | os.PathLike[str], entries: dict, like: PyTree) -> P
         raise RunError(str(error)) from None
 
 
+def _form_of_file(path: pathlib.Path) -> str | None:
+    try:
+        with path.open("rb") as file:
+            return checkpoint.form_of(file.read(80))
+    except OSError as error:
+        raise RunError(f"{path}: cannot read ({error.strerror})") from None
+
+
 def load(path: str | os.PathLike[str]) -> SavedPolicy:
     """A run folder's final policy, a ``policy.msgpack`` file, or a checkpoint file's policy.
 
@@ -208,6 +217,11 @@ def load(path: str | os.PathLike[str]) -> SavedPolicy:
         raise RunError(f"{path}: no such file or folder")
     if path.parent.name == CHECKPOINTS:
         return load_checkpoint(path.parent.parent, path)
+    if _form_of_file(path) == checkpoint.FORMAT:  # its run (algo, env, …) is in run.json
+        raise RunError(
+            f"{path}: a pgjax checkpoint outside its run folder; load it as "
+            f"RUN/{CHECKPOINTS}/{path.name}, beside the run's {RUN_FILE}"
+        )
     try:
         contents = checkpoint.decode(path, POLICY_FORMAT)
         fields = {**contents, "config": json.loads(contents["config"])}

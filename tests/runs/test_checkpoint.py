@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import pgjax
-from pgjax.algos import ppo
+from pgjax.algos import config, ppo
 from pgjax.runs import checkpoint
 from tests.algos import tiny
 
@@ -156,9 +156,9 @@ def test_a_finished_run_returns_its_saved_result(uninterrupted):
 @pytest.mark.parametrize(
     "change, field",
     [
-        ("keys", "keys"),
-        ("run_info", "config"),
-        ("num_updates", "num_updates"),
+        ("keys", "its seeds (their keys) differ;"),
+        ("run_info", "its config differ"),
+        ("num_updates", "its number of updates (5 there, 6 here) differ"),
     ],
 )
 def test_refuses_a_checkpoint_of_a_different_run(uninterrupted, change, field):
@@ -173,10 +173,11 @@ def test_refuses_a_checkpoint_of_a_different_run(uninterrupted, change, field):
         trainer = ppo.make_train(
             ppo.PPOConfig(**{**vars(tiny.CONFIG), "total_timesteps": 96}), env, env_params
         )
-    with pytest.raises(checkpoint.CheckpointMismatchError, match=rf"{field} \(checkpoint: "):
+    with pytest.raises(checkpoint.CheckpointMismatchError, match=re.escape(field)) as error:
         checkpoint.train_with_checkpoints(
             trainer, keys, directory, every=2, seed_axis="seeds", run_info=run_info
         )
+    assert "\n" not in str(error.value) and len(str(error.value)) < 250
 
 
 def _small_state():
@@ -211,7 +212,7 @@ def test_restore_names_the_leaf_that_does_not_fit(tmp_path):
     fewer = {name: value for name, value in _small_state().items() if name != "count"}
     with pytest.raises(checkpoint.CheckpointMismatchError, match="unexpected leaves"):
         checkpoint.restore(path, fewer)
-    with pytest.raises(checkpoint.CheckpointMismatchError, match=r"run \(checkpoint: none"):
+    with pytest.raises(checkpoint.CheckpointMismatchError, match='its run .null there, "b" here'):
         checkpoint.restore(path, _small_state(), fingerprint={"run": "b"})
 
 
@@ -220,7 +221,11 @@ def test_restore_names_the_leaf_that_does_not_fit(tmp_path):
     [
         (b"", "empty file"),
         (b"\x93\x01\x02", "not a pgjax-checkpoint/2 file (garbage)"),
-        (b"pgjax-checkpoint/1\n", "an older pgjax checkpoint"),
+        (b"pgjax-checkpoint/1\n", "(a pgjax-checkpoint/1 file, another version of the format)"),
+        (
+            b"pgjax-policy/1 " + b"0" * 64 + b"\n",
+            "not a pgjax-checkpoint/2 file (a pgjax-policy/1 file)",
+        ),
     ],
 )
 def test_restore_names_the_file_and_the_fault(tmp_path, contents, reason):
@@ -270,3 +275,108 @@ def test_no_pickle_anywhere_in_the_package():
         str(path) for path in (ROOT / "pgjax").rglob("*.py") if pattern.search(path.read_text())
     ]
     assert offenders == []
+
+
+# Run identity from content: canonical forms, 0.2.0's repr fingerprints read by content.
+@config.define()
+class _ByOptimizerFirst(config.Optimizer, config.Discount):
+    """Two parts in one order..."""
+
+
+@config.define()
+class _ByDiscountFirst(config.Discount, config.Optimizer):
+    """...and in the other: the same fields, another field order."""
+
+
+def _same_name(cls, name="Composed"):
+    return type(name, (cls,), {})  # a subclass, only renamed: the name is part of identity
+
+
+def test_canonical_text_sorts_names_and_writes_each_number_one_way():
+    assert checkpoint.canonical({"b": 1.0, "a": (1, np.int32(2))}) == '{"a":[1,2],"b":1}'
+    assert checkpoint.canonical(2.5e-4) == checkpoint.canonical(np.float64(0.00025)) == "0.00025"
+    assert checkpoint.canonical([True, None, "x", float("nan")]) == '[true,null,"x","nan"]'
+    assert checkpoint.canonical(tiny.CONFIG) == checkpoint.canonical(
+        {"__class__": "PPOConfig", **dataclasses.asdict(tiny.CONFIG)}
+    )
+
+
+def test_a_config_composed_in_another_order_has_the_same_canonical_form():
+    first = _same_name(_ByOptimizerFirst)(learning_rate=1e-3, gamma=0.9)
+    second = _same_name(_ByDiscountFirst)(gamma=0.9, learning_rate=0.001)
+    assert [f.name for f in dataclasses.fields(first)] != [
+        f.name for f in dataclasses.fields(second)
+    ]
+    assert repr(first) != repr(second)  # what 0.2.0's fingerprint compared
+    assert checkpoint.canonical(first) == checkpoint.canonical(second)
+    assert checkpoint.canonical(first) != checkpoint.canonical(
+        dataclasses.replace(second, gamma=0.95)
+    )
+
+
+def _finished_run(directory, run_info):
+    return checkpoint.train_resumable(
+        tiny.trainer(), tiny.keys(), directory, 5, seed_axis="seeds", run_info=run_info
+    )
+
+
+def test_a_run_resumes_with_its_config_composed_in_another_order(tmp_path):
+    first = _same_name(_ByOptimizerFirst)(learning_rate=1e-3)
+    assert _finished_run(tmp_path, {"config": first, "env": "ShortCorridor"}).resumed_from == 0
+    second = _same_name(_ByDiscountFirst)(learning_rate=1e-3)
+    again = _finished_run(tmp_path, {"env": "ShortCorridor", "config": second})
+    assert again.resumed_from == 5  # the same run: returned from its checkpoint
+    with pytest.raises(checkpoint.CheckpointMismatchError) as error:
+        _finished_run(
+            tmp_path, {"env": "ShortCorridor", "config": dataclasses.replace(second, gamma=0.5)}
+        )
+    message = str(error.value)
+    assert "its config.gamma (0.99 there, 0.5 here) differ; resume with" in message
+    assert "\n" not in message and len(message) < 250, message
+
+
+def test_a_checkpoint_with_a_0_2_0_repr_fingerprint_is_the_same_run(tmp_path, monkeypatch):
+    """0.2.0 saved repr(value) of each run_info entry, in the config's field order."""
+    current = checkpoint._run_fingerprint
+
+    def as_0_2_0(trainer, key, like_state, run_info, extendable):
+        fingerprint = current(trainer, key, like_state, run_info, extendable)
+        del fingerprint["fingerprint_form"]
+        return {**fingerprint, **{name: repr(value) for name, value in run_info.items()}}
+
+    monkeypatch.setattr(checkpoint, "_run_fingerprint", as_0_2_0)
+    fields = {"learning_rate": 1e-3, "gamma": 1.0, "hidden": (8, 8)}
+    config = _same_name(_ByOptimizerFirst)(learning_rate=1e-3)
+    _finished_run(tmp_path, {"config": config, "fields": fields, "env": "ShortCorridor"})
+    saved = checkpoint.read(checkpoint.latest(tmp_path))["fingerprint"]
+    assert saved["config"].startswith("Composed(") and "fingerprint_form" not in saved
+    monkeypatch.undo()
+    reordered = {"hidden": [8, 8], "gamma": 1, "learning_rate": 0.001}
+    other_order = _same_name(_ByDiscountFirst)(learning_rate=1e-3)
+    again = _finished_run(
+        tmp_path, {"config": other_order, "fields": reordered, "env": "ShortCorridor"}
+    )
+    assert again.resumed_from == 5
+    with pytest.raises(
+        checkpoint.CheckpointMismatchError, match=re.escape("its fields.gamma (1 there, 0.9 here)")
+    ):
+        _finished_run(
+            tmp_path,
+            {"config": other_order, "fields": {**reordered, "gamma": 0.9}, "env": "ShortCorridor"},
+        )
+
+
+def test_a_checkpoint_copied_out_of_its_run_folder_says_where_it_loads(tmp_path, capsys):
+    from pgjax import cli
+    from pgjax.runs import store
+
+    saved = ROOT / "tests/runs/saved_0_2_0/a2c_cartpole/checkpoints/checkpoint_000000016.msgpack"
+    copied = tmp_path / saved.name
+    copied.write_bytes(saved.read_bytes())
+    words = f"{copied}: a pgjax checkpoint outside its run folder; load it as RUN/checkpoints/"
+    with pytest.raises(store.RunError, match=re.escape(words)):
+        store.load(copied)
+    with pytest.raises(SystemExit):
+        cli.main(["eval", str(copied)])
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and words in error and "an older pgjax" not in error, error
