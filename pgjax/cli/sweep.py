@@ -1,9 +1,12 @@
 """``pgjax train ALGO ENV --sweep FIELD=v1,v2,…``: a grid × seeds in as few programs as it takes.
 
-The grid is trained by :func:`pgjax.runs.sweep.train`: the fields that only enter the
-arithmetic are one compiled program over the whole grid × seeds, laid over the devices;
-each combination of the other (shape-changing) fields is a program of its own. The
-summary ranks the configs by final return, mean ± sd over seeds.
+The grid is trained by :func:`pgjax.runs.sweep.train`: the fields declared as leaves
+(those that only enter the arithmetic) are one compiled program over the whole grid ×
+seeds, laid over the devices; each combination of the static (shape-changing) fields is
+a program of its own. The summary ranks the configs by final return, mean ± sd over
+seeds. With ``--out DIR`` each config's final policy (every seed) is written to
+``DIR/policies/point-K.msgpack``, K its ``point`` in the table and in sweep.json, so
+``pgjax eval DIR/policies/point-K.msgpack`` evaluates it (the best is printed).
 """
 
 from __future__ import annotations
@@ -23,7 +26,13 @@ if TYPE_CHECKING:
     from pgjax.algos.config import Part
     from pgjax.runs.registry import Algorithm
 
-OUTPUTS = ("sweep.json", "sweep.csv", "learning_curves.png")
+OUTPUTS = ("sweep.json", "sweep.csv", "learning_curves.png", "policies/")
+POLICIES = "policies"
+
+
+def policy_file(point: int) -> str:
+    """Where, under --out, the final policy of grid point `point` is written."""
+    return f"{POLICIES}/point-{point}.msgpack"
 
 
 def parse(parser: _options.Parser, config_class: type, texts: list[str]) -> dict[str, list]:
@@ -58,7 +67,30 @@ def parse(parser: _options.Parser, config_class: type, texts: list[str]) -> dict
                 f"{_options.type_name(hints[name])}"
                 + (" (tuples separated by /, e.g. 64,64/32,32)" if tuple_field else "")
             )
+        parsed = sweeps[name]
+        repeated = [value for i, value in enumerate(parsed) if value in parsed[:i]]
+        if repeated:
+            parser.error(
+                f"--sweep {text!r}: {name}={_value_text(repeated[0])} is given "
+                "twice; each value trains once"
+            )
     return sweeps
+
+
+def refuse_conflicts(parser: _options.Parser, args: argparse.Namespace, sweeps: dict) -> None:
+    """A swept field also given by --set, or total_timesteps swept with --steps: one line."""
+    for override in args.overrides:
+        name = override.partition("=")[0].strip()
+        if name in sweeps:
+            parser.error(
+                f"--sweep {name} and --set {override}: give {name} once (its values in "
+                "--sweep, or one value with --set)"
+            )
+    if args.steps is not None and "total_timesteps" in sweeps:
+        parser.error(
+            f"--sweep total_timesteps and --steps {args.steps}: give the number of steps "
+            "once (its values in --sweep, or one with --steps)"
+        )
 
 
 def run(
@@ -75,6 +107,7 @@ def run(
     from pgjax.runs import checkpoint, sweep
 
     sweeps = parse(parser, type(config), args.sweep)
+    refuse_conflicts(parser, args, sweeps)
     for point in sweep.grid(sweeps):
         try:
             dataclasses.replace(config, **point)
@@ -139,6 +172,11 @@ def _devices(parser, args):
     return devices[: args.devices]
 
 
+def _value_text(value: object) -> str:
+    """A value as --sweep takes it (tuples comma-separated)."""
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
 def _label(values: dict) -> str:
     return ", ".join(f"{name}={value}" for name, value in values.items())
 
@@ -163,7 +201,21 @@ def _print(result, summary) -> None:
 
 def _write(args, result, summary) -> None:
     from pgjax import output
-    from pgjax.runs import registry
+    from pgjax.runs import registry, store
+
+    (args.out / POLICIES).mkdir(exist_ok=True)
+    policies = [
+        params is not None
+        and store.save_policy(
+            args.out / policy_file(index),
+            store.RunSpec(result.algo, args.env, config, tuple(result.seeds)),
+            params,
+            step=len(steps),
+        )
+        for index, (config, params, steps) in enumerate(
+            zip(result.configs, result.policies, result.steps_total, strict=True)
+        )
+    ]
 
     output.write_json(
         args.out / "sweep.json",
@@ -179,13 +231,21 @@ def _write(args, result, summary) -> None:
                 {
                     "values": point,
                     "config": registry.config_as_dict(config),
+                    "policy": policy_file(index) if saved else None,
                     "steps_total": steps,
                     "metrics": {
                         name: values.astype(np.float64) for name, values in metrics.items()
                     },
                 }
-                for point, config, metrics, steps in zip(
-                    result.points, result.configs, result.metrics, result.steps_total, strict=True
+                for index, (point, config, metrics, steps, saved) in enumerate(
+                    zip(
+                        result.points,
+                        result.configs,
+                        result.metrics,
+                        result.steps_total,
+                        policies,
+                        strict=True,
+                    )
                 )
             ],
         },
@@ -220,3 +280,6 @@ def _write(args, result, summary) -> None:
         markers=result.algo in ("es", "cem"),
     )
     print(f"wrote {args.out}/: {', '.join(OUTPUTS)}")
+    best = summary[0]["point"]
+    if policies[best]:
+        print(f"the best config's policy: pgjax eval {args.out / policy_file(best)}")

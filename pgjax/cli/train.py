@@ -107,12 +107,16 @@ def add_parser(
         default=[],
         metavar="FIELD=V1,V2,…",
         help="train every combination of these values (repeatable; tuple "
-        "fields: FIELD=64,64/32,32) × the seeds. Fields that only enter "
-        "the arithmetic (learning rate, clip, loss weights, gamma, lambda, "
-        "sigma, …) are one compiled program over the grid; each "
-        "combination of shape-changing ones (widths, num_envs, …) is a "
-        "program of its own. Prints configs ranked by final return; "
-        "--out DIR gets sweep.json, sweep.csv, learning_curves.png",
+        "fields: FIELD=64,64/32,32; each value once; a swept field is not "
+        "also given by --set or, for total_timesteps, --steps) × the seeds. "
+        "Fields declared as leaves, which only enter the arithmetic "
+        "(learning rate, clip, loss weights, gamma, lambda, sigma, …), are "
+        "one compiled program over the grid; each combination of static "
+        "ones (widths, num_envs, …) is a program of its own. Prints configs "
+        "ranked by final return; --out DIR gets sweep.json, sweep.csv, "
+        "learning_curves.png and each config's final policy as "
+        "DIR/policies/point-K.msgpack (K: its point in sweep.json), which "
+        "pgjax eval loads",
     )
     train.add_argument(
         "--out",

@@ -54,7 +54,7 @@ if TYPE_CHECKING:
 
     from pgjax.algos.config import Part
 
-_C = TypeVar("_C")  # a config class
+_C = TypeVar("_C", bound="Part")  # a config class
 
 FINAL_FRACTION = 0.1  # of the updates: the window of the final return
 

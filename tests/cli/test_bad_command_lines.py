@@ -118,6 +118,33 @@ BAD = [
     (["bench", "speed"], ["no benchmark 'speed'", "estimators", "variance"]),
     (["bench", "estimator"], ["did you mean 'estimators'"]),
 ]
+# issue 29, sweeps: input a sweep used to drop silently, refused before anything compiles
+BAD += [
+    (
+        [
+            "train",
+            "ppo",
+            "CartPole-v1",
+            "--sweep",
+            "learning_rate=1e-3,3e-4",
+            "--set",
+            "learning_rate=0.1",
+        ],
+        ["--sweep learning_rate", "--set learning_rate=0.1", "once"],
+    ),
+    (
+        ["train", "ppo", "CartPole-v1", "--sweep", "total_timesteps=1024,2048", "--steps", "4096"],
+        ["--sweep total_timesteps", "--steps 4096", "once"],
+    ),
+    (
+        ["train", "ppo", "CartPole-v1", "--sweep", "learning_rate=1e-3,3e-4,0.001"],
+        ["--sweep", "learning_rate=0.001 is given twice"],
+    ),
+    (
+        ["train", "ppo", "CartPole-v1", "--sweep", "hidden=8,8/16/8,8"],
+        ["--sweep", "hidden=8,8 is given twice"],
+    ),
+]
 
 
 def test_the_table_holds_at_least_forty_bad_command_lines():

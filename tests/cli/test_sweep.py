@@ -6,9 +6,12 @@ import json
 import pytest
 
 from pgjax import cli
+from pgjax.runs import registry, store
 from tests.cli.tiny import NUM_UPDATES, TINY
 
 SWEEP = ["--sweep", "learning_rate=3e-2,1e-3", "--sweep", "update_epochs=1,2"]
+assert TINY[-2:] == ["--set", "update_epochs=1"]
+TINY_BUT_EPOCHS = TINY[:-2]  # a swept field given by --set too is refused
 
 
 def test_sweep_prints_a_ranked_table_and_writes_json_csv_and_curves(tmp_path, capsys):
@@ -18,7 +21,7 @@ def test_sweep_prints_a_ranked_table_and_writes_json_csv_and_curves(tmp_path, ca
                 "train",
                 "ppo",
                 "ShortCorridor",
-                *TINY,
+                *TINY_BUT_EPOCHS,
                 "--seeds",
                 "2",
                 "--quiet",
@@ -49,6 +52,20 @@ def test_sweep_prints_a_ranked_table_and_writes_json_csv_and_curves(tmp_path, ca
         ("3", "0.001", "2"),
     }
     assert (tmp_path / "learning_curves.png").stat().st_size > 0
+    # every config's final policy, the best one named, each loadable by pgjax eval
+    best = contents["summary"][0]["point"]
+    best_file = tmp_path / contents["points"][best]["policy"]
+    assert f"pgjax eval {best_file}" in printed
+    assert sorted(p.name for p in (tmp_path / "policies").iterdir()) == [
+        f"point-{k}.msgpack" for k in range(4)
+    ]
+    for point in contents["points"]:
+        saved = store.load(tmp_path / point["policy"])
+        assert saved.spec.seeds == (0, 1) and saved.step == NUM_UPDATES
+        assert registry.config_as_dict(saved.spec.config) == point["config"]
+    capsys.readouterr()
+    assert cli.main(["eval", str(best_file), "--episodes", "2"]) == 0
+    assert "mean return" in capsys.readouterr().out.lower()
 
 
 @pytest.mark.parametrize(
