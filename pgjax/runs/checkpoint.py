@@ -274,7 +274,10 @@ _DIGESTS = ("keys", "state_structure")
 
 def _difference(name: str, there: Any, here: Any) -> str:
     """`name`, and its two values when they are short."""
-    shown = [value if name in _TRAINER_ENTRIES else json.dumps(value) for value in (there, here)]
+    shown = [
+        value if name in _TRAINER_ENTRIES or isinstance(value, str) else json.dumps(value)
+        for value in (there, here)
+    ]
     words = _TRAINER_ENTRIES.get(name, name)
     if name in _DIGESTS or any(len(str(text)) > _SHORT for text in shown):
         return words

@@ -266,7 +266,7 @@ def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, fini
     completed = _run(mine)
     assert completed.returncode == 2 and completed.stderr.count("\n") == 1, completed.stderr
     assert str(planted) in completed.stderr and "different run" in completed.stderr
-    assert "algo (checkpoint: 'a2c', this run: 'ppo')" in completed.stderr, completed.stderr
+    assert "its algo (a2c there, ppo here), config." in completed.stderr, completed.stderr
     # a foreign policy file is named as such too
     garbage = tmp_path / "policy.msgpack"
     garbage.write_bytes(b"x")

@@ -212,7 +212,7 @@ def test_restore_names_the_leaf_that_does_not_fit(tmp_path):
     fewer = {name: value for name, value in _small_state().items() if name != "count"}
     with pytest.raises(checkpoint.CheckpointMismatchError, match="unexpected leaves"):
         checkpoint.restore(path, fewer)
-    with pytest.raises(checkpoint.CheckpointMismatchError, match='its run .null there, "b" here'):
+    with pytest.raises(checkpoint.CheckpointMismatchError, match="its run .null there, b here"):
         checkpoint.restore(path, _small_state(), fingerprint={"run": "b"})
 
 
