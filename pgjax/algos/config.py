@@ -138,7 +138,9 @@ def static_reason(config_class: type, name: str) -> str | None:
 def leaf_fields(config_class: type) -> tuple[str, ...]:
     """The fields that may vary inside one compiled program, in field order."""
     return tuple(
-        field.name for field in dataclasses.fields(config_class) if field.metadata["static"] is None
+        field.name
+        for field in dataclasses.fields(config_class)
+        if field.metadata.get("static", UNDECLARED) is None
     )
 
 
