@@ -61,9 +61,9 @@ def test_part_conditions_run_after_the_field_checks():
         ppo.PPOConfig(num_minibatches=3)
 
 
-# The off-policy configs' fields in the order saved runs hold them: run.json's config, and
-# the repr of it that a checkpoint's fingerprint compares, so a reorder stops their
-# checkpoints from resuming (the shared parts keep these places, see config.py).
+# The off-policy configs' fields in the order saved runs hold them (run.json's config).
+# Run identity no longer depends on it (fingerprints are canonical, sorted by name: see
+# tests/runs/test_checkpoint.py); the order is kept so that files of 0.2.0 and now diff.
 ROLLOUT_FIELDS = [
     "learning_rate",
     "anneal_lr",
