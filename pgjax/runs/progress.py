@@ -35,6 +35,7 @@ import jax.numpy as jnp
 from pgjax.algos.trainer import Trainer
 
 REQUIRED_METRICS = ("episode_return", "episodes")
+MAX_COUNTED_UPDATES = 2**31 - 1  # with_progress counts updates done in int32
 
 
 class Progress(NamedTuple):
@@ -57,16 +58,27 @@ class ProgressState(NamedTuple):
 
 def chunk_length(num_updates: int, reports: int = 10) -> int:
     """Updates per chunk for about `reports` progress reports over `num_updates`: a
-    divisor of `num_updates` between a twentieth and a quarter of it where there is one,
-    so that every chunk has the same length and the chunk program compiles once (a
-    shorter last chunk would be a second program, seconds of compiling)."""
+    divisor of `num_updates` between a twentieth and a quarter of it (``n // 20`` to
+    ``n // 4``) where there is one, so that every chunk has the same length and the chunk
+    program compiles once (a shorter last chunk would be a second program, seconds of
+    compiling); the nearest to ``n / reports``, the smaller on a tie. Else
+    ``⌈n / reports⌉``.
+
+    Exact integer arithmetic for any `num_updates` (no float, so no overflow), in O(1):
+    a divisor d of that range is n / q for a cofactor q ≤ n / max(1, n // 20), which is
+    below 40 once n ≥ 40, so the cofactors are searched, not the range.
+    """
+    low, high = max(1, num_updates // 20), num_updates // 4
+    cofactors = range(1, num_updates // low + 1)
     divisors = [
-        d for d in range(max(1, num_updates // 20), num_updates // 4 + 1) if num_updates % d == 0
+        num_updates // q
+        for q in cofactors
+        if num_updates % q == 0 and low <= num_updates // q <= high
     ]
-    target = num_updates / reports
     if divisors:
-        return min(divisors, key=lambda d: (abs(d - target), d))
-    return max(1, math.ceil(target))
+        # |d − n/r| ordered as |d·r − n|: the same order, in integers
+        return min(divisors, key=lambda d: (abs(d * reports - num_updates), d))
+    return max(1, -(-num_updates // reports))
 
 
 def chunk_reporter(
@@ -145,6 +157,13 @@ def with_progress(
     """
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be a positive int, got {every!r}")
+    if trainer.num_updates > MAX_COUNTED_UPDATES:
+        raise ValueError(
+            f"with_progress counts the updates in int32: the trainer's num_updates must be "
+            f"at most {MAX_COUNTED_UPDATES:,}, got {trainer.num_updates:,}"
+        )
+    # the same reports (the last update is always one), with a period that fits int32
+    every = min(every, trainer.num_updates)
 
     def init(key):
         zero = jnp.zeros((), jnp.float32)

@@ -1,5 +1,6 @@
 """Progress reports: when the host callback fires, what it reports, and off by default."""
 
+import dataclasses
 import math
 
 import jax
@@ -141,3 +142,39 @@ CHUNKS = [(976, 122), (1000, 100), (40, 4), (10, 1), (7, 1), (1, 1), (97, 10), (
 @pytest.mark.parametrize(("num_updates", "expected"), CHUNKS)
 def test_chunk_length_divides_the_run_where_it_can_so_chunks_compile_once(num_updates, expected):
     assert progress.chunk_length(num_updates) == expected
+
+
+def _chunk_length_by_search(num_updates, reports=10):
+    """The rule of chunk_length written as a plain search of the whole range (O(n))."""
+    divisors = [
+        d for d in range(max(1, num_updates // 20), num_updates // 4 + 1) if num_updates % d == 0
+    ]
+    if divisors:
+        return min(divisors, key=lambda d: (abs(d - num_updates / reports), d))
+    return max(1, math.ceil(num_updates / reports))
+
+
+def test_chunk_length_is_the_rule_for_every_run_up_to_three_thousand_updates():
+    assert [progress.chunk_length(n) for n in range(1, 3001)] == [
+        _chunk_length_by_search(n) for n in range(1, 3001)
+    ]
+
+
+def test_chunk_length_is_exact_and_instant_for_any_int():
+    # 10¹⁰⁰ hung at 100 % CPU in a range of 2·10⁹⁹ candidates; 10⁴⁰⁰ is beyond any float
+    assert progress.chunk_length(10**100) == 10**99
+    assert progress.chunk_length(2 * 10**12) == 2 * 10**11
+    prime = 2**127 - 1  # no divisor in range: ⌈n / 10⌉ exactly, not through a float
+    assert progress.chunk_length(prime) == prime // 10 + 1
+    assert progress.chunk_length(10**400 + 1) == 10**399 + 1
+
+
+def test_with_progress_refuses_more_updates_than_its_int32_count_holds():
+    huge = dataclasses.replace(tiny.trainer(), num_updates=2**31)
+    with pytest.raises(ValueError, match="at most 2,147,483,647, got 2,147,483,648"):
+        progress.with_progress(huge, EVERY)
+    # a period beyond the run (and beyond int32) reports at the last update only
+    reports = []
+    jax.jit(progress.with_progress(tiny.trainer(), 2**40, reports.append))(tiny.keys()[0])
+    jax.effects_barrier()
+    assert [r.update for r in reports] == [tiny.trainer().num_updates]
