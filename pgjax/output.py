@@ -4,6 +4,8 @@ One place for the files that pgjax writes — the command line's, the benchmarks
 checkpoints and saved policies of :mod:`pgjax.algos` (this module imports nothing of
 pgjax, so any layer may use it). Every writer goes through :func:`write_bytes`, so a
 reader never sees half a file, and a failed write leaves the previous one as it was.
+An output folder is held by one process at a time (:class:`FolderLock`,
+:func:`hold_folder`), so two runs never write into one folder at once.
 """
 
 from __future__ import annotations
@@ -89,6 +91,93 @@ def check_destinations(
         if on_error is None:
             raise
         on_error(str(error))
+
+
+LOCK_FILE = ".pgjax.lock"
+
+
+class FolderInUse(OutputError):
+    """A folder that another process holds (:class:`FolderLock`); the message names its pid."""
+
+
+class FolderLock:
+    """One process's exclusive hold on an output folder, against every other process.
+
+    ``fcntl.flock`` on ``folder/.pgjax.lock``, a file that holds the holder's pid. The
+    kernel drops the lock when that file closes: at :meth:`release`, or when the process
+    ends in any way (SIGKILL included), so a lock file left behind never blocks anyone;
+    only a live holder does. Two holds in one process conflict too (each its own open
+    file): use :func:`hold_folder` for a process-wide hold.
+    """
+
+    def __init__(self, folder: _StrPath):
+        self.folder = pathlib.Path(folder)
+        self._file: io.TextIOWrapper | None = None
+
+    def acquire(self) -> FolderLock:
+        """Takes the hold at once, or raises :class:`FolderInUse` (never waits).
+
+        Raises:
+          FolderInUse: another process holds the folder.
+          OutputError: the lock file cannot be opened.
+        """
+        import fcntl
+
+        try:
+            # "a+": made if missing, never truncated before the lock is ours
+            file = (self.folder / LOCK_FILE).open("a+")
+        except OSError as error:
+            raise OutputError(f"{self.folder}: cannot lock the folder ({error.strerror})") from None
+        try:
+            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            file.seek(0)
+            holder = file.read().strip() or "unknown"
+            file.close()
+            raise FolderInUse(
+                f"{self.folder}: in use by another pgjax process (pid {holder}); wait for it "
+                "to end, or use another folder"
+            ) from None
+        file.seek(0)
+        file.truncate()
+        file.write(f"{os.getpid()}\n")
+        file.flush()
+        self._file = file
+        return self
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()  # closing the file drops the flock
+            self._file = None
+
+    def __enter__(self) -> FolderLock:
+        return self.acquire()
+
+    def __exit__(self, *_: object) -> None:
+        self.release()
+
+
+_HELD: dict[pathlib.Path, FolderLock] = {}
+
+
+def hold_folder(folder: _StrPath) -> pathlib.Path:
+    """`folder` held by this process (:class:`FolderLock`) until :func:`release_folders`
+    or the process's end; holding it again is a no-op. ``pgjax.cli.main`` releases every
+    hold when its command ends.
+
+    Raises:
+      FolderInUse: another process holds the folder.
+    """
+    path = pathlib.Path(folder).resolve()
+    if path not in _HELD:
+        _HELD[path] = FolderLock(folder).acquire()
+    return path
+
+
+def release_folders() -> None:
+    """Drops every hold of :func:`hold_folder`."""
+    while _HELD:
+        _HELD.popitem()[1].release()
 
 
 def write_bytes(path: _StrPath, data: bytes) -> pathlib.Path:

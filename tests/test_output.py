@@ -65,3 +65,58 @@ def test_several_seeds_get_their_mean_and_a_min_max_band():
     np.testing.assert_array_equal(lines[0].get_ydata(), [2.0, 4.0])
     assert lines[0].get_marker() == "o"
     assert len(bands) == 1 and legend == ["A2C: mean over 2 seeds", "A2C: min–max over seeds"]
+
+
+# ----------------------------------------------- a folder held against other processes
+
+HOLDER = """
+import sys, time
+from pgjax import output
+output.hold_folder(sys.argv[1])
+print("held", flush=True)
+time.sleep(120)
+"""
+
+
+def _holder(folder):
+    """A process that holds `folder`, once it says so."""
+    import subprocess
+    import sys
+
+    process = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(folder)], stdout=subprocess.PIPE, text=True
+    )
+    assert process.stdout.readline() == "held\n"
+    return process
+
+
+def test_a_folder_held_by_a_live_process_is_refused_naming_it_and_freed_by_its_kill(tmp_path):
+    import signal
+
+    holder = _holder(tmp_path)
+    try:
+        with pytest.raises(output.FolderInUse) as refused:
+            output.FolderLock(tmp_path).acquire()
+        assert str(refused.value) == (
+            f"{tmp_path}: in use by another pgjax process (pid {holder.pid}); wait for it to "
+            "end, or use another folder"
+        )
+    finally:
+        holder.send_signal(signal.SIGKILL)  # no clean-up runs: the kernel drops the lock
+        assert holder.wait(timeout=60) == -signal.SIGKILL
+    assert (tmp_path / output.LOCK_FILE).exists()  # left behind, and blocking nothing
+    with output.FolderLock(tmp_path):
+        assert (tmp_path / output.LOCK_FILE).read_text() == f"{__import__('os').getpid()}\n"
+        # held here now: a second hold, even of this process, is refused until released
+        with pytest.raises(output.FolderInUse):
+            output.FolderLock(tmp_path).acquire()
+    output.FolderLock(tmp_path).acquire().release()
+
+
+def test_a_process_holds_a_folder_once_until_it_releases_its_holds(tmp_path):
+    output.hold_folder(tmp_path)
+    output.hold_folder(tmp_path / ".")  # the same folder again: already held, no conflict
+    with pytest.raises(output.FolderInUse):
+        output.FolderLock(tmp_path).acquire()
+    output.release_folders()
+    output.FolderLock(tmp_path).acquire().release()

@@ -21,6 +21,7 @@ from __future__ import annotations
 import importlib.util
 import sys
 
+from pgjax import output
 from pgjax.cli import _options, bench, evaluate, listing, train, variance
 
 
@@ -78,4 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     parser, runners = _parsers()
     args = parser.parse_args(argv)
     command_parser, run = runners[args.command]
-    return run(command_parser, args) or 0
+    try:
+        return run(command_parser, args) or 0
+    finally:
+        output.release_folders()  # the output folders the command held (--out DIR)

@@ -85,6 +85,18 @@ def output_dir(parser: Parser, option: str, path: pathlib.Path) -> pathlib.Path:
         parser.error(f"{option} {error}")
 
 
+def hold_output_dir(parser: Parser, option: str, path: pathlib.Path) -> pathlib.Path:
+    """`path` held by this process until the command ends (:func:`pgjax.output.hold_folder`),
+    so that no other pgjax process writes into it meanwhile; a usage error naming the
+    holder's pid where one does."""
+    from pgjax import output
+
+    try:
+        return output.hold_folder(path)
+    except output.OutputError as error:
+        parser.error(f"{option} {error}")
+
+
 def output_file(parser: Parser, option: str, path: pathlib.Path) -> pathlib.Path:
     """`path` as a file that can be written (its missing parent folders made)."""
     from pgjax import output

@@ -343,6 +343,7 @@ def _prepare_out(parser, args, spec) -> None:
     from pgjax.runs import registry, store
 
     _options.output_dir(parser, "--out", args.out)
+    _options.hold_output_dir(parser, "--out", args.out)
     try:
         existing = store.read_spec(args.out)
     except store.RunError as error:

@@ -28,6 +28,7 @@ largest H) and against H (at the largest n).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 import sys
 import time
@@ -38,7 +39,7 @@ from pgjax.cli import _options
 
 if TYPE_CHECKING:
     from pgjax.runs.store import SavedPolicy
-    from pgjax.variance import Family, sampled, tabular
+    from pgjax.variance import Family, pathwise, sampled, tabular
 
 TABULAR_DEFAULT = (
     "episode_return",
@@ -56,6 +57,7 @@ TABULAR_DEFAULT = (
 GYMNAX_SIZES, ALONG_SIZES = [1024, 8192, 65536], [512, 4096, 32768]
 CONTINUOUS_EPISODES, CONTINUOUS_HORIZONS = [8, 32, 128], [5, 20, 50]
 ROLLOUT_STEPS = 128
+MIN_REPEATS = 3  # two repeats give no standard error of a spread
 SUGGESTION = (
     "compare estimators at a point that is not: --theta init (the network's "
     "random initialisation for --seed) or --checkpoint DIR of a pgjax train run"
@@ -72,7 +74,8 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "reference gradient (exact on pgjax's tabular worlds, a very-large-"
         "sample mean elsewhere), covariance trace, SNR and cosine similarity, "
         "each with a standard error, over sample sizes; or, with "
-        "--along-training, at every checkpoint of a training run.",
+        "--along-training, at every checkpoint of a training run. Ctrl-C stops it "
+        "(exit status 130).",
         epilog="estimators on tabular worlds: "
         + ", ".join(tabular.names())
         + "\nestimators elsewhere: "
@@ -90,6 +93,14 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="ShortCorridor, AliasedGridworld, RockPaperScissors, OneStepMDP "
         "(exact reference) or a gymnax name such as CartPole-v1",
     )
+    _add_policy_options(variance)
+    _add_estimator_options(variance, sampled.STUDY, pathwise.REFERENCE_ESTIMATOR)
+    _add_size_options(variance)
+    _add_output_options(variance)
+    return variance
+
+
+def _add_policy_options(variance: argparse.ArgumentParser) -> None:
     variance.add_argument(
         "--theta",
         choices=("0", "random", "init"),
@@ -115,15 +126,48 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "sample reference at each; plots cosine, SNR and variance "
         "against the updates done",
     )
+    variance.add_argument("--seed", type=_options.int_at_least(0), default=0, metavar="S")
+
+
+def _add_estimator_options(
+    variance: argparse.ArgumentParser, study: tuple[str, ...], reference_estimator: str
+) -> None:
     variance.add_argument(
         "--estimators",
         type=lambda t: [x.strip() for x in t.split(";") if x.strip()],
         metavar="A;B;…",
         help="which estimators, ';'-separated (default: "
-        "ten on tabular worlds, all elsewhere, "
-        + ";".join(sampled.STUDY)
-        + " with --along-training)",
+        "ten on tabular worlds, all elsewhere, " + ";".join(study) + " with --along-training)",
     )
+    variance.add_argument(
+        "--reference-estimator",
+        metavar="NAME",
+        help="pathwise estimators off LQG: the unbiased estimator whose "
+        f"large-sample mean is the reference (default {reference_estimator})",
+    )
+    variance.add_argument(
+        "--repeats",
+        type=_repeats,
+        metavar="R",
+        help=f"independent estimates per estimator and size, at least {MIN_REPEATS} (two "
+        "give no standard error of a variance) (default 1000 tabular, 64 elsewhere, 32 "
+        "with --along-training)",
+    )
+
+
+def _repeats(text: str) -> int:
+    """--repeats: an int ≥ 3. Two repeats have one degree of freedom, spent on the
+    variance itself, so the errors of tr Cov, SNR and cos(ĝ, ĝ′) would be 0."""
+    try:
+        return _options.int_at_least(MIN_REPEATS)(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected an int ≥ {MIN_REPEATS}, got {text!r} (two repeats give no "
+            "standard error of tr Cov, SNR or cos(ĝ, ĝ′): they would print as ± 0)"
+        ) from None
+
+
+def _add_size_options(variance: argparse.ArgumentParser) -> None:
     variance.add_argument(
         "--episodes",
         type=_options.sizes,
@@ -142,13 +186,6 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         + ")",
     )
     variance.add_argument(
-        "--reference-estimator",
-        metavar="NAME",
-        help="pathwise estimators off LQG: the unbiased estimator whose "
-        "large-sample mean is the reference (default "
-        f"{pathwise.REFERENCE_ESTIMATOR})",
-    )
-    variance.add_argument(
         "--samples",
         type=_options.sizes,
         metavar="N[,N…]",
@@ -163,14 +200,6 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="gymnax: steps of every rollout, an n-sample estimate being "
         "n/T freshly reset envs for T steps, so that every n samples "
         f"the same states (default {ROLLOUT_STEPS})",
-    )
-    variance.add_argument(
-        "--repeats",
-        type=_options.int_at_least(2),
-        metavar="R",
-        help="independent estimates per estimator and size, at least 2 "
-        "(default 1000 tabular, 64 elsewhere, 32 with "
-        "--along-training)",
     )
     variance.add_argument(
         "--reference-samples",
@@ -188,7 +217,9 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="T",
         help="tabular: episode length cap (default 128)",
     )
-    variance.add_argument("--seed", type=_options.int_at_least(0), default=0, metavar="S")
+
+
+def _add_output_options(variance: argparse.ArgumentParser) -> None:
     variance.add_argument(
         "--quiet",
         action="store_true",
@@ -205,29 +236,204 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--plot",
         type=pathlib.Path,
         metavar="PATH",
-        help="write a PNG: variance per estimator, cosine vs sample size "
-        "(with --along-training: cosine, SNR and variance vs updates)",
+        help="write a PNG (PATH ends in .png, or .png is added): variance per estimator, "
+        "cosine vs sample size (with --along-training: cosine, SNR and variance vs updates)",
     )
     variance.add_argument(
         "--out",
         type=pathlib.Path,
         metavar="DIR",
         help="write both, as DIR/variance.json and DIR/variance.png "
-        "(variance_along_training.* with --along-training)",
+        "(variance_along_training.* with --along-training); no other pgjax "
+        "process may write into DIR meanwhile",
     )
-    return variance
 
 
-def _outputs(parser, args, stem: str = "variance") -> None:
-    """--out, --json and --plot made writable before any work."""
+# ------------------------------------------------------------------- the request
+
+
+@dataclasses.dataclass(frozen=True)
+class Outputs:
+    """Where a study's figures go, each checked writable before any work."""
+
+    json: pathlib.Path | None = None
+    plot: pathlib.Path | None = None  # always a .png
+    folder: pathlib.Path | None = None  # --out DIR, held against other processes
+
+
+@dataclasses.dataclass(frozen=True)
+class PointStudy:
+    """Estimators at one policy: a tabular world's (against its exact gradient) or a
+    gymnax env's (against a large-sample mean of the first estimator)."""
+
+    env: str
+    problem: tabular.TabularProblem | sampled.SampledProblem
+    chosen: Mapping[str, Callable | Family]
+    theta_name: str  # "0", "random" or "init"; unused with a saved policy
+    saved: SavedPolicy | None
+    checkpoint: pathlib.Path | None
+    sizes: list[int]
+    repeats: int
+    reference_samples: int
+    seed: int
+    quiet: bool
+    outputs: Outputs
+
+
+@dataclasses.dataclass(frozen=True)
+class PathwiseStudy:
+    """The pathwise estimators over horizons H and numbers of trajectories n."""
+
+    env: str
+    problem: pathwise.ContinuousProblem
+    chosen: list[str]
+    exact: bool  # LQG at --theta: the exact gradient is the reference
+    saved: SavedPolicy | None
+    checkpoint: pathlib.Path | None
+    theta_name: str
+    horizons: list[int]
+    sizes: list[int]
+    repeats: int
+    reference_samples: int
+    reference_estimator: str
+    seed: int
+    quiet: bool
+    outputs: Outputs
+
+
+@dataclasses.dataclass(frozen=True)
+class AlongTrainingStudy:
+    """The score-function family at every checkpoint of a run."""
+
+    env: str
+    checkpoint: pathlib.Path
+    chosen: list[str]
+    sizes: list[int]
+    repeats: int
+    reference_repeats: int
+    reference_samples: int  # in all: reference_repeats whole repeats
+    rollout_steps: int
+    seed: int
+    quiet: bool
+    outputs: Outputs
+
+
+Study = PointStudy | PathwiseStudy | AlongTrainingStudy
+
+
+def request(parser: _options.Parser, args: argparse.Namespace) -> Study:
+    """The one validated study of this command line: every option checked against the
+    env, the policy and each other, outputs last; a usage error (one line) otherwise."""
+    import pgjax
+
+    try:
+        env, env_params = pgjax.envs.make(args.env)
+    except (ValueError, TypeError) as error:
+        parser.error(f"ENV {error}")
+    if _continuous_mode(parser, args, env, env_params):
+        return _pathwise_request(parser, args)
+    if hasattr(env, "tabular"):
+        return _tabular_request(parser, args)
+    if args.episodes:
+        parser.error("--episodes is for pgjax's tabular worlds; use --samples here")
+    if args.theta == "random":
+        parser.error(
+            "--theta random is for tabular worlds; on gymnax envs the default, "
+            "init, is a random initialisation of the network"
+        )
+    if args.along_training:
+        return _along_training_request(parser, args)
+    return _gymnax_request(parser, args)
+
+
+def _outputs(parser, args, stem: str = "variance") -> Outputs:
+    """--out, --json and --plot made writable before any work; the figure a .png."""
+    json, plot = args.json, args.plot
     if args.out is not None:
         _options.output_dir(parser, "--out", args.out)
-        args.json = args.json or args.out / f"{stem}.json"
-        args.plot = args.plot or args.out / f"{stem}.png"
-    if args.json is not None:
-        _options.output_file(parser, "--json", args.json)
-    if args.plot is not None:
-        _options.output_file(parser, "--plot", args.plot)
+        json = json or args.out / f"{stem}.json"
+        plot = plot or args.out / f"{stem}.png"
+    if json is not None:
+        _options.output_file(parser, "--json", json)
+    if plot is not None:
+        plot = _png(parser, plot)
+        _options.output_file(parser, "--plot", plot)
+    return Outputs(json, plot, args.out)
+
+
+def _png(parser, path: pathlib.Path) -> pathlib.Path:
+    """--plot PATH as the PNG file it writes: PATH.png where PATH has no suffix (as
+    matplotlib would name it); another suffix is refused before any work."""
+    if path.is_dir():
+        return path  # output_file names the problem
+    if not path.suffix:
+        return path.with_suffix(".png")
+    if path.suffix.lower() != ".png":
+        parser.error(
+            f"--plot {path}: the figure is a PNG; give a name ending in .png (or no "
+            f"suffix, and .png is added), not {path.suffix}"
+        )
+    return path
+
+
+def _tabular_request(parser, args) -> PointStudy:
+    from pgjax.variance import tabular
+
+    if args.samples or args.checkpoint or args.rollout_steps or args.along_training:
+        parser.error(
+            "--samples, --rollout-steps, --checkpoint and --along-training are "
+            "for gymnax environments; on tabular worlds use --episodes and "
+            "--theta"
+        )
+    if args.theta == "init":
+        parser.error("--theta init is for gymnax networks; on tabular worlds use 0 or random")
+    problem = tabular.tabular_problem(args.env, max_steps=args.max_steps)
+    try:
+        chosen = tabular.estimators(problem, args.estimators or TABULAR_DEFAULT)
+    except ValueError as error:
+        parser.error(f"--estimators: {error}")
+    return PointStudy(
+        env=args.env,
+        problem=problem,
+        chosen=chosen,
+        theta_name=args.theta or "0",
+        saved=None,
+        checkpoint=None,
+        sizes=args.episodes or [10, 100, 1000],
+        repeats=args.repeats or 1000,
+        reference_samples=args.reference_samples,
+        seed=args.seed,
+        quiet=args.quiet,
+        outputs=_outputs(parser, args),
+    )
+
+
+def _gymnax_request(parser, args) -> PointStudy:
+    from pgjax.runs import store
+    from pgjax.variance import sampled
+
+    if args.checkpoint is not None and args.theta is not None:
+        parser.error("give the policy once: --checkpoint or --theta")
+    saved = (
+        None if args.checkpoint is None else _saved(parser, args.checkpoint, args.env, store.load)
+    )
+    problem, names = _gymnax_problem(parser, args, saved)
+    sizes = args.samples or GYMNAX_SIZES
+    _check_sizes(parser, problem, sizes, args.reference_samples)
+    return PointStudy(
+        env=args.env,
+        problem=problem,
+        chosen=sampled.estimators(problem, names),
+        theta_name=args.theta or "init",
+        saved=saved,
+        checkpoint=args.checkpoint,
+        sizes=sizes,
+        repeats=args.repeats or 64,
+        reference_samples=args.reference_samples,
+        seed=args.seed,
+        quiet=args.quiet,
+        outputs=_outputs(parser, args),
+    )
 
 
 def _saved(parser, path: pathlib.Path, env_name: str, load):
@@ -283,12 +489,62 @@ def _check_sizes(parser, problem, sizes, reference_samples) -> None:
         )
 
 
+def _along_training_request(parser, args) -> AlongTrainingStudy:
+    from pgjax.runs import store
+
+    if args.checkpoint is None:
+        parser.error(
+            "--along-training needs --checkpoint DIR, the --out folder of a pgjax "
+            "train run with --checkpoint-every K"
+        )
+    if args.theta is not None:
+        parser.error("--along-training studies the checkpoints of --checkpoint DIR; drop --theta")
+    if not args.checkpoint.is_dir():
+        parser.error(
+            f"--checkpoint {args.checkpoint}: --along-training needs a run folder, not a file"
+        )
+    saved_list = store.checkpoints(args.checkpoint)
+    if not saved_list:
+        parser.error(
+            f"--checkpoint {args.checkpoint}: no checkpoints to study along "
+            "training; train with --checkpoint-every K --keep-checkpoints all"
+        )
+    first = _saved(
+        parser,
+        saved_list[0][1],
+        args.env,
+        lambda path: store.load_checkpoint(args.checkpoint, path),
+    )
+    problem, chosen = _gymnax_problem(parser, args, first)
+    assert problem.rollout_steps is not None  # _gymnax_problem always sets it
+    sizes = args.samples or ALONG_SIZES
+    _check_sizes(parser, problem, sizes, args.reference_samples)
+    ref_repeats = max(2, min(32, args.reference_samples // problem.rollout_steps))
+    per_repeat = (
+        args.reference_samples // ref_repeats // problem.rollout_steps * problem.rollout_steps
+    )
+    return AlongTrainingStudy(
+        env=args.env,
+        checkpoint=args.checkpoint,
+        chosen=chosen,
+        sizes=sizes,
+        repeats=args.repeats or 32,
+        reference_repeats=ref_repeats,
+        reference_samples=per_repeat * ref_repeats,
+        rollout_steps=problem.rollout_steps,
+        seed=args.seed,
+        quiet=args.quiet,
+        outputs=_outputs(parser, args, "variance_along_training"),
+    )
+
+
 CONTINUOUS_ONLY = "LQG, Pendulum-v1, MountainCarContinuous-v0"
 PATHWISE_SUGGESTION = (
     "a larger --reference-samples shrinks the reference's standard error "
     "(as 1/√N); or compare at another point: --theta, or --checkpoint DIR "
     "of a pgjax train run"
 )
+UNBIASED_REFERENCES = ("pathwise", "score_function", "score_function_baseline")
 
 
 def _continuous_mode(parser, args, env, env_params) -> bool:
@@ -338,55 +594,18 @@ def _discrete_space():
     return spaces.Discrete
 
 
-def _continuous(parser, args) -> int:
-    """The pathwise estimators over horizons and numbers of trajectories."""
-    import jax
-
-    from pgjax import output
+def _pathwise_request(parser, args) -> PathwiseStudy:
+    """The pathwise study, its family-specific options checked, then its sizes."""
     from pgjax.runs import store
-    from pgjax.variance import pathwise, report
+    from pgjax.variance import pathwise
 
-    for option, value in (
-        ("--samples", args.samples),
-        ("--rollout-steps", args.rollout_steps),
-        ("--along-training", args.along_training),
-    ):
-        if value:
-            parser.error(
-                f"{option} is for the score-function family on gymnax envs; the "
-                "pathwise estimators take --episodes (trajectories per estimate) "
-                "and --horizon"
-            )
-    exact = args.env == "LQG" and args.checkpoint is None
-    if args.checkpoint is not None and args.theta is not None:
-        parser.error("give the policy once: --checkpoint or --theta")
-    allowed = ("0", "random") if exact else ("init", "0")
-    if args.theta is not None and args.theta not in allowed:
-        parser.error(
-            f"--theta {args.theta}: on {args.env} with the pathwise estimators use "
-            f"{' or '.join(allowed)}"
-        )
+    exact = _check_pathwise_options(parser, args)
     try:
         chosen = pathwise.check_names(args.estimators)
     except ValueError as error:
         parser.error(f"--estimators: {error}")
     if args.reference_estimator is not None:
-        if exact:
-            parser.error("--reference-estimator: LQG's reference is the exact gradient")
-        try:
-            pathwise.check_names([args.reference_estimator])
-        except ValueError as error:
-            parser.error(f"--reference-estimator: {error}")
-        if args.reference_estimator not in (
-            "pathwise",
-            "score_function",
-            "score_function_baseline",
-        ):
-            parser.error(
-                f"--reference-estimator: {args.reference_estimator} is biased or "
-                "has a sample-dependent weight; choose pathwise, score_function or "
-                "score_function_baseline"
-            )
+        _check_reference_estimator(parser, args.reference_estimator, exact)
     saved = None
     if args.checkpoint is not None:
         saved = _saved(parser, args.checkpoint, args.env, store.load)
@@ -407,297 +626,322 @@ def _continuous(parser, args) -> int:
             f"--episodes must be at least {least} for inverse_variance_mixture "
             f"(its weight is a variance of the trajectories), got {min(sizes)}"
         )
-    repeats = args.repeats or 64
-    _outputs(parser, args)
-
-    key = jax.random.key(args.seed)
-    if saved is not None:
-        theta, point = saved.params_of_seed(0), f"checkpoint {args.checkpoint}"
-    else:
-        theta_name = args.theta or ("0" if exact else "init")
-        theta, point = pathwise.init_params(problem, key, theta_name), f"θ = {theta_name}"
-    start = time.perf_counter()
-    steps = iter(range(1, len(horizons) * len(sizes) + 1))
-
-    def report_progress(horizon, name, n):
-        print(
-            f"H = {horizon}, n = {n:,}: done ({next(steps)}/{len(horizons) * len(sizes)}, "
-            f"{time.perf_counter() - start:.1f} s)",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    study = pathwise.study(
-        problem,
-        theta,
-        horizons=horizons,
-        num_samples=sizes,
-        repeats=repeats,
-        key=key,
+    return PathwiseStudy(
+        env=args.env,
+        problem=problem,
         chosen=chosen,
-        reference_steps=args.reference_samples,
-        reference_estimator=args.reference_estimator or pathwise.REFERENCE_ESTIMATOR,
-        on_progress=None if args.quiet else report_progress,
-    )
-    wall = time.perf_counter() - start
-    print(
-        f"{args.env}, {point}, γ = {problem.gamma:g}: pathwise estimators from n "
-        f"trajectories of H steps; {repeats} repeats per estimator, H and n, {wall:.1f} s"
-    )
-    print(report.horizons_table(study))
-    degenerate = [h for h in horizons if study["references"][h].degenerate]
-    if degenerate:
-        print(f"{point} is a degenerate point at H = {degenerate}; {PATHWISE_SUGGESTION}")
-    try:
-        if args.json is not None:
-            output.write_text(
-                args.json,
-                report.horizons_json(
-                    study,
-                    env=args.env,
-                    theta=point,
-                    gamma=problem.gamma,
-                    repeats=repeats,
-                    wall_time_s=wall,
-                ),
-            )
-            print(f"wrote {args.json}")
-        if args.plot is not None:
-            report.plot_horizons(
-                study,
-                args.plot,
-                title=f"{args.env}: pathwise and score-function estimators at {point}",
-            )
-            print(f"wrote {args.plot}")
-    except OSError as error:
-        parser.fault(f"cannot write {error.filename}: {error.strerror}")
-    return 0
-
-
-def _along_training(parser, args) -> int:
-    from pgjax import output
-    from pgjax.runs import store
-    from pgjax.variance import report, training
-
-    if args.checkpoint is None:
-        parser.error(
-            "--along-training needs --checkpoint DIR, the --out folder of a pgjax "
-            "train run with --checkpoint-every K"
-        )
-    if args.theta is not None:
-        parser.error("--along-training studies the checkpoints of --checkpoint DIR; drop --theta")
-    if not args.checkpoint.is_dir():
-        parser.error(
-            f"--checkpoint {args.checkpoint}: --along-training needs a run folder, not a file"
-        )
-    saved_list = store.checkpoints(args.checkpoint)
-    if not saved_list:
-        parser.error(
-            f"--checkpoint {args.checkpoint}: no checkpoints to study along "
-            "training; train with --checkpoint-every K --keep-checkpoints all"
-        )
-    first = _saved(
-        parser,
-        saved_list[0][1],
-        args.env,
-        lambda path: store.load_checkpoint(args.checkpoint, path),
-    )
-    problem, chosen = _gymnax_problem(parser, args, first)
-    assert problem.rollout_steps is not None  # _gymnax_problem always sets it
-    sizes, repeats = args.samples or ALONG_SIZES, args.repeats or 32
-    _check_sizes(parser, problem, sizes, args.reference_samples)
-    ref_repeats = max(2, min(32, args.reference_samples // problem.rollout_steps))
-    per_repeat = (
-        args.reference_samples // ref_repeats // problem.rollout_steps * problem.rollout_steps
-    )
-    _outputs(parser, args, "variance_along_training")
-
-    def progress(line):
-        print(line, file=sys.stderr, flush=True)
-
-    study = training.along_training(
-        args.checkpoint,
-        estimators=chosen,
+        exact=exact,
+        saved=saved,
+        checkpoint=args.checkpoint,
+        theta_name=args.theta or ("0" if exact else "init"),
+        horizons=horizons,
         sizes=sizes,
-        repeats=repeats,
-        reference_samples=per_repeat * ref_repeats,
-        reference_repeats=ref_repeats,
-        rollout_steps=problem.rollout_steps,
+        repeats=args.repeats or 64,
+        reference_samples=args.reference_samples,
+        reference_estimator=args.reference_estimator or pathwise.REFERENCE_ESTIMATOR,
         seed=args.seed,
-        on_progress=None if args.quiet else progress,
+        quiet=args.quiet,
+        outputs=_outputs(parser, args),
     )
-    timing = study["timing"]
-    print(
-        f"{args.env}, {len(study['checkpoints'])} checkpoints of {args.checkpoint}: "
-        f"{timing['total_s']:.1f} s (compile {timing['compile_s']:.1f}, references "
-        f"{timing['reference_s']:.1f}, estimates {timing['estimates_s']:.1f}, statistics "
-        f"{timing['statistics_s']:.1f})"
-    )
-    print(report.along_training_table(study))
-    if any(record["degenerate"] for record in study["checkpoints"]):
-        print(f"some checkpoints are degenerate points; {SUGGESTION}")
+
+
+def _check_pathwise_options(parser, args) -> bool:
+    """The options of the other families refused, --theta checked; whether the reference
+    is LQG's exact gradient."""
+    for option, value in (
+        ("--samples", args.samples),
+        ("--rollout-steps", args.rollout_steps),
+        ("--along-training", args.along_training),
+    ):
+        if value:
+            parser.error(
+                f"{option} is for the score-function family on gymnax envs; the "
+                "pathwise estimators take --episodes (trajectories per estimate) "
+                "and --horizon"
+            )
+    exact = args.env == "LQG" and args.checkpoint is None
+    if args.checkpoint is not None and args.theta is not None:
+        parser.error("give the policy once: --checkpoint or --theta")
+    allowed = ("0", "random") if exact else ("init", "0")
+    if args.theta is not None and args.theta not in allowed:
+        parser.error(
+            f"--theta {args.theta}: on {args.env} with the pathwise estimators use "
+            f"{' or '.join(allowed)}"
+        )
+    return exact
+
+
+def _check_reference_estimator(parser, name: str, exact: bool) -> None:
+    from pgjax.variance import pathwise
+
+    if exact:
+        parser.error("--reference-estimator: LQG's reference is the exact gradient")
     try:
-        if args.json is not None:
-            output.write_text(args.json, report.along_training_json(study))
-            print(f"wrote {args.json}")
-        if args.plot is not None:
-            report.plot_along_training(study, args.plot)
-            print(f"wrote {args.plot}")
-    except OSError as error:
-        parser.fault(f"cannot write {error.filename}: {error.strerror}")
-    return 0
+        pathwise.check_names([name])
+    except ValueError as error:
+        parser.error(f"--reference-estimator: {error}")
+    if name not in UNBIASED_REFERENCES:
+        parser.error(
+            f"--reference-estimator: {name} is biased or "
+            "has a sample-dependent weight; choose pathwise, score_function or "
+            "score_function_baseline"
+        )
+
+
+# ------------------------------------------------------------------- the steps
 
 
 def run(parser: _options.Parser, args: argparse.Namespace) -> int:
-    import jax
-    import jax.flatten_util
-    import jax.numpy as jnp
-    import numpy as np
+    """The request, then its steps: hold the outputs, estimate, print, write."""
+    from pgjax.cli import _interrupt
 
-    import pgjax
-    from pgjax import output, variance
-    from pgjax.runs import store
-    from pgjax.variance import report, sampled, tabular
+    def work() -> int:
+        study = request(parser, args)
+        prepare_outputs(parser, study.outputs)
+        if isinstance(study, PathwiseStudy):
+            return _run_pathwise(parser, study)
+        if isinstance(study, AlongTrainingStudy):
+            return _run_along_training(parser, study)
+        return _run_point(parser, study)
 
-    problem: tabular.TabularProblem | sampled.SampledProblem
-    chosen: Mapping[str, Callable | Family]
-    key = jax.random.key(args.seed)
-    try:
-        env, env_params = pgjax.envs.make(args.env)
-    except (ValueError, TypeError) as error:
-        parser.error(f"ENV {error}")
-    tabular_env = hasattr(env, "tabular")
-    if _continuous_mode(parser, args, env, env_params):
-        return _continuous(parser, args)
-    degenerate = None
-    if tabular_env:
-        if args.samples or args.checkpoint or args.rollout_steps or args.along_training:
-            parser.error(
-                "--samples, --rollout-steps, --checkpoint and --along-training are "
-                "for gymnax environments; on tabular worlds use --episodes and "
-                "--theta"
-            )
-        if args.theta == "init":
-            parser.error("--theta init is for gymnax networks; on tabular worlds use 0 or random")
-        problem = tabular.tabular_problem(args.env, max_steps=args.max_steps)
-        try:
-            chosen = tabular.estimators(problem, args.estimators or TABULAR_DEFAULT)
-        except ValueError as error:
-            parser.error(f"--estimators: {error}")
-        theta_name = args.theta or "0"
-        sizes, repeats = args.episodes or [10, 100, 1000], args.repeats or 1000
-    else:
-        if args.episodes:
-            parser.error("--episodes is for pgjax's tabular worlds; use --samples here")
-        if args.theta == "random":
-            parser.error(
-                "--theta random is for tabular worlds; on gymnax envs the default, "
-                "init, is a random initialisation of the network"
-            )
-        if args.along_training:
-            return _along_training(parser, args)
-        if args.checkpoint is not None and args.theta is not None:
-            parser.error("give the policy once: --checkpoint or --theta")
-        saved = (
-            None
-            if args.checkpoint is None
-            else _saved(parser, args.checkpoint, args.env, store.load)
-        )
-        problem, names = _gymnax_problem(parser, args, saved)
-        chosen = sampled.estimators(problem, names)
-        sizes, repeats = args.samples or GYMNAX_SIZES, args.repeats or 64
-        _check_sizes(parser, problem, sizes, args.reference_samples)
-        theta_name = args.theta or "init"
-    _outputs(parser, args)
+    return _interrupt.stops_on_interrupt("pgjax variance", work, "nothing more was written")
 
-    start = time.perf_counter()
-    if isinstance(problem, tabular.TabularProblem):  # tabular_env, as mypy can follow
-        theta = (
-            jnp.zeros(problem.num_parameters)
-            if theta_name == "0"
-            else 0.5 * jax.random.normal(key, (problem.num_parameters,))
-        )
-        reference, reference_kind = tabular.exact_gradient(problem, theta), "exact ∇J₁"
-    else:
-        if saved is not None:
-            theta = saved.params_of_seed(0)
-        else:
-            theta = sampled.init_params(problem, key)
-            if theta_name == "0":
-                theta = jax.tree.map(jnp.zeros_like, theta)
-        family = chosen["sampled"]
-        assert isinstance(family, variance.Family)  # for mypy: sampled.estimators' one
-        first = family.names[0]
-        per_repeat, ref_repeats = sampled.reference_shape(problem, args.reference_samples)
-        ref = sampled.reference(
-            family,
-            theta,
-            num_samples=per_repeat,
-            repeats=ref_repeats,
-            key=jax.random.fold_in(key, 1),
-        )
-        reference = jnp.asarray(ref.mean[first], jnp.float32)
-        reference_kind = f"mean of {ref.total_samples:,} samples of {first} ({ref_repeats} repeats)"
-        degenerate = sampled.degeneracy(ref, first, sampled.policy_parameters(problem, theta))
-    steps = iter(range(1, len(chosen) * len(sizes) + 1))
 
-    def report_progress(name, n):
+def prepare_outputs(parser, outputs: Outputs) -> None:
+    """--out DIR held by this process until the command ends (no other pgjax process
+    writes into it meanwhile); the files were made writable by the request."""
+    if outputs.folder is not None:
+        _options.hold_output_dir(parser, "--out", outputs.folder)
+
+
+def _progress(total: int, start: float, describe: Callable[..., str]) -> Callable:
+    """``on_progress(*what)``: ``DESCRIBE(*what): done (k/TOTAL, s)`` on stderr."""
+    done = iter(range(1, total + 1))
+
+    def report(*what) -> None:
         print(
-            f"{name} at n = {n:,}: done ({next(steps)}/{len(chosen) * len(sizes)}, "
-            f"{time.perf_counter() - start:.1f} s)",
+            f"{describe(*what)}: done ({next(done)}/{total}, {time.perf_counter() - start:.1f} s)",
             file=sys.stderr,
             flush=True,
         )
 
+    return report
+
+
+def _write(parser, outputs: Outputs, json_text: Callable[[], str], plot: Callable) -> None:
+    """The JSON (`json_text()`) and the figure (``plot(path)``) where asked; a fault
+    (one line, exit status 1) if one cannot be written."""
+    from pgjax import output
+
+    try:
+        if outputs.json is not None:
+            output.write_text(outputs.json, json_text())
+            print(f"wrote {outputs.json}")
+        if outputs.plot is not None:
+            plot(outputs.plot)
+            print(f"wrote {outputs.plot}")
+    except OSError as error:
+        parser.fault(f"cannot write {error.filename}: {error.strerror}")
+
+
+def _point_reference(study: PointStudy, key) -> tuple:
+    """``(θ, g*, what g* is, degenerate)``: θ from --theta or the saved policy; g* exact on
+    a tabular world, else the mean of --reference-samples of the first estimator."""
+    import jax
+    import jax.numpy as jnp
+
+    from pgjax import variance
+    from pgjax.variance import sampled, tabular
+
+    problem = study.problem
+    if isinstance(problem, tabular.TabularProblem):
+        theta = (
+            jnp.zeros(problem.num_parameters)
+            if study.theta_name == "0"
+            else 0.5 * jax.random.normal(key, (problem.num_parameters,))
+        )
+        return theta, tabular.exact_gradient(problem, theta), "exact ∇J₁", None
+    if study.saved is not None:
+        theta = study.saved.params_of_seed(0)
+    else:
+        theta = sampled.init_params(problem, key)
+        if study.theta_name == "0":
+            theta = jax.tree.map(jnp.zeros_like, theta)
+    family = study.chosen["sampled"]
+    assert isinstance(family, variance.Family)  # for mypy: sampled.estimators' one
+    first = family.names[0]
+    per_repeat, ref_repeats = sampled.reference_shape(problem, study.reference_samples)
+    ref = sampled.reference(
+        family, theta, num_samples=per_repeat, repeats=ref_repeats, key=jax.random.fold_in(key, 1)
+    )
+    kind = f"mean of {ref.total_samples:,} samples of {first} ({ref_repeats} repeats)"
+    degenerate = sampled.degeneracy(ref, first, sampled.policy_parameters(problem, theta))
+    return theta, jnp.asarray(ref.mean[first], jnp.float32), kind, degenerate
+
+
+def _run_point(parser, study: PointStudy) -> int:
+    """Estimate at one point, print the table, write the JSON and the figure."""
+    import jax
+
+    from pgjax import variance
+    from pgjax.variance import report
+
+    key = jax.random.key(study.seed)
+    start = time.perf_counter()
+    theta, reference, reference_kind, degenerate = _point_reference(study, key)
     results = variance.compare(
-        chosen,
+        study.chosen,
         theta,
-        num_samples=sizes,
-        repeats=repeats,
+        num_samples=study.sizes,
+        repeats=study.repeats,
         key=jax.random.fold_in(key, 2),
         reference=reference,
-        on_progress=None if args.quiet else report_progress,
+        on_progress=None
+        if study.quiet
+        else _progress(len(study.chosen) * len(study.sizes), start, "{} at n = {:,}".format),
     )
     wall = time.perf_counter() - start
-    point = f"checkpoint {args.checkpoint}" if args.checkpoint else f"θ = {theta_name}"
+    point = f"checkpoint {study.checkpoint}" if study.checkpoint else f"θ = {study.theta_name}"
     print(
-        f"{args.env}, {point}, reference: {reference_kind}; {repeats} repeats "
+        f"{study.env}, {point}, reference: {reference_kind}; {study.repeats} repeats "
         f"per estimator and size, {wall:.1f} s"
     )
     print(report.table(results, degenerate=degenerate))
     if degenerate:
         print(f"{point} is a degenerate point; {SUGGESTION}")
-    try:
-        if args.json is not None:
-            context = (
-                {}
-                if tabular_env
-                else {"degenerate": degenerate, "suggestion": SUGGESTION if degenerate else None}
-            )
-            output.write_text(
-                args.json,
-                report.to_json(
-                    results,
-                    env=args.env,
-                    theta=point,
-                    reference=reference_kind,
-                    reference_gradient=np.asarray(
-                        jax.flatten_util.ravel_pytree(reference)[0]
-                    ).tolist(),
-                    repeats=repeats,
-                    wall_time_s=wall,
-                    **context,
-                ),
-            )
-            print(f"wrote {args.json}")
-        if args.plot is not None:
-            report.plot(
-                results,
-                args.plot,
-                title=f"{args.env}: gradient estimators at {point} ({reference_kind})"
-                + (" — DEGENERATE POINT" if degenerate else ""),
-            )
-            print(f"wrote {args.plot}")
-    except OSError as error:
-        parser.fault(f"cannot write {error.filename}: {error.strerror}")
+    _write(
+        parser,
+        study.outputs,
+        lambda: _point_json(study, results, point, reference_kind, reference, degenerate, wall),
+        lambda path: report.plot(
+            results,
+            path,
+            title=f"{study.env}: gradient estimators at {point} ({reference_kind})"
+            + (" — DEGENERATE POINT" if degenerate else ""),
+        ),
+    )
+    return 0
+
+
+def _point_json(study, results, point, reference_kind, reference, degenerate, wall) -> str:
+    import jax.flatten_util
+    import numpy as np
+
+    from pgjax.variance import report, tabular
+
+    context = (
+        {}
+        if isinstance(study.problem, tabular.TabularProblem)
+        else {"degenerate": degenerate, "suggestion": SUGGESTION if degenerate else None}
+    )
+    return report.to_json(
+        results,
+        env=study.env,
+        theta=point,
+        reference=reference_kind,
+        reference_gradient=np.asarray(jax.flatten_util.ravel_pytree(reference)[0]).tolist(),
+        repeats=study.repeats,
+        wall_time_s=wall,
+        **context,
+    )
+
+
+def _pathwise_estimates(study: PathwiseStudy) -> tuple[dict, str, float]:
+    """``(pathwise.study's dict, the point's name, wall time)`` at θ of --theta or the
+    saved policy."""
+    import jax
+
+    from pgjax.variance import pathwise
+
+    key = jax.random.key(study.seed)
+    if study.saved is not None:
+        theta, point = study.saved.params_of_seed(0), f"checkpoint {study.checkpoint}"
+    else:
+        theta = pathwise.init_params(study.problem, key, study.theta_name)
+        point = f"θ = {study.theta_name}"
+    start = time.perf_counter()
+    total = len(study.horizons) * len(study.sizes)
+    results = pathwise.study(
+        study.problem,
+        theta,
+        horizons=study.horizons,
+        num_samples=study.sizes,
+        repeats=study.repeats,
+        key=key,
+        chosen=study.chosen,
+        reference_steps=study.reference_samples,
+        reference_estimator=study.reference_estimator,
+        on_progress=None
+        if study.quiet
+        else _progress(total, start, lambda horizon, name, n: f"H = {horizon}, n = {n:,}"),
+    )
+    return results, point, time.perf_counter() - start
+
+
+def _run_pathwise(parser, study: PathwiseStudy) -> int:
+    """The pathwise study over horizons, its table per horizon, the JSON and the figure."""
+    from pgjax.variance import report
+
+    results, point, wall = _pathwise_estimates(study)
+    gamma = study.problem.gamma
+    print(
+        f"{study.env}, {point}, γ = {gamma:g}: pathwise estimators from n "
+        f"trajectories of H steps; {study.repeats} repeats per estimator, H and n, {wall:.1f} s"
+    )
+    print(report.horizons_table(results))
+    degenerate = [h for h in study.horizons if results["references"][h].degenerate]
+    if degenerate:
+        print(f"{point} is a degenerate point at H = {degenerate}; {PATHWISE_SUGGESTION}")
+    _write(
+        parser,
+        study.outputs,
+        lambda: report.horizons_json(
+            results,
+            env=study.env,
+            theta=point,
+            gamma=gamma,
+            repeats=study.repeats,
+            wall_time_s=wall,
+        ),
+        lambda path: report.plot_horizons(
+            results, path, title=f"{study.env}: pathwise and score-function estimators at {point}"
+        ),
+    )
+    return 0
+
+
+def _run_along_training(parser, study: AlongTrainingStudy) -> int:
+    """Every checkpoint of the run, its table, the JSON and the figure."""
+    from pgjax.variance import report, training
+
+    def progress(line):
+        print(line, file=sys.stderr, flush=True)
+
+    results = training.along_training(
+        study.checkpoint,
+        estimators=study.chosen,
+        sizes=study.sizes,
+        repeats=study.repeats,
+        reference_samples=study.reference_samples,
+        reference_repeats=study.reference_repeats,
+        rollout_steps=study.rollout_steps,
+        seed=study.seed,
+        on_progress=None if study.quiet else progress,
+    )
+    timing = results["timing"]
+    print(
+        f"{study.env}, {len(results['checkpoints'])} checkpoints of {study.checkpoint}: "
+        f"{timing['total_s']:.1f} s (compile {timing['compile_s']:.1f}, references "
+        f"{timing['reference_s']:.1f}, estimates {timing['estimates_s']:.1f}, statistics "
+        f"{timing['statistics_s']:.1f})"
+    )
+    print(report.along_training_table(results))
+    if any(record["degenerate"] for record in results["checkpoints"]):
+        print(f"some checkpoints are degenerate points; {SUGGESTION}")
+    _write(
+        parser,
+        study.outputs,
+        lambda: report.along_training_json(results),
+        lambda path: report.plot_along_training(results, path),
+    )
     return 0

@@ -55,6 +55,7 @@ from pgjax.envs.short_corridor import ShortCorridor
 __all__ = [
     "LQG",
     "AliasedGridworld",
+    "EnvUnavailableError",
     "OneStepMDP",
     "RockPaperScissors",
     "ShortCorridor",
@@ -64,6 +65,21 @@ __all__ = [
     "make",
     "names",
 ]
+
+
+class EnvUnavailableError(ValueError):
+    """A known environment that cannot be built here: building it read or fetched data
+    and failed (``OSError``, e.g. no network for a download)."""
+
+    def __init__(self, name: str, cause: OSError):
+        import urllib.error
+
+        if isinstance(cause, urllib.error.URLError):
+            what, why = "it downloads data when first made, and the download failed", cause.reason
+        else:
+            what, why = "reading its data failed", cause.strerror or cause
+        super().__init__(f"environment {name!r} cannot be built here: {what} ({why})")
+        self.name, self.cause = name, cause
 
 
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
@@ -156,6 +172,8 @@ def make(name: str, **overrides: Any) -> tuple[environment.Environment, environm
 
     Raises:
       ValueError: for an unknown name (the message lists the valid ones).
+      EnvUnavailableError: a ValueError, for a gymnax env that cannot be built here
+        (one that downloads its data, offline); the message names the env and the cause.
       TypeError: for an override that is not a field of the environment's ``EnvParams``
         (the message lists the valid fields).
     """
@@ -166,7 +184,10 @@ def make(name: str, **overrides: Any) -> tuple[environment.Environment, environm
             env.check_params(params)
         return env, params
     if name in gymnax.registered_envs:
-        env, params = gymnax.make(name)
+        try:
+            env, params = gymnax.make(name)
+        except OSError as error:  # e.g. MNISTBandit-bsuite fetches MNIST when first made
+            raise EnvUnavailableError(name, error) from None
         return env, _with_overrides(name, params, overrides)
     raise ValueError(
         f"unknown environment {name!r}{did_you_mean(name, names())}; `pgjax envs` lists them all"

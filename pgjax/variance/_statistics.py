@@ -23,7 +23,10 @@ from :mod:`pgjax.exact`, or a very-large-sample mean):
 Every scalar and per-component figure comes with a standard error (``<name>_se``): from
 the sample itself where the statistic is a mean over repeats (cosine, trace, mse), and
 otherwise by the bootstrap over repeats (``bootstrap`` resamples with a fixed key, leaving
-out the resamples that drew a single repeat, which have no spread).
+out the resamples that drew a single repeat, which have no spread). Two repeats give no
+error of a spread: at R = 2 the errors of ``variance``, ``trace``, ``snr``,
+``cosine_between`` and ``bias_norm`` are NaN (they would be 0); three repeats are the
+fewest for all of them.
 Without a reference the reference-based figures are omitted.
 """
 
@@ -46,6 +49,9 @@ __all__ = ["Family", "compare", "estimate_repeats", "large_sample_reference", "s
 _TINY = 1e-30
 REPEAT_BATCH_SAMPLES = 1024
 BOOTSTRAP_BATCH_ELEMENTS = 1 << 24
+# figures whose standard error two repeats cannot give (NaN at R = 2); the others, means
+# over repeats of independent values (mean, bias, cosine, mse), have theirs from R = 2
+_NO_ERROR_FROM_TWO = ("variance", "trace", "snr", "cosine_between", "bias_norm")
 
 
 class Family(NamedTuple):
@@ -112,7 +118,7 @@ def statistics(
     """Every figure of the module table, and its standard error, from repeats ``[R, D]``.
 
     Args:
-      estimates: R ≥ 2 independent estimates, flat ``[R, D]``.
+      estimates: R ≥ 2 independent estimates, flat ``[R, D]`` (R ≥ 3 for every error).
       reference: optional g*, ``[D]``.
       bootstrap: resamples for the bootstrap errors.
       key: the bootstrap's PRNG key (fixed by default, so reports are reproducible).
@@ -173,6 +179,13 @@ def _statistics_with_errors(
         out["bias_se"] = out["mean_se"]
         out["cosine_se"] = jnp.std(_cosine_rows(estimates, reference), ddof=1) / root_r
         out["mse_se"] = jnp.std(jnp.sum((estimates - reference) ** 2, axis=1), ddof=1) / root_r
+    if r == 2:
+        # Two repeats have one degree of freedom, spent on the variance itself: every
+        # resample with spread holds the same two repeats, and both centred squares are
+        # ‖g₁ − g₂‖²/4, so these errors would come out 0 — a claim of certainty. No number.
+        for name in _NO_ERROR_FROM_TWO:
+            if f"{name}_se" in out:
+                out[f"{name}_se"] = jnp.full_like(out[f"{name}_se"], jnp.nan)
     return out
 
 

@@ -4,7 +4,7 @@ import pathlib
 
 import pytest
 
-from pgjax import cli
+from pgjax import cli, output
 from tests.cli.tiny import TINY
 
 EXISTING_FILE = pathlib.Path(__file__)  # a file that exists, where a folder is wanted
@@ -94,7 +94,7 @@ BAD = [
     (["variance", "ShortCorridor", "--estimators", "magic"], ["magic", "reward_to_go"]),
     (["variance", "ShortCorridor", "--samples", "100"], ["--episodes"]),
     (["variance", "ShortCorridor", "--checkpoint", "runs"], ["--theta"]),
-    (["variance", "ShortCorridor", "--repeats", "1"], ["--repeats", "≥ 2"]),
+    (["variance", "ShortCorridor", "--repeats", "1"], ["--repeats", "≥ 3"]),
     (["variance", "ShortCorridor", "--episodes", "0"], ["--episodes", "positive ints"]),
     (["variance", "ShortCorridor", "--theta", "init"], ["--theta init", "tabular"]),
     (["variance", "CartPole-v1", "--episodes", "10"], ["--samples"]),
@@ -117,6 +117,23 @@ BAD = [
     (["fly"], ["invalid choice", "train"]),
     (["bench", "speed"], ["no benchmark 'speed'", "estimators", "variance"]),
     (["bench", "estimator"], ["did you mean 'estimators'"]),
+    # --- issue 29, the front door's last edges: variance, eval, outputs (edges) ---
+    # two repeats printed "1314 ± 0": no standard error of a spread from two
+    (["variance", "ShortCorridor", "--repeats", "2"], ["--repeats", "≥ 3", "± 0"]),
+    (["variance", "LQG", "--repeats", "2"], ["--repeats", "≥ 3"]),
+    # the figure's format, checked before the study (it was a matplotlib traceback after)
+    (["variance", "ShortCorridor", "--plot", "{tmp}/out.txt"], ["--plot", "PNG", ".txt"]),
+    (["variance", "ShortCorridor", "--out", "{tmp}/o", "--plot", "v.pdf"], ["--plot", ".pdf"]),
+    # an --out folder another process holds
+    (
+        ["variance", "ShortCorridor", "--out", "{locked}"],
+        ["--out", "in use by another pgjax process (pid "],
+    ),
+    (
+        ["train", "ppo", "CartPole-v1", "--out", "{locked}"],
+        ["--out", "in use by another pgjax process (pid "],
+    ),
+    # --- end of edges ---
 ]
 
 
@@ -130,7 +147,10 @@ def folders(tmp_path_factory):
     readonly = tmp / "readonly"
     readonly.mkdir()
     readonly.chmod(0o500)
-    return {"tmp": str(tmp), "readonly": str(readonly)}
+    locked = tmp / "locked"  # held as another process would hold it (edges)
+    locked.mkdir()
+    with output.FolderLock(locked):
+        yield {"tmp": str(tmp), "readonly": str(readonly), "locked": str(locked)}
 
 
 @pytest.mark.parametrize("argv, names", BAD, ids=[" ".join(argv) or "(none)" for argv, _ in BAD])
@@ -162,3 +182,29 @@ def test_a_bad_command_line_ends_in_one_line_naming_the_problem(
 def test_tiny_settings_pass_every_check():
     """The table's lines fail for their own reason: the same command with sane options runs."""
     assert cli.main(["train", "ppo", "ShortCorridor", *TINY, "--quiet"]) == 0
+
+
+# --- edges: an env that cannot be built here, in every command that makes one ---
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["train", "ppo", "MNISTBandit-bsuite"], ["variance", "MNISTBandit-bsuite"]],
+    ids=lambda argv: argv[0],
+)
+def test_an_env_that_needs_the_network_offline_is_one_line(argv, capsys, monkeypatch):
+    import socket
+    import urllib.error
+
+    import gymnax
+
+    def offline(name, **kwargs):
+        raise urllib.error.URLError(socket.gaierror(-2, "Name or service not known"))
+
+    monkeypatch.setattr(gymnax, "make", offline)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    error = capsys.readouterr().err
+    assert exit_info.value.code == 2 and error.count("\n") == 1, error
+    assert "environment 'MNISTBandit-bsuite' cannot be built here" in error
+    assert "download failed ([Errno -2] Name or service not known)" in error

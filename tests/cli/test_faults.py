@@ -272,3 +272,72 @@ def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, fini
     garbage.write_bytes(b"x")
     with pytest.raises(store.RunError, match="not a pgjax-policy/1 file"):
         store.load(garbage)
+
+
+# ------------------------------------------- Ctrl-C in the commands that only read (edges)
+
+SAVED_RUN = pathlib.Path(__file__).parents[1] / "runs" / "saved_0_2_0" / "a2c_cartpole"
+
+
+def _interrupted_twice(argv, until, prelude=""):
+    """`pgjax ARGV` in a fresh process, sent SIGINT once stderr shows `until`, and again
+    a moment later: ``(exit status, stderr)``."""
+    code = textwrap.dedent(prelude) + textwrap.dedent(f"""
+        import sys
+        from pgjax.cli import main
+        sys.exit(main({argv!r}))
+    """)
+    process = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    seen = []
+    while not any(until in line for line in seen):
+        line = process.stderr.readline()
+        assert line, f"the process ended before {until!r}: {''.join(seen)}"
+        seen.append(line)
+    process.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    process.send_signal(signal.SIGINT)  # a second Ctrl-C while it stops
+    _, err = process.communicate(timeout=120)
+    return process.returncode, "".join(seen) + err
+
+
+def test_ctrl_c_twice_in_variance_ends_in_one_line_and_exit_status_130(tmp_path):
+    status, err = _interrupted_twice(
+        [
+            "variance",
+            "ShortCorridor",
+            "--estimators",
+            "reward_to_go",
+            "--episodes",
+            ",".join(map(str, range(4, 40))),  # a compile per size: seconds after the first
+            "--repeats",
+            "3",
+            "--out",
+            str(tmp_path),
+        ],
+        until="done (1/",
+    )
+    assert status == 130, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert err.strip().splitlines()[-1] == "pgjax variance: interrupted; nothing more was written"
+    assert not (tmp_path / "variance.json").exists()
+
+
+def test_ctrl_c_twice_in_eval_ends_in_one_line_and_exit_status_130(tmp_path):
+    status, err = _interrupted_twice(
+        ["eval", str(SAVED_RUN), "--json", str(tmp_path / "e.json")],
+        until="evaluating",
+        prelude="""
+        import sys, time
+        from pgjax.runs import store
+        def slow_evaluate(*args, **kwargs):  # a long evaluation, interrupted
+            print("evaluating", file=sys.stderr, flush=True)
+            time.sleep(120)
+        store.evaluate = slow_evaluate
+        """,
+    )
+    assert status == 130, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert err.strip().splitlines()[-1] == "pgjax eval: interrupted; nothing was written"
+    assert not (tmp_path / "e.json").exists()

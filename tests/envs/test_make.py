@@ -1,5 +1,8 @@
 """pgjax.envs.make: ours by name with parameter overrides, gymnax's as a fallback."""
 
+import socket
+import urllib.error
+
 import gymnax
 import jax
 import jax.numpy as jnp
@@ -61,3 +64,27 @@ def test_unknown_name_suggests_close_names_and_the_listing():
         envs.make("Corridor")
     assert "`pgjax envs` lists them all" in str(error.value)
     assert set(envs.names()) >= {"ShortCorridor", "OneStepMDP", "CartPole-v1"}
+
+
+@pytest.mark.parametrize(
+    "failure, cause",
+    [
+        (
+            urllib.error.URLError(socket.gaierror(-2, "Name or service not known")),
+            "the download failed ([Errno -2] Name or service not known)",
+        ),
+        (PermissionError(13, "Permission denied"), "reading its data failed (Permission denied)"),
+    ],
+)
+def test_an_env_that_cannot_be_built_here_names_itself_and_the_cause(monkeypatch, failure, cause):
+    # MNISTBandit-bsuite downloads MNIST when made: offline that was a urllib traceback
+    def fails(name, **kwargs):
+        raise failure
+
+    monkeypatch.setattr(gymnax, "make", fails)
+    with pytest.raises(envs.EnvUnavailableError) as error:
+        envs.make("MNISTBandit-bsuite")
+    message = str(error.value)
+    assert message.startswith("environment 'MNISTBandit-bsuite' cannot be built here: ")
+    assert message.endswith(cause) and "\n" not in message
+    assert isinstance(error.value, ValueError) and error.value.cause is failure

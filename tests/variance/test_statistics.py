@@ -241,3 +241,31 @@ def test_bootstrap_errors_leave_out_resamples_of_one_repeat():
     expected = np.std([snr(estimates[idx]) for idx in kept], ddof=1)
     np.testing.assert_allclose(r["snr_se"], expected, rtol=1e-4)
     assert np.isfinite(r["snr_se"]) and r["snr_se"] < 10 * r["snr"]
+
+
+def test_two_repeats_give_no_error_of_a_spread_and_three_give_numpy_s():
+    # `pgjax variance --repeats 2` printed "1314 ± 0": at R = 2 both centred squares are
+    # ‖g₁ − g₂‖²/4 and every resample with spread holds the same pair, so those errors are
+    # no number (NaN); the errors of means over repeats stay, as numpy computes them
+    pair = np.array([[1.0, 0.5], [1.4, 0.2]], np.float32)
+    reference = np.array([1.2, 0.3], np.float32)
+    two = variance.statistics(pair, reference)
+    for name in ("variance", "trace", "snr", "cosine_between", "bias_norm"):
+        assert np.isnan(two[f"{name}_se"]).all(), name
+    np.testing.assert_allclose(two["trace"], np.var(pair, axis=0, ddof=1).sum(), rtol=1e-6)
+    np.testing.assert_allclose(two["mean_se"], np.std(pair, 0, ddof=1) / np.sqrt(2), rtol=1e-6)
+    cosines = pair @ reference / np.linalg.norm(pair, axis=1) / np.linalg.norm(reference)
+    np.testing.assert_allclose(two["cosine_se"], np.std(cosines, ddof=1) / np.sqrt(2), rtol=1e-5)
+    # three repeats: every error a number, the trace's and the SNR's as numpy has them
+    three = np.array([[1.0, 0.5], [1.4, 0.2], [0.7, 0.9]], np.float32)
+    r = variance.statistics(three, reference, bootstrap=200)
+    squares = ((three - three.mean(0)) ** 2).sum(1)
+    np.testing.assert_allclose(r["trace_se"], np.std(squares, ddof=1) / np.sqrt(3), rtol=1e-5)
+    resamples = np.asarray(jax.random.randint(jax.random.key(0), (200, 3), 0, 3))
+    kept = [three[idx] for idx in resamples if len(set(idx)) > 1]
+
+    def snr(sample):
+        return np.linalg.norm(sample.mean(0)) / np.sqrt(sample.var(0, ddof=1).sum())
+
+    np.testing.assert_allclose(r["snr_se"], np.std([snr(s) for s in kept], ddof=1), rtol=1e-4)
+    assert all(float(r[f"{name}_se"]) > 0 for name in ("trace", "snr", "cosine_between"))
