@@ -104,8 +104,8 @@ def episode_length(saved: SavedPolicy, asked: int | None) -> tuple[int, str]:
         return min(asked, limit), "--max-steps"
     if trained is not None and trained < limit:
         return trained, (
-            f"as the run trained (its max_episode_steps; the env's limit is {limit}, "
-            "--max-steps T for another)"
+            f"as the run trained: its max_episode_steps, where the env's limit is {limit}; "
+            "--max-steps T for another"
         )
     return limit, "the env's time limit"
 

@@ -6,6 +6,8 @@ Runs are trained as a user would (progress on, no --quiet); sizes are tiny.
 
 import json
 
+import numpy as np
+
 from pgjax import cli
 from pgjax.runs import store
 from tests.cli.tiny import TINY, refused
@@ -239,6 +241,20 @@ def test_a_policy_without_a_critic_gets_the_estimators_that_need_no_v(tmp_path, 
     )  # by default: reward_to_go and episode_return
     out = capsys.readouterr().out
     assert "episode_return" in out and "reward_to_go" in out and "gae" not in out
+    # pgjax eval plays the episodes as long as the run trained them (max_episode_steps=8,
+    # not CartPole's 500), says so, and --max-steps changes it; a CartPole return is the
+    # episode's length, so the returns show the cap
+    for argv, cap in (([], 8), (["--max-steps", "30"], 30)):
+        assert cli.main(["eval", str(tmp_path), "--episodes", "4", *argv]) == 0
+        out = capsys.readouterr().out
+        evaluation = json.loads((tmp_path / "evaluation.json").read_text())
+        returns = np.asarray(evaluation["returns"])
+        assert evaluation["max_steps"] == cap and returns.max() <= cap
+        if cap == 8:
+            assert "of at most 8 steps (as the run trained: its max_episode_steps" in out
+            assert (returns == 8).all()  # no CartPole episode falls within 8 steps
+        else:
+            assert "of at most 30 steps (--max-steps)" in out and returns.max() > 8
 
 
 def test_along_training_studies_every_checkpoint_and_writes_json_and_png(tmp_path, capsys):
@@ -332,3 +348,15 @@ def test_along_training_studies_every_checkpoint_and_writes_json_and_png(tmp_pat
     assert "--along-training needs --checkpoint" in refused(
         capsys, ["variance", "CartPole-v1", "--along-training"]
     )
+
+
+def test_repeats_three_give_errors_and_a_plot_without_suffix_is_named_as_written(tmp_path, capsys):
+    argv = ["variance", "ShortCorridor", "--estimators", "reward_to_go", "--episodes", "5"]
+    paths = ["--json", str(tmp_path / "v.json"), "--plot", str(tmp_path / "myplot")]
+    assert cli.main([*argv, "--repeats", "3", "--quiet", *paths]) == 0
+    out = capsys.readouterr().out
+    assert f"wrote {tmp_path / 'myplot.png'}\n" in out  # it printed "wrote …/myplot"
+    assert (tmp_path / "myplot.png").read_bytes().startswith(b"\x89PNG")
+    row = json.loads((tmp_path / "v.json").read_text())["estimators"]["reward_to_go"]
+    for stat in ("trace", "snr", "cosine_between", "bias_norm"):
+        assert row[f"{stat}_se"][0] > 0, stat  # two repeats gave 0: now refused
