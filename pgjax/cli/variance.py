@@ -23,6 +23,12 @@ default: against the exact gradient on LQG (``--theta 0``: K = 0, σ = 1, or
 ``random``), against a large-sample reference of ``--reference-estimator`` elsewhere.
 The table is one block per H; the figure plots variance and cosine against n (at the
 largest H) and against H (at the largest n).
+
+:func:`run` builds one validated :func:`request` (a :class:`PointStudy`,
+:class:`PathwiseStudy` or :class:`AlongTrainingStudy`: every option checked, outputs
+last), then runs its steps: :func:`prepare_outputs` (``--out DIR`` held against other
+pgjax processes), estimate, print the table, write the JSON and the PNG. Ctrl-C at any
+point is one line, exit status 130 (:mod:`pgjax.cli._interrupt`).
 """
 
 from __future__ import annotations
