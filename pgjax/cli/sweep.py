@@ -115,6 +115,7 @@ def run(
             parser.error(f"--sweep {', '.join(f'{k}={v}' for k, v in point.items())}: {error}")
     if args.out is not None:
         _options.output_dir(parser, "--out", args.out)
+        _options.hold_output_dir(parser, "--out", args.out)
     devices = _devices(parser, args)
 
     def log(message):

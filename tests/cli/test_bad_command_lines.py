@@ -133,6 +133,10 @@ BAD = [
         ["train", "ppo", "CartPole-v1", "--out", "{locked}"],
         ["--out", "in use by another pgjax process (pid "],
     ),
+    (
+        ["train", "ppo", "CartPole-v1", "--sweep", "gamma=0.9,0.99", "--out", "{locked}"],
+        ["--out", "in use by another pgjax process (pid "],
+    ),
     # --- end of edges ---
 ]
 # issue 29, sweeps: input a sweep used to drop silently, refused before anything compiles
