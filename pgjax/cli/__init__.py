@@ -21,7 +21,7 @@ from __future__ import annotations
 import importlib.util
 import sys
 
-from pgjax.cli import _options, bench, evaluate, listing, train, variance
+from pgjax.cli import _options, _signals, bench, evaluate, listing, train, variance
 
 
 def _parsers():
@@ -63,17 +63,31 @@ def missing_training_stack() -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Runs the ``pgjax`` command line on `argv` (default ``sys.argv[1:]``)."""
+    """Runs the ``pgjax`` command line on `argv` (default ``sys.argv[1:]``).
+
+    Ctrl-C or SIGTERM wherever a command does not handle them itself (its start-up,
+    say) ends it in one line, exit status 130 or 143 (:mod:`pgjax.cli._signals`).
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
+    command = f"pgjax {argv[0]}" if argv and argv[0] in COMMANDS else "pgjax"
     missing = missing_training_stack()
     if missing:
-        command = f"pgjax {argv[0]}" if argv and argv[0] in COMMANDS else "pgjax"
         print(
             f"{command} needs the training extras, which are not installed (no module "
             f'{", ".join(missing)}): pip install "pgjax[train]"',
             file=sys.stderr,
         )
         return _options.USAGE
+    with _signals.handled_by(_signals.raise_stop):
+        try:
+            return _run(argv)
+        except KeyboardInterrupt as stop:
+            with _signals.ignored():
+                print(f"{command}: {_signals.name(stop)}", file=sys.stderr, flush=True)
+            return _signals.exit_status(stop)
+
+
+def _run(argv: list[str]) -> int:
     train.prepare(argv)  # before _parsers(): importing the loops starts JAX's backend
     parser, runners = _parsers()
     args = parser.parse_args(argv)

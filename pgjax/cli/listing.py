@@ -48,7 +48,7 @@ def environments() -> list[dict[str, Any]]:
                     ],
                 }
             )
-        except Exception as error:  # an env that cannot be built here (e.g. needs a download)
+        except OSError as error:  # an env that cannot be made here (its data cannot be fetched)
             rows.append(
                 {
                     "env": name,

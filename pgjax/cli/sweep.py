@@ -217,6 +217,6 @@ def _write(args, result, summary) -> None:
         title=f"{result.algo.upper()} on {args.env}: sweep of {', '.join(result.fields)}",
         xlabel="environment steps per seed",
         ylabel="episode return",
-        markers=result.algo in ("es", "cem"),
+        markers=registry.get(result.algo).kind == registry.POPULATION,
     )
     print(f"wrote {args.out}/: {', '.join(OUTPUTS)}")

@@ -10,20 +10,29 @@ often it was interrupted and resumed. Every run leaves its final policy in
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import math
+import os
 import pathlib
 import shutil
 import signal
 import sys
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, NamedTuple, NoReturn
 
 import numpy as np
 
-from pgjax.cli import _options
+from pgjax.cli import _options, _signals
 
 if TYPE_CHECKING:
+    from gymnax.environments import environment
+    from jax.sharding import Mesh
+
+    from pgjax.algos.config import Part
+    from pgjax.algos.trainer import Trainer
+    from pgjax.runs.checkpoint import TrainingInterrupted, TrainResult
     from pgjax.runs.registry import Algorithm
+    from pgjax.runs.store import RunSpec
 
 
 OUTPUTS = """\
@@ -227,6 +236,24 @@ def _initialize_distributed(argv: list[str]) -> None:
         return
     if "-h" in argv or "--help" in argv:  # the train parser prints the help and exits
         return
+    _check_distributed_options(parser, args)
+    from pgjax import _xla
+
+    if _xla.backend_started():
+        parser.error(
+            "--distributed: JAX's backend has already started in this process; run "
+            "pgjax train --distributed in a fresh process"
+        )
+    try:
+        _join_processes(args)
+    except ValueError as error:  # a setting neither given nor found in the environment
+        parser.error(
+            f"--distributed: {error} Outside SLURM, Open MPI, Kubernetes and Cloud "
+            "TPU give --coordinator, --num-processes and --process-id"
+        )
+
+
+def _check_distributed_options(parser: _options.Parser, args: argparse.Namespace) -> None:
     if args.coordinator is not None:
         host, _, port = args.coordinator.rpartition(":")
         if not host or not port.isdigit() or not 0 < int(port) < 2**16:
@@ -238,22 +265,42 @@ def _initialize_distributed(argv: list[str]) -> None:
             f"--process-id {args.process_id}: expected less than --num-processes "
             f"{args.num_processes}"
         )
+
+
+def _join_processes(args: argparse.Namespace) -> None:
+    """``jax.distributed.initialize``, saying what it waits for; Ctrl-C ends the wait.
+
+    The call blocks inside JAX's C++ client until every process has joined, where no
+    Python signal handler runs, so it runs in a thread of its own and this one waits
+    for it, interruptibly. Interrupted, the process leaves at once (``os._exit``): the
+    blocked client cannot be stopped, and would hold the interpreter's exit.
+    """
     import jax
 
-    from pgjax import _xla
-
-    if _xla.backend_started():
-        parser.error(
-            "--distributed: JAX's backend has already started in this process; run "
-            "pgjax train --distributed in a fresh process"
-        )
+    where = args.coordinator or "the coordinator the cluster names"
+    processes = f"{args.num_processes} processes" if args.num_processes else "the run's processes"
+    me = "" if args.process_id is None else f" as process {args.process_id}"
+    print(
+        f"pgjax train: joining {processes} at {where}{me}; waiting until all have "
+        "started (Ctrl-C stops)",
+        file=sys.stderr,
+        flush=True,
+    )
+    pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="pgjax-join")
+    joined = pool.submit(
+        jax.distributed.initialize, args.coordinator, args.num_processes, args.process_id
+    )
     try:
-        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
-    except ValueError as error:  # a setting neither given nor found in the environment
-        parser.error(
-            f"--distributed: {error} Outside SLURM, Open MPI, Kubernetes and Cloud "
-            "TPU give --coordinator, --num-processes and --process-id"
+        joined.result()  # its errors raised here
+    except KeyboardInterrupt as stop:
+        print(
+            f"pgjax train: {_signals.name(stop)} while waiting for {processes} at {where}",
+            file=sys.stderr,
+            flush=True,
         )
+        os._exit(_signals.exit_status(stop))
+    finally:
+        pool.shutdown(wait=False)
 
 
 def prepare(argv: list[str]) -> None:
@@ -287,6 +334,141 @@ def prepare(argv: list[str]) -> None:
         _xla.use_cpu_cores(int(value))
 
 
+class Request(NamedTuple):
+    """What ``pgjax train`` was asked, parsed and checked before anything is written or
+    compiled: the run (algorithm, environment, config, seeds), its output policy, its
+    checkpoints and the devices it asks for."""
+
+    algo: str
+    algorithm: Algorithm
+    env_name: str
+    env: environment.Environment
+    env_params: environment.EnvParams
+    config: Part
+    trainer: Trainer
+    seeds: tuple[int, ...]
+    out: pathlib.Path | None  # --out DIR: where the run's files go
+    overwrite: bool  # --overwrite: replace the run already in DIR
+    checkpoint_every: int | None  # --checkpoint-every K, updates between checkpoints
+    keep: int | None  # --keep-checkpoints; None keeps all of them
+    devices: int | None  # --devices N; None: every device
+    env_shards: int | None  # --env-shards K
+    quiet: bool
+
+    @property
+    def spec(self) -> RunSpec:
+        from pgjax.runs import store
+
+        return store.RunSpec(self.algo, self.env_name, self.config, self.seeds)
+
+    @property
+    def folder(self) -> pathlib.Path:
+        """--out DIR, for the steps that run only with one."""
+        assert self.out is not None
+        return self.out
+
+    @property
+    def checkpoints(self) -> pathlib.Path | None:
+        from pgjax.runs import store
+
+        return self.folder / store.CHECKPOINTS if self.checkpoint_every else None
+
+    @property
+    def writes(self) -> bool:
+        """Whether this process writes the run's files (process 0 of a run with --out)."""
+        import jax
+
+        return self.out is not None and jax.process_index() == 0
+
+
+class Finished(NamedTuple):
+    """A trained run as process 0 reports and writes it."""
+
+    request: Request
+    mesh: Mesh
+    result: TrainResult
+    params: Any  # every seed's policy parameters (None without --out)
+    metrics: dict[str, np.ndarray]  # name -> [seeds, updates]
+    summary: list[dict]  # one row per seed
+    steps_total: np.ndarray  # [updates]: the --steps budget spent after each update
+    transitions_total: np.ndarray  # [seeds, updates]: env transitions that happened
+
+
+def run(parser: _options.Parser, args: argparse.Namespace) -> int:
+    """``pgjax train``: the request checked, the mesh built, the output prepared, the run
+    trained, then reported and written."""
+    request = _request(parser, args)
+    if args.sweep:
+        from pgjax.cli import sweep
+
+        return sweep.run(
+            parser, args, request.algorithm, request.config, request.env, request.env_params
+        )
+    mesh = _mesh(parser, request)
+    if request.writes:
+        _prepare_out(parser, request)
+    result = _train(parser, request, mesh)
+    finished = _gather(request, mesh, result)
+    if finished is None:  # not process 0: one host reports and writes for all
+        return 0
+    _print_summary(finished.summary, "transitions" in finished.metrics)
+    if request.writes:
+        _write(parser, finished)
+    return 0
+
+
+def _request(parser: _options.Parser, args: argparse.Namespace) -> Request:
+    """Every option of `args` checked, the config and the trainer built: usage errors."""
+    from pgjax.runs import registry
+
+    try:
+        algorithm = registry.get(args.algo)
+    except ValueError as error:
+        parser.error(f"ALGO {error}")
+    config = _options.config(parser, algorithm.config_class, args.overrides, args.steps)
+    if args.checkpoint_every and args.out is None:
+        parser.error("--checkpoint-every needs --out DIR (checkpoints go to DIR/checkpoints)")
+    keep = _keep(parser, args)
+    if args.keep_checkpoints != "2" and not args.checkpoint_every:
+        parser.error("--keep-checkpoints needs --checkpoint-every K")
+    if args.seed + args.seeds - 1 > INT32_MAX:
+        parser.error(
+            f"--seed {args.seed}: the seeds {args.seed} to {args.seed + args.seeds - 1} "
+            f"must be at most {INT32_MAX:,} (a PRNG key's seed is an int32)"
+        )
+    env, env_params = _environment(parser, args.env)
+    try:
+        registry.check_acts_in(args.algo, env, env_params, args.env)
+        trainer = algorithm.make_train(config, env, env_params)
+    except ValueError as error:
+        parser.error(str(error))
+    _check_counts(parser, args, trainer)
+    seeds = tuple(range(args.seed, args.seed + args.seeds))
+    return Request(
+        args.algo, algorithm, args.env, env, env_params, config, trainer, seeds, args.out,
+        args.overwrite, args.checkpoint_every, keep, args.devices, args.env_shards, args.quiet,
+    )  # fmt: skip
+
+
+INT32_MAX = 2**31 - 1
+
+
+def _check_counts(parser: _options.Parser, args: argparse.Namespace, trainer: Trainer) -> None:
+    """A usage error where the run has more updates than the training program counts: it
+    counts them, and the optimiser its steps, in int32."""
+    if trainer.num_updates > INT32_MAX:
+        option = "--steps" if args.steps is not None else "total_timesteps"
+        parser.error(
+            f"{option} {_count(trainer.num_updates * trainer.steps_per_update)}: "
+            f"{_count(trainer.num_updates)} updates of {trainer.steps_per_update:,} steps, "
+            f"more than the {INT32_MAX:,} the training program counts (an int32)"
+        )
+
+
+def _count(number: int) -> str:
+    return f"{number:,}" if number < 10**15 else f"{number:.3g}"
+
+
 def _keep(parser, args) -> int | None:
     if args.keep_checkpoints == "all":
         return None
@@ -299,291 +481,387 @@ def _keep(parser, args) -> int | None:
     return keep
 
 
-def _mesh(parser, args):
-    """The device mesh of ``--devices`` / ``--env-shards``; a usage error if it cannot be."""
-    import jax
-
-    from pgjax.runs import sharding
-
-    devices = jax.devices()
-    if args.devices is None and args.env_shards is None:  # the default: seeds only
-        # on many processes every one must hold devices of the mesh: all of them, or a
-        # usage error when the seeds do not divide over them
-        used = len(devices) if jax.process_count() > 1 else math.gcd(args.seeds, len(devices))
-        return sharding.make_mesh(args.seeds, env_shards=1, devices=devices[:used])
-    wanted = len(devices) if args.devices is None else args.devices
-    if wanted > len(devices):
-        hint = (
-            " (on CPU, emulate devices by starting with "
-            f"XLA_FLAGS=--xla_force_host_platform_device_count={wanted})"
-            if jax.default_backend() == "cpu"
-            else ""
-        )
-        parser.error(
-            f"--devices {wanted}: only {len(devices)} "
-            f"{jax.default_backend()} device(s) available{hint}"
-        )
-    try:
-        return sharding.make_mesh(args.seeds, env_shards=args.env_shards, devices=devices[:wanted])
-    except ValueError as error:
-        parser.error(f"--env-shards {args.env_shards}: {error}")
-
-
 def _environment(parser, name: str):
+    """``pgjax.envs.make(name)``; an unknown name is a usage error, an environment that
+    cannot be made here (its data cannot be downloaded) a fault: one line each."""
     import pgjax
 
     try:
         return pgjax.envs.make(name)
     except (ValueError, TypeError) as error:
         parser.error(f"ENV {error}" if str(error).startswith("unknown") else str(error))
+    except OSError as error:  # urllib's URLError is one: gymnax downloads MNIST for bsuite
+        reason = getattr(error, "reason", None) or error.strerror or error
+        parser.fault(
+            f"ENV {name}: cannot be made here: it reads data that could not be fetched "
+            f"or read ({reason})"
+        )
 
 
-def _prepare_out(parser, args, spec) -> None:
-    """--out DIR made and writable; refuses a different run already there."""
-    from pgjax.runs import registry, store
+def _mesh_options(request: Request) -> str:
+    """The options that chose the mesh, as an error names them."""
+    given = [
+        f"{option} {value}"
+        for option, value in (("--devices", request.devices), ("--env-shards", request.env_shards))
+        if value is not None
+    ]
+    return " ".join(given) or "--devices all (the default)"
 
-    _options.output_dir(parser, "--out", args.out)
+
+def _mesh(parser: _options.Parser, request: Request) -> Mesh:
+    """The device mesh of ``--devices`` / ``--env-shards``; a usage error if it cannot be."""
+    import jax
+
+    from pgjax.runs import sharding
+
+    devices = jax.devices()
+    if request.devices is None and request.env_shards is None:  # the default: seeds only
+        # on many processes every one must hold devices of the mesh: all of them, or a
+        # usage error when the seeds do not divide over them
+        used = (
+            len(devices) if jax.process_count() > 1 else math.gcd(len(request.seeds), len(devices))
+        )
+        mesh = sharding.make_mesh(len(request.seeds), env_shards=1, devices=devices[:used])
+    else:
+        wanted = len(devices) if request.devices is None else request.devices
+        if wanted > len(devices):
+            hint = (
+                " (on CPU, emulate devices by starting with "
+                f"XLA_FLAGS=--xla_force_host_platform_device_count={wanted})"
+                if jax.default_backend() == "cpu"
+                else ""
+            )
+            parser.error(
+                f"--devices {wanted}: only {len(devices)} "
+                f"{jax.default_backend()} device(s) available{hint}"
+            )
+        try:
+            mesh = sharding.make_mesh(
+                len(request.seeds), env_shards=request.env_shards, devices=devices[:wanted]
+            )
+        except ValueError as error:
+            parser.error(f"--env-shards {request.env_shards}: {error}")
+    seed_devices = mesh.shape[sharding.SEED_AXIS]
+    if len(request.seeds) % seed_devices:
+        parser.error(
+            f"{_mesh_options(request)}: the {len(request.seeds)} seeds (--seeds) must be "
+            f"divisible by the {seed_devices} devices that split the seeds "
+            f"({mesh.shape[sharding.ENV_AXIS]} per seed split its environments)"
+        )
+    return mesh
+
+
+def _prepare_out(parser: _options.Parser, request: Request) -> None:
+    """--out DIR made and writable, and what is already in it settled: ``--overwrite``
+    clears it; otherwise a different run there, or this run's checkpoints that this
+    command would not resume from or cannot continue, are usage errors."""
+    from pgjax.runs import store
+
+    out = request.folder
+    _options.output_dir(parser, "--out", out)
     try:
-        existing = store.read_spec(args.out)
+        existing = store.read_spec(out)
     except store.RunError as error:
+        if not request.overwrite:
+            parser.error(f"--out {out}: {error}; use --overwrite to replace it")
         existing = None
-        if not args.overwrite:
-            parser.error(f"--out {args.out}: {error}; use --overwrite to replace it")
-    if existing is not None and not existing.same_run(spec):
-        if not args.overwrite:
-            parser.error(
-                f"--out {args.out} holds another run ({existing.algo} on "
-                f"{existing.env}, seeds {list(existing.seeds)}, other settings); "
-                "use another folder, or --overwrite to replace it"
-            )
-    if args.overwrite and existing is not None and not existing.same_run(spec):
-        shutil.rmtree(args.out / store.CHECKPOINTS, ignore_errors=True)
+    if request.overwrite:
+        shutil.rmtree(out / store.CHECKPOINTS, ignore_errors=True)
         return
-    if existing is not None and store.checkpoints(args.out):
-        before, now = existing.config.total_timesteps, spec.config.total_timesteps
-        why = registry.depends_on_total(spec.config)
-        if before != now and why:
-            parser.error(
-                f"--steps {now}: the run in --out {args.out} was started with "
-                f"--steps {before}, and {why}, so it cannot be extended; use another "
-                "folder"
-            )
+    if existing is not None and not existing.same_run(request.spec):
+        parser.error(
+            f"--out {out} holds another run ({existing.algo} on {existing.env}, seeds "
+            f"{list(existing.seeds)}, other settings); use another folder, or --overwrite "
+            "to replace it"
+        )
+    saved = store.checkpoints(out)
+    if existing is None or not saved:
+        return
+    _check_resumable(parser, request, existing, newest=saved[-1][0])
 
 
-class _StopOnInterrupt:
-    """SIGINT: with checkpoints, stop after the chunk (saved); again, or without, at once."""
+def _check_resumable(parser, request: Request, existing: RunSpec, newest: int) -> None:
+    """This run's checkpoints are in --out: a usage error unless this command resumes
+    from them (--checkpoint-every) and can continue the run saved there."""
+    from pgjax.runs import registry
+
+    if not request.checkpoint_every:
+        # training afresh would leave the folder's checkpoints behind the run it then holds
+        parser.error(
+            f"--out {request.out} holds this run's checkpoints (the newest after update "
+            f"{newest}); give --checkpoint-every K to resume from them, or --overwrite to "
+            "train afresh"
+        )
+    before, now = existing.config.total_timesteps, request.spec.config.total_timesteps
+    why = registry.depends_on_total(request.config)
+    if before != now and why:
+        parser.error(
+            f"--steps {now}: the run in --out {request.out} was started with --steps "
+            f"{before}, and {why}, so it cannot be extended; use another folder, or "
+            "--overwrite to replace it"
+        )
+
+
+class _StopOnSignals:
+    """Ctrl-C or SIGTERM: with checkpoints, stop after the chunk (saved); again, or
+    without checkpoints, at once (:func:`_signals.raise_stop`)."""
 
     def __init__(self, checkpointing: bool):
-        self.checkpointing, self.requested, self._previous = checkpointing, False, None
+        self.checkpointing, self.signum = checkpointing, None
+        self._handling = _signals.handled_by(self._handle)
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
 
     def __enter__(self):
-        self._previous = signal.signal(signal.SIGINT, self._handle)
+        self._handling.__enter__()
         return self
 
-    def __exit__(self, *_):
-        signal.signal(signal.SIGINT, self._previous)
+    def __exit__(self, *exc_info):
+        self._handling.__exit__(*exc_info)
 
     def _handle(self, signum, frame):
         if self.checkpointing and not self.requested:
-            self.requested = True
+            self.signum = signum
+            what = "interrupt" if signum == signal.SIGINT else "terminate"
             print(
-                "interrupt: stopping once the current chunk is saved (Ctrl-C again to "
-                "stop at once)",
+                f"{what}: stopping once the current chunk is saved (Ctrl-C again to stop at once)",
                 file=sys.stderr,
                 flush=True,
             )
             return
-        raise KeyboardInterrupt
+        _signals.raise_stop(signum, frame)
 
 
-def run(parser: _options.Parser, args: argparse.Namespace) -> int:
-    import jax
-    import jax.numpy as jnp
+def _train(parser: _options.Parser, request: Request, mesh: Mesh) -> TrainResult:
+    """The run trained, ``run.json`` saying "running" meanwhile. A stop by signal, a
+    fault, or a usage error found only now (a checkpoint of another run, an env batch
+    the mesh cannot split) ends it in one line; after a usage error ``run.json`` is as
+    it was before this command."""
+    from pgjax.runs import checkpoint, sharding
 
-    from pgjax.runs import checkpoint, progress, registry, sharding, store
-
+    before = _run_file(request)
     try:
-        algorithm = registry.get(args.algo)
-    except ValueError as error:
-        parser.error(f"ALGO {error}")
-    config = _options.config(parser, algorithm.config_class, args.overrides, args.steps)
-    if args.checkpoint_every and args.out is None:
-        parser.error("--checkpoint-every needs --out DIR (checkpoints go to DIR/checkpoints)")
-    keep = _keep(parser, args)
-    if args.keep_checkpoints != "2" and not args.checkpoint_every:
-        parser.error("--keep-checkpoints needs --checkpoint-every K")
-    env, env_params = _environment(parser, args.env)
-    try:
-        registry.check_acts_in(args.algo, env, env_params, args.env)
-        trainer = algorithm.make_train(config, env, env_params)
-    except ValueError as error:
-        parser.error(str(error))
-    if args.sweep:
-        from pgjax.cli import sweep
-
-        return sweep.run(parser, args, algorithm, config, env, env_params)
-    mesh = _mesh(parser, args)
-    seeds = list(range(args.seed, args.seed + args.seeds))
-    spec = store.RunSpec(args.algo, args.env, config, tuple(seeds))
-    writes = args.out is not None and jax.process_index() == 0
-    if writes:
-        _prepare_out(parser, args, spec)
-
-    every = progress.chunk_length(trainer.num_updates)
-    on_chunk = (
-        None
-        if args.quiet
-        else progress.chunk_reporter(every, trainer.num_updates, trainer.steps_per_update)
-    )
-    chunk = args.checkpoint_every or (trainer.num_updates if args.quiet else every)
-    keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
-    extendable = registry.depends_on_total(config) is None
-    identity = spec.as_dict()
-    if extendable:
-        identity["config"].pop("total_timesteps")
-    checkpoints = args.out / store.CHECKPOINTS if args.checkpoint_every else None
-
-    def log(message):
-        print(message, file=sys.stderr, flush=True)
-
-    try:
-        if writes:
-            store.write_status(args.out, spec, "running")
-        with _StopOnInterrupt(checkpoints is not None) as interrupt:
-            result = checkpoint.train_resumable(
-                trainer,
-                keys,
-                checkpoints,
-                chunk,
-                seed_axis=sharding.SEED_AXIS,
-                mesh=mesh,
-                keep=keep,
-                extendable=extendable,
-                run_info=identity,
-                stop_requested=lambda: interrupt.requested,
-                log=log,
-                on_chunk=on_chunk,
-            )
-    except checkpoint.CheckpointError as error:
-        parser.error(str(error))
-    except sharding.ShardingError as error:  # seeds or envs that do not divide over the mesh
-        parser.error(f"the device mesh {dict(mesh.shape)}: {error}")
-    except checkpoint.TrainingInterrupted as stop:
-        if writes:
-            store.write_status(args.out, spec, "interrupted", updates_done=stop.step)
-        print(
-            f"pgjax train: interrupted at update {stop.step} of {stop.num_updates}, saved to "
-            f"{stop.path}; run the same command to resume",
-            file=sys.stderr,
-        )
-        return 130
-    except KeyboardInterrupt:
-        newest = checkpoint.latest(checkpoints) if checkpoints else None
-        where = (
-            f"the newest checkpoint is {newest}; run the same command to resume"
-            if newest
-            else "nothing was saved (--checkpoint-every K makes a run resumable)"
-        )
-        if writes:
-            store.write_status(args.out, spec, "interrupted")
-        print(f"pgjax train: interrupted; {where}", file=sys.stderr)
-        return 130
+        with _StopOnSignals(request.checkpoints is not None) as stop:
+            return _train_resumable(request, mesh, stop)
+    except (checkpoint.CheckpointError, sharding.ShardingError, OverflowError) as error:
+        _restore_run_file(request, before)
+        parser.error(_refusal(request, error))
+    except checkpoint.TrainingInterrupted as stopped:
+        _stopped(parser, request, stop.signum or signal.SIGINT, stopped)
+    except KeyboardInterrupt as interrupt:
+        _stopped(parser, request, _signals.signum_of(interrupt), None)
     except OSError as error:
         parser.fault(
             f"cannot write {error.filename or 'a file'}: {error.strerror}; "
             + (
                 "the run resumes from its newest checkpoint when rerun"
-                if checkpoints
+                if request.checkpoints
                 else "nothing of the run was saved"
             )
         )
 
+
+def _train_resumable(request: Request, mesh: Mesh, stop: _StopOnSignals) -> TrainResult:
+    import jax
+    import jax.numpy as jnp
+
+    from pgjax.runs import checkpoint, progress, registry, sharding, store
+
+    trainer = request.trainer
+    if request.quiet:
+        on_chunk, chunk = None, request.checkpoint_every or trainer.num_updates
+    else:
+        every = progress.chunk_length(trainer.num_updates)
+        on_chunk = progress.chunk_reporter(every, trainer.num_updates, trainer.steps_per_update)
+        chunk = request.checkpoint_every or every
+    extendable = registry.depends_on_total(request.config) is None
+    identity = request.spec.as_dict()
+    if extendable:
+        identity["config"].pop("total_timesteps")
+    if request.writes:
+        store.write_status(request.folder, request.spec, "running")
+    return checkpoint.train_resumable(
+        trainer,
+        jax.vmap(jax.random.key)(jnp.asarray(request.seeds)),
+        request.checkpoints,
+        chunk,
+        seed_axis=sharding.SEED_AXIS,
+        mesh=mesh,
+        keep=request.keep,
+        extendable=extendable,
+        run_info=identity,
+        stop_requested=lambda: stop.requested,
+        log=lambda message: print(message, file=sys.stderr, flush=True),
+        on_chunk=on_chunk,
+    )
+
+
+def _run_file(request: Request) -> bytes | None:
+    """``DIR/run.json`` as it is before this command writes it (None: there is none)."""
+    from pgjax.runs import store
+
+    if not request.writes:
+        return None
+    path = request.folder / store.RUN_FILE
+    return path.read_bytes() if path.is_file() else None
+
+
+def _restore_run_file(request: Request, before: bytes | None) -> None:
+    from pgjax import output
+    from pgjax.runs import store
+
+    if not request.writes:
+        return
+    path = request.folder / store.RUN_FILE
+    if before is None:
+        path.unlink(missing_ok=True)
+    else:
+        output.write_bytes(path, before)
+
+
+def _refusal(request: Request, error: Exception) -> str:
+    """The one line of a usage error that training met."""
+    from pgjax.runs import sharding
+
+    if isinstance(error, sharding.ShardingError):
+        return f"{_mesh_options(request)}: {error}"
+    if isinstance(error, OverflowError):
+        return (
+            f"--steps {request.spec.config.total_timesteps}: a count of the training program "
+            f"goes beyond an int32 ({error})"
+        )
+    return str(error)
+
+
+def _stopped(
+    parser: _options.Parser,
+    request: Request,
+    signum: int,
+    stopped: TrainingInterrupted | None,
+) -> NoReturn:
+    """Ctrl-C or SIGTERM ended the run: status "interrupted", one line, exit 128 + signal.
+    Further signals are ignored while this is said and written."""
+    from pgjax.runs import checkpoint, store
+
+    with _signals.ignored():
+        what = _signals.describe(signum)
+        if stopped is not None:
+            line = (
+                f"{what} at update {stopped.step} of {stopped.num_updates}, saved to "
+                f"{stopped.path}; run the same command to resume"
+            )
+        else:
+            newest = checkpoint.latest(request.checkpoints) if request.checkpoints else None
+            line = what + (
+                f"; the newest checkpoint is {newest}; run the same command to resume"
+                if newest
+                else "; nothing was saved (--checkpoint-every K makes a run resumable)"
+            )
+        if request.writes:
+            details = {} if stopped is None else {"updates_done": stopped.step}
+            store.write_status(request.folder, request.spec, "interrupted", **details)
+        parser.exit(128 + signum, f"pgjax train: {line}\n")
+
+
+def _gather(request: Request, mesh: Mesh, result: TrainResult) -> Finished | None:
+    """The run's metrics and policies on process 0 with its totals and summary; None on
+    the other processes (which take part in the collectives first)."""
+    import jax
+
+    from pgjax.runs import sharding
+
+    trainer = request.trainer
     metrics = {name: np.asarray(values) for name, values in sharding.gather(result.metrics).items()}
     assert trainer.policy is not None  # every registered algorithm's trainer has one
     # a collective over the mesh, so every process takes part before all but one leave
     params = (
         sharding.gather(jax.jit(jax.vmap(trainer.policy.params_of))(result.state))
-        if args.out is not None
+        if request.out is not None
         else None
     )
-    if jax.process_index() != 0:  # one host reports and writes for all
-        return 0
+    if jax.process_index() != 0:
+        return None
     steps_total = trainer.steps_per_update * np.arange(1, trainer.num_updates + 1)
     transitions = metrics.get("transitions")
     transitions_total = (
         np.cumsum(transitions, axis=1)
         if transitions is not None
-        else np.broadcast_to(steps_total, (len(seeds), trainer.num_updates))
+        else np.broadcast_to(steps_total, (len(request.seeds), trainer.num_updates))
     )
-    rows = _summary(
-        seeds, metrics, int(steps_total[-1]), transitions_total[:, -1], result.wall_time_s
+    summary = _summary(
+        request.seeds, metrics, int(steps_total[-1]), transitions_total[:, -1], result.wall_time_s
     )
-    _print_summary(rows, transitions is not None)
-    if not writes:
-        return 0
+    return Finished(request, mesh, result, params, metrics, summary, steps_total, transitions_total)
+
+
+def _write(parser: _options.Parser, finished: Finished) -> None:
+    """The run's files (policy, metrics, learning curve, status "finished"); a fault that
+    stops them is one line."""
+    request = finished.request
     try:
-        _write(
-            args, spec, trainer, result, mesh, params, metrics, rows, steps_total, transitions_total
-        )
+        _write_files(finished)
     except OSError as error:
         parser.fault(
-            f"cannot write {error.filename or 'to ' + str(args.out)}: "
-            f"{error.strerror}"
+            f"cannot write {error.filename or 'to ' + str(request.out)}: {error.strerror}"
             + (
                 "; rerun the same command to write it from the last checkpoint"
-                if checkpoints
+                if request.checkpoints
                 else ""
             )
         )
-    return 0
+    print(f"wrote {request.out}/: policy.msgpack, metrics.json, metrics.csv, learning_curve.png")
 
 
-def _write(
-    args, spec, trainer, result, mesh, params, metrics, rows, steps_total, transitions_total
-):
-
+def _write_files(finished: Finished) -> None:
     from pgjax import output
-    from pgjax.runs import registry, store
+    from pgjax.runs import store
 
-    store.save_policy(args.out / store.POLICY_FILE, spec, params, step=trainer.num_updates)
+    request, spec, trainer = finished.request, finished.request.spec, finished.request.trainer
+    out = request.folder
+    store.save_policy(out / store.POLICY_FILE, spec, finished.params, step=trainer.num_updates)
     run_info = {
         **spec.as_dict(),
-        "mesh": dict(mesh.shape),
+        "mesh": dict(finished.mesh.shape),
         "num_updates": trainer.num_updates,
         "steps_per_update": trainer.steps_per_update,
-        "steps_counts": registry.get(spec.algo).steps,
-        "wall_time_s": result.wall_time_s,
-        "summary": rows,
+        "steps_counts": request.algorithm.steps,
+        "wall_time_s": finished.result.wall_time_s,
+        "summary": finished.summary,
     }
+    totals = {"steps_total": finished.steps_total, "transitions_total": finished.transitions_total}
     output.write_json(
-        args.out / "metrics.json",
+        out / "metrics.json",
         {
             **run_info,
-            "steps_total": steps_total,
-            "transitions_total": transitions_total,
-            "metrics": {name: values.astype(np.float64) for name, values in metrics.items()},
+            **totals,
+            "metrics": {
+                name: values.astype(np.float64) for name, values in finished.metrics.items()
+            },
         },
     )
-    output.write_metrics_csv(
-        args.out / "metrics.csv",
-        spec.seeds,
-        {"steps_total": steps_total, "transitions_total": transitions_total},
-        metrics,
-    )
-    population = spec.algo in ("es", "cem")
-    label = spec.algo.upper()
-    if len(spec.seeds) == 1:
-        label += f", seed {spec.seeds[0]}"
+    output.write_metrics_csv(out / "metrics.csv", spec.seeds, totals, finished.metrics)
+    _plot(finished)
+    store.write_status(out, spec, "finished", wall_time_s=finished.result.wall_time_s)
+
+
+def _plot(finished: Finished) -> None:
+    """``learning_curve.png``: the episode return over the --steps spent, every seed."""
+    from pgjax import output
+    from pgjax.runs import registry
+
+    request = finished.request
+    population = request.algorithm.kind == registry.POPULATION
+    label = request.algo.upper() + (f", seed {request.seeds[0]}" if len(request.seeds) == 1 else "")
     output.plot_curves(
-        args.out / "learning_curve.png",
-        {label: (steps_total, metrics["episode_return"])},
-        title=f"{spec.algo.upper()} on {spec.env}",
+        request.folder / "learning_curve.png",
+        {label: (finished.steps_total, finished.metrics["episode_return"])},
+        title=f"{request.algo.upper()} on {request.env_name}",
         xlabel="environment steps per seed (the --steps budget)",
         ylabel="policy's episode return" if population else "episode return",
         markers=population,
     )
-    store.write_status(args.out, spec, "finished", wall_time_s=result.wall_time_s)
-    print(f"wrote {args.out}/: policy.msgpack, metrics.json, metrics.csv, learning_curve.png")
 
 
 def _summary(seeds, metrics, steps: int, transitions, wall_time: float) -> list[dict]:

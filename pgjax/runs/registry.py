@@ -48,12 +48,29 @@ POPULATION_STEPS = (
 )
 
 
+# What kind of loop an algorithm is, which decides how its results read: a gradient loop
+# takes one gradient step (or several) per update from the experience it sampled; a
+# population loop scores a population of policies per update (a generation) and moves
+# a search distribution without a gradient of the return, and its `episode_return`
+# is the mean policy's own return, one point per generation.
+GRADIENT = "gradient"
+POPULATION = "population"
+
+
 class Algorithm(NamedTuple):
     config_class: type
     make_train: Callable[[Any, Any, Any], Trainer]
     action_spaces: tuple[str, ...]  # of "discrete", "continuous"
     steps: str  # what total_timesteps (--steps) counts
     summary: str
+    kind: str  # GRADIENT or POPULATION
+
+    @property
+    def whole_episodes(self) -> bool:
+        """Whether each update simulates whole episodes to the length cap, masking the
+        steps after an episode ended (then the metric ``transitions`` counts the real
+        ones, and fewer happen than ``--steps`` counts)."""
+        return self.steps in (EPISODE_STEPS, POPULATION_STEPS)
 
 
 ALGORITHMS: dict[str, Algorithm] = {
@@ -63,6 +80,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete", "continuous"),
         ROLLOUT_STEPS,
         "PPO with the clipped surrogate, GAE(λ), minibatch epochs",
+        GRADIENT,
     ),
     "a2c": Algorithm(
         a2c.A2CConfig,
@@ -70,6 +88,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete", "continuous"),
         ROLLOUT_STEPS,
         "synchronous advantage actor-critic, n-step or GAE advantages",
+        GRADIENT,
     ),
     "a3c": Algorithm(
         a3c.A3CConfig,
@@ -77,6 +96,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete", "continuous"),
         ROLLOUT_STEPS,
         "A3C simulated: round-robin workers with k-updates-old parameters",
+        GRADIENT,
     ),
     "trpo": Algorithm(
         trpo_module.TRPOConfig,
@@ -84,6 +104,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete", "continuous"),
         ROLLOUT_STEPS,
         "TRPO: the KL-constrained natural step, Adam critic",
+        GRADIENT,
     ),
     "reinforce": Algorithm(
         reinforce.ReinforceConfig,
@@ -91,6 +112,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete", "continuous"),
         EPISODE_STEPS,
         "REINFORCE on whole episodes, with or without a baseline",
+        GRADIENT,
     ),
     "actor_critic": Algorithm(
         actor_critic.ActorCriticVariantConfig,
@@ -99,6 +121,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ROLLOUT_STEPS + " (critic_target=mc: " + EPISODE_STEPS + ")",
         "QAC, advantage and TD actor-critic with linear or network "
         "critics (Q critics: discrete actions only)",
+        GRADIENT,
     ),
     "offpolicy_ac": Algorithm(
         offpolicy_ac.OffPolicyACConfig,
@@ -106,6 +129,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete",),
         ROLLOUT_STEPS,
         "off-policy actor-critic from a replay buffer, expected-SARSA Q",
+        GRADIENT,
     ),
     "dpg": Algorithm(
         dpg.DPGConfig,
@@ -113,6 +137,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("continuous",),
         ROLLOUT_STEPS,
         "deterministic policy gradient (DDPG): replayed Q(s, a), target networks",
+        GRADIENT,
     ),
     "apg": Algorithm(
         apg.APGConfig,
@@ -120,6 +145,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("continuous",),
         EPISODE_STEPS,
         "analytic policy gradient: backpropagation through the env's dynamics",
+        GRADIENT,
     ),
     "es": Algorithm(
         es.ESConfig,
@@ -127,6 +153,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete", "continuous"),
         POPULATION_STEPS,
         "evolution strategies (antithetic, centred ranks)",
+        POPULATION,
     ),
     "cem": Algorithm(
         cem.CEMConfig,
@@ -134,6 +161,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete", "continuous"),
         POPULATION_STEPS,
         "the cross-entropy method",
+        POPULATION,
     ),
 }
 
