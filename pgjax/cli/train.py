@@ -57,50 +57,63 @@ what --steps counts, per algorithm:
 def add_parser(
     commands: argparse._SubParsersAction, algorithms: Mapping[str, Algorithm]
 ) -> argparse.ArgumentParser:
-    from pgjax.runs import registry
-
     steps_help = "".join(f"  {name:<13} {algorithms[name].steps}\n" for name in sorted(algorithms))
     train = commands.add_parser(
         "train",
         help="train an algorithm on an environment over many seeds",
         description="Train ALGO on ENV, all seeds at once under jit(vmap): progress on "
-        "stderr while it runs, then a summary table per seed. Ctrl-C stops "
-        "it (with --checkpoint-every: after saving; run the same command to "
-        "resume).",
+        "stderr while it runs, then a summary table per seed. Ctrl-C or "
+        "SIGTERM stops it (with --checkpoint-every: after saving the chunk; run the "
+        "same command to resume).",
         epilog=OUTPUTS + steps_help,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    train.add_argument(
-        "algo", metavar="ALGO", help=f"the algorithm: {', '.join(registry.names())} (`pgjax algos`)"
+    _add_run_options(train, algorithms)
+    _add_config_options(train)
+    _add_output_options(train)
+    _add_device_options(train)
+    return train
+
+
+def _add_run_options(parser: argparse.ArgumentParser, algorithms: Mapping[str, Algorithm]) -> None:
+    """ALGO, ENV, the seeds and the steps."""
+    parser.add_argument(
+        "algo",
+        metavar="ALGO",
+        help=f"the algorithm: {', '.join(sorted(algorithms))} (`pgjax algos`)",
     )
-    train.add_argument(
+    parser.add_argument(
         "env",
         metavar="ENV",
         help="an environment: one of pgjax's (ShortCorridor, …) or gymnax's "
         "(CartPole-v1, …); `pgjax envs` lists them",
     )
-    train.add_argument(
+    parser.add_argument(
         "--seeds",
         type=_options.positive_int,
         default=1,
         metavar="N",
         help="number of seeds trained together (default 1)",
     )
-    train.add_argument(
+    parser.add_argument(
         "--seed",
         type=_options.int_at_least(0),
         default=0,
         metavar="S",
         help="the first seed; the seeds are S, S+1, …, S+N-1 (default 0)",
     )
-    train.add_argument(
+    parser.add_argument(
         "--steps",
         type=_options.positive_int,
         metavar="STEPS",
         help="the config's total_timesteps per seed; what it counts depends "
-        "on the algorithm (see below)",
+        "on the algorithm (see below); the updates it makes must fit an int32",
     )
-    train.add_argument(
+
+
+def _add_config_options(parser: argparse.ArgumentParser) -> None:
+    """The config's fields: one value each (--set), or a grid of them (--sweep)."""
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -108,9 +121,10 @@ def add_parser(
         dest="overrides",
         help="override a config field, parsed by its type (repeatable); "
         "bools take true/false, tuples comma-separated values "
-        "(hidden=64,64), optional fields none",
+        "(hidden=64,64; the empty tuple: hidden=()), optional fields none; "
+        "each field once",
     )
-    train.add_argument(
+    parser.add_argument(
         "--sweep",
         action="append",
         default=[],
@@ -123,30 +137,41 @@ def add_parser(
         "program of its own. Prints configs ranked by final return; "
         "--out DIR gets sweep.json, sweep.csv, learning_curves.png",
     )
-    train.add_argument(
+
+
+def _add_output_options(parser: argparse.ArgumentParser) -> None:
+    """Where the run's files go and how it is checkpointed."""
+    parser.add_argument(
         "--out",
         type=pathlib.Path,
         metavar="DIR",
         help="write the run's files here (created if missing; see below)",
     )
-    train.add_argument(
-        "--overwrite", action="store_true", help="replace a different run already in --out DIR"
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="train afresh, replacing the run already in --out DIR (its checkpoints deleted)",
     )
-    train.add_argument(
+    parser.add_argument(
         "--checkpoint-every",
         type=_options.positive_int,
         metavar="K",
         help="save a checkpoint to DIR/checkpoints every K updates and "
-        "resume from it when rerun (needs --out)",
+        "resume from it when rerun (needs --out; a folder holding checkpoints is "
+        "only rerun with --checkpoint-every, or --overwrite)",
     )
-    train.add_argument(
+    parser.add_argument(
         "--keep-checkpoints",
         default="2",
         metavar="K|all",
         help="how many checkpoints to keep, newest first, or all of them "
         "(a series to study along training; default 2)",
     )
-    train.add_argument(
+
+
+def _add_device_options(parser: argparse.ArgumentParser) -> None:
+    """The devices and processes it trains on, the compile cache, progress."""
+    parser.add_argument(
         "--devices",
         type=_device_count,
         default=None,
@@ -157,7 +182,7 @@ def add_parser(
         "count; the seeds are laid over as many devices as divide them, "
         "and environments are never split; --devices 1: one device)",
     )
-    train.add_argument(
+    parser.add_argument(
         "--env-shards",
         type=_options.positive_int,
         metavar="K",
@@ -165,8 +190,8 @@ def add_parser(
         "population) and average gradients; the rest split the seeds "
         "(default: as many devices as divide --seeds go to seeds)",
     )
-    add_distributed_options(train)
-    train.add_argument(
+    add_distributed_options(parser)
+    parser.add_argument(
         "--no-compile-cache",
         action="store_true",
         help="do not keep compiled programs in JAX's persistent cache (by "
@@ -174,12 +199,11 @@ def add_parser(
         "or $JAX_COMPILATION_CACHE_DIR if set), so a rerun of the same "
         "program compiles again",
     )
-    train.add_argument(
+    parser.add_argument(
         "--quiet",
         action="store_true",
         help="no progress reports (by default about every 10%% of the updates, on stderr)",
     )
-    return train
 
 
 def _device_count(text: str) -> int | None:
@@ -287,10 +311,10 @@ def _join_processes(args: argparse.Namespace) -> None:
         flush=True,
     )
     pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="pgjax-join")
-    joined = pool.submit(
-        jax.distributed.initialize, args.coordinator, args.num_processes, args.process_id
-    )
     try:
+        joined = pool.submit(
+            jax.distributed.initialize, args.coordinator, args.num_processes, args.process_id
+        )
         joined.result()  # its errors raised here
     except KeyboardInterrupt as stop:
         print(
@@ -545,8 +569,9 @@ def _mesh(parser: _options.Parser, request: Request) -> Mesh:
     if len(request.seeds) % seed_devices:
         parser.error(
             f"{_mesh_options(request)}: the {len(request.seeds)} seeds (--seeds) must be "
-            f"divisible by the {seed_devices} devices that split the seeds "
-            f"({mesh.shape[sharding.ENV_AXIS]} per seed split its environments)"
+            f"divisible by the mesh's {seed_devices} '{sharding.SEED_AXIS}' devices (its "
+            f"{mesh.shape[sharding.ENV_AXIS]} '{sharding.ENV_AXIS}' devices split each "
+            "seed's environments)"
         )
     return mesh
 

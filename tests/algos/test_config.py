@@ -4,7 +4,8 @@ import dataclasses
 
 import pytest
 
-from pgjax.algos import a2c, a3c, config, dpg, offpolicy_ac, ppo, reinforce, trpo
+from pgjax.algos import a2c, a3c, config, dpg, offpolicy_ac, ppo
+from pgjax.runs import registry
 
 
 @pytest.mark.parametrize(
@@ -37,18 +38,11 @@ def test_define_changes_defaults_and_keeps_each_fields_check():
         config.define(num_env=3)(type("Broken", (config.Rollout,), {}))
 
 
-def test_every_field_of_every_loop_config_has_a_check():
-    for cls in (
-        ppo.PPOConfig,
-        a2c.A2CConfig,
-        a3c.A3CConfig,
-        trpo.TRPOConfig,
-        reinforce.ReinforceConfig,
-        offpolicy_ac.OffPolicyACConfig,
-        dpg.DPGConfig,
-    ):
-        unchecked = [f.name for f in dataclasses.fields(cls) if "check" not in f.metadata]
-        assert not unchecked, (cls.__name__, unchecked)
+@pytest.mark.parametrize("name", registry.names())
+def test_every_field_of_every_registered_loops_config_has_a_check(name):
+    cls = registry.config_class(name)
+    unchecked = [f.name for f in dataclasses.fields(cls) if "check" not in f.metadata]
+    assert not unchecked, (cls.__name__, unchecked)
 
 
 def test_part_conditions_run_after_the_field_checks():

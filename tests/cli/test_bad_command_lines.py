@@ -117,6 +117,17 @@ BAD = [
     (["fly"], ["invalid choice", "train"]),
     (["bench", "speed"], ["no benchmark 'speed'", "estimators", "variance"]),
     (["bench", "estimator"], ["did you mean 'estimators'"]),
+    # issue 29, pgjax train: counts beyond what the program counts, values that are not
+    # usable, abbreviations, a path too long to look up
+    (["train", "ppo", "CartPole-v1", "--steps", "1e100"], ["--steps 1e+100", "int32"]),
+    (["train", "ppo", "CartPole-v1", "--steps", "1e12"], ["--steps 1,000,000,000,000", "int32"]),
+    (["train", "ppo", "CartPole-v1", "--seed", "2147483647", "--seeds", "2"], ["--seed", "int32"]),
+    (["train", "ppo", "CartPole-v1", "--set", "gamma=inf"], ["gamma", "finite", "'inf'"]),
+    (["train", "ppo", "CartPole-v1", "--set", "gamma=1e999"], ["gamma", "finite", "range"]),
+    (["train", "ppo", "CartPole-v1", "--set", "hidden="], ["no value for hidden", "hidden=()"]),
+    (["train", "ppo", "CartPole-v1", "--set", "gamma=.9", "--set", "gamma=.8"], ["gamma", "twice"]),
+    (["train", "ppo", "CartPole-v1", "--env", "CartPole-v1"], ["unrecognized", "--env"]),
+    (["train", "ppo", "CartPole-v1", "--out", "{tmp}/" + "a" * 300], ["--out", "too long"]),
 ]
 
 

@@ -8,6 +8,7 @@ gloo, JAX's CPU collectives.
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -217,3 +218,36 @@ def test_without_a_coordinator_outside_a_cluster_it_is_a_usage_error(tmp_path):
     [(status, _, stderr)] = _run([command], tmp_path)
     assert status == 2 and stderr.count("\n") == 1, stderr[-3000:]
     assert "--coordinator" in stderr and "--distributed" in stderr
+
+
+def test_a_process_waiting_for_the_others_says_so_and_ctrl_c_ends_the_wait(tmp_path):
+    coordinator = f"127.0.0.1:{_free_port()}"
+    command = ["train", *TINY_PPO, "--distributed", "--coordinator", coordinator]
+    command += ["--num-processes", "2", "--process-id", "0"]  # process 1 never comes
+    stderr = tmp_path / "stderr"
+    with stderr.open("w") as err:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "pgjax", *command],
+            cwd=tmp_path,
+            env=_environment(),
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
+    deadline = time.monotonic() + 60
+    while "joining" not in stderr.read_text() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)  # well inside the wait
+    process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        pytest.fail(f"Ctrl-C did not end the wait:\n{stderr.read_text()[-3000:]}")
+    text = stderr.read_text()
+    assert process.returncode == 130 and "Traceback" not in text, text[-3000:]
+    said = [line for line in text.splitlines() if line.startswith("pgjax")]
+    assert said == [
+        f"pgjax train: joining 2 processes at {coordinator} as process 0; waiting until all "
+        "have started (Ctrl-C stops)",
+        f"pgjax train: interrupted while waiting for 2 processes at {coordinator}",
+    ], text[-3000:]

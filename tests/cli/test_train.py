@@ -1,13 +1,17 @@
 """pgjax train: a tiny run's files, the same numbers however it was cut, resuming, --help."""
 
+import argparse
 import csv
 import json
 import os
 import pathlib
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import textwrap
+import time
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +21,7 @@ import pytest
 import pgjax
 from pgjax import cli
 from pgjax.runs import checkpoint, progress, registry, store
-from tests.cli.tiny import NUM_UPDATES, TINY
+from tests.cli.tiny import NUM_UPDATES, TINY, refused
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 # XLA's cheapest code generation for the fresh processes below, whose checks are about
@@ -320,7 +324,8 @@ def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
         timeout=300,
     )
     assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr[-2000:]
-    assert "2 seeds" in refused.stderr and "'seeds'" in refused.stderr
+    assert refused.stderr.startswith("pgjax train: error: --devices 4 --env-shards 1: the 2 seeds")
+    assert "4 'seeds' devices" in refused.stderr
 
 
 # Tiny settings per algorithm, each a few updates on the short corridor.
@@ -404,7 +409,7 @@ EVERY_ALGORITHM = {
     ],
     "es": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
     "cem": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
-    # continuous actions only: trained on Pendulum-v1 below
+    # continuous actions only (the registry says): trained on Pendulum-v1 below
     "apg": [
         "--steps",
         "32",
@@ -434,7 +439,6 @@ EVERY_ALGORITHM = {
         "hidden=8",
     ],
 }
-CONTINUOUS_ONLY = {"apg", "dpg"}
 
 
 def test_every_registered_algorithm_has_tiny_settings_here():
@@ -443,7 +447,8 @@ def test_every_registered_algorithm_has_tiny_settings_here():
 
 @pytest.mark.parametrize("algo", sorted(EVERY_ALGORITHM))
 def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
-    env = "Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor"
+    discrete = "discrete" in registry.get(algo).action_spaces
+    env = "ShortCorridor" if discrete else "Pendulum-v1"
     assert (
         cli.main(
             [
@@ -471,7 +476,196 @@ def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
     assert [row["seed"] for row in evaluation["per_seed"]] == list(saved.spec.seeds)
     transitions = np.asarray(contents["transitions_total"])
     steps = np.asarray(contents["steps_total"])
-    if algo in ("reinforce", "es", "cem", "apg"):  # whole-episode samplers: masked steps
-        assert (transitions <= steps).all()
+    if registry.get(algo).whole_episodes:  # steps after an episode ended are masked
+        assert "transitions" in contents["metrics"] and (transitions <= steps).all()
     else:
         assert (transitions == steps).all()
+
+
+# ------------------------------------------------- what is in --out, --overwrite, stops
+def test_a_checkpointed_run_rerun_without_checkpoint_every_is_refused(run, capsys):
+    """Training afresh would leave the folder's checkpoints behind the run it then holds,
+    and resuming would save none where the user asked for none: the user chooses."""
+    out, _ = run
+    before = (out / "metrics.json").read_bytes()
+    command = ["train", "ppo", "ShortCorridor", "--seeds", "2", "--seed", "3", *TINY]
+    for steps in ([], ["--steps", "160"]):  # the same run, and the run extended
+        error = refused(capsys, [*command, *steps, "--out", str(out)])
+        assert f"--out {out} holds this run's checkpoints" in error, error
+        assert f"after update {NUM_UPDATES}" in error
+        assert "--checkpoint-every K to resume" in error and "--overwrite" in error
+    assert (out / "metrics.json").read_bytes() == before
+
+
+def test_overwrite_replaces_an_annealed_run_whose_steps_changed(tmp_path, capsys):
+    annealed = ["train", "ppo", "ShortCorridor", *TINY[2:], "--quiet", "--checkpoint-every", "2"]
+    out = str(tmp_path / "run")
+    assert cli.main([*annealed, "--steps", "48", "--out", out]) == 0
+    error = refused(capsys, [*annealed, "--steps", "80", "--out", out])
+    assert "cannot be extended" in error and "--overwrite" in error
+    assert cli.main([*annealed, "--steps", "80", "--out", out, "--overwrite"]) == 0
+    assert "resuming" not in capsys.readouterr().err  # trained afresh
+    assert checkpoint.saved_steps(tmp_path / "run" / "checkpoints") == [4, NUM_UPDATES]
+    saved = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert saved["status"] == "finished" and saved["config"]["total_timesteps"] == 80
+
+
+def _every_parser(parser):
+    yield parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                yield from _every_parser(child)
+
+
+def test_no_option_is_abbreviated_on_any_parser(capsys):
+    parser, _ = cli._parsers()
+    parsers = list(_every_parser(parser))
+    assert len(parsers) == 1 + len(cli.COMMANDS)
+    assert not any(each.allow_abbrev for each in parsers)
+    error = refused(capsys, ["train", "ppo", "ShortCorridor", *TINY, "--env", "CartPole-v1"])
+    assert "unrecognized arguments: --env CartPole-v1" in error
+
+
+def test_the_empty_tuple_is_written_as_parentheses():
+    from pgjax.algos import ppo
+    from pgjax.cli import _options
+
+    parser = _options.Parser(prog="pgjax train")
+    assert _options.config(parser, ppo.PPOConfig, ["hidden=()"], None).hidden == ()
+    assert _options.config(parser, ppo.PPOConfig, ["hidden=8, 4"], None).hidden == (8, 4)
+
+
+def _python(code: str, env=None, **options) -> subprocess.Popen:
+    """A fresh process running `code`, its output on pipes."""
+    return subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env or {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}"},
+        **options,
+    )
+
+
+def _main(argv, prelude=""):
+    """Code that runs `prelude`, then ``pgjax.cli.main(argv)`` as the process's exit status."""
+    return prelude + f"\nimport sys\nfrom pgjax.cli import main\nsys.exit(main({argv!r}))\n"
+
+
+def _one_line(err: str) -> str:
+    assert "Traceback" not in err, err
+    assert err.count("\n") == 1, err
+    return err
+
+
+STOP_RUN = ["train", "ppo", "ShortCorridor", *TINY[2:], "--quiet", "--devices", "1"]
+
+
+def test_sigterm_saves_the_chunk_says_where_it_stopped_and_exits_143(tmp_path):
+    command = [*STOP_RUN, "--steps", "8000", "--checkpoint-every", "1", "--out", str(tmp_path)]
+    process = _python(_main(command))
+    deadline = time.monotonic() + 120
+    while not checkpoint.saved_steps(tmp_path / "checkpoints") and time.monotonic() < deadline:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert "Traceback" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("pgjax train: terminated at update ") and "resume" in last, err
+    stopped_at = int(last.split("update ")[1].split(" ")[0])
+    assert checkpoint.saved_steps(tmp_path / "checkpoints")[-1] == stopped_at < 500
+    status = json.loads((tmp_path / "run.json").read_text())
+    assert (status["status"], status["updates_done"]) == ("interrupted", stopped_at)
+
+
+# A stop injected where it is hard to time from outside: the signal sent to the process
+# itself from inside the step it interrupts.
+SIGNAL_IN = """
+import os, signal
+from pgjax.runs import checkpoint, store
+def send(signum):
+    os.kill(os.getpid(), signum)
+"""
+STOPS = {
+    "sigterm during training, no checkpoints": (
+        SIGNAL_IN + "checkpoint.train_resumable = lambda *a, **k: send(signal.SIGTERM) or 1 / 0\n",
+        128 + signal.SIGTERM,
+        "pgjax train: terminated; nothing was saved",
+        "interrupted",
+    ),
+    "a second ctrl-c while the first is being written": (
+        SIGNAL_IN
+        + """
+real_write = store.write_status
+def write_status(directory, spec, status, **details):
+    if status == "interrupted":
+        send(signal.SIGINT)  # ignored: the status is written, the one line said
+    return real_write(directory, spec, status, **details)
+store.write_status = write_status
+checkpoint.train_resumable = lambda *a, **k: send(signal.SIGINT) or 1 / 0
+""",
+        130,
+        "pgjax train: interrupted; nothing was saved",
+        "interrupted",
+    ),
+    "ctrl-c during start-up": (
+        """
+import os, signal
+import pgjax.envs
+real_make = pgjax.envs.make
+def make(name):
+    os.kill(os.getpid(), signal.SIGINT)
+    return real_make(name)
+pgjax.envs.make = make
+""",
+        130,
+        "pgjax train: interrupted",
+        None,  # nothing written yet
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(STOPS))
+def test_a_stop_by_signal_anywhere_is_one_line_and_leaves_the_status_said(case, tmp_path):
+    prelude, status, line, saved = STOPS[case]
+    process = _python(_main([*STOP_RUN, "--out", str(tmp_path)], prelude))
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == status, err[-2000:]
+    assert _one_line(err).startswith(line), err
+    run_file = tmp_path / "run.json"
+    assert (json.loads(run_file.read_text())["status"] if run_file.exists() else None) == saved
+
+
+def test_an_environment_whose_data_cannot_be_fetched_is_one_line(tmp_path):
+    prelude = """
+import socket, urllib.error
+from gymnax.utils import load_mnist
+def offline(url, filename, directory="/tmp/mnist"):
+    raise urllib.error.URLError(socket.gaierror(-2, "Name or service not known"))
+load_mnist._download = offline
+"""
+    process = _python(
+        _main(["train", "ppo", "MNISTBandit-bsuite", "--out", str(tmp_path)], prelude)
+    )
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 1, err[-2000:]
+    assert "ENV MNISTBandit-bsuite: cannot be made here" in _one_line(err)
+    assert "Name or service not known" in err
+    assert not (tmp_path / "run.json").exists()
+
+
+def test_a_mesh_the_env_batch_cannot_split_is_refused_naming_devices_and_nothing_is_left(
+    tmp_path,
+):
+    """Found only when the program is traced, after run.json was written: it is removed."""
+    out = tmp_path / "run"
+    command = ["train", "ppo", "ShortCorridor", "--set", "num_envs=3", "--set", "num_steps=8"]
+    command += ["--set", "network=linear", "--devices", "2", "--quiet", "--out", str(out)]
+    process = _python(_main(command), env={**os.environ, "XLA_FLAGS": FAST_COMPILE})
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 2, err[-2000:]
+    error = _one_line(err)
+    assert error.startswith("pgjax train: error: --devices 2: the env batch (3 environments")
+    assert not (out / "run.json").exists()
