@@ -458,7 +458,7 @@ def _request(parser: _options.Parser, args: argparse.Namespace) -> Request:
     if args.seed + args.seeds - 1 > INT32_MAX:
         parser.error(
             f"--seed {args.seed}: the seeds {args.seed} to {args.seed + args.seeds - 1} "
-            f"must be at most {INT32_MAX:,} (a PRNG key's seed is an int32)"
+            f"must be at most {INT32_MAX:,} (the seeds are an int32 array)"
         )
     env, env_params = _environment(parser, args.env)
     try:
@@ -475,18 +475,36 @@ def _request(parser: _options.Parser, args: argparse.Namespace) -> Request:
 
 
 INT32_MAX = 2**31 - 1
+# Counts made from the number of updates are at most about this many times it (PPO's
+# optimiser steps: update_epochs × num_minibatches, 16 by default).
+TRACED_FROM = INT32_MAX // 1024
 
 
 def _check_counts(parser: _options.Parser, args: argparse.Namespace, trainer: Trainer) -> None:
-    """A usage error where the run has more updates than the training program counts: it
-    counts them, and the optimiser its steps, in int32."""
+    """A usage error where the run counts beyond the int32 the training program counts
+    in: its updates, or a count made from them (the optimiser's steps: updates × epochs
+    × minibatches). Those are found by tracing one update, which takes a second or two,
+    so only for runs of more than :data:`TRACED_FROM` updates (long runs)."""
+    import jax
+
+    option = "--steps" if args.steps is not None else "total_timesteps"
+    steps = _count(trainer.num_updates * trainer.steps_per_update)
     if trainer.num_updates > INT32_MAX:
-        option = "--steps" if args.steps is not None else "total_timesteps"
         parser.error(
-            f"{option} {_count(trainer.num_updates * trainer.steps_per_update)}: "
-            f"{_count(trainer.num_updates)} updates of {trainer.steps_per_update:,} steps, "
-            f"more than the {INT32_MAX:,} the training program counts (an int32)"
+            f"{option} {steps}: {_count(trainer.num_updates)} updates of "
+            f"{trainer.steps_per_update:,} steps, more than the {INT32_MAX:,} the training "
+            "program counts (an int32)"
         )
+    if trainer.num_updates > TRACED_FROM:
+        try:
+            state = jax.eval_shape(trainer.init, jax.random.key(0))
+            jax.eval_shape(lambda s: trainer.run(s, 1), state)
+        except OverflowError as error:
+            parser.error(f"{option} {steps}: {_int32_overflow(error)}")
+
+
+def _int32_overflow(error: OverflowError) -> str:
+    return f"a count of the training program goes beyond an int32 ({error})"
 
 
 def _count(number: int) -> str:
@@ -753,10 +771,7 @@ def _refusal(request: Request, error: Exception) -> str:
     if isinstance(error, sharding.ShardingError):
         return f"{_mesh_options(request)}: {error}"
     if isinstance(error, OverflowError):
-        return (
-            f"--steps {request.spec.config.total_timesteps}: a count of the training program "
-            f"goes beyond an int32 ({error})"
-        )
+        return f"--steps {request.spec.config.total_timesteps}: {_int32_overflow(error)}"
     return str(error)
 
 

@@ -669,3 +669,15 @@ def test_a_mesh_the_env_batch_cannot_split_is_refused_naming_devices_and_nothing
     error = _one_line(err)
     assert error.startswith("pgjax train: error: --devices 2: the env batch (3 environments")
     assert not (out / "run.json").exists()
+
+
+def test_a_count_found_beyond_int32_only_when_traced_leaves_no_run_behind(tmp_path, capsys):
+    """PPO's optimiser counts updates × epochs × minibatches (here 2048 per update) in
+    int32: 1.5 million updates are too many for it, though too few to be traced up front."""
+    command = ["train", "ppo", "ShortCorridor", "--steps", str(1_500_000 * 16), "--quiet"]
+    for field in ("num_envs=2", "num_steps=8", "network=linear", "update_epochs=128"):
+        command += ["--set", field]
+    command += ["--set", "num_minibatches=16", "--out", str(tmp_path)]
+    error = refused(capsys, command)
+    assert error.startswith("pgjax train: error: --steps 24000000: a count of the training")
+    assert "int32" in error and not (tmp_path / "run.json").exists()
