@@ -409,7 +409,6 @@ EVERY_ALGORITHM = {
     ],
     "es": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
     "cem": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
-    # continuous actions only (the registry says): trained on Pendulum-v1 below
     "apg": [
         "--steps",
         "32",
@@ -439,6 +438,12 @@ EVERY_ALGORITHM = {
         "hidden=8",
     ],
 }
+# trained on Pendulum-v1 (tests/runs/test_sharding.py too), the rest on the short corridor
+CONTINUOUS_ONLY = {
+    name
+    for name, algorithm in registry.ALGORITHMS.items()
+    if "discrete" not in algorithm.action_spaces
+}
 
 
 def test_every_registered_algorithm_has_tiny_settings_here():
@@ -447,8 +452,7 @@ def test_every_registered_algorithm_has_tiny_settings_here():
 
 @pytest.mark.parametrize("algo", sorted(EVERY_ALGORITHM))
 def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
-    discrete = "discrete" in registry.get(algo).action_spaces
-    env = "ShortCorridor" if discrete else "Pendulum-v1"
+    env = "Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor"
     assert (
         cli.main(
             [

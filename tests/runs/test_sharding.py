@@ -234,7 +234,8 @@ def test_every_other_loop_trains_env_sharded_over_two_devices_as_on_one():
         for algo, options in EVERY_ALGORITHM.items()
         if algo not in ("ppo", "a2c", "es")
     }  # those three: the tests above
-    settings["a3c"][1] += ["--set", "num_envs=2"]  # one env per worker cannot split in two
+    a3c_options = settings["a3c"][1]  # one env per worker cannot split in two
+    a3c_options[a3c_options.index("num_envs=1")] = "num_envs=2"
     env = _environment(2)
     out = subprocess.run(
         [sys.executable, "-c", EVERY_OTHER_LOOP, json.dumps(settings)],
