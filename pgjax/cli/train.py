@@ -296,26 +296,31 @@ def _join_processes(args: argparse.Namespace) -> None:
 
     The call blocks inside JAX's C++ client until every process has joined, where no
     Python signal handler runs, so it runs in a thread of its own and this one waits
-    for it, interruptibly. Interrupted, the process leaves at once (``os._exit``): the
-    blocked client cannot be stopped, and would hold the interpreter's exit.
+    for it, interruptibly. What it waits for is said once it has waited a second (a
+    setting it lacks fails at once, in one line of its own). Interrupted, the process
+    leaves at once (``os._exit``): the blocked client cannot be stopped, and would hold
+    the interpreter's exit.
     """
     import jax
 
     where = args.coordinator or "the coordinator the cluster names"
     processes = f"{args.num_processes} processes" if args.num_processes else "the run's processes"
     me = "" if args.process_id is None else f" as process {args.process_id}"
-    print(
-        f"pgjax train: joining {processes} at {where}{me}; waiting until all have "
-        "started (Ctrl-C stops)",
-        file=sys.stderr,
-        flush=True,
-    )
     pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="pgjax-join")
     try:
         joined = pool.submit(
             jax.distributed.initialize, args.coordinator, args.num_processes, args.process_id
         )
-        joined.result()  # its errors raised here
+        try:
+            joined.result(timeout=1.0)  # its errors raised here
+        except concurrent.futures.TimeoutError:
+            print(
+                f"pgjax train: joining {processes} at {where}{me}; waiting until all have "
+                "started (Ctrl-C stops)",
+                file=sys.stderr,
+                flush=True,
+            )
+            joined.result()
     except KeyboardInterrupt as stop:
         print(
             f"pgjax train: {_signals.name(stop)} while waiting for {processes} at {where}",
