@@ -21,8 +21,9 @@ def add_parsers(commands: argparse._SubParsersAction) -> None:
     commands.add_parser(
         "algos",
         help="list the algorithms and what they act in",
-        description="Every algorithm of pgjax train, the action spaces it "
-        "acts in, and what its --steps counts.",
+        description="Every algorithm of pgjax train, what kind of loop it is "
+        "(gradient, or population: derivative-free), the action spaces it acts in, "
+        "and what its --steps counts.",
     )
 
 
@@ -75,7 +76,7 @@ def run_algos(parser: _options.Parser, args: argparse.Namespace) -> int:
     for name in registry.names():
         algorithm = registry.ALGORITHMS[name]
         print(
-            f"{name:<13} {algorithm.summary}\n{'':<13} acts in: "
+            f"{name:<13} {algorithm.summary}\n{'':<13} a {algorithm.kind} loop, acts in: "
             f"{', '.join(algorithm.action_spaces)} action spaces\n{'':<13} --steps counts: "
             f"{algorithm.steps}"
         )

@@ -2,6 +2,7 @@
 
 import json
 import pathlib
+import re
 
 from pgjax import cli
 from pgjax.cli import bench as bench_command
@@ -37,3 +38,8 @@ def test_algos_lists_what_each_acts_in_and_what_its_steps_count(capsys):
     text = capsys.readouterr().out
     assert "offpolicy_ac" in text and "acts in: discrete action spaces" in text
     assert text.count("--steps counts:") == len(registry.ALGORITHMS) and "masked out" in text
+    kinds = {name: algorithm.kind for name, algorithm in registry.ALGORITHMS.items()}
+    assert {kinds["es"], kinds["cem"]} == {registry.POPULATION}  # derivative-free
+    assert set(kinds.values()) == {registry.GRADIENT, registry.POPULATION}
+    for name, kind in kinds.items():
+        assert re.search(rf"^{name} .*\n\s+a {kind} loop, acts in", text, re.M), name
