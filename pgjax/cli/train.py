@@ -480,8 +480,9 @@ def _request(parser: _options.Parser, args: argparse.Namespace) -> Request:
 
 
 INT32_MAX = 2**31 - 1
-# Counts made from the number of updates are at most about this many times it (PPO's
-# optimiser steps: update_epochs × num_minibatches, 16 by default).
+# Runs of more updates are traced up front: a count made from the updates reaches int32
+# there if it is 1024 times them (PPO's optimiser steps are update_epochs ×
+# num_minibatches times them, 16 by default); fewer are caught while training.
 TRACED_FROM = INT32_MAX // 1024
 
 
