@@ -7,7 +7,7 @@ import dataclasses
 import pathlib
 from typing import TYPE_CHECKING, Any
 
-from pgjax.cli import _options
+from pgjax.cli import _options, _signals
 
 if TYPE_CHECKING:
     from pgjax.runs.store import SavedPolicy
@@ -112,7 +112,6 @@ def episode_length(saved: SavedPolicy, asked: int | None) -> tuple[int, str]:
 
 def run(parser: _options.Parser, args: argparse.Namespace) -> int:
     """The request, then its steps: evaluate, print, write."""
-    from pgjax.cli import _interrupt
 
     def work() -> int:
         evaluation = request(parser, args)
@@ -122,7 +121,7 @@ def run(parser: _options.Parser, args: argparse.Namespace) -> int:
             _write(parser, evaluation, rows)
         return 0
 
-    return _interrupt.stops_on_interrupt("pgjax eval", work, "nothing was written")
+    return _signals.stops_cleanly("pgjax eval", work, "nothing was written")
 
 
 def _evaluate(request: EvalRequest) -> tuple[Any, list[dict]]:

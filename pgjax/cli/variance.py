@@ -28,7 +28,7 @@ largest H) and against H (at the largest n).
 :class:`PathwiseStudy` or :class:`AlongTrainingStudy`: every option checked, outputs
 last), then runs its steps: :func:`prepare_outputs` (``--out DIR`` held against other
 pgjax processes), estimate, print the table, write the JSON and the PNG. Ctrl-C at any
-point is one line, exit status 130 (:mod:`pgjax.cli._interrupt`).
+point is one line, exit status 130 (:mod:`pgjax.cli._signals`).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
 
-from pgjax.cli import _options
+from pgjax.cli import _options, _signals
 
 if TYPE_CHECKING:
     from pgjax.runs.store import SavedPolicy
@@ -699,7 +699,6 @@ def _check_reference_estimator(parser, name: str, exact: bool) -> None:
 
 def run(parser: _options.Parser, args: argparse.Namespace) -> int:
     """The request, then its steps: hold the outputs, estimate, print, write."""
-    from pgjax.cli import _interrupt
 
     def work() -> int:
         study = request(parser, args)
@@ -710,7 +709,7 @@ def run(parser: _options.Parser, args: argparse.Namespace) -> int:
             return _run_along_training(parser, study)
         return _run_point(parser, study)
 
-    return _interrupt.stops_on_interrupt("pgjax variance", work, "nothing more was written")
+    return _signals.stops_cleanly("pgjax variance", work, "nothing more was written")
 
 
 def prepare_outputs(parser, outputs: Outputs) -> None:
