@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnax.environments import environment, spaces
 
+from pgjax._batching import unbatched_under_vmap
 from pgjax._typing import PyTree
 from pgjax.estimators import distributions
 
@@ -88,11 +89,37 @@ def observation_ndim(env: environment.Environment, env_params: environment.EnvPa
     return len(env.observation_space(env_params).shape)
 
 
+def orthogonal(scale: float = 1.0, column_axis: int = -1) -> nn.initializers.Initializer:
+    """flax's ``nn.initializers.orthogonal(scale, column_axis)``, whose ``vmap`` runs it per key.
+
+    The weights are `scale` · Q of the QR decomposition of a standard normal matrix, its
+    signs fixed by R's diagonal (Saxe et al. 2014, "Exact solutions to the nonlinear
+    dynamics of learning in deep linear neural networks"): flax's values bit for bit.
+    Under ``vmap`` (``jax.jit(jax.vmap(trainer))`` over seeds) flax's initialiser is one
+    batched LAPACK QR, which can deadlock XLA:CPU (``pgjax/_batching.py``,
+    ``benchmarks/deadlock.py``); this one computes each key's matrix in turn
+    (``lax.map``), with unbatched QRs only.
+
+    Args:
+      scale: the gain.
+      column_axis: the axis whose slices are the orthogonal columns, as in flax.
+
+    Returns:
+      An initializer ``init(key, shape, dtype=float32)`` as flax's.
+    """
+    flax_init = nn.initializers.orthogonal(scale, column_axis)
+
+    def init(key: jax.Array, shape: Sequence[int], dtype: Any = jnp.float32) -> jax.Array:
+        return unbatched_under_vmap(lambda k: flax_init(k, shape, dtype))(key)
+
+    return init
+
+
 def dense(features: int, scale: float, name: str | None = None) -> nn.Dense:
-    """A dense layer with orthogonal weights of gain `scale` and zero biases."""
+    """A dense layer with :func:`orthogonal` weights of gain `scale` and zero biases."""
     return nn.Dense(
         features,
-        kernel_init=nn.initializers.orthogonal(scale),
+        kernel_init=orthogonal(scale),
         bias_init=nn.initializers.zeros,
         name=name,
     )

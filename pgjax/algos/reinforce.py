@@ -48,6 +48,7 @@ import jax
 import jax.numpy as jnp
 
 import pgjax
+from pgjax._batching import unbatched_under_vmap
 from pgjax._typing import PyTree
 from pgjax.algos import config, learner, networks, rollout
 from pgjax.algos.trainer import Trainer
@@ -104,7 +105,13 @@ def fit_least_squares_baseline(
     gram = jnp.einsum("...k,...l->kl", weighted, features) / count
     moment = jnp.einsum("...k,...->k", weighted, returns) / count
     regularised = gram + ridge * jnp.eye(features.shape[-1], dtype=features.dtype)
-    return jax.scipy.linalg.solve(regularised, moment, assume_a="pos")
+    # solved per seed under vmap: a batched LAPACK Cholesky can deadlock XLA:CPU
+    # (pgjax/_batching.py); the fit is not differentiated
+    return unbatched_under_vmap(_solve_positive_definite)(regularised, moment)
+
+
+def _solve_positive_definite(matrix: jax.Array, vector: jax.Array) -> jax.Array:
+    return jax.scipy.linalg.solve(matrix, vector, assume_a="pos")
 
 
 def returns_of(config: ReinforceConfig, tr: rollout.Transition) -> jax.Array:

@@ -92,6 +92,7 @@ import jax.numpy as jnp
 
 import pgjax
 from pgjax import exact
+from pgjax._batching import unbatched_under_vmap
 from pgjax.variance._statistics import Family
 
 if TYPE_CHECKING:
@@ -306,9 +307,15 @@ class _Batch:
         visits = _visit_sums(self.pair, self.mask, self.size)
         returns = _visit_sums(self.pair, self.to_go * self.mask, self.size)
         mean_return = jnp.where(visits > 0, returns / jnp.maximum(visits, 1.0), 0.0)
-        w = pgjax.fit_compatible_critic(self.score_table, mean_return, weights=visits)
+        # one least-squares fit (an SVD) per repeat: a batched LAPACK kernel under the
+        # repeats' vmap can deadlock XLA:CPU (pgjax/_batching.py)
+        w = unbatched_under_vmap(_fit_compatible_critic)(self.score_table, mean_return, visits)
         q_hat = (self.score_table @ w)[self.pair]
         return self.gradient(self.gamma_t * q_hat)
+
+
+def _fit_compatible_critic(scores: jax.Array, targets: jax.Array, weights: jax.Array):
+    return pgjax.fit_compatible_critic(scores, targets, weights=weights)
 
 
 def _cross_fitted_values(problem: TabularProblem, ep: Episodes, returns):

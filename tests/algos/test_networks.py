@@ -1,5 +1,8 @@
 """Networks name their parameters by role; heads sample, score and rank actions."""
 
+import re
+
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -30,3 +33,83 @@ def test_a_shared_torso_cannot_be_split_by_role():
     assert params["params"]["policy"]["log_std"].shape == (2,)
     with pytest.raises(ValueError, match="shared torso"):
         networks.ActorCriticParams.of(params)
+
+
+# ------------------------------------------- the orthogonal initialiser, flax's bit for bit
+
+SHAPES = [(4, 64), (64, 64), (64, 2), (64, 1), (2, 3, 5)]  # tall, square, wide, 3-d
+
+
+def flax_orthogonal(scale):
+    return nn.initializers.orthogonal(scale)
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("scale", [1.0, 2**0.5, 0.01])
+def test_orthogonal_is_flax_orthogonal_bit_for_bit(shape, scale):
+    ours, theirs = networks.orthogonal(scale), flax_orthogonal(scale)
+    key = jax.random.key(3)
+    np.testing.assert_array_equal(ours(key, shape), theirs(key, shape))
+    np.testing.assert_array_equal(
+        jax.jit(ours, static_argnums=1)(key, shape), jax.jit(theirs, static_argnums=1)(key, shape)
+    )
+    raw = jax.random.PRNGKey(3)  # the legacy uint32 key flax's modules pass
+    np.testing.assert_array_equal(ours(raw, shape), theirs(raw, shape))
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_orthogonal_under_vmap_is_flax_orthogonal_under_vmap(shape):
+    ours, theirs = networks.orthogonal(1.5), flax_orthogonal(1.5)
+
+    def vmapped(init):
+        return jax.jit(jax.vmap(lambda key: init(key, shape)))
+
+    def nested(init):
+        return jax.jit(jax.vmap(jax.vmap(lambda key: init(key, shape))))
+
+    keys = jax.random.split(jax.random.key(4), 6)
+    np.testing.assert_array_equal(vmapped(ours)(keys), vmapped(theirs)(keys))
+    grid = keys.reshape(2, 3)
+    np.testing.assert_array_equal(nested(ours)(grid), nested(theirs)(grid))
+    # vmap over something else, the key shared: the initialiser is not batched at all
+    shared = jax.random.key(5)
+    scales = jnp.arange(3.0)
+    np.testing.assert_array_equal(
+        jax.vmap(lambda s: s * ours(shared, shape))(scales),
+        jax.vmap(lambda s: s * theirs(shared, shape))(scales),
+    )
+    # a key batched on the inner level only
+    inner = jax.vmap(lambda s: jax.vmap(lambda k: s * ours(k, shape))(keys[:2]))(scales)
+    outer = jax.vmap(lambda s: jax.vmap(lambda k: s * theirs(k, shape))(keys[:2]))(scales)
+    np.testing.assert_array_equal(inner, outer)
+
+
+def test_orthogonal_column_axis_and_dtype_are_flax_ones():
+    key, shape = jax.random.key(6), (3, 4, 5)
+    for column_axis in (0, 1, -1):
+        np.testing.assert_array_equal(
+            networks.orthogonal(1.0, column_axis)(key, shape),
+            nn.initializers.orthogonal(1.0, column_axis)(key, shape),
+        )
+    with jax.enable_x64(True):
+        ours = networks.orthogonal(1.0)(key, (4, 4), jnp.float64)
+        theirs = flax_orthogonal(1.0)(key, (4, 4), jnp.float64)
+        assert ours.dtype == jnp.float64
+        np.testing.assert_array_equal(ours, theirs)
+
+
+def lapack_calls(lowered_text: str) -> list[tuple[str, str]]:
+    """``(kernel, num_batch_dims)`` of every LAPACK custom call in a lowered program."""
+    return re.findall(r"custom_call @(\w*lapack\w*)\(.*?num_batch_dims = \"(\d+)\"", lowered_text)
+
+
+def test_no_batched_lapack_kernel_under_vmap_only_unbatched_ones():
+    keys = jax.random.split(jax.random.key(0), 3)
+
+    def program(init):
+        return jax.jit(jax.vmap(lambda key: init(key, (4, 64)))).lower(keys).as_text()
+
+    # what the check sees: flax's initialiser under vmap is a batched QR
+    assert ("lapack_sgeqrf_ffi", "1") in lapack_calls(program(flax_orthogonal(1.0)))
+    ours = lapack_calls(program(networks.orthogonal(1.0)))
+    assert ours and all(batch == "0" for _, batch in ours), ours
