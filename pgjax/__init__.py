@@ -10,16 +10,12 @@ downward only: estimators and exact ← envs ← algorithms ← variance ← CLI
 notebooks.
 
 ``import pgjax`` and ``from pgjax import *`` (and ``pgjax.estimators``, ``pgjax.exact``)
-import none of the training stack, change no environment variable and no JAX setting,
-and start no JAX backend: the star import takes the estimators, ``exact`` and the two
-``use_…`` functions, not the subpackages reached by attribute. The training stack
-needs XLA settings (``XLA_FLAGS``, and ``NPROC`` for emulated devices; see
-``pgjax/_xla.py``) before JAX's backend starts:
-``pgjax.algos`` applies them as the first thing it imports, and so does reaching
-``pgjax.envs``, ``pgjax.algos`` or ``pgjax.variance`` through this module, since
-gymnax starts the backend as it is imported. ``PGJAX_NO_XLA_FLAGS=1`` turns this off.
-``pgjax.use_cpu_cores()``, called first, gives a script one XLA:CPU device per core, so
-that many seeds train on every core (``pgjax train`` does it by default).
+import none of the training stack and start no JAX backend: the star import takes the
+estimators, ``exact`` and the two ``use_…`` functions, not the subpackages reached by
+attribute. No pgjax module changes an environment variable or a JAX setting as it is
+imported, in any order. ``pgjax.use_cpu_cores()``, called first, gives a script one
+XLA:CPU device per core, so that many seeds train on every core (``pgjax train`` does
+it by default).
 """
 
 # `__all__` names what the star imports bring (tests/test_types.py checks it)
@@ -37,7 +33,7 @@ from pgjax.estimators import *  # noqa: F403
 __version__ = "0.2.0"
 
 # imported on first attribute access, never by ``from pgjax import *``: they need the
-# training extras (pip install "pgjax[train]") and configure XLA before JAX starts
+# training extras (pip install "pgjax[train]")
 _LAZY_SUBPACKAGES = ("envs", "algos", "runs", "variance")
 
 # pgjax.estimators' names, then these three, written out for type checkers (which read
@@ -133,8 +129,5 @@ __all__ = [  # noqa: RUF022 (the order of sorted(), as before)
 
 def __getattr__(name: str) -> types.ModuleType:
     if name in _LAZY_SUBPACKAGES:
-        from pgjax import _xla
-
-        _xla.configure()  # before gymnax, which these import, starts JAX's backend
         return importlib.import_module(f"pgjax.{name}")
     raise AttributeError(f"module 'pgjax' has no attribute {name!r}")

@@ -1,41 +1,17 @@
-"""XLA settings the training stack needs before JAX starts its backend.
+"""The JAX settings pgjax applies when asked: CPU devices per core, the compilation cache.
 
-On jax 0.10 CPU, ``jax.jit(jax.vmap(train))`` over seeds for pgjax's loops deadlocks —
-every thread idle in a futex wait — under XLA:CPU's concurrency-optimised scheduler. The
-cause (read off hung processes with gdb; ``benchmarks/deadlock.py``): under ``vmap`` the
-orthogonal initialisation of the networks' layers is jaxlib's batched LAPACK kernel
-``lapack_sorgqr_ffi``, which splits its batch over XLA:CPU's intra-op thread pool and
-blocks until the pieces finish; the scheduler makes several such kernels ready at once,
-and when every pool thread runs one, none is left to run the pieces. Turning the
-scheduler off removes the hang. The flag is read once, when the backend initialises.
+Importing pgjax, or any of its subpackages, in any order, changes no environment
+variable and no JAX setting. Two functions change settings when called, each before the
+setting is read: :func:`use_cpu_cores` (the XLA:CPU device count, read when JAX's
+backend starts) and :func:`use_compile_cache` (JAX's persistent compilation cache, read
+at the first compilation). ``pgjax train`` calls both for its own process.
 
-Collectives across emulated CPU devices (``--xla_force_host_platform_device_count=N``,
-or ``JAX_NUM_CPU_DEVICES``) have the same kind of trap: each device taking part in an
-all-gather or all-reduce blocks one thread of XLA:CPU's thread pool until all have
-arrived, and the pool has one thread per core. With more devices than threads the
-rendezvous never completes (the program hangs until XLA's rendezvous timeout aborts
-it). The pool's size is read from ``NPROC`` when the backend starts.
-
-So :func:`configure` sets, in this process's environment, exactly:
-
-- ``XLA_FLAGS``: appends ``--xla_cpu_enable_concurrency_optimized_scheduler=false``,
-  unless the flag is already there (a user's own setting, ``=true`` included, is kept);
-- ``NPROC``: twice the requested CPU device count (a margin over the one thread per
-  device that a rendezvous needs; see ``benchmarks/README.md``, section ``devices.py``),
-  only when devices are emulated, that is more than the cores, and only if ``NPROC``
-  is unset.
-
-It does so only if JAX's backend has not started yet (later, the variables would change
-nothing in this process), and not at all with ``PGJAX_NO_XLA_FLAGS=1``. Who calls it:
-the training stack, as the first thing it does — the first line of ``pgjax.algos``
-(``from pgjax._xla import configured_for_training``), and ``pgjax.envs`` / ``.algos`` /
-``.variance`` reached as attributes of ``pgjax``. ``import pgjax`` (the estimators,
-``pgjax.exact``) changes no environment variable and no JAX setting.
-
-Where the backend had already started with the scheduler on (gymnax, or any JAX
-computation, ran first), the training loops raise a RuntimeWarning before they compile
-(:func:`warn_if_unsafe`, from ``Trainer.__call__``, ``checkpoint.train_resumable`` and
-``sharding.train``), saying what to do.
+Before issue 29, ``pgjax.algos`` switched off XLA:CPU's concurrency-optimised scheduler
+in ``XLA_FLAGS``, because ``jax.jit(jax.vmap(trainer))`` could deadlock under it on jax
+0.10: flax's orthogonal initialiser under ``vmap`` is a batched LAPACK QR, whose kernel
+waits on the thread pool the scheduler fills (``pgjax/_batching.py``,
+``benchmarks/deadlock.py``). pgjax's programs no longer contain a batched LAPACK kernel
+(:func:`pgjax.algos.networks.orthogonal`), so no flag is needed.
 """
 
 from __future__ import annotations
@@ -44,17 +20,8 @@ import os
 import pathlib
 import warnings
 
-SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
 DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
-OPT_OUT = "PGJAX_NO_XLA_FLAGS"
 
-# What configure() found and did: None before the first call, then one of
-#   "set"        the backend had not started; pgjax set the flag (and NPROC if needed)
-#   "user"       XLA_FLAGS already named the scheduler flag; left as it is
-#   "opted_out"  PGJAX_NO_XLA_FLAGS was set; nothing changed
-#   "too_late"   the backend had started without the flag; nothing changed (it would do
-#                nothing now), and the training loops warn
-_outcome: str | None = None
 _cores_set: int | None = None  # the CPU device count use_cpu_cores set, if it did
 
 
@@ -78,24 +45,21 @@ def backend_started() -> bool:
     return False
 
 
-def opted_out() -> bool:
-    """Whether ``PGJAX_NO_XLA_FLAGS`` asks pgjax to leave XLA's environment alone."""
-    return os.environ.get(OPT_OUT, "").strip().lower() not in ("", "0", "false", "no")
+def user_cpu_devices() -> int | None:
+    """The CPU device count the user set, or None: ``jax_num_cpu_devices`` (in
+    ``jax.config``, or ``JAX_NUM_CPU_DEVICES``, which sets it), else
+    ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS``; not one
+    :func:`use_cpu_cores` set."""
+    import jax
 
-
-def requested_cpu_devices() -> int:
-    """The CPU device count asked for in the environment (1 when none is)."""
-    count = os.environ.get("JAX_NUM_CPU_DEVICES", "")
-    for flag in os.environ.get("XLA_FLAGS", "").split():
+    configured = jax.config.jax_num_cpu_devices  # type: ignore[attr-defined]
+    if configured >= 0 and _cores_set is None:
+        return int(configured)
+    for flag in reversed(os.environ.get("XLA_FLAGS", "").split()):
         if flag.startswith(DEVICE_COUNT_FLAG + "="):
             count = flag.partition("=")[2]
-    return int(count) if count.strip().isdigit() else 1
-
-
-def user_cpu_devices() -> int | None:
-    """The CPU device count the user set (``XLA_FLAGS`` or ``JAX_NUM_CPU_DEVICES``), or None."""
-    named = DEVICE_COUNT_FLAG in os.environ.get("XLA_FLAGS", "")
-    return requested_cpu_devices() if named or os.environ.get("JAX_NUM_CPU_DEVICES") else None
+            return int(count) if count.strip().isdigit() else None
+    return None
 
 
 def cores() -> int:
@@ -120,14 +84,17 @@ def use_cpu_cores(devices: int | None = None) -> int:
         from pgjax.algos import ppo    # then the training stack
         from pgjax.runs import sharding
 
-    A device count the user already set (``--xla_force_host_platform_device_count`` in
-    ``XLA_FLAGS``, or ``JAX_NUM_CPU_DEVICES``) is kept. Sets ``XLA_FLAGS`` (and, through
-    :func:`configure`, the scheduler flag and ``NPROC``); on a GPU or TPU machine the extra
-    CPU devices are unused. Returns the CPU device count the backend will have.
+    A device count the user already set (``jax_num_cpu_devices`` in ``jax.config``,
+    ``JAX_NUM_CPU_DEVICES``, or ``--xla_force_host_platform_device_count`` in
+    ``XLA_FLAGS``) is kept. Sets ``jax.config.update("jax_num_cpu_devices", n)`` and no
+    environment variable; on a GPU or TPU machine the extra CPU devices are unused.
+    Returns the CPU device count the backend will have.
 
     Raises:
+      ValueError: `devices` is not a positive int or None.
       RuntimeError: JAX's backend has already started, so the count cannot change.
     """
+    import jax
 
     if (
         isinstance(devices, bool)
@@ -137,29 +104,20 @@ def use_cpu_cores(devices: int | None = None) -> int:
         raise ValueError(f"use_cpu_cores: devices must be a positive int or None, got {devices!r}")
     global _cores_set
     own = user_cpu_devices()
-    if own is not None and _cores_set is None:
-        configure()
+    if own is not None:
         return own
     if backend_started():
-        import jax
-
         if _cores_set is not None and devices in (None, _cores_set):
             return _cores_set  # this call again: already in effect
         raise RuntimeError(
             f"use_cpu_cores: JAX's backend has already started with "
             f"{jax.local_device_count('cpu')} CPU device(s); call it before any JAX "
             f"computation and before importing gymnax or pgjax.algos, or start Python "
-            f"with XLA_FLAGS={DEVICE_COUNT_FLAG}=N"
+            f"with JAX_NUM_CPU_DEVICES=N"
         )
     count = cores() if devices is None else devices
-    flags = " ".join(
-        flag
-        for flag in os.environ.get("XLA_FLAGS", "").split()
-        if not flag.startswith(DEVICE_COUNT_FLAG + "=")
-    )  # a call before this one
-    os.environ["XLA_FLAGS"] = f"{flags} {DEVICE_COUNT_FLAG}={count}".strip()
+    jax.config.update("jax_num_cpu_devices", count)
     _cores_set = count
-    configure()
     return count
 
 
@@ -202,94 +160,3 @@ def use_compile_cache(folder: str | os.PathLike | None = None) -> pathlib.Path |
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
     return path
-
-
-def collective_threads(devices: int) -> int:
-    """The CPU thread pool size under which collectives over `devices` cannot hang."""
-    return max(os.cpu_count() or 1, 2 * devices)
-
-
-def configure() -> str:
-    """Sets ``XLA_FLAGS`` (and ``NPROC``) for the training loops; returns what it did.
-
-    Idempotent: only the first call acts, and later ones return its outcome ("set",
-    "user", "opted_out" or "too_late"; see the module docstring).
-    """
-    global _outcome
-    if _outcome is not None:
-        return _outcome
-
-    flags = os.environ.get("XLA_FLAGS", "")
-    if opted_out():
-        _outcome = "opted_out"
-    elif SCHEDULER_FLAG in flags:
-        _outcome = "user"
-    elif backend_started():
-        _outcome = "too_late"
-    else:
-        os.environ["XLA_FLAGS"] = f"{flags} {SCHEDULER_FLAG}=false".strip()
-        _outcome = "set"
-    if _outcome in ("set", "user") and not backend_started():
-        threads = collective_threads(requested_cpu_devices())
-        if "NPROC" not in os.environ and threads > (os.cpu_count() or 1):
-            os.environ["NPROC"] = str(threads)
-    return _outcome
-
-
-def __getattr__(name: str) -> str:
-    # ``from pgjax._xla import configured_for_training``, the first line of pgjax.algos:
-    # one import statement that applies configure() before the lines below it import
-    # gymnax (which starts JAX's backend).
-    if name == "configured_for_training":
-        return configure()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def scheduler_is_safe() -> bool:
-    """False only where pgjax's setting could not take effect: the backend started first.
-
-    A user's own setting of the flag (``=true`` included) and the opt-out count as
-    deliberate, and as safe here.
-    """
-    return configure() != "too_late"
-
-
-WARNING = (
-    "pgjax: JAX's backend started before pgjax.algos was imported (importing gymnax, or "
-    "any JAX computation, starts it), so pgjax could not switch off XLA:CPU's "
-    "concurrency-optimised scheduler, under which jit(vmap(train)) can deadlock on jax "
-    "0.10. Fix: import pgjax.algos before gymnax and before any JAX computation, or start "
-    f"Python with XLA_FLAGS={SCHEDULER_FLAG}=false (or set {OPT_OUT}=1 to silence this)."
-)
-
-
-def warn_if_unsafe() -> None:
-    """A RuntimeWarning when a compiled training loop may deadlock on this CPU backend.
-
-    Called by the loops at trace time, so it comes before anything compiles.
-    """
-    if scheduler_is_safe():
-        return
-    import jax
-
-    if jax.default_backend() == "cpu":
-        warnings.warn(WARNING, RuntimeWarning, stacklevel=3)
-
-
-def warn_if_collectives_may_hang(num_devices: int) -> None:
-    """A RuntimeWarning when `num_devices` CPU devices outnumber the thread pool's share."""
-    import jax
-
-    if jax.default_backend() != "cpu" or num_devices <= 1:
-        return
-    nproc = os.environ.get("NPROC", "")
-    pool = int(nproc) if nproc.isdigit() else (os.cpu_count() or 1)
-    if pool < collective_threads(num_devices):
-        warnings.warn(
-            f"{num_devices} CPU devices but XLA:CPU's thread pool has {pool} threads: "
-            "collectives across the devices can hang. Start Python with "
-            f"NPROC={collective_threads(num_devices)} (importing pgjax.algos before JAX "
-            f"starts its backend with {DEVICE_COUNT_FLAG}=N in XLA_FLAGS does this for you).",
-            RuntimeWarning,
-            stacklevel=3,
-        )

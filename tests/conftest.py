@@ -31,8 +31,6 @@ import jax
 import numpy as np
 import pytest
 
-import pgjax.algos  # noqa: F401  before any test module can start JAX's backend (its XLA flag)
-
 
 @pytest.fixture(params=["float32", "float64"])
 def float_dtype(request):

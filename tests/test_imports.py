@@ -2,14 +2,15 @@
 the training stack.
 
 ``import pgjax`` and ``from pgjax import *`` (and ``pgjax.estimators``, ``pgjax.exact``)
-must import none of the training stack, change no environment variable and no JAX
-setting, and must not start JAX's backend; only the training stack (``pgjax.algos``,
-see tests/algos/test_no_deadlock.py) sets XLA_FLAGS. The estimator layer and
+must import none of the training stack and must not start JAX's backend; no pgjax module
+(the training stack included: ``pgjax.algos``, ``.envs``, ``.runs``, ``.variance``), in
+any import order, changes an environment variable or a JAX setting. The estimator layer and
 ``pgjax.exact`` must work where the training extras are not installed (``pip install
 pgjax``), and the CLI must say in one line what to install. Each check runs in a fresh
 interpreter, since this test process has long imported everything.
 """
 
+import functools
 import json
 import os
 import subprocess
@@ -92,18 +93,8 @@ def _changed(got):
     return {k: after.get(k) for k in set(before) | set(after) if before.get(k) != after.get(k)}
 
 
-def _changed_by_pgjax(module, **env):
-    """The variables importing `module` changes, less those its third-party imports
-    (gymnax, flax, …) change by themselves, measured by importing them without pgjax."""
-    got = _snapshot(f"import {module}", **env)
-    others = [f"import {m}" for m in got["loaded"] if not m.startswith("_")]
-    baseline = _snapshot("--tolerant", *others, **env)
-    by_others = _changed(baseline)
-    return {k: v for k, v in _changed(got).items() if k not in by_others or by_others[k] != v}
-
-
 def _snapshot(*statements, **env):
-    unset = ("XLA_FLAGS", "NPROC", "JAX_NUM_CPU_DEVICES", "JAX_PLATFORMS", _xla.OPT_OUT)
+    unset = ("XLA_FLAGS", "NPROC", "JAX_NUM_CPU_DEVICES", "JAX_PLATFORMS", "PGJAX_NO_XLA_FLAGS")
     clean = {k: v for k, v in os.environ.items() if k not in unset}
     out = subprocess.run(
         [sys.executable, "-c", SNAPSHOT, *statements],
@@ -274,23 +265,62 @@ def test_the_estimators_compute_without_setting_anything():
     assert out.stdout.split() == ["True", "True", "False"]
 
 
-def test_the_training_stack_sets_exactly_the_documented_variables():
-    # the control for the tests above: importing pgjax.algos does change the environment,
-    # by exactly the scheduler flag (NPROC only where CPU devices are emulated)
-    assert _changed_by_pgjax("pgjax.algos") == {"XLA_FLAGS": f"{_xla.SCHEDULER_FLAG}=false"}
+# Every pgjax module and gymnax, in several orders: before the backend starts, with
+# gymnax starting it first (PureJaxRL's order), and with a JAX computation first.
+IMPORT_ORDERS = {
+    "pgjax first": (
+        "import pgjax.algos",
+        "import pgjax.envs",
+        "import pgjax.runs",
+        "import pgjax.variance",
+        "import gymnax",
+    ),
+    "gymnax first": (
+        "import gymnax",
+        "import pgjax.variance",
+        "import pgjax.runs",
+        "import pgjax.envs",
+        "import pgjax.algos",
+    ),
+    "computation first": (
+        "import jax.numpy as jnp; jnp.ones(1).block_until_ready()",
+        "import pgjax; pgjax.envs.make('CartPole-v1')",
+        "import pgjax.runs, pgjax.variance, pgjax.algos",
+    ),
+}
+# with emulated CPU devices asked for, where pgjax once raised NPROC
+EMULATED = {"XLA_FLAGS": f"{_xla.DEVICE_COUNT_FLAG}=4"}
 
 
-def test_emulated_devices_also_get_a_thread_pool_large_enough_for_collectives():
-    devices = 2 * (os.cpu_count() or 1) + 2
-    flags = f"{_xla.DEVICE_COUNT_FLAG}={devices}"
-    assert _changed_by_pgjax("pgjax.algos", XLA_FLAGS=flags) == {
-        "XLA_FLAGS": f"{flags} {_xla.SCHEDULER_FLAG}=false",
-        "NPROC": str(2 * devices),
-    }
+@functools.cache
+def _changed_by_third_parties() -> dict:
+    """What the third-party packages the training stack loads change by themselves."""
+    got = _snapshot(*IMPORT_ORDERS["pgjax first"], **EMULATED)
+    others = [f"import {m}" for m in got["loaded"] if not m.startswith("_")]
+    return _changed(_snapshot("--tolerant", *others, **EMULATED))
 
 
-def test_the_opt_out_variable_keeps_the_training_stack_from_setting_anything():
-    assert _changed_by_pgjax("pgjax.algos", **{_xla.OPT_OUT: "1"}) == {}
+@pytest.mark.parametrize("order", list(IMPORT_ORDERS))
+def test_no_import_order_changes_an_environment_variable_or_a_jax_setting(order):
+    got = _snapshot(*IMPORT_ORDERS[order], **EMULATED)
+    assert {"gymnax", "flax"} <= set(got["loaded"])
+    assert {"pgjax.algos", "pgjax.envs", "pgjax.runs", "pgjax.variance"} <= set(got["pgjax_loaded"])
+    by_others = _changed_by_third_parties()
+    assert "XLA_FLAGS" not in by_others and "NPROC" not in by_others
+    changed = {k: v for k, v in _changed(got).items() if by_others.get(k, object()) != v}
+    assert changed == {}
+    assert got["after"]["config"] == got["before"]["config"]
+
+
+def test_the_snapshot_sees_a_changed_variable_and_setting():
+    # the control for the test above
+    got = _snapshot(
+        "import os; os.environ['XLA_FLAGS'] = '--xla_cpu_enable_fast_math=false'",
+        "import jax; jax.config.update('jax_num_cpu_devices', 2)",
+    )
+    assert _changed(got) == {"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}
+    assert got["after"]["config"]["jax_num_cpu_devices"] == "2"
+    assert got["before"]["config"]["jax_num_cpu_devices"] == "-1"
 
 
 def test_backend_started_answers_without_changing_a_setting():

@@ -400,15 +400,15 @@ def test_the_quoted_error_message_is_the_real_one():
     assert f"`pgjax.InputError: {info.value}`" in _prose(README)
 
 
-def test_the_readme_names_what_pgjax_sets_and_the_opt_out():
+def test_the_readme_says_pgjax_sets_nothing_and_what_remains_of_the_trap():
     prose = _prose(README)
-    assert f"appends `{_xla.SCHEDULER_FLAG}=false`" in prose
-    assert "`NPROC`" in prose and _xla.DEVICE_COUNT_FLAG in prose
-    assert f"`{_xla.OPT_OUT}=1`" in prose
-    # the fix the training loops' warning names is the one the README gives
-    assert f"`XLA_FLAGS={_xla.SCHEDULER_FLAG}=false`" in prose
-    assert f"XLA_FLAGS={_xla.SCHEDULER_FLAG}=false" in _xla.WARNING
-    assert "import pgjax.algos before gymnax" in _xla.WARNING
+    assert "changes no environment variable and no JAX setting" in prose
+    assert "`jax_num_cpu_devices`" in prose and _xla.DEVICE_COUNT_FLAG in prose
+    # the remaining trap, and both ways around it, named as the code spells them
+    assert "`pgjax.algos.networks.orthogonal(scale)`" in prose
+    assert callable(pgjax.algos.networks.orthogonal(1.0))
+    assert "`XLA_FLAGS=--xla_cpu_enable_concurrency_optimized_scheduler=false`" in prose
+    assert "PGJAX_NO_XLA_FLAGS" not in prose
 
 
 # ------------------------------------------------------------------------------------ CI

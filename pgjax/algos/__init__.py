@@ -13,7 +13,6 @@ whole training loop as one ``lax.scan``::
 (``pgjax.runs.sharding.train``), and checkpoints, resumes, reports and saves its runs.
 """
 
-from pgjax._xla import configured_for_training  # noqa: F401  first: XLA_FLAGS, see pgjax/_xla.py
 from pgjax.algos import (
     a2c,
     a3c,

@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 
-from pgjax import _xla
 from pgjax._typing import PyTree
 
 if TYPE_CHECKING:
@@ -59,5 +58,4 @@ class Trainer:
         return jax.lax.scan(lambda s, _: self.update(s), state, None, length=num_updates)
 
     def __call__(self, key: jax.Array) -> tuple[PyTree, dict[str, jax.Array]]:
-        _xla.warn_if_unsafe()
         return self.run(self.init(key), self.num_updates)

@@ -262,7 +262,7 @@ def prepare(argv: list[str]) -> None:
     JAX's persistent compilation cache unless ``--no-compile-cache``.
 
     The devices stay as they are with ``--devices 1``, where the user set a CPU device
-    count themselves, with ``PGJAX_NO_XLA_FLAGS=1``, or where JAX's backend has already
+    count themselves, or where JAX's backend has already
     started (``pgjax.cli.main`` called from a Python process that used JAX). A malformed
     ``--devices`` is left to the parser to report.
     """
@@ -273,7 +273,7 @@ def prepare(argv: list[str]) -> None:
     _initialize_distributed(argv[1:])
     if "--no-compile-cache" not in argv:
         _xla.use_compile_cache()
-    if _xla.opted_out() or _xla.user_cpu_devices() or _xla.backend_started():
+    if _xla.user_cpu_devices() or _xla.backend_started():
         return
     value = "all"
     for index, word in enumerate(argv):

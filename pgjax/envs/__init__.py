@@ -32,9 +32,6 @@ name.
 
 from __future__ import annotations
 
-from pgjax._xla import configured_for_training  # noqa: F401  before gymnax starts JAX
-
-# isort: split
 import dataclasses
 from collections.abc import Callable, Iterable
 from typing import Any

@@ -14,7 +14,6 @@
 Layers import downward only: estimators ← envs ← algos ← runs ← variance, CLI.
 """
 
-from pgjax.algos import configured_for_training  # noqa: F401  first: XLA_FLAGS
 from pgjax.runs import checkpoint, progress, registry, sharding, store, sweep
 
 __all__ = ["checkpoint", "progress", "registry", "sharding", "store", "sweep"]

@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from pgjax import _xla, output
+from pgjax import output
 from pgjax._typing import PyTree
 from pgjax.algos.trainer import Trainer
 from pgjax.runs import sharding
@@ -382,7 +382,6 @@ def train_resumable(
         raise ValueError(f"every must be a positive int, got {every!r}")
     if keep is not None and (isinstance(keep, bool) or not isinstance(keep, int) or keep < 1):
         raise ValueError(f"keep must be a positive int or None, got {keep!r}")
-    _xla.warn_if_unsafe()
     chunks = functools.partial(
         _train_in_chunks,
         trainer,

@@ -40,7 +40,6 @@ from jax.experimental import multihost_utils
 from jax.sharding import AxisType, Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from pgjax import _xla
 from pgjax._typing import PyTree
 from pgjax.algos.layout import ENV_AXIS, SEED_AXIS, ShardingError
 from pgjax.algos.trainer import Trainer
@@ -118,11 +117,7 @@ def vmap_seeds(fn: Callable, seed_axis: str = SEED_AXIS) -> Callable:
 
 @contextlib.contextmanager
 def on_mesh(keys: jax.Array, mesh: Mesh) -> Iterator[jax.Array]:
-    """Makes `mesh` the context mesh and yields `keys` as a global array over it (with
-    a warning where emulated CPU devices could hang in their collectives)."""
-    _xla.warn_if_collectives_may_hang(  # this process's share of the mesh's devices
-        sum(device.process_index == jax.process_index() for device in mesh.devices.flat)
-    )
+    """Makes `mesh` the context mesh and yields `keys` as a global array over it."""
     with jax.set_mesh(mesh):
         yield global_keys(keys, mesh)
 
@@ -149,7 +144,6 @@ def train(
       mesh; on many hosts, :func:`gather` them to read them.
     """
     mesh = make_mesh(keys.shape[0]) if mesh is None else mesh
-    _xla.warn_if_unsafe()
     with on_mesh(keys, mesh) as placed_keys:
         return _compiled_train(trainer, seed_axis)(placed_keys)
 

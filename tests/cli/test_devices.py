@@ -93,7 +93,7 @@ import os, pgjax
 count = pgjax.use_cpu_cores()
 import jax
 from pgjax.algos import ppo
-print(count, jax.local_device_count(), "{flag}" in os.environ["XLA_FLAGS"])
+print(count, jax.local_device_count(), "XLA_FLAGS" in os.environ)
 try:
     pgjax.use_cpu_cores(3)
 except RuntimeError as error:
@@ -103,7 +103,7 @@ except RuntimeError as error:
 
 def test_use_cpu_cores_gives_a_script_one_device_per_core_and_refuses_once_started():
     completed = subprocess.run(
-        [sys.executable, "-c", SCRIPT.format(flag=_xla.SCHEDULER_FLAG)],
+        [sys.executable, "-c", SCRIPT],
         capture_output=True,
         text=True,
         timeout=120,
@@ -111,7 +111,7 @@ def test_use_cpu_cores_gives_a_script_one_device_per_core_and_refuses_once_start
     )
     assert completed.returncode == 0, completed.stderr[-3000:]
     first, refused = completed.stdout.splitlines()
-    assert first == f"{CORES} {CORES} True"  # and the deadlock guard is on
+    assert first == f"{CORES} {CORES} False"  # through jax.config: no variable is set
     assert refused.startswith("refused: use_cpu_cores: JAX's backend has already started")
 
 

@@ -48,8 +48,8 @@ SHARDED = textwrap.dedent(
     from pgjax.runs import checkpoint, sharding
 
     assert len(jax.devices()) == 4
-    # collectives over 4 emulated devices need a thread pool of 8 (see pgjax/_xla.py)
-    assert int(os.environ.get("NPROC", os.cpu_count())) >= 8
+    # collectives over 4 emulated devices on any core count, with XLA:CPU's own pool
+    assert "NPROC" not in os.environ
     env, params = pgjax.envs.make("CartPole-v1")
     trainers = {
         "ppo": ppo.make_train(ppo.PPOConfig(total_timesteps=3 * 4 * 16, num_envs=4,
@@ -128,7 +128,7 @@ SHARDED = textwrap.dedent(
 @pytest.fixture(scope="module")
 def sharded_run():
     env = _environment(4)
-    env.pop("NPROC", None)  # import pgjax.algos must raise it itself
+    env.pop("NPROC", None)  # and pgjax sets none (benchmarks/README.md, deadlock.py)
     out = subprocess.run(
         [sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=600
     )
