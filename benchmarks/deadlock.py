@@ -1,35 +1,39 @@
-"""Which programs hang under XLA:CPU's concurrency-optimised scheduler, and why.
+"""Whether any pgjax program hangs under XLA:CPU's default (concurrency-optimised) scheduler.
 
-``pgjax.algos`` switches the scheduler off (``--xla_cpu_enable_concurrency_optimized_scheduler
-=false``) because ``jax.jit(jax.vmap(train))`` of pgjax's loops hangs under it on jax 0.10
-CPU. The cause, read off a hung process with ``gdb -p PID -batch -ex "thread apply all
-bt"``: both threads of XLA:CPU's intra-op pool (one per core) are inside jaxlib's batched
-LAPACK kernel ``lapack_sorgqr_ffi`` (``jax::OrthogonalQr``, the Q of a QR decomposition:
-flax's orthogonal initialiser under ``vmap``), each blocked in ``ParallelBatchMap``'s
-``BlockingCounter::Wait`` for sub-tasks it queued on that same pool. With every pool thread
-waiting, nothing runs the sub-tasks: a nested-parallelism deadlock. The scheduler's part is
-to make several such kernels ready at once, so that the thunk executor hands them to pool
-threads side by side.
+Until issue 29, ``pgjax.algos`` switched that scheduler off, because
+``jax.jit(jax.vmap(train))`` of pgjax's loops hung under it on jax 0.10 CPU. The cause,
+read off hung processes with ``gdb -p PID -batch -ex "thread apply all bt"``: every thread
+of XLA:CPU's intra-op pool inside jaxlib's batched LAPACK kernel ``lapack_sorgqr_ffi``
+(the Q of a QR: flax's orthogonal initialiser under ``vmap``), each blocked in
+``ParallelBatchMap``'s ``BlockingCounter::Wait`` for sub-tasks it queued on that same pool.
+pgjax's initialiser (:func:`pgjax.algos.networks.orthogonal`) now runs the unbatched QR
+once per key under ``vmap`` (``pgjax/_batching.py``), and pgjax sets no XLA flag.
 
-This script runs each program shape in ``--processes`` fresh processes with the scheduler
-on (``PGJAX_NO_XLA_FLAGS=1``: pgjax leaves XLA alone) and ``--guarded`` with pgjax's guard,
-``--parallel`` at a time, and counts the hangs. A process is hung when its CPU time
-(summed over its threads, from /proc) has not moved for ``--idle`` seconds: a deadlocked
-process sleeps in futex waits, a working one compiles or computes. Shapes:
+This script runs each program shape in ``--processes`` fresh processes, ``--parallel``
+at a time, with nothing set: no scheduler flag, no ``NPROC``. A process is hung when its
+CPU time (summed over its threads, from /proc) has not moved for ``--idle`` seconds: a
+deadlocked process sleeps in futex waits, a working one compiles or computes. The
+processes of a study share JAX's persistent compilation cache (``--no-cache``: each
+compiles): XLA's compilation is deterministic, so every process runs the same
+executable either way, and the hang is a race at run time between the pool's threads,
+which the cache leaves as it is; the cache only keeps each process to seconds. A hung
+process's threads are read with gdb before it is killed, to say whether a LAPACK
+kernel's ``ParallelBatchMap`` is waiting. Shapes:
 
-- ``nested_scan_vmap``: pure JAX, ``jit(vmap)`` over 8 keys of two nested scans of small
-  matrix products (no linear algebra kernel);
-- ``orthogonal_init_vmap``: pure JAX, six orthogonal initialisations per key (the layers
-  of pgjax's actor-critic MLP) inside a 200-step scan, 8 keys;
-- ``ppo_8_seeds``, ``a2c_8_seeds``, ``es_8_seeds``: pgjax's loops on CartPole-v1, 8 seeds;
-- ``a2c_8_seeds_linear``: A2C with the linear network, whose parameters start at 0 (no
-  orthogonal initialisation, so no LAPACK kernel in the program);
-- ``a2c_8_seeds_init_apart``: the MLP A2C with its initialisation compiled as its own
-  program with the scheduler off (``compiler_options``), and the training program,
-  ``vmap(trainer.run)``, compiled with the scheduler on.
+- one per loop of ``pgjax.runs.registry.ALGORITHMS`` (all of them, MLP networks where the
+  loop has a choice, REINFORCE with its least-squares baseline, whose normal equations
+  are a Cholesky solve): ``jax.jit(jax.vmap(trainer))`` over 8 seeds, a tiny config;
+- ``ppo_by_hand_purejaxrl_order``: PureJaxRL's order — gymnax imported and a JAX
+  computation run before ``pgjax.algos`` — then ``jax.jit(jax.vmap(trainer))`` over 4
+  PPO seeds written out by hand, warnings turned into errors;
+- the pure-JAX controls, one program shape with two initialisers: six orthogonal
+  initialisations per key (the layers of an actor-critic MLP) inside a 200-step scan,
+  ``jit(vmap)`` over 8 keys, with jax's (= flax's) ``orthogonal`` (the batched LAPACK
+  QR: it should still hang sometimes, which shows that the study can see a hang) and
+  with pgjax's.
 
-    python benchmarks/deadlock.py                  # 20 processes per shape unguarded
-    python benchmarks/deadlock.py --processes 3    # a smoke test
+    python benchmarks/deadlock.py --parallel 2           # 20 processes per shape
+    python benchmarks/deadlock.py --processes 2 --shapes ppo jax_orthogonal_init_vmap
 """
 
 from __future__ import annotations
@@ -37,90 +41,122 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import os
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
-FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler"
+# Tiny configs, one per registered loop: each process compiles in seconds.
+ENVIRONMENTS = {"dpg": "Pendulum-v1", "apg": "Pendulum-v1"}  # the rest: CartPole-v1
+FIELDS = {
+    "ppo": dict(total_timesteps=3 * 4 * 16, num_envs=4, num_steps=16, num_minibatches=2),
+    "a2c": dict(total_timesteps=3 * 4 * 5, num_envs=4, num_steps=5),
+    "a3c": dict(total_timesteps=4 * 4 * 5, num_envs=4, num_steps=5, num_workers=2, staleness=1),
+    "trpo": dict(total_timesteps=2 * 4 * 16, num_envs=4, num_steps=16),
+    "reinforce": dict(
+        total_timesteps=3 * 4 * 20,
+        num_envs=4,
+        max_episode_steps=20,
+        baseline="least_squares",
+        network="mlp",
+    ),
+    "actor_critic": dict(total_timesteps=3 * 4 * 8, num_envs=4, num_steps=8, network="mlp"),
+    "offpolicy_ac": dict(
+        total_timesteps=3 * 32,
+        num_envs=4,
+        num_steps=8,
+        buffer_size=256,
+        minibatch_size=16,
+        learning_starts=32,
+    ),
+    "dpg": dict(
+        total_timesteps=4 * 16,
+        num_envs=2,
+        num_steps=8,
+        buffer_size=64,
+        minibatch_size=8,
+        learning_starts=16,
+    ),
+    "apg": dict(total_timesteps=3 * 2 * 8, num_envs=2, max_episode_steps=8),
+    "es": dict(population_size=8, max_episode_steps=20, total_timesteps=3 * 9 * 20),
+    "cem": dict(population_size=8, max_episode_steps=20, total_timesteps=3 * 9 * 20),
+}
 
-NESTED_SCAN = """
-import jax, jax.numpy as jnp
-def train(key):
-    w = jax.random.normal(key, (64, 64)) / 8
-    def update(x, _):
-        def step(y, _):
-            return jnp.tanh(y @ w) + 0.01 * y, jnp.sum(y)
-        x, sums = jax.lax.scan(step, x, None, length=32)
-        return x, jnp.mean(sums)
-    return jax.lax.scan(update, jnp.ones((16, 64)), None, length=200)
+LOOP = """
+import jax, pgjax
+from pgjax.runs import registry
+algorithm = registry.ALGORITHMS[{name!r}]
+env, params = pgjax.envs.make({env!r})
+trainer = algorithm.make_train(algorithm.config_class(**{fields!r}), env, params)
 keys = jax.random.split(jax.random.key(0), 8)
-jax.block_until_ready(jax.jit(jax.vmap(train))(keys))
+jax.block_until_ready(jax.jit(jax.vmap(trainer))(keys))
+"""
+
+BY_HAND = """
+import warnings
+warnings.simplefilter("error")  # any warning fails the run
+import gymnax
+import jax, jax.numpy as jnp
+env, params = gymnax.make("CartPole-v1")
+jnp.ones(3).sum().block_until_ready()  # the backend starts before pgjax.algos is imported
+from pgjax.algos import ppo
+config = ppo.PPOConfig(total_timesteps=4 * 4 * 64, num_envs=4, num_steps=64)
+trainer = ppo.make_train(config, env, params)
+jax.block_until_ready(jax.jit(jax.vmap(trainer))(jax.random.split(jax.random.key(0), 4)))
 """
 
 ORTHOGONAL_INIT = """
 import jax, jax.numpy as jnp
+{setup}
 shapes = [(4, 64), (64, 64), (64, 2), (4, 64), (64, 64), (64, 1)]
 def train(key):
     def update(total, k):
-        weights = [jax.nn.initializers.orthogonal(1.0)(k, shape)
-                   for k, shape in zip(jax.random.split(k, 6), shapes)]
+        weights = [orthogonal(1.0)(k, shape) for k, shape in zip(jax.random.split(k, 6), shapes)]
         return total + sum(jnp.sum(w) for w in weights), None
     return jax.lax.scan(update, 0.0, jax.random.split(key, 200))
 jax.block_until_ready(jax.jit(jax.vmap(train))(jax.random.split(jax.random.key(0), 8)))
 """
 
-LOOP = """
-import jax, pgjax
-from pgjax.algos import {module}
-env, params = pgjax.envs.make("CartPole-v1")
-trainer = {module}.make_train({module}.{config}({fields}), env, params)
-keys = jax.random.split(jax.random.key(0), 8)
-jax.block_until_ready(jax.jit(jax.vmap(trainer))(keys))
-"""
-
-INIT_APART = """
-import jax, pgjax
-from pgjax.algos import a2c
-env, params = pgjax.envs.make("CartPole-v1")
-trainer = a2c.make_train(a2c.A2CConfig(total_timesteps=200 * 40), env, params)
-off = {"xla_cpu_enable_concurrency_optimized_scheduler": False}
-keys = jax.random.split(jax.random.key(0), 8)
-states = jax.jit(jax.vmap(trainer.init), compiler_options=off)(keys)
-run = jax.jit(jax.vmap(lambda state: trainer.run(state, trainer.num_updates)))
-jax.block_until_ready(run(states))
-"""
-
-SHAPES = {
-    "nested_scan_vmap": NESTED_SCAN,
-    "orthogonal_init_vmap": ORTHOGONAL_INIT,
-    "ppo_8_seeds": LOOP.format(module="ppo", config="PPOConfig", fields="total_timesteps=20 * 512"),
-    "a2c_8_seeds": LOOP.format(module="a2c", config="A2CConfig", fields="total_timesteps=200 * 40"),
-    "a2c_8_seeds_linear": LOOP.format(
-        module="a2c", config="A2CConfig", fields="total_timesteps=200 * 40, network='linear'"
+CONTROLS = {
+    "jax_orthogonal_init_vmap": ORTHOGONAL_INIT.format(
+        setup="orthogonal = jax.nn.initializers.orthogonal  # what flax re-exports"
     ),
-    "a2c_8_seeds_init_apart": INIT_APART,
-    "es_8_seeds": LOOP.format(
-        module="es",
-        config="ESConfig",
-        fields="population_size=16, max_episode_steps=100, total_timesteps=10 * 17 * 100",
+    "pgjax_orthogonal_init_vmap": ORTHOGONAL_INIT.format(
+        setup="from pgjax.algos.networks import orthogonal"
     ),
 }
 
 
-def environment(code: str, guarded: bool) -> dict:
-    """This environment with the scheduler on, or with the guard: pgjax sets it itself
-    where the program imports pgjax, a pure-JAX program gets the flag directly."""
+def shapes() -> dict[str, str]:
+    """Every shape's program: every registered loop, PPO by hand, the controls."""
+    from pgjax.runs import registry
+
+    missing = set(registry.ALGORITHMS) - set(FIELDS)
+    if missing:
+        raise SystemExit(f"deadlock.py: no tiny config for {sorted(missing)}; add one to FIELDS")
+    loops = {
+        name: LOOP.format(name=name, env=ENVIRONMENTS.get(name, "CartPole-v1"), fields=FIELDS[name])
+        for name in registry.ALGORITHMS
+    }
+    return {**loops, "ppo_by_hand_purejaxrl_order": BY_HAND, **CONTROLS}
+
+
+def environment(cache: str | None) -> dict:
+    """This environment less every setting that could hide the hang, with JAX's
+    persistent compilation cache in `cache` (None: none)."""
     flags = " ".join(
-        flag for flag in os.environ.get("XLA_FLAGS", "").split() if not flag.startswith(FLAG)
+        flag
+        for flag in os.environ.get("XLA_FLAGS", "").split()
+        if not flag.startswith("--xla_cpu_enable_concurrency_optimized_scheduler")
     )
-    env = {**os.environ, "XLA_FLAGS": flags}
-    env.pop("PGJAX_NO_XLA_FLAGS", None)
-    if not guarded:
-        env["PGJAX_NO_XLA_FLAGS"] = "1"
-    elif "pgjax" not in code:
-        env["XLA_FLAGS"] = f"{flags} {FLAG}=false".strip()
-    return env
+    env = {k: v for k, v in os.environ.items() if k not in ("NPROC", "PGJAX_NO_XLA_FLAGS")}
+    if cache is not None:
+        env["JAX_COMPILATION_CACHE_DIR"] = cache
+        env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+        env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+    return {**env, "XLA_FLAGS": flags}
 
 
 def cpu_seconds(pid: int) -> float:
@@ -137,14 +173,29 @@ def cpu_seconds(pid: int) -> float:
     return total
 
 
-def run_once(code: str, guarded: bool, idle: float, limit: float) -> tuple[str, float, float]:
-    """``(outcome, wall seconds, CPU seconds)`` of one fresh process: "ok", or "hang" when
-    its CPU time stood still for `idle` seconds (then killed), or "limit" past `limit`."""
-    env = environment(code, guarded)
+def lapack_waits(pid: int) -> bool | None:
+    """Whether a thread of hung process `pid` waits in a LAPACK kernel's
+    ``ParallelBatchMap`` (gdb's backtraces), or None without gdb."""
+    try:
+        out = subprocess.run(
+            ["gdb", "-p", str(pid), "-batch", "-ex", "thread apply all bt"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    except (FileNotFoundError, subprocess.TimeoutExpired):
+        return None
+    return "ParallelBatchMap" in out.stdout
+
+
+def run_once(code: str, idle: float, limit: float, cache: str | None) -> dict:
+    """One fresh process: its outcome ("ok"; "hang" when its CPU time stood still for
+    `idle` seconds, then killed; "limit" past `limit`; "failed" with its error), wall
+    and CPU seconds."""
     start = time.perf_counter()
     process = subprocess.Popen(
         [sys.executable, "-c", code],
-        env=env,
+        env=environment(cache),
         text=True,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -156,31 +207,61 @@ def run_once(code: str, guarded: bool, idle: float, limit: float) -> tuple[str, 
         if seconds - used > 0.02:
             used, moved_at = seconds, now
         elif now - moved_at > idle or now - start > limit:
+            hung = now - moved_at > idle
+            in_lapack = lapack_waits(process.pid) if hung else None
             process.kill()
             process.wait()
-            return ("hang" if now - moved_at > idle else "limit"), now - start, used
+            return {
+                "outcome": "hang" if hung else "limit",
+                "wall_s": now - start,
+                "cpu_s": used,
+                "lapack_wait": in_lapack,
+            }
     wall = time.perf_counter() - start
-    if process.returncode:
-        raise RuntimeError(f"a run failed ({process.returncode}):\n{process.stderr.read()[-2000:]}")
-    return "ok", wall, used
+    if process.returncode:  # kept, and counted apart: a failure is neither ok nor a hang
+        error = process.stderr.read()[-2000:]
+        return {"outcome": "failed", "wall_s": wall, "cpu_s": used, "error": error}
+    return {"outcome": "ok", "wall_s": wall, "cpu_s": used, "lapack_wait": None}
 
 
-def _seconds(value: float | None) -> str:
-    return "-" if value is None else f"{value:.1f}"
+def load_average() -> float:
+    return os.getloadavg()[0]
+
+
+def summary(runs: list[dict], loads: list[float]) -> dict:
+    """One shape's row: its runs, hangs (and how many of them waited in LAPACK), the
+    median wall time of the finished runs, the 1-minute load average's range."""
+    walls = [run["wall_s"] for run in runs if run["outcome"] == "ok"]
+    hangs = [run for run in runs if run["outcome"] == "hang"]
+    return {
+        "runs": len(runs),
+        "hangs": len(hangs),
+        "hangs_waiting_in_lapack": sum(bool(run["lapack_wait"]) for run in hangs),
+        "over_limit": sum(run["outcome"] == "limit" for run in runs),
+        "failed": [run["error"] for run in runs if run["outcome"] == "failed"],
+        "cpu_s_at_hang": [run["cpu_s"] for run in hangs],
+        "walls_s": walls,
+        "median_s": statistics.median(walls) if walls else None,
+        "load_average": [min(loads), max(loads)],
+    }
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--processes", type=int, default=20, help="unguarded, per shape")
-    parser.add_argument("--guarded", type=int, default=3, help="guarded, per shape")
+    parser.add_argument("--processes", type=int, default=20, help="fresh processes per shape")
     parser.add_argument(
-        "--parallel", type=int, default=4, help="processes at once (a hung one uses no CPU)"
+        "--parallel", type=int, default=2, help="processes at once (a hung one uses no CPU)"
     )
     parser.add_argument(
         "--idle", type=float, default=10.0, help="seconds without CPU progress that make a hang"
     )
-    parser.add_argument("--limit", type=float, default=900.0, help="seconds any run may take")
-    parser.add_argument("--shapes", nargs="*", default=list(SHAPES), choices=list(SHAPES))
+    parser.add_argument("--limit", type=float, default=600.0, help="seconds any run may take")
+    parser.add_argument("--shapes", nargs="*", default=None, help="default: every shape")
+    parser.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="compile in every process (default: the processes share a compilation cache)",
+    )
     parser.add_argument("--json", default="benchmarks/results/deadlock.json")
     args = parser.parse_args(argv)
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -188,52 +269,44 @@ def main(argv=None) -> None:
 
     from pgjax import output
 
+    programs = shapes()
+    cache = None if args.no_cache else tempfile.mkdtemp(prefix="pgjax-deadlock-cache-")
+    chosen = programs if args.shapes is None else {name: programs[name] for name in args.shapes}
     output.ensure_file(args.json)
     result = {
         "date": time.strftime("%Y-%m-%d"),
         "machine": machine(),
         "idle_s": args.idle,
+        "parallel": args.parallel,
+        "scheduler": "XLA:CPU's default (concurrency-optimised); no flag, no NPROC",
+        "compilation_cache": cache is not None,
         "shapes": {},
     }
-    print(
-        f"{'shape':<24} {'unguarded hangs':>16} {'guarded hangs':>14} "
-        f"{'CPU s at hang':>14} {'median s off':>13} {'median s on':>12}"
-    )
-    for name in args.shapes:
-        jobs = [False] * args.processes + [True] * args.guarded
-        with concurrent.futures.ThreadPoolExecutor(args.parallel) as pool:
-            outcomes = list(
-                pool.map(
-                    run_once,
-                    [SHAPES[name]] * len(jobs),
-                    jobs,
-                    [args.idle] * len(jobs),
-                    [args.limit] * len(jobs),
-                )
-            )
-        row = {}
-        for guard, guarded in (("off", False), ("on", True)):
-            mine = [outcome for outcome, job in zip(outcomes, jobs, strict=True) if job == guarded]
-            walls = [wall for outcome, wall, _ in mine if outcome == "ok"]
-            row[guard] = {
-                "runs": len(mine),
-                "hangs": sum(outcome == "hang" for outcome, _, _ in mine),
-                "over_limit": sum(outcome == "limit" for outcome, _, _ in mine),
-                "cpu_s_at_hang": [cpu for outcome, _, cpu in mine if outcome == "hang"],
-                "walls_s": walls,
-                "median_s": statistics.median(walls) if walls else None,
-            }
-        result["shapes"][name] = row
-        output.write_json(args.json, result)  # each finished shape is kept
-
-        off, on = (_seconds(row[guard]["median_s"]) for guard in ("off", "on"))
-        at_hang = row["off"]["cpu_s_at_hang"]
-        cpu = _seconds(statistics.median(at_hang)) if at_hang else "-"
+    # Round-robin: round r runs process r of every shape, so that an interrupted study
+    # (the JSON is rewritten after every process) has about as many runs of each shape.
+    jobs = [name for _ in range(args.processes) for name in chosen]
+    runs: dict[str, list[dict]] = {name: [] for name in chosen}
+    loads: dict[str, list[float]] = {name: [] for name in chosen}
+    with concurrent.futures.ThreadPoolExecutor(args.parallel) as pool:
+        futures = {
+            pool.submit(run_once, chosen[name], args.idle, args.limit, cache): name for name in jobs
+        }
+        for future in concurrent.futures.as_completed(futures):
+            name = futures[future]
+            runs[name].append(future.result())
+            loads[name].append(load_average())
+            result["shapes"][name] = summary(runs[name], loads[name])
+            output.write_json(args.json, result)
+    print(f"{'shape':<30} {'hangs':>7} {'in LAPACK':>10} {'median s':>9} {'load':>10}")
+    for name, row in result["shapes"].items():
+        median = "-" if row["median_s"] is None else f"{row['median_s']:.1f}"
+        load = "{:.1f}-{:.1f}".format(*row["load_average"])
         print(
-            f"{name:<24} {row['off']['hangs']:>9}/{row['off']['runs']:<6} "
-            f"{row['on']['hangs']:>7}/{row['on']['runs']:<6} {cpu:>14} {off:>13} {on:>12}",
-            flush=True,
+            f"{name:<30} {row['hangs']:>3}/{row['runs']:<3} "
+            f"{row['hangs_waiting_in_lapack']:>10} {median:>9} {load:>10}"
         )
+    if cache is not None:
+        shutil.rmtree(cache, ignore_errors=True)
     print(f"wrote {args.json}")
 
 
