@@ -93,7 +93,7 @@ import os, pgjax
 count = pgjax.use_cpu_cores()
 import jax
 from pgjax.algos import ppo
-print(count, jax.local_device_count(), "XLA_FLAGS" in os.environ)
+print(count, jax.local_device_count(), "device_count" in os.environ["XLA_FLAGS"])
 try:
     pgjax.use_cpu_cores(3)
 except RuntimeError as error:
@@ -111,7 +111,7 @@ def test_use_cpu_cores_gives_a_script_one_device_per_core_and_refuses_once_start
     )
     assert completed.returncode == 0, completed.stderr[-3000:]
     first, refused = completed.stdout.splitlines()
-    assert first == f"{CORES} {CORES} False"  # through jax.config: no variable is set
+    assert first == f"{CORES} {CORES} False"  # through jax.config, not XLA_FLAGS
     assert refused.startswith("refused: use_cpu_cores: JAX's backend has already started")
 
 
