@@ -30,7 +30,7 @@ from pgjax.estimators import *  # noqa: F403
 
 # the one place the version is written: pyproject.toml reads it (tool.setuptools.dynamic)
 # and saved runs record it (pgjax.runs.store)
-__version__ = "0.2.0"
+__version__ = "0.3.0.dev0"
 
 # imported on first attribute access, never by ``from pgjax import *``: they need the
 # training extras (pip install "pgjax[train]")

@@ -71,11 +71,12 @@ def test_the_version_is_written_once():
     assert "version" not in PROJECT and PROJECT["dynamic"] == ["version"]
     dynamic = PYPROJECT["tool"]["setuptools"]["dynamic"]
     assert dynamic == {"version": {"attr": "pgjax.__version__"}}
-    assert pgjax.__version__ == "0.2.0"
+    newest = re.search(r"^## (\S+)", (ROOT / "CHANGELOG.md").read_text(), re.M)
+    assert newest and newest.group(1) == pgjax.__version__  # the changelog's newest section
     written = [
         path.relative_to(ROOT)
         for path in (ROOT / "pgjax").rglob("*.py")
-        if re.search(r"""['"]\d+\.\d+\.\d+['"]""", path.read_text())
+        if re.search(r"""['"]\d+\.\d+\.\d+[\w.]*['"]""", path.read_text())
     ]
     assert written == [pathlib.Path("pgjax/__init__.py")]
 
