@@ -18,10 +18,9 @@ import numpy as np
 import pytest
 
 from pgjax.runs import store
+from tests.runs.saved_0_2_0 import record  # the recorder's observations and resume command
 
 HERE = pathlib.Path(__file__).parent / "saved_0_2_0"
-sys.path.insert(0, str(HERE))
-import record  # noqa: E402  the recorder's own observations and resume command
 
 EXPECTED = json.loads((HERE / "expected.json").read_text())
 RUNS = sorted(EXPECTED)

@@ -12,7 +12,9 @@ The two run folders were written by ``pgjax train`` (``policy.msgpack``, ``run.j
 For each: the action distribution's parameters (logits, or mean and standard deviation)
 of every seed's policy on fixed observations, from the final policy and from the
 checkpoint, and from the policy a resume of a copy with more steps leaves
-(``RESUMED_STEPS``). Run from this folder: ``python record.py > expected.json``.
+(``RESUMED_STEPS``). From the repository root::
+
+    python -m tests.runs.saved_0_2_0.record > tests/runs/saved_0_2_0/expected.json
 """
 
 import json
