@@ -102,46 +102,11 @@ def run(
     env_params: environment.EnvParams,
 ) -> int:
     """Trains the sweep of ``args.sweep`` on top of `config`; prints and writes its results."""
-    import dataclasses
-
-    from pgjax.runs import checkpoint, sweep
-
-    sweeps = parse(parser, type(config), args.sweep)
-    refuse_conflicts(parser, args, sweeps)
-    for point in sweep.grid(sweeps):
-        try:
-            dataclasses.replace(config, **point)
-        except ValueError as error:
-            parser.error(f"--sweep {', '.join(f'{k}={v}' for k, v in point.items())}: {error}")
+    sweeps = _checked_sweeps(parser, args, config)
     if args.out is not None:
         _options.output_dir(parser, "--out", args.out)
         _options.hold_output_dir(parser, "--out", args.out)
-    devices = _devices(parser, args)
-
-    def log(message):
-        print(message, file=sys.stderr, flush=True)
-
-    seeds = list(range(args.seed, args.seed + args.seeds))
-    checkpoints = (args.out / "checkpoints") if args.checkpoint_every else None
-    try:
-        result = sweep.train(
-            args.algo,
-            env,
-            env_params,
-            config,
-            sweeps,
-            seeds,
-            devices=devices,
-            checkpoints=checkpoints,
-            every=args.checkpoint_every,
-            progress=not args.quiet,
-            log=log,
-            run_info={"env": args.env},
-        )
-    except checkpoint.CheckpointError as error:
-        parser.error(str(error))
-    except OSError as error:
-        parser.fault(f"cannot write {error.filename or 'a file'}: {error.strerror}")
+    result = _train(parser, args, config, env, env_params, sweeps, _devices(parser, args))
     summary = result.summary()
     _print(result, summary)
     if args.out is not None:
@@ -152,6 +117,50 @@ def run(
                 f"cannot write {error.filename or 'to ' + str(args.out)}: {error.strerror}"
             )
     return 0
+
+
+def _checked_sweeps(parser: _options.Parser, args: argparse.Namespace, config: Part) -> dict:
+    """``--sweep``'s values by field, every grid point a valid config (a usage error else)."""
+    import dataclasses
+
+    from pgjax.runs import sweep
+
+    sweeps = parse(parser, type(config), args.sweep)
+    refuse_conflicts(parser, args, sweeps)
+    for point in sweep.grid(sweeps):
+        try:
+            dataclasses.replace(config, **point)
+        except ValueError as error:
+            parser.error(f"--sweep {', '.join(f'{k}={v}' for k, v in point.items())}: {error}")
+    return sweeps
+
+
+def _train(parser, args, config, env, env_params, sweeps, devices):
+    """The sweep trained (:func:`pgjax.runs.sweep.train`), progress on stderr."""
+    from pgjax.runs import checkpoint, sweep
+
+    def log(message):
+        print(message, file=sys.stderr, flush=True)
+
+    try:
+        return sweep.train(
+            args.algo,
+            env,
+            env_params,
+            config,
+            sweeps,
+            list(range(args.seed, args.seed + args.seeds)),
+            devices=devices,
+            checkpoints=(args.out / "checkpoints") if args.checkpoint_every else None,
+            every=args.checkpoint_every,
+            progress=not args.quiet,
+            log=log,
+            run_info={"env": args.env},
+        )
+    except checkpoint.CheckpointError as error:
+        parser.error(str(error))
+    except OSError as error:
+        parser.fault(f"cannot write {error.filename or 'a file'}: {error.strerror}")
 
 
 def _devices(parser, args):
@@ -201,23 +210,45 @@ def _print(result, summary) -> None:
 
 
 def _write(args, result, summary) -> None:
-    from pgjax import output
-    from pgjax.runs import registry, store
+    """Every output of a sweep in ``--out`` (OUTPUTS), then the best policy's eval line."""
+    policies = _save_policies(args, result)
+    _write_json(args, result, summary, policies)
+    _write_csv(args, result)
+    _plot(args, result)
+    print(f"wrote {args.out}/: {', '.join(OUTPUTS)}")
+    best = summary[0]["point"]
+    if policies[best]:
+        print(f"the best config's policy: pgjax eval {args.out / policy_file(best)}")
+
+
+def _save_policies(args, result) -> list[bool]:
+    """Each config's final policy (``policies/point-K.msgpack``); whether each was saved."""
+    from pgjax.runs import store
 
     (args.out / POLICIES).mkdir(exist_ok=True)
-    policies = [
+    return [
         params is not None
-        and store.save_policy(
-            args.out / policy_file(index),
-            store.RunSpec(result.algo, args.env, config, tuple(result.seeds)),
-            params,
-            step=len(steps),
+        and bool(
+            store.save_policy(
+                args.out / policy_file(index),
+                store.RunSpec(result.algo, args.env, config, tuple(result.seeds)),
+                params,
+                step=len(steps),
+            )
         )
         for index, (config, params, steps) in enumerate(
             zip(result.configs, result.policies, result.steps_total, strict=True)
         )
     ]
 
+
+def _write_json(args, result, summary, policies: list[bool]) -> None:
+    from pgjax import output
+    from pgjax.runs import registry
+
+    points = zip(
+        result.points, result.configs, result.metrics, result.steps_total, policies, strict=True
+    )
     output.write_json(
         args.out / "sweep.json",
         {
@@ -238,19 +269,15 @@ def _write(args, result, summary) -> None:
                         name: values.astype(np.float64) for name, values in metrics.items()
                     },
                 }
-                for index, (point, config, metrics, steps, saved) in enumerate(
-                    zip(
-                        result.points,
-                        result.configs,
-                        result.metrics,
-                        result.steps_total,
-                        policies,
-                        strict=True,
-                    )
-                )
+                for index, (point, config, metrics, steps, saved) in enumerate(points)
             ],
         },
     )
+
+
+def _write_csv(args, result) -> None:
+    from pgjax import output
+
     text = []
     for index, (point, metrics, steps) in enumerate(
         zip(result.points, result.metrics, result.steps_total, strict=True)
@@ -267,6 +294,12 @@ def _write(args, result, summary) -> None:
         }
         text.append(output.metrics_csv(result.seeds, columns, metrics, header=index == 0))
     output.write_text(args.out / "sweep.csv", "".join(text))
+
+
+def _plot(args, result) -> None:
+    from pgjax import output
+    from pgjax.runs import registry
+
     output.plot_curves(
         args.out / "learning_curves.png",
         {
@@ -280,7 +313,3 @@ def _write(args, result, summary) -> None:
         ylabel="episode return",
         markers=registry.get(result.algo).kind == registry.POPULATION,
     )
-    print(f"wrote {args.out}/: {', '.join(OUTPUTS)}")
-    best = summary[0]["point"]
-    if policies[best]:
-        print(f"the best config's policy: pgjax eval {args.out / policy_file(best)}")
