@@ -110,7 +110,7 @@ class FolderLock:
     file): use :func:`hold_folder` for a process-wide hold.
     """
 
-    def __init__(self, folder: _StrPath):
+    def __init__(self, folder: _StrPath) -> None:
         self.folder = pathlib.Path(folder)
         self._file: io.TextIOWrapper | None = None
 

@@ -110,7 +110,16 @@ def _rank(group: str) -> int:
     return len(HEAVIEST_FIRST)
 
 
+# The fast tier, `python -m pytest -m core`: the tests of the estimator, exact and env
+# layers (README.md, "Tests"), for someone changing an estimator. CI runs everything.
+CORE = ("tests/estimators/", "tests/envs/", "tests/test_exact.py", "tests/test_exact_lqg.py")
+
+
+@pytest.hookimpl(tryfirst=True)  # before `-m` selects on the markers
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.nodeid.startswith(CORE):
+            item.add_marker(pytest.mark.core)
     # a worker of `-n 2 --dist loadgroup` (xdist sets its own `dist` to "no"), or the controller
     if not (
         getattr(config.option, "loadgroup", False)

@@ -49,12 +49,12 @@ def environments() -> list[dict[str, Any]]:
                     ],
                 }
             )
-        except OSError as error:  # an env that cannot be made here (its data cannot be fetched)
+        except pgjax.envs.EnvUnavailableError as error:  # its data cannot be fetched here
             rows.append(
                 {
                     "env": name,
                     "observation": None,
-                    "actions": f"unavailable here ({type(error).__name__})",
+                    "actions": f"unavailable here ({type(error.cause).__name__})",
                     "algos": [],
                 }
             )

@@ -540,14 +540,10 @@ def _environment(parser, name: str):
 
     try:
         return pgjax.envs.make(name)
+    except pgjax.envs.EnvUnavailableError as error:
+        parser.fault(str(error))
     except (ValueError, TypeError) as error:
         parser.error(f"ENV {error}" if str(error).startswith("unknown") else str(error))
-    except OSError as error:  # urllib's URLError is one: gymnax downloads MNIST for bsuite
-        reason = getattr(error, "reason", None) or error.strerror or error
-        parser.fault(
-            f"ENV {name}: cannot be made here: it reads data that could not be fetched "
-            f"or read ({reason})"
-        )
 
 
 def _mesh_options(request: Request) -> str:

@@ -334,6 +334,8 @@ def request(parser: _options.Parser, args: argparse.Namespace) -> Study:
 
     try:
         env, env_params = pgjax.envs.make(args.env)
+    except pgjax.envs.EnvUnavailableError as error:  # not the command line's fault
+        parser.fault(str(error))
     except (ValueError, TypeError) as error:
         parser.error(f"ENV {error}")
     if _continuous_mode(parser, args, env, env_params):
@@ -712,7 +714,7 @@ def run(parser: _options.Parser, args: argparse.Namespace) -> int:
     return _signals.stops_cleanly("pgjax variance", work, "nothing more was written")
 
 
-def prepare_outputs(parser, outputs: Outputs) -> None:
+def prepare_outputs(parser: _options.Parser, outputs: Outputs) -> None:
     """--out DIR held by this process until the command ends (no other pgjax process
     writes into it meanwhile); the files were made writable by the request."""
     if outputs.folder is not None:

@@ -68,7 +68,7 @@ class EnvUnavailableError(ValueError):
     """A known environment that cannot be built here: building it read or fetched data
     and failed (``OSError``, e.g. no network for a download)."""
 
-    def __init__(self, name: str, cause: OSError):
+    def __init__(self, name: str, cause: OSError) -> None:
         import urllib.error
 
         if isinstance(cause, urllib.error.URLError):

@@ -247,6 +247,6 @@ def test_an_env_that_needs_the_network_offline_is_one_line(argv, capsys, monkeyp
     with pytest.raises(SystemExit) as exit_info:
         cli.main(argv)
     error = capsys.readouterr().err
-    assert exit_info.value.code == 2 and error.count("\n") == 1, error
+    assert exit_info.value.code == 1 and error.count("\n") == 1, error  # a fault, not usage
     assert "environment 'MNISTBandit-bsuite' cannot be built here" in error
     assert "download failed ([Errno -2] Name or service not known)" in error

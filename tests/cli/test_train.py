@@ -655,7 +655,7 @@ load_mnist._download = offline
     )
     _, err = process.communicate(timeout=120)
     assert process.returncode == 1, err[-2000:]
-    assert "ENV MNISTBandit-bsuite: cannot be made here" in _one_line(err)
+    assert "environment 'MNISTBandit-bsuite' cannot be built here" in _one_line(err)
     assert "Name or service not known" in err
     assert not (tmp_path / "run.json").exists()
 
