@@ -58,13 +58,13 @@ def tolerance(dtype):
 SPLIT = {
     "tests/algos/test_no_deadlock.py",  # fresh processes only
     "tests/cli/test_train.py",  # the `run` fixture's tests stay together
-    "tests/golden/test_golden.py",  # one training run per loop
     "tests/runs/test_sharding.py",  # the `sharded_run` fixture's tests stay together
     "tests/test_guides.py",  # one process per guide example, one import per module
     "tests/test_notebooks.py",  # one kernel per notebook
 }
 HEAVIEST_FIRST = [
     "tests/runs/test_sharding.py",
+    "tests/golden/test_golden.py",
     "tests/runs/test_sharding.py::test_every_other_loop_trains_env_sharded_over_two_devices",
     "tests/cli/test_faults.py",
     "tests/cli/test_variance.py",
@@ -87,7 +87,6 @@ HEAVIEST_FIRST = [
     "tests/algos/test_trpo.py",
     "tests/algos/test_actor_critic.py",
     "tests/algos/test_reinforce.py",
-    "tests/golden/test_golden.py::test_metrics_and_parameters_are_the_recorded_ones[a3c]",
     "tests/algos/test_no_deadlock.py::test_gymnax_first_then_pgjax_algos_warns",
 ]
 

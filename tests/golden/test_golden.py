@@ -17,7 +17,7 @@ loops; the new names draw different initial weights (flax derives a submodule's 
 from its name) and reorder that sum, so the file was re-recorded then. A change that
 alters the arithmetic on purpose re-records them and says why.
 
-Each loop runs in a fresh process at XLA:CPU's default code generation, the arithmetic
+The loops run in one fresh process at XLA:CPU's default code generation, the arithmetic
 users get, whatever level the rest of the suite compiles at (tests/conftest.py).
 """
 
@@ -35,29 +35,40 @@ from pgjax.runs import registry
 from tests.golden import record
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-RUN_ONE = (
+# One child process computes every loop's arrays, one file per loop as it goes, which is
+# how `record.main` recorded them: a fresh interpreter per loop would only add its imports.
+RUN_ALL = (
     "import sys, numpy\nfrom tests.golden import record\n"
-    "numpy.savez(sys.argv[2], **record.flat(sys.argv[1]))"
+    "for algo in sys.argv[2:]:\n"
+    "    numpy.savez(f'{sys.argv[1]}/{algo}.npz', **record.flat(algo))"
 )
 
 
-def _flat_at_the_default_codegen(algo, folder):
-    """record.flat(algo), computed in a fresh process without a codegen level flag."""
+@pytest.fixture(scope="module")
+def at_the_default_codegen(tmp_path_factory):
+    """``record.flat`` of every loop, computed in one fresh process without a codegen level
+    flag: the folder of the loops' ``.npz`` files and the child's stderr."""
     flags = [
         flag
         for flag in os.environ.get("XLA_FLAGS", "").split()
         if not flag.startswith("--xla_backend_optimization_level")
     ]
-    path = folder / f"{algo}.npz"
+    folder = tmp_path_factory.mktemp("golden")
     out = subprocess.run(
-        [sys.executable, "-c", RUN_ONE, algo, str(path)],
+        [sys.executable, "-c", RUN_ALL, str(folder), *sorted(registry.ALGORITHMS)],
         cwd=ROOT,
         env={**os.environ, "XLA_FLAGS": " ".join(flags)},
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=1200,
     )
-    assert out.returncode == 0, out.stderr[-3000:]
+    return folder, out.stderr
+
+
+def _flat(algo, at_the_default_codegen):
+    folder, stderr = at_the_default_codegen
+    path = folder / f"{algo}.npz"
+    assert path.exists(), f"the child process did not get to {algo}:\n{stderr[-3000:]}"
     with np.load(path) as data:
         return {name: data[name] for name in data.files}
 
@@ -85,8 +96,8 @@ def test_other_cpu_kinds_golden_files_hold_registered_loops_only():
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="recorded on XLA:CPU")
 @pytest.mark.parametrize("algo", sorted(registry.ALGORITHMS))
-def test_metrics_and_parameters_are_the_recorded_ones(algo, tmp_path):
-    actual = _flat_at_the_default_codegen(algo, tmp_path)
+def test_metrics_and_parameters_are_the_recorded_ones(algo, at_the_default_codegen):
+    actual = _flat(algo, at_the_default_codegen)
     if HERE not in GOLDEN:
         warnings.warn(
             f"no golden file recorded on a {HERE} CPU: compared with "
