@@ -2,6 +2,8 @@ import os
 import shutil
 import tempfile
 
+from tests import codegen
+
 # One compilation cache for this test run, shared by the xdist workers and the fresh
 # processes the CLI, fault and notebook tests start (they inherit the environment): each
 # program is compiled once per run instead of once per process. Set before jax is
@@ -15,21 +17,13 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
-# XLA:CPU's backend (LLVM) at optimisation level 1, not its default 2: compiling dominates
-# the suite, level 1 compiles a tiny PPO in about two thirds of the time and runs it as
-# fast, and every HLO pass (fusion, layout, SPMD partitioning) is the same at both levels.
-# The float roundings are not: vector code orders sums differently. So the golden metrics,
-# which hold users' default-level arithmetic bit for bit, run in fresh processes at the
-# default level (tests/golden/test_golden.py); a level set by the user is kept. The fresh
-# processes of the other tests inherit this, unless they set XLA_FLAGS themselves.
-if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = " ".join(
-        [*os.environ.get("XLA_FLAGS", "").split(), "--xla_backend_optimization_level=1"]
-    )
+# The suite compiles at XLA:CPU's cheapest code generation (tests/codegen.py); the tests
+# that hold users' default arithmetic bit for bit run it in fresh processes without it.
+codegen.set_suite_flags()
 
-import jax
-import numpy as np
-import pytest
+import jax  # noqa: E402  (after the flags: jax reads them as it loads)
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 
 @pytest.fixture(params=["float32", "float64"])

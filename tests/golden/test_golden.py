@@ -18,10 +18,9 @@ from its name) and reorder that sum, so the file was re-recorded then. A change 
 alters the arithmetic on purpose re-records them and says why.
 
 The loops run in one fresh process at XLA:CPU's default code generation, the arithmetic
-users get, whatever level the rest of the suite compiles at (tests/conftest.py).
+users get, whatever the rest of the suite compiles at (tests/codegen.py).
 """
 
-import os
 import pathlib
 import subprocess
 import sys
@@ -32,6 +31,7 @@ import numpy as np
 import pytest
 
 from pgjax.runs import registry
+from tests import codegen
 from tests.golden import record
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -46,18 +46,14 @@ RUN_ALL = (
 
 @pytest.fixture(scope="module")
 def at_the_default_codegen(tmp_path_factory):
-    """``record.flat`` of every loop, computed in one fresh process without a codegen level
-    flag: the folder of the loops' ``.npz`` files and the child's stderr."""
-    flags = [
-        flag
-        for flag in os.environ.get("XLA_FLAGS", "").split()
-        if not flag.startswith("--xla_backend_optimization_level")
-    ]
+    """``record.flat`` of every loop, computed in one fresh process at the user's code
+    generation (tests/codegen.py): the folder of the loops' ``.npz`` files, and the
+    child's stderr."""
     folder = tmp_path_factory.mktemp("golden")
     out = subprocess.run(
         [sys.executable, "-c", RUN_ALL, str(folder), *sorted(registry.ALGORITHMS)],
         cwd=ROOT,
-        env={**os.environ, "XLA_FLAGS": " ".join(flags)},
+        env=codegen.default_codegen_environment(),
         capture_output=True,
         text=True,
         timeout=1200,

@@ -8,7 +8,6 @@ fingerprint or the parameters' layout must keep all three.
 """
 
 import json
-import os
 import pathlib
 import shutil
 import subprocess
@@ -18,6 +17,7 @@ import numpy as np
 import pytest
 
 from pgjax.runs import store
+from tests import codegen
 from tests.runs.saved_0_2_0 import record  # the recorder's observations and resume command
 
 HERE = pathlib.Path(__file__).parent / "saved_0_2_0"
@@ -54,17 +54,12 @@ def test_a_run_of_0_2_0_resumes_from_its_checkpoint_to_the_same_policy(name, tmp
     copy = tmp_path / name
     shutil.copytree(HERE / name, copy)
     command = [arg for arg in record.resume_command(name, copy) if arg != "--quiet"]
-    # at XLA's default optimisation level, as the recording ran (conftest.py lowers it)
-    flags = [
-        flag
-        for flag in os.environ.get("XLA_FLAGS", "").split()
-        if not flag.startswith("--xla_backend_optimization_level")
-    ]
+    # at the user's code generation, as the recording ran (tests/codegen.py)
     done = subprocess.run(
         [sys.executable, "-m", "pgjax", "train", *command],
         capture_output=True,
         text=True,
-        env={**os.environ, "XLA_FLAGS": " ".join(flags)},
+        env=codegen.default_codegen_environment(),
     )
     assert done.returncode == 0, done.stderr
     assert "resuming from update" in done.stderr
