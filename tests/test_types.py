@@ -12,7 +12,11 @@ add the package to `PACKAGES` too, and every public submodule of it must then be
 
 The mypy check runs mypy on pgjax/ exactly as configured in pyproject.toml
 ([tool.mypy]); it is slow (a cold mypy run over the whole package) and skipped where
-mypy is not installed (it comes with the lint extra).
+mypy is not installed (it comes with the lint extra). The two mypy tests share one cache
+folder (`mypy_cache`), so that the package, jax and numpy are analysed once per test
+run, by whichever runs first; the other reads what it needs from the cache, as mypy's
+incremental mode is made to (a module is re-analysed when its source or the options that
+affect the cache change).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import inspect
 import os
 import pathlib
 import pkgutil
+import re
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
@@ -30,6 +35,10 @@ from collections.abc import Callable, Iterator
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+# [tool.mypy]'s python_version: the oldest Python pgjax supports
+MYPY_PYTHON = re.search(
+    r'^python_version = "([\d.]+)"', (ROOT / "pyproject.toml").read_text(), flags=re.M
+)[1]
 
 # packages whose every public submodule must be listed in MODULES
 PACKAGES = ("pgjax.estimators", "pgjax.exact")
@@ -175,10 +184,18 @@ def _mypy(*arguments: str, cwd: pathlib.Path) -> subprocess.CompletedProcess[str
     )
 
 
+@pytest.fixture(scope="module")
+def mypy_cache(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """One mypy cache folder for this module's mypy runs (made empty for each test run)."""
+    return str(tmp_path_factory.mktemp("mypy_cache"))
+
+
 @pytest.mark.slow
-def test_a_type_checker_sees_the_flat_namespace(tmp_path):
+def test_a_type_checker_sees_the_flat_namespace(tmp_path, mypy_cache):
     # to a user's type checker pgjax.gae is the estimator with its types, not the
-    # module's __getattr__ (of the lazy subpackages) nor Any
+    # module's __getattr__ (of the lazy subpackages) nor Any. The user's options are
+    # the package's own, the oldest Python it supports and --ignore-missing-imports: with
+    # the same options the package's modules in the shared cache serve this run too.
     program = tmp_path / "user.py"
     program.write_text(
         "import pgjax\n"
@@ -188,8 +205,8 @@ def test_a_type_checker_sees_the_flat_namespace(tmp_path):
         "reveal_type(pgjax.exact.lqg_cost)\n"
         "pgjax.gae(1.0, 1.0, 1.0, terminated=None, truncated=None, gamma=0.9, lambda_='0.9')\n"
     )
-    cache = str(tmp_path / "mypy_cache")
-    result = _mypy("--cache-dir", cache, "--ignore-missing-imports", str(program), cwd=tmp_path)
+    options = ("--python-version", MYPY_PYTHON, "--ignore-missing-imports")
+    result = _mypy("--cache-dir", mypy_cache, *options, str(program), cwd=tmp_path)
     revealed = [line for line in result.stdout.splitlines() if "Revealed type" in line]
     assert len(revealed) == 3, result.stdout + result.stderr
     assert all('"def (' in line for line in revealed), revealed
@@ -197,7 +214,7 @@ def test_a_type_checker_sees_the_flat_namespace(tmp_path):
 
 
 @pytest.mark.slow
-def test_mypy_finds_no_error(tmp_path):
+def test_mypy_finds_no_error(mypy_cache):
     # the configuration: pyproject.toml's [tool.mypy], files = pgjax
-    result = _mypy("--cache-dir", str(tmp_path / "mypy_cache"), cwd=ROOT)
+    result = _mypy("--cache-dir", mypy_cache, cwd=ROOT)
     assert result.returncode == 0, result.stdout + result.stderr
