@@ -150,45 +150,6 @@ def test_the_star_import_takes_the_estimators_and_the_subpackages_stay_reachable
     assert out.stdout.split() == ["True", "True", "True", "False", "False", "False", "True"]
 
 
-def test_the_estimator_layer_and_exact_work_without_the_training_extras():
-    code = textwrap.dedent(
-        """
-        import importlib, pkgutil, sys
-        for name in sys.argv[1:]:  # the harness: these are missing here
-            try:
-                importlib.import_module(name)
-            except ModuleNotFoundError:
-                pass
-            else:
-                raise AssertionError(f"{name} is importable")
-        import numpy as np
-        import pgjax, pgjax.estimators, pgjax.exact
-        for package in (pgjax.estimators, pgjax.exact):
-            for module in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
-                importlib.import_module(module.name)
-        logits = np.array([[0.5, -1.0, 2.0], [0.0, 0.0, 0.0]], np.float32)
-        log_probs = pgjax.categorical_log_prob(logits, np.array([2, 1]))
-        # scalar LQG: P = (q + r k²)/(1 − γL²), C = P s₀ + (r σ² + γ P (w + b² σ²))/(1 − γ)
-        a, b, q, r, w, s0, gamma, k, std = 1.2, 0.5, 1.0, 0.1, 0.2, 1.0, 0.9, -1.0, 0.3
-        problem = pgjax.exact.LinearQuadraticGaussian(
-            *(np.array([[x]]) for x in (a, b, q, r, w, s0)), np.array(gamma))
-        cost = pgjax.exact.lqg_cost(problem, np.array([[k]]), np.array([std]))
-        value = (q + r * k**2) / (1 - gamma * (a + b * k) ** 2)
-        truth = value * s0 + (r * std**2 + gamma * value * (w + b**2 * std**2)) / (1 - gamma)
-        leaked = sorted(m for m in sys.modules if m.partition(".")[0] in sys.argv[1:])
-        print(repr([log_probs.tolist(), float(cost), truth, leaked]))
-        """
-    )
-    out = _run_without(NOT_INSTALLED, code, *NOT_INSTALLED)
-    assert out.returncode == 0, out.stderr[-3000:]
-    log_probs, cost, truth, leaked = eval(out.stdout.strip().splitlines()[-1])
-    assert leaked == []
-    logits = np.array([[0.5, -1.0, 2.0], [0.0, 0.0, 0.0]])
-    reference = logits - np.log(np.exp(logits).sum(axis=1, keepdims=True))
-    np.testing.assert_allclose(log_probs, reference[[0, 1], [2, 1]], rtol=1e-6)
-    np.testing.assert_allclose(cost, truth, rtol=1e-5)
-
-
 RUN_CLI = "import runpy; runpy.run_module('pgjax', run_name='__main__')"
 
 
@@ -202,24 +163,75 @@ COMMAND_LINES = [
     ["--help"],
 ]
 
+# The two scenarios of `pip install pgjax` (the training extras not installed), run in
+# this order by one fresh interpreter (`_without_the_training_extras`): the estimator
+# layer and pgjax.exact are imported, every module of theirs, and computed with, and
+# what of the missing modules got loaded is read then; after that each command line
+# runs through cli.main. The commands' answers read nothing the first scenario left
+# (`from pgjax import cli` imports pgjax, and so the estimator layer, anyway).
+WITHOUT_THE_TRAINING_EXTRAS = textwrap.dedent(
+    """
+    import contextlib, importlib, io, json, pkgutil, sys
+    missing, command_lines = json.loads(sys.argv[1]), json.loads(sys.argv[2])
+    for name in missing:  # the harness: these are missing here
+        try:
+            importlib.import_module(name)
+        except ModuleNotFoundError:
+            pass
+        else:
+            raise AssertionError(f"{name} is importable")
+    import numpy as np
+    import pgjax, pgjax.estimators, pgjax.exact
+    for package in (pgjax.estimators, pgjax.exact):
+        for module in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+            importlib.import_module(module.name)
+    logits = np.array([[0.5, -1.0, 2.0], [0.0, 0.0, 0.0]], np.float32)
+    log_probs = pgjax.categorical_log_prob(logits, np.array([2, 1]))
+    # scalar LQG: P = (q + r k²)/(1 − γL²), C = P s₀ + (r σ² + γ P (w + b² σ²))/(1 − γ)
+    a, b, q, r, w, s0, gamma, k, std = 1.2, 0.5, 1.0, 0.1, 0.2, 1.0, 0.9, -1.0, 0.3
+    problem = pgjax.exact.LinearQuadraticGaussian(
+        *(np.array([[x]]) for x in (a, b, q, r, w, s0)), np.array(gamma))
+    cost = pgjax.exact.lqg_cost(problem, np.array([[k]]), np.array([std]))
+    value = (q + r * k**2) / (1 - gamma * (a + b * k) ** 2)
+    truth = value * s0 + (r * std**2 + gamma * value * (w + b**2 * std**2)) / (1 - gamma)
+    leaked = sorted(m for m in sys.modules if m.partition(".")[0] in missing)
+    estimators = [log_probs.tolist(), float(cost), truth, leaked]
+
+    from pgjax import cli
+    commands = []
+    for argv in command_lines:
+        err, out = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+            status = cli.main(argv)
+        commands.append([status, out.getvalue(), err.getvalue()])
+    print(json.dumps({"estimators": estimators, "commands": commands}))
+    """
+)
+
+
+@functools.cache
+def _without_the_training_extras() -> dict:
+    out = _run_without(
+        NOT_INSTALLED,
+        WITHOUT_THE_TRAINING_EXTRAS,
+        json.dumps(NOT_INSTALLED),
+        json.dumps(COMMAND_LINES),
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_the_estimator_layer_and_exact_work_without_the_training_extras():
+    log_probs, cost, truth, leaked = _without_the_training_extras()["estimators"]
+    assert leaked == []
+    logits = np.array([[0.5, -1.0, 2.0], [0.0, 0.0, 0.0]])
+    reference = logits - np.log(np.exp(logits).sum(axis=1, keepdims=True))
+    np.testing.assert_allclose(log_probs, reference[[0, 1], [2, 1]], rtol=1e-6)
+    np.testing.assert_allclose(cost, truth, rtol=1e-5)
+
 
 def test_every_command_without_the_training_extras_says_what_to_install():
-    code = textwrap.dedent(
-        """
-        import contextlib, io, json, sys
-        from pgjax import cli
-        results = []
-        for argv in json.loads(sys.argv[1]):
-            err, out = io.StringIO(), io.StringIO()
-            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-                status = cli.main(argv)
-            results.append([status, out.getvalue(), err.getvalue()])
-        print(json.dumps(results))
-        """
-    )
-    out = _run_without(NOT_INSTALLED, code, json.dumps(COMMAND_LINES))
-    assert out.returncode == 0, out.stderr[-3000:]
-    results = json.loads(out.stdout.strip().splitlines()[-1])
+    results = _without_the_training_extras()["commands"]
     for argv, (status, stdout, stderr) in zip(COMMAND_LINES, results, strict=True):
         assert status == 2 and stdout == "", (argv, status, stdout, stderr)
         lines = stderr.splitlines()
@@ -293,16 +305,23 @@ EMULATED = {"XLA_FLAGS": f"{_xla.DEVICE_COUNT_FLAG}=4"}
 
 
 @functools.cache
+def _snapshot_after(order: str) -> dict:
+    """The snapshot of a fresh process that imports as `order` says: one process per
+    order, which both the order's test and `_changed_by_third_parties` read."""
+    return _snapshot(*IMPORT_ORDERS[order], **EMULATED)
+
+
+@functools.cache
 def _changed_by_third_parties() -> dict:
     """What the third-party packages the training stack loads change by themselves."""
-    got = _snapshot(*IMPORT_ORDERS["pgjax first"], **EMULATED)
+    got = _snapshot_after("pgjax first")
     others = [f"import {m}" for m in got["loaded"] if not m.startswith("_")]
     return _changed(_snapshot("--tolerant", *others, **EMULATED))
 
 
 @pytest.mark.parametrize("order", list(IMPORT_ORDERS))
 def test_no_import_order_changes_an_environment_variable_or_a_jax_setting(order):
-    got = _snapshot(*IMPORT_ORDERS[order], **EMULATED)
+    got = _snapshot_after(order)
     assert {"gymnax", "flax"} <= set(got["loaded"])
     assert {"pgjax.algos", "pgjax.envs", "pgjax.runs", "pgjax.variance"} <= set(got["pgjax_loaded"])
     by_others = _changed_by_third_parties()
