@@ -9,8 +9,8 @@ and each command's ``--help`` (generated at build time by docs/_ext/pgjax_cli_he
 import pathlib
 import pkgutil
 import re
-import subprocess
 import sys
+import warnings
 
 import pytest
 
@@ -46,16 +46,32 @@ def test_the_readme_gives_the_build_command():
 
 
 @pytest.mark.slow
-def test_the_docs_build_without_a_warning(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html"]
-        + ["-d", str(tmp_path / "doctrees"), str(DOCS), str(tmp_path / "html")],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert result.returncode == 0 and not result.stderr.strip(), result.stderr
+def test_the_docs_build_without_a_warning(tmp_path, monkeypatch, capsys):
+    # The README's build, through the builder behind `python -m sphinx` (build_main,
+    # without the console locale that entry point sets for the whole process), run in
+    # this process, where pgjax and the training stack that autodoc imports are imported
+    # already: a fresh process spent its first seconds importing them. Each build warning
+    # is a line on stderr, captured here. conf.py puts docs/_ext and the checkout first
+    # on sys.path (a copy, restored after the build); the Sphinx API deprecations the
+    # extensions raise are Python warnings that a fresh interpreter's default filters
+    # hide, and hidden here too, as they say nothing about pgjax's docs.
+    from sphinx import deprecation
+    from sphinx.cmd.build import build_main  # the docs extra, which the tests above need not
+
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    monkeypatch.chdir(ROOT)
+    with warnings.catch_warnings():
+        for category in (
+            deprecation.RemovedInSphinx10Warning,
+            deprecation.RemovedInSphinx11Warning,
+        ):
+            warnings.simplefilter("ignore", category)
+        status = build_main(
+            ["-W", "--keep-going", "-q", "-b", "html"]
+            + ["-d", str(tmp_path / "doctrees"), str(DOCS), str(tmp_path / "html")]
+        )
+    stderr = capsys.readouterr().err
+    assert status == 0 and not stderr.strip(), stderr
     html = tmp_path / "html"
     for page in (DOCS / "api").glob("*.md"):
         assert (html / "api" / f"{page.stem}.html").is_file(), page
