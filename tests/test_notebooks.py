@@ -50,6 +50,10 @@ def test_notebook_runs_top_to_bottom_with_small_settings(path, monkeypatch):
         km=_kernel_manager(),
         timeout=600,
         resources={"metadata": {"path": str(path.parent)}},
+        # the last cell has run and its outputs are here: the kernel is stopped at once,
+        # not asked to exit (a kernel with JAX loaded took seconds to, which nothing
+        # checks; the compilation cache is written as each program compiles)
+        shutdown_kernel="immediate",
     )
     # raises CellExecutionError, naming the cell, on any error; and shuts the kernel down
     # (a kernel manager passed in is otherwise left running until this process exits)
