@@ -47,12 +47,6 @@ SMALL = {
 }
 
 
-# XLA's cheapest code generation in the examples' processes: these tests are about each
-# example running, not about its arithmetic or speed, and compiling dominates them (the
-# flag is added after the suite's own level, tests/conftest.py, and the last one holds)
-FAST_COMPILE = "--xla_backend_optimization_level=0"
-
-
 def _blocks(guide: str) -> list[tuple[str, str]]:
     return [(m[1], m[2]) for m in FENCE.finditer((ROOT / guide).read_text())]
 
@@ -89,7 +83,6 @@ def test_a_guide_example_runs(guide, code):
         pytest.skip(f"not run here: {reason}")
     environment, prelude = _named(SMALL, guide, code) or ({}, "")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
     for name, value in environment.items():  # added to what the suite set (tests/conftest.py)
         env[name] = f"{env.get(name, '')} {value}".strip()
     result = subprocess.run(
