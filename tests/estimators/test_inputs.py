@@ -143,8 +143,10 @@ def test_none_flags_equal_all_false_arrays(name):
 
 @pytest.mark.parametrize("name", ["gae", "discounted_returns", "per_decision_ratios"])
 def test_none_flags_work_under_jit(name):
+    # jit against jit: a compiled program and the eager ops may round differently
+    # (test_modes.py compares the modes, to float rounding)
     call = FLAGGED[name].call
-    expected = call(terminated=TERM, truncated=NO)
+    expected = jax.jit(lambda term: call(terminated=term, truncated=NO))(TERM)
     _equal(jax.jit(lambda term: call(terminated=term, truncated=None))(TERM), expected)
 
 
