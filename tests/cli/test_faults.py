@@ -1,11 +1,18 @@
-"""Faults injected into real pgjax train processes: each ends resumable, or in one clear line.
+"""Faults injected into pgjax train runs: each ends resumable, or in one clear line.
 
-Every case runs the same small command in a fresh process, breaks it (SIGKILL mid-write
-or at a random moment, SIGINT, a full disk, a truncated, overwritten, empty, garbage or
-foreign checkpoint), then runs the same command again. The resumed run must end with
-bitwise the metrics of a run that was never broken.
+Every case breaks the same small command (SIGKILL mid-write or at a random moment,
+SIGINT, a full disk, a truncated, overwritten, empty, garbage or foreign checkpoint),
+then runs the same command again. The resumed run must end with bitwise the metrics of
+a run that was never broken.
+
+What a signal does is a real process's: SIGKILL and SIGINT go to a fresh process, and so
+does Ctrl-C in variance and eval. What the fault left behind is files: running the
+command again, and the faults that are only files or exceptions (a full disk, a damaged
+or foreign checkpoint), run in this process, where the programs are compiled once for
+every case (a fresh process would import and load them again, seconds each).
 """
 
+import errno
 import json
 import os
 import pathlib
@@ -18,9 +25,9 @@ import time
 
 import pytest
 
-from pgjax import cli
+from pgjax import cli, output
 from pgjax.runs import checkpoint, store
-from tests.cli.tiny import TINY
+from tests.cli.tiny import TINY, refused
 
 # One device, as the reference trained in this process has: the same seeds laid over
 # two devices round differently (vmap width), and these tests are about bitwise resumption.
@@ -79,7 +86,7 @@ def reference(tmp_path_factory):
 def finished(tmp_path_factory):
     """A finished short run with checkpoints, made once; each test damages a copy."""
     out = tmp_path_factory.mktemp("finished")
-    assert _run(out).returncode == 0
+    assert cli.main([*RUN, *SHORT, "--out", str(out)]) == 0
     return out
 
 
@@ -87,17 +94,20 @@ def _copy(finished, tmp_path):
     return pathlib.Path(shutil.copytree(finished, tmp_path / "run"))
 
 
-def _assert_resumes_to(out, expected, steps=SHORT, says=()):
-    completed = _run(out, steps)
-    assert completed.returncode == 0, completed.stderr[-2000:]
+def _assert_resumes_to(out, expected, capsys, steps=SHORT, says=()):
+    """Runs the command again in this process: its stderr."""
+    capsys.readouterr()
+    status = cli.main([*RUN, *steps, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert status == 0, err[-2000:]
     for words in says:
-        assert words in completed.stderr, completed.stderr
-    assert "Traceback" not in completed.stderr
+        assert words in err, err
+    assert "Traceback" not in err
     assert _metrics(out) == expected
-    return completed
+    return err
 
 
-def test_sigkill_in_the_middle_of_writing_a_checkpoint(tmp_path, reference):
+def test_sigkill_in_the_middle_of_writing_a_checkpoint(tmp_path, reference, capsys):
     killed = _run(
         tmp_path,
         prelude="""
@@ -116,11 +126,11 @@ def test_sigkill_in_the_middle_of_writing_a_checkpoint(tmp_path, reference):
     assert killed.returncode == -signal.SIGKILL
     folder = tmp_path / "checkpoints"
     assert checkpoint.saved_steps(folder) == [1, 2] and list(folder.glob(".*.tmp"))
-    _assert_resumes_to(tmp_path, reference["short"], says=["resuming from update 2 of 5"])
+    _assert_resumes_to(tmp_path, reference["short"], capsys, says=["resuming from update 2 of 5"])
     assert not list(folder.glob(".*.tmp")) and checkpoint.saved_steps(folder) == [4, 5]
 
 
-def test_sigkill_at_a_random_moment(tmp_path, reference):
+def test_sigkill_at_a_random_moment(tmp_path, reference, capsys):
     process = subprocess.Popen(
         _command(tmp_path, LONG), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
@@ -130,10 +140,12 @@ def test_sigkill_at_a_random_moment(tmp_path, reference):
         time.sleep(0.05)
     process.send_signal(signal.SIGKILL)
     assert process.wait(timeout=60) == -signal.SIGKILL
-    _assert_resumes_to(tmp_path, reference["long"], steps=LONG, says=["resuming from update "])
+    _assert_resumes_to(
+        tmp_path, reference["long"], capsys, steps=LONG, says=["resuming from update "]
+    )
 
 
-def test_sigint_saves_says_where_it_stopped_and_exits_130(tmp_path, reference):
+def test_sigint_saves_says_where_it_stopped_and_exits_130(tmp_path, reference, capsys):
     process = subprocess.Popen(
         _command(tmp_path, LONG), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -151,30 +163,33 @@ def test_sigint_saves_says_where_it_stopped_and_exits_130(tmp_path, reference):
     assert checkpoint.saved_steps(folder)[-1] == stopped_at
     assert json.loads((tmp_path / "run.json").read_text())["status"] == "interrupted"
     _assert_resumes_to(
-        tmp_path, reference["long"], steps=LONG, says=[f"resuming from update {stopped_at} of 500"]
-    )
-
-
-def test_a_full_disk_ends_in_one_line_and_the_run_resumes(tmp_path, reference):
-    full = _run(
         tmp_path,
-        prelude="""
-        import errno
-        from pgjax import output
-        real, calls = output.write_bytes, []
-        def no_space(path, data):
-            if "checkpoint_" in str(path):
-                calls.append(path)
-            if len(calls) == 4:
-                raise OSError(errno.ENOSPC, "No space left on device", str(path))
-            return real(path, data)
-        output.write_bytes = no_space
-    """,
+        reference["long"],
+        capsys,
+        steps=LONG,
+        says=[f"resuming from update {stopped_at} of 500"],
     )
-    assert full.returncode == 1, full.stderr[-2000:]
-    assert full.stderr.count("\n") == 1 and "No space left on device" in full.stderr
-    assert "checkpoint_000000004.msgpack" in full.stderr and "resumes" in full.stderr
-    _assert_resumes_to(tmp_path, reference["short"], says=["resuming from update 3 of 5"])
+
+
+def test_a_full_disk_ends_in_one_line_and_the_run_resumes(tmp_path, reference, capsys, monkeypatch):
+    real, calls = output.write_bytes, []
+
+    def no_space(path, data):
+        if "checkpoint_" in str(path):
+            calls.append(path)
+        if len(calls) == 4:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, data)
+
+    monkeypatch.setattr(output, "write_bytes", no_space)
+    with pytest.raises(SystemExit) as stop:
+        cli.main([*RUN, *SHORT, "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert stop.value.code == 1, err[-2000:]
+    assert err.count("\n") == 1 and "No space left on device" in err
+    assert "checkpoint_000000004.msgpack" in err and "resumes" in err
+    monkeypatch.undo()  # the disk has room again
+    _assert_resumes_to(tmp_path, reference["short"], capsys, says=["resuming from update 3 of 5"])
 
 
 def _damage(path, how):
@@ -204,33 +219,33 @@ def _damage(path, how):
     ],
 )
 def test_a_damaged_newest_checkpoint_is_named_and_the_run_resumes_from_the_one_before(
-    tmp_path, reference, finished, how, reason
+    tmp_path, reference, finished, capsys, how, reason
 ):
     tmp_path = _copy(finished, tmp_path)
     newest = checkpoint.latest(tmp_path / "checkpoints")
     _damage(newest, how)
-    resumed = _assert_resumes_to(
+    err = _assert_resumes_to(
         tmp_path,
         reference["short"],
+        capsys,
         says=[f"skipping checkpoint {newest}: {reason}", "resuming from update 4 of 5"],
     )
-    assert resumed.stderr.count(str(newest)) == 1
+    assert err.count(str(newest)) == 1
 
 
-def test_every_checkpoint_damaged_is_one_line_naming_them(tmp_path, finished):
+def test_every_checkpoint_damaged_is_one_line_naming_them(tmp_path, finished, capsys):
     tmp_path = _copy(finished, tmp_path)
     for step in checkpoint.saved_steps(tmp_path / "checkpoints"):
         _damage(checkpoint.checkpoint_path(tmp_path / "checkpoints", step), "truncated")
-    completed = _run(tmp_path)
-    assert completed.returncode == 2 and completed.stderr.count("\n") == 1, completed.stderr
+    error = refused(capsys, [*RUN, *SHORT, "--out", str(tmp_path)])  # exit 2, one line
     assert (
-        "no readable checkpoint" in completed.stderr
-        and "checkpoint_000000004" in completed.stderr
-        and "delete the folder" in completed.stderr
+        "no readable checkpoint" in error
+        and "checkpoint_000000004" in error
+        and "delete the folder" in error
     )
 
 
-def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, finished):
+def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, finished, capsys):
     other = tmp_path / "a2c"
     assert (
         cli.main(
@@ -263,10 +278,10 @@ def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, fini
     foreign = checkpoint.latest(other / "checkpoints")
     planted = checkpoint.checkpoint_path(mine / "checkpoints", 9)
     planted.write_bytes(foreign.read_bytes())
-    completed = _run(mine)
-    assert completed.returncode == 2 and completed.stderr.count("\n") == 1, completed.stderr
-    assert str(planted) in completed.stderr and "different run" in completed.stderr
-    assert "its algo (a2c there, ppo here), config." in completed.stderr, completed.stderr
+    capsys.readouterr()
+    error = refused(capsys, [*RUN, *SHORT, "--out", str(mine)])  # exit 2, one line
+    assert str(planted) in error and "different run" in error
+    assert "its algo (a2c there, ppo here), config." in error, error
     # a foreign policy file is named as such too
     garbage = tmp_path / "policy.msgpack"
     garbage.write_bytes(b"x")
@@ -276,19 +291,26 @@ def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, fini
 
 # ------------------------------------------- Ctrl-C in the commands that only read (edges)
 
+FAST_COMPILE = "--xla_backend_optimization_level=0"
 SAVED_RUN = pathlib.Path(__file__).parents[1] / "runs" / "saved_0_2_0" / "a2c_cartpole"
 
 
 def _interrupted_twice(argv, until, prelude=""):
     """`pgjax ARGV` in a fresh process, sent SIGINT once stderr shows `until`, and again
-    a moment later: ``(exit status, stderr)``."""
+    a moment later: ``(exit status, stderr)``. XLA's cheapest code generation there: these
+    checks are about signals and lines, not numbers, and compiling is most of the wait."""
     code = textwrap.dedent(prelude) + textwrap.dedent(f"""
         import sys
         from pgjax.cli import main
         sys.exit(main({argv!r}))
     """)
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}"}
     process = subprocess.Popen(
-        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
     )
     seen = []
     while not any(until in line for line in seen):
