@@ -8,10 +8,12 @@ import pathlib
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
 import time
+import urllib.error
 
 import jax
 import jax.numpy as jnp
@@ -207,14 +209,8 @@ def test_a_finished_run_given_more_steps_continues_where_nothing_depends_on_the_
     direct = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert extended["metrics"] == direct["metrics"]
     assert extended["wall_time_s"] > 0
-    # with the learning rate annealed over the total, the run cannot be extended
-    annealed = ["train", "ppo", "ShortCorridor", *TINY[2:], "--quiet", "--checkpoint-every", "2"]
-    assert cli.main([*annealed, "--steps", "48", "--out", str(tmp_path / "c")]) == 0
-    with pytest.raises(SystemExit) as exit_info:
-        cli.main([*annealed, "--steps", "80", "--out", str(tmp_path / "c")])
-    error = capsys.readouterr().err
-    assert exit_info.value.code == 2 and error.count("\n") == 1
-    assert "annealed" in error and "cannot be extended" in error
+    # with the learning rate annealed over the total, the run cannot be extended: the
+    # next test trains that run and is refused, then overwrites it
 
 
 def test_help_explains_every_option(capsys):
@@ -506,7 +502,7 @@ def test_overwrite_replaces_an_annealed_run_whose_steps_changed(tmp_path, capsys
     out = str(tmp_path / "run")
     assert cli.main([*annealed, "--steps", "48", "--out", out]) == 0
     error = refused(capsys, [*annealed, "--steps", "80", "--out", out])
-    assert "cannot be extended" in error and "--overwrite" in error
+    assert "annealed" in error and "cannot be extended" in error and "--overwrite" in error
     assert cli.main([*annealed, "--steps", "80", "--out", out, "--overwrite"]) == 0
     assert "resuming" not in capsys.readouterr().err  # trained afresh
     assert checkpoint.saved_steps(tmp_path / "run" / "checkpoints") == [4, NUM_UPDATES]
@@ -642,19 +638,17 @@ def test_a_stop_by_signal_anywhere_is_one_line_and_leaves_the_status_said(case, 
     assert (json.loads(run_file.read_text())["status"] if run_file.exists() else None) == saved
 
 
-def test_an_environment_whose_data_cannot_be_fetched_is_one_line(tmp_path):
-    prelude = """
-import socket, urllib.error
-from gymnax.utils import load_mnist
-def offline(url, filename, directory="/tmp/mnist"):
-    raise urllib.error.URLError(socket.gaierror(-2, "Name or service not known"))
-load_mnist._download = offline
-"""
-    process = _python(
-        _main(["train", "ppo", "MNISTBandit-bsuite", "--out", str(tmp_path)], prelude)
-    )
-    _, err = process.communicate(timeout=120)
-    assert process.returncode == 1, err[-2000:]
+def test_an_environment_whose_data_cannot_be_fetched_is_one_line(tmp_path, capsys, monkeypatch):
+    """In this process: the fault is an exception met building the environment."""
+
+    def offline(url, filename, directory="/tmp/mnist"):
+        raise urllib.error.URLError(socket.gaierror(-2, "Name or service not known"))
+
+    monkeypatch.setattr("gymnax.utils.load_mnist._download", offline)
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["train", "ppo", "MNISTBandit-bsuite", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert stop.value.code == 1, err[-2000:]
     assert "environment 'MNISTBandit-bsuite' cannot be built here" in _one_line(err)
     assert "Name or service not known" in err
     assert not (tmp_path / "run.json").exists()
