@@ -64,9 +64,28 @@ def _train(out, *extra, env=None):
 
 @pytest.mark.skipif(CORES < 2, reason="needs 2 cores")
 def test_seeds_are_laid_over_every_core_by_default_with_one_devices_metrics(tmp_path):
-    cache = tmp_path / "cache"
-    default = _train(tmp_path / "default", env=_clean_env(XDG_CACHE_HOME=str(cache)))
-    one = _train(tmp_path / "one", "--devices", "1", env=_clean_env(XDG_CACHE_HOME=str(cache)))
+    """One fresh process trains twice: by default (its first command, which sets the
+    device count as its backend starts) and then with --devices 1, one of those devices,
+    as a process of its own would (which the second command changes nothing for: the
+    device count was set, and the programs and output folder are its own)."""
+    default, one = tmp_path / "default", tmp_path / "one"
+    command = ["train", "ppo", "ShortCorridor", *TINY, "--seeds", "2", "--quiet"]
+    code = f"""
+import sys
+from pgjax.cli import main
+sys.exit(main({[*command, "--out", str(default)]!r})
+         or main({[*command, "--devices", "1", "--out", str(one)]!r}))
+"""
+    completed = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=_clean_env(XDG_CACHE_HOME=str(tmp_path / "cache")),
+        cwd=tmp_path,
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    default, one = (json.loads((out / "metrics.json").read_text()) for out in (default, one))
     assert default["mesh"] == {"seeds": 2, "envs": 1}
     assert one["mesh"] == {"seeds": 1, "envs": 1}
     for name, values in one["metrics"].items():
