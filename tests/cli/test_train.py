@@ -262,66 +262,79 @@ def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
     assert not (tmp_path / "policy.msgpack").exists()  # no --out: nothing written
 
 
-def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {FAST_COMPILE}"}
+# Runs command lines one after another in one fresh process, each one's stderr (file
+# descriptor 2, so whatever XLA or JAX would print there too) in a file of its own.
+ONE_PROCESS = """
+import os, sys
+from pgjax.cli import main
+for argv, stderr in COMMANDS:
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with open(stderr, "w") as file:
+        os.dup2(file.fileno(), 2)
+        try:
+            try:
+                status = main(argv)
+            except SystemExit as stop:
+                status = stop.code
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+    print("exit status", status)
+"""
+
+
+def _in_one_process(commands, folder, env):
+    """Each command line's (exit status, stderr), run in one fresh process."""
+    files = [str(folder / f"stderr{index}") for index in range(len(commands))]
+    code = f"COMMANDS = {list(zip(commands, files, strict=True))!r}\n{ONE_PROCESS}"
     completed = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pgjax",
-            "train",
-            "ppo",
-            "ShortCorridor",
-            *TINY,
-            "--seeds",
-            "2",
-            "--devices",
-            "4",
-            "--env-shards",
-            "2",
-            "--set",
-            "shuffle=per_env",
-            "--out",
-            str(tmp_path),
-        ],
-        cwd=tmp_path,
+        [sys.executable, "-c", code],
+        cwd=folder,
         env=env,
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert completed.returncode == 0, completed.stderr[-3000:]
+    statuses = [
+        int(line.split()[-1])
+        for line in completed.stdout.splitlines()
+        if line.startswith("exit status ")
+    ]
+    return [
+        (status, pathlib.Path(file).read_text())
+        for status, file in zip(statuses, files, strict=True)
+    ]
+
+
+def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
+    """One fresh process with four emulated devices trains over them and is then refused
+    a mesh they cannot hold: the device count is what needs a process of its own, and the
+    refusal reads nothing the run before it left."""
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {FAST_COMPILE}"}
+    command = ["train", "ppo", "ShortCorridor", *TINY, "--seeds", "2", "--devices", "4"]
+    trained, refused = _in_one_process(
+        [
+            [*command, "--env-shards", "2", "--set", "shuffle=per_env", "--out", str(tmp_path)],
+            [*command, "--env-shards", "1"],  # 2 seeds cannot split over 4 devices' seeds axis
+        ],
+        tmp_path,
+        env,
+    )
+    status, err = trained
+    assert status == 0, err[-3000:]
     contents = json.loads((tmp_path / "metrics.json").read_text())
     assert contents["mesh"] == {"seeds": 2, "envs": 2}
     assert len(contents["metrics"]["loss"]) == 2
     # one progress line per report for all seeds and devices, not one per device
-    reports = [line for line in completed.stderr.splitlines() if line.startswith("update ")]
-    assert len(reports) == NUM_UPDATES and "2 seeds" in reports[-1], completed.stderr
-    refused = subprocess.run(  # 2 seeds cannot split over 4 devices' seeds axis
-        [
-            sys.executable,
-            "-m",
-            "pgjax",
-            "train",
-            "ppo",
-            "ShortCorridor",
-            *TINY,
-            "--seeds",
-            "2",
-            "--devices",
-            "4",
-            "--env-shards",
-            "1",
-        ],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr[-2000:]
-    assert refused.stderr.startswith("pgjax train: error: --devices 4 --env-shards 1: the 2 seeds")
-    assert "4 'seeds' devices" in refused.stderr
+    reports = [line for line in err.splitlines() if line.startswith("update ")]
+    assert len(reports) == NUM_UPDATES and "2 seeds" in reports[-1], err
+    status, err = refused
+    assert status == 2 and err.count("\n") == 1, err[-2000:]
+    assert err.startswith("pgjax train: error: --devices 4 --env-shards 1: the 2 seeds")
+    assert "4 'seeds' devices" in err
 
 
 # Tiny settings per algorithm, each a few updates on the short corridor.
