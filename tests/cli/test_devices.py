@@ -3,7 +3,9 @@ metrics of one device; pgjax.use_cpu_cores gives a script the same; compiled pro
 are kept in JAX's persistent cache unless asked not to.
 
 Each check runs in a fresh process: the device count and the cache are fixed when JAX's
-backend starts.
+backend starts. Two pairs of checks share one (an import of the training stack each, the
+most of a fresh process's time): the default layout and the --devices 1 run it is
+compared with, and a device count the user set and the cache its run fills.
 """
 
 import json
@@ -99,11 +101,25 @@ sys.exit(main({[*command, "--out", str(default)]!r})
         )
 
 
-def test_a_device_count_the_user_set_is_kept(tmp_path):
+@pytest.fixture(scope="module")
+def user_set_one_device(tmp_path_factory):
+    """A run in a fresh process whose user set one device (XLA's flag), its compiled
+    programs kept in a user cache folder of its own: its metrics and that folder. Two
+    tests read it, the device count and the cache being set in the same process start."""
+    folder = tmp_path_factory.mktemp("user_set_one_device")
+    cache = folder / "xdg"
     run = _train(
-        tmp_path / "run",
-        env=_clean_env(XLA_FLAGS=f"{FAST_COMPILE} --xla_force_host_platform_device_count=1"),
+        folder / "run",
+        env=_clean_env(
+            XLA_FLAGS=f"{FAST_COMPILE} --xla_force_host_platform_device_count=1",
+            XDG_CACHE_HOME=str(cache),
+        ),
     )
+    return run, cache
+
+
+def test_a_device_count_the_user_set_is_kept(user_set_one_device):
+    run, _ = user_set_one_device
     assert run["mesh"] == {"seeds": 1, "envs": 1}
 
 
@@ -134,9 +150,10 @@ def test_use_cpu_cores_gives_a_script_one_device_per_core_and_refuses_once_start
     assert refused.startswith("refused: use_cpu_cores: JAX's backend has already started")
 
 
-def test_compiled_programs_are_cached_in_the_users_cache_folder_unless_turned_off(tmp_path):
-    cache = tmp_path / "xdg"
-    _train(tmp_path / "cached", "--devices", "1", env=_clean_env(XDG_CACHE_HOME=str(cache)))
+def test_compiled_programs_are_cached_in_the_users_cache_folder_unless_turned_off(
+    user_set_one_device, tmp_path
+):
+    _, cache = user_set_one_device  # a run on one device, caching by default
     entries = list((cache / "pgjax" / "jax").iterdir())
     assert entries, "no compiled program was cached"
     off = tmp_path / "xdg-off"
