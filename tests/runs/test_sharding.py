@@ -62,10 +62,10 @@ SHARDED = textwrap.dedent(
                                         max_episode_steps=30), env, params),
     }
     keys = jax.random.split(jax.random.key(0), 2)
-    report = {}
+    report, plains = {}, {}
     for name, trainer in trainers.items():
         start = time.perf_counter()
-        plain = jax.tree.map(np.asarray, jax.jit(jax.vmap(trainer))(keys)[1])
+        plain = plains[name] = jax.tree.map(np.asarray, jax.jit(jax.vmap(trainer))(keys)[1])
         for devices, env_shards in ((1, 1), (2, 2), (4, 2)):
             mesh = sharding.make_mesh(2, env_shards=env_shards,
                                       devices=jax.devices()[:devices])
@@ -90,7 +90,7 @@ SHARDED = textwrap.dedent(
                                                      plain["episodes"])),
             }
     chunked = {}
-    plain = jax.tree.map(np.asarray, jax.jit(jax.vmap(trainers["ppo"]))(keys)[1])
+    plain = plains["ppo"]  # the unsharded metrics above, not traced and run again
     compiles = []
     jax.monitoring.register_event_duration_secs_listener(
         lambda event, *_, **__: compiles.append(event)
