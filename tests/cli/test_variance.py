@@ -7,6 +7,7 @@ Runs are trained as a user would (progress on, no --quiet); sizes are tiny.
 import json
 
 import numpy as np
+import pytest
 
 from pgjax import cli
 from pgjax.runs import store
@@ -22,6 +23,50 @@ TINY_VARIANCE = [
     "--rollout-steps",
     "16",
 ]
+
+
+# The CartPole points at the network's initialisation and at θ = 0 are studied with the same
+# estimators and sizes: the reference's programs take θ as an argument, so the θ = 0 study
+# reads them from the compilation cache (only its estimates' program compiles again). The
+# 4,096 reference samples are what the initialisation needs to tell its gradient from the
+# reference's noise; θ = 0 is degenerate at any size (its hidden layers get no gradient).
+AT_A_POINT = [
+    "--samples",
+    "128",
+    "--repeats",
+    "4",
+    "--reference-samples",
+    "4096",
+    "--rollout-steps",
+    "32",
+    "--estimators",
+    "reward_to_go;gae(0.95)",
+]
+
+
+@pytest.fixture(scope="module")
+def checkpointed_ppo_run(tmp_path_factory):
+    """A PPO run with every checkpoint kept, trained as a user would (progress on, as by
+    default): the final policy, a checkpoint and the study along training all read it."""
+    run = tmp_path_factory.mktemp("ppo_run")
+    assert (
+        cli.main(
+            [
+                "train",
+                "ppo",
+                "CartPole-v1",
+                "--out",
+                str(run),
+                *TINY,
+                "--checkpoint-every",
+                "2",
+                "--keep-checkpoints",
+                "all",
+            ]
+        )
+        == 0
+    )
+    return run
 
 
 def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tmp_path, capsys):
@@ -68,16 +113,7 @@ def test_variance_on_a_gymnax_env_at_the_default_init_point_is_not_degenerate(tm
             [
                 "variance",
                 "CartPole-v1",
-                "--samples",
-                "128",
-                "--repeats",
-                "4",
-                "--reference-samples",
-                "4096",
-                "--rollout-steps",
-                "32",
-                "--estimators",
-                "reward_to_go;gae(0.95)",
+                *AT_A_POINT,
                 "--out",
                 str(tmp_path / "run"),
             ]
@@ -103,9 +139,7 @@ def test_theta_zero_on_cartpole_is_reported_as_a_degenerate_point(tmp_path, caps
                 "CartPole-v1",
                 "--theta",
                 "0",
-                *TINY_VARIANCE,
-                "--estimators",
-                "reward_to_go",
+                *AT_A_POINT,
                 "--json",
                 str(path),
             ]
@@ -121,24 +155,10 @@ def test_theta_zero_on_cartpole_is_reported_as_a_degenerate_point(tmp_path, caps
     assert "--checkpoint" in contents["suggestion"]
 
 
-def test_variance_at_the_final_policy_and_a_checkpoint_of_a_run(tmp_path, capsys):
-    assert (
-        cli.main(
-            [
-                "train",
-                "ppo",
-                "CartPole-v1",
-                "--out",
-                str(tmp_path),
-                "--checkpoint-every",
-                "2",
-                *TINY,
-            ]
-        )
-        == 0
-    )  # progress on, as by default
-    newest = store.checkpoints(tmp_path)[-1][1]
-    for source in (tmp_path, newest):
+def test_variance_at_the_final_policy_and_a_checkpoint_of_a_run(checkpointed_ppo_run, capsys):
+    run = checkpointed_ppo_run
+    newest = store.checkpoints(run)[-1][1]
+    for source in (run, newest):
         assert (
             cli.main(
                 [
@@ -156,7 +176,7 @@ def test_variance_at_the_final_policy_and_a_checkpoint_of_a_run(tmp_path, capsys
         assert f"checkpoint {source}" in capsys.readouterr().out
     # a run on another environment is refused
     assert "trained on CartPole-v1" in refused(
-        capsys, ["variance", "Acrobot-v1", "--checkpoint", str(tmp_path)]
+        capsys, ["variance", "Acrobot-v1", "--checkpoint", str(run)]
     )
 
 
@@ -257,25 +277,10 @@ def test_a_policy_without_a_critic_gets_the_estimators_that_need_no_v(tmp_path, 
             assert "of at most 30 steps (--max-steps)" in out and returns.max() > 8
 
 
-def test_along_training_studies_every_checkpoint_and_writes_json_and_png(tmp_path, capsys):
-    run = tmp_path / "run"
-    assert (
-        cli.main(
-            [
-                "train",
-                "ppo",
-                "CartPole-v1",
-                "--out",
-                str(run),
-                *TINY,
-                "--checkpoint-every",
-                "2",
-                "--keep-checkpoints",
-                "all",
-            ]
-        )
-        == 0
-    )
+def test_along_training_studies_every_checkpoint_and_writes_json_and_png(
+    checkpointed_ppo_run, tmp_path, capsys
+):
+    run = checkpointed_ppo_run
     steps = [step for step, _ in store.checkpoints(run)]
     assert len(steps) >= 2
     names = ["ppo_clip", "reward_to_go", "episode_return"]
