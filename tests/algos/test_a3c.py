@@ -103,7 +103,7 @@ def test_gradient_of_stale_parameters_is_applied_to_the_current_ones(staleness):
         return jax.tree.map(jnp.add, state.params, updates), opt_state
 
     update = jax.jit(trainer_.update)
-    state = trainer_.init(jax.random.key(3))
+    state = jax.jit(trainer_.init)(jax.random.key(3))  # as `pgjax train` makes it: one program
     opt_state = tx.init(state.params)
     versions = [state.params]
     for u in range(trainer_.num_updates):
@@ -138,7 +138,7 @@ def test_one_worker_without_staleness_is_a2c():
     )
     a3c_trainer = a3c.make_train(a3c_config, env, env_params)
     a2c_trainer = a2c.make_train(a2c_config, env, env_params)
-    state = a3c_trainer.init(jax.random.key(4))
+    state = jax.jit(a3c_trainer.init)(jax.random.key(4))  # one program, not op by op
     a2c_state = state._replace(env=jax.tree.map(lambda x: x[0], state.env), carry=())
     new_state, metrics = jax.jit(a3c_trainer.update)(state)
     a2c_new_state, a2c_metrics = jax.jit(a2c_trainer.update)(a2c_state)

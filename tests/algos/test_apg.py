@@ -95,7 +95,7 @@ def _update(env_name, env_overrides, **overrides):
     env, env_params = pgjax.envs.make(env_name, **env_overrides)
     cfg = apg.APGConfig(**{**vars(CONFIG), **overrides})
     trainer = apg.make_train(cfg, env, env_params)
-    state = trainer.init(jax.random.key(3))
+    state = jax.jit(trainer.init)(jax.random.key(3))  # as `pgjax train` makes it: one program
     return (env, env_params, cfg, state, *jax.jit(trainer.update)(state))
 
 

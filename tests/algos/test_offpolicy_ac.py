@@ -108,7 +108,7 @@ def test_buffer_transitions_hold_the_true_successor_at_time_limits():
     num_envs, num_steps = 2, 8
     config = offpolicy_ac.OffPolicyACConfig(num_envs=num_envs, num_steps=num_steps, hidden=(4,))
     trainer = offpolicy_ac.make_train(config, env, params)
-    state = trainer.init(jax.random.key(3))
+    state = jax.jit(trainer.init)(jax.random.key(3))  # one program, not op by op
     actor = networks.PolicyNet(2, True, "mlp", config.hidden, config.activation)
     collect = jax.jit(rollout.make_replay_rollout(env, params, actor, num_steps))
     _, flat, _ = collect(state.actor_params, state.env, jax.random.key(4))
@@ -118,13 +118,14 @@ def test_buffer_transitions_hold_the_true_successor_at_time_limits():
     cut = np.zeros((num_steps,), bool)
     cut[[2, 5]] = True
     np.testing.assert_array_equal(tr.next_obs[:-1][~cut[:-1]], tr.obs[1:][~cut[:-1]])
+    step_env = jax.jit(env.step_env)  # the four steps below one program, not op by op
     for t in (2, 5):
         for n in range(num_envs):
             x, x_dot, theta, theta_dot = (jnp.asarray(v) for v in tr.obs[t, n])
             env_state = cartpole.EnvState(
                 time=2, x=x, x_dot=x_dot, theta=theta, theta_dot=theta_dot
             )
-            true_next, *_ = env.step_env(jax.random.key(0), env_state, tr.action[t, n], params)
+            true_next, *_ = step_env(jax.random.key(0), env_state, tr.action[t, n], params)
             np.testing.assert_allclose(tr.next_obs[t, n], true_next, rtol=1e-5)
             assert not np.allclose(tr.next_obs[t, n], tr.obs[t + 1, n])  # not the reset state
 

@@ -27,7 +27,7 @@ def test_first_episode_mask_against_a_loop():
 def _cartpole_batch(num_steps):
     env, params = pgjax.envs.make("CartPole-v1")
     model = networks.for_env(env, params, ppo.PPOConfig(hidden=(8,)))
-    net = model.init(jax.random.key(0), jnp.zeros((4,)))
+    net = jax.jit(model.init)(jax.random.key(0), jnp.zeros((4,)))  # one program, not op by op
     run = rollout.make_episode_rollout(env, params, model.apply, 6, num_steps)
     return jax.jit(run)(net, jax.random.key(1))
 
@@ -77,11 +77,12 @@ def test_rollout_bootstraps_truncation_from_the_final_observation():
     np.testing.assert_allclose(next_value[:-1][~done[:-1]], value[1:][~done[:-1]], rtol=1e-6)
     # at a time limit it is the state the agent reached, recomputed here from the dynamics
     # (CartPole's state is its observation), not the auto-reset state the next step sees
+    step_env = jax.jit(env.step_env)  # every cut below one program, not op by op
     for t, n in zip(*np.nonzero(truncated), strict=True):
         obs = np.asarray(tr.obs[t, n])
         x, x_dot, theta, theta_dot = (jnp.asarray(v) for v in obs)
         state = cartpole.EnvState(time=2, x=x, x_dot=x_dot, theta=theta, theta_dot=theta_dot)
-        true_next, *_ = env.step_env(jax.random.key(0), state, tr.action[t, n], params)
+        true_next, *_ = step_env(jax.random.key(0), state, tr.action[t, n], params)
         np.testing.assert_allclose(
             next_value[t, n], np.asarray(true_next) @ np.arange(1.0, 5.0), rtol=1e-5
         )
@@ -95,7 +96,7 @@ def test_completed_episode_returns_only():
     def apply_fn(_, obs):
         return networks.Categorical(jnp.zeros(obs.shape[:-1] + (2,))), jnp.zeros(obs.shape[:-1])
 
-    run = rollout.make_rollout(env, params, apply_fn, num_steps=12)
+    run = jax.jit(rollout.make_rollout(env, params, apply_fn, num_steps=12))  # one program
     _, tr, stats = run(None, rollout.reset(jax.random.key(3), env, params, 3), jax.random.key(4))
     done = np.asarray(tr.terminated | tr.truncated)
     assert stats.count == done.sum()

@@ -113,7 +113,7 @@ def test_every_accepted_step_of_the_bandit_runs_satisfies_the_kl_bound():
 
 def test_every_accepted_step_satisfies_the_kl_bound_recomputed_from_the_params():
     config, trainer, update_and_heads = _replayed_update("Pendulum-v1")
-    state = trainer.init(jax.random.key(1))
+    state = jax.jit(trainer.init)(jax.random.key(1))  # as `pgjax train` makes it: one program
     accepted = 0
     for _ in range(trainer.num_updates):
         state, metrics, old_head, new_head = update_and_heads(state)
@@ -159,7 +159,7 @@ def test_policy_and_critic_parameters_are_split_cleanly(network):
     )
     model = networks.for_env(env, env_params, config)
     obs = jax.random.normal(jax.random.key(5), (6, 3))
-    params = model.init(jax.random.key(6), obs)
+    params = jax.jit(model.init)(jax.random.key(6), obs)  # one program, not op by op
     actor, critic = networks.ActorCriticParams.of(params)
     assert actor and critic
     assert networks.ActorCriticParams(actor, critic).merged() == params
@@ -184,7 +184,7 @@ def _abs_sum(tree):
 
 def test_critic_optimizer_leaves_the_actor_alone_and_trpo_moves_it():
     config, trainer, update_and_heads = _replayed_update("Pendulum-v1")
-    state = trainer.init(jax.random.key(7))
+    state = jax.jit(trainer.init)(jax.random.key(7))  # one program, not op by op
     tx = trpo.critic_optimizer(config, trainer.num_updates)
     updates, _ = tx.update(
         jax.tree.map(jnp.ones_like, state.params), tx.init(state.params), state.params
