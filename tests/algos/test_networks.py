@@ -15,7 +15,7 @@ from pgjax.algos import networks
 @pytest.mark.parametrize("network", ["mlp", "linear"])
 def test_actor_critic_parameters_are_policy_and_value(network):
     model = networks.ActorCritic(3, True, network, (8,))
-    params = jax.jit(model.init)(jax.random.key(0), jnp.zeros((2, 4)))  # one program
+    params = model.init(jax.random.key(0), jnp.zeros((2, 4)))
     assert set(params["params"]) == {"policy", "value"}
     roles = networks.ActorCriticParams.of(params)
     assert roles.merged() == params
@@ -29,7 +29,7 @@ def test_actor_critic_parameters_are_policy_and_value(network):
 
 def test_a_shared_torso_cannot_be_split_by_role():
     model = networks.ActorCritic(2, False, "mlp", (8,), shared_torso=True)
-    params = jax.eval_shape(model.init, jax.random.key(0), jnp.zeros((1, 3)))  # names only
+    params = model.init(jax.random.key(0), jnp.zeros((1, 3)))
     assert set(params["params"]) == {"torso", "policy", "value"}
     with pytest.raises(ValueError, match="shared torso"):
         networks.ActorCriticParams.of(params)
@@ -50,15 +50,12 @@ def _numpy_dense(layer, x):
 @pytest.mark.parametrize("discrete", [True, False])
 def test_the_by_role_view_computes_the_actor_critic_in_numpy(network, shared_torso, discrete):
     model = networks.ActorCritic(2, discrete, network, (8, 6), shared_torso=shared_torso)
-    # the parameters' tree from init's shapes, every leaf drawn anew away from the initial
-    # zeros, so every part shows (numpy draws: no initialiser to compile op by op); the
-    # model applied as one program
-    shapes = jax.eval_shape(model.init, jax.random.key(0), jnp.zeros((1, 3)))
-    params = jax.tree.map(
-        lambda x: jnp.asarray(np.random.default_rng(x.size).normal(size=x.shape), x.dtype), shapes
+    params = model.init(jax.random.key(0), jnp.zeros((1, 3)))
+    params = jax.tree.map(  # away from the initial zeros, so every part shows
+        lambda x: jax.random.normal(jax.random.key(x.size), x.shape), params
     )
-    obs = jnp.asarray(np.random.default_rng(1).normal(size=(5, 3)), jnp.float32)
-    head, value = jax.jit(model.apply)(params, obs)
+    obs = jax.random.normal(jax.random.key(1), (5, 3))
+    head, value = model.apply(params, obs)
     obs = np.asarray(obs, np.float64)
     view = networks.by_role(params)
     if network == "linear":
@@ -82,24 +79,22 @@ def test_the_by_role_view_computes_the_actor_critic_in_numpy(network, shared_tor
 def test_the_policy_and_value_views_read_the_networks_on_their_own():
     obs = jnp.zeros((1, 4))
     policy = networks.PolicyNet(2, False, "linear")
-    policy_params = jax.jit(policy.init)(jax.random.key(0), obs)  # each init one program
+    policy_params = policy.init(jax.random.key(0), obs)
     view = networks.PolicyParams.of(policy_params)
     assert view.theta.shape == (5, 2) and view.log_std.shape == (2,)
     assert networks.PolicyParams.of(policy_params["params"]) == view  # without flax's level
     critic = networks.QNetwork(3, (8,), "tanh")
-    q_view = networks.ValueParams.of(jax.jit(critic.init)(jax.random.key(0), obs))
+    q_view = networks.ValueParams.of(critic.init(jax.random.key(0), obs))
     assert q_view.out.kernel.shape == (8, 3) and len(q_view.hidden) == 1
     actor = networks.DeterministicActor(2, (-1.0, -1.0), (1.0, 1.0), (0.1, 0.1), hidden=(8,))
-    actor_view = networks.PolicyParams.of(jax.jit(actor.init)(jax.random.key(0), obs))
+    actor_view = networks.PolicyParams.of(actor.init(jax.random.key(0), obs))
     assert actor_view.out.kernel.shape == (8, 2) and actor_view.log_std is None  # σ is fixed
 
 
 def test_hidden_layers_are_in_the_order_they_apply_past_ten():
     widths = tuple(range(2, 14))  # 12 layers: Dense_10 and Dense_11 sort before Dense_2 by name
     mlp = networks.MLP(widths, "tanh")
-    # the layers' names and shapes are all the order needs: init traced, not run (twelve
-    # QR initialisers op by op were most of this file's compiling)
-    params = jax.eval_shape(mlp.init, jax.random.key(0), jnp.zeros((1, 1)))
+    params = mlp.init(jax.random.key(0), jnp.zeros((1, 1)))
     layers = networks.hidden_layers(params["params"])
     assert [layer.kernel.shape for layer in layers] == list(
         zip((1, *widths[:-1]), widths, strict=True)
@@ -108,7 +103,7 @@ def test_hidden_layers_are_in_the_order_they_apply_past_ten():
 
 def test_by_role_names_what_it_expects_of_a_lone_policy():
     policy = networks.PolicyNet(2, True, "mlp", (4,))
-    params = jax.eval_shape(policy.init, jax.random.key(0), jnp.zeros((1, 3)))  # names only
+    params = policy.init(jax.random.key(0), jnp.zeros((1, 3)))
     message = (
         r"^by_role: `params` must be an ActorCritic's, with 'policy' and 'value', got "
         r"\['head', 'torso'\]; a lone policy's view is PolicyParams.of\(params\)$"
