@@ -18,6 +18,8 @@ from __future__ import annotations
 import os
 
 SUITE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+# for a child process that sets XLA_FLAGS itself (a device count, say)
+FAST = " ".join(SUITE_FLAGS)
 USERS_FLAGS = "PGJAX_TESTS_USERS_XLA_FLAGS"  # XLA_FLAGS as the suite found them
 
 

@@ -22,9 +22,6 @@ EXPECTED = {
 }
 # run first in the kernel: which Python it is and whether it sees the small settings
 PROBE = "import os, sys\nprint(sys.executable)\nprint(os.environ.get('PGJAX_NOTEBOOK_SMOKE'))"
-# XLA's cheapest code generation in the kernels: these tests are about every cell running,
-# not about speed, and compiling the loops dominates a notebook's small settings
-FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 
 def test_the_five_notebooks_exist():
@@ -42,7 +39,6 @@ def _kernel_manager():
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda path: path.stem)
 def test_notebook_runs_top_to_bottom_with_small_settings(path, monkeypatch):
     monkeypatch.setenv("PGJAX_NOTEBOOK_SMOKE", "1")  # the kernel inherits the environment
-    monkeypatch.setenv("XLA_FLAGS", f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip())
     notebook = nbformat.read(path, as_version=4)
     notebook.cells.insert(0, nbformat.v4.new_code_cell(PROBE))
     client = NotebookClient(

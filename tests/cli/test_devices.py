@@ -17,14 +17,10 @@ import numpy as np
 import pytest
 
 from pgjax import _xla
+from tests import codegen
 from tests.cli.tiny import TINY
 
 CORES = _xla.cores()
-
-
-# XLA's cheapest code generation: these tests are about devices and files, not speed,
-# and compiling dominates their fresh processes (a device count is not set by it)
-FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 
 def _clean_env(**extra):
@@ -34,7 +30,7 @@ def _clean_env(**extra):
         for name, value in os.environ.items()
         if name not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES", "NPROC", "JAX_COMPILATION_CACHE_DIR")
     }
-    return {**env, "XLA_FLAGS": FAST_COMPILE, **extra}
+    return {**env, "XLA_FLAGS": codegen.FAST, **extra}
 
 
 def _train(out, *extra, env=None):
@@ -111,7 +107,7 @@ def user_set_one_device(tmp_path_factory):
     run = _train(
         folder / "run",
         env=_clean_env(
-            XLA_FLAGS=f"{FAST_COMPILE} --xla_force_host_platform_device_count=1",
+            XLA_FLAGS=f"{codegen.FAST} --xla_force_host_platform_device_count=1",
             XDG_CACHE_HOME=str(cache),
         ),
     )

@@ -54,9 +54,6 @@ CLUSTER_NAMES = {
     "JAX_NUM_CPU_DEVICES",
 }
 DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
-# XLA:CPU's backend optimisations off: compiling each process's program then takes a
-# quarter of the time, and the one-process run is compiled the same way.
-FAST_COMPILE_FLAG = "--xla_backend_optimization_level=0"
 
 
 def _environment() -> dict[str, str]:
@@ -70,7 +67,7 @@ def _environment() -> dict[str, str]:
     flags = [
         flag for flag in env.get("XLA_FLAGS", "").split() if not flag.startswith(DEVICE_COUNT_FLAG)
     ]
-    env["XLA_FLAGS"] = " ".join([*flags, f"{DEVICE_COUNT_FLAG}=1", FAST_COMPILE_FLAG])
+    env["XLA_FLAGS"] = " ".join([*flags, f"{DEVICE_COUNT_FLAG}=1"])
     env["JAX_PLATFORMS"] = "cpu"  # also on a machine with a GPU
     return env
 

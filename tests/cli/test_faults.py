@@ -291,7 +291,6 @@ def test_a_checkpoint_of_another_algorithm_is_refused_in_one_line(tmp_path, fini
 
 # ------------------------------------------- Ctrl-C in the commands that only read (edges)
 
-FAST_COMPILE = "--xla_backend_optimization_level=0"
 SAVED_RUN = pathlib.Path(__file__).parents[1] / "runs" / "saved_0_2_0" / "a2c_cartpole"
 
 
@@ -304,7 +303,7 @@ def _interrupted_twice(argv, until, prelude=""):
         from pgjax.cli import main
         sys.exit(main({argv!r}))
     """)
-    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}"}
+    env = dict(os.environ)  # the suite's code generation (tests/codegen.py)
     process = subprocess.Popen(
         [sys.executable, "-c", code],
         stdout=subprocess.PIPE,

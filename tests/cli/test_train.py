@@ -23,12 +23,10 @@ import pytest
 import pgjax
 from pgjax import cli
 from pgjax.runs import checkpoint, progress, registry, store
+from tests import codegen
 from tests.cli.tiny import NUM_UPDATES, TINY, refused
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-# XLA's cheapest code generation for the fresh processes below, whose checks are about
-# devices, files and output, not numbers: compiling dominates their time
-FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 
 def _train(out, *extra):
@@ -247,7 +245,7 @@ def test_console_script_is_declared():
 
 
 def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
-    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}"}
+    env = dict(os.environ)  # the suite's code generation (tests/codegen.py)
     completed = subprocess.run(
         [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--quiet"],
         cwd=tmp_path,
@@ -313,7 +311,7 @@ def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
     """One fresh process with four emulated devices trains over them and is then refused
     a mesh they cannot hold: the device count is what needs a process of its own, and the
     refusal reads nothing the run before it left."""
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {FAST_COMPILE}"}
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {codegen.FAST}"}
     command = ["train", "ppo", "ShortCorridor", *TINY, "--seeds", "2", "--devices", "4"]
     trained, refused = _in_one_process(
         [
@@ -556,7 +554,7 @@ def _python(code: str, env=None, **options) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=env or {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}"},
+        env=env or dict(os.environ),
         **options,
     )
 
@@ -674,7 +672,7 @@ def test_a_mesh_the_env_batch_cannot_split_is_refused_naming_devices_and_nothing
     out = tmp_path / "run"
     command = ["train", "ppo", "ShortCorridor", "--set", "num_envs=3", "--set", "num_steps=8"]
     command += ["--set", "network=linear", "--devices", "2", "--quiet", "--out", str(out)]
-    process = _python(_main(command), env={**os.environ, "XLA_FLAGS": FAST_COMPILE})
+    process = _python(_main(command), env={**os.environ, "XLA_FLAGS": codegen.FAST})
     _, err = process.communicate(timeout=120)
     assert process.returncode == 2, err[-2000:]
     error = _one_line(err)

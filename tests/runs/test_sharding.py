@@ -9,7 +9,7 @@ another order, so differences are a few float32 ulps of the summed values (≈1e
 where any real difference of the computation (other data, another update) moves the
 metrics by orders of magnitude more.
 
-Both processes compile with XLA's cheapest code generation (FAST_COMPILE), the sharded
+Both processes compile at the suite's cheap code generation (tests/codegen.py), the sharded
 and the unsharded programs alike: the layout, the partitioning and the collectives these
 tests read are decided before it (SPMD partitioning is an HLO pass), and compiling
 dominates the processes' time.
@@ -28,14 +28,12 @@ import pytest
 
 from pgjax.algos import layout
 from pgjax.runs import sharding
-
-# XLA:CPU's backend optimisations off (the device count flag is not affected by it)
-FAST_COMPILE = "--xla_backend_optimization_level=0"
+from tests import codegen
 
 
 def _environment(devices: int) -> dict[str, str]:
     """This environment for a fresh process with `devices` emulated CPU devices."""
-    flags = f"--xla_force_host_platform_device_count={devices} {FAST_COMPILE}"
+    flags = f"--xla_force_host_platform_device_count={devices} {codegen.FAST}"
     return {**os.environ, "XLA_FLAGS": flags}
 
 
