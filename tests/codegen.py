@@ -2,24 +2,27 @@
 
 Compiling dominates the suite, and two XLA:CPU options set how long a compile takes: LLVM's
 optimisation level (default 2) and the MLIR fusion emitters (on by default), which generate
-the fused elementwise kernels. At level 0 with the older emitters, against the level 1 with
-fusion emitters that the suite used before, tests/estimators/test_returns.py with
-tests/test_exact_lqg.py took 38 % less CPU time (47 s against 76 s, run side by side) and 48
-compiles of small estimator programs 1.5–1.8× less wall time (two alternating runs; 2-core
-AMD EPYC under load, 2026-12-23). Every HLO pass (fusion, layout, SPMD partitioning) is the
-same; the float roundings are not (vector code orders sums differently, the emitters' exp
-and log round differently), so the tests that hold users' arithmetic bit for bit — the
-golden metrics and the resumed saved runs — run their programs in a fresh process with the
-user's own flags (:func:`default_codegen_environment`). A flag the user set is kept.
+the fused elementwise kernels. The suite compiles at level 1 without the fusion emitters
+(SUITE_FLAGS): against level 1 with them, tests/estimators/test_returns.py with
+tests/test_exact_lqg.py took 25 % less CPU time (57 s against 76 s, run side by side on the
+2-core AMD EPYC, 2026-12-23). Every HLO pass (fusion, layout, SPMD partitioning) is the
+same; the float roundings are not. At level 1 they happened to equal the default's on the
+programs the in-process tests compare bit for bit with recorded or fresh-process results
+(the saved runs' action distributions, PureJaxRL's first rollout, a run resumed in this
+process after a signal), at level 0 they did not (the same tests, measured), so level 0
+(FAST) is only for fresh processes whose checks are about processes, devices, files and
+output. The golden metrics and the resumed saved runs, which hold users' arithmetic bit for
+bit, run in a fresh process with the user's own flags (:func:`default_codegen_environment`).
+A flag the user set is kept.
 """
 
 from __future__ import annotations
 
 import os
 
-SUITE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
-# for a child process that sets XLA_FLAGS itself (a device count, say)
-FAST = " ".join(SUITE_FLAGS)
+SUITE_FLAGS = ("--xla_backend_optimization_level=1", "--xla_cpu_use_fusion_emitters=false")
+# the cheapest: for fresh processes whose checks are not about numbers (later flags win)
+FAST = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
 USERS_FLAGS = "PGJAX_TESTS_USERS_XLA_FLAGS"  # XLA_FLAGS as the suite found them
 
 

@@ -57,7 +57,12 @@ def test_the_train_extra_covers_everything_else_pgjax_imports():
 def test_the_test_extra_covers_what_the_tests_import():
     extras = PROJECT["optional-dependencies"]
     declared = _names(PROJECT["dependencies"] + extras["train"] + extras["test"])
-    assert _third_party_imports("tests") <= declared | {"pytest", "_pytest"}
+    # the docs build (tests/test_docs.py) runs Sphinx in its test function: the docs extra
+    assert _third_party_imports("tests") <= declared | _names(extras["docs"]) | {
+        "pytest",
+        "_pytest",
+    }
+    assert _third_party_imports("tests") - declared <= {"sphinx"}
 
 
 def test_dev_is_every_other_extra():

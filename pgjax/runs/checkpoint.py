@@ -640,13 +640,14 @@ def _train_in_chunks(
         if on_chunk is not None:
             on_chunk(done, chunk)
         if directory is not None:
+            saved_wall_time = spent + time.perf_counter() - started
             path = save(
                 checkpoint_path(directory, done),
                 state,
                 metrics,
                 step=done,
                 fingerprint=fingerprint,
-                wall_time_s=spent + time.perf_counter() - started,
+                wall_time_s=saved_wall_time,
                 policy=policy_params and policy_params(state),
             )
             _prune(directory, keep)
@@ -655,7 +656,14 @@ def _train_in_chunks(
     if metrics is None:  # no update to run (num_updates = 0): trainer(key)'s empty metrics
         state, metrics = run_chunk(state, 0)
         metrics = sharding.gather(metrics)
-    return TrainResult(state, metrics, resumed_from, spent + time.perf_counter() - started, path)
+    # a run that ends on a checkpoint reports the time that checkpoint holds, so that
+    # resuming it reports no less (its own save is not in it, nor in a resume's total)
+    wall_time = (
+        saved_wall_time
+        if directory is not None and done > resumed_from
+        else spent + time.perf_counter() - started
+    )
+    return TrainResult(state, metrics, resumed_from, wall_time, path)
 
 
 def _prune(directory, keep: int | None) -> None:

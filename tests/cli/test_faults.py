@@ -27,6 +27,7 @@ import pytest
 
 from pgjax import cli, output
 from pgjax.runs import checkpoint, store
+from tests import codegen
 from tests.cli.tiny import TINY, refused
 
 # One device, as the reference trained in this process has: the same seeds laid over
@@ -303,7 +304,7 @@ def _interrupted_twice(argv, until, prelude=""):
         from pgjax.cli import main
         sys.exit(main({argv!r}))
     """)
-    env = dict(os.environ)  # the suite's code generation (tests/codegen.py)
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {codegen.FAST}"}
     process = subprocess.Popen(
         [sys.executable, "-c", code],
         stdout=subprocess.PIPE,

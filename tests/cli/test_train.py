@@ -245,7 +245,7 @@ def test_console_script_is_declared():
 
 
 def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
-    env = dict(os.environ)  # the suite's code generation (tests/codegen.py)
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {codegen.FAST}"}
     completed = subprocess.run(
         [sys.executable, "-m", "pgjax", "train", "ppo", "ShortCorridor", *TINY, "--quiet"],
         cwd=tmp_path,
@@ -554,7 +554,7 @@ def _python(code: str, env=None, **options) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=env or dict(os.environ),
+        env=env or {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {codegen.FAST}"},
         **options,
     )
 
