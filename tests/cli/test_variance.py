@@ -11,7 +11,8 @@ import pytest
 
 from pgjax import cli
 from pgjax.runs import store
-from tests.cli.tiny import TINY, refused
+from tests.cli import tiny
+from tests.cli.tiny import refused
 
 TINY_VARIANCE = [
     "--samples",
@@ -49,23 +50,7 @@ def checkpointed_ppo_run(tmp_path_factory):
     """A PPO run with every checkpoint kept, trained as a user would (progress on, as by
     default): the final policy, a checkpoint and the study along training all read it."""
     run = tmp_path_factory.mktemp("ppo_run")
-    assert (
-        cli.main(
-            [
-                "train",
-                "ppo",
-                "CartPole-v1",
-                "--out",
-                str(run),
-                *TINY,
-                "--checkpoint-every",
-                "2",
-                "--keep-checkpoints",
-                "all",
-            ]
-        )
-        == 0
-    )
+    tiny.train_checkpointed_cartpole_run(run)
     return run
 
 

@@ -22,6 +22,14 @@ TINY = [
 NUM_UPDATES = 5  # 80 steps / (2 envs × 8 steps)
 
 
+def train_checkpointed_cartpole_run(folder) -> None:
+    """A tiny PPO run on CartPole-v1 into `folder`, every checkpoint (one per 2 updates)
+    kept, trained as a user would (progress on): the variance tests' run. One command, so
+    that the files that study it compile the same programs (the compilation cache hits)."""
+    argv = ["train", "ppo", "CartPole-v1", "--out", str(folder), *TINY]
+    assert cli.main([*argv, "--checkpoint-every", "2", "--keep-checkpoints", "all"]) == 0
+
+
 def refused(capsys, argv) -> str:
     """The one-line error of a refused command line (exit status 2)."""
     with pytest.raises(SystemExit) as stop:

@@ -9,10 +9,10 @@ import jax
 import numpy as np
 import pytest
 
-from pgjax import cli, variance
+from pgjax import variance
 from pgjax.runs import store
 from pgjax.variance import sampled
-from tests.cli.tiny import TINY
+from tests.cli import tiny
 
 BENCHMARKS = pathlib.Path(__file__).resolve().parents[2] / "benchmarks"
 
@@ -20,23 +20,7 @@ BENCHMARKS = pathlib.Path(__file__).resolve().parents[2] / "benchmarks"
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("run")
-    assert (
-        cli.main(
-            [
-                "train",
-                "ppo",
-                "CartPole-v1",
-                "--out",
-                str(folder),
-                *TINY,
-                "--checkpoint-every",
-                "2",
-                "--keep-checkpoints",
-                "all",
-            ]
-        )
-        == 0
-    )
+    tiny.train_checkpointed_cartpole_run(folder)
     return folder
 
 
