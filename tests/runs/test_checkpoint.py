@@ -3,6 +3,7 @@
 import dataclasses
 import pathlib
 import re
+import time
 
 import jax
 import jax.numpy as jnp
@@ -151,6 +152,26 @@ def test_a_finished_run_returns_its_saved_result(uninterrupted):
         tiny.trainer(), tiny.keys(), directory, every=2, seed_axis="seeds"
     )
     tiny.assert_trees_equal(again, expected)
+
+
+def test_resuming_a_finished_run_reports_no_less_training_time(tmp_path, monkeypatch):
+    # a slow disk: the final save's own seconds are in neither total
+    save = checkpoint.save
+
+    def slow_save(*args, **kwargs):
+        path = save(*args, **kwargs)
+        time.sleep(0.5)
+        return path
+
+    monkeypatch.setattr(checkpoint, "save", slow_save)
+    first = checkpoint.train_resumable(
+        tiny.trainer(), tiny.keys(), tmp_path, every=2, seed_axis="seeds"
+    )
+    again = checkpoint.train_resumable(
+        tiny.trainer(), tiny.keys(), tmp_path, every=2, seed_axis="seeds"
+    )
+    assert again.resumed_from == first.resumed_from + 5  # nothing left to train
+    assert first.wall_time_s <= again.wall_time_s < first.wall_time_s + 0.5
 
 
 @pytest.mark.parametrize(
