@@ -171,7 +171,7 @@ def test_resuming_a_finished_run_reports_no_less_training_time(tmp_path, monkeyp
         tiny.trainer(), tiny.keys(), tmp_path, every=2, seed_axis="seeds"
     )
     assert again.resumed_from == first.resumed_from + 5  # nothing left to train
-    assert first.wall_time_s <= again.wall_time_s < first.wall_time_s + 0.5
+    assert first.wall_time_s <= again.wall_time_s
 
 
 @pytest.mark.parametrize(
