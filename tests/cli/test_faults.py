@@ -5,14 +5,14 @@ SIGINT, a full disk, a truncated, overwritten, empty, garbage or foreign checkpo
 then runs the same command again. The resumed run must end with bitwise the metrics of
 a run that was never broken.
 
-What a signal does is a real process's: SIGKILL and SIGINT go to a fresh process, and so
-does Ctrl-C in variance and eval. What the fault left behind is files: running the
-command again, and the faults that are only files or exceptions (a full disk, a damaged
-or foreign checkpoint), run in this process, where the programs are compiled once for
-every case (a fresh process would import and load them again, seconds each).
+What a signal or a full disk does is a real process's: SIGKILL, SIGINT and a write
+failing with ENOSPC go to a fresh process, and so does Ctrl-C in variance and eval. What
+the fault left behind is files: running the command again, and the faults that are only
+files (a damaged or foreign checkpoint), run in this process, where the programs are
+compiled once for every case (a fresh process would import and load them again, seconds
+each).
 """
 
-import errno
 import json
 import os
 import pathlib
@@ -25,7 +25,7 @@ import time
 
 import pytest
 
-from pgjax import cli, output
+from pgjax import cli
 from pgjax.runs import checkpoint, store
 from tests import codegen
 from tests.cli.tiny import TINY, refused
@@ -172,24 +172,26 @@ def test_sigint_saves_says_where_it_stopped_and_exits_130(tmp_path, reference, c
     )
 
 
-def test_a_full_disk_ends_in_one_line_and_the_run_resumes(tmp_path, reference, capsys, monkeypatch):
-    real, calls = output.write_bytes, []
-
-    def no_space(path, data):
-        if "checkpoint_" in str(path):
-            calls.append(path)
-        if len(calls) == 4:
-            raise OSError(errno.ENOSPC, "No space left on device", str(path))
-        return real(path, data)
-
-    monkeypatch.setattr(output, "write_bytes", no_space)
-    with pytest.raises(SystemExit) as stop:
-        cli.main([*RUN, *SHORT, "--out", str(tmp_path)])
-    err = capsys.readouterr().err
-    assert stop.value.code == 1, err[-2000:]
-    assert err.count("\n") == 1 and "No space left on device" in err
-    assert "checkpoint_000000004.msgpack" in err and "resumes" in err
-    monkeypatch.undo()  # the disk has room again
+def test_a_full_disk_ends_in_one_line_and_the_run_resumes(tmp_path, reference, capsys):
+    # a real process: its exit status and everything on its stderr (XLA's lines too)
+    full = _run(
+        tmp_path,
+        prelude="""
+        import errno
+        from pgjax import output
+        real, calls = output.write_bytes, []
+        def no_space(path, data):
+            if "checkpoint_" in str(path):
+                calls.append(path)
+            if len(calls) == 4:
+                raise OSError(errno.ENOSPC, "No space left on device", str(path))
+            return real(path, data)
+        output.write_bytes = no_space
+    """,
+    )
+    assert full.returncode == 1, full.stderr[-2000:]
+    assert full.stderr.count("\n") == 1 and "No space left on device" in full.stderr
+    assert "checkpoint_000000004.msgpack" in full.stderr and "resumes" in full.stderr
     _assert_resumes_to(tmp_path, reference["short"], capsys, says=["resuming from update 3 of 5"])
 
 

@@ -207,8 +207,8 @@ def test_a_finished_run_given_more_steps_continues_where_nothing_depends_on_the_
     direct = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert extended["metrics"] == direct["metrics"]
     assert extended["wall_time_s"] > 0
-    # with the learning rate annealed over the total, the run cannot be extended: the
-    # next test trains that run and is refused, then overwrites it
+    # with the learning rate annealed over the total, the run cannot be extended: see
+    # test_overwrite_replaces_an_annealed_run_whose_steps_changed
 
 
 def test_help_explains_every_option(capsys):
@@ -313,7 +313,7 @@ def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
     refusal reads nothing the run before it left."""
     env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {codegen.FAST}"}
     command = ["train", "ppo", "ShortCorridor", *TINY, "--seeds", "2", "--devices", "4"]
-    trained, refused = _in_one_process(
+    trained, refused_mesh = _in_one_process(
         [
             [*command, "--env-shards", "2", "--set", "shuffle=per_env", "--out", str(tmp_path)],
             [*command, "--env-shards", "1"],  # 2 seeds cannot split over 4 devices' seeds axis
@@ -329,7 +329,7 @@ def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
     # one progress line per report for all seeds and devices, not one per device
     reports = [line for line in err.splitlines() if line.startswith("update ")]
     assert len(reports) == NUM_UPDATES and "2 seeds" in reports[-1], err
-    status, err = refused
+    status, err = refused_mesh
     assert status == 2 and err.count("\n") == 1, err[-2000:]
     assert err.startswith("pgjax train: error: --devices 4 --env-shards 1: the 2 seeds")
     assert "4 'seeds' devices" in err
