@@ -6,6 +6,7 @@ returns, λ-returns, GAE, importance ratios and per-episode quantities are built
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -28,10 +29,26 @@ def scan_over_time(
     being precomputed into coefficient arrays, which would cost an extra pass over memory
     and an extra kernel (the alternatives' timings: ``benchmarks/README.md``, section
     ``estimators.py``). `init` is ``[*batch]``.
+
+    `update` must be a module-level function (no closure over arrays): the scan is one
+    jitted program keyed on it, so an eager call at shapes seen before runs the program
+    compiled the first time instead of tracing and compiling the scan again (≈0.2 s per
+    call otherwise); under an outer ``jit`` it is inlined, the same program as before.
     """
     per_step = {k: v for k, v in inputs.items() if jnp.ndim(v) > 0}
     constant = {k: v for k, v in inputs.items() if jnp.ndim(v) == 0}
+    return _scan(update, init, per_step, constant, reverse=reverse)
 
+
+@functools.partial(jax.jit, static_argnames=("update", "reverse"))
+def _scan(
+    update: Callable[..., jax.Array],
+    init: jax.Array,
+    per_step: dict[str, jax.Array],
+    constant: dict[str, jax.Array],
+    *,
+    reverse: bool,
+) -> jax.Array:
     def step(carry, x):
         y = update(carry, **constant, **x)
         return y, y

@@ -75,6 +75,12 @@ def _minus_values(target_minus_values: jax.Array, values: jax.Array, stop: bool)
     )
 
 
+def _gae_step(a_next, r, v, next_v, term, trunc, gamma, lam):
+    zero = jnp.zeros((), r.dtype)
+    delta = r + jnp.where(term, zero, gamma) * next_v - v
+    return delta + jnp.where(term | trunc, zero, gamma * lam) * a_next
+
+
 def gae(
     rewards: ArrayLike,
     values: ArrayLike,
@@ -114,14 +120,8 @@ def gae(
     require(values, fn, "values")
     require(next_values, fn, "next_values")
     lambda_ = checks.unit_interval(lambda_, ep.rewards, fn, "lambda_")
-    zero = jnp.zeros((), ep.rewards.dtype)
-
-    def update(a_next, r, v, next_v, term, trunc, gamma, lam):
-        delta = r + jnp.where(term, zero, gamma) * next_v - v
-        return delta + jnp.where(term | trunc, zero, gamma * lam) * a_next
-
     advantages = scan_over_time(
-        update,
+        _gae_step,
         jnp.zeros(ep.rewards.shape[1:], ep.rewards.dtype),
         reverse=True,
         r=ep.rewards,

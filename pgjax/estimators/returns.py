@@ -43,6 +43,8 @@ truncation).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike, DTypeLike
@@ -158,26 +160,26 @@ def _cut_returns(
 
     λ = 1 when `lambda_` is None; V' = 0 (no bootstrap) when `next_values` is None.
     """
-    zero = jnp.zeros((), ep.rewards.dtype)
     if next_values is None:
         init = jnp.zeros(ep.rewards.shape[1:], ep.rewards.dtype)
-        next_values = zero
+        next_values = jnp.zeros((), ep.rewards.dtype)
     else:
         init = next_values[-1]
-
-    def reward_to_go(g_next, r, term, trunc, gamma, v):
-        return r + jnp.where(term, zero, gamma) * jnp.where(trunc, v, g_next)
-
-    def lambda_return(g_next, r, term, trunc, gamma, v, lam):
-        follow = jnp.where(trunc, v, g_next)
-        return r + jnp.where(term, zero, gamma) * (v + lam * (follow - v))
-
     inputs = dict(
         r=ep.rewards, term=ep.terminated, trunc=ep.truncated, gamma=ep.gamma, v=next_values
     )
     if lambda_ is None:
-        return scan_over_time(reward_to_go, init, reverse=True, **inputs)
-    return scan_over_time(lambda_return, init, reverse=True, lam=lambda_, **inputs)
+        return scan_over_time(_reward_to_go, init, reverse=True, **inputs)
+    return scan_over_time(_lambda_return, init, reverse=True, lam=lambda_, **inputs)
+
+
+def _reward_to_go(g_next, r, term, trunc, gamma, v):
+    return r + jnp.where(term, jnp.zeros((), r.dtype), gamma) * jnp.where(trunc, v, g_next)
+
+
+def _lambda_return(g_next, r, term, trunc, gamma, v, lam):
+    follow = jnp.where(trunc, v, g_next)
+    return r + jnp.where(term, jnp.zeros((), r.dtype), gamma) * (v + lam * (follow - v))
 
 
 def episode_returns(
@@ -206,18 +208,18 @@ def episode_returns(
         "episode_returns", rewards, terminated, truncated, gamma, ("next_values", next_values)
     )
     to_go = _cut_returns(ep, next_values, lambda_=None)
-
-    def carry_forward(e_before, start, g):
-        return jnp.where(start, g, e_before)
-
     fill = scan_over_time(
-        carry_forward,
+        _carry_forward,
         jnp.zeros(to_go.shape[1:], to_go.dtype),
         reverse=False,
         start=episode_starts(ep.terminated | ep.truncated),
         g=to_go,
     )
     return stop(fill, not differentiate_targets)
+
+
+def _carry_forward(e_before, start, g):
+    return jnp.where(start, g, e_before)
 
 
 def discount_weights(
@@ -270,18 +272,17 @@ def discount_weights(
     gamma = checks.unit_interval(gamma, template, fn, "gamma", like_arg=shaped_arg)
     if gamma.ndim:  # wₜ multiplies in γₜ₋₁: shift per-step discounts down one step
         gamma = jnp.concatenate([jnp.ones_like(gamma[:1]), gamma[:-1]], axis=0)
-    one = jnp.ones((), dtype)
-
-    def restart_or_discount(w_before, start, gamma_before):
-        return jnp.where(start, one, gamma_before * w_before)
-
     return scan_over_time(
-        restart_or_discount,
+        _restart_or_discount,
         jnp.zeros(template.shape[1:], dtype),
         reverse=False,
         start=episode_starts(term | trunc),
         gamma_before=gamma,
     )
+
+
+def _restart_or_discount(w_before, start, gamma_before):
+    return jnp.where(start, jnp.ones((), w_before.dtype), gamma_before * w_before)
 
 
 def n_step_returns(
@@ -322,6 +323,7 @@ def n_step_returns(
     return stop(_n_step(ep, next_values, n), not differentiate_targets)
 
 
+@functools.partial(jax.jit, static_argnames="n")  # eager calls reuse the compiled loop
 def _n_step(ep: Episodes, next_values: jax.Array, n: int) -> jax.Array:
     # G⁽ᵏ⁾ₜ = aₜ + cₜ·G⁽ᵏ⁻¹⁾ₜ₊₁ with G⁽¹⁾ = r + γ(1−term)V'; each pass widens the window
     # by one step, so n − 1 whole-array passes (capped at T − 1) give G⁽ⁿ⁾. Past the
