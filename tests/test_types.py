@@ -56,6 +56,7 @@ MODULES = (
     "pgjax.estimators.pathwise",
     "pgjax.estimators.returns",
     "pgjax.estimators.scores",
+    "pgjax.estimators.traces",
     "pgjax.exact",
     "pgjax.exact.lqg",
     "pgjax.exact.tabular",
@@ -155,6 +156,7 @@ def test_package_exports_are_their_modules_exports():
         "pathwise",
         "returns",
         "scores",
+        "traces",
     )
     union = ["InputError"]
     for name in estimator_modules:

@@ -9,6 +9,8 @@ see :mod:`pgjax.estimators.returns` for the conventions. One topic per module:
 - ``scores``: closed-form and autodiff score functions, the score-function estimator;
 - ``losses``: surrogate losses (policy gradient, PPO, value, entropy) and diagnostics;
 - ``offpolicy``: importance ratios and the off-policy policy gradient;
+- ``traces``: off-policy multi-step corrections (V-trace, Retrace, Tree-backup, Q^π(λ),
+  importance-corrected TD(λ));
 - ``critics``: linear critics, compatible features, natural gradient, TRPO step;
 - ``derivative_free``: evolution strategies, the cross-entropy method, finite differences;
 - ``pathwise``: reparameterized rollouts, pathwise and rollout score-function gradients,
@@ -33,6 +35,7 @@ from pgjax.estimators import (  # noqa: F401 (the submodules, as attributes)
     pathwise,
     returns,
     scores,
+    traces,
 )
 from pgjax.estimators.advantages import *  # noqa: F403
 from pgjax.estimators.checks import InputError as InputError
@@ -44,6 +47,7 @@ from pgjax.estimators.offpolicy import *  # noqa: F403
 from pgjax.estimators.pathwise import *  # noqa: F403
 from pgjax.estimators.returns import *  # noqa: F403
 from pgjax.estimators.scores import *  # noqa: F403
+from pgjax.estimators.traces import *  # noqa: F403
 
 # Written out, not computed from the modules' lists: type checkers read only a literal
 # `__all__` (mypy sees no export of a computed one). tests/test_types.py checks that it
@@ -58,6 +62,7 @@ __all__ = [
     "ScoreFunctionEstimate",
     "TRPOInfo",
     "TruncatedRatios",
+    "VTraceAdvantages",
     "alpha_mixture",
     "approx_kl",
     "categorical_entropy",
@@ -90,6 +95,7 @@ __all__ = [
     "gaussian_linear_score",
     "gaussian_log_prob",
     "hessian_vector_product",
+    "importance_corrected_td_errors",
     "importance_ratios",
     "inverse_variance_alpha",
     "lambda_returns",
@@ -117,7 +123,10 @@ __all__ = [
     "per_step_ppo_clip_loss",
     "policy_gradient_loss",
     "ppo_clip_loss",
+    "q_lambda",
     "reparameterized_rollout",
+    "retrace",
+    "retrace_continuous",
     "reward_to_go_optimal_baseline",
     "rollout_score_function_gradient",
     "score_function_gradient",
@@ -127,8 +136,11 @@ __all__ = [
     "spsa_gradient",
     "td_errors",
     "trajectory_ratios",
+    "tree_backup",
     "trpo_step",
     "truncated_ratios",
     "value_loss",
+    "vtrace",
+    "vtrace_advantages",
     "weighted_importance_sampling",
 ]
