@@ -223,3 +223,188 @@ def random_batch(seed, shape, *, p_terminated=0.1, p_truncated=0.1, consistent=T
         terminated=terminated,
         truncated=truncated,
     )
+
+
+# ------------------------------------------------ off-policy multi-step corrections
+# Written from the papers' sum forms (Espeholt et al. 2018, eq. 1; Munos et al. 2016,
+# eq. 3-4), one episode segment at a time, with products of traces taken explicitly.
+
+
+def _trace_inputs(log_probs, behavior_log_probs, rewards, terminated, truncated, gamma, lambda_):
+    r, term, trunc, gamma, _ = _prepare(rewards, terminated, truncated, gamma)
+    lam = _full(lambda_, r.shape)
+    ratio = None
+    if behavior_log_probs is not None:
+        ratio = np.exp(_log_ratios(log_probs, behavior_log_probs))
+    return r, term, trunc, gamma, lam, ratio
+
+
+def _leaky(ratio, bar, alpha):
+    """α·min(bar, ρ) + (1 − α)·ρ (Zahavy et al. 2020; α = 1 is V-trace's min(bar, ρ))."""
+    return alpha * np.minimum(bar, ratio) + (1.0 - alpha) * ratio
+
+
+def vtrace_advantages(
+    log_probs,
+    behavior_log_probs,
+    rewards,
+    values,
+    next_values,
+    *,
+    terminated,
+    truncated,
+    gamma,
+    lambda_=1.0,
+    rho_bar=1.0,
+    c_bar=1.0,
+    alpha=1.0,
+    pg_rho_bar=1.0,
+):
+    """(vₛ, vₛ − V(xₛ), ρ^pg_s(rₛ + γ(1−termₛ)v̂ₛ₊₁ − V(xₛ))) with
+    vₛ = V(xₛ) + Σ_{t=s}^{end} (Π_{i=s}^{t−1} γᵢcᵢ) ρₜδₜ, cᵢ = λᵢ·(leaky) min(c̄, ρᵢ), and
+    v̂ₛ₊₁ = λₛvₛ₊₁ + (1 − λₛ)V(xₛ₊₁) inside the episode, V'ₛ at its end."""
+    r, term, trunc, gamma, lam, ratio = _trace_inputs(
+        log_probs, behavior_log_probs, rewards, terminated, truncated, gamma, lambda_
+    )
+    v, nv = np.asarray(values, np.float64), np.asarray(next_values, np.float64)
+    rho = _leaky(ratio, rho_bar, alpha)
+    c = lam * _leaky(ratio, c_bar, alpha)
+    pg_rho = _leaky(ratio, pg_rho_bar, alpha)
+    delta = rho * (r + gamma * np.where(term, 0.0, nv) - v)
+    targets, pg = np.zeros_like(r), np.zeros_like(r)
+    columns = _columns(term, trunc, gamma, c, delta, v, nv, r, lam, pg_rho)
+    for index, (tc, uc, gc, cc, dc, vc, nvc, rc, lc, pc) in columns:
+        for start, end in _segments(tc | uc):
+            for s in range(start, end + 1):
+                total = 0.0
+                for t in range(s, end + 1):
+                    total += float(np.prod(gc[s:t] * cc[s:t])) * dc[t]
+                targets[(s,) + index] = vc[s] + total
+            for s in range(start, end + 1):
+                if s < end:
+                    following = targets[(s + 1,) + index]
+                    v_hat = lc[s] * following + (1.0 - lc[s]) * vc[s + 1]
+                else:
+                    v_hat = nvc[s]
+                bootstrap = 0.0 if tc[s] else gc[s] * v_hat
+                pg[(s,) + index] = pc[s] * (rc[s] + bootstrap - vc[s])
+    return targets, targets - v, pg
+
+
+def vtrace(log_probs, behavior_log_probs, rewards, values, next_values, **kwargs):
+    return vtrace_advantages(log_probs, behavior_log_probs, rewards, values, next_values, **kwargs)[
+        0
+    ]
+
+
+def importance_corrected_td_errors(
+    log_probs, behavior_log_probs, rewards, values, next_values, **kwargs
+):
+    """Σ_{t=s}^{end} (Π_{i=s}^{t−1} γᵢλᵢρᵢ) ρₜδₜ with untruncated ratios (Precup et al. 2000)."""
+    unbounded = dict(rho_bar=np.inf, c_bar=np.inf)
+    out = vtrace_advantages(
+        log_probs, behavior_log_probs, rewards, values, next_values, **kwargs, **unbounded
+    )
+    return out[1]
+
+
+def _off_policy_returns(r, term, trunc, gamma, lam, q_values, expected, kappa):
+    """Gₛ = Q(xₛ, aₛ) + Σ_{t=s}^{end} (Π_{i=s}^{t−1} γᵢλᵢκᵢ₊₁)(rₜ + γₜEₜ − Q(xₜ, aₜ)),
+    with γₜEₜ = 0 where xₜ₊₁ is terminal (Munos et al. 2016, eq. 3)."""
+    q = np.asarray(q_values, np.float64)
+    error = r + gamma * np.where(term, 0.0, expected) - q
+    out = np.zeros_like(r)
+    for index, (tc, uc, gc, lc, kc, ec, qc) in _columns(term, trunc, gamma, lam, kappa, error, q):
+        for start, end in _segments(tc | uc):
+            for s in range(start, end + 1):
+                total = qc[s]
+                for t in range(s, end + 1):
+                    total += float(np.prod(gc[s:t] * lc[s:t] * kc[s + 1 : t + 1])) * ec[t]
+                out[(s,) + index] = total
+    return out
+
+
+def _expected(next_action_values, next_policy_probs):
+    q = np.asarray(next_action_values, np.float64)
+    return np.einsum("...a,...a->...", np.asarray(next_policy_probs, np.float64), q)
+
+
+def retrace(
+    log_probs,
+    behavior_log_probs,
+    rewards,
+    q_values,
+    next_action_values,
+    next_policy_probs,
+    *,
+    terminated,
+    truncated,
+    gamma,
+    lambda_,
+    c_bar=1.0,
+):
+    r, term, trunc, gamma, lam, ratio = _trace_inputs(
+        log_probs, behavior_log_probs, rewards, terminated, truncated, gamma, lambda_
+    )
+    expected = _expected(next_action_values, next_policy_probs)
+    kappa = np.minimum(c_bar, ratio)
+    return _off_policy_returns(r, term, trunc, gamma, lam, q_values, expected, kappa)
+
+
+def retrace_continuous(
+    log_probs,
+    behavior_log_probs,
+    rewards,
+    q_values,
+    next_values,
+    *,
+    terminated,
+    truncated,
+    gamma,
+    lambda_,
+    c_bar=1.0,
+):
+    r, term, trunc, gamma, lam, ratio = _trace_inputs(
+        log_probs, behavior_log_probs, rewards, terminated, truncated, gamma, lambda_
+    )
+    kappa = np.minimum(c_bar, ratio)
+    nv = np.asarray(next_values, np.float64)
+    return _off_policy_returns(r, term, trunc, gamma, lam, q_values, nv, kappa)
+
+
+def tree_backup(
+    log_probs,
+    rewards,
+    q_values,
+    next_action_values,
+    next_policy_probs,
+    *,
+    terminated,
+    truncated,
+    gamma,
+    lambda_,
+):
+    r, term, trunc, gamma, lam, _ = _trace_inputs(
+        log_probs, None, rewards, terminated, truncated, gamma, lambda_
+    )
+    expected = _expected(next_action_values, next_policy_probs)
+    kappa = np.exp(np.asarray(log_probs, np.float64))
+    return _off_policy_returns(r, term, trunc, gamma, lam, q_values, expected, kappa)
+
+
+def q_lambda(
+    rewards,
+    q_values,
+    next_action_values,
+    next_policy_probs,
+    *,
+    terminated,
+    truncated,
+    gamma,
+    lambda_,
+):
+    r, term, trunc, gamma, lam, _ = _trace_inputs(
+        None, None, rewards, terminated, truncated, gamma, lambda_
+    )
+    expected = _expected(next_action_values, next_policy_probs)
+    return _off_policy_returns(r, term, trunc, gamma, lam, q_values, expected, np.ones_like(r))
