@@ -32,6 +32,9 @@ LP_MU = np.random.default_rng(2).normal(size=(T, B)).astype(np.float32) - 1.0
 PSI = np.random.default_rng(3).normal(size=(T, B, D)).astype(np.float32)
 NEXT_PSI = np.random.default_rng(4).normal(size=(T, B, D)).astype(np.float32)
 KAPPA = np.ones(D, np.float32)
+# Q(xₜ₊₁, ·) and π(·|xₜ₊₁) over 3 actions, for the Retrace family
+Q_NEXT = np.random.default_rng(5).normal(size=(T, B, 3)).astype(np.float32)
+PI_NEXT = np.random.default_rng(6).dirichlet(np.ones(3), size=(T, B)).astype(np.float32)
 NO = np.zeros((T, B), bool)
 
 
@@ -67,6 +70,15 @@ FLAGGED = {
     "trajectory_ratios": _flagged(pgjax.trajectory_ratios, LP, LP_MU, takes_gamma=False),
     "per_decision_returns": _flagged(pgjax.per_decision_returns, LP, LP_MU, R, next_values=NV),
     "off_policy_pg_loss": _flagged(pgjax.off_policy_pg_loss, LP, LP_MU, R, next_values=NV),
+    "vtrace": _flagged(pgjax.vtrace, LP, LP_MU, R, V, NV, lambda_=0.9, rho_bar=1.5),
+    "vtrace_advantages": _flagged(pgjax.vtrace_advantages, LP, LP_MU, R, V, NV, alpha=0.7),
+    "importance_corrected_td_errors": _flagged(
+        pgjax.importance_corrected_td_errors, LP, LP_MU, R, V, NV, lambda_=0.8
+    ),
+    "retrace": _flagged(pgjax.retrace, LP, LP_MU, R, V, Q_NEXT, PI_NEXT, lambda_=0.9),
+    "retrace_continuous": _flagged(pgjax.retrace_continuous, LP, LP_MU, R, V, NV, lambda_=0.9),
+    "tree_backup": _flagged(pgjax.tree_backup, LP, R, V, Q_NEXT, PI_NEXT, lambda_=0.9),
+    "q_lambda": _flagged(pgjax.q_lambda, R, V, Q_NEXT, PI_NEXT, lambda_=0.9),
     "linear_mc_update": _flagged(
         critics.linear_mc_update,
         KAPPA,

@@ -552,6 +552,131 @@ def _examples() -> dict[str, Example]:
         "mask",
     )
 
+    # ---- off-policy traces
+    def _vt(rng):  # log π, log μ, r, V, V', flags, γ, λ, ρ̄, c̄
+        return (
+            _log_probs(rng)
+            + _steps(rng)
+            + (
+                _unit(rng, 0.5, 1.0),
+                _unit(rng, 0.8, 2.0),
+                _unit(rng, 0.5, 1.2),
+            )
+        )
+
+    ex["vtrace"] = Example(
+        lambda lp, mu, r, v, nv, term, trunc, g, lam, rho, c: pgjax.vtrace(
+            lp,
+            mu,
+            r,
+            v,
+            nv,
+            terminated=term,
+            truncated=trunc,
+            gamma=g,
+            lambda_=lam,
+            rho_bar=rho,
+            c_bar=c,
+        ),
+        _vt,
+        _with(_vt, 0, _short),
+        "log_probs",
+    )
+
+    def _leaky(rng):  # … and α, ρ̄_pg
+        return _vt(rng) + (_unit(rng, 0.3, 1.0), _unit(rng, 0.5, 1.5))
+
+    ex["vtrace_advantages"] = Example(
+        lambda lp, mu, r, v, nv, term, trunc, g, lam, rho, c, alpha, pg: pgjax.vtrace_advantages(
+            lp,
+            mu,
+            r,
+            v,
+            nv,
+            terminated=term,
+            truncated=trunc,
+            gamma=g,
+            lambda_=lam,
+            rho_bar=rho,
+            c_bar=c,
+            alpha=alpha,
+            pg_rho_bar=pg,
+        ),
+        _leaky,
+        _with(_leaky, 6, _as_float),
+        "truncated",
+    )
+    ex["importance_corrected_td_errors"] = Example(
+        lambda lp, mu, r, v, nv, term, trunc, g, lam, *_: pgjax.importance_corrected_td_errors(
+            lp, mu, r, v, nv, terminated=term, truncated=trunc, gamma=g, lambda_=lam
+        ),
+        _vt,
+        _with(_vt, 3, _as_int),
+        "values",
+    )
+
+    def _probs(rng):  # π(·|xₜ₊₁), [T, B, A]
+        logits = _normal(rng, T, B, A)
+        return (np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)).astype(np.float32)
+
+    def _q(rng):  # log π, log μ, r, Q(xₜ, aₜ), Q(xₜ₊₁, ·), π(·|xₜ₊₁), flags, γ, λ, c̄
+        r, q, _, term, trunc, g = _steps(rng)
+        return (
+            _log_probs(rng)
+            + (r, q, _normal(rng, T, B, A), _probs(rng), term, trunc, g)
+            + (
+                _unit(rng, 0.5, 1.0),
+                _unit(rng, 0.5, 1.5),
+            )
+        )
+
+    ex["retrace"] = Example(
+        lambda lp, mu, r, q, qn, pn, term, trunc, g, lam, c: pgjax.retrace(
+            lp,
+            mu,
+            r,
+            q,
+            qn,
+            pn,
+            terminated=term,
+            truncated=trunc,
+            gamma=g,
+            lambda_=lam,
+            c_bar=c,
+        ),
+        _q,
+        _with(_q, 5, _narrow),
+        "next_policy_probs",
+    )
+
+    def _continuous(rng):  # log π, log μ, r, Q(xₜ, aₜ), V', flags, γ, λ, c̄
+        return _vt(rng)[:9] + (_unit(rng, 0.5, 1.5),)
+
+    ex["retrace_continuous"] = Example(
+        lambda lp, mu, r, q, nv, term, trunc, g, lam, c: pgjax.retrace_continuous(
+            lp, mu, r, q, nv, terminated=term, truncated=trunc, gamma=g, lambda_=lam, c_bar=c
+        ),
+        _continuous,
+        _with(_continuous, 4, _short),
+        "next_values",
+    )
+    ex["tree_backup"] = Example(
+        lambda lp, _, r, q, qn, pn, term, trunc, g, lam, *rest: pgjax.tree_backup(
+            lp, r, q, qn, pn, terminated=term, truncated=trunc, gamma=g, lambda_=lam
+        ),
+        _q,
+        _with(_q, 3, _as_int),
+        "q_values",
+    )
+    ex["q_lambda"] = Example(
+        lambda _, __, r, q, qn, pn, term, trunc, g, lam, *rest: pgjax.q_lambda(
+            r, q, qn, pn, terminated=term, truncated=trunc, gamma=g, lambda_=lam
+        ),
+        _q,
+        _with(_q, 4, lambda x: np.asarray(x)[..., 0]),
+        "next_action_values",
+    )
+
     # ---- critics
     def _critic(rng):
         return (  # κ, ψ, targets, α, mask
