@@ -15,14 +15,14 @@ batch's last step is a cut too. γ and λ are scalars or per-step arrays in [0, 
 λₜ belongs to step t: it weighs what step t inherits from step t + 1.
 
 Ratios. ``log_probs[t]`` = log π(aₜ|xₜ) and ``behavior_log_probs[t]`` = log μ(aₜ|xₜ);
-the ratio rₜ = exp(clip(log π − log μ, −L, L)) is formed in log space as in
+the ratio wₜ = π(aₜ|xₜ)/μ(aₜ|xₜ) = exp(clip(log π − log μ, −L, L)) is formed in log space as in
 :mod:`pgjax.estimators.offpolicy` (L = ``max_log_ratio``, by default half the log of the
 dtype's largest number), so any log-prob gap (±10⁴, ±inf) gives a finite ratio. Ratios
 and trace coefficients never carry gradient.
 
-Gradients. Targets are under ``stop_gradient`` unless ``differentiate_targets=True``;
-TD errors (target − V(xₜ)) then keep exactly −∇V(xₜ), as :func:`pgjax.gae`'s advantages
-do; V-trace's policy-gradient advantages never carry gradient (they weigh ∇log π).
+Gradients. Targets are under ``stop_gradient`` unless ``differentiate_targets=True``,
+and TD errors (target − V(xₜ)) by default keep exactly −∇V(xₜ), as :func:`pgjax.gae`'s
+advantages do; V-trace's policy-gradient advantages never carry gradient (they weigh ∇log π).
 
 Against rlax (0.1.9), whose functions compute the same quantities where they can express
 the input:
@@ -37,7 +37,7 @@ the input:
   any trailing batch shape works in one call.
 - rlax's V-trace takes ratios ρ (Retrace: probabilities π(a), μ(a) plus an ε = 1e-8 on
   μ); here log-probabilities, so no ratio is formed as a quotient.
-- λ is inside the trace, as in rlax: cₜ = λₜ·min(c̄, rₜ), not min(λ, rₜ). rlax has no
+- λ is inside the trace, as in rlax: cₜ = λₜ·min(c̄, wₜ), not min(λ, wₜ). rlax has no
   c̄ (it is 1 there, the default here).
 - rlax's ``vtrace`` returns errors vₛ − V(xₛ) and its ``retrace`` returns target − Q;
   here :func:`vtrace` and :func:`retrace` return the targets.
@@ -52,7 +52,7 @@ Reinforcement Learning" (Retrace(λ), eq. 4, Table 1); Precup, Sutton & Singh (2
 "Eligibility Traces for Off-Policy Policy Evaluation" (tree backup, per-decision
 importance sampling); Harutyunyan, Bellemare, Stepleton & Munos (2016), "Q(λ) with
 Off-Policy Corrections"; Zahavy et al. (2020), "A Self-Tuning Actor-Critic Algorithm"
-(leaky V-trace); Sutton & Barto (2018), 12.9-12.11.
+(arXiv:2002.12928, leaky V-trace); Sutton & Barto (2018), 12.9-12.11.
 """
 
 from __future__ import annotations
@@ -167,10 +167,12 @@ def _vtrace_args(
 def _truncation(
     fn: str, arg: str, bar: ArrayLike, alpha: ArrayLike, like: jax.Array
 ) -> Callable[[jax.Array], jax.Array]:
-    """r ↦ α·min(bar, r) + (1 − α)·r (just min(bar, r) when α is a concrete 1)."""
+    """w ↦ α·min(bar, w) + (1 − α)·w (just min(bar, w) when α is a concrete 1)."""
     bar = checks.scalar_above(bar, 0.0, fn, arg, like.dtype)
     if _is_one(alpha):
         return lambda ratio: jnp.minimum(bar, ratio)
+    if jnp.ndim(checks.as_array(alpha, fn, "alpha")) != 0:
+        raise checks.error(fn, "alpha", f"must be a scalar, got shape {jnp.shape(alpha)}")
     alpha = checks.unit_interval(alpha, like, fn, "alpha")
 
     def leaky(ratio):
@@ -188,7 +190,7 @@ def _vtrace(
     """(vₛ, vₛ − V(xₛ)), and ρ^pg_s(rₛ + γₛ(1 − termₛ)v̂ₛ₊₁ − V(xₛ)) with `pg_rho_of`.
 
     One reverse scan, carrying Aₛ₊₁ = vₛ₊₁ − V(xₛ₊₁) (and V(xₛ₊₁) for v̂):
-    Aₛ = ρₛδₛ + γₛλₛcₛ(1 − doneₛ)·Aₛ₊₁ with δₛ = rₛ + γₛ(1 − termₛ)V'ₛ − V(xₛ), and
+    Aₛ = ρₛδₛ + γₛcₛ(1 − doneₛ)·Aₛ₊₁ with δₛ = rₛ + γₛ(1 − termₛ)V'ₛ − V(xₛ), and
     v̂ₛ₊₁ = V(xₛ₊₁) + λₛAₛ₊₁ inside an episode, V'ₛ where it ends (A_T = 0, V(x_T) =
     V'_{T−1}). Every per-step ratio and coefficient is formed inside the scan, where
     XLA fuses it with the recurrence.
@@ -245,7 +247,7 @@ def vtrace(
 ) -> jax.Array:
     """V-trace value targets vₛ (Espeholt et al. 2018, eq. 1).
 
-    With rₜ = π(aₜ|xₜ)/μ(aₜ|xₜ), ρₜ = min(ρ̄, rₜ), cₜ = λₜ·min(c̄, rₜ) and
+    With the ratio wₜ = π(aₜ|xₜ)/μ(aₜ|xₜ), ρₜ = min(ρ̄, wₜ), cₜ = λₜ·min(c̄, wₜ) and
     δₜ = rₜ + γₜ(1 − terminatedₜ)·V(xₜ₊₁) − V(xₜ) (V(xₜ₊₁) = ``next_values[t]``):
 
         vₛ = V(xₛ) + Σ_{t=s}^{end} (Π_{i=s}^{t−1} γᵢcᵢ) ρₜδₜ,
@@ -261,8 +263,8 @@ def vtrace(
     Monte-Carlo return.
 
     Leaky V-trace (α < 1, Zahavy et al. 2020, as rlax's ``leaky_vtrace``) mixes in the
-    untruncated ratio: ρₜ = α·min(ρ̄, rₜ) + (1 − α)·rₜ and
-    cₜ = λₜ·(α·min(c̄, rₜ) + (1 − α)·rₜ). With α < 1 or ρ̄ = c̄ = ∞ a run of ratios near
+    untruncated ratio: ρₜ = α·min(ρ̄, wₜ) + (1 − α)·wₜ and
+    cₜ = λₜ·(α·min(c̄, wₜ) + (1 − α)·wₜ). With α < 1 or ρ̄ = c̄ = ∞ a run of ratios near
     e^L overflows to ±inf within a few steps (the estimate's scale is beyond the dtype);
     it never gives NaN.
 
@@ -282,7 +284,7 @@ def vtrace(
       gamma: γ, scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
       lambda_: λ, scalar or ``[T, *batch]`` in [0, 1], inside the traces cₜ.
       rho_bar, c_bar: truncation levels ρ̄, c̄ > 0 (``jnp.inf``: untruncated).
-      alpha: α in [0, 1]; 1 is V-trace, 0 per-decision importance sampling.
+      alpha: α, a scalar in [0, 1]; 1 is V-trace, 0 per-decision importance sampling.
       max_log_ratio: L, the clip on |log π − log μ|; None for the dtype's default.
       differentiate_targets: let gradients flow through the targets (rewards, values
         and next values; never through the ratios). By default vₛ is under
@@ -327,9 +329,9 @@ def vtrace_advantages(
     (its gradient is −∇V(xₛ): minimizing ½·td_errors² moves V(xₛ) towards vₛ); and
 
         pg_advantages = ρ^pg_s·(rₛ + γₛ(1 − terminatedₛ)·v̂ₛ₊₁ − V(xₛ)),
-        ρ^pg_s = min(ρ̄_pg, rₛ)  (leaky: α·min(ρ̄_pg, rₛ) + (1 − α)·rₛ),
-        v̂ₛ₊₁ = λₛ·vₛ₊₁ + (1 − λₛ)·V(xₛ₊₁) inside an episode, ``next_values[s]`` at a cut
-               (a truncation or the batch's last step),
+        ρ^pg_s = min(ρ̄_pg, wₛ)  (leaky: α·min(ρ̄_pg, wₛ) + (1 − α)·wₛ),
+        v̂ₛ₊₁ = λₛ·vₛ₊₁ + (1 − λₛ)·V(xₛ₊₁) inside an episode,
+        v̂ₛ₊₁ = ``next_values[s]`` at a cut (a truncation or the batch's last step),
 
     with V(xₛ₊₁) = ``values[s+1]``: the weight of ∇log π(aₛ|xₛ) in the off-policy
     actor-critic update (Espeholt et al. 2018, section 4.2), entirely under
@@ -399,19 +401,20 @@ def importance_corrected_td_errors(
 ) -> jax.Array:
     """Per-decision importance-sampled TD(λ) errors, V-trace with ρ̄ = c̄ = ∞.
 
-    Eₛ = rₛ·(δₛ + γₛλₛ(1 − doneₛ)·Eₛ₊₁) with the untruncated ratio rₛ = π(aₛ|xₛ)/μ(aₛ|xₛ)
-    and δₛ the one-step TD error: Eₛ = Σ_{t=s}^{end} (Π_{i=s}^{t−1} γᵢλᵢ rᵢ) rₜδₜ, so
+    Eₛ = wₛ·(δₛ + γₛλₛ(1 − doneₛ)·Eₛ₊₁) with the untruncated ratio wₛ = π(aₛ|xₛ)/μ(aₛ|xₛ)
+    and δₛ the one-step TD error: Eₛ = Σ_{t=s}^{end} (Π_{i=s}^{t−1} γᵢλᵢwᵢ) wₜδₜ, so
     V(xₛ) + Eₛ is the per-decision importance-sampled λ-return of Precup et al. (2000)
-    (Sutton & Barto, 12.9), unbiased for V^π(xₛ) at λ = 1 and of unbounded variance.
+    (Sutton & Barto, 12.9): at λ = 1 unbiased for V^π(xₛ) whatever V is inside the
+    episode (V only enters as a zero-mean control variate; at a cut V must be V^π), and
+    of unbounded variance.
     It is exactly :func:`vtrace_advantages`'s ``td_errors`` at ``rho_bar=c_bar=jnp.inf``
     (the one recursion with both truncations removed). A run of ratios near e^L
     overflows to ±inf, never NaN.
 
-    Against rlax: rlax's ``importance_corrected_td_errors`` (``rlax._src.multistep``, not
-    exported) ``(r_t=rewards,
-    discount_t=gamma * (1 - terminated), rho_tm1=exp(log_probs − behavior_log_probs),
-    lambda_, values=[values; next_values[-1]])`` with its ``lambda_[t]`` our λₜ, for a
-    consistent rollout without truncation.
+    Against rlax: rlax's ``importance_corrected_td_errors`` (in ``rlax._src.multistep``,
+    not exported) with ``r_t=rewards``, ``discount_t=gamma * (1 - terminated)``,
+    ``rho_tm1=exp(log_probs − behavior_log_probs)``, ``values=[values; next_values[-1]]``
+    and its ``lambda_[t]`` our λₜ, for a consistent rollout without truncation.
 
     Args:
       log_probs, behavior_log_probs, rewards, values, next_values, terminated,
@@ -435,16 +438,14 @@ def importance_corrected_td_errors(
 # ----------------------------------------------------------- Retrace and its family
 
 
-def _action_values(
-    x: ArrayLike, like: jax.Array, fn: str, arg: str, like_arg: str = "rewards"
-) -> jax.Array:
+def _action_values(x: ArrayLike, like: jax.Array, fn: str, arg: str) -> jax.Array:
     """A float ``[T, *batch, A]`` array whose leading axes are `like`'s ``[T, *batch]``."""
     x = checks.float_array(x, fn, arg, min_rank=like.ndim + 1, layout="[T, *batch, A]")
     if x.ndim != like.ndim + 1 or tuple(x.shape[:-1]) != tuple(like.shape):
         raise checks.error(
             fn,
             arg,
-            f"must be [T, *batch, A] with [T, *batch] the shape of `{like_arg}` "
+            "must be [T, *batch, A] with [T, *batch] the shape of `rewards` "
             f"{tuple(like.shape)}, got {tuple(x.shape)}",
         )
     return x

@@ -526,6 +526,8 @@ def _bad_calls():
          "must be greater than 0.0"),
         ("vtrace", lambda: pgjax.vtrace(lp, lb, r, v, nv, **flags, alpha=1.5), "alpha",
          r"must lie in \[0, 1\], got 1.5"),
+        ("vtrace", lambda: pgjax.vtrace(lp, lb, r, v, nv, **flags, alpha=np.full(r.shape, 0.5)),
+         "alpha", r"must be a scalar, got shape \(5, 3\)"),
         ("vtrace", lambda: pgjax.vtrace(lp, lb, r, v, nv, **flags, lambda_=-0.1), "lambda_",
          r"must lie in \[0, 1\]"),
         ("vtrace_advantages",
