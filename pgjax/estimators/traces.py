@@ -65,7 +65,7 @@ import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 from pgjax.estimators import checks
-from pgjax.estimators._core import Episodes, episodes, require, stop
+from pgjax.estimators._core import Episodes, episodes, require, scan_over_time, stop
 from pgjax.estimators.advantages import _minus_values
 from pgjax.estimators.offpolicy import _log_ratios
 
@@ -89,21 +89,25 @@ class VTraceAdvantages(NamedTuple):
     pg_advantages: jax.Array  # ρ^pg_s(rₛ + γₛ v̂ₛ₊₁ − V(xₛ)), no gradient
 
 
-def _scan_back(update: Callable[..., tuple[Any, Any]], init: Any, **inputs: ArrayLike) -> Any:
-    """The outputs of (carryₜ, outₜ) = update(carryₜ₊₁, **inputsₜ), run from t = T − 1 down.
+def _backward(x: jax.Array, k: jax.Array) -> jax.Array:
+    """yₜ = xₜ + kₜ·yₜ₊₁ from t = T − 1 down (y_T = 0), with kₜ = 0 taking nothing.
 
-    Array inputs are scanned over axis 0 (``[*batch]`` at a time) and scalars passed as
-    they are, as in :func:`pgjax.estimators._core.scan_over_time`; the carry (the whole
-    batch row) and the stacked outputs differ here.
+    Every trace of this module is this linear recurrence on coefficients formed before
+    it, elementwise over the whole batch (one fused pass), so that the scan's step is
+    one multiply-add on the batch row. Forming them inside the step instead (as the
+    returns do) made V-trace 1.2-3 times slower than rlax at [T = 1024, B = 64]: a
+    heavier step is paid T times (``benchmarks/estimators.py``).
     """
-    per_step = {k: v for k, v in inputs.items() if jnp.ndim(v) > 0}
-    constant = {k: v for k, v in inputs.items() if jnp.ndim(v) == 0}
 
-    def step(carry, x):
-        return update(carry, **constant, **x)
+    def step(y_next, x, k):
+        return x + _times(k, y_next)
 
-    _, outputs = jax.lax.scan(step, init, per_step, reverse=True)
-    return outputs
+    return scan_over_time(step, jnp.zeros(x.shape[1:], x.dtype), reverse=True, x=x, k=k)
+
+
+def _next_step(x: jax.Array, last: jax.Array) -> jax.Array:
+    """xₜ₊₁ at step t, `last` at t = T − 1."""
+    return jnp.concatenate([x[1:], last[None]], axis=0)
 
 
 def _times(coefficient: jax.Array, x: jax.Array) -> jax.Array:
@@ -189,43 +193,24 @@ def _vtrace(
 ) -> tuple[jax.Array, ...]:
     """(vₛ, vₛ − V(xₛ)), and ρ^pg_s(rₛ + γₛ(1 − termₛ)v̂ₛ₊₁ − V(xₛ)) with `pg_rho_of`.
 
-    One reverse scan, carrying Aₛ₊₁ = vₛ₊₁ − V(xₛ₊₁) (and V(xₛ₊₁) for v̂):
-    Aₛ = ρₛδₛ + γₛcₛ(1 − doneₛ)·Aₛ₊₁ with δₛ = rₛ + γₛ(1 − termₛ)V'ₛ − V(xₛ), and
-    v̂ₛ₊₁ = V(xₛ₊₁) + λₛAₛ₊₁ inside an episode, V'ₛ where it ends (A_T = 0, V(x_T) =
-    V'_{T−1}). Every per-step ratio and coefficient is formed inside the scan, where
-    XLA fuses it with the recurrence.
+    Aₛ = vₛ − V(xₛ) = ρₛδₛ + γₛcₛ(1 − doneₛ)·Aₛ₊₁ with δₛ = rₛ + γₛ(1 − termₛ)V'ₛ − V(xₛ),
+    and v̂ₛ₊₁ = V(xₛ₊₁) + λₛAₛ₊₁ inside an episode, V'ₛ where it ends.
     """
     ep = args.ep
-    dtype = ep.rewards.dtype
-    zero = jnp.zeros((), dtype)
-
-    def update(carry, log_rho, r, v, next_v, term, trunc, gamma, lam):
-        a_next, v_next = carry
-        ratio = jnp.exp(log_rho)
-        gamma_t = jnp.where(term, zero, gamma)
-        delta = r + gamma_t * next_v - v
-        done = term | trunc
-        k = jnp.where(done, zero, gamma * lam) * c_of(ratio)  # γₛcₛ(1 − doneₛ)
-        a = rho_of(ratio) * delta + _times(k, a_next)
-        if pg_rho_of is None:
-            return (a, v), (v + a, a)
-        v_hat = jnp.where(done, next_v, v_next + _times(lam, a_next))
-        pg = pg_rho_of(ratio) * (r + gamma_t * v_hat - v)
-        return (a, v), (v + a, a, pg)
-
-    init = (jnp.zeros(ep.rewards.shape[1:], dtype), args.next_values[-1])
-    return _scan_back(
-        update,
-        init,
-        log_rho=args.log_rho,
-        r=ep.rewards,
-        v=args.values,
-        next_v=args.next_values,
-        term=ep.terminated,
-        trunc=ep.truncated,
-        gamma=ep.gamma,
-        lam=args.lambda_,
-    )
+    zero = jnp.zeros((), ep.rewards.dtype)
+    ratio = jnp.exp(args.log_rho)
+    gamma_t = jnp.where(ep.terminated, zero, ep.gamma)
+    delta = ep.rewards + gamma_t * args.next_values - args.values
+    done = ep.terminated | ep.truncated
+    k = jnp.where(done, zero, ep.gamma * args.lambda_) * c_of(ratio)  # γₛcₛ(1 − doneₛ)
+    a = _backward(rho_of(ratio) * delta, k)
+    if pg_rho_of is None:
+        return args.values + a, a
+    a_next = _next_step(a, jnp.zeros_like(a[-1]))
+    v_next = _next_step(args.values, args.next_values[-1])
+    v_hat = jnp.where(done, args.next_values, v_next + _times(args.lambda_, a_next))
+    pg = pg_rho_of(ratio) * (ep.rewards + gamma_t * v_hat - args.values)
+    return args.values + a, a, pg
 
 
 def vtrace(
@@ -472,30 +457,20 @@ def _off_policy_returns(
     """Gₜ = rₜ + γₜ(1 − termₜ)·Eₜ + γₜλₜ(1 − doneₜ)·κₜ₊₁·(Gₜ₊₁ − qₜ₊₁), G_T's term 0.
 
     The general off-policy return of Munos et al. (2016, eq. 4) with trace
-    cₜ₊₁ = λₜκₜ₊₁ (κ = 1 where `kappa` is None); the carry is Dₜ = κₜ(Gₜ − qₜ), the part
-    of step t that step t − 1 inherits.
+    cₜ₊₁ = λₜκₜ₊₁ (κ = 1 where `kappa` is None). With bₜ = rₜ + γₜ(1 − termₜ)Eₜ and
+    hₜ = γₜλₜ(1 − doneₜ), the part of step t that step t − 1 inherits,
+    Dₜ = κₜ(Gₜ − qₜ), is the linear recurrence Dₜ = κₜ(bₜ − qₜ) + κₜhₜ·Dₜ₊₁, and
+    Gₜ = bₜ + hₜ·Dₜ₊₁.
     """
-    dtype = ep.rewards.dtype
-    zero = jnp.zeros((), dtype)
-
-    def update(d_next, r, e, q, term, trunc, gamma, lam, kappa=None):
-        g = r + jnp.where(term, zero, gamma) * e
-        g = g + _times(jnp.where(term | trunc, zero, gamma * lam), d_next)
-        d = g - q if kappa is None else kappa * (g - q)
-        return d, g
-
-    inputs = dict(
-        r=ep.rewards,
-        e=expected_next,
-        q=q_values,
-        term=ep.terminated,
-        trunc=ep.truncated,
-        gamma=ep.gamma,
-        lam=lambda_,
-    )
-    if kappa is not None:
-        inputs["kappa"] = jax.lax.stop_gradient(kappa)
-    return _scan_back(update, jnp.zeros(ep.rewards.shape[1:], dtype), **inputs)
+    zero = jnp.zeros((), ep.rewards.dtype)
+    b = ep.rewards + jnp.where(ep.terminated, zero, ep.gamma) * expected_next
+    h = jnp.where(ep.terminated | ep.truncated, zero, ep.gamma * lambda_)
+    if kappa is None:
+        d = _backward(b - q_values, h)
+    else:
+        kappa = jax.lax.stop_gradient(kappa)
+        d = _backward(kappa * (b - q_values), kappa * h)
+    return b + _times(h, _next_step(d, jnp.zeros_like(d[-1])))
 
 
 def _q_args(
