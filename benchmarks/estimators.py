@@ -1,4 +1,4 @@
-"""pgjax's return and advantage estimators against rlax, side by side in one process.
+"""pgjax's return, advantage and V-trace estimators against rlax, side by side in one process.
 
 For each estimator and each time-major shape [T, B] both implementations get the same
 rollout (rlax, which takes one trajectory per call, is vmapped over the batch axis).
@@ -7,7 +7,10 @@ rlax is timed twice: once from the same raw arrays as pgjax, computing its disco
 array handed to it precomputed (the strictest comparison, "rlax*"). Each function is
 jitted and warmed up, then all are timed in alternating rounds so that drift on a
 shared machine hits them alike; the figures are the median time per call and the
-ratios pgjax / rlax (≤ 1.0: pgjax is at least as fast).
+ratios pgjax / rlax (≤ 1.0: pgjax is at least as fast). V-trace is
+``pgjax.vtrace_advantages`` (targets, TD errors, policy-gradient advantages) against
+``rlax.vtrace_td_error_and_advantage``, which forms its ratio ρ = exp(log π − log μ) in
+the timed call (rlax* is handed ρ too).
 
     python benchmarks/estimators.py            # full run, ~1 minute
     python benchmarks/estimators.py --quick    # fewer repeats, a few seconds
@@ -50,6 +53,10 @@ def _inputs(shape, seed=0):
         no_truncation=np.zeros(shape, bool),
         discount=(GAMMA * ~terminated).astype(np.float32),  # only for rlax*
     )
+    # V-trace's log π(aₜ|xₜ) and log μ(aₜ|xₜ), drawn after the rest (which stays as it was)
+    data["log_probs"] = np.log(rng.uniform(0.05, 1.0, shape)).astype(np.float32)
+    data["behavior_log_probs"] = np.log(rng.uniform(0.05, 1.0, shape)).astype(np.float32)
+    data["rhos"] = np.exp(data["log_probs"] - data["behavior_log_probs"])  # only for rlax*
     return {k: jax.device_put(v) for k, v in data.items()}
 
 
@@ -70,6 +77,9 @@ def _pairs():
     rlax_discounted = over_batch(rlax.discounted_returns, 1, 1, 1)
     rlax_n_step = over_batch(functools.partial(rlax.n_step_bootstrapped_returns, n=N_STEP), 1, 1, 1)
     rlax_td = jax.vmap(jax.vmap(rlax.td_learning))
+    rlax_vtrace = over_batch(
+        functools.partial(rlax.vtrace_td_error_and_advantage, lambda_=LAMBDA), 1, 1, 1, 1, 1
+    )
 
     def with_discount(rlax_call):
         """(rlax from raw inputs, rlax given the precomputed discount)."""
@@ -108,6 +118,29 @@ def _pairs():
             lambda d: pgjax.td_errors(d["rewards"], d["values"], d["next_values"], **_flags(d)),
             *with_discount(
                 lambda d, disc: rlax_td(d["values"], d["rewards"], disc, d["next_values"])
+            ),
+        ),
+        # targets, TD errors and policy-gradient advantages; rlax from raw inputs forms
+        # ρ = exp(log π − log μ) and its discount in the call, rlax* is handed both
+        "vtrace_advantages": (
+            lambda d: pgjax.vtrace_advantages(
+                d["log_probs"],
+                d["behavior_log_probs"],
+                d["rewards"],
+                d["values"],
+                d["next_values"],
+                **_flags(d),
+                lambda_=LAMBDA,
+            ),
+            lambda d: rlax_vtrace(
+                d["values"],
+                d["next_values"],
+                d["rewards"],
+                GAMMA * (1.0 - d["terminated"].astype(jnp.float32)),
+                jnp.exp(d["log_probs"] - d["behavior_log_probs"]),
+            ),
+            lambda d: rlax_vtrace(
+                d["values"], d["next_values"], d["rewards"], d["discount"], d["rhos"]
             ),
         ),
         "episode_returns": (lambda d: pgjax.episode_returns(d["rewards"], **_flags(d, gamma=1.0)),),
