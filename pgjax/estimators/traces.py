@@ -95,8 +95,9 @@ def _backward(x: jax.Array, k: jax.Array) -> jax.Array:
     Every trace of this module is this linear recurrence on coefficients formed before
     it, elementwise over the whole batch (one fused pass), so that the scan's step is
     one multiply-add on the batch row. Forming them inside the step instead (as the
-    returns do) made V-trace 1.2-3 times slower than rlax at [T = 1024, B = 64]: a
-    heavier step is paid T times (``benchmarks/estimators.py``).
+    returns do) gave V-trace 1.2 times rlax's time at [T = 1024, B = 64], where this
+    form takes 0.4 (and 0.2 at [128, 1024]; ``benchmarks/estimators.py``): a heavier
+    step is paid T times.
     """
 
     def step(y_next, x, k):
@@ -270,7 +271,7 @@ def vtrace(
       lambda_: λ, scalar or ``[T, *batch]`` in [0, 1], inside the traces cₜ.
       rho_bar, c_bar: truncation levels ρ̄, c̄ > 0 (``jnp.inf``: untruncated).
       alpha: α, a scalar in [0, 1]; 1 is V-trace, 0 per-decision importance sampling.
-      max_log_ratio: L, the clip on |log π − log μ|; None for the dtype's default.
+      max_log_ratio: L, the clip −L ≤ log π − log μ ≤ L; None for the dtype's default.
       differentiate_targets: let gradients flow through the targets (rewards, values
         and next values; never through the ratios). By default vₛ is under
         ``stop_gradient``.
@@ -335,9 +336,9 @@ def vtrace_advantages(
     ``pg_advantages / ρ^pg + values``.
 
     Args:
-      log_probs, behavior_log_probs, rewards, values, next_values, terminated,
-        truncated, gamma, lambda_, rho_bar, c_bar, alpha, max_log_ratio: as
-        :func:`vtrace`.
+      log_probs, behavior_log_probs, rewards, values, next_values: as :func:`vtrace`.
+      terminated, truncated, gamma, lambda_: as :func:`vtrace`.
+      rho_bar, c_bar, alpha, max_log_ratio: as :func:`vtrace`.
       differentiate_targets: let gradients flow through ``targets`` and
         ``td_errors``'s target part (never through the ratios, nor into
         ``pg_advantages``). By default ``targets`` carry none and ``td_errors`` only
@@ -402,9 +403,9 @@ def importance_corrected_td_errors(
     and its ``lambda_[t]`` our λₜ, for a consistent rollout without truncation.
 
     Args:
-      log_probs, behavior_log_probs, rewards, values, next_values, terminated,
-        truncated, gamma, lambda_, max_log_ratio: as :func:`vtrace` (``lambda_`` is
-        required here).
+      log_probs, behavior_log_probs, rewards, values, next_values: as :func:`vtrace`.
+      terminated, truncated, gamma, max_log_ratio: as :func:`vtrace`.
+      lambda_: λ, scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
       differentiate_targets: let gradients flow through the target part; by default
         the errors carry only −∇V(xₛ).
 
@@ -560,16 +561,16 @@ def retrace(
       rewards: rₜ, ``[T, *batch]``.
       q_values: Q(xₜ, aₜ), ``[T, *batch]`` (``q_values[0]`` does not enter the targets).
       next_action_values: Q(xₜ₊₁, ·) at the true successor, ``[T, *batch, A]``.
-      next_policy_probs: π(·|xₜ₊₁), ``[T, *batch, A]``.
+      next_policy_probs: π(· | xₜ₊₁), ``[T, *batch, A]``.
       terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
         is flagged. Required keywords.
       gamma: γ, scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
       lambda_: λ, scalar or ``[T, *batch]`` in [0, 1]. Required keyword.
       c_bar: c̄ > 0 (1 in Munos et al.; ``jnp.inf`` gives per-decision importance
         sampling).
-      max_log_ratio: L, the clip on |log π − log μ|; None for the dtype's default.
+      max_log_ratio: L, the clip −L ≤ log π − log μ ≤ L; None for the dtype's default.
       differentiate_targets: let gradients flow through the targets (rewards, Q values
-        and π(·|xₜ₊₁) in Eₜ; never through the traces). By default Gₜ is under
+        and π(· | xₜ₊₁) in Eₜ; never through the traces). By default Gₜ is under
         ``stop_gradient``.
 
     Returns:
@@ -604,7 +605,7 @@ def retrace_continuous(
     """Retrace(λ) targets with a sampled expectation, for continuous actions.
 
     :func:`retrace`'s recursion with Eₜ replaced by ``next_values[t]``, an estimate of
-    E_{a∼π} Q(xₜ₊₁, a) such as Q(xₜ₊₁, a′) for one a′ ∼ π(·|xₜ₊₁) (or a learned V^π):
+    E_{a∼π} Q(xₜ₊₁, a) such as Q(xₜ₊₁, a′) for one a′ ∼ π(· | xₜ₊₁) (or a learned V^π):
 
         Gₜ = rₜ + γₜ(1 − terminatedₜ)·[V'ₜ + (1 − doneₜ)·cₜ₊₁·(Gₜ₊₁ − Q(xₜ₊₁, aₜ₊₁))],
         cₜ₊₁ = λₜ·min(c̄, π(aₜ₊₁|xₜ₊₁)/μ(aₜ₊₁|xₜ₊₁)),
@@ -618,9 +619,10 @@ def retrace_continuous(
     truncation (rlax's c̄ is 1).
 
     Args:
-      log_probs, behavior_log_probs, rewards, q_values, terminated, truncated, gamma,
-        lambda_, c_bar, max_log_ratio: as :func:`retrace`.
+      log_probs, behavior_log_probs, rewards, q_values: as :func:`retrace`.
       next_values: V'ₜ ≈ E_π Q(xₜ₊₁, ·) at the true successor, ``[T, *batch]``.
+      terminated, truncated, gamma, lambda_: as :func:`retrace`.
+      c_bar, max_log_ratio: as :func:`retrace`.
       differentiate_targets: let gradients flow through the targets (rewards, Q values,
         next values; never through the traces). By default Gₜ is under
         ``stop_gradient``.
@@ -666,8 +668,8 @@ def tree_backup(
 
     Args:
       log_probs: log π(aₜ|xₜ), ``[T, *batch]`` (discrete: ≤ 0).
-      rewards, q_values, next_action_values, next_policy_probs, terminated, truncated,
-        gamma, lambda_: as :func:`retrace`.
+      rewards, q_values, next_action_values, next_policy_probs: as :func:`retrace`.
+      terminated, truncated, gamma, lambda_: as :func:`retrace`.
       differentiate_targets: as :func:`retrace` (the traces π(aₜ|xₜ) never carry
         gradient).
 
@@ -718,7 +720,7 @@ def q_lambda(
       rewards: rₜ, ``[T, *batch]``.
       q_values: Q(xₜ, aₜ), ``[T, *batch]`` (``q_values[0]`` does not enter the targets).
       next_action_values: Q(xₜ₊₁, ·) at the true successor, ``[T, *batch, A]``.
-      next_policy_probs: π(·|xₜ₊₁), ``[T, *batch, A]``.
+      next_policy_probs: π(· | xₜ₊₁), ``[T, *batch, A]``.
       terminated, truncated: ``[T, *batch]`` boolean episode flags; None means no step
         is flagged. Required keywords.
       gamma, lambda_: scalars or ``[T, *batch]`` in [0, 1]. Required keywords.
