@@ -59,6 +59,7 @@ MODULES = (
     "pgjax.exact",
     "pgjax.exact.lqg",
     "pgjax.exact.tabular",
+    "pgjax.exact.traces",
     "pgjax.output",
 )
 
@@ -160,7 +161,10 @@ def test_package_exports_are_their_modules_exports():
     for name in estimator_modules:
         union += importlib.import_module(f"pgjax.estimators.{name}").__all__
     assert pgjax.estimators.__all__ == sorted(union)
-    assert pgjax.exact.__all__ == sorted([*pgjax.exact.tabular.__all__, *pgjax.exact.lqg.__all__])
+    exact_modules = (pgjax.exact.tabular, pgjax.exact.lqg, pgjax.exact.traces)
+    assert pgjax.exact.__all__ == sorted(
+        name for module in exact_modules for name in module.__all__
+    )
     assert pgjax.__all__ == [
         *pgjax.estimators.__all__,
         "exact",

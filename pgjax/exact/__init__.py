@@ -6,6 +6,10 @@
   Gaussian control (:class:`LinearQuadraticGaussian`) under the linear Gaussian policy
   u = Kx + σ⊙ε, finite and infinite horizon (Fazel et al. 2018's closed form), and the
   exact mean and covariance of one-step pathwise and score-function estimates.
+- :mod:`pgjax.exact.traces`: the expected V-trace and Retrace targets of a tabular MDP
+  under a behaviour policy, for any critic and any trace length (a time-limit cut
+  bootstrapped or taken for a termination), their fixed points, and V-trace's expected
+  policy-gradient advantages and gradient.
 
 Everything needs jax alone and is jit-, vmap- and grad-safe; the public functions are
 re-exported here flat (``pgjax.exact.state_values``, ``pgjax.exact.theorem_gradient``,
@@ -15,9 +19,10 @@ re-exported here flat (``pgjax.exact.state_values``, ``pgjax.exact.theorem_gradi
 # `__all__` names what the star imports bring (tests/test_types.py checks it)
 # ruff: noqa: F405
 
-from pgjax.exact import lqg, tabular  # noqa: F401 (the submodules, as attributes)
+from pgjax.exact import lqg, tabular, traces  # noqa: F401 (the submodules, as attributes)
 from pgjax.exact.lqg import *  # noqa: F403
 from pgjax.exact.tabular import *  # noqa: F403
+from pgjax.exact.traces import *  # noqa: F403
 
 # Written out for type checkers, which read only a literal `__all__`; tests/test_types.py
 # checks that it is the sorted union of the modules' `__all__`.
@@ -44,9 +49,15 @@ __all__ = [  # noqa: RUF022 (the order of sorted(), as before)
     "lqg_value_matrix",
     "objective",
     "observation_action_features",
+    "retrace_expected_targets",
     "softmax_policy",
     "start_value",
     "state_values",
     "stationary_distribution",
     "theorem_gradient",
+    "vtrace_expected_gradient",
+    "vtrace_expected_pg_advantages",
+    "vtrace_expected_targets",
+    "vtrace_fixed_point",
+    "vtrace_policy",
 ]
