@@ -268,9 +268,16 @@ def _live_transitions(mdp: TabularMDP) -> jax.Array:
     return mdp.transitions * tabular._live(mdp)
 
 
+# Up to this many steps a trace is unrolled (straight-line code compiles faster than a
+# loop on XLA:CPU); longer ones are a fori_loop, one program for any length.
+_UNROLLED = 8
+
+
 def _iterate(first: jax.Array, step: Callable[[jax.Array], jax.Array], horizon: int) -> jax.Array:
-    """step applied horizon − 1 times to `first` (a fori_loop: one program for any n)."""
-    if horizon == 1:
+    """step applied horizon − 1 times to `first`."""
+    if horizon <= _UNROLLED:
+        for _ in range(horizon - 1):
+            first = step(first)
         return first
     return jax.lax.fori_loop(0, horizon - 1, lambda _, x: step(x), first)
 
@@ -450,16 +457,20 @@ def vtrace_fixed_point(
     mdp, target, behavior, _ = _checked(fn, mdp, target, behavior, None, "values", "S")
     rho_bar = _scalar(rho_bar, fn, "rho_bar", target.dtype, positive=True)
     alpha = _scalar(alpha, fn, "alpha", target.dtype, unit=True)
+    _check_shared_support(target, behavior, mdp.terminal, fn)
     policy = _normalised(_clipped_mass(target, behavior, rho_bar, alpha))
-    _check_shared_support(policy, mdp, fn)
     return tabular._values(mdp, policy)
 
 
-def _check_shared_support(policy: jax.Array, mdp: TabularMDP, fn: str) -> None:
-    table, terminal = _concrete(policy), _concrete(mdp.terminal)
-    if table is None or terminal is None:
+def _check_shared_support(target: Any, behavior: Any, terminal: Any, fn: str) -> None:
+    """Where concrete: in each non-terminal state μ takes some action that π takes.
+
+    (Then π_ρ̄'s row has mass for every ρ̄ > 0 and α.)
+    """
+    pi, mu, done = _concrete(target), _concrete(behavior), _concrete(terminal)
+    if pi is None or mu is None or done is None:
         return
-    empty = np.flatnonzero((table.sum(-1) == 0) & ~terminal.astype(bool))
+    empty = np.flatnonzero(~np.any((pi > 0) & (mu > 0), axis=-1) & ~done.astype(bool))
     if empty.size:
         raise tabular._error(
             fn,
@@ -611,12 +622,12 @@ def vtrace_expected_gradient(
     horizon = _horizon(horizon, cut_as_termination, fn)
     policy_fn = tabular._policy_function(policy_fn, fn)
     checked_mdp = tabular._checked_mdp(mdp, fn)  # before policy_fn runs on a malformed MDP
+    weights = tabular._float_array(state_weights, fn, "state_weights")
+    tabular._shape(weights, checked_mdp.start.shape, fn, "state_weights", "w[s] shaped [S] =")
     policy_out, pullback = jax.vjp(policy_fn, theta)
     checked_mdp, target, behavior, values = _checked(
         fn, checked_mdp, jax.lax.stop_gradient(policy_out), behavior, values, "values", "S"
     )
-    weights = tabular._float_array(state_weights, fn, "state_weights")
-    tabular._shape(weights, checked_mdp.start.shape, fn, "state_weights", "w[s] shaped [S] =")
     settings = _vtrace_settings(fn, values.dtype, rho_bar, c_bar, lambda_, alpha)
     pg_rho_bar = _scalar(pg_rho_bar, fn, "pg_rho_bar", values.dtype, positive=True)
     rho, c, lam, leak = settings
