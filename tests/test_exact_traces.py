@@ -122,7 +122,9 @@ def numpy_vtrace(ratios, rewards, values, next_values, terminated, truncated, **
     for t in reversed(range(len(rewards))):
         correction = deltas[t] + np.where(done[t], 0.0, GAMMA * c[t] * correction)
         targets[t] = values[t] + correction
-    successor = np.where(done, next_values, np.roll(targets, -1, axis=0))
+    # inside an episode λ vₛ₊₁ + (1 − λ) V(xₛ₊₁), as rlax (the spec said vₛ₊₁; equal at λ = 1)
+    inside = s["lambda_"] * np.roll(targets, -1, axis=0) + (1 - s["lambda_"]) * next_values
+    successor = np.where(done, next_values, inside)
     return targets, pg_rho * (rewards + bootstrap * successor - values)
 
 
@@ -599,13 +601,6 @@ def sampled():
     return out
 
 
-# TEMPORARY until the traces branch is merged: its estimators are what these two check
-needs_the_estimators = pytest.mark.skipif(
-    not hasattr(pgjax, "vtrace_advantages"), reason="pgjax.vtrace_advantages not merged yet"
-)
-
-
-@needs_the_estimators
 def test_sampled_estimates_match_the_exact_expectations(tables, sampled):
     worst = 0.0
     for c, (limit, passed_as, table) in enumerate(CONFIGS):
@@ -616,10 +611,10 @@ def test_sampled_estimates_match_the_exact_expectations(tables, sampled):
             z = (mean[c] - truth) / (se[c] + ROUNDING)
             worst = max(worst, np.abs(z).max())
             assert np.abs(z).max() < K_SE, (limit, passed_as, name, z)
+    print(f"largest |sample mean − exact| / SE of {NUM_COMPARISONS}: {worst:.2f} (K_SE {K_SE:.2f})")
     assert worst > 1.0  # the standard errors are not absurdly large
 
 
-@needs_the_estimators
 def test_a_cut_passed_as_a_termination_is_biased(tables, sampled):
     """Passing the time limit's cut as `terminated` biases every estimate at t = 0.
 
@@ -627,9 +622,9 @@ def test_a_cut_passed_as_a_termination_is_biased(tables, sampled):
     limit at step 3, sample mean − correct expectation, in units of the sample's SE, over
     the 4 settings and every state (targets) or pair (Â, G):
 
-    - V-trace targets v₀: −0.18 to −0.62 (23.6 to 57.0 SE);
-    - V-trace PG advantages Â₀: −0.11 to −1.42 (19.5 to 41.3 SE);
-    - Retrace targets G₀: −0.20 to −0.74 (14.8 to 39.5 SE).
+    - V-trace targets v₀: −0.18 to −0.62 (24.4 to 59.1 SE);
+    - V-trace PG advantages Â₀: −0.08 to −1.36 (16.9 to 42.3 SE);
+    - Retrace targets G₀: −0.18 to −0.75 (13.2 to 41.9 SE).
 
     With the limit at step 1 the naive Â₀ = ρ^pg(r − V) and G₀ = r have no variance at
     all, and their bias is γ ρ^pg E[V(x₁)] and γ E_π Q(x₁) exactly.

@@ -53,9 +53,11 @@ V^{π_ρ̄}, the value of π_ρ̄(a|s) ∝ μ(a|s) ρ(s, a) = min(ρ̄ μ(a|s), 
 
     Âₛ = ρ^pgₛ (rₛ + γ (1 − terminal(xₛ₊₁)) v̂ₛ₊₁ − V(xₛ)),  ρ^pg = α·min(ρ̄_pg, r) + (1 − α)·r,
 
-v̂ₛ₊₁ the successor's target (one step shorter), or V(xₛ₊₁) when the cut comes at s + 1.
-Its expectation given (xₛ, aₛ) = (s, a) is
-ρ^pg(s, a)(r(s, a) + γ Σ_s' P(s'|s, a)(1 − terminal(s')) E[v̂ | s'] − V(s)).
+v̂ₛ₊₁ = λ vₛ₊₁ + (1 − λ) V(xₛ₊₁) inside the episode (vₛ₊₁ the successor's target, one
+step shorter; at λ = 1 the paper's vₛ₊₁, λ < 1 mixing in V as rlax does, as
+pgjax.vtrace_advantages does), V(xₛ₊₁) when the cut comes at s + 1. Its expectation
+given (xₛ, aₛ) = (s, a) is ρ^pg(s, a)(r(s, a) + γ Σ_s' P(s'|s, a)(1 − terminal(s'))
+E[v̂ | s'] − V(s)).
 
 **Retrace** (Munos, Stepleton, Harutyunyan & Bellemare 2016, §3; the recursive form of
 pgjax.retrace), for an action-value table Q, with cₜ = λ·min(c̄, π(aₜ|xₜ)/μ(aₜ|xₜ)) and
@@ -348,6 +350,8 @@ def _vtrace_pg_advantages(
             horizon - 1,
             cut_as_termination,
         )
+    if horizon is None or horizon > 1:  # inside the episode: λ v + (1 − λ) V, as rlax
+        successor = lambda_ * successor + (1 - lambda_) * values
     flows = _live_transitions(mdp)
     q_estimate = mdp.rewards + mdp.discount * jnp.einsum("sat,t->sa", flows, successor)
     live = tabular._live(mdp)[:, None]
@@ -542,10 +546,12 @@ def vtrace_expected_pg_advantages(
 ) -> jax.Array:
     """E_μ[ρ^pgₛ (rₛ + γ v̂ₛ₊₁ − V(xₛ)) | xₛ = s, aₛ = a], V-trace's expected PG advantage.
 
-    = ρ^pg(s, a)·(r(s, a) + γ Σ_s' P(s'|s, a)(1 − terminal(s')) v̂(s') − V(s)), where v̂ is
-    :func:`vtrace_expected_targets` one step shorter (`horizon` − 1; V itself for
-    horizon 1, 0 then with `cut_as_termination`) and ρ^pg = α min(ρ̄_pg, π/μ) + (1 − α) π/μ
-    (Espeholt et al. 2018, §4.2; Zahavy et al. 2020 for α). At V = V^{π_ρ̄} with no cut,
+    = ρ^pg(s, a)·(r(s, a) + γ Σ_s' P(s'|s, a)(1 − terminal(s')) v̂(s') − V(s)), where
+    v̂ = λ v + (1 − λ) V with v :func:`vtrace_expected_targets` one step shorter
+    (`horizon` − 1); v̂ = V for horizon 1 (0 then with `cut_as_termination`); and
+    ρ^pg = α min(ρ̄_pg, π/μ) + (1 − α) π/μ (Espeholt et al. 2018, §4.2; Zahavy et al. 2020
+    for α). λ < 1 mixes V into the bootstrap as rlax's ``vtrace_td_error_and_advantage``
+    and pgjax.vtrace_advantages do (the paper has λ = 1). At V = V^{π_ρ̄} with no cut,
     Σₐ μ Â ∇log π is the gradient IMPALA's actor follows.
 
     Args:
