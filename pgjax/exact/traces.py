@@ -9,7 +9,7 @@ at the fixed point. This module is independent of the estimators: it is linear a
 on the tables and imports nothing of the estimator layer's arithmetic (its argument
 checks and :class:`pgjax.InputError` are those of :mod:`pgjax.exact.tabular`).
 
-Notation: P(s'|s, a), r(s, a), γ, D = diag(1 − terminal) as in :mod:`pgjax.exact.tabular`;
+Notation: P(s' | s, a), r(s, a), γ, D = diag(1 − terminal) as in :mod:`pgjax.exact.tabular`;
 r(a|s) = π(a|s)/μ(a|s) the importance ratio, ρ̄, c̄, ρ̄_pg the clipping thresholds,
 λ ∈ [0, 1] the trace parameter and α ∈ [0, 1] the leaky mixing coefficient. The clipped
 ratios of leaky V-trace (Zahavy et al. 2020; rlax's ``leaky_vtrace``, which fixes c̄ = 1)
@@ -40,8 +40,8 @@ that the bias can be measured. Terminations come from the MDP and need no horizo
 whose expectation given xₛ = s is V(s) + Σ_{k<n} (Cᵏ e)(s) (the last term's e replaced by
 e₀, without the bootstrap, when the cut is a termination), with ::
 
-    e[s]     = Σₐ μ(a|s) ρ(s, a) (r(s, a) + γ Σ_s' P(s'|s, a)(1 − terminal(s')) V(s') − V(s)),
-    C[s, s'] = γ Σₐ μ(a|s) c(s, a) P(s'|s, a) (1 − terminal(s')),
+    e[s]     = Σₐ μ(a|s) ρ(s, a) (r(s, a) + γ Σ_s' P(s' | s, a)(1 − terminal(s')) V(s') − V(s)),
+    C[s, s'] = γ Σₐ μ(a|s) c(s, a) P(s' | s, a) (1 − terminal(s')),
 
 and with no cut E[vₛ] = V + (I − C)⁻¹ e (row sums of C are at most γλ, so I − C is
 invertible whenever γλ < 1 or every trace terminates). Its fixed point (e = 0) is
@@ -56,7 +56,7 @@ V^{π_ρ̄}, the value of π_ρ̄(a|s) ∝ μ(a|s) ρ(s, a) = min(ρ̄ μ(a|s), 
 v̂ₛ₊₁ = λ vₛ₊₁ + (1 − λ) V(xₛ₊₁) inside the episode (vₛ₊₁ the successor's target, one
 step shorter; at λ = 1 the paper's vₛ₊₁, λ < 1 mixing in V as rlax does, as
 pgjax.vtrace_advantages does), V(xₛ₊₁) when the cut comes at s + 1. Its expectation
-given (xₛ, aₛ) = (s, a) is ρ^pg(s, a)(r(s, a) + γ Σ_s' P(s'|s, a)(1 − terminal(s'))
+given (xₛ, aₛ) = (s, a) is ρ^pg(s, a)(r(s, a) + γ Σ_s' P(s' | s, a)(1 − terminal(s'))
 E[v̂ | s'] − V(s)).
 
 **Retrace** (Munos, Stepleton, Harutyunyan & Bellemare 2016, §3; the recursive form of
@@ -67,7 +67,7 @@ E_π Q(x) = Σ_b π(b|x) Q(x, b)::
 
 with no trace term at the cut's step. Its expectation given (xₜ, aₜ) = (s, a) is, over
 S·A pairs, G = b + B(G − Q) with b = r + γ P D E_π Q and
-B[(s, a), (s', b)] = γ P(s'|s, a)(1 − terminal(s')) μ(b|s') c(s', b); iterated n times for a
+B[(s, a), (s', b)] = γ P(s' | s, a)(1 − terminal(s')) μ(b|s') c(s', b); iterated n times for a
 horizon n, solved as (I − B) G = b − B Q with none. Its fixed point is Q^π for any μ
 and any c̄ (Munos et al. 2016, Theorem 1 for the contraction when c ≤ π/μ).
 
@@ -266,7 +266,7 @@ def _per_action(mass: jax.Array, behavior: jax.Array) -> jax.Array:
 
 
 def _live_transitions(mdp: TabularMDP) -> jax.Array:
-    """P(s'|s, a)(1 − terminal(s')), [S, A, S]."""
+    """P(s' | s, a)(1 − terminal(s')), [S, A, S]."""
     return mdp.transitions * tabular._live(mdp)
 
 
@@ -546,7 +546,7 @@ def vtrace_expected_pg_advantages(
 ) -> jax.Array:
     """E_μ[ρ^pgₛ (rₛ + γ v̂ₛ₊₁ − V(xₛ)) | xₛ = s, aₛ = a], V-trace's expected PG advantage.
 
-    = ρ^pg(s, a)·(r(s, a) + γ Σ_s' P(s'|s, a)(1 − terminal(s')) v̂(s') − V(s)), where
+    = ρ^pg(s, a)·(r(s, a) + γ Σ_s' P(s' | s, a)(1 − terminal(s')) v̂(s') − V(s)), where
     v̂ = λ v + (1 − λ) V with v :func:`vtrace_expected_targets` one step shorter
     (`horizon` − 1); v̂ = V for horizon 1 (0 then with `cut_as_termination`); and
     ρ^pg = α min(ρ̄_pg, π/μ) + (1 − α) π/μ (Espeholt et al. 2018, §4.2; Zahavy et al. 2020
@@ -555,10 +555,10 @@ def vtrace_expected_pg_advantages(
     Σₐ μ Â ∇log π is the gradient IMPALA's actor follows.
 
     Args:
-      mdp, target, behavior, values, rho_bar, c_bar, lambda_, alpha, horizon,
-      cut_as_termination: as :func:`vtrace_expected_targets` (ρ̄, c̄, λ and α shape
-        the successor's target v̂).
+      mdp, target, behavior, values: as :func:`vtrace_expected_targets`.
+      rho_bar, c_bar, lambda_, alpha: as there; they shape the successor's target v̂.
       pg_rho_bar: ρ̄_pg > 0 (∞ allowed), clips the ratio that weights the advantage.
+      horizon, cut_as_termination: as :func:`vtrace_expected_targets`.
 
     Returns:
       ``[S, A]``; 0 on terminal states and at actions μ never takes (μ(a|s) = 0: the
@@ -618,8 +618,8 @@ def vtrace_expected_gradient(
       behavior: ``[S, A]`` μ(a|s).
       values: ``[S]`` V(s).
       state_weights: ``[S]`` w(s).
-      rho_bar, c_bar, pg_rho_bar, lambda_, alpha, horizon, cut_as_termination: as
-        :func:`vtrace_expected_pg_advantages`.
+      rho_bar, c_bar, pg_rho_bar, lambda_, alpha: as :func:`vtrace_expected_pg_advantages`.
+      horizon, cut_as_termination: as :func:`vtrace_expected_pg_advantages`.
 
     Returns:
       The gradient, shaped like `theta`.
