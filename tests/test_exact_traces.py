@@ -4,7 +4,8 @@ sampled off-policy corrections (pgjax.vtrace_advantages, pgjax.retrace) against 
 One tiny MDP (4 states, one of them terminal, 3 actions, γ = 0.9), one target π and one
 behaviour μ whose ratios π/μ range over [1/3, 3], so that every clip below binds for some
 actions and not for others. The settings of each check run as one vmapped (or lax.mapped)
-program: the suite is over its time budget (this file: a few CPU seconds).
+program: the suite is over its time budget (this file: about 10 CPU seconds beyond
+the imports, 2026-12-24, 2-core AMD EPYC).
 
 - Deterministic truths: the fixed points (V^{π_ρ̄}, Q^π), ρ̄ ≥ max π/μ giving V^π, long
   horizons converging to the linear solve, the on-policy gradient equal to the policy
