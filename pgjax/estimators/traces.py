@@ -99,11 +99,11 @@ def _backward(x: jax.Array, k: jax.Array) -> jax.Array:
     form takes 0.4 (and 0.2 at [128, 1024]; ``benchmarks/estimators.py``): a heavier
     step is paid T times.
     """
+    return scan_over_time(_accumulate, jnp.zeros(x.shape[1:], x.dtype), reverse=True, x=x, k=k)
 
-    def step(y_next, x, k):
-        return x + _times(k, y_next)
 
-    return scan_over_time(step, jnp.zeros(x.shape[1:], x.dtype), reverse=True, x=x, k=k)
+def _accumulate(y_next: jax.Array, x: jax.Array, k: jax.Array) -> jax.Array:
+    return x + _times(k, y_next)
 
 
 def _next_step(x: jax.Array, last: jax.Array) -> jax.Array:
