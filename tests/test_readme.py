@@ -107,7 +107,7 @@ def test_the_readme_gives_the_measured_purejaxrl_figures():
 
 
 def test_the_rlax_translation_is_rlax_gae():
-    block = _block("discount_t")
+    block = _block("values [T + 1]")
     ns = _run(block)
     expected = rlax.truncated_generalized_advantage_estimation(
         ns["r_t"], ns["discount_t"], 0.95, ns["values"]
@@ -138,7 +138,7 @@ def test_the_rlax_translation_is_rlax_gae():
 
 @pytest.mark.parametrize("mode", ["eager", "jit"])
 def test_an_rlax_discount_passed_as_a_flag_fails_as_the_readme_says(mode):
-    ns = _run(_block("discount_t"))
+    ns = _run(_block("values [T + 1]"))
 
     def call(discount_t):
         return pgjax.gae(
@@ -156,6 +156,35 @@ def test_an_rlax_discount_passed_as_a_flag_fails_as_the_readme_says(mode):
     quoted = re.search(r"\(`(pgjax\.gae: .*?); …`", _prose(README)).group(1)
     assert str(info.value).startswith(quoted)
     assert "terminated=(discount == 0) and gamma=the non-zero discount" in str(info.value)
+
+
+def test_the_rlax_vtrace_translation_is_rlax_vtrace_td_error_and_advantage():
+    block = _block("vtrace_advantages")
+    ns = _run(block)
+    rng = np.random.default_rng(2)
+    cases = [{k: ns[k] for k in ("v_tm1", "v_t", "r_t", "discount_t", "log_pi", "log_mu")}]
+    for _ in range(2):
+        cases.append(
+            dict(
+                v_tm1=rng.normal(size=30).astype(np.float32),
+                v_t=rng.normal(size=30).astype(np.float32),
+                r_t=rng.normal(size=30).astype(np.float32),
+                discount_t=np.where(rng.random(30) < 0.1, 0.0, 0.99).astype(np.float32),
+                log_pi=np.log(rng.uniform(0.05, 1, 30)).astype(np.float32),
+                log_mu=np.log(rng.uniform(0.05, 1, 30)).astype(np.float32),
+            )
+        )
+    for case in cases:
+        got = _run(_translation(block), {**ns, **case})
+        expected = rlax.vtrace_td_error_and_advantage(
+            case["v_tm1"],
+            case["v_t"],
+            case["r_t"],
+            case["discount_t"],
+            np.exp(case["log_pi"] - case["log_mu"]),
+        )
+        np.testing.assert_allclose(got["errors"], expected.errors, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(got["pg_advantage"], expected.pg_advantage, rtol=1e-5, atol=1e-5)
 
 
 # ----------------------------------------------------------------------------------- Brax
