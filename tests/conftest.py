@@ -105,7 +105,13 @@ def _rank(group: str) -> int:
 
 # The fast tier, `python -m pytest -m core`: the tests of the estimator, exact and env
 # layers (README.md, "Tests"), for someone changing an estimator. CI runs everything.
-CORE = ("tests/estimators/", "tests/envs/", "tests/test_exact.py", "tests/test_exact_lqg.py")
+CORE = (
+    "tests/estimators/",
+    "tests/envs/",
+    "tests/test_exact.py",
+    "tests/test_exact_lqg.py",
+    "tests/test_exact_traces.py",
+)
 
 
 @pytest.hookimpl(tryfirst=True)  # before `-m` selects on the markers
