@@ -11,7 +11,7 @@ the imports, 2026-12-24, 2-core AMD EPYC).
   horizons converging to the linear solve, the on-policy gradient equal to the policy
   gradient theorem's, and a plain-numpy enumeration of every action/state sequence of
   1 to 3 steps, on which the estimators' recursions (written out in numpy from the
-  spec, docs of pgjax.vtrace / pgjax.retrace) are averaged exactly.
+  docstrings of pgjax.vtrace_advantages / pgjax.retrace) are averaged exactly.
 - Sampled against exact: trajectories from μ started at every (state, action) pair, the
   estimators' values at t = 0 averaged over NUM_SAMPLES draws per pair, within K_SE
   standard errors of the exact expectation; with a time limit inside the window, the
@@ -102,7 +102,7 @@ def setting(k: int) -> tuple[dict, dict]:
 
 
 # --------------------------------------------------------- the estimators, in numpy
-# Written from the spec of pgjax.vtrace_advantages and pgjax.retrace, time-major [T, M]:
+# Written from the docstrings of pgjax.vtrace_advantages and pgjax.retrace, time-major [T, M]:
 # step t is (xₜ, aₜ, rₜ, xₜ₊₁); a termination or a cut ends every trace; the last step is a cut.
 
 
@@ -123,7 +123,7 @@ def numpy_vtrace(ratios, rewards, values, next_values, terminated, truncated, **
     for t in reversed(range(len(rewards))):
         correction = deltas[t] + np.where(done[t], 0.0, GAMMA * c[t] * correction)
         targets[t] = values[t] + correction
-    # inside an episode λ vₛ₊₁ + (1 − λ) V(xₛ₊₁), as rlax (the spec said vₛ₊₁; equal at λ = 1)
+    # inside an episode λ vₛ₊₁ + (1 − λ) V(xₛ₊₁), as rlax does (the paper's vₛ₊₁ at λ = 1)
     inside = s["lambda_"] * np.roll(targets, -1, axis=0) + (1 - s["lambda_"]) * next_values
     successor = np.where(done, next_values, inside)
     return targets, pg_rho * (rewards + bootstrap * successor - values)
