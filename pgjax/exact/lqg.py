@@ -75,6 +75,7 @@ forms in normal variables", Statistica Neerlandica 32; Mathai & Provost (1992),
 
 from __future__ import annotations
 
+import functools
 import itertools
 from typing import Any, NamedTuple
 
@@ -412,6 +413,7 @@ class _Finite(NamedTuple):
     cost: jax.Array
 
 
+@functools.partial(jax.jit, static_argnames="horizon")  # eager calls reuse its compiled scans
 def _finite(
     problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array, horizon: int
 ) -> _Finite:
