@@ -139,16 +139,20 @@ def test_every_accepted_step_satisfies_the_kl_bound_recomputed_from_the_params()
     ],
 )
 def test_closed_form_kl_matches_a_monte_carlo_estimate(head_class, make):
-    p, q = make(jax.random.key(2)), make(jax.random.key(3))
-    many_p, many_q = (
-        jax.tree.map(lambda x: jnp.broadcast_to(x, (200_000,) + x.shape), h) for h in (p, q)
-    )
-    samples = networks.sample(jax.random.key(4), many_p)
-    estimate = jnp.mean(networks.log_prob(many_p, samples) - networks.log_prob(many_q, samples))
-    exact = trpo.kl_divergence(p, q)
+    @jax.jit  # the heads, the estimate and both closed forms one program, not op by op
+    def kls():
+        p, q = make(jax.random.key(2)), make(jax.random.key(3))
+        many_p, many_q = (
+            jax.tree.map(lambda x: jnp.broadcast_to(x, (200_000,) + x.shape), h) for h in (p, q)
+        )
+        samples = networks.sample(jax.random.key(4), many_p)
+        estimate = jnp.mean(networks.log_prob(many_p, samples) - networks.log_prob(many_q, samples))
+        return trpo.kl_divergence(p, q), estimate, trpo.kl_divergence(p, p)
+
+    exact, estimate, kl_to_itself = kls()
     assert float(exact) > 0.01
     np.testing.assert_allclose(float(exact), float(estimate), rtol=0.05)
-    np.testing.assert_allclose(float(trpo.kl_divergence(p, p)), 0.0, atol=1e-6)
+    np.testing.assert_allclose(float(kl_to_itself), 0.0, atol=1e-6)
 
 
 @pytest.mark.parametrize("network", ["mlp", "linear"])
@@ -170,25 +174,38 @@ def test_policy_and_critic_parameters_are_split_cleanly(network):
     def mean_of(a, c):
         return jnp.sum(model.apply(networks.ActorCriticParams(a, c).merged(), obs)[0].mean)
 
+    @jax.jit  # the four gradients one program, not op by op
+    def gradients(a, c):
+        return (
+            jax.grad(value_of)(a, c),
+            jax.grad(mean_of, argnums=1)(a, c),
+            jax.grad(value_of, argnums=1)(a, c),
+            jax.grad(mean_of)(a, c),
+        )
+
+    value_by_actor, mean_by_critic, value_by_critic, mean_by_actor = gradients(actor, critic)
     # V depends on the critic's entries only, π on the actor's only
-    assert _abs_sum(jax.grad(value_of)(actor, critic)) == 0
-    assert _abs_sum(jax.grad(mean_of, argnums=1)(actor, critic)) == 0
-    assert _abs_sum(jax.grad(value_of, argnums=1)(actor, critic)) > 0
-    assert _abs_sum(jax.grad(mean_of)(actor, critic)) > 0
+    assert _abs_sum(value_by_actor) == 0
+    assert _abs_sum(mean_by_critic) == 0
+    assert _abs_sum(value_by_critic) > 0
+    assert _abs_sum(mean_by_actor) > 0
 
 
 def _abs_sum(tree):
-    """Σ|x| over a pytree's leaves."""
-    return float(sum(jnp.sum(jnp.abs(x)) for x in jax.tree.leaves(tree)))
+    """Σ|x| over a pytree's leaves (in numpy: no program to compile per leaf shape)."""
+    return float(sum(np.sum(np.abs(np.asarray(x, np.float64))) for x in jax.tree.leaves(tree)))
 
 
 def test_critic_optimizer_leaves_the_actor_alone_and_trpo_moves_it():
     config, trainer, update_and_heads = _replayed_update("Pendulum-v1")
     state = jax.jit(trainer.init)(jax.random.key(7))  # one program, not op by op
     tx = trpo.critic_optimizer(config, trainer.num_updates)
-    updates, _ = tx.update(
-        jax.tree.map(jnp.ones_like, state.params), tx.init(state.params), state.params
-    )
+
+    @jax.jit  # one program, not op by op
+    def updates_of(params):
+        return tx.update(jax.tree.map(jnp.ones_like, params), tx.init(params), params)[0]
+
+    updates = updates_of(state.params)
     actor_updates, critic_updates = networks.ActorCriticParams.of(updates)
     assert _abs_sum(actor_updates) == 0 and _abs_sum(critic_updates) > 0
 
@@ -197,8 +214,8 @@ def test_critic_optimizer_leaves_the_actor_alone_and_trpo_moves_it():
         networks.ActorCriticParams.of, (state.params, new_state.params)
     )
     assert float(metrics["step_fraction"]) > 0
-    assert _abs_sum(jax.tree.map(jnp.subtract, new_actor, actor)) > 0
-    assert _abs_sum(jax.tree.map(jnp.subtract, new_critic, critic)) > 0
+    assert _abs_sum(jax.tree.map(np.subtract, new_actor, actor)) > 0
+    assert _abs_sum(jax.tree.map(np.subtract, new_critic, critic)) > 0
 
 
 @pytest.mark.parametrize(
