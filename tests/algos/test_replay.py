@@ -42,8 +42,9 @@ def test_wraps_around_keeping_exactly_the_newest_capacity_in_their_slots():
 
 
 def test_a_batch_larger_than_the_capacity_keeps_its_newest():
-    buffer = replay.add(replay.init(_example(), 4), _batch([100]))
-    buffer = replay.add(buffer, _batch(np.arange(10)))  # ids 0..9 after one: slots 1..
+    add = jax.jit(replay.add)  # one program per batch size, not op by op
+    buffer = add(replay.init(_example(), 4), _batch([100]))
+    buffer = add(buffer, _batch(np.arange(10)))  # ids 0..9 after one: slots 1..
     # id i of the big batch would land in slot (1 + i) mod 4; 6..9 are the newest
     np.testing.assert_array_equal(buffer.data["id"], [7, 8, 9, 6])
     assert int(buffer.size) == 4 and int(buffer.insert_index) == 11 % 4
@@ -51,7 +52,8 @@ def test_a_batch_larger_than_the_capacity_keeps_its_newest():
 
 def test_sampling_never_returns_unfilled_slots():
     buffer = replay.init(_example(), capacity=64)
-    buffer = replay.add(buffer, _batch(np.arange(1, 6)))  # ids 1..5 in slots 0..4; 0 = empty
+    # ids 1..5 in slots 0..4; 0 = empty (one program, not op by op)
+    buffer = jax.jit(replay.add)(buffer, _batch(np.arange(1, 6)))
     sample = jax.jit(replay.sample, static_argnums=2)(buffer, jax.random.key(0), 5000)
     ids = np.asarray(sample["id"])
     assert set(ids) == {1, 2, 3, 4, 5}
@@ -60,8 +62,9 @@ def test_sampling_never_returns_unfilled_slots():
 
 def test_sampling_is_uniform_over_the_filled_slots():
     filled, draws = 10, 20_000
-    buffer = replay.add(replay.init(_example(), capacity=16), _batch(np.arange(filled)))
-    ids = np.asarray(replay.sample(buffer, jax.random.key(1), draws)["id"])
+    buffer = jax.jit(replay.add)(replay.init(_example(), capacity=16), _batch(np.arange(filled)))
+    sample = jax.jit(replay.sample, static_argnums=2)  # one program each, not op by op
+    ids = np.asarray(sample(buffer, jax.random.key(1), draws)["id"])
     counts = np.bincount(ids, minlength=filled)
     assert counts.size == filled
     # each count is Binomial(n, 1/k): standard error √(n p (1 − p)) ≈ 42 around 2000;
