@@ -73,14 +73,15 @@ def test_least_squares_fit_equals_numpy_lstsq_on_the_masked_steps(ridge):
     obs = rng.normal(size=(12, 5, 3)).astype(np.float32)
     returns = rng.normal(size=(12, 5)).astype(np.float32) * 10
     mask = rng.random((12, 5)) < 0.6
-    features = np.asarray(reinforce.baseline_features(jnp.asarray(obs)))
+    # one program each, shared by both ridges (ridge is traced), not op by op
+    features = np.asarray(jax.jit(reinforce.baseline_features)(jnp.asarray(obs)))
     assert features.shape == (12, 5, 3 + 3 + 3 + 1)
     np.testing.assert_allclose(
         features[4, 2],
         [*obs[4, 2], *obs[4, 2] ** 2, 4 / 12, (4 / 12) ** 2, (4 / 12) ** 3, 1],
         rtol=1e-6,
     )
-    w = reinforce.fit_least_squares_baseline(
+    w = jax.jit(reinforce.fit_least_squares_baseline)(
         jnp.asarray(features), jnp.asarray(returns), jnp.asarray(mask), ridge
     )
     n = mask.sum()
