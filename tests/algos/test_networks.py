@@ -94,7 +94,7 @@ def test_the_policy_and_value_views_read_the_networks_on_their_own():
 def test_hidden_layers_are_in_the_order_they_apply_past_ten():
     widths = tuple(range(2, 14))  # 12 layers: Dense_10 and Dense_11 sort before Dense_2 by name
     mlp = networks.MLP(widths, "tanh")
-    params = mlp.init(jax.random.key(0), jnp.zeros((1, 1)))
+    params = jax.jit(mlp.init)(jax.random.key(0), jnp.zeros((1, 1)))  # one program
     layers = networks.hidden_layers(params["params"])
     assert [layer.kernel.shape for layer in layers] == list(
         zip((1, *widths[:-1]), widths, strict=True)
@@ -115,6 +115,7 @@ def test_by_role_names_what_it_expects_of_a_lone_policy():
 # ------------------------------------------- the orthogonal initialiser, flax's bit for bit
 
 SHAPES = [(4, 64), (64, 64), (64, 2), (64, 1), (2, 3, 5)]  # tall, square, wide, 3-d
+SCALES = (1.0, 2**0.5, 0.01)
 
 
 def flax_orthogonal(scale):
@@ -122,16 +123,22 @@ def flax_orthogonal(scale):
 
 
 @pytest.mark.parametrize("shape", SHAPES)
-@pytest.mark.parametrize("scale", [1.0, 2**0.5, 0.01])
-def test_orthogonal_is_flax_orthogonal_bit_for_bit(shape, scale):
-    ours, theirs = networks.orthogonal(scale), flax_orthogonal(scale)
+def test_orthogonal_is_flax_orthogonal_bit_for_bit(shape):
     key = jax.random.key(3)
-    np.testing.assert_array_equal(ours(key, shape), theirs(key, shape))
-    np.testing.assert_array_equal(
-        jax.jit(ours, static_argnums=1)(key, shape), jax.jit(theirs, static_argnums=1)(key, shape)
-    )
     raw = jax.random.PRNGKey(3)  # the legacy uint32 key flax's modules pass
-    np.testing.assert_array_equal(ours(raw, shape), theirs(raw, shape))
+
+    def every_scale(make):  # one program per initialiser and shape, not one per scale
+        return jax.jit(lambda key: [make(scale)(key, shape) for scale in SCALES])
+
+    ours_every, theirs_every = (
+        every_scale(networks.orthogonal)(key),
+        every_scale(flax_orthogonal)(key),
+    )
+    for scale, ours_jitted, theirs_jitted in zip(SCALES, ours_every, theirs_every, strict=True):
+        ours, theirs = networks.orthogonal(scale), flax_orthogonal(scale)
+        np.testing.assert_array_equal(ours(key, shape), theirs(key, shape), err_msg=str(scale))
+        np.testing.assert_array_equal(ours_jitted, theirs_jitted, err_msg=str(scale))
+        np.testing.assert_array_equal(ours(raw, shape), theirs(raw, shape), err_msg=str(scale))
 
 
 @pytest.mark.parametrize("shape", SHAPES)
@@ -139,38 +146,42 @@ def test_orthogonal_under_vmap_is_flax_orthogonal_under_vmap(shape):
     ours, theirs = networks.orthogonal(1.5), flax_orthogonal(1.5)
 
     def vmapped(init):
-        return jax.jit(jax.vmap(lambda key: init(key, shape)))
+        """One program per initialiser: vmap over keys, nested vmap over a grid of them,
+        vmap over something else with the key shared (the initialiser is not batched at
+        all), and a key batched on the inner level only."""
 
-    def nested(init):
-        return jax.jit(jax.vmap(jax.vmap(lambda key: init(key, shape))))
+        def program(keys, grid, shared, scales):
+            return (
+                jax.vmap(lambda key: init(key, shape))(keys),
+                jax.vmap(jax.vmap(lambda key: init(key, shape)))(grid),
+                jax.vmap(lambda s: s * init(shared, shape))(scales),
+                jax.vmap(lambda s: jax.vmap(lambda k: s * init(k, shape))(keys[:2]))(scales),
+            )
+
+        return jax.jit(program)
 
     keys = jax.random.split(jax.random.key(4), 6)
-    np.testing.assert_array_equal(vmapped(ours)(keys), vmapped(theirs)(keys))
-    grid = keys.reshape(2, 3)
-    np.testing.assert_array_equal(nested(ours)(grid), nested(theirs)(grid))
-    # vmap over something else, the key shared: the initialiser is not batched at all
-    shared = jax.random.key(5)
-    scales = jnp.arange(3.0)
-    np.testing.assert_array_equal(
-        jax.vmap(lambda s: s * ours(shared, shape))(scales),
-        jax.vmap(lambda s: s * theirs(shared, shape))(scales),
-    )
-    # a key batched on the inner level only
-    inner = jax.vmap(lambda s: jax.vmap(lambda k: s * ours(k, shape))(keys[:2]))(scales)
-    outer = jax.vmap(lambda s: jax.vmap(lambda k: s * theirs(k, shape))(keys[:2]))(scales)
-    np.testing.assert_array_equal(inner, outer)
+    args = (keys, keys.reshape(2, 3), jax.random.key(5), jnp.arange(3.0))
+    got, want = vmapped(ours)(*args), vmapped(theirs)(*args)
+    for part, a, b in zip(("keys", "grid", "shared key", "inner keys"), got, want, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=part)
 
 
 def test_orthogonal_column_axis_and_dtype_are_flax_ones():
-    key, shape = jax.random.key(6), (3, 4, 5)
-    for column_axis in (0, 1, -1):
-        np.testing.assert_array_equal(
-            networks.orthogonal(1.0, column_axis)(key, shape),
-            nn.initializers.orthogonal(1.0, column_axis)(key, shape),
-        )
+    key, shape, axes = jax.random.key(6), (3, 4, 5), (0, 1, -1)
+
+    def every_axis(make):  # one program per initialiser, not op by op
+        return jax.jit(lambda key: [make(1.0, axis)(key, shape) for axis in axes])
+
+    ours_every, theirs_every = (
+        every_axis(networks.orthogonal)(key),
+        every_axis(nn.initializers.orthogonal)(key),
+    )
+    for axis, ours, theirs in zip(axes, ours_every, theirs_every, strict=True):
+        np.testing.assert_array_equal(ours, theirs, err_msg=str(axis))
     with jax.enable_x64(True):
-        ours = networks.orthogonal(1.0)(key, (4, 4), jnp.float64)
-        theirs = flax_orthogonal(1.0)(key, (4, 4), jnp.float64)
+        ours = jax.jit(lambda key: networks.orthogonal(1.0)(key, (4, 4), jnp.float64))(key)
+        theirs = jax.jit(lambda key: flax_orthogonal(1.0)(key, (4, 4), jnp.float64))(key)
         assert ours.dtype == jnp.float64
         np.testing.assert_array_equal(ours, theirs)
 
