@@ -184,7 +184,8 @@ def test_the_gradient_on_the_lqg_world_is_the_exact_finite_horizon_gradient_in_m
         ],
         axis=1,
     )
-    exact = pgjax.exact.lqg_gradient(env.problem(env_params), gain, std, horizon=horizon)
+    problem = env.problem(env_params)  # the closed form one program, not op by op
+    exact = jax.jit(lambda: pgjax.exact.lqg_gradient(problem, gain, std, horizon=horizon))()
     # ∂/∂θ = [∇_K Jᵀ; ∂J/∂b = 0 (J is even in (x, u) at b = 0)], ∂/∂log σ = σ ∂J/∂σ
     expected = np.concatenate([np.ravel(exact.K), [0.0], std * np.asarray(exact.std)])
     mean = samples.mean(axis=0)
@@ -209,7 +210,6 @@ def test_learns_a_near_optimal_linear_gain_on_the_lqg_world():
     policy = networks.PolicyParams.of(state.params)
     theta, std = np.asarray(policy.theta), np.exp(np.asarray(policy.log_std))
     problem = env.problem(env_params)
-    learned = float(pgjax.exact.lqg_return(problem, theta[:-1].T, std, horizon=horizon))
     # near-optimal: the finite-horizon Riccati recursion's first gain, used at every step
     # and acting without noise (what the learned gain is measured against)
     A, B, Q, R = (np.asarray(x, np.float64) for x in (problem.A, problem.B, problem.Q, problem.R))
@@ -217,10 +217,20 @@ def test_learns_a_near_optimal_linear_gain_on_the_lqg_world():
     for _ in range(horizon):
         gain = -np.linalg.solve(R + gamma * B.T @ P @ B, gamma * B.T @ P @ A)
         P = Q + gain.T @ R @ gain + gamma * (A + B @ gain).T @ P @ (A + B @ gain)
-    best = float(pgjax.exact.lqg_return(problem, gain, np.zeros(1), horizon=horizon))
-    start = float(
-        pgjax.exact.lqg_return(problem, np.zeros((1, 2)), np.ones(1), horizon=horizon)
-    )  # K = 0, σ = 1: where it began
+    # the learned gain, the near-optimal one, and K = 0, σ = 1 (where it began): one program
+    learned, best, start = map(
+        float,
+        jax.jit(
+            lambda: [
+                pgjax.exact.lqg_return(problem, K, s, horizon=horizon)
+                for K, s in (
+                    (theta[:-1].T, std),
+                    (gain, np.zeros(1)),
+                    (np.zeros((1, 2)), np.ones(1)),
+                )
+            ]
+        )(),
+    )
     assert start < 10 * best and learned > 1.05 * best, (start, learned, best)
 
 
