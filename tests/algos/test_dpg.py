@@ -134,8 +134,10 @@ def _networks_and_batch():
         np.zeros(size, np.float32),
     )
     keys = jax.random.split(jax.random.key(1), 4)
+    init_actor = jax.jit(actor.init)  # one program per network, not op by op
+    init_critic = jax.jit(critic.init)
     params = [
-        net.init(key, obs, batch.action) if net is critic else net.init(key, obs)
+        init_critic(key, obs, batch.action) if net is critic else init_actor(key, obs)
         for net, key in zip([actor, critic, actor, critic], keys, strict=True)
     ]
     return actor, critic, batch, params
