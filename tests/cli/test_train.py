@@ -260,79 +260,61 @@ def test_python_m_pgjax_trains_in_a_fresh_process(tmp_path):
     assert not (tmp_path / "policy.msgpack").exists()  # no --out: nothing written
 
 
-# Runs command lines one after another in one fresh process, each one's stderr (file
-# descriptor 2, so whatever XLA or JAX would print there too) in a file of its own.
+# Runs command lines one after another in one fresh process, each one's stdout and stderr
+# (file descriptors 1 and 2, so whatever XLA or JAX would print there too) in files of
+# their own, the exit statuses in a file of their own.
 ONE_PROCESS = """
-import os, sys
+import json, os, sys
 from pgjax.cli import main
-for argv, stderr in COMMANDS:
+statuses = []
+for argv, stdout, stderr in COMMANDS:
+    sys.stdout.flush()
     sys.stderr.flush()
-    saved = os.dup(2)
-    with open(stderr, "w") as file:
-        os.dup2(file.fileno(), 2)
+    saved = os.dup(1), os.dup(2)
+    with open(stdout, "w") as out, open(stderr, "w") as err:
+        os.dup2(out.fileno(), 1)
+        os.dup2(err.fileno(), 2)
         try:
             try:
                 status = main(argv)
             except SystemExit as stop:
                 status = stop.code
         finally:
+            sys.stdout.flush()
             sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
-    print("exit status", status)
+            for fd, copy in zip((1, 2), saved):
+                os.dup2(copy, fd)
+                os.close(copy)
+    statuses.append(status)
+with open(STATUSES, "w") as file:
+    json.dump(statuses, file)
 """
 
 
 def _in_one_process(commands, folder, env):
-    """Each command line's (exit status, stderr), run in one fresh process."""
-    files = [str(folder / f"stderr{index}") for index in range(len(commands))]
-    code = f"COMMANDS = {list(zip(commands, files, strict=True))!r}\n{ONE_PROCESS}"
+    """Each command line's (exit status, stdout, stderr), run in one fresh process."""
+    files = [
+        (str(folder / f"stdout{index}"), str(folder / f"stderr{index}"))
+        for index in range(len(commands))
+    ]
+    listed = [(argv, out, err) for argv, (out, err) in zip(commands, files, strict=True)]
+    statuses = folder / "statuses.json"
+    code = f"COMMANDS = {listed!r}\nSTATUSES = {str(statuses)!r}\n{ONE_PROCESS}"
     completed = subprocess.run(
         [sys.executable, "-c", code],
         cwd=folder,
         env=env,
         capture_output=True,
         text=True,
-        timeout=300,
+        # a guard against a hang only: ≈35 command lines, ≈3 minutes on a loaded 2-core
+        # machine, 10 where other work took most of it (measured, 2026-12-24)
+        timeout=1800,
     )
     assert completed.returncode == 0, completed.stderr[-3000:]
-    statuses = [
-        int(line.split()[-1])
-        for line in completed.stdout.splitlines()
-        if line.startswith("exit status ")
-    ]
     return [
-        (status, pathlib.Path(file).read_text())
-        for status, file in zip(statuses, files, strict=True)
+        (status, pathlib.Path(out).read_text(), pathlib.Path(err).read_text())
+        for status, (out, err) in zip(json.loads(statuses.read_text()), files, strict=True)
     ]
-
-
-def test_train_over_four_emulated_devices_in_a_fresh_process(tmp_path):
-    """One fresh process with four emulated devices trains over them and is then refused
-    a mesh they cannot hold: the device count is what needs a process of its own, and the
-    refusal reads nothing the run before it left."""
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {codegen.FAST}"}
-    command = ["train", "ppo", "ShortCorridor", *TINY, "--seeds", "2", "--devices", "4"]
-    trained, refused_mesh = _in_one_process(
-        [
-            [*command, "--env-shards", "2", "--set", "shuffle=per_env", "--out", str(tmp_path)],
-            [*command, "--env-shards", "1"],  # 2 seeds cannot split over 4 devices' seeds axis
-        ],
-        tmp_path,
-        env,
-    )
-    status, err = trained
-    assert status == 0, err[-3000:]
-    contents = json.loads((tmp_path / "metrics.json").read_text())
-    assert contents["mesh"] == {"seeds": 2, "envs": 2}
-    assert len(contents["metrics"]["loss"]) == 2
-    # one progress line per report for all seeds and devices, not one per device
-    reports = [line for line in err.splitlines() if line.startswith("update ")]
-    assert len(reports) == NUM_UPDATES and "2 seeds" in reports[-1], err
-    status, err = refused_mesh
-    assert status == 2 and err.count("\n") == 1, err[-2000:]
-    assert err.startswith("pgjax train: error: --devices 4 --env-shards 1: the 2 seeds")
-    assert "4 'seeds' devices" in err
 
 
 # Tiny settings per algorithm, each a few updates on the short corridor.
@@ -453,37 +435,114 @@ CONTINUOUS_ONLY = {
 }
 
 
+# The loops the sharding test trains over two devices: every one but the three that
+# tests/runs/test_sharding.py checks through the API, each on its test_train settings,
+# except A3C's one env per worker, which cannot split in two.
+SHARDED_LOOPS = sorted(set(EVERY_ALGORITHM) - {"ppo", "a2c", "es"})
+A3C_SPLIT = "a3c num_envs=2"
+
+
+def _out(folder, name):
+    """The --out folder of the command line of that name in `folder`."""
+    return folder / re.sub(r"[^\w]", "_", name)
+
+
+def _every_algorithm_command(algo, out, split_a3c=False):
+    """``pgjax train`` of `algo` with its tiny settings; A3C with two envs per worker if
+    `split_a3c` (one cannot split over two devices)."""
+    env = "Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor"
+    options = list(EVERY_ALGORITHM[algo])
+    if split_a3c:
+        options[options.index("num_envs=1")] = "num_envs=2"
+    return ["train", algo, env, "--seeds", "2", "--quiet", "--out", str(out), *options]
+
+
+@pytest.fixture(scope="module")
+def four_devices(tmp_path_factory):
+    """The command lines that need emulated devices, in one fresh process with four of
+    them (the count is fixed when JAX's backend starts, so it needs a process of its
+    own): name → (exit status, stdout, stderr), their --out folders under ``folder``.
+
+    - "four devices": a tiny run over all four; "refused mesh": then a mesh they cannot
+      hold, refused reading nothing the run before it left.
+    - every registered algorithm trained with its tiny settings as ``pgjax train`` trains
+      it by default (seeds over as many devices as divide them: 2 of the 4, as on a
+      2-core machine), then evaluated (name "ALGO eval");
+    - each loop of SHARDED_LOOPS trained again with ``--devices 2 --env-shards 2``
+      ("ALGO sharded"), compared with its default run above (A3C's with two envs per
+      worker: "a3c num_envs=2").
+
+    One process trains each of these once (before, test_sharding trained the 7 loops
+    that test_train also trains in this process a second time, in a process of its own,
+    and the four-device run had a third). Its checks are about the command line, files
+    and output, or equal to float rounding, so it compiles at codegen.FAST.
+    """
+    folder = tmp_path_factory.mktemp("four_devices")
+    command = ["train", "ppo", "ShortCorridor", *TINY, "--seeds", "2", "--devices", "4"]
+    commands = {
+        "four devices": [
+            *command,
+            "--env-shards",
+            "2",
+            "--set",
+            "shuffle=per_env",
+            "--out",
+            str(_out(folder, "four devices")),
+        ],
+        # 2 seeds cannot split over 4 devices' seeds axis
+        "refused mesh": [*command, "--env-shards", "1"],
+    }
+    for algo in sorted(EVERY_ALGORITHM):
+        out = _out(folder, algo)
+        commands[algo] = _every_algorithm_command(algo, out)
+        commands[f"{algo} eval"] = ["eval", str(out), "--episodes", "2", "--max-steps", "8"]
+    for algo in SHARDED_LOOPS:
+        split = algo == "a3c"
+        if split:
+            commands[A3C_SPLIT] = _every_algorithm_command(algo, _out(folder, A3C_SPLIT), split)
+        sharded = _every_algorithm_command(algo, _out(folder, f"{algo} sharded"), split)
+        commands[f"{algo} sharded"] = [*sharded, "--devices", "2", "--env-shards", "2"]
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count=4 {codegen.FAST}"}
+    results = _in_one_process(list(commands.values()), folder, env)
+    return dict(zip(commands, results, strict=True)), folder
+
+
+def test_train_over_four_emulated_devices_in_a_fresh_process(four_devices):
+    """Trains over four emulated devices and is then refused a mesh they cannot hold."""
+    results, folder = four_devices
+    status, _, err = results["four devices"]
+    assert status == 0, err[-3000:]
+    contents = json.loads((_out(folder, "four devices") / "metrics.json").read_text())
+    assert contents["mesh"] == {"seeds": 2, "envs": 2}
+    assert len(contents["metrics"]["loss"]) == 2
+    # one progress line per report for all seeds and devices, not one per device
+    reports = [line for line in err.splitlines() if line.startswith("update ")]
+    assert len(reports) == NUM_UPDATES and "2 seeds" in reports[-1], err
+    status, _, err = results["refused mesh"]
+    assert status == 2 and err.count("\n") == 1, err[-2000:]
+    assert err.startswith("pgjax train: error: --devices 4 --env-shards 1: the 2 seeds")
+    assert "4 'seeds' devices" in err
+
+
 def test_every_registered_algorithm_has_tiny_settings_here():
     assert set(EVERY_ALGORITHM) == set(registry.ALGORITHMS)
 
 
 @pytest.mark.parametrize("algo", sorted(EVERY_ALGORITHM))
-def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
-    env = "Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor"
-    assert (
-        cli.main(
-            [
-                "train",
-                algo,
-                env,
-                "--seeds",
-                "2",
-                "--quiet",
-                "--out",
-                str(tmp_path),
-                *EVERY_ALGORITHM[algo],
-            ]
-        )
-        == 0
-    )
-    assert "final return" in capsys.readouterr().out
-    contents = json.loads((tmp_path / "metrics.json").read_text())
+def test_every_algorithm_trains_from_the_command_line(algo, four_devices):
+    results, folder = four_devices
+    status, out, err = results[algo]
+    assert status == 0, err[-3000:]
+    assert "final return" in out
+    run = _out(folder, algo)
+    contents = json.loads((run / "metrics.json").read_text())
     returns = contents["metrics"]["episode_return"]
     assert len(returns) == 2 and len(returns[0]) == contents["num_updates"] >= 2
-    assert (tmp_path / "learning_curve.png").exists()
-    saved = store.load(tmp_path)  # every algorithm leaves a policy to evaluate
-    assert cli.main(["eval", str(tmp_path), "--episodes", "2", "--max-steps", "8"]) == 0
-    evaluation = json.loads((tmp_path / "evaluation.json").read_text())
+    assert (run / "learning_curve.png").exists()
+    saved = store.load(run)  # every algorithm leaves a policy to evaluate
+    status, _, err = results[f"{algo} eval"]
+    assert status == 0, err[-3000:]
+    evaluation = json.loads((run / "evaluation.json").read_text())
     assert [row["seed"] for row in evaluation["per_seed"]] == list(saved.spec.seeds)
     transitions = np.asarray(contents["transitions_total"])
     steps = np.asarray(contents["steps_total"])
@@ -491,6 +550,32 @@ def test_every_algorithm_trains_from_the_command_line(algo, tmp_path, capsys):
         assert "transitions" in contents["metrics"] and (transitions <= steps).all()
     else:
         assert (transitions == steps).all()
+
+
+@pytest.mark.parametrize("algo", SHARDED_LOOPS)
+def test_every_other_loop_trains_env_sharded_over_two_devices_as_on_one(algo, four_devices):
+    """Moved from tests/runs/test_sharding.py: its unsharded runs are the ones above."""
+    results, folder = four_devices
+    plain = A3C_SPLIT if algo == "a3c" else algo
+    for name in (plain, f"{algo} sharded"):
+        status, _, err = results[name]
+        assert status == 0, (name, err[-3000:])
+    runs = [
+        json.loads((_out(folder, name) / "metrics.json").read_text())
+        for name in (plain, f"{algo} sharded")
+    ]
+    worst, same_nans = 0.0, True
+    for name, values in runs[0]["metrics"].items():
+        a = np.array(values, dtype=float)
+        b = np.array(runs[1]["metrics"][name], dtype=float)
+        same_nans &= bool(np.array_equal(np.isnan(a), np.isnan(b)))
+        both = ~np.isnan(a) & ~np.isnan(b)
+        worst = max(
+            worst,
+            float(np.max(np.abs(a[both] - b[both]) / (1 + np.abs(a[both])), initial=0.0)),
+        )
+    assert runs[1]["mesh"] == {"seeds": 1, "envs": 2}, algo
+    assert same_nans and worst < 1e-5, (algo, worst)
 
 
 # ------------------------------------------------- what is in --out, --overwrite, stops

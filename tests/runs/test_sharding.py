@@ -1,5 +1,7 @@
-"""Sharded training equals unsharded training: PPO, A2C and ES over 1, 2 and 4 devices,
-and every other loop, through ``pgjax train --devices``, over 2.
+"""Sharded training equals unsharded training: PPO, A2C and ES over 1, 2 and 4 devices.
+Every other loop, through ``pgjax train --devices``, over 2: in tests/cli/test_train.py
+(test_every_other_loop_trains_env_sharded_over_two_devices_as_on_one), whose fresh
+process trains those loops' unsharded runs once for both of its tests.
 
 The devices are emulated CPU devices, so every check runs in a fresh process started with
 ``--xla_force_host_platform_device_count=4`` (the count is fixed when JAX's backend
@@ -193,58 +195,3 @@ def test_default_mesh_gives_seeds_every_device_they_divide():
 def test_without_a_mesh_shard_envs_changes_nothing():
     tree = {"a": jax.numpy.ones((3, 2))}
     assert layout.shard_envs(tree) is tree
-
-
-EVERY_OTHER_LOOP = textwrap.dedent(
-    """
-    import json, pathlib, sys, tempfile
-    import numpy as np
-    from pgjax import cli
-
-    settings = json.loads(sys.argv[1])
-    report = {}
-    for algo, (env, options) in settings.items():
-        runs = []
-        for devices in ([], ["--devices", "2", "--env-shards", "2"]):
-            out = pathlib.Path(tempfile.mkdtemp())
-            assert cli.main(["train", algo, env, *options, "--seeds", "2",
-                             "--quiet", "--out", str(out), *devices]) == 0
-            runs.append(json.loads((out / "metrics.json").read_text()))
-        worst, same_nans = 0.0, True
-        for name, values in runs[0]["metrics"].items():
-            a = np.array(values, dtype=float)
-            b = np.array(runs[1]["metrics"][name], dtype=float)
-            same_nans &= bool(np.array_equal(np.isnan(a), np.isnan(b)))
-            both = ~np.isnan(a) & ~np.isnan(b)
-            worst = max(worst, float(np.max(np.abs(a[both] - b[both]) / (1 + np.abs(a[both])),
-                                            initial=0.0)))
-        report[algo] = {"mesh": runs[1]["mesh"], "worst": worst, "same_nans": same_nans}
-    print(json.dumps(report))
-    """
-)
-
-
-def test_every_other_loop_trains_env_sharded_over_two_devices_as_on_one():
-    from tests.cli.test_train import CONTINUOUS_ONLY, EVERY_ALGORITHM
-
-    settings = {
-        algo: ["Pendulum-v1" if algo in CONTINUOUS_ONLY else "ShortCorridor", list(options)]
-        for algo, options in EVERY_ALGORITHM.items()
-        if algo not in ("ppo", "a2c", "es")
-    }  # those three: the tests above
-    a3c_options = settings["a3c"][1]  # one env per worker cannot split in two
-    a3c_options[a3c_options.index("num_envs=1")] = "num_envs=2"
-    env = _environment(2)
-    out = subprocess.run(
-        [sys.executable, "-c", EVERY_OTHER_LOOP, json.dumps(settings)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    report = json.loads(out.stdout.strip().splitlines()[-1])
-    assert set(report) == set(settings)
-    for algo, result in report.items():
-        assert result["mesh"] == {"seeds": 1, "envs": 2}, algo
-        assert result["same_nans"] and result["worst"] < 1e-5, (algo, result)
