@@ -24,6 +24,7 @@ three modes.
 from __future__ import annotations
 
 import functools
+import os
 from typing import NamedTuple
 
 import jax
@@ -37,7 +38,13 @@ from tests import reference
 # T = 1 to 8 with each kind of trailing batch; T = 1 first, with and without a batch.
 SHAPES = [(1,), (1, 2, 3), (2, 3), (3,), (5, 2, 2), (8, 3)]
 DTYPES = [np.float32, np.float64]
-EXAMPLES = 250
+# Cases drawn per property: 250 in CI and in the plain `python -m pytest -q`. The fast tier
+# (README, "Tests") draws fewer, PGJAX_TESTS_PROPERTY_EXAMPLES=25, for a quick check while
+# an estimator is changed; the @example cases (T = 1) run whatever the number.
+EXAMPLES_VARIABLE = "PGJAX_TESTS_PROPERTY_EXAMPLES"
+EXAMPLES = int(os.environ.get(EXAMPLES_VARIABLE) or 250)
+if EXAMPLES < 1:
+    raise ValueError(f"{EXAMPLES_VARIABLE} must be a positive number of examples, got {EXAMPLES}")
 
 SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None)
 
