@@ -5,6 +5,7 @@ Every function that takes `terminated` / `truncated` is listed once in FLAGGED w
 call that takes the flags by keyword, so each property below is checked on all of them.
 """
 
+import functools
 import inspect
 import pickle
 from typing import NamedTuple
@@ -314,15 +315,24 @@ def _depends(call, bad_at, legal=(0.3, 0.8)):
     return a != b
 
 
-@pytest.mark.parametrize("bad", [1.5, -0.25])
-@pytest.mark.parametrize("per_step", [False, True], ids=["scalar", "per_step"])
-@pytest.mark.parametrize("name", DISCOUNTED)
-def test_traced_gamma_outside_the_unit_interval_gives_nan_where_it_enters(name, per_step, bad):
+@functools.cache
+def _of_gamma(name):
+    """FLAGGED[name] as a function of γ alone, one object per estimator: the traced-γ
+    tests below jit it, and one function at one shape is one compiled program, shared
+    by the scalar γs (1.5, −0.25 and the legal ones) and by the per-step γs."""
     base = FLAGGED[name].call
 
     def call(gamma):
         return base(TERM, TRUNC, gamma=gamma)
 
+    return call
+
+
+@pytest.mark.parametrize("bad", [1.5, -0.25])
+@pytest.mark.parametrize("per_step", [False, True], ids=["scalar", "per_step"])
+@pytest.mark.parametrize("name", DISCOUNTED)
+def test_traced_gamma_outside_the_unit_interval_gives_nan_where_it_enters(name, per_step, bad):
+    call = _of_gamma(name)
     bad_at = (2, 1) if per_step else None  # a step inside an episode of column 1
     gamma = np.full((T, B), 0.9, np.float32) if per_step else np.float32(0.9)
     if per_step:
@@ -348,11 +358,7 @@ def test_traced_gamma_outside_the_unit_interval_gives_nan_where_it_enters(name, 
 
 @pytest.mark.parametrize("name", DISCOUNTED)
 def test_traced_gamma_inside_the_unit_interval_gives_the_eager_answer(name):
-    base = FLAGGED[name].call
-
-    def call(gamma):
-        return base(TERM, TRUNC, gamma=gamma)
-
+    call = _of_gamma(name)
     for gamma in (np.float32(0.0), np.float32(0.9), np.float32(1.0)):
         np.testing.assert_allclose(jax.jit(call)(gamma), call(gamma), rtol=1e-6, atol=1e-6)
         assert np.all(np.isfinite(np.asarray(jax.jit(call)(gamma))))
