@@ -36,6 +36,15 @@ def batched(fn, in_axes):
     return jax.vmap(jax.vmap(fn, in_axes=in_axes), in_axes=in_axes)
 
 
+# The autodiff references, jitted: one compiled program per shape and dtype instead of an
+# eager vmap of jax.grad compiling each of its ops (≈18 programs a test); the comparison
+# with the closed forms is to tolerance(dtype), and test_modes.py compares eager with jit.
+softmax_autodiff_score = jax.jit(batched(jax.grad(softmax_log_prob), (None, 0, 0)))
+gaussian_autodiff_score = jax.jit(
+    batched(jax.grad(gaussian_log_density, argnums=(0, 1)), (None, None, 0, 0))
+)
+
+
 def random_arrays(seed, dtype, *shapes):
     rng = np.random.default_rng(seed)
     return [rng.normal(size=shape).astype(dtype) for shape in shapes]
@@ -45,7 +54,7 @@ def test_softmax_linear_score_equals_autodiff(float_dtype):
     num_actions, dim = 4, 3
     theta, features = random_arrays(0, float_dtype, (dim,), BATCH + (num_actions, dim))
     actions = np.random.default_rng(1).integers(0, num_actions, BATCH)
-    expected = batched(jax.grad(softmax_log_prob), (None, 0, 0))(theta, features, actions)
+    expected = softmax_autodiff_score(theta, features, actions)
     got = softmax_linear_score(theta, features, actions)
     assert got.shape == BATCH + (dim,) and got.dtype == float_dtype
     np.testing.assert_allclose(got, expected, **tolerance(float_dtype))
@@ -64,8 +73,7 @@ def test_gaussian_linear_score_equals_autodiff(float_dtype, action_dims, log_std
         2, float_dtype, theta_shape, log_std_shape, BATCH + (dim,), action_shape
     )
     log_std = 0.3 * log_std
-    grads = batched(jax.grad(gaussian_log_density, argnums=(0, 1)), (None, None, 0, 0))
-    expected_theta, expected_log_std = grads(theta, log_std, features, actions)
+    expected_theta, expected_log_std = gaussian_autodiff_score(theta, log_std, features, actions)
     got = gaussian_linear_score(theta, log_std, features, actions)
     assert got.theta.shape == BATCH + theta_shape
     assert got.log_std.shape == BATCH + log_std_shape
