@@ -63,7 +63,8 @@ def test_a_fifty_fifty_policy_reaches_the_gold_in_a_few_steps():
 
 def test_the_exact_best_grey_probability_is_one_half():
     grid = jnp.linspace(0.0, 1.0, 101)
-    values = np.asarray(jax.vmap(lambda p: exact.start_value(MDP, grey_policy(p)))(grid))
+    # jitted: one program for the 101 policies (an eager vmap compiles each of its ops)
+    values = np.asarray(jax.jit(jax.vmap(lambda p: exact.start_value(MDP, grey_policy(p))))(grid))
     assert float(grid[np.argmax(values)]) == 0.5
     np.testing.assert_allclose(values[[0, -1]], (0.81 + 0.9 + 1.0) / 5, rtol=1e-5)
     assert values[50] > values[0] + 0.2

@@ -42,11 +42,17 @@ def test_exact_objective_and_gradient_are_the_one_step_formulas():
     np.testing.assert_allclose(exact.autodiff_gradient(mdp, policy_fn, theta), expected, atol=1e-5)
 
 
-def test_reward_noise_has_the_given_standard_deviation():
-    env, params = WORLD.env, WORLD.params
-    keys = jax.random.split(jax.random.key(2), 20_000)
+@jax.jit
+def _noisy_rewards(keys, params):
+    """The rewards of action 1 taken in context 2, one step per key."""
     state = jax.vmap(lambda _: WORLD.state_at(2))(keys)
-    step = jax.vmap(env.step_env, in_axes=(0, 0, None, None))
-    rewards = np.asarray(step(keys, state, 1, params)[2], np.float64)
+    return jax.vmap(WORLD.env.step_env, in_axes=(0, 0, None, None))(keys, state, 1, params)[2]
+
+
+def test_reward_noise_has_the_given_standard_deviation():
+    params = WORLD.params
+    keys = jax.random.split(jax.random.key(2), 20_000)
+    # one compiled program for the 20 000 steps (eagerly, the vmap compiled each op)
+    rewards = np.asarray(_noisy_rewards(keys, params), np.float64)
     # The sample standard deviation of n Gaussians has standard error ≈ σ / √(2n).
     assert abs(rewards.std() - 0.5) <= 4.5 * 0.5 / np.sqrt(2 * rewards.size)
