@@ -18,7 +18,9 @@ their own. The estimators are called under ``jit`` (an eager call traces and com
 ``lax.scan`` again each time, ~0.1 s, too slow for thousands of cases); eager and vmap
 calls of the same functions are compared with the references and with the batched call
 in test_returns.py and test_offpolicy.py, and test_inputs.py checks their errors in all
-three modes.
+three modes. Most of the file's time is its compiles and hypothesis's draws: 37 CPU-s at
+250 cases per property, 18.5 at the fast tier's 25 (EXAMPLES_VARIABLE below; -n 0,
+measured side by side on the loaded 2-core AMD EPYC, 2026-12-24).
 """
 
 from __future__ import annotations
