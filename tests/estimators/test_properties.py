@@ -18,12 +18,15 @@ their own. The estimators are called under ``jit`` (an eager call traces and com
 ``lax.scan`` again each time, ~0.1 s, too slow for thousands of cases); eager and vmap
 calls of the same functions are compared with the references and with the batched call
 in test_returns.py and test_offpolicy.py, and test_inputs.py checks their errors in all
-three modes.
+three modes. Most of the file's time is its compiles and hypothesis's draws: 37 CPU-s at
+250 cases per property, 18.5 at the fast tier's 25 (EXAMPLES_VARIABLE below; -n 0,
+measured side by side on the loaded 2-core AMD EPYC, 2026-12-24).
 """
 
 from __future__ import annotations
 
 import functools
+import os
 from typing import NamedTuple
 
 import jax
@@ -37,7 +40,13 @@ from tests import reference
 # T = 1 to 8 with each kind of trailing batch; T = 1 first, with and without a batch.
 SHAPES = [(1,), (1, 2, 3), (2, 3), (3,), (5, 2, 2), (8, 3)]
 DTYPES = [np.float32, np.float64]
-EXAMPLES = 250
+# Cases drawn per property: 250 in CI and in the plain `python -m pytest -q`. The fast tier
+# (README, "Tests") draws fewer, PGJAX_TESTS_PROPERTY_EXAMPLES=25, for a quick check while
+# an estimator is changed; the @example cases (T = 1) run whatever the number.
+EXAMPLES_VARIABLE = "PGJAX_TESTS_PROPERTY_EXAMPLES"
+EXAMPLES = int(os.environ.get(EXAMPLES_VARIABLE) or 250)
+if EXAMPLES < 1:
+    raise ValueError(f"{EXAMPLES_VARIABLE} must be a positive number of examples, got {EXAMPLES}")
 
 SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None)
 
