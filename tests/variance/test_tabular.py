@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import pgjax
-from pgjax import variance
+from pgjax import exact, variance
 from pgjax.variance import tabular
 
 Z = 5.0
@@ -114,23 +114,23 @@ def test_variance_is_a_quadratic_in_a_constant_baseline_minimal_at_b_star():
     # covariance trace is exactly quadratic in b, and b* = E[‖S‖²R]/E[‖S‖²] minimises it
     problem = tabular.tabular_problem("ShortCorridor", max_steps=128)
     theta = jnp.array([-0.4, 0.3])
-    ep = jax.jit(lambda key: tabular.sample_episodes(problem, key, problem.policy(theta), 20_000))(
-        jax.random.key(2)
-    )
-    scores = pgjax.softmax_linear_score(theta, problem.features[ep.states], ep.actions)
-    episode_scores = np.asarray(jnp.sum(scores * ep.mask[..., None], axis=0), np.float64)
-    returns = np.asarray(
-        pgjax.episode_returns(
-            ep.rewards, terminated=ep.terminated, truncated=ep.truncated, gamma=1.0
-        )[0],
-        np.float64,
-    )
+
+    @jax.jit  # one program: the scores and returns eagerly were ~45 op-by-op compiles
+    def episodes(key):
+        ep = tabular.sample_episodes(problem, key, problem.policy(theta), 20_000)
+        scores = pgjax.softmax_linear_score(theta, problem.features[ep.states], ep.actions)
+        flags = dict(terminated=ep.terminated, truncated=ep.truncated, gamma=1.0)
+        return jnp.sum(scores * ep.mask[..., None], axis=0), pgjax.episode_returns(
+            ep.rewards, **flags
+        )[0]
+
+    episode_scores, returns = (np.asarray(x, np.float64) for x in episodes(jax.random.key(2)))
     grid = np.linspace(-30.0, 10.0, 81)
     traces = np.array([np.trace(np.cov(((returns - b)[:, None] * episode_scores).T)) for b in grid])
     second_differences = np.diff(traces, 2)
     np.testing.assert_allclose(second_differences, second_differences[0], rtol=1e-6)
     b_star = float(
-        pgjax.optimal_baseline(
+        jax.jit(pgjax.optimal_baseline)(
             jnp.asarray(episode_scores, jnp.float32), jnp.asarray(returns, jnp.float32)
         )
     )
@@ -164,9 +164,14 @@ PER_STEP_B, RTG_B, WHOLE_B = -31 / 3, -37 / 3, -65 / 3
 E_V_SQUARED = 6.0  # E‖v‖² at θ = 0, above
 
 
+@jax.jit  # one program for π_θ (problem.policy's), not op-by-op dispatch
+def _policy(features, theta):
+    return exact.softmax_policy(features)(theta)
+
+
 def _score_table(problem, theta):
     """∇log π_θ(a|s) for every (s, a), ``[S, A, K]``, in float64 numpy."""
-    pi = np.asarray(problem.policy(theta), np.float64)
+    pi = np.asarray(_policy(problem.features, theta), np.float64)
     features = np.asarray(problem.features, np.float64)
     return features - np.einsum("sa,sak->sk", pi, features)[:, None, :]
 
@@ -186,7 +191,7 @@ def _exact_constants(problem, theta) -> dict:
     transitions = np.asarray(mdp.transitions, np.float64) * live[None, None, :]
     rewards = np.asarray(mdp.rewards, np.float64)
     start = np.asarray(mdp.start, np.float64)
-    pi = np.asarray(problem.policy(theta), np.float64)
+    pi = np.asarray(_policy(problem.features, theta), np.float64)
     psi = _score_table(problem, theta)
     chain = np.einsum("sa,sat->st", pi, transitions)
 
