@@ -25,8 +25,21 @@ def cartpole():
     return problem, sampled.init_params(problem, jax.random.key(0))
 
 
+@pytest.fixture(scope="module")
+def rtg_family(cartpole):
+    """reward_to_go, learned_v_baseline and gae(1) on `cartpole`: one family, so that the
+    runner tests share one compiled runner."""
+    problem, _ = cartpole
+    names = ["reward_to_go", "learned_v_baseline", "gae(1)"]
+    return sampled.estimators(problem, names)["sampled"]
+
+
+# one jitted function: a rollout of the same problem, θ and n is compiled once per module
+_transitions = jax.jit(sampled.transitions, static_argnums=(0, 3))
+
+
 def _rollout(problem, theta, key, n):
-    return jax.jit(sampled.transitions, static_argnums=(0, 3))(problem, theta, key, n)
+    return _transitions(problem, theta, key, n)
 
 
 def _separate_gradient(problem, theta, tr, weights):
@@ -97,11 +110,17 @@ def test_ppo_clip_differentiates_the_clipped_loss_itself(cartpole):
     """Away from ratio 1 the clipped surrogate's gradient differs (clipped samples drop
     out): so ppo_clip is pgjax.ppo_clip_loss differentiated, not the weights reused."""
     problem, theta = cartpole
-    tr = _rollout(problem, theta, jax.random.key(3), 64)
+    # the rollout of the test above (same key and n: its compiled program)
+    tr = _rollout(problem, theta, jax.random.key(3), 128)
     adv = jnp.asarray(np.random.default_rng(0).normal(size=tr.reward.shape), jnp.float32)
     old = tr.log_prob - 0.5  # ratio e^0.5 ≈ 1.65: outside 1 ± 0.2 everywhere
-    grad = jax.grad(lambda lp: -pgjax.ppo_clip_loss(lp, old, adv))(tr.log_prob)
-    at_one = sampled._cotangent("ppo_clip", adv, tr.log_prob, 0.2)
+
+    @jax.jit  # one program, not op-by-op dispatch
+    def gradients(log_prob, old, adv):
+        grad = jax.grad(lambda lp: -pgjax.ppo_clip_loss(lp, old, adv))(log_prob)
+        return grad, sampled._cotangent("ppo_clip", adv, log_prob, 0.2)
+
+    grad, at_one = gradients(tr.log_prob, old, adv)
     np.testing.assert_allclose(at_one, adv / adv.size, rtol=1e-6)
     clipped = np.asarray(adv) > 0  # r > 1 + ε with Â > 0: the min takes the clipped term
     assert clipped.any() and np.all(np.asarray(grad)[clipped] == 0)
@@ -127,10 +146,9 @@ def test_episode_return_matches_a_numpy_loop_over_a_recorded_rollout(cartpole):
     )
 
 
-def test_learned_v_baseline_is_gae_one_and_the_baseline_adds_no_bias(cartpole):
-    problem, theta = cartpole
-    names = ["reward_to_go", "learned_v_baseline", "gae(1)"]
-    family = sampled.estimators(problem, names)["sampled"]
+def test_learned_v_baseline_is_gae_one_and_the_baseline_adds_no_bias(cartpole, rtg_family):
+    _, theta = cartpole
+    family = rtg_family
     repeats = 64
     est = sampled.runner(family, 64, repeats)(theta, jax.random.key(7))
     est = {name: np.asarray(value, np.float64) for name, value in est.items()}
@@ -207,16 +225,16 @@ def test_theta_zero_on_cartpole_is_degenerate_and_the_initialisation_is_not():
     assert "4,608 of the policy's 4,610 parameters" in found["zero"]
 
 
-def test_the_runner_compiles_once_for_every_parameter_value(cartpole):
-    problem, theta = cartpole
-    family = sampled.estimators(problem, ["reward_to_go"])["sampled"]
-    run = sampled.runner(family, 32, 2)
+def test_the_runner_compiles_once_for_every_parameter_value(cartpole, rtg_family):
+    # the runner of the test above (its family, n and repeats), run at two more points
+    _, theta = cartpole
+    run = sampled.runner(rtg_family, 64, 64)
     first = run(theta, jax.random.key(0))["reward_to_go"]
-    moved = jax.tree.map(lambda x: x + 0.1, theta)
+    moved = jax.jit(lambda tree: jax.tree.map(lambda x: x + 0.1, tree))(theta)
     second = run(moved, jax.random.key(0))["reward_to_go"]
     assert run._cache_size() == 1  # θ is an argument, not a constant baked into the program
     assert not np.allclose(first, second)
-    assert sampled.runner(family, 32, 2) is run
+    assert sampled.runner(rtg_family, 64, 64) is run
 
 
 def test_policies_without_a_critic_allow_only_the_estimators_without_v():
