@@ -20,10 +20,15 @@ TINY_VARIANCE = [
     "--repeats",
     "3",
     "--reference-samples",
-    "128",
+    "64",
     "--rollout-steps",
     "16",
 ]
+# The PPO run's policy is studied with the same estimators at a point and along training:
+# 64 reference samples are 4 repeats of 16 in both, so the reference's program (θ an
+# argument) is compiled once for the final policy, the checkpoint and every checkpoint
+# along training.
+ALONG = ["ppo_clip", "reward_to_go", "episode_return"]
 
 
 # The CartPole points at the network's initialisation and at θ = 0 are studied with the same
@@ -54,9 +59,14 @@ def checkpointed_ppo_run(tmp_path_factory):
     return run
 
 
+# The two tabular studies share their estimators, n = 5 and three repeats, so that the
+# second one's programs are those the first compiled.
+TABULAR = ["reward_to_go", "true_v_baseline", "gae(0.9)"]
+
+
 def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tmp_path, capsys):
     json_path, png_path = tmp_path / "v.json", tmp_path / "v.png"
-    names = ["reward_to_go", "true_v_baseline", "gae(0.9)"]
+    names = TABULAR
     assert (
         cli.main(
             [
@@ -65,7 +75,7 @@ def test_variance_on_a_tabular_world_prints_the_table_and_writes_json_and_png(tm
                 "--episodes",
                 "5,20",
                 "--repeats",
-                "30",
+                "3",
                 "--estimators",
                 ";".join(names),
                 "--json",
@@ -153,7 +163,7 @@ def test_variance_at_the_final_policy_and_a_checkpoint_of_a_run(checkpointed_ppo
                     str(source),
                     *TINY_VARIANCE,
                     "--estimators",
-                    "ppo_clip",
+                    ";".join(ALONG),
                 ]
             )
             == 0
@@ -268,7 +278,7 @@ def test_along_training_studies_every_checkpoint_and_writes_json_and_png(
     run = checkpointed_ppo_run
     steps = [step for step, _ in store.checkpoints(run)]
     assert len(steps) >= 2
-    names = ["ppo_clip", "reward_to_go", "episode_return"]
+    names = ALONG
     assert (
         cli.main(
             [
@@ -282,7 +292,7 @@ def test_along_training_studies_every_checkpoint_and_writes_json_and_png(
                 "--repeats",
                 "3",
                 "--reference-samples",
-                "128",
+                "64",
                 "--rollout-steps",
                 "16",
                 "--estimators",
@@ -341,12 +351,13 @@ def test_along_training_studies_every_checkpoint_and_writes_json_and_png(
 
 
 def test_repeats_three_give_errors_and_a_plot_without_suffix_is_named_as_written(tmp_path, capsys):
-    argv = ["variance", "ShortCorridor", "--estimators", "reward_to_go", "--episodes", "5"]
+    argv = ["variance", "ShortCorridor", "--estimators", ";".join(TABULAR), "--episodes", "5"]
     paths = ["--json", str(tmp_path / "v.json"), "--plot", str(tmp_path / "myplot")]
     assert cli.main([*argv, "--repeats", "3", "--quiet", *paths]) == 0
     out = capsys.readouterr().out
     assert f"wrote {tmp_path / 'myplot.png'}\n" in out  # it printed "wrote …/myplot"
     assert (tmp_path / "myplot.png").read_bytes().startswith(b"\x89PNG")
-    row = json.loads((tmp_path / "v.json").read_text())["estimators"]["reward_to_go"]
-    for stat in ("trace", "snr", "cosine_between", "bias_norm"):
-        assert row[f"{stat}_se"][0] > 0, stat  # two repeats gave 0: now refused
+    rows = json.loads((tmp_path / "v.json").read_text())["estimators"]
+    for name in TABULAR:  # two repeats gave 0: now refused
+        for stat in ("trace", "snr", "cosine_between", "bias_norm"):
+            assert rows[name][f"{stat}_se"][0] > 0, (name, stat)
