@@ -397,10 +397,12 @@ def importance_corrected_td_errors(
     (the one recursion with both truncations removed). A run of ratios near e^L
     overflows to ±inf, never NaN.
 
-    Against rlax: rlax's ``importance_corrected_td_errors`` (in ``rlax._src.multistep``,
-    not exported) with ``r_t=rewards``, ``discount_t=gamma * (1 - terminated)``,
+    rlax does not export a counterpart; its private ``rlax._src.multistep`` has one of
+    this name, which takes ``r_t=rewards``, ``discount_t=gamma * (1 - terminated)``,
     ``rho_tm1=exp(log_probs − behavior_log_probs)``, ``values=[values; next_values[-1]]``
-    and its ``lambda_[t]`` our λₜ, for a consistent rollout without truncation.
+    and ``lambda_[t]`` = λₜ for a consistent rollout without truncation (pgjax's tests
+    import no library's private modules; they check this function against a numpy loop
+    of its sum form).
 
     Args:
       log_probs, behavior_log_probs, rewards, values, next_values: as :func:`vtrace`.

@@ -12,7 +12,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import rlax
-from rlax._src import multistep  # importance_corrected_td_errors is not exported
 
 import pgjax
 from tests import reference
@@ -285,11 +284,6 @@ def _against_rlax(p, d):
         rlax_tree = batch(rlax.general_off_policy_returns_from_action_values, *(1,) * 6)(
             q_next, a[1:], r, discount, lam * jnp.concatenate([pi_taken, pi_taken[-1:]]), pi_next
         )
-        states = jnp.concatenate([v, nv[-1:]])  # V(x₀), …, V(x_T) of a consistent rollout
-        corrected = pgjax.importance_corrected_td_errors(lp, lb, r, v, states[1:], **lam_flags)
-        rlax_corrected = batch(
-            lambda *x: multistep.importance_corrected_td_errors(*x[:3], lam, x[3]), *(1,) * 4
-        )(r, discount, rhos, states)
         plain = dict(  # rlax's V-trace, compared where α = 1
             vtrace=(ours.targets - v, rlax_vtrace(discount)),
             vtrace_td_error_and_advantage=(ours.td_errors, rlax_adv.errors),
@@ -303,7 +297,6 @@ def _against_rlax(p, d):
             retrace_continuous=(continuous - q, rlax_continuous),
             q_lambda=(peng - q, rlax_peng),
             tree_backup=(tree, rlax_tree),
-            importance_corrected_td_errors=(corrected, rlax_corrected),
         )
         # rlax's one discount on a batch with truncations: the cut as a continuation
         # and as a termination
