@@ -2,27 +2,32 @@
 
 Compiling dominates the suite, and two XLA:CPU options set how long a compile takes: LLVM's
 optimisation level (default 2) and the MLIR fusion emitters (on by default), which generate
-the fused elementwise kernels. The suite compiles at level 1 without the fusion emitters
-(SUITE_FLAGS): against level 1 with them, tests/estimators/test_returns.py with
-tests/test_exact_lqg.py took 25 % less CPU time (57 s against 76 s, run side by side on the
-2-core AMD EPYC, 2026-12-23). Every HLO pass (fusion, layout, SPMD partitioning) is the
-same; the float roundings are not. At level 1 they happened to equal the default's on the
-programs the in-process tests compare bit for bit with recorded or fresh-process results
-(the saved runs' action distributions, PureJaxRL's first rollout, a run resumed in this
-process after a signal), at level 0 they did not (the same tests, measured), so level 0
-(FAST) is only for fresh processes whose checks are about processes, devices, files and
-output. The golden metrics and the resumed saved runs, which hold users' arithmetic bit for
-bit, run in a fresh process with the user's own flags (:func:`default_codegen_environment`).
-A flag the user set is kept.
+the fused elementwise kernels. The suite compiles at level 0 without the fusion emitters
+(SUITE_FLAGS, for this process and the ones it starts; FAST is the same flags as one
+string, for a fresh process whose XLA_FLAGS a test writes itself). Measured side by side
+on the 2-core AMD EPYC: tests/estimators/test_returns.py with tests/test_exact_lqg.py took
+76 CPU-s at level 1 with the emitters, 57 at level 1 without them and 47 at level 0 without
+them (2026-12-23); compiling the golden PPO and A2C loops took 14.1 and 12.1 CPU-s at the
+default, 5.5 and 4.4 at level 1 without the emitters, 2.5 and 1.5 at level 0 without them;
+tests/algos with three files of tests/runs took 336 CPU-s at level 1 and 210 at level 0
+(2026-12-24). Every HLO pass (fusion, layout, SPMD partitioning) is the same; the float
+roundings are not (the saved runs' recorded actions differed in the last bits), and at
+level 0 one computation compiled inside two different programs (PureJaxRL's PPO with and
+without the README's GAE, a whole `pgjax train` run and its chunks) can round differently
+too. So the tests that
+hold users' arithmetic bit for bit run in fresh processes with the user's own flags
+(:func:`default_codegen_environment`): the golden metrics, the saved 0.2.0 runs (acting
+and resuming), PureJaxRL's first rollout; and the tests that compare two runs bit for bit
+in this process compare runs of the same programs (a run resumed after a fault with the
+same command run uninterrupted). A flag the user set is kept.
 """
 
 from __future__ import annotations
 
 import os
 
-SUITE_FLAGS = ("--xla_backend_optimization_level=1", "--xla_cpu_use_fusion_emitters=false")
-# the cheapest: for fresh processes whose checks are not about numbers (later flags win)
-FAST = "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false"
+SUITE_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+FAST = " ".join(SUITE_FLAGS)  # for a child's XLA_FLAGS written afresh (later flags win)
 USERS_FLAGS = "PGJAX_TESTS_USERS_XLA_FLAGS"  # XLA_FLAGS as the suite found them
 
 

@@ -8,15 +8,19 @@ orthogonal initialisation under ``vmap`` can deadlock XLA:CPU.
 """
 
 import pathlib
+import pickle
 import re
+import subprocess
+import sys
 
 import jax
 import numpy as np
 import pytest
 
-from tests import purejaxrl_ppo
+from tests import codegen, purejaxrl_ppo
 
-README = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
 
 # PureJaxRL's CartPole-v1 settings, small: 4 environments × 32 steps, 2 updates
 SMALL = dict(purejaxrl_ppo.CONFIG, NUM_STEPS=32, TOTAL_TIMESTEPS=2 * 4 * 32)
@@ -26,17 +30,43 @@ def _prose(text: str) -> str:
     return " ".join(text.replace("``", "`").split())
 
 
+# Both trainings in one fresh process at the user's code generation (tests/codegen.py):
+# their first rollouts are bit for bit the same there, and at the suite's cheaper code
+# generation the two programs round the rollout differently.
+TRAIN_BOTH = """
+import pickle, sys
+import jax
+from tests import codegen, purejaxrl_ppo
+key = jax.random.PRNGKey(30)
+outputs = []
+for use_pgjax in (False, True):
+    config = dict(purejaxrl_ppo.CONFIG, **CHANGES)
+    calculate_gae, adapter = purejaxrl_ppo.readme_recipe(config)
+    train = purejaxrl_ppo.make_train(config, calculate_gae if use_pgjax else None, adapter)
+    out = jax.jit(train)(key)
+    # what the tests read (the train state holds optax's functions, which do not pickle)
+    read = ("metrics", "advantages", "targets", "losses")
+    outputs.append(jax.device_get({name: out[name] for name in read}))
+with open(sys.argv[1], "wb") as file:
+    pickle.dump(outputs, file)
+"""
+
+
 @pytest.fixture(scope="module")
-def runs():
+def runs(tmp_path_factory):
     """PureJaxRL's training and the recipe's, from the same key: (theirs, ours)."""
-    key = jax.random.PRNGKey(30)
-    outputs = []
-    for use_pgjax in (False, True):
-        config = dict(SMALL)
-        calculate_gae, adapter = purejaxrl_ppo.readme_recipe(config)
-        train = purejaxrl_ppo.make_train(config, calculate_gae if use_pgjax else None, adapter)
-        outputs.append(jax.device_get(jax.jit(train)(key)))
-    return outputs
+    path = tmp_path_factory.mktemp("purejaxrl") / "runs.pickle"
+    changes = {name: SMALL[name] for name in SMALL if SMALL[name] != purejaxrl_ppo.CONFIG[name]}
+    done = subprocess.run(
+        [sys.executable, "-c", f"CHANGES = {changes!r}\n{TRAIN_BOTH}", str(path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=codegen.default_codegen_environment(),
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    with path.open("rb") as file:
+        return pickle.load(file)
 
 
 def test_stock_purejaxrl_wrappers_fail_on_gymnax_1_as_the_readme_says():

@@ -72,13 +72,14 @@ def _metrics(out):
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """The metrics of the short and the long run, never broken, trained in this process
-    without checkpoints (bitwise the checkpointed run, which the resumed runs must be)."""
-    plain = RUN[: RUN.index("--checkpoint-every")]
+    """The metrics of the short and the long run, never broken: the same command, its
+    checkpoints included, trained uninterrupted in this process. A run resumed after a
+    fault must be bitwise this run (README.md, "Train"); that training in chunks is
+    bitwise training in one program is tests/runs/test_checkpoint.py's to check."""
     expected = {}
     for name, steps in (("short", SHORT), ("long", LONG)):
         out = tmp_path_factory.mktemp(name)
-        assert cli.main([*plain, *steps, "--out", str(out)]) == 0
+        assert cli.main([*RUN, *steps, "--out", str(out)]) == 0
         expected[name] = _metrics(out)
     return expected
 

@@ -34,26 +34,18 @@ def assert_same(got, want):
             np.testing.assert_array_equal(np.asarray(leaf_got), np.asarray(leaf_want))
 
 
-@pytest.mark.parametrize("name", RUNS)
-def test_a_saved_policy_of_0_2_0_loads_and_acts_as_it_did(name):
-    assert_same(record.head_parameters(store.load(HERE / name)), EXPECTED[name]["policy"])
-
-
-@pytest.mark.parametrize("name", RUNS)
-def test_a_checkpoint_of_0_2_0_loads_and_acts_as_it_did(name):
-    newest = store.checkpoints(HERE / name)[-1][1]
-    assert_same(
-        record.head_parameters(store.load_checkpoint(HERE / name, newest)),
-        EXPECTED[name]["checkpoint"],
-    )
-
-
-# Runs `pgjax train` command lines one after another in one fresh process, as
-# ``python -m pgjax`` would each, each one's stderr (file descriptor 2) in a file of its own.
+# Two fresh processes at the user's code generation, as the recording ran (tests/codegen.py:
+# the suite's own compiles round differently), one for each of the recording's: `pgjax
+# train` resuming a copy of each saved run, one command after another as ``python -m
+# pgjax`` would run each (laying the seeds over the devices as the recording's did), its
+# stderr (file descriptor 2) in a file of its own; then, on one device as the recorder
+# computed them, every run's action distributions from its final policy, its newest
+# checkpoint and the resumed policy.
 RESUMES = """
-import os, sys
+import json, os, sys
 from pgjax.cli import main
-for argv, stderr in COMMANDS:
+statuses = {}
+for name, source, copy, argv, stderr in RUNS:
     sys.stderr.flush()
     saved = os.dup(2)
     with open(stderr, "w") as file:
@@ -67,49 +59,77 @@ for argv, stderr in COMMANDS:
             sys.stderr.flush()
             os.dup2(saved, 2)
             os.close(saved)
-    print("exit status", status)
+    statuses[name] = status
+print(json.dumps(statuses))
+"""
+ACTIONS = """
+import json
+from pgjax.runs import store
+from tests.runs.saved_0_2_0 import record
+found = {}
+for name, source, copy, argv, stderr in RUNS:
+    newest = store.checkpoints(source)[-1][1]
+    found[name] = {
+        "policy": record.head_parameters(store.load(source)),
+        "checkpoint": record.head_parameters(store.load_checkpoint(source, newest)),
+    }
+    if name in RESUMED:
+        found[name]["resumed_policy"] = record.head_parameters(store.load(copy))
+print(json.dumps(found))
 """
 
 
+def _fresh_process(code: str) -> dict:
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=pathlib.Path(__file__).resolve().parents[2],
+        env=codegen.default_codegen_environment(),
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 @pytest.fixture(scope="module")
-def resumed(tmp_path_factory):
-    """Every saved run resumed from a copy of its folder: name → (copy, exit status,
-    stderr). One fresh process resumes them all (one import of the stack, not one each),
-    at the user's code generation, as the recording ran (tests/codegen.py)."""
+def fresh_processes(tmp_path_factory):
+    """name → what the fresh processes found: the action distributions ("policy",
+    "checkpoint", "resumed_policy"), the resume's exit status ("status"), its stderr
+    ("stderr") and the resumed copy's folder ("copy")."""
     folder = tmp_path_factory.mktemp("resumed")
-    commands, copies, errors = [], [], []
+    runs = []
     for name in RUNS:
         copy = folder / name
         shutil.copytree(HERE / name, copy)
         command = [arg for arg in record.resume_command(name, copy) if arg != "--quiet"]
-        commands.append(["train", *command])
-        copies.append(copy)
-        errors.append(folder / f"{name}.stderr")
-    listed = [(argv, str(err)) for argv, err in zip(commands, errors, strict=True)]
-    done = subprocess.run(
-        [sys.executable, "-c", f"COMMANDS = {listed!r}\n{RESUMES}"],
-        capture_output=True,
-        text=True,
-        env=codegen.default_codegen_environment(),
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
-    statuses = [
-        int(line.split()[-1])
-        for line in done.stdout.splitlines()
-        if line.startswith("exit status ")
-    ]
-    return {
-        name: (copy, status, err.read_text())
-        for name, copy, status, err in zip(RUNS, copies, statuses, errors, strict=True)
-    }
+        runs.append(
+            (name, str(HERE / name), str(copy), ["train", *command], str(folder / f"{name}.stderr"))
+        )
+    statuses = _fresh_process(f"RUNS = {runs!r}\n{RESUMES}")
+    resumed = [name for name, status in statuses.items() if status == 0]
+    found = _fresh_process(f"RUNS = {runs!r}\nRESUMED = {resumed!r}\n{ACTIONS}")
+    for name, status in statuses.items():
+        found[name]["status"] = status
+    for name, _, copy, _, stderr in runs:
+        found[name].update(copy=pathlib.Path(copy), stderr=pathlib.Path(stderr).read_text())
+    return found
+
+
+@pytest.mark.parametrize("name", RUNS)
+def test_a_saved_policy_of_0_2_0_loads_and_acts_as_it_did(name, fresh_processes):
+    assert_same(fresh_processes[name]["policy"], EXPECTED[name]["policy"])
+
+
+@pytest.mark.parametrize("name", RUNS)
+def test_a_checkpoint_of_0_2_0_loads_and_acts_as_it_did(name, fresh_processes):
+    assert_same(fresh_processes[name]["checkpoint"], EXPECTED[name]["checkpoint"])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", RUNS)
-def test_a_run_of_0_2_0_resumes_from_its_checkpoint_to_the_same_policy(name, resumed):
-    copy, status, err = resumed[name]
-    assert status == 0, err
-    assert "resuming from update" in err
-    resumed_run = store.load(copy)
-    assert resumed_run.step == EXPECTED[name]["resumed_step"]
-    assert_same(record.head_parameters(resumed_run), EXPECTED[name]["resumed_policy"])
+def test_a_run_of_0_2_0_resumes_from_its_checkpoint_to_the_same_policy(name, fresh_processes):
+    found = fresh_processes[name]
+    assert found["status"] == 0, found["stderr"]
+    assert "resuming from update" in found["stderr"]
+    assert store.load(found["copy"]).step == EXPECTED[name]["resumed_step"]
+    assert_same(found["resumed_policy"], EXPECTED[name]["resumed_policy"])
