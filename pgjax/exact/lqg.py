@@ -385,6 +385,7 @@ class _Infinite(NamedTuple):
     stable: jax.Array
 
 
+@jax.jit  # eager calls (and eager gradients) reuse its compiled solves
 def _infinite(problem: LinearQuadraticGaussian, K: jax.Array, std: jax.Array) -> _Infinite:
     gamma = problem.discount
     L, state_cost, policy_cov, noise = _closed_loop(problem, K, std)
