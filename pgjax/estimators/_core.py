@@ -35,6 +35,8 @@ def scan_over_time(
     compiled the first time instead of tracing and compiling the scan again (≈0.2 s per
     call otherwise); under an outer ``jit`` it is inlined, the same program as before.
     """
+    if getattr(update, "__closure__", None):  # a closure: a new program, kept, every call
+        raise TypeError(f"scan_over_time: `update` must be a module-level function, got {update}")
     per_step = {k: v for k, v in inputs.items() if jnp.ndim(v) > 0}
     constant = {k: v for k, v in inputs.items() if jnp.ndim(v) == 0}
     return _scan(update, init, per_step, constant, reverse=reverse)
