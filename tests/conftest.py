@@ -117,6 +117,16 @@ CORE = (
 )
 
 
+def pytest_ignore_collect(collection_path, config):
+    """Under exactly ``-m core``, the other layers' test files are not imported at all: they
+    would all be deselected, and importing them (the training stack, matplotlib) costs each
+    worker seconds."""
+    if config.option.markexpr != "core" or not collection_path.is_file():
+        return None
+    relative = collection_path.relative_to(config.rootpath).as_posix()
+    return None if relative.startswith(CORE) else True
+
+
 @pytest.hookimpl(tryfirst=True)  # before `-m` selects on the markers
 def pytest_collection_modifyitems(config, items):
     for item in items:
