@@ -87,6 +87,10 @@ def as_array(x: Any, fn: str, arg: str) -> jax.Array:
     if x is None or isinstance(x, (str, bytes, dict)):
         raise error(fn, arg, f"must be an array, got {_describe(x)}")
     try:
+        if isinstance(x, (np.ndarray, np.generic, bool, int, float, complex)):
+            # what jnp.asarray gives (dtype, weak type, uncommitted), without the program
+            # jnp.asarray compiles for each new shape and dtype of a numpy input
+            return jax.device_put(x)
         return jnp.asarray(x)
     except (TypeError, ValueError) as failure:
         raise error(fn, arg, f"must be an array, got {_describe(x)}") from failure
@@ -180,7 +184,9 @@ DISCOUNT_HINT = (
 )
 
 
-def flag_array(x: Any, like: jax.Array, fn: str, arg: str, like_arg: str = "rewards") -> jax.Array:
+def flag_array(
+    x: Any, like: jax.Array | jax.ShapeDtypeStruct, fn: str, arg: str, like_arg: str = "rewards"
+) -> jax.Array:
     """Per-step episode flags (`terminated`, `truncated`) shaped like `like`, as booleans.
 
     None means no step is flagged (an all-False array, built here). Anything else must be
@@ -203,7 +209,7 @@ def poison_if_outside(x: jax.Array, inside: jax.Array) -> jax.Array:
 
 
 def unit_interval(
-    x: Any, like: jax.Array, fn: str, arg: str, like_arg: str = "rewards"
+    x: Any, like: jax.Array | jax.ShapeDtypeStruct, fn: str, arg: str, like_arg: str = "rewards"
 ) -> jax.Array:
     """γ or λ: a scalar or a per-step array shaped like `like`, inside [0, 1].
 
