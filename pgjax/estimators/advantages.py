@@ -27,6 +27,8 @@ of Kool, van Hoof & Welling (2019), "Buy 4 REINFORCE samples, get a baseline for
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
@@ -240,21 +242,21 @@ def leave_one_out_mean_baseline(returns: ArrayLike, *, mask: ArrayLike | None = 
     fn = "leave_one_out_mean_baseline"
     returns = checks.float_array(returns, fn, "returns", min_rank=1)
     mask = checks.optional_mask(mask, returns, fn, like_arg="returns")
+    return _leave_one_out_mean(returns, mask)
+
+
+@jax.jit  # as each function's computation below: an eager call compiles one program
+def _leave_one_out_mean(returns: jax.Array, mask: jax.Array) -> jax.Array:
     totals = jnp.sum(jnp.where(mask, returns, jnp.zeros((), returns.dtype)), axis=0)
     counts = jnp.sum(mask.astype(returns.dtype), axis=0)
     batch_axes = returns.ndim - 1
     return _ratio(_sums_without_each(totals, batch_axes), _sums_without_each(counts, batch_axes))
 
 
-def _optimal_baseline_terms(
-    fn: str, scores: PyTree, returns: ArrayLike, mask: ArrayLike | None, per_component: bool
-) -> tuple[list[jax.Array], list[jax.Array], jax.tree_util.PyTreeDef | None, int]:
-    """The per-sample terms of b*'s numerator and denominator, as lists of leaves.
-
-    Scalar b*: one leaf each, ``[*sample]``: mᵢ‖gᵢ‖²Gᵢ and mᵢ‖gᵢ‖². Per component:
-    one leaf per leaf of `scores`, ``[*sample, *param_shape]``: mᵢgᵢₖ²Gᵢ and mᵢgᵢₖ².
-    Returns ``(numerators, denominators, treedef, number of sample axes)``.
-    """
+def _checked_optimal_baseline_inputs(
+    fn: str, scores: PyTree, returns: ArrayLike, mask: ArrayLike | None
+) -> tuple[list[jax.Array], jax.tree_util.PyTreeDef, jax.Array, jax.Array]:
+    """The checked score leaves, their treedef, the returns and the mask."""
     returns = checks.float_array(returns, fn, "returns")
     mask = checks.optional_mask(mask, returns, fn, like_arg="returns")
     sample_shape = returns.shape
@@ -272,20 +274,48 @@ def _optimal_baseline_terms(
                 f"`returns` {sample_shape}, got a leaf of shape {leaf.shape}",
             )
         checked.append(leaf)
-    dtype = jnp.result_type(returns, *checked)
+    return checked, treedef, returns, mask
+
+
+@functools.partial(jax.jit, static_argnames=("per_component", "leave_one_out"))
+def _fitted_optimal_baseline(
+    leaves: list[jax.Array],
+    returns: jax.Array,
+    mask: jax.Array,
+    per_component: bool,
+    leave_one_out: bool,
+) -> list[jax.Array]:
+    """b* (or b*₋ᵢ) from the per-sample terms of its numerator and denominator.
+
+    Scalar b*: one term each, ``[*sample]``: mᵢ‖gᵢ‖²Gᵢ and mᵢ‖gᵢ‖². Per component: one
+    term per leaf of the scores, ``[*sample, *param_shape]``: mᵢgᵢₖ²Gᵢ and mᵢgᵢₖ².
+    """
+    sample_shape = returns.shape
+    dtype = jnp.result_type(returns, *leaves)
     weight = jnp.where(mask, 1.0, 0.0).astype(dtype)
     returns = returns.astype(dtype)
 
     def expand(x, leaf):
         return x.reshape(sample_shape + (1,) * (leaf.ndim - len(sample_shape)))
 
-    squares = [jnp.square(leaf.astype(dtype)) for leaf in checked]
+    squares = [jnp.square(leaf.astype(dtype)) for leaf in leaves]
     if per_component:
         numerators = [sq * expand(weight * returns, sq) for sq in squares]
         denominators = [sq * expand(weight, sq) for sq in squares]
-        return numerators, denominators, treedef, len(sample_shape)
-    norms = sum(jnp.sum(sq.reshape(sample_shape + (-1,)), axis=-1) for sq in squares)
-    return [weight * norms * returns], [weight * norms], None, len(sample_shape)
+    else:
+        norms = sum(jnp.sum(sq.reshape(sample_shape + (-1,)), axis=-1) for sq in squares)
+        numerators, denominators = [weight * norms * returns], [weight * norms]
+    sample_axes = len(sample_shape)
+    if leave_one_out:
+        return [
+            _ratio(_sums_without_each(num, sample_axes), _sums_without_each(den, sample_axes))
+            for num, den in zip(numerators, denominators, strict=True)
+        ]
+    axes = tuple(range(sample_axes))
+    return [
+        _ratio(jnp.sum(num, axis=axes), jnp.sum(den, axis=axes))
+        for num, den in zip(numerators, denominators, strict=True)
+    ]
 
 
 def optimal_baseline(
@@ -321,14 +351,12 @@ def optimal_baseline(
     Returns:
       b*, a scalar, or with `per_component` a pytree of ``param_shape`` arrays.
     """
-    numerators, denominators, treedef, sample_axes = _optimal_baseline_terms(
-        "optimal_baseline", scores, returns, mask, per_component
+    leaves, treedef, returns, mask = _checked_optimal_baseline_inputs(
+        "optimal_baseline", scores, returns, mask
     )
-    axes = tuple(range(sample_axes))
-    out = [
-        _ratio(jnp.sum(num, axis=axes), jnp.sum(den, axis=axes))
-        for num, den in zip(numerators, denominators, strict=True)
-    ]
+    out = _fitted_optimal_baseline(
+        leaves, returns, mask, per_component=bool(per_component), leave_one_out=False
+    )
     return jax.tree_util.tree_unflatten(treedef, out) if per_component else out[0]
 
 
@@ -361,21 +389,18 @@ def leave_one_out_optimal_baseline(
       b*₋ᵢ, ``[*sample]``, or with `per_component` a pytree shaped like `scores`
       (leaves ``[*sample, *param_shape]``).
     """
-    numerators, denominators, treedef, sample_axes = _optimal_baseline_terms(
-        "leave_one_out_optimal_baseline", scores, returns, mask, per_component
+    leaves, treedef, returns, mask = _checked_optimal_baseline_inputs(
+        "leave_one_out_optimal_baseline", scores, returns, mask
     )
-    out = [
-        _ratio(_sums_without_each(num, sample_axes), _sums_without_each(den, sample_axes))
-        for num, den in zip(numerators, denominators, strict=True)
-    ]
+    out = _fitted_optimal_baseline(
+        leaves, returns, mask, per_component=bool(per_component), leave_one_out=True
+    )
     return jax.tree_util.tree_unflatten(treedef, out) if per_component else out[0]
 
 
-def _reward_to_go_terms(
+def _checked_reward_to_go_inputs(
     fn: str, scores: PyTree, returns: ArrayLike, mask: ArrayLike | None, weights: ArrayLike | None
-) -> tuple[jax.Array, jax.Array]:
-    """Per batch column, uᵢᵀvᵢ and ‖vᵢ‖² (``[*batch]`` each) with uᵢ = Σₜ wₜGₜψₜ and
-    vᵢ = Σₜ wₜψₜ over the column's valid steps."""
+) -> tuple[list[jax.Array], jax.Array, jax.Array, jax.Array | None]:
     returns = checks.float_array(returns, fn, "returns", min_rank=1)
     mask = checks.optional_mask(mask, returns, fn, like_arg="returns")
     if weights is not None:
@@ -395,20 +420,38 @@ def _reward_to_go_terms(
                 f"`returns` {returns.shape} ([T, *batch]), got a leaf of shape {leaf.shape}",
             )
         checked.append(leaf)
+    return checked, returns, mask, weights
+
+
+@functools.partial(jax.jit, static_argnames="leave_one_out")
+def _reward_to_go_baseline(
+    leaves: list[jax.Array],
+    returns: jax.Array,
+    mask: jax.Array,
+    weights: jax.Array | None,
+    leave_one_out: bool,
+) -> jax.Array:
+    """b from uᵢᵀvᵢ and ‖vᵢ‖² per batch column, with uᵢ = Σₜ wₜGₜψₜ and vᵢ = Σₜ wₜψₜ over
+    the column's valid steps: summed over the columns, or over the others (b₋ᵢ)."""
     extra = () if weights is None else (weights,)
-    dtype = jnp.result_type(returns, *extra, *checked)
+    dtype = jnp.result_type(returns, *extra, *leaves)
     step_weight = jnp.where(mask, 1.0 if weights is None else weights, 0.0).astype(dtype)
     weighted_returns = step_weight * returns.astype(dtype)
     u_dot_v = jnp.zeros(returns.shape[1:], dtype)
     v_squared = jnp.zeros(returns.shape[1:], dtype)
-    for leaf in checked:
+    for leaf in leaves:
         leaf = leaf.astype(dtype)
         flat = leaf.reshape(returns.shape + (-1,))
         v = jnp.sum(flat * step_weight[..., None], axis=0)  # [*batch, P]
         u = jnp.sum(flat * weighted_returns[..., None], axis=0)
         u_dot_v = u_dot_v + jnp.sum(u * v, axis=-1)
         v_squared = v_squared + jnp.sum(v * v, axis=-1)
-    return u_dot_v, v_squared
+    if leave_one_out:
+        batch_axes = u_dot_v.ndim
+        return _ratio(
+            _sums_without_each(u_dot_v, batch_axes), _sums_without_each(v_squared, batch_axes)
+        )
+    return _ratio(jnp.sum(u_dot_v), jnp.sum(v_squared))
 
 
 def reward_to_go_optimal_baseline(
@@ -455,10 +498,10 @@ def reward_to_go_optimal_baseline(
     Returns:
       b, a scalar (0 when every v is zero).
     """
-    u_dot_v, v_squared = _reward_to_go_terms(
+    leaves, returns, mask, weights = _checked_reward_to_go_inputs(
         "reward_to_go_optimal_baseline", scores, returns, mask, weights
     )
-    return _ratio(jnp.sum(u_dot_v), jnp.sum(v_squared))
+    return _reward_to_go_baseline(leaves, returns, mask, weights, leave_one_out=False)
 
 
 def leave_one_out_reward_to_go_optimal_baseline(
@@ -485,13 +528,10 @@ def leave_one_out_reward_to_go_optimal_baseline(
     Returns:
       b₋ᵢ, ``[*batch]`` (0 for a column when no other column has a nonzero v).
     """
-    u_dot_v, v_squared = _reward_to_go_terms(
+    leaves, returns, mask, weights = _checked_reward_to_go_inputs(
         "leave_one_out_reward_to_go_optimal_baseline", scores, returns, mask, weights
     )
-    batch_axes = u_dot_v.ndim
-    return _ratio(
-        _sums_without_each(u_dot_v, batch_axes), _sums_without_each(v_squared, batch_axes)
-    )
+    return _reward_to_go_baseline(leaves, returns, mask, weights, leave_one_out=True)
 
 
 def normalize_advantages(
@@ -514,6 +554,11 @@ def normalize_advantages(
     fn = "normalize_advantages"
     advantages = checks.float_array(advantages, fn, "advantages")
     mask = checks.optional_mask(mask, advantages, fn, like_arg="advantages")
+    return _normalized(advantages, mask, eps)
+
+
+@jax.jit
+def _normalized(advantages: jax.Array, mask: jax.Array, eps: ArrayLike) -> jax.Array:
     mean = mean_over_valid(advantages, mask)
     var = mean_over_valid(jnp.square(advantages - mean), mask)
     normalized = (advantages - mean) / (jnp.sqrt(var) + eps)

@@ -111,8 +111,14 @@ def td_errors(
     )
     require(values, fn, "values")
     require(next_values, fn, "next_values")
-    target = ep.rewards + ep.continuing * next_values
-    return stop(target, not differentiate_targets) - values
+    return _td_errors(ep, values, next_values, stop_targets=not differentiate_targets)
+
+
+@functools.partial(jax.jit, static_argnames="stop_targets")  # an eager call: one program
+def _td_errors(
+    ep: Episodes, values: jax.Array, next_values: jax.Array, stop_targets: bool
+) -> jax.Array:
+    return stop(ep.rewards + ep.continuing * next_values, stop_targets) - values
 
 
 def discounted_returns(
@@ -149,8 +155,14 @@ def discounted_returns(
     ep, (next_values,) = episodes(
         "discounted_returns", rewards, terminated, truncated, gamma, ("next_values", next_values)
     )
-    returns = _cut_returns(ep, next_values, lambda_=None)
-    return stop(returns, not differentiate_targets)
+    return _returns_to_go(ep, next_values, None, stop_targets=not differentiate_targets)
+
+
+@functools.partial(jax.jit, static_argnames="stop_targets")
+def _returns_to_go(
+    ep: Episodes, next_values: jax.Array | None, lambda_: jax.Array | None, stop_targets: bool
+) -> jax.Array:
+    return stop(_cut_returns(ep, next_values, lambda_), stop_targets)
 
 
 def _cut_returns(
@@ -207,6 +219,11 @@ def episode_returns(
     ep, (next_values,) = episodes(
         "episode_returns", rewards, terminated, truncated, gamma, ("next_values", next_values)
     )
+    return _episode_returns(ep, next_values, stop_targets=not differentiate_targets)
+
+
+@functools.partial(jax.jit, static_argnames="stop_targets")
+def _episode_returns(ep: Episodes, next_values: jax.Array | None, stop_targets: bool) -> jax.Array:
     to_go = _cut_returns(ep, next_values, lambda_=None)
     fill = scan_over_time(
         _carry_forward,
@@ -215,7 +232,7 @@ def episode_returns(
         start=episode_starts(ep.terminated | ep.truncated),
         g=to_go,
     )
-    return stop(fill, not differentiate_targets)
+    return stop(fill, stop_targets)
 
 
 def _carry_forward(e_before, start, g):
@@ -266,15 +283,20 @@ def discount_weights(
         gamma_dtype = jnp.asarray(gamma).dtype
         floating = jnp.issubdtype(gamma_dtype, jnp.floating)
         dtype = gamma_dtype if floating else jnp.result_type(float)
-    template = jnp.zeros(shaped.shape, dtype)
+    template = jax.ShapeDtypeStruct(shaped.shape, dtype)
     term = checks.flag_array(terminated, template, fn, "terminated", like_arg=shaped_arg)
     trunc = checks.flag_array(truncated, template, fn, "truncated", like_arg=shaped_arg)
     gamma = checks.unit_interval(gamma, template, fn, "gamma", like_arg=shaped_arg)
+    return _discount_weights(term, trunc, gamma)
+
+
+@jax.jit
+def _discount_weights(term: jax.Array, trunc: jax.Array, gamma: jax.Array) -> jax.Array:
     if gamma.ndim:  # wₜ multiplies in γₜ₋₁: shift per-step discounts down one step
         gamma = jnp.concatenate([jnp.ones_like(gamma[:1]), gamma[:-1]], axis=0)
     return scan_over_time(
         _restart_or_discount,
-        jnp.zeros(template.shape[1:], dtype),
+        jnp.zeros(term.shape[1:], gamma.dtype),
         reverse=False,
         start=episode_starts(term | trunc),
         gamma_before=gamma,
