@@ -53,6 +53,7 @@ d^π and the differential values).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -267,21 +268,27 @@ def _evaluation_matrix(mdp: TabularMDP, policy: jax.Array) -> jax.Array:
     return jnp.eye(num_states, dtype=running.dtype) - mdp.discount * running
 
 
+# The computations below are jitted (the `name`s static): an eager call of a public
+# function compiles one program per shape instead of one per operation.
+@jax.jit
 def _values(mdp: TabularMDP, policy: jax.Array) -> jax.Array:
     rewards = jnp.sum(policy * mdp.rewards, axis=-1)
     return jnp.linalg.solve(_evaluation_matrix(mdp, policy), _live(mdp) * rewards)
 
 
+@jax.jit
 def _action_values(mdp: TabularMDP, values: jax.Array) -> jax.Array:
     backup = mdp.rewards + mdp.discount * jnp.einsum("sat,t->sa", mdp.transitions, values)
     return _live(mdp)[:, None] * backup
 
 
+@jax.jit
 def _visitation(mdp: TabularMDP, policy: jax.Array, initial: jax.Array) -> jax.Array:
     """η(s) = Σₜ γᵗ Pr(sₜ = s, not yet terminated | s₀ ~ initial) = [D (I − γDP_π)⁻ᵀ initial](s)."""
     return _live(mdp) * jnp.linalg.solve(_evaluation_matrix(mdp, policy).T, initial)
 
 
+@jax.jit
 def _restarting_transitions(mdp: TabularMDP) -> jax.Array:
     """P with every transition into a terminal state continuing from s ~ μ (auto-reset)."""
     live = _live(mdp)
@@ -289,6 +296,7 @@ def _restarting_transitions(mdp: TabularMDP) -> jax.Array:
     return mdp.transitions * live + into_terminal[..., None] * mdp.start
 
 
+@jax.jit
 def _stationary(chain: jax.Array) -> jax.Array:
     """d with dᵀP = dᵀ and Σd = 1, from dᵀ(I − P + 11ᵀ) = 1ᵀ."""
     num_states = chain.shape[0]
@@ -296,6 +304,7 @@ def _stationary(chain: jax.Array) -> jax.Array:
     return jnp.linalg.solve((jnp.eye(num_states, dtype=chain.dtype) - chain + 1.0).T, ones)
 
 
+@jax.jit
 def _differential(
     transitions: jax.Array, policy: jax.Array, rewards: jax.Array, distribution: jax.Array
 ) -> jax.Array:
@@ -313,6 +322,7 @@ def _differential(
     return rewards - rate + jnp.einsum("sat,t->sa", transitions, relative)
 
 
+@functools.partial(jax.jit, static_argnames="name")
 def _objective(mdp: TabularMDP, policy: jax.Array, name: str) -> jax.Array:
     if name == "start_value":
         return mdp.start @ _values(mdp, policy)
@@ -525,6 +535,7 @@ def theorem_gradient(
     return gradient
 
 
+@functools.partial(jax.jit, static_argnames="name")
 def _theorem_weights(mdp: TabularMDP, policy: jax.Array, name: str) -> jax.Array:
     """G[s, a] of :func:`theorem_gradient`."""
     values = _values(mdp, policy)
@@ -599,6 +610,11 @@ def softmax_policy(features: ArrayLike) -> Callable[[ArrayLike], jax.Array]:
     def policy(theta: ArrayLike) -> jax.Array:
         theta = _float_array(theta, "softmax_policy", "theta")
         _shape(theta, (num_features,), "softmax_policy", "theta", "a vector of length K =")
-        return jax.nn.softmax(jnp.einsum("sak,k->sa", features, theta), axis=-1)
+        return _softmax_of_linear(features, theta)
 
     return policy
+
+
+@jax.jit
+def _softmax_of_linear(features: jax.Array, theta: jax.Array) -> jax.Array:
+    return jax.nn.softmax(jnp.einsum("sak,k->sa", features, theta), axis=-1)
