@@ -84,6 +84,7 @@ larger variance than −37/3 (tests/variance/test_tabular.py derives all three).
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Iterable, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -100,7 +101,10 @@ if TYPE_CHECKING:
 
     from pgjax.envs import SmallWorld
 
-OFF_POLICY = ("is_trajectory", "is_per_decision")
+TRUNCATIONS = (1.0, 2.0)
+VTRACE_LEVELS = ((1.0, 1.0), (2.0, 1.0), (math.inf, math.inf))
+RETRACE_LAMBDAS = (0.5, 1.0)
+LAG_STEP = 0.1  # how far the first of ``lag:K``'s exact-gradient updates moves θ
 BLACK_BOX = ("es", "finite_differences")
 
 
@@ -402,25 +406,93 @@ def _on_policy_family(problem: TabularProblem, rules: dict) -> Family:
     return Family(estimate, tuple(rules))
 
 
-def _off_policy_family(problem: TabularProblem, behavior, wanted: tuple[str, ...]) -> Family:
-    def estimate(key, theta, n):
-        batch = _Batch(problem, theta, sample_episodes(problem, key, behavior, n))
-        ep = batch.ep
-        log_pi = jnp.log(batch.policy)[ep.states, ep.actions]
-        log_mu = jnp.log(behavior)[ep.states, ep.actions]
-        flags = {"terminated": ep.terminated, "truncated": ep.truncated}
-        out = {}
-        if "is_trajectory" in wanted:
-            rho = pgjax.trajectory_ratios(log_pi, log_mu, **flags)
-            out["is_trajectory"] = batch.gradient(batch.gamma_t * rho * batch.to_go)
-        if "is_per_decision" in wanted:
-            per_decision = pgjax.per_decision_returns(
-                log_pi, log_mu, ep.rewards, **flags, gamma=batch.gamma
-            )
-            out["is_per_decision"] = batch.gradient(batch.gamma_t * per_decision)
-        return out
+def _off_policy_rules(
+    truncations: Sequence[float],
+    vtrace_levels: Sequence[tuple[float, float]],
+    retrace_lambdas: Sequence[float],
+) -> dict[str, Callable[[_OffPolicyBatch], jax.Array]]:
+    """name -> the gradient of that off-policy estimator from a shared
+    :class:`_OffPolicyBatch` (the formulas: the module docstring's table)."""
 
-    return Family(estimate, wanted)
+    def truncated(c_bar):
+        return lambda b: b.gradient(b.gamma_t * b.per_decision_returns(c_bar))
+
+    def vtrace(rho_bar, c_bar):
+        def rule(b: _OffPolicyBatch):
+            values, next_values = b.values
+            advantages = pgjax.vtrace_advantages(
+                b.log_pi, b.log_mu, b.ep.rewards, values, next_values,
+                **b.flags, rho_bar=rho_bar, c_bar=c_bar, pg_rho_bar=rho_bar,
+            ).pg_advantages  # fmt: skip
+            return b.gradient(b.gamma_t * advantages)
+
+        return rule
+
+    def retrace(lam):
+        def rule(b: _OffPolicyBatch):
+            q = exact.action_values(b.problem.mdp, b.policy)
+            ep = b.ep
+            targets = pgjax.retrace(
+                b.log_pi, b.log_mu, ep.rewards, q[ep.states, ep.actions], q[ep.next_states],
+                b.policy[ep.next_states], **b.flags, lambda_=lam,
+            )  # fmt: skip
+            ratios = jnp.exp(b.log_pi - b.log_mu)
+            return b.gradient(b.gamma_t * ratios * (targets - b.values[0]))
+
+        return rule
+
+    return {
+        "is_trajectory": lambda b: b.gradient(b.gamma_t * b.trajectory_ratios * b.to_go),
+        "is_per_decision": lambda b: b.gradient(b.gamma_t * b.per_decision_returns(jnp.inf)),
+        "weighted_is": lambda b: b.gradient(b.gamma_t * b.normalized_ratios * b.to_go),
+        **{f"truncated_is({c:g})": truncated(c) for c in truncations},
+        **{f"vtrace({r:g},{c:g})": vtrace(r, c) for r, c in vtrace_levels},
+        **{f"retrace({lam:g})": retrace(lam) for lam in retrace_lambdas},
+    }
+
+
+OFF_POLICY = tuple(_off_policy_rules(TRUNCATIONS, VTRACE_LEVELS, RETRACE_LAMBDAS))
+
+
+class _OffPolicyBatch(_Batch):
+    """A batch of episodes of the behaviour μ, for estimators of π_θ's gradient."""
+
+    def __init__(self, problem: TabularProblem, theta, ep: Episodes, behavior: jax.Array):
+        super().__init__(problem, theta, ep)
+        self.log_pi = jnp.log(self.policy)[ep.states, ep.actions]
+        self.log_mu = jnp.log(behavior)[ep.states, ep.actions]
+        self.ratio_flags = {"terminated": ep.terminated, "truncated": ep.truncated}
+
+    @functools.cached_property
+    def trajectory_ratios(self) -> jax.Array:
+        return pgjax.trajectory_ratios(self.log_pi, self.log_mu, **self.ratio_flags)
+
+    @functools.cached_property
+    def normalized_ratios(self) -> jax.Array:
+        """``[n]`` n·ρ(τᵢ)/Σⱼ ρ(τⱼ): self-normalised weights, scaled by n as
+        :meth:`gradient` divides by n. Step 0 of every column is its real episode's."""
+        log_rho = pgjax.trajectory_ratios(self.log_pi, self.log_mu, **self.ratio_flags, log=True)
+        return self.ep.mask.shape[1] * pgjax.self_normalized_weights(log_rho[0])
+
+    def per_decision_returns(self, c_bar: float) -> jax.Array:
+        """Ĝₜ with every ratio truncated at c̄ (∞: untruncated, Precup et al. 2000)."""
+        # per-decision returns of the ratios min(c̄, π/μ): those of the table min(c̄μ, π),
+        # passed as its log-probabilities
+        log_truncated = self.log_mu + jnp.minimum(self.log_pi - self.log_mu, jnp.log(c_bar))
+        return pgjax.per_decision_returns(log_truncated, self.log_mu, self.ep.rewards, **self.flags)
+
+
+def _off_policy_family(problem: TabularProblem, behavior, rules: dict) -> Family:
+    """The estimators of `rules` on one batch of behaviour episodes per repeat.
+
+    `behavior` is the table μ ``[S, A]``."""
+
+    def estimate(key, theta, n):
+        episodes = sample_episodes(problem, key, behavior, n)
+        batch = _OffPolicyBatch(problem, theta, episodes, behavior)
+        return {name: rule(batch) for name, rule in rules.items()}
+
+    return Family(estimate, tuple(rules))
 
 
 def _episode_return(problem: TabularProblem) -> Callable:
@@ -445,6 +517,9 @@ def estimators(
     n_steps: Sequence[int] = (1, 4, 16),
     lambdas: Sequence[float] = (0.0, 0.5, 0.9, 1.0),
     behavior: jax.Array | None = None,
+    truncations: Sequence[float] = TRUNCATIONS,
+    vtrace_levels: Sequence[tuple[float, float]] = VTRACE_LEVELS,
+    retrace_lambdas: Sequence[float] = RETRACE_LAMBDAS,
     es_sigma: float = 0.5,
     fd_epsilon: float = 0.5,
 ) -> dict[str, Callable | Family]:
@@ -453,14 +528,21 @@ def estimators(
     Args:
       problem: a :class:`TabularProblem`.
       names: the estimators wanted (default: all of :func:`names`); the on-policy ones
-        share one batch per repeat, the two off-policy ones another.
+        share one batch per repeat, the off-policy ones another, of the behaviour's.
       n_steps, lambdas: the n-step and GAE(λ) variants.
       behavior: the behavior policy table ``[S, A]`` of the off-policy estimators
-        (default uniform).
+        (default uniform; :func:`behaviour_policy` makes one from a :class:`Behaviour`).
+      truncations: the c̄ of the ``truncated_is(c̄)`` variants.
+      vtrace_levels: the (ρ̄, c̄) of the ``vtrace(ρ̄,c̄)`` variants.
+      retrace_lambdas: the λ of the ``retrace(λ)`` variants.
       es_sigma, fd_epsilon: the ES perturbation scale and the finite-difference step.
+
+    Raises:
+      ValueError: an unknown name.
     """
     on_policy = _on_policy_rules(n_steps, lambdas)
-    available = [*on_policy, *OFF_POLICY, *BLACK_BOX]
+    off_policy = _off_policy_rules(truncations, vtrace_levels, retrace_lambdas)
+    available = [*on_policy, *off_policy, *BLACK_BOX]
     names = available if names is None else list(names)
     unknown = [name for name in names if name not in available]
     if unknown:
@@ -491,9 +573,9 @@ def estimators(
     chosen = {name: rule for name, rule in on_policy.items() if name in names}
     if chosen:
         out["on_policy"] = _on_policy_family(problem, chosen)
-    wanted = tuple(name for name in OFF_POLICY if name in names)
-    if wanted:
-        out["off_policy"] = _off_policy_family(problem, behavior, wanted)
+    chosen = {name: rule for name, rule in off_policy.items() if name in names}
+    if chosen:
+        out["off_policy"] = _off_policy_family(problem, behavior, chosen)
     for name, fn in (("es", es), ("finite_differences", finite_differences)):
         if name in names:
             out[name] = fn
@@ -503,5 +585,134 @@ def estimators(
 def names(
     n_steps: Sequence[int] = (1, 4, 16), lambdas: Sequence[float] = (0.0, 0.5, 0.9, 1.0)
 ) -> list[str]:
-    """Every estimator name of the registry with these variants."""
+    """Every estimator name of the registry with these variants (and the default
+    off-policy ones, :data:`OFF_POLICY`)."""
     return [*_on_policy_rules(n_steps, lambdas), *OFF_POLICY, *BLACK_BOX]
+
+
+# ------------------------------------------------------------- the behaviour policy
+
+
+class Behaviour(NamedTuple):
+    """How the off-policy estimators' behaviour μ is made from the point θ.
+
+    ``uniform``: μ(a|s) = 1/A (``amount`` unused); ``mixture``: μ = (1 − ε)π_θ + ε/A
+    with ε = ``amount``; ``lag``: μ = π_θ and the target is the policy K = ``amount``
+    exact-gradient updates later (:func:`lagged_target`), so that the data lag K updates
+    behind the learner, as an actor's do.
+    """
+
+    kind: str
+    amount: float = 0.0
+
+    def __str__(self) -> str:
+        if self.kind == "uniform":
+            return "uniform"
+        return f"{self.kind}:{self.amount:g}"
+
+
+BEHAVIOUR_FORMS = "uniform, mixture:EPS (EPS in [0, 1]) or lag:K (K an int ≥ 0)"
+
+
+def parse_behaviour(text: str) -> Behaviour:
+    """A :class:`Behaviour` from ``uniform``, ``mixture:EPS`` or ``lag:K``.
+
+    Raises:
+      ValueError: one line naming the form expected.
+    """
+    kind, _, amount = text.partition(":")
+    kind = kind.strip()
+    try:
+        value = float(amount)
+    except ValueError:
+        value = math.nan
+    if kind == "uniform" and not amount:
+        return Behaviour("uniform")
+    if kind == "mixture" and 0.0 <= value <= 1.0:
+        return Behaviour("mixture", value)
+    if kind == "lag" and value >= 0 and value.is_integer():
+        return Behaviour("lag", int(value))
+    raise ValueError(f"expected {BEHAVIOUR_FORMS}, got {text!r}")
+
+
+@jax.jit
+def _ascend(mdp: exact.TabularMDP, features: jax.Array, theta, updates, step_size):
+    def update(_, th):
+        return th + step_size * exact.theorem_gradient(mdp, exact.softmax_policy(features), th)
+
+    return jax.lax.fori_loop(0, updates, update, theta)
+
+
+def lagged_target(
+    problem: TabularProblem, theta: jax.Array, updates: int, *, step_length: float = LAG_STEP
+) -> jax.Array:
+    """θ after `updates` steps of exact gradient ascent θ ← θ + α ∇J₁(θ) from `theta`:
+    the learner's parameters when an actor acting with `theta` lags `updates` behind.
+
+    The step size is fixed along the run, α = `step_length` / ‖∇J₁(θ₀)‖ (the first
+    update moves θ by `step_length`), so that a lag means the same on worlds whose
+    gradients differ in scale by orders of magnitude (ShortCorridor's and
+    AliasedGridworld's by about 100).
+    """
+    theta = jnp.asarray(theta, jnp.float32)
+    start = jnp.linalg.norm(exact_gradient(problem, theta))
+    step_size = step_length / jnp.maximum(start, 1e-6)
+    return _ascend(problem.mdp, problem.features, theta, updates, step_size)
+
+
+class BehaviourSetup(NamedTuple):
+    """The target point θ, the behaviour table μ and how far apart π_θ and μ are."""
+
+    theta: jax.Array
+    behavior: jax.Array  # [S, A]
+    gap: dict[str, float]
+
+
+def behaviour_policy(
+    problem: TabularProblem,
+    theta: jax.Array,
+    behaviour: Behaviour,
+    *,
+    step_length: float = LAG_STEP,
+) -> BehaviourSetup:
+    """The target θ and the behaviour μ of `behaviour` at the point `theta`.
+
+    ``lag:K`` makes `theta` the behaviour's parameters and the target
+    :func:`lagged_target`; the other forms keep `theta` as the target.
+
+    Raises:
+      ValueError: ``lag:K``'s gradient ascent diverged (ShortCorridor's return falls
+        without bound as π turns deterministic, and large steps get there).
+    """
+    num_states, num_actions = problem.mdp.rewards.shape
+    uniform = jnp.full((num_states, num_actions), 1.0 / num_actions)
+    if behaviour.kind == "lag":
+        target = lagged_target(problem, theta, int(behaviour.amount), step_length=step_length)
+        if not bool(jnp.all(jnp.isfinite(problem.policy(target)))):
+            raise ValueError(
+                f"{behaviour}: exact gradient ascent with first steps of length "
+                f"{step_length:g} diverged from this θ; choose a smaller lag or step length"
+            )
+        behavior = problem.policy(theta)
+    else:
+        target = theta
+        epsilon = 1.0 if behaviour.kind == "uniform" else behaviour.amount
+        behavior = (1.0 - epsilon) * problem.policy(theta) + epsilon * uniform
+    return BehaviourSetup(target, behavior, policy_gap(problem, problem.policy(target), behavior))
+
+
+def policy_gap(problem: TabularProblem, target: jax.Array, behavior: jax.Array) -> dict[str, float]:
+    """How far the target π is from the behaviour μ, over the non-terminal states:
+
+    ``mean_tv`` the mean of ½ Σₐ |π − μ|, ``mean_kl`` the mean of KL(π ‖ μ) =
+    Σₐ π log(π/μ), ``max_ratio`` the largest π/μ (the ratio truncations clip).
+    """
+    live = ~problem.mdp.terminal
+    tv = 0.5 * jnp.sum(jnp.abs(target - behavior), axis=-1)
+    kl = jnp.sum(target * (jnp.log(target) - jnp.log(behavior)), axis=-1)
+    ratio = jnp.max(target / behavior, axis=-1)
+    return {
+        "mean_tv": float(jnp.mean(tv[live])),
+        "mean_kl": float(jnp.mean(kl[live])),
+        "max_ratio": float(jnp.max(ratio[live])),
+    }
