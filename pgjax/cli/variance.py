@@ -60,6 +60,15 @@ TABULAR_DEFAULT = (
     "gae(0.9)",
     "qac_true_q",
 )
+TABULAR_OFF_POLICY_DEFAULT = (
+    "is_trajectory",
+    "is_per_decision",
+    "weighted_is",
+    "truncated_is(1)",
+    "vtrace(1,1)",
+    "vtrace(inf,inf)",
+    "retrace(1)",
+)
 GYMNAX_SIZES, ALONG_SIZES = [1024, 8192, 65536], [512, 4096, 32768]
 CONTINUOUS_EPISODES, CONTINUOUS_HORIZONS = [8, 32, 128], [5, 20, 50]
 ROLLOUT_STEPS = 128
@@ -132,7 +141,34 @@ def _add_policy_options(variance: argparse.ArgumentParser) -> None:
         "sample reference at each; plots cosine, SNR and variance "
         "against the updates done",
     )
+    variance.add_argument(
+        "--behaviour",
+        type=_behaviour,
+        metavar="FORM",
+        help="tabular worlds: the behaviour μ of the off-policy estimators: uniform "
+        "(default), mixture:EPS (μ = (1 − EPS)π + EPS·uniform) or lag:K (μ = π of --theta, "
+        "the target K exact-gradient updates later); the policy gap is reported. Default "
+        "estimators with it: " + ";".join(TABULAR_OFF_POLICY_DEFAULT),
+    )
+    variance.add_argument(
+        "--behaviour-checkpoint",
+        type=pathlib.Path,
+        metavar="FILE",
+        help="gymnax, with --checkpoint FILE: the checkpoint whose policy acted; the off-"
+        "policy estimators of --checkpoint's gradient from its rollouts, against "
+        "--checkpoint's on-policy large-sample reference",
+    )
     variance.add_argument("--seed", type=_options.int_at_least(0), default=0, metavar="S")
+
+
+def _behaviour(text: str):
+    """--behaviour: uniform, mixture:EPS or lag:K."""
+    from pgjax.variance import tabular
+
+    try:
+        return tabular.parse_behaviour(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _add_estimator_options(
@@ -284,6 +320,9 @@ class PointStudy:
     seed: int
     quiet: bool
     outputs: Outputs
+    behaviour: tabular.BehaviourSetup | None = None  # tabular --behaviour: θ, μ, the gap
+    behaviour_name: str = ""  # --behaviour FORM or --behaviour-checkpoint FILE
+    reference_family: Family | None = None  # the reference's, where not `chosen`'s
 
 
 @dataclasses.dataclass(frozen=True)
@@ -338,6 +377,13 @@ def request(parser: _options.Parser, args: argparse.Namespace) -> Study:
         parser.fault(str(error))
     except (ValueError, TypeError) as error:
         parser.error(f"ENV {error}")
+    if args.behaviour is not None and not hasattr(env, "tabular"):
+        parser.error(
+            "--behaviour is for pgjax's tabular worlds; on gymnax envs give "
+            "--behaviour-checkpoint FILE with --checkpoint FILE"
+        )
+    if args.behaviour_checkpoint is not None and args.along_training:
+        parser.error("--behaviour-checkpoint compares two checkpoints; drop --along-training")
     if _continuous_mode(parser, args, env, env_params):
         return _pathwise_request(parser, args)
     if hasattr(env, "tabular"):
@@ -395,16 +441,33 @@ def _tabular_request(parser, args) -> PointStudy:
         )
     if args.theta == "init":
         parser.error("--theta init is for gymnax networks; on tabular worlds use 0 or random")
+    if args.behaviour_checkpoint is not None:
+        parser.error("--behaviour-checkpoint is for gymnax envs; on tabular worlds use --behaviour")
     problem = tabular.tabular_problem(args.env, max_steps=args.max_steps)
+    theta_name = args.theta or "0"
+    behaviour = args.behaviour or tabular.Behaviour("uniform")
+    default = TABULAR_DEFAULT if args.behaviour is None else TABULAR_OFF_POLICY_DEFAULT
+    names = args.estimators or default
+    if args.behaviour is not None and not set(names) & set(tabular.OFF_POLICY):
+        parser.error(
+            f"--behaviour {args.behaviour}: no off-policy estimator chosen; choose from "
+            + ", ".join(tabular.OFF_POLICY)
+        )
     try:
-        chosen = tabular.estimators(problem, args.estimators or TABULAR_DEFAULT)
+        setup = tabular.behaviour_policy(
+            problem, _tabular_theta(problem, theta_name, args.seed), behaviour
+        )
+    except ValueError as error:
+        parser.error(f"--behaviour {error}")
+    try:
+        chosen = tabular.estimators(problem, names, behavior=setup.behavior)
     except ValueError as error:
         parser.error(f"--estimators: {error}")
     return PointStudy(
         env=args.env,
         problem=problem,
         chosen=chosen,
-        theta_name=args.theta or "0",
+        theta_name=theta_name,
         saved=None,
         checkpoint=None,
         sizes=args.episodes or [10, 100, 1000],
@@ -413,7 +476,19 @@ def _tabular_request(parser, args) -> PointStudy:
         seed=args.seed,
         quiet=args.quiet,
         outputs=_outputs(parser, args),
+        behaviour=setup if args.behaviour is not None else None,
+        behaviour_name=str(behaviour),
     )
+
+
+def _tabular_theta(problem, theta_name: str, seed: int):
+    """θ of --theta on a tabular world: zeros, or normal with σ 0.5 from --seed."""
+    import jax
+    import jax.numpy as jnp
+
+    if theta_name == "0":
+        return jnp.zeros(problem.num_parameters)
+    return 0.5 * jax.random.normal(jax.random.key(seed), (problem.num_parameters,))
 
 
 def _gymnax_request(parser, args) -> PointStudy:
@@ -425,6 +500,8 @@ def _gymnax_request(parser, args) -> PointStudy:
     saved = (
         None if args.checkpoint is None else _saved(parser, args.checkpoint, args.env, store.load)
     )
+    if args.behaviour_checkpoint is not None:
+        return _off_policy_request(parser, args, saved)
     problem, names = _gymnax_problem(parser, args, saved)
     sizes = args.samples or GYMNAX_SIZES
     _check_sizes(parser, problem, sizes, args.reference_samples)
@@ -441,6 +518,56 @@ def _gymnax_request(parser, args) -> PointStudy:
         seed=args.seed,
         quiet=args.quiet,
         outputs=_outputs(parser, args),
+    )
+
+
+def _off_policy_request(parser, args, target: SavedPolicy | None) -> PointStudy:
+    """--checkpoint B --behaviour-checkpoint A: the off-policy estimators of B's gradient
+    from A's rollouts; both checked (readable, same env, same network) before any work."""
+    import jax
+
+    from pgjax.runs import store
+    from pgjax.variance import sampled
+
+    option = f"--behaviour-checkpoint {args.behaviour_checkpoint}"
+    if target is None:
+        parser.error(f"{option}: give the target policy too, --checkpoint FILE")
+    try:
+        behaviour = store.load(args.behaviour_checkpoint)
+    except store.RunError as error:
+        parser.error(f"--behaviour-checkpoint {error}")
+    if behaviour.spec.env != args.env:
+        parser.error(f"{option}: the run trained on {behaviour.spec.env}, not {args.env}")
+    steps = args.rollout_steps or ROLLOUT_STEPS
+    problem = sampled.from_saved(target, rollout_steps=steps)
+    target_params, behaviour_params = target.params_of_seed(0), behaviour.params_of_seed(0)
+    shapes = [jax.tree.map(lambda leaf: leaf.shape, p) for p in (target_params, behaviour_params)]
+    if behaviour.policy.module != target.policy.module or shapes[0] != shapes[1]:
+        parser.error(
+            f"{option}: its network differs from --checkpoint's ({behaviour.spec.algo} "
+            f"and {target.spec.algo}); give two checkpoints of one run"
+        )
+    try:
+        chosen = sampled.off_policy_estimators(problem, behaviour_params, args.estimators)
+    except ValueError as error:
+        parser.error(f"--estimators: {error}" if problem.has_critic else f"--checkpoint {error}")
+    sizes = args.samples or GYMNAX_SIZES
+    _check_sizes(parser, problem, sizes, args.reference_samples)
+    return PointStudy(
+        env=args.env,
+        problem=problem,
+        chosen=chosen,
+        theta_name="init",
+        saved=target,
+        checkpoint=args.checkpoint,
+        sizes=sizes,
+        repeats=args.repeats or 64,
+        reference_samples=args.reference_samples,
+        seed=args.seed,
+        quiet=args.quiet,
+        outputs=_outputs(parser, args),
+        behaviour_name=f"checkpoint {args.behaviour_checkpoint}",
+        reference_family=sampled.estimators(problem, [sampled.OFF_POLICY_REFERENCE])["sampled"],
     )
 
 
@@ -660,6 +787,7 @@ def _check_pathwise_options(parser, args) -> bool:
         ("--samples", args.samples),
         ("--rollout-steps", args.rollout_steps),
         ("--along-training", args.along_training),
+        ("--behaviour-checkpoint", args.behaviour_checkpoint),
     ):
         if value:
             parser.error(
@@ -762,11 +890,10 @@ def _point_reference(study: PointStudy, key) -> tuple:
 
     problem = study.problem
     if isinstance(problem, tabular.TabularProblem):
-        theta = (
-            jnp.zeros(problem.num_parameters)
-            if study.theta_name == "0"
-            else 0.5 * jax.random.normal(key, (problem.num_parameters,))
-        )
+        if study.behaviour is not None:
+            theta = study.behaviour.theta
+        else:
+            theta = _tabular_theta(problem, study.theta_name, study.seed)
         return theta, tabular.exact_gradient(problem, theta), "exact ∇J₁", None
     if study.saved is not None:
         theta = study.saved.params_of_seed(0)
@@ -774,7 +901,7 @@ def _point_reference(study: PointStudy, key) -> tuple:
         theta = sampled.init_params(problem, key)
         if study.theta_name == "0":
             theta = jax.tree.map(jnp.zeros_like, theta)
-    family = study.chosen["sampled"]
+    family = study.reference_family or study.chosen["sampled"]
     assert isinstance(family, variance.Family)  # for mypy: sampled.estimators' one
     first = family.names[0]
     per_repeat, ref_repeats = sampled.reference_shape(problem, study.reference_samples)
@@ -809,10 +936,15 @@ def _run_point(parser, study: PointStudy) -> int:
     )
     wall = time.perf_counter() - start
     point = f"checkpoint {study.checkpoint}" if study.checkpoint else f"θ = {study.theta_name}"
+    if study.behaviour_name.startswith("lag:"):
+        point += f" + {study.behaviour_name[4:]} exact-gradient updates"
     print(
         f"{study.env}, {point}, reference: {reference_kind}; {study.repeats} repeats "
         f"per estimator and size, {wall:.1f} s"
     )
+    behaviour_line = _behaviour_line(study)
+    if behaviour_line:
+        print(behaviour_line)
     print(report.table(results, degenerate=degenerate))
     if degenerate:
         print(f"{point} is a degenerate point; {SUGGESTION}")
@@ -830,6 +962,28 @@ def _run_point(parser, study: PointStudy) -> int:
     return 0
 
 
+def _behaviour_line(study: PointStudy) -> str:
+    """What acted, for a study with --behaviour or --behaviour-checkpoint ("" without)."""
+    if study.behaviour_name.startswith("checkpoint "):
+        return (
+            f"behaviour: the policy of {study.behaviour_name}; the target's critic in "
+            "V-trace and at the cuts"
+        )
+    if study.behaviour is None:
+        return ""
+    gap = study.behaviour.gap
+    what = (
+        f"π of θ = {study.theta_name}, the target {study.behaviour_name[4:]} exact-gradient "
+        "updates later"
+        if study.behaviour_name.startswith("lag:")
+        else "(1 − ε)π + ε·uniform"
+    )
+    return (
+        f"behaviour {study.behaviour_name}: μ = {what}; policy gap: mean TV "
+        f"{gap['mean_tv']:.4g}, mean KL(π‖μ) {gap['mean_kl']:.4g}, max π/μ {gap['max_ratio']:.4g}"
+    )
+
+
 def _point_json(study, results, point, reference_kind, reference, degenerate, wall) -> str:
     import jax.flatten_util
     import numpy as np
@@ -841,6 +995,8 @@ def _point_json(study, results, point, reference_kind, reference, degenerate, wa
         if isinstance(study.problem, tabular.TabularProblem)
         else {"degenerate": degenerate, "suggestion": SUGGESTION if degenerate else None}
     )
+    if study.behaviour is not None:
+        context.update(behaviour=study.behaviour_name, policy_gap=study.behaviour.gap)
     return report.to_json(
         results,
         env=study.env,

@@ -472,3 +472,88 @@ def bad_sizes(problem: SampledProblem, sizes: Sequence[int]) -> list[int]:
         except ValueError:
             bad.append(n)
     return bad
+
+
+# ------------------------------------------------------- off-policy, between checkpoints
+
+OFF_POLICY = ("is_per_decision", "truncated_is(1)", "vtrace(1,1)", "vtrace(inf,inf)")
+OFF_POLICY_REFERENCE = "learned_v_baseline"  # the target's on-policy estimator of E_π
+
+
+def _off_policy_weights(tr: rollout.Transition, log_pi, log_mu, values, next_values, gamma):
+    """name -> wₜ ``[T, N]`` of the off-policy surrogates (module docstring's last table)."""
+    flags = _flags(tr, gamma)
+
+    def per_decision(c_bar):
+        # the ratios min(c̄, π/μ) are those of the table min(c̄μ, π), passed as log-probs
+        clipped = log_mu + jnp.minimum(log_pi - log_mu, jnp.log(c_bar))
+        return pgjax.per_decision_returns(clipped, log_mu, tr.reward, next_values, **flags)
+
+    def vtrace(rho_bar, c_bar):
+        return pgjax.vtrace_advantages(
+            log_pi, log_mu, tr.reward, values, next_values,
+            **flags, rho_bar=rho_bar, c_bar=c_bar, pg_rho_bar=rho_bar,
+        ).pg_advantages  # fmt: skip
+
+    return {
+        "is_per_decision": lambda: per_decision(jnp.inf),
+        "truncated_is(1)": lambda: per_decision(1.0),
+        "vtrace(1,1)": lambda: vtrace(1.0, 1.0),
+        "vtrace(inf,inf)": lambda: vtrace(jnp.inf, jnp.inf),
+    }
+
+
+def off_policy_estimators(
+    problem: SampledProblem, behaviour_params: PyTree, chosen: Iterable[str] | None = None
+) -> dict[str, Family]:
+    """``{"off_policy": Family}``: estimators of the target θ's gradient from rollouts of
+    the behaviour policy `behaviour_params` (the same network; e.g. an earlier checkpoint
+    of the run), with the target's critic V (its value head).
+
+    ``estimate(key, θ, n)`` rolls out μ = π_{behaviour_params} exactly as
+    :func:`transitions` does, recomputes log π_θ(aₜ|sₜ), V(sₜ) and V(sₜ₊₁) (the true
+    successor) with θ, and weights ∇log π_θ(aₜ|sₜ) by, with ρ = π_θ/μ:
+
+    ======================  ==============================================================
+    ``is_per_decision``     Ĝₜ = Σₖ γ^{k−t} ρ_{t₀:k} rₖ (+ ρ_{t₀:k}γV(sₖ₊₁) at a cut), t₀
+                            the episode's first step: unbiased for the on-policy
+                            ``reward_to_go`` (the expectation of ``learned_v_baseline``)
+    ``truncated_is(1)``     the same with every ratio min(1, ρ): biased
+    ``vtrace(ρ̄,c̄)``        V-trace's policy-gradient advantage with ρ̄_pg = ρ̄
+                            (:func:`pgjax.vtrace_advantages`): μ's states, so biased
+    ======================  ==============================================================
+
+    Raises:
+      ValueError: unknown names, or a policy without a critic (V-trace and the cuts'
+        bootstraps need the target's V).
+    """
+    chosen = list(OFF_POLICY if chosen is None else chosen)
+    unknown = [name for name in chosen if name not in OFF_POLICY]
+    if unknown or not chosen:
+        raise ValueError(f"unknown {unknown}; choose from {list(OFF_POLICY)}")
+    if not problem.has_critic:
+        raise ValueError("the off-policy estimators need the target's critic, which it has not")
+
+    def estimate(key, params, n):
+        tr = transitions(problem, behaviour_params, key, n)
+
+        def log_probs(p):
+            head, _ = problem.model.apply(p, tr.obs)
+            return networks.log_prob(head, tr.action)
+
+        _, values = problem.model.apply(params, tr.obs)
+        _, next_values = problem.model.apply(params, tr.next_obs)
+        current, pull_back = jax.vjp(log_probs, params)
+        log_mu = tr.log_prob
+        rules = _off_policy_weights(
+            tr, jax.lax.stop_gradient(current), log_mu, values, next_values, problem.gamma
+        )
+        cotangents = jnp.stack(
+            [_cotangent(name, rules[name](), current, problem.clip_eps) for name in chosen]
+        )
+        (grads,) = jax.vmap(pull_back)(cotangents)
+        return {
+            name: jax.tree.map(lambda leaf, i=i: leaf[i], grads) for i, name in enumerate(chosen)
+        }
+
+    return {"off_policy": Family(estimate, tuple(chosen))}

@@ -246,3 +246,81 @@ def test_policies_without_a_critic_allow_only_the_estimators_without_v():
         sampled.check_estimators(problem, ["nope"])
     with pytest.raises(ValueError, match="rollout length 16"):
         sampled.rollout_shape(problem._replace(rollout_steps=16), 40)
+
+
+# ------------------------------------------------------ off-policy, between two policies
+
+
+def _numpy_per_decision(tr, log_pi, log_mu, next_values, gamma):
+    """Ĝₜ = ρ_{t₀:t} rₜ + γ Ĝₜ₊₁ inside an episode, + γ ρ_{t₀:t} V(sₜ₊₁) at a cut (a time
+    limit or the rollout's end), 0 after a termination: a float64 loop per column."""
+    ratio = np.exp(np.asarray(log_pi, np.float64) - np.asarray(log_mu, np.float64))
+    r, nv = np.asarray(tr.reward, np.float64), np.asarray(next_values, np.float64)
+    term, trunc = np.asarray(tr.terminated), np.asarray(tr.truncated)
+    steps, columns = r.shape
+    out = np.zeros((steps, columns))
+    for n in range(columns):
+        cumulative, prefix = 1.0, np.zeros(steps)
+        for t in range(steps):
+            cumulative *= ratio[t, n]
+            prefix[t] = cumulative
+            if term[t, n] or trunc[t, n]:
+                cumulative = 1.0
+        following = 0.0
+        for t in reversed(range(steps)):
+            cut = trunc[t, n] or t == steps - 1
+            if term[t, n]:
+                following = 0.0
+            elif cut:
+                following = prefix[t] * nv[t, n]
+            out[t, n] = prefix[t] * r[t, n] + gamma * following
+            following = out[t, n]
+    return out
+
+
+@pytest.fixture(scope="module")
+def behaviour_params(cartpole):
+    problem, _ = cartpole
+    return sampled.init_params(problem, jax.random.key(1))
+
+
+def test_off_policy_per_decision_is_the_numpy_loop(cartpole, behaviour_params):
+    problem, theta = cartpole
+    family = sampled.off_policy_estimators(problem, behaviour_params, ["is_per_decision"])
+    key, n = jax.random.key(7), 64
+    got = jax.jit(family["off_policy"].estimate, static_argnums=2)(key, theta, n)
+    tr = _rollout(problem, behaviour_params, key, n)
+    head, _ = problem.model.apply(theta, tr.obs)
+    _, next_values = problem.model.apply(theta, tr.next_obs)
+    log_pi = networks.log_prob(head, tr.action)
+    assert float(jnp.max(jnp.abs(log_pi - tr.log_prob))) > 1e-3  # two policies indeed
+    weights = _numpy_per_decision(tr, log_pi, tr.log_prob, next_values, GAMMA)
+    np.testing.assert_allclose(
+        jax.flatten_util.ravel_pytree(got["is_per_decision"])[0],
+        _separate_gradient(problem, theta, tr, weights),
+        rtol=2e-4,
+        atol=1e-6,
+    )
+
+
+def test_off_policy_estimators_on_the_target_own_rollouts_are_the_on_policy_ones(cartpole):
+    problem, theta = cartpole
+    off = sampled.off_policy_estimators(problem, theta)["off_policy"]
+    on = sampled.estimators(problem, ["reward_to_go", "learned_v_baseline"])["sampled"]
+    key, n = jax.random.key(8), 64
+    got = jax.jit(off.estimate, static_argnums=2)(key, theta, n)
+    want = jax.jit(on.estimate, static_argnums=2)(key, theta, n)
+    flat = {name: jax.flatten_util.ravel_pytree(g)[0] for name, g in {**got, **want}.items()}
+    for name, same in [
+        ("is_per_decision", "reward_to_go"),
+        ("truncated_is(1)", "reward_to_go"),
+        ("vtrace(1,1)", "learned_v_baseline"),  # λ = 1: the advantage Gₜ − V(sₜ)
+        ("vtrace(inf,inf)", "learned_v_baseline"),
+    ]:
+        np.testing.assert_allclose(flat[name], flat[same], rtol=1e-4, atol=1e-6, err_msg=name)
+
+
+def test_off_policy_estimators_refuse_unknown_names_in_one_line(cartpole):
+    problem, theta = cartpole
+    with pytest.raises(ValueError, match=r"^unknown \['gae\(0\)'\]; choose from \['is_per"):
+        sampled.off_policy_estimators(problem, theta, ["gae(0)"])
