@@ -997,6 +997,8 @@ def _point_json(study, results, point, reference_kind, reference, degenerate, wa
     )
     if study.behaviour is not None:
         context.update(behaviour=study.behaviour_name, policy_gap=study.behaviour.gap)
+    elif study.behaviour_name.startswith("checkpoint "):
+        context.update(behaviour=study.behaviour_name)
     return report.to_json(
         results,
         env=study.env,

@@ -112,6 +112,33 @@ BAD = [
     (["variance", "ShortCorridor", "--json", "/proc/pgjax/v.json"], ["--json", "cannot"]),
     (["variance", "ShortCorridor", "--plot", "{tmp}"], ["--plot", "is a folder"]),
     (["variance", "ShortCorridor", "--out", str(EXISTING_FILE)], ["--out", "not a folder"]),
+    # issue 30: off-policy data
+    (["variance", "ShortCorridor", "--behaviour", "mixture:2"], ["--behaviour", "mixture:EPS"]),
+    (
+        ["variance", "ShortCorridor", "--behaviour", "lag:1.5"],
+        ["--behaviour", "lag:K", "'lag:1.5'"],
+    ),
+    (["variance", "ShortCorridor", "--behaviour", "greedy"], ["--behaviour", "uniform, mixture"]),
+    (
+        ["variance", "ShortCorridor", "--behaviour", "lag:2", "--estimators", "gae(0)"],
+        ["--behaviour lag:2", "no off-policy estimator", "vtrace(1,1)"],
+    ),
+    (
+        ["variance", "CartPole-v1", "--behaviour", "mixture:0.2"],
+        ["--behaviour", "tabular", "--behaviour-checkpoint"],
+    ),
+    (
+        ["variance", "ShortCorridor", "--behaviour-checkpoint", "{tmp}"],
+        ["--behaviour-checkpoint", "gymnax", "--behaviour"],
+    ),
+    (
+        ["variance", "CartPole-v1", "--behaviour-checkpoint", "{tmp}/missing"],
+        ["--behaviour-checkpoint", "--checkpoint FILE"],
+    ),
+    (
+        ["variance", "LQG", "--behaviour-checkpoint", "{tmp}/missing"],
+        ["--behaviour-checkpoint", "score-function"],
+    ),
     # bench and the command itself
     ([], ["COMMAND"]),
     (["fly"], ["invalid choice", "train"]),

@@ -11,6 +11,7 @@ import pytest
 
 from pgjax import cli
 from pgjax.runs import store
+from pgjax.variance import sampled
 from tests.cli import tiny
 from tests.cli.tiny import refused
 
@@ -361,3 +362,56 @@ def test_repeats_three_give_errors_and_a_plot_without_suffix_is_named_as_written
     for name in TABULAR:  # two repeats gave 0: now refused
         for stat in ("trace", "snr", "cosine_between", "bias_norm"):
             assert rows[name][f"{stat}_se"][0] > 0, (name, stat)
+
+
+# ------------------------------------------------------------------- off-policy data
+
+OFF_POLICY_TABULAR = ["is_per_decision", "vtrace(1,1)"]
+
+
+@pytest.mark.parametrize(
+    ("form", "point", "gap_zero"),
+    [("mixture:0.3", "θ = random,", False), ("lag:0", "θ = random + 0 exact-gradient", True)],
+)
+def test_a_behaviour_on_a_tabular_world_reports_its_policy_gap(
+    tmp_path, capsys, form, point, gap_zero
+):
+    json_path = tmp_path / "v.json"
+    argv = ["variance", "ShortCorridor", "--behaviour", form, "--theta", "random"]
+    argv += ["--episodes", "5", "--repeats", "3", "--quiet", "--json", str(json_path)]
+    assert cli.main([*argv, "--estimators", ";".join(OFF_POLICY_TABULAR)]) == 0
+    out = capsys.readouterr().out
+    assert point in out and f"behaviour {form}: μ = " in out and "mean TV" in out
+    contents = json.loads(json_path.read_text())
+    assert contents["behaviour"] == form and set(contents["estimators"]) == set(OFF_POLICY_TABULAR)
+    assert (contents["policy_gap"]["mean_tv"] == 0.0) == gap_zero
+    assert (contents["policy_gap"]["max_ratio"] == 1.0) == gap_zero
+
+
+def test_off_policy_estimators_between_two_checkpoints_of_a_run(
+    checkpointed_ppo_run, tmp_path, capsys
+):
+    first, newest = (path for _, path in store.checkpoints(checkpointed_ppo_run)[::2][:2])
+    json_path = tmp_path / "v.json"
+    argv = ["variance", "CartPole-v1", "--checkpoint", str(newest)]
+    argv += ["--behaviour-checkpoint", str(first), *TINY_VARIANCE, "--quiet"]
+    assert cli.main([*argv, "--json", str(json_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"behaviour: the policy of checkpoint {first}" in out
+    assert "samples of learned_v_baseline" in out  # the target's on-policy reference
+    contents = json.loads(json_path.read_text())
+    assert contents["behaviour"] == f"checkpoint {first}"
+    assert list(contents["estimators"]) == list(sampled.OFF_POLICY)
+
+
+def test_a_behaviour_checkpoint_is_checked_before_any_work(checkpointed_ppo_run, tmp_path, capsys):
+    newest = store.checkpoints(checkpointed_ppo_run)[-1][1]
+    argv = ["variance", "CartPole-v1", "--checkpoint", str(newest), *TINY_VARIANCE]
+    err = refused(capsys, [*argv, "--behaviour-checkpoint", str(tmp_path / "missing")])
+    assert "--behaviour-checkpoint" in err and "no such file" in err
+    argv = ["variance", "Acrobot-v1", "--checkpoint", str(newest), *TINY_VARIANCE]
+    err = refused(capsys, [*argv, "--behaviour-checkpoint", str(newest)])
+    assert "--checkpoint" in err and "CartPole-v1, not Acrobot-v1" in err
+    argv = ["variance", "CartPole-v1", "--checkpoint", str(newest), *TINY_VARIANCE]
+    err = refused(capsys, [*argv, "--behaviour-checkpoint", str(newest), "--estimators", "gae(0)"])
+    assert "--estimators" in err and "is_per_decision" in err
