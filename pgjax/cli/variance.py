@@ -13,6 +13,18 @@ gradient cannot be told from zero, or where most of the policy's parameters get 
 gradient, is reported as degenerate (table header, JSON ``degenerate``) with a
 suggestion of a point that is not.
 
+Off-policy data: on tabular worlds ``--behaviour mixture:EPS`` (μ = (1 − EPS)π + EPS·
+uniform) or ``--behaviour lag:K`` (μ = π of --theta, the target K exact-gradient updates
+later) sets the behaviour of the off-policy estimators (``is_trajectory``,
+``is_per_decision``, ``weighted_is``, ``truncated_is(c̄)``, ``vtrace(ρ̄,c̄)``,
+``retrace(λ)``: :mod:`pgjax.variance.tabular`), the default estimators then, and the
+policy gap (mean TV, mean KL, max π/μ) is printed above the table and written to the
+JSON. On gymnax envs ``--checkpoint B --behaviour-checkpoint A`` (two checkpoints of one
+run) estimates B's gradient from A's rollouts (``is_per_decision``,
+``truncated_is(1)``, ``vtrace(1,1)``, ``vtrace(inf,inf)`` with B's critic:
+:func:`pgjax.variance.sampled.off_policy_estimators`) against B's on-policy
+large-sample reference of ``learned_v_baseline``.
+
 On continuous-action environments that can be differentiated (LQG, Pendulum-v1,
 MountainCarContinuous-v0) the pathwise estimators of :mod:`pgjax.variance.pathwise`
 (``pathwise``, ``pathwise_truncated(k)``, ``pathwise_no_dynamics``, ``score_function``,
@@ -521,7 +533,9 @@ def _gymnax_request(parser, args) -> PointStudy:
     )
 
 
-def _off_policy_request(parser, args, target: SavedPolicy | None) -> PointStudy:
+def _off_policy_request(
+    parser: _options.Parser, args: argparse.Namespace, target: SavedPolicy | None
+) -> PointStudy:
     """--checkpoint B --behaviour-checkpoint A: the off-policy estimators of B's gradient
     from A's rollouts; both checked (readable, same env, same network) before any work."""
     import jax

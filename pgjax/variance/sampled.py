@@ -486,7 +486,9 @@ def _off_policy_weights(tr: rollout.Transition, log_pi, log_mu, values, next_val
 
     def per_decision(c_bar):
         # the ratios min(c̄, π/μ) are those of the table min(c̄μ, π), passed as log-probs
-        clipped = log_mu + jnp.minimum(log_pi - log_mu, jnp.log(c_bar))
+        if c_bar == math.inf:
+            return pgjax.per_decision_returns(log_pi, log_mu, tr.reward, next_values, **flags)
+        clipped = log_mu + jnp.minimum(log_pi - log_mu, math.log(c_bar))
         return pgjax.per_decision_returns(clipped, log_mu, tr.reward, next_values, **flags)
 
     def vtrace(rho_bar, c_bar):
@@ -496,10 +498,10 @@ def _off_policy_weights(tr: rollout.Transition, log_pi, log_mu, values, next_val
         ).pg_advantages  # fmt: skip
 
     return {
-        "is_per_decision": lambda: per_decision(jnp.inf),
+        "is_per_decision": lambda: per_decision(math.inf),
         "truncated_is(1)": lambda: per_decision(1.0),
         "vtrace(1,1)": lambda: vtrace(1.0, 1.0),
-        "vtrace(inf,inf)": lambda: vtrace(jnp.inf, jnp.inf),
+        "vtrace(inf,inf)": lambda: vtrace(math.inf, math.inf),
     }
 
 

@@ -55,7 +55,23 @@ their own evaluations. Each weight below multiplies ∇log π(aₜ|sₜ) = φ(s�
                                   Gₜ (on the batch: an O(1/n) bias)
 ``is_trajectory``                 behavior data, γᵗ ρ(τ) Gₜ with ρ(τ) = p_θ(τ)/p_μ(τ)
 ``is_per_decision``               behavior data, γᵗ Ĝₜ with per-decision ratios (Precup et
-                                  al. 2000)
+                                  al. 2000), Ĝₜ = Σ_{k≥t} γ^{k−t} ρ_{0:k} rₖ
+``weighted_is``                   behavior data, γᵗ n w̃ᵢ Gₜ with w̃ᵢ = ρ(τᵢ)/Σⱼ ρ(τⱼ) (self-
+                                  normalised, Sutton & Barto eq. 5.6): biased, consistent;
+                                  at n = 1 it ignores the ratios
+``truncated_is(c̄)``               behavior data, ``is_per_decision`` with every ratio min(c̄,
+                                  ρ): biased where c̄ binds, the expectation that of the
+                                  on-policy formula under the measure min(c̄μ, π)
+``vtrace(ρ̄,c̄)``                  behavior data, γᵗ Âₜ with Âₜ = :func:`pgjax.vtrace_advantages`'s
+                                  pg_advantages (true V^π, λ = 1, ρ̄_pg = ρ̄, Espeholt et
+                                  al. 2018): biased, as μ's states are weighted; its
+                                  expectation is :func:`pgjax.exact.vtrace_expected_gradient`
+                                  with the behaviour's discounted visits
+``retrace(λ)``                    behavior data, γᵗ ρₜ (Q^ret_t − V^π(sₜ)): the Off-PAC
+                                  actor (Degris, White & Sutton 2012; ACER's update without
+                                  its truncation and bias correction) with
+                                  :func:`pgjax.retrace`'s target on the true Q^π; expectation
+                                  Σ_s η_μ(s) Σₐ π (Q^π − V^π) ∇log π: biased by μ's states
 ``es``                            ES on J(θ) = return of one episode, n antithetic
                                   evaluations
 ``finite_differences``            central differences, n/(2D) episodes per evaluation,
@@ -79,6 +95,15 @@ because E[v] = 0 (:func:`pgjax.reward_to_go_optimal_baseline`). On ShortCorridor
 E[Σₜ‖∇log πₜ‖² Gₜ] / E[Σₜ‖∇log πₜ‖²] often used for reward-to-go gives −31/3, with a
 larger variance than −37/3 (tests/variance/test_tabular.py derives all three).
 :func:`fitted_baselines` returns the constants a batch fits.
+
+**The behaviour policy** of the off-policy estimators (default uniform) is a table μ;
+:func:`behaviour_policy` makes one from a :class:`Behaviour` (:func:`parse_behaviour`:
+``uniform``, ``mixture:EPS`` for μ = (1 − ε)π + ε·uniform, or ``lag:K``: μ = π_θ and the
+target K exact-gradient updates later, as an actor K updates behind its learner) and
+reports the policy gap (:func:`policy_gap`: mean total variation, mean KL(π‖μ), the
+largest π/μ). tests/variance/test_offpolicy.py checks every off-policy estimator's mean
+against its exact expectation (numpy, and :func:`pgjax.exact.vtrace_expected_gradient`);
+``benchmarks/offpolicy_variance.py`` draws their MSE against the lag.
 """
 
 from __future__ import annotations
@@ -236,7 +261,9 @@ class _Batch:
         self.size = num_states * num_actions
         self.pair = ep.states * num_actions + ep.actions  # [T, n] the (s, a) of each step
         self.mask = ep.mask.astype(jnp.float32)
-        self.flags = dict(terminated=ep.terminated, truncated=ep.truncated, gamma=self.gamma)
+        self.flags: dict[str, Any] = dict(
+            terminated=ep.terminated, truncated=ep.truncated, gamma=self.gamma
+        )
         self.policy = problem.policy(theta)
 
     @functools.cached_property
@@ -443,7 +470,7 @@ def _off_policy_rules(
 
     return {
         "is_trajectory": lambda b: b.gradient(b.gamma_t * b.trajectory_ratios * b.to_go),
-        "is_per_decision": lambda b: b.gradient(b.gamma_t * b.per_decision_returns(jnp.inf)),
+        "is_per_decision": lambda b: b.gradient(b.gamma_t * b.per_decision_returns(math.inf)),
         "weighted_is": lambda b: b.gradient(b.gamma_t * b.normalized_ratios * b.to_go),
         **{f"truncated_is({c:g})": truncated(c) for c in truncations},
         **{f"vtrace({r:g},{c:g})": vtrace(r, c) for r, c in vtrace_levels},
@@ -461,25 +488,40 @@ class _OffPolicyBatch(_Batch):
         super().__init__(problem, theta, ep)
         self.log_pi = jnp.log(self.policy)[ep.states, ep.actions]
         self.log_mu = jnp.log(behavior)[ep.states, ep.actions]
-        self.ratio_flags = {"terminated": ep.terminated, "truncated": ep.truncated}
 
     @functools.cached_property
     def trajectory_ratios(self) -> jax.Array:
-        return pgjax.trajectory_ratios(self.log_pi, self.log_mu, **self.ratio_flags)
+        return pgjax.trajectory_ratios(
+            self.log_pi, self.log_mu, terminated=self.ep.terminated, truncated=self.ep.truncated
+        )
 
     @functools.cached_property
     def normalized_ratios(self) -> jax.Array:
         """``[n]`` n·ρ(τᵢ)/Σⱼ ρ(τⱼ): self-normalised weights, scaled by n as
         :meth:`gradient` divides by n. Step 0 of every column is its real episode's."""
-        log_rho = pgjax.trajectory_ratios(self.log_pi, self.log_mu, **self.ratio_flags, log=True)
+        log_rho = pgjax.trajectory_ratios(
+            self.log_pi,
+            self.log_mu,
+            terminated=self.ep.terminated,
+            truncated=self.ep.truncated,
+            log=True,
+        )
         return self.ep.mask.shape[1] * pgjax.self_normalized_weights(log_rho[0])
 
     def per_decision_returns(self, c_bar: float) -> jax.Array:
         """Ĝₜ with every ratio truncated at c̄ (∞: untruncated, Precup et al. 2000)."""
         # per-decision returns of the ratios min(c̄, π/μ): those of the table min(c̄μ, π),
         # passed as its log-probabilities
-        log_truncated = self.log_mu + jnp.minimum(self.log_pi - self.log_mu, jnp.log(c_bar))
-        return pgjax.per_decision_returns(log_truncated, self.log_mu, self.ep.rewards, **self.flags)
+        log_truncated = (
+            self.log_pi
+            if c_bar == math.inf
+            else self.log_mu + jnp.minimum(self.log_pi - self.log_mu, math.log(c_bar))
+        )
+        ep = self.ep
+        return pgjax.per_decision_returns(
+            log_truncated, self.log_mu, ep.rewards,
+            terminated=ep.terminated, truncated=ep.truncated, gamma=self.gamma,
+        )  # fmt: skip
 
 
 def _off_policy_family(problem: TabularProblem, behavior, rules: dict) -> Family:
@@ -573,9 +615,9 @@ def estimators(
     chosen = {name: rule for name, rule in on_policy.items() if name in names}
     if chosen:
         out["on_policy"] = _on_policy_family(problem, chosen)
-    chosen = {name: rule for name, rule in off_policy.items() if name in names}
-    if chosen:
-        out["off_policy"] = _off_policy_family(problem, behavior, chosen)
+    off_chosen = {name: rule for name, rule in off_policy.items() if name in names}
+    if off_chosen:
+        out["off_policy"] = _off_policy_family(problem, behavior, off_chosen)
     for name, fn in (("es", es), ("finite_differences", finite_differences)):
         if name in names:
             out[name] = fn
