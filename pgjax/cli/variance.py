@@ -107,6 +107,9 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         + ", ".join(tabular.names())
         + "\nestimators elsewhere: "
         + ", ".join(sampled.names())
+        + "\n(with --behaviour-checkpoint: "
+        + ", ".join(sampled.OFF_POLICY)
+        + ")"
         + "\n(policies without a critic: "
         + ", ".join(sampled.WITHOUT_CRITIC)
         + ")"

@@ -60,6 +60,13 @@ and then with V ≡ 0: nothing is bootstrapped, a cut episode's return is the re
 collected before the cut (biased near the cut, the same bias at every n with
 ``rollout_steps`` set).
 
+**Off-policy, between two policies.** :func:`off_policy_estimators` estimates the
+gradient of a target θ from rollouts of another policy of the same network (an earlier
+checkpoint of the run): per-decision importance sampling (unbiased for the on-policy
+``reward_to_go``, whose expectation :data:`OFF_POLICY_REFERENCE` shares with less
+noise), the same truncated at c̄ = 1, and V-trace's policy gradient with the target's
+critic (biased: the behaviour's states).
+
 **Degenerate points.** At some θ the gradient is (nearly) zero or carried by a few
 parameters — all MLP weights zero, say: every hidden activation is 0, so only the output
 biases get gradient, and on a left-right symmetric task such as CartPole even those

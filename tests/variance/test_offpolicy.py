@@ -29,7 +29,7 @@ VTRACE = {"vtrace(1,1)": (1.0, 1.0), "vtrace(2,1)": (2.0, 1.0), "vtrace(inf,inf)
 RETRACE = ["retrace(0.5)", "retrace(1)"]
 NAMES = [*UNBIASED, "weighted_is", *TRUNCATED, *VTRACE, *RETRACE]
 CHECKS = len(UNBIASED) + len(TRUNCATED) + 2 * len(VTRACE) + len(RETRACE) + 1  # weighted, n = 1
-K = float(scipy.stats.norm.isf(1e-3 / (2 * 2 * CHECKS)))  # 2 components each: ≈ 4.3
+K = float(scipy.stats.norm.isf(1e-3 / (2 * 2 * CHECKS)))  # 2 components each: ≈ 4.1
 
 
 @functools.cache
