@@ -26,6 +26,7 @@ BENCHMARKS = (
     "population",
     "variance",
     "variance_along_training",
+    "offpolicy_variance",
     "pathwise",
 )
 
