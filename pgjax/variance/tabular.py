@@ -170,10 +170,12 @@ def tabular_problem(name: str, *, max_steps: int | None = None, **overrides: Any
 
 def exact_gradient(problem: TabularProblem, theta: jax.Array) -> jax.Array:
     """∇J₁(θ), the start-state objective's exact gradient."""
-    gradient = jax.jit(
-        lambda mdp, features, th: exact.theorem_gradient(mdp, exact.softmax_policy(features), th)
-    )
-    return gradient(problem.mdp, problem.features, theta)
+    return _exact_gradient(problem.mdp, problem.features, theta)
+
+
+@jax.jit  # one program per world's shapes, kept across calls (a lambda per call recompiled)
+def _exact_gradient(mdp: exact.TabularMDP, features: jax.Array, theta: jax.Array) -> jax.Array:
+    return exact.theorem_gradient(mdp, exact.softmax_policy(features), theta)
 
 
 class Episodes(NamedTuple):
