@@ -528,8 +528,9 @@ def off_policy_estimators(
                             the episode's first step: unbiased for the on-policy
                             ``reward_to_go`` (the expectation of ``learned_v_baseline``)
     ``truncated_is(1)``     the same with every ratio min(1, ρ): biased
-    ``vtrace(ρ̄,c̄)``        V-trace's policy-gradient advantage with ρ̄_pg = ρ̄
+    ``vtrace(1,1)``         V-trace's policy-gradient advantage at ρ̄ = c̄ = ρ̄_pg = 1
                             (:func:`pgjax.vtrace_advantages`): μ's states, so biased
+    ``vtrace(inf,inf)``     the same untruncated: biased by μ's states alone
     ======================  ==============================================================
 
     Raises:

@@ -59,10 +59,10 @@ their own evaluations. Each weight below multiplies ∇log π(aₜ|sₜ) = φ(s�
 ``weighted_is``                   behavior data, γᵗ n w̃ᵢ Gₜ with w̃ᵢ = ρ(τᵢ)/Σⱼ ρ(τⱼ) (self-
                                   normalised, Sutton & Barto eq. 5.6): biased, consistent;
                                   at n = 1 it ignores the ratios
-``truncated_is(c̄)``               behavior data, ``is_per_decision`` with every ratio min(c̄,
+``truncated_is(c_bar)``           behavior data, ``is_per_decision`` with every ratio min(c̄,
                                   ρ): biased where c̄ binds, the expectation that of the
                                   on-policy formula under the measure min(c̄μ, π)
-``vtrace(ρ̄,c̄)``                  behavior data, γᵗ Âₜ with Âₜ = :func:`pgjax.vtrace_advantages`'s
+``vtrace(rho_bar,c_bar)``         behavior data, γᵗ Âₜ with Âₜ = :func:`pgjax.vtrace_advantages`'s
                                   pg_advantages (true V^π, λ = 1, ρ̄_pg = ρ̄, Espeholt et
                                   al. 2018): biased, as μ's states are weighted; its
                                   expectation is :func:`pgjax.exact.vtrace_expected_gradient`
@@ -748,7 +748,7 @@ def behaviour_policy(
 def policy_gap(problem: TabularProblem, target: jax.Array, behavior: jax.Array) -> dict[str, float]:
     """How far the target π is from the behaviour μ, over the non-terminal states:
 
-    ``mean_tv`` the mean of ½ Σₐ |π − μ|, ``mean_kl`` the mean of KL(π ‖ μ) =
+    ``mean_tv`` the mean of ½ Σₐ abs(π − μ), ``mean_kl`` the mean of KL(π ‖ μ) =
     Σₐ π log(π/μ), ``max_ratio`` the largest π/μ (the ratio truncations clip).
     """
     live = ~problem.mdp.terminal
