@@ -989,12 +989,13 @@ def _behaviour_line(study: PointStudy) -> str:
     if study.behaviour is None:
         return ""
     gap = study.behaviour.gap
-    what = (
-        f"π of θ = {study.theta_name}, the target {study.behaviour_name[4:]} exact-gradient "
-        "updates later"
-        if study.behaviour_name.startswith("lag:")
-        else "(1 − ε)π + ε·uniform"
-    )
+    if study.behaviour_name.startswith("lag:"):
+        what = (
+            f"π of θ = {study.theta_name}, the target {study.behaviour_name[4:]} "
+            "exact-gradient updates later"
+        )
+    else:
+        what = "uniform" if study.behaviour_name == "uniform" else "(1 − ε)π + ε·uniform"
     return (
         f"behaviour {study.behaviour_name}: μ = {what}; policy gap: mean TV "
         f"{gap['mean_tv']:.4g}, mean KL(π‖μ) {gap['mean_kl']:.4g}, max π/μ {gap['max_ratio']:.4g}"

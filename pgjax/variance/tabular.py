@@ -734,7 +734,7 @@ def behaviour_policy(
         target = lagged_target(problem, theta, int(behaviour.amount), step_length=step_length)
         if not bool(jnp.all(jnp.isfinite(problem.policy(target)))):
             raise ValueError(
-                f"{behaviour}: exact gradient ascent with first steps of length "
+                f"{behaviour}: exact gradient ascent with a first step of length "
                 f"{step_length:g} diverged from this θ; choose a smaller lag or step length"
             )
         behavior = problem.policy(theta)
