@@ -21,6 +21,10 @@ from pgjax.envs import aliased_gridworld, one_step_mdp, rock_paper_scissors, sho
 NUM_ENVS = 2048
 NUM_STEPS = 256
 NUM_TRANSITION_SAMPLES = 4000
+# The rollouts run long enough that XLA's default code generation (level 2) pays for its
+# longer compile, against the suite's level 0 (tests/codegen.py): an AliasedGridworld
+# rollout took 1.28 CPU-s to run at level 0 and 0.19 at level 2, for 0.6 CPU-s more compile.
+RUN_FAST = {"xla_backend_optimization_level": 2}
 
 
 class World(NamedTuple):
@@ -117,7 +121,7 @@ def rollout_fn(env):
         _, records = jax.lax.scan(step, state, jax.random.split(steps_key, NUM_STEPS))
         return records
 
-    return jax.jit(rollout)
+    return jax.jit(rollout, compiler_options=RUN_FAST)
 
 
 def rollout(world: World, key, policy, params=None) -> dict:
