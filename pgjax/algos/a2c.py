@@ -16,6 +16,7 @@ CartPole-v1: benchmarks/README.md).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -82,13 +83,21 @@ def loss(
     params: PyTree,
     tr: rollout.Transition,
     advantages: jax.Array,
+    value_targets: jax.Array | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """A2C's L = L_PG + c_v · L_V − c_H · H on one rollout: ``(loss, info)``."""
+    """A2C's L = L_PG + c_v · L_V − c_H · H on one rollout: ``(loss, info)``.
+
+    L_PG weighs log πθ(aₜ|sₜ) by `advantages` (normalised if the config says so); L_V
+    fits Vθ(sₜ) to `value_targets`, by default ``advantages + tr.value`` (IMPALA passes
+    its V-trace targets and policy-gradient advantages instead).
+    """
     head, value = model.apply(params, tr.obs)
     log_probs = networks.log_prob(head, tr.action)
     weights = pgjax.normalize_advantages(advantages) if cfg.normalize_advantages else advantages
     policy_loss = pgjax.policy_gradient_loss(log_probs, weights)
-    v_loss = pgjax.value_loss(value, advantages + tr.value)
+    if value_targets is None:
+        value_targets = advantages + tr.value
+    v_loss = pgjax.value_loss(value, value_targets)
     entropy = jnp.mean(networks.entropy(head))
     total = policy_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
     return total, {"policy_loss": policy_loss, "value_loss": v_loss, "entropy": entropy}
@@ -97,10 +106,9 @@ def loss(
 def gradient_step(
     model: networks.ActorCritic, cfg: A2CConfig, tx: optax.GradientTransformation
 ) -> Callable[..., learner.Stepped]:
-    """The step on :func:`loss`: ``(params, opt_state, transitions, advantages[, at])``."""
-    return learner.gradient_step(
-        lambda params, tr, advantages: loss(model, cfg, params, tr, advantages), tx
-    )
+    """The step on :func:`loss`: ``(params, opt_state, transitions, advantages[,
+    value_targets][, at=])``."""
+    return learner.gradient_step(functools.partial(loss, model, cfg), tx)
 
 
 def make_train(

@@ -28,6 +28,7 @@ Actor-Critic" (synchronised and asynchronous parallel actor-critic).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
@@ -71,13 +72,26 @@ def stale_version(history: PyTree, version: jax.Array | int, staleness: int) -> 
     return jax.tree.map(lambda h: h[slot], history)
 
 
-def make_train(
-    cfg: A3CConfig, env: environment.Environment, env_params: environment.EnvParams
-) -> Trainer:
-    """A :class:`~pgjax.algos.trainer.Trainer` for simulated A3C on `env`."""
-    model = networks.for_env(env, env_params, cfg)
-    tx = cfg.optimizer(cfg.num_updates)
-    step = a2c.gradient_step(model, cfg, tx)
+class Workers(NamedTuple):
+    """The round-robin workers of :func:`workers`, shared by A3C and IMPALA."""
+
+    sampler: rollout.Sampler  # resets every worker's environments, [W, num_envs, ...]
+    init_carry: Callable[[PyTree], Versions]
+    collect: Callable  # learner.on_policy's ``collect(state, key)``: worker u mod W acts
+    acting_params: Callable[[Versions], PyTree]  # θ_{u−k}, once θ_u is pushed
+    metrics: Callable[[Versions], dict[str, jax.Array]]  # the staleness k and the worker
+    advance: Callable[[Versions], Versions]  # the update count after the learner's step
+
+
+def workers(
+    cfg: A3CConfig,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    model: networks.ActorCritic,
+) -> Workers:
+    """``num_workers`` workers of ``num_envs`` environments each; at update u worker
+    u mod W collects ``num_steps`` steps with θ_{u−k}, k = min(u, staleness), from the
+    ring buffer in the learner's carry, into which ``collect`` first pushes θ_u."""
     worker_sampler = rollout.continuing(env, env_params, model.apply, cfg.num_envs, cfg.num_steps)
 
     def reset(key):  # every worker's environments, [num_workers, num_envs, ...]
@@ -89,7 +103,7 @@ def make_train(
             jnp.asarray(0, jnp.int32),
         )
 
-    def worker_params(versions: Versions):
+    def acting_params(versions: Versions):
         return stale_version(versions.history, versions.update, cfg.staleness)
 
     def collect(state: learner.LearnerState, key):
@@ -98,9 +112,32 @@ def make_train(
             history=push_version(state.carry.history, state.params, state.carry.update)
         )
         worker_env = jax.tree.map(lambda x: x[worker], state.env)
-        worker_env, batch, stats = worker_sampler.collect(worker_params(versions), worker_env, key)
+        worker_env, batch, stats = worker_sampler.collect(acting_params(versions), worker_env, key)
         envs = jax.tree.map(lambda all_, one: all_.at[worker].set(one), state.env, worker_env)
         return state._replace(env=envs, carry=versions), batch, stats
+
+    def metrics(versions: Versions):
+        return {
+            "staleness": jnp.minimum(versions.update, cfg.staleness),
+            "worker": versions.update % cfg.num_workers,
+        }
+
+    def advance(versions: Versions):
+        return versions._replace(update=versions.update + 1)
+
+    return Workers(
+        worker_sampler._replace(reset=reset), init_carry, collect, acting_params, metrics, advance
+    )
+
+
+def make_train(
+    cfg: A3CConfig, env: environment.Environment, env_params: environment.EnvParams
+) -> Trainer:
+    """A :class:`~pgjax.algos.trainer.Trainer` for simulated A3C on `env`."""
+    model = networks.for_env(env, env_params, cfg)
+    tx = cfg.optimizer(cfg.num_updates)
+    step = a2c.gradient_step(model, cfg, tx)
+    actors = workers(cfg, env, env_params, model)
 
     def learn(state: learner.LearnerState, batch: rollout.Batch):
         tr, versions = batch.transitions, state.carry
@@ -109,29 +146,19 @@ def make_train(
             state.opt_state,
             tr,
             a2c.advantages_of(cfg, tr),
-            at=worker_params(versions),
+            at=actors.acting_params(versions),
         )
-        metrics = {
-            **stepped.metrics(),
-            "staleness": jnp.minimum(versions.update, cfg.staleness),
-            "worker": versions.update % cfg.num_workers,
-        }
-        return (
-            stepped.params,
-            stepped.opt_state,
-            versions._replace(update=versions.update + 1),
-            metrics,
-        )
+        metrics = {**stepped.metrics(), **actors.metrics(versions)}
+        return stepped.params, stepped.opt_state, actors.advance(versions), metrics
 
-    sampler = worker_sampler._replace(reset=reset)
     return learner.on_policy(
         env,
         env_params,
         model,
         tx,
-        sampler,
+        actors.sampler,
         learn,
         num_updates=cfg.num_updates,
-        init_carry=init_carry,
-        collect=collect,
+        init_carry=actors.init_carry,
+        collect=actors.collect,
     )

@@ -21,6 +21,7 @@ from pgjax.algos import (
     cem,
     dpg,
     es,
+    impala,
     networks,
     offpolicy_ac,
     ppo,
@@ -96,6 +97,14 @@ ALGORITHMS: dict[str, Algorithm] = {
         ("discrete", "continuous"),
         ROLLOUT_STEPS,
         "A3C simulated: round-robin workers with k-updates-old parameters",
+        GRADIENT,
+    ),
+    "impala": Algorithm(
+        impala.IMPALAConfig,
+        impala.make_train,
+        ("discrete", "continuous"),
+        ROLLOUT_STEPS,
+        "IMPALA simulated: actors k updates behind the learner, V-trace correction",
         GRADIENT,
     ),
     "trpo": Algorithm(

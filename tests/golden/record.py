@@ -55,6 +55,17 @@ RUNS = {
             hidden=(8, 8),
         ),
     ),
+    "impala": (
+        "CartPole-v1",
+        dict(
+            total_timesteps=4 * 20,
+            num_envs=4,
+            num_steps=5,
+            num_workers=2,
+            staleness=1,
+            hidden=(8, 8),
+        ),
+    ),
     "trpo": ("CartPole-v1", dict(total_timesteps=2 * 64, num_envs=4, num_steps=16, hidden=(8, 8))),
     "reinforce": (
         "ShortCorridor",
