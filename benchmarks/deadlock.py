@@ -54,6 +54,7 @@ FIELDS = {
     "ppo": dict(total_timesteps=3 * 4 * 16, num_envs=4, num_steps=16, num_minibatches=2),
     "a2c": dict(total_timesteps=3 * 4 * 5, num_envs=4, num_steps=5),
     "a3c": dict(total_timesteps=4 * 4 * 5, num_envs=4, num_steps=5, num_workers=2, staleness=1),
+    "impala": dict(total_timesteps=4 * 4 * 5, num_envs=4, num_steps=5, num_workers=2, staleness=1),
     "trpo": dict(total_timesteps=2 * 4 * 16, num_envs=4, num_steps=16),
     "reinforce": dict(
         total_timesteps=3 * 4 * 20,

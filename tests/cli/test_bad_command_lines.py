@@ -49,6 +49,7 @@ BAD = [
     (["train", "cem", "CartPole-v1", "--set", "elite_fraction=0"], ["elite_fraction", "(0, 1]"]),
     (["train", "reinforce", "CartPole-v1", "--set", "baseline=magic"], ["baseline", "learned"]),
     (["train", "a3c", "CartPole-v1", "--set", "staleness=-1"], ["staleness", "≥ 0"]),
+    (["train", "impala", "CartPole-v1", "--set", "correction=retrace"], ["correction", "'vtrace'"]),
     # train: other options
     (["train", "ppo", "CartPole-v1", "--seeds", "0"], ["--seeds", "positive int"]),
     (["train", "ppo", "CartPole-v1", "--seed", "-1"], ["--seed", "≥ 0"]),
