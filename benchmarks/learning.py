@@ -54,6 +54,7 @@ from pgjax.algos import (
     cem,
     dpg,
     es,
+    impala,
     offpolicy_ac,
     ppo,
     reinforce,
@@ -100,6 +101,15 @@ TASKS = {
     "a3c-cartpole": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "CartPole-v1", 475.0, 16),
     "a3c-stale8-cartpole": Task(
         a3c, a3c.A3CConfig(total_timesteps=500_000, staleness=8), "CartPole-v1", 475.0, 16
+    ),
+    # IMPALA with its actors 8 updates behind the learner (A3C's stale8 lag), V-trace at
+    # the paper's ρ̄ = c̄ = 1; benchmarks/impala.py compares lags and no correction
+    "impala-cartpole": Task(
+        impala,
+        impala.IMPALAConfig(total_timesteps=500_000, staleness=8),
+        "CartPole-v1",
+        475.0,
+        15,  # calibrate_learning.py, 2026-12-24
     ),
     "trpo-cartpole": Task(trpo, trpo.TRPOConfig(total_timesteps=300_000), "CartPole-v1", 475.0, 13),
     "trpo-pendulum": Task(
@@ -165,6 +175,13 @@ TASKS = {
     # each loop's CartPole configuration, unchanged
     "a2c-acrobot": Task(a2c, a2c.A2CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
     "a3c-acrobot": Task(a3c, a3c.A3CConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
+    "impala-acrobot": Task(
+        impala,
+        impala.IMPALAConfig(total_timesteps=500_000, staleness=8),
+        "Acrobot-v1",
+        -100.0,
+        15,  # calibrate_learning.py, 2026-12-24
+    ),
     "trpo-acrobot": Task(trpo, trpo.TRPOConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 16),
     "reinforce-v-acrobot": Task(
         reinforce, reinforce.ReinforceConfig(total_timesteps=500_000), "Acrobot-v1", -100.0, 4
