@@ -9,8 +9,9 @@ env steps, less than the learning tasks' 500,000 so that all twelve rows fit in 
 minutes on 2 shared cores. Reported: the solve rate at the learning task's threshold
 (the final return, the mean over the completed episodes of the last 10% of updates, at or
 above it), the final return's mean ± standard error over the seeds, the mean importance
-ratio and the fraction of steps with w > ρ̄ over the run (the gap the correction faces,
-measured under either correction), and the wall time with compilation.
+ratio, the fraction of steps with w > ρ̄ and the estimated KL(μ ‖ π) over the run (the
+gap the correction faces, measured under either correction; the printed table shows the
+last two, the mean ratio is 1 in expectation), and the wall time with compilation.
 
     python benchmarks/impala.py               # 12 rows × 8 seeds
     python benchmarks/impala.py --quick       # CartPole, lag 4, 2 seeds, 800 steps (a smoke test)
@@ -74,6 +75,7 @@ def run(env_name: str, staleness: int, correction: str, seeds: int, steps: int) 
         "steps_to_threshold": steps_to,
         "importance_ratio": float(np.mean(metrics["importance_ratio"])),
         "rho_clipped": float(np.mean(metrics["rho_clipped"])),
+        "behaviour_kl": float(np.mean(metrics["behaviour_kl"])),
         "compile_s": compile_s,
         "wall_s": wall_s,
         "config": dataclasses.asdict(config),
@@ -105,7 +107,7 @@ def main(argv=None):
     )
     header = (
         f"{'env':<13}{'lag':>4}  {'correction':<11}{'solved':>7}{'final return':>20}"
-        f"{'ratio':>8}{'w > ρ̄':>8}{'wall s':>8}"
+        f"{'w > ρ̄':>8}{'KL(μ‖π)':>10}{'wall s':>8}"
     )
     print(header + "\n" + "-" * len(header), flush=True)
     rows = []
@@ -117,7 +119,7 @@ def main(argv=None):
                 print(
                     f"{env_name:<13}{staleness:>4}  {correction:<11}"
                     f"{r['solved']:>4}/{seeds:<2}{r['mean']:>12.1f} ± {r['se']:<5.1f}"
-                    f"{r['importance_ratio']:>8.3f}{r['rho_clipped']:>8.3f}{r['wall_s']:>8.0f}",
+                    f"{r['rho_clipped']:>8.3f}{r['behaviour_kl']:>10.1e}{r['wall_s']:>8.0f}",
                     flush=True,
                 )
                 output.write_json(

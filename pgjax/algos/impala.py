@@ -26,9 +26,11 @@ Aₛ and vₛ − V(xₛ) are GAE(γ, λ)'s advantages, so the two corrections g
 The config adds V-trace's ρ̄ (``rho_bar``), c̄ (``c_bar``) and the policy gradient's ρ̄_pg
 (``pg_rho_bar``) to A3C's; λ of the traces is ``gae_lambda``, the λ the uncorrected loop's
 GAE uses, so the two loops compare at one λ. The metrics add the mean importance ratio
-w̄ (``importance_ratio``), the fraction of steps with wₛ > ρ̄ (``rho_clipped``), the
-staleness k and the worker, whatever the correction (under ``"none"`` they measure the
-gap it leaves uncorrected).
+w̄ (``importance_ratio``; its expectation under μ is 1 whatever the gap), the fraction of
+steps with wₛ > ρ̄ (``rho_clipped``), KL(μ ‖ π_θu) estimated as mean (wₛ − 1 − log wₛ),
+unbiased and never negative (``behaviour_kl``; Schulman 2020, "Approximating KL
+Divergence", k3), the staleness k and the worker, whatever the correction (under
+``"none"`` they measure the gap it leaves uncorrected).
 
 Reference: Espeholt et al. (2018), "IMPALA: Scalable Distributed Deep-RL with Importance
 Weighted Actor-Learner Architectures", sections 3-4 (the paper's actors send whole
@@ -123,12 +125,14 @@ def make_train(
         tr, versions = batch.transitions, state.carry
         inputs = learner_inputs(model, cfg, state.params, tr)
         stepped = step(state.params, state.opt_state, tr, inputs.advantages, inputs.value_targets)
-        ratio = jnp.exp(inputs.log_probs - tr.log_prob)
+        log_ratio = inputs.log_probs - tr.log_prob
+        ratio = jnp.exp(log_ratio)
         metrics = {
             **stepped.metrics(),
             **actors.metrics(versions),
             "importance_ratio": jnp.mean(ratio),
             "rho_clipped": jnp.mean(ratio > cfg.rho_bar),
+            "behaviour_kl": jnp.mean(ratio - 1 - log_ratio),
         }
         return stepped.params, stepped.opt_state, actors.advance(versions), metrics
 

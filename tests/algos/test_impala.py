@@ -210,9 +210,11 @@ def test_actors_act_with_the_parameters_of_k_updates_ago_and_the_learner_steps_a
             current, _ = model.apply(state.params, tr.obs)
             gap = networks.log_prob(current, tr.action) - tr.log_prob
             assert float(jnp.max(jnp.abs(gap))) > 1e-4
-            np.testing.assert_allclose(
-                metrics[u]["importance_ratio"], jnp.mean(jnp.exp(gap)), rtol=1e-5
-            )
+            w = np.exp(np.asarray(gap, np.float64))
+            np.testing.assert_allclose(metrics[u]["importance_ratio"], w.mean(), rtol=1e-5)
+            kl = np.mean(w - 1 - np.log(w))  # KL(μ‖π) ≥ 0, k3
+            np.testing.assert_allclose(metrics[u]["behaviour_kl"], kl, rtol=1e-3, atol=1e-9)
+            assert kl > 0
         want, opt_state = expected_step(state.params, opt_state, tr)
         jax.tree.map(
             lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
@@ -226,6 +228,7 @@ def test_at_staleness_zero_every_ratio_is_one_and_vtrace_is_the_uncorrected_step
     plain_states, plain_metrics = _updates(0, "none")
     for m in vtrace_metrics:
         assert float(m["importance_ratio"]) == 1.0 and float(m["rho_clipped"]) == 0.0
+        assert float(m["behaviour_kl"]) == 0.0
     for a, b in zip(vtrace_states, plain_states, strict=True):
         jax.tree.map(
             lambda x, y: np.testing.assert_allclose(x, y, rtol=2e-5, atol=1e-6), a.params, b.params
