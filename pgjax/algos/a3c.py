@@ -16,7 +16,8 @@ GAE(γ, λ) or n-step advantages, exactly as in :mod:`pgjax.algos.a2c` (its ``lo
 ``advantages_of``).
 ``staleness = 0`` is synchronous round-robin: each worker's gradient is that of the
 current parameters. The last ``staleness + 1`` parameter versions are kept in a ring
-buffer in the learner's carry (:func:`push_version`, :func:`stale_version`).
+buffer in the learner's carry (:func:`push_version`, :func:`stale_version`); the
+round-robin workers are :func:`workers`, which :mod:`pgjax.algos.impala` shares.
 
 The defaults, 4 workers × 2 envs × 5 steps, have A2C's 8 environments and its rollout
 length.

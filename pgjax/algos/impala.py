@@ -16,8 +16,10 @@ worker's rollout (xₛ, aₛ, rₛ, xₛ₊₁) of the behaviour policy μ = π_
 
 with vₛ the V-trace target (traces cₛ = λ min(c̄, wₛ), TD errors weighted by min(ρ̄, wₛ)),
 Aₛ = min(ρ̄_pg, wₛ)(rₛ + γ v̂ₛ₊₁ − V(xₛ)) its policy-gradient advantage (Espeholt et al.,
-section 4), both under stop_gradient; V_θu(x′) is the current critic at the true successor
-(gymnax's final observation at a time-limit cut), and terminations and cuts are apart.
+section 4), both under stop_gradient (Aₛ normalised over the batch when
+``normalize_advantages``, as A2C's advantages are); V_θu(x′) is the current critic at
+the true successor (gymnax's final observation at a time-limit cut), and terminations
+and cuts are apart.
 ``correction="none"`` is the same loop without the correction: A2C's loss and its GAE or
 n-step advantages (:mod:`pgjax.algos.a2c`) at θ_u, with the current critic's values, on
 the stale actors' data and no ratios. At ``staleness=0`` every ratio is 1 and V-trace's
@@ -88,7 +90,19 @@ class LearnerInputs(NamedTuple):
 def learner_inputs(
     model: networks.ActorCritic, cfg: IMPALAConfig, params, tr: rollout.Transition
 ) -> LearnerInputs:
-    """The current critic's values and the corrected advantages and targets of `tr`."""
+    """The learner's inputs at θ = `params` for one worker's rollout `tr`.
+
+    Args:
+      model: the loop's actor-critic.
+      cfg: the loop's config (its correction, γ, λ = ``gae_lambda``, ρ̄, c̄, ρ̄_pg).
+      params: the current parameters θ_u.
+      tr: the rollout, ``[T, N]``, acted by μ; ``tr.log_prob`` is log μ(aₛ|xₛ).
+
+    Returns:
+      :class:`LearnerInputs`: log π_θ(aₛ|xₛ), V_θ(xₛ), V_θ(xₛ₊₁) of the true successor,
+      and under ``"vtrace"`` V-trace's policy-gradient advantages and targets vₛ; under
+      ``"none"`` A2C's advantages Âₛ (GAE or n-step) of these values and Âₛ + V_θ(xₛ).
+    """
     head, values = model.apply(params, tr.obs)
     _, next_values = model.apply(params, tr.next_obs)
     log_probs = networks.log_prob(head, tr.action)
