@@ -24,6 +24,7 @@ BENCHMARKS = (
     "calibrate_learning",
     "reinforce",
     "population",
+    "impala",
     "variance",
     "variance_along_training",
     "pathwise",
