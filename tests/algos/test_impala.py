@@ -1,6 +1,7 @@
 """Simulated IMPALA: stale actors' log μ, the learner's V-trace inputs against a numpy
 V-trace, the step at the current θ, no correction at staleness 0, one-line config errors."""
 
+import dataclasses
 import functools
 import re
 
@@ -154,12 +155,10 @@ def test_learner_inputs_are_the_same_eagerly_under_jit_and_under_vmap():
 
 
 @functools.cache
-def _updates(staleness, correction="vtrace"):
+def _updates(staleness):
     """Each update's state before it, and its metrics, for one seed under jit."""
     env, env_params = _cartpole()
-    trainer = impala.make_train(
-        _config(staleness=staleness, correction=correction), env, env_params
-    )
+    trainer = impala.make_train(_config(staleness=staleness), env, env_params)
     update = jax.jit(trainer.update)
     state = jax.jit(trainer.init)(jax.random.key(5))
     states, metrics = [], []
@@ -171,15 +170,21 @@ def _updates(staleness, correction="vtrace"):
     return states, metrics
 
 
-def test_actors_act_with_the_parameters_of_k_updates_ago_and_the_learner_steps_at_the_current():
-    staleness = 2
+@functools.cache
+def _collector(staleness):
+    """The model and the jitted ``collect`` of the actors that `_updates` runs."""
     cfg = _config(staleness=staleness)
     env, env_params = _cartpole()
     model = networks.for_env(env, env_params, cfg)
-    actors = a3c.workers(cfg, env, env_params, model)
+    return model, jax.jit(a3c.workers(cfg, env, env_params, model).collect)
+
+
+def test_actors_act_with_the_parameters_of_k_updates_ago_and_the_learner_steps_at_the_current():
+    staleness = 2
+    cfg = _config(staleness=staleness)
     tx = cfg.optimizer(cfg.num_updates)
     states, metrics = _updates(staleness)
-    collect = jax.jit(actors.collect)
+    model, collect = _collector(staleness)
 
     @jax.jit
     def expected_step(params, opt_state, tr):
@@ -223,23 +228,31 @@ def test_actors_act_with_the_parameters_of_k_updates_ago_and_the_learner_steps_a
         )
 
 
-def test_at_staleness_zero_every_ratio_is_one_and_vtrace_is_the_uncorrected_step():
-    vtrace_states, vtrace_metrics = _updates(0)
-    plain_states, plain_metrics = _updates(0, "none")
-    for m in vtrace_metrics:
-        assert float(m["importance_ratio"]) == 1.0 and float(m["rho_clipped"]) == 0.0
-        assert float(m["behaviour_kl"]) == 0.0
-    for a, b in zip(vtrace_states, plain_states, strict=True):
-        jax.tree.map(
-            lambda x, y: np.testing.assert_allclose(x, y, rtol=2e-5, atol=1e-6), a.params, b.params
-        )
-    for key in ("loss", "policy_loss", "value_loss", "grad_norm"):
-        np.testing.assert_allclose(
-            [m[key] for m in vtrace_metrics],
-            [m[key] for m in plain_metrics],
-            rtol=1e-5,
-            err_msg=key,
-        )
+def test_at_lag_zero_every_ratio_is_one_and_vtrace_is_the_uncorrected_gae():
+    """Update 0 acts with θ₀ itself (k = min(0, staleness) = 0): w ≡ 1, and V-trace with
+    ρ = c = 1 is GAE(γ, λ), the uncorrected loop's advantages, so both take one step."""
+    states, metrics = _updates(2)
+    assert int(metrics[0]["staleness"]) == 0
+    assert float(metrics[0]["importance_ratio"]) == 1.0
+    assert float(metrics[0]["rho_clipped"]) == 0.0 and float(metrics[0]["behaviour_kl"]) == 0.0
+    model, collect = _collector(2)
+    tr = collect(states[0], jax.random.split(states[0].key, 2)[1])[1].transitions
+    cfg = _config(staleness=2, gamma=0.9, gae_lambda=0.8)
+    vtrace = impala.learner_inputs(model, cfg, states[0].params, tr)
+    plain = impala.learner_inputs(
+        model, dataclasses.replace(cfg, correction="none"), states[0].params, tr
+    )
+    np.testing.assert_array_equal(vtrace.log_probs, tr.log_prob)
+    _, values = model.apply(states[0].params, tr.obs)
+    _, next_values = model.apply(states[0].params, tr.next_obs)
+    adv = numpy_gae(
+        *(np.asarray(x) for x in (tr.reward, values, next_values, tr.terminated, tr.truncated)),
+        gamma=0.9,
+        lam=0.8,
+    )
+    for inputs in (vtrace, plain):
+        np.testing.assert_allclose(inputs.advantages, adv, rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(inputs.value_targets, adv + values, rtol=1e-5, atol=1e-5)
 
 
 def test_two_seeds_under_jit_vmap_give_each_seeds_own_run():
