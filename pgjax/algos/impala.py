@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 
 import pgjax
+from pgjax._typing import PyTree
 from pgjax.algos import a2c, a3c, config, learner, networks, rollout
 from pgjax.algos.trainer import Trainer
 
@@ -88,7 +89,7 @@ class LearnerInputs(NamedTuple):
 
 
 def learner_inputs(
-    model: networks.ActorCritic, cfg: IMPALAConfig, params, tr: rollout.Transition
+    model: networks.ActorCritic, cfg: IMPALAConfig, params: PyTree, tr: rollout.Transition
 ) -> LearnerInputs:
     """The learner's inputs at θ = `params` for one worker's rollout `tr`.
 

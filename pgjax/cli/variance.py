@@ -5,7 +5,7 @@ On gymnax environments the policy is the network's own initialisation for ``--se
 (``--theta init``, the default), ``--theta 0`` (all parameters zero), or the first seed
 of a ``pgjax train`` run (``--checkpoint DIR``: its final ``policy.msgpack``, or one
 checkpoint file ``DIR/checkpoints/checkpoint_*.msgpack``), for every algorithm whose
-policy has a critic (ppo, a2c, a3c, trpo, reinforce, actor_critic). A policy without one
+policy has a critic (ppo, a2c, a3c, impala, trpo, reinforce, actor_critic). A policy without one
 (es, cem, offpolicy_ac) is refused unless only the estimators that need no V are chosen
 (``--estimators 'reward_to_go;episode_return'``, the default for such a policy), which
 then run with V ≡ 0 (:mod:`pgjax.variance.sampled`). A point where the reference
