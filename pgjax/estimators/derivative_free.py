@@ -39,6 +39,7 @@ evaluate the population themselves, e.g. sharded across devices.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple, cast
 
@@ -107,6 +108,14 @@ def centered_ranks(values: ArrayLike) -> jax.Array:
     values = checks.float_array(values, "centered_ranks", "values")
     if values.ndim != 1:
         raise checks.error("centered_ranks", "values", f"must be shaped [n], got {values.shape}")
+    return _centered_ranks(values)
+
+
+# The arithmetic after the checks is jitted (the shape-setting options static) wherever
+# it does not call the user's objective: an eager call compiles one program per shape,
+# not one per operation; under an outer jit it is inlined.
+@jax.jit
+def _centered_ranks(values: jax.Array) -> jax.Array:
     n = values.shape[0]
     order = jnp.argsort(values)
     ranks = jnp.zeros(n, values.dtype).at[order].set(jnp.arange(n, dtype=values.dtype))
@@ -132,23 +141,38 @@ def es_population(
     flat, unravel = _flat(fn, params)
     n = checks.positive_int(num_samples, fn, "num_samples")
     sigma = checks.scalar_above(sigma, 0.0, fn, "sigma", flat.dtype)
+    if antithetic and n % 2:
+        raise checks.error(fn, "num_samples", f"must be even with antithetic pairs, got {n}")
+    noise, points = _es_points(key, flat, sigma, n, bool(antithetic))
+    return ESPopulation(noise, points, unravel)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _es_points(
+    key: ArrayLike, flat: jax.Array, sigma: jax.Array, n: int, antithetic: bool
+) -> tuple[jax.Array, jax.Array]:
     if antithetic:
-        if n % 2:
-            raise checks.error(fn, "num_samples", f"must be even with antithetic pairs, got {n}")
         half = jax.random.normal(key, (n // 2, flat.size), flat.dtype)
         noise = jnp.stack([half, -half], axis=1).reshape(n, flat.size)
     else:
         noise = jax.random.normal(key, (n, flat.size), flat.dtype)
-    return ESPopulation(noise, flat + sigma * noise, unravel)
+    return noise, flat + sigma * noise
 
 
-def _shape_fitness(fn: str, values: jax.Array, fitness_shaping: str) -> jax.Array:
-    checks.one_of(fitness_shaping, FITNESS_SHAPINGS, fn, "fitness_shaping")
+def _shape_fitness(values: jax.Array, fitness_shaping: str) -> jax.Array:
     if fitness_shaping == "centered_ranks":
-        return centered_ranks(values)
+        return _centered_ranks(values)
     if fitness_shaping == "mean":
         return values - jnp.mean(values)
     return values
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _es_step(
+    noise: jax.Array, fitness: jax.Array, sigma: jax.Array, fitness_shaping: str
+) -> jax.Array:
+    shaped = _shape_fitness(fitness.astype(noise.dtype), fitness_shaping)
+    return shaped @ noise / (noise.shape[0] * sigma)
 
 
 def es_gradient_from_fitness(
@@ -171,8 +195,8 @@ def es_gradient_from_fitness(
             f"population member), got {fitness.shape}",
         )
     sigma = checks.scalar_above(sigma, 0.0, fn, "sigma", noise.dtype)
-    shaped = _shape_fitness(fn, fitness.astype(noise.dtype), fitness_shaping)
-    return population.unravel(shaped @ noise / (noise.shape[0] * sigma))
+    checks.one_of(fitness_shaping, FITNESS_SHAPINGS, fn, "fitness_shaping")
+    return population.unravel(_es_step(noise, fitness, sigma, fitness_shaping))
 
 
 def es_evaluation_keys(
@@ -335,6 +359,18 @@ def cem_refit(
         alpha = checks.poison_if_outside(alpha, alpha < 1)
     floor = checks.scalar_above(noise_floor, 0.0, fn, "noise_floor", points.dtype, inclusive=True)
     k = _elite_count(fn, points.shape[0], elite_fraction)
+    return _cem_refit(old, points, fitness, alpha, floor, k)
+
+
+@functools.partial(jax.jit, static_argnums=5)
+def _cem_refit(
+    old: CEMState,
+    points: jax.Array,
+    fitness: jax.Array,
+    alpha: jax.Array,
+    floor: jax.Array,
+    k: int,
+) -> CEMState:
     _, elite_index = jax.lax.top_k(fitness, k)
     elite = points[elite_index]
     mean = jnp.mean(elite, axis=0)
