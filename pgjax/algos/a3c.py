@@ -40,6 +40,7 @@ from pgjax.algos import a2c, config, learner, networks, rollout
 from pgjax.algos.trainer import Trainer
 
 if TYPE_CHECKING:
+    import optax
     from gymnax.environments import environment
 
 
@@ -82,6 +83,29 @@ class Workers(NamedTuple):
     acting_params: Callable[[Versions], PyTree]  # θ_{u−k}, once θ_u is pushed
     metrics: Callable[[Versions], dict[str, jax.Array]]  # the staleness k and the worker
     advance: Callable[[Versions], Versions]  # the update count after the learner's step
+
+    def trainer(
+        self,
+        env: environment.Environment,
+        env_params: environment.EnvParams,
+        model: networks.ActorCritic,
+        tx: optax.GradientTransformation,
+        learn: Callable,
+        num_updates: int,
+    ) -> Trainer:
+        """The on-policy learner (:func:`pgjax.algos.learner.on_policy`) whose rollouts
+        these workers collect, stepping with `learn`."""
+        return learner.on_policy(
+            env,
+            env_params,
+            model,
+            tx,
+            self.sampler,
+            learn,
+            num_updates=num_updates,
+            init_carry=self.init_carry,
+            collect=self.collect,
+        )
 
 
 def workers(
@@ -152,14 +176,4 @@ def make_train(
         metrics = {**stepped.metrics(), **actors.metrics(versions)}
         return stepped.params, stepped.opt_state, actors.advance(versions), metrics
 
-    return learner.on_policy(
-        env,
-        env_params,
-        model,
-        tx,
-        actors.sampler,
-        learn,
-        num_updates=cfg.num_updates,
-        init_carry=actors.init_carry,
-        collect=actors.collect,
-    )
+    return actors.trainer(env, env_params, model, tx, learn, cfg.num_updates)

@@ -151,14 +151,4 @@ def make_train(
         }
         return stepped.params, stepped.opt_state, actors.advance(versions), metrics
 
-    return learner.on_policy(
-        env,
-        env_params,
-        model,
-        tx,
-        actors.sampler,
-        learn,
-        num_updates=cfg.num_updates,
-        init_carry=actors.init_carry,
-        collect=actors.collect,
-    )
+    return actors.trainer(env, env_params, model, tx, learn, cfg.num_updates)
