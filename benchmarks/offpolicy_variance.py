@@ -30,17 +30,10 @@ import numpy as np
 from estimators import machine  # benchmarks/ is on sys.path
 
 from pgjax import output, variance
+from pgjax.cli.variance import TABULAR_OFF_POLICY_DEFAULT
 from pgjax.variance import tabular
 
-NAMES = [
-    "is_trajectory",
-    "is_per_decision",
-    "weighted_is",
-    "truncated_is(1)",
-    "vtrace(1,1)",
-    "vtrace(inf,inf)",
-    "retrace(1)",
-]
+NAMES = list(TABULAR_OFF_POLICY_DEFAULT)  # what `pgjax variance --behaviour` compares
 LAGS = [0, 1, 2, 4, 8, 16]
 STEP_LENGTH = 0.25
 
