@@ -518,13 +518,26 @@ def _gymnax_request(parser, args) -> PointStudy:
     if args.behaviour_checkpoint is not None:
         return _off_policy_request(parser, args, saved)
     problem, names = _gymnax_problem(parser, args, saved)
+    return _gymnax_study(
+        parser,
+        args,
+        problem,
+        sampled.estimators(problem, names),
+        saved,
+        theta_name=args.theta or "init",
+    )
+
+
+def _gymnax_study(
+    parser, args, problem: sampled.SampledProblem, chosen, saved, **extra
+) -> PointStudy:
+    """The study of `chosen` on a gymnax env, its sizes checked against the rollouts."""
     sizes = args.samples or GYMNAX_SIZES
     _check_sizes(parser, problem, sizes, args.reference_samples)
     return PointStudy(
         env=args.env,
         problem=problem,
-        chosen=sampled.estimators(problem, names),
-        theta_name=args.theta or "init",
+        chosen=chosen,
         saved=saved,
         checkpoint=args.checkpoint,
         sizes=sizes,
@@ -533,6 +546,7 @@ def _gymnax_request(parser, args) -> PointStudy:
         seed=args.seed,
         quiet=args.quiet,
         outputs=_outputs(parser, args),
+        **extra,
     )
 
 
@@ -568,21 +582,13 @@ def _off_policy_request(
         chosen = sampled.off_policy_estimators(problem, behaviour_params, args.estimators)
     except ValueError as error:
         parser.error(f"--estimators: {error}" if problem.has_critic else f"--checkpoint {error}")
-    sizes = args.samples or GYMNAX_SIZES
-    _check_sizes(parser, problem, sizes, args.reference_samples)
-    return PointStudy(
-        env=args.env,
-        problem=problem,
-        chosen=chosen,
+    return _gymnax_study(
+        parser,
+        args,
+        problem,
+        chosen,
+        target,
         theta_name="init",
-        saved=target,
-        checkpoint=args.checkpoint,
-        sizes=sizes,
-        repeats=args.repeats or 64,
-        reference_samples=args.reference_samples,
-        seed=args.seed,
-        quiet=args.quiet,
-        outputs=_outputs(parser, args),
         behaviour_name=f"checkpoint {args.behaviour_checkpoint}",
         reference_family=sampled.estimators(problem, [sampled.OFF_POLICY_REFERENCE])["sampled"],
     )
