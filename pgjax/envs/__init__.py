@@ -19,6 +19,8 @@ rollouts whose ``max_steps_in_episode`` rarely binds.
 ``OneStepMDP``         contextual bandit: s ~ d(s), one action, reward R(s, a) (+ noise)
 ``LQG``                x' = Ax + Bu + w, reward −(xᵀQx + uᵀRu): continuous actions, exact
                        costs and gradients in :mod:`pgjax.exact.lqg` (``env.problem(params)``)
+``TokenReversal``      token generation (:class:`TokenGeneration`): reverse a prompt of 3
+                       binary symbols and stop; reward 1 for the exact answer at the end
 =====================  ===================================================================
 
 "Silver (2015), lecture 7" is Silver, UCL RL course (2015), lecture 7 "Policy Gradient",
@@ -48,15 +50,19 @@ from pgjax.envs.lqg import LQG
 from pgjax.envs.one_step_mdp import OneStepMDP
 from pgjax.envs.rock_paper_scissors import RockPaperScissors
 from pgjax.envs.short_corridor import ShortCorridor
+from pgjax.envs.token_generation import ReversalTask, SequenceTask, TokenGeneration
 
 __all__ = [
     "LQG",
     "AliasedGridworld",
     "EnvUnavailableError",
     "OneStepMDP",
+    "ReversalTask",
     "RockPaperScissors",
+    "SequenceTask",
     "ShortCorridor",
     "SmallWorld",
+    "TokenGeneration",
     "WorldTable",
     "did_you_mean",
     "make",
@@ -123,12 +129,13 @@ def _one_step_mdp(overrides: dict) -> OneStepMDP:
     return OneStepMDP()
 
 
-_OURS: dict[str, Callable[[dict[str, Any]], SmallWorld | LQG]] = {
+_OURS: dict[str, Callable[[dict[str, Any]], SmallWorld | LQG | TokenGeneration]] = {
     "ShortCorridor": lambda overrides: ShortCorridor(),
     "AliasedGridworld": lambda overrides: AliasedGridworld(),
     "RockPaperScissors": lambda overrides: RockPaperScissors(),
     "OneStepMDP": _one_step_mdp,
     "LQG": LQG.for_overrides,
+    "TokenReversal": lambda overrides: TokenGeneration(ReversalTask()),
 }
 
 
@@ -157,8 +164,8 @@ def make(name: str, **overrides: Any) -> tuple[environment.Environment, environm
 
     Args:
       name: one of ours (``"ShortCorridor"``, ``"AliasedGridworld"``,
-        ``"RockPaperScissors"``, ``"OneStepMDP"``) or any gymnax name (``"CartPole-v1"``,
-        …, any name in ``gymnax.registered_envs``).
+        ``"RockPaperScissors"``, ``"OneStepMDP"``, ``"LQG"``, ``"TokenReversal"``) or any
+        gymnax name (``"CartPole-v1"``, …, any name in ``gymnax.registered_envs``).
       **overrides: ``EnvParams`` fields to replace, e.g. ``max_steps_in_episode=50`` or
         ``best_responds=True``. Array fields accept array-likes (cast to the default's
         dtype); for ``OneStepMDP`` the tables' shapes set the numbers of contexts and

@@ -1,0 +1,169 @@
+"""The token-generation environment: episodes end at the end token or the length limit
+(terminated, never truncated), the reward is the task's at the last step only, and the
+reversal task scores hand-enumerated completions as its definition says."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pgjax
+from pgjax.envs import ReversalTask, TokenGeneration
+
+TASK = ReversalTask(num_symbols=2, prompt_length=3, max_length=6)
+ENV = TokenGeneration(TASK)
+PARAMS = ENV.default_params
+END = TASK.end_token
+
+
+@jax.jit
+def _play(prompt, tokens):
+    """Step the completion `tokens` from a reset to `prompt`: every step's (reward,
+    terminated, truncated, final observation)."""
+    _, state = ENV.reset_to(prompt, PARAMS)
+
+    def step(state, token):
+        _, next_state, reward, terminated, truncated, info = ENV.step(
+            jax.random.key(0), state, token, PARAMS
+        )
+        return next_state, (reward, terminated, truncated, info["final_observation"])
+
+    return jax.lax.scan(step, state, tokens)[1]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _task_reward(task, prompt, tokens, length):
+    return task.reward(prompt, tokens, length)
+
+
+def _reward_of(prompt, completion, task=TASK):
+    """The task's reward of `completion` (a list of tokens, the end token included if
+    emitted), as the environment passes it: padded with the end token."""
+    padded = completion + [task.end_token] * (task.max_length - len(completion))
+    return float(_task_reward(task, prompt, jnp.asarray(padded, jnp.int32), len(completion)))
+
+
+def test_the_episode_ends_at_the_end_token_with_the_reward_there_only():
+    prompt = 0b110  # the symbols 1 1 0; the answer is 0 1 1, then the end token
+    rewards, terminated, truncated, _ = _play(prompt, jnp.array([0, 1, 1, END, 1, 1]))
+    np.testing.assert_array_equal(terminated[:4], [False, False, False, True])
+    np.testing.assert_array_equal(rewards[:4], [0, 0, 0, 1])
+    assert not np.any(truncated)  # the time limit is one step beyond max_length
+
+
+def test_at_the_length_limit_the_episode_terminates_not_truncates():
+    rewards, terminated, truncated, final = _play(0, jnp.zeros(TASK.max_length, jnp.int32))
+    np.testing.assert_array_equal(terminated, [False] * 5 + [True])
+    assert not np.any(truncated) and np.all(rewards == 0)
+    # the final observation shows the whole completion and no position
+    prompt_size = TASK.prompt_length * TASK.num_symbols
+    tokens = np.asarray(final[-1][prompt_size:]).reshape(-1)
+    np.testing.assert_array_equal(tokens[: TASK.max_length * 3].reshape(-1, 3)[:, 0], 1)
+    np.testing.assert_array_equal(tokens[TASK.max_length * 3 :], 0)
+
+
+@pytest.mark.parametrize(
+    "prompt, completion, exact, partial",
+    [
+        (0b110, [0, 1, 1, END], 1.0, 1.0),
+        (0b110, [0, 1, 1], 0.0, 3 / 4),  # cut before the end token: full, never answered
+        (0b110, [0, 1, 1, 0, END], 0.0, 3 / 4),  # one symbol too many
+        (0b110, [0, 1, END], 0.0, 2 / 4),  # one too few: the end token at position 2
+        (0b110, [1, 1, 0, END], 0.0, 2 / 4),  # the prompt itself, not reversed
+        (0b001, [1, 0, 0, END], 1.0, 1.0),
+        (0b001, [END], 0.0, 0.0),
+        (0b000, [0, 0, 0, 0, 0, 0], 0.0, 3 / 4),
+    ],
+)
+def test_reversal_rewards_hand_enumerated(prompt, completion, exact, partial):
+    assert _reward_of(prompt, completion) == exact
+    task = dataclasses.replace(TASK, partial_credit=True)
+    assert _reward_of(prompt, completion, task) == partial
+
+
+def test_reversal_prompts_are_the_base_k_digits():
+    task = ReversalTask(num_symbols=3, prompt_length=2, max_length=4)
+    assert (task.num_prompts, task.vocab_size, task.end_token) == (9, 4, 3)
+    np.testing.assert_array_equal(task.prompt_tokens(7), [2, 1])
+    np.testing.assert_array_equal(task.answer(7), [1, 2, 3])
+    np.testing.assert_array_equal(task.prompt_features(7), [0, 0, 1, 0, 1, 0])
+
+
+@dataclasses.dataclass(frozen=True)
+class _LengthTask:
+    """A SequenceWorld-like task: prompt p asks for exactly p + 1 tokens, then the end."""
+
+    num_prompts: int = 3
+    vocab_size: int = 2
+    max_length: int = 4
+    end_token: int = 1
+
+    def reward(self, prompt, tokens, length):
+        return (length == prompt + 2).astype(jnp.float32)
+
+
+def test_any_task_with_the_sequence_world_interface_is_an_environment():
+    env = TokenGeneration(_LengthTask())
+    params = env.default_params
+    obs, state = env.reset_to(2, params)
+    assert obs.shape == env.observation_space(params).shape == (3 + 4 * 2 + 4,)
+    np.testing.assert_array_equal(obs[:3], [0, 0, 1])  # the prompt one-hot
+    rewards = []
+    for token in (0, 0, 0, 1):
+        obs, state, reward, terminated, truncated, _ = env.step(
+            jax.random.key(0), state, token, params
+        )
+        rewards.append(float(reward))
+    assert rewards == [0, 0, 0, 1] and bool(terminated) and not bool(truncated)
+
+
+def test_reset_is_a_function_of_the_key_and_draws_prompts_from_d():
+    env, params = pgjax.envs.make("TokenReversal")
+    keys = jax.random.split(jax.random.key(1), 4000)
+    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    # the same key: the same prompt (how a group of completions shares one)
+    again = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys[:8], params)[1]
+    np.testing.assert_array_equal(again.prompt, state.prompt[:8])
+    counts = np.bincount(np.asarray(state.prompt), minlength=env.task.num_prompts)
+    # each prompt's count is Binomial(4000, 1/8): within 4 standard errors
+    assert np.all(np.abs(counts - 500) <= 4 * np.sqrt(4000 * (1 / 8) * (7 / 8)))
+    assert obs.shape == (4000,) + env.observation_space(params).shape
+    assert bool(jnp.all(jax.vmap(env.observation_space(params).contains)(obs)))
+
+
+def test_vmapped_steps_equal_single_steps():
+    keys = jax.random.split(jax.random.key(2), 3)
+    _, state = jax.vmap(ENV.reset, in_axes=(0, None))(keys, PARAMS)
+    actions = jnp.arange(3)
+    batched = jax.jit(jax.vmap(ENV.step, in_axes=(0, 0, 0, None)))(keys, state, actions, PARAMS)
+    states = [jax.tree.map(lambda x, i=i: x[i], state) for i in range(3)]
+    for i, one_state in enumerate(states):
+        one = ENV.step(keys[i], one_state, actions[i], PARAMS)
+        for got, want in zip(jax.tree.leaves(batched), jax.tree.leaves(one), strict=True):
+            np.testing.assert_array_equal(got[i], want)
+
+
+@pytest.mark.parametrize(
+    "task, message",
+    [
+        (
+            dataclasses.replace(_LengthTask(), end_token=2),
+            r"TokenGeneration: `task.end_token` must be in \[0, vocab_size = 2\), got 2",
+        ),
+        (
+            dataclasses.replace(_LengthTask(), max_length=0),
+            "TokenGeneration: `task.max_length` must be a positive int, got 0",
+        ),
+    ],
+)
+def test_a_task_without_the_interface_is_refused_in_one_line(task, message):
+    with pytest.raises(ValueError, match=message):
+        TokenGeneration(task)
+
+
+def test_a_reversal_without_room_for_the_answer_is_refused_in_one_line():
+    with pytest.raises(ValueError, match=r"`max_length` must be an int ≥ prompt_length \+ 1 = 4"):
+        ReversalTask(prompt_length=3, max_length=3)
