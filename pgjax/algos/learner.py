@@ -193,6 +193,7 @@ def on_policy(
     learn_keys: int = 0,
     init_carry: Callable = lambda params: (),
     collect: Callable | None = None,
+    has_critic: bool = True,
 ) -> Trainer:
     """The on-policy loop: each update collects a batch with the current policy, then::
 
@@ -201,7 +202,9 @@ def on_policy(
     computes the algorithm's targets, loss and steps (`learn_keys` fresh keys each
     update). The metrics are the completed episodes' and `learn`'s. ``collect(state,
     key) -> (state, batch, stats)`` replaces the sampler's own use of the current
-    parameters and environments (A3C's workers act with stale parameters).
+    parameters and environments (A3C's workers act with stale parameters). `model` maps
+    observations to ``(head, V(s))``, or with ``has_critic=False`` to the head alone (then
+    the sampler's ``apply_fn`` is the caller's to pair it with a value).
     """
     example_obs = jnp.zeros((1,) + env.observation_space(env_params).shape, jnp.float32)
 
@@ -230,7 +233,7 @@ def on_policy(
         update,
         num_updates,
         sampler.steps_per_update,
-        Policy(model, lambda state: state.params, has_critic=True),
+        Policy(model, lambda state: state.params, has_critic=has_critic),
     )
 
 

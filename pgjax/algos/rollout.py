@@ -77,11 +77,19 @@ class EpisodeStats(NamedTuple):
 
 
 def reset(
-    key: jax.Array, env: environment.Environment, env_params: environment.EnvParams, num_envs: int
+    key: jax.Array,
+    env: environment.Environment,
+    env_params: environment.EnvParams,
+    num_envs: int,
+    group_size: int = 1,
 ) -> EnvState:
-    obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(
-        jax.random.split(key, num_envs), env_params
-    )
+    """`num_envs` environments reset, in groups of `group_size` consecutive ones that
+    share their reset key, and so their start state (a prompt shared by a group's
+    completions: :mod:`pgjax.algos.group`)."""
+    keys = jax.random.split(key, num_envs // group_size)
+    if group_size > 1:
+        keys = jnp.repeat(keys, group_size, axis=0)
+    obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
     zeros = jnp.zeros((num_envs,), jnp.float32)
     return layout.shard_envs(EnvState(env_state, obs, zeros, jnp.zeros((num_envs,), jnp.int32)))
 
@@ -198,8 +206,10 @@ def make_episode_rollout(
     apply_fn: Callable,
     num_envs: int,
     num_steps: int,
+    group_size: int = 1,
 ) -> Callable[[Any, jax.Array], tuple[Batch, EpisodeStats]]:
-    """``rollout(params, key) -> (batch, episode_stats)``: `num_envs` fresh episodes, whole.
+    """``rollout(params, key) -> (batch, episode_stats)``: `num_envs` fresh episodes, whole,
+    each run of `group_size` consecutive envs from one start (:func:`reset`).
 
     Each environment is reset and stepped `num_steps` times (normally the time limit,
     :func:`max_episode_steps`, so every episode ends inside: terminated, or truncated
@@ -214,7 +224,7 @@ def make_episode_rollout(
 
     def rollout(params, key: jax.Array) -> tuple[Batch, EpisodeStats]:
         reset_key, rollout_key = jax.random.split(key)
-        start = reset(reset_key, env, env_params, num_envs)
+        start = reset(reset_key, env, env_params, num_envs, group_size)
         _, tr, _ = run(params, start, rollout_key)
         mask = first_episode_mask(tr.terminated, tr.truncated)
         cut = jnp.zeros_like(tr.truncated).at[-1].set(True)
@@ -261,10 +271,11 @@ def episodes(
     apply_fn: Callable,
     num_envs: int,
     num_steps: int,
+    group_size: int = 1,
 ) -> Sampler:
-    """``num_envs`` fresh whole episodes per update (:func:`make_episode_rollout`); no env
-    state is kept between updates."""
-    run = make_episode_rollout(env, env_params, apply_fn, num_envs, num_steps)
+    """``num_envs`` fresh whole episodes per update (:func:`make_episode_rollout`), in
+    groups of `group_size` from one start; no env state is kept between updates."""
+    run = make_episode_rollout(env, env_params, apply_fn, num_envs, num_steps, group_size)
 
     def collect(params, env_state: None, key):
         batch, stats = run(params, key)

@@ -33,7 +33,10 @@ def _parsers():
         dest="command", required=True, metavar="COMMAND", parser_class=_options.Parser
     )
     runners = {
-        "train": (train.add_parser(commands, registry.ALGORITHMS), train.run),
+        "train": (
+            train.add_parser(commands, {**registry.ALGORITHMS, **registry.PRESETS}),
+            train.run,
+        ),
         "eval": (evaluate.add_parser(commands), evaluate.run),
         "variance": (variance.add_parser(commands), variance.run),
         "bench": (bench.add_parser(commands), bench.run),

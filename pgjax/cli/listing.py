@@ -80,4 +80,6 @@ def run_algos(parser: _options.Parser, args: argparse.Namespace) -> int:
             f"{', '.join(algorithm.action_spaces)} action spaces\n{'':<13} --steps counts: "
             f"{algorithm.steps}"
         )
+    for name, preset in sorted(registry.PRESETS.items()):
+        print(f"{name:<13} {preset.summary} (a preset: its config's defaults)")
     return 0

@@ -21,6 +21,7 @@ from pgjax.algos import (
     cem,
     dpg,
     es,
+    group,
     impala,
     networks,
     offpolicy_ac,
@@ -172,21 +173,52 @@ ALGORITHMS: dict[str, Algorithm] = {
         "the cross-entropy method",
         POPULATION,
     ),
+    "grpo": Algorithm(
+        group.GRPOConfig,
+        group.make_train,
+        ("discrete",),
+        EPISODE_STEPS,
+        "group-baseline policy gradient without a critic (GRPO; its presets below)",
+        GRADIENT,
+    ),
+}
+
+# Other defaults of a registered loop's config, trained by a name of their own (`pgjax
+# train drgrpo`): each is that loop with its preset config class, so a saved run of one
+# rebuilds like any loop's. They add no code, so the checks that cover every loop (golden
+# metrics, training from the command line) cover them once, under the loop's name.
+_PRESET_SUMMARIES = {
+    "drgrpo": "grpo as Dr. GRPO: no std scale, token sum over a constant",
+    "rloo": "grpo as RLOO: leave-one-out baseline, no scale, sequence sum",
+    "dapo": "grpo as DAPO: token mean over the batch, clip [0.8, 1.28]",
+    "gspo": "grpo as GSPO: the length-normalised sequence ratio, clipped tightly",
+}
+PRESETS: dict[str, Algorithm] = {
+    name: ALGORITHMS["grpo"]._replace(config_class=group.PRESETS[name], summary=summary)
+    for name, summary in _PRESET_SUMMARIES.items()
 }
 
 
 def names() -> list[str]:
+    """The registered loops (not their presets)."""
     return sorted(ALGORITHMS)
 
 
+def every_name() -> list[str]:
+    """Every name `pgjax train` takes: the loops and their presets."""
+    return sorted({**ALGORITHMS, **PRESETS})
+
+
 def get(name: str) -> Algorithm:
-    """The algorithm `name`; ValueError with close matches for an unknown one."""
-    if name not in ALGORITHMS:
+    """The algorithm or preset `name`; ValueError with close matches for an unknown one."""
+    found = ALGORITHMS.get(name) or PRESETS.get(name)
+    if found is None:
+        known = every_name()
         raise ValueError(
-            f"unknown algorithm {name!r}{did_you_mean(name, ALGORITHMS)}; "
-            f"the algorithms are {', '.join(names())}"
+            f"unknown algorithm {name!r}{did_you_mean(name, known)}; "
+            f"the algorithms are {', '.join(known)}"
         )
-    return ALGORITHMS[name]
+    return found
 
 
 def config_class(name: str) -> type:
