@@ -49,7 +49,8 @@ import tempfile
 import time
 
 # Tiny configs, one per registered loop: each process compiles in seconds.
-ENVIRONMENTS = {"dpg": "Pendulum-v1", "apg": "Pendulum-v1"}  # the rest: CartPole-v1
+# the rest: CartPole-v1
+ENVIRONMENTS = {"dpg": "Pendulum-v1", "apg": "Pendulum-v1", "grpo": "TokenReversal"}
 FIELDS = {
     "ppo": dict(total_timesteps=3 * 4 * 16, num_envs=4, num_steps=16, num_minibatches=2),
     "a2c": dict(total_timesteps=3 * 4 * 5, num_envs=4, num_steps=5),
@@ -83,6 +84,7 @@ FIELDS = {
     "apg": dict(total_timesteps=3 * 2 * 8, num_envs=2, max_episode_steps=8),
     "es": dict(population_size=8, max_episode_steps=20, total_timesteps=3 * 9 * 20),
     "cem": dict(population_size=8, max_episode_steps=20, total_timesteps=3 * 9 * 20),
+    "grpo": dict(total_timesteps=3 * 16 * 8, num_envs=16, group_size=4, max_episode_steps=8),
 }
 
 LOOP = """

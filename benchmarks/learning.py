@@ -54,6 +54,7 @@ from pgjax.algos import (
     cem,
     dpg,
     es,
+    group,
     impala,
     offpolicy_ac,
     ppo,
@@ -295,6 +296,15 @@ TASKS = {
     ),
     "es-breakout": Task(es, es.ESConfig(), "Breakout-MinAtar", 15.0, 0),
     "cem-breakout": Task(cem, cem.CEMConfig(), "Breakout-MinAtar", 15.0, 0),
+    # token generation: reverse 3 binary symbols and stop (reward 1 for the exact answer;
+    # a uniform policy earns (1/3)⁴ ≈ 0.012); 150 updates of 8 prompts × 8 completions
+    "grpo-reversal": Task(
+        group,
+        group.GRPOConfig(total_timesteps=150 * 64 * 8, max_episode_steps=8),
+        "TokenReversal",
+        0.9,
+        None,
+    ),
 }
 
 

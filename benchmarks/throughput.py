@@ -86,6 +86,8 @@ LOOPS = {
     "offpolicy_ac": "offpolicy-ac-cartpole",
     "es": "es-cartpole",
     "cem": "cem-cartpole",
+    # token generation: the reversal task
+    "grpo": "grpo-reversal",
     # continuous actions only: on Pendulum-v1
     "apg": "apg-pendulum",
     "dpg": "dpg-pendulum",
@@ -104,6 +106,7 @@ COUNTED = {
     "evaluation per generation is run but not counted",
     "cem": "population × 500 steps, masked steps included; the mean policy's own 500-step "
     "evaluation per generation is run but not counted",
+    "grpo": "num_envs completions × 8 tokens, masked steps after a completion's end included",
     "apg": "num_envs unrolls × H = 50 steps, differentiated through (backward pass not counted)",
     "dpg": "rollout num_envs × num_steps (replay gradient steps not counted)",
 }

@@ -25,6 +25,7 @@ BENCHMARKS = (
     "reinforce",
     "population",
     "impala",
+    "group_training",
     "variance",
     "variance_along_training",
     "offpolicy_variance",

@@ -410,6 +410,18 @@ EVERY_ALGORITHM = {
         "--set",
         "network=linear",
     ],
+    "grpo": [
+        "--steps",
+        "96",
+        "--set",
+        "num_envs=4",
+        "--set",
+        "group_size=2",
+        "--set",
+        "max_episode_steps=8",
+        "--set",
+        "hidden=8",
+    ],
     "es": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
     "cem": ["--steps", "96", "--set", "population_size=4", "--set", "max_episode_steps=8"],
     "apg": [

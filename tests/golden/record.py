@@ -8,7 +8,7 @@ the same program gives the same bits only on the same kind of CPU (:func:`finger
 tests/golden/test_golden.py checks the code against the file of this CPU's kind bit for
 bit, so a refactor that claims to keep the arithmetic is held to it. Naming loops records
 only those, into this CPU kind's file, keeping its other entries (how apg and dpg were
-added on 2026-12-23 and impala on 2026-12-24, recorded on the AVX2 AMD CPU only: on
+added on 2026-12-23 and impala and grpo on 2026-12-24, recorded on the AVX2 AMD CPU only: on
 another kind they are compared with that file to float rounding). Where a change
 alters the arithmetic on purpose, rerun this script on each kind of CPU at hand (a file
 for a kind that cannot be rerun is removed) and say why in the commit.
@@ -118,6 +118,18 @@ RUNS = {
     "cem": (
         "CartPole-v1",
         dict(population_size=8, max_episode_steps=20, total_timesteps=3 * 9 * 20),
+    ),
+    "grpo": (
+        "TokenReversal",
+        dict(
+            total_timesteps=3 * 16 * 8,
+            num_envs=16,
+            group_size=4,
+            max_episode_steps=8,
+            num_minibatches=2,
+            kl_estimator="k3",
+            hidden=(8, 8),
+        ),
     ),
 }
 
