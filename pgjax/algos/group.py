@@ -10,7 +10,8 @@ rows the completions, masked after each one ends)::
 
     A_i = (R_i − b_i) / (σ + ε)                     pgjax.group_advantages
     L(θ) = −agg_t,i( min(ρ A_i, clip(ρ) A_i) )      pgjax.clipped_sequence_loss
-           + β · mean over valid tokens of k(θ)     pgjax.kl_estimate, to the initial policy
+           + β · agg_t,i( k_it(θ) )                 pgjax.kl_estimate to the initial policy,
+                                                    pgjax.aggregate_tokens
 
 with ``baseline`` b (the group's mean, the leave-one-out mean, or none), ``scale`` σ
 (none, the group's or the batch's standard deviation), ``aggregation`` agg (GRPO's
@@ -203,8 +204,8 @@ def policy_loss(cfg: GRPOConfig, log_probs: jax.Array, batch: Completions) -> ja
 def loss(
     model: networks.PolicyNet, cfg: GRPOConfig, params: PyTree, batch: Completions
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """L = the sequence loss + β · (mean over valid tokens of the KL estimate):
-    ``(loss, info)``."""
+    """L = the sequence loss + β · the KL estimate to the initial policy, aggregated as
+    the policy loss is (GRPO's per-token ℓ + β·k, reduced once): ``(loss, info)``."""
     head = model.apply(params, batch.obs)
     log_probs = networks.log_prob(head, batch.tokens)
     pg = policy_loss(cfg, log_probs, batch)
@@ -217,7 +218,7 @@ def loss(
         return pg, info
     assert batch.ref_log_prob is not None
     estimate = pgjax.kl_estimate(log_probs, batch.ref_log_prob, estimator=cfg.kl_estimator)
-    info["kl"] = pgjax.masked_mean(estimate, mask=batch.mask)
+    info["kl"] = pgjax.aggregate_tokens(estimate, mask=batch.mask, aggregation=cfg.aggregation)
     return pg + cfg.kl_coef * info["kl"], info
 
 

@@ -105,9 +105,13 @@ class TokenGeneration(environment.Environment):
 
     @property
     def default_params(self) -> EnvParams:
+        """d(p): the task's ``prompt_probs`` where it has them, else uniform."""
         prompts = self.task.num_prompts
+        probs = getattr(self.task, "prompt_probs", None)
         return EnvParams(
-            prompt_probs=jnp.full((prompts,), 1.0 / prompts, jnp.float32),
+            prompt_probs=jnp.full((prompts,), 1.0 / prompts, jnp.float32)
+            if probs is None
+            else jnp.asarray(probs, jnp.float32),
             max_steps_in_episode=self.task.max_length + 1,
         )
 

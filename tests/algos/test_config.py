@@ -148,7 +148,15 @@ def test_every_leaf_field_traces_through_build_init_and_update_without_changing_
     takes one update, and its state has the same shapes as with the concrete config."""
     env, env_params = _env_for(algorithm)
     cls = algorithm.config_class
-    concrete = cls(**{f: 0.5 for f in config.leaf_fields(cls) if getattr(cls(), f) is None})
+    # a number for each leaf that is None by default: 0.5, or 2.0 where its check wants more
+    checks = {f.name: f.metadata["check"] for f in dataclasses.fields(cls)}
+    concrete = cls(
+        **{
+            f: 0.5 if checks[f](0.5) else 2.0
+            for f in config.leaf_fields(cls)
+            if getattr(cls(), f) is None
+        }
+    )
 
     def one_update(cfg, key):
         trainer = algorithm.make_train(cfg, env, env_params)

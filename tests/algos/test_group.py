@@ -113,7 +113,7 @@ def test_the_loss_optimised_is_the_pgjax_estimator_on_the_same_batch(name):
         ratio=cfg.ratio,
     )
     kl = pgjax.kl_estimate(log_probs, ref_log_probs.T, estimator="k3")
-    kl = np.sum(np.where(mask, kl, 0.0)) / np.sum(mask)
+    kl = pgjax.aggregate_tokens(kl, mask=mask, aggregation=cfg.aggregation)
     np.testing.assert_allclose(info["policy_loss"], pg, rtol=2e-5, atol=1e-6)
     np.testing.assert_allclose(info["kl"], kl, rtol=2e-5)
     np.testing.assert_allclose(got, pg + cfg.kl_coef * kl, rtol=2e-5, atol=1e-6)
