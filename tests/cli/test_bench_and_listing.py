@@ -43,3 +43,5 @@ def test_algos_lists_what_each_acts_in_and_what_its_steps_count(capsys):
     assert set(kinds.values()) == {registry.GRADIENT, registry.POPULATION}
     for name, kind in kinds.items():
         assert re.search(rf"^{name} .*\n\s+a {kind} loop, acts in", text, re.M), name
+    for name in registry.PRESETS:  # one line each: the loop they configure
+        assert re.search(rf"^{name} +grpo as .*\(a preset", text, re.M), name
