@@ -229,7 +229,7 @@ def plot(rows: list[dict], path: str) -> None:
     panels = (
         ("reward", "reward"),
         ("length", "completion length"),
-        ("wrong_length", "length of completions below their group's mean"),
+        ("wrong_length", "length below the group's mean reward"),
     )
     for row_axes, env_name in zip(axes, envs, strict=True):
         for ax, (key, label) in zip(row_axes, panels, strict=True):
@@ -245,6 +245,7 @@ def plot(rows: list[dict], path: str) -> None:
                 x = np.asarray(r["curves"]["tokens"])[len(kernel) - 1 :]
                 ax.plot(x, smooth, label=r["loop"], lw=1.5)
             ax.set(xlabel="tokens generated", ylabel=label, title=f"{env_name}: {label}")
+            ax.title.set_fontsize(10)
             ax.legend(fontsize=8)
     figure.tight_layout()
     buffer = io.BytesIO()

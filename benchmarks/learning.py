@@ -303,7 +303,7 @@ TASKS = {
         group.GRPOConfig(total_timesteps=150 * 64 * 8, max_episode_steps=8),
         "TokenReversal",
         0.9,
-        None,
+        15,  # calibrate_learning.py, 2026-12-24
     ),
 }
 
