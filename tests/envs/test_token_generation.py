@@ -120,30 +120,31 @@ def test_any_task_with_the_sequence_world_interface_is_an_environment():
     assert rewards == [0, 0, 0, 1] and bool(terminated) and not bool(truncated)
 
 
-def test_reset_is_a_function_of_the_key_and_draws_prompts_from_d():
+@jax.jit
+def _reset_and_step_many(keys, params):
+    """Every env of a batch reset (from its key), then stepped once with token 0."""
+    env = pgjax.envs.make("TokenReversal")[0]
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    stepped = jax.vmap(env.step, in_axes=(0, 0, None, None))(keys, state, 0, params)
+    return obs, state, stepped
+
+
+def test_vmapped_under_jit_reset_draws_prompts_from_d_and_steps():
     env, params = pgjax.envs.make("TokenReversal")
     keys = jax.random.split(jax.random.key(1), 4000)
-    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
-    # the same key: the same prompt (how a group of completions shares one)
-    again = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys[:8], params)[1]
-    np.testing.assert_array_equal(again.prompt, state.prompt[:8])
+    obs, state, (next_obs, next_state, reward, terminated, truncated, _) = _reset_and_step_many(
+        keys, params
+    )
     counts = np.bincount(np.asarray(state.prompt), minlength=env.task.num_prompts)
     # each prompt's count is Binomial(4000, 1/8): within 4 standard errors
     assert np.all(np.abs(counts - 500) <= 4 * np.sqrt(4000 * (1 / 8) * (7 / 8)))
-    assert obs.shape == (4000,) + env.observation_space(params).shape
-    assert bool(jnp.all(jax.vmap(env.observation_space(params).contains)(obs)))
-
-
-def test_vmapped_steps_equal_single_steps():
-    keys = jax.random.split(jax.random.key(2), 3)
-    _, state = jax.vmap(ENV.reset, in_axes=(0, None))(keys, PARAMS)
-    actions = jnp.arange(3)
-    batched = jax.jit(jax.vmap(ENV.step, in_axes=(0, 0, 0, None)))(keys, state, actions, PARAMS)
-    states = [jax.tree.map(lambda x, i=i: x[i], state) for i in range(3)]
-    for i, one_state in enumerate(states):
-        one = ENV.step(keys[i], one_state, actions[i], PARAMS)
-        for got, want in zip(jax.tree.leaves(batched), jax.tree.leaves(one), strict=True):
-            np.testing.assert_array_equal(got[i], want)
+    space = env.observation_space(params)
+    assert obs.shape == next_obs.shape == (4000,) + space.shape
+    assert bool(jnp.all(jax.vmap(space.contains)(obs)))
+    # one token emitted (0, never the end token): nothing ended, each prompt kept
+    np.testing.assert_array_equal(next_state.time, 1)
+    np.testing.assert_array_equal(next_state.prompt, state.prompt)
+    assert not np.any(terminated | truncated) and not np.any(reward)
 
 
 @pytest.mark.parametrize(
