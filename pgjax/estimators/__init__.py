@@ -7,6 +7,8 @@ see :mod:`pgjax.estimators.returns` for the conventions. One topic per module:
 - ``advantages``: GAE, n-step advantages, baselines, normalisation;
 - ``distributions``: categorical and diagonal-Gaussian log-probs and entropies;
 - ``scores``: closed-form and autodiff score functions, the score-function estimator;
+- ``groups``: group advantages (GRPO, RLOO, Dr. GRPO), sequence losses (GRPO, DAPO,
+  GSPO) and KL penalties, token-last ``[*batch, L]``;
 - ``losses``: surrogate losses (policy gradient, PPO, value, entropy) and diagnostics;
 - ``offpolicy``: importance ratios and the off-policy policy gradient;
 - ``traces``: off-policy multi-step corrections (V-trace, Retrace, Tree-backup, Q^π(λ),
@@ -30,6 +32,7 @@ from pgjax.estimators import (  # noqa: F401 (the submodules, as attributes)
     critics,
     derivative_free,
     distributions,
+    groups,
     losses,
     offpolicy,
     pathwise,
@@ -42,6 +45,7 @@ from pgjax.estimators.checks import InputError as InputError
 from pgjax.estimators.critics import *  # noqa: F403
 from pgjax.estimators.derivative_free import *  # noqa: F403
 from pgjax.estimators.distributions import *  # noqa: F403
+from pgjax.estimators.groups import *  # noqa: F403
 from pgjax.estimators.losses import *  # noqa: F403
 from pgjax.estimators.offpolicy import *  # noqa: F403
 from pgjax.estimators.pathwise import *  # noqa: F403
@@ -52,13 +56,17 @@ from pgjax.estimators.traces import *  # noqa: F403
 # Written out, not computed from the modules' lists: type checkers read only a literal
 # `__all__` (mypy sees no export of a computed one). tests/test_types.py checks that it
 # is the sorted union of the modules' `__all__`.
-__all__ = [
+__all__ = [  # noqa: RUF022 (the order of sorted(), which tests/test_types.py checks)
     "CEMState",
     "CGResult",
     "ESPopulation",
+    "GROUP_BASELINES",
+    "GROUP_SCALES",
     "GaussianLinearScore",
     "InputError",
+    "KL_ESTIMATORS",
     "Rollout",
+    "SEQUENCE_AGGREGATIONS",
     "ScoreFunctionEstimate",
     "TRPOInfo",
     "TruncatedRatios",
@@ -66,12 +74,14 @@ __all__ = [
     "alpha_mixture",
     "approx_kl",
     "categorical_entropy",
+    "categorical_kl",
     "categorical_log_prob",
     "cem_population",
     "cem_refit",
     "cem_update",
     "centered_ranks",
     "clip_fraction",
+    "clipped_sequence_loss",
     "compatible_deterministic_features",
     "compatible_deterministic_gradient",
     "compatible_features",
@@ -94,10 +104,12 @@ __all__ = [
     "gaussian_entropy",
     "gaussian_linear_score",
     "gaussian_log_prob",
+    "group_advantages",
     "hessian_vector_product",
     "importance_corrected_td_errors",
     "importance_ratios",
     "inverse_variance_alpha",
+    "kl_estimate",
     "lambda_returns",
     "leave_one_out_mean_baseline",
     "leave_one_out_optimal_baseline",
@@ -132,6 +144,7 @@ __all__ = [
     "score_function_gradient",
     "score_function_objective",
     "self_normalized_weights",
+    "sequence_policy_gradient_loss",
     "softmax_linear_score",
     "spsa_gradient",
     "td_errors",

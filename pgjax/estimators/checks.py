@@ -326,6 +326,27 @@ def scalar_above(
     return array
 
 
+def scalar_between(
+    x: Any, low: float, high: float, fn: str, arg: str, dtype: DTypeLike
+) -> jax.Array:
+    """A real scalar in the open interval (`low`, `high`), checked when concrete, in `dtype`.
+
+    A traced value outside it is NaN, as in :func:`scalar_above`.
+    """
+    array = as_array(x, fn, arg)
+    if array.ndim != 0:
+        raise error(fn, arg, f"must be a scalar, got shape {array.shape}")
+    if not (jnp.issubdtype(array.dtype, jnp.floating) or jnp.issubdtype(array.dtype, jnp.integer)):
+        raise error(fn, arg, f"must be a real number, got dtype {array.dtype}")
+    concrete = concrete_values(x)
+    if concrete is not None and not (low < concrete < high):
+        raise error(fn, arg, f"must lie in ({low:g}, {high:g}), got {concrete}")
+    array = array.astype(dtype)
+    if concrete is None:
+        array = poison_if_outside(array, (array > low) & (array < high))
+    return array
+
+
 def one_of(x: _T, options: tuple[_T, ...], fn: str, arg: str) -> _T:
     """A static choice among `options` (a string switch such as a reduction rule)."""
     if x not in options:

@@ -389,6 +389,56 @@ def _examples() -> dict[str, Example]:
         "log_std",
     )
 
+    # ---- groups (token-last: completions [B, T], a group of N rewards per row)
+    def _group(rng):
+        return (_normal(rng, B, N), _unit(rng, 0.0, 0.1))
+
+    ex["group_advantages"] = Example(
+        lambda r, eps: pgjax.group_advantages(
+            r, baseline="leave_one_out", scale="group_std", std="sample", epsilon=eps
+        ),
+        _group,
+        _with(_group, 0, _as_int),
+        "rewards",
+    )
+
+    def _sequences(rng):
+        return (_normal(rng, B, T) - 1.0, _normal(rng, B), ~_flags(rng, (B, T)))
+
+    ex["sequence_policy_gradient_loss"] = Example(
+        lambda lp, adv, m: pgjax.sequence_policy_gradient_loss(
+            lp, adv, mask=m, aggregation="sequence_mean"
+        ),
+        _sequences,
+        _with(_sequences, 1, _short),
+        "advantages",
+    )
+
+    def _clipped_sequences(rng):
+        lp, adv, m = _sequences(rng)
+        return (lp, _normal(rng, B, T) - 1.0, adv, m, _unit(rng, 0.1, 0.3))
+
+    ex["clipped_sequence_loss"] = Example(
+        lambda lp, old, adv, m, eps: pgjax.clipped_sequence_loss(
+            lp, old, adv, mask=m, aggregation="token_mean", epsilon_low=eps, dual_clip=3.0
+        ),
+        _clipped_sequences,
+        _with(_clipped_sequences, 4, _pair),
+        "epsilon_low",
+    )
+    ex["kl_estimate"] = Example(
+        lambda lp, ref: pgjax.kl_estimate(lp, ref, estimator="k3"),
+        _log_probs,
+        _with(_log_probs, 1, _narrow),
+        "ref_log_probs",
+    )
+    ex["categorical_kl"] = Example(
+        pgjax.categorical_kl,
+        lambda rng: (3.0 * _normal(rng, B, T, A), 3.0 * _normal(rng, B, T, A)),
+        lambda rng: (3.0 * _normal(rng, B, T, A), 3.0 * _normal(rng, B, T, A - 1)),
+        "ref_logits",
+    )
+
     # ---- losses
     def _kl(rng):
         return _log_probs(rng) + (~_flags(rng),)
