@@ -191,10 +191,12 @@ def _max_scaled(x: jax.Array, scale: jax.Array) -> jax.Array:
 
 
 def _divided(deviations: jax.Array, denominator: jax.Array) -> jax.Array:
-    """deviations / denominator, and 0 where the denominator is 0 (σ = ε = 0)."""
-    positive = denominator > 0
+    """deviations / denominator, and 0 where the denominator is 0 (σ = ε = 0); a NaN
+    denominator (a rule broken by a traced value) stays NaN."""
+    zero = denominator == 0
     one = jnp.ones((), deviations.dtype)
-    return jnp.where(positive, deviations / jnp.where(positive, denominator, one), 0.0).astype(
+    # deviations · 0: a NaN deviation (a group of one, traced ids) stays NaN
+    return jnp.where(zero, deviations * 0, deviations / jnp.where(zero, one, denominator)).astype(
         deviations.dtype
     )
 
