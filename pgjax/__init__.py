@@ -53,6 +53,7 @@ __all__ = [  # noqa: RUF022 (the order of sorted(), as before)
     "TRPOInfo",
     "TruncatedRatios",
     "VTraceAdvantages",
+    "aggregate_tokens",
     "alpha_mixture",
     "approx_kl",
     "categorical_entropy",

@@ -71,6 +71,7 @@ __all__ = [  # noqa: RUF022 (the order of sorted(), which tests/test_types.py ch
     "TRPOInfo",
     "TruncatedRatios",
     "VTraceAdvantages",
+    "aggregate_tokens",
     "alpha_mixture",
     "approx_kl",
     "categorical_entropy",

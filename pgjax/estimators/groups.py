@@ -47,6 +47,7 @@ __all__ = [
     "GROUP_SCALES",
     "KL_ESTIMATORS",
     "SEQUENCE_AGGREGATIONS",
+    "aggregate_tokens",
     "categorical_kl",
     "clipped_sequence_loss",
     "group_advantages",
@@ -338,6 +339,46 @@ def _aggregate_tokens(
     sums = jnp.sum(jnp.where(mask, terms, jnp.zeros((), terms.dtype)), axis=-1)
     counts = jnp.sum(mask, axis=-1).astype(terms.dtype)
     return _aggregate(sums, counts, aggregation, max_length)
+
+
+@functools.partial(jax.jit, static_argnames=("aggregation", "max_length"))
+def _aggregated(
+    terms: jax.Array, mask: jax.Array, *, aggregation: str, max_length: int
+) -> jax.Array:
+    return _aggregate_tokens(terms, mask, aggregation, max_length)
+
+
+def aggregate_tokens(
+    terms: ArrayLike,
+    *,
+    mask: ArrayLike | None,
+    aggregation: str,
+    max_length: int | None = None,
+) -> jax.Array:
+    """Per-token terms ℓᵢₜ of completions reduced to a scalar by a sequence aggregation.
+
+    The reduction of :func:`sequence_policy_gradient_loss` and
+    :func:`clipped_sequence_loss` (see there for the four rules), for the other token
+    terms of a loss: a KL penalty ``β · aggregate_tokens(kl_estimate(…), …)`` with the
+    policy loss's aggregation is the per-token ``ℓ + β·kl`` of GRPO implementations
+    aggregated once, since every rule is linear in ℓ. Gradients flow through `terms`.
+
+    Args:
+      terms: ``[*batch, L]`` floats.
+      mask: ``[*batch, L]`` booleans, the valid tokens; None means all.
+      aggregation: one of :data:`SEQUENCE_AGGREGATIONS`.
+      max_length: the constant of ``aggregation="constant"`` (default L).
+
+    Returns:
+      A scalar.
+    """
+    fn = "aggregate_tokens"
+    max_length = _aggregation_options(fn, aggregation, max_length)
+    terms = checks.float_array(terms, fn, "terms", min_rank=1, layout=_SEQUENCES)
+    mask = checks.optional_mask(mask, terms, fn, like_arg="terms")
+    return _aggregated(
+        terms, mask, aggregation=aggregation, max_length=max_length or terms.shape[-1]
+    )
 
 
 def _per_token(advantages: jax.Array, log_probs: jax.Array) -> jax.Array:

@@ -438,6 +438,21 @@ def test_no_mask_means_every_token_and_max_length_defaults_to_l():
     np.testing.assert_allclose(without, explicit, rtol=1e-6)
 
 
+def test_aggregate_tokens_is_the_losses_reduction():
+    terms, _, _, mask = sequence_inputs(155)
+    got = jax.jit(
+        lambda x, m: [
+            pgjax.aggregate_tokens(x, mask=m, aggregation=agg, max_length=MAX_LENGTH)
+            if agg == "constant"
+            else pgjax.aggregate_tokens(x, mask=m, aggregation=agg)
+            for agg in groups.SEQUENCE_AGGREGATIONS
+        ]
+    )(terms, mask)
+    for agg, value in zip(groups.SEQUENCE_AGGREGATIONS, got, strict=True):
+        weights = np_token_weights(mask.reshape(-1, L), agg, MAX_LENGTH).reshape(mask.shape)
+        np.testing.assert_allclose(value, np.sum(weights * terms), rtol=1e-5, atol=1e-7)
+
+
 def test_sequence_losses_give_advantages_and_old_log_probs_no_gradient():
     log_probs, old, advantages, mask = sequence_inputs(160)
     for ratio in groups.RATIO_KINDS:
@@ -669,6 +684,10 @@ BAD_INPUT = [
     (lambda: _clipped(epsilon_low=1.0), CLIP, r"`epsilon_low` must lie in \(0, 1\)"),
     (lambda: _clipped(epsilon_high=0.0), CLIP, "`epsilon_high` must be greater than 0"),
     (lambda: _clipped(dual_clip=1.0), CLIP, "`dual_clip` must be greater than 1"),
+    (lambda: pgjax.aggregate_tokens(LP, mask=None, aggregation="sum"), "aggregate_tokens",
+     "`aggregation` must be one of"),
+    (lambda: pgjax.aggregate_tokens(LP, mask=LP > 0, aggregation="token_mean", max_length=3),
+     "aggregate_tokens", "`max_length` is read only with aggregation='constant'"),
     (lambda: pgjax.kl_estimate(LP, LP, estimator="k4"), "kl_estimate",
      "`estimator` must be one of"),
     (lambda: pgjax.kl_estimate(LP, LP[:1], estimator="k1"), "kl_estimate",

@@ -278,6 +278,13 @@ MASKED = {
     ),
     "normalize_advantages": lambda mask: pgjax.normalize_advantages(R, mask=mask),
     "policy_gradient_loss": lambda mask: pgjax.policy_gradient_loss(LP, R, mask=mask),
+    # token-last [6 sequences, 3 tokens], one advantage per sequence
+    "sequence_policy_gradient_loss": lambda mask: pgjax.sequence_policy_gradient_loss(
+        LP, R[:, 0], mask=mask, aggregation="sequence_mean"
+    ),
+    "clipped_sequence_loss": lambda mask: pgjax.clipped_sequence_loss(
+        LP, LP_MU, R[:, 0], mask=mask, aggregation="token_mean", epsilon_low=0.2, ratio="sequence"
+    ),
 }
 
 
@@ -480,6 +487,8 @@ def test_range_errors_are_short(gamma, got):
         (lambda m: pgjax.optimal_baseline(PSI, R, mask=m), "returns"),
         (lambda m: pgjax.reward_to_go_optimal_baseline(PSI, R, mask=m), "returns"),
         (lambda m: pgjax.normalize_advantages(R, mask=m), "advantages"),
+        (lambda m: MASKED["sequence_policy_gradient_loss"](m), "log_probs"),
+        (lambda m: MASKED["clipped_sequence_loss"](m), "log_probs"),
     ],
 )
 def test_a_wrong_mask_shape_names_the_masked_argument(call, named):

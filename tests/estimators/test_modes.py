@@ -426,6 +426,12 @@ def _examples() -> dict[str, Example]:
         _with(_clipped_sequences, 4, _pair),
         "epsilon_low",
     )
+    ex["aggregate_tokens"] = Example(
+        lambda x, m: pgjax.aggregate_tokens(x, mask=m, aggregation="constant", max_length=2 * T),
+        lambda rng: _sequences(rng)[::2],
+        lambda rng: (_sequences(rng)[0], _flags(rng, (B, T - 1))),
+        "mask",
+    )
     ex["kl_estimate"] = Example(
         lambda lp, ref: pgjax.kl_estimate(lp, ref, estimator="k3"),
         _log_probs,
