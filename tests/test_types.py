@@ -59,6 +59,7 @@ MODULES = (
     "pgjax.estimators.traces",
     "pgjax.exact",
     "pgjax.exact.lqg",
+    "pgjax.exact.sequences",
     "pgjax.exact.tabular",
     "pgjax.exact.traces",
     "pgjax.output",
@@ -163,7 +164,12 @@ def test_package_exports_are_their_modules_exports():
     for name in estimator_modules:
         union += importlib.import_module(f"pgjax.estimators.{name}").__all__
     assert pgjax.estimators.__all__ == sorted(union)
-    exact_modules = (pgjax.exact.tabular, pgjax.exact.lqg, pgjax.exact.traces)
+    exact_modules = (
+        pgjax.exact.tabular,
+        pgjax.exact.lqg,
+        pgjax.exact.sequences,
+        pgjax.exact.traces,
+    )
     assert pgjax.exact.__all__ == sorted(
         name for module in exact_modules for name in module.__all__
     )

@@ -10,6 +10,10 @@
   under a behaviour policy, for any critic and any trace length (a time-limit cut
   bootstrapped or taken for a termination), their fixed points, and V-trace's expected
   policy-gradient advantages and gradient.
+- :mod:`pgjax.exact.sequences`: a sequence world (prompts, token completions of bounded
+  length, a verifiable reward each) with a softmax policy per prompt and prefix: every
+  completion enumerated, J and ∇J, and the exact mean and variance of group estimators
+  (GRPO, Dr. GRPO, RLOO, DAPO, …) for a group size G.
 
 Everything needs jax alone and is jit-, vmap- and grad-safe; the public functions are
 re-exported here flat (``pgjax.exact.state_values``, ``pgjax.exact.theorem_gradient``,
@@ -19,19 +23,22 @@ re-exported here flat (``pgjax.exact.state_values``, ``pgjax.exact.theorem_gradi
 # `__all__` names what the star imports bring (tests/test_types.py checks it)
 # ruff: noqa: F405
 
-from pgjax.exact import lqg, tabular, traces  # noqa: F401 (the submodules, as attributes)
+from pgjax.exact import lqg, sequences, tabular, traces  # noqa: F401 (the submodules, as attributes)
 from pgjax.exact.lqg import *  # noqa: F403
+from pgjax.exact.sequences import *  # noqa: F403
 from pgjax.exact.tabular import *  # noqa: F403
 from pgjax.exact.traces import *  # noqa: F403
 
 # Written out for type checkers, which read only a literal `__all__`; tests/test_types.py
 # checks that it is the sorted union of the modules' `__all__`.
 __all__ = [  # noqa: RUF022 (the order of sorted(), as before)
+    "Completions",
     "EstimatorMoments",
     "LQGGradient",
     "LinearQuadraticGaussian",
     "OBJECTIVES",
     "ONE_STEP_ESTIMATORS",
+    "SequenceWorld",
     "TabularMDP",
     "action_values",
     "advantages",
@@ -40,6 +47,7 @@ __all__ = [  # noqa: RUF022 (the order of sorted(), as before)
     "average_value",
     "differential_action_values",
     "discounted_visitation",
+    "easy_hard_sequence_world",
     "lqg_cost",
     "lqg_gradient",
     "lqg_is_stable",
@@ -49,7 +57,10 @@ __all__ = [  # noqa: RUF022 (the order of sorted(), as before)
     "lqg_value_matrix",
     "objective",
     "observation_action_features",
+    "random_sequence_world",
     "retrace_expected_targets",
+    "sequence_completions",
+    "sequence_world",
     "softmax_policy",
     "start_value",
     "state_values",
