@@ -123,3 +123,159 @@ def test_bad_worlds_are_one_line_naming_the_argument(call, message):
     with pytest.raises(pgjax.InputError) as info:
         call()
     assert str(info.value) == message
+
+
+# ------------------------------------------------------------------ J and ∇J, exactly
+
+
+def small_world(seed=0, rewards=(0.0, 0.5, 1.0)):
+    """P = 2, V = 3 (end token 1), L = 2: 7 completions; rewards drawn from `rewards`, so
+    that several (reward, length) classes occur; ρ not uniform."""
+    rng = np.random.default_rng(seed)
+    table = rng.choice(rewards, size=(2, 7))
+    return exact.sequence_world(
+        table, vocab_size=3, max_length=2, end_token=1, prompt_probs=[0.3, 0.7]
+    )
+
+
+def numpy_objective(world, theta):
+    """Σ_p ρ(p) Σ_c Π_t softmax(θ[p, prefix])[c_t] R(p, c), by itertools and a dict of
+    prefixes (shortest first, then in itertools' order)."""
+    theta = np.asarray(theta, np.float64)
+    sizes = (world.vocab_size, world.max_length, world.end_token)
+    strings = numpy_completions(*sizes)
+    symbols = [v for v in range(world.vocab_size) if v != world.end_token]
+    prefixes = {
+        body: i
+        for i, body in enumerate(
+            b for m in range(world.max_length) for b in itertools.product(symbols, repeat=m)
+        )
+    }
+    total = 0.0
+    for p in range(world.num_prompts):
+        for c, tokens in enumerate(strings):
+            prob = 1.0
+            for t, token in enumerate(tokens):
+                logits = theta[p, prefixes[tokens[:t]]]
+                prob *= np.exp(logits[token]) / np.exp(logits).sum()
+            total += float(world.prompt_probs[p]) * prob * float(world.rewards[p, c])
+    return total
+
+
+def test_objective_and_gradient_match_numpy_and_finite_differences():
+    with jax.enable_x64(True):
+        world = small_world()
+        world = exact.sequence_world(
+            np.asarray(world.rewards, np.float64),
+            vocab_size=3,
+            max_length=2,
+            end_token=1,
+            prompt_probs=np.array([0.3, 0.7]),
+        )
+        theta = np.random.default_rng(1).normal(size=(2, world.num_prefixes, 3))
+        np.testing.assert_allclose(
+            exact.sequence_objective(world, theta), numpy_objective(world, theta), rtol=1e-12
+        )
+        gradient = np.asarray(exact.sequence_gradient(world, theta))
+        step = 1e-6
+        for index in np.ndindex(theta.shape):
+            bump = np.zeros_like(theta)
+            bump[index] = step
+            difference = (
+                numpy_objective(world, theta + bump) - numpy_objective(world, theta - bump)
+            ) / (2 * step)
+            np.testing.assert_allclose(gradient[index], difference, atol=1e-8)
+        log_probs = exact.sequence_log_probs(world, theta)
+        np.testing.assert_allclose(np.exp(log_probs.sum(-1)).sum(-1), 1.0, rtol=1e-12)
+
+
+def test_objective_is_the_same_eagerly_under_jit_and_vmap():
+    world = EASY_HARD
+    thetas = jax.random.normal(jax.random.key(0), (3, 2, 7, 3))
+    eager = np.array([exact.sequence_objective(world, theta) for theta in thetas])
+    np.testing.assert_allclose(jax.jit(exact.sequence_objective)(world, thetas[0]), eager[0])
+    batched = jax.vmap(exact.sequence_objective, in_axes=(None, 0))(world, thetas)
+    np.testing.assert_allclose(batched, eager, rtol=1e-6)
+    # uniform policy: easy 2/3, hard 1/9
+    np.testing.assert_allclose(
+        exact.sequence_objective(world, jnp.zeros((2, 7, 3))), (2 / 3 + 1 / 9) / 2, rtol=1e-6
+    )
+
+
+# ------------------------------------------------- group estimators' exact moments
+
+# Plain transcriptions of the group losses (written here from their papers, to check the
+# exact moments' formula against brute force independently of pgjax.estimators).
+
+
+def reference_loss(baseline, scale, aggregation, max_length):
+    def loss(log_probs, rewards, mask):
+        size = rewards.shape[0]
+        if baseline == "mean":
+            advantages = rewards - jnp.mean(rewards)
+        elif baseline == "leave_one_out":
+            advantages = rewards - (jnp.sum(rewards) - rewards) / (size - 1)
+        else:
+            advantages = rewards
+        if scale == "group_std":
+            advantages = advantages / (jnp.std(rewards) + 1e-6)
+        terms = log_probs * jax.lax.stop_gradient(advantages)[:, None] * mask
+        if aggregation == "sequence_mean":
+            return -jnp.mean(terms.sum(1) / mask.sum(1))
+        if aggregation == "token_mean":
+            return -terms.sum() / mask.sum()
+        if aggregation == "constant":
+            return -terms.sum() / (size * max_length)
+        return -jnp.mean(terms.sum(1))  # sequence_sum
+
+    return loss
+
+
+REFERENCE_LOSSES = {
+    "grpo": ("mean", "group_std", "sequence_mean"),
+    "drgrpo": ("mean", "none", "constant"),
+    "rloo_dapo": ("leave_one_out", "group_std", "token_mean"),
+    "no_baseline": ("none", "none", "sequence_sum"),
+}
+
+
+def brute_force_moments(world, theta, loss, group_size):
+    """E[ĝ] and E‖ĝ‖² by enumerating every prompt and every G-tuple of completions."""
+    tuples = jnp.asarray(list(itertools.product(range(world.num_completions), repeat=group_size)))
+    log_probs = exact.sequence_log_probs(world, theta).sum(-1)
+    mean, second = 0.0, 0.0
+    for p in range(world.num_prompts):
+        groups = exact.SequenceGroups(jnp.full(len(tuples), p), tuples)
+        estimates = exact.group_gradient_estimates(world, theta, loss, groups)
+        weights = world.prompt_probs[p] * jnp.exp(log_probs[p][tuples].sum(1))
+        mean = mean + jnp.einsum("r,rpnv->pnv", weights, estimates)
+        second = second + weights @ jnp.sum(estimates**2, axis=(1, 2, 3))
+    return mean, second
+
+
+@pytest.mark.parametrize(
+    ("name", "group_size"),
+    [("grpo", 2), ("drgrpo", 3), ("rloo_dapo", 3), ("no_baseline", 2), ("grpo", 3)],
+)
+def test_exact_moments_are_those_of_every_group_enumerated(name, group_size):
+    with jax.enable_x64(True):
+        world = small_world()
+        world = exact.sequence_world(
+            np.asarray(world.rewards, np.float64),
+            vocab_size=3,
+            max_length=2,
+            end_token=1,
+            prompt_probs=np.array([0.3, 0.7]),
+        )
+        theta = jnp.asarray(np.random.default_rng(2).normal(size=(2, 3, 3)))
+        loss = reference_loss(*REFERENCE_LOSSES[name], world.max_length)
+        moments = exact.group_gradient_moments(world, theta, loss, group_size=group_size)
+        mean, second = brute_force_moments(world, theta, loss, group_size)
+        np.testing.assert_allclose(moments.mean, mean, atol=1e-13)
+        np.testing.assert_allclose(moments.second_moment, second, rtol=1e-11)
+        np.testing.assert_allclose(moments.covariance_trace, second - jnp.sum(mean**2), rtol=1e-10)
+        np.testing.assert_allclose(
+            exact.group_expected_gradient(world, theta, loss, group_size=group_size),
+            moments.mean,
+            rtol=1e-13,
+        )

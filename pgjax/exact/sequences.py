@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -36,11 +38,21 @@ from jax.typing import ArrayLike
 from pgjax.estimators import InputError, checks
 
 __all__ = [
+    "MAX_GROUP_CONFIGURATIONS",
     "Completions",
+    "GroupGradientMoments",
+    "SequenceGroups",
     "SequenceWorld",
     "easy_hard_sequence_world",
+    "group_expected_gradient",
+    "group_gradient_estimates",
+    "group_gradient_moments",
     "random_sequence_world",
+    "sample_groups",
     "sequence_completions",
+    "sequence_gradient",
+    "sequence_log_probs",
+    "sequence_objective",
     "sequence_world",
 ]
 
@@ -108,30 +120,7 @@ class SequenceWorld:
         ignored), ``length`` an int scalar. A completion is finished: its last token is
         the end token, or it has L tokens; no end token comes before its last.
         """
-        tokens = jnp.asarray(tokens)
-        length = jnp.asarray(length)
-        base = self.vocab_size - 1
-        positions = jnp.arange(self.max_length)
-        valid_token = (tokens >= 0) & (tokens < self.vocab_size)
-        is_end = tokens == self.end_token
-        last = jnp.take(is_end, jnp.clip(length - 1, 0, self.max_length - 1))
-        ended = (length >= 1) & last
-        num_symbols = jnp.where(ended, length - 1, length)
-        inside = positions < num_symbols
-        digits = jnp.where(tokens > self.end_token, tokens - 1, tokens)
-        index = jnp.zeros((), jnp.int32)
-        for t in range(self.max_length):  # Horner's rule over the first num_symbols tokens
-            index = jnp.where(inside[t], index * base + digits[t], index)
-        offsets = jnp.asarray(
-            [_num_strings(base, m - 1) if m else 0 for m in range(self.max_length + 1)], jnp.int32
-        )
-        index = index + offsets[jnp.clip(num_symbols, 0, self.max_length)]
-        finished = ended | (length == self.max_length)
-        well_formed = jnp.all(jnp.where(positions < length, valid_token, True)) & ~jnp.any(
-            inside & is_end
-        )
-        ok = (length >= 1) & (length <= self.max_length) & finished & well_formed
-        return jnp.where(ok, index, -1)
+        return _completion_index(self, jnp.asarray(tokens), jnp.asarray(length))
 
     def reward(self, prompt: jax.Array, tokens: jax.Array, length: jax.Array) -> jax.Array:
         """R(prompt, ``tokens[:length]``), a float scalar; NaN for a prompt out of range
@@ -140,11 +129,43 @@ class SequenceWorld:
         Jittable and vmappable (vmap it over a batch of prompts, tokens ``[*, L]`` and
         lengths): what a token-generation environment calls when an episode ends.
         """
-        prompt = jnp.asarray(prompt)
-        index = self.completion_index(tokens, length)
-        ok = (index >= 0) & (prompt >= 0) & (prompt < self.num_prompts)
-        value = self.rewards[jnp.clip(prompt, 0, self.num_prompts - 1), jnp.maximum(index, 0)]
-        return jnp.where(ok, value, jnp.nan)
+        return _reward(self, jnp.asarray(prompt), jnp.asarray(tokens), jnp.asarray(length))
+
+
+@jax.jit
+def _completion_index(world: SequenceWorld, tokens: jax.Array, length: jax.Array) -> jax.Array:
+    base = world.vocab_size - 1
+    positions = jnp.arange(world.max_length)
+    valid_token = (tokens >= 0) & (tokens < world.vocab_size)
+    is_end = tokens == world.end_token
+    last = jnp.take(is_end, jnp.clip(length - 1, 0, world.max_length - 1))
+    ended = (length >= 1) & last
+    num_symbols = jnp.where(ended, length - 1, length)
+    inside = positions < num_symbols
+    digits = jnp.where(tokens > world.end_token, tokens - 1, tokens)
+    index = jnp.zeros((), jnp.int32)
+    for t in range(world.max_length):  # Horner's rule over the first num_symbols tokens
+        index = jnp.where(inside[t], index * base + digits[t], index)
+    offsets = np.asarray(
+        [_num_strings(base, m - 1) if m else 0 for m in range(world.max_length + 1)], np.int32
+    )
+    index = index + jnp.asarray(offsets)[jnp.clip(num_symbols, 0, world.max_length)]
+    finished = ended | (length == world.max_length)
+    well_formed = jnp.all(jnp.where(positions < length, valid_token, True)) & ~jnp.any(
+        inside & is_end
+    )
+    ok = (length >= 1) & (length <= world.max_length) & finished & well_formed
+    return jnp.where(ok, index, -1)
+
+
+@jax.jit
+def _reward(
+    world: SequenceWorld, prompt: jax.Array, tokens: jax.Array, length: jax.Array
+) -> jax.Array:
+    index = _completion_index(world, tokens, length)
+    ok = (index >= 0) & (prompt >= 0) & (prompt < world.num_prompts)
+    value = world.rewards[jnp.clip(prompt, 0, world.num_prompts - 1), jnp.maximum(index, 0)]
+    return jnp.where(ok, value, jnp.nan)
 
 
 class Completions(NamedTuple):
@@ -350,3 +371,450 @@ def random_sequence_world(
     return sequence_world(
         rewards.astype(jnp.float32), vocab_size=vocab_size, max_length=max_length, end_token=0
     )
+
+
+# ---------------------------------------------------------------- policy and objective
+
+
+def _checked_theta(world: SequenceWorld, theta: Any, fn: str) -> jax.Array:
+    theta = checks.float_array(theta, f"pgjax.exact.{fn}", "theta")
+    shape = (world.num_prompts, world.num_prefixes, world.vocab_size)
+    if tuple(theta.shape) != shape:
+        raise _error(
+            fn, "theta", f"must be θ[p, prefix, v] shaped [P, N, V] = {shape}, got {theta.shape}"
+        )
+    return theta
+
+
+def _static_completions(world: SequenceWorld) -> Completions:
+    return _enumerate(world.vocab_size, world.max_length, world.end_token)
+
+
+@jax.jit
+def _log_probs(world: SequenceWorld, theta: jax.Array) -> jax.Array:
+    completions = _static_completions(world)
+    log_policy = jax.nn.log_softmax(theta, axis=-1)  # [P, N, V]
+    per_token = log_policy[:, completions.prefixes, completions.tokens]  # [P, C, L]
+    return jnp.where(completions.mask, per_token, 0.0)
+
+
+@jax.jit
+def _objective(world: SequenceWorld, theta: jax.Array) -> jax.Array:
+    completion_probs = jnp.exp(jnp.sum(_log_probs(world, theta), axis=-1))  # [P, C]
+    return world.prompt_probs @ jnp.sum(completion_probs * world.rewards.astype(theta.dtype), -1)
+
+
+def sequence_log_probs(world: SequenceWorld, theta: ArrayLike) -> jax.Array:
+    """Token log-probs log π_θ(c_t | p, c_<t) of every completion of every prompt.
+
+    Args:
+      world: the world.
+      theta: ``[P, N, V]`` logits per prompt and prefix.
+
+    Returns:
+      ``[P, C, L]``, 0 after each completion's end; log π_θ(c | p) is the sum over L.
+    """
+    world = _checked_world(world, "sequence_log_probs")
+    return _log_probs(world, _checked_theta(world, theta, "sequence_log_probs"))
+
+
+def sequence_objective(world: SequenceWorld, theta: ArrayLike) -> jax.Array:
+    """J(θ) = Σ_p ρ(p) Σ_c π_θ(c | p) R(p, c), the expected reward of one completion."""
+    world = _checked_world(world, "sequence_objective")
+    return _objective(world, _checked_theta(world, theta, "sequence_objective"))
+
+
+def sequence_gradient(world: SequenceWorld, theta: ArrayLike) -> jax.Array:
+    """∇J(θ) ``[P, N, V]``, by autodiff of the finite sum :func:`sequence_objective`."""
+    world = _checked_world(world, "sequence_gradient")
+    return _gradient(world, _checked_theta(world, theta, "sequence_gradient"))
+
+
+_gradient = jax.jit(jax.grad(_objective, argnums=1))
+
+
+# --------------------------------------------------------- group estimators, exactly
+#
+# The numbers of (reward, length) classes and of multisets set the shapes, so they are
+# found in numpy from the concrete reward table; θ may be traced.
+
+# Groups evaluated per compiled call of the user's loss (bounds the memory it takes).
+_CHUNK = 8192
+# The most group configurations (classes × multisets) an exact moment enumerates.
+MAX_GROUP_CONFIGURATIONS = 1 << 21
+
+
+class GroupGradientMoments(NamedTuple):
+    """The exact first two moments of a group estimator ĝ (one group, prompt p ~ ρ).
+
+    Attributes:
+      mean: ``[P, N, V]`` E[ĝ].
+      second_moment: E‖ĝ‖², a scalar.
+      covariance_trace: tr Cov[ĝ] = E‖ĝ − E ĝ‖² = E‖ĝ‖² − ‖E ĝ‖², a scalar.
+    """
+
+    mean: jax.Array
+    second_moment: jax.Array
+    covariance_trace: jax.Array
+
+
+class _Classes(NamedTuple):
+    """The (reward, length) classes of a world's completions (numpy)."""
+
+    rewards: np.ndarray  # [K]
+    lengths: np.ndarray  # [K]
+    of: np.ndarray  # [P, C] the class of each prompt's completion
+
+
+def _classes(world: SequenceWorld, fn: str) -> _Classes:
+    table = checks.concrete_values(world.rewards)
+    if table is None:
+        raise _error(
+            fn,
+            "world.rewards",
+            "must be concrete (its distinct rewards set the computation's shapes); pass "
+            "the world from outside jit, or close over it",
+        )
+    lengths = _static_completions(world).lengths
+    pairs = np.stack(np.broadcast_arrays(table, lengths[None, :]), axis=-1).reshape(-1, 2)
+    unique, inverse = np.unique(pairs, axis=0, return_inverse=True)
+    return _Classes(unique[:, 0], unique[:, 1].astype(np.int32), inverse.reshape(table.shape))
+
+
+def _multisets(num_classes: int, size: int) -> np.ndarray:
+    """Every multiset of `size` class ids as sorted rows ``[M, size]`` (M = 1 if size = 0)."""
+    rows = list(itertools.combinations_with_replacement(range(num_classes), size))
+    return np.asarray(rows, np.int32).reshape(len(rows), size)
+
+
+def _counts(rows: np.ndarray, num_classes: int) -> np.ndarray:
+    """``[M, K]`` how often each class is in each multiset row."""
+    return (rows[:, :, None] == np.arange(num_classes)).sum(axis=1).astype(np.int32)
+
+
+def _loss_coefficients(
+    loss: Callable, classes: _Classes, groups: np.ndarray, max_length: int, dtype: Any, fn: str
+) -> jax.Array:
+    """−∂loss/∂log π for the first two sequences of each group of class ids ``[R, G]``.
+
+    Returns ``[R, 2, L]`` (one row when G = 1). The loss is evaluated at log π = 0 and
+    checked on the first chunk at log π = −1: an on-policy group loss's gradient in the
+    log-probs does not depend on their values (a ratio π/π_old is 1 either way).
+    """
+    num_rows, group_size = groups.shape
+    rewards = jnp.asarray(classes.rewards[groups], dtype)
+    masks = jnp.asarray(np.arange(max_length) < classes.lengths[groups][..., None])
+
+    def coefficients(level: jax.Array, rewards_row: jax.Array, mask_row: jax.Array) -> jax.Array:
+        log_probs = jnp.full((group_size, max_length), level, dtype)
+        grad = jax.grad(lambda lp: loss(lp, rewards_row, mask_row))(log_probs)
+        return -grad[: min(group_size, 2)]
+
+    batched = jax.jit(jax.vmap(coefficients, in_axes=(None, 0, 0)))
+    chunk = min(_CHUNK, num_rows)
+    pieces = []
+    for start in range(0, num_rows, chunk):
+        stop = min(start + chunk, num_rows)
+        pad = chunk - (stop - start)
+        take = np.concatenate([np.arange(start, stop), np.zeros(pad, np.int64)])
+        piece = batched(jnp.zeros((), dtype), rewards[take], masks[take])
+        if start == 0:
+            shifted = batched(-jnp.ones((), dtype), rewards[take], masks[take])
+            scale = float(jnp.max(jnp.abs(piece))) + 1.0
+            if not np.allclose(piece, shifted, rtol=1e-4, atol=1e-5 * scale):
+                raise _error(
+                    fn,
+                    "loss",
+                    "has a gradient in `log_probs` that depends on their values (a KL term, "
+                    "or a ratio to fixed old log-probs?); the exact moments need an "
+                    "on-policy group loss, old_log_probs = stop_gradient(log_probs)",
+                )
+        pieces.append(piece[: stop - start])
+    return jnp.concatenate(pieces)
+
+
+def _check_loss(loss: Any, world: SequenceWorld, group_size: int, dtype: Any, fn: str) -> None:
+    checks.callable_taking(
+        loss, 3, f"pgjax.exact.{fn}", "loss", "loss(log_probs [G, L], rewards [G], mask [G, L])"
+    )
+    shape = jax.eval_shape(
+        loss,
+        jax.ShapeDtypeStruct((group_size, world.max_length), dtype),
+        jax.ShapeDtypeStruct((group_size,), dtype),
+        jax.ShapeDtypeStruct((group_size, world.max_length), jnp.bool_),
+    ).shape
+    if shape != ():
+        raise _error(fn, "loss", f"must return a scalar to minimise, got shape {shape}")
+
+
+@functools.partial(jax.jit, static_argnames=("group_size", "second"))
+def _moments(
+    world: SequenceWorld,
+    theta: jax.Array,
+    class_of: jax.Array,
+    single_counts: jax.Array,
+    single_coefficients: jax.Array,
+    pair_counts: jax.Array,
+    pair_coefficients: jax.Array,
+    *,
+    group_size: int,
+    second: bool,
+) -> GroupGradientMoments:
+    completions = _static_completions(world)
+    num_prompts, num_prefixes, vocab = theta.shape
+    num_classes = single_coefficients.shape[0]
+    length = world.max_length
+    log_probs = _log_probs(world, theta)
+    probs = jnp.exp(jnp.sum(log_probs, axis=-1))  # π(c | p) [P, C]
+    policy = jax.nn.softmax(theta, axis=-1)
+    scores = (
+        jax.nn.one_hot(completions.tokens, vocab, dtype=theta.dtype)
+        - policy[:, completions.prefixes]
+    )  # ∇_θ[p, prefix] log π(c_t | p, c_<t) = e_{c_t} − π(· | p, prefix), [P, C, L, V]
+    scores = jnp.where(completions.mask[..., None], scores, 0.0)
+    # v[p, k, t] = Σ_{c of class k} π(c | p) ∇ log π(c_t | p, c_<t), in θ[p]'s [N, V]
+    segments = (class_of[:, :, None] * length + np.arange(length)) * num_prefixes
+    segments = segments + completions.prefixes
+    weighted = (probs[:, :, None, None] * scores).reshape(num_prompts, -1, vocab)
+    class_scores = jax.vmap(
+        lambda data, ids: jax.ops.segment_sum(data, ids, num_classes * length * num_prefixes)
+    )(weighted, segments.reshape(num_prompts, -1))
+    class_scores = class_scores.reshape(num_prompts, num_classes, length, num_prefixes, vocab)
+    # q[p, k] = Pr(a completion of p is of class k)
+    class_probs = jnp.einsum("pc,pck->pk", probs, jax.nn.one_hot(class_of, num_classes))
+
+    def multinomial(counts: jax.Array) -> jax.Array:
+        """[P, M] Pr(the others' classes are the multiset) = n!/Π m_k! Π q_k^{m_k}."""
+        size = jnp.sum(counts[0])
+        log_coefficient = jax.scipy.special.gammaln(size + 1.0) - jnp.sum(
+            jax.scipy.special.gammaln(counts + 1.0), axis=-1
+        )
+        log_p = jnp.sum(jax.scipy.special.xlogy(counts[None], class_probs[:, None]), axis=-1)
+        return jnp.exp(log_coefficient[None] + log_p)
+
+    single_probs = multinomial(single_counts.astype(theta.dtype))  # [P, M]
+    first = single_coefficients[:, :, 0]  # [K, M, L]
+    expected_first = jnp.einsum("pm,kmt->pkt", single_probs, first)
+    mean = group_size * jnp.einsum("pkt,pktnv->pnv", expected_first, class_scores)
+    mean = world.prompt_probs[:, None, None].astype(theta.dtype) * mean
+    if not second:
+        nan = jnp.full((), jnp.nan, theta.dtype)
+        return GroupGradientMoments(mean, nan, nan)
+    # E‖u₁‖²: a completion's tokens are drawn at distinct prefixes, so their scores are
+    # orthogonal and ‖Σ_t w_t ∇ℓ_t‖² = Σ_t w_t² ‖∇ℓ_t‖²
+    expected_square = jnp.einsum("pm,kmt->pkt", single_probs, first**2)
+    square_norms = jnp.sum(scores**2, axis=-1)  # [P, C, L]
+    own = jnp.einsum(
+        "pc,pct,pct->p",
+        probs,
+        square_norms,
+        expected_square[jnp.arange(num_prompts)[:, None], class_of],
+    )
+    total = group_size * own
+    if group_size > 1:
+        pair_probs = multinomial(pair_counts.astype(theta.dtype))  # [P, M'']
+        products = jnp.einsum(
+            "abmt,abms->abmts", pair_coefficients[..., 0, :], pair_coefficients[..., 1, :]
+        )
+        expected_products = jnp.einsum("pm,abmts->pabts", pair_probs, products)
+        gram = jnp.einsum("patnv,pbsnv->pabts", class_scores, class_scores)
+        cross = jnp.einsum("pabts,pabts->p", expected_products, gram)
+        total = total + group_size * (group_size - 1) * cross
+    second_moment = world.prompt_probs.astype(theta.dtype) @ total
+    return GroupGradientMoments(mean, second_moment, second_moment - jnp.sum(mean**2))
+
+
+def _group_moments(
+    world: SequenceWorld, theta: Any, loss: Any, group_size: Any, second: bool, fn: str
+) -> GroupGradientMoments:
+    world = _checked_world(world, fn)
+    theta = _checked_theta(world, theta, fn)
+    group_size = checks.positive_int(group_size, f"pgjax.exact.{fn}", "group_size")
+    _check_loss(loss, world, group_size, theta.dtype, fn)
+    classes = _classes(world, fn)
+    num_classes = len(classes.rewards)
+    singles = _multisets(num_classes, group_size - 1)
+    pairs = _multisets(num_classes, max(group_size - 2, 0))
+    configurations = num_classes * len(singles) + (
+        num_classes**2 * len(pairs) if second and group_size > 1 else 0
+    )
+    if configurations > MAX_GROUP_CONFIGURATIONS:
+        raise _error(
+            fn,
+            "group_size",
+            f"{group_size} needs {configurations} group configurations over the world's "
+            f"{num_classes} (reward, length) classes, more than {MAX_GROUP_CONFIGURATIONS}",
+        )
+    ids = np.arange(num_classes)
+    single_groups = np.concatenate(
+        [np.repeat(ids, len(singles))[:, None], np.tile(singles, (num_classes, 1))], axis=1
+    )
+    single = _loss_coefficients(loss, classes, single_groups, world.max_length, theta.dtype, fn)
+    single = single.reshape(num_classes, len(singles), -1, world.max_length)
+    if second and group_size > 1:
+        heads = np.stack(np.meshgrid(ids, ids, indexing="ij"), axis=-1).reshape(-1, 2)
+        pair_groups = np.concatenate(
+            [np.repeat(heads, len(pairs), axis=0), np.tile(pairs, (len(heads), 1))], axis=1
+        )
+        pair = _loss_coefficients(loss, classes, pair_groups, world.max_length, theta.dtype, fn)
+        pair = pair.reshape(num_classes, num_classes, len(pairs), 2, world.max_length)
+    else:
+        pair = jnp.zeros((num_classes, num_classes, 1, 2, world.max_length), theta.dtype)
+    return _moments(
+        world,
+        theta,
+        jnp.asarray(classes.of),
+        jnp.asarray(_counts(singles, num_classes)),
+        single,
+        jnp.asarray(_counts(pairs, num_classes)),
+        pair,
+        group_size=group_size,
+        second=second,
+    )
+
+
+def group_gradient_moments(
+    world: SequenceWorld, theta: ArrayLike, loss: Callable, *, group_size: int
+) -> GroupGradientMoments:
+    """The exact mean and second moment of the group estimator of `loss` with G = `group_size`.
+
+    See :func:`group_expected_gradient` for the estimator and the proof of the mean's
+    formula; the second moment follows the same way (module docstring).
+
+    Args:
+      world: the world (its reward table concrete).
+      theta: ``[P, N, V]``.
+      loss: ``loss(log_probs [G, L], rewards [G], mask [G, L]) -> scalar`` to minimise.
+      group_size: G ≥ 1, static.
+
+    Returns:
+      A :class:`GroupGradientMoments`.
+
+    Raises:
+      InputError: a bad world, θ or G; a `loss` that is not such a callable, or whose
+        gradient in the log-probs depends on their values; too many configurations.
+    """
+    return _group_moments(world, theta, loss, group_size, True, "group_gradient_moments")
+
+
+def group_expected_gradient(
+    world: SequenceWorld, theta: ArrayLike, loss: Callable, *, group_size: int
+) -> jax.Array:
+    """E[ĝ] ``[P, N, V]``, the exact expectation of a group estimator for G = `group_size`.
+
+    The estimator: draw p ~ ρ and c_1..c_G ~ π_θ(· | p) independently; ĝ = −∇_θ loss(ℓ,
+    r, m) with ℓ ``[G, L]`` the completions' token log-probs, r their rewards, m their
+    masks. ``loss`` is a pgjax group loss, e.g. GRPO's ::
+
+        lambda lp, r, m: pgjax.sequence_policy_gradient_loss(
+            lp, pgjax.group_advantages(r, baseline="mean", scale="group_std"),
+            mask=m, aggregation="sequence_mean")
+
+    (on-policy clipped losses too, with old_log_probs = stop_gradient(lp)).
+
+    The formula. Write wᵢₜ = −∂loss/∂ℓᵢₜ, so ĝ = Σᵢ uᵢ with uᵢ = Σₜ wᵢₜ ∇ℓᵢₜ. Assume
+    (a) wᵢ does not depend on the log-probs' values (on-policy: a ratio π/π_old is 1
+    whatever π; checked), and (b) the loss treats the group's sequences alike: permuting
+    them permutes the wᵢ (true of every group advantage and aggregation). By (a) and
+    (b), wᵢ is a function of cᵢ's (reward, length) class and of the *multiset* of the
+    others' classes, the same function for every i: wᵢ = w(kᵢ; M₋ᵢ). Given p the cᵢ are
+    i.i.d., so the pairs (cᵢ, M₋ᵢ) are identically distributed and
+
+        E[ĝ | p] = Σᵢ E[uᵢ | p] = G·E[u₁ | p]
+                 = G Σ_c π(c|p) Σ_M Mult(M; G − 1, q_p) Σₜ w(k(c); M)ₜ ∇ℓ_{c,t},
+
+    where M ranges over the multisets of G − 1 classes and q_p(k) = Σ_{c of class k}
+    π(c|p) (c₁ is independent of the others, whose classes are i.i.d. draws from q_p).
+    Then E[ĝ] = Σ_p ρ(p) E[ĝ | p]. This costs K·C(G + K − 2, K − 1) evaluations of the
+    loss (K classes) instead of C^G; the second moment E‖ĝ‖² = G E‖u₁‖² + G(G − 1)
+    E[u₁·u₂] likewise, over (c₁, c₂) and the multiset of the G − 2 others.
+
+    tests/test_exact_sequences.py checks both against enumerating every G-tuple.
+
+    Args:
+      world: the world (its reward table concrete).
+      theta: ``[P, N, V]``.
+      loss: ``loss(log_probs [G, L], rewards [G], mask [G, L]) -> scalar`` to minimise.
+      group_size: G ≥ 1, static.
+
+    Returns:
+      ``[P, N, V]`` E[ĝ].
+
+    Raises:
+      InputError: as :func:`group_gradient_moments`.
+    """
+    return _group_moments(world, theta, loss, group_size, False, "group_expected_gradient").mean
+
+
+# ------------------------------------------------------------ sampled groups, to check
+
+
+class SequenceGroups(NamedTuple):
+    """B groups of G completions: ``prompts`` int ``[B]``, ``completions`` int ``[B, G]``
+    (indices into :func:`sequence_completions`)."""
+
+    prompts: jax.Array
+    completions: jax.Array
+
+
+@functools.partial(jax.jit, static_argnames=("num_groups", "group_size"))
+def _sample_groups(
+    key: jax.Array, world: SequenceWorld, theta: jax.Array, num_groups: int, group_size: int
+) -> SequenceGroups:
+    prompt_key, completion_key = jax.random.split(key)
+    prompts = jax.random.categorical(
+        prompt_key, jnp.log(world.prompt_probs.astype(theta.dtype)), shape=(num_groups,)
+    )
+    completion_logits = jnp.sum(_log_probs(world, theta), axis=-1)[prompts]  # [B, C]
+    completions = jax.random.categorical(
+        completion_key, completion_logits[:, None, :], shape=(num_groups, group_size)
+    )
+    return SequenceGroups(prompts, completions)
+
+
+def sample_groups(
+    key: jax.Array, world: SequenceWorld, theta: ArrayLike, *, num_groups: int, group_size: int
+) -> SequenceGroups:
+    """B = `num_groups` groups: p ~ ρ, then G = `group_size` completions c ~ π_θ(· | p).
+
+    Drawn whole from the exact π_θ(c | p) = Π_t π_θ(c_t | p, c_<t), which is drawing them
+    token by token.
+    """
+    fn = "sample_groups"
+    world = _checked_world(world, fn)
+    theta = _checked_theta(world, theta, fn)
+    num_groups = checks.positive_int(num_groups, f"pgjax.exact.{fn}", "num_groups")
+    group_size = checks.positive_int(group_size, f"pgjax.exact.{fn}", "group_size")
+    return _sample_groups(key, world, theta, num_groups, group_size)
+
+
+def group_gradient_estimates(
+    world: SequenceWorld, theta: ArrayLike, loss: Callable, groups: SequenceGroups
+) -> jax.Array:
+    """ĝ = −∇_θ loss(ℓ, r, m) of each group, ``[B, P, N, V]``: the estimates whose exact
+    moments :func:`group_gradient_moments` gives.
+
+    ℓ ``[G, L]`` are the group's token log-probs under θ (gradients flow through them), r
+    ``[G]`` its rewards and m ``[G, L]`` its masks. Each call compiles its own program
+    (`loss` is the caller's), vmapped over the groups; under an outer ``jit`` it is
+    inlined.
+    """
+    fn = "group_gradient_estimates"
+    world = _checked_world(world, fn)
+    theta = _checked_theta(world, theta, fn)
+    if not isinstance(groups, SequenceGroups):
+        raise _error(fn, "groups", f"must be a SequenceGroups, got {type(groups).__name__}")
+    group_size = int(jnp.shape(groups.completions)[-1])
+    _check_loss(loss, world, group_size, theta.dtype, fn)
+    mask = jnp.asarray(_static_completions(world).mask)
+    rewards = world.rewards.astype(theta.dtype)
+
+    def estimate(prompt: jax.Array, completions: jax.Array) -> jax.Array:
+        def group_loss(parameters: jax.Array) -> jax.Array:
+            log_probs = _log_probs(world, parameters)[prompt, completions]
+            return loss(log_probs, rewards[prompt, completions], mask[completions])
+
+        return -jax.grad(group_loss)(theta)
+
+    # one program per call (the loss is the caller's), not one per operation
+    return jax.jit(jax.vmap(estimate))(groups.prompts, groups.completions)
