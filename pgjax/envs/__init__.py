@@ -12,16 +12,19 @@ environment state in it, so that :mod:`pgjax.exact` gives true values and gradie
 policies defined on observations. The tabular view has no time limit: compare it with
 rollouts whose ``max_steps_in_episode`` rarely binds.
 
-=====================  ===================================================================
-``ShortCorridor``      Sutton & Barto Example 13.1: three look-alike states, switched actions
-``AliasedGridworld``   Silver (2015), lecture 7: two grey cells look the same; gold, skulls
-``RockPaperScissors``  repeated game against a fixed or a best-responding opponent
-``OneStepMDP``         contextual bandit: s ~ d(s), one action, reward R(s, a) (+ noise)
-``LQG``                x' = Ax + Bu + w, reward −(xᵀQx + uᵀRu): continuous actions, exact
-                       costs and gradients in :mod:`pgjax.exact.lqg` (``env.problem(params)``)
-``TokenReversal``      token generation (:class:`TokenGeneration`): reverse a prompt of 3
-                       binary symbols and stop; reward 1 for the exact answer at the end
-=====================  ===================================================================
+======================  ===================================================================
+``ShortCorridor``       Sutton & Barto Example 13.1: three look-alike states, switched actions
+``AliasedGridworld``    Silver (2015), lecture 7: two grey cells look the same; gold, skulls
+``RockPaperScissors``   repeated game against a fixed or a best-responding opponent
+``OneStepMDP``          contextual bandit: s ~ d(s), one action, reward R(s, a) (+ noise)
+``LQG``                 x' = Ax + Bu + w, reward −(xᵀQx + uᵀRu): continuous actions, exact
+                        costs and gradients in :mod:`pgjax.exact.lqg` (``env.problem(params)``)
+``TokenReversal``       token generation (:class:`TokenGeneration`): reverse a prompt of 3
+                        binary symbols and stop; reward 1 for the exact answer at the end
+``TokenSequenceWorld``  token generation in :func:`pgjax.exact.easy_hard_sequence_world`:
+                        an easy prompt and a hard one whose long answers are all wrong; its
+                        exact J and ∇J are :mod:`pgjax.exact.sequences`'
+======================  ===================================================================
 
 "Silver (2015), lecture 7" is Silver, UCL RL course (2015), lecture 7 "Policy Gradient",
 whose aliased gridworld, rock–paper–scissors and one-step MDPs recur in the UCLA course
@@ -44,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnax.environments import environment
 
+from pgjax import exact
 from pgjax.envs._small_world import SmallWorld, WorldTable
 from pgjax.envs.aliased_gridworld import AliasedGridworld
 from pgjax.envs.lqg import LQG
@@ -136,6 +140,7 @@ _OURS: dict[str, Callable[[dict[str, Any]], SmallWorld | LQG | TokenGeneration]]
     "OneStepMDP": _one_step_mdp,
     "LQG": LQG.for_overrides,
     "TokenReversal": lambda overrides: TokenGeneration(ReversalTask()),
+    "TokenSequenceWorld": lambda overrides: TokenGeneration(exact.easy_hard_sequence_world()),
 }
 
 
@@ -164,7 +169,8 @@ def make(name: str, **overrides: Any) -> tuple[environment.Environment, environm
 
     Args:
       name: one of ours (``"ShortCorridor"``, ``"AliasedGridworld"``,
-        ``"RockPaperScissors"``, ``"OneStepMDP"``, ``"LQG"``, ``"TokenReversal"``) or any
+        ``"RockPaperScissors"``, ``"OneStepMDP"``, ``"LQG"``, ``"TokenReversal"``,
+        ``"TokenSequenceWorld"``) or any
         gymnax name (``"CartPole-v1"``, …, any name in ``gymnax.registered_envs``).
       **overrides: ``EnvParams`` fields to replace, e.g. ``max_steps_in_episode=50`` or
         ``best_responds=True``. Array fields accept array-likes (cast to the default's

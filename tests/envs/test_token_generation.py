@@ -168,3 +168,35 @@ def test_a_task_without_the_interface_is_refused_in_one_line(task, message):
 def test_a_reversal_without_room_for_the_answer_is_refused_in_one_line():
     with pytest.raises(ValueError, match=r"`max_length` must be an int ≥ prompt_length \+ 1 = 4"):
         ReversalTask(prompt_length=3, max_length=3)
+
+
+@jax.jit
+def _uniform_episode_rewards(keys):
+    """The reward of a whole episode of TokenSequenceWorld per key, tokens uniform."""
+    env, params = pgjax.envs.make("TokenSequenceWorld")
+
+    def episode(key):
+        reset_key, key = jax.random.split(key)
+        _, state = env.reset(reset_key, params)
+
+        def step(carry, key):
+            state, total, running = carry
+            token_key, step_key = jax.random.split(key)
+            token = jax.random.randint(token_key, (), 0, env.task.vocab_size)
+            _, state, reward, terminated, _, _ = env.step(step_key, state, token, params)
+            return (state, total + jnp.where(running, reward, 0.0), running & ~terminated), None
+
+        carry = (state, jnp.float32(0), jnp.bool_(True))
+        return jax.lax.scan(step, carry, jax.random.split(key, env.task.max_length))[0][1]
+
+    return jax.vmap(episode)(keys)
+
+
+def test_the_exact_sequence_world_as_an_environment_returns_its_exact_objective():
+    env, _ = pgjax.envs.make("TokenSequenceWorld")
+    world = env.task
+    rewards = np.asarray(_uniform_episode_rewards(jax.random.split(jax.random.key(4), 20_000)))
+    # uniform tokens are the softmax policy θ = 0: E[R] = J(0), exactly by enumeration
+    exact_j = float(pgjax.exact.sequence_objective(world, jnp.zeros((2, world.num_prefixes, 3))))
+    standard_error = rewards.std() / np.sqrt(rewards.size)
+    assert abs(rewards.mean() - exact_j) <= 4 * standard_error
