@@ -1,9 +1,13 @@
 """Training with the group estimators: reward and completion length against tokens, for
 GRPO, Dr. GRPO, RLOO, DAPO and GSPO, and PPO with a critic, on token generation.
 
-Each row trains 8 seeds (``jax.random.key(0)``, the seeds over the cores as
-``learning.run_task`` lays them) of one loop on one environment, at one budget of
-generated tokens:
+Two environments: ``TokenReversal`` (reverse 3 binary symbols, then the end token:
+the answer has 4 tokens, completions up to 8) and ``TokenSequenceWorld``
+(:func:`pgjax.exact.easy_hard_sequence_world`: V = 3, L = 3; an easy prompt that most
+completions satisfy and a hard one whose only right answer is the 2-token ``a<end>``,
+every 3-token completion wrong). Each row trains 8 seeds (``jax.random.key(0)``, the
+seeds over the cores as ``learning.run_task`` lays them) of one loop on one environment
+for 150 updates:
 
 - the group loops (:mod:`pgjax.algos.group`, the presets at their defaults but for the
   shared sizes below): 64 completions an update, 8 prompts × G = 8;
@@ -58,8 +62,8 @@ from pgjax.runs import registry, sharding
 SEEDS = 8
 GROUP_LOOPS = ("grpo", "drgrpo", "rloo", "dapo", "gspo")
 LOOPS = (*GROUP_LOOPS, "ppo")
-# env name -> (completions' max length, updates of 64 completions)
-TASKS = {"TokenReversal": 150}
+# env name -> updates of 64 completions
+TASKS = {"TokenReversal": 150, "TokenSequenceWorld": 150}
 EVAL_COMPLETIONS = 1024
 NUM_ENVS = 64
 STEPS_PER_UPDATE = dict(update_epochs=1, num_minibatches=4)
