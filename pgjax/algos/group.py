@@ -25,17 +25,17 @@ sampled them; with ``clip_epsilon=None`` one step on the plain sequence loss
 Presets (:data:`PRESETS`, each a config of this loop with other defaults, trained as
 ``pgjax train NAME``; ``--set`` changes any field):
 
-=========  =================================================================================
-``grpo``   mean baseline, group std (sample), per-sequence token mean, clip 0.2 (Shao et al.
-           2024, DeepSeekMath; β = 0 as TRL's default: ``kl_estimator=k3, kl_coef=0.04`` is
-           the paper's penalty)
-``drgrpo`` mean baseline, no std, token sum / (sequences · max length) (Liu et al. 2025,
-           "Understanding R1-Zero-Like Training": both GRPO normalisations bias the gradient)
-``rloo``   leave-one-out mean, no std, sequence sum (Kool et al. 2019; Ahmadian et al. 2024)
-``dapo``   mean baseline, group std, token mean over the batch, clip [0.8, 1.28] (Yu et al.
-           2025; its dynamic sampling and overlong shaping are not here)
-``gspo``   as grpo with GSPO's sequence ratio, clip [1 − 3e-4, 1 + 4e-4] (Zheng et al. 2025)
-=========  =================================================================================
+==========  ================================================================================
+``grpo``    mean baseline, group std (sample), per-sequence token mean, clip 0.2 (Shao et al.
+            2024, DeepSeekMath; β = 0 as TRL's default: ``kl_estimator=k3, kl_coef=0.04`` is
+            the paper's penalty)
+``drgrpo``  mean baseline, no std, token sum / (sequences · max length) (Liu et al. 2025,
+            "Understanding R1-Zero-Like Training": both GRPO normalisations bias the gradient)
+``rloo``    leave-one-out mean, no std, sequence sum (Kool et al. 2019; Ahmadian et al. 2024)
+``dapo``    mean baseline, group std, token mean over the batch, clip [0.8, 1.28] (Yu et al.
+            2025; its dynamic sampling and overlong shaping are not here)
+``gspo``    as grpo with GSPO's sequence ratio, clip [1 − 3e-4, 1 + 4e-4] (Zheng et al. 2025)
+==========  ================================================================================
 
 The policy has no critic (``Policy.has_critic`` is False); ``max_episode_steps`` caps
 the completions (on ``TokenGeneration`` set it to the task's ``max_length``: the
