@@ -28,8 +28,8 @@ Per cell:
 - **the mechanism**, at each seed's final parameters: episodes of the trained policy in
   the env with its limit raised by H steps, where the states at the original limit are
   the cut states s_cut (of the episodes still running then). Their true continuation
-  value is estimated by the Monte-Carlo return of the next H = 4,600 steps (the tail
-  beyond them weighs γᴴ ≤ 1 % at γ = 0.999);
+  value is estimated by the Monte-Carlo return of the next H = ⌈ln 100/(1 − γ)⌉ steps
+  (92, 461 and 4,603: the tail beyond them weighs γᴴ ≤ 1 %);
   against it the trained critic's V(s_cut), the naive target 0 and the through-reset
   target V(s₀′); and the advantage bias the wrong bootstrap causes k steps before the cut,
   with the trained critic, which decays as (γλ)ᵏ.
@@ -161,36 +161,48 @@ def grid(algos, envs) -> list[Program]:
     return programs
 
 
-CONTINUATION = 4600  # steps after the cut: γ^H ≤ 1 % at γ = 0.999, ≈ 0 below
+EPISODES = 32  # per seed, for the mechanism
+
+
+def continuation_steps(gamma: float) -> int:
+    """H = ⌈ln 100 / (1 − γ)⌉: the return beyond it weighs γᴴ ≤ 1 % of the value scale."""
+    return math.ceil(math.log(100) / (1 - gamma))
 
 
 @functools.cache
-def _cut_study(module, env_name: str, limit: int):
-    """The jitted :func:`cut_states` over seeds for one network and env, γ and λ traced,
-    so that every treatment and γ of a (loop, env, limit) shares one program."""
+def _cut_study(module, env_name: str, limit: int, horizon: int):
+    """The jitted :func:`cut_states` over seeds for one network, env and H, γ and λ
+    traced, so that the three treatments of a (loop, env, limit, γ) share one program."""
     return jax.jit(
         jax.vmap(
             lambda params, key, gamma, lambda_: cut_states(
-                module, params, key, gamma, lambda_, env_name=env_name, limit=limit
+                module,
+                params,
+                key,
+                gamma,
+                lambda_,
+                env_name=env_name,
+                limit=limit,
+                horizon=horizon,
             ),
             in_axes=(0, 0, None, None),
         )
     )
 
 
-def cut_states(module, params, key, gamma, lambda_, *, env_name: str, limit: int):
+def cut_states(module, params, key, gamma, lambda_, *, env_name: str, limit: int, horizon: int):
     """The mechanism at one seed's final parameters (see the module docstring).
 
-    64 episodes of the trained policy run for ``limit + H`` steps in the env with its
-    limit raised by H = CONTINUATION; those with no termination in their first `limit`
+    EPISODES episodes of the trained policy run for ``limit + H`` steps in the env with
+    its limit raised by `horizon` H; those with no termination in their first `limit`
     steps would have been cut at s_cut = s_limit by the original limit. Returns
-    ``(reached [64], G [64], V(s_cut) [64], V(s₀′) [64], {treatment: Â [limit, 64]})``:
+    ``(reached [E], G [E], V(s_cut) [E], V(s₀′) [E], {treatment: Â [limit, E]})``:
     which episodes reach the cut, the discounted return of the H steps after it, the
     critic there and at a fresh reset's first state, and GAE(γ, λ) over the first `limit`
     steps with the cut bootstrapped as each treatment does, all with the trained critic.
     """
-    env, env_params = pgjax.envs.make(env_name, max_steps_in_episode=limit + CONTINUATION)
-    num_envs = 64
+    env, env_params = pgjax.envs.make(env_name, max_steps_in_episode=limit + horizon)
+    num_envs = EPISODES
     reset_key, steps_key = jax.random.split(key)
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(
         jax.random.split(reset_key, num_envs), env_params
@@ -208,12 +220,12 @@ def cut_states(module, params, key, gamma, lambda_, *, env_name: str, limit: int
         record = (reward.astype(jnp.float32), value, alive, terminated)
         return (next_obs, state, alive & ~terminated), record
 
-    keys = jax.random.split(steps_key, limit + CONTINUATION)
+    keys = jax.random.split(steps_key, limit + horizon)
     _, (rewards, values, alive, terminated) = jax.lax.scan(
         step, (obs, state, jnp.ones(num_envs, bool)), keys
     )
     reached = alive[limit]
-    discounts = gamma ** jnp.arange(CONTINUATION, dtype=jnp.float32)
+    discounts = gamma ** jnp.arange(horizon, dtype=jnp.float32)
     continuation = jnp.sum(discounts[:, None] * rewards[limit:] * alive[limit:], axis=0)
     cut_values = values[limit]
     last = jnp.zeros((limit, num_envs), bool).at[-1].set(True)  # the step whose successor is s_cut
@@ -245,11 +257,14 @@ def mechanism(module, params, env_name, limit, gamma, lambda_) -> dict[str, Any]
     """:func:`cut_states` for every seed, summarised over the cut episodes of all seeds."""
     seeds = jax.tree.leaves(params)[0].shape[0]
     reached, true_value, cut_values, reset_values, advantages = jax.device_get(
-        _cut_study(module, env_name, limit)(
+        _cut_study(module, env_name, limit, continuation_steps(gamma))(
             params, jax.random.split(jax.random.key(7), seeds), gamma, lambda_
         )
     )
-    out: dict[str, Any] = {"cut_fraction": float(reached.mean())}
+    out: dict[str, Any] = {
+        "continuation_steps": continuation_steps(gamma),
+        "cut_fraction": float(reached.mean()),
+    }
     if not reached.any():
         return out
     g = true_value[reached]
@@ -302,7 +317,7 @@ def _stored(path: str, expected: dict) -> dict | None:
 def run_program(program: Program, seeds: int, steps: int, folder: str) -> list[dict]:
     """Trains the three γ × `seeds` of `program` (resuming from its checkpoints), writes
     its cells as they are summarised, and returns them."""
-    cells = os.path.join(folder, "cells")
+    cells = str(output.ensure_folder(os.path.join(folder, "cells")))
     identity = [
         {**program._asdict(), "gamma": gamma, "seeds": seeds, "steps": steps} for gamma in GAMMAS
     ]

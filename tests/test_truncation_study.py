@@ -77,18 +77,24 @@ def test_an_unknown_treatment_is_refused(truncation):
 
 
 def test_the_advantage_bias_before_the_cut_is_the_bootstrap_gap_discounted_by_gamma_lambda(
-    truncation, monkeypatch
+    truncation,
 ):
     """The three GAE of cut_states differ only through the bootstrap at the cut:
     Â_b(t) − Â_correct(t) = (γλ)^(L−1−t) γ (b − V(s_cut)) on every episode that reaches it."""
-    monkeypatch.setattr(truncation, "CONTINUATION", 30)
     limit, gamma, lambda_ = 12, 0.9, 0.8
     env, env_params = pgjax.envs.make("CartPole-v1")
     module = networks.for_env(env, env_params, a2c.A2CConfig(hidden=(8,)))
     params = module.init(jax.random.key(3), jnp.zeros((1, 4)))
     reached, continuation, cut_values, reset_values, advantages = jax.device_get(
         truncation.cut_states(
-            module, params, jax.random.key(4), gamma, lambda_, env_name="CartPole-v1", limit=limit
+            module,
+            params,
+            jax.random.key(4),
+            gamma,
+            lambda_,
+            env_name="CartPole-v1",
+            limit=limit,
+            horizon=30,
         )
     )
     assert reached.any() and not reached.all()
