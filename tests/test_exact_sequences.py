@@ -2,6 +2,7 @@
 finite differences and Monte Carlo with the group estimators of pgjax.estimators."""
 
 import itertools
+import statistics
 
 import jax
 import jax.numpy as jnp
@@ -10,6 +11,7 @@ import pytest
 
 import pgjax
 from pgjax import exact
+from pgjax.variance import sequences
 
 EASY_HARD = exact.easy_hard_sequence_world()
 
@@ -255,7 +257,7 @@ def brute_force_moments(world, theta, loss, group_size):
 
 @pytest.mark.parametrize(
     ("name", "group_size"),
-    [("grpo", 2), ("drgrpo", 3), ("rloo_dapo", 3), ("no_baseline", 2), ("grpo", 3)],
+    [("grpo", 3), ("drgrpo", 2), ("rloo_dapo", 3)],
 )
 def test_exact_moments_are_those_of_every_group_enumerated(name, group_size):
     with jax.enable_x64(True):
@@ -279,3 +281,223 @@ def test_exact_moments_are_those_of_every_group_enumerated(name, group_size):
             moments.mean,
             rtol=1e-13,
         )
+
+
+# ------------------------------------- the estimators of pgjax.estimators, exactly
+
+GROUP_SIZE = 4
+NUM_GROUPS = 4096
+# Bonferroni over every estimator and component of the Monte Carlo comparison: a
+# two-sided z bound whose family-wise false-alarm rate is 1e-3
+FAMILY_ALPHA = 1e-3
+
+
+def float64_world(world):
+    return exact.sequence_world(
+        np.asarray(world.rewards, np.float64),
+        vocab_size=world.vocab_size,
+        max_length=world.max_length,
+        end_token=world.end_token,
+        prompt_probs=np.asarray(world.prompt_probs, np.float64),
+    )
+
+
+@pytest.fixture(scope="module")
+def at_random_theta():
+    """Every estimator's exact moments at G = 4, on the easy-hard world at a random θ."""
+    with jax.enable_x64(True):
+        world = float64_world(EASY_HARD)
+        theta = 0.5 * jax.random.normal(jax.random.key(3), (2, 7, 3), jnp.float64)
+        losses = {name: sequences.group_loss(name, world.max_length) for name in sequences.names()}
+        moments = {
+            name: exact.group_gradient_moments(world, theta, loss, group_size=GROUP_SIZE)
+            for name, loss in losses.items()
+        }
+        yield world, theta, losses, moments, exact.sequence_gradient(world, theta)
+
+
+def test_the_mean_baseline_shrinks_by_one_over_g_and_rloo_is_unbiased(at_random_theta):
+    world, theta, losses, moments, gradient = at_random_theta
+    with jax.enable_x64(True):
+        np.testing.assert_allclose(
+            moments["mean_baseline"].mean, (1 - 1 / GROUP_SIZE) * gradient, atol=1e-15
+        )
+        np.testing.assert_allclose(moments["rloo"].mean, gradient, atol=1e-15)
+        np.testing.assert_allclose(moments["no_baseline"].mean, gradient, atol=1e-15)
+        sixteen = exact.group_expected_gradient(
+            world, theta, losses["mean_baseline"], group_size=16
+        )
+        np.testing.assert_allclose(sixteen, (1 - 1 / 16) * gradient, atol=1e-15)
+
+
+def test_every_estimators_monte_carlo_mean_is_its_exact_mean(at_random_theta):
+    world, theta, losses, moments, _ = at_random_theta
+    names = sorted(losses)
+    with jax.enable_x64(True):
+        groups = exact.sample_groups(
+            jax.random.key(4), world, theta, num_groups=NUM_GROUPS, group_size=GROUP_SIZE
+        )
+        # all estimators' estimates in one program (the groups an argument: as constants
+        # XLA would fold the gradients' scatters while compiling)
+        estimates = jax.jit(
+            lambda th, sampled: jnp.stack(
+                [exact.group_gradient_estimates(world, th, losses[n], sampled) for n in names]
+            )
+        )(theta, groups).reshape(len(names), NUM_GROUPS, -1)
+    means = np.asarray(estimates.mean(axis=1))
+    errors = np.asarray(estimates.std(axis=1, ddof=1)) / np.sqrt(NUM_GROUPS)
+    exact_means = np.stack([np.asarray(moments[n].mean).reshape(-1) for n in names])
+    bound = statistics.NormalDist().inv_cdf(1 - FAMILY_ALPHA / (2 * exact_means.size))
+    z = np.abs(means - exact_means) / np.maximum(errors, 1e-12)
+    assert z.max() < bound, (names[int(np.argmax(z.max(axis=1)))], z.max(), bound)
+    # the exact tr Cov against the sample's: the mean over groups of ‖ĝ − ḡ‖², whose
+    # standard error is their spread / √B (Bonferroni over the estimators)
+    squares = np.asarray(jnp.sum((estimates - estimates.mean(1, keepdims=True)) ** 2, -1))
+    traces = squares.sum(axis=1) / (NUM_GROUPS - 1)
+    trace_errors = squares.std(axis=1, ddof=1) / np.sqrt(NUM_GROUPS)
+    exact_traces = np.array([float(moments[n].covariance_trace) for n in names])
+    trace_bound = statistics.NormalDist().inv_cdf(1 - FAMILY_ALPHA / (2 * len(names)))
+    assert np.all(np.abs(traces - exact_traces) < trace_bound * trace_errors), (
+        traces,
+        exact_traces,
+    )
+
+
+def test_grpo_is_not_parallel_to_the_gradient_where_prompts_differ(at_random_theta):
+    """At θ = 0 of the easy-hard world GRPO's expectation turns from ∇J by 19.4° (cos
+    0.9433, norm ratio 0.8694 at G = 4). Two causes: the length normalisation turns each
+    prompt's part (19.3° alone, at any G), and the std weighs the prompts unequally: with
+    binary rewards the std alone (sequence sums) is parallel to ∇J within each prompt,
+    yet at G = 16 it scales the hard prompt's part by 2.773 and the easy one's by 2.040,
+    and the whole turns by 7.4°."""
+    world, _, losses, _, _ = at_random_theta
+    with jax.enable_x64(True):
+        theta = jnp.zeros((2, 7, 3), jnp.float64)
+        gradient = np.asarray(exact.sequence_gradient(world, theta)).reshape(-1)
+        grpo = exact.group_expected_gradient(world, theta, losses["grpo"], group_size=GROUP_SIZE)
+        grpo = np.asarray(grpo).reshape(-1)
+        cosine = grpo @ gradient / np.linalg.norm(grpo) / np.linalg.norm(gradient)
+        ratio = np.linalg.norm(grpo) / np.linalg.norm(gradient)
+        np.testing.assert_allclose([cosine, ratio], [0.9433, 0.8694], atol=1e-4)
+        assert np.degrees(np.arccos(cosine)) > 19.0
+
+        def std_only(log_probs, rewards, mask):
+            advantages = pgjax.group_advantages(rewards, baseline="mean", scale="group_std")
+            return pgjax.sequence_policy_gradient_loss(
+                log_probs, advantages, mask=mask, aggregation="sequence_sum"
+            )
+
+        scaled = exact.group_expected_gradient(world, theta, std_only, group_size=16)
+        gradient = gradient.reshape(scaled.shape)
+        for p in range(2):  # parallel within each prompt
+            np.testing.assert_allclose(
+                scaled[p] / np.linalg.norm(scaled[p]),
+                gradient[p] / np.linalg.norm(gradient[p]),
+                atol=1e-12,
+            )
+        ratios = [np.linalg.norm(scaled[p]) / np.linalg.norm(gradient[p]) for p in range(2)]
+        np.testing.assert_allclose(ratios, [2.0405, 2.7734], atol=1e-4)
+        whole = np.sum(scaled * gradient) / np.linalg.norm(scaled) / np.linalg.norm(gradient)
+        assert 7.0 < np.degrees(np.arccos(whole)) < 8.0
+
+
+def test_expected_gradient_is_the_same_eagerly_under_jit_and_vmap():
+    world = small_world()
+    loss = reference_loss("leave_one_out", "none", "sequence_sum", world.max_length)
+    thetas = jax.random.normal(jax.random.key(5), (2, 2, 3, 3))
+
+    def expected(theta):
+        return exact.group_expected_gradient(world, theta, loss, group_size=2)
+
+    eager = np.stack([expected(theta) for theta in thetas])
+    np.testing.assert_allclose(jax.jit(expected)(thetas[0]), eager[0], rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(jax.vmap(expected)(thetas), eager, rtol=1e-5, atol=1e-7)
+    # RLOO is unbiased: its expectation is ∇J in every mode
+    gradients = jax.vmap(exact.sequence_gradient, in_axes=(None, 0))(world, thetas)
+    np.testing.assert_allclose(eager, gradients, rtol=1e-4, atol=1e-6)
+
+
+def _kl_loss(log_probs, rewards, mask):
+    return jnp.sum(jnp.where(mask, 0.5 * log_probs**2, 0.0)) - jnp.sum(log_probs * rewards[:, None])
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (
+            lambda: exact.group_expected_gradient(
+                EASY_HARD, jnp.zeros((2, 7, 3)), _kl_loss, group_size=2
+            ),
+            "pgjax.exact.group_expected_gradient: `loss` has a gradient in `log_probs` that "
+            "depends on their values (a KL term, or a ratio to fixed old log-probs?); the exact "
+            "moments need an on-policy group loss, old_log_probs = stop_gradient(log_probs)",
+        ),
+        (
+            lambda: exact.group_gradient_moments(
+                EASY_HARD, jnp.zeros((2, 7, 3)), lambda lp, r, m: lp, group_size=2
+            ),
+            "pgjax.exact.group_gradient_moments: `loss` must return a scalar to minimise, got "
+            "shape (2, 3)",
+        ),
+        (
+            lambda: exact.group_gradient_moments(
+                EASY_HARD, jnp.zeros((2, 7, 3)), lambda lp: lp, group_size=2
+            ),
+            "pgjax.exact.group_gradient_moments: `loss` must be callable as loss(log_probs [G, "
+            "L], rewards [G], mask [G, L]), got a callable of signature (lp)",
+        ),
+        (
+            lambda: exact.group_gradient_moments(
+                EASY_HARD, jnp.zeros((2, 7, 3)), _kl_loss, group_size=0
+            ),
+            "pgjax.exact.group_gradient_moments: `group_size` must be at least 1, got 0",
+        ),
+        (
+            lambda: exact.group_gradient_moments(
+                exact.sequence_world(
+                    np.arange(30.0).reshape(2, 15), vocab_size=3, max_length=3, end_token=0
+                ),
+                jnp.zeros((2, 7, 3)),
+                _kl_loss,
+                group_size=16,
+            ),
+            # 30 classes (every reward distinct); 30·C(44, 15) + 30²·C(43, 14) = 77438412835680
+            "pgjax.exact.group_gradient_moments: `group_size` 16 needs 77438412835680 group "
+            "configurations over the world's 30 (reward, length) classes, more than 2097152",
+        ),
+        (
+            lambda: exact.sequence_objective(EASY_HARD, jnp.zeros((2, 6, 3))),
+            "pgjax.exact.sequence_objective: `theta` must be θ[p, prefix, v] shaped [P, N, V] "
+            "= (2, 7, 3), got (2, 6, 3)",
+        ),
+        (
+            lambda: jax.jit(
+                lambda rewards: exact.group_expected_gradient(
+                    exact.SequenceWorld(rewards, EASY_HARD.prompt_probs, 3, 3, 0),
+                    jnp.zeros((2, 7, 3)),
+                    _kl_loss,
+                    group_size=2,
+                )
+            )(EASY_HARD.rewards),
+            "pgjax.exact.group_expected_gradient: `world.rewards` must be concrete (its distinct "
+            "rewards set the computation's shapes); pass the world from outside jit, or close "
+            "over it",
+        ),
+        (
+            lambda: exact.sample_groups(
+                jax.random.key(0), EASY_HARD, jnp.zeros((2, 7, 3)), num_groups=0, group_size=2
+            ),
+            "pgjax.exact.sample_groups: `num_groups` must be at least 1, got 0",
+        ),
+        (
+            lambda: exact.group_gradient_estimates(
+                EASY_HARD, jnp.zeros((2, 7, 3)), _kl_loss, (np.zeros(1), np.zeros((1, 2)))
+            ),
+            "pgjax.exact.group_gradient_estimates: `groups` must be a SequenceGroups, got tuple",
+        ),
+    ],
+)
+def test_bad_calls_are_one_line_naming_the_argument(call, message):
+    with pytest.raises(pgjax.InputError) as info:
+        call()
+    assert str(info.value) == message

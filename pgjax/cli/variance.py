@@ -25,6 +25,13 @@ run) estimates B's gradient from A's rollouts (``is_per_decision``,
 :func:`pgjax.variance.sampled.off_policy_estimators`) against B's on-policy
 large-sample reference of ``learned_v_baseline``.
 
+On ``SequenceWorld`` (:mod:`pgjax.exact.sequences`: prompts, token completions, a
+verifiable reward each; ``--world easy_hard`` or ``random``) the group estimators of
+:mod:`pgjax.variance.sequences` (GRPO, Dr. GRPO, DAPO, GSPO, RLOO, …) are compared at
+each group size G (``--group-sizes``, default 2,4,8,16) by their exact moments: the
+cosine and norm ratio of E[ĝ] to ∇J, tr Cov of one group's estimate, and the SNR and
+MSE for ``--budget`` completions per estimate. Nothing is sampled.
+
 On continuous-action environments that can be differentiated (LQG, Pendulum-v1,
 MountainCarContinuous-v0) the pathwise estimators of :mod:`pgjax.variance.pathwise`
 (``pathwise``, ``pathwise_truncated(k)``, ``pathwise_no_dynamics``, ``score_function``,
@@ -56,6 +63,7 @@ from typing import TYPE_CHECKING
 from pgjax.cli import _options, _signals
 
 if TYPE_CHECKING:
+    from pgjax.exact import SequenceWorld
     from pgjax.runs.store import SavedPolicy
     from pgjax.variance import Family, pathwise, sampled, tabular
 
@@ -81,6 +89,8 @@ TABULAR_OFF_POLICY_DEFAULT = (
     "vtrace(inf,inf)",
     "retrace(1)",
 )
+SEQUENCE_WORLDS = ("easy_hard", "random")
+SEQUENCE_GROUP_SIZES, SEQUENCE_BUDGET = (2, 4, 8, 16), 64  # pgjax.variance.sequences'
 GYMNAX_SIZES, ALONG_SIZES = [1024, 8192, 65536], [512, 4096, 32768]
 CONTINUOUS_EPISODES, CONTINUOUS_HORIZONS = [8, 32, 128], [5, 20, 50]
 ROLLOUT_STEPS = 128
@@ -92,7 +102,7 @@ SUGGESTION = (
 
 
 def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from pgjax.variance import pathwise, sampled, tabular
+    from pgjax.variance import pathwise, sampled, sequences, tabular
 
     variance = commands.add_parser(
         "variance",
@@ -114,16 +124,21 @@ def add_parser(commands: argparse._SubParsersAction) -> argparse.ArgumentParser:
         + ", ".join(sampled.WITHOUT_CRITIC)
         + ")"
         + "\npathwise estimators on LQG, Pendulum-v1, MountainCarContinuous-v0 "
-        "(with --horizon): " + ", ".join(pathwise.names()),
+        "(with --horizon): "
+        + ", ".join(pathwise.names())
+        + "\ngroup estimators on SequenceWorld: "
+        + ", ".join(sequences.names()),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     variance.add_argument(
         "env",
         metavar="ENV",
         help="ShortCorridor, AliasedGridworld, RockPaperScissors, OneStepMDP "
-        "(exact reference) or a gymnax name such as CartPole-v1",
+        "(exact reference), SequenceWorld (group estimators, exact moments) or a "
+        "gymnax name such as CartPole-v1",
     )
     _add_policy_options(variance)
+    _add_sequence_options(variance)
     _add_estimator_options(variance, sampled.STUDY, pathwise.REFERENCE_ESTIMATOR)
     _add_size_options(variance)
     _add_output_options(variance)
@@ -174,6 +189,30 @@ def _add_policy_options(variance: argparse.ArgumentParser) -> None:
         "--checkpoint's on-policy large-sample reference",
     )
     variance.add_argument("--seed", type=_options.int_at_least(0), default=0, metavar="S")
+
+
+def _add_sequence_options(variance: argparse.ArgumentParser) -> None:
+    variance.add_argument(
+        "--world",
+        choices=SEQUENCE_WORLDS,
+        help="SequenceWorld: easy_hard (default: an easy and a hard prompt, V = 3, L = 3) "
+        "or random (Bernoulli(0.3) rewards from --seed, 2 prompts, V = 3, L = 3)",
+    )
+    variance.add_argument(
+        "--group-sizes",
+        type=_options.sizes,
+        metavar="G[,G…]",
+        help="SequenceWorld: completions per group, each ≥ 2 (default "
+        + ",".join(map(str, SEQUENCE_GROUP_SIZES))
+        + ")",
+    )
+    variance.add_argument(
+        "--budget",
+        type=_options.positive_int,
+        metavar="N",
+        help="SequenceWorld: completions per estimate (N/G groups) for the SNR and MSE, a "
+        f"multiple of every G (default {SEQUENCE_BUDGET})",
+    )
 
 
 def _behaviour(text: str):
@@ -378,7 +417,22 @@ class AlongTrainingStudy:
     outputs: Outputs
 
 
-Study = PointStudy | PathwiseStudy | AlongTrainingStudy
+@dataclasses.dataclass(frozen=True)
+class SequenceStudy:
+    """The group estimators on a sequence world, by their exact moments."""
+
+    world: SequenceWorld
+    world_name: str
+    theta_name: str  # "0" or "random"
+    seed: int
+    chosen: list[str]
+    group_sizes: list[int]
+    budget: int
+    quiet: bool
+    outputs: Outputs
+
+
+Study = PointStudy | PathwiseStudy | AlongTrainingStudy | SequenceStudy
 
 
 def request(parser: _options.Parser, args: argparse.Namespace) -> Study:
@@ -386,6 +440,11 @@ def request(parser: _options.Parser, args: argparse.Namespace) -> Study:
     env, the policy and each other, outputs last; a usage error (one line) otherwise."""
     import pgjax
 
+    if args.env == SEQUENCE_ENV:
+        return _sequence_request(parser, args)
+    given = [option for option in SEQUENCE_ONLY if getattr(args, option[2:].replace("-", "_"))]
+    if given:
+        parser.error(f"{given[0]} is for {SEQUENCE_ENV}, not {args.env}")
     try:
         env, env_params = pgjax.envs.make(args.env)
     except pgjax.envs.EnvUnavailableError as error:  # not the command line's fault
@@ -413,6 +472,70 @@ def request(parser: _options.Parser, args: argparse.Namespace) -> Study:
     if args.along_training:
         return _along_training_request(parser, args)
     return _gymnax_request(parser, args)
+
+
+SEQUENCE_ENV = "SequenceWorld"
+SEQUENCE_ONLY = ("--world", "--group-sizes", "--budget")
+# what a sequence study has no use for: it samples nothing, and has no episodes or runs
+NOT_FOR_SEQUENCES = (
+    "--episodes",
+    "--samples",
+    "--horizon",
+    "--rollout-steps",
+    "--repeats",
+    "--checkpoint",
+    "--along-training",
+    "--behaviour",
+    "--behaviour-checkpoint",
+    "--reference-estimator",
+)
+
+
+def _sequence_request(parser, args) -> SequenceStudy:
+    """SequenceWorld: the world, θ, the estimators and sizes checked, outputs last."""
+    import jax
+
+    from pgjax import exact
+    from pgjax.variance import sequences
+
+    given = [
+        o for o in NOT_FOR_SEQUENCES if getattr(args, o[2:].replace("-", "_")) not in (None, False)
+    ]
+    if given:
+        parser.error(
+            f"{given[0]} is not for {SEQUENCE_ENV}: its estimators' moments are exact "
+            "(nothing is sampled); use --group-sizes, --budget, --theta and --world"
+        )
+    if args.theta == "init":
+        parser.error(f"--theta init is for gymnax networks; on {SEQUENCE_ENV} use 0 or random")
+    try:
+        chosen = sequences.check_estimators(args.estimators)
+    except ValueError as error:
+        parser.error(f"--estimators: {error}")
+    group_sizes = args.group_sizes or list(SEQUENCE_GROUP_SIZES)
+    budget = args.budget or SEQUENCE_BUDGET
+    try:
+        sequences.check_group_sizes(group_sizes, budget)
+    except ValueError as error:
+        parser.error(f"--group-sizes {','.join(map(str, group_sizes))}, --budget {budget}: {error}")
+    world_name = args.world or "easy_hard"
+    if world_name == "easy_hard":
+        world = exact.easy_hard_sequence_world()
+    else:
+        world = exact.random_sequence_world(
+            jax.random.key(args.seed), num_prompts=2, vocab_size=3, max_length=3
+        )
+    return SequenceStudy(
+        world=world,
+        world_name=world_name,
+        theta_name=args.theta or "0",
+        seed=args.seed,
+        chosen=chosen,
+        group_sizes=group_sizes,
+        budget=budget,
+        quiet=args.quiet,
+        outputs=_outputs(parser, args),
+    )
 
 
 def _outputs(parser, args, stem: str = "variance") -> Outputs:
@@ -860,6 +983,8 @@ def run(parser: _options.Parser, args: argparse.Namespace) -> int:
             return _run_pathwise(parser, study)
         if isinstance(study, AlongTrainingStudy):
             return _run_along_training(parser, study)
+        if isinstance(study, SequenceStudy):
+            return _run_sequences(parser, study)
         return _run_point(parser, study)
 
     return _signals.stops_cleanly("pgjax variance", work, "nothing more was written")
@@ -1132,5 +1257,51 @@ def _run_along_training(parser, study: AlongTrainingStudy) -> int:
         study.outputs,
         lambda: report.along_training_json(results),
         lambda path: report.plot_along_training(results, path),
+    )
+    return 0
+
+
+def _run_sequences(parser, study: SequenceStudy) -> int:
+    """The group estimators' exact moments at θ, the table, the JSON and the figure."""
+    import jax
+
+    from pgjax.variance import report, sequences
+
+    world = study.world
+    shape = (world.num_prompts, world.num_prefixes, world.vocab_size)
+    theta = (
+        jax.numpy.zeros(shape)
+        if study.theta_name == "0"
+        else 0.5 * jax.random.normal(jax.random.fold_in(jax.random.key(study.seed), 1), shape)
+    )
+    start = time.perf_counter()
+    total = len(study.chosen) * len(study.group_sizes)
+    results = sequences.compare(
+        world,
+        theta,
+        estimators=study.chosen,
+        group_sizes=study.group_sizes,
+        budget=study.budget,
+        on_progress=None
+        if study.quiet
+        else _progress(total, start, lambda name, g: f"{name} at G = {g}"),
+    )
+    wall = time.perf_counter() - start
+    point = f"θ = {study.theta_name}"
+    where = (
+        f"{SEQUENCE_ENV} {study.world_name} ({world.num_prompts} prompts, "
+        f"V = {world.vocab_size}, L = {world.max_length})"
+    )
+    print(f"{where}, {point}: group estimators against the exact ∇J, {wall:.1f} s")
+    print(report.sequences_table(results))
+    _write(
+        parser,
+        study.outputs,
+        lambda: report.sequences_json(
+            results, env=SEQUENCE_ENV, world=study.world_name, theta=point, wall_time_s=wall
+        ),
+        lambda path: report.plot_sequences(
+            results, path, title=f"{where}: group estimators at {point}"
+        ),
     )
     return 0

@@ -27,6 +27,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import math
+import weakref
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -492,6 +494,35 @@ def _counts(rows: np.ndarray, num_classes: int) -> np.ndarray:
     return (rows[:, :, None] == np.arange(num_classes)).sum(axis=1).astype(np.int32)
 
 
+# The compiled coefficients of each live loss function: a loss used again (the same
+# function object, other worlds or group sizes of the same shapes) is not compiled again;
+# an entry goes with its loss (weak keys, and the program holds the loss weakly).
+_PROGRAMS: weakref.WeakKeyDictionary[Callable, Callable] = weakref.WeakKeyDictionary()
+
+
+def _coefficient_program(loss: Callable) -> Callable:
+    """``program(level, rewards [R, G], masks [R, G, L]) -> [R, min(G, 2), L]``:
+    −∂loss/∂log π of each group's first two sequences at log π = level, vmapped, jitted."""
+    try:
+        program = _PROGRAMS.get(loss)
+        held = weakref.ref(loss)
+    except TypeError:  # a callable that cannot be referenced weakly: compiled per call
+        program, held = None, lambda: loss
+    if program is not None:
+        return program
+
+    def coefficients(level: jax.Array, rewards_row: jax.Array, mask_row: jax.Array) -> jax.Array:
+        log_probs = jnp.full(mask_row.shape, level, level.dtype)
+        call = held()
+        grad = jax.grad(lambda lp: call(lp, rewards_row, mask_row))(log_probs)
+        return -grad[: min(mask_row.shape[0], 2)]
+
+    program = jax.jit(jax.vmap(coefficients, in_axes=(None, 0, 0)))
+    if isinstance(held, weakref.ref):
+        _PROGRAMS[loss] = program
+    return program
+
+
 def _loss_coefficients(
     loss: Callable, classes: _Classes, groups: np.ndarray, max_length: int, dtype: Any, fn: str
 ) -> jax.Array:
@@ -501,16 +532,10 @@ def _loss_coefficients(
     checked on the first chunk at log π = −1: an on-policy group loss's gradient in the
     log-probs does not depend on their values (a ratio π/π_old is 1 either way).
     """
-    num_rows, group_size = groups.shape
+    num_rows = groups.shape[0]
     rewards = jnp.asarray(classes.rewards[groups], dtype)
     masks = jnp.asarray(np.arange(max_length) < classes.lengths[groups][..., None])
-
-    def coefficients(level: jax.Array, rewards_row: jax.Array, mask_row: jax.Array) -> jax.Array:
-        log_probs = jnp.full((group_size, max_length), level, dtype)
-        grad = jax.grad(lambda lp: loss(lp, rewards_row, mask_row))(log_probs)
-        return -grad[: min(group_size, 2)]
-
-    batched = jax.jit(jax.vmap(coefficients, in_axes=(None, 0, 0)))
+    batched = _coefficient_program(loss)
     chunk = min(_CHUNK, num_rows)
     pieces = []
     for start in range(0, num_rows, chunk):
@@ -633,10 +658,11 @@ def _group_moments(
     _check_loss(loss, world, group_size, theta.dtype, fn)
     classes = _classes(world, fn)
     num_classes = len(classes.rewards)
-    singles = _multisets(num_classes, group_size - 1)
-    pairs = _multisets(num_classes, max(group_size - 2, 0))
-    configurations = num_classes * len(singles) + (
-        num_classes**2 * len(pairs) if second and group_size > 1 else 0
+    # counted before any is enumerated: C(n + K − 1, K − 1) multisets of n among K
+    num_singles = math.comb(group_size - 1 + num_classes - 1, num_classes - 1)
+    num_pairs = math.comb(max(group_size - 2, 0) + num_classes - 1, num_classes - 1)
+    configurations = num_classes * num_singles + (
+        num_classes**2 * num_pairs if second and group_size > 1 else 0
     )
     if configurations > MAX_GROUP_CONFIGURATIONS:
         raise _error(
@@ -645,19 +671,35 @@ def _group_moments(
             f"{group_size} needs {configurations} group configurations over the world's "
             f"{num_classes} (reward, length) classes, more than {MAX_GROUP_CONFIGURATIONS}",
         )
+    singles = _multisets(num_classes, group_size - 1)
+    pairs = _multisets(num_classes, max(group_size - 2, 0))
     ids = np.arange(num_classes)
-    single_groups = np.concatenate(
-        [np.repeat(ids, len(singles))[:, None], np.tile(singles, (num_classes, 1))], axis=1
-    )
-    single = _loss_coefficients(loss, classes, single_groups, world.max_length, theta.dtype, fn)
-    single = single.reshape(num_classes, len(singles), -1, world.max_length)
-    if second and group_size > 1:
-        heads = np.stack(np.meshgrid(ids, ids, indexing="ij"), axis=-1).reshape(-1, 2)
-        pair_groups = np.concatenate(
-            [np.repeat(heads, len(pairs), axis=0), np.tile(pairs, (len(heads), 1))], axis=1
+    groups = [
+        np.concatenate(
+            [np.repeat(ids, len(singles))[:, None], np.tile(singles, (num_classes, 1))], axis=1
         )
-        pair = _loss_coefficients(loss, classes, pair_groups, world.max_length, theta.dtype, fn)
-        pair = pair.reshape(num_classes, num_classes, len(pairs), 2, world.max_length)
+    ]
+    with_pairs = second and group_size > 1
+    if with_pairs:
+        heads = np.stack(np.meshgrid(ids, ids, indexing="ij"), axis=-1).reshape(-1, 2)
+        groups.append(
+            np.concatenate(
+                [np.repeat(heads, len(pairs), axis=0), np.tile(pairs, (len(heads), 1))], axis=1
+            )
+        )
+    # one evaluation of the loss for both kinds of configuration: one program to compile.
+    # The coefficients do not depend on θ: computed now even under an outer jit or vmap.
+    with jax.ensure_compile_time_eval():
+        coefficients = _loss_coefficients(
+            loss, classes, np.concatenate(groups), world.max_length, theta.dtype, fn
+        )
+    single = coefficients[: num_classes * num_singles].reshape(
+        num_classes, len(singles), -1, world.max_length
+    )
+    if with_pairs:
+        pair = coefficients[num_classes * num_singles :].reshape(
+            num_classes, num_classes, len(pairs), 2, world.max_length
+        )
     else:
         pair = jnp.zeros((num_classes, num_classes, 1, 2, world.max_length), theta.dtype)
     return _moments(

@@ -5,6 +5,9 @@
   sizes (:mod:`pgjax.variance._statistics`);
 - :mod:`pgjax.variance.tabular`: the registry of estimators on pgjax's small worlds and
   their exact gradients;
+- :mod:`pgjax.variance.sequences`: the group estimators of sequence training (GRPO, Dr.
+  GRPO, DAPO, GSPO, RLOO, …) against the group size G on an exact sequence world, by
+  their exact bias, variance and MSE;
 - :mod:`pgjax.variance.sampled`: estimators on gymnax environments from rollouts of an
   actor-critic, large-sample references and the detection of degenerate points;
 - :mod:`pgjax.variance.pathwise`: pathwise, score-function and mixed estimators of a
@@ -17,7 +20,7 @@
 
 from typing import Any
 
-from pgjax.variance import tabular
+from pgjax.variance import sequences, tabular
 from pgjax.variance._statistics import (
     Family,
     compare,
@@ -48,6 +51,7 @@ __all__ = [
     "large_sample_reference",
     "pathwise",
     "sampled",
+    "sequences",
     "statistics",
     "tabular",
 ]

@@ -387,3 +387,126 @@ def plot_horizons(study: dict, path: str | os.PathLike[str], title: str = "") ->
     buffer = io.BytesIO()
     horizons_figure(study, title).savefig(buffer, format="png", dpi=100)
     return output.write_bytes(path, buffer.getvalue())
+
+
+# --------------------------------------------- sequences: group estimators, exactly
+
+SEQUENCE_COLUMNS = (
+    ("cosine", "cos(E ĝ, ∇J)"),
+    ("norm_ratio", "‖E ĝ‖/‖∇J‖"),
+    ("relative_bias", "‖E ĝ − ∇J‖/‖∇J‖"),
+    ("covariance_trace", "tr Cov (1 group)"),
+    ("snr", "SNR"),
+    ("mse", "MSE"),
+)
+SEQUENCE_PANELS = (
+    ("cosine", "cos(E ĝ, ∇J)", "linear"),
+    ("norm_ratio", "‖E ĝ‖ / ‖∇J‖", "linear"),
+    ("mse", "MSE at the budget (log scale)", "log"),
+)
+
+
+def sequences_table(study: dict) -> str:
+    """:func:`pgjax.variance.sequences.compare` as text: one row per estimator and G,
+    every figure exact (SNR and MSE for the study's budget of completions)."""
+    header = ["estimator", "G", *(label for _, label in SEQUENCE_COLUMNS)]
+    names = list(study["estimators"])
+    widths = [max(len("estimator"), *map(len, names)), 3] + [
+        max(len(label), 10) for _, label in SEQUENCE_COLUMNS
+    ]
+    lines = [
+        f"J = {study['objective']:.6g}, ‖∇J‖ = {np.linalg.norm(study['gradient']):.6g}; "
+        f"exact moments; SNR and MSE for {study['budget']} completions per estimate "
+        "(budget/G groups)",
+        "  ".join(
+            h.ljust(w) if i == 0 else h.rjust(w)
+            for i, (h, w) in enumerate(zip(header, widths, strict=True))
+        ),
+    ]
+    lines.append("-" * len(lines[-1]))
+    for name in names:
+        for g, figures in study["estimators"][name]["by_group_size"].items():
+            cells = [name.ljust(widths[0]), str(g).rjust(widths[1])]
+            cells += [
+                f"{figures[stat]:.4g}".rjust(w)
+                for (stat, _), w in zip(SEQUENCE_COLUMNS, widths[2:], strict=True)
+            ]
+            lines.append("  ".join(cells))
+    return "\n".join(lines)
+
+
+def sequences_json(study: dict, **context: Any) -> str:
+    """Every figure of :func:`pgjax.variance.sequences.compare` (and `context`) as JSON,
+    the group sizes as strings (JSON's keys)."""
+    estimators = {
+        name: {
+            "description": row["description"],
+            "by_group_size": {
+                str(g): {stat: _plain_values(value) for stat, value in figures.items()}
+                for g, figures in row["by_group_size"].items()
+            },
+        }
+        for name, row in study["estimators"].items()
+    }
+    return json.dumps(
+        {
+            **context,
+            "objective": study["objective"],
+            "gradient": _plain_values(study["gradient"]),
+            "group_sizes": list(study["group_sizes"]),
+            "budget": study["budget"],
+            "estimators": estimators,
+        },
+        indent=1,
+        allow_nan=False,
+    )
+
+
+def sequences_figure(study: dict, title: str = "") -> Figure:
+    """Cosine and norm ratio of E ĝ to ∇J and the MSE at the budget, against G, one line
+    per estimator. A bare ``matplotlib.figure.Figure`` (no pyplot)."""
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    sizes = list(study["group_sizes"])
+    names = list(study["estimators"])
+    figure = Figure(figsize=(15, 4.5))
+    axes = figure.subplots(1, len(SEQUENCE_PANELS))
+    colors = matplotlib.colormaps["tab10"](np.arange(len(names)) % 10)
+    styles = ["-", "--", ":", "-."]
+    for ax, (stat, label, scale) in zip(axes, SEQUENCE_PANELS, strict=True):
+        for index, (name, color) in enumerate(zip(names, colors, strict=True)):
+            values = [study["estimators"][name]["by_group_size"][g][stat] for g in sizes]
+            ax.plot(
+                sizes,
+                values,
+                marker="o",
+                ms=3,
+                lw=1,
+                ls=styles[index // 10 % 4],
+                color=color,
+                label=name,
+            )
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(sizes, [str(g) for g in sizes])
+        ax.minorticks_off()
+        ax.set(xlabel="group size G", ylabel=label, yscale=scale)
+        if stat == "norm_ratio":
+            ax.axhline(1.0, color="0.6", lw=0.5)
+    axes[-1].set_title(f"{study['budget']} completions per estimate", fontsize=9)
+    axes[0].legend(fontsize=7)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def plot_sequences(study: dict, path: str | os.PathLike[str], title: str = "") -> pathlib.Path:
+    """:func:`sequences_figure` as a PNG at `path`, through pgjax.output's atomic writer."""
+    import io
+
+    from pgjax import output
+
+    buffer = io.BytesIO()
+    sequences_figure(study, title).savefig(buffer, format="png", dpi=100)
+    return output.write_bytes(path, buffer.getvalue())
