@@ -503,6 +503,7 @@ _PROGRAMS: weakref.WeakKeyDictionary[Callable, Callable] = weakref.WeakKeyDictio
 def _coefficient_program(loss: Callable) -> Callable:
     """``program(level, rewards [R, G], masks [R, G, L]) -> [R, min(G, 2), L]``:
     −∂loss/∂log π of each group's first two sequences at log π = level, vmapped, jitted."""
+    held: Callable[[], Callable | None]
     try:
         program = _PROGRAMS.get(loss)
         held = weakref.ref(loss)
@@ -514,6 +515,7 @@ def _coefficient_program(loss: Callable) -> Callable:
     def coefficients(level: jax.Array, rewards_row: jax.Array, mask_row: jax.Array) -> jax.Array:
         log_probs = jnp.full(mask_row.shape, level, level.dtype)
         call = held()
+        assert call is not None  # traced only while the caller holds the loss
         grad = jax.grad(lambda lp: call(lp, rewards_row, mask_row))(log_probs)
         return -grad[: min(mask_row.shape[0], 2)]
 

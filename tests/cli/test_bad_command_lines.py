@@ -205,6 +205,21 @@ BAD += [
         ["--sweep", "hidden=8,8 is given twice"],
     ),
 ]
+# issue 31, pgjax variance SequenceWorld: its options, and the others' refused on it
+BAD += [
+    (["variance", "SequenceWorld", "--estimators", "grpo2"], ["--estimators", "did you mean grpo"]),
+    (["variance", "SequenceWorld", "--group-sizes", "1,4"], ["--group-sizes 1,4", "at least 2"]),
+    (
+        ["variance", "SequenceWorld", "--group-sizes", "2,3", "--budget", "64"],
+        ["--budget 64", "multiple of every group size", "[3]"],
+    ),
+    (["variance", "SequenceWorld", "--repeats", "10"], ["--repeats", "exact", "--group-sizes"]),
+    (["variance", "SequenceWorld", "--episodes", "10"], ["--episodes", "SequenceWorld"]),
+    (["variance", "SequenceWorld", "--theta", "init"], ["--theta init", "0 or random"]),
+    (["variance", "SequenceWorld", "--world", "hard"], ["--world", "invalid choice", "easy_hard"]),
+    (["variance", "ShortCorridor", "--group-sizes", "4"], ["--group-sizes", "SequenceWorld"]),
+    (["variance", "CartPole-v1", "--budget", "64"], ["--budget", "SequenceWorld", "CartPole-v1"]),
+]
 
 
 def test_the_table_holds_at_least_forty_bad_command_lines():

@@ -415,3 +415,28 @@ def test_a_behaviour_checkpoint_is_checked_before_any_work(checkpointed_ppo_run,
     argv = ["variance", "CartPole-v1", "--checkpoint", str(newest), *TINY_VARIANCE]
     err = refused(capsys, [*argv, "--behaviour-checkpoint", str(newest), "--estimators", "gae(0)"])
     assert "--estimators" in err and "is_per_decision" in err
+
+
+def test_variance_on_the_sequence_world_prints_the_exact_table_and_writes_json_and_png(
+    tmp_path, capsys
+):
+    """The group mean's exact expectation is (1 − 1/G)∇J, and its MSE ‖bias‖² + tr Cov ·
+    G/budget (one estimator: each compiles its own programs)."""
+    argv = ["variance", "SequenceWorld", "--group-sizes", "2,4", "--budget", "8"]
+    argv += ["--estimators", "mean_baseline", "--out", str(tmp_path), "--quiet"]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "SequenceWorld easy_hard (2 prompts, V = 3, L = 3), θ = 0" in out
+    assert "cos(E ĝ, ∇J)" in out and "8 completions per estimate" in out
+    study = json.loads((tmp_path / "variance.json").read_text())
+    assert (tmp_path / "variance.png").stat().st_size > 0
+    assert study["env"] == "SequenceWorld" and study["group_sizes"] == [2, 4]
+    gradient_norm = np.linalg.norm(study["gradient"])
+    for g in ("2", "4"):
+        shrunk = study["estimators"]["mean_baseline"]["by_group_size"][g]
+        np.testing.assert_allclose(shrunk["cosine"], 1.0, rtol=1e-12)
+        np.testing.assert_allclose(shrunk["norm_ratio"], 1 - 1 / int(g), rtol=1e-12)
+        bias = (shrunk["relative_bias"] * gradient_norm) ** 2
+        np.testing.assert_allclose(
+            shrunk["mse"], bias + shrunk["covariance_trace"] * int(g) / 8, rtol=1e-12
+        )
