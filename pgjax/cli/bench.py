@@ -28,6 +28,7 @@ BENCHMARKS = (
     "variance",
     "variance_along_training",
     "offpolicy_variance",
+    "sequence_variance",
     "pathwise",
 )
 
