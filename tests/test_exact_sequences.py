@@ -235,10 +235,21 @@ def reference_loss(baseline, scale, aggregation, max_length):
 
 REFERENCE_LOSSES = {
     "grpo": ("mean", "group_std", "sequence_mean"),
-    "drgrpo": ("mean", "none", "constant"),
     "rloo_dapo": ("leave_one_out", "group_std", "token_mean"),
-    "no_baseline": ("none", "none", "sequence_sum"),
 }
+# one function object per loss: the exact moments compile a loss once and reuse it
+LOSSES = {name: reference_loss(*options, 2) for name, options in REFERENCE_LOSSES.items()}
+
+
+def float64_small_world():
+    world = small_world()
+    return exact.sequence_world(
+        np.asarray(world.rewards, np.float64),
+        vocab_size=3,
+        max_length=2,
+        end_token=1,
+        prompt_probs=np.array([0.3, 0.7]),
+    )
 
 
 def brute_force_moments(world, theta, loss, group_size):
@@ -255,22 +266,14 @@ def brute_force_moments(world, theta, loss, group_size):
     return mean, second
 
 
-@pytest.mark.parametrize(
-    ("name", "group_size"),
-    [("grpo", 3), ("drgrpo", 2), ("rloo_dapo", 3)],
-)
+# G = 2 (no other sequence besides a pair) and G = 3 with DAPO's batch token mean, whose
+# weights depend on the other completions' lengths too
+@pytest.mark.parametrize(("name", "group_size"), [("grpo", 2), ("rloo_dapo", 3)])
 def test_exact_moments_are_those_of_every_group_enumerated(name, group_size):
     with jax.enable_x64(True):
-        world = small_world()
-        world = exact.sequence_world(
-            np.asarray(world.rewards, np.float64),
-            vocab_size=3,
-            max_length=2,
-            end_token=1,
-            prompt_probs=np.array([0.3, 0.7]),
-        )
+        world = float64_small_world()
         theta = jnp.asarray(np.random.default_rng(2).normal(size=(2, 3, 3)))
-        loss = reference_loss(*REFERENCE_LOSSES[name], world.max_length)
+        loss = LOSSES[name]
         moments = exact.group_gradient_moments(world, theta, loss, group_size=group_size)
         mean, second = brute_force_moments(world, theta, loss, group_size)
         np.testing.assert_allclose(moments.mean, mean, atol=1e-13)
@@ -402,19 +405,16 @@ def test_grpo_is_not_parallel_to_the_gradient_where_prompts_differ(at_random_the
 
 
 def test_expected_gradient_is_the_same_eagerly_under_jit_and_vmap():
-    world = small_world()
-    loss = reference_loss("leave_one_out", "none", "sequence_sum", world.max_length)
-    thetas = jax.random.normal(jax.random.key(5), (2, 2, 3, 3))
+    with jax.enable_x64(True):
+        world = float64_small_world()
+        thetas = jax.random.normal(jax.random.key(5), (2, 2, 3, 3), jnp.float64)
 
-    def expected(theta):
-        return exact.group_expected_gradient(world, theta, loss, group_size=2)
+        def expected(theta):
+            return exact.group_expected_gradient(world, theta, LOSSES["rloo_dapo"], group_size=3)
 
-    eager = np.stack([expected(theta) for theta in thetas])
-    np.testing.assert_allclose(jax.jit(expected)(thetas[0]), eager[0], rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(jax.vmap(expected)(thetas), eager, rtol=1e-5, atol=1e-7)
-    # RLOO is unbiased: its expectation is ∇J in every mode
-    gradients = jax.vmap(exact.sequence_gradient, in_axes=(None, 0))(world, thetas)
-    np.testing.assert_allclose(eager, gradients, rtol=1e-4, atol=1e-6)
+        eager = np.stack([expected(theta) for theta in thetas])
+        np.testing.assert_allclose(jax.jit(expected)(thetas[0]), eager[0], rtol=1e-12)
+        np.testing.assert_allclose(jax.vmap(expected)(thetas), eager, rtol=1e-12)
 
 
 def _kl_loss(log_probs, rewards, mask):

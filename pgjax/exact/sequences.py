@@ -20,6 +20,31 @@ log π(c_t | p, c_<t) of every completion are ``[P, C, L]`` (0 after the complet
 
 **Exact quantities.** J(θ) = Σ_p ρ(p) Σ_c π_θ(c | p) R(p, c) (:func:`sequence_objective`)
 and ∇J by autodiff of that finite sum (:func:`sequence_gradient`).
+
+**Group estimators, exactly.** A group estimator is ĝ = −∇_θ loss(ℓ, r, m) on one group:
+p ~ ρ, then G completions drawn independently from π_θ(· | p), with any pgjax group loss
+(:func:`pgjax.group_advantages` with any baseline and scale, then
+:func:`pgjax.sequence_policy_gradient_loss` with any aggregation, or the on-policy
+:func:`pgjax.clipped_sequence_loss`). :func:`group_gradient_moments` gives E[ĝ] and
+E‖ĝ‖² without enumerating the C^G groups: by exchangeability (proof in
+:func:`group_expected_gradient`) E[ĝ | p] = G·E[u₁ | p], where completion 1's weight
+depends on the others only through the multiset of their (reward, length) classes, which
+is multinomial; E‖ĝ‖² = G E‖u₁‖² + G(G − 1) E[u₁·u₂] likewise over pairs. A completion's
+token scores are orthogonal (each token is drawn at its own prefix), so E‖u₁‖² needs no
+pair of positions. For G = 16 on :func:`easy_hard_sequence_world` (6 classes) that is
+93,024 + 418,608 evaluations of the loss instead of 15¹⁶.
+
+What it shows (tests/test_exact_sequences.py, benchmarks/README.md): the group mean
+including oneself gives exactly (1 − 1/G)∇J, the leave-one-out mean (RLOO) and no
+baseline exactly ∇J; GRPO (group std, each completion's token mean) is not parallel to
+∇J where prompts differ — at θ = 0 of the easy-hard world its expectation is 19.4° off
+∇J (cos 0.9433, norm ratio 0.8694 at G = 4; 21.0° at G = 16): the length normalisation
+turns each prompt's part, and the std weighs the two prompts unequally (alone, with
+sequence sums, it is parallel within each prompt but scales the hard one's part by 2.77
+and the easy one's by 2.04 at G = 16).
+
+:func:`sample_groups` and :func:`group_gradient_estimates` draw groups and their
+estimates, for Monte Carlo checks of the exact moments.
 """
 
 from __future__ import annotations
