@@ -62,6 +62,7 @@ def test_reward_reads_the_table_and_is_nan_off_it():
     assert world.reward(1, jnp.array([1, 1, 0]), 3) == 0.0
     assert world.reward(0, jnp.array([2, 0, 0]), 2) == 0.0
     assert world.reward(0, jnp.array([0, 0, 0]), 1) == 1.0
+    reward = jax.jit(world.reward)  # one program for every call below
     for prompt, tokens, length in [
         (0, [1, 1, 0], 2),  # unfinished: no end token and shorter than L
         (0, [0, 1, 0], 3),  # an end token before the last
@@ -70,7 +71,7 @@ def test_reward_reads_the_table_and_is_nan_off_it():
         (0, [1, 0, 0], 4),  # longer than L
         (2, [1, 0, 0], 2),  # no such prompt
     ]:
-        assert np.isnan(jax.jit(world.reward)(prompt, jnp.array(tokens), length))
+        assert np.isnan(reward(prompt, jnp.array(tokens), length))
 
 
 def test_world_is_a_pytree_with_static_sizes():
