@@ -748,7 +748,10 @@ def group_gradient_moments(
     """The exact mean and second moment of the group estimator of `loss` with G = `group_size`.
 
     See :func:`group_expected_gradient` for the estimator and the proof of the mean's
-    formula; the second moment follows the same way (module docstring).
+    formula; the second moment follows the same way (module docstring). The trace is a
+    difference of moments, E‖ĝ‖² − ‖E ĝ‖²: compute it in float64 (``jax.enable_x64``, as
+    :func:`pgjax.variance.sequences.compare` does) where the variance is small against
+    the mean.
 
     Args:
       world: the world (its reward table concrete).
