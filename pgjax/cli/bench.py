@@ -29,6 +29,7 @@ BENCHMARKS = (
     "variance_along_training",
     "offpolicy_variance",
     "sequence_variance",
+    "truncation",
     "pathwise",
 )
 
