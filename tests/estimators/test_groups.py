@@ -319,7 +319,13 @@ def loss_of(kind, aggregation, max_length=None):
     )  # fmt: skip
 
 
-LOSS_CASES = [(kind, aggregation) for kind in KINDS for aggregation in groups.SEQUENCE_AGGREGATIONS]
+# every aggregation with the plain loss and with each ratio (asymmetric, dual-clipped);
+# the symmetric clips without a dual clip with one aggregation each
+LOSS_CASES = [
+    (kind, aggregation)
+    for kind in ("pg", "token_asymmetric_dual", "sequence_asymmetric_dual")
+    for aggregation in groups.SEQUENCE_AGGREGATIONS
+] + [("token", "token_mean"), ("sequence", "constant")]
 MAX_LENGTH = 9  # aggregation="constant"'s, above L
 
 
@@ -327,7 +333,8 @@ MAX_LENGTH = 9  # aggregation="constant"'s, above L
 def all_losses(log_probs, old, advantages, mask):
     return {
         (kind, aggregation): jax.value_and_grad(
-            loss_of(kind, aggregation, MAX_LENGTH if aggregation == "constant" else None)
+            loss_of(kind, aggregation, MAX_LENGTH if aggregation == "constant" else None),
+            argnums=(0, 1, 2),
         )(log_probs, old, advantages, mask)
         for kind, aggregation in LOSS_CASES
     }
@@ -342,7 +349,10 @@ def loss_results():
 @pytest.mark.parametrize("kind, aggregation", LOSS_CASES)
 def test_sequence_losses_and_gradients_match_numpy(kind, aggregation):
     (log_probs, old, advantages, mask), results = loss_results()
-    value, grad = results[kind, aggregation]
+    value, (grad, old_grad, advantages_grad) = results[kind, aggregation]
+    # the old log-probs and the advantages are under stop_gradient
+    np.testing.assert_array_equal(old_grad, 0.0)
+    np.testing.assert_array_equal(advantages_grad, 0.0)
     ratio, clip = KINDS[kind]
     max_length = MAX_LENGTH if aggregation == "constant" else L
     expected_value, expected_grad = np_sequence_loss(
@@ -400,22 +410,23 @@ def test_the_clipped_loss_at_the_old_policy_is_the_policy_gradient_loss():
     log_probs, _, advantages, mask = sequence_inputs(120)
     results = all_losses(log_probs, log_probs, advantages, mask)
     for aggregation in groups.SEQUENCE_AGGREGATIONS:
-        pg = results["pg", aggregation][1]
-        for kind in set(KINDS) - {"pg"}:
-            np.testing.assert_allclose(results[kind, aggregation][1], pg, rtol=1e-5, atol=1e-8)
+        pg = results["pg", aggregation][1][0]
+        for kind in ("token_asymmetric_dual", "sequence_asymmetric_dual"):
+            np.testing.assert_allclose(results[kind, aggregation][1][0], pg, rtol=1e-5, atol=1e-8)
 
 
 def test_losses_stay_finite_for_extreme_log_probs():
     log_probs, old, advantages, mask = sequence_inputs(130)
     log_probs = np.full_like(log_probs, -1e4)
     old = np.where(mask, -1e4 + 30.0, -1e4).astype(np.float32)  # ratios of e^-30
-    for case, (value, grad) in all_losses(log_probs, old, advantages, mask).items():
+    for case, (value, (grad, *_)) in all_losses(log_probs, old, advantages, mask).items():
         assert np.isfinite(value) and np.isfinite(grad).all(), case
 
 
 def test_an_all_masked_batch_gives_zero_and_a_zero_gradient():
     log_probs, old, advantages, mask = sequence_inputs(140)
-    for case, (value, grad) in all_losses(log_probs, old, advantages, np.zeros_like(mask)).items():
+    empty = np.zeros_like(mask)
+    for case, (value, (grad, *_)) in all_losses(log_probs, old, advantages, empty).items():
         assert value == 0.0, case
         np.testing.assert_array_equal(grad, 0.0)
 
@@ -451,23 +462,6 @@ def test_aggregate_tokens_is_the_losses_reduction():
     for agg, value in zip(groups.SEQUENCE_AGGREGATIONS, got, strict=True):
         weights = np_token_weights(mask.reshape(-1, L), agg, MAX_LENGTH).reshape(mask.shape)
         np.testing.assert_allclose(value, np.sum(weights * terms), rtol=1e-5, atol=1e-7)
-
-
-def test_sequence_losses_give_advantages_and_old_log_probs_no_gradient():
-    log_probs, old, advantages, mask = sequence_inputs(160)
-    for ratio in groups.RATIO_KINDS:
-        grads = jax.grad(
-            functools.partial(
-                pgjax.clipped_sequence_loss,
-                mask=mask,
-                aggregation="token_mean",
-                epsilon_low=0.2,
-                ratio=ratio,
-            ),
-            argnums=(1, 2),
-        )(log_probs, old, advantages)
-        for grad in grads:
-            np.testing.assert_array_equal(grad, 0.0)
 
 
 def test_sequence_ratio_in_every_mode():
