@@ -12,8 +12,16 @@ ratios pgjax / rlax (≤ 1.0: pgjax is at least as fast). V-trace is
 ``rlax.vtrace_td_error_and_advantage``, which forms its ratio ρ = exp(log π − log μ) in
 the timed call (rlax* is handed ρ too).
 
-    python benchmarks/estimators.py            # full run, ~1 minute
-    python benchmarks/estimators.py --quick    # fewer repeats, a few seconds
+The group and sequence estimators (``pgjax.estimators.groups``: GRPO / RLOO group
+advantages, the sequence policy-gradient and clipped losses in each aggregation, per-token
+and GSPO's sequence ratio, value and gradient) are timed the same way against a hand-fused
+version written here, the same arithmetic in one jitted jnp expression, on 1,024 groups ×
+16 completions × 1,024 tokens (``--quick``: 64 × 16 × 128); the ratio pgjax / fused is
+the library's overhead (the target: ≤ 1.2).
+
+    python benchmarks/estimators.py                  # full run, a few minutes
+    python benchmarks/estimators.py --quick          # fewer repeats, small shapes
+    python benchmarks/estimators.py --parts groups   # only the group and sequence rows
 """
 
 from __future__ import annotations
@@ -148,6 +156,222 @@ def _pairs():
     }
 
 
+# ------------------------------------------------ group advantages and sequence losses
+
+GROUP_SHAPE = (1024, 16, 1024)  # groups, completions per group, tokens per completion
+QUICK_GROUP_SHAPE = (64, 16, 128)
+EPS, EPS_LOW, EPS_HIGH, DUAL_CLIP = 1e-6, 0.2, 0.28, 3.0
+
+
+def _group_inputs(shape, seed=0):
+    rng = np.random.default_rng(seed)
+    groups, size, length = shape
+    old = -rng.exponential(size=shape).astype(np.float32)
+    lengths = rng.integers(1, length + 1, size=(groups, size))
+    data = dict(
+        rewards=(rng.random((groups, size)) < 0.4).astype(np.float32),  # verifiable 0/1
+        old_log_probs=old,
+        log_probs=old + 0.1 * rng.normal(size=shape).astype(np.float32),
+        mask=np.arange(length)[None, None, :] < lengths[..., None],
+        advantages=rng.normal(size=(groups, size)).astype(np.float32),
+        group_ids=np.repeat(np.arange(groups), size).astype(np.int32),
+    )
+    return {k: jax.device_put(v) for k, v in data.items()}
+
+
+def _fused_aggregate(token_sums, counts, aggregation, max_length):
+    if aggregation == "sequence_mean":
+        return jnp.mean(token_sums / jnp.maximum(counts, 1.0))
+    if aggregation == "sequence_sum":
+        return jnp.mean(token_sums)
+    if aggregation == "token_mean":
+        return jnp.sum(token_sums) / jnp.maximum(jnp.sum(counts), 1.0)
+    return jnp.sum(token_sums) / (token_sums.size * max_length)
+
+
+def _fused_pg(d, aggregation):
+    lp, mask = d["log_probs"], d["mask"]
+    terms = jnp.where(mask, -lp * d["advantages"][..., None], 0.0)
+    counts = jnp.sum(mask, axis=-1).astype(lp.dtype)
+    return _fused_aggregate(jnp.sum(terms, axis=-1), counts, aggregation, lp.shape[-1])
+
+
+def _fused_clip(ratio, advantages):
+    objective = jnp.minimum(
+        ratio * advantages, jnp.clip(ratio, 1.0 - EPS_LOW, 1.0 + EPS_HIGH) * advantages
+    )
+    return jnp.where(advantages < 0, jnp.maximum(objective, DUAL_CLIP * advantages), objective)
+
+
+def _fused_token_clip(d, aggregation):
+    lp, mask = d["log_probs"], d["mask"]
+    ratio = jnp.exp(lp - d["old_log_probs"])
+    terms = jnp.where(mask, -_fused_clip(ratio, d["advantages"][..., None]), 0.0)
+    counts = jnp.sum(mask, axis=-1).astype(lp.dtype)
+    return _fused_aggregate(jnp.sum(terms, axis=-1), counts, aggregation, lp.shape[-1])
+
+
+def _fused_sequence_clip(d, aggregation):
+    lp, mask = d["log_probs"], d["mask"]
+    counts = jnp.sum(mask, axis=-1).astype(lp.dtype)
+    log_ratio = jnp.sum(jnp.where(mask, lp - d["old_log_probs"], 0.0), axis=-1)
+    ratio = jnp.exp(log_ratio / jnp.maximum(counts, 1.0))
+    sums = -_fused_clip(ratio, d["advantages"]) * counts
+    return _fused_aggregate(sums, counts, aggregation, lp.shape[-1])
+
+
+def _fused_grpo(d):
+    r = d["rewards"]
+    std = jnp.std(r, axis=-1, keepdims=True, ddof=1)
+    return (r - jnp.mean(r, axis=-1, keepdims=True)) / (std + EPS)
+
+
+def _fused_rloo(d):
+    r = d["rewards"]
+    size = r.shape[-1]
+    return (r - jnp.mean(r, axis=-1, keepdims=True)) * (size / (size - 1))
+
+
+def _fused_grpo_flat(d):
+    r, ids = d["rewards"].reshape(-1), d["group_ids"]
+    num_groups = d["rewards"].shape[0]
+    counts = jax.ops.segment_sum(jnp.ones_like(r), ids, num_segments=num_groups)
+    mean = jax.ops.segment_sum(r, ids, num_segments=num_groups) / counts
+    deviations = r - mean[ids]
+    variance = jax.ops.segment_sum(jnp.square(deviations), ids, num_segments=num_groups)
+    return deviations / (jnp.sqrt(variance / (counts - 1))[ids] + EPS)
+
+
+def _fused_grpo_flat_exact(d):
+    """The flat GRPO advantages with pgjax's guarantees written by hand: shifted by the
+    group's largest reward (an all-equal group is exactly 0) and the squares scaled by
+    the group's range (no overflow) — one scatter more than the version above."""
+    r, ids = d["rewards"].reshape(-1), d["group_ids"]
+    num_groups = d["rewards"].shape[0]
+    largest = jax.ops.segment_max(r, ids, num_segments=num_groups)[ids]
+    spread = largest + jax.ops.segment_max(-r, ids, num_segments=num_groups)[ids]
+    shifted = r - largest
+    counts = jax.ops.segment_sum(jnp.ones_like(r), ids, num_segments=num_groups)
+    mean = jax.ops.segment_sum(shifted, ids, num_segments=num_groups) / counts
+    deviations = shifted - mean[ids]
+    scaled = jnp.where(spread > 0, deviations / jnp.where(spread > 0, spread, 1.0), 0.0)
+    variance = jax.ops.segment_sum(jnp.square(scaled), ids, num_segments=num_groups)
+    sigma = spread * jnp.sqrt(variance / (counts - 1))[ids]
+    return jnp.where(sigma + EPS > 0, deviations / (sigma + EPS), 0.0)
+
+
+def _with_gradient(loss):
+    """d ↦ (loss, ∂loss/∂log_probs), both computed, of a loss of the batch d."""
+
+    def value_and_grad(d):
+        return jax.value_and_grad(lambda lp: loss({**d, "log_probs": lp}))(d["log_probs"])
+
+    return value_and_grad
+
+
+def _group_pairs():
+    """name -> (pgjax, hand-fused jnp) for the group and sequence estimators."""
+    pairs = {
+        "group_advantages grpo": (
+            lambda d: pgjax.group_advantages(
+                d["rewards"], baseline="mean", scale="group_std", std="sample", epsilon=EPS
+            ),
+            _fused_grpo,
+        ),
+        "group_advantages rloo": (
+            lambda d: pgjax.group_advantages(d["rewards"], baseline="leave_one_out", scale="none"),
+            _fused_rloo,
+        ),
+    }
+    flat_grpo = lambda d: pgjax.group_advantages(  # noqa: E731
+        d["rewards"].reshape(-1),
+        baseline="mean",
+        scale="group_std",
+        std="sample",
+        epsilon=EPS,
+        group_ids=d["group_ids"],
+        num_groups=d["rewards"].shape[0],
+    )
+    pairs["group_advantages grpo ids"] = (flat_grpo, _fused_grpo_flat_exact)
+    pairs["group_advantages grpo ids (naive ref)"] = (flat_grpo, _fused_grpo_flat)
+    for aggregation in pgjax.SEQUENCE_AGGREGATIONS:
+        losses = {
+            "pg": (
+                lambda d, a=aggregation: pgjax.sequence_policy_gradient_loss(
+                    d["log_probs"], d["advantages"], mask=d["mask"], aggregation=a
+                ),
+                functools.partial(_fused_pg, aggregation=aggregation),
+            ),
+            "clip token": (
+                lambda d, a=aggregation: pgjax.clipped_sequence_loss(
+                    d["log_probs"],
+                    d["old_log_probs"],
+                    d["advantages"],
+                    mask=d["mask"],
+                    aggregation=a,
+                    epsilon_low=EPS_LOW,
+                    epsilon_high=EPS_HIGH,
+                    dual_clip=DUAL_CLIP,
+                ),
+                functools.partial(_fused_token_clip, aggregation=aggregation),
+            ),
+            "clip sequence": (
+                lambda d, a=aggregation: pgjax.clipped_sequence_loss(
+                    d["log_probs"],
+                    d["old_log_probs"],
+                    d["advantages"],
+                    mask=d["mask"],
+                    aggregation=a,
+                    epsilon_low=EPS_LOW,
+                    epsilon_high=EPS_HIGH,
+                    dual_clip=DUAL_CLIP,
+                    ratio="sequence",
+                ),
+                functools.partial(_fused_sequence_clip, aggregation=aggregation),
+            ),
+        }
+        for kind, (ours, fused) in losses.items():
+            pairs[f"{kind} {aggregation}"] = (ours, fused)
+            pairs[f"{kind} {aggregation} +grad"] = (_with_gradient(ours), _with_gradient(fused))
+    return pairs
+
+
+def run_groups(rounds: int, min_round_seconds: float, shape=GROUP_SHAPE):
+    data = _group_inputs(shape)
+    rows = []
+    for name, fns in _group_pairs().items():
+        start = time.perf_counter()
+        times = _measure(fns, data, rounds, min_round_seconds)
+        rows.append(
+            {
+                "estimator": name,
+                "groups": shape[0],
+                "completions": shape[1],
+                "tokens": shape[2],
+                "pgjax_us": times[0] * 1e6,
+                "fused_us": times[1] * 1e6,
+                "ratio": times[0] / times[1],
+                "seconds": time.perf_counter() - start,
+            }
+        )
+        print(f"  {name}: {times[0] * 1e6:.0f} µs, fused {times[1] * 1e6:.0f} µs", flush=True)
+    return rows
+
+
+def print_group_table(rows):
+    shape = f"[{rows[0]['groups']}, {rows[0]['completions']}, {rows[0]['tokens']}]"
+    header = f"{'estimator ' + shape:<42}" + "".join(
+        f"{c:>13}" for c in ("pgjax µs", "fused µs", "pgjax/fused")
+    )
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        cells = (f"{r['pgjax_us']:.0f}", f"{r['fused_us']:.0f}", f"{r['ratio']:.2f}")
+        print(f"{r['estimator']:<42}" + "".join(f"{c:>13}" for c in cells))
+    ratios = [r["ratio"] for r in rows]
+    print(f"pgjax/fused: worst {max(ratios):.2f}, best {min(ratios):.2f} (target ≤ 1.20)")
+
+
 def _time_per_call(fn, data, calls):
     start = time.perf_counter()
     for _ in range(calls):
@@ -272,21 +496,38 @@ def main(argv=None):
         default="benchmarks/results/estimators.png",
         help="where to draw the ratios (default: %(default)s)",
     )
+    parser.add_argument(
+        "--parts",
+        default="rlax,groups",
+        help="comma-separated: rlax (against rlax), groups (group and sequence estimators "
+        "against hand-fused jnp); default: %(default)s",
+    )
     args = parser.parse_args(argv)
-    output.check_destinations(files=[args.json, args.plot], on_error=parser.error)
+    parts = args.parts.split(",")
+    if not parts or not set(parts) <= {"rlax", "groups"}:
+        parser.error(f"--parts: expected rlax and/or groups, got {args.parts!r}")
+    files = [args.json] + ([args.plot] if "rlax" in parts else [])
+    output.check_destinations(files=files, on_error=parser.error)
     rounds, seconds = (3, 0.02) if args.quick else (15, 0.1)
     info = machine()
     print(
-        f"pgjax estimators vs rlax — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
+        f"pgjax estimators — {info['cpu']}, {info['cores']} cores, jax {info['jax']}, "
         f"{info['device']}; median of {rounds} alternating rounds\n"
     )
-    rows = run(rounds, seconds)
-    print_table(rows)
-    output.write_json(
-        args.json, {"machine": info, "rounds": rounds, "quick": args.quick, "results": rows}
-    )
-    plot(rows, args.plot)
-    print(f"\nwrote {args.json} and {args.plot}")
+    results = {"machine": info, "rounds": rounds, "quick": args.quick}
+    if "rlax" in parts:
+        rows = run(rounds, seconds)
+        print_table(rows)
+        results["results"] = rows
+        plot(rows, args.plot)
+    if "groups" in parts:
+        shape = QUICK_GROUP_SHAPE if args.quick else GROUP_SHAPE
+        group_rows = run_groups(rounds, seconds, shape)
+        print()
+        print_group_table(group_rows)
+        results["groups"] = group_rows
+    output.write_json(args.json, results)
+    print(f"\nwrote {args.json}" + (f" and {args.plot}" if "rlax" in parts else ""))
 
 
 if __name__ == "__main__":

@@ -55,9 +55,13 @@ __all__ = [
     "sequence_policy_gradient_loss",
 ]
 
+#: The `baseline` of :func:`group_advantages`.
 GROUP_BASELINES = ("mean", "leave_one_out", "none")
+#: The `scale` of :func:`group_advantages`.
 GROUP_SCALES = ("none", "group_std", "batch_std")
+#: The `aggregation` of the sequence losses and :func:`aggregate_tokens`.
 SEQUENCE_AGGREGATIONS = ("sequence_mean", "constant", "token_mean", "sequence_sum")
+#: The `estimator` of :func:`kl_estimate`.
 KL_ESTIMATORS = ("k1", "k2", "k3")
 STD_KINDS = ("population", "sample")
 RATIO_KINDS = ("token", "sequence")
@@ -247,16 +251,18 @@ def _flat_advantages(
     ddof: int,
     num_groups: int,
 ) -> jax.Array:
-    def per_group(x: jax.Array) -> jax.Array:
-        return jax.ops.segment_sum(x, group_ids, num_segments=num_groups)
-
-    def group_max(x: jax.Array) -> jax.Array:
-        return jax.ops.segment_max(x, group_ids, num_segments=num_groups)[group_ids]
-
-    counts = per_group(jnp.ones_like(rewards))
+    # Three scatters, as a hand-written version needs (benchmarks/README.md): each
+    # group's largest and smallest reward, then its count and sum, then its squares.
+    extremes = jax.ops.segment_max(
+        jnp.stack([rewards, -rewards], axis=-1), group_ids, num_segments=num_groups
+    )
+    largest, spread = extremes[:, 0], extremes[:, 0] + extremes[:, 1]  # max, max − min
+    shifted = rewards - largest[group_ids]  # exact zeros for an all-equal group
+    counts, sums = jax.ops.segment_sum(
+        jnp.stack([jnp.ones_like(rewards), shifted], axis=-1), group_ids, num_segments=num_groups
+    ).T
     size = counts[group_ids]
-    shifted = rewards - group_max(rewards)  # exact zeros for an all-equal group
-    centered = shifted - (per_group(shifted) / jnp.maximum(counts, 1.0))[group_ids]
+    centered = shifted - (sums / jnp.maximum(counts, 1.0))[group_ids]
     nan = jnp.array(jnp.nan, rewards.dtype)
     if baseline == "mean":
         deviations = centered
@@ -267,10 +273,13 @@ def _flat_advantages(
     if scale == "none":
         return jax.lax.stop_gradient(deviations)
     if scale == "group_std":
-        largest = group_max(jnp.abs(centered))
-        squares = per_group(jnp.square(_max_scaled(centered, largest)))[group_ids]
+        # scaled by the range, which bounds every |deviation|: no square overflows
+        spread = spread[group_ids]
+        squares = jax.ops.segment_sum(
+            jnp.square(_max_scaled(centered, spread)), group_ids, num_segments=num_groups
+        )[group_ids]
         divisor = size - ddof
-        sigma = jnp.where(divisor > 0, largest * jnp.sqrt(squares / jnp.maximum(divisor, 1.0)), nan)
+        sigma = jnp.where(divisor > 0, spread * jnp.sqrt(squares / jnp.maximum(divisor, 1.0)), nan)
     else:
         sigma = _batch_std(rewards, ddof)
     return jax.lax.stop_gradient(_divided(deviations, sigma + epsilon))

@@ -167,6 +167,15 @@ def test_group_advantages_stay_finite_for_rewards_near_the_float_range():
     for (baseline, scale, std), got in results.items():
         expected = np_group_advantages(rewards, members, baseline, scale, STDS[std], 1e-6)
         np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5 * np.abs(expected).max())
+    rewards, ids = flat_rewards(10)
+    rewards = 1e30 * rewards
+    members = [np.flatnonzero(ids == g) for g in range(len(SIZES)) if SIZES[g] > 1]
+    for (baseline, scale, std), got in flat_all(rewards, np.float32(1e-6), group_ids=ids).items():
+        expected = np_group_advantages(rewards, members, baseline, scale, STDS[std], 1e-6)
+        keep = ids != SIZES.index(1)
+        np.testing.assert_allclose(
+            got[keep], expected[keep], rtol=1e-5, atol=1e-5 * np.abs(expected).max()
+        )
 
 
 def test_group_advantages_in_float64():
