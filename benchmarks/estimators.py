@@ -226,6 +226,21 @@ def _fused_grpo(d):
     return (r - jnp.mean(r, axis=-1, keepdims=True)) / (std + EPS)
 
 
+def _fused_grpo_exact(d):
+    """GRPO's advantages with pgjax's guarantees written by hand: shifted by a member of
+    the group (an all-equal group is exactly 0), the squares scaled by the group's
+    largest deviation (no overflow), 0 where σ + ε = 0."""
+    r = d["rewards"]
+    shifted = r - r[..., :1]
+    deviations = shifted - jnp.mean(shifted, axis=-1, keepdims=True)
+    largest = jnp.max(jnp.abs(deviations), axis=-1, keepdims=True)
+    scaled = deviations / jnp.where(largest > 0, largest, 1.0)
+    sigma = largest * jnp.sqrt(
+        jnp.sum(jnp.square(scaled), axis=-1, keepdims=True) / (r.shape[-1] - 1)
+    )
+    return jnp.where(sigma + EPS > 0, deviations / (sigma + EPS), 0.0)
+
+
 def _fused_rloo(d):
     r = d["rewards"]
     size = r.shape[-1]
@@ -270,14 +285,15 @@ def _with_gradient(loss):
 
 
 def _group_pairs():
-    """name -> (pgjax, hand-fused jnp) for the group and sequence estimators."""
+    """name -> (pgjax, hand-fused jnp) for the group and sequence estimators. The group
+    advantages also against a naive version without pgjax's exact zeros and overflow-safe
+    σ ("naive ref"): what those guarantees cost."""
+    grouped_grpo = lambda d: pgjax.group_advantages(  # noqa: E731
+        d["rewards"], baseline="mean", scale="group_std", std="sample", epsilon=EPS
+    )
     pairs = {
-        "group_advantages grpo": (
-            lambda d: pgjax.group_advantages(
-                d["rewards"], baseline="mean", scale="group_std", std="sample", epsilon=EPS
-            ),
-            _fused_grpo,
-        ),
+        "group_advantages grpo": (grouped_grpo, _fused_grpo_exact),
+        "group_advantages grpo (naive ref)": (grouped_grpo, _fused_grpo),
         "group_advantages rloo": (
             lambda d: pgjax.group_advantages(d["rewards"], baseline="leave_one_out", scale="none"),
             _fused_rloo,

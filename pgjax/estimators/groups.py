@@ -109,8 +109,9 @@ def group_advantages(
     (by n − 1). ε is added to σ, as GRPO implementations do. A group whose rewards are
     all equal gets exactly 0 (with ε = 0 too) for the mean and leave-one-out baselines,
     and wherever σ + ε = 0 the advantage is 0, never NaN. The advantages are under
-    stop_gradient. σ is computed scaled by the largest deviation, so rewards near the
-    float range (1e30 in float32) give finite advantages.
+    stop_gradient. σ is computed scaled by the group's largest deviation (its range,
+    with group ids), so rewards near the float range (1e30 in float32) give finite
+    advantages.
 
     Layouts: grouped, `rewards` ``[*batch, G]`` with the group on the last axis; or flat,
     `rewards` ``[B]`` with `group_ids` ``[B]`` integers in [0, `num_groups`) (groups of
@@ -251,8 +252,9 @@ def _flat_advantages(
     ddof: int,
     num_groups: int,
 ) -> jax.Array:
-    # Three scatters, as a hand-written version needs (benchmarks/README.md): each
-    # group's largest and smallest reward, then its count and sum, then its squares.
+    # Three scatters: each group's largest and smallest reward, its count and sum, its
+    # squares. The first is what the exact zeros of an all-equal group cost (the
+    # timings: benchmarks/README.md, estimators.py).
     extremes = jax.ops.segment_max(
         jnp.stack([rewards, -rewards], axis=-1), group_ids, num_segments=num_groups
     )
