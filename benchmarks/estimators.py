@@ -384,8 +384,10 @@ def print_group_table(rows):
     for r in rows:
         cells = (f"{r['pgjax_us']:.0f}", f"{r['fused_us']:.0f}", f"{r['ratio']:.2f}")
         print(f"{r['estimator']:<42}" + "".join(f"{c:>13}" for c in cells))
-    ratios = [r["ratio"] for r in rows]
+    ratios = [r["ratio"] for r in rows if "naive" not in r["estimator"]]
     print(f"pgjax/fused: worst {max(ratios):.2f}, best {min(ratios):.2f} (target ≤ 1.20)")
+    naive = [f"{r['ratio']:.2f}" for r in rows if "naive" in r["estimator"]]
+    print(f"against the naive references (no exact zeros, σ may overflow): {', '.join(naive)}")
 
 
 def _time_per_call(fn, data, calls):
