@@ -16,8 +16,8 @@ The group and sequence estimators (``pgjax.estimators.groups``: GRPO / RLOO grou
 advantages, the sequence policy-gradient and clipped losses in each aggregation, per-token
 and GSPO's sequence ratio, value and gradient) are timed the same way against a hand-fused
 version written here, the same arithmetic in one jitted jnp expression, on 1,024 groups ×
-16 completions × 1,024 tokens (``--quick``: 64 × 16 × 128); the ratio pgjax / fused is
-the library's overhead (the target: ≤ 1.2).
+16 completions × 1,024 tokens (``--quick``: 64 × 16 × 128, GRPO's aggregation only); the
+ratio pgjax / fused is the library's overhead (the target: ≤ 1.2).
 
     python benchmarks/estimators.py                  # full run, a few minutes
     python benchmarks/estimators.py --quick          # fewer repeats, small shapes
@@ -284,7 +284,7 @@ def _with_gradient(loss):
     return value_and_grad
 
 
-def _group_pairs():
+def _group_pairs(aggregations=pgjax.SEQUENCE_AGGREGATIONS):
     """name -> (pgjax, hand-fused jnp) for the group and sequence estimators. The group
     advantages also against a naive version without pgjax's exact zeros and overflow-safe
     σ ("naive ref"): what those guarantees cost."""
@@ -310,7 +310,7 @@ def _group_pairs():
     )
     pairs["group_advantages grpo ids"] = (flat_grpo, _fused_grpo_flat_exact)
     pairs["group_advantages grpo ids (naive ref)"] = (flat_grpo, _fused_grpo_flat)
-    for aggregation in pgjax.SEQUENCE_AGGREGATIONS:
+    for aggregation in aggregations:
         losses = {
             "pg": (
                 lambda d, a=aggregation: pgjax.sequence_policy_gradient_loss(
@@ -352,10 +352,11 @@ def _group_pairs():
     return pairs
 
 
-def run_groups(rounds: int, min_round_seconds: float, shape=GROUP_SHAPE):
+def run_groups(rounds: int, min_round_seconds: float, shape=GROUP_SHAPE, aggregations=None):
     data = _group_inputs(shape)
     rows = []
-    for name, fns in _group_pairs().items():
+    pairs = _group_pairs() if aggregations is None else _group_pairs(aggregations)
+    for name, fns in pairs.items():
         start = time.perf_counter()
         times = _measure(fns, data, rounds, min_round_seconds)
         rows.append(
@@ -539,8 +540,10 @@ def main(argv=None):
         results["results"] = rows
         plot(rows, args.plot)
     if "groups" in parts:
-        shape = QUICK_GROUP_SHAPE if args.quick else GROUP_SHAPE
-        group_rows = run_groups(rounds, seconds, shape)
+        if args.quick:  # small shapes, and the losses in GRPO's aggregation only
+            group_rows = run_groups(rounds, seconds, QUICK_GROUP_SHAPE, ("sequence_mean",))
+        else:
+            group_rows = run_groups(rounds, seconds)
         print()
         print_group_table(group_rows)
         results["groups"] = group_rows
