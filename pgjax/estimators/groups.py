@@ -73,7 +73,7 @@ _SEQUENCES = "[*batch, L]"
 
 
 def _needs_two(baseline: str, scale: str, std: str) -> str | None:
-    """Why a group (or, for the batch std, the batch) needs at least two members."""
+    """Why each group needs at least two members, or None where one member will do."""
     if baseline == "leave_one_out":
         return "baseline='leave_one_out'"
     if scale == "group_std" and std == "sample":
@@ -95,8 +95,8 @@ def group_advantages(
 
     Baselines bᵢ (`baseline`):
 
-    - ``"mean"``: the group mean r̄ including rᵢ (GRPO; Shao et al. 2024). Its expected
-      gradient is (1 − 1/G)∇J: rᵢ − r̄ = (1 − 1/G)(rᵢ − b₋ᵢ).
+    - ``"mean"``: the group mean r̄ including rᵢ (GRPO; Shao et al. 2024). Without a
+      scale its expected gradient is (1 − 1/G)∇J: rᵢ − r̄ = (1 − 1/G)(rᵢ − b₋ᵢ).
     - ``"leave_one_out"``: b₋ᵢ = Σ_{j≠i} rⱼ/(G − 1), the mean of the others (RLOO; Kool
       et al. 2019, Ahmadian et al. 2024), independent of completion i: unbiased. Computed
       as G/(G − 1)·(rᵢ − r̄), the same number without the cancellation of Σ − rᵢ.
@@ -132,9 +132,9 @@ def group_advantages(
 
     Raises:
       InputError: an unknown option; `group_ids` without `num_groups` or the reverse;
-        ids out of range, or a group of one where the leave-one-out baseline or a sample
-        group std needs two (checked when the ids are concrete; traced, those
-        advantages are NaN).
+        G < 2, or with ids a group of one, where the leave-one-out baseline or a sample
+        group std needs two (ids are checked when concrete; traced, those advantages are
+        NaN); ids out of range.
     """
     fn = "group_advantages"
     checks.one_of(baseline, GROUP_BASELINES, fn, "baseline")
