@@ -55,9 +55,13 @@ __all__ = [
     "sequence_policy_gradient_loss",
 ]
 
+#: The `baseline` of :func:`group_advantages`.
 GROUP_BASELINES = ("mean", "leave_one_out", "none")
+#: The `scale` of :func:`group_advantages`.
 GROUP_SCALES = ("none", "group_std", "batch_std")
+#: The `aggregation` of the sequence losses and :func:`aggregate_tokens`.
 SEQUENCE_AGGREGATIONS = ("sequence_mean", "constant", "token_mean", "sequence_sum")
+#: The `estimator` of :func:`kl_estimate`.
 KL_ESTIMATORS = ("k1", "k2", "k3")
 STD_KINDS = ("population", "sample")
 RATIO_KINDS = ("token", "sequence")
@@ -69,7 +73,7 @@ _SEQUENCES = "[*batch, L]"
 
 
 def _needs_two(baseline: str, scale: str, std: str) -> str | None:
-    """Why a group (or, for the batch std, the batch) needs at least two members."""
+    """Why each group needs at least two members, or None where one member will do."""
     if baseline == "leave_one_out":
         return "baseline='leave_one_out'"
     if scale == "group_std" and std == "sample":
@@ -91,8 +95,8 @@ def group_advantages(
 
     Baselines bᵢ (`baseline`):
 
-    - ``"mean"``: the group mean r̄ including rᵢ (GRPO; Shao et al. 2024). Its expected
-      gradient is (1 − 1/G)∇J: rᵢ − r̄ = (1 − 1/G)(rᵢ − b₋ᵢ).
+    - ``"mean"``: the group mean r̄ including rᵢ (GRPO; Shao et al. 2024). Without a
+      scale its expected gradient is (1 − 1/G)∇J: rᵢ − r̄ = (1 − 1/G)(rᵢ − b₋ᵢ).
     - ``"leave_one_out"``: b₋ᵢ = Σ_{j≠i} rⱼ/(G − 1), the mean of the others (RLOO; Kool
       et al. 2019, Ahmadian et al. 2024), independent of completion i: unbiased. Computed
       as G/(G − 1)·(rᵢ − r̄), the same number without the cancellation of Σ − rᵢ.
@@ -105,8 +109,9 @@ def group_advantages(
     (by n − 1). ε is added to σ, as GRPO implementations do. A group whose rewards are
     all equal gets exactly 0 (with ε = 0 too) for the mean and leave-one-out baselines,
     and wherever σ + ε = 0 the advantage is 0, never NaN. The advantages are under
-    stop_gradient. σ is computed scaled by the largest deviation, so rewards near the
-    float range (1e30 in float32) give finite advantages.
+    stop_gradient. σ is computed scaled by the group's largest deviation (its range,
+    with group ids), so rewards near the float range (1e30 in float32) give finite
+    advantages.
 
     Layouts: grouped, `rewards` ``[*batch, G]`` with the group on the last axis; or flat,
     `rewards` ``[B]`` with `group_ids` ``[B]`` integers in [0, `num_groups`) (groups of
@@ -127,9 +132,9 @@ def group_advantages(
 
     Raises:
       InputError: an unknown option; `group_ids` without `num_groups` or the reverse;
-        ids out of range, or a group of one where the leave-one-out baseline or a sample
-        group std needs two (checked when the ids are concrete; traced, those
-        advantages are NaN).
+        G < 2, or with ids a group of one, where the leave-one-out baseline or a sample
+        group std needs two (ids are checked when concrete; traced, those advantages are
+        NaN); ids out of range.
     """
     fn = "group_advantages"
     checks.one_of(baseline, GROUP_BASELINES, fn, "baseline")
@@ -247,16 +252,19 @@ def _flat_advantages(
     ddof: int,
     num_groups: int,
 ) -> jax.Array:
-    def per_group(x: jax.Array) -> jax.Array:
-        return jax.ops.segment_sum(x, group_ids, num_segments=num_groups)
-
-    def group_max(x: jax.Array) -> jax.Array:
-        return jax.ops.segment_max(x, group_ids, num_segments=num_groups)[group_ids]
-
-    counts = per_group(jnp.ones_like(rewards))
+    # Three scatters: each group's largest and smallest reward, its count and sum, its
+    # squares. The first is what the exact zeros of an all-equal group cost (the
+    # timings: benchmarks/README.md, estimators.py).
+    extremes = jax.ops.segment_max(
+        jnp.stack([rewards, -rewards], axis=-1), group_ids, num_segments=num_groups
+    )
+    largest, spread = extremes[:, 0], extremes[:, 0] + extremes[:, 1]  # max, max − min
+    shifted = rewards - largest[group_ids]  # exact zeros for an all-equal group
+    counts, sums = jax.ops.segment_sum(
+        jnp.stack([jnp.ones_like(rewards), shifted], axis=-1), group_ids, num_segments=num_groups
+    ).T
     size = counts[group_ids]
-    shifted = rewards - group_max(rewards)  # exact zeros for an all-equal group
-    centered = shifted - (per_group(shifted) / jnp.maximum(counts, 1.0))[group_ids]
+    centered = shifted - (sums / jnp.maximum(counts, 1.0))[group_ids]
     nan = jnp.array(jnp.nan, rewards.dtype)
     if baseline == "mean":
         deviations = centered
@@ -267,10 +275,13 @@ def _flat_advantages(
     if scale == "none":
         return jax.lax.stop_gradient(deviations)
     if scale == "group_std":
-        largest = group_max(jnp.abs(centered))
-        squares = per_group(jnp.square(_max_scaled(centered, largest)))[group_ids]
+        # scaled by the range, which bounds every |deviation|: no square overflows
+        spread = spread[group_ids]
+        squares = jax.ops.segment_sum(
+            jnp.square(_max_scaled(centered, spread)), group_ids, num_segments=num_groups
+        )[group_ids]
         divisor = size - ddof
-        sigma = jnp.where(divisor > 0, largest * jnp.sqrt(squares / jnp.maximum(divisor, 1.0)), nan)
+        sigma = jnp.where(divisor > 0, spread * jnp.sqrt(squares / jnp.maximum(divisor, 1.0)), nan)
     else:
         sigma = _batch_std(rewards, ddof)
     return jax.lax.stop_gradient(_divided(deviations, sigma + epsilon))
