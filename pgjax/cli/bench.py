@@ -29,6 +29,8 @@ BENCHMARKS = (
     "variance",
     "variance_along_training",
     "offpolicy_variance",
+    "sequence_variance",
+    "truncation",
     "pathwise",
 )
 
