@@ -37,13 +37,12 @@ Presets (:data:`PRESETS`, each a config of this loop with other defaults, traine
 ``gspo``    as grpo with GSPO's sequence ratio, clip [1 − 3e-4, 1 + 4e-4] (Zheng et al. 2025)
 ==========  ================================================================================
 
-The policy has no critic (``Policy.has_critic`` is False); ``max_episode_steps`` caps
-the completions (on ``TokenGeneration`` set it to the task's ``max_length``: the
-environment's time limit is one step beyond, never reached, and would cost a masked
-step per completion). ::
+The policy has no critic (``Policy.has_critic`` is False); each update's rollout runs
+to the environment's time limit (``TokenGeneration``'s is the task's ``max_length``), or
+to ``max_episode_steps`` if smaller. ::
 
     env, env_params = pgjax.envs.make("TokenReversal")
-    trainer = make_train(PRESETS["drgrpo"](max_episode_steps=8), env, env_params)
+    trainer = make_train(PRESETS["drgrpo"](), env, env_params)
     state, metrics = jax.jit(jax.vmap(trainer))(jax.random.split(key, 8))
 """
 

@@ -27,8 +27,9 @@ its reward, rather than being truncated. A completion of ``max_length`` tokens i
 answer the task scores like any other (a long wrong answer is wrong); nothing of it
 is still to come, so there is no later value to bootstrap from, which is what a
 truncation would claim (design.md, "Termination and truncation are different"). The
-gymnax time limit ``max_steps_in_episode`` is kept one step beyond ``max_length``, so
-``truncated`` is never raised.
+gymnax time limit ``max_steps_in_episode`` defaults to ``max_length`` (the rollout length
+of the whole-episode samplers) and truncates only where it is set below ``max_length``:
+the step that reaches ``max_length`` terminates, with ``truncated`` False.
 
 Groups (G completions of one prompt) share a prompt by sharing the reset key: reset is
 a function of the key alone (:func:`pgjax.algos.rollout.reset` with ``group_size``).
@@ -71,7 +72,7 @@ class EnvState(environment.EnvState):
 @struct.dataclass
 class EnvParams(environment.EnvParams):
     # [num_prompts] d(p), the prompt distribution; TokenGeneration.default_params sets
-    # it (uniform) and max_steps_in_episode (max_length + 1: never reached)
+    # it and max_steps_in_episode (max_length)
     prompt_probs: jax.Array = struct.field(default_factory=lambda: jnp.ones((1,), jnp.float32))
 
 
@@ -112,7 +113,7 @@ class TokenGeneration(environment.Environment):
             prompt_probs=jnp.full((prompts,), 1.0 / prompts, jnp.float32)
             if probs is None
             else jnp.asarray(probs, jnp.float32),
-            max_steps_in_episode=self.task.max_length + 1,
+            max_steps_in_episode=self.task.max_length,
         )
 
     @property
@@ -185,6 +186,11 @@ class TokenGeneration(environment.Environment):
         return (state.time >= self.task.max_length) | (
             (state.time > 0) & (last == self.task.end_token)
         )
+
+    def is_truncated(self, state: environment.EnvState, params: environment.EnvParams) -> jax.Array:
+        """A time limit below ``max_length`` reached; at ``max_length`` the completion
+        terminates instead (the module docstring)."""
+        return (state.time >= params.max_steps_in_episode) & (state.time < self.task.max_length)
 
     def action_space(self, params: environment.EnvParams | None = None) -> spaces.Discrete:
         del params

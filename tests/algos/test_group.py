@@ -19,7 +19,7 @@ TASK = ReversalTask(num_symbols=2, prompt_length=2, max_length=4)
 ENV = TokenGeneration(TASK)
 PARAMS = ENV.default_params
 GROUP_SIZE, PROMPTS = 4, 3
-# the whole-episode rollout: the task's max_length (the env's time limit is one beyond)
+# the whole-episode rollout: the task's max_length, the env's time limit
 STEPS = TASK.max_length
 TINY = dict(
     total_timesteps=3 * PROMPTS * GROUP_SIZE * STEPS,

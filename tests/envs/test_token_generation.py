@@ -51,10 +51,11 @@ def test_the_episode_ends_at_the_end_token_with_the_reward_there_only():
     rewards, terminated, truncated, _ = _play(prompt, jnp.array([0, 1, 1, END, 1, 1]))
     np.testing.assert_array_equal(terminated[:4], [False, False, False, True])
     np.testing.assert_array_equal(rewards[:4], [0, 0, 0, 1])
-    assert not np.any(truncated)  # the time limit is one step beyond max_length
+    assert not np.any(truncated)
 
 
 def test_at_the_length_limit_the_episode_terminates_not_truncates():
+    assert PARAMS.max_steps_in_episode == TASK.max_length  # the gymnax time limit
     rewards, terminated, truncated, final = _play(0, jnp.zeros(TASK.max_length, jnp.int32))
     np.testing.assert_array_equal(terminated, [False] * 5 + [True])
     assert not np.any(truncated) and np.all(rewards == 0)
@@ -200,3 +201,13 @@ def test_the_exact_sequence_world_as_an_environment_returns_its_exact_objective(
     exact_j = float(pgjax.exact.sequence_objective(world, jnp.zeros((2, world.num_prefixes, 3))))
     standard_error = rewards.std() / np.sqrt(rewards.size)
     assert abs(rewards.mean() - exact_j) <= 4 * standard_error
+
+
+def test_a_time_limit_below_max_length_truncates():
+    _, state = ENV.reset_to(0, PARAMS)
+    params = PARAMS.replace(max_steps_in_episode=2)
+    flags = []
+    for _ in range(2):
+        _, state, _, terminated, truncated, _ = ENV.step(jax.random.key(0), state, 0, params)
+        flags.append((bool(terminated), bool(truncated)))
+    assert flags == [(False, False), (False, True)]
