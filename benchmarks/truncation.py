@@ -122,7 +122,7 @@ class Env(NamedTuple):
 ENVS = {
     "CartPole-v1": Env(475.0, (500, 100), 200_000),
     "Acrobot-v1": Env(-100.0, (500, 200), 200_000),
-    "Pendulum-v1": Env(-300.0, (200, 50), 400_000),
+    "Pendulum-v1": Env(-300.0, (200, 50), 300_000),
     "MountainCarContinuous-v0": Env(90.0, (999, 200), 200_000),
 }
 DISCRETE = ("CartPole-v1", "Acrobot-v1")

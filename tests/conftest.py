@@ -114,6 +114,7 @@ CORE = (
     "tests/test_exact.py",
     "tests/test_exact_lqg.py",
     "tests/test_exact_traces.py",
+    "tests/test_exact_sequences.py",
 )
 
 
