@@ -486,45 +486,60 @@ def mechanism_table(cells: list[dict]) -> str:
 
 
 def plot(rows: list[dict], path: str) -> None:
-    """One panel per env: Δ final return (treatment − correct) with its 95 % interval, for
-    each limit and γ, one marker per loop and treatment; filled where Holm-significant."""
+    """One column per env, the final return above and the AUC below: the seed-paired
+    Δ (treatment − correct) with its 95 % interval at each limit and γ, one marker per
+    loop and treatment, filled where the Holm-corrected test rejects."""
     from matplotlib.figure import Figure
 
     envs = sorted({row["env"] for row in rows})
-    figure = Figure(figsize=(4.6 * len(envs), 3.8))
-    axes = figure.subplots(1, len(envs), squeeze=False)[0]
-    styles = {("naive"): "tab:red", ("through_reset"): "tab:purple"}
+    figure = Figure(figsize=(4.6 * len(envs), 7.2))
+    axes = figure.subplots(2, len(envs), squeeze=False)
+    colours = {"naive": "tab:red", "through_reset": "tab:purple"}
     shapes = {"ppo": "o", "a2c": "s", "impala": "^"}
-    for ax, env in zip(axes, envs, strict=True):
+    for column, env in enumerate(envs):
         mine = [row for row in rows if row["env"] == env]
         places = sorted({(row["limit"], row["gamma"]) for row in mine}, key=lambda x: (-x[0], x[1]))
         series = sorted({(row["algo"], row["treatment"]) for row in mine})
         width = 0.8 / max(1, len(series))
-        for j, (algo, treatment) in enumerate(series):
-            for row in (r for r in mine if (r["algo"], r["treatment"]) == (algo, treatment)):
-                x = places.index((row["limit"], row["gamma"])) - 0.4 + (j + 0.5) * width
-                r = row["final_return"]
-                filled = r.get("significant", False)
-                ax.errorbar(
-                    x,
-                    r["mean"],
-                    yerr=[[r["mean"] - r["low"]], [r["high"] - r["mean"]]],
-                    fmt=shapes.get(algo, "o"),
-                    color=styles[treatment],
-                    mfc=styles[treatment] if filled else "white",
-                    ms=5,
-                    lw=1,
-                )
-        for algo, treatment in series:
-            ax.plot(
-                [], [], shapes.get(algo, "o"), color=styles[treatment], label=f"{algo} {treatment}"
-            )
-        ax.axhline(0.0, color="grey", lw=0.8)
-        ax.set_xticks(range(len(places)))
-        ax.set_xticklabels([f"T={lim}\nγ={g}" for lim, g in places], fontsize=7)
-        ax.set_title(env, fontsize=10)
-        ax.set_ylabel("Δ final return vs correct")
-        ax.legend(fontsize=6, loc="best")
+        for line, (measure, label) in enumerate(
+            (("final_return", "Δ final return"), ("auc", "Δ area under the curve"))
+        ):
+            ax = axes[line, column]
+            for j, (algo, treatment) in enumerate(series):
+                for row in (r for r in mine if (r["algo"], r["treatment"]) == (algo, treatment)):
+                    x = places.index((row["limit"], row["gamma"])) - 0.4 + (j + 0.5) * width
+                    r = row[measure]
+                    ax.errorbar(
+                        x,
+                        r["mean"],
+                        yerr=[[r["mean"] - r["low"]], [r["high"] - r["mean"]]],
+                        fmt=shapes.get(algo, "o"),
+                        color=colours[treatment],
+                        mfc=colours[treatment] if r.get("significant") else "white",
+                        ms=5,
+                        lw=1,
+                    )
+            ax.axhline(0.0, color="grey", lw=0.8)
+            ax.set_xticks(range(len(places)))
+            ax.set_xticklabels([f"T={lim}\nγ={g}" for lim, g in places], fontsize=7)
+            ax.set_ylabel(f"{label} vs correct", fontsize=8)
+            if line == 0:
+                ax.set_title(env, fontsize=10)
+                for algo, treatment in series:
+                    ax.plot(
+                        [],
+                        [],
+                        shapes.get(algo, "o"),
+                        color=colours[treatment],
+                        mfc="white",
+                        label=f"{algo} {treatment}",
+                    )
+                ax.legend(fontsize=6, loc="best")
+    figure.suptitle(
+        "time-limit cut: naive and through-reset against correct bootstrapping "
+        "(95 % CI over seeds; filled: Holm-significant)",
+        fontsize=10,
+    )
     figure.tight_layout()
     figure.savefig(path, dpi=110)
 
