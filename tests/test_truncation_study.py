@@ -122,7 +122,7 @@ def test_paired_differences_match_a_hand_computed_t_interval_and_test(truncation
     assert (got["low"], got["high"]) == pytest.approx((d.mean() - half, d.mean() + half))
 
 
-def test_holm_adjusts_the_sorted_p_values_step_down(truncation, monkeypatch):
+def test_holm_adjusts_the_sorted_p_values_step_down(truncation, monkeypatch, tmp_path):
     """Holm's step-down on four p-values, worked by hand: sorted 0.005, 0.01, 0.03, 0.04
     become max-accumulated 4·0.005, 3·0.01, 2·0.03, max(1·0.04, 0.06)."""
     p = iter([0.01, 0.04, 0.03, 0.005])
@@ -139,3 +139,5 @@ def test_holm_adjusts_the_sorted_p_values_step_down(truncation, monkeypatch):
     assert adjusted == pytest.approx([0.03, 0.06, 0.06, 0.02])
     significant = [row[m]["significant"] for row in rows for m in ("final_return", "auc")]
     assert significant == [True, False, False, True]
+    truncation.plot(rows, tmp_path / "truncation.png")  # the figure draws these rows
+    assert (tmp_path / "truncation.png").stat().st_size > 0
