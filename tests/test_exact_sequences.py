@@ -114,7 +114,8 @@ def test_world_is_a_pytree_with_static_sizes():
                 jax.random.key(0), num_prompts=1, vocab_size=9, max_length=9
             ),
             "pgjax.exact.random_sequence_world: `max_length` gives 153391689 completions with "
-            "vocab_size 9, more than the 65536 an exact world enumerates",
+            "vocab_size 9, more than the 65536 an exact world enumerates; shorten it or use "
+            "fewer tokens",
         ),
         (
             lambda: exact.sequence_completions("world"),

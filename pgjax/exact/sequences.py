@@ -97,6 +97,19 @@ def _num_strings(base: int, max_length: int) -> int:
     return sum(base**m for m in range(max_length + 1))
 
 
+def _enumerable(vocab_size: int, max_length: int, fn: str, arg: str) -> int:
+    """The number of completions of a world, refused (naming `arg`) beyond MAX_COMPLETIONS."""
+    count = _num_strings(vocab_size - 1, max_length)
+    if count > MAX_COMPLETIONS:
+        raise _error(
+            fn,
+            arg,
+            f"gives {count} completions with vocab_size {vocab_size}, more than the "
+            f"{MAX_COMPLETIONS} an exact world enumerates; shorten it or use fewer tokens",
+        )
+    return count
+
+
 @functools.partial(
     jax.tree_util.register_dataclass,
     data_fields=["rewards", "prompt_probs"],
@@ -267,14 +280,7 @@ def _checked_world(world: Any, fn: str) -> SequenceWorld:
     end_token = _static_int(world.end_token, fn, "world.end_token", 0)
     if end_token >= vocab_size:
         raise _error(fn, "world.end_token", f"must lie in [0, {vocab_size}), got {end_token}")
-    count = _num_strings(vocab_size - 1, max_length)
-    if count > MAX_COMPLETIONS:
-        raise _error(
-            fn,
-            "world.max_length",
-            f"gives {count} completions with vocab_size {vocab_size}, more than the "
-            f"{MAX_COMPLETIONS} an exact world enumerates; shorten it or use fewer tokens",
-        )
+    count = _enumerable(vocab_size, max_length, fn, "world.max_length")
     rewards = checks.float_array(world.rewards, f"pgjax.exact.{fn}", "world.rewards")
     if rewards.ndim != 2 or rewards.shape[1] != count or rewards.shape[0] < 1:
         raise _error(
@@ -386,14 +392,7 @@ def random_sequence_world(
     max_length = _static_int(max_length, fn, "max_length", 1)
     if not 0.0 <= float(success_probability) <= 1.0:
         raise _error(fn, "success_probability", f"must lie in [0, 1], got {success_probability}")
-    count = _num_strings(vocab_size - 1, max_length)
-    if count > MAX_COMPLETIONS:
-        raise _error(
-            fn,
-            "max_length",
-            f"gives {count} completions with vocab_size {vocab_size}, more than the "
-            f"{MAX_COMPLETIONS} an exact world enumerates",
-        )
+    count = _enumerable(vocab_size, max_length, fn, "max_length")
     rewards = jax.random.bernoulli(key, success_probability, (num_prompts, count))
     return sequence_world(
         rewards.astype(jnp.float32), vocab_size=vocab_size, max_length=max_length, end_token=0
