@@ -16,10 +16,11 @@ level 0 one computation compiled inside two different programs (PureJaxRL's PPO 
 without the README's GAE, a whole `pgjax train` run and its chunks) can round differently
 too. So the tests that
 hold users' arithmetic bit for bit run in fresh processes with the user's own flags
-(:func:`default_codegen_environment`): the golden metrics, the saved 0.2.0 runs (acting
-and resuming), PureJaxRL's first rollout; and the tests that compare two runs bit for bit
-in this process compare runs of the same programs (a run resumed after a fault with the
-same command run uninterrupted). A flag the user set is kept.
+(:func:`default_codegen_environment`): the saved 0.2.0 runs (acting and resuming),
+PureJaxRL's first rollout; and the tests that compare two runs bit for bit in this process
+compare runs of the same programs (a run resumed after a fault with the same command run
+uninterrupted; the golden metrics, recorded at these flags, with the program that recorded
+them). A flag the user set is kept.
 """
 
 from __future__ import annotations

@@ -52,13 +52,13 @@ def tolerance(dtype):
 SPLIT = {
     "tests/algos/test_no_deadlock.py",  # fresh processes only
     "tests/cli/test_train.py",  # the `run` fixture's tests stay together
+    "tests/golden/test_golden.py",  # one loop per test
     "tests/runs/test_sharding.py",  # the `sharded_run` fixture's tests stay together
     "tests/test_guides.py",  # one process per guide example, one import per module
     "tests/test_notebooks.py",  # one kernel per notebook
 }
 HEAVIEST_FIRST = [
     "tests/cli/test_train.py",
-    "tests/golden/test_golden.py",
     "tests/cli/test_faults.py",
     "tests/variance/test_tabular.py",
     "tests/runs/test_sharding.py",

@@ -2,29 +2,42 @@
 
 ``python -m tests.golden.record [ALGO …]`` writes ``tests/golden/metrics-<fingerprint>.npz``: the
 metrics of every update and the final parameters of each algorithm's tiny run, recorded
-on this machine's kind of CPU. XLA:CPU compiles for the host's instruction set, and the
-vector widths and fused multiply-adds it picks change the order of float roundings, so
-the same program gives the same bits only on the same kind of CPU (:func:`fingerprint`).
-tests/golden/test_golden.py checks the code against the file of this CPU's kind bit for
+on this machine's kind of CPU at the suite's code generation (tests/codegen.py, set here
+before jax starts, as tests/conftest.py sets it for the suite). XLA:CPU compiles for the
+host's instruction set, and the vector widths and fused multiply-adds it picks change the
+order of float roundings, so the same program gives the same bits only on the same kind
+of CPU compiled with the same code-generation flags (:func:`fingerprint` names both).
+tests/golden/test_golden.py checks the code against the file of this fingerprint bit for
 bit, so a refactor that claims to keep the arithmetic is held to it. Naming loops records
-only those, into this CPU kind's file, keeping its other entries (how apg and dpg were
-added on 2026-12-23 and impala and grpo on 2026-12-24, recorded on the AVX2 AMD CPU only: on
-another kind they are compared with that file to float rounding). Where a change
+only those, into this fingerprint's file, keeping its other entries. Where a change
 alters the arithmetic on purpose, rerun this script on each kind of CPU at hand (a file
 for a kind that cannot be rerun is removed) and say why in the commit.
+
+Until 2026-12-24 the files were recorded, and checked in one fresh process, at XLA:CPU's
+default code generation: compiling the thirteen loops there took about 125 CPU-s, a fifth
+of the suite's budget, where the suite's flags take about a fifth of that. The files of
+that code generation (an AVX2 AMD one for every loop and an AVX-512 Intel one for nine)
+were replaced by this one, recorded from the same code (612ef2b) on the AVX2 AMD CPU; the
+checks that hold the default code generation's arithmetic bit for bit are the saved 0.2.0
+runs (tests/runs/test_saved_runs.py, acting and resuming at the user's flags).
 """
 
 from __future__ import annotations
 
+import os
 import pathlib
 import platform
 
-import jax
-import jaxlib
-import numpy as np
+from tests import codegen
 
-import pgjax
-from pgjax.runs import registry
+codegen.set_suite_flags()  # before jax starts, for `python -m tests.golden.record`
+
+import jax  # noqa: E402
+import jaxlib  # noqa: E402
+import numpy as np  # noqa: E402
+
+import pgjax  # noqa: E402
+from pgjax.runs import registry  # noqa: E402
 
 FOLDER = pathlib.Path(__file__).parent
 FINGERPRINT = "__fingerprint__"  # the entry of each file naming the CPU kind it was recorded on
@@ -134,10 +147,29 @@ RUNS = {
 }
 
 
+# each code-generation flag, by the prefix its value gets in a fingerprint
+CODEGEN_FLAGS = {
+    "--xla_backend_optimization_level": "llvm-O",
+    "--xla_cpu_use_fusion_emitters": "fusion-emitters-",
+}
+
+
+def code_generation() -> str:
+    """The XLA:CPU code-generation flags in effect (tests/codegen.py's, as XLA_FLAGS gives
+    them, the last of a repeated flag winning): ``default-codegen`` when none is set."""
+    given = {}
+    for flag in os.environ.get("XLA_FLAGS", "").split():
+        name, _, value = flag.partition("=")
+        if name in CODEGEN_FLAGS:
+            given[name] = value
+    named = [f"{prefix}{given[name]}" for name, prefix in CODEGEN_FLAGS.items() if name in given]
+    return "-".join(named) or "default-codegen"
+
+
 def fingerprint() -> str:
     """What decides XLA:CPU's float arithmetic here: the backend, jaxlib's version, the
     CPU vendor and its widest vector instruction set (``GenuineIntel-avx512``,
-    ``AuthenticAMD-avx2``, …)."""
+    ``AuthenticAMD-avx2``, …), and the code generation (:func:`code_generation`)."""
     flags, vendor = set(), platform.machine()
     try:
         for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
@@ -150,7 +182,7 @@ def fingerprint() -> str:
     except OSError:
         pass
     isa = next((name for name in ("avx512f", "avx2", "avx", "asimd") if name in flags), "base")
-    return f"{jax.default_backend()}-jaxlib{jaxlib.__version__}-{vendor}-{isa}"
+    return f"{jax.default_backend()}-jaxlib{jaxlib.__version__}-{vendor}-{isa}-{code_generation()}"
 
 
 def path_for(print_: str) -> pathlib.Path:
