@@ -8,6 +8,7 @@ that wrote it built it.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Callable
@@ -259,11 +260,18 @@ def depends_on_total(config: Part) -> str | None:
 
 
 def config_as_dict(config: Part) -> dict[str, Any]:
-    """The config's fields as JSON-able values (tuples as lists)."""
-    return {
-        name: list(value) if isinstance(value, tuple) else value
-        for name, value in dataclasses.asdict(config).items()
-    }
+    """The config's fields as strict-JSON values: tuples as lists, a non-finite float as
+    the text ``float`` reads back (``"inf"``, ``"-inf"``, ``"nan"``: JSON has no
+    Infinity, and ``IMPALAConfig(rho_bar=math.inf)`` is the untruncated ratio)."""
+    return {name: _as_json(value) for name, value in dataclasses.asdict(config).items()}
+
+
+def _as_json(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_as_json(item) for item in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return repr(value)
+    return value
 
 
 def _from_json(annotation: Any, value: Any) -> Any:
@@ -272,10 +280,16 @@ def _from_json(annotation: Any, value: Any) -> Any:
         options = [a for a in typing.get_args(annotation) if a is not type(None)]
         return None if value is None else _from_json(options[0], value)
     if origin is tuple and isinstance(value, list):
-        return tuple(value)
+        element = typing.get_args(annotation)[:1]  # tuple[X, ...]: the fields' one form
+        return tuple(_from_json(element[0], item) if element else item for item in value)
     if annotation is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if annotation is float and value in NON_FINITE:
+        return float(value)
     return value
+
+
+NON_FINITE = ("inf", "-inf", "nan")  # config_as_dict's text of the non-finite floats
 
 
 def config_from_dict(name: str, fields: dict[str, Any]) -> Part:
