@@ -6,7 +6,7 @@ the answer has 4 tokens, completions up to 8) and ``TokenSequenceWorld``
 (:func:`pgjax.exact.easy_hard_sequence_world`: V = 3, L = 3; an easy prompt that most
 completions satisfy and a hard one whose only right answer is the 2-token ``a<end>``,
 every 3-token completion wrong). Each row trains 8 seeds (``jax.random.key(0)``, the
-seeds over the cores as ``learning.run_task`` lays them) of one loop on one environment
+seeds over the cores by ``learning.train_over_seeds``) of one loop on one environment
 for 150 updates:
 
 - the group loops (:mod:`pgjax.algos.group`, the presets at their defaults but for the
@@ -42,7 +42,6 @@ from __future__ import annotations
 import argparse
 import io
 import os
-import time
 import warnings
 
 import jax
@@ -55,9 +54,11 @@ import pgjax
 if __name__ == "__main__":
     pgjax.use_cpu_cores()
 
+import learning
+
 from pgjax import output
 from pgjax.algos import group, ppo, rollout
-from pgjax.runs import registry, sharding
+from pgjax.runs import registry
 
 SEEDS = 8
 GROUP_LOOPS = ("grpo", "drgrpo", "rloo", "dapo", "gspo")
@@ -148,15 +149,7 @@ def run(env_name: str, loop: str, seeds: int, updates: int) -> dict:
     config = config_of(loop, max_length, updates)
     trainer = (ppo if loop == "ppo" else group).make_train(config, env, env_params)
     keys = jax.random.split(jax.random.key(0), seeds)
-    start = time.perf_counter()
-    mesh = sharding.make_mesh(seeds, env_shards=1)
-    with sharding.on_mesh(keys, mesh) as placed_keys:
-        compiled = jax.jit(sharding.vmap_seeds(trainer)).lower(placed_keys).compile()
-        compile_s = time.perf_counter() - start
-        states, metrics = compiled(placed_keys)
-        metrics = sharding.gather(metrics)
-        states = sharding.gather(states)
-    wall_s = time.perf_counter() - start
+    states, metrics, compile_s, wall_s = learning.train_over_seeds(trainer, keys)
     metrics = {name: np.asarray(value, np.float64) for name, value in metrics.items()}
     tokens = (
         metrics["transitions"]

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import time
 
 import jax
 import numpy as np
@@ -37,7 +36,6 @@ import learning
 
 from pgjax import output
 from pgjax.algos import impala
-from pgjax.runs import sharding
 
 ENVS = {"CartPole-v1": 475.0, "Acrobot-v1": -100.0}  # learning.py's thresholds
 LAGS = (0, 4, 16)
@@ -46,20 +44,13 @@ SEEDS = 8
 
 
 def run(env_name: str, staleness: int, correction: str, seeds: int, steps: int) -> dict:
-    """One row: `seeds` seeds of IMPALA at that lag and correction, placed and compiled
-    as ``learning.run_task`` does, its metrics kept for the ratios."""
+    """One row: `seeds` seeds of IMPALA at that lag and correction
+    (``learning.train_over_seeds``), its metrics kept for the ratios."""
     config = impala.IMPALAConfig(total_timesteps=steps, staleness=staleness, correction=correction)
     env, env_params = pgjax.envs.make(env_name)
     trainer = impala.make_train(config, env, env_params)
     keys = jax.random.split(jax.random.key(0), seeds)
-    start = time.perf_counter()
-    mesh = sharding.make_mesh(seeds, env_shards=1)
-    with sharding.on_mesh(keys, mesh) as placed_keys:
-        compiled = jax.jit(sharding.vmap_seeds(trainer)).lower(placed_keys).compile()
-        compile_s = time.perf_counter() - start
-        _, metrics = compiled(placed_keys)
-        metrics = sharding.gather(metrics)
-    wall_s = time.perf_counter() - start
+    _, metrics, compile_s, wall_s = learning.train_over_seeds(trainer, keys)
     threshold = ENVS[env_name]
     final, _, steps_to = learning.summarize(metrics, trainer.steps_per_update, threshold)
     return {

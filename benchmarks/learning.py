@@ -363,18 +363,25 @@ def summarize(metrics, steps_per_update: int, threshold: float, window_steps: in
     return final, running, steps_to_threshold
 
 
-def run_task(name: str, task: Task, seeds: int, key, judge: bool = True):
-    env, env_params = pgjax.envs.make(task.env)
-    trainer = task.algo.make_train(task.config, env, env_params)
-    keys = jax.random.split(key, seeds)
+def train_over_seeds(trainer, keys):
+    """`trainer` for every key, as ``pgjax train`` lays seeds out (over every core they
+    divide), compiled once: ``(final states, metrics, compile s, wall s)``, both pytrees
+    gathered to this host, the wall time counting the compile."""
     start = time.perf_counter()
-    mesh = sharding.make_mesh(seeds, env_shards=1)  # the seeds over every core they divide
+    mesh = sharding.make_mesh(len(keys), env_shards=1)
     with sharding.on_mesh(keys, mesh) as placed_keys:
         compiled = jax.jit(sharding.vmap_seeds(trainer)).lower(placed_keys).compile()
         compile_s = time.perf_counter() - start
-        _, metrics = compiled(placed_keys)
+        states, metrics = compiled(placed_keys)
         metrics = sharding.gather(metrics)
-    wall_s = time.perf_counter() - start
+        states = sharding.gather(states)
+    return states, metrics, compile_s, time.perf_counter() - start
+
+
+def run_task(name: str, task: Task, seeds: int, key, judge: bool = True):
+    env, env_params = pgjax.envs.make(task.env)
+    trainer = task.algo.make_train(task.config, env, env_params)
+    _, metrics, compile_s, wall_s = train_over_seeds(trainer, jax.random.split(key, seeds))
     final, running, steps_to = summarize(metrics, trainer.steps_per_update, task.threshold)
     solved = int(np.sum(final >= task.threshold))
     needed = need(task, seeds) if judge else None
