@@ -35,7 +35,8 @@ def test_run_json_is_strict_json_and_reads_back_a_non_finite_field(tmp_path):
 
 def test_the_metrics_file_of_a_run_with_a_non_finite_field_is_written(tmp_path):
     # pgjax train writes the run's description into metrics.json, whose writer refuses
-    # what strict JSON cannot hold (it raised at the end of such a run before)
+    # what strict JSON cannot hold (it raised on this description before). The command
+    # line refuses a non-finite --set value; a config built in Python can hold one.
     path = output.write_json(tmp_path / "metrics.json", UNTRUNCATED.as_dict())
     assert _strict(path.read_text())["config"]["pg_rho_bar"] == 1
 
