@@ -55,3 +55,11 @@ def test_a_value_its_field_refuses_is_named_whatever_its_text(text, read):
     fields = {**registry.config_as_dict(ppo.PPOConfig()), "max_grad_norm": text}
     with pytest.raises(ValueError, match=f"max_grad_norm must be None or > 0, got {read}$"):
         registry.config_from_dict("ppo", fields)
+
+
+def test_a_run_json_written_with_infinity_as_before_still_reads(tmp_path):
+    contents = {**UNTRUNCATED.as_dict(), "pgjax_version": "0.3.0.dev0", "status": "running"}
+    contents["config"] = {**contents["config"], "rho_bar": math.inf, "c_bar": math.inf}
+    (tmp_path / store.RUN_FILE).write_text(json.dumps(contents, indent=1))
+    assert "Infinity" in (tmp_path / store.RUN_FILE).read_text()
+    assert store.read_spec(tmp_path) == UNTRUNCATED
