@@ -52,3 +52,22 @@ def default_codegen_environment(**extra: str) -> dict[str, str]:
     """This process's environment with XLA_FLAGS as the user gave them (the suite's
     additions taken out), updated with `extra`."""
     return {**os.environ, "XLA_FLAGS": os.environ.get(USERS_FLAGS, ""), **extra}
+
+
+# each code-generation flag, by the prefix its value gets in code_generation's name
+NAMED = {
+    "--xla_backend_optimization_level": "llvm-O",
+    "--xla_cpu_use_fusion_emitters": "fusion-emitters-",
+}
+
+
+def code_generation() -> str:
+    """The XLA:CPU code-generation flags in effect, as XLA_FLAGS gives them (the last of a
+    repeated flag winning), as a name: ``llvm-O0-fusion-emitters-false`` for the suite's,
+    ``default-codegen`` when none is set (the golden files' names, tests/golden)."""
+    given = {}
+    for flag in os.environ.get("XLA_FLAGS", "").split():
+        if _name(flag) in NAMED:
+            given[_name(flag)] = flag.partition("=")[2]
+    named = [f"{prefix}{given[name]}" for name, prefix in NAMED.items() if name in given]
+    return "-".join(named) or "default-codegen"

@@ -266,6 +266,9 @@ def config_as_dict(config: Part) -> dict[str, Any]:
     return {name: _as_json(value) for name, value in dataclasses.asdict(config).items()}
 
 
+NON_FINITE = ("inf", "-inf", "nan")  # config_as_dict's text of the non-finite floats
+
+
 def _as_json(value: Any) -> Any:
     if isinstance(value, tuple):
         return [_as_json(item) for item in value]
@@ -287,9 +290,6 @@ def _from_json(annotation: Any, value: Any) -> Any:
     if annotation is float and value in NON_FINITE:
         return float(value)
     return value
-
-
-NON_FINITE = ("inf", "-inf", "nan")  # config_as_dict's text of the non-finite floats
 
 
 def config_from_dict(name: str, fields: dict[str, Any]) -> Part:

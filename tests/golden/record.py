@@ -24,7 +24,6 @@ runs (tests/runs/test_saved_runs.py, acting and resuming at the user's flags).
 
 from __future__ import annotations
 
-import os
 import pathlib
 import platform
 
@@ -40,7 +39,7 @@ import pgjax  # noqa: E402
 from pgjax.runs import registry  # noqa: E402
 
 FOLDER = pathlib.Path(__file__).parent
-FINGERPRINT = "__fingerprint__"  # the entry of each file naming the CPU kind it was recorded on
+FINGERPRINT = "__fingerprint__"  # each file's entry naming the CPU kind and code generation
 KEY = 20261215
 NUM_SEEDS = 2
 
@@ -147,29 +146,10 @@ RUNS = {
 }
 
 
-# each code-generation flag, by the prefix its value gets in a fingerprint
-CODEGEN_FLAGS = {
-    "--xla_backend_optimization_level": "llvm-O",
-    "--xla_cpu_use_fusion_emitters": "fusion-emitters-",
-}
-
-
-def code_generation() -> str:
-    """The XLA:CPU code-generation flags in effect (tests/codegen.py's, as XLA_FLAGS gives
-    them, the last of a repeated flag winning): ``default-codegen`` when none is set."""
-    given = {}
-    for flag in os.environ.get("XLA_FLAGS", "").split():
-        name, _, value = flag.partition("=")
-        if name in CODEGEN_FLAGS:
-            given[name] = value
-    named = [f"{prefix}{given[name]}" for name, prefix in CODEGEN_FLAGS.items() if name in given]
-    return "-".join(named) or "default-codegen"
-
-
 def fingerprint() -> str:
     """What decides XLA:CPU's float arithmetic here: the backend, jaxlib's version, the
     CPU vendor and its widest vector instruction set (``GenuineIntel-avx512``,
-    ``AuthenticAMD-avx2``, …), and the code generation (:func:`code_generation`)."""
+    ``AuthenticAMD-avx2``, …), and the code generation (``codegen.code_generation``)."""
     flags, vendor = set(), platform.machine()
     try:
         for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
@@ -182,7 +162,8 @@ def fingerprint() -> str:
     except OSError:
         pass
     isa = next((name for name in ("avx512f", "avx2", "avx", "asimd") if name in flags), "base")
-    return f"{jax.default_backend()}-jaxlib{jaxlib.__version__}-{vendor}-{isa}-{code_generation()}"
+    kind = f"{jax.default_backend()}-jaxlib{jaxlib.__version__}-{vendor}-{isa}"
+    return f"{kind}-{codegen.code_generation()}"
 
 
 def path_for(print_: str) -> pathlib.Path:
