@@ -1,6 +1,7 @@
 """Networks name their parameters by role, and the by-role views reach them by what they
 do; heads sample, score and rank actions."""
 
+import functools
 import re
 
 import flax.linen as nn
@@ -141,28 +142,41 @@ def test_orthogonal_is_flax_orthogonal_bit_for_bit(shape):
         np.testing.assert_array_equal(ours(raw, shape), theirs(raw, shape), err_msg=str(scale))
 
 
+def _row_by_row(f):
+    """What ``jax.vmap(f)`` means, each row computed alone: ``lax.map``, a loop over the
+    rows, in which flax's initialiser is its unbatched QR."""
+    return functools.partial(jax.lax.map, f)
+
+
 @pytest.mark.parametrize("shape", SHAPES)
-def test_orthogonal_under_vmap_is_flax_orthogonal_under_vmap(shape):
+def test_orthogonal_under_vmap_is_flax_orthogonal_row_by_row(shape):
+    """pgjax's initialiser under every vmap gives flax's, row by row. flax's own vmapped
+    program is not run here: its batched LAPACK QR is the kernel that can deadlock XLA:CPU's
+    concurrency-optimised scheduler (benchmarks/deadlock.py), and a suite worker running it
+    as this test's reference once hung there (2026-12-24)."""
     ours, theirs = networks.orthogonal(1.5), flax_orthogonal(1.5)
 
-    def vmapped(init):
-        """One program per initialiser: vmap over keys, nested vmap over a grid of them,
-        vmap over something else with the key shared (the initialiser is not batched at
-        all), and a key batched on the inner level only."""
+    def batched(init, batch):
+        """One program per initialiser: batched over keys, twice over a grid of them, over
+        something else with the key shared (the initialiser is not batched at all), and
+        with a key batched on the inner level only."""
 
         def program(keys, grid, shared, scales):
             return (
-                jax.vmap(lambda key: init(key, shape))(keys),
-                jax.vmap(jax.vmap(lambda key: init(key, shape)))(grid),
-                jax.vmap(lambda s: s * init(shared, shape))(scales),
-                jax.vmap(lambda s: jax.vmap(lambda k: s * init(k, shape))(keys[:2]))(scales),
+                batch(lambda key: init(key, shape))(keys),
+                batch(batch(lambda key: init(key, shape)))(grid),
+                batch(lambda s: s * init(shared, shape))(scales),
+                batch(lambda s: batch(lambda k: s * init(k, shape))(keys[:2]))(scales),
             )
 
         return jax.jit(program)
 
     keys = jax.random.split(jax.random.key(4), 6)
     args = (keys, keys.reshape(2, 3), jax.random.key(5), jnp.arange(3.0))
-    got, want = vmapped(ours)(*args), vmapped(theirs)(*args)
+    reference = batched(theirs, _row_by_row)
+    flax_calls = lapack_calls(reference.lower(*args).as_text())
+    assert flax_calls and all(batch == "0" for _, batch in flax_calls), flax_calls
+    got, want = batched(ours, jax.vmap)(*args), reference(*args)
     for part, a, b in zip(("keys", "grid", "shared key", "inner keys"), got, want, strict=True):
         np.testing.assert_array_equal(a, b, err_msg=part)
 
