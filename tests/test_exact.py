@@ -11,7 +11,7 @@ import pytest
 
 import pgjax
 from pgjax import exact
-from tests import worlds
+from tests import sequential, worlds
 from tests.worlds import WORLDS
 
 NUM_STATES, NUM_ACTIONS, NUM_FEATURES = 6, 3, 4
@@ -199,11 +199,26 @@ def test_differential_values_solve_the_poisson_equation(kind):
         np.testing.assert_allclose(d @ h, 0.0, atol=1e-10)
 
 
+# vmapped, the two gradients' solves are independent batched LU kernels: in a process
+# where they cannot deadlock XLA:CPU's scheduler (tests/sequential.py)
+BOTH_GRADIENTS_VMAPPED = """
+import jax, jax.numpy as jnp, numpy as np
+from tests.test_exact import NUM_FEATURES, both_gradients, random_mdp
+mdp, features, _ = random_mdp("discounted_episodic", seed=9)
+thetas = jnp.asarray(np.random.default_rng(0).normal(size=(5, NUM_FEATURES)), jnp.float32)
+autodiff, theorem = jax.jit(
+    jax.vmap(lambda t: both_gradients(mdp, features, t, "start_value")))(thetas)
+result = {"autodiff": autodiff, "theorem": theorem}
+"""
+
+
 def test_exact_functions_jit_and_vmap_in_float32():
     mdp, features, _ = random_mdp("discounted_episodic", seed=9)  # float32 without x64
     assert mdp.transitions.dtype == features.dtype == jnp.float32
     thetas = jnp.asarray(np.random.default_rng(0).normal(size=(5, NUM_FEATURES)), jnp.float32)
-    batched = jax.jit(jax.vmap(lambda t: both_gradients(mdp, features, t, "start_value")))(thetas)
+    vmapped = sequential.run(BOTH_GRADIENTS_VMAPPED)
+    batched = (vmapped["autodiff"], vmapped["theorem"])
+    assert batched[0].dtype == batched[1].dtype == np.float32
     for i, theta in enumerate(thetas):
         autodiff, theorem = both_gradients(mdp, features, theta, "start_value")
         assert autodiff.dtype == theorem.dtype == jnp.float32

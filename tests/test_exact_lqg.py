@@ -11,6 +11,7 @@ import pytest
 
 import pgjax
 from pgjax import envs, exact
+from tests import sequential
 
 # Statistical tolerances are in standard errors estimated from the samples themselves;
 # 3 SE for a single comparison, 4.5 SE (as tests/test_exact.py) for a family of entries
@@ -337,11 +338,28 @@ def test_one_step_means_are_the_exact_one_step_gradient(problem_3x2):
 # ---------------------------------------------------------------------- checks, jit, vmap
 
 
+# vmapped, lqg_cost's solves and eigh are batched LAPACK kernels, some independent: in a
+# process where they cannot deadlock XLA:CPU's scheduler (tests/sequential.py)
+COSTS_VMAPPED = """
+import jax, jax.numpy as jnp
+from pgjax import exact
+from tests.test_exact_lqg import random_problem
+with jax.enable_x64(True):
+    problem, K, std = random_problem(3, 2, seed=0)
+    gains = jnp.stack([K, 0.9 * K, K + 0.05])
+    costs = jax.jit(jax.vmap(exact.lqg_cost, in_axes=(None, 0, None)))(problem, gains, std)
+    result = {"gains": gains, "costs": costs}
+"""
+
+
 def test_vmap_over_gains_agrees_with_single_calls(problem_3x2, evaluated):
+    vmapped = sequential.run(COSTS_VMAPPED)
     with jax.enable_x64(True):
         problem, K, std = problem_3x2
         gains = jnp.stack([K, 0.9 * K, K + 0.05])  # all stabilising
-        batched = jax.jit(jax.vmap(exact.lqg_cost, in_axes=(None, 0, None)))(problem, gains, std)
+        np.testing.assert_array_equal(vmapped["gains"], gains)  # the same problem there
+        batched = vmapped["costs"]
+        assert batched.dtype == np.float64
         for gain, cost in zip(gains, batched, strict=True):
             np.testing.assert_allclose(
                 cost, -evaluate(problem, gain, std, None)["return"], rtol=1e-12
