@@ -37,22 +37,22 @@ class Counters:
     """JAX's compile events in this process, summed since it started listening."""
 
     def __init__(self) -> None:
-        self.totals: collections.Counter[str] = collections.Counter()
+        self.totals: collections.defaultdict[str, float] = collections.defaultdict(float)
 
     def listen(self) -> None:
         monitoring.register_event_duration_secs_listener(self._duration)
         monitoring.register_event_listener(self._event)
 
-    def _duration(self, event: str, seconds: float, **_: object) -> None:
+    def _duration(self, event: str, duration_secs: float, **_: str | int) -> None:
         if event == COMPILE:
             self.totals["programs"] += 1
-            self.totals["compile"] += seconds
+            self.totals["compile"] += duration_secs
         elif event == LOWER:
-            self.totals["lower"] += seconds
+            self.totals["lower"] += duration_secs
         elif event == TRACE:
-            self.totals["trace"] += seconds
+            self.totals["trace"] += duration_secs
 
-    def _event(self, event: str, **_: object) -> None:
+    def _event(self, event: str, **_: str | int) -> None:
         if event == CACHE_HIT:
             self.totals["hits"] += 1
 
@@ -68,11 +68,14 @@ def summary(records: list[dict], startup: list[float], wall: float, workers: int
     totals["startup_cpu"] = sum(startup)
     totals["other_cpu"] = totals["cpu"] - totals["compile"] - totals["lower"] - totals["trace"]
     totals["all_cpu"] = totals["startup_cpu"] + totals["cpu"] + totals["children_cpu"]
-    files: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    files: dict[str, dict[str, float]] = collections.defaultdict(
+        lambda: dict.fromkeys(("tests", *FIELDS), 0.0)
+    )
     for record in records:
         counter = files[record["nodeid"].split("::")[0]]
         counter["tests"] += 1
-        counter.update({field: record[field] for field in FIELDS})
+        for field in FIELDS:
+            counter[field] += record[field]
     return {
         "tests": len(records),
         "workers": workers,
