@@ -30,7 +30,8 @@ COMPILE = "/jax/core/compile/backend_compile_duration"
 LOWER = "/jax/core/compile/jaxpr_to_mlir_module_duration"
 TRACE = "/jax/core/compile/jaxpr_trace_duration"
 CACHE_HIT = "/jax/compilation_cache/cache_hits"
-FIELDS = ("wall", "cpu", "children_cpu", "programs", "compile", "lower", "trace", "hits")
+EVENTS = ("programs", "compile", "lower", "trace", "hits")  # what Counters sums
+FIELDS = ("wall", "cpu", "children_cpu", *EVENTS)
 
 
 class Counters:
@@ -140,7 +141,7 @@ class Census:
             "cpu": time.process_time() - cpu,
             "children_cpu": _children_cpu() - children,
         }
-        for field in ("programs", "compile", "lower", "trace", "hits"):
+        for field in EVENTS:
             record[field] = self.counters.totals[field] - before.get(field, 0)
         self.records.append(record)
 
